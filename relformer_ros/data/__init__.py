@@ -1,0 +1,1 @@
+"""Posed image data: dataset readers, pair mining, transforms and the synthetic renderer."""

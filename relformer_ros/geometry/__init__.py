@@ -1,0 +1,1 @@
+"""Rotations, poses, error metrics and averaging (numpy and torch, batched)."""

@@ -1,0 +1,1 @@
+"""ROS-free localizer core: anchor buffer, retrieval, relative pose inference, fusion."""

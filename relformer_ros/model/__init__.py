@@ -1,0 +1,1 @@
+"""The Relformer relative pose regressor: backbone, aggregation, heads, loss, checkpoints."""

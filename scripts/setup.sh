@@ -1,0 +1,79 @@
+#!/usr/bin/env bash
+# One-command setup: .venv with pinned dependencies, relformer_interfaces built from the ROS
+# wheels into it, and relformer_ros installed in editable mode. Idempotent: with nothing
+# changed, a second run only checks the stamp and returns in seconds.
+set -euo pipefail
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="$root/.venv"
+stamp="$venv/.relformer_setup_stamp"
+cd "$root"
+
+log() { printf '[setup] %s\n' "$*"; }
+
+python_bin="${PYTHON:-}"
+if [ -z "$python_bin" ]; then
+  for candidate in python3.11 python3; do
+    if command -v "$candidate" >/dev/null 2>&1; then python_bin="$candidate"; break; fi
+  done
+fi
+if ! "$python_bin" -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else 1)' 2>/dev/null; then
+  echo "[setup] error: Python 3.11 is required (the ROS 2 Jazzy wheels are cp311); got: $("$python_bin" --version 2>&1)" >&2
+  exit 1
+fi
+
+# Everything that changes what setup produces goes into the stamp.
+inputs_hash() {
+  {
+    cat requirements.txt setup.py setup.cfg package.xml scripts/setup.sh scripts/patch_wheel_cmake.py
+    find interfaces -type f -not -path '*/__pycache__/*' | LC_ALL=C sort | xargs cat
+  } | sha256sum | cut -d' ' -f1
+}
+want="$(inputs_hash)"
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/python" ] \
+   && "$venv/bin/python" -c 'import rclpy, relformer_interfaces.srv, relformer_ros' 2>/dev/null; then
+  log "up to date ($venv)"
+  exit 0
+fi
+
+if [ ! -x "$venv/bin/python" ]; then
+  log "creating $venv"
+  "$python_bin" -m venv "$venv"
+fi
+py="$venv/bin/python"
+export PIP_DISABLE_PIP_VERSION_CHECK=1
+log "installing pinned dependencies (requirements.txt)"
+"$py" -m pip install --quiet pip==26.3 2>&1 | grep -v 'is ignored' || true
+"$py" -m pip install --quiet -r requirements.txt 2>&1 | grep -v 'is ignored' || true
+# pip's exit status is lost in the filter above: check the result instead.
+"$py" -m pip check >/dev/null 2>&1 || "$py" -m pip check | grep -v '^ros-' || true
+"$py" -c 'import torch, rclpy, cv2, rosbags, efficientnet_lite_pytorch' \
+  || { echo "[setup] error: dependency installation failed" >&2; exit 1; }
+
+log "patching the ROS wheels' CMake exports for this Python"
+"$py" scripts/patch_wheel_cmake.py "$venv"
+
+log "building relformer_interfaces into the venv"
+build="$venv/build/relformer_interfaces"
+rm -rf "$build"
+mkdir -p "$build"
+(
+  export AMENT_PREFIX_PATH="$venv" VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH"
+  cmake -S interfaces/relformer_interfaces -B "$build" \
+    -DCMAKE_BUILD_TYPE=Release \
+    -DCMAKE_PREFIX_PATH="$venv" -DCMAKE_INSTALL_PREFIX="$venv" \
+    -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF >"$build/configure.log" 2>&1 \
+    || { tail -n 40 "$build/configure.log" >&2; exit 1; }
+  cmake --build "$build" -j "$(nproc)" >"$build/build.log" 2>&1 \
+    || { tail -n 40 "$build/build.log" >&2; exit 1; }
+  cmake --install "$build" >"$build/install.log" 2>&1 \
+    || { tail -n 40 "$build/install.log" >&2; exit 1; }
+)
+
+log "installing relformer_ros (editable)"
+"$py" -m pip install --quiet --no-deps --no-build-isolation -e . 2>&1 | grep -v 'is ignored' || true
+"$py" -c 'import rclpy, relformer_interfaces.srv, relformer_ros' \
+  || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces and relformer_ros" >&2; exit 1; }
+
+echo "$want" >"$stamp"
+log "done ($venv)"

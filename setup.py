@@ -1,0 +1,31 @@
+"""ament_python packaging of relformer_ros (also installable with plain pip)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "relformer_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(include=[package_name, f"{package_name}.*"]),
+    package_data={package_name: ["models/*.pt", "models/*.md"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/config", glob("config/*.yaml")),
+        (f"share/{package_name}/config/model", glob("config/model/*.yaml")),
+        (f"share/{package_name}/config/train", glob("config/train/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="relformer_ros developers",
+    maintainer_email="relformer-ros@example.com",
+    description="Camera relocalization in unseen environments with Relformer (ROS 2 Jazzy).",
+    license="MIT",
+    entry_points={
+        "console_scripts": [
+        ],
+    },
+)
