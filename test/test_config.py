@@ -1,0 +1,85 @@
+"""Config loading: frozen dataclasses from YAML, defaults, nested types, unknown keys rejected."""
+
+import dataclasses
+from typing import Literal
+
+import pytest
+
+from relformer_ros.config import ConfigError, from_dict, load, replace, to_dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Inner:
+    layers: int = 2
+    dropout: float = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class Outer:
+    name: str = "cpu"
+    mode: Literal["a", "b"] = "a"
+    size: tuple[int, int] = (224, 224)
+    inner: Inner = Inner()
+    path: str | None = None
+    mean: tuple[float, ...] = (0.5, 0.5, 0.5)
+
+
+def test_defaults_and_nested_values(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("name: paper\nsize: [256, 192]\ninner:\n  layers: 6\nmean: [1, 2, 3]\n")
+    cfg = load(Outer, f)
+    assert cfg == Outer(name="paper", size=(256, 192), inner=Inner(layers=6), mean=(1.0, 2.0, 3.0))
+    assert isinstance(cfg.mean[0], float)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.name = "x"
+
+
+def test_empty_file_gives_defaults(tmp_path):
+    f = tmp_path / "empty.yaml"
+    f.write_text("")
+    assert load(Outer, f) == Outer()
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        ({"nmae": "x"}, "unknown key(s) ['nmae']"),
+        ({"inner": {"layer": 3}}, "inner: unknown key(s) ['layer']"),
+        ({"mode": "c"}, "mode: 'c' is not one of"),
+        ({"size": [1, 2, 3]}, "size: expected 2 items"),
+        ({"inner": {"layers": 2.5}}, "inner.layers: expected an integer"),
+        ({"inner": {"dropout": "high"}}, "inner.dropout: expected a number"),
+        ({"name": 3}, "name: expected a string"),
+        ({"inner": 5}, "inner: expected a mapping"),
+    ],
+)
+def test_bad_values_are_rejected_with_the_key_named(data, needle):
+    with pytest.raises(ConfigError) as e:
+        from_dict(Outer, data)
+    assert needle in str(e.value)
+
+
+def test_file_errors_name_the_file(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load(Outer, tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: [unclosed\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml"):
+        load(Outer, bad)
+    lst = tmp_path / "list.yaml"
+    lst.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="expected a mapping"):
+        load(Outer, lst)
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text("bogus: 1\n")
+    with pytest.raises(ConfigError, match=r"unknown.yaml: unknown key"):
+        load(Outer, unknown)
+
+
+def test_round_trip_and_replace_copy_never_mutate():
+    base = Outer(inner=Inner(layers=4))
+    assert from_dict(Outer, to_dict(base)) == base
+    changed = replace(base, name="tiny")
+    assert changed.name == "tiny" and base.name == "cpu"
+    with pytest.raises(ConfigError):
+        replace(base, nope=1)
