@@ -82,3 +82,5 @@ def test_add_anchor_service_round_trip_across_processes(ros_env):
             server.wait(timeout=10)
         except subprocess.TimeoutExpired:
             server.kill()
+            server.wait()
+        server.stdout.close()
