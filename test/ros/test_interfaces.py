@@ -1,5 +1,6 @@
 """relformer_interfaces works over a real ROS graph: a service in another process is called."""
 
+import signal
 import subprocess
 import sys
 import time
@@ -77,7 +78,7 @@ def test_add_anchor_service_round_trip_across_processes(ros_env):
     finally:
         node.destroy_node()
         rclpy.shutdown()
-        server.terminate()
+        server.send_signal(signal.SIGINT)
         try:
             server.wait(timeout=10)
         except subprocess.TimeoutExpired:
