@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The main job: set up if needed, then run the end-to-end demo (relformer_ros.tools.demo).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+bash scripts/setup.sh
+exec .venv/bin/python -m relformer_ros.tools.demo "$@"
