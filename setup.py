@@ -25,7 +25,6 @@ setup(
     description="Camera relocalization in unseen environments with Relformer (ROS 2 Jazzy).",
     license="MIT",
     entry_points={
-        "console_scripts": [
-        ],
+        "console_scripts": [],
     },
 )
