@@ -1,0 +1,1 @@
+"""Evaluation: pose error metrics, protocols (seen/unseen), paper-style reports and plots."""
