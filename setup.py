@@ -25,6 +25,9 @@ setup(
     description="Camera relocalization in unseen environments with Relformer (ROS 2 Jazzy).",
     license="MIT",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "relformer-bag = relformer_ros.tools.bag:main",
+            "relformer-train = relformer_ros.tools.train:main",
+        ],
     },
 )

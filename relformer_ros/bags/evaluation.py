@@ -1,0 +1,95 @@
+"""Evaluate estimated poses in a bag against ground truth: TUM files, JSON metrics, a PNG plot."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import pathlib
+
+from relformer_ros.bags import layout
+from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
+from relformer_ros.bags.plot import plot_evaluation
+from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.bags.tum import write_tum
+
+logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalReport:
+    """What ``evaluate_bag`` wrote and computed."""
+
+    metrics: TrajectoryMetrics
+    estimate_tum: pathlib.Path
+    ground_truth_tum: pathlib.Path
+    metrics_json: pathlib.Path
+    plot_png: pathlib.Path
+
+
+def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: str) -> Trajectory:
+    """The poses of ``trajectory`` inside the segments of ``role`` (all of them if none match)."""
+    import numpy as np
+
+    chosen = [s for s in segments if s.role == role]
+    if not chosen:
+        return trajectory
+    keep = np.zeros(len(trajectory), dtype=bool)
+    for s in chosen:
+        keep |= (trajectory.stamps_ns >= s.start_ns) & (trajectory.stamps_ns <= s.end_ns)
+    receive = None if trajectory.receive_ns is None else trajectory.receive_ns[keep]
+    return Trajectory(
+        trajectory.stamps_ns[keep], trajectory.world_from_cam[keep], trajectory.frame_id, receive
+    )
+
+
+def evaluate(
+    estimate: Trajectory,
+    ground_truth: Trajectory,
+    out_dir: str | pathlib.Path,
+    *,
+    tolerance_ns: int = 0,
+    plane: str = "xy",
+    title: str = "",
+) -> EvalReport:
+    """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG."""
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    matches, metrics = evaluate_trajectories(estimate, ground_truth, tolerance_ns)
+    est_tum = write_tum(estimate, out / "estimate.tum")
+    gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
+    metrics_json = out / "metrics.json"
+    payload = {"tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
+    metrics_json.write_text(json.dumps(payload, indent=2) + "\n")
+    png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)
+    logger.info("evaluation written to %s", out)
+    return EvalReport(metrics, est_tum, gt_tum, metrics_json, png)
+
+
+def evaluate_bag(
+    estimate_bag: str | pathlib.Path,
+    out_dir: str | pathlib.Path,
+    *,
+    ground_truth_bag: str | pathlib.Path | None = None,
+    estimate_topic: str = layout.ESTIMATE_TOPIC,
+    ground_truth_topic: str = layout.GROUND_TRUTH_TOPIC,
+    tolerance_ns: int = 0,
+    role: str | None = "query",
+    plane: str = "xy",
+) -> EvalReport:
+    """Read both trajectories from one bag (or two) and ``evaluate`` them.
+
+    With ``role`` set and the ground-truth bag carrying segment metadata, only poses stamped
+    inside segments of that role count, on both sides (mapping frames are anchors, not queries).
+    """
+    gt_bag = pathlib.Path(ground_truth_bag or estimate_bag)
+    ground_truth = read_trajectory(gt_bag, ground_truth_topic)
+    estimate = read_trajectory(estimate_bag, estimate_topic)
+    if role is not None:
+        segments = read_segments(gt_bag)
+        ground_truth = only_segments(ground_truth, segments, role)
+        estimate = only_segments(estimate, segments, role)
+    title = f"{pathlib.Path(estimate_bag).name}: {estimate_topic} vs {ground_truth_topic}"
+    return evaluate(
+        estimate, ground_truth, out_dir, tolerance_ns=tolerance_ns, plane=plane, title=title
+    )

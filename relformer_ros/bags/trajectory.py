@@ -1,0 +1,131 @@
+"""A stamped camera trajectory and reading one from a bag's pose topic."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Iterator
+
+import numpy as np
+
+from relformer_ros.bags import layout, messages
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Poses sorted by header stamp.
+
+    Attributes:
+        stamps_ns: (N,) int64 header stamps, strictly increasing.
+        world_from_cam: (N, 4, 4) float64 camera-to-world poses.
+        frame_id: the world frame the poses are expressed in.
+        receive_ns: (N,) int64 times the messages were received (a bag's log time), if known;
+            ``receive_ns - stamps_ns`` is the latency of a pose published for an image stamp.
+    """
+
+    stamps_ns: np.ndarray
+    world_from_cam: np.ndarray
+    frame_id: str = layout.MAP_FRAME
+    receive_ns: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        stamps = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
+        poses = np.asarray(self.world_from_cam, dtype=np.float64).reshape(-1, 4, 4)
+        if poses.shape[0] != stamps.shape[0]:
+            raise ValueError(f"{stamps.shape[0]} stamps but {poses.shape[0]} poses")
+        if np.any(np.diff(stamps) <= 0):
+            raise ValueError("trajectory stamps must be strictly increasing")
+        object.__setattr__(self, "stamps_ns", stamps)
+        object.__setattr__(self, "world_from_cam", poses)
+        if self.receive_ns is not None:
+            receive = np.asarray(self.receive_ns, dtype=np.int64).reshape(-1)
+            if receive.shape != stamps.shape:
+                raise ValueError(f"{stamps.shape[0]} stamps but {receive.shape[0]} receive times")
+            object.__setattr__(self, "receive_ns", receive)
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(N, 3) camera centres in the world frame."""
+        return self.world_from_cam[:, :3, 3]
+
+    @classmethod
+    def from_unsorted(
+        cls,
+        stamps_ns: np.ndarray,
+        world_from_cam: np.ndarray,
+        frame_id: str = layout.MAP_FRAME,
+        receive_ns: np.ndarray | None = None,
+    ) -> Trajectory:
+        """Sort by stamp; of poses sharing a stamp the first received is kept."""
+        stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        order = np.argsort(stamps, kind="stable")
+        keep = order[np.concatenate([[True], np.diff(stamps[order]) != 0])] if len(order) else order
+        poses = np.asarray(world_from_cam, dtype=np.float64).reshape(-1, 4, 4)
+        receive = None if receive_ns is None else np.asarray(receive_ns, dtype=np.int64)[keep]
+        return cls(stamps[keep], poses[keep], frame_id, receive)
+
+
+def iter_messages(
+    bag: str | pathlib.Path, topics: tuple[str, ...] = ()
+) -> Iterator[tuple[str, str, int, object]]:
+    """(topic, msgtype, receive_ns, rosbags message) of a bag's ``topics`` (all if empty)."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(pathlib.Path(bag)) as reader:
+        conns = [c for c in reader.connections if not topics or c.topic in topics]
+        missing = set(topics) - {c.topic for c in conns}
+        if missing:
+            known = sorted({c.topic for c in reader.connections})
+            raise ValueError(f"{bag}: no topic {sorted(missing)}; the bag has {known}")
+        if not conns:
+            return
+        for conn, receive_ns, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, receive_ns, messages.deserialize(raw, conn.msgtype)
+
+
+def read_trajectory(
+    bag: str | pathlib.Path, topic: str, expected_frame: str | None = None
+) -> Trajectory:
+    """The PoseStamped / PoseWithCovarianceStamped messages on ``topic`` as a ``Trajectory``.
+
+    Raises:
+        ValueError: the topic is missing or not a pose type, a pose is invalid, or frame ids
+            differ (from each other or from ``expected_frame``).
+    """
+    stamps, poses, receive, frames = [], [], [], set()
+    for _, msgtype, receive_ns, msg in iter_messages(bag, (topic,)):
+        if msgtype not in messages.POSE_TYPES:
+            raise ValueError(
+                f"{bag}: topic {topic} has type {msgtype}, not one of {messages.POSE_TYPES}"
+            )
+        try:
+            pose, frame_id, stamp = messages.pose_from_message(msg)
+        except ValueError as exc:
+            raise ValueError(f"{bag}: {topic} message at {receive_ns} ns: {exc}") from exc
+        stamps.append(stamp)
+        poses.append(pose)
+        receive.append(receive_ns)
+        frames.add(frame_id)
+    if len(frames) > 1:
+        raise ValueError(f"{bag}: {topic} mixes frame ids {sorted(frames)}")
+    frame_id = frames.pop() if frames else (expected_frame or layout.MAP_FRAME)
+    if expected_frame is not None and frame_id != expected_frame:
+        raise ValueError(f"{bag}: {topic} is in frame {frame_id!r}, expected {expected_frame!r}")
+    return Trajectory.from_unsorted(
+        np.array(stamps, dtype=np.int64),
+        np.array(poses).reshape(-1, 4, 4),
+        frame_id,
+        np.array(receive, dtype=np.int64),
+    )
+
+
+def read_segments(bag: str | pathlib.Path) -> list[layout.Segment]:
+    """The mapping/query segments recorded in a bag's metadata (empty if it has none)."""
+    from rosbags.rosbag2 import Reader
+
+    with Reader(pathlib.Path(bag)) as reader:
+        custom = getattr(reader.storage.metadata, "custom", None) or {}
+    return layout.segments_from_json(custom.get(layout.SEGMENTS_KEY))

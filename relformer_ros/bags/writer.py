@@ -1,0 +1,185 @@
+"""Write a posed image sequence into a standard rosbag2 bag (mcap or sqlite3) with rosbags."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import pathlib
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from relformer_ros.bags import layout, messages
+from relformer_ros.data.intrinsics import Intrinsics
+
+logger = logging.getLogger(__name__)
+
+STORAGES = ("mcap", "sqlite3")
+BAG_VERSION = 9
+"""rosbag2 metadata version written: 9 is what ROS 2 Jazzy's rosbag2 writes and reads."""
+_INFINITE = (9223372036, 854775807)  # rosbag2's spelling of an infinite QoS duration
+
+
+@dataclasses.dataclass(frozen=True)
+class SequenceSource:
+    """One sequence to write: ``frames`` yields ((H, W, 3) uint8 RGB, (4, 4) world_from_cam)."""
+
+    name: str
+    role: str
+    frames: Iterable[tuple[np.ndarray, np.ndarray]]
+    count: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class BagTopics:
+    """Topic names and frame ids of a written bag (defaults: the documented layout)."""
+
+    image: str = layout.IMAGE_TOPIC
+    camera_info: str = layout.CAMERA_INFO_TOPIC
+    ground_truth: str = layout.GROUND_TRUTH_TOPIC
+    map_frame: str = layout.MAP_FRAME
+    camera_frame: str = layout.CAMERA_FRAME
+
+
+def offered_qos(depth: int = 10) -> list:
+    """Reliable, volatile, keep-last: what a replay should offer (best-effort readers accept it)."""
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+
+    forever = QosTime(*_INFINITE)
+    return [
+        Qos(
+            QosHistory.KEEP_LAST,
+            depth,
+            QosReliability.RELIABLE,
+            QosDurability.VOLATILE,
+            forever,
+            forever,
+            QosLiveliness.AUTOMATIC,
+            forever,
+            False,
+        )
+    ]
+
+
+def write_posed_bag(
+    path: str | pathlib.Path,
+    sequences: Sequence[SequenceSource],
+    intrinsics: Intrinsics,
+    *,
+    storage: str = "mcap",
+    start_ns: int = layout.DEFAULT_START_NS,
+    rate_hz: float = layout.RATE_HZ,
+    gap_s: float = 1.0,
+    topics: BagTopics = BagTopics(),
+    progress: bool = False,
+) -> list[layout.Segment]:
+    """Write ``sequences`` one after another into a new bag at ``path``.
+
+    Each frame becomes an image, a camera info and a ground-truth pose with the same header stamp
+    (also used as the bag's receive time); frames are ``1 / rate_hz`` apart, sequences ``gap_s``
+    apart. The bag metadata's ``custom_data`` records each sequence's time range and role.
+
+    Returns:
+        The written segments, in order.
+
+    Raises:
+        ValueError: unknown storage or role, an image of the wrong size or dtype, a bad pose.
+        rosbags.rosbag2.WriterError: ``path`` exists already.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from tqdm import tqdm
+
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    for source in sequences:
+        layout.Segment(source.name, source.role, 0, 0, 0)  # validates the role up front
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    writer = Writer(pathlib.Path(path), version=BAG_VERSION, storage_plugin=plugin)
+    segments: list[layout.Segment] = []
+    writer.open()
+    try:
+        ts = messages.typestore()
+        qos = offered_qos()
+        conn_image = writer.add_connection(
+            topics.image, messages.IMAGE, typestore=ts, offered_qos_profiles=qos
+        )
+        conn_info = writer.add_connection(
+            topics.camera_info, messages.CAMERA_INFO, typestore=ts, offered_qos_profiles=qos
+        )
+        conn_pose = writer.add_connection(
+            topics.ground_truth, messages.POSE_STAMPED, typestore=ts, offered_qos_profiles=qos
+        )
+        period_ns = 1e9 / rate_hz
+        next_start = int(start_ns)
+        for source in sequences:
+            first = last = None
+            count = 0
+            frames = tqdm(
+                source.frames,
+                total=source.count,
+                desc=f"bag {source.name}",
+                unit="frame",
+                disable=not progress,
+            )
+            for count, (rgb, world_from_cam) in enumerate(frames, start=1):
+                stamp = int(next_start + round((count - 1) * period_ns))
+                _check_size(rgb, intrinsics, source.name, count - 1)
+                image = messages.image_message(rgb, stamp, topics.camera_frame)
+                info = messages.camera_info_message(intrinsics, stamp, topics.camera_frame)
+                pose = messages.pose_message(world_from_cam, stamp, topics.map_frame)
+                writer.write(conn_image, stamp, messages.serialize(image))
+                writer.write(conn_info, stamp, messages.serialize(info))
+                writer.write(conn_pose, stamp, messages.serialize(pose))
+                first = stamp if first is None else first
+                last = stamp
+            if first is None:
+                raise ValueError(f"sequence {source.name!r} has no frames")
+            segments.append(layout.Segment(source.name, source.role, first, last, count))
+            next_start = last + round(period_ns) + round(gap_s * 1e9)
+        writer.set_custom_data(layout.SEGMENTS_KEY, layout.segments_to_json(segments))
+    except BaseException:
+        writer.close()  # keep what was written readable; the caller sees the error
+        raise
+    writer.close()
+    logger.info("wrote %s (%s, %d frames)", path, storage, sum(s.count for s in segments))
+    return segments
+
+
+def _check_size(rgb: np.ndarray, intrinsics: Intrinsics, name: str, index: int) -> None:
+    shape = np.shape(rgb)
+    if len(shape) != 3 or shape[:2] != (intrinsics.height, intrinsics.width):
+        raise ValueError(
+            f"{name} frame {index}: image shape {shape} does not match the camera "
+            f"{intrinsics.width}x{intrinsics.height}"
+        )
+
+
+def write_raw_messages(
+    path: str | pathlib.Path,
+    topic: str,
+    msgtype: str,
+    records: Iterable[tuple[int, bytes]],
+    storage: str = "mcap",
+) -> int:
+    """Write (receive_ns, CDR bytes) records of one topic into a new bag; returns the count."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    count = 0
+    with Writer(pathlib.Path(path), version=BAG_VERSION, storage_plugin=plugin) as bag:
+        conn = bag.add_connection(
+            topic, msgtype, typestore=messages.typestore(), offered_qos_profiles=offered_qos()
+        )
+        for receive_ns, raw in sorted(records, key=lambda r: r[0]):
+            bag.write(conn, int(receive_ns), raw)
+            count += 1
+    return count

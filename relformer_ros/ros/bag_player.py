@@ -1,0 +1,330 @@
+"""Replay a rosbag2 bag through rclpy like ``ros2 bag play``: raw CDR bytes at the recorded rate.
+
+Messages are never deserialised on the way out: each connection's serialised bytes go straight
+to ``Publisher.publish(bytes)``, so any message type whose Python package is importable replays.
+Timing follows the bag's receive (log) times, scaled by ``1 / rate``. Publishers are reliable
+(matching both best-effort and reliable subscribers) and transient local only for topics the bag
+recorded as transient local.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import pathlib
+import signal
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from relformer_ros.ros import qos
+
+logger = logging.getLogger(__name__)
+
+SETTLE_S = 0.5
+"""Waiting for subscribers ends once no further topic has matched for this long."""
+
+
+class PlaybackError(RuntimeError):
+    """The bag cannot be replayed (missing topic, unknown message type, bad option)."""
+
+
+def parse_remaps(specs: Sequence[str]) -> dict[str, str]:
+    """``['/a:=/b', ...]`` -> ``{'/a': '/b'}`` (a missing leading slash on the source is added)."""
+    remaps: dict[str, str] = {}
+    for spec in specs:
+        source, sep, target = spec.partition(":=")
+        if not sep or not source.strip() or not target.strip():
+            raise PlaybackError(f"bad remapping {spec!r}; expected FROM:=TO, e.g. /a:=/b")
+        source = source.strip()
+        remaps[source if source.startswith("/") else "/" + source] = target.strip()
+    return remaps
+
+
+def message_type(msgtype: str) -> type:
+    """The rclpy message class of a rosbag2 type name such as ``sensor_msgs/msg/Image``."""
+    try:
+        from rosidl_runtime_py.utilities import get_message  # not in the PyPI wheels
+
+        return get_message(msgtype)
+    except ImportError:
+        pass
+    except (AttributeError, ValueError, ModuleNotFoundError) as exc:
+        raise PlaybackError(f"unknown message type {msgtype!r}: {exc}") from exc
+    parts = msgtype.split("/")
+    if len(parts) != 3 or parts[1] not in ("msg", "srv", "action"):
+        raise PlaybackError(f"bad message type name {msgtype!r}; expected pkg/msg/Type")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise PlaybackError(f"message type {msgtype!r} is not importable: {exc}") from exc
+
+
+@dataclasses.dataclass(frozen=True)
+class PlayOptions:
+    """How to replay.
+
+    Attributes:
+        rate: playback speed factor (2.0 = twice as fast); > 0.
+        loop: start over at the end until stopped.
+        start_offset_s: skip this many seconds from the bag's first message.
+        duration_s: play only this many bag seconds from the start offset (None: to the end).
+        remaps: bag topic -> published topic.
+        topics: bag topics to play (all if empty).
+        wait_for_subscribers_s: before starting, wait up to this long for subscribers: until
+            every published topic has one, or some have and no more matched for ``SETTLE_S``
+            (0: do not wait).
+        delay_s: sleep this long after creating publishers (discovery), before the first message.
+        record_topic: also subscribe to this PoseStamped topic and keep what arrives (raw CDR,
+            for ``eval --live``).
+    """
+
+    rate: float = 1.0
+    loop: bool = False
+    start_offset_s: float = 0.0
+    duration_s: float | None = None
+    remaps: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    topics: tuple[str, ...] = ()
+    wait_for_subscribers_s: float = 0.0
+    delay_s: float = 0.0
+    record_topic: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.rate > 0:
+            raise PlaybackError(f"rate must be > 0, got {self.rate}")
+        if self.start_offset_s < 0:
+            raise PlaybackError(f"start offset must be >= 0 s, got {self.start_offset_s}")
+        if self.duration_s is not None and self.duration_s < 0:
+            raise PlaybackError(f"duration must be >= 0 s, got {self.duration_s}")
+
+
+@dataclasses.dataclass
+class PlayReport:
+    """What a replay did.
+
+    Attributes:
+        counts: messages published per published (remapped) topic.
+        loops: passes through the bag started.
+        wall_s: wall-clock seconds of the replay.
+        stopped: True when stopped early (``stop()`` or a signal).
+        recorded: (receive_bag_ns, raw CDR) of ``record_topic``; the receive time is on the bag
+            clock, ``first bag time + wall time since start * rate``.
+    """
+
+    counts: dict[str, int]
+    loops: int = 0
+    wall_s: float = 0.0
+    stopped: bool = False
+    recorded: list[tuple[int, bytes]] = dataclasses.field(default_factory=list)
+
+    @property
+    def total(self) -> int:
+        """Messages published on all topics."""
+        return sum(self.counts.values())
+
+
+class Player:
+    """Publishes a bag's raw messages from ``node`` on ``run()``; ``stop()`` from any thread."""
+
+    def __init__(self, node: Any, bag: str | pathlib.Path, options: PlayOptions = PlayOptions()):
+        from rosbags.rosbag2 import Reader
+
+        self.node = node
+        self.bag = pathlib.Path(bag)
+        self.options = options
+        self._stop = threading.Event()
+        self._clock_lock = threading.Lock()
+        self._clock = (0, time.monotonic())  # (bag ns, monotonic s) of the current pass start
+        self._reader = Reader(self.bag)
+        self._reader.open()
+        try:
+            self._connections = self._select_connections()
+            self._publishers = self._create_publishers()
+        except BaseException:
+            self._reader.close()
+            raise
+        self.report = PlayReport(counts={topic: 0 for topic in self._publishers})
+        self._subscription = None
+        if options.record_topic:
+            self._subscribe(options.record_topic)
+
+    def _select_connections(self) -> list:
+        conns = self._reader.connections
+        wanted = set(self.options.topics)
+        known = {c.topic for c in conns}
+        if wanted - known:
+            raise PlaybackError(
+                f"{self.bag}: no topic {sorted(wanted - known)}; the bag has {sorted(known)}"
+            )
+        unknown = set(self.options.remaps) - known
+        if unknown:
+            raise PlaybackError(
+                f"remapping of {sorted(unknown)}: no such topic in {self.bag} ({sorted(known)})"
+            )
+        return [c for c in conns if not wanted or c.topic in wanted]
+
+    def _create_publishers(self) -> dict[str, Any]:
+        publishers: dict[str, Any] = {}
+        self._conn_publisher: dict[int, Any] = {}
+        self._conn_topic: dict[int, str] = {}
+        for conn in self._connections:
+            topic = self.options.remaps.get(conn.topic, conn.topic)
+            if topic not in publishers:
+                latched = any(
+                    getattr(p.durability, "name", "") == "TRANSIENT_LOCAL"
+                    for p in getattr(conn.ext, "offered_qos_profiles", [])
+                )
+                profile = qos.PLAYBACK_LATCHED_QOS if latched else qos.PLAYBACK_QOS
+                publishers[topic] = self.node.create_publisher(
+                    message_type(conn.msgtype), topic, profile
+                )
+                logger.info("publishing %s (%s) on %s", conn.topic, conn.msgtype, topic)
+            self._conn_publisher[conn.id] = publishers[topic]
+            self._conn_topic[conn.id] = topic
+        return publishers
+
+    def _subscribe(self, topic: str) -> None:
+        from geometry_msgs.msg import PoseStamped
+
+        def on_pose(raw: bytes) -> None:
+            now = time.monotonic()
+            with self._clock_lock:
+                bag_ns, wall = self._clock
+            receive = bag_ns + round((now - wall) * 1e9 * self.options.rate)
+            self.report.recorded.append((receive, bytes(raw)))
+
+        self._subscription = self.node.create_subscription(
+            PoseStamped, topic, on_pose, qos.POSE_QOS, raw=True
+        )
+
+    def stop(self) -> None:
+        """Ask ``run()`` to return after the message it is waiting for (safe from signals)."""
+        self._stop.set()
+
+    def linger(self, seconds: float) -> None:
+        """Sleep ``seconds`` (e.g. for the node's last answers to arrive) unless stopped."""
+        self._stop.wait(seconds)
+
+    def _wait_for_subscribers(self) -> None:
+        deadline = time.monotonic() + self.options.wait_for_subscribers_s
+        matched, since = 0, time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            count = sum(p.get_subscription_count() > 0 for p in self._publishers.values())
+            if count > matched:
+                matched, since = count, now
+            if matched and (now - since >= SETTLE_S or matched == len(self._publishers)):
+                return
+            if now >= deadline:
+                if not matched:
+                    logger.warning(
+                        "no subscriber after %.1f s; playing anyway",
+                        self.options.wait_for_subscribers_s,
+                    )
+                return
+            self._stop.wait(0.02)
+
+    def run(self) -> PlayReport:
+        """Replay (blocking) until the end of the bag, or forever with ``loop``, or ``stop()``."""
+        started = time.monotonic()
+        try:
+            if self.options.wait_for_subscribers_s > 0:
+                self._wait_for_subscribers()
+            if self.options.delay_s > 0:
+                self._stop.wait(self.options.delay_s)
+            start_ns = self._reader.start_time + round(self.options.start_offset_s * 1e9)
+            stop_ns = None
+            if self.options.duration_s is not None:
+                stop_ns = start_ns + round(self.options.duration_s * 1e9) + 1  # inclusive end
+            while not self._stop.is_set():
+                self.report.loops += 1
+                published = self._play_once(start_ns, stop_ns)
+                if not self.options.loop or published == 0:
+                    break
+        finally:
+            self.report.wall_s = time.monotonic() - started
+            self.report.stopped = self._stop.is_set()
+        return self.report
+
+    def _play_once(self, start_ns: int, stop_ns: int | None) -> int:
+        published = 0
+        first_ns = None
+        wall0 = time.monotonic()
+        messages = self._reader.messages(
+            connections=self._connections, start=start_ns, stop=stop_ns
+        )
+        for conn, stamp_ns, raw in messages:
+            if first_ns is None:
+                first_ns, wall0 = stamp_ns, time.monotonic()
+                with self._clock_lock:
+                    self._clock = (first_ns, wall0)
+            delay = wall0 + (stamp_ns - first_ns) / 1e9 / self.options.rate - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                break
+            if self._stop.is_set():
+                break
+            self._conn_publisher[conn.id].publish(bytes(raw))
+            self.report.counts[self._conn_topic[conn.id]] += 1
+            published += 1
+        return published
+
+    def close(self) -> None:
+        """Destroy the publishers and close the bag."""
+        for publisher in self._publishers.values():
+            self.node.destroy_publisher(publisher)
+        if self._subscription is not None:
+            self.node.destroy_subscription(self._subscription)
+        self._reader.close()
+
+
+def play_bag(
+    bag: str | pathlib.Path,
+    options: PlayOptions = PlayOptions(),
+    *,
+    node_name: str = "relformer_bag_player",
+    handle_signals: bool = True,
+) -> PlayReport:
+    """Start rclpy, replay ``bag`` with a ``Player`` and shut down; SIGINT/SIGTERM stop cleanly.
+
+    Returns:
+        The ``PlayReport`` (counts per topic).
+    """
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    # args=[]: never let rcl read sys.argv (it would take "--remap a:=b" as a global remap rule)
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(node_name, context=context)
+    executor = None
+    spinner = None
+    previous: dict[int, Any] = {}
+    player = None
+    try:
+        player = Player(node, bag, options)
+        if handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, lambda *_: player.stop())
+        if options.record_topic:
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            spinner = threading.Thread(target=executor.spin, name="player-spin", daemon=True)
+            spinner.start()
+        report = player.run()
+        if options.record_topic and not report.stopped:
+            player.linger(0.5)  # let the last outputs of the node arrive
+        return report
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if player is not None:
+            player.close()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        if spinner is not None:
+            spinner.join(timeout=2.0)

@@ -1,0 +1,346 @@
+"""ROS message <-> numpy conversions at the node's edge: images, camera info, poses, stamps.
+
+No node logic and no rclpy here, only message types. Conventions:
+
+* Images come out as (H, W, 3) uint8 RGB. ``mono16`` (and ``16UC1``) is scaled to 8 bit over the
+  full 16-bit range, ``round(v / 257)``: 65535 -> 255, and a mono8 image stored as ``v * 257``
+  comes back exactly. Per-image min/max stretching is deliberately not used (it would change
+  brightness from frame to frame). Grey images are replicated to three channels.
+* OpenCV-style aliases: ``8UC1`` = mono8, ``8UC3`` = bgr8 (OpenCV's channel order), ``8UC4`` =
+  bgra8, ``16UC1`` = mono16.
+* Poses are ``world_from_cam`` (camera-to-world, REP 103 optical camera frame). geometry_msgs
+  quaternions are (x, y, z, w); the package's are (w, x, y, z). The reorder happens in
+  ``relformer_ros.bags.messages.pose_from_xyzw`` / ``pose_to_xyzw``, shared with the bag tools.
+  A quaternion within ``QUAT_NORM_TOL`` (1e-3) of unit norm is normalised; beyond, rejected.
+* ``CameraInfo`` K has pixel centres on integers; ``Intrinsics`` measures from the pixel corner:
+  the half-pixel shift is in ``relformer_ros.bags.camera``.
+
+Every failure raises ``ConversionError`` (a ``ValueError``) naming the problem.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import cv2
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseStamped,
+    PoseWithCovariance,
+    PoseWithCovarianceStamped,
+    Quaternion,
+)
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from std_msgs.msg import Header
+
+from relformer_ros.bags import messages as bag_messages
+from relformer_ros.bags.camera import intrinsics_from_k, intrinsics_to_k
+from relformer_ros.data.intrinsics import Intrinsics
+
+QUAT_NORM_TOL = bag_messages.QUAT_NORM_TOL
+
+ALIASES = {"8UC1": "mono8", "8UC3": "bgr8", "8UC4": "bgra8", "16UC1": "mono16"}
+"""OpenCV-style encodings accepted as their sensor_msgs equivalents."""
+
+CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "mono16": 1}
+BYTES_PER_CHANNEL = {"mono16": 2}
+ENCODINGS = tuple(CHANNELS) + tuple(ALIASES)
+"""Every encoding ``image_to_rgb`` reads."""
+
+COV_SYMMETRY_TOL = 1e-9
+
+
+class ConversionError(ValueError):
+    """A message could not be converted; the message names what is wrong with it."""
+
+
+def time_to_ns(stamp: Time) -> int:
+    """Int nanoseconds of a ``builtin_interfaces/Time``."""
+    try:
+        return bag_messages.join_ns(stamp.sec, stamp.nanosec)
+    except ValueError as exc:
+        raise ConversionError(f"bad stamp: {exc}") from exc
+
+
+def ns_to_time(stamp_ns: int) -> Time:
+    """A ``builtin_interfaces/Time`` of int nanoseconds."""
+    try:
+        sec, nanosec = bag_messages.split_ns(stamp_ns)
+    except ValueError as exc:
+        raise ConversionError(f"bad stamp: {exc}") from exc
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def _as_time(stamp: Time | int) -> Time:
+    return stamp if isinstance(stamp, Time) else ns_to_time(int(stamp))
+
+
+def _header(stamp: Time | int, frame_id: str) -> Header:
+    return Header(stamp=_as_time(stamp), frame_id=frame_id)
+
+
+def _gray_to_rgb(gray: np.ndarray) -> np.ndarray:
+    return np.repeat(gray[:, :, None], 3, axis=2)
+
+
+def mono16_to_mono8(values: np.ndarray) -> np.ndarray:
+    """Full-range 16 -> 8 bit: ``round(v / 257)`` (exact inverse of ``v8 * 257``)."""
+    return ((values.astype(np.uint32) + 128) // 257).astype(np.uint8)
+
+
+def image_to_rgb(msg: Image) -> np.ndarray:
+    """(H, W, 3) uint8 RGB copy of a ``sensor_msgs/Image`` (row padding in ``step`` honoured).
+
+    Raises:
+        ConversionError: unsupported encoding, zero size, step smaller than a row, data size not
+            ``step * height``.
+    """
+    encoding = ALIASES.get(msg.encoding, msg.encoding)
+    if encoding not in CHANNELS:
+        raise ConversionError(
+            f"unsupported image encoding {msg.encoding!r}; supported: {', '.join(ENCODINGS)}"
+        )
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height == 0 or width == 0:
+        raise ConversionError(f"zero-size image: {width}x{height} ({msg.encoding})")
+    channels = CHANNELS[encoding]
+    itemsize = BYTES_PER_CHANNEL.get(encoding, 1)
+    row_bytes = width * channels * itemsize
+    if step < row_bytes:
+        raise ConversionError(
+            f"image step {step} is smaller than one row: {width} px x {channels} ch x "
+            f"{itemsize} B = {row_bytes} B ({msg.encoding})"
+        )
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if data.size != step * height:
+        raise ConversionError(
+            f"image data has {data.size} bytes, expected step*height = {step}*{height} = "
+            f"{step * height} ({width}x{height} {msg.encoding})"
+        )
+    rows = data.reshape(height, step)[:, :row_bytes]
+    if itemsize == 2:
+        dtype = np.dtype(">u2" if msg.is_bigendian else "<u2")
+        values = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
+        return _gray_to_rgb(mono16_to_mono8(values))
+    pixels = rows.reshape(height, width, channels)
+    if encoding == "mono8":
+        return _gray_to_rgb(pixels[:, :, 0])
+    if encoding.startswith("bgr"):
+        return np.ascontiguousarray(pixels[:, :, 2::-1])
+    return pixels[:, :, :3].copy()  # never a view into the message's buffer
+
+
+def rgb_to_image(
+    rgb: np.ndarray, stamp: Time | int, frame_id: str, encoding: str = "rgb8"
+) -> Image:
+    """A ``sensor_msgs/Image`` (no row padding) of an (H, W, 3) uint8 RGB array.
+
+    ``encoding`` is one of rgb8, bgr8, rgba8, bgra8 (alpha 255), mono8 (OpenCV's BT.601 luma)
+    or mono16 (the luma times 257, little endian).
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ConversionError(f"expected an (H, W, 3) uint8 RGB array, got {rgb.shape} {rgb.dtype}")
+    if rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise ConversionError(f"zero-size image: {rgb.shape[1]}x{rgb.shape[0]}")
+    height, width = rgb.shape[:2]
+    if encoding == "rgb8":
+        pixels = rgb
+    elif encoding == "bgr8":
+        pixels = rgb[:, :, ::-1]
+    elif encoding in ("rgba8", "bgra8"):
+        alpha = np.full((height, width, 1), 255, dtype=np.uint8)
+        pixels = np.concatenate([rgb if encoding == "rgba8" else rgb[:, :, ::-1], alpha], axis=2)
+    elif encoding == "mono8":
+        pixels = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    elif encoding == "mono16":
+        gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+        pixels = (gray.astype(np.uint16) * 257).astype("<u2")
+    else:
+        raise ConversionError(
+            f"cannot write image encoding {encoding!r}; use rgb8, bgr8, rgba8, bgra8, mono8, mono16"
+        )
+    pixels = np.ascontiguousarray(pixels)
+    msg = Image()
+    msg.header = _header(stamp, frame_id)
+    msg.height, msg.width, msg.encoding, msg.is_bigendian = height, width, encoding, 0
+    msg.step = pixels.nbytes // height
+    msg.data = pixels.tobytes()
+    return msg
+
+
+_COMPRESSED_RGB_ORDER = re.compile(r"compressed\s+rgba?(8|16)\b")
+
+
+def compressed_to_rgb(msg: CompressedImage) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a jpeg or png ``sensor_msgs/CompressedImage``.
+
+    ``format`` may be plain (``jpeg``, ``jpg``, ``png``) or image_transport's
+    ``"<encoding>; <jpeg|png> compressed <encoding>"``. The payload is taken to be in OpenCV's
+    BGR order unless the format says it was compressed from rgb8/rgba8. 16-bit png is scaled like
+    mono16.
+
+    Raises:
+        ConversionError: empty payload, a format other than jpeg/png (e.g. compressedDepth),
+            data OpenCV cannot decode.
+    """
+    fmt = msg.format.strip().lower()
+    if "compresseddepth" in fmt.replace(" ", "") or not re.search(r"\b(jpe?g|png)\b", fmt):
+        raise ConversionError(
+            f"unsupported compressed image format {msg.format!r}; use jpeg or png"
+        )
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if data.size == 0:
+        raise ConversionError(f"compressed image ({msg.format!r}) has no data")
+    decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if decoded is None or decoded.size == 0:
+        raise ConversionError(
+            f"corrupt compressed image: OpenCV could not decode {data.size} bytes as {msg.format!r}"
+        )
+    if decoded.dtype == np.uint16:
+        decoded = mono16_to_mono8(decoded)
+    elif decoded.dtype != np.uint8:
+        raise ConversionError(f"compressed image decodes to unsupported dtype {decoded.dtype}")
+    if decoded.ndim == 2:
+        return _gray_to_rgb(decoded)
+    rgb_order = bool(_COMPRESSED_RGB_ORDER.search(fmt))
+    pixels = decoded[:, :, :3]
+    return np.ascontiguousarray(pixels if rgb_order else pixels[:, :, ::-1])
+
+
+def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -> Intrinsics:
+    """The pinhole ``Intrinsics`` of a ``sensor_msgs/CameraInfo``.
+
+    Args:
+        msg: the camera info; K gives fx, fy, cx, cy (pixel centres on integers).
+        allow_distortion: accept non-zero distortion coefficients (they are ignored); by default
+            they are an error, since the node expects rectified images.
+
+    Raises:
+        ConversionError: zero size, invalid K, non-zero D (unless allowed), binning or ROI.
+    """
+    d = np.asarray(msg.d, dtype=np.float64)
+    if d.size and not np.all(np.isfinite(d)):
+        raise ConversionError(f"camera_info distortion D has non-finite values: {d.tolist()}")
+    if not allow_distortion and np.any(d != 0):
+        raise ConversionError(
+            f"camera_info has distortion ({msg.distortion_model}, D={d.tolist()}); publish "
+            "rectified images with D = 0 or allow distortion explicitly"
+        )
+    if msg.binning_x > 1 or msg.binning_y > 1:
+        raise ConversionError(
+            f"camera_info binning {msg.binning_x}x{msg.binning_y} is not supported"
+        )
+    roi = msg.roi
+    if roi.width or roi.height or roi.x_offset or roi.y_offset:
+        full = (roi.x_offset, roi.y_offset, roi.width, roi.height) == (0, 0, msg.width, msg.height)
+        if not full:
+            raise ConversionError(
+                f"camera_info ROI {roi.width}x{roi.height}+{roi.x_offset}+{roi.y_offset} is not "
+                "supported"
+            )
+    try:
+        return intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
+    except ValueError as exc:
+        raise ConversionError(f"camera_info: {exc}") from exc
+
+
+def intrinsics_to_camera_info(
+    intrinsics: Intrinsics, stamp: Time | int, frame_id: str
+) -> CameraInfo:
+    """A distortion-free (plumb_bob, D = 0) ``sensor_msgs/CameraInfo`` with R = I, P = [K | 0]."""
+    k = intrinsics_to_k(intrinsics)
+    msg = CameraInfo()
+    msg.header = _header(stamp, frame_id)
+    msg.width, msg.height = int(intrinsics.width), int(intrinsics.height)
+    msg.distortion_model = "plumb_bob"
+    msg.d = [0.0] * 5
+    msg.k = k.reshape(-1)
+    msg.r = np.eye(3).reshape(-1)
+    p = np.zeros((3, 4))
+    p[:, :3] = k
+    msg.p = p.reshape(-1)
+    return msg
+
+
+def _check_frame(frame_id: str, expected_frame: str | None, what: str) -> None:
+    if not frame_id:
+        raise ConversionError(f"{what} has an empty frame_id")
+    if expected_frame is not None and frame_id != expected_frame:
+        raise ConversionError(f"{what} is in frame {frame_id!r}, expected {expected_frame!r}")
+
+
+def pose_to_matrix(pose: Pose) -> np.ndarray:
+    """(4, 4) ``world_from_cam`` of a ``geometry_msgs/Pose`` (validated, see module notes)."""
+    p, o = pose.position, pose.orientation
+    try:
+        return bag_messages.pose_from_xyzw((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+    except ValueError as exc:
+        raise ConversionError(str(exc)) from exc
+
+
+def pose_stamped_to_matrix(
+    msg: PoseStamped | PoseWithCovarianceStamped, expected_frame: str | None = None
+) -> tuple[np.ndarray, str, int]:
+    """(world_from_cam (4, 4), frame_id, stamp_ns) of a PoseStamped (or ...WithCovariance...).
+
+    Raises:
+        ConversionError: non-finite values, a quaternion norm off by more than ``QUAT_NORM_TOL``,
+            an empty frame id or one other than ``expected_frame``.
+    """
+    what = type(msg).__name__
+    _check_frame(msg.header.frame_id, expected_frame, what)
+    pose = msg.pose.pose if isinstance(msg, PoseWithCovarianceStamped) else msg.pose
+    try:
+        matrix = pose_to_matrix(pose)
+    except ConversionError as exc:
+        raise ConversionError(f"{what}: {exc}") from exc
+    return matrix, msg.header.frame_id, time_to_ns(msg.header.stamp)
+
+
+def matrix_to_pose(world_from_cam: Any) -> Pose:
+    """A ``geometry_msgs/Pose`` of a (4, 4) pose (quaternion with w >= 0)."""
+    try:
+        t, q = bag_messages.pose_to_xyzw(world_from_cam)
+    except ValueError as exc:
+        raise ConversionError(str(exc)) from exc
+    return Pose(
+        position=Point(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+        orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+    )
+
+
+def matrix_to_pose_stamped(world_from_cam: Any, frame_id: str, stamp: Time | int) -> PoseStamped:
+    """A ``geometry_msgs/PoseStamped`` of a (4, 4) ``world_from_cam`` in ``frame_id``."""
+    return PoseStamped(header=_header(stamp, frame_id), pose=matrix_to_pose(world_from_cam))
+
+
+def matrix_to_pose_with_covariance(
+    world_from_cam: Any, covariance: Any, frame_id: str, stamp: Time | int
+) -> PoseWithCovarianceStamped:
+    """A ``PoseWithCovarianceStamped`` of a (4, 4) pose and its (6, 6) covariance.
+
+    The covariance is in ROS order (x, y, z, rotation about X, Y, Z; metres and radians) and is
+    stored row-major in the 36-element field.
+
+    Raises:
+        ConversionError: covariance not (6, 6), not finite, not symmetric, or with a negative
+            diagonal.
+    """
+    cov = np.asarray(covariance, dtype=np.float64)
+    if cov.shape != (6, 6):
+        raise ConversionError(f"covariance must be (6, 6), got {cov.shape}")
+    if not np.all(np.isfinite(cov)):
+        raise ConversionError("covariance has non-finite values")
+    asym = float(np.max(np.abs(cov - cov.T)))
+    if asym > COV_SYMMETRY_TOL * max(1.0, float(np.max(np.abs(cov)))):
+        raise ConversionError(f"covariance is not symmetric (max |C - C^T| = {asym:.3g})")
+    if np.any(np.diag(cov) < 0):
+        raise ConversionError(f"covariance has negative variances: {np.diag(cov).tolist()}")
+    body = PoseWithCovariance(pose=matrix_to_pose(world_from_cam))
+    body.covariance = cov.reshape(36)
+    return PoseWithCovarianceStamped(header=_header(stamp, frame_id), pose=body)

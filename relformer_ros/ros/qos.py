@@ -1,0 +1,47 @@
+"""Named QoS profiles of the node's topics and the bag player, each with the reason for it."""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# Images and camera info: only the newest frame matters; a late frame is worth less than none,
+# so never block or retransmit. Best effort also accepts reliable publishers (cameras, bag play).
+SENSOR_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+# Pose outputs and anchor_pose inputs: low rate and each one counts (evaluators, fusion), so
+# deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
+POSE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+# Anchor markers: state, not a stream. Transient local hands the latest MarkerArray to an RViz
+# that starts later (a latched topic), depth 1 because only the current set is meaningful.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+# Bag replay: reliable, so every subscriber (best effort or reliable) matches, and a queue deep
+# enough for bursts at high rate factors; transient local only where the bag recorded it.
+PLAYBACK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+PLAYBACK_LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

@@ -1,0 +1,338 @@
+"""``relformer-bag``: record synthetic scenes into rosbag2 bags, replay them, evaluate poses.
+
+Subcommands (thin wrappers over ``relformer_ros.bags`` and ``relformer_ros.ros.bag_player``):
+
+* ``record-synthetic OUT``: render a synthetic scene, then convert it into a bag (or two).
+* ``from-7scenes SRC OUT``: convert a 7-Scenes-format scene or ``seq-XX`` folder into a bag.
+* ``play BAG``: publish the bag's raw messages through rclpy at the recorded rate.
+* ``eval BAG``: compare an estimated pose topic with ground truth (``--live``: replay the bag and
+  record the node's poses meanwhile); writes TUM files, metrics.json and a PNG.
+* ``info BAG``: topics, message counts and mapping/query segments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pathlib
+import sys
+import tempfile
+from collections.abc import Sequence
+
+from relformer_ros.bags import layout
+
+logger = logging.getLogger("relformer_ros.tools.bag")
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _add_stamp_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    p.add_argument("--rate-hz", type=_positive_float, default=layout.RATE_HZ, help="stamp rate")
+    p.add_argument(
+        "--start-ns",
+        type=int,
+        default=layout.DEFAULT_START_NS,
+        help="header stamp of the first frame (default 2026-01-01T00:00:00Z)",
+    )
+    p.add_argument("--gap-s", type=float, default=1.0, help="time between sequences")
+    p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
+    p.add_argument("--max-frames", type=int, default=None, help="at most this many per sequence")
+    p.add_argument(
+        "--separate-bags",
+        action="store_true",
+        help="write OUT/mapping and OUT/query instead of one bag with both time ranges",
+    )
+
+
+def _convert_options(args: argparse.Namespace):
+    from relformer_ros.bags.seven_scenes import ConvertOptions
+
+    return ConvertOptions(
+        storage=args.storage,
+        start_ns=args.start_ns,
+        rate_hz=args.rate_hz,
+        gap_s=args.gap_s,
+        stride=args.stride,
+        max_frames=args.max_frames,
+        progress=True,
+    )
+
+
+def _print_written(written: dict) -> None:
+    for path, segments in written.items():
+        print(f"{path}:")
+        for s in segments:
+            span = (s.end_ns - s.start_ns) / 1e9
+            print(f"  {s.role:8s} {s.name:10s} {s.count:6d} frames  {s.start_ns} +{span:.3f} s")
+
+
+def cmd_record_synthetic(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from relformer_ros.bags.seven_scenes import convert_scene
+    from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+
+    cfg = RenderConfig(
+        width=args.width,
+        height=args.height,
+        num_sequences=args.sequences,
+        frames_per_sequence=args.frames,
+        test_sequences=args.test_sequences,
+        write_depth=False,
+    )
+    out = pathlib.Path(args.out)
+    with tempfile.TemporaryDirectory(prefix="relformer-render-") as tmp:
+        scene_dir = pathlib.Path(args.keep_render) if args.keep_render else pathlib.Path(tmp)
+        with tqdm(
+            total=cfg.num_sequences * cfg.frames_per_sequence, desc="render", unit="frame"
+        ) as bar:
+            render_scene(cfg, scene_dir, args.seed, on_frame=lambda: bar.update(1))
+        written = convert_scene(
+            scene_dir, out, separate_bags=args.separate_bags, options=_convert_options(args)
+        )
+    _print_written(written)
+    return 0
+
+
+def cmd_from_7scenes(args: argparse.Namespace) -> int:
+    from relformer_ros.bags.seven_scenes import convert_scene, convert_sequence
+    from relformer_ros.data.seven_scenes import SPLIT_FILES
+
+    src = pathlib.Path(args.src)
+    options = _convert_options(args)
+    if (src / SPLIT_FILES["train"]).is_file():
+        written = convert_scene(src, args.out, separate_bags=args.separate_bags, options=options)
+    elif src.is_dir() and any(src.glob("frame-*.color.png")):
+        written = {pathlib.Path(args.out): convert_sequence(src, args.out, args.role, options)}
+    else:
+        print(
+            f"error: {src} is neither a scene folder (TrainSplit.txt) nor a seq-XX folder",
+            file=sys.stderr,
+        )
+        return 2
+    _print_written(written)
+    return 0
+
+
+def _segment_range(bag: str, role: str) -> tuple[float, float]:
+    """(start offset, duration) in seconds covering the bag's segments of ``role``."""
+    from rosbags.rosbag2 import Reader
+
+    from relformer_ros.bags.trajectory import read_segments
+
+    chosen = [s for s in read_segments(bag) if s.role == role]
+    if not chosen:
+        raise ValueError(f"{bag} has no {role} segment in its metadata")
+    with Reader(pathlib.Path(bag)) as reader:
+        bag_start = reader.start_time
+    first, last = min(s.start_ns for s in chosen), max(s.end_ns for s in chosen)
+    return (first - bag_start) / 1e9, (last - first) / 1e9
+
+
+def _play_options(args: argparse.Namespace, record_topic: str | None = None):
+    from relformer_ros.ros.bag_player import PlayOptions, parse_remaps
+
+    offset, duration = args.start_offset, args.duration
+    if args.segment is not None:
+        seg_offset, seg_duration = _segment_range(args.bag, args.segment)
+        offset += seg_offset
+        duration = seg_duration if duration is None else min(duration, seg_duration)
+    return PlayOptions(
+        rate=args.rate,
+        loop=getattr(args, "loop", False),
+        start_offset_s=offset,
+        duration_s=duration,
+        remaps=parse_remaps(args.remap),
+        topics=tuple(args.topics),
+        wait_for_subscribers_s=args.wait_for_subscribers,
+        delay_s=args.delay,
+        record_topic=record_topic,
+    )
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from relformer_ros.ros.bag_player import play_bag
+
+    report = play_bag(args.bag, _play_options(args))
+    for topic, count in sorted(report.counts.items()):
+        print(f"{topic:40s} {count:8d}")
+    state = "stopped" if report.stopped else "done"
+    print(f"{state}: {report.total} messages in {report.wall_s:.2f} s ({report.loops} pass(es))")
+    return 0
+
+
+def _print_metrics(report) -> None:
+    m = report.metrics
+    rows = [
+        ("frames localized", f"{m.num_matched}/{m.num_ground_truth} ({m.localized_fraction:.1%})")
+    ]
+    for name, stats, unit in (
+        ("position error", m.position_m, "m"),
+        ("rotation error", m.rotation_deg, "deg"),
+        ("latency", m.latency_ms, "ms"),
+    ):
+        if stats is not None:
+            rows.append(
+                (
+                    name,
+                    f"median {stats.median:.4g} {unit}, mean {stats.mean:.4g}, "
+                    f"p95 {stats.p95:.4g}, max {stats.max:.4g}",
+                )
+            )
+    if m.rate_hz is not None:
+        rows.append(("output rate", f"{m.rate_hz:.2f} Hz"))
+    for key, value in m.within.items():
+        rows.append((f"within {key}", f"{value:.1%}"))
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f"{key:{width}s}  {value}")
+    for path in (
+        report.estimate_tum,
+        report.ground_truth_tum,
+        report.metrics_json,
+        report.plot_png,
+    ):
+        print(f"wrote {path}")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from relformer_ros.bags.evaluation import evaluate_bag
+
+    out = pathlib.Path(args.out)
+    role = None if args.role == "all" else args.role
+    estimate_bag = args.bag
+    if args.live:
+        from relformer_ros.bags import messages
+        from relformer_ros.bags.writer import write_raw_messages
+        from relformer_ros.ros.bag_player import play_bag
+
+        report = play_bag(args.bag, _play_options(args, record_topic=args.estimate_topic))
+        out.mkdir(parents=True, exist_ok=True)
+        estimate_bag = out / "estimate_bag"
+        if estimate_bag.exists():
+            print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
+            return 2
+        n = write_raw_messages(
+            estimate_bag, args.estimate_topic, messages.POSE_STAMPED, report.recorded
+        )
+        print(f"replayed {report.total} messages, recorded {n} poses into {estimate_bag}")
+    report = evaluate_bag(
+        estimate_bag,
+        out,
+        ground_truth_bag=args.ground_truth_bag or (args.bag if args.live else None),
+        estimate_topic=args.estimate_topic,
+        ground_truth_topic=args.ground_truth_topic,
+        tolerance_ns=round(args.tolerance_ms * 1e6),
+        role=role,
+        plane=args.plane,
+    )
+    _print_metrics(report)
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from rosbags.rosbag2 import Reader
+
+    from relformer_ros.bags.trajectory import read_segments
+
+    with Reader(pathlib.Path(args.bag)) as reader:
+        print(f"{args.bag}: {reader.message_count} messages, {reader.duration / 1e9:.3f} s")
+        for topic, info in sorted(reader.topics.items()):
+            print(f"  {topic:32s} {info.msgtype:40s} {info.msgcount:8d}")
+    for s in read_segments(args.bag):
+        print(f"  segment {s.role:8s} {s.name:10s} {s.count:6d} frames from {s.start_ns}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``relformer-bag`` argument parser."""
+    parser = argparse.ArgumentParser(prog="relformer-bag", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("record-synthetic", help="render a synthetic scene into a bag")
+    p.add_argument("out", help="bag to create (a folder with --separate-bags)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=300, help="frames per sequence")
+    p.add_argument("--sequences", type=int, default=2)
+    p.add_argument("--test-sequences", type=int, default=1, help="the last n are query")
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--keep-render", help="render into this folder and keep it")
+    _add_stamp_options(p)
+    p.set_defaults(func=cmd_record_synthetic)
+
+    p = sub.add_parser("from-7scenes", help="convert a 7-Scenes-format scene or sequence")
+    p.add_argument("src", help="scene folder (with TrainSplit.txt) or one seq-XX folder")
+    p.add_argument("out", help="bag to create (a folder with --separate-bags)")
+    p.add_argument("--role", choices=layout.ROLES, default="query", help="for a seq-XX folder")
+    _add_stamp_options(p)
+    p.set_defaults(func=cmd_from_7scenes)
+
+    def add_play_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("bag")
+        p.add_argument("--rate", type=_positive_float, default=1.0, help="speed factor")
+        p.add_argument("--start-offset", type=float, default=0.0, help="seconds into the bag")
+        p.add_argument("--duration", type=float, default=None, help="bag seconds to play")
+        p.add_argument(
+            "--segment",
+            choices=layout.ROLES,
+            help="play only the mapping or query time range recorded in the bag metadata",
+        )
+        p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO")
+        p.add_argument("--topics", nargs="+", default=[], help="only these bag topics")
+        p.add_argument(
+            "--wait-for-subscribers",
+            type=float,
+            default=0.0,
+            metavar="S",
+            help="wait up to S seconds for a subscriber on every topic",
+        )
+        p.add_argument("--delay", type=float, default=0.0, help="seconds before the first message")
+
+    p = sub.add_parser("play", help="publish a bag through rclpy (like ros2 bag play)")
+    add_play_options(p)
+    p.add_argument("--loop", action="store_true")
+    p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser("eval", help="estimated poses vs ground truth: TUM, JSON, PNG")
+    add_play_options(p)
+    p.add_argument("--live", action="store_true", help="replay BAG and record the estimates")
+    p.add_argument("--ground-truth-bag", help="ground truth from this bag (default: BAG)")
+    p.add_argument("--estimate-topic", default=layout.ESTIMATE_TOPIC)
+    p.add_argument("--ground-truth-topic", default=layout.GROUND_TRUTH_TOPIC)
+    p.add_argument("--tolerance-ms", type=float, default=0.0, help="stamp matching tolerance")
+    p.add_argument("--role", choices=(*layout.ROLES, "all"), default="query")
+    p.add_argument("--plane", choices=("xy", "xz", "yz"), default="xy", help="top-down plane")
+    p.add_argument("--out", default="eval", help="output folder")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("info", help="topics, counts and segments of a bag")
+    p.add_argument("bag")
+    p.set_defaults(func=cmd_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``relformer-bag``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="[%(levelname)s] %(name)s: %(message)s",
+    )
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, RuntimeError, FileNotFoundError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

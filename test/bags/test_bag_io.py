@@ -1,0 +1,212 @@
+"""Bag writing and reading with rosbags: standard rosbag2 layout, bit-exact round trips, TUM."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader
+
+from relformer_ros.bags import layout, messages
+from relformer_ros.bags.seven_scenes import ConvertOptions, convert_scene, convert_sequence
+from relformer_ros.bags.trajectory import Trajectory, iter_messages, read_segments, read_trajectory
+from relformer_ros.bags.tum import format_stamp, parse_stamp, read_tum, write_tum
+from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.synthetic.writer import SevenScenesWriter
+from relformer_ros.geometry import poses
+
+INTR = Intrinsics(8, 6, 7.0, 7.5, 4.0, 3.0)
+
+
+def _poses(n, seed):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=(n, 4))
+    return poses.pose_from_quat_translation(
+        q / np.linalg.norm(q, axis=1, keepdims=True), rng.normal(size=(n, 3))
+    )
+
+
+def _sequence(n, seed):
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 256, size=(n, INTR.height, INTR.width, 3), dtype=np.uint8)
+    return images, _poses(n, seed)
+
+
+@pytest.mark.parametrize("storage, suffix", [("mcap", ".mcap"), ("sqlite3", ".db3")])
+def test_write_then_read_back_bit_exact(tmp_path, storage, suffix):
+    images_a, poses_a = _sequence(4, 1)
+    images_b, poses_b = _sequence(3, 2)
+    bag = tmp_path / "bag"
+    segments = write_posed_bag(
+        bag,
+        [
+            SequenceSource("seq-01", "mapping", zip(images_a, poses_a, strict=True), 4),
+            SequenceSource("seq-02", "query", zip(images_b, poses_b, strict=True)),
+        ],
+        INTR,
+        storage=storage,
+        gap_s=0.5,
+    )
+    start = layout.DEFAULT_START_NS
+    stamps_a = start + np.rint(np.arange(4) * 1e9 / 30).astype(np.int64)
+    start_b = stamps_a[-1] + 33_333_333 + 500_000_000
+    stamps_b = start_b + np.rint(np.arange(3) * 1e9 / 30).astype(np.int64)
+    assert segments == [
+        layout.Segment("seq-01", "mapping", int(stamps_a[0]), int(stamps_a[-1]), 4),
+        layout.Segment("seq-02", "query", int(stamps_b[0]), int(stamps_b[-1]), 3),
+    ]
+    assert read_segments(bag) == segments
+
+    # a standard rosbag2 folder: metadata.yaml plus one storage file
+    assert (bag / "metadata.yaml").is_file() and (bag / f"bag{suffix}").is_file()
+    with Reader(bag) as reader:
+        topics = {t: i.msgtype for t, i in reader.topics.items()}
+        assert topics == {
+            "/camera/image_raw": "sensor_msgs/msg/Image",
+            "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
+            "/ground_truth/pose": "geometry_msgs/msg/PoseStamped",
+        }
+        assert reader.message_count == 21
+
+    images = np.concatenate([images_a, images_b])
+    expected_poses = np.concatenate([poses_a, poses_b])
+    expected_stamps = np.concatenate([stamps_a, stamps_b])
+    seen = {"/camera/image_raw": 0, "/camera/camera_info": 0, "/ground_truth/pose": 0}
+    for topic, _, receive_ns, msg in iter_messages(bag):
+        i = seen[topic]
+        seen[topic] += 1
+        assert messages.stamp_ns_of(msg) == receive_ns == expected_stamps[i]
+        if topic == "/camera/image_raw":
+            assert (msg.encoding, msg.header.frame_id, msg.step) == (
+                "rgb8",
+                "camera_optical_frame",
+                24,
+            )
+            np.testing.assert_array_equal(messages.rgb_from_image_message(msg), images[i])
+        elif topic == "/camera/camera_info":
+            assert msg.header.frame_id == "camera_optical_frame"
+            assert messages.intrinsics_from_camera_info_message(msg) == INTR
+        else:
+            pose, frame, _ = messages.pose_from_message(msg)
+            assert frame == "map"
+            np.testing.assert_allclose(pose, expected_poses[i], atol=1e-12)
+    assert set(seen.values()) == {7}
+
+    trajectory = read_trajectory(bag, "/ground_truth/pose", expected_frame="map")
+    np.testing.assert_array_equal(trajectory.stamps_ns, expected_stamps)
+    np.testing.assert_array_equal(trajectory.receive_ns, expected_stamps)
+    np.testing.assert_allclose(trajectory.world_from_cam, expected_poses, atol=1e-12)
+
+
+def test_frame_stamps_are_30_hz_without_drift():
+    stamps = layout.frame_stamps(30 * 60 + 1, 5)
+    assert stamps[0] == 5 and stamps[1] == 5 + 33_333_333 and stamps[-1] == 5 + 60 * 10**9
+    assert set(np.diff(stamps)) <= {33_333_333, 33_333_334}
+
+
+def test_writer_rejects_bad_input(tmp_path):
+    images, ps = _sequence(1, 3)
+    with pytest.raises(ValueError, match="role must be one of"):
+        source = SequenceSource("s", "train", zip(images, ps, strict=True))
+        write_posed_bag(tmp_path / "a", [source], INTR)
+    with pytest.raises(ValueError, match="does not match the camera 8x6"):
+        small = [(np.zeros((2, 2, 3), np.uint8), np.eye(4))]
+        write_posed_bag(tmp_path / "b", [SequenceSource("s", "query", small)], INTR)
+    with pytest.raises(ValueError, match="storage must be one of"):
+        write_posed_bag(tmp_path / "c", [], INTR, storage="bag")
+
+
+def test_read_trajectory_errors(tmp_path):
+    images, ps = _sequence(2, 4)
+    bag = tmp_path / "bag"
+    write_posed_bag(bag, [SequenceSource("s", "query", zip(images, ps, strict=True))], INTR)
+    with pytest.raises(ValueError, match=r"no topic \['/pose'\]"):
+        read_trajectory(bag, "/pose")
+    with pytest.raises(ValueError, match="has type sensor_msgs/msg/Image"):
+        read_trajectory(bag, "/camera/image_raw")
+    with pytest.raises(ValueError, match="in frame 'map', expected 'odom'"):
+        read_trajectory(bag, "/ground_truth/pose", expected_frame="odom")
+
+
+def test_raw_messages_bag_and_non_unit_quaternion_rejected(tmp_path):
+    msg = messages.pose_message(np.eye(4), 10, "map")
+    msg.pose.orientation.w = 2.0
+    write_raw_messages(
+        tmp_path / "bad", "/pose", messages.POSE_STAMPED, [(10, messages.serialize(msg))]
+    )
+    with pytest.raises(ValueError, match="not a unit quaternion"):
+        read_trajectory(tmp_path / "bad", "/pose")
+
+
+def _seven_scenes_folder(root, sequences=(3, 2), train=(1,), test=(2,)):
+    with SevenScenesWriter(root, INTR, png_compression=1) as writer:
+        for s, n in enumerate(sequences, 1):
+            images, ps = _sequence(n, 10 + s)
+            for i in range(n):
+                writer.write_frame(s, i, images[i], None, ps[i])
+        writer.write_splits(train, test)
+    return root
+
+
+def test_convert_scene_one_bag_with_roles(tmp_path):
+    scene = _seven_scenes_folder(tmp_path / "scene")
+    written = convert_scene(scene, tmp_path / "bag", options=ConvertOptions(storage="sqlite3"))
+    (segments,) = written.values()
+    assert [(s.name, s.role, s.count) for s in segments] == [
+        ("seq-01", "mapping", 3),
+        ("seq-02", "query", 2),
+    ]
+    images, _ = _sequence(3, 11)
+    first = next(m for t, _, _, m in iter_messages(tmp_path / "bag", ("/camera/image_raw",)))
+    np.testing.assert_array_equal(messages.rgb_from_image_message(first), images[0])
+
+
+def test_convert_scene_separate_bags_share_a_time_line(tmp_path):
+    scene = _seven_scenes_folder(tmp_path / "scene")
+    written = convert_scene(scene, tmp_path / "out", separate_bags=True)
+    mapping, query = written[tmp_path / "out" / "mapping"], written[tmp_path / "out" / "query"]
+    assert [s.role for s in mapping] == ["mapping"] and [s.role for s in query] == ["query"]
+    assert query[0].start_ns > mapping[-1].end_ns
+    assert read_segments(tmp_path / "out" / "query") == query
+
+
+def test_convert_one_sequence_with_stride(tmp_path):
+    scene = _seven_scenes_folder(tmp_path / "scene", sequences=(5,), train=(1,), test=())
+    segments = convert_sequence(
+        scene / "seq-01", tmp_path / "bag", "mapping", ConvertOptions(stride=2, rate_hz=10)
+    )
+    assert [(s.role, s.count) for s in segments] == [("mapping", 3)]
+    trajectory = read_trajectory(tmp_path / "bag", "/ground_truth/pose")
+    assert np.all(np.diff(trajectory.stamps_ns) == 100_000_000)
+
+
+def test_tum_format_and_quaternion_order(tmp_path):
+    s = math.sqrt(0.5)
+    yaw90 = poses.pose_from_quat_translation(np.array([s, 0, 0, s]), np.array([1.0, 2.0, 3.0]))
+    trajectory = Trajectory(
+        np.array([1_767_225_600_000_000_001, 1_767_225_600_033_333_333]),
+        np.stack([np.eye(4), yaw90]),
+    )
+    path = write_tum(trajectory, tmp_path / "t.tum")
+    lines = path.read_text().splitlines()
+    assert lines[0] == "# timestamp tx ty tz qx qy qz qw"
+    number = r"-?\d+\.\d{9}"
+    assert all(re.fullmatch(" ".join([number] * 8), line) for line in lines[1:])
+    assert lines[1].split()[0] == "1767225600.000000001"
+    values = [float(v) for v in lines[2].split()[1:]]
+    np.testing.assert_allclose(values, [1, 2, 3, 0, 0, s, s], atol=1e-9)  # x y z, qx qy qz qw
+    back = read_tum(path)
+    np.testing.assert_array_equal(back.stamps_ns, trajectory.stamps_ns)
+    np.testing.assert_allclose(back.world_from_cam, trajectory.world_from_cam, atol=1e-8)
+
+
+def test_tum_stamps_are_exact_and_bad_lines_named(tmp_path):
+    assert format_stamp(1_500_000_000_000_000_007) == "1500000000.000000007"
+    assert parse_stamp("1500000000.000000007") == 1_500_000_000_000_000_007
+    assert parse_stamp("12.5") == 12_500_000_000
+    assert parse_stamp("1e3") == 10**12
+    path = tmp_path / "bad.tum"
+    path.write_text("# header\n1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n")
+    with pytest.raises(ValueError, match=r"bad.tum:3: expected 8 values, got 7"):
+        read_tum(path)

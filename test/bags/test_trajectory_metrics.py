@@ -1,0 +1,206 @@
+"""Trajectory matching and metrics on known errors; the eval outputs and the relformer-bag CLI."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from relformer_ros.bags import messages
+from relformer_ros.bags.evaluation import evaluate, evaluate_bag
+from relformer_ros.bags.metrics import ErrorStats, evaluate_trajectories, match_by_stamp
+from relformer_ros.bags.plot import plot_evaluation
+from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.bags.tum import read_tum
+from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.geometry import poses, rotations
+from relformer_ros.tools import bag as bag_cli
+
+PERIOD = 33_333_333
+T0 = 1_767_225_600_000_000_000
+
+
+def _yaw(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+
+
+def _ground_truth(n=20):
+    stamps = T0 + np.arange(n) * PERIOD
+    circle = np.linspace(0, np.pi, n)
+    t = np.stack([np.cos(circle), np.sin(circle), np.full(n, 1.2)], axis=1)
+    R = np.stack([_yaw(np.degrees(c)) for c in circle])
+    return Trajectory(stamps, poses.make_pose(R, t))
+
+
+def _perturbed(gt, shift, yaw_deg):
+    """Camera centres moved by ``shift`` metres along world x, rotated ``yaw_deg`` more."""
+    est = gt.world_from_cam.copy()
+    est[:, 0, 3] += shift
+    est[:, :3, :3] = est[:, :3, :3] @ _yaw(yaw_deg)
+    return est
+
+
+def test_match_exact_tolerance_one_to_one_and_empty():
+    gt = np.array([0, 100, 200, 300])
+    m = match_by_stamp(np.array([0, 200, 250]), gt)
+    assert m.estimate.tolist() == [0, 1] and m.ground_truth.tolist() == [0, 2]
+    m = match_by_stamp(np.array([3, 96, 104, 250]), gt, tolerance_ns=10)
+    # 96 and 104 both want 100; the nearer (tie: earlier) wins, 250 is 50 from anything
+    assert m.estimate.tolist() == [0, 1] and m.ground_truth.tolist() == [0, 1]
+    assert m.dt_ns.tolist() == [3, -4]
+    assert len(match_by_stamp(np.array([], dtype=np.int64), gt)) == 0
+    assert len(match_by_stamp(gt, np.array([], dtype=np.int64))) == 0
+    with pytest.raises(ValueError, match="non-negative"):
+        match_by_stamp(gt, gt, -1)
+
+
+def test_known_errors_share_latency_and_rate():
+    gt = _ground_truth(20)
+    keep = np.arange(0, 20, 2)  # every other frame localized
+    est_poses = _perturbed(gt, 0.1, 10.0)[keep]
+    est_poses[-1] = _perturbed(gt, 0.5, 30.0)[keep[-1]]  # one outlier
+    receive = gt.stamps_ns[keep] + 25_000_000  # 25 ms late
+    est = Trajectory(gt.stamps_ns[keep], est_poses, receive_ns=receive)
+    matches, m = evaluate_trajectories(est, gt)
+    assert (m.num_ground_truth, m.num_estimates, m.num_matched) == (20, 10, 10)
+    assert m.localized_fraction == pytest.approx(0.5)
+    assert m.position_m.median == pytest.approx(0.1)
+    assert m.position_m.max == pytest.approx(0.5)
+    assert m.position_m.mean == pytest.approx((9 * 0.1 + 0.5) / 10)
+    assert m.rotation_deg.median == pytest.approx(10.0)
+    assert m.rotation_deg.max == pytest.approx(30.0)
+    assert m.latency_ms.median == pytest.approx(25.0) and m.latency_ms.max == pytest.approx(25.0)
+    assert m.rate_hz == pytest.approx(1e9 / (2 * PERIOD))
+    assert m.within == {"0.05m_5deg": 0.0, "0.25m_10deg": pytest.approx(0.45), "0.5m_15deg": 0.45}
+    assert matches.ground_truth.tolist() == keep.tolist()
+
+
+def test_perfect_estimate_and_no_estimate():
+    gt = _ground_truth(5)
+    _, m = evaluate_trajectories(gt, gt)
+    assert m.position_m.max == pytest.approx(0.0, abs=1e-12)
+    assert m.rotation_deg.max == pytest.approx(0.0, abs=1e-4)
+    assert m.latency_ms is None  # no receive times
+    empty = Trajectory(np.zeros(0, np.int64), np.zeros((0, 4, 4)))
+    _, m = evaluate_trajectories(empty, gt)
+    assert m.num_matched == 0 and m.position_m is None and m.rate_hz is None
+    assert m.localized_fraction == 0.0
+
+
+def test_error_stats_percentiles():
+    s = ErrorStats.of(np.arange(101, dtype=float))
+    assert (s.median, s.p90, s.p95, s.max) == (50.0, 90.0, 95.0, 100.0)
+    assert ErrorStats.of(np.zeros(0)) is None
+
+
+def test_frames_must_agree():
+    gt = _ground_truth(3)
+    other = Trajectory(gt.stamps_ns, gt.world_from_cam, frame_id="odom")
+    with pytest.raises(ValueError, match=r"'odom'.*'map'"):
+        evaluate_trajectories(other, gt)
+
+
+def test_trajectory_validation_and_sorting():
+    with pytest.raises(ValueError, match="strictly increasing"):
+        Trajectory(np.array([2, 1]), np.stack([np.eye(4)] * 2))
+    t = Trajectory.from_unsorted(np.array([5, 1, 5]), np.stack([np.eye(4) * k for k in (1, 2, 3)]))
+    assert t.stamps_ns.tolist() == [1, 5] and t.world_from_cam[1, 0, 0] == 1  # first 5 kept
+
+
+def test_evaluate_writes_tum_json_and_png(tmp_path):
+    gt = _ground_truth(12)
+    est = Trajectory(gt.stamps_ns[2:], _perturbed(gt, 0.2, 5.0)[2:])
+    report = evaluate(est, gt, tmp_path / "eval")
+    assert report.plot_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    data = json.loads(report.metrics_json.read_text())
+    assert data["num_matched"] == 10 and data["position_m"]["median"] == pytest.approx(0.2)
+    assert len(read_tum(report.estimate_tum)) == 10 and len(read_tum(report.ground_truth_tum)) == 12
+
+
+def test_plot_without_matches(tmp_path):
+    gt = _ground_truth(4)
+    empty = match_by_stamp(np.zeros(0, np.int64), gt.stamps_ns)
+    path = plot_evaluation(gt, gt, empty, tmp_path / "p.png", plane="xz")
+    assert path.stat().st_size > 1000
+    with pytest.raises(ValueError, match="plane"):
+        plot_evaluation(gt, gt, empty, tmp_path / "q.png", plane="ab")
+
+
+def _gt_bag(tmp_path, n=6):
+    intr = Intrinsics(4, 3, 3.0, 3.0, 2.0, 1.5)
+    gt = _ground_truth(2 * n)
+    frames = [(np.zeros((3, 4, 3), np.uint8), p) for p in gt.world_from_cam]
+    bag = tmp_path / "gt"
+    segments = write_posed_bag(
+        bag,
+        [
+            SequenceSource("seq-01", "mapping", frames[:n]),
+            SequenceSource("seq-02", "query", frames[n:]),
+        ],
+        intr,
+    )
+    return bag, read_trajectory(bag, "/ground_truth/pose"), segments
+
+
+def _estimate_bag(path, trajectory, latency_ns=0, shift=0.0):
+    records = []
+    for stamp, pose in zip(trajectory.stamps_ns, trajectory.world_from_cam, strict=True):
+        moved = pose.copy()
+        moved[0, 3] += shift
+        msg = messages.pose_message(moved, int(stamp), "map")
+        records.append((int(stamp) + latency_ns, messages.serialize(msg)))
+    write_raw_messages(path, "/pose", messages.POSE_STAMPED, records)
+    return path
+
+
+def test_evaluate_bag_counts_only_query_segments(tmp_path):
+    bag, gt, _ = _gt_bag(tmp_path)
+    est_bag = _estimate_bag(tmp_path / "est", gt, latency_ns=40_000_000, shift=0.3)
+    report = evaluate_bag(est_bag, tmp_path / "eval", ground_truth_bag=bag)
+    m = report.metrics
+    assert (m.num_ground_truth, m.num_estimates, m.num_matched) == (6, 6, 6)
+    assert m.position_m.median == pytest.approx(0.3)
+    assert m.latency_ms.median == pytest.approx(40.0)
+    everything = evaluate_bag(est_bag, tmp_path / "eval_all", ground_truth_bag=bag, role=None)
+    assert everything.metrics.num_ground_truth == 12
+
+
+def test_cli_eval_and_info(tmp_path, capsys):
+    bag, gt, _ = _gt_bag(tmp_path)
+    est_bag = _estimate_bag(tmp_path / "est", gt, shift=0.1)
+    out = tmp_path / "cli"
+    argv = ["eval", str(est_bag), "--ground-truth-bag", str(bag), "--out", str(out)]
+    assert bag_cli.main([*argv, "--tolerance-ms", "1"]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"frames localized +6/6 \(100.0%\)", text) and "median 0.1 m" in text
+    assert {p.name for p in out.iterdir()} >= {
+        "estimate.tum",
+        "ground_truth.tum",
+        "metrics.json",
+        "trajectory.png",
+    }
+    assert bag_cli.main(["info", str(bag)]) == 0
+    text = capsys.readouterr().out
+    assert "/camera/image_raw" in text and "segment query" in text
+    assert bag_cli.main([*argv, "--estimate-topic", "/nope"]) == 1
+    assert "no topic ['/nope']" in capsys.readouterr().err
+
+
+def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, capsys):
+    out = tmp_path / "synth"
+    argv = ["record-synthetic", str(out), "--frames", "3", "--width", "16", "--height", "12"]
+    assert bag_cli.main([*argv, "--sequences", "2", "--seed", "1"]) == 0
+    mapping, query = read_segments(out)
+    assert (mapping.role, mapping.count, query.role, query.count) == ("mapping", 3, "query", 3)
+    trajectory = read_trajectory(out, "/ground_truth/pose")
+    assert len(trajectory) == 6 and "query    seq-02" in capsys.readouterr().out
+
+
+def test_quaternion_helpers_reorder_at_the_bag_edge():
+    q_wxyz = np.array([0.5, 0.5, -0.5, 0.5])
+    T = poses.make_pose(rotations.quat_to_matrix(q_wxyz), np.zeros(3))
+    _, q_xyzw = messages.pose_to_xyzw(T)
+    np.testing.assert_allclose(q_xyzw, [0.5, -0.5, 0.5, 0.5], atol=1e-12)
+    np.testing.assert_allclose(messages.pose_from_xyzw(np.zeros(3), q_xyzw), T, atol=1e-12)

@@ -1,0 +1,205 @@
+"""relformer-bag play / eval --live over a real ROS graph: a player process, subscribers here."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
+
+from relformer_ros.bags.writer import SequenceSource, write_posed_bag  # noqa: E402
+from relformer_ros.data.intrinsics import Intrinsics  # noqa: E402
+from relformer_ros.ros import conversions, qos  # noqa: E402
+
+N = 15
+PERIOD_S = 1 / 30
+# best effort like the node's SENSOR_QOS, but deep enough that a busy test never drops a frame
+BEST_EFFORT = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.BEST_EFFORT
+)
+
+
+@pytest.fixture
+def bag(tmp_path):
+    intr = Intrinsics(8, 6, 7.0, 7.0, 4.0, 3.0)
+    rng = np.random.default_rng(0)
+    frames = []
+    for i in range(N):
+        pose = np.eye(4)
+        pose[:3, 3] = (0.1 * i, 0.0, 1.0)
+        frames.append((rng.integers(0, 256, (6, 8, 3), dtype=np.uint8), pose))
+    path = tmp_path / "bag"
+    segments = write_posed_bag(path, [SequenceSource("seq-01", "query", frames)], intr)
+    return path, segments[0].start_ns, frames
+
+
+def _start(args, env):
+    cmd = [sys.executable, "-m", "relformer_ros.tools.bag", *args, "--wait-for-subscribers", "30"]
+    return subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+
+
+def _finish(proc, interrupt=False):
+    if interrupt and proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return proc.returncode, out
+
+
+def _spin_until(node, done, proc, timeout=40.0):
+    deadline = time.monotonic() + timeout
+    while not done() and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        if proc.poll() is not None:  # drain what is still queued, then stop
+            for _ in range(20):
+                rclpy.spin_once(node, timeout_sec=0.05)
+            break
+
+
+def _stamp(msg):
+    return conversions.time_to_ns(msg.header.stamp)
+
+
+def test_play_publishes_recorded_stamps_at_recorded_rate_with_remap(bag, ros_env):
+    path, start_ns, frames = bag
+    proc = _start(["play", str(path), "--remap", "/camera/image_raw:=/replay/image"], ros_env)
+    rclpy.init()
+    node = rclpy.create_node("bag_player_test")
+    images, poses, infos, unmapped = [], [], [], []
+    try:
+        node.create_subscription(Image, "/replay/image", images.append, BEST_EFFORT)
+        node.create_subscription(Image, "/camera/image_raw", unmapped.append, BEST_EFFORT)
+        node.create_subscription(CameraInfo, "/camera/camera_info", infos.append, BEST_EFFORT)
+        node.create_subscription(
+            PoseStamped, "/ground_truth/pose", lambda m: poses.append((time.monotonic(), m)), 50
+        )
+        _spin_until(node, lambda: len(poses) == N and len(images) == N, proc)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc)
+    assert code == 0, out
+    expected = [start_ns + round(i * 1e9 / 30) for i in range(N)]
+    assert [_stamp(m) for _, m in poses] == expected, out
+    assert [_stamp(m) for m in images] == expected
+    assert len(infos) == N and not unmapped
+    for msg, (rgb, _) in zip(images, frames, strict=True):
+        np.testing.assert_array_equal(conversions.image_to_rgb(msg), rgb)
+        assert msg.header.frame_id == "camera_optical_frame"
+    matrix, frame_id, _ = conversions.pose_stamped_to_matrix(poses[-1][1])
+    np.testing.assert_allclose(matrix, frames[-1][1], atol=1e-12)
+    assert frame_id == "map"
+    span = poses[-1][0] - poses[0][0]
+    recorded = (N - 1) * PERIOD_S
+    # loose bounds (a loaded CI machine delays callbacks); as-fast-as-possible would be ~0.01 s
+    assert 0.4 * recorded < span < 2.0 * recorded + 0.3, (
+        f"replayed {recorded:.3f} s in {span:.3f} s"
+    )
+    assert "/replay/image" in out and f"done: {3 * N} messages" in out
+
+
+def test_play_rate_loop_offset_duration_and_clean_sigint(bag, ros_env):
+    path, start_ns, _ = bag
+    args = [
+        "play",
+        str(path),
+        "--loop",
+        "--rate",
+        "3",
+        "--start-offset",
+        "0.21",
+        "--duration",
+        "0.2",
+    ]
+    proc = _start([*args, "--topics", "/ground_truth/pose"], ros_env)
+    rclpy.init()
+    node = rclpy.create_node("bag_player_loop_test")
+    poses, images = [], []
+    try:
+        node.create_subscription(
+            PoseStamped, "/ground_truth/pose", lambda m: poses.append((time.monotonic(), m)), 50
+        )
+        node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
+        _spin_until(node, lambda: len(poses) >= 20, proc)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc, interrupt=True)
+    assert code == 0, out
+    assert "stopped:" in out and not images  # only the selected topic
+    per_pass = [start_ns + round(i * 1e9 / 30) for i in range(7, 13)]  # 0.21 s to 0.41 s
+    stamps = [_stamp(m) for _, m in poses]
+    assert stamps[: 2 * len(per_pass)] == per_pass * 2, stamps
+    gaps = np.diff([t for t, _ in poses[: len(per_pass)]])
+    assert 0.3 * PERIOD_S / 3 < np.median(gaps) < 3 * PERIOD_S / 3, gaps
+
+
+def test_eval_live_records_the_node_outputs(bag, ros_env, tmp_path):
+    path, _, _ = bag
+    out_dir = tmp_path / "eval"
+    proc = _start(["eval", str(path), "--live", "--out", str(out_dir)], ros_env)
+    rclpy.init()
+    node = rclpy.create_node("fake_relocalizer")
+    answered = []
+    try:
+        pub = node.create_publisher(PoseStamped, "/pose", qos.POSE_QOS)
+
+        def relocalize(msg):  # a "node" that is 5 cm off in x and answers every image
+            matrix, frame_id, stamp = conversions.pose_stamped_to_matrix(msg)
+            matrix[0, 3] += 0.05
+            pub.publish(conversions.matrix_to_pose_stamped(matrix, frame_id, stamp))
+            answered.append(stamp)
+
+        node.create_subscription(PoseStamped, "/ground_truth/pose", relocalize, 50)
+        _spin_until(node, lambda: False, proc)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc)
+    assert code == 0, out
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    assert metrics["num_ground_truth"] == N
+    assert metrics["num_matched"] >= N - 2, out  # the last answers may miss the 0.5 s grace
+    assert metrics["position_m"]["median"] == pytest.approx(0.05)
+    assert 0 <= metrics["latency_ms"]["median"] < 1000
+    assert (out_dir / "trajectory.png").is_file() and (out_dir / "estimate_bag").is_dir()
+
+
+def test_segment_option_selects_the_recorded_time_range(tmp_path):
+    from relformer_ros.ros.bag_player import PlaybackError, PlayOptions, message_type, parse_remaps
+    from relformer_ros.tools import bag as bag_cli
+
+    frames = [(np.zeros((2, 2, 3), np.uint8), np.eye(4))] * 3
+    path = tmp_path / "two"
+    intr = Intrinsics(2, 2, 2.0, 2.0, 1.0, 1.0)
+    sources = [
+        SequenceSource("seq-01", "mapping", frames),
+        SequenceSource("seq-02", "query", frames),
+    ]
+    mapping, query = write_posed_bag(path, sources, intr, gap_s=1.0)
+    args = bag_cli.build_parser().parse_args(["play", str(path), "--segment", "query"])
+    options = bag_cli._play_options(args)
+    assert options.start_offset_s == pytest.approx((query.start_ns - mapping.start_ns) / 1e9)
+    assert options.duration_s == pytest.approx((query.end_ns - query.start_ns) / 1e9)
+    assert parse_remaps(["a:=/b", "/c:=d"]) == {"/a": "/b", "/c": "d"}
+    with pytest.raises(PlaybackError, match="bad remapping"):
+        parse_remaps(["/a=/b"])
+    with pytest.raises(PlaybackError, match="rate must be > 0"):
+        PlayOptions(rate=0)
+    assert message_type("sensor_msgs/msg/Image") is Image
+    with pytest.raises(PlaybackError, match="'nope_msgs/msg/Thing' is not importable"):
+        message_type("nope_msgs/msg/Thing")
+    with pytest.raises(PlaybackError, match="expected pkg/msg/Type"):
+        message_type("Image")

@@ -1,0 +1,347 @@
+"""ROS message conversions: every image encoding, camera info, poses at the quaternion edge."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("sensor_msgs")
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.geometry import poses, rotations
+from relformer_ros.ros import conversions as cv
+
+RNG = np.random.default_rng(7)
+RGB = RNG.integers(0, 256, size=(5, 7, 3), dtype=np.uint8)
+STAMP_NS = 1_767_225_600_123_456_789
+
+
+def _image(encoding, pixels, pad=0, bigendian=0):
+    h, w = pixels.shape[:2]
+    rows = np.ascontiguousarray(pixels).reshape(h, -1).view(np.uint8)
+    padded = np.concatenate([rows, np.full((h, pad), 0xAB, np.uint8)], axis=1)
+    msg = Image(height=h, width=w, encoding=encoding, is_bigendian=bigendian)
+    msg.step = padded.shape[1]
+    msg.data = padded.tobytes()
+    return msg
+
+
+def _gray3(gray8):
+    return np.repeat(gray8[:, :, None], 3, axis=2)
+
+
+@pytest.mark.parametrize("pad", [0, 3])
+@pytest.mark.parametrize(
+    "encoding, pixels",
+    [
+        ("rgb8", RGB),
+        ("bgr8", RGB[:, :, ::-1]),
+        ("8UC3", RGB[:, :, ::-1]),
+        ("rgba8", np.dstack([RGB, np.full(RGB.shape[:2], 9, np.uint8)])),
+        ("bgra8", np.dstack([RGB[:, :, ::-1], np.full(RGB.shape[:2], 9, np.uint8)])),
+        ("8UC4", np.dstack([RGB[:, :, ::-1], np.full(RGB.shape[:2], 9, np.uint8)])),
+    ],
+)
+def test_colour_encodings_give_rgb_with_padded_step(encoding, pixels, pad):
+    out = cv.image_to_rgb(_image(encoding, pixels, pad))
+    assert out.dtype == np.uint8 and out.shape == (5, 7, 3) and out.flags.c_contiguous
+    np.testing.assert_array_equal(out, RGB)
+
+
+@pytest.mark.parametrize("encoding", ["mono8", "8UC1"])
+@pytest.mark.parametrize("pad", [0, 1])
+def test_mono8_is_replicated_to_three_channels(encoding, pad):
+    gray = RGB[:, :, 0]
+    np.testing.assert_array_equal(cv.image_to_rgb(_image(encoding, gray, pad)), _gray3(gray))
+
+
+@pytest.mark.parametrize("encoding", ["mono16", "16UC1"])
+@pytest.mark.parametrize("bigendian", [0, 1])
+@pytest.mark.parametrize("pad", [0, 2, 3])
+def test_mono16_both_endiannesses_scaled_full_range(encoding, bigendian, pad):
+    gray = RGB[:, :, 1]
+    values = gray.astype(np.uint16) * 257  # mono8 stored as 16 bit comes back exactly
+    pixels = values.astype(">u2" if bigendian else "<u2")
+    out = cv.image_to_rgb(_image(encoding, pixels, pad, bigendian))
+    np.testing.assert_array_equal(out, _gray3(gray))
+
+
+def test_mono16_scaling_known_values():
+    v = np.array([0, 128, 129, 257, 32896, 65535], dtype=np.uint16)
+    np.testing.assert_array_equal(cv.mono16_to_mono8(v), [0, 0, 1, 1, 128, 255])
+
+
+def test_big_endian_flag_matters_for_mono16():
+    pixels = np.full((2, 2), 0x00FF, dtype=">u2")  # big-endian bytes 00 FF
+    assert cv.image_to_rgb(_image("mono16", pixels, bigendian=1))[0, 0, 0] == 1
+    assert cv.image_to_rgb(_image("mono16", pixels, bigendian=0))[0, 0, 0] == 254  # 0xFF00
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "rgba8", "bgra8"])
+def test_rgb_to_image_round_trip_colour(encoding):
+    msg = cv.rgb_to_image(RGB, STAMP_NS, "camera_optical_frame", encoding)
+    assert (msg.encoding, msg.width, msg.height) == (encoding, 7, 5)
+    assert msg.step == 7 * (4 if "a" in encoding else 3)
+    assert msg.header.frame_id == "camera_optical_frame"
+    assert cv.time_to_ns(msg.header.stamp) == STAMP_NS
+    np.testing.assert_array_equal(cv.image_to_rgb(msg), RGB)
+
+
+@pytest.mark.parametrize("encoding", ["mono8", "mono16"])
+def test_rgb_to_image_round_trip_grey(encoding):
+    gray = cv2.cvtColor(RGB, cv2.COLOR_RGB2GRAY)
+    msg = cv.rgb_to_image(RGB, Time(sec=3, nanosec=4), "cam", encoding)
+    assert msg.header.stamp == Time(sec=3, nanosec=4)
+    np.testing.assert_array_equal(cv.image_to_rgb(msg), _gray3(gray))
+
+
+def test_unsupported_encoding_is_named():
+    with pytest.raises(cv.ConversionError, match="unsupported image encoding 'yuv422'"):
+        cv.image_to_rgb(_image("yuv422", RGB))
+    with pytest.raises(cv.ConversionError, match="cannot write image encoding 'rgb16'"):
+        cv.rgb_to_image(RGB, 0, "cam", "rgb16")
+
+
+def test_step_smaller_than_a_row():
+    msg = _image("rgb8", RGB)
+    msg.step = 20
+    msg.data = bytes(20 * 5)
+    with pytest.raises(cv.ConversionError, match=r"step 20 is smaller than one row.*= 21 B"):
+        cv.image_to_rgb(msg)
+
+
+def test_data_size_not_step_times_height():
+    msg = _image("rgb8", RGB, pad=1)
+    msg.data = bytes(len(msg.data) - 1)
+    with pytest.raises(cv.ConversionError, match=r"109 bytes, expected step\*height = 22\*5 = 110"):
+        cv.image_to_rgb(msg)
+
+
+def test_zero_size_image():
+    with pytest.raises(cv.ConversionError, match="zero-size image: 0x0"):
+        cv.image_to_rgb(Image(encoding="rgb8"))
+    with pytest.raises(cv.ConversionError, match="zero-size"):
+        cv.rgb_to_image(np.zeros((0, 4, 3), np.uint8), 0, "cam")
+
+
+def test_rgb_to_image_rejects_wrong_array():
+    with pytest.raises(cv.ConversionError, match=r"\(H, W, 3\) uint8"):
+        cv.rgb_to_image(RGB.astype(np.float32), 0, "cam")
+
+
+def _compressed(fmt, data):
+    msg = CompressedImage(format=fmt)
+    msg.data = bytes(data)
+    return msg
+
+
+@pytest.mark.parametrize("fmt", ["png", "rgb8; png compressed bgr8", "bgr8; compressed png"])
+def test_png_is_lossless(fmt):
+    ok, data = cv2.imencode(".png", RGB[:, :, ::-1])
+    assert ok
+    np.testing.assert_array_equal(cv.compressed_to_rgb(_compressed(fmt, data)), RGB)
+
+
+def test_compressed_from_rgb8_keeps_channel_order():
+    ok, data = cv2.imencode(".png", RGB)  # the payload is in RGB order, as the format says
+    assert ok
+    out = cv.compressed_to_rgb(_compressed("rgb8; png compressed rgb8", data))
+    np.testing.assert_array_equal(out, RGB)
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "jpg", "rgb8; jpeg compressed bgr8"])
+def test_jpeg_decodes_close(fmt):
+    smooth = np.zeros((16, 16, 3), np.uint8)
+    smooth[..., 0] = 200
+    smooth[..., 2] = 40
+    ok, data = cv2.imencode(".jpg", smooth[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+    assert ok
+    out = cv.compressed_to_rgb(_compressed(fmt, data))
+    assert out.shape == (16, 16, 3) and np.abs(out.astype(int) - smooth).max() <= 4
+
+
+def test_compressed_grey_and_16_bit_png():
+    gray = RGB[:, :, 2]
+    _, data = cv2.imencode(".png", gray)
+    np.testing.assert_array_equal(
+        cv.compressed_to_rgb(_compressed("mono8; png", data)), _gray3(gray)
+    )
+    _, data = cv2.imencode(".png", gray.astype(np.uint16) * 257)
+    np.testing.assert_array_equal(cv.compressed_to_rgb(_compressed("png", data)), _gray3(gray))
+
+
+def test_corrupt_and_empty_compressed_data():
+    with pytest.raises(cv.ConversionError, match=r"corrupt compressed image.*'jpeg'"):
+        cv.compressed_to_rgb(_compressed("jpeg", b"\xff\xd8 this is not a jpeg"))
+    with pytest.raises(cv.ConversionError, match="has no data"):
+        cv.compressed_to_rgb(_compressed("png", b""))
+
+
+@pytest.mark.parametrize("fmt", ["tiff", "16UC1; compressedDepth png", ""])
+def test_unsupported_compressed_format(fmt):
+    with pytest.raises(cv.ConversionError, match="unsupported compressed image format"):
+        cv.compressed_to_rgb(_compressed(fmt, b"\x00"))
+
+
+INTR = Intrinsics(640, 480, 585.0, 586.0, 320.0, 240.0)
+
+
+def test_camera_info_round_trip_and_half_pixel_convention():
+    msg = cv.intrinsics_to_camera_info(INTR, STAMP_NS, "camera_optical_frame")
+    assert (msg.width, msg.height, msg.distortion_model) == (640, 480, "plumb_bob")
+    k = np.asarray(msg.k).reshape(3, 3)
+    # ROS puts pixel centres on integers, Intrinsics on half-integers
+    np.testing.assert_allclose(k, [[585, 0, 319.5], [0, 586, 239.5], [0, 0, 1]])
+    np.testing.assert_allclose(np.asarray(msg.p).reshape(3, 4)[:, :3], k)
+    np.testing.assert_allclose(np.asarray(msg.r), np.eye(3).reshape(-1))
+    assert list(msg.d) == [0.0] * 5
+    assert cv.time_to_ns(msg.header.stamp) == STAMP_NS
+    assert cv.camera_info_to_intrinsics(msg) == INTR
+
+
+def test_camera_info_distortion_rejected_unless_allowed():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.d = [0.1, 0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(cv.ConversionError, match=r"distortion.*plumb_bob.*0\.1"):
+        cv.camera_info_to_intrinsics(msg)
+    assert cv.camera_info_to_intrinsics(msg, allow_distortion=True) == INTR
+
+
+def test_camera_info_errors():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    bad_k = CameraInfo(width=640, height=480)
+    with pytest.raises(cv.ConversionError, match="focal lengths must be positive"):
+        cv.camera_info_to_intrinsics(bad_k)
+    msg.width = 0
+    with pytest.raises(cv.ConversionError, match="size must be positive"):
+        cv.camera_info_to_intrinsics(msg)
+    msg.width, msg.binning_x = 640, 2
+    with pytest.raises(cv.ConversionError, match="binning 2x0"):
+        cv.camera_info_to_intrinsics(msg)
+    msg.binning_x = 0
+    msg.roi.width, msg.roi.height = 100, 100
+    with pytest.raises(cv.ConversionError, match="ROI 100x100"):
+        cv.camera_info_to_intrinsics(msg)
+    msg.roi.width, msg.roi.height = 0, 0
+    k = np.asarray(msg.k).copy()
+    k[1] = 2.0  # skew
+    msg.k = k
+    with pytest.raises(cv.ConversionError, match="must be"):
+        cv.camera_info_to_intrinsics(msg)
+
+
+def _random_pose(rng):
+    q = rng.normal(size=4)
+    return poses.pose_from_quat_translation(q / np.linalg.norm(q), rng.normal(size=3))
+
+
+def test_pose_round_trip_random():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        world_from_cam = _random_pose(rng)
+        msg = cv.matrix_to_pose_stamped(world_from_cam, "map", STAMP_NS)
+        assert msg.pose.orientation.w >= 0
+        back, frame, stamp = cv.pose_stamped_to_matrix(msg, expected_frame="map")
+        np.testing.assert_allclose(back, world_from_cam, atol=1e-12)
+        assert (frame, stamp) == ("map", STAMP_NS)
+
+
+def test_quaternion_order_at_the_edge_is_xyzw():
+    s = math.sqrt(0.5)
+    yaw90 = poses.make_pose(rotations.quat_to_matrix(np.array([s, 0, 0, s])), np.array([1, 2, 3]))
+    msg = cv.matrix_to_pose_stamped(yaw90, "map", 0)
+    o = msg.pose.orientation
+    np.testing.assert_allclose([o.x, o.y, o.z, o.w], [0, 0, s, s], atol=1e-12)
+    assert (msg.pose.position.x, msg.pose.position.y, msg.pose.position.z) == (1, 2, 3)
+    incoming = PoseStamped()
+    incoming.header.frame_id = "map"
+    incoming.pose.orientation.z, incoming.pose.orientation.w = s, s  # 90 deg about z
+    R = cv.pose_stamped_to_matrix(incoming)[0][:3, :3]
+    np.testing.assert_allclose(R @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+def _pose_msg(x=0.0, qw=1.0, qx=0.0, frame="map"):
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.position.x = x
+    msg.pose.orientation.w, msg.pose.orientation.x = qw, qx
+    return msg
+
+
+def test_near_unit_quaternion_is_normalised_within_tolerance():
+    T, _, _ = cv.pose_stamped_to_matrix(_pose_msg(qw=1.0 + 0.5 * cv.QUAT_NORM_TOL))
+    np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"qw": 2.0}, r"not a unit quaternion.*norm 2 \(tolerance 0.001\)"),
+        ({"qw": 0.0}, "not a unit quaternion"),
+        ({"qw": 1.0 + 2 * cv.QUAT_NORM_TOL}, "not a unit quaternion"),
+        ({"qw": float("nan")}, "orientation is not finite"),
+        ({"x": float("inf")}, "position is not finite"),
+        ({"frame": "odom"}, "PoseStamped is in frame 'odom', expected 'map'"),
+        ({"frame": ""}, "empty frame_id"),
+    ],
+)
+def test_bad_poses_are_rejected_with_the_reason(kwargs, match):
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.pose_stamped_to_matrix(_pose_msg(**kwargs), expected_frame="map")
+
+
+def test_matrix_to_pose_rejects_non_rigid():
+    with pytest.raises(cv.ConversionError, match="not a rotation"):
+        cv.matrix_to_pose_stamped(np.diag([2.0, 1, 1, 1]), "map", 0)
+    with pytest.raises(cv.ConversionError, match=r"\(4, 4\)"):
+        cv.matrix_to_pose_stamped(np.eye(3), "map", 0)
+    bad = np.eye(4)
+    bad[0, 3] = np.nan
+    with pytest.raises(cv.ConversionError, match="non-finite"):
+        cv.matrix_to_pose_stamped(bad, "map", 0)
+
+
+def test_covariance_layout_is_row_major_ros_order():
+    a = np.arange(36, dtype=np.float64).reshape(6, 6)
+    cov = a + a.T  # symmetric, distinct off-diagonal pairs
+    world_from_cam = _random_pose(np.random.default_rng(1))
+    msg = cv.matrix_to_pose_with_covariance(world_from_cam, cov, "map", STAMP_NS)
+    flat = np.asarray(msg.pose.covariance)
+    assert flat.shape == (36,)
+    for i in range(6):
+        for j in range(6):
+            assert flat[6 * i + j] == cov[i, j]
+    assert flat[0] == cov[0, 0] and flat[35] == cov[5, 5]  # var(x), var(rotZ)
+    assert flat[3] == cov[0, 3]  # cov(x, rotX)
+    back, frame, stamp = cv.pose_stamped_to_matrix(msg, "map")
+    np.testing.assert_allclose(back, world_from_cam, atol=1e-12)
+    assert (frame, stamp) == ("map", STAMP_NS)
+
+
+@pytest.mark.parametrize(
+    "cov, match",
+    [
+        (np.eye(3), r"\(6, 6\)"),
+        (np.full((6, 6), np.nan), "non-finite"),
+        (np.triu(np.ones((6, 6))), "not symmetric"),
+        (-np.eye(6), "negative variances"),
+    ],
+)
+def test_bad_covariance(cov, match):
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.matrix_to_pose_with_covariance(np.eye(4), cov, "map", 0)
+
+
+def test_stamp_helpers():
+    t = cv.ns_to_time(STAMP_NS)
+    assert (t.sec, t.nanosec) == (1_767_225_600, 123_456_789)
+    assert cv.time_to_ns(t) == STAMP_NS
+    assert cv.time_to_ns(cv.ns_to_time(0)) == 0
+    with pytest.raises(cv.ConversionError, match="non-negative"):
+        cv.ns_to_time(-1)
+    with pytest.raises(cv.ConversionError, match="int32"):
+        cv.ns_to_time(2**31 * 10**9)
