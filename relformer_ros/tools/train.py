@@ -1,0 +1,49 @@
+"""relformer-train: train a Relformer model from a YAML config (thin CLI over ``train``)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from relformer_ros.tools.logging_setup import setup_logging
+from relformer_ros.training.config import load_train_config
+from relformer_ros.training.trainer import train
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="relformer-train", description=__doc__)
+    p.add_argument("config", help="training YAML (see config/train/)")
+    p.add_argument("--output-dir", help="override output_dir")
+    p.add_argument("--epochs", type=int, help="override epochs")
+    p.add_argument("--max-steps", type=int, help="override max_steps (0: all epochs)")
+    p.add_argument("--seed", type=int, help="override seed")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="override device")
+    p.add_argument("--resume", action="store_true", help="continue from output_dir/last.pt")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level)
+    cfg = load_train_config(
+        args.config,
+        output_dir=args.output_dir,
+        epochs=args.epochs,
+        max_steps=args.max_steps,
+        seed=args.seed,
+        device=args.device,
+    )
+    result = train(cfg, resume=args.resume, progress=not args.no_progress)
+    last = result.history[-1] if result.history else {}
+    logging.getLogger("relformer_ros").info(
+        "done: %d steps, %d epochs; last checkpoint %s; best %s; last record %s",
+        result.steps, result.epochs, result.last_checkpoint, result.best_checkpoint, last,
+    )  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Training: config, frames and pairs, frozen-backbone feature bank, the training loop."""

@@ -1,0 +1,138 @@
+"""Training configuration: frozen dataclasses loaded from YAML (unknown keys rejected).
+
+The model section names a preset and overrides some of its fields::
+
+    model: {preset: cpu, variant: conv}
+
+is the ``cpu`` preset with ``variant: conv``; nested sections (``trans.transformer.layers``)
+merge key by key. The paper's optimiser settings are the defaults (Adam, β 0.9/0.999,
+ε 1e-10, lr 1e-4, weight decay 1e-4, batch 8).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Mapping
+from typing import Any, Literal
+
+from relformer_ros.config import ConfigError, from_dict, load_yaml, to_dict
+from relformer_ros.data.pairs import PairMiningConfig
+from relformer_ros.model.config import ModelConfig, preset
+from relformer_ros.model.losses import LossConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetConfig:
+    """Where posed images come from.
+
+    format: ``seven_scenes`` (also the synthetic renderer's output) or ``cambridge``.
+    root: a folder of scene folders, or one scene folder.
+    scenes / exclude_scenes: scene names to keep / drop (empty ``scenes``: all found).
+    split: which frames of each scene (``train``/``test`` split files, or ``all``).
+    pair_file: a Relformer pair CSV (paths relative to ``root``/scene); else pairs are mined.
+    mining: pair mining by backbone descriptor, filtered by pose bounds.
+    max_frames_per_scene: keep every n-th frame so that at most this many remain (0: all).
+    """
+
+    format: Literal["seven_scenes", "cambridge"] = "seven_scenes"
+    root: str = ""
+    scenes: tuple[str, ...] = ()
+    exclude_scenes: tuple[str, ...] = ()
+    split: Literal["train", "test", "all"] = "train"
+    pair_file: str | None = None
+    mining: PairMiningConfig = PairMiningConfig()
+    max_frames_per_scene: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Adam as in the paper, with a step schedule (lr × gamma every ``step_epochs``)."""
+
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-10
+    weight_decay: float = 1e-4
+    batch_size: int = 8
+    step_epochs: int = 10
+    gamma: float = 0.5
+    grad_clip: float = 0.0  # max gradient norm; 0 disables
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One training run.
+
+    precompute_features: run the frozen backbone once per image (``feature_copies`` augmented
+        views each, the first the plain test-time view) and train the branches on the stored
+        maps; requires ``model.backbone.freeze``. Makes CPU training practical.
+    feature_dtype: storage precision of precomputed maps.
+    pairs_per_epoch: pairs drawn per epoch from the pools (0: one per query with a pool).
+    val_pairs: validation queries (top-1 retrieved reference each), drawn once, fixed.
+    max_steps: stop after this many optimiser steps (0: run all epochs); for smoke tests.
+    device: ``auto`` takes CUDA when present.
+    """
+
+    model: ModelConfig = dataclasses.field(default_factory=lambda: preset("cpu"))
+    loss: LossConfig = LossConfig()
+    optim: OptimConfig = OptimConfig()
+    train_data: DatasetConfig = DatasetConfig()
+    val_data: DatasetConfig | None = None
+    epochs: int = 30
+    pairs_per_epoch: int = 0
+    val_pairs: int = 256
+    val_every_epochs: int = 1
+    seed: int = 0
+    output_dir: str = "runs/train"
+    precompute_features: bool = True
+    feature_copies: int = 2
+    feature_dtype: Literal["float16", "float32"] = "float16"
+    num_workers: int = 0
+    max_steps: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int = 0  # torch intra-op threads on CPU; 0 keeps torch's default
+
+    def __post_init__(self) -> None:
+        if self.precompute_features and not self.model.backbone.freeze:
+            raise ConfigError("precompute_features needs model.backbone.freeze: true")
+        if self.feature_copies < 1:
+            raise ConfigError(f"feature_copies must be >= 1, got {self.feature_copies}")
+        if self.epochs < 1 or self.optim.batch_size < 1:
+            raise ConfigError("epochs and optim.batch_size must be positive")
+        if self.model.input_size[0] != self.model.input_size[1]:
+            raise ConfigError(f"training uses square crops; input_size {self.model.input_size}")
+
+
+def _merge(base: dict[str, Any], overrides: Mapping[str, Any], where: str) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in overrides.items():
+        if key not in out:
+            raise ConfigError(f"{where}: unknown key {key!r}; valid keys: {sorted(out)}")
+        if isinstance(out[key], dict) and isinstance(value, Mapping):
+            out[key] = _merge(out[key], value, f"{where}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
+def resolve_model(section: Mapping[str, Any] | None) -> dict[str, Any]:
+    """A full model config dict: the named preset (default ``cpu``) with overrides merged."""
+    section = dict(section or {})
+    name = section.pop("preset", "cpu")
+    if not isinstance(name, str):
+        raise ConfigError(f"model.preset must be a preset name, got {name!r}")
+    return _merge(to_dict(preset(name)), section, "model")
+
+
+def train_config_from_dict(data: Mapping[str, Any], where: str = "") -> TrainConfig:
+    """TrainConfig from a mapping whose ``model`` section is preset + overrides."""
+    data = dict(data)
+    data["model"] = resolve_model(data.get("model"))
+    return from_dict(TrainConfig, data, where=where)
+
+
+def load_train_config(path: str | pathlib.Path, **overrides: Any) -> TrainConfig:
+    """Load a training YAML; ``overrides`` replace top-level keys (e.g. ``output_dir``)."""
+    data = load_yaml(path)
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return train_config_from_dict(data, where=str(path))

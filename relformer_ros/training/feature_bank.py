@@ -1,0 +1,184 @@
+"""Frozen-backbone features of every training image, computed once (with augmented copies).
+
+With a frozen backbone the per-image features do not change during training, so they are
+computed once: copy 0 of each image is the test-time view (resize + centre crop), copies 1.. are
+train-time views (random crop + colour jitter, seeded by (seed, image, copy)). Training then
+runs only the branches, which makes CPU training practical. The bank is cached on disk under a
+key of everything it depends on, so a resumed run does not recompute it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import pathlib
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from relformer_ros.atomic import atomic_torch_save
+from relformer_ros.config import to_dict
+from relformer_ros.data.frame import PosedFrame
+from relformer_ros.data.image_io import read_rgb
+from relformer_ros.data.transforms import TransformConfig, build_transform
+from relformer_ros.model.config import ModelConfig
+from relformer_ros.model.relformer import Features, Relformer
+
+logger = logging.getLogger(__name__)
+
+BANK_VERSION = 1
+
+
+def transform_config(cfg: ModelConfig, jitter: float = 0.5) -> TransformConfig:
+    """The paper's transform scaled to the model's input: resize to 256/224 of the crop."""
+    crop = cfg.input_size[0]
+    return TransformConfig(
+        resize=round(crop * 256 / 224),
+        crop=crop,
+        brightness=jitter,
+        contrast=jitter,
+        saturation=jitter,
+        mean=cfg.normalization_mean,
+        std=cfg.normalization_std,
+    )
+
+
+@dataclasses.dataclass
+class FeatureBank:
+    """Features of N images × ``copies`` views; row ``i * copies + c`` is image i, view c.
+
+    trans, rot: (N·copies, C, H, W) maps (None for the baseline variant); global_desc:
+    (N·copies, 1280). Stored in the bank's dtype; ``gather`` returns float32 ``Features``.
+    """
+
+    copies: int
+    trans: Tensor | None
+    rot: Tensor | None
+    global_desc: Tensor
+
+    @property
+    def num_images(self) -> int:
+        return self.global_desc.shape[0] // self.copies
+
+    def gather(self, images: Tensor, copies: Tensor, device: torch.device | str) -> Features:
+        """Features of (image, copy) index pairs, as float32 on ``device``."""
+        rows = images * self.copies + copies
+
+        def take(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t.index_select(0, rows).to(device, torch.float32)
+
+        return Features(
+            trans=take(self.trans), rot=take(self.rot), global_desc=take(self.global_desc)
+        )
+
+    def descriptors(self) -> np.ndarray:
+        """(N, 1280) float32 global descriptors of the test-time view (for pair mining)."""
+        return self.global_desc[:: self.copies].float().numpy()
+
+
+def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, seed: int) -> str:
+    """Hash of everything the bank depends on (backbone, input, images, views)."""
+    backbone = to_dict(model_cfg.backbone)
+    payload = {
+        "version": BANK_VERSION,
+        "backbone": backbone,
+        "input_size": list(model_cfg.input_size),
+        "mean": list(model_cfg.normalization_mean),
+        "std": list(model_cfg.normalization_std),
+        "trans": [model_cfg.trans.endpoint, model_cfg.trans.pool],
+        "rot": [model_cfg.rot.endpoint, model_cfg.rot.pool],
+        "variant": model_cfg.variant,
+        "copies": copies,
+        "seed": seed,
+        "images": [str(f.image_path) for f in frames],
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@torch.no_grad()
+def compute_bank(
+    model: Relformer,
+    frames: Sequence[PosedFrame],
+    copies: int = 1,
+    seed: int = 0,
+    dtype: torch.dtype = torch.float16,
+    batch_size: int = 16,
+    device: torch.device | str = "cpu",
+    desc: str = "features",
+) -> FeatureBank:
+    """Run the (frozen) backbone over ``frames`` × ``copies`` views."""
+    if not frames:
+        raise ValueError("no frames to extract features from")
+    tcfg = transform_config(model.cfg)
+    test_tf, train_tf = build_transform(tcfg, train=False), build_transform(tcfg, train=True)
+    was_training = model.training
+    model.eval()
+    out: dict[str, list[Tensor]] = {"trans": [], "rot": [], "global_desc": []}
+    views: list[Tensor] = []
+
+    def flush() -> None:
+        feats = model.extract(torch.stack(views).to(device), with_global=True)
+        for name in out:
+            t = getattr(feats, name)
+            if t is not None:
+                out[name].append(t.to("cpu", dtype))
+        views.clear()
+
+    for i, frame in enumerate(tqdm(frames, desc=desc, unit="img", leave=False)):
+        image = read_rgb(frame.image_path)
+        for c in range(copies):
+            if c == 0:
+                views.append(test_tf(image))
+            else:
+                views.append(train_tf(image, np.random.default_rng([seed, i, c])))
+        if len(views) >= batch_size:
+            flush()
+    if views:
+        flush()
+    model.train(was_training)
+    return FeatureBank(
+        copies=copies,
+        trans=torch.cat(out["trans"]) if out["trans"] else None,
+        rot=torch.cat(out["rot"]) if out["rot"] else None,
+        global_desc=torch.cat(out["global_desc"]),
+    )
+
+
+def cached_bank(
+    cache_dir: str | pathlib.Path,
+    model: Relformer,
+    frames: Sequence[PosedFrame],
+    copies: int,
+    seed: int,
+    dtype: torch.dtype,
+    device: torch.device | str,
+    desc: str,
+) -> FeatureBank:
+    """``compute_bank`` through an on-disk cache keyed by ``bank_key``."""
+    key = bank_key(model.cfg, frames, copies, seed)
+    path = pathlib.Path(cache_dir) / f"features-{key}.pt"
+    if path.is_file():
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+            if data.get("key") == key and data["global_desc"].dtype == dtype:
+                logger.info("loaded cached features %s", path)
+                return FeatureBank(data["copies"], data["trans"], data["rot"], data["global_desc"])
+        except Exception as e:  # a corrupt cache is recomputed, never trusted
+            logger.warning("ignoring unreadable feature cache %s: %s", path, e)
+    bank = compute_bank(model, frames, copies, seed, dtype, device=device, desc=desc)
+    atomic_torch_save(
+        {
+            "key": key,
+            "copies": bank.copies,
+            "trans": bank.trans,
+            "rot": bank.rot,
+            "global_desc": bank.global_desc,
+        },
+        path,
+    )
+    return bank

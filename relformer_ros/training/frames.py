@@ -1,0 +1,74 @@
+"""Posed frames and pairs for training and evaluation, from a DatasetConfig."""
+
+from __future__ import annotations
+
+import logging
+import pathlib
+from collections.abc import Sequence
+
+import numpy as np
+
+from relformer_ros.data.cambridge import read_cambridge
+from relformer_ros.data.frame import PosedFrame
+from relformer_ros.data.pair_file import frames_from_record, read_pair_file
+from relformer_ros.data.seven_scenes import find_scenes, read_seven_scenes
+from relformer_ros.training.config import DatasetConfig
+
+logger = logging.getLogger(__name__)
+
+
+def scene_dirs(cfg: DatasetConfig) -> list[pathlib.Path]:
+    """The scene folders selected by ``cfg`` (sorted by name)."""
+    root = pathlib.Path(cfg.root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"dataset root not found: {root}")
+    if cfg.format == "seven_scenes":
+        dirs = find_scenes(root)
+    else:
+        marker = "dataset_train.txt"
+        dirs = (
+            [root]
+            if (root / marker).is_file()
+            else sorted(p.parent for p in root.glob(f"*/{marker}"))
+        )
+    names = {d.name for d in dirs}
+    missing = sorted(set(cfg.scenes) - names)
+    if missing:
+        raise FileNotFoundError(f"scenes {missing} not found under {root} (found {sorted(names)})")
+    dirs = [d for d in dirs if (not cfg.scenes or d.name in cfg.scenes)]
+    dirs = [d for d in dirs if d.name not in cfg.exclude_scenes]
+    if not dirs:
+        raise FileNotFoundError(f"no {cfg.format} scenes selected under {root}")
+    return dirs
+
+
+def load_frames(cfg: DatasetConfig) -> list[PosedFrame]:
+    """All frames of the selected scenes and split, subsampled per ``max_frames_per_scene``."""
+    frames: list[PosedFrame] = []
+    for scene_dir in scene_dirs(cfg):
+        if cfg.format == "seven_scenes":
+            scene_frames = read_seven_scenes(scene_dir, cfg.split)
+        else:
+            splits = ("train", "test") if cfg.split == "all" else (cfg.split,)
+            scene_frames = [f for s in splits for f in read_cambridge(scene_dir, s)]
+        frames.extend(subsample(scene_frames, cfg.max_frames_per_scene))
+    logger.info("%d frames from %s (%s split)", len(frames), cfg.root, cfg.split)
+    return frames
+
+
+def subsample(frames: Sequence[PosedFrame], max_frames: int) -> list[PosedFrame]:
+    """Evenly spaced subset of at most ``max_frames`` frames (all when 0)."""
+    if max_frames <= 0 or len(frames) <= max_frames:
+        return list(frames)
+    idx = np.linspace(0, len(frames) - 1, max_frames).round().astype(int)
+    return [frames[i] for i in np.unique(idx)]
+
+
+def load_pair_file_frames(cfg: DatasetConfig) -> list[tuple[PosedFrame, PosedFrame]]:
+    """(query, reference) frames of ``cfg.pair_file`` (column a is the query, b the reference)."""
+    if cfg.pair_file is None:
+        raise ValueError("the dataset config names no pair_file")
+    records = read_pair_file(cfg.pair_file)
+    pairs = [frames_from_record(r, cfg.root) for r in records]
+    keep = [p for p in pairs if (not cfg.scenes or p[0].scene in cfg.scenes)]
+    return [p for p in keep if p[0].scene not in cfg.exclude_scenes]

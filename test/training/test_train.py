@@ -1,0 +1,100 @@
+"""Training runs end to end on rendered scenes: outputs, determinism, resume, config errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from relformer_ros.config import ConfigError
+from relformer_ros.data.synthetic.generate import RenderConfig, render_dataset
+from relformer_ros.data.synthetic.scene import SceneConfig
+from relformer_ros.model.checkpoint import load_checkpoint
+from relformer_ros.training.config import load_train_config, train_config_from_dict
+from relformer_ros.training.trainer import train
+
+
+@pytest.fixture(scope="module")
+def scenes_root(tmp_path_factory):
+    cfg = RenderConfig(
+        width=80, height=64, num_sequences=2, frames_per_sequence=10, test_sequences=1,
+        scene=SceneConfig(texture_size=64),
+    )  # fmt: skip
+    root = tmp_path_factory.mktemp("scenes")
+    render_dataset(cfg, root, num_scenes=2, seed=11)
+    return root
+
+
+def _cfg(root, out, **kw):
+    data = {
+        "model": {"preset": "tiny", "backbone": {"freeze": True}},
+        "train_data": {"root": str(root), "split": "train",
+                       "mining": {"num_neighbors": 5, "max_distance": None,
+                                  "max_angle_deg": None}},
+        "val_data": {"root": str(root), "split": "all"},
+        "epochs": 2,
+        "val_pairs": 8,
+        "feature_copies": 2,
+        "output_dir": str(out),
+        "threads": 1,
+    }  # fmt: skip
+    data.update(kw)
+    return train_config_from_dict(data)
+
+
+def test_training_writes_checkpoints_logs_and_is_deterministic(scenes_root, tmp_path):
+    cfg = _cfg(scenes_root, tmp_path / "a")
+    result = train(cfg, progress=False)
+    out = tmp_path / "a"
+    for name in ("last.pt", "best.pt", "last.state.pt", "history.json", "config.yaml"):
+        assert (out / name).is_file(), name
+    history = json.loads((out / "history.json").read_text())
+    assert [h["epoch"] for h in history] == [1, 2]
+    for key in ("val_median_position_m", "val_median_rotation_deg", "nearest_median_rotation_deg"):
+        assert key in history[-1]
+    # 20 train-split frames (10 per scene), batch 8 -> 2 steps per epoch
+    assert result.steps == 4
+    rows = list(csv.reader((out / "train_log.csv").open()))
+    assert rows[0][:4] == ["step", "epoch", "lr", "loss"]
+
+    _model, mcfg, meta = load_checkpoint(out / "last.pt")
+    assert mcfg == cfg.model
+    assert json.loads(meta["extra"]["metrics"])["step"] == 4
+
+    again = train(_cfg(scenes_root, tmp_path / "b"), progress=False)
+    fp_a = load_checkpoint(result.last_checkpoint)[2]["fingerprint"]
+    fp_b = load_checkpoint(again.last_checkpoint)[2]["fingerprint"]
+    assert fp_a == fp_b, "training with the same seed on CPU must be deterministic"
+
+
+def test_resume_continues_exactly(scenes_root, tmp_path):
+    full = train(_cfg(scenes_root, tmp_path / "full", epochs=3), progress=False)
+    part = _cfg(scenes_root, tmp_path / "part", epochs=1)
+    train(part, progress=False)
+    resumed = train(_cfg(scenes_root, tmp_path / "part", epochs=3), resume=True, progress=False)
+    assert resumed.steps == full.steps
+    fp_full = load_checkpoint(full.last_checkpoint)[2]["fingerprint"]
+    fp_resumed = load_checkpoint(resumed.last_checkpoint)[2]["fingerprint"]
+    assert fp_full == fp_resumed
+    assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
+
+
+def test_resume_without_a_run_fails_clearly(scenes_root, tmp_path):
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        train(_cfg(scenes_root, tmp_path / "none"), resume=True, progress=False)
+
+
+def test_config_presets_overrides_and_errors(tmp_path):
+    cfg = train_config_from_dict({"model": {"preset": "paper", "variant": "conv",
+                                            "backbone": {"freeze": True}}})  # fmt: skip
+    assert cfg.model.variant == "conv" and cfg.model.trans.transformer.d_model == 512
+    assert cfg.optim.lr == 1e-4 and cfg.optim.eps == 1e-10 and cfg.optim.batch_size == 8
+    with pytest.raises(ConfigError, match="model: unknown key 'varient'"):
+        train_config_from_dict({"model": {"varient": "conv"}})
+    with pytest.raises(ConfigError, match="freeze"):
+        train_config_from_dict({"model": {"backbone": {"freeze": False}}})
+    f = tmp_path / "t.yaml"
+    f.write_text("epochs: 3\nbogus: 1\n")
+    with pytest.raises(ConfigError, match="bogus"):
+        load_train_config(f)
