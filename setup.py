@@ -27,6 +27,7 @@ setup(
     entry_points={
         "console_scripts": [
             "relformer-bag = relformer_ros.tools.bag:main",
+            "relformer-eval = relformer_ros.tools.evaluate:main",
             "relformer-train = relformer_ros.tools.train:main",
         ],
     },

@@ -1,0 +1,205 @@
+"""Evaluate models and the nearest-anchor baseline on the same retrieved query/reference pairs.
+
+Per scene, every query (the ``query_split`` frames) is paired with its top-1 reference from the
+``database_split`` frames of the same scene, retrieved by cosine similarity of the pretrained
+backbone's global descriptor — the same pairs for every method, so the comparison is fair. A
+pair file can replace retrieval. The query pose is recovered from the reference's known pose and
+the predicted relative pose; the nearest-anchor baseline takes the reference's pose as it is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import pathlib
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from relformer_ros.atomic import atomic_write_text
+from relformer_ros.config import to_dict
+from relformer_ros.data.frame import PosedFrame
+from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
+from relformer_ros.evaluation.metrics import ErrorSummary, pose_errors, summarize
+from relformer_ros.evaluation.plots import plot_error_cdfs, plot_trajectories
+from relformer_ros.evaluation.report import median_table, results_to_json, threshold_table
+from relformer_ros.geometry.poses import apply_relative_pose
+from relformer_ros.model.checkpoint import load_checkpoint
+from relformer_ros.model.config import preset
+from relformer_ros.model.relformer import Relformer, build_model
+from relformer_ros.training.config import DatasetConfig
+from relformer_ros.training.feature_bank import compute_bank
+from relformer_ros.training.frames import load_frames, load_pair_file_frames, subsample
+
+logger = logging.getLogger(__name__)
+
+NEAREST = "nearest anchor"
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """An evaluation run.
+
+    data: the scenes (``split`` is ignored: queries and database come from the splits below).
+    models: display name -> checkpoint path (each is evaluated on the same pairs).
+    max_queries_per_scene: evenly spaced subset of the queries (0: all).
+    protocol: label written into the report (``seen`` / ``unseen``).
+    """
+
+    data: DatasetConfig
+    models: Mapping[str, str]
+    output_dir: str = "runs/eval"
+    query_split: str = "test"
+    database_split: str = "train"
+    max_queries_per_scene: int = 0
+    protocol: str = "unseen"
+    device: str = "cpu"
+    threads: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenePairs:
+    """The evaluation pairs of one scene: queries and their retrieved references."""
+
+    scene: str
+    queries: list[PosedFrame]
+    references: list[PosedFrame]
+
+
+@dataclasses.dataclass
+class EvalReport:
+    """Per method and scene: summaries, raw errors and estimated positions; output paths."""
+
+    results: dict[str, dict[str, ErrorSummary]]
+    errors: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]
+    positions: dict[str, dict[str, np.ndarray]]
+    files: dict[str, pathlib.Path] = dataclasses.field(default_factory=dict)
+
+    def markdown(self) -> str:
+        return median_table(self.results) + "\n\n" + threshold_table(self.results)
+
+
+def _retrieval_model() -> Relformer:
+    # Only the pretrained backbone's global descriptor is used; the branches are irrelevant.
+    cfg = preset("cpu")
+    return build_model(cfg).eval()
+
+
+def retrieve_pairs(
+    queries: Sequence[PosedFrame], database: Sequence[PosedFrame], device: str = "cpu"
+) -> list[PosedFrame]:
+    """Top-1 reference for each query by backbone descriptor (no pose information used)."""
+    model = _retrieval_model().to(device)
+    q_desc = compute_bank(model, queries, device=device, desc="query descriptors").descriptors()
+    d_desc = compute_bank(model, database, device=device, desc="database descriptors").descriptors()
+    cfg = PairMiningConfig(num_neighbors=1, max_distance=None, max_angle_deg=None)
+    pool = mine_pairs(queries, q_desc, database, d_desc, cfg=cfg)
+    missing = [i for i, n in enumerate(pool.neighbours) if len(n) == 0]
+    if missing:
+        raise ValueError(f"{len(missing)} queries found no reference in their scene's database")
+    return [database[int(n[0])] for n in pool.neighbours]
+
+
+def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
+    """Evaluation pairs per scene (from the pair file, or by retrieval)."""
+    if cfg.data.pair_file:
+        by_scene: dict[str, ScenePairs] = {}
+        for q, r in load_pair_file_frames(cfg.data):
+            sp = by_scene.setdefault(q.scene, ScenePairs(q.scene, [], []))
+            sp.queries.append(q)
+            sp.references.append(r)
+        return list(by_scene.values())
+    queries = load_frames(dataclasses.replace(cfg.data, split=cfg.query_split))
+    database = load_frames(
+        dataclasses.replace(cfg.data, split=cfg.database_split, max_frames_per_scene=0)
+    )
+    out = []
+    for scene in dict.fromkeys(f.scene for f in queries):
+        q = subsample([f for f in queries if f.scene == scene], cfg.max_queries_per_scene)
+        d = [f for f in database if f.scene == scene]
+        out.append(ScenePairs(scene, q, retrieve_pairs(q, d, cfg.device)))
+    return out
+
+
+@torch.no_grad()
+def predict_query_poses(
+    model: Relformer, pairs: ScenePairs, device: str = "cpu", batch: int = 32
+) -> np.ndarray:
+    """(N, 4, 4) query poses recovered from the model's relative poses."""
+    model.eval()
+    frames = list(dict.fromkeys([*pairs.queries, *pairs.references]))
+    index = {id(f): i for i, f in enumerate(frames)}
+    bank = compute_bank(model, frames, dtype=torch.float32, device=device, desc=pairs.scene)
+    qi = torch.tensor([index[id(f)] for f in pairs.queries])
+    ri = torch.tensor([index[id(f)] for f in pairs.references])
+    ts, Rs = [], []
+    for s in range(0, len(qi), batch):
+        c = torch.zeros(len(qi[s : s + batch]), dtype=torch.long)
+        out = model.relative_pose(
+            bank.gather(qi[s : s + batch], c, device), bank.gather(ri[s : s + batch], c, device)
+        )
+        ts.append(out["t"].double().cpu().numpy())
+        Rs.append(out["R"].double().cpu().numpy())
+    world_from_ref = np.stack([f.world_from_cam for f in pairs.references])
+    est = apply_relative_pose(
+        world_from_ref, np.concatenate(Rs), np.concatenate(ts), frame=model.cfg.translation_frame
+    )
+    return np.asarray(est)
+
+
+def evaluate(cfg: EvalConfig) -> EvalReport:
+    """Run every method on every scene's pairs; write results.{md,json} and plots."""
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    scene_pairs = build_pairs(cfg)
+    methods: dict[str, Relformer | None] = {NEAREST: None}
+    for name, path in cfg.models.items():
+        model, _, _ = load_checkpoint(path, map_location=cfg.device)
+        methods[name] = model
+    report = EvalReport({}, {}, {})
+    for sp in scene_pairs:
+        gt = np.stack([f.world_from_cam for f in sp.queries])
+        for name, model in methods.items():
+            if model is None:
+                est = np.stack([f.world_from_cam for f in sp.references])
+            else:
+                est = predict_query_poses(model, sp, cfg.device)
+            pos, rot = pose_errors(est, gt)
+            report.results.setdefault(name, {})[sp.scene] = summarize(pos, rot)
+            report.errors.setdefault(name, {})[sp.scene] = (pos, rot)
+            report.positions.setdefault(name, {})[sp.scene] = est[:, :3, 3]
+        logger.info(
+            "scene %s: %s",
+            sp.scene,
+            {m: round(report.results[m][sp.scene].median_rotation_deg, 2) for m in methods},
+        )
+    _write(cfg, report, scene_pairs)
+    return report
+
+
+def _write(cfg: EvalConfig, report: EvalReport, scene_pairs: Sequence[ScenePairs]) -> None:
+    out = pathlib.Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta: dict[str, Any] = {"protocol": cfg.protocol, "config": to_dict(cfg)}
+    title = f"## {cfg.protocol} scenes: median position [m] / orientation [deg]"
+    md = f"{title}\n\n{report.markdown()}\n"
+    atomic_write_text(out / "results.md", md)
+    atomic_write_text(out / "results.json", results_to_json(report.results, extra=meta))
+    pooled = {
+        m: tuple(np.concatenate([e[i] for e in per.values()]) for i in (0, 1))
+        for m, per in report.errors.items()
+    }
+    report.files["results.md"] = out / "results.md"
+    report.files["results.json"] = out / "results.json"
+    report.files["cdf"] = plot_error_cdfs(
+        pooled, out / "error_cdf.png", title=f"{cfg.protocol} scenes"
+    )
+    for sp in scene_pairs:
+        gt = np.stack([f.position for f in sp.queries])
+        refs = np.stack([f.position for f in sp.references])
+        est = {m: report.positions[m][sp.scene] for m in report.positions if m != NEAREST}
+        report.files[f"trajectory/{sp.scene}"] = plot_trajectories(
+            gt, est, out / f"trajectory_{sp.scene}.png", anchors=refs, title=sp.scene
+        )

@@ -1,0 +1,66 @@
+"""relformer-eval: median errors of models vs the nearest-anchor baseline, tables and plots."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from relformer_ros.config import from_dict, load_yaml
+from relformer_ros.evaluation.evaluate import EvalConfig, evaluate
+from relformer_ros.tools.logging_setup import setup_logging
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="relformer-eval", description=__doc__)
+    p.add_argument("--config", help="evaluation YAML (EvalConfig); flags below override it")
+    p.add_argument("--root", help="dataset root (scene folders in 7-Scenes format)")
+    p.add_argument("--format", choices=["seven_scenes", "cambridge"], default=None)
+    p.add_argument("--scenes", nargs="*", help="scene names (default: all under --root)")
+    p.add_argument("--pair-file", help="Relformer pair CSV instead of retrieval")
+    p.add_argument(
+        "--model", action="append", default=[], metavar="NAME=PATH", help="a checkpoint to compare"
+    )
+    p.add_argument("--output-dir")
+    p.add_argument("--protocol", help="label for the report: seen or unseen")
+    p.add_argument("--max-queries", type=int, help="queries per scene (evenly spaced; 0: all)")
+    p.add_argument("--threads", type=int)
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging(args.log_level)
+    data = load_yaml(args.config) if args.config else {}
+    section = dict(data.get("data", {}))
+    for key, value in (("root", args.root), ("format", args.format), ("pair_file", args.pair_file)):
+        if value is not None:
+            section[key] = value
+    if args.scenes:
+        section["scenes"] = args.scenes
+    data["data"] = section
+    models = dict(data.get("models", {}))
+    for item in args.model:
+        name, sep, path = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--model expects NAME=PATH, got {item!r}")
+        models[name] = path
+    data["models"] = models
+    for key, value in (
+        ("output_dir", args.output_dir),
+        ("protocol", args.protocol),
+        ("max_queries_per_scene", args.max_queries),
+        ("threads", args.threads),
+    ):
+        if value is not None:
+            data[key] = value
+    cfg = from_dict(EvalConfig, data, where=args.config or "arguments")
+    report = evaluate(cfg)
+    print(report.markdown())
+    for name, path in report.files.items():
+        print(f"{name}: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
