@@ -8,22 +8,9 @@ import json
 import pytest
 
 from relformer_ros.config import ConfigError
-from relformer_ros.data.synthetic.generate import RenderConfig, render_dataset
-from relformer_ros.data.synthetic.scene import SceneConfig
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.training.config import load_train_config, train_config_from_dict
 from relformer_ros.training.trainer import train
-
-
-@pytest.fixture(scope="module")
-def scenes_root(tmp_path_factory):
-    cfg = RenderConfig(
-        width=80, height=64, num_sequences=2, frames_per_sequence=10, test_sequences=1,
-        scene=SceneConfig(texture_size=64),
-    )  # fmt: skip
-    root = tmp_path_factory.mktemp("scenes")
-    render_dataset(cfg, root, num_scenes=2, seed=11)
-    return root
 
 
 def _cfg(root, out, **kw):
@@ -43,8 +30,8 @@ def _cfg(root, out, **kw):
     return train_config_from_dict(data)
 
 
-def test_training_writes_checkpoints_logs_and_is_deterministic(scenes_root, tmp_path):
-    cfg = _cfg(scenes_root, tmp_path / "a")
+def test_training_writes_checkpoints_logs_and_is_deterministic(tiny_scenes_root, tmp_path):
+    cfg = _cfg(tiny_scenes_root, tmp_path / "a")
     result = train(cfg, progress=False)
     out = tmp_path / "a"
     for name in ("last.pt", "best.pt", "last.state.pt", "history.json", "config.yaml"):
@@ -62,17 +49,19 @@ def test_training_writes_checkpoints_logs_and_is_deterministic(scenes_root, tmp_
     assert mcfg == cfg.model
     assert json.loads(meta["extra"]["metrics"])["step"] == 4
 
-    again = train(_cfg(scenes_root, tmp_path / "b"), progress=False)
+    again = train(_cfg(tiny_scenes_root, tmp_path / "b"), progress=False)
     fp_a = load_checkpoint(result.last_checkpoint)[2]["fingerprint"]
     fp_b = load_checkpoint(again.last_checkpoint)[2]["fingerprint"]
     assert fp_a == fp_b, "training with the same seed on CPU must be deterministic"
 
 
-def test_resume_continues_exactly(scenes_root, tmp_path):
-    full = train(_cfg(scenes_root, tmp_path / "full", epochs=3), progress=False)
-    part = _cfg(scenes_root, tmp_path / "part", epochs=1)
+def test_resume_continues_exactly(tiny_scenes_root, tmp_path):
+    full = train(_cfg(tiny_scenes_root, tmp_path / "full", epochs=3), progress=False)
+    part = _cfg(tiny_scenes_root, tmp_path / "part", epochs=1)
     train(part, progress=False)
-    resumed = train(_cfg(scenes_root, tmp_path / "part", epochs=3), resume=True, progress=False)
+    resumed = train(
+        _cfg(tiny_scenes_root, tmp_path / "part", epochs=3), resume=True, progress=False
+    )
     assert resumed.steps == full.steps
     fp_full = load_checkpoint(full.last_checkpoint)[2]["fingerprint"]
     fp_resumed = load_checkpoint(resumed.last_checkpoint)[2]["fingerprint"]
@@ -80,9 +69,9 @@ def test_resume_continues_exactly(scenes_root, tmp_path):
     assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
 
 
-def test_resume_without_a_run_fails_clearly(scenes_root, tmp_path):
+def test_resume_without_a_run_fails_clearly(tiny_scenes_root, tmp_path):
     with pytest.raises(FileNotFoundError, match="cannot resume"):
-        train(_cfg(scenes_root, tmp_path / "none"), resume=True, progress=False)
+        train(_cfg(tiny_scenes_root, tmp_path / "none"), resume=True, progress=False)
 
 
 def test_config_presets_overrides_and_errors(tmp_path):

@@ -1,0 +1,84 @@
+"""relformer-eval on rendered scenes: same pairs for every method, honest baseline, outputs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from relformer_ros.data.pair_file import record_from_frames, write_pair_file
+from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig, build_pairs, evaluate
+from relformer_ros.evaluation.metrics import pose_errors
+from relformer_ros.tools.evaluate import main as eval_main
+from relformer_ros.training.config import DatasetConfig, train_config_from_dict
+from relformer_ros.training.trainer import train
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tiny_scenes_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny_run")
+    cfg = train_config_from_dict({
+        "model": {"preset": "tiny", "backbone": {"freeze": True}},
+        "train_data": {"root": str(tiny_scenes_root),
+                       "mining": {"max_distance": None, "max_angle_deg": None}},
+        "epochs": 1, "feature_copies": 1, "output_dir": str(out), "threads": 1,
+    })  # fmt: skip
+    return train(cfg, progress=False).last_checkpoint
+
+
+def test_every_method_is_scored_on_the_same_pairs(tiny_scenes_root, tiny_checkpoint, tmp_path):
+    cfg = EvalConfig(
+        data=DatasetConfig(root=str(tiny_scenes_root)),
+        models={"tiny": str(tiny_checkpoint)},
+        output_dir=str(tmp_path / "eval"),
+        max_queries_per_scene=6,
+        threads=1,
+    )
+    pairs = build_pairs(cfg)
+    report = evaluate(cfg)
+    assert set(report.results) == {NEAREST, "tiny"}
+    for sp in pairs:
+        assert len(sp.queries) == 6 and all(r.scene == sp.scene for r in sp.references)
+        assert all(q.sequence == "seq-02" for q in sp.queries)  # the test split
+        assert all(r.sequence == "seq-01" for r in sp.references)  # the database
+        # the baseline's numbers are the query-reference pose differences themselves
+        gt = np.stack([f.world_from_cam for f in sp.queries])
+        ref = np.stack([f.world_from_cam for f in sp.references])
+        pos, rot = pose_errors(ref, gt)
+        s = report.results[NEAREST][sp.scene]
+        assert s.median_position_m == pytest.approx(np.median(pos))
+        assert s.median_rotation_deg == pytest.approx(np.median(rot))
+        assert report.results["tiny"][sp.scene].count == 6
+    out = tmp_path / "eval"
+    payload = json.loads((out / "results.json").read_text())
+    assert set(payload["results"]) == {NEAREST, "tiny"}
+    assert (out / "results.md").read_text().count("| tiny |") == 2
+    assert (out / "error_cdf.png").stat().st_size > 0
+    assert len(list(out.glob("trajectory_*.png"))) == 2
+
+
+def test_pair_file_replaces_retrieval_and_cli_prints_the_table(
+    tiny_scenes_root, tiny_checkpoint, tmp_path, capsys
+):
+    cfg = EvalConfig(
+        data=DatasetConfig(root=str(tiny_scenes_root)), models={}, max_queries_per_scene=4
+    )
+    pairs = build_pairs(cfg)
+    records = [
+        record_from_frames(q, r)
+        for sp in pairs
+        for q, r in zip(sp.queries, sp.references, strict=True)
+    ]
+    pair_file = tmp_path / "pairs.csv"
+    write_pair_file(pair_file, records)
+    rc = eval_main([
+        "--root", str(tiny_scenes_root), "--pair-file", str(pair_file),
+        "--model", f"tiny={tiny_checkpoint}", "--output-dir", str(tmp_path / "cli"),
+        "--threads", "1", "--log-level", "WARNING",
+    ])  # fmt: skip
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "| Method |" in text and "| tiny |" in text and NEAREST in text
+    got = json.loads((tmp_path / "cli" / "results.json").read_text())["results"][NEAREST]
+    assert sum(s["count"] for s in got["scenes"].values()) == len(records)
