@@ -1,0 +1,49 @@
+"""Pinhole camera intrinsics (no distortion) with the 7-Scenes default."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+SEVEN_SCENES_SIZE = (640, 480)
+SEVEN_SCENES_FOCAL = 585.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels for an image of ``width`` x ``height``.
+
+    The principal point is measured from the top-left corner of the top-left pixel, so the centre
+    of pixel (u, v) is at (u + 0.5, v + 0.5).
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @classmethod
+    def seven_scenes(cls, width: int = 640, height: int = 480) -> Intrinsics:
+        """The 7-Scenes colour camera (640x480, focal 585, centred) scaled to the given size."""
+        return cls(*SEVEN_SCENES_SIZE, SEVEN_SCENES_FOCAL, SEVEN_SCENES_FOCAL, 320.0, 240.0).scaled(
+            width, height
+        )
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 (the usual name of the calibration matrix)
+        """The (3, 3) calibration matrix."""
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    def scaled(self, width: int, height: int) -> Intrinsics:
+        """The same camera resampled to ``width`` x ``height`` pixels."""
+        sx, sy = width / self.width, height / self.height
+        return Intrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+
+    def to_line(self) -> str:
+        """``width height fx fy cx cy`` on one line (the ``camera.txt`` sidecar format)."""
+        return f"{self.width} {self.height} {self.fx!r} {self.fy!r} {self.cx!r} {self.cy!r}"

@@ -1,0 +1,103 @@
+"""Render whole synthetic scenes to disk: scene + trajectories + renderer + 7-Scenes writer."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import pathlib
+from collections.abc import Callable
+
+import numpy as np
+import yaml
+
+from relformer_ros.config import to_dict
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.synthetic.raycast import Renderer
+from relformer_ros.data.synthetic.scene import Scene, SceneConfig, generate_scene
+from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, generate_trajectory
+from relformer_ros.data.synthetic.writer import SevenScenesWriter
+
+logger = logging.getLogger(__name__)
+
+SCENE_INFO_FILE = "synthetic.yaml"
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """What ``render_scene`` writes; defaults give a 7-Scenes-like camera at 320x240."""
+
+    width: int = 320
+    height: int = 240
+    focal: float | None = None  # pixels; None: 7-Scenes' 585 at 640 px, scaled to ``width``
+    num_sequences: int = 4
+    frames_per_sequence: int = 500
+    test_sequences: int = 1  # the last this-many sequences are listed in TestSplit.txt
+    noise_std: float = 2.0  # sensor noise, 8-bit levels
+    write_depth: bool = True
+    png_compression: int = 1
+    scene: SceneConfig = dataclasses.field(default_factory=SceneConfig)
+    trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
+
+    def intrinsics(self) -> Intrinsics:
+        """The render camera."""
+        K = Intrinsics.seven_scenes(self.width, self.height)
+        if self.focal is not None:
+            K = dataclasses.replace(K, fx=float(self.focal), fy=float(self.focal))
+        return K
+
+
+def sequence_poses(scene: Scene, cfg: RenderConfig, seed: int) -> list[np.ndarray]:
+    """The (F, 4, 4) world_from_cam trajectories of every sequence of a scene."""
+    return [
+        generate_trajectory(scene, cfg.frames_per_sequence, seed * 1000 + s, cfg.trajectory)
+        for s in range(cfg.num_sequences)
+    ]
+
+
+def render_scene(
+    cfg: RenderConfig,
+    out_dir: str | pathlib.Path,
+    seed: int,
+    on_frame: Callable[[], None] | None = None,
+) -> pathlib.Path:
+    """Render one scene (``cfg.num_sequences`` sequences) into ``out_dir`` in 7-Scenes format.
+
+    Deterministic for ``(cfg, seed)``. Sequences are numbered from 1 (``seq-01``); the last
+    ``cfg.test_sequences`` form the test split. ``on_frame`` is called after every frame.
+    Returns the scene folder.
+    """
+    if not 0 <= cfg.test_sequences <= cfg.num_sequences:
+        raise ValueError("test_sequences must be between 0 and num_sequences")
+    out_dir = pathlib.Path(out_dir)
+    scene = generate_scene(seed, cfg.scene)
+    K = cfg.intrinsics()
+    renderer = Renderer(scene, K, noise_std=cfg.noise_std)
+    trajectories = sequence_poses(scene, cfg, seed)
+    logger.info("rendering %s: %d x %d frames", out_dir, cfg.num_sequences, cfg.frames_per_sequence)
+    with SevenScenesWriter(out_dir, K, cfg.png_compression) as writer:
+        for s, poses in enumerate(trajectories, 1):
+            for i, pose in enumerate(poses):
+                rgb, depth = renderer.render(pose, np.random.default_rng([seed, s, i]))
+                writer.write_frame(s, i, rgb, depth if cfg.write_depth else None, pose)
+                if on_frame is not None:
+                    on_frame()
+        n_train = cfg.num_sequences - cfg.test_sequences
+        writer.write_splits(range(1, n_train + 1), range(n_train + 1, cfg.num_sequences + 1))
+    info = {"seed": seed, "config": to_dict(cfg)}
+    (out_dir / SCENE_INFO_FILE).write_text(yaml.safe_dump(info, sort_keys=False))
+    return out_dir
+
+
+def render_dataset(
+    cfg: RenderConfig,
+    root: str | pathlib.Path,
+    num_scenes: int,
+    seed: int = 0,
+    on_frame: Callable[[], None] | None = None,
+) -> list[pathlib.Path]:
+    """Render ``num_scenes`` scenes ``root/synth-XXX`` with seeds ``seed``, ``seed + 1``, ..."""
+    root = pathlib.Path(root)
+    return [
+        render_scene(cfg, root / f"synth-{seed + k:03d}", seed + k, on_frame)
+        for k in range(num_scenes)
+    ]

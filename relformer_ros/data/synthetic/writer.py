@@ -1,0 +1,96 @@
+"""Writes rendered frames in the 7-Scenes on-disk format (``relformer_ros.data.seven_scenes``)."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import pathlib
+from collections.abc import Iterable
+
+import numpy as np
+
+from relformer_ros.data import image_io
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.seven_scenes import (
+    CAMERA_FILE,
+    SPLIT_FILES,
+    write_pose_file,
+    write_split_file,
+)
+
+
+class SevenScenesWriter:
+    """Writes one scene folder; PNG encoding runs on a background thread (OpenCV drops the GIL).
+
+    Use as a context manager, or call ``close()`` to wait for pending writes.
+
+    Args:
+        scene_dir: the scene folder to create.
+        intrinsics: written to ``camera.txt``.
+        png_compression: zlib level 0-9 (1 is fast and only slightly larger).
+    """
+
+    def __init__(
+        self, scene_dir: str | pathlib.Path, intrinsics: Intrinsics, png_compression: int = 1
+    ) -> None:
+        self.scene_dir = pathlib.Path(scene_dir)
+        self.scene_dir.mkdir(parents=True, exist_ok=True)
+        (self.scene_dir / CAMERA_FILE).write_text(intrinsics.to_line() + "\n")
+        self.png_compression = png_compression
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        self._pending: list[concurrent.futures.Future] = []
+
+    @staticmethod
+    def sequence_dir_name(sequence: int) -> str:
+        """``seq-XX`` for a 1-based sequence number."""
+        return f"seq-{sequence:02d}"
+
+    def write_frame(
+        self,
+        sequence: int,
+        index: int,
+        rgb: np.ndarray,
+        depth: np.ndarray | None,
+        world_from_cam: np.ndarray,
+    ) -> None:
+        """Queue ``frame-<index>.{color.png,depth.png,pose.txt}`` in ``seq-<sequence>``."""
+        seq_dir = self.scene_dir / self.sequence_dir_name(sequence)
+        seq_dir.mkdir(exist_ok=True)
+        stem = seq_dir / f"frame-{index:06d}"
+        write_pose_file(f"{stem}.pose.txt", world_from_cam)
+        pending = []
+        for f in self._pending:
+            if f.done():
+                f.result()  # re-raises a failed write now rather than at close()
+            else:
+                pending.append(f)
+        if len(pending) > 8:  # bound the queue so rendering cannot outrun the disk
+            pending.pop(0).result()
+        depth = None if depth is None else depth.copy()
+        job = self._pool.submit(self._encode, str(stem), rgb.copy(), depth, self.png_compression)
+        self._pending = [*pending, job]
+
+    @staticmethod
+    def _encode(stem: str, rgb: np.ndarray, depth: np.ndarray | None, level: int) -> None:
+        image_io.write_rgb(f"{stem}.color.png", rgb, level)
+        if depth is not None:
+            image_io.write_depth(f"{stem}.depth.png", depth, level)
+
+    def write_splits(self, train: Iterable[int], test: Iterable[int]) -> None:
+        """Write TrainSplit.txt and TestSplit.txt listing 1-based sequence numbers."""
+        write_split_file(self.scene_dir / SPLIT_FILES["train"], train)
+        write_split_file(self.scene_dir / SPLIT_FILES["test"], test)
+
+    def close(self) -> None:
+        """Wait for all queued images; re-raises the first write error."""
+        try:
+            for f in self._pending:
+                f.result()
+        finally:
+            self._pool.shutdown(wait=True)
+            self._pending = []
+
+    def __enter__(self) -> SevenScenesWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

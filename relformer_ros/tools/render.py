@@ -1,0 +1,68 @@
+"""relformer-render: render synthetic posed scenes in the 7-Scenes format."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import pathlib
+
+from tqdm import tqdm
+
+from relformer_ros.config import ConfigError, from_dict, load_yaml
+from relformer_ros.data.synthetic.generate import RenderConfig, render_dataset
+
+logger = logging.getLogger(__name__)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="relformer-render",
+        description="Render procedural indoor scenes (colour, depth, poses) in the 7-Scenes "
+        "on-disk format: OUT/synth-XXX/seq-YY/frame-ZZZZZZ.{color.png,depth.png,pose.txt}.",
+    )
+    p.add_argument("out", type=pathlib.Path, help="output root folder")
+    p.add_argument("--num-scenes", type=int, default=1, help="scenes to render (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first scene (default 0)")
+    p.add_argument("--config", type=pathlib.Path, help="YAML RenderConfig (keys as its fields)")
+    p.add_argument("--width", type=int, help="image width (overrides the config)")
+    p.add_argument("--height", type=int, help="image height")
+    p.add_argument("--sequences", type=int, help="sequences per scene")
+    p.add_argument("--frames", type=int, help="frames per sequence")
+    p.add_argument("--test-sequences", type=int, help="sequences in TestSplit.txt")
+    p.add_argument("--no-depth", action="store_true", help="do not write depth images")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> RenderConfig:
+    """The RenderConfig of the YAML file (if any) with the command-line overrides applied."""
+    data = load_yaml(args.config) if args.config else {}
+    cfg = from_dict(RenderConfig, data, where=str(args.config or "defaults"))
+    overrides = {
+        "width": args.width,
+        "height": args.height,
+        "num_sequences": args.sequences,
+        "frames_per_sequence": args.frames,
+        "test_sequences": args.test_sequences,
+        "write_depth": False if args.no_depth else None,
+    }
+    return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO)
+    try:
+        cfg = config_from_args(args)
+    except ConfigError as e:
+        raise SystemExit(f"relformer-render: {e}") from None
+    total = args.num_scenes * cfg.num_sequences * cfg.frames_per_sequence
+    with tqdm(total=total, unit="frame", disable=args.quiet) as bar:
+        scenes = render_dataset(cfg, args.out, args.num_scenes, args.seed, lambda: bar.update())
+    logger.info("wrote %d scene(s) under %s", len(scenes), args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,220 @@
+"""Synthetic renderer: determinism, known geometry, depth reprojection through the poses, and
+the 7-Scenes-format output read back by the reader."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from relformer_ros.data import image_io
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.overlap import depth_overlap, reproject_depth
+from relformer_ros.data.seven_scenes import read_seven_scenes
+from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+from relformer_ros.data.synthetic.raycast import Renderer
+from relformer_ros.data.synthetic.scene import SceneConfig, generate_scene
+from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, generate_trajectory, look_at
+from relformer_ros.tools.render import main as render_main
+
+K_SMALL = Intrinsics.seven_scenes(96, 72)
+EMPTY = SceneConfig(
+    room_size_min=(4.0, 5.0, 3.0),
+    room_size_max=(4.0, 5.0, 3.0),
+    l_shape_probability=0.0,
+    furniture=(0, 0),
+    columns=(0, 0),
+    spheres=(0, 0),
+    posters=(0, 0),
+    rugs=(0, 0),
+    texture_size=64,
+)
+
+
+SMALL_SCENE = SceneConfig(texture_size=64)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return generate_scene(11, SMALL_SCENE)
+
+
+@pytest.fixture(scope="module")
+def trajectory(scene):
+    return generate_trajectory(scene, 90, seed=3)
+
+
+def test_scene_is_deterministic_and_varies_with_seed(scene):
+    again = generate_scene(11, SMALL_SCENE)
+    np.testing.assert_array_equal(scene.box_center, again.box_center)
+    np.testing.assert_array_equal(scene.atlas.levels[0], again.atlas.levels[0])
+    other = generate_scene(12, SMALL_SCENE)
+    assert not np.array_equal(scene.room_hi, other.room_hi)
+    assert 3.0 <= scene.room_hi[0] <= 10.0 and len(scene.decal_face) > 0
+
+
+def test_render_outputs_and_determinism(scene, trajectory):
+    r = Renderer(scene, K_SMALL)
+    rgb, depth = r.render(trajectory[0], np.random.default_rng(0))
+    assert rgb.shape == (72, 96, 3) and rgb.dtype == np.uint8
+    assert depth.shape == (72, 96) and depth.dtype == np.float32
+    assert np.all(depth > 0) and depth.max() < np.linalg.norm(scene.room_hi)  # closed room
+    rgb2, depth2 = r.render(trajectory[0], np.random.default_rng(0))
+    np.testing.assert_array_equal(rgb, rgb2)
+    np.testing.assert_array_equal(depth, depth2)
+    assert rgb.std() > 10  # textured, not a flat colour
+    with pytest.raises(ValueError, match="4, 4"):
+        r.render(np.eye(3))
+
+
+def test_depth_of_a_wall_is_known():
+    """In an empty 4 x 5 x 3 m room, a camera at x = 3.5 looking along -x sees the wall x = 0
+    at z-depth 3.5 in the image centre and the floor below."""
+    room = generate_scene(0, EMPTY)
+    T = look_at(np.array([3.5, 2.5, 1.5]), np.array([-1.0, 0.0, 0.0]))
+    K = Intrinsics(41, 31, 20.0, 20.0, 20.5, 15.5)  # +-45 degrees horizontally
+    _, depth = Renderer(room, K, noise_std=0).render(T)
+    np.testing.assert_allclose(depth[10:21, 8:33], 3.5, rtol=1e-5)
+    # The floor (z = 0, 1.5 m below) at image row v: z-depth = 1.5 * fy / (v + 0.5 - cy).
+    v = 30
+    assert depth[v, 20] == pytest.approx(1.5 * 20.0 / (v + 0.5 - 15.5), rel=1e-4)
+
+
+def test_depth_reprojects_consistently_between_views(scene, trajectory):
+    """Back-project view a's depth, move it through the ground-truth poses into view b and
+    compare with b's rendered depth: visible points agree to depth quantisation."""
+    K = K_SMALL
+    r = Renderer(scene, K, noise_std=0)
+    for i, j in ((0, 10), (40, 55), (60, 85)):
+        Ta, Tb = trajectory[i], trajectory[j]
+        _, da = r.render(Ta)
+        _, db = r.render(Tb)
+        _, uv, z = reproject_depth(da, K, Ta, K, Tb)
+        inside = (z > 0) & (uv[:, 0] >= 0.5) & (uv[:, 0] < K.width - 0.5)
+        inside &= (uv[:, 1] >= 0.5) & (uv[:, 1] < K.height - 0.5)
+        assert inside.mean() > 0.3, "test views should overlap"
+        ui, vi = uv[inside, 0].astype(int), uv[inside, 1].astype(int)
+        err = np.abs(db[vi, ui] - z[inside]) / z[inside]
+        # Most points land on the same surface (the rest: occlusion and depth edges).
+        assert np.median(err) < 0.01
+        assert np.mean(err < 0.03) > 0.85
+        assert depth_overlap(da, K, Ta, db, K, Tb, stride=1) > 0.3
+
+
+def test_reprojection_catches_a_wrong_pose(scene, trajectory):
+    K = K_SMALL
+    r = Renderer(scene, K, noise_std=0)
+    Ta, Tb = trajectory[0], trajectory[10]
+    _, da = r.render(Ta)
+    _, db = r.render(Tb)
+    wrong = Tb.copy()
+    wrong[:3, 3] += 0.3 * Tb[:3, 2]  # 0.3 m along the optical axis: ~10% depth error
+    good = depth_overlap(da, K, Ta, db, K, Tb, stride=1)
+    assert depth_overlap(da, K, Ta, db, K, wrong, stride=1) < 0.7 * good
+
+
+def test_colour_is_consistent_between_views(scene, trajectory):
+    """Lambert shading is view-independent: corresponding pixels have similar colour."""
+    K = K_SMALL
+    r = Renderer(scene, K, noise_std=0)
+    Ta, Tb = trajectory[20], trajectory[26]
+    ca, da = r.render(Ta)
+    cb, db = r.render(Tb)
+    pix, uv, z = reproject_depth(da, K, Ta, K, Tb)
+    ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < K.width) & (uv[:, 1] >= 0) & (uv[:, 1] < K.height)
+    ui, vi = uv[ok, 0].astype(int), uv[ok, 1].astype(int)
+    same = np.abs(db[vi, ui] - z[ok]) < 0.01 * z[ok]
+    a = ca[pix[ok, 1].astype(int), pix[ok, 0].astype(int)][same].astype(float)
+    b = cb[vi, ui][same].astype(float)
+    assert np.median(np.abs(a - b)) < 25  # nearest-pixel lookup on textures, not exact
+
+
+def test_trajectory_is_smooth_free_and_looks_at_content(scene, trajectory):
+    cfg = TrajectoryConfig()
+    p = trajectory[:, :3, 3]
+    assert scene.clearance(p).min() >= cfg.clearance - 0.05  # checked at path samples
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    assert step.max() < cfg.speed[1] * 1.3 / cfg.fps + 1e-6
+    R = trajectory[:, :3, :3]
+    np.testing.assert_allclose(
+        R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9
+    )
+    assert np.allclose(np.linalg.det(R), 1.0)
+    # The optical y axis points roughly down (no upside-down hand-held frames).
+    assert np.all(R[:, 2, 1] < -0.5)
+    np.testing.assert_array_equal(trajectory, generate_trajectory(scene, 90, seed=3))
+    assert not np.array_equal(trajectory, generate_trajectory(scene, 90, seed=4))
+
+
+def test_render_scene_writes_what_the_reader_loads(rendered_scene, small_render_config):
+    cfg = small_render_config
+    train = read_seven_scenes(rendered_scene, "train")
+    test = read_seven_scenes(rendered_scene, "test")
+    assert len(train) == cfg.frames_per_sequence and len(test) == cfg.frames_per_sequence
+    assert {f.sequence for f in train} == {"seq-01"} and {f.sequence for f in test} == {"seq-02"}
+    f = test[5]
+    assert f.scene == "synth-007"
+    assert f.intrinsics == cfg.intrinsics() == Intrinsics.seven_scenes(64, 48)
+    assert f.intrinsics.fx == pytest.approx(585.0 * 64 / 640)
+    rgb = image_io.read_rgb(f.image_path)
+    assert rgb.shape == (48, 64, 3)
+    # The written pose and depth are what the renderer produces for that frame.
+    scene = generate_scene(7, cfg.scene)
+    ref_rgb, ref_depth = Renderer(scene, cfg.intrinsics(), cfg.noise_std).render(
+        f.world_from_cam, np.random.default_rng([7, 2, 5])
+    )
+    np.testing.assert_array_equal(rgb, ref_rgb)
+    depth = image_io.read_depth(f.depth_path)
+    np.testing.assert_allclose(depth, ref_depth, atol=0.0006)  # millimetre rounding
+
+
+def test_render_scene_is_deterministic(tmp_path, rendered_scene, small_render_config):
+    cfg = dataclasses.replace(
+        small_render_config, num_sequences=1, frames_per_sequence=3, test_sequences=0
+    )
+    out = render_scene(cfg, tmp_path / "again", 7)
+    assert (out / "TestSplit.txt").read_text() == ""
+    for name in ("frame-000002.color.png", "frame-000002.depth.png", "frame-000002.pose.txt"):
+        assert (out / "seq-01" / name).read_bytes() == (
+            rendered_scene / "seq-01" / name
+        ).read_bytes()
+
+
+def test_cli_renders_with_overrides(tmp_path):
+    config = tmp_path / "render.yaml"
+    config.write_text("scene:\n  texture_size: 32\nnoise_std: 0.0\n")
+    rc = render_main(
+        [
+            str(tmp_path / "out"),
+            "--config",
+            str(config),
+            "--width",
+            "32",
+            "--height",
+            "24",
+            "--sequences",
+            "2",
+            "--frames",
+            "2",
+            "--seed",
+            "5",
+            "--num-scenes",
+            "2",
+            "--quiet",
+            "--no-depth",
+        ]
+    )
+    assert rc == 0
+    for name in ("synth-005", "synth-006"):
+        frames = read_seven_scenes(tmp_path / "out" / name, "all")
+        assert len(frames) == 4 and frames[0].depth_path is None
+        assert image_io.read_rgb(frames[0].image_path).shape == (24, 32, 3)
+    config.write_text("widht: 3\n")
+    with pytest.raises(SystemExit, match="unknown key"):
+        render_main([str(tmp_path / "bad"), "--config", str(config), "--quiet"])
+
+
+def test_render_config_validates():
+    with pytest.raises(ValueError, match="test_sequences"):
+        render_scene(RenderConfig(num_sequences=1, test_sequences=2), "/nonexistent", 0)
