@@ -1,0 +1,251 @@
+"""The keyframe buffer: posed anchors with their stored features, capacity, eviction, de-dup.
+
+An anchor is a keyframe whose camera pose in the map is known. Its backbone features are
+computed once when it is added and kept (optionally in float16), together with the reference
+half of each branch's pair projection (derived, rebuilt on load), a unit global descriptor for
+retrieval and a small thumbnail. The buffer never runs the model; the Localizer does.
+
+Eviction: with ``capacity`` reached, ``evict: oldest`` drops the anchor added first (FIFO);
+``evict: refuse`` rejects the new anchor. De-duplication: an anchor closer than
+``dedup_distance_m`` *and* ``dedup_angle_deg`` to an existing one is refused (``dedup: refuse``)
+or replaces it (``dedup: replace``); ``dedup: off`` keeps all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections import OrderedDict
+from collections.abc import Iterator
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.model.relformer import Features, ProjectedReference
+
+logger = logging.getLogger(__name__)
+
+
+class AnchorError(ValueError):
+    """An anchor cannot be added, found or removed (the buffer is left unchanged)."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Anchor:
+    """One posed keyframe.
+
+    Attributes:
+        id: unique within its buffer (never reused).
+        world_from_cam: (4, 4) float64 camera-to-map pose (REP 103 optical camera frame).
+        frame_id: the map frame the pose is in.
+        stamp_ns: capture time of the image.
+        features: per-image model features, batch 1 (dtype as stored).
+        descriptor: (D,) float32 unit global descriptor for retrieval.
+        thumbnail: (h, w, 3) uint8 small RGB image for inspection.
+        intrinsics: the anchor camera, if known.
+        image_png: the model-input image as PNG bytes (for re-encoding with another model), or
+            empty when not kept.
+    """
+
+    id: int
+    world_from_cam: np.ndarray
+    frame_id: str
+    stamp_ns: int
+    features: Features
+    descriptor: np.ndarray
+    thumbnail: np.ndarray
+    intrinsics: Intrinsics | None = None
+    image_png: bytes = b""
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.world_from_cam[:3, 3]
+
+
+@dataclasses.dataclass(frozen=True)
+class BufferConfig:
+    """Capacity, eviction and de-duplication of the anchor buffer (see the module docstring)."""
+
+    capacity: int = 1000
+    evict: Literal["oldest", "refuse"] = "oldest"
+    dedup: Literal["off", "refuse", "replace"] = "off"
+    dedup_distance_m: float = 0.05
+    dedup_angle_deg: float = 5.0
+
+
+class AnchorBuffer:
+    """Anchors of one map frame, in insertion order, with stacked tensors for batched queries.
+
+    ``descriptors`` (N, D) and ``stacked(name)`` (N, ...) are rebuilt lazily after a change, so
+    the per-query hot path only indexes them.
+    """
+
+    def __init__(self, frame_id: str, cfg: BufferConfig | None = None) -> None:
+        if not frame_id:
+            raise AnchorError("the anchor buffer needs a map frame id")
+        self.frame_id = frame_id
+        self.cfg = cfg or BufferConfig()
+        self._anchors: OrderedDict[int, Anchor] = OrderedDict()
+        self._projected: dict[int, Features] = {}
+        self._next_id = 1
+        self._cache: dict[str, object] | None = None
+
+    # -- queries -----------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._anchors)
+
+    def __iter__(self) -> Iterator[Anchor]:
+        return iter(self._anchors.values())
+
+    def __contains__(self, anchor_id: int) -> bool:
+        return anchor_id in self._anchors
+
+    def get(self, anchor_id: int) -> Anchor:
+        try:
+            return self._anchors[anchor_id]
+        except KeyError:
+            raise AnchorError(f"no anchor with id {anchor_id}") from None
+
+    @property
+    def ids(self) -> list[int]:
+        return list(self._anchors)
+
+    @property
+    def next_id(self) -> int:
+        return self._next_id
+
+    def nearest(self, world_from_cam: np.ndarray) -> tuple[Anchor, float, float] | None:
+        """(anchor, distance m, angle deg) of the anchor nearest in position, or None."""
+        if not self._anchors:
+            return None
+        anchors = list(self._anchors.values())
+        pos = np.stack([a.position for a in anchors])
+        dist = np.linalg.norm(pos - world_from_cam[:3, 3], axis=1)
+        i = int(np.argmin(dist))
+        angle = float(rotation_error_deg(anchors[i].world_from_cam[:3, :3], world_from_cam[:3, :3]))
+        return anchors[i], float(dist[i]), angle
+
+    # -- changes -----------------------------------------------------------------------------
+    def new_id(self) -> int:
+        """Reserve the next anchor id."""
+        anchor_id = self._next_id
+        self._next_id += 1
+        return anchor_id
+
+    def add(self, anchor: Anchor, projected: Features) -> list[int]:
+        """Insert ``anchor`` (with its projected reference features); returns evicted ids.
+
+        Raises AnchorError (buffer unchanged) for another frame, a duplicate id, a full buffer
+        with ``evict: refuse``, or a near-duplicate with ``dedup: refuse``.
+        """
+        if anchor.frame_id != self.frame_id:
+            raise AnchorError(
+                f"anchor pose is in frame '{anchor.frame_id}', the map frame is '{self.frame_id}'"
+            )
+        if anchor.id in self._anchors:
+            raise AnchorError(f"anchor id {anchor.id} already exists")
+        removed: list[int] = []
+        cfg = self.cfg
+        if cfg.dedup != "off":
+            near = self.nearest(anchor.world_from_cam)
+            if near and near[1] <= cfg.dedup_distance_m and near[2] <= cfg.dedup_angle_deg:
+                if cfg.dedup == "refuse":
+                    raise AnchorError(
+                        f"anchor {near[0].id} is within {near[1]:.3f} m / {near[2]:.1f}° "
+                        f"(de-dup bounds {cfg.dedup_distance_m} m / {cfg.dedup_angle_deg}°)"
+                    )
+                removed.append(near[0].id)
+        if len(self._anchors) - len(removed) >= cfg.capacity:
+            if cfg.evict == "refuse":
+                raise AnchorError(f"the anchor buffer is full ({cfg.capacity} anchors)")
+            oldest = next(i for i in self._anchors if i not in removed)
+            removed.append(oldest)
+        for anchor_id in removed:
+            self._drop(anchor_id)
+        self._anchors[anchor.id] = anchor
+        self._projected[anchor.id] = projected
+        self._next_id = max(self._next_id, anchor.id + 1)
+        self._cache = None
+        if removed:
+            logger.info("anchor %d added, %s removed (dedup/capacity)", anchor.id, removed)
+        return removed
+
+    def remove(self, anchor_id: int) -> Anchor:
+        """Remove and return an anchor (AnchorError if unknown)."""
+        anchor = self.get(anchor_id)
+        self._drop(anchor_id)
+        return anchor
+
+    def clear(self) -> int:
+        """Remove every anchor; returns how many there were. Ids are not reused."""
+        n = len(self._anchors)
+        self._anchors.clear()
+        self._projected.clear()
+        self._cache = None
+        return n
+
+    def replace_all(self, anchors: list[Anchor], projected: list[Features], next_id: int) -> None:
+        """Swap in a complete set (used by loading; validated by the caller)."""
+        self._anchors = OrderedDict((a.id, a) for a in anchors)
+        self._projected = {a.id: p for a, p in zip(anchors, projected, strict=True)}
+        self._next_id = max([next_id, *(a.id + 1 for a in anchors)])
+        self._cache = None
+
+    def _drop(self, anchor_id: int) -> None:
+        del self._anchors[anchor_id]
+        del self._projected[anchor_id]
+        self._cache = None
+
+    # -- stacked views for the hot path ------------------------------------------------------
+    def _stack(self) -> dict[str, object]:
+        if self._cache is None:
+            anchors = list(self._anchors.values())
+            cache: dict[str, object] = {
+                "ids": np.array([a.id for a in anchors], dtype=np.int64),
+                "descriptors": np.stack([a.descriptor for a in anchors]).astype(np.float32)
+                if anchors
+                else np.zeros((0, 0), np.float32),
+                "poses": np.stack([a.world_from_cam for a in anchors])
+                if anchors
+                else np.zeros((0, 4, 4)),
+            }
+            projected = [self._projected[a.id] for a in anchors]
+            cache["projected"] = ProjectedReference.cat(projected) if projected else None
+            self._cache = cache
+        return self._cache
+
+    @property
+    def stacked_ids(self) -> np.ndarray:
+        """(N,) anchor ids in the row order of the stacked arrays."""
+        return self._stack()["ids"]  # type: ignore[return-value]
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """(N, D) unit descriptors, rows as ``stacked_ids``."""
+        return self._stack()["descriptors"]  # type: ignore[return-value]
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 4, 4) world_from_cam, rows as ``stacked_ids``."""
+        return self._stack()["poses"]  # type: ignore[return-value]
+
+    def projected_rows(self, rows: np.ndarray) -> ProjectedReference:
+        """Projected reference features (float32) of the given stacked rows."""
+        stacked = self._stack()["projected"]
+        if stacked is None:
+            raise AnchorError("the anchor buffer is empty")
+        index = torch.as_tensor(rows, dtype=torch.long)
+        return stacked.map(lambda t: t.index_select(0, index).float())  # type: ignore[union-attr]
+
+
+def features_nbytes(features: Features) -> int:
+    """Bytes held by a Features object's tensors."""
+    total = 0
+    for t in (features.trans, features.rot, features.global_desc):
+        if isinstance(t, Tensor):
+            total += t.numel() * t.element_size()
+    return total

@@ -1,0 +1,343 @@
+"""The Localizer facade: anchors in, camera frames in, fused poses (or a reason) out. No rclpy.
+
+The data path of one frame: preprocess -> backbone once -> retrieve top-k anchors by descriptor
+-> one batched relative-pose pass against their stored, pre-projected features -> candidates
+-> fusion with covariance. Everything per anchor (features, the reference half of the pair
+projection, descriptor) is computed once when the anchor is added.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import pathlib
+import threading
+import time
+from collections.abc import Iterator
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
+from relformer_ros.localizer.fusion import FusionConfig, FusionError, fuse
+from relformer_ros.localizer.persistence import (
+    AnchorFileError,
+    anchors_from_payload,
+    intrinsics_from_list,
+    read_anchor_file,
+    save_anchors,
+)
+from relformer_ros.localizer.preprocess import Preprocessor
+from relformer_ros.localizer.retrieval import top_k
+from relformer_ros.model.checkpoint import load_checkpoint
+from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
+
+logger = logging.getLogger(__name__)
+
+QUAT_TOL = 1e-3
+
+
+@dataclasses.dataclass(frozen=True)
+class LocalizerConfig:
+    """Localizer settings (the node exposes each as a parameter).
+
+    map_frame: the frame of every anchor pose and every output pose.
+    top_k / min_similarity: retrieval (cosine similarity of unit global descriptors).
+    threads: torch intra-op threads (0: leave torch's setting).
+    feature_dtype: storage precision of anchor features.
+    keep_images: store each anchor's model-input image (PNG) so that anchors can be re-encoded
+        by another model.
+    keyframe_distance_m / keyframe_angle_deg: automatic keyframing thresholds.
+    """
+
+    map_frame: str = "map"
+    top_k: int = 3
+    min_similarity: float = 0.0
+    threads: int = 2
+    feature_dtype: Literal["float16", "float32"] = "float16"
+    keep_images: bool = True
+    thumbnail_size: tuple[int, int] = (64, 48)
+    keyframe_distance_m: float = 0.5
+    keyframe_angle_deg: float = 15.0
+    buffer: BufferConfig = BufferConfig()
+    fusion: FusionConfig = FusionConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class Localized:
+    """A fused pose of one frame (covariance in ROS order x, y, z, rot_x, rot_y, rot_z)."""
+
+    world_from_cam: np.ndarray
+    covariance: np.ndarray
+    frame_id: str
+    stamp_ns: int
+    anchor_ids: tuple[int, ...]
+    similarities: tuple[float, ...]
+    candidates: np.ndarray
+    inliers: np.ndarray
+    position_method: str
+    ray_condition: float | None
+    timings_ms: dict[str, float]
+
+    localized = True
+
+
+@dataclasses.dataclass(frozen=True)
+class NotLocalized:
+    """Why a frame got no pose: no anchors, similarity too low, or candidates disagree."""
+
+    reason: str
+    stamp_ns: int
+    anchor_ids: tuple[int, ...] = ()
+    similarities: tuple[float, ...] = ()
+    timings_ms: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    localized = False
+
+
+def check_pose(world_from_cam: np.ndarray) -> np.ndarray:
+    """A finite rigid (4, 4) pose with an orthonormal rotation; raises AnchorError otherwise."""
+    T = np.asarray(world_from_cam, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise AnchorError(f"pose must be a (4, 4) matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise AnchorError("pose contains NaN or inf")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > QUAT_TOL or abs(np.linalg.det(R) - 1) > QUAT_TOL:
+        raise AnchorError("pose rotation is not orthonormal (non-unit quaternion?)")
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > 0:
+        raise AnchorError("pose last row must be (0, 0, 0, 1)")
+    return T
+
+
+class Localizer:
+    """Relocalizes camera frames against a buffer of posed anchors (thread-safe).
+
+    Args:
+        model: a Relformer model (moved to CPU eval mode here).
+        cfg: settings.
+        model_fingerprint: identifies the model in anchor files.
+    """
+
+    def __init__(
+        self, model: Relformer, cfg: LocalizerConfig | None = None, model_fingerprint: str = ""
+    ) -> None:
+        self.cfg = cfg or LocalizerConfig()
+        if self.cfg.threads > 0:
+            torch.set_num_threads(self.cfg.threads)
+        self.model = model.eval()
+        self.model_fingerprint = model_fingerprint
+        self.preprocess = Preprocessor(model.cfg)
+        self.buffer = AnchorBuffer(self.cfg.map_frame, self.cfg.buffer)
+        self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
+        self._lock = threading.RLock()
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike, cfg: LocalizerConfig | None = None
+    ) -> Localizer:
+        """Load the model from a local checkpoint file."""
+        model, _, meta = load_checkpoint(path, map_location="cpu")
+        return cls(model, cfg, meta["fingerprint"])
+
+    # -- anchors -----------------------------------------------------------------------------
+    @torch.no_grad()
+    def _encode(
+        self, image: np.ndarray, intrinsics: Intrinsics | None
+    ) -> tuple[Features, np.ndarray, torch.Tensor]:
+        x = self.preprocess(image, intrinsics)
+        feats = self.model.extract(x[None], with_global=True)
+        desc = feats.global_desc[0].double().numpy()
+        desc = (desc / max(np.linalg.norm(desc), 1e-12)).astype(np.float32)
+        return feats, desc, x
+
+    def add_anchor(
+        self,
+        image: np.ndarray,
+        world_from_cam: np.ndarray,
+        frame_id: str | None = None,
+        stamp_ns: int = 0,
+        intrinsics: Intrinsics | None = None,
+    ) -> tuple[Anchor, list[int]]:
+        """Encode ``image`` and store it as an anchor; returns (anchor, ids evicted/replaced).
+
+        Raises AnchorError / ImageError (buffer unchanged) for bad poses, frames or images.
+        """
+        frame_id = self.cfg.map_frame if frame_id is None else frame_id
+        if frame_id != self.cfg.map_frame:
+            raise AnchorError(
+                f"anchor pose is in frame '{frame_id}', the map frame is '{self.cfg.map_frame}'"
+            )
+        pose = check_pose(world_from_cam)
+        feats, desc, x = self._encode(image, intrinsics)
+        stored = Features(
+            trans=None if feats.trans is None else feats.trans.to(self._dtype),
+            rot=None if feats.rot is None else feats.rot.to(self._dtype),
+            global_desc=None,
+        )
+        with self._lock:
+            anchor = Anchor(
+                id=self.buffer.new_id(),
+                world_from_cam=pose,
+                frame_id=frame_id,
+                stamp_ns=int(stamp_ns),
+                features=stored,
+                descriptor=desc,
+                thumbnail=cv2.resize(image, self.cfg.thumbnail_size, interpolation=cv2.INTER_AREA),
+                intrinsics=intrinsics,
+                image_png=self._png(x) if self.cfg.keep_images else b"",
+            )
+            evicted = self.buffer.add(anchor, self._project(stored))
+        return anchor, evicted
+
+    @torch.no_grad()
+    def _project(self, stored: Features) -> ProjectedReference:
+        feats = stored.map(lambda t: t.float())
+        proj = self.model.project_reference(feats)
+        return proj.map(lambda t: t.to(self._dtype))
+
+    def _png(self, x: torch.Tensor) -> bytes:
+        mean = np.array(self.model.cfg.normalization_mean, dtype=np.float32)
+        std = np.array(self.model.cfg.normalization_std, dtype=np.float32)
+        rgb = np.clip((x.numpy().transpose(1, 2, 0) * std + mean) * 255.0 + 0.5, 0, 255)
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb.astype(np.uint8), cv2.COLOR_RGB2BGR))
+        return buf.tobytes() if ok else b""
+
+    def remove_anchor(self, anchor_id: int) -> Anchor:
+        with self._lock:
+            return self.buffer.remove(anchor_id)
+
+    def clear_anchors(self) -> int:
+        with self._lock:
+            return self.buffer.clear()
+
+    def anchors(self) -> Iterator[Anchor]:
+        with self._lock:
+            return iter(list(self.buffer))
+
+    def should_add_keyframe(self, world_from_cam: np.ndarray) -> bool:
+        """True when the camera moved/rotated past the keyframe thresholds since the nearest
+        anchor (or there is none)."""
+        with self._lock:
+            near = self.buffer.nearest(check_pose(world_from_cam))
+        if near is None:
+            return True
+        _, dist, angle = near
+        return dist > self.cfg.keyframe_distance_m or angle > self.cfg.keyframe_angle_deg
+
+    # -- persistence -------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> pathlib.Path:
+        """Save the buffer atomically (AnchorFileError if the path is unwritable)."""
+        with self._lock:
+            return save_anchors(
+                path, self.buffer, self.model_fingerprint, self.preprocess.canonical
+            )
+
+    def load(self, path: str | os.PathLike, reencode: bool = False) -> int:
+        """Replace the buffer with the file's anchors; returns how many.
+
+        A file from another model is refused unless ``reencode`` and it kept images. On any
+        error the current buffer is unchanged.
+        """
+        payload = read_anchor_file(path)
+        if payload["frame_id"] != self.cfg.map_frame:
+            raise AnchorFileError(
+                f"{path}: anchors are in frame '{payload['frame_id']}', the map frame is "
+                f"'{self.cfg.map_frame}'"
+            )
+        anchors = anchors_from_payload(payload)
+        if payload["model_fingerprint"] != self.model_fingerprint:
+            if not reencode:
+                raise AnchorFileError(
+                    f"{path}: made by model {payload['model_fingerprint'][:12]}, this localizer "
+                    f"runs {self.model_fingerprint[:12]}; load with reencode to recompute"
+                )
+            old = intrinsics_from_list(payload["image_camera"])
+            anchors = [self._reencode(a, old, path) for a in anchors]
+        projected = [self._project(a.features) for a in anchors]
+        with self._lock:
+            self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
+        return len(anchors)
+
+    def _reencode(self, a: Anchor, image_camera: Intrinsics | None, path) -> Anchor:
+        if not a.image_png:
+            raise AnchorFileError(f"{path}: anchor {a.id} kept no image; cannot re-encode")
+        bgr = cv2.imdecode(np.frombuffer(a.image_png, np.uint8), cv2.IMREAD_COLOR)
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        # the stored image is the old model's input, seen by the old canonical camera
+        feats, desc, _ = self._encode(rgb, image_camera)
+        stored = feats.map(lambda t: t.to(self._dtype))
+        stored = dataclasses.replace(stored, global_desc=None)
+        return dataclasses.replace(a, features=stored, descriptor=desc)
+
+    # -- localizing --------------------------------------------------------------------------
+    @torch.no_grad()
+    def localize(
+        self, image: np.ndarray, intrinsics: Intrinsics | None = None, stamp_ns: int = 0
+    ) -> Localized | NotLocalized:
+        """Localize one frame (ImageError for unusable images)."""
+        clock = _Laps()
+        if len(self.buffer) == 0:
+            return NotLocalized("no anchors", stamp_ns)
+        x = self.preprocess(image, intrinsics)
+        clock.lap("preprocess")
+        feats = self.model.extract(x[None], with_global=True)
+        desc = feats.global_desc[0].double().numpy()
+        desc = desc / max(np.linalg.norm(desc), 1e-12)
+        clock.lap("backbone")
+        cfg = self.cfg
+        with self._lock:
+            if len(self.buffer) == 0:
+                return NotLocalized("no anchors", stamp_ns)
+            rows, sims = top_k(desc, self.buffer.descriptors, cfg.top_k, cfg.min_similarity)
+            if len(rows) == 0:
+                best = float(np.max(self.buffer.descriptors @ desc))
+                reason = f"best similarity {best:.3f} is below {cfg.min_similarity}"
+                return NotLocalized(reason, stamp_ns, timings_ms=clock.laps)
+            ids = tuple(int(i) for i in self.buffer.stacked_ids[rows])
+            ref = self.buffer.projected_rows(rows)
+            poses = self.buffer.poses[rows]
+        clock.lap("retrieval")
+        out = self.model.relative_pose(dataclasses.replace(feats, global_desc=None), ref)
+        R, t = out["R"].double().numpy(), out["t"].double().numpy()
+        clock.lap("relative_pose")
+        similarities = tuple(float(s) for s in sims)
+        frame = self.model.cfg.translation_frame
+        try:
+            fused = fuse(poses, R, t, frame, weights=np.asarray(sims), cfg=cfg.fusion)
+        except FusionError as e:
+            return NotLocalized(str(e), stamp_ns, ids, similarities, clock.laps)
+        clock.lap("fusion")
+        return Localized(
+            world_from_cam=fused.world_from_cam,
+            covariance=fused.covariance,
+            frame_id=cfg.map_frame,
+            stamp_ns=stamp_ns,
+            anchor_ids=ids,
+            similarities=similarities,
+            candidates=fused.candidates,
+            inliers=fused.inliers,
+            position_method=fused.position_method,
+            ray_condition=fused.ray_condition,
+            timings_ms=clock.total(),
+        )
+
+
+class _Laps:
+    """Milliseconds per named stage, and their total."""
+
+    def __init__(self) -> None:
+        self.laps: dict[str, float] = {}
+        self._start = self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.laps[name] = (now - self._last) * 1e3
+        self._last = now
+
+    def total(self) -> dict[str, float]:
+        return {**self.laps, "total": (self._last - self._start) * 1e3}

@@ -1,0 +1,155 @@
+"""Saving and loading the anchor buffer: one versioned file, checksummed, written atomically.
+
+Layout (plain tensors, numbers and strings, read with ``torch.load(weights_only=True)``)::
+
+    {"format": "relformer_ros.anchors", "format_version": 1, "frame_id": str,
+     "model_fingerprint": str, "next_id": int, "anchors": [ {...}, ... ], "checksum": sha256}
+
+The model fingerprint ties the stored features to the model that computed them: loading a file
+made by another model is refused (or, by choice, the anchors are re-encoded from their stored
+images). Saving goes to a temp file that is fsynced and renamed, so a crash mid-save leaves
+the previous file intact.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch
+
+from relformer_ros.atomic import atomic_torch_save
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.localizer.anchors import Anchor, AnchorBuffer
+from relformer_ros.model.relformer import Features
+
+FORMAT = "relformer_ros.anchors"
+FORMAT_VERSION = 1
+_FEATURE_NAMES = ("trans", "rot", "global_desc")
+
+
+class AnchorFileError(RuntimeError):
+    """An anchor file is missing, corrupt, of another format/version, or from another model."""
+
+
+def _intrinsics_list(intr: Intrinsics | None) -> list[float] | None:
+    return None if intr is None else [intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy]
+
+
+def intrinsics_from_list(values: list[float] | None) -> Intrinsics | None:
+    """Inverse of the stored ``[width, height, fx, fy, cx, cy]`` form."""
+    if values is None:
+        return None
+    return Intrinsics(int(values[0]), int(values[1]), *(float(v) for v in values[2:]))
+
+
+def _anchor_record(a: Anchor) -> dict[str, Any]:
+    return {
+        "id": int(a.id),
+        "world_from_cam": torch.from_numpy(np.ascontiguousarray(a.world_from_cam)),
+        "frame_id": a.frame_id,
+        "stamp_ns": int(a.stamp_ns),
+        "features": {n: getattr(a.features, n) for n in _FEATURE_NAMES},
+        "descriptor": torch.from_numpy(np.ascontiguousarray(a.descriptor)),
+        "thumbnail": torch.from_numpy(np.ascontiguousarray(a.thumbnail)),
+        "intrinsics": _intrinsics_list(a.intrinsics),
+        "image_png": torch.frombuffer(bytearray(a.image_png), dtype=torch.uint8)
+        if a.image_png
+        else torch.zeros(0, dtype=torch.uint8),
+    }
+
+
+def _digest(payload: dict[str, Any]) -> str:
+    h = hashlib.sha256()
+
+    def feed(value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            t = value.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(value, dict):
+            for k in sorted(value):
+                h.update(f"K{k}".encode())
+                feed(value[k])
+        elif isinstance(value, list | tuple):
+            h.update(f"L{len(value)}".encode())
+            for v in value:
+                feed(v)
+        else:
+            h.update(f"V{value!r}".encode())
+
+    feed({k: v for k, v in payload.items() if k != "checksum"})
+    return h.hexdigest()
+
+
+def save_anchors(
+    path: str | os.PathLike,
+    buffer: AnchorBuffer,
+    model_fingerprint: str,
+    image_camera: Intrinsics | None = None,
+) -> pathlib.Path:
+    """Write every anchor of ``buffer`` to ``path`` atomically; returns the path.
+
+    image_camera: the camera of the anchors' stored images (the model's canonical input camera),
+        needed to re-encode them with another model.
+    """
+    payload: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "frame_id": buffer.frame_id,
+        "model_fingerprint": model_fingerprint,
+        "next_id": buffer.next_id,
+        "image_camera": _intrinsics_list(image_camera),
+        "anchors": [_anchor_record(a) for a in buffer],
+    }
+    payload["checksum"] = _digest(payload)
+    path = pathlib.Path(path)
+    try:
+        atomic_torch_save(payload, path)
+    except OSError as e:
+        raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e
+    return path
+
+
+def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:
+    """Read and verify an anchor file (format, version, checksum); raises AnchorFileError."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise AnchorFileError(f"{path}: no such anchor file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise AnchorFileError(f"{path}: unreadable (truncated or not an anchor file): {e}") from e
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise AnchorFileError(f"{path}: not a {FORMAT} file")
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise AnchorFileError(
+            f"{path}: format version {payload.get('format_version')!r}, this code reads "
+            f"{FORMAT_VERSION}"
+        )
+    if payload.get("checksum") != _digest(payload):
+        raise AnchorFileError(f"{path}: checksum mismatch: the file is corrupt or was edited")
+    return payload
+
+
+def anchors_from_payload(payload: dict[str, Any]) -> list[Anchor]:
+    """The Anchor objects stored in a verified payload (arrays exactly as saved)."""
+    anchors = []
+    for r in payload["anchors"]:
+        anchors.append(
+            Anchor(
+                id=int(r["id"]),
+                world_from_cam=r["world_from_cam"].numpy(),
+                frame_id=r["frame_id"],
+                stamp_ns=int(r["stamp_ns"]),
+                features=Features(**r["features"]),
+                descriptor=r["descriptor"].numpy(),
+                thumbnail=r["thumbnail"].numpy(),
+                intrinsics=intrinsics_from_list(r["intrinsics"]),
+                image_png=r["image_png"].numpy().tobytes(),
+            )
+        )
+    return anchors

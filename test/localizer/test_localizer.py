@@ -1,0 +1,232 @@
+"""Localizer mechanics with a tiny model: anchors, batched inference, persistence, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from relformer_ros.geometry.poses import apply_relative_pose
+from relformer_ros.localizer.anchors import AnchorError, BufferConfig
+from relformer_ros.localizer.fusion import FusionConfig
+from relformer_ros.localizer.localizer import Localized, Localizer, LocalizerConfig, NotLocalized
+from relformer_ros.localizer.persistence import AnchorFileError
+from relformer_ros.localizer.preprocess import ImageError
+from relformer_ros.model.config import preset
+
+
+def _add(loc, images, poses, idx, intr=None):
+    return [loc.add_anchor(images[i], poses[i], intrinsics=intr)[0].id for i in idx]
+
+
+def _state(loc):
+    return [
+        (a.id, a.world_from_cam.tobytes(), a.features.trans.numpy().tobytes())
+        for a in loc.anchors()
+    ]
+
+
+def test_localize_uses_the_top_k_anchors_in_one_batched_pass(localizer, tiny_frames, tiny_model):
+    images, poses, intr = tiny_frames
+    ids = _add(localizer, images, poses, range(0, 10, 2), intr)
+    result = localizer.localize(images[11], intr, stamp_ns=123)
+    assert isinstance(result, Localized) and result.localized
+    assert result.stamp_ns == 123 and result.frame_id == "map"
+    assert len(result.anchor_ids) == 3 and set(result.anchor_ids) <= set(ids)
+    assert list(result.similarities) == sorted(result.similarities, reverse=True)
+    assert result.covariance.shape == (6, 6)
+    assert {"backbone", "retrieval", "relative_pose", "fusion", "total"} <= set(result.timings_ms)
+    # the cached, pre-projected anchor path equals running the model on the raw pair
+    x_q = localizer.preprocess(images[11], intr)[None]
+    with torch.no_grad():
+        q = tiny_model.extract(x_q)
+        for anchor_id, cand in zip(result.anchor_ids, result.candidates, strict=True):
+            anchor = localizer.buffer.get(anchor_id)
+            ref = anchor.features.map(lambda t: t.float())
+            out = tiny_model.relative_pose(q, ref)
+            R, t = out["R"][0].double().numpy(), out["t"][0].double().numpy()
+            expect = apply_relative_pose(anchor.world_from_cam, R, t, frame="reference")
+            np.testing.assert_allclose(cand, expect, atol=2e-3)
+
+
+def test_not_localized_reasons(localizer, tiny_frames):
+    images, poses, _ = tiny_frames
+    assert localizer.localize(images[0]).reason == "no anchors"
+    _add(localizer, images, poses, [0, 1])
+    strict = Localizer(localizer.model, LocalizerConfig(min_similarity=1.01, threads=1))
+    _add(strict, images, poses, [0])
+    result = strict.localize(images[5])
+    assert isinstance(result, NotLocalized) and "below 1.01" in result.reason
+
+
+def test_save_kill_load_restores_the_buffer_bit_for_bit(
+    localizer, tiny_frames, tmp_path, tiny_model
+):
+    images, poses, intr = tiny_frames
+    _add(localizer, images, poses, range(6), intr)
+    localizer.remove_anchor(3)
+    path = localizer.save(tmp_path / "anchors.pt")
+    fresh = Localizer(tiny_model, LocalizerConfig(threads=1), model_fingerprint="tiny-a")
+    assert fresh.load(path) == 5
+    assert _state(fresh) == _state(localizer)
+    for a, b in zip(fresh.anchors(), localizer.anchors(), strict=True):
+        assert np.array_equal(a.descriptor, b.descriptor) and a.intrinsics == b.intrinsics
+        assert a.image_png == b.image_png and np.array_equal(a.thumbnail, b.thumbnail)
+    r1, r2 = localizer.localize(images[9], intr), fresh.localize(images[9], intr)
+    assert r1.anchor_ids == r2.anchor_ids
+    np.testing.assert_array_equal(r1.world_from_cam, r2.world_from_cam)
+    # ids are never reused after a reload
+    assert fresh.add_anchor(images[7], poses[7])[0].id == 7
+
+
+def test_bad_anchor_files_are_refused_and_the_buffer_is_kept(
+    localizer, tiny_frames, tmp_path, tiny_model
+):
+    images, poses, _ = tiny_frames
+    _add(localizer, images, poses, range(3))
+    good = localizer.save(tmp_path / "a.pt")
+    before = _state(localizer)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    flipped = tmp_path / "flipped.pt"
+    data = bytearray(good.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    flipped.write_bytes(bytes(data))
+    foreign = tmp_path / "foreign.txt"
+    foreign.write_text("not an anchor file")
+    for path, msg in ((truncated, "unreadable"), (foreign, "unreadable"),
+                      (tmp_path / "missing.pt", "no such")):  # fmt: skip
+        with pytest.raises(AnchorFileError, match=msg):
+            localizer.load(path)
+        assert _state(localizer) == before
+    with pytest.raises(AnchorFileError, match=r"checksum|unreadable"):
+        localizer.load(flipped)
+    other = Localizer(tiny_model, LocalizerConfig(threads=1), model_fingerprint="tiny-b")
+    with pytest.raises(AnchorFileError, match="made by model"):
+        other.load(good)
+    assert other.load(good, reencode=True) == 3
+    other_frame = Localizer(tiny_model, LocalizerConfig(map_frame="odom", threads=1), "tiny-a")
+    with pytest.raises(AnchorFileError, match="frame 'map'"):
+        other_frame.load(good)
+
+
+def test_saving_into_a_missing_parent_that_is_a_file_fails_cleanly(
+    localizer, tiny_frames, tmp_path
+):
+    images, poses, _ = tiny_frames
+    _add(localizer, images, poses, range(2))
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    previous = localizer.save(tmp_path / "keep.pt").read_bytes()
+    with pytest.raises(AnchorFileError, match="cannot write"):
+        localizer.save(blocker / "a.pt")
+    assert len(localizer.buffer) == 2
+    assert (tmp_path / "keep.pt").read_bytes() == previous
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize(
+    ("image", "msg"),
+    [
+        (np.zeros((0, 0, 3), np.uint8), "too small"),
+        (np.zeros((8, 8, 3), np.uint8), "too small"),
+        (np.zeros((9000, 20, 3), np.uint8), "too large"),
+        (np.zeros((64, 64), np.uint8), r"\(H, W, 3\)"),
+        (np.zeros((64, 64, 4), np.uint8), r"\(H, W, 3\)"),
+        (np.zeros((64, 64, 3), np.float32), "uint8"),
+    ],
+)
+def test_bad_images_are_refused_and_the_buffer_is_unchanged(localizer, tiny_frames, image, msg):
+    images, poses, _ = tiny_frames
+    _add(localizer, images, poses, [0])
+    before = _state(localizer)
+    with pytest.raises(ImageError, match=msg):
+        localizer.add_anchor(image, poses[1])
+    with pytest.raises(ImageError, match=msg):
+        localizer.localize(image)
+    assert _state(localizer) == before
+
+
+def test_bad_poses_and_frames_are_refused(localizer, tiny_frames):
+    images, poses, _ = tiny_frames
+    nan = poses[0].copy()
+    nan[0, 3] = np.nan
+    scaled = poses[0].copy()
+    scaled[:3, :3] *= 1.2
+    for pose, msg in ((nan, "NaN"), (scaled, "orthonormal"), (poses[0][:3], r"\(4, 4\)")):
+        with pytest.raises(AnchorError, match=msg):
+            localizer.add_anchor(images[0], pose)
+    with pytest.raises(AnchorError, match="frame 'odom'"):
+        localizer.add_anchor(images[0], poses[0], frame_id="odom")
+    with pytest.raises(AnchorError, match="no anchor with id 42"):
+        localizer.remove_anchor(42)
+    assert len(localizer.buffer) == 0
+
+
+def test_capacity_eviction_and_deduplication(tiny_model, tiny_frames):
+    images, poses, _ = tiny_frames
+    fifo = Localizer(tiny_model, LocalizerConfig(threads=1, buffer=BufferConfig(capacity=3)))
+    _add(fifo, images, poses, range(5))
+    assert fifo.buffer.ids == [3, 4, 5]
+    full = Localizer(
+        tiny_model, LocalizerConfig(threads=1, buffer=BufferConfig(capacity=2, evict="refuse"))
+    )
+    _add(full, images, poses, range(2))
+    with pytest.raises(AnchorError, match="full"):
+        full.add_anchor(images[3], poses[3])
+    dedup = BufferConfig(dedup="refuse", dedup_distance_m=0.5, dedup_angle_deg=30)
+    refuse = Localizer(tiny_model, LocalizerConfig(threads=1, buffer=dedup))
+    _add(refuse, images, poses, [0])
+    with pytest.raises(AnchorError, match="within"):
+        refuse.add_anchor(images[0], poses[0])
+    replace = Localizer(
+        tiny_model, LocalizerConfig(threads=1, buffer=dataclasses.replace(dedup, dedup="replace"))
+    )
+    _add(replace, images, poses, [0])
+    _, removed = replace.add_anchor(images[0], poses[0])
+    assert removed == [1] and replace.buffer.ids == [2]
+
+
+def test_keyframing_thresholds(localizer, tiny_frames):
+    images, poses, _ = tiny_frames
+    assert localizer.should_add_keyframe(poses[0])
+    _add(localizer, images, poses, [0])
+    assert not localizer.should_add_keyframe(poses[0])
+    moved = poses[0].copy()
+    moved[:3, 3] += [0.6, 0, 0]
+    assert localizer.should_add_keyframe(moved)
+
+
+def test_fp32_and_fp16_storage_agree(tiny_model, tiny_frames):
+    images, poses, intr = tiny_frames
+    results = []
+    for dtype in ("float32", "float16"):
+        loc = Localizer(tiny_model, LocalizerConfig(threads=1, feature_dtype=dtype,
+                                                    fusion=FusionConfig(mode="mean")))  # fmt: skip
+        _add(loc, images, poses, range(0, 10, 3), intr)
+        results.append(loc.localize(images[12], intr))
+    a, b = results
+    assert a.anchor_ids == b.anchor_ids
+    np.testing.assert_allclose(a.candidates, b.candidates, atol=5e-2)
+
+
+def test_a_camera_with_other_intrinsics_gets_the_same_model_input(tiny_frames):
+    """Rendering one view with two cameras: resampled inputs agree, unlike a plain crop."""
+    from relformer_ros.data.synthetic.generate import RenderConfig
+    from relformer_ros.data.synthetic.raycast import Renderer
+    from relformer_ros.data.synthetic.scene import SceneConfig, generate_scene
+    from relformer_ros.localizer.preprocess import Preprocessor
+
+    _, poses, _ = tiny_frames
+    scene = generate_scene(11, SceneConfig(texture_size=64))
+    pre = Preprocessor(preset("cpu"))
+    K_train = RenderConfig(width=320, height=240).intrinsics()
+    K_wide = RenderConfig(width=400, height=300, focal=250.0).intrinsics()
+    train_view = Renderer(scene, K_train, noise_std=0.0).render(poses[3])[0]
+    wide_view = Renderer(scene, K_wide, noise_std=0.0).render(poses[3])[0]
+    reference = pre(train_view, K_train)
+    resampled = (pre(wide_view, K_wide) - reference).abs().mean()
+    cropped = (pre(wide_view) - reference).abs().mean()
+    assert resampled < 0.5 * cropped, (float(resampled), float(cropped))
