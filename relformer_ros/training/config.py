@@ -71,6 +71,8 @@ class TrainConfig:
     val_pairs: validation queries (top-1 retrieved reference each), drawn once, fixed.
     max_steps: stop after this many optimiser steps (0: run all epochs); for smoke tests.
     device: ``auto`` takes CUDA when present.
+    precision: ``bf16`` runs the branches under bfloat16 autocast (fast on CPUs with AMX and on
+        GPUs); the loss, optimiser and stored weights stay float32.
     """
 
     model: ModelConfig = dataclasses.field(default_factory=lambda: preset("cpu"))
@@ -90,6 +92,7 @@ class TrainConfig:
     num_workers: int = 0
     max_steps: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
+    precision: Literal["fp32", "bf16"] = "fp32"
     threads: int = 0  # torch intra-op threads on CPU; 0 keeps torch's default
 
     def __post_init__(self) -> None:

@@ -307,7 +307,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 qi, ri = torch.as_tensor(q[sl]), torch.as_tensor(r[sl])
                 qf = bank.gather(qi, torch.as_tensor(cq[sl]), device)
                 rf = bank.gather(ri, torch.as_tensor(cr[sl]), device)
-                pred = pair_module(qf, rf)
+                with torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bf16"):
+                    pred = pair_module(qf, rf)
+                pred = {k: v.float() for k, v in pred.items()}
                 losses = loss_fn(pred, t_rel[sl].to(device), R_rel[sl].to(device))
                 opt.zero_grad(set_to_none=True)
                 losses["loss"].backward()
