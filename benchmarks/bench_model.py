@@ -1,0 +1,284 @@
+"""CPU latency and parameter counts of every model preset/variant, split by stage.
+
+Run: ``.venv/bin/python benchmarks/bench_model.py [--repeats 10] [--threads 2]``
+(``--sweep`` also times candidate sizes for the ``cpu`` preset's branches; ``--accuracy`` trains
+those candidates briefly on synthetic views and prints their validation errors side by side).
+
+Per pair, fp32, batch 1, ``torch.inference_mode``, median of ``--repeats`` runs after warm-up:
+``backbone`` is one image (the query; the reference's features are cached per anchor by the
+localizer), ``trans``/``rot`` the paired aggregation of each branch (1×1 projection of both
+halves + aggregator), ``heads`` both MLP heads and rotation decoding. ``pair`` = 2 backbone passes
++ branches + heads (two fresh images); ``vs anchor`` = 1 backbone pass + query-half projection +
+aggregators + heads against a precomputed ``project_reference``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+
+from relformer_ros.config import replace, to_dict
+from relformer_ros.model import ModelConfig, build_model, preset
+from relformer_ros.model.config import branch_map_size
+from relformer_ros.model.rotation_params import finalize_params, params_to_matrix
+
+VARIANTS = ("baseline", "conv", "transformer")
+
+
+STAT = {"median": statistics.median, "min": min}
+
+
+def time_ms(fn: Callable[[], object], repeats: int, stat: str = "median", warmup: int = 2) -> float:
+    """Median (or min) wall time of ``fn()`` in milliseconds."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * STAT[stat](times)
+
+
+def count(module: torch.nn.Module | None) -> int:
+    return 0 if module is None else sum(p.numel() for p in module.parameters())
+
+
+def bench(cfg: ModelConfig, repeats: int, stat: str = "median") -> dict[str, float]:
+    """Parameter counts (millions) and per-pair latencies (ms) of one config."""
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+
+    def median_ms(fn: Callable[[], object], repeats: int) -> float:
+        return time_ms(fn, repeats, stat)
+
+    h, w = cfg.input_size
+    q_img, r_img = torch.randn(1, 3, h, w), torch.randn(1, 3, h, w)
+    row: dict[str, float] = {}
+    with torch.inference_mode():
+        fq, fr = model.extract(q_img), model.extract(r_img)
+        row["backbone"] = median_ms(lambda: model.extract(q_img), repeats)
+        latents = {}
+        for name in ("trans", "rot"):
+            branch = getattr(model, name)
+            if cfg.variant == "baseline":
+                z = torch.cat([fq.global_desc, fr.global_desc], dim=1)
+                row[name] = median_ms(
+                    lambda fq=fq, fr=fr: torch.cat([fq.global_desc, fr.global_desc], dim=1), repeats
+                )
+            else:
+                q, r = getattr(fq, name), getattr(fr, name)
+
+                def agg(branch=branch, q=q, r=r):
+                    return branch.agg(branch.proj(q, r))
+
+                z = agg()
+                row[name] = median_ms(agg, repeats)
+            latents[name] = z
+
+        def heads():
+            rot = finalize_params(model.rot.head(latents["rot"]), cfg.rotation_repr)
+            return model.trans.head(latents["trans"]), params_to_matrix(rot, cfg.rotation_repr)
+
+        row["heads"] = median_ms(heads, repeats)
+        proj = model.project_reference(fr)
+        row["vs_anchor"] = median_ms(
+            lambda: model.relative_pose(model.extract(q_img), proj), repeats
+        )
+        row["pair"] = median_ms(lambda: model({"query": q_img, "reference": r_img}), repeats)
+    used = sum(p.numel() for n, p in model.backbone.named_parameters() if not _unused(n, cfg))
+    row["p_backbone"] = used / 1e6
+    for name in ("trans", "rot"):
+        b = getattr(model, name)
+        row[f"p_{name}"] = (count(b.proj) + count(b.agg)) / 1e6
+    row["p_heads"] = (count(model.trans.head) + count(model.rot.head)) / 1e6
+    return row
+
+
+def _unused(param_name: str, cfg: ModelConfig) -> bool:
+    # Blocks 11.. and the head conv only run for the 7×7 endpoints / the global descriptor.
+    if cfg.variant == "baseline" or "reduction_5" in (cfg.trans.endpoint, cfg.rot.endpoint):
+        return False
+    late = (*(f"net._blocks.{i}." for i in range(11, 16)), "net._conv_head.", "net._bn1.")
+    return param_name.startswith(late)
+
+
+def tokens(cfg: ModelConfig) -> str:
+    if cfg.variant == "baseline":
+        return "-"
+    t, r = (branch_map_size(cfg, b) for b in ("trans", "rot"))
+    return f"{t[0] * t[1] + 1}/{r[0] * r[1] + 1}"
+
+
+HEADER = (
+    f"{'preset':<7} {'variant':<12} {'tokens t/r':>10} | {'params M: bb':>12} {'trans':>6} "
+    f"{'rot':>6} {'heads':>6} | {'ms: bb/img':>10} {'trans':>7} {'rot':>7} {'heads':>6} "
+    f"{'pair':>7} {'vs anchor':>9}"
+)
+
+
+def fmt(name: str, variant: str, cfg: ModelConfig, r: dict[str, float]) -> str:
+    return (
+        f"{name:<7} {variant:<12} {tokens(cfg):>10} | {r['p_backbone']:>12.2f} "
+        f"{r['p_trans']:>6.2f} {r['p_rot']:>6.2f} {r['p_heads']:>6.2f} | "
+        f"{r['backbone']:>10.1f} {r['trans']:>7.1f} {r['rot']:>7.1f} {r['heads']:>6.2f} "
+        f"{r['pair']:>7.1f} {r['vs_anchor']:>9.1f}"
+    )
+
+
+def sweep_configs() -> list[tuple[str, ModelConfig]]:
+    """Candidate branch sizes considered for the cpu preset (transformer variant)."""
+    base = preset("cpu")
+    out = []
+    for d, layers, heads, ff in (
+        (128, 2, 4, 256),
+        (256, 2, 4, 512),
+        (256, 4, 4, 512),
+        (512, 2, 8, 1024),
+        (512, 6, 8, 2048),
+    ):
+        for pool in (1, 2):
+            tr = {"d_model": d, "layers": layers, "heads": heads, "ff": ff, "dropout": 0.1}
+            cfg = replace(
+                base,
+                trans={**to_dict(base.trans), "transformer": tr},
+                rot={**to_dict(base.rot), "pool": pool, "transformer": tr},
+            )
+            out.append((f"d{d} L{layers} ff{ff} rot-pool{pool}", cfg))
+    return out
+
+
+def _room_renderer():
+    # The learning test's box-room ray caster (kept in one place; this is a dev script).
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "test" / "model" / "test_learning.py"
+    spec = importlib.util.spec_from_file_location("_room", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def accuracy(
+    candidates: list[tuple[str, ModelConfig]],
+    size: int = 128,
+    n_train: int = 384,
+    n_val: int = 64,
+    steps: int = 300,
+    batch: int = 16,
+    seed: int = 0,
+) -> None:
+    """Train each candidate's branches (frozen pretrained Lite0) on the same synthetic box-room
+    views at ``size`` px; print median validation errors. Training at 224 px costs ~1.5 s a step
+    on one core, hence the smaller input (the 28→14 pooling question becomes 16→8). A short
+    synthetic run ranks sizes only roughly: the real comparison needs trained 7-Scenes models."""
+    import numpy as np
+
+    from relformer_ros.geometry.errors import position_error, rotation_error_deg
+    from relformer_ros.geometry.poses import relative_pose
+    from relformer_ros.model import PoseLoss
+    from relformer_ros.model.relformer import Features
+
+    room = _room_renderer()
+    candidates = [(lb, replace(c, input_size=[size, size])) for lb, c in candidates]
+    rng = np.random.default_rng(0)
+    textures = [room._texture(rng) for _ in range(6)]
+    poses = room.random_poses(rng, n_train + n_val)
+    images = np.stack([room.render(p, textures, size) for p in poses])
+    x = torch.from_numpy(((images - room.MEAN) / room.STD).transpose(0, 3, 1, 2)).float()
+    frozen = {"name": "efficientnet-lite0", "pretrained": True, "freeze": True}
+    base_cfg = replace(preset("cpu"), input_size=[size, size], backbone=frozen)
+    base = build_model(replace(base_cfg, rot={"endpoint": "reduction_3"}))
+    with torch.inference_mode():
+        full = Features.cat([base.eval().extract(x[i : i + 32]) for i in range(0, len(x), 32)])
+    P = torch.from_numpy(poses).float()
+    ref = torch.arange(n_train, n_train + n_val)
+    query = torch.roll(ref, 1)
+    R_val, t_val = relative_pose(P[ref], P[query])
+    ident_r = rotation_error_deg(torch.eye(3).expand_as(R_val), R_val).median().item()
+    ident_t = t_val.norm(dim=-1).median().item()
+    print(
+        f"\nsynthetic box room, {size} px, {n_train} train / {n_val} val images, {steps} steps "
+        f"x {batch} pairs; identity: {ident_r:.2f} deg, {ident_t:.3f} m"
+    )
+    print(f"{'candidate':<28} {'rot deg':>8} {'pos m':>7} {'ms/step':>8}")
+    for label, cfg in candidates:
+        torch.manual_seed(seed)
+        model = build_model(replace(cfg, backbone=frozen))
+        pool = cfg.rot.pool
+        feats = Features(
+            trans=full.trans,
+            rot=torch.nn.functional.avg_pool2d(full.rot, pool) if pool > 1 else full.rot,
+        )
+        loss_fn = PoseLoss(cfg.rotation_repr)
+        params = [p for p in model.parameters() if p.requires_grad]
+        opt = torch.optim.Adam([*params, *loss_fn.parameters()], lr=1e-3)
+        g = torch.Generator().manual_seed(seed + 1)
+        model.train()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            r, q = torch.randint(0, n_train, (2, batch), generator=g)
+            R, t = relative_pose(P[r], P[q], frame=cfg.translation_frame)
+            out = model.relative_pose(feats.take(q), feats.take(r))
+            loss = loss_fn(out, t, R)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        ms = 1e3 * (time.perf_counter() - t0) / steps
+        model.eval()
+        with torch.inference_mode():
+            out = model.relative_pose(feats.take(query), feats.take(ref))
+        rot = rotation_error_deg(out["R"], R_val).median().item()
+        pos = position_error(out["t"], t_val).median().item()
+        print(f"{label:<28} {rot:>8.2f} {pos:>7.3f} {ms:>8.0f}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presets", nargs="*", default=["paper", "cpu"])
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--stat", choices=sorted(STAT), default="median")
+    parser.add_argument("--sweep", action="store_true", help="also time cpu-preset candidates")
+    parser.add_argument("--accuracy", action="store_true", help="short synthetic training study")
+    parser.add_argument("--only", nargs="*", help="candidate labels for --sweep/--accuracy")
+    parser.add_argument("--acc-size", type=int, default=128)
+    parser.add_argument("--acc-steps", type=int, default=300)
+    parser.add_argument("--acc-batch", type=int, default=16)
+    parser.add_argument("--acc-seed", type=int, default=0, help="initialisation and pair order")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, fp32, batch 1, "
+        f"{args.stat} of {args.repeats}"
+    )
+    print(HEADER)
+    for name in args.presets:
+        for variant in args.variants:
+            cfg = replace(preset(name), variant=variant)
+            print(fmt(name, variant, cfg, bench(cfg, args.repeats, args.stat)), flush=True)
+    candidates = [(lb, c) for lb, c in sweep_configs() if not args.only or lb in args.only]
+    if args.sweep:
+        print("\ncpu-preset candidates (transformer variant):")
+        print(HEADER)
+        for label, cfg in candidates:
+            r = bench(cfg, args.repeats, args.stat)
+            print(fmt("cand", "transformer", cfg, r), " ", label, flush=True)
+    if args.accuracy:
+        accuracy(
+            candidates,
+            args.acc_size,
+            steps=args.acc_steps,
+            batch=args.acc_batch,
+            seed=args.acc_seed,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,221 @@
+"""Self-describing checkpoints: one file with config, weights, format version and fingerprint.
+
+Layout (plain dicts, tensors and strings only, so ``torch.load(weights_only=True)`` reads it)::
+
+    {"format": "relformer_ros.model", "format_version": 1,
+     "config": to_dict(ModelConfig), "state_dict": {name: Tensor},
+     "fingerprint": sha256 hex of (config, weights), "extra": {...} (caller's, plain data)}
+
+The fingerprint covers the canonical JSON of the config and every tensor's name, dtype, shape and
+bytes, so it is the same for every save of the same weights and any bit flip is detected.
+Loading rebuilds the model from the stored config without touching backbone weight files (the
+checkpoint holds all weights) and loads the state dict strictly; anything that does not fit
+raises ``CheckpointError`` naming the problem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import pathlib
+import tempfile
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from relformer_ros.config import ConfigError, from_dict, replace, to_dict
+from relformer_ros.model.config import ModelConfig
+from relformer_ros.model.relformer import Relformer, build_model
+
+logger = logging.getLogger(__name__)
+
+FORMAT = "relformer_ros.model"
+FORMAT_VERSION = 1
+_KEYS = {"format", "format_version", "config", "state_dict", "fingerprint", "extra"}
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint file is unreadable, corrupt, of another format/version or does not fit."""
+
+
+def fingerprint(cfg_dict: Mapping[str, Any], state_dict: Mapping[str, Tensor]) -> str:
+    """sha256 hex digest of a config dict and a state dict (order-independent, device-free)."""
+    h = hashlib.sha256()
+    h.update(json.dumps(cfg_dict, sort_keys=True, separators=(",", ":")).encode())
+    for name in sorted(state_dict):
+        t = state_dict[name].detach().cpu().contiguous()
+        h.update(f"\n{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: Relformer,
+    cfg: ModelConfig | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> str:
+    """Write ``model`` atomically to ``path`` (temp file in the same folder, fsync, rename).
+
+    cfg defaults to ``model.cfg`` and must equal it. extra: plain data (numbers, strings, lists,
+    dicts, tensors), e.g. training step or metrics. Returns the fingerprint.
+    """
+    cfg = model.cfg if cfg is None else cfg
+    if cfg != model.cfg:
+        raise CheckpointError("cfg differs from the config the model was built with")
+    _check_plain(extra or {}, "extra")
+    cfg_dict = to_dict(cfg)
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    fp = fingerprint(cfg_dict, state)
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": cfg_dict,
+        "state_dict": state,
+        "fingerprint": fp,
+        "extra": dict(extra or {}),
+    }
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    logger.info("saved checkpoint %s (fingerprint %s)", path, fp[:12])
+    return fp
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    map_location: str | torch.device = "cpu",
+    expected: ModelConfig | None = None,
+) -> tuple[Relformer, ModelConfig, dict[str, Any]]:
+    """Rebuild the exact model stored at a local ``path``.
+
+    expected: if given, the stored config must equal it (backbone.pretrained/weights_path
+        aside, which only matter when training starts).
+    Returns (model in train mode on ``map_location``, its config, meta) where meta holds
+    'fingerprint', 'format_version' and 'extra'.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # truncated zip, random bytes, pickled objects...
+        raise CheckpointError(f"{path}: unreadable (truncated or not a checkpoint): {e}") from e
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
+    version = payload.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: format version {version!r}, this code reads version {FORMAT_VERSION}"
+        )
+    missing = _KEYS - set(payload)
+    if missing:
+        raise CheckpointError(f"{path}: missing fields {sorted(missing)}")
+    cfg_dict, state = payload["config"], payload["state_dict"]
+    try:
+        cfg = from_dict(ModelConfig, cfg_dict)
+    except (ConfigError, TypeError) as e:
+        raise CheckpointError(f"{path}: stored config is invalid: {e}") from e
+    if not isinstance(state, dict) or not all(isinstance(v, Tensor) for v in state.values()):
+        raise CheckpointError(f"{path}: state_dict is not a mapping of tensors")
+    fp = fingerprint(cfg_dict, state)
+    if fp != payload["fingerprint"]:
+        raise CheckpointError(
+            f"{path}: fingerprint mismatch (stored {str(payload['fingerprint'])[:12]}, computed "
+            f"{fp[:12]}): the file is corrupt or was edited"
+        )
+    if expected is not None:
+        diff = _config_diff(_structural(expected), _structural(cfg))
+        if diff:
+            raise CheckpointError(f"{path}: config does not match the expected one: {diff}")
+
+    # Weights come from the checkpoint, so never look for pretrained backbone files here.
+    model = build_model(_structural(cfg))
+    model.cfg = cfg
+    own = model.state_dict()
+    missing_keys = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing_keys or unexpected:
+        raise CheckpointError(
+            f"{path}: weights do not fit the stored config: missing {missing_keys[:5]}"
+            f"{'...' if len(missing_keys) > 5 else ''} ({len(missing_keys)}), unexpected "
+            f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''} ({len(unexpected)})"
+        )
+    bad = [
+        f"{k}: stored {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in own
+        if state[k].shape != own[k].shape
+    ]
+    if bad:
+        raise CheckpointError(f"{path}: shape mismatch: {'; '.join(bad[:5])}")
+    model.load_state_dict(state, strict=True)
+    model.to(map_location)
+    meta = {"fingerprint": fp, "format_version": version, "extra": payload["extra"]}
+    logger.info("loaded checkpoint %s (%s, fingerprint %s)", path, cfg.preset, fp[:12])
+    return model, cfg, meta
+
+
+def _structural(cfg: ModelConfig) -> ModelConfig:
+    backbone = {**to_dict(cfg.backbone), "pretrained": False, "weights_path": None}
+    return replace(cfg, backbone=backbone)
+
+
+def _config_diff(a: ModelConfig, b: ModelConfig) -> list[str]:
+    def flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            if isinstance(v, Mapping):
+                out.update(flat(v, f"{prefix}{k}."))
+            else:
+                out[f"{prefix}{k}"] = v
+        return out
+
+    fa, fb = flat(to_dict(a)), flat(to_dict(b))
+    keys = sorted(set(fa) | set(fb))
+    return [
+        f"{k}: expected {fa.get(k)!r}, stored {fb.get(k)!r}" for k in keys if fa.get(k) != fb.get(k)
+    ]
+
+
+def _check_plain(value: Any, where: str) -> None:
+    # Anything else would make the file unreadable with weights_only=True.
+    if value is None or isinstance(value, bool | int | float | str | Tensor):
+        return
+    if isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise CheckpointError(f"{where}: keys must be strings, got {k!r}")
+            _check_plain(v, f"{where}.{k}")
+        return
+    raise CheckpointError(f"{where}: {type(value).__name__} is not plain data")
+
+
+def _fsync_dir(folder: pathlib.Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
