@@ -110,6 +110,7 @@ def compute_bank(
     batch_size: int = 16,
     device: torch.device | str = "cpu",
     desc: str = "features",
+    progress: bool = True,
 ) -> FeatureBank:
     """Run the (frozen) backbone over ``frames`` × ``copies`` views."""
     if not frames:
@@ -129,7 +130,9 @@ def compute_bank(
                 out[name].append(t.to("cpu", dtype))
         views.clear()
 
-    for i, frame in enumerate(tqdm(frames, desc=desc, unit="img", leave=False)):
+    for i, frame in enumerate(
+        tqdm(frames, desc=desc, unit="img", leave=False, disable=not progress)
+    ):
         image = read_rgb(frame.image_path)
         for c in range(copies):
             if c == 0:
@@ -158,6 +161,7 @@ def cached_bank(
     dtype: torch.dtype,
     device: torch.device | str,
     desc: str,
+    progress: bool = True,
 ) -> FeatureBank:
     """``compute_bank`` through an on-disk cache keyed by ``bank_key``."""
     key = bank_key(model.cfg, frames, copies, seed)
@@ -170,7 +174,9 @@ def cached_bank(
                 return FeatureBank(data["copies"], data["trans"], data["rot"], data["global_desc"])
         except Exception as e:  # a corrupt cache is recomputed, never trusted
             logger.warning("ignoring unreadable feature cache %s: %s", path, e)
-    bank = compute_bank(model, frames, copies, seed, dtype, device=device, desc=desc)
+    bank = compute_bank(
+        model, frames, copies, seed, dtype, device=device, desc=desc, progress=progress
+    )
     atomic_torch_save(
         {
             "key": key,

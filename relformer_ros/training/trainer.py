@@ -233,11 +233,19 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     frame = cfg.model.translation_frame
     dtype = torch.float16 if cfg.feature_dtype == "float16" else torch.float32
 
-    # Features (computed by every rank: each needs the whole bank; cached on disk by rank 0).
+    # Features: every rank needs the whole bank (concurrent cache saves are atomic renames).
     cache = out / "cache"
     train_frames = load_frames(cfg.train_data)
     bank = cached_bank(
-        cache, model, train_frames, cfg.feature_copies, cfg.seed, dtype, device, "train features"
+        cache,
+        model,
+        train_frames,
+        cfg.feature_copies,
+        cfg.seed,
+        dtype,
+        device,
+        "train features",
+        progress,
     )
     pool = mine_pairs(train_frames, bank.descriptors(), cfg=cfg.train_data.mining)
     queries = pool.query_indices
@@ -250,7 +258,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     val_pairs: PairSet | None = None
     if cfg.val_data is not None and is_main:
         val_frames = load_frames(cfg.val_data)
-        val_bank = cached_bank(cache, model, val_frames, 1, cfg.seed, dtype, device, "val features")
+        val_bank = cached_bank(
+            cache, model, val_frames, 1, cfg.seed, dtype, device, "val features", progress
+        )
         val_pairs = validation_pairs(val_frames, val_bank, cfg.val_pairs, cfg.seed, frame)
 
     params = [p for p in model.parameters() if p.requires_grad]
