@@ -174,14 +174,7 @@ def pose_to_xyzw(world_from_cam: Any) -> tuple[np.ndarray, np.ndarray]:
     """
     from relformer_ros.geometry import poses
 
-    pose = np.asarray(world_from_cam, dtype=np.float64)
-    if pose.shape != (4, 4):
-        raise ValueError(f"world_from_cam must be (4, 4), got {pose.shape}")
-    if not np.all(np.isfinite(pose)):
-        raise ValueError("world_from_cam has non-finite values")
-    r = pose[:3, :3]
-    if not np.allclose(r.T @ r, np.eye(3), atol=ROTATION_TOL) or np.linalg.det(r) < 0:
-        raise ValueError(f"world_from_cam rotation block is not a rotation: {r.tolist()}")
+    pose = poses.check_rigid(world_from_cam, "world_from_cam", atol=ROTATION_TOL)
     q_wxyz, t = poses.pose_to_quat_translation(pose)
     q_wxyz = np.asarray(q_wxyz, dtype=np.float64)
     return np.asarray(t, dtype=np.float64), np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])

@@ -6,6 +6,7 @@ translation is the camera centre in the world.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from relformer_ros.geometry._dispatch import Array, broadcast_batch, check_shape, numpy_or_torch
@@ -128,3 +129,23 @@ def pose_to_quat_translation(T: Array) -> tuple[Array, Array]:
     """Sign-canonical (w, x, y, z) quaternion (..., 4) and translation (..., 3) of a pose."""
     check_shape(T, "T", (4, 4))
     return matrix_to_quat(T[..., :3, :3]), T[..., :3, 3]
+
+
+def check_rigid(pose, name: str = "pose", atol: float = 1e-3) -> np.ndarray:
+    """Validate a (4, 4) rigid transform; returns it as float64 numpy.
+
+    Raises ValueError naming ``name`` when the shape is wrong, values are not finite, the
+    rotation block is not orthonormal with det +1 (within ``atol``), or the last row is not
+    (0, 0, 0, 1).
+    """
+    T = np.asarray(pose, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be a (4, 4) matrix, got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} contains NaN or inf")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > atol or abs(np.linalg.det(R) - 1.0) > atol:
+        raise ValueError(f"{name} rotation is not orthonormal with det +1 (non-unit quaternion?)")
+    if np.any(T[3] != (0.0, 0.0, 0.0, 1.0)):
+        raise ValueError(f"{name} last row must be (0, 0, 0, 1), got {T[3].tolist()}")
+    return T

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig, FusionError, fuse
 from relformer_ros.localizer.persistence import (
@@ -100,18 +101,11 @@ class NotLocalized:
 
 
 def check_pose(world_from_cam: np.ndarray) -> np.ndarray:
-    """A finite rigid (4, 4) pose with an orthonormal rotation; raises AnchorError otherwise."""
-    T = np.asarray(world_from_cam, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise AnchorError(f"pose must be a (4, 4) matrix, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise AnchorError("pose contains NaN or inf")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > QUAT_TOL or abs(np.linalg.det(R) - 1) > QUAT_TOL:
-        raise AnchorError("pose rotation is not orthonormal (non-unit quaternion?)")
-    if np.abs(T[3] - [0, 0, 0, 1]).max() > 0:
-        raise AnchorError("pose last row must be (0, 0, 0, 1)")
-    return T
+    """A finite rigid (4, 4) pose; raises AnchorError naming the problem."""
+    try:
+        return check_rigid(world_from_cam, "pose", atol=QUAT_TOL)
+    except ValueError as e:
+        raise AnchorError(str(e)) from None
 
 
 class Localizer:

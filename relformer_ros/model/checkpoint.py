@@ -20,13 +20,13 @@ import json
 import logging
 import os
 import pathlib
-import tempfile
 from collections.abc import Mapping
 from typing import Any
 
 import torch
 from torch import Tensor
 
+from relformer_ros.atomic import atomic_torch_save
 from relformer_ros.config import ConfigError, from_dict, replace, to_dict
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.relformer import Relformer, build_model
@@ -80,18 +80,7 @@ def save_checkpoint(
         "extra": dict(extra or {}),
     }
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+    atomic_torch_save(payload, path)
     logger.info("saved checkpoint %s (fingerprint %s)", path, fp[:12])
     return fp
 
@@ -206,16 +195,3 @@ def _check_plain(value: Any, where: str) -> None:
             _check_plain(v, f"{where}.{k}")
         return
     raise CheckpointError(f"{where}: {type(value).__name__} is not plain data")
-
-
-def _fsync_dir(folder: pathlib.Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)

@@ -295,7 +295,7 @@ def test_bad_poses_are_rejected_with_the_reason(kwargs, match):
 
 
 def test_matrix_to_pose_rejects_non_rigid():
-    with pytest.raises(cv.ConversionError, match="not a rotation"):
+    with pytest.raises(cv.ConversionError, match="not orthonormal"):
         cv.matrix_to_pose_stamped(np.diag([2.0, 1, 1, 1]), "map", 0)
     with pytest.raises(cv.ConversionError, match=r"\(4, 4\)"):
         cv.matrix_to_pose_stamped(np.eye(3), "map", 0)
