@@ -301,7 +301,7 @@ def test_matrix_to_pose_rejects_non_rigid():
         cv.matrix_to_pose_stamped(np.eye(3), "map", 0)
     bad = np.eye(4)
     bad[0, 3] = np.nan
-    with pytest.raises(cv.ConversionError, match="non-finite"):
+    with pytest.raises(cv.ConversionError, match="NaN or inf"):
         cv.matrix_to_pose_stamped(bad, "map", 0)
 
 
