@@ -13,7 +13,7 @@ import dataclasses
 import logging
 import pathlib
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -46,6 +46,10 @@ class EvalConfig:
     models: display name -> checkpoint path (each is evaluated on the same pairs).
     max_queries_per_scene: evenly spaced subset of the queries (0: all).
     protocol: label written into the report (``seen`` / ``unseen``).
+    references: ``retrieval`` (top-1 by descriptor, what a robot can do) or ``overlap`` (top-1
+        by descriptor among database frames within ``overlap_distance_m`` and
+        ``overlap_angle_deg`` of the query's true pose, like a published pair list: it measures
+        the regressor on pairs that overlap, and uses ground truth to build them).
     """
 
     data: DatasetConfig
@@ -57,6 +61,9 @@ class EvalConfig:
     protocol: str = "unseen"
     device: str = "cpu"
     threads: int = 0
+    references: Literal["retrieval", "overlap"] = "retrieval"
+    overlap_distance_m: float = 1.0
+    overlap_angle_deg: float = 30.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,18 +95,29 @@ def _retrieval_model() -> Relformer:
 
 
 def retrieve_pairs(
-    queries: Sequence[PosedFrame], database: Sequence[PosedFrame], device: str = "cpu"
-) -> list[PosedFrame]:
-    """Top-1 reference for each query by backbone descriptor (no pose information used)."""
+    queries: Sequence[PosedFrame],
+    database: Sequence[PosedFrame],
+    device: str = "cpu",
+    bounds: tuple[float, float] | None = None,
+) -> tuple[list[PosedFrame], list[PosedFrame]]:
+    """(queries, references): the top-1 database frame per query by backbone descriptor.
+
+    bounds: (metres, degrees) to consider only database frames that overlap the query's true
+        pose; queries with no such frame are dropped. None: pure retrieval, no pose used.
+    """
     model = _retrieval_model().to(device)
     q_desc = compute_bank(model, queries, device=device, desc="query descriptors").descriptors()
     d_desc = compute_bank(model, database, device=device, desc="database descriptors").descriptors()
-    cfg = PairMiningConfig(num_neighbors=1, max_distance=None, max_angle_deg=None)
+    if bounds is None:
+        cfg = PairMiningConfig(num_neighbors=1, max_distance=None, max_angle_deg=None)
+    else:
+        cfg = PairMiningConfig(num_neighbors=len(database), max_distance=bounds[0],
+                               max_angle_deg=bounds[1])  # fmt: skip
     pool = mine_pairs(queries, q_desc, database, d_desc, cfg=cfg)
-    missing = [i for i, n in enumerate(pool.neighbours) if len(n) == 0]
-    if missing:
-        raise ValueError(f"{len(missing)} queries found no reference in their scene's database")
-    return [database[int(n[0])] for n in pool.neighbours]
+    kept = [i for i, n in enumerate(pool.neighbours) if len(n)]
+    if not kept:
+        raise ValueError("no query found a reference in its scene's database")
+    return [queries[i] for i in kept], [database[int(pool.neighbours[i][0])] for i in kept]
 
 
 def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
@@ -119,7 +137,15 @@ def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
     for scene in dict.fromkeys(f.scene for f in queries):
         q = subsample([f for f in queries if f.scene == scene], cfg.max_queries_per_scene)
         d = [f for f in database if f.scene == scene]
-        out.append(ScenePairs(scene, q, retrieve_pairs(q, d, cfg.device)))
+        bounds = None
+        if cfg.references == "overlap":
+            bounds = (cfg.overlap_distance_m, cfg.overlap_angle_deg)
+        try:
+            q, r = retrieve_pairs(q, d, cfg.device, bounds)
+        except ValueError:
+            logger.warning("scene %s: no query has an overlapping reference; skipped", scene)
+            continue
+        out.append(ScenePairs(scene, q, r))
     return out
 
 

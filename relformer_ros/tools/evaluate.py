@@ -23,6 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output-dir")
     p.add_argument("--protocol", help="label for the report: seen or unseen")
     p.add_argument("--max-queries", type=int, help="queries per scene (evenly spaced; 0: all)")
+    p.add_argument("--references", choices=["retrieval", "overlap"],
+                   help="how references are chosen (see EvalConfig)")  # fmt: skip
     p.add_argument("--threads", type=int)
     p.add_argument("--log-level", default="INFO")
     return p
@@ -51,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         ("protocol", args.protocol),
         ("max_queries_per_scene", args.max_queries),
         ("threads", args.threads),
+        ("references", args.references),
     ):
         if value is not None:
             data[key] = value

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -82,3 +83,22 @@ def test_pair_file_replaces_retrieval_and_cli_prints_the_table(
     assert "| Method |" in text and "| tiny |" in text and NEAREST in text
     got = json.loads((tmp_path / "cli" / "results.json").read_text())["results"][NEAREST]
     assert sum(s["count"] for s in got["scenes"].values()) == len(records)
+
+
+def test_overlap_references_stay_within_the_pose_bounds(tiny_scenes_root):
+    from relformer_ros.data.pairs import rotation_angle_deg
+
+    # the tiny scenes' two sequences are 3-5 m apart: loose bounds pair every query,
+    # tight ones leave no overlapping reference and the scenes are skipped
+    loose = EvalConfig(
+        data=DatasetConfig(root=str(tiny_scenes_root)), models={}, references="overlap",
+        overlap_distance_m=6.0, overlap_angle_deg=60.0,
+    )  # fmt: skip
+    pairs = build_pairs(loose)
+    assert [len(sp.queries) for sp in pairs] == [10, 10]
+    for sp in pairs:
+        for q, r in zip(sp.queries, sp.references, strict=True):
+            assert np.linalg.norm(q.position - r.position) <= 6.0
+            assert rotation_angle_deg(q.world_from_cam, r.world_from_cam) <= 60.0
+    tight = dataclasses.replace(loose, overlap_distance_m=1.0)
+    assert build_pairs(tight) == []
