@@ -9,12 +9,15 @@ model:
 train_data:
   root: data_cache/benchmark/train
   split: train
-  mining: {num_neighbors: 40, max_distance: 2.0, min_distance: 0.05, max_angle_deg: 45.0}
+  # 120 descriptor neighbours within the pose bounds: with the paper's 40, 92% of the pool were
+  # frames of the same sequence (median 0.35 m / 6°), far smaller motions than between a
+  # mapping and a query pass.
+  mining: {num_neighbors: 120, max_distance: 2.0, min_distance: 0.1, max_angle_deg: 45.0}
 val_data:
   root: data_cache/benchmark/val
   split: all
-optim: {lr: 1.0e-4, batch_size: 8, step_epochs: 6, gamma: 0.5}
-epochs: 12
+optim: {lr: 1.0e-4, batch_size: 8, step_epochs: 4, gamma: 0.5}
+epochs: 6
 val_pairs: 256
 feature_copies: 2
 feature_dtype: float16

@@ -68,7 +68,9 @@ class TrainConfig:
         maps; requires ``model.backbone.freeze``. Makes CPU training practical.
     feature_dtype: storage precision of precomputed maps.
     pairs_per_epoch: pairs drawn per epoch from the pools (0: one per query with a pool).
-    val_pairs: validation queries (top-1 retrieved reference each), drawn once, fixed.
+    val_pairs: validation queries, drawn once, fixed; each gets the most similar frame of
+        another sequence within ``val_overlap`` (metres, degrees) of its pose, as a mapping pass
+        would provide (pure retrieval mixes retrieval failures into the model's score).
     max_steps: stop after this many optimiser steps (0: run all epochs); for smoke tests.
     device: ``auto`` takes CUDA when present.
     precision: ``bf16`` runs the branches under bfloat16 autocast (fast on CPUs with AMX and on
@@ -83,6 +85,7 @@ class TrainConfig:
     epochs: int = 30
     pairs_per_epoch: int = 0
     val_pairs: int = 256
+    val_overlap: tuple[float, float] = (1.0, 30.0)
     val_every_epochs: int = 1
     seed: int = 0
     output_dir: str = "runs/train"

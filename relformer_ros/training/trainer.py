@@ -119,19 +119,30 @@ def _dist() -> tuple[int, int]:
 
 
 def validation_pairs(
-    frames: Sequence[PosedFrame], bank: FeatureBank, count: int, seed: int, frame: str
+    frames: Sequence[PosedFrame],
+    bank: FeatureBank,
+    count: int,
+    seed: int,
+    frame: str,
+    overlap: tuple[float, float] | None = (1.0, 30.0),
 ) -> PairSet:
-    """Up to ``count`` queries, each with its top-1 retrieved reference from another sequence.
+    """Up to ``count`` queries, each with the most similar frame of another sequence.
 
-    Retrieval uses descriptors only (no pose filter), as at test time.
+    overlap: (metres, degrees) bounds on the reference's pose relative to the query's;
+        None: pure descriptor retrieval.
     """
-    cfg = PairMiningConfig(
-        num_neighbors=1, max_distance=None, max_angle_deg=None, exclude_same_sequence=True
-    )
+    if overlap is None:
+        cfg = PairMiningConfig(num_neighbors=1, max_distance=None, max_angle_deg=None,
+                               exclude_same_sequence=True)  # fmt: skip
+    else:
+        cfg = PairMiningConfig(num_neighbors=len(frames), max_distance=overlap[0],
+                               max_angle_deg=overlap[1], exclude_same_sequence=True)  # fmt: skip
     pool = mine_pairs(frames, bank.descriptors(), cfg=cfg)
     queries = pool.query_indices
     if len(queries) == 0:
-        raise ValueError("no validation pairs: every scene needs at least two sequences")
+        raise ValueError(
+            "no validation pairs: every scene needs two sequences that overlap within val_overlap"
+        )
     rng = np.random.default_rng([seed, 7])
     if len(queries) > count:
         queries = np.sort(rng.choice(queries, count, replace=False))
@@ -261,7 +272,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         val_bank = cached_bank(
             cache, model, val_frames, 1, cfg.seed, dtype, device, "val features", progress
         )
-        val_pairs = validation_pairs(val_frames, val_bank, cfg.val_pairs, cfg.seed, frame)
+        val_pairs = validation_pairs(
+            val_frames, val_bank, cfg.val_pairs, cfg.seed, frame, cfg.val_overlap
+        )
 
     params = [p for p in model.parameters() if p.requires_grad]
     params += [p for p in loss_fn.parameters() if p.requires_grad]

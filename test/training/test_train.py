@@ -22,6 +22,7 @@ def _cfg(root, out, **kw):
         "val_data": {"root": str(root), "split": "all"},
         "epochs": 2,
         "val_pairs": 8,
+        "val_overlap": [6.0, 60.0],
         "feature_copies": 2,
         "output_dir": str(out),
         "threads": 1,
