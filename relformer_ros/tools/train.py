@@ -6,6 +6,8 @@ import argparse
 import logging
 import sys
 
+import torch
+
 from relformer_ros.tools.logging_setup import setup_logging
 from relformer_ros.training.config import load_train_config
 from relformer_ros.training.trainer import train
@@ -36,7 +38,11 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         device=args.device,
     )
-    result = train(cfg, resume=args.resume, progress=not args.no_progress)
+    try:
+        result = train(cfg, resume=args.resume, progress=not args.no_progress)
+    finally:
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
     last = result.history[-1] if result.history else {}
     logging.getLogger("relformer_ros").info(
         "done: %d steps, %d epochs; last checkpoint %s; best %s; last record %s",
