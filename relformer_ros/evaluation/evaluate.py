@@ -30,7 +30,7 @@ from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.config import preset
 from relformer_ros.model.relformer import Relformer, build_model
 from relformer_ros.training.config import DatasetConfig
-from relformer_ros.training.feature_bank import compute_bank
+from relformer_ros.training.feature_bank import compute_bank, predict_on_bank
 from relformer_ros.training.frames import load_frames, load_pair_file_frames, subsample
 
 logger = logging.getLogger(__name__)
@@ -149,30 +149,16 @@ def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
     return out
 
 
-@torch.no_grad()
-def predict_query_poses(
-    model: Relformer, pairs: ScenePairs, device: str = "cpu", batch: int = 32
-) -> np.ndarray:
+def predict_query_poses(model: Relformer, pairs: ScenePairs, device: str = "cpu") -> np.ndarray:
     """(N, 4, 4) query poses recovered from the model's relative poses."""
-    model.eval()
     frames = list(dict.fromkeys([*pairs.queries, *pairs.references]))
     index = {id(f): i for i, f in enumerate(frames)}
     bank = compute_bank(model, frames, dtype=torch.float32, device=device, desc=pairs.scene)
-    qi = torch.tensor([index[id(f)] for f in pairs.queries])
-    ri = torch.tensor([index[id(f)] for f in pairs.references])
-    ts, Rs = [], []
-    for s in range(0, len(qi), batch):
-        c = torch.zeros(len(qi[s : s + batch]), dtype=torch.long)
-        out = model.relative_pose(
-            bank.gather(qi[s : s + batch], c, device), bank.gather(ri[s : s + batch], c, device)
-        )
-        ts.append(out["t"].double().cpu().numpy())
-        Rs.append(out["R"].double().cpu().numpy())
+    qi = np.array([index[id(f)] for f in pairs.queries])
+    ri = np.array([index[id(f)] for f in pairs.references])
+    t, R = predict_on_bank(model, bank, qi, ri, device)
     world_from_ref = np.stack([f.world_from_cam for f in pairs.references])
-    est = apply_relative_pose(
-        world_from_ref, np.concatenate(Rs), np.concatenate(ts), frame=model.cfg.translation_frame
-    )
-    return np.asarray(est)
+    return np.asarray(apply_relative_pose(world_from_ref, R, t, frame=model.cfg.translation_frame))
 
 
 def evaluate(cfg: EvalConfig) -> EvalReport:

@@ -21,7 +21,6 @@ from typing import Literal
 
 import numpy as np
 import torch
-from torch import Tensor
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.errors import rotation_error_deg
@@ -240,12 +239,3 @@ class AnchorBuffer:
             raise AnchorError("the anchor buffer is empty")
         index = torch.as_tensor(rows, dtype=torch.long)
         return stacked.map(lambda t: t.index_select(0, index).float())  # type: ignore[union-attr]
-
-
-def features_nbytes(features: Features) -> int:
-    """Bytes held by a Features object's tensors."""
-    total = 0
-    for t in (features.trans, features.rot, features.global_desc):
-        if isinstance(t, Tensor):
-            total += t.numel() * t.element_size()
-    return total

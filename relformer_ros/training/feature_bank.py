@@ -188,3 +188,30 @@ def cached_bank(
         path,
     )
     return bank
+
+
+@torch.no_grad()
+def predict_on_bank(
+    model: Relformer,
+    bank: FeatureBank,
+    query_rows: np.ndarray,
+    ref_rows: np.ndarray,
+    device: torch.device | str = "cpu",
+    batch: int = 64,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted (t (P, 3), R (P, 3, 3)) float64 for image pairs of the bank's test-time view.
+
+    Runs in eval mode (restoring the previous mode) in batches of ``batch`` pairs.
+    """
+    was = model.training
+    model.eval()
+    ts, Rs = [], []
+    q_all, r_all = torch.as_tensor(query_rows), torch.as_tensor(ref_rows)
+    for s in range(0, len(q_all), batch):
+        q, r = q_all[s : s + batch], r_all[s : s + batch]
+        view = torch.zeros(len(q), dtype=torch.long)
+        out = model.relative_pose(bank.gather(q, view, device), bank.gather(r, view, device))
+        ts.append(out["t"].double().cpu().numpy())
+        Rs.append(out["R"].double().cpu().numpy())
+    model.train(was)
+    return np.concatenate(ts), np.concatenate(Rs)

@@ -42,7 +42,7 @@ from relformer_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from relformer_ros.model.losses import build_loss
 from relformer_ros.model.relformer import Features, Relformer, build_model
 from relformer_ros.training.config import TrainConfig
-from relformer_ros.training.feature_bank import FeatureBank, cached_bank
+from relformer_ros.training.feature_bank import FeatureBank, cached_bank, predict_on_bank
 from relformer_ros.training.frames import load_frames
 
 logger = logging.getLogger(__name__)
@@ -150,31 +150,11 @@ def validation_pairs(
     return PairSet.of(frames, queries, refs, frame)
 
 
-@torch.no_grad()
-def predict_pairs(
-    model: Relformer, bank: FeatureBank, pairs: PairSet, device: torch.device, batch: int = 64
-) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted (t (P, 3), R (P, 3, 3)) for each pair, in eval mode, float64."""
-    was = model.training
-    model.eval()
-    ts, Rs = [], []
-    zeros = torch.zeros(min(batch, len(pairs)), dtype=torch.long)
-    for s in range(0, len(pairs), batch):
-        q = torch.as_tensor(pairs.query[s : s + batch])
-        r = torch.as_tensor(pairs.ref[s : s + batch])
-        c = zeros[: len(q)]
-        out = model.relative_pose(bank.gather(q, c, device), bank.gather(r, c, device))
-        ts.append(out["t"].double().cpu().numpy())
-        Rs.append(out["R"].double().cpu().numpy())
-    model.train(was)
-    return np.concatenate(ts), np.concatenate(Rs)
-
-
 def evaluate_pairs(
     model: Relformer, bank: FeatureBank, pairs: PairSet, device: torch.device
 ) -> dict[str, float]:
     """Median errors of the recovered query poses and of the nearest-anchor baseline."""
-    t, R = predict_pairs(model, bank, pairs, device)
+    t, R = predict_on_bank(model, bank, pairs.query, pairs.ref, device)
     est = np.asarray(
         apply_relative_pose(pairs.world_from_ref, R, t, frame=model.cfg.translation_frame)
     )
@@ -212,10 +192,6 @@ def _epoch_pairs(
     cq = rng.integers(0, copies, len(q))
     cr = rng.integers(0, copies, len(q))
     return q.astype(np.int64), r, cq, cr
-
-
-def _write_state(path: pathlib.Path, payload: dict[str, Any]) -> None:
-    atomic_torch_save(payload, path)
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> TrainResult:
@@ -382,12 +358,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                     {k: round(v, 4) if isinstance(v, float) else v for k, v in record.items()},
                 )
                 fp = save_checkpoint(last_path, model, extra=_extra(cfg, record))
-                _write_state(state_path, {
+                state = {
                     "epoch": epoch + 1, "step": step, "best": best, "fingerprint": fp,
                     "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                     "loss": loss_fn.state_dict(), "torch_rng": torch.get_rng_state(),
                     "history": json.dumps(history),
-                })  # fmt: skip
+                }  # fmt: skip
+                atomic_torch_save(state, state_path)
                 atomic_write_text(out / "history.json", json.dumps(history, indent=2))
                 if not best_path.is_file():
                     save_checkpoint(best_path, model, extra=_extra(cfg, record))
