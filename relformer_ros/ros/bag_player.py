@@ -25,6 +25,8 @@ logger = logging.getLogger(__name__)
 
 SETTLE_S = 0.5
 """Waiting for subscribers ends once no further topic has matched for this long."""
+FLUSH_GRACE_S = 0.2
+"""After the last publish, how long the publishers live on before they are destroyed."""
 
 
 class PlaybackError(RuntimeError):
@@ -207,6 +209,20 @@ class Player:
         """Sleep ``seconds`` (e.g. for the node's last answers to arrive) unless stopped."""
         self._stop.wait(seconds)
 
+    def flush(self, timeout_s: float = 1.0) -> None:
+        """Let the last messages leave before the publishers go away.
+
+        Waits until reliable subscribers acknowledged everything (at most ``timeout_s``), then
+        a short grace period: the middleware sends asynchronously, and a best-effort
+        subscriber has nothing to acknowledge, so destroying a publisher right after its last
+        ``publish`` can lose that message.
+        """
+        from rclpy.duration import Duration
+
+        for publisher in self._publishers.values():
+            publisher.wait_for_all_acked(Duration(nanoseconds=round(timeout_s * 1e9)))
+        self._stop.wait(FLUSH_GRACE_S)
+
     def _wait_for_subscribers(self) -> None:
         deadline = time.monotonic() + self.options.wait_for_subscribers_s
         matched, since = 0, time.monotonic()
@@ -314,6 +330,8 @@ def play_bag(
             spinner = threading.Thread(target=executor.spin, name="player-spin", daemon=True)
             spinner.start()
         report = player.run()
+        if not report.stopped:
+            player.flush()
         if options.record_topic and not report.stopped:
             player.linger(0.5)  # let the last outputs of the node arrive
         return report
