@@ -1,5 +1,12 @@
 """Image transforms of the paper's training recipe (OpenCV + torch, no torchvision): resize the
-smaller edge, random crop and colour jitter at train time, centre crop at test, ImageNet norm."""
+smaller edge, random crop and colour jitter at train time, centre crop at test, ImageNet norm.
+
+A crop is a change of the principal point: shifting the window by s pixels turns the image like a
+camera rotation of about atan(s / f). Cropping the query and the reference independently
+therefore adds a rotation the relative-pose target does not contain (with the paper's 256 → 224
+crops of 4:3 frames the window moves ±58 px horizontally, i.e. ±10° at f ≈ 312 px: as large as
+the typical rotation between pair images). ``max_shift`` bounds the offset from the centre.
+"""
 
 from __future__ import annotations
 
@@ -22,6 +29,7 @@ class TransformConfig:
     brightness: float = 0.5
     contrast: float = 0.5
     saturation: float = 0.5
+    max_shift: int | None = None  # train-time crop offset from the centre, px (None: anywhere)
     mean: tuple[float, float, float] = IMAGENET_MEAN
     std: tuple[float, float, float] = IMAGENET_STD
 
@@ -46,12 +54,25 @@ def center_crop(image: np.ndarray, size: int) -> np.ndarray:
     return image[y0 : y0 + size, x0 : x0 + size]
 
 
-def random_crop(image: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
-    """A uniformly placed ``size`` x ``size`` window of (H, W, C)."""
+def random_crop(
+    image: np.ndarray, size: int, rng: np.random.Generator, max_shift: int | None = None
+) -> np.ndarray:
+    """A uniformly placed ``size`` x ``size`` window of (H, W, C), at most ``max_shift`` px (per
+    axis) from the centred window when given."""
     h, w = image.shape[:2]
     if h < size or w < size:
         raise ValueError(f"image {h}x{w} is smaller than the crop {size}")
-    y0, x0 = int(rng.integers(0, h - size + 1)), int(rng.integers(0, w - size + 1))
+    if max_shift is not None and max_shift < 0:
+        raise ValueError(f"max_shift must be >= 0, got {max_shift}")
+
+    def start(extent: int) -> int:
+        lo, hi = 0, extent - size
+        if max_shift is not None:
+            centre = (extent - size) // 2
+            lo, hi = max(lo, centre - max_shift), min(hi, centre + max_shift)
+        return int(rng.integers(lo, hi + 1))
+
+    y0, x0 = start(h), start(w)
     return image[y0 : y0 + size, x0 : x0 + size]
 
 
@@ -114,7 +135,7 @@ class ImageTransform:
         if self.train:
             if rng is None:
                 raise ValueError("a train-time transform needs an rng")
-            image = random_crop(image, cfg.crop, rng).astype(np.float32) / 255.0
+            image = random_crop(image, cfg.crop, rng, cfg.max_shift).astype(np.float32) / 255.0
             image = color_jitter(image, cfg.brightness, cfg.contrast, cfg.saturation, rng)
         else:
             image = center_crop(image, cfg.crop).astype(np.float32) / 255.0

@@ -31,11 +31,17 @@ from relformer_ros.model.relformer import Features, Relformer
 
 logger = logging.getLogger(__name__)
 
-BANK_VERSION = 1
+BANK_VERSION = 2  # 2: train-time views are centred crops (max_shift 0)
 
 
-def transform_config(cfg: ModelConfig, jitter: float = 0.5) -> TransformConfig:
-    """The paper's transform scaled to the model's input: resize to 256/224 of the crop."""
+def transform_config(
+    cfg: ModelConfig, jitter: float = 0.5, max_shift: int | None = 0
+) -> TransformConfig:
+    """The paper's transform scaled to the model's input: resize to 256/224 of the crop.
+
+    Train-time views keep the centred crop by default (``max_shift`` 0): an independent random
+    crop of each pair image is a rotation the target does not contain (see data/transforms.py).
+    """
     crop = cfg.input_size[0]
     return TransformConfig(
         resize=round(crop * 256 / 224),
@@ -43,6 +49,7 @@ def transform_config(cfg: ModelConfig, jitter: float = 0.5) -> TransformConfig:
         brightness=jitter,
         contrast=jitter,
         saturation=jitter,
+        max_shift=max_shift,
         mean=cfg.normalization_mean,
         std=cfg.normalization_std,
     )

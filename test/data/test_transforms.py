@@ -39,6 +39,19 @@ def test_crops(image):
         center_crop(image[:50], 100)
 
 
+def test_max_shift_bounds_the_crop_offset_from_the_centre(image):
+    coords = np.stack(np.mgrid[0:480, 0:640], axis=-1)  # each pixel holds its (y, x)
+    rng = np.random.default_rng(0)
+    starts = {tuple(random_crop(coords, 100, rng, max_shift=3)[0, 0]) for _ in range(300)}
+    # the centred 100-px window of 480x640 starts at (190, 270); all 7x7 offsets occur
+    assert starts == {(y, x) for y in range(187, 194) for x in range(267, 274)}
+    np.testing.assert_array_equal(
+        random_crop(image, 100, rng, max_shift=0), center_crop(image, 100)
+    )
+    with pytest.raises(ValueError, match="max_shift"):
+        random_crop(image, 100, rng, max_shift=-1)
+
+
 def test_paper_sizes_and_imagenet_normalisation(image):
     cfg = TransformConfig()
     assert (cfg.resize, cfg.crop) == (256, 224)
