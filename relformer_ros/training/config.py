@@ -47,7 +47,8 @@ class DatasetConfig:
 
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
-    """Adam as in the paper, with a step schedule (lr × gamma every ``step_epochs``)."""
+    """Adam as in the paper, with a step schedule (lr × gamma every ``step_epochs``) and an
+    optional linear warm-up over the first ``warmup_steps`` optimiser steps."""
 
     lr: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
@@ -57,6 +58,7 @@ class OptimConfig:
     step_epochs: int = 10
     gamma: float = 0.5
     grad_clip: float = 0.0  # max gradient norm; 0 disables
+    warmup_steps: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -176,6 +176,11 @@ def _score(metrics: dict[str, float]) -> float:
     return p + r
 
 
+def warmup_factor(step: int, warmup_steps: int) -> float:
+    """Linear learning-rate warm-up: (step + 1) / warmup_steps for the first steps, then 1."""
+    return 1.0 if warmup_steps <= 0 else min(1.0, (step + 1) / warmup_steps)
+
+
 def _epoch_pairs(
     pool_neighbours: Sequence[np.ndarray],
     queries: np.ndarray,
@@ -314,13 +319,19 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 losses["loss"].backward()
                 if o.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(params, o.grad_clip)
+                bases = sched.get_last_lr()
+                warm = warmup_factor(step, o.warmup_steps)
+                for group, base in zip(opt.param_groups, bases, strict=True):
+                    group["lr"] = base * warm
                 opt.step()
+                for group, base in zip(opt.param_groups, bases, strict=True):
+                    group["lr"] = base  # the epoch schedule never sees the warm-up factor
                 step += 1
                 vals = [float(losses[k].detach()) for k in ("loss", "loss_t", "loss_rot")]
                 sums += vals
                 done += 1
                 if writer is not None and step % LOG_EVERY == 0:
-                    lr = opt.param_groups[0]["lr"]
+                    lr = bases[0] * warm
                     s_x, s_q = float(losses["s_x"]), float(losses["s_q"])
                     row = [step, epoch, lr, *(f"{v:.6g}" for v in vals), f"{s_x:.4f}", f"{s_q:.4f}"]
                     writer.writerow(row)

@@ -10,7 +10,7 @@ import pytest
 from relformer_ros.config import ConfigError
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.training.config import load_train_config, train_config_from_dict
-from relformer_ros.training.trainer import train
+from relformer_ros.training.trainer import train, warmup_factor
 
 
 def _cfg(root, out, **kw):
@@ -88,3 +88,19 @@ def test_config_presets_overrides_and_errors(tmp_path):
     f.write_text("epochs: 3\nbogus: 1\n")
     with pytest.raises(ConfigError, match="bogus"):
         load_train_config(f)
+
+
+def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone(
+    tiny_scenes_root, tmp_path
+):
+    assert [warmup_factor(s, 4) for s in range(6)] == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    assert warmup_factor(0, 0) == 1.0
+    optim = {"lr": 1e-3, "step_epochs": 1, "gamma": 0.5}
+    warm = train(
+        _cfg(tiny_scenes_root, tmp_path / "w", optim={**optim, "warmup_steps": 3}), progress=False
+    )
+    history = json.loads((tmp_path / "w" / "history.json").read_text())
+    assert [h["lr"] for h in history] == pytest.approx([5e-4, 2.5e-4])
+    cold = train(_cfg(tiny_scenes_root, tmp_path / "c", optim=optim), progress=False)
+    fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (warm, cold)]
+    assert fp[0] != fp[1], "the warm-up must change the first updates"
