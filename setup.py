@@ -30,6 +30,7 @@ setup(
             "relformer-eval = relformer_ros.tools.evaluate:main",
             "relformer-render = relformer_ros.tools.render:main",
             "relformer-train = relformer_ros.tools.train:main",
+            "relformer_localizer = relformer_ros.tools.localizer_node:main",
         ],
     },
 )

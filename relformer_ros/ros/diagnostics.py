@@ -1,0 +1,212 @@
+"""What the node reports on /diagnostics: frame counters, rates, latency, localized or why not.
+
+``FrameStats`` is updated from the image callback and the worker thread (thread-safe);
+``diagnostic_status`` turns one ``snapshot()`` into a ``diagnostic_msgs/DiagnosticStatus``.
+Rates are events per second over a sliding window of monotonic time.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+RATE_WINDOW_S = 5.0
+LATENCY_WINDOW = 50
+"""Frames over which the latency median and maximum are taken."""
+NO_INPUT_S = 2.0
+"""No image for this long: the status says so (WARN)."""
+
+
+class RateMeter:
+    """Events per second over the last ``window_s`` seconds."""
+
+    def __init__(self, window_s: float = RATE_WINDOW_S) -> None:
+        self.window_s = window_s
+        self._times: collections.deque[float] = collections.deque()
+
+    def tick(self, now: float) -> None:
+        self._times.append(now)
+        self._trim(now)
+
+    def rate(self, now: float) -> float:
+        self._trim(now)
+        if len(self._times) < 2:
+            return 0.0
+        # events per second over the span they cover, or over the window once it is full
+        span = max(now - self._times[0], self._times[-1] - self._times[0])
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+    def _trim(self, now: float) -> None:
+        while self._times and self._times[0] < now - self.window_s:
+            self._times.popleft()
+
+
+@dataclasses.dataclass(frozen=True)
+class Snapshot:
+    """The node's state at one moment (see ``FrameStats``)."""
+
+    received: int
+    dropped: int
+    rejected: int
+    processed: int
+    localized: int
+    not_localized: int
+    input_rate_hz: float
+    processed_rate_hz: float
+    output_rate_hz: float
+    latency_ms_median: float | None
+    latency_ms_max: float | None
+    inference_ms_median: float | None
+    last_localized: bool | None
+    last_reason: str
+    last_error: str
+    seconds_since_input: float | None
+
+
+class FrameStats:
+    """Counters of the frame pipeline; every method is thread-safe.
+
+    received: frames that arrived (valid or not); rejected: unusable (bad encoding, stale...);
+    dropped: replaced in the mailbox by a newer frame before the worker took them;
+    processed = localized + not_localized. Latency is from a frame's arrival to its pose
+    being published (waiting in the mailbox included); inference is the localizer's own time.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.received = self.dropped = self.rejected = 0
+        self.processed = self.localized = self.not_localized = 0
+        self._input = RateMeter()
+        self._processed = RateMeter()
+        self._output = RateMeter()
+        self._latency: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._inference: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
+        self._last_input: float | None = None
+        self.last_localized: bool | None = None
+        self.last_reason = ""
+        self.last_error = ""
+
+    def on_received(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self.received += 1
+            self._last_input = now
+            self._input.tick(now)
+
+    def on_dropped(self) -> None:
+        with self._lock:
+            self.dropped += 1
+
+    def on_rejected(self, error: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            self.last_error = error
+
+    def on_processed(
+        self,
+        localized: bool,
+        reason: str,
+        latency_ms: float,
+        inference_ms: float | None,
+        now: float | None = None,
+    ) -> None:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self.processed += 1
+            self._processed.tick(now)
+            if localized:
+                self.localized += 1
+                self._output.tick(now)
+                self._latency.append(latency_ms)
+            else:
+                self.not_localized += 1
+            if inference_ms is not None:
+                self._inference.append(inference_ms)
+            self.last_localized = localized
+            self.last_reason = reason
+
+    def snapshot(self, now: float | None = None) -> Snapshot:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            lat = np.asarray(self._latency) if self._latency else None
+            inf = np.asarray(self._inference) if self._inference else None
+            return Snapshot(
+                received=self.received,
+                dropped=self.dropped,
+                rejected=self.rejected,
+                processed=self.processed,
+                localized=self.localized,
+                not_localized=self.not_localized,
+                input_rate_hz=self._input.rate(now),
+                processed_rate_hz=self._processed.rate(now),
+                output_rate_hz=self._output.rate(now),
+                latency_ms_median=None if lat is None else float(np.median(lat)),
+                latency_ms_max=None if lat is None else float(np.max(lat)),
+                inference_ms_median=None if inf is None else float(np.median(inf)),
+                last_localized=self.last_localized,
+                last_reason=self.last_reason,
+                last_error=self.last_error,
+                seconds_since_input=None if self._last_input is None else now - self._last_input,
+            )
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return "" if value is None else f"{value:.{digits}f}"
+
+
+def diagnostic_status(
+    snap: Snapshot,
+    *,
+    name: str,
+    hardware_id: str,
+    num_anchors: int,
+    image_topic: str,
+    intrinsics: str,
+) -> DiagnosticStatus:
+    """The node's DiagnosticStatus: level and message say whether it localizes, and why not.
+
+    OK: the last processed frame was localized. WARN: it was not (the message gives the
+    localizer's reason), or no image arrived for ``NO_INPUT_S``, or none yet.
+    """
+    if snap.seconds_since_input is None:
+        level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
+    elif snap.seconds_since_input > NO_INPUT_S:
+        level = DiagnosticStatus.WARN
+        message = f"no image on {image_topic} for {snap.seconds_since_input:.1f} s"
+    elif snap.last_localized is None:
+        level = DiagnosticStatus.WARN
+        message = "no frame processed yet" + (f" ({snap.last_error})" if snap.last_error else "")
+    elif snap.last_localized:
+        level, message = DiagnosticStatus.OK, "localized"
+    else:
+        level, message = DiagnosticStatus.WARN, f"not localized: {snap.last_reason}"
+    values = {
+        "localized": "" if snap.last_localized is None else str(snap.last_localized).lower(),
+        "reason": snap.last_reason,
+        "anchors": str(num_anchors),
+        "input_rate_hz": _fmt(snap.input_rate_hz, 2),
+        "processed_rate_hz": _fmt(snap.processed_rate_hz, 2),
+        "output_rate_hz": _fmt(snap.output_rate_hz, 2),
+        "latency_ms_median": _fmt(snap.latency_ms_median),
+        "latency_ms_max": _fmt(snap.latency_ms_max),
+        "inference_ms_median": _fmt(snap.inference_ms_median),
+        "frames_received": str(snap.received),
+        "frames_dropped": str(snap.dropped),
+        "frames_rejected": str(snap.rejected),
+        "frames_localized": str(snap.localized),
+        "frames_not_localized": str(snap.not_localized),
+        "last_input_error": snap.last_error,
+        "intrinsics": intrinsics,
+    }
+    return DiagnosticStatus(
+        level=level,
+        name=name,
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=k, value=v) for k, v in values.items()],
+    )

@@ -1,0 +1,587 @@
+"""The ``relformer_localizer`` node: camera frames in, poses in the map frame out.
+
+Thin glue over ``relformer_ros.localizer.Localizer``: messages are converted at the edge
+(``conversions``), parameters come from ``parameters``, QoS from ``qos``. Threading:
+
+* the image callbacks (``image``, ``image/compressed``) convert the message and put the frame
+  into a one-slot ``Mailbox`` (the newest frame replaces a waiting one); they never run the model;
+* a ``Worker`` thread takes frames, localizes them and publishes ``pose`` and
+  ``pose_with_covariance`` stamped with the image's own stamp (nothing when not localized);
+* services run in a reentrant callback group on a ``MultiThreadedExecutor``, separate from the
+  input callbacks and the diagnostics timer, so a busy model never delays a service call.
+
+Bad input never stops the node: it is logged (identical messages at most every few seconds),
+counted on /diagnostics and, for services, explained in the response; the anchor buffer is
+unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import pathlib
+import signal
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.localizer.anchors import AnchorError
+from relformer_ros.localizer.localizer import Localized, Localizer
+from relformer_ros.localizer.persistence import AnchorFileError
+from relformer_ros.localizer.preprocess import ImageError
+from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.conversions import ConversionError
+from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
+from relformer_ros.ros.log_bridge import package_logging_to
+from relformer_ros.ros.markers import anchor_markers
+from relformer_ros.ros.parameters import (
+    SPECS_BY_NAME,
+    NodeSettings,
+    ParameterError,
+    check_change,
+    check_value,
+    declare_parameters,
+)
+from relformer_ros.ros.pose_history import PoseHistory
+from relformer_ros.ros.worker import Mailbox, Worker
+
+NODE_NAME = "relformer_localizer"
+DIAGNOSTICS_PERIOD_S = 1.0
+EXECUTOR_THREADS = 4
+SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+LOG_REPEAT_S = 5.0
+"""An identical warning is logged again only after this long (with the count in between)."""
+
+
+class StartupError(RuntimeError):
+    """The node cannot start (model or anchor file unusable); the message says why."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """A converted camera frame waiting to be localized.
+
+    rgb: (H, W, 3) uint8; stamp_ns: the image header stamp; intrinsics: from the latest
+    camera_info (None before any); received: monotonic arrival time, seconds.
+    """
+
+    rgb: np.ndarray
+    stamp_ns: int
+    intrinsics: Intrinsics | None
+    received: float
+
+
+def _describe(intr: Intrinsics | None) -> str:
+    if intr is None:
+        return "none (resize + centre crop)"
+    return f"{intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f}"
+
+
+class LocalizerNode(Node):
+    """The relocalization node (see the module docstring); ``close()`` before destroying it."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        self._log = self.get_logger()
+        self._settings: NodeSettings | None = None
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._settings = declare_parameters(self)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        s = self._settings
+
+        self.localizer = self._load_model(s)
+        self._load_anchor_file_at_start(s)
+
+        self.stats = FrameStats()
+        self._poses = PoseHistory()
+        self._frame_lock = threading.Lock()
+        self._latest: Frame | None = None
+        self._intrinsics: Intrinsics | None = None
+        self._repeats: dict[str, tuple[float, int]] = {}
+        self._repeats_lock = threading.Lock()
+        self._markers_lock = threading.Lock()
+
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._service_group = ReentrantCallbackGroup()
+        self._timer_group = MutuallyExclusiveCallbackGroup()
+
+        self._pose_pub = self.create_publisher(PoseStamped, "pose", qos.POSE_QOS)
+        self._pose_cov_pub = self.create_publisher(
+            PoseWithCovarianceStamped, "pose_with_covariance", qos.POSE_QOS
+        )
+        self._markers_pub = self.create_publisher(MarkerArray, "anchors", qos.LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+        self._mailbox: Mailbox[Frame] = Mailbox()
+        self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
+
+        self.create_subscription(
+            Image, "image", self._on_image, qos.SENSOR_QOS, callback_group=self._input_group
+        )
+        self._image_topic = self.resolve_topic_name("image")
+        if s.use_compressed:
+            self.create_subscription(
+                CompressedImage,
+                "image/compressed",
+                self._on_compressed,
+                qos.SENSOR_QOS,
+                callback_group=self._input_group,
+            )
+        self.create_subscription(
+            CameraInfo,
+            "camera_info",
+            self._on_camera_info,
+            qos.SENSOR_QOS,
+            callback_group=self._input_group,
+        )
+        self.create_subscription(
+            PoseStamped,
+            "anchor_pose",
+            self._on_anchor_pose,
+            qos.POSE_QOS,
+            callback_group=self._input_group,
+        )
+        for srv_type, name, handler in (
+            (AddAnchor, "add_anchor", self._srv_add_anchor),
+            (RemoveAnchor, "remove_anchor", self._srv_remove_anchor),
+            (Trigger, "clear_anchors", self._srv_clear_anchors),
+            (SaveAnchors, "save_anchors", self._srv_save_anchors),
+            (LoadAnchors, "load_anchors", self._srv_load_anchors),
+        ):
+            self.create_service(
+                srv_type, name, self._guarded(name, handler), callback_group=self._service_group
+            )
+        self.create_timer(
+            DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=self._timer_group
+        )
+        self._worker.start()
+        self._publish_markers()
+        self._log.info(
+            f"ready: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
+            f"{s.resolved_model_path()}, listening on {self._image_topic}"
+            + (" and its /compressed" if s.use_compressed else "")
+        )
+
+    # -- start-up and shutdown ---------------------------------------------------------------
+    @property
+    def settings(self) -> NodeSettings:
+        assert self._settings is not None
+        return self._settings
+
+    def _load_model(self, s: NodeSettings) -> Localizer:
+        path = s.resolved_model_path()
+        try:
+            loc = Localizer.from_checkpoint(path, s.localizer_config())
+        except Exception as e:  # any unreadable checkpoint: say which file and why
+            raise StartupError(f"cannot load the model {path}: {e}") from e
+        self._log.info(f"model {path} (fingerprint {loc.model_fingerprint[:12]})")
+        return loc
+
+    def _load_anchor_file_at_start(self, s: NodeSettings) -> None:
+        if not s.anchor_file:
+            return
+        path = pathlib.Path(s.anchor_file).expanduser()
+        if not path.exists():
+            self._log.info(f"anchor_file {path} does not exist yet; starting with no anchors")
+            return
+        try:
+            n = self.localizer.load(path)
+        except AnchorFileError as e:
+            # refusing to start beats running without the map and maybe saving over the file
+            raise StartupError(
+                f"anchor_file cannot be loaded: {e}; move the file away or set anchor_file to "
+                "another path"
+            ) from e
+        self._log.info(f"loaded {n} anchors from {path}")
+
+    def close(self) -> None:
+        """Stop the worker and, when configured, save the anchors (clean shutdown)."""
+        if not self._worker.stop(timeout=10.0):
+            self._log.warning("the localize thread did not stop within 10 s")
+        s = self.settings
+        if s.save_on_shutdown and s.anchor_file:
+            try:
+                path = self.localizer.save(pathlib.Path(s.anchor_file).expanduser())
+                self._log.info(f"saved {len(self.localizer.buffer)} anchors to {path}")
+            except AnchorFileError as e:
+                self._log.error(f"could not save the anchors on shutdown: {e}")
+
+    # -- parameters --------------------------------------------------------------------------
+    def _on_set_parameters(self, params: Sequence[Any]) -> SetParametersResult:
+        # rclpy's own parameters (use_sim_time, ...) are not ours to judge
+        changes = {p.name: p.value for p in params if p.name in SPECS_BY_NAME}
+        if self._settings is None:  # being declared: each value alone (combination checked after)
+            reason = next((r for n, v in changes.items() if (r := check_value(n, v))), None)
+        else:
+            reason = check_change(changes, self._settings.values())
+        if reason:
+            if self._settings is not None:
+                self._log.warning(f"parameter change refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _on_parameters_set(self, params: Sequence[Any]) -> None:
+        values = {**self.settings.values(), **{p.name: p.value for p in params}}
+        self._settings = NodeSettings.from_values(values)
+        # the Localizer reads its config once per call, so swapping it is atomic for a frame
+        self.localizer.cfg = self._settings.localizer_config()
+        self._log.info("parameters changed: " + ", ".join(f"{p.name}={p.value!r}" for p in params))
+
+    # -- logging -----------------------------------------------------------------------------
+    def _warn_input(self, message: str) -> None:
+        """Log a bad-input warning; the same text again only every LOG_REPEAT_S seconds."""
+        now = time.monotonic()
+        with self._repeats_lock:
+            last, suppressed = self._repeats.get(message, (-np.inf, 0))
+            if now - last < LOG_REPEAT_S:
+                self._repeats[message] = (last, suppressed + 1)
+                return
+            self._repeats[message] = (now, 0)
+            if len(self._repeats) > 256:
+                self._repeats = {message: (now, 0)}
+        if suppressed:
+            message += f" ({suppressed} more like this in the last {now - last:.0f} s)"
+        self._log.warning(message)
+
+    def _reject(self, what: str, error: str) -> None:
+        self.stats.on_rejected(f"{what}: {error}")
+        self._warn_input(f"{what} dropped: {error}")
+
+    # -- inputs ------------------------------------------------------------------------------
+    def _check_image_header(self, frame_id: str, stamp_ns: int) -> None:
+        s = self.settings
+        if s.camera_frame and frame_id != s.camera_frame:
+            raise ConversionError(
+                f"frame_id {frame_id!r} is not the camera frame {s.camera_frame!r}"
+            )
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns <= 0:  # sim time before the first /clock: nothing to compare with
+            return
+        age_s = (now_ns - stamp_ns) / 1e9
+        if s.max_image_age_s > 0 and age_s > s.max_image_age_s:
+            raise ConversionError(
+                f"stale stamp: {age_s:.3f} s older than the node clock (max_image_age_s "
+                f"{s.max_image_age_s})"
+            )
+        if s.max_future_s > 0 and -age_s > s.max_future_s:
+            raise ConversionError(
+                f"stamp from the future: {-age_s:.3f} s ahead of the node clock (max_future_s "
+                f"{s.max_future_s})"
+            )
+
+    def _accept_frame(self, what: str, convert: Callable[[], np.ndarray], header: Any) -> None:
+        now = time.monotonic()
+        self.stats.on_received(now)
+        try:
+            stamp_ns = conversions.time_to_ns(header.stamp)
+            self._check_image_header(header.frame_id, stamp_ns)
+            rgb = convert()
+        except ConversionError as e:
+            self._reject(what, str(e))
+            return
+        with self._frame_lock:
+            frame = Frame(rgb, stamp_ns, self._intrinsics, now)
+            self._latest = frame
+        if self._mailbox.put(frame):
+            self.stats.on_dropped()
+
+    def _on_image(self, msg: Image) -> None:
+        self._accept_frame("image", lambda: conversions.image_to_rgb(msg), msg.header)
+
+    def _on_compressed(self, msg: CompressedImage) -> None:
+        self._accept_frame(
+            "compressed image", lambda: conversions.compressed_to_rgb(msg), msg.header
+        )
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        s = self.settings
+        try:
+            if s.camera_frame and msg.header.frame_id != s.camera_frame:
+                raise ConversionError(
+                    f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
+                )
+            intr = conversions.camera_info_to_intrinsics(msg)
+        except ConversionError as e:
+            self._warn_input(f"camera_info ignored: {e}")
+            return
+        with self._frame_lock:
+            if intr != self._intrinsics:
+                self._log.info(f"camera intrinsics: {_describe(intr)}")
+            self._intrinsics = intr
+
+    def _on_anchor_pose(self, msg: PoseStamped) -> None:
+        try:
+            pose, _, stamp_ns = conversions.pose_stamped_to_matrix(
+                msg, expected_frame=self.settings.map_frame
+            )
+        except ConversionError as e:
+            self._warn_input(f"anchor_pose ignored: {e}")
+            return
+        self._poses.add(stamp_ns, pose)
+
+    # -- the worker thread -------------------------------------------------------------------
+    def _process(self, frame: Frame) -> None:
+        try:
+            result = self.localizer.localize(frame.rgb, frame.intrinsics, frame.stamp_ns)
+        except ImageError as e:
+            self._reject("image", str(e))
+            return
+        if isinstance(result, Localized):
+            self._publish_pose(result)
+            latency_ms = (time.monotonic() - frame.received) * 1e3
+            inference = result.timings_ms.get("total")
+            self.stats.on_processed(True, "", latency_ms, inference)
+        else:
+            inference = sum(result.timings_ms.values()) if result.timings_ms else None
+            self.stats.on_processed(False, result.reason, 0.0, inference)
+        if self.settings.auto_keyframe:
+            self._maybe_add_keyframe(frame)
+
+    def _publish_pose(self, result: Localized) -> None:
+        frame_id, stamp = result.frame_id, conversions.ns_to_time(result.stamp_ns)
+        try:
+            pose = conversions.matrix_to_pose_stamped(result.world_from_cam, frame_id, stamp)
+            cov = conversions.matrix_to_pose_with_covariance(
+                result.world_from_cam, result.covariance, frame_id, stamp
+            )
+        except ConversionError as e:  # a degenerate fused pose: better nothing than garbage
+            self._warn_input(f"pose not published: {e}")
+            return
+        self._pose_pub.publish(pose)
+        self._pose_cov_pub.publish(cov)
+
+    def _maybe_add_keyframe(self, frame: Frame) -> None:
+        tolerance_ns = round(self.settings.time_tolerance_s * 1e9)
+        match = self._poses.match(frame.stamp_ns, tolerance_ns)
+        if match is None or not self.localizer.should_add_keyframe(match[0]):
+            return
+        try:
+            anchor, evicted = self.localizer.add_anchor(
+                frame.rgb, match[0], stamp_ns=frame.stamp_ns, intrinsics=frame.intrinsics
+            )
+        except (AnchorError, ImageError) as e:
+            self._warn_input(f"keyframe not added: {e}")
+            return
+        self._log.info(
+            f"keyframe: anchor {anchor.id} added ({len(self.localizer.buffer)} anchors"
+            + (f", {evicted} removed" if evicted else "")
+            + ")"
+        )
+        self._publish_markers()
+
+    def _on_worker_error(self, error: BaseException) -> None:
+        self.stats.on_rejected(f"internal error: {error}")
+        self._log.error(f"localizing a frame failed: {error!r}")
+
+    # -- outputs -----------------------------------------------------------------------------
+    def _publish_markers(self) -> None:
+        # one at a time: two threads publishing out of order could leave a stale latched array
+        with self._markers_lock:
+            anchors = [(a.id, a.world_from_cam) for a in self.localizer.anchors()]
+            self._markers_pub.publish(anchor_markers(anchors, self.settings.map_frame))
+
+    def _publish_diagnostics(self) -> None:
+        with self._frame_lock:
+            intrinsics = _describe(self._intrinsics)
+        status = diagnostic_status(
+            self.stats.snapshot(),
+            name=f"{self.get_name()}: localization",
+            hardware_id=self.get_fully_qualified_name(),
+            num_anchors=len(self.localizer.buffer),
+            image_topic=self._image_topic,
+            intrinsics=intrinsics,
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    # -- services ----------------------------------------------------------------------------
+    def _guarded(self, name: str, handler: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+        """Wrap a service handler: an unexpected exception becomes a failed response."""
+
+        @functools.wraps(handler)
+        def call(request: Any, response: Any) -> Any:
+            try:
+                handler(request, response)
+            except Exception as e:  # a bug must not take the executor thread down
+                self._log.error(f"{name}: internal error: {e!r}")
+                response.success, response.message = False, f"internal error: {e!r}"
+            if hasattr(response, "num_anchors"):
+                response.num_anchors = len(self.localizer.buffer)
+            if not response.success:
+                self._log.warning(f"{name} refused: {response.message}")
+            return response
+
+        return call
+
+    def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
+        s = self.settings
+        res.success, res.anchor_id = False, 0
+        if req.image.width == 0 or req.image.height == 0:
+            with self._frame_lock:
+                frame = self._latest
+            if frame is None:
+                res.message = (
+                    f"no image in the request and none received yet on {self._image_topic}"
+                )
+                return
+            rgb, stamp_ns, intr, source = frame.rgb, frame.stamp_ns, frame.intrinsics, "latest"
+        else:
+            try:
+                rgb = conversions.image_to_rgb(req.image)
+                stamp_ns = conversions.time_to_ns(req.image.header.stamp)
+            except ConversionError as e:
+                res.message = f"request image: {e}"
+                return
+            with self._frame_lock:
+                intr = self._intrinsics
+            if intr is not None and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
+                intr = None  # not from the camera of camera_info
+            source = "request"
+
+        if not req.pose.header.frame_id:  # no pose given: the anchor_pose matched by stamp
+            match = self._poses.match(stamp_ns, round(s.time_tolerance_s * 1e9))
+            if match is None:
+                res.message = (
+                    f"no pose in the request (empty frame_id) and no anchor_pose within "
+                    f"{s.time_tolerance_s} s of the image stamp {stamp_ns}"
+                )
+                return
+            pose, pose_from = match[0], f"anchor_pose at {match[1]}"
+        else:
+            try:
+                pose, _, _ = conversions.pose_stamped_to_matrix(
+                    req.pose, expected_frame=s.map_frame
+                )
+            except ConversionError as e:
+                res.message = f"request pose: {e}"
+                return
+            pose_from = "request"
+        try:
+            anchor, evicted = self.localizer.add_anchor(
+                rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr
+            )
+        except (AnchorError, ImageError) as e:
+            res.message = str(e)
+            return
+        self._publish_markers()
+        res.success, res.anchor_id = True, anchor.id
+        res.message = (
+            f"anchor {anchor.id} added: {source} image {rgb.shape[1]}x{rgb.shape[0]}, "
+            f"intrinsics {_describe(intr)}, pose from {pose_from}"
+            + (f"; removed {evicted}" if evicted else "")
+        )
+        self._log.info(res.message)
+
+    def _srv_remove_anchor(self, req: RemoveAnchor.Request, res: RemoveAnchor.Response) -> None:
+        try:
+            self.localizer.remove_anchor(int(req.anchor_id))
+        except AnchorError as e:
+            res.success, res.message = False, str(e)
+            return
+        self._publish_markers()
+        res.success, res.message = True, f"anchor {req.anchor_id} removed"
+        self._log.info(res.message)
+
+    def _srv_clear_anchors(self, req: Trigger.Request, res: Trigger.Response) -> None:
+        n = self.localizer.clear_anchors()
+        self._publish_markers()
+        res.success, res.message = True, f"removed {n} anchors"
+        self._log.info(res.message)
+
+    def _anchor_path(self, requested: str) -> pathlib.Path | None:
+        path = requested.strip() or self.settings.anchor_file
+        return pathlib.Path(path).expanduser() if path else None
+
+    def _srv_save_anchors(self, req: SaveAnchors.Request, res: SaveAnchors.Response) -> None:
+        path = self._anchor_path(req.path)
+        if path is None:
+            res.success, res.message = False, "no path in the request and anchor_file is empty"
+            return
+        res.path = str(path)
+        try:
+            self.localizer.save(path)
+        except AnchorFileError as e:
+            res.success, res.message = False, str(e)
+            return
+        res.success = True
+        res.message = f"saved {len(self.localizer.buffer)} anchors to {path}"
+        self._log.info(res.message)
+
+    def _srv_load_anchors(self, req: LoadAnchors.Request, res: LoadAnchors.Response) -> None:
+        path = self._anchor_path(req.path)
+        if path is None:
+            res.success, res.message = False, "no path in the request and anchor_file is empty"
+            return
+        res.path = str(path)
+        try:
+            n = self.localizer.load(path)
+        except AnchorFileError as e:
+            res.success, res.message = False, f"{e}; the anchors are unchanged"
+            return
+        self._publish_markers()
+        res.success, res.message = True, f"loaded {n} anchors from {path}"
+        self._log.info(res.message)
+
+
+def run(args: Sequence[str] | None = None) -> int:
+    """Start rclpy and the node, spin until SIGINT/SIGTERM, shut down cleanly; the exit code.
+
+    ``args``: the command line (``--ros-args ...`` is read from it; default ``sys.argv``).
+    Returns 0 after a signal, 2 for invalid parameters, 1 when the model or the anchor file
+    cannot be loaded.
+    """
+    context = rclpy.Context()
+    # our own handlers (not rclpy's): a signal only sets an event, and the spin loop below
+    # notices it within one spin_once, then saves anchors and tears down in order
+    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    log = rclpy.logging.get_logger(NODE_NAME)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in SHUTDOWN_SIGNALS}
+    node = None
+    try:
+        with package_logging_to(log):
+            try:
+                node = LocalizerNode(context=context)
+            except (ParameterError, StartupError) as e:
+                log.error(str(e))
+                return 2 if isinstance(e, ParameterError) else 1
+            executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=context)
+            executor.add_node(node)
+            try:
+                while not stop.is_set() and context.ok():
+                    executor.spin_once(timeout_sec=0.1)
+            finally:
+                log.info("shutting down")
+                node.close()
+                executor.shutdown(timeout_sec=2.0)
+            return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

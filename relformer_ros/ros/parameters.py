@@ -1,0 +1,377 @@
+"""The node's parameters: declared in one place with descriptors, validated, mapped to settings.
+
+``SPECS`` is the single list: name, default (which fixes the ROS type), range or choices,
+read-only, description. ``declare_parameters`` declares them all on a node and collects every
+problem (wrong type, out of range, not a choice, unknown name, inconsistent combination) into one
+``ParameterError``; ``check_change`` validates run-time changes with the same rules (rclpy itself
+refuses changes to read-only parameters). ``NodeSettings`` holds the values, typed, and maps them
+onto ``LocalizerConfig``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from collections.abc import Mapping
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.parameter import Parameter
+
+from relformer_ros.localizer.anchors import BufferConfig
+from relformer_ros.localizer.fusion import FusionConfig
+from relformer_ros.localizer.localizer import LocalizerConfig
+from relformer_ros.models import default_model_path
+
+Value = bool | int | float | str
+
+# Parameters every rclpy node has, or that rclpy derives from the command line, which are
+# therefore never "unknown" overrides.
+_RCLPY_OWN = ("use_sim_time", "start_type_description_service")
+_RCLPY_PREFIXES = ("qos_overrides.",)
+
+
+class ParameterError(ValueError):
+    """One or more parameter values are invalid; the message lists each problem."""
+
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = list(problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(f"invalid parameters ({len(self.problems)}):\n{lines}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Spec:
+    """One parameter: its default fixes the type; ``bounds`` is an inclusive (lo, hi) range."""
+
+    name: str
+    default: Value
+    description: str
+    read_only: bool = False
+    bounds: tuple[float, float] | None = None
+    choices: tuple[str, ...] = ()
+    non_empty: bool = False
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(
+            name=self.name, description=self.description, read_only=self.read_only
+        )
+        if self.choices:
+            d.additional_constraints = "one of: " + ", ".join(self.choices)
+        elif self.non_empty:
+            d.additional_constraints = "must not be empty"
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            if isinstance(self.default, int) and not isinstance(self.default, bool):
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+            else:
+                d.floating_point_range = [
+                    FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+                ]
+        return d
+
+    @property
+    def type_name(self) -> str:
+        """The ROS parameter type of the default: bool, integer, double or string."""
+        return {bool: "bool", int: "integer", float: "double", str: "string"}[type(self.default)]
+
+    def check(self, value: Any) -> str | None:
+        """Why ``value`` is not acceptable for this parameter, or None."""
+        expected = type(self.default)
+        if type(value) is not expected:
+            hint = " (write doubles with a decimal point, e.g. 1.0)" if expected is float else ""
+            return (
+                f"{self.name}: expected type {self.type_name}, got {value!r} "
+                f"({type(value).__name__}){hint}"
+            )
+        if self.bounds is not None and not self.bounds[0] <= value <= self.bounds[1]:
+            return f"{self.name}: {value!r} is out of range [{self.bounds[0]}, {self.bounds[1]}]"
+        if self.choices and value not in self.choices:
+            return f"{self.name}: {value!r} is not one of {', '.join(self.choices)}"
+        if self.non_empty and not value.strip():
+            return f"{self.name}: must not be empty"
+        return None
+
+
+_FUSION = FusionConfig()
+_BUFFER = BufferConfig()
+_LOC = LocalizerConfig()
+
+SPECS: tuple[Spec, ...] = (
+    Spec(
+        "model_path",
+        "",
+        "Relformer checkpoint file; empty: the model shipped inside the package.",
+        read_only=True,
+    ),
+    Spec(
+        "threads",
+        _LOC.threads,
+        "torch intra-op CPU threads (0: leave torch's default).",
+        read_only=True,
+        bounds=(0, 256),
+    ),
+    Spec(
+        "precision",
+        _LOC.feature_dtype,
+        "Storage precision of the anchors' features (float16 halves their memory).",
+        read_only=True,
+        choices=("float16", "float32"),
+    ),
+    Spec(
+        "top_k",
+        _LOC.top_k,
+        "Anchors retrieved per frame (by global-descriptor similarity) and fused.",
+        bounds=(1, 64),
+    ),
+    Spec(
+        "min_similarity",
+        _LOC.min_similarity,
+        "Smallest cosine similarity of a retrieved anchor; a frame with none above it is not "
+        "localized.",
+        bounds=(-1.0, 1.0),
+    ),
+    Spec(
+        "fusion_mode",
+        _FUSION.mode,
+        "How candidates are fused: auto (ray intersection when well conditioned, else mean), "
+        "mean, or rays (not localized when the rays are ill-conditioned).",
+        choices=("auto", "mean", "rays"),
+    ),
+    Spec(
+        "covariance_floor_position_m",
+        _FUSION.floor_position_m,
+        "Smallest reported 1-sigma position uncertainty, metres.",
+        bounds=(0.0, 100.0),
+    ),
+    Spec(
+        "covariance_floor_rotation_deg",
+        _FUSION.floor_rotation_deg,
+        "Smallest reported 1-sigma rotation uncertainty, degrees.",
+        bounds=(0.0, 180.0),
+    ),
+    Spec(
+        "max_anchors",
+        _BUFFER.capacity,
+        "Capacity of the anchor buffer; when full the oldest anchor is dropped.",
+        read_only=True,
+        bounds=(1, 1_000_000),
+    ),
+    Spec(
+        "auto_keyframe",
+        False,
+        "Add a frame as an anchor automatically when anchor_pose gives its pose (matched by "
+        "stamp) and it is keyframe_distance_m or keyframe_angle_deg away from every anchor.",
+    ),
+    Spec(
+        "keyframe_distance_m",
+        _LOC.keyframe_distance_m,
+        "Automatic keyframing: distance to the nearest anchor that makes a new one, metres.",
+        bounds=(0.0, 1000.0),
+    ),
+    Spec(
+        "keyframe_angle_deg",
+        _LOC.keyframe_angle_deg,
+        "Automatic keyframing: rotation from the nearest anchor that makes a new one, degrees.",
+        bounds=(0.0, 180.0),
+    ),
+    Spec(
+        "time_tolerance_s",
+        0.05,
+        "Largest stamp difference between an image and the anchor_pose message matched to it, "
+        "seconds.",
+        bounds=(0.0, 60.0),
+    ),
+    Spec(
+        "max_image_age_s",
+        0.0,
+        "Images stamped more than this before the node's clock are dropped as stale, seconds "
+        "(0: no check; bag replays without /clock have old stamps).",
+        bounds=(0.0, 1e6),
+    ),
+    Spec(
+        "max_future_s",
+        1.0,
+        "Images stamped more than this after the node's clock are dropped as from the future, "
+        "seconds (0: no check).",
+        bounds=(0.0, 1e6),
+    ),
+    Spec(
+        "map_frame",
+        _LOC.map_frame,
+        "Frame of every anchor pose and every output pose.",
+        read_only=True,
+        non_empty=True,
+    ),
+    Spec(
+        "camera_frame",
+        "",
+        "Expected frame_id of images and camera_info (the camera optical frame); others are "
+        "dropped. Empty: accept any.",
+    ),
+    Spec(
+        "anchor_file",
+        "",
+        "Anchor file loaded at start when it exists, and the default path of save_anchors / "
+        "load_anchors. Empty: none.",
+    ),
+    Spec(
+        "save_on_shutdown",
+        False,
+        "Save the anchors to anchor_file on a clean shutdown (SIGINT/SIGTERM).",
+    ),
+    Spec(
+        "use_compressed",
+        False,
+        "Also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg or png).",
+        read_only=True,
+    ),
+)
+SPECS_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
+DEFAULTS: dict[str, Value] = {s.name: s.default for s in SPECS}
+
+
+def check_value(name: str, value: Any) -> str | None:
+    """Why ``value`` is not acceptable for parameter ``name``, or None."""
+    spec = SPECS_BY_NAME.get(name)
+    if spec is None:
+        return f"unknown parameter '{name}'; known: {', '.join(SPECS_BY_NAME)}"
+    problem = spec.check(value)
+    if problem is None and name == "model_path" and value:
+        path = pathlib.Path(value).expanduser()
+        if not path.is_file():
+            problem = f"model_path: no such file {path}"
+    return problem
+
+
+def check_combination(values: Mapping[str, Any]) -> list[str]:
+    """Problems of the combination of (otherwise valid) values; pairs with a missing (invalid)
+    member are not judged."""
+    problems = []
+    save, path = values.get("save_on_shutdown"), values.get("anchor_file")
+    if save is True and path is not None and not path.strip():
+        problems.append("save_on_shutdown is true but anchor_file is empty")
+    return problems
+
+
+def check_change(changes: Mapping[str, Any], current: Mapping[str, Any]) -> str | None:
+    """Why a run-time change of ``changes`` on top of ``current`` is refused, or None."""
+    problems = [p for n, v in changes.items() if (p := check_value(n, v))]
+    if not problems:
+        problems = check_combination({**current, **changes})
+    return "; ".join(problems) or None
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeSettings:
+    """Every parameter value, typed (see ``SPECS`` for their meaning)."""
+
+    model_path: str
+    threads: int
+    precision: str
+    top_k: int
+    min_similarity: float
+    fusion_mode: str
+    covariance_floor_position_m: float
+    covariance_floor_rotation_deg: float
+    max_anchors: int
+    auto_keyframe: bool
+    keyframe_distance_m: float
+    keyframe_angle_deg: float
+    time_tolerance_s: float
+    max_image_age_s: float
+    max_future_s: float
+    map_frame: str
+    camera_frame: str
+    anchor_file: str
+    save_on_shutdown: bool
+    use_compressed: bool
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> NodeSettings:
+        return cls(**{name: values[name] for name in SPECS_BY_NAME})
+
+    def values(self) -> dict[str, Value]:
+        return dataclasses.asdict(self)
+
+    def localizer_config(self) -> LocalizerConfig:
+        """The ``LocalizerConfig`` these settings describe (other fields at their defaults)."""
+        fusion = dataclasses.replace(
+            _FUSION,
+            mode=self.fusion_mode,
+            floor_position_m=self.covariance_floor_position_m,
+            floor_rotation_deg=self.covariance_floor_rotation_deg,
+        )
+        return dataclasses.replace(
+            _LOC,
+            map_frame=self.map_frame,
+            top_k=self.top_k,
+            min_similarity=self.min_similarity,
+            threads=self.threads,
+            feature_dtype=self.precision,
+            keyframe_distance_m=self.keyframe_distance_m,
+            keyframe_angle_deg=self.keyframe_angle_deg,
+            buffer=dataclasses.replace(_BUFFER, capacity=self.max_anchors),
+            fusion=fusion,
+        )
+
+    def resolved_model_path(self) -> pathlib.Path:
+        """``model_path``, or the shipped default model when it is empty."""
+        if not self.model_path:
+            return default_model_path()
+        return pathlib.Path(self.model_path).expanduser()
+
+
+def declare_parameters(node: Any) -> NodeSettings:
+    """Declare every parameter of ``SPECS`` on ``node`` and return the validated settings.
+
+    Raises:
+        ParameterError: listing every invalid value, unknown parameter name and inconsistent
+            combination at once.
+    """
+    problems: list[str] = []
+    values: dict[str, Any] = {}
+    for spec in SPECS:
+        try:
+            values[spec.name] = node.declare_parameter(
+                spec.name, spec.default, spec.descriptor()
+            ).value
+        except InvalidParameterTypeException:
+            given = _override_value(node, spec.name)
+            problems.append(spec.check(given) or f"{spec.name}: wrong type {given!r}")
+        except InvalidParameterValueException as e:
+            problems.append(_reason(e, spec, _override_value(node, spec.name)))
+    for name in _unknown_overrides(node):
+        problems.append(f"unknown parameter '{name}' (a typo?); known: {', '.join(SPECS_BY_NAME)}")
+    problems += check_combination(values)
+    if problems:
+        raise ParameterError(problems)
+    return NodeSettings.from_values(values)
+
+
+def _reason(exc: Exception, spec: Spec, given: Any) -> str:
+    # Re-derive the message from our own rules (rclpy's wording names neither range nor choices)
+    return check_value(spec.name, given) or f"{spec.name}: {exc}"
+
+
+def _overrides(node: Any) -> dict[str, Parameter]:
+    # rclpy keeps the -p / --params-file values for this node here and has no public accessor;
+    # without it unknown names are not reported, but everything else still works.
+    overrides = getattr(node, "_parameter_overrides", None)
+    return overrides if isinstance(overrides, dict) else {}
+
+
+def _override_value(node: Any, name: str) -> Any:
+    param = _overrides(node).get(name)
+    return None if param is None else param.value
+
+
+def _unknown_overrides(node: Any) -> list[str]:
+    return sorted(
+        name
+        for name in _overrides(node)
+        if name not in SPECS_BY_NAME
+        and name not in _RCLPY_OWN
+        and not name.startswith(_RCLPY_PREFIXES)
+    )
