@@ -1,0 +1,247 @@
+"""Test side of the relformer_localizer tests: start the node as a process, talk to it over ROS.
+
+``NodeProcess`` runs ``python -m relformer_ros.tools.localizer_node --ros-args -p ...`` (the way
+users run it) with its log in a file; ``Client`` is an rclpy node of this process on its own
+context, spun on a background thread, with the node's topics and services.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.executors import MultiThreadedExecutor
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.markers import ARROW_NS, arrow_to_world_from_cam
+
+NODE = [sys.executable, "-m", "relformer_ros.tools.localizer_node"]
+SERVICES = {
+    "add_anchor": AddAnchor,
+    "remove_anchor": RemoveAnchor,
+    "clear_anchors": Trigger,
+    "save_anchors": SaveAnchors,
+    "load_anchors": LoadAnchors,
+}
+
+
+@contextlib.contextmanager
+def module_ros_env(log_dir: pathlib.Path) -> Iterator[dict[str, str]]:
+    """Like the ``ros_env`` fixture (private domain, localhost discovery), for a whole module."""
+    domain = str(random.Random(os.getpid()).randint(1, 100))
+    env = dict(os.environ)
+    env.update(
+        ROS_DOMAIN_ID=domain,
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
+        PYTHONUNBUFFERED="1",
+        RCUTILS_COLORIZED_OUTPUT="0",
+        ROS_LOG_DIR=str(log_dir),
+    )
+    with pytest.MonkeyPatch.context() as mp:
+        for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION"):
+            mp.setenv(key, env[key])
+        yield env
+
+
+def param_args(params: dict[str, Any]) -> list[str]:
+    """``-p name:=value`` arguments (bools lower case, as ROS reads YAML)."""
+    out = []
+    for name, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        out += ["-p", f"{name}:={text}"]
+    return out
+
+
+class NodeProcess:
+    """The node in a child process; its stdout and stderr go to ``log_path``."""
+
+    def __init__(self, params: dict[str, Any], env: dict[str, str], log_path: pathlib.Path):
+        self.log_path = log_path
+        self._log = log_path.open("w")
+        self.proc = subprocess.Popen(
+            [*NODE, "--ros-args", *param_args(params)],
+            env=env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+    def wait_for_log(self, text: str, timeout: float = 5.0, start: int = 0) -> str:
+        """The log from ``start`` once ``text`` appears in it (AssertionError on timeout)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            log = self.log()[start:]
+            if text in log:
+                return log
+            assert time.monotonic() < deadline, f"{text!r} never logged; log:\n{log}"
+            time.sleep(0.05)
+
+    def wait(self, timeout: float = 30.0) -> int:
+        try:
+            return self.proc.wait(timeout=timeout)
+        finally:
+            self._log.close()
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
+        """Send ``sig`` and wait; SIGKILL after ``timeout``. Returns the exit code."""
+        if self.alive():
+            self.proc.send_signal(sig)
+        try:
+            return self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise
+
+
+class Client:
+    """A test node on a private context: publishers, subscribers and clients of the node."""
+
+    def __init__(self, name: str = "localizer_test_client") -> None:
+        self.context = rclpy.Context()
+        rclpy.init(args=[], context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        n = self.node
+        self.image_pub = n.create_publisher(Image, "image", qos.SENSOR_QOS)
+        self.compressed_pub = n.create_publisher(CompressedImage, "image/compressed", 1)
+        self.info_pub = n.create_publisher(CameraInfo, "camera_info", qos.SENSOR_QOS)
+        self.anchor_pose_pub = n.create_publisher(PoseStamped, "anchor_pose", qos.POSE_QOS)
+        self._lock = threading.Lock()
+        self.poses: list[tuple[float, PoseStamped]] = []
+        self.poses_cov: list[PoseWithCovarianceStamped] = []
+        self.markers: MarkerArray | None = None
+        self.diagnostics: dict[str, str] = {}
+        self.diagnostic_message = ""
+        n.create_subscription(PoseStamped, "pose", self._on_pose, qos.POSE_QOS)
+        n.create_subscription(
+            PoseWithCovarianceStamped, "pose_with_covariance", self.poses_cov.append, qos.POSE_QOS
+        )
+        n.create_subscription(MarkerArray, "anchors", self._on_markers, qos.LATCHED_QOS)
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        self.clients = {name: n.create_client(t, name) for name, t in SERVICES.items()}
+        self._executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self._executor.add_node(n)
+        self._spinner = threading.Thread(target=self._executor.spin, daemon=True)
+        self._spinner.start()
+        self._closed = False
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        with self._lock:
+            self.poses.append((time.monotonic(), msg))
+
+    def _on_markers(self, msg: MarkerArray) -> None:
+        with self._lock:
+            self.markers = msg
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if "relformer_localizer" in status.name:
+                with self._lock:
+                    self.diagnostics = {kv.key: kv.value for kv in status.values}
+                    self.diagnostic_message = status.message
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._spinner.join(timeout=2.0)
+
+    # -- services ----------------------------------------------------------------------------
+    def wait_for_services(self, node: NodeProcess, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        for name, client in self.clients.items():
+            while not client.wait_for_service(timeout_sec=0.2):
+                assert node.alive(), f"the node exited:\n{node.log()}"
+                assert time.monotonic() < deadline, f"service {name} never appeared:\n{node.log()}"
+
+    def call(self, name: str, request: Any, timeout: float = 15.0) -> tuple[Any, float]:
+        """(response, round-trip seconds) of one service call."""
+        done = threading.Event()
+        start = time.perf_counter()
+        future = self.clients[name].call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        assert done.wait(timeout), f"{name} did not answer within {timeout} s"
+        return future.result(), time.perf_counter() - start
+
+    def ping(self) -> int:
+        """The node's anchor count, from a call that changes nothing (remove of id 0)."""
+        res, _ = self.call("remove_anchor", RemoveAnchor.Request(anchor_id=0))
+        assert not res.success and "no anchor with id 0" in res.message, res.message
+        return res.num_anchors
+
+    def add_anchor(
+        self, rgb: np.ndarray | None, pose: np.ndarray | None, frame_id: str, stamp_ns: int = 0
+    ) -> Any:
+        req = AddAnchor.Request()
+        if rgb is not None:
+            req.image = conversions.rgb_to_image(rgb, stamp_ns, "camera_optical_frame")
+        if pose is not None:
+            req.pose = conversions.matrix_to_pose_stamped(pose, frame_id, stamp_ns)
+        return self.call("add_anchor", req)[0]
+
+    # -- topics ------------------------------------------------------------------------------
+    def publish_frame(self, rgb: np.ndarray, stamp_ns: int, intrinsics: Intrinsics) -> None:
+        frame = "camera_optical_frame"
+        self.info_pub.publish(conversions.intrinsics_to_camera_info(intrinsics, stamp_ns, frame))
+        self.image_pub.publish(conversions.rgb_to_image(rgb, stamp_ns, frame))
+
+    def wait_until(self, done: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not done():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            time.sleep(0.01)
+
+    def pose_stamps(self) -> list[int]:
+        with self._lock:
+            return [conversions.time_to_ns(m.header.stamp) for _, m in self.poses]
+
+    def anchor_poses(self) -> dict[int, np.ndarray]:
+        """Anchor id -> world_from_cam as shown by the latest ``anchors`` MarkerArray."""
+        with self._lock:
+            markers = self.markers
+        if markers is None:
+            return {}
+        return {m.id: arrow_to_world_from_cam(m) for m in markers.markers if m.ns == ARROW_NS}
+
+    def wait_for_markers(self, count: int, timeout: float = 5.0) -> dict[int, np.ndarray]:
+        self.wait_until(lambda: len(self.anchor_poses()) == count, timeout, f"{count} markers")
+        return self.anchor_poses()
+
+    def wait_for_diagnostics(
+        self, check: Callable[[dict[str, str]], bool], timeout: float = 5.0
+    ) -> dict[str, str]:
+        def ok() -> bool:
+            with self._lock:
+                return bool(self.diagnostics) and check(self.diagnostics)
+
+        self.wait_until(ok, timeout, "diagnostics")
+        with self._lock:
+            return dict(self.diagnostics)

@@ -1,0 +1,373 @@
+"""relformer_localizer under bad input and crashes: a clear log line or service message, the node
+keeps running and answering, the anchor buffer is unchanged; SIGKILL after save_anchors loses
+nothing.
+
+One node process serves the module (it is replaced once, by the restart after SIGKILL).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import cv2
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from localizer_harness import Client, NodeProcess, module_ros_env
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
+from sensor_msgs.msg import CompressedImage, Image
+from std_srvs.srv import Trigger
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.localizer.persistence import read_anchor_file
+from relformer_ros.ros import conversions
+
+CAMERA = "camera_optical_frame"
+RNG = np.random.default_rng(7)
+GOOD = [RNG.integers(0, 256, (60, 80, 3), dtype=np.uint8) for _ in range(3)]
+INTR = Intrinsics(80, 60, 70.0, 70.0, 40.0, 30.0)
+
+
+def _pose(x: float) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, 3] = (x, 0.5, 1.2)
+    return pose
+
+
+@pytest.fixture(scope="module")
+def env_dir(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("faults")
+    with module_ros_env(tmp) as env:
+        yield env, tmp
+
+
+def _params(tmp):
+    return {
+        "threads": 1,
+        "anchor_file": str(tmp / "anchors.pt"),
+        "camera_frame": CAMERA,
+        "max_image_age_s": 10.0,
+        "max_future_s": 1.0,
+        "use_compressed": True,
+    }
+
+
+@pytest.fixture(scope="module")
+def running(env_dir):
+    """{"node": NodeProcess, "client": Client} (the node may be replaced by a test)."""
+    env, tmp = env_dir
+    state = {"node": NodeProcess(_params(tmp), env, tmp / "node-1.log"), "client": Client()}
+    try:
+        state["client"].wait_for_services(state["node"])
+        yield state
+    finally:
+        state["client"].close()
+        state["node"].stop()
+
+
+def test_add_anchor_before_any_image_is_refused(running):
+    client = running["client"]
+    res = client.add_anchor(None, _pose(0.0), "map")
+    assert not res.success and res.anchor_id == 0 and res.num_anchors == 0
+    assert "no image in the request and none received yet on /image" in res.message
+    assert client.ping() == 0
+
+
+@pytest.fixture(scope="module")
+def two_anchors(running):
+    client = running["client"]
+    for i in range(2):
+        res = client.add_anchor(GOOD[i], _pose(float(i)), "map")
+        assert res.success, res.message
+    assert client.ping() == 2
+    return client.wait_for_markers(2)
+
+
+def _image(width=20, height=20, encoding="rgb8", step=None, data=None, frame=CAMERA, stamp=None):
+    msg = Image(width=width, height=height, encoding=encoding)
+    msg.step = 3 * width if step is None else step
+    msg.data = bytes(msg.step * height) if data is None else data
+    msg.header.frame_id = frame
+    msg.header.stamp = conversions.ns_to_time(time.time_ns() if stamp is None else stamp)
+    return msg
+
+
+def _valid(frame=CAMERA, stamp=None):
+    return conversions.rgb_to_image(GOOD[2], time.time_ns() if stamp is None else stamp, frame)
+
+
+def _compressed(data: bytes, fmt: str = "jpeg") -> CompressedImage:
+    msg = CompressedImage(format=fmt, data=data)
+    msg.header.frame_id = CAMERA
+    msg.header.stamp = conversions.ns_to_time(time.time_ns())
+    return msg
+
+
+def _anchor_pose(frame="map", w=1.0, x=0.0):
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.header.stamp = conversions.ns_to_time(time.time_ns())
+    msg.pose.orientation.w, msg.pose.position.x = w, x
+    return msg
+
+
+def _distorted_info():
+    msg = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
+    msg.d = [0.1, 0.0, 0.0, 0.0, 0.0]
+    return msg
+
+
+# (Client publisher, message factory, expected log text)
+TOPIC_FAULTS = [
+    pytest.param(
+        "image_pub",
+        lambda: _image(encoding="yuv422", step=40),
+        "unsupported image encoding 'yuv422'",
+        id="unsupported encoding",
+    ),
+    pytest.param(
+        "image_pub",
+        lambda: _image(step=30),
+        "image step 30 is smaller than one row",
+        id="step smaller than a row",
+    ),
+    pytest.param(
+        "image_pub",
+        lambda: _image(data=bytes(100)),
+        "image data has 100 bytes, expected step*height",
+        id="data size not step*height",
+    ),
+    pytest.param(
+        "image_pub",
+        lambda: _image(width=0, height=0, data=b""),
+        "zero-size image: 0x0",
+        id="zero-size image",
+    ),
+    pytest.param("image_pub", lambda: _image(width=8, height=8), "too small", id="image too small"),
+    pytest.param(
+        "image_pub",
+        lambda: _valid(frame="other_frame"),
+        "frame_id 'other_frame' is not the camera frame",
+        id="wrong image frame id",
+    ),
+    pytest.param(
+        "image_pub",
+        lambda: _valid(stamp=time.time_ns() - 60 * 10**9),
+        "stale stamp",
+        id="stale stamp",
+    ),
+    pytest.param(
+        "image_pub",
+        lambda: _valid(stamp=time.time_ns() + 60 * 10**9),
+        "stamp from the future",
+        id="future stamp",
+    ),
+    pytest.param(
+        "compressed_pub",
+        lambda: _compressed(b"\xff\xd8 not a jpeg"),
+        "corrupt compressed image",
+        id="corrupt compressed data",
+    ),
+    pytest.param(
+        "compressed_pub",
+        lambda: _compressed(b"x", "16UC1; compressedDepth"),
+        "unsupported compressed image format",
+        id="compressed depth format",
+    ),
+    pytest.param(
+        "anchor_pose_pub",
+        lambda: _anchor_pose(x=math.nan),
+        "anchor_pose ignored: PoseStamped: position is not finite",
+        id="NaN anchor_pose",
+    ),
+    pytest.param(
+        "anchor_pose_pub",
+        lambda: _anchor_pose(frame="odom"),
+        "anchor_pose ignored: PoseStamped is in frame 'odom'",
+        id="anchor_pose in another frame",
+    ),
+    pytest.param("info_pub", _distorted_info, "camera_info ignored", id="distorted camera_info"),
+]
+
+
+@pytest.mark.parametrize(("attr", "make", "expected"), TOPIC_FAULTS)
+def test_bad_topic_input_is_logged_and_dropped(running, two_anchors, attr, make, expected):
+    node, client = running["node"], running["client"]
+    start = len(node.log())
+    deadline = time.monotonic() + 5.0
+    while expected not in node.log()[start:]:  # best effort: republish until it arrives
+        assert time.monotonic() < deadline, f"{expected!r} never logged:\n{node.log()[start:]}"
+        getattr(client, attr).publish(make())
+        time.sleep(0.1)
+    assert node.alive()
+    assert client.ping() == 2
+    assert client.anchor_poses().keys() == two_anchors.keys()
+
+
+def _pose_msg(frame="map", w=1.0, position=(0.0, 0.0, 0.0)):
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.orientation.w = w
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = position
+    return msg
+
+
+def _add(image, pose):
+    return "add_anchor", AddAnchor.Request(image=image, pose=pose)
+
+
+# (request factory -> (service, request), expected text of the response message)
+SERVICE_FAULTS = [
+    pytest.param(
+        lambda: _add(_image(encoding="32FC1", step=80), _pose_msg()),
+        "request image: unsupported image encoding '32FC1'",
+        id="unsupported encoding",
+    ),
+    pytest.param(
+        lambda: _add(_image(data=bytes(7)), _pose_msg()),
+        "image data has 7 bytes",
+        id="step/size mismatch",
+    ),
+    pytest.param(
+        lambda: _add(_image(width=10, height=10), _pose_msg()), "too small", id="image too small"
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(w=math.nan)),
+        "orientation is not finite",
+        id="NaN quaternion",
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(w=2.0)), "not a unit quaternion", id="non-unit quaternion"
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(position=(0.0, math.nan, 0.0))),
+        "position is not finite",
+        id="NaN position",
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(frame="odom")),
+        "PoseStamped is in frame 'odom', expected 'map'",
+        id="wrong pose frame",
+    ),
+    pytest.param(
+        lambda: _add(_valid(), PoseStamped()),
+        "no pose in the request (empty frame_id) and no anchor_pose",
+        id="no pose and no anchor_pose",
+    ),
+    pytest.param(
+        lambda: ("remove_anchor", RemoveAnchor.Request(anchor_id=99)),
+        "no anchor with id 99",
+        id="unknown anchor id",
+    ),
+    pytest.param(
+        lambda: ("load_anchors", LoadAnchors.Request(path="/nonexistent.pt")),
+        "no such anchor file",
+        id="missing anchor file",
+    ),
+    pytest.param(
+        lambda: ("save_anchors", SaveAnchors.Request(path="/proc/x/a.pt")),
+        "cannot write anchor file /proc/x/a.pt",
+        id="unwritable anchor path",
+    ),
+]
+
+
+@pytest.mark.parametrize(("make", "expected"), SERVICE_FAULTS)
+def test_bad_service_calls_are_refused_with_a_reason(running, two_anchors, make, expected):
+    node, client = running["node"], running["client"]
+    name, request = make()
+    start = len(node.log())
+    res, _ = client.call(name, request)
+    assert not res.success and expected in res.message, res.message
+    assert res.num_anchors == 2
+    node.wait_for_log(f"{name} refused: ", start=start)
+    assert node.alive() and client.ping() == 2
+    assert client.anchor_poses().keys() == two_anchors.keys()
+
+
+def test_a_corrupt_anchor_file_is_refused_and_the_buffer_kept(running, two_anchors, env_dir):
+    client = running["client"]
+    bad = env_dir[1] / "corrupt.pt"
+    bad.write_bytes(b"PK\x03\x04 this is not an anchor file")
+    res, _ = client.call("load_anchors", LoadAnchors.Request(path=str(bad)))
+    assert not res.success and "unreadable" in res.message and "unchanged" in res.message
+    assert res.num_anchors == 2 and client.ping() == 2
+
+
+def test_add_anchor_defaults_to_the_latest_frame_and_the_matched_anchor_pose(running, two_anchors):
+    client = running["client"]
+    stamp = time.time_ns()
+    pose = _pose(5.0)
+    msg = conversions.matrix_to_pose_stamped(pose, "map", stamp + 20_000_000)  # within 50 ms
+    client.anchor_pose_pub.publish(msg)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(GOOD[2], cv2.COLOR_RGB2BGR))
+    assert ok
+    frame = _compressed(png.tobytes(), "png")
+    frame.header.stamp = conversions.ns_to_time(stamp)
+    deadline = time.monotonic() + 5.0
+    while True:  # until the best-effort frame has arrived
+        client.compressed_pub.publish(frame)
+        res = client.add_anchor(None, None, "")
+        if res.success or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert res.success, res.message
+    assert "latest image 80x60" in res.message and "pose from anchor_pose" in res.message
+    shown = client.wait_for_markers(3)
+    np.testing.assert_allclose(shown[res.anchor_id], pose, atol=1e-6)
+    removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=res.anchor_id))
+    assert removed.success and removed.num_anchors == 2
+
+
+def test_sigkill_right_after_save_anchors_then_restart_restores_the_anchors(running, env_dir):
+    env, tmp = env_dir
+    node, client = running["node"], running["client"]
+    before = client.wait_for_markers(2)
+    res, _ = client.call("save_anchors", SaveAnchors.Request(path=""))  # the anchor_file
+    assert res.success and res.num_anchors == 2, res.message
+    assert res.path == str(tmp / "anchors.pt")
+    node.proc.send_signal(signal.SIGKILL)
+    assert node.wait() == -signal.SIGKILL
+
+    with client._lock:
+        client.markers = None
+    running["node"] = node = NodeProcess(_params(tmp), env, tmp / "node-2.log")
+    client.wait_for_services(node)
+    after = client.wait_for_markers(2, timeout=10.0)
+    assert after.keys() == before.keys()
+    for anchor_id in before:
+        np.testing.assert_allclose(after[anchor_id], before[anchor_id], atol=1e-9)
+    assert client.ping() == 2
+    assert "loaded 2 anchors from" in node.log()
+    res = client.add_anchor(GOOD[2], _pose(3.0), "map")  # ids continue, never reused
+    assert res.success and res.anchor_id == read_anchor_file(tmp / "anchors.pt")["next_id"]
+
+
+def test_clear_then_load_anchors_from_the_anchor_file(running):
+    client = running["client"]
+    n = client.ping()
+    res, _ = client.call("clear_anchors", Trigger.Request())
+    assert res.success and res.message == f"removed {n} anchors"
+    assert client.ping() == 0 and client.wait_for_markers(0) == {}
+    res, _ = client.call("load_anchors", LoadAnchors.Request(path=""))  # the anchor_file
+    assert res.success and res.num_anchors == 2, res.message
+    assert sorted(client.wait_for_markers(2)) == [1, 2]
+
+
+def test_an_unreadable_anchor_file_at_start_up_stops_the_node(env_dir):
+    env, tmp = env_dir
+    bad = tmp / "truncated.pt"
+    bad.write_bytes((tmp / "anchors.pt").read_bytes()[:100])
+    node = NodeProcess({**_params(tmp), "anchor_file": str(bad)}, env, tmp / "node-3.log")
+    assert node.wait(timeout=60) == 1
+    assert f"anchor_file cannot be loaded: {bad}: unreadable" in node.log(), node.log()
+    assert bad.stat().st_size == 100  # left as it was, never saved over
+
+
+def test_sigint_exits_cleanly(running):
+    node = running["node"]
+    assert node.alive()
+    assert node.stop(signal.SIGINT) == 0, node.log()
+    assert "shutting down" in node.log()
