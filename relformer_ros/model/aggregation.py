@@ -18,22 +18,25 @@ from relformer_ros.model.transformer import TransformerEncoder
 
 
 class PairProjection(nn.Module):
-    """1×1 convolution of concat(query, reference) maps (2·C_f channels) to C_h channels."""
+    """k×k convolution (the paper: 1×1) of concat(query, reference) maps (2·C_f channels) to
+    C_h channels; zero padding keeps the map size."""
 
-    def __init__(self, in_channels: int, out_channels: int) -> None:
+    def __init__(self, in_channels: int, out_channels: int, kernel: int = 1) -> None:
         super().__init__()
         self.in_channels = in_channels
-        self.conv = nn.Conv2d(2 * in_channels, out_channels, kernel_size=1)
+        self.padding = kernel // 2
+        self.conv = nn.Conv2d(2 * in_channels, out_channels, kernel_size=kernel)
         nn.init.xavier_uniform_(self.conv.weight)
         nn.init.zeros_(self.conv.bias)
 
     def project_query(self, query: Tensor) -> Tensor:
         """(B, C_f, H, W) -> (B, C_h, H, W): W_q·F_query + b."""
-        return F.conv2d(query, self.conv.weight[:, : self.in_channels], self.conv.bias)
+        w = self.conv.weight[:, : self.in_channels]
+        return F.conv2d(query, w, self.conv.bias, padding=self.padding)
 
     def project_reference(self, ref: Tensor) -> Tensor:
         """(B, C_f, H, W) -> (B, C_h, H, W): W_r·F_ref (no bias)."""
-        return F.conv2d(ref, self.conv.weight[:, self.in_channels :])
+        return F.conv2d(ref, self.conv.weight[:, self.in_channels :], padding=self.padding)
 
     def forward(self, query: Tensor, ref: Tensor) -> Tensor:
         """Paired map (B, C_h, H, W); batch sizes broadcast (1 query against k references)."""

@@ -102,10 +102,16 @@ class BranchConfig:
     pool: average-pool the endpoint map by this factor before pairing (1 = off); the cpu preset
         uses it to shorten the rotation sequence. Applied in ``extract``, so stored anchor
         features are already pooled.
+    pair_kernel: side of the pair projection's kernel. The paper's 1×1 (1) only mixes the two
+        images at the same map position; 3 lets every paired token hold the reference's
+        neighbourhood too, so the layers after it can compare a query feature with shifted
+        reference features (a rotation moves the image content by cells). Still linear, so the
+        reference half is still precomputed once per anchor.
     """
 
     endpoint: str = "reduction_4"
     pool: int = 1
+    pair_kernel: int = 1
     transformer: TransformerConfig = TransformerConfig()
 
     def __post_init__(self) -> None:
@@ -114,6 +120,8 @@ class BranchConfig:
             raise ConfigError(f"unknown endpoint {self.endpoint!r}; valid: {valid}")
         if self.pool < 1:
             raise ConfigError(f"pool must be >= 1, got {self.pool}")
+        if self.pair_kernel < 1 or self.pair_kernel % 2 == 0:
+            raise ConfigError(f"pair_kernel must be odd and >= 1, got {self.pair_kernel}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -105,7 +105,7 @@ class Branch(nn.Module):
         if cfg.variant == "baseline":
             self.head = MLPHead(2 * GLOBAL_DIM, out_dim, bias_init)
             return
-        self.proj = PairProjection(ENDPOINT_CHANNELS[b.endpoint], d)
+        self.proj = PairProjection(ENDPOINT_CHANNELS[b.endpoint], d, b.pair_kernel)
         if cfg.variant == "transformer":
             h, w = branch_map_size(cfg, name)
             self.agg = TransformerAggregator(h, w, b.transformer)

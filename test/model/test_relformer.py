@@ -109,13 +109,26 @@ def test_staged_path_equals_forward_and_broadcasts(variant):
         torch.testing.assert_close(staged[key], direct[key], atol=1e-5, rtol=1e-4)
 
 
-def test_split_projection_equals_conv_on_concatenation():
-    model = make().eval()
+@pytest.mark.parametrize("kernel", [1, 3])
+def test_split_projection_equals_conv_on_concatenation(kernel):
+    rot = dataclasses.replace(preset("tiny").rot, pair_kernel=kernel)
+    torch.manual_seed(0)
+    model = build_model(dataclasses.replace(preset("tiny"), rot=rot)).eval()
     proj = model.rot.proj
+    assert proj.conv.weight.shape[-2:] == (kernel, kernel)
     q, r = torch.randn(2, 40, 8, 8), torch.randn(2, 40, 8, 8)
-    expected = F.conv2d(torch.cat([q, r], dim=1), proj.conv.weight, proj.conv.bias)
+    cat = torch.cat([q, r], dim=1)
+    expected = F.conv2d(cat, proj.conv.weight, proj.conv.bias, padding=kernel // 2)
+    assert expected.shape == (2, proj.conv.out_channels, 8, 8)
     torch.testing.assert_close(proj(q, r), expected, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(proj.project_query(q) + proj.project_reference(r), expected)
+    if kernel > 1:  # a reference feature reaches the neighbouring paired tokens
+        r2 = r.clone()
+        r2[:, :, 4, 4] += 1.0
+        changed = (proj(q, r2) - proj(q, r)).abs().sum(dim=(0, 1)) > 0
+        assert changed.sum() == 9 and changed[3:6, 3:6].all()
+    with pytest.raises(ConfigError, match="pair_kernel"):
+        dataclasses.replace(rot, pair_kernel=2)
 
 
 def test_features_shapes_and_global_descriptor():
