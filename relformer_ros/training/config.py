@@ -73,6 +73,8 @@ class TrainConfig:
     val_pairs: validation queries, drawn once, fixed; each gets the most similar frame of
         another sequence within ``val_overlap`` (metres, degrees) of its pose, as a mapping pass
         would provide (pure retrieval mixes retrieval failures into the model's score).
+    checkpoint_every_epochs: also keep ``epoch-NNN.pt`` every this many epochs (0: only
+        ``last.pt`` and ``best.pt``).
     max_steps: stop after this many optimiser steps (0: run all epochs); for smoke tests.
     device: ``auto`` takes CUDA when present.
     precision: ``bf16`` runs the branches under bfloat16 autocast (fast on CPUs with AMX and on
@@ -95,6 +97,7 @@ class TrainConfig:
     feature_copies: int = 2
     feature_dtype: Literal["float16", "float32"] = "float16"
     num_workers: int = 0
+    checkpoint_every_epochs: int = 0
     max_steps: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     precision: Literal["fp32", "bf16"] = "fp32"

@@ -5,6 +5,7 @@
 
 - ``last.pt`` / ``best.pt``: model checkpoints (``relformer_ros.model.checkpoint`` format);
   ``best`` by the validation score (median errors relative to the nearest-anchor baseline).
+- ``epoch-NNN.pt``: every ``checkpoint_every_epochs`` epochs, when set.
 - ``last.state.pt``: optimiser, schedule, loss weights and RNG states for ``resume``.
 - ``train_log.csv``: one row per logged step; ``history.json``: one record per epoch.
 - ``config.yaml``: the resolved training config.
@@ -369,6 +370,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                     {k: round(v, 4) if isinstance(v, float) else v for k, v in record.items()},
                 )
                 fp = save_checkpoint(last_path, model, extra=_extra(cfg, record))
+                every = cfg.checkpoint_every_epochs
+                if every > 0 and (epoch + 1) % every == 0:
+                    save_checkpoint(
+                        out / f"epoch-{epoch + 1:03d}.pt", model, extra=_extra(cfg, record)
+                    )
                 state = {
                     "epoch": epoch + 1, "step": step, "best": best, "fingerprint": fp,
                     "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),

@@ -90,17 +90,25 @@ def test_config_presets_overrides_and_errors(tmp_path):
         load_train_config(f)
 
 
-def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone(
+def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone_and_epoch_checkpoints(
     tiny_scenes_root, tmp_path
 ):
     assert [warmup_factor(s, 4) for s in range(6)] == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
     assert warmup_factor(0, 0) == 1.0
     optim = {"lr": 1e-3, "step_epochs": 1, "gamma": 0.5}
-    warm = train(
-        _cfg(tiny_scenes_root, tmp_path / "w", optim={**optim, "warmup_steps": 3}), progress=False
+    cfg = _cfg(
+        tiny_scenes_root,
+        tmp_path / "w",
+        optim={**optim, "warmup_steps": 3},
+        checkpoint_every_epochs=1,
     )
+    warm = train(cfg, progress=False)
     history = json.loads((tmp_path / "w" / "history.json").read_text())
     assert [h["lr"] for h in history] == pytest.approx([5e-4, 2.5e-4])
+    epochs = sorted(p.name for p in (tmp_path / "w").glob("epoch-*.pt"))
+    assert epochs == ["epoch-001.pt", "epoch-002.pt"]
+    fp_epoch = load_checkpoint(tmp_path / "w" / "epoch-002.pt")[2]["fingerprint"]
+    assert fp_epoch == load_checkpoint(warm.last_checkpoint)[2]["fingerprint"]
     cold = train(_cfg(tiny_scenes_root, tmp_path / "c", optim=optim), progress=False)
     fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (warm, cold)]
     assert fp[0] != fp[1], "the warm-up must change the first updates"
