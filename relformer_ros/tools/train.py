@@ -17,6 +17,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="relformer-train", description=__doc__)
     p.add_argument("config", help="training YAML (see config/train/)")
     p.add_argument("--output-dir", help="override output_dir")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a nested key (YAML value), e.g. --set model.variant=conv; repeatable",
+    )
     p.add_argument("--epochs", type=int, help="override epochs")
     p.add_argument("--max-steps", type=int, help="override max_steps (0: all epochs)")
     p.add_argument("--seed", type=int, help="override seed")
@@ -32,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     cfg = load_train_config(
         args.config,
+        args.set,
         output_dir=args.output_dir,
         epochs=args.epochs,
         max_steps=args.max_steps,

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, Literal
+
+import yaml
 
 from relformer_ros.config import ConfigError, from_dict, load_yaml, to_dict
 from relformer_ros.data.pairs import PairMiningConfig
@@ -142,8 +144,36 @@ def train_config_from_dict(data: Mapping[str, Any], where: str = "") -> TrainCon
     return from_dict(TrainConfig, data, where=where)
 
 
-def load_train_config(path: str | pathlib.Path, **overrides: Any) -> TrainConfig:
-    """Load a training YAML; ``overrides`` replace top-level keys (e.g. ``output_dir``)."""
+def set_dotted(data: dict[str, Any], assignment: str) -> dict[str, Any]:
+    """Apply ``"a.b.c=value"`` to a nested mapping (value parsed as YAML) and return it.
+
+    Only the path is created here; whether the key exists is checked when the config is built,
+    so a typo fails with the valid keys listed.
+    """
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"override {assignment!r}: expected KEY=VALUE, e.g. model.variant=conv")
+    parts = key.strip().split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = node[part] = {}
+        elif not isinstance(child, dict):
+            where = ".".join(parts[: i + 1])
+            raise ConfigError(f"override {assignment!r}: {where} is not a section")
+        node = child
+    node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else None
+    return data
+
+
+def load_train_config(
+    path: str | pathlib.Path, sets: Sequence[str] = (), **overrides: Any
+) -> TrainConfig:
+    """Load a training YAML; ``overrides`` replace top-level keys (e.g. ``output_dir``), then
+    each ``sets`` item (``"model.variant=conv"``) replaces one nested key."""
     data = load_yaml(path)
     data.update({k: v for k, v in overrides.items() if v is not None})
+    for assignment in sets:
+        set_dotted(data, assignment)
     return train_config_from_dict(data, where=str(path))

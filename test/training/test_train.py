@@ -112,3 +112,19 @@ def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone_and
     cold = train(_cfg(tiny_scenes_root, tmp_path / "c", optim=optim), progress=False)
     fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (warm, cold)]
     assert fp[0] != fp[1], "the warm-up must change the first updates"
+
+
+def test_dotted_overrides_replace_nested_keys_and_reject_typos(tmp_path):
+    path = tmp_path / "t.yaml"
+    path.write_text("model: {preset: cpu, rot: {pool: 4}}\nepochs: 3\n")
+    cfg = load_train_config(
+        path, ["model.variant=conv", "model.rot.pair_kernel=3", "optim.lr=2e-3", "epochs=5"]
+    )
+    assert (cfg.model.variant, cfg.model.rot.pair_kernel, cfg.model.rot.pool) == ("conv", 3, 4)
+    assert cfg.optim.lr == 2e-3 and cfg.epochs == 5
+    with pytest.raises(ConfigError, match="variantt"):
+        load_train_config(path, ["model.variantt=conv"])
+    with pytest.raises(ConfigError, match="epochs is not a section"):
+        load_train_config(path, ["epochs.x=1"])
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        load_train_config(path, ["model.variant"])
