@@ -163,8 +163,20 @@ def set_dotted(data: dict[str, Any], assignment: str) -> dict[str, Any]:
             where = ".".join(parts[: i + 1])
             raise ConfigError(f"override {assignment!r}: {where} is not a section")
         node = child
-    node[parts[-1]] = yaml.safe_load(raw) if raw.strip() else None
+    node[parts[-1]] = _parse_value(raw)
     return data
+
+
+def _parse_value(raw: str) -> Any:
+    # YAML 1.1 reads "2e-3" (no dot) as a string; a command line means the number
+    try:
+        return int(raw)
+    except ValueError:
+        pass
+    try:
+        return float(raw)
+    except ValueError:
+        return yaml.safe_load(raw) if raw.strip() else None
 
 
 def load_train_config(

@@ -116,7 +116,7 @@ def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone_and
 
 def test_dotted_overrides_replace_nested_keys_and_reject_typos(tmp_path):
     path = tmp_path / "t.yaml"
-    path.write_text("model: {preset: cpu, rot: {pool: 4}}\nepochs: 3\n")
+    path.write_text("model: {preset: cpu, backbone: {freeze: true}, rot: {pool: 4}}\nepochs: 3\n")
     cfg = load_train_config(
         path, ["model.variant=conv", "model.rot.pair_kernel=3", "optim.lr=2e-3", "epochs=5"]
     )
