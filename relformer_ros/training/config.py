@@ -71,6 +71,8 @@ class TrainConfig:
         views each, the first the plain test-time view) and train the branches on the stored
         maps; requires ``model.backbone.freeze``. Makes CPU training practical.
     feature_dtype: storage precision of precomputed maps.
+    feature_cache_dir: where precomputed features are cached (None: ``output_dir``/cache); runs
+        that share a backbone and data can share one (the file name is a hash of both).
     pairs_per_epoch: pairs drawn per epoch from the pools (0: one per query with a pool).
     val_pairs: validation queries, drawn once, fixed; each gets the most similar frame of
         another sequence within ``val_overlap`` (metres, degrees) of its pose, as a mapping pass
@@ -98,6 +100,7 @@ class TrainConfig:
     precompute_features: bool = True
     feature_copies: int = 2
     feature_dtype: Literal["float16", "float32"] = "float16"
+    feature_cache_dir: str | None = None
     num_workers: int = 0
     checkpoint_every_epochs: int = 0
     max_steps: int = 0

@@ -227,7 +227,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     dtype = torch.float16 if cfg.feature_dtype == "float16" else torch.float32
 
     # Features: every rank needs the whole bank (concurrent cache saves are atomic renames).
-    cache = out / "cache"
+    cache = pathlib.Path(cfg.feature_cache_dir) if cfg.feature_cache_dir else out / "cache"
     train_frames = load_frames(cfg.train_data)
     bank = cached_bank(
         cache,

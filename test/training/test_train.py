@@ -109,7 +109,10 @@ def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone_and
     assert epochs == ["epoch-001.pt", "epoch-002.pt"]
     fp_epoch = load_checkpoint(tmp_path / "w" / "epoch-002.pt")[2]["fingerprint"]
     assert fp_epoch == load_checkpoint(warm.last_checkpoint)[2]["fingerprint"]
-    cold = train(_cfg(tiny_scenes_root, tmp_path / "c", optim=optim), progress=False)
+    shared = str(tmp_path / "w" / "cache")
+    cold_cfg = _cfg(tiny_scenes_root, tmp_path / "c", optim=optim, feature_cache_dir=shared)
+    cold = train(cold_cfg, progress=False)
+    assert not (tmp_path / "c" / "cache").exists(), "the shared feature cache must be used"
     fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (warm, cold)]
     assert fp[0] != fp[1], "the warm-up must change the first updates"
 
