@@ -28,6 +28,7 @@ setup(
         "console_scripts": [
             "relformer-bag = relformer_ros.tools.bag:main",
             "relformer-eval = relformer_ros.tools.evaluate:main",
+            "relformer-protocol = relformer_ros.tools.protocol:main",
             "relformer-render = relformer_ros.tools.render:main",
             "relformer-train = relformer_ros.tools.train:main",
             "relformer_localizer = relformer_ros.tools.localizer_node:main",

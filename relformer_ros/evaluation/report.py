@@ -88,3 +88,13 @@ def results_to_json(results: Results, extra: Mapping[str, Any] | None = None) ->
     if extra:
         payload["meta"] = dict(extra)
     return json.dumps(payload, indent=2, sort_keys=False)
+
+
+def results_from_json(text: str) -> tuple[dict[str, dict[str, ErrorSummary]], dict[str, Any]]:
+    """(results, meta) back from ``results_to_json`` output; the averages are recomputed."""
+    payload = json.loads(text)
+    results = {
+        method: {scene: ErrorSummary(**s) for scene, s in entry["scenes"].items()}
+        for method, entry in payload["results"].items()
+    }
+    return results, dict(payload.get("meta", {}))
