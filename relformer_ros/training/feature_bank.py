@@ -31,7 +31,7 @@ from relformer_ros.model.relformer import Features, Relformer
 
 logger = logging.getLogger(__name__)
 
-BANK_VERSION = 2  # 2: train-time views are centred crops (max_shift 0)
+BANK_VERSION = 3  # 2: train-time views are centred crops (max_shift 0); 3: key by maps
 
 
 def transform_config(
@@ -99,7 +99,8 @@ def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, 
         "std": list(model_cfg.normalization_std),
         "trans": [model_cfg.trans.endpoint, model_cfg.trans.pool],
         "rot": [model_cfg.rot.endpoint, model_cfg.rot.pool],
-        "variant": model_cfg.variant,
+        # the transformer and conv variants read the same maps; the baseline stores none
+        "maps": model_cfg.variant != "baseline",
         "copies": copies,
         "seed": seed,
         "images": [str(f.image_path) for f in frames],
