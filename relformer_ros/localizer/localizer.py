@@ -269,6 +269,29 @@ class Localizer:
         return dataclasses.replace(a, features=stored, descriptor=desc)
 
     # -- localizing --------------------------------------------------------------------------
+    def _query_features(self, x: torch.Tensor) -> tuple[Features, np.ndarray]:
+        """Backbone features of one model input (3, H, W) and its unit (D,) float64 descriptor."""
+        feats = self.model.extract(x[None], with_global=True)
+        desc = feats.global_desc[0].double().numpy()
+        return feats, desc / max(np.linalg.norm(desc), 1e-12)
+
+    @torch.no_grad()
+    def retrieve(
+        self, image: np.ndarray, intrinsics: Intrinsics | None = None
+    ) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        """(anchor ids, similarities) that ``localize`` would fuse for ``image``, best first.
+
+        Only the backbone and the retrieval run (no relative pose): the pose of the first id is
+        the nearest-anchor baseline. Empty when no anchor passes ``min_similarity``.
+        """
+        _, desc = self._query_features(self.preprocess(image, intrinsics))
+        with self._lock:
+            rows, sims = top_k(
+                desc, self.buffer.descriptors, self.cfg.top_k, self.cfg.min_similarity
+            )
+            ids = tuple(int(i) for i in self.buffer.stacked_ids[rows])
+        return ids, tuple(float(s) for s in sims)
+
     @torch.no_grad()
     def localize(
         self, image: np.ndarray, intrinsics: Intrinsics | None = None, stamp_ns: int = 0
@@ -279,9 +302,7 @@ class Localizer:
             return NotLocalized("no anchors", stamp_ns)
         x = self.preprocess(image, intrinsics)
         clock.lap("preprocess")
-        feats = self.model.extract(x[None], with_global=True)
-        desc = feats.global_desc[0].double().numpy()
-        desc = desc / max(np.linalg.norm(desc), 1e-12)
+        feats, desc = self._query_features(x)
         clock.lap("backbone")
         cfg = self.cfg
         with self._lock:

@@ -51,6 +51,16 @@ def test_localize_uses_the_top_k_anchors_in_one_batched_pass(localizer, tiny_fra
             np.testing.assert_allclose(cand, expect, atol=2e-3)
 
 
+def test_retrieve_returns_the_anchors_localize_fuses(localizer, tiny_frames):
+    images, poses, intr = tiny_frames
+    assert localizer.retrieve(images[11], intr) == ((), ())
+    _add(localizer, images, poses, range(0, 10, 2), intr)
+    ids, sims = localizer.retrieve(images[11], intr)
+    result = localizer.localize(images[11], intr)
+    assert ids == result.anchor_ids
+    np.testing.assert_allclose(sims, result.similarities, atol=1e-6)
+
+
 def test_not_localized_reasons(localizer, tiny_frames):
     images, poses, _ = tiny_frames
     assert localizer.localize(images[0]).reason == "no anchors"
