@@ -16,7 +16,7 @@ import pathlib
 import signal
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from relformer_ros.ros import qos
@@ -128,12 +128,22 @@ class PlayReport:
 
 
 class Player:
-    """Publishes a bag's raw messages from ``node`` on ``run()``; ``stop()`` from any thread."""
+    """Publishes a bag's raw messages from ``node`` on ``run()``; ``stop()`` from any thread.
 
-    def __init__(self, node: Any, bag: str | pathlib.Path, options: PlayOptions = PlayOptions()):
+    ``on_publish(topic)`` is called after each message is published (e.g. a progress bar).
+    """
+
+    def __init__(
+        self,
+        node: Any,
+        bag: str | pathlib.Path,
+        options: PlayOptions = PlayOptions(),
+        on_publish: Callable[[str], None] | None = None,
+    ):
         from rosbags.rosbag2 import Reader
 
         self.node = node
+        self._on_publish = on_publish
         self.bag = pathlib.Path(bag)
         self.options = options
         self._stop = threading.Event()
@@ -281,9 +291,12 @@ class Player:
                 break
             if self._stop.is_set():
                 break
+            topic = self._conn_topic[conn.id]
             self._conn_publisher[conn.id].publish(bytes(raw))
-            self.report.counts[self._conn_topic[conn.id]] += 1
+            self.report.counts[topic] += 1
             published += 1
+            if self._on_publish is not None:
+                self._on_publish(topic)
         return published
 
     def close(self) -> None:
@@ -301,8 +314,11 @@ def play_bag(
     *,
     node_name: str = "relformer_bag_player",
     handle_signals: bool = True,
+    on_publish: Callable[[str], None] | None = None,
 ) -> PlayReport:
     """Start rclpy, replay ``bag`` with a ``Player`` and shut down; SIGINT/SIGTERM stop cleanly.
+
+    ``on_publish``: see ``Player``.
 
     Returns:
         The ``PlayReport`` (counts per topic).
@@ -320,7 +336,7 @@ def play_bag(
     previous: dict[int, Any] = {}
     player = None
     try:
-        player = Player(node, bag, options)
+        player = Player(node, bag, options, on_publish)
         if handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, lambda *_: player.stop())
@@ -346,3 +362,33 @@ def play_bag(
         rclpy.try_shutdown(context=context)
         if spinner is not None:
             spinner.join(timeout=2.0)
+
+
+def play_and_record(
+    bag: str | pathlib.Path,
+    options: PlayOptions,
+    estimate_bag: str | pathlib.Path,
+    *,
+    on_publish: Callable[[str], None] | None = None,
+) -> tuple[PlayReport, int]:
+    """``play_bag`` and write the poses that arrived on ``options.record_topic`` into a new bag.
+
+    The recorded bag's receive times are on the replayed bag's clock (see ``PlayReport``), so
+    ``receive - header stamp`` is the latency of a pose computed for a replayed image.
+
+    Returns:
+        (the replay's report, the number of poses written to ``estimate_bag``).
+    """
+    from relformer_ros.bags import messages
+    from relformer_ros.bags.writer import write_raw_messages
+
+    if not options.record_topic:
+        raise PlaybackError("play_and_record needs options.record_topic")
+    estimate_bag = pathlib.Path(estimate_bag)
+    if estimate_bag.exists():
+        raise PlaybackError(f"{estimate_bag} exists; choose another output path")
+    report = play_bag(bag, options, on_publish=on_publish)
+    count = write_raw_messages(
+        estimate_bag, options.record_topic, messages.POSE_STAMPED, report.recorded
+    )
+    return report, count

@@ -16,7 +16,6 @@ import argparse
 import logging
 import pathlib
 import sys
-import tempfile
 from collections.abc import Sequence
 
 from relformer_ros.bags import layout
@@ -75,8 +74,8 @@ def _print_written(written: dict) -> None:
 def cmd_record_synthetic(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from relformer_ros.bags.seven_scenes import convert_scene
-    from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+    from relformer_ros.bags.synthetic import record_synthetic
+    from relformer_ros.data.synthetic.generate import RenderConfig
 
     cfg = RenderConfig(
         width=args.width,
@@ -86,16 +85,25 @@ def cmd_record_synthetic(args: argparse.Namespace) -> int:
         test_sequences=args.test_sequences,
         write_depth=False,
     )
-    out = pathlib.Path(args.out)
-    with tempfile.TemporaryDirectory(prefix="relformer-render-") as tmp:
-        scene_dir = pathlib.Path(args.keep_render) if args.keep_render else pathlib.Path(tmp)
-        with tqdm(
-            total=cfg.num_sequences * cfg.frames_per_sequence, desc="render", unit="frame"
-        ) as bar:
-            render_scene(cfg, scene_dir, args.seed, on_frame=lambda: bar.update(1))
-        written = convert_scene(
-            scene_dir, out, separate_bags=args.separate_bags, options=_convert_options(args)
+    bar = tqdm(total=cfg.num_sequences * cfg.frames_per_sequence, desc="render", unit="frame")
+
+    def rendered() -> None:
+        bar.update(1)
+        if bar.n >= bar.total:
+            bar.close()  # before the conversion's own bars
+
+    try:
+        written = record_synthetic(
+            cfg,
+            args.seed,
+            args.out,
+            separate_bags=args.separate_bags,
+            options=_convert_options(args),
+            render_dir=args.keep_render,
+            on_frame=rendered,
         )
+    finally:
+        bar.close()
     _print_written(written)
     return 0
 
@@ -208,19 +216,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
     role = None if args.role == "all" else args.role
     estimate_bag = args.bag
     if args.live:
-        from relformer_ros.bags import messages
-        from relformer_ros.bags.writer import write_raw_messages
-        from relformer_ros.ros.bag_player import play_bag
+        from relformer_ros.ros.bag_player import play_and_record
 
-        report = play_bag(args.bag, _play_options(args, record_topic=args.estimate_topic))
         out.mkdir(parents=True, exist_ok=True)
         estimate_bag = out / "estimate_bag"
         if estimate_bag.exists():
             print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
             return 2
-        n = write_raw_messages(
-            estimate_bag, args.estimate_topic, messages.POSE_STAMPED, report.recorded
-        )
+        options = _play_options(args, record_topic=args.estimate_topic)
+        report, n = play_and_record(args.bag, options, estimate_bag)
         print(f"replayed {report.total} messages, recorded {n} poses into {estimate_bag}")
     report = evaluate_bag(
         estimate_bag,
