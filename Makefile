@@ -15,7 +15,7 @@ format: setup
 	.venv/bin/ruff format .
 	.venv/bin/ruff check --fix .
 
-demo: setup
+demo:  # scripts/demo.sh sets up first
 	@bash scripts/demo.sh
 
 clean:

@@ -1,108 +1,164 @@
-"""The demo (``make demo``): relocalize in a synthetic room the model never saw, on the CPU.
+"""The demo (``make demo``): the relformer_localizer node relocalizes in a room it never saw.
 
-Renders (or reuses) a small unseen scene, adds anchors from its mapping sequences with their
-known poses, localizes every frame of the held-out query sequence against them, and prints
-median errors next to the nearest-anchor baseline, the localized share and the latency, with
-the path of a trajectory plot. The ROS node version of this demo replaces it with the node.
+Renders (or reuses) a small synthetic room as a mapping bag and a query bag, starts the node
+with the shipped model as its own process on a private ROS graph, adds anchors from the
+mapping pass through its ``add_anchor`` service, replays the query pass at its recorded rate
+and prints the node's errors against ground truth next to the nearest-anchor baseline, with
+the share of frames localized, latency, output rate and the paths of the TUM trajectories and
+the plot. The work is ``relformer_ros.ros.demo.run_demo``; this is its command line.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import pathlib
 import sys
 import time
+from typing import TYPE_CHECKING
 
-import numpy as np
-from tqdm import tqdm
-
-from relformer_ros.config import from_dict, load_yaml
-from relformer_ros.data.image_io import read_rgb
-from relformer_ros.data.seven_scenes import read_seven_scenes
-from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
-from relformer_ros.evaluation.metrics import pose_errors, summarize
-from relformer_ros.evaluation.plots import plot_trajectories
-from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-from relformer_ros.models import default_model_path
-from relformer_ros.tools.logging_setup import setup_logging
+if TYPE_CHECKING:
+    from relformer_ros.bags.metrics import ErrorStats
+    from relformer_ros.ros.demo import DemoReport
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-DEMO_SEED = 9001  # never used by training (1000-1039), validation (3000-) or tests (2000-)
+RENDER_CONFIG = ROOT / "config" / "render" / "benchmark.yaml"
+"""The camera and trajectories of the synthetic benchmark (docs/results.md), in a new room."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="relformer-demo", description=__doc__)
-    p.add_argument("--out", type=pathlib.Path, default=ROOT / "data_cache" / "demo")
-    p.add_argument("--model", type=pathlib.Path, default=None, help="checkpoint (default: shipped)")
+    p = argparse.ArgumentParser(prog="relformer-demo", description=__doc__.split("\n\n")[1])
+    p.add_argument(
+        "--out",
+        type=pathlib.Path,
+        default=ROOT / "data_cache" / "demo",
+        help="cache (scene-SEED/: the bags, reused) and outputs (run/: replaced each run)",
+    )
+    p.add_argument("--seed", type=int, default=None, help="room seed (default 9001, unseen)")
+    p.add_argument("--config", type=pathlib.Path, default=RENDER_CONFIG, help="render config")
+    p.add_argument("--width", type=int, help="image width (overrides the config)")
+    p.add_argument("--height", type=int, help="image height")
+    p.add_argument("--sequences", type=int, help="sequences (the last one is the query pass)")
+    p.add_argument("--frames", type=int, help="frames per sequence")
     p.add_argument("--anchor-every", type=int, default=5, help="mapping frames per anchor")
-    p.add_argument("--top-k", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--log-level", default="WARNING")
+    p.add_argument("--model", type=pathlib.Path, default=None, help="checkpoint (default: shipped)")
+    p.add_argument("--threads", type=int, default=2, help="the node's torch threads")
+    p.add_argument("--top-k", type=int, default=3, help="anchors fused per frame")
+    p.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random)")
+    p.add_argument("--log-level", default="WARNING", help="level of the package's other loggers")
     return p
 
 
-def ensure_scene(out: pathlib.Path) -> pathlib.Path:
-    """Render the demo scene once (a few seconds); later runs reuse it."""
-    scene_dir = out / f"synth-{DEMO_SEED}"
-    if (scene_dir / "TestSplit.txt").is_file():
-        return scene_dir
-    cfg = from_dict(RenderConfig, load_yaml(ROOT / "config" / "render" / "benchmark.yaml"))
-    total = cfg.num_sequences * cfg.frames_per_sequence
-    with tqdm(total=total, desc="rendering the demo scene", unit="frame") as bar:
-        render_scene(cfg, scene_dir, DEMO_SEED, on_frame=bar.update)
-    return scene_dir
+def _setup_logging(level: str) -> None:
+    from relformer_ros.tools.logging_setup import setup_logging
+
+    setup_logging(level)
+    progress = logging.getLogger("relformer_ros.ros.demo")
+    handler = logging.StreamHandler(sys.stdout)
+    handler.setFormatter(logging.Formatter("[demo %(asctime)s] %(message)s", datefmt="%H:%M:%S"))
+    progress.addHandler(handler)
+    progress.setLevel(logging.INFO)
+    progress.propagate = False
+
+
+def _stats(stats: ErrorStats | None, digits: int) -> tuple[str, str]:
+    if stats is None:
+        return "-", "-"
+    return f"{stats.median:.{digits}f}", f"{stats.mean:.{digits}f}"
+
+
+def format_report(report: DemoReport) -> str:
+    """The demo's summary: the error table, then localized share, latency, rate and paths."""
+    cfg, m = report.config, report.evaluation.metrics
+    r = cfg.render
+    lines = [
+        "",
+        f"relformer_localizer in synthetic room {cfg.seed} (never seen in training), "
+        f"{r.width}x{r.height}, model {report.model_path}",
+        f"{report.num_anchors} anchors from the mapping pass via add_anchor; "
+        f"{report.num_query_frames} query frames replayed at {r.trajectory.fps * cfg.rate:g} Hz",
+        "",
+        "| poses | frames | median position [m] | mean position [m] "
+        "| median rotation [deg] | mean rotation [deg] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in report.rows:
+        pos = _stats(row.metrics.position_m, 3)
+        rot = _stats(row.metrics.rotation_deg, 2)
+        frames = f"{row.metrics.num_matched}/{row.metrics.num_ground_truth}"
+        lines.append(f"| {row.name} | {frames} | {pos[0]} | {pos[1]} | {rot[0]} | {rot[1]} |")
+    d = report.diagnostics
+    lines += [
+        "",
+        "(the baseline is scored on the frames the node localized)",
+        f"localized:   {m.num_matched}/{m.num_ground_truth} query frames "
+        f"({m.localized_fraction:.1%}); the node received {d.get('frames_received', '?')}, "
+        f"dropped {d.get('frames_dropped', '?')} (a newer frame came while it was busy), "
+        f"rejected {d.get('frames_rejected', '?')}, did not localize "
+        f"{d.get('frames_not_localized', '?')}",
+    ]
+    within = ", ".join(
+        f"{k.replace('m_', ' m and ').replace('deg', '°')}: {v:.0%}" for k, v in m.within.items()
+    )
+    lines.append(f"within:      {within} of the query frames")
+    if m.latency_ms is not None:
+        lines.append(
+            f"latency:     image stamp -> pose received: median {m.latency_ms.median:.0f} ms, "
+            f"p95 {m.latency_ms.p95:.0f} ms, max {m.latency_ms.max:.0f} ms; node inference "
+            f"median {d.get('inference_ms_median') or '?'} ms"
+        )
+    if m.rate_hz is not None:
+        lines.append(f"output rate: {m.rate_hz:.1f} Hz of poses")
+    lines += [
+        f"node:        stopped with SIGINT, exit code {report.node_exit_code}; "
+        f"log {report.node_log}",
+        f"trajectories (TUM): {report.evaluation.estimate_tum}",
+        f"                    {report.evaluation.ground_truth_tum}",
+        *(f"                    {row.tum}" for row in report.rows[1:] if row.tum),
+        f"plot:        {report.evaluation.plot_png}",
+        f"metrics:     {report.evaluation.metrics_json}",
+        f"bags:        {report.mapping_bag}, {report.query_bag}"
+        + (" (reused)" if report.reused_bags else ""),
+        "time:        " + ", ".join(f"{k} {v:.1f} s" for k, v in report.seconds.items()),
+    ]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the demo, print its summary; 0 on success, 1 if it failed, 2 bad usage."""
     args = build_parser().parse_args(argv)
-    setup_logging(args.log_level)
-    model_path = args.model or default_model_path()
-    if not model_path.is_file():
-        print(f"relformer-demo: no model at {model_path}; train one (docs/results.md)")
-        return 1
-    scene_dir = ensure_scene(args.out)
-    mapping = read_seven_scenes(scene_dir, "train")[:: args.anchor_every]
-    queries = read_seven_scenes(scene_dir, "test")
-    cfg = LocalizerConfig(top_k=args.top_k, threads=args.threads)
-    loc = Localizer.from_checkpoint(model_path, cfg)
-    for f in tqdm(mapping, desc="adding anchors", unit="anchor"):
-        loc.add_anchor(read_rgb(f.image_path), f.world_from_cam, intrinsics=f.intrinsics)
+    _setup_logging(args.log_level)
+    start = time.monotonic()
+    from relformer_ros.config import ConfigError
+    from relformer_ros.tools.render import config_from_args
 
-    est, gt, nearest, latency = [], [], [], []
-    for f in tqdm(queries, desc="localizing the query sequence", unit="frame"):
-        image = read_rgb(f.image_path)
-        t0 = time.perf_counter()
-        result = loc.localize(image, f.intrinsics)
-        latency.append((time.perf_counter() - t0) * 1e3)
-        gt.append(f.world_from_cam)
-        if result.localized:
-            est.append(result.world_from_cam)
-            nearest.append(loc.buffer.get(result.anchor_ids[0]).world_from_cam)
-        else:
-            est.append(np.full((4, 4), np.nan))
-            nearest.append(np.full((4, 4), np.nan))
-    est, gt, nearest = np.stack(est), np.stack(gt), np.stack(nearest)
-    ok = np.all(np.isfinite(est.reshape(len(est), -1)), axis=1)
-    print(f"\nscene {scene_dir.name}: {len(mapping)} anchors, {len(queries)} query frames")
-    print(f"model: {model_path}")
-    print("| method | median position [m] | median rotation [deg] |")
-    print("|---|---|---|")
-    for name, poses in (("relformer (fused)", est), ("nearest anchor", nearest)):
-        if ok.any():
-            s = summarize(*pose_errors(poses[ok], gt[ok]))
-            print(f"| {name} | {s.median_position_m:.3f} | {s.median_rotation_deg:.2f} |")
-    lat = np.asarray(latency)
-    print(f"\nlocalized: {ok.mean():.1%} of frames")
-    print(f"latency: median {np.median(lat):.1f} ms, p95 {np.percentile(lat, 95):.1f} ms "
-          f"({1e3 / np.median(lat):.1f} Hz) on {args.threads} threads")  # fmt: skip
-    plot = plot_trajectories(
-        gt[:, :3, 3],
-        {"relformer": est[:, :3, 3]},
-        args.out / "demo_trajectory.png",
-        anchors=np.stack([f.position for f in mapping]),
-        title=f"{scene_dir.name}: query sequence",
-    )
-    print(f"plot: {plot}")
+    try:
+        overrides = argparse.Namespace(**vars(args), test_sequences=1, no_depth=True)
+        render = config_from_args(overrides)
+        from relformer_ros.ros.demo import DEMO_SEED, DemoConfig, run_demo
+
+        cfg = DemoConfig(
+            out=args.out,
+            render=render,
+            seed=DEMO_SEED if args.seed is None else args.seed,
+            anchor_every=args.anchor_every,
+            model_path=args.model,
+            threads=args.threads,
+            top_k=args.top_k,
+            rate=args.rate,
+            domain_id=args.domain_id,
+        )
+    except (ConfigError, ValueError) as e:
+        print(f"relformer-demo: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        report = run_demo(cfg)
+    except (RuntimeError, ValueError, OSError) as e:  # DemoError, NodeProcessError, playback
+        print(f"relformer-demo: error: {e}", file=sys.stderr)
+        return 1
+    print(format_report(report))
+    print(f"\ndemo done in {time.monotonic() - start:.0f} s")
     return 0
 
 

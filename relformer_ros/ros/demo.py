@@ -1,0 +1,516 @@
+"""The demo behind ``make demo``: the node in an unseen synthetic room, driven over ROS, scored.
+
+``run_demo`` goes through these steps, logging each as it starts:
+
+1. render the room into a mapping bag and a query bag, or reuse them while their render
+   settings are unchanged (``relformer_ros.bags.synthetic``);
+2. start ``relformer_localizer`` as a child process (``python -m
+   relformer_ros.tools.localizer_node --ros-args ...``) on a private, loopback-only ROS graph,
+   the bag's camera topics remapped onto its ``image`` and ``camera_info``;
+3. publish the camera's ``camera_info``, then send every n-th mapping image with its
+   ground-truth pose through the ``add_anchor`` service, and save the anchors
+   (``save_anchors``) for the baseline;
+4. replay the query bag at its recorded rate (``bag_player``) while recording ``/pose``;
+5. stop the node with SIGINT; any exit code but 0 fails the demo;
+6. score the recorded poses against the query's ground truth (``relformer_ros.bags.evaluation``:
+   TUM files, metrics.json, a PNG), next to the nearest-anchor baseline on the same frames: the
+   pose of the anchor that retrieval ranks first, recomputed here with the same model and the
+   node's saved anchors (the node does not publish which anchors it used).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import os
+import pathlib
+import shutil
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+from relformer_ros.bags import layout
+from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segments
+from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
+from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.data.synthetic.generate import RenderConfig
+from relformer_ros.ros.localizer_process import (
+    ROS_GRAPH_KEYS,
+    LocalizerProcess,
+    NodeProcessError,
+    private_ros_env,
+)
+
+logger = logging.getLogger(__name__)
+
+DEMO_SEED = 9001
+"""A room no model saw: training uses seeds 1000-1039, validation 3000-3003, tests 2000-2007."""
+SEEN_SEEDS = (range(1000, 1040), range(3000, 3004))
+"""Seeds of the shipped model's training and validation scenes."""
+POSE_TOPIC = "/pose"
+SERVICE_TIMEOUT_S = 30.0
+INTRINSICS_TIMEOUT_S = 10.0
+DIAGNOSTICS_WAIT_S = 2.5
+"""After the replay, how long to wait for the node's next /diagnostics (it sends them at 1 Hz)."""
+
+
+class DemoError(RuntimeError):
+    """The demo cannot go on; the message says what failed and where to look."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoConfig:
+    """What the demo renders and how it runs the node.
+
+    Attributes:
+        out: cache and output folder: ``scene-<seed>/`` (bags, reused) and ``run/`` (this run's
+            outputs, replaced each run).
+        render: the synthetic room; the last ``test_sequences`` sequences are the query pass.
+        seed: scene seed (keep it outside the training, validation and test seeds).
+        anchor_every: every n-th mapping frame becomes an anchor.
+        model_path: checkpoint for the node (None: the shipped model).
+        threads: the node's torch threads (the baseline here uses one).
+        top_k: anchors the node fuses per frame.
+        rate: replay speed factor (1: the recorded rate, like a live camera).
+        domain_id: ROS_DOMAIN_ID of the private graph (None: a random one).
+        start_timeout_s: how long the node may take to offer its services.
+    """
+
+    out: pathlib.Path
+    render: RenderConfig
+    seed: int = DEMO_SEED
+    anchor_every: int = 5
+    model_path: pathlib.Path | None = None
+    threads: int = 2
+    top_k: int = 3
+    rate: float = 1.0
+    domain_id: int | None = None
+    start_timeout_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.anchor_every < 1:
+            raise ValueError(f"anchor_every must be >= 1, got {self.anchor_every}")
+        if not self.rate > 0:
+            raise ValueError(f"rate must be > 0, got {self.rate}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scored:
+    """One row of the demo's table: poses of one method scored against ground truth."""
+
+    name: str
+    metrics: TrajectoryMetrics
+    tum: pathlib.Path | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoReport:
+    """What ``run_demo`` did and measured (``rows[0]`` is the node)."""
+
+    config: DemoConfig
+    model_path: pathlib.Path
+    mapping_bag: pathlib.Path
+    query_bag: pathlib.Path
+    reused_bags: bool
+    num_anchors: int
+    num_query_frames: int
+    evaluation: EvalReport
+    rows: tuple[Scored, ...]
+    diagnostics: dict[str, str]
+    node_exit_code: int
+    node_log: pathlib.Path
+    anchor_file: pathlib.Path
+    seconds: dict[str, float]
+
+
+@contextlib.contextmanager
+def _ros_graph(env: dict[str, str]) -> Iterator[None]:
+    """This process joins the same private graph as its children while the block runs."""
+    keys = (*ROS_GRAPH_KEYS, "ROS_LOG_DIR")
+    saved = {k: os.environ.get(k) for k in keys}
+    os.environ.update({k: env[k] for k in keys if k in env})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class DemoClient:
+    """The demo's rclpy node on a private context: the node's services, camera_info, diagnostics."""
+
+    def __init__(self, camera_info_topic: str) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from relformer_interfaces.srv import AddAnchor, SaveAnchors
+        from sensor_msgs.msg import CameraInfo
+
+        from relformer_ros.ros import qos
+
+        self.context = rclpy.Context()
+        rclpy.init(args=[], context=self.context)
+        self.node = rclpy.create_node("relformer_demo", context=self.context)
+        self.add_anchor = self.node.create_client(AddAnchor, "add_anchor")
+        self.save_anchors = self.node.create_client(SaveAnchors, "save_anchors")
+        self.camera_info = self.node.create_publisher(CameraInfo, camera_info_topic, qos.SENSOR_QOS)
+        self._lock = threading.Lock()
+        self._diagnostics: tuple[float, dict[str, str]] = (-1.0, {})
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._spinner = threading.Thread(target=self._executor.spin, name="demo-spin", daemon=True)
+        self._spinner.start()
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            if "relformer_localizer" in status.name:
+                values = {kv.key: kv.value for kv in status.values}
+                with self._lock:
+                    self._diagnostics = (time.monotonic(), values)
+
+    def diagnostics(self, newer_than: float = -1.0) -> dict[str, str] | None:
+        """The node's latest diagnostics received after monotonic time ``newer_than``."""
+        with self._lock:
+            received, values = self._diagnostics
+        return dict(values) if received > newer_than and values else None
+
+    def services_ready(self) -> bool:
+        return self.add_anchor.service_is_ready() and self.save_anchors.service_is_ready()
+
+    def call(self, client: Any, request: Any, timeout_s: float = SERVICE_TIMEOUT_S) -> Any:
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout_s):
+            client.remove_pending_request(future)
+            raise DemoError(f"{client.srv_name} did not answer within {timeout_s:.0f} s")
+        return future.result()
+
+    def close(self) -> None:
+        import rclpy
+
+        self._executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._spinner.join(timeout=2.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class _MappingPass:
+    camera_info: Any  # the first sensor_msgs/CameraInfo of the bag (rclpy message)
+    camera_info_raw: bytes
+    frames: list[tuple[Any, Any]]  # (sensor_msgs/Image, geometry_msgs/PoseStamped), rclpy
+
+
+def _read_mapping_pass(bag: pathlib.Path, every: int) -> _MappingPass:
+    """Every ``every``-th image of the mapping bag with its ground-truth pose, as rclpy messages.
+
+    The bag's CDR bytes become the service request's messages unchanged (no pixel conversion).
+    """
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import deserialize_message
+    from rosbags.rosbag2 import Reader
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from relformer_ros.ros.conversions import time_to_ns
+
+    with Reader(bag) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        missing = {layout.IMAGE_TOPIC, layout.CAMERA_INFO_TOPIC, layout.GROUND_TRUTH_TOPIC} - set(
+            conns
+        )
+        if missing:
+            raise DemoError(f"{bag}: no topic {sorted(missing)}")
+        poses: dict[int, Any] = {}
+        for _, _, raw in reader.messages(connections=[conns[layout.GROUND_TRUTH_TOPIC]]):
+            msg = deserialize_message(bytes(raw), PoseStamped)
+            poses[time_to_ns(msg.header.stamp)] = msg
+        info_raw = next(
+            bytes(raw) for _, _, raw in reader.messages([conns[layout.CAMERA_INFO_TOPIC]])
+        )
+        frames = []
+        images = reader.messages(connections=[conns[layout.IMAGE_TOPIC]])
+        for i, (_, _, raw) in enumerate(images):
+            if i % every:
+                continue
+            image = deserialize_message(bytes(raw), Image)
+            pose = poses.get(time_to_ns(image.header.stamp))
+            if pose is not None:
+                frames.append((image, pose))
+    return _MappingPass(deserialize_message(info_raw, CameraInfo), info_raw, frames)
+
+
+def _send_camera_info(client: DemoClient, node: LocalizerProcess, mapping: _MappingPass) -> None:
+    """Publish camera_info until the node's diagnostics show it (anchors then use it)."""
+    info = mapping.camera_info
+    size = f"{info.width}x{info.height}"
+    deadline = time.monotonic() + INTRINSICS_TIMEOUT_S
+    while time.monotonic() < deadline:
+        client.camera_info.publish(mapping.camera_info_raw)
+        diag = client.diagnostics()
+        if diag and diag.get("intrinsics", "").startswith(size):
+            logger.info("the node has the camera intrinsics: %s", diag["intrinsics"])
+            return
+        node.check_alive("waiting for it to take camera_info")
+        time.sleep(0.1)
+    logger.warning(
+        "the node did not report the %s camera intrinsics within %.0f s; anchors are added "
+        "without them (resize + centre crop)",
+        size,
+        INTRINSICS_TIMEOUT_S,
+    )
+
+
+def _add_anchors(client: DemoClient, node: LocalizerProcess, mapping: _MappingPass) -> list[int]:
+    """Send the mapping frames through add_anchor; the ids of the anchors added."""
+    from relformer_interfaces.srv import AddAnchor
+    from tqdm import tqdm
+
+    ids = []
+    for image, pose in tqdm(mapping.frames, desc="add_anchor", unit="anchor"):
+        node.check_alive("anchors were being added")
+        response = client.call(client.add_anchor, AddAnchor.Request(image=image, pose=pose))
+        if not response.success:
+            raise DemoError(f"add_anchor refused a mapping frame: {response.message}")
+        ids.append(response.anchor_id)
+    return ids
+
+
+def _save_anchors(client: DemoClient, path: pathlib.Path) -> None:
+    from relformer_interfaces.srv import SaveAnchors
+
+    response = client.call(client.save_anchors, SaveAnchors.Request(path=str(path)))
+    if not response.success:
+        raise DemoError(f"save_anchors failed: {response.message}")
+
+
+def _replay_query(
+    cfg: DemoConfig, query_bag: pathlib.Path, estimate_bag: pathlib.Path, frames: int
+):
+    from tqdm import tqdm
+
+    from relformer_ros.ros.bag_player import PlayOptions, play_and_record
+
+    options = PlayOptions(
+        rate=cfg.rate,
+        topics=(layout.IMAGE_TOPIC, layout.CAMERA_INFO_TOPIC),
+        wait_for_subscribers_s=10.0,
+        delay_s=0.5,  # the node's pose publisher and our recorder finish matching
+        record_topic=POSE_TOPIC,
+    )
+    with tqdm(total=frames, desc="replay", unit="frame") as bar:
+
+        def published(topic: str) -> None:
+            if topic == layout.IMAGE_TOPIC:
+                bar.update(1)
+
+        return play_and_record(query_bag, options, estimate_bag, on_publish=published)
+
+
+def _score_baseline(
+    cfg: DemoConfig,
+    model_path: pathlib.Path,
+    anchor_file: pathlib.Path,
+    query_bag: pathlib.Path,
+    estimate: Trajectory,
+    ground_truth: Trajectory,
+    run_dir: pathlib.Path,
+) -> Scored:
+    """The nearest-anchor baseline on the frames the node localized, with the node's anchors."""
+    from relformer_ros.bags.baseline import retrieval_baseline
+    from relformer_ros.bags.tum import write_tum
+    from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
+
+    # one thread: on a CPU shared with other work, two torch threads are several times slower
+    localizer = Localizer.from_checkpoint(model_path, LocalizerConfig(top_k=cfg.top_k, threads=1))
+    localizer.load(anchor_file)
+    retrieved = retrieval_baseline(localizer, query_bag, estimate.stamps_ns, progress=True)
+    _, metrics = evaluate_trajectories(retrieved, ground_truth)
+    tum = write_tum(retrieved, run_dir / "nearest_anchor.tum")
+    return Scored("nearest anchor (pose of the top retrieved anchor)", metrics, tum)
+
+
+def run_demo(cfg: DemoConfig) -> DemoReport:
+    """Run the whole demo (module docstring); raises ``DemoError`` or ``NodeProcessError``."""
+    from tqdm import tqdm
+
+    from relformer_ros.bags.seven_scenes import ConvertOptions
+    from relformer_ros.bags.synthetic import cached_synthetic_bags
+    from relformer_ros.models import default_model_path
+
+    seconds: dict[str, float] = {}
+    t0 = time.monotonic()
+    model_path = pathlib.Path(cfg.model_path or default_model_path()).resolve()
+    if not model_path.is_file():
+        raise DemoError(f"no model at {model_path} (the shipped one or --model)")
+
+    # 1. the room, as bags
+    if any(cfg.seed in seen for seen in SEEN_SEEDS):
+        logger.warning("seed %d is a training/validation scene: the room is not unseen", cfg.seed)
+    r = cfg.render
+    total = r.num_sequences * r.frames_per_sequence
+    scene_dir = pathlib.Path(cfg.out) / f"scene-{cfg.seed}"
+    logger.info(
+        "scene: synthetic room %d, %dx%d, %d mapping + %d query sequence(s) of %d frames, in %s",
+        cfg.seed,
+        r.width,
+        r.height,
+        r.num_sequences - r.test_sequences,
+        r.test_sequences,
+        r.frames_per_sequence,
+        scene_dir,
+    )
+    # stamps at the rate the trajectory was sampled, so the replay moves the camera at its speed
+    options = ConvertOptions(rate_hz=r.trajectory.fps, progress=True)
+    bar = tqdm(total=total, desc="render", unit="frame", delay=0.5)
+
+    def rendered() -> None:
+        bar.update(1)
+        if bar.n >= total:
+            bar.close()  # before the bag writer's own bars
+
+    try:
+        bags = cached_synthetic_bags(r, cfg.seed, scene_dir, options, on_frame=rendered)
+    finally:
+        bar.close()
+    query_segments = [s for s in read_segments(bags.query) if s.role == "query"]
+    num_query = sum(s.count for s in query_segments)
+    seconds["scene"] = time.monotonic() - t0
+
+    run_dir = pathlib.Path(cfg.out) / "run"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    env = private_ros_env(cfg.domain_id, log_dir=run_dir / "ros_log")
+    anchor_file = run_dir / "anchors.pt"
+    estimate_bag = run_dir / "estimate_bag"
+    node_log = run_dir / "node.log"
+
+    with _ros_graph(env):
+        # 2. the node
+        t = time.monotonic()
+        params = {
+            "model_path": str(model_path),
+            "threads": cfg.threads,
+            "top_k": cfg.top_k,
+            "map_frame": layout.MAP_FRAME,
+            "camera_frame": layout.CAMERA_FRAME,
+            # replayed frames carry their recording's stamps, not the node clock's time
+            "max_image_age_s": 0.0,
+            "max_future_s": 0.0,
+        }
+        remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
+        logger.info(
+            "starting relformer_localizer (ROS_DOMAIN_ID=%s, localhost only; log %s)",
+            env["ROS_DOMAIN_ID"],
+            node_log,
+        )
+        node = LocalizerProcess(params, remaps, env, node_log)
+        client = None
+        try:
+            client = DemoClient(layout.CAMERA_INFO_TOPIC)
+            node.wait_for(
+                client.services_ready, cfg.start_timeout_s, "waiting for the node's services"
+            )
+            seconds["node start"] = time.monotonic() - t
+            logger.info("the node is up after %.1f s (pid %d)", seconds["node start"], node.pid)
+
+            # 3. anchors from the mapping pass
+            t = time.monotonic()
+            mapping = _read_mapping_pass(bags.mapping, cfg.anchor_every)
+            if not mapping.frames:
+                raise DemoError(f"{bags.mapping}: no mapping frame with a ground-truth pose")
+            _send_camera_info(client, node, mapping)
+            logger.info(
+                "adding %d anchors (1 in %d mapping frames) through add_anchor",
+                len(mapping.frames),
+                cfg.anchor_every,
+            )
+            anchor_ids = _add_anchors(client, node, mapping)
+            _save_anchors(client, anchor_file)
+            seconds["anchors"] = time.monotonic() - t
+
+            # 4. the query pass
+            t = time.monotonic()
+            logger.info(
+                "replaying the query pass: %d frames at %.0f Hz x %.2g, recording %s",
+                num_query,
+                r.trajectory.fps,
+                cfg.rate,
+                POSE_TOPIC,
+            )
+            replay, num_poses = _replay_query(cfg, bags.query, estimate_bag, num_query)
+            replay_end = time.monotonic()
+            diagnostics = None
+            while diagnostics is None and time.monotonic() < replay_end + DIAGNOSTICS_WAIT_S:
+                time.sleep(0.05)
+                diagnostics = client.diagnostics(newer_than=replay_end)
+            diagnostics = diagnostics or client.diagnostics() or {}
+            seconds["replay"] = time.monotonic() - t
+            logger.info(
+                "replayed %d messages in %.1f s; %d poses recorded",
+                replay.total,
+                replay.wall_s,
+                num_poses,
+            )
+            node.check_alive("the query pass was replayed")
+        except BaseException:
+            if client is not None:
+                client.close()
+            with contextlib.suppress(NodeProcessError):
+                node.stop()
+            raise
+        client.close()
+        # 5. SIGINT, as a user would stop it
+        logger.info("stopping the node with SIGINT")
+        exit_code = node.stop()
+    if exit_code != 0:
+        raise NodeProcessError(
+            f"the node exited with code {exit_code} after SIGINT (expected 0); the end of its "
+            f"log ({node_log}):\n{node.log_tail()}"
+        )
+    if num_poses == 0:
+        raise DemoError(
+            f"the node published no pose for the {num_query} query frames (its diagnostics: "
+            f"{diagnostics or 'none received'}); the end of its log ({node_log}):\n"
+            f"{node.log_tail()}"
+        )
+
+    # 6. scores
+    t = time.monotonic()
+    logger.info("scoring the node's poses against ground truth")
+    evaluation = evaluate_bag(
+        estimate_bag, run_dir, ground_truth_bag=bags.query, estimate_topic=POSE_TOPIC
+    )
+    ground_truth = only_segments(
+        read_trajectory(bags.query, layout.GROUND_TRUTH_TOPIC), query_segments, "query"
+    )
+    estimate = only_segments(read_trajectory(estimate_bag, POSE_TOPIC), query_segments, "query")
+    logger.info("nearest-anchor baseline: retrieval with the same model and the node's anchors")
+    rows = (
+        Scored("relformer_localizer (/pose)", evaluation.metrics, evaluation.estimate_tum),
+        _score_baseline(cfg, model_path, anchor_file, bags.query, estimate, ground_truth, run_dir),
+    )
+    seconds["scoring"] = time.monotonic() - t
+    seconds["total"] = time.monotonic() - t0
+    return DemoReport(
+        config=cfg,
+        model_path=model_path,
+        mapping_bag=bags.mapping,
+        query_bag=bags.query,
+        reused_bags=bags.reused,
+        num_anchors=len(anchor_ids),
+        num_query_frames=num_query,
+        evaluation=evaluation,
+        rows=rows,
+        diagnostics=diagnostics,
+        node_exit_code=exit_code,
+        node_log=node_log,
+        anchor_file=anchor_file,
+        seconds=seconds,
+    )

@@ -1,0 +1,94 @@
+"""The demo end to end, as ``make demo`` runs it, on a tiny room: node process, services, replay.
+
+The demo command runs in a subprocess (it starts the node as a process of its own) on the
+test's private ROS domain, with 80x60 images and one mapping and one query sequence of 12
+frames, so it takes seconds rather than minutes; the checks are on what it prints and writes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+
+import pytest
+
+TIMEOUT_S = 120
+FRAMES = 12
+
+
+def _run_demo(args: list[str], env: dict[str, str]) -> tuple[int, str, str]:
+    cmd = [sys.executable, "-m", "relformer_ros.tools.demo", *args]
+    # a session of its own: on a timeout the demo and the node it started are killed together
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = proc.communicate(timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        pytest.fail(f"the demo did not end within {TIMEOUT_S} s:\n{out}\n{err[-3000:]}")
+    return proc.returncode, out, err
+
+
+def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
+    out_dir = tmp_path / "demo"
+    tiny = f"--width 80 --height 60 --sequences 2 --frames {FRAMES} --anchor-every 2 --threads 1"
+    args = ["--out", str(out_dir), *tiny.split(), "--domain-id", ros_env["ROS_DOMAIN_ID"]]
+    code, out, err = _run_demo(args, ros_env)
+    assert code == 0, f"{out}\n{err[-3000:]}"
+
+    # progress as it goes, then the table
+    steps = (
+        "starting relformer_localizer",
+        "the node is up",
+        "through add_anchor",
+        "replaying the query pass",
+        "stopping the node with SIGINT",
+    )
+    for step in steps:
+        assert step in out, out
+    assert "| poses | frames | median position [m] | mean position [m] |" in out, out
+    node_row = re.search(r"\| relformer_localizer \(/pose\) \| (\d+)/(\d+) \|", out)
+    baseline_row = re.search(
+        r"\| nearest anchor \(pose of the top retrieved anchor\) \| (\d+)/", out
+    )
+    assert node_row and baseline_row, out
+    localized, total = int(node_row.group(1)), int(node_row.group(2))
+    assert total == FRAMES and localized >= FRAMES // 2, out
+    assert int(baseline_row.group(1)) == localized  # scored on the same frames
+    assert "6 anchors from the mapping pass via add_anchor" in out, out
+    for what in ("latency:", "output rate:", "stopped with SIGINT, exit code 0"):
+        assert what in out, out
+
+    # the files it names exist and hold the node's poses
+    run = out_dir / "run"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["num_matched"] == localized and metrics["num_ground_truth"] == FRAMES
+    assert 0 < metrics["latency_ms"]["median"] < 5000
+    estimate = (run / "estimate.tum").read_text().splitlines()
+    assert len([line for line in estimate if not line.startswith("#")]) == localized
+    for name in ("ground_truth.tum", "nearest_anchor.tum", "trajectory.png"):
+        assert (run / name).stat().st_size > 0 and f"{run / name}\n" in out, name
+    assert "saved 6 anchors" in (run / "node.log").read_text()
+
+
+def test_the_demo_fails_clearly_when_the_node_cannot_start(ros_env, tmp_path):
+    bad_model = tmp_path / "broken.pt"
+    bad_model.write_bytes(b"not a checkpoint")
+    tiny = "--width 32 --height 24 --sequences 2 --frames 2"
+    args = ["--out", str(tmp_path / "demo"), *tiny.split(), "--model", str(bad_model)]
+    args += ["--domain-id", ros_env["ROS_DOMAIN_ID"]]
+    code, out, err = _run_demo(args, ros_env)
+    assert code == 1, out
+    assert "relformer-demo: error: the node exited with code 1" in err, err
+    assert "cannot load the model" in err, err
