@@ -27,11 +27,14 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
 
 
 def _project_to_so3(M: torch.Tensor) -> torch.Tensor:
-    U, _, Vh = torch.linalg.svd(M)
-    # The sign is locally constant in M, so it carries no gradient.
-    det = torch.linalg.det(U @ Vh).detach()
-    ones = torch.ones_like(det)
-    return (U * torch.stack((ones, ones, det), -1)[..., None, :]) @ Vh
+    # SVD and det have no half-precision kernels (bf16 autocast): project in float32 at least
+    dtype = torch.promote_types(M.dtype, torch.float32)
+    with torch.autocast(M.device.type, enabled=False):
+        U, _, Vh = torch.linalg.svd(M.to(dtype))
+        # The sign is locally constant in M, so it carries no gradient.
+        det = torch.linalg.det(U @ Vh).detach()
+        ones = torch.ones_like(det)
+        return (U * torch.stack((ones, ones, det), -1)[..., None, :]) @ Vh
 
 
 @numpy_or_torch("d6")

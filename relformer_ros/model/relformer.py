@@ -206,7 +206,9 @@ class Relformer(nn.Module):
         out["t"] = self.trans.head(latents["trans"])
         rep = self.cfg.rotation_repr
         out["rot_params"] = finalize_params(self.rot.head(latents["rot"]), rep)
-        out["R"] = params_to_matrix(out["rot_params"], rep)
+        params = out["rot_params"]
+        with torch.autocast(params.device.type, enabled=False):  # orthonormal in float32
+            out["R"] = params_to_matrix(params.float(), rep)
         return out
 
     def forward(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:

@@ -9,7 +9,14 @@ import torch.nn.functional as F  # noqa: N812
 
 from relformer_ros.config import ConfigError, load, replace
 from relformer_ros.geometry.rotations import is_rotation_matrix
-from relformer_ros.model import Features, ModelConfig, ProjectedReference, build_model, preset
+from relformer_ros.model import (
+    Features,
+    ModelConfig,
+    PoseLoss,
+    ProjectedReference,
+    build_model,
+    preset,
+)
 from relformer_ros.model.config import PRESETS
 from relformer_ros.model.rotation_params import PARAM_DIMS, matrix_to_params, params_to_matrix
 
@@ -54,6 +61,23 @@ def test_output_keys_shapes_and_valid_rotations(variant, repr):
     assert bool(is_rotation_matrix(out["R"], atol=1e-5).all())
     if repr == "quat":
         torch.testing.assert_close(out["rot_params"].norm(dim=-1), torch.ones(5))
+
+
+@pytest.mark.parametrize("repr", REPRS)
+def test_every_rotation_representation_trains_under_bf16_autocast(repr):
+    # the 9D SVD projection has no bfloat16 kernel; training with precision: bf16 must still run
+    model = make(rotation_repr=repr)
+    with torch.no_grad():
+        feats = model.eval().extract(torch.cat([images(3, 1), images(3, 2)]))
+    model.train()
+    with torch.autocast("cpu", torch.bfloat16):
+        out = model.relative_pose(feats.take(slice(0, 3)), feats.take(slice(3, 6)))
+    assert out["R"].dtype == torch.float32
+    assert bool(is_rotation_matrix(out["R"], atol=1e-5).all())
+    loss = PoseLoss(repr)({k: v.float() for k, v in out.items()}, torch.zeros(3, 3),
+                          torch.eye(3).expand(3, 3, 3))["loss"]  # fmt: skip
+    loss.backward()
+    assert model.rot.head.out.weight.grad.abs().sum() > 0
 
 
 @pytest.mark.parametrize("repr", REPRS)
