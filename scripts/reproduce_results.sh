@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Reproduce docs/results.md: render the synthetic benchmark, train the shipped model and the
+# ablation variants, evaluate them under the seen and unseen protocols.
+# About 1.5 h on a 2-core CPU (rendering ~15 min, features ~8 min, training ~60 min, eval ~10 min).
+# Every step is skipped when its output exists, so an interrupted run picks up where it stopped
+# (training resumes from its last epoch).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+# shellcheck disable=SC1091
+. .venv/bin/activate
+
+render() {  # render DIR NUM SEED
+  [ -d "$1" ] || relformer-render "$1" --num-scenes "$2" --seed "$3" \
+    --config config/render/benchmark.yaml
+}
+render data_cache/benchmark/train 40 1000
+render data_cache/benchmark/val 4 3000
+render data_cache/benchmark/test 8 2000
+
+train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes to a no-op
+  local out=$1
+  shift
+  local resume=()
+  if [ -f "$out/last.state.pt" ]; then resume=(--resume); fi
+  relformer-train config/train/default.yaml --output-dir "$out" \
+    --set feature_cache_dir=runs/default/cache "${resume[@]}" "$@"
+}
+# The shipped model (relformer_ros/models/default.pt is runs/default/best.pt).
+train runs/default
+# Ablations at a third of the budget (4 of the 12 epochs, the same schedule): the full model's
+# own 4-epoch checkpoint is runs/default/epoch-004.pt.
+train runs/variant-conv --epochs 4 --set model.variant=conv
+train runs/variant-baseline --epochs 4 --set model.variant=baseline
+train runs/variant-quat --epochs 4 --set model.rotation_repr=quat
+train runs/variant-9d --epochs 4 --set model.rotation_repr=9d
+
+# The 4-epoch transformer is epoch-004.pt of the default run, which was also the best of its
+# first 4 epochs by the validation score (each variant's best.pt is its best of 4).
+models=(
+  --model default=runs/default/best.pt
+  --model "transformer 6d, 4 ep=runs/default/epoch-004.pt"
+  --model "transformer quat, 4 ep=runs/variant-quat/best.pt"
+  --model "transformer 9d, 4 ep=runs/variant-9d/best.pt"
+  --model "conv, 4 ep=runs/variant-conv/best.pt"
+  --model "baseline, 4 ep=runs/variant-baseline/best.pt"
+)
+# Unseen: test scenes never used in training or model selection.
+relformer-eval --root data_cache/benchmark/test "${models[@]}" --references overlap \
+  --max-queries 100 --threads 2 --protocol unseen --output-dir runs/eval_unseen
+# Seen: the held-out test sequence of eight training scenes, against their training sequences.
+relformer-eval --root data_cache/benchmark/train \
+  --scenes synth-1000 synth-1001 synth-1002 synth-1003 synth-1004 synth-1005 synth-1006 synth-1007 \
+  "${models[@]}" --references overlap --max-queries 100 --threads 2 --protocol seen \
+  --output-dir runs/eval_seen
+echo "tables: runs/eval_unseen/results.md runs/eval_seen/results.md"
