@@ -1,8 +1,9 @@
 """Test side of the relformer_localizer tests: start the node as a process, talk to it over ROS.
 
-``NodeProcess`` runs ``python -m relformer_ros.tools.localizer_node --ros-args -p ...`` (the way
-users run it) with its log in a file; ``Client`` is an rclpy node of this process on its own
-context, spun on a background thread, with the node's topics and services.
+``NodeProcess`` is the demo's ``LocalizerProcess`` (``python -m relformer_ros.tools.localizer_node
+--ros-args -p ...``, the way users run it, with its log in a file) plus waits for the tests;
+``Client`` is an rclpy node of this process on its own context, spun on a background thread,
+with the node's topics and services.
 """
 
 from __future__ import annotations
@@ -11,9 +12,6 @@ import contextlib
 import os
 import pathlib
 import random
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -32,9 +30,9 @@ from visualization_msgs.msg import MarkerArray
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.localizer_process import ROS_GRAPH_KEYS, LocalizerProcess, private_ros_env
 from relformer_ros.ros.markers import ARROW_NS, arrow_to_world_from_cam
 
-NODE = [sys.executable, "-m", "relformer_ros.tools.localizer_node"]
 SERVICES = {
     "add_anchor": AddAnchor,
     "remove_anchor": RemoveAnchor,
@@ -47,49 +45,26 @@ SERVICES = {
 @contextlib.contextmanager
 def module_ros_env(log_dir: pathlib.Path) -> Iterator[dict[str, str]]:
     """Like the ``ros_env`` fixture (private domain, localhost discovery), for a whole module."""
-    domain = str(random.Random(os.getpid()).randint(1, 100))
-    env = dict(os.environ)
-    env.update(
-        ROS_DOMAIN_ID=domain,
-        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-        RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
-        PYTHONUNBUFFERED="1",
-        RCUTILS_COLORIZED_OUTPUT="0",
-        ROS_LOG_DIR=str(log_dir),
-    )
+    # the domain of the ros_env fixture (seeded by the pid), so both can serve one test process
+    env = private_ros_env(random.Random(os.getpid()).randint(1, 100), log_dir)
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     with pytest.MonkeyPatch.context() as mp:
-        for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION"):
+        for key in ROS_GRAPH_KEYS:
             mp.setenv(key, env[key])
         yield env
 
 
-def param_args(params: dict[str, Any]) -> list[str]:
-    """``-p name:=value`` arguments (bools lower case, as ROS reads YAML)."""
-    out = []
-    for name, value in params.items():
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        out += ["-p", f"{name}:={text}"]
-    return out
+class NodeProcess(LocalizerProcess):
+    """``LocalizerProcess`` with the waits the tests need; no remappings unless given."""
 
-
-class NodeProcess:
-    """The node in a child process; its stdout and stderr go to ``log_path``."""
-
-    def __init__(self, params: dict[str, Any], env: dict[str, str], log_path: pathlib.Path):
-        self.log_path = log_path
-        self._log = log_path.open("w")
-        self.proc = subprocess.Popen(
-            [*NODE, "--ros-args", *param_args(params)],
-            env=env,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-        )
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def log(self) -> str:
-        return self.log_path.read_text()
+    def __init__(
+        self,
+        params: dict[str, Any],
+        env: dict[str, str],
+        log_path: pathlib.Path,
+        remaps: dict[str, str] | None = None,
+    ):
+        super().__init__(params, remaps or {}, env, log_path)
 
     def wait_for_log(self, text: str, timeout: float = 5.0, start: int = 0) -> str:
         """The log from ``start`` once ``text`` appears in it (AssertionError on timeout)."""
@@ -102,21 +77,11 @@ class NodeProcess:
             time.sleep(0.05)
 
     def wait(self, timeout: float = 30.0) -> int:
+        """Wait for the process to exit by itself; its exit code."""
         try:
             return self.proc.wait(timeout=timeout)
         finally:
             self._log.close()
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
-        """Send ``sig`` and wait; SIGKILL after ``timeout``. Returns the exit code."""
-        if self.alive():
-            self.proc.send_signal(sig)
-        try:
-            return self.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-            raise
 
 
 class Client:
@@ -136,6 +101,7 @@ class Client:
         self.poses_cov: list[PoseWithCovarianceStamped] = []
         self.markers: MarkerArray | None = None
         self.diagnostics: dict[str, str] = {}
+        self.diagnostics_at = -1.0  # monotonic time the latest diagnostics arrived
         self.diagnostic_message = ""
         n.create_subscription(PoseStamped, "pose", self._on_pose, qos.POSE_QOS)
         n.create_subscription(
@@ -163,6 +129,7 @@ class Client:
             if "relformer_localizer" in status.name:
                 with self._lock:
                     self.diagnostics = {kv.key: kv.value for kv in status.values}
+                    self.diagnostics_at = time.monotonic()
                     self.diagnostic_message = status.message
 
     def close(self) -> None:
@@ -236,11 +203,17 @@ class Client:
         return self.anchor_poses()
 
     def wait_for_diagnostics(
-        self, check: Callable[[dict[str, str]], bool], timeout: float = 5.0
+        self,
+        check: Callable[[dict[str, str]], bool],
+        timeout: float = 5.0,
+        newer_than: float = -1.0,
     ) -> dict[str, str]:
+        """The latest diagnostics, once received after ``newer_than`` and passing ``check``."""
+
         def ok() -> bool:
             with self._lock:
-                return bool(self.diagnostics) and check(self.diagnostics)
+                fresh = self.diagnostics_at > newer_than
+                return fresh and bool(self.diagnostics) and check(self.diagnostics)
 
         self.wait_until(ok, timeout, "diagnostics")
         with self._lock:

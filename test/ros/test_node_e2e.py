@@ -1,10 +1,16 @@
-"""relformer_localizer end to end: the node as a process, anchors via its service, a query pass.
+"""relformer_localizer end to end: the node as a process, anchors via its service, query passes.
 
 One node process serves the whole module (starting one costs seconds). A tiny synthetic scene
-is rendered: one hand-held sequence whose even frames are the mapping pass (added with
-add_anchor) and odd frames the query pass, so every query lies between known anchors. The
-shipped model is interim (it does not beat the nearest anchor yet, docs/results.md), so the
-error bounds are generous; the numbers are printed next to the nearest-anchor baseline.
+(seed 2101, never seen in training) is rendered: one hand-held sequence whose even frames are
+the mapping pass (added with add_anchor) and odd frames the query pass, so every query lies
+0.1 s of camera motion from an anchor. The query pass reaches the node twice: published by the
+test frame by frame, and written into a rosbag2 bag (mcap, 30 Hz stamps) that the bag player
+replays through the node while recording its poses, as a user replays a recording.
+
+Here the nearest anchor is already within about 1 degree and 4 cm of each query, closer than
+the shipped model's relative pose gets (about 3 degrees and 0.1 m on this scene; its gain is in
+rotation when anchors are farther away, relformer_ros/models/README.md), so the errors are held
+to absolute bounds and printed next to the nearest-anchor baselines.
 """
 
 from __future__ import annotations
@@ -16,16 +22,30 @@ import time
 import numpy as np
 import pytest
 from localizer_harness import Client, NodeProcess, module_ros_env
-from relformer_interfaces.srv import RemoveAnchor
+from relformer_interfaces.srv import RemoveAnchor, SaveAnchors
 
+from relformer_ros.bags import layout, messages
+from relformer_ros.bags.baseline import retrieval_baseline
+from relformer_ros.bags.evaluation import evaluate_bag
+from relformer_ros.bags.metrics import evaluate_trajectories
+from relformer_ros.bags.trajectory import iter_messages, read_trajectory
+from relformer_ros.bags.writer import (
+    BagTopics,
+    SequenceSource,
+    write_posed_bag,
+    write_raw_messages,
+)
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.data.synthetic.scene import SceneConfig
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
 from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import read_anchor_file
+from relformer_ros.models import default_model_path
 from relformer_ros.ros import conversions
+from relformer_ros.ros.bag_player import Player, PlayOptions
 
 MAP = "test_map"
 FRAMES = 48
@@ -33,6 +53,15 @@ STREAM_S = 3.0
 PERIOD_S = 1 / 30
 SERVICE_BOUND_S = 0.1
 AGE_BOUND_S = 1.0
+ROTATION_BOUND_DEG = 10.0
+POSITION_BOUND_M = 0.5
+"""Bounds on the median errors (the shipped model: about 3 degrees, 0.1 m on this scene)."""
+BAG_PASSES = 4
+"""The query frames are written this many times into the bag (new stamps each time): 3.2 s."""
+LOCALIZED_SHARE = 0.9
+"""Of the frames the node processed (not dropped), at least this share must be localized."""
+MIN_BAG_POSES = 8
+"""Poses from the bag: one frame per inference, a third to a half of the frames here (~65 ms)."""
 
 
 @pytest.fixture(scope="module")
@@ -159,8 +188,8 @@ def test_query_pass_is_localized_in_the_map_frame_at_the_input_stamps(running, s
         f"rotation {np.median(rot_err):.2f} deg; nearest anchor (oracle) "
         f"{np.median(base_pos):.3f} m, {np.median(base_rot):.2f} deg"
     )
-    assert np.median(rot_err) < 30.0
-    assert np.median(pos_err) < 1.5
+    assert np.median(rot_err) < ROTATION_BOUND_DEG
+    assert np.median(pos_err) < POSITION_BOUND_M
 
 
 def test_a_30hz_stream_never_queues_and_services_answer_within_100ms(running, scene, mapped):
@@ -222,6 +251,117 @@ def test_a_30hz_stream_never_queues_and_services_answer_within_100ms(running, sc
     assert float(diag["latency_ms_median"]) < AGE_BOUND_S * 1e3
     assert len(rtts) >= 10 and max(rtts) < SERVICE_BOUND_S, sorted(rtts)[-5:]
     assert node.alive()
+
+
+COUNTERS = ("received", "dropped", "rejected", "localized", "not_localized")
+
+
+def _counters(diag: dict[str, str]) -> dict[str, int]:
+    return {k: int(diag[f"frames_{k}"]) for k in COUNTERS}
+
+
+def _idle(diag: dict[str, str]) -> bool:
+    """Every received frame is accounted for: none waits in the mailbox or is being processed."""
+    c = _counters(diag)
+    return c["received"] == c["dropped"] + c["rejected"] + c["localized"] + c["not_localized"]
+
+
+def test_a_30hz_bag_replayed_through_the_node_is_localized_at_its_stamps(
+    running, scene, mapped, tmp_path
+):
+    _, client, _ = running
+    images, poses, intr = scene
+    queries = [(images[i], poses[i]) for i in range(1, FRAMES, 2)]
+    bag = tmp_path / "query_bag"
+    passes = [
+        SequenceSource(f"query-{k}", "query", queries, len(queries)) for k in range(BAG_PASSES)
+    ]
+    write_posed_bag(
+        bag, passes, intr, storage="mcap", rate_hz=30.0, gap_s=0.0, topics=BagTopics(map_frame=MAP)
+    )
+    ground_truth = read_trajectory(bag, layout.GROUND_TRUTH_TOPIC, expected_frame=MAP)
+    assert len(ground_truth) == BAG_PASSES * len(queries)
+    assert np.all(np.abs(np.diff(ground_truth.stamps_ns) - 1e9 / 30) < 1)  # 30 Hz, to the ns
+
+    before = _counters(client.wait_for_diagnostics(_idle, newer_than=time.monotonic()))
+    options = PlayOptions(
+        topics=(layout.IMAGE_TOPIC, layout.CAMERA_INFO_TOPIC),
+        remaps={layout.IMAGE_TOPIC: "/image", layout.CAMERA_INFO_TOPIC: "/camera_info"},
+        wait_for_subscribers_s=10.0,
+        delay_s=0.5,  # the node's pose publisher and the recorder finish matching
+        record_topic="/pose",
+    )
+    # the player runs on the test client's node, whose executor spins the recorder, so that it
+    # keeps recording until the node has published the pose of the last frame it took
+    player = Player(client.node, bag, options)
+    try:
+        replay = player.run()
+        player.flush()
+        after = client.wait_for_diagnostics(
+            lambda d: _idle(d) and int(d["frames_received"]) > before["received"],
+            newer_than=time.monotonic(),
+        )
+        localized = int(after["frames_localized"]) - before["localized"]
+        client.wait_until(lambda: len(replay.recorded) >= localized, 2.0, "the last poses")
+    finally:
+        player.close()
+    node_did = {k: v - before[k] for k, v in _counters(after).items()}
+    processed = node_did["localized"] + node_did["not_localized"]
+    estimate_bag = tmp_path / "estimate_bag"
+    write_raw_messages(estimate_bag, "/pose", messages.POSE_STAMPED, replay.recorded)
+
+    recorded = [
+        messages.pose_from_message(msg) for _, _, _, msg in iter_messages(estimate_bag, ("/pose",))
+    ]
+    stamps = [stamp for _, _, stamp in recorded]
+    assert replay.counts["/image"] == len(ground_truth) and not replay.stopped
+    # the newest-frame policy drops frames that arrive while the model runs; of the frames the
+    # node did process, each got a pose unless the localizer said NotLocalized
+    assert node_did["rejected"] == 0, after["last_input_error"]
+    assert len(recorded) == node_did["localized"], (node_did, len(recorded))
+    assert node_did["localized"] >= LOCALIZED_SHARE * processed, node_did
+    assert len(recorded) >= MIN_BAG_POSES, (node_did, len(recorded))
+    assert {frame for _, frame, _ in recorded} == {MAP}
+    assert set(stamps) <= set(ground_truth.stamps_ns.tolist()), "a pose stamp no image had"
+    assert stamps == sorted(set(stamps)), "poses repeated or out of order"
+
+    evaluation = evaluate_bag(
+        estimate_bag, tmp_path / "eval", ground_truth_bag=bag, estimate_topic="/pose"
+    )
+    m = evaluation.metrics
+    assert m.num_matched == len(recorded)
+
+    # baselines on the same frames: the pose of the anchor retrieval ranks first (what the
+    # model has to beat) and of the anchor nearest to the ground truth (an oracle)
+    saved, _ = client.call("save_anchors", SaveAnchors.Request(path=str(tmp_path / "a.pt")))
+    assert saved.success, saved.message
+    localizer = Localizer.from_checkpoint(
+        default_model_path(), LocalizerConfig(map_frame=MAP, threads=1)
+    )
+    localizer.load(tmp_path / "a.pt")
+    retrieved = retrieval_baseline(localizer, bag, stamps)
+    _, top1 = evaluate_trajectories(retrieved, ground_truth)
+    assert top1.num_matched == len(recorded)
+    gt = ground_truth.world_from_cam[np.searchsorted(ground_truth.stamps_ns, stamps)]
+    anchors = np.stack(poses[0::2])
+    gaps = np.linalg.norm(anchors[None, :, :3, 3] - gt[:, None, :3, 3], axis=2)
+    oracle = anchors[np.argmin(gaps, axis=1)]
+    oracle_pos = np.median(np.linalg.norm(oracle[:, :3, 3] - gt[:, :3, 3], axis=1))
+    oracle_rot = np.median(rotation_error_deg(oracle[:, :3, :3], gt[:, :3, :3]))
+    print(
+        f"\nbag at 30 Hz: {len(ground_truth)} frames replayed in {replay.wall_s:.1f} s; the node "
+        f"received {node_did['received']}, dropped {node_did['dropped']}, processed "
+        f"{processed}, localized {node_did['localized']} ({len(recorded)} poses recorded, "
+        f"{m.localized_fraction:.0%} of the bag's frames); latency median "
+        f"{m.latency_ms.median:.0f} ms\n"
+        f"median position / rotation: node {m.position_m.median:.3f} m / "
+        f"{m.rotation_deg.median:.2f} deg; top retrieved anchor {top1.position_m.median:.3f} m / "
+        f"{top1.rotation_deg.median:.2f} deg; nearest anchor (oracle) {oracle_pos:.3f} m / "
+        f"{oracle_rot:.2f} deg"
+    )
+    # the nearest anchor beats the model here (module docstring): absolute bounds only
+    assert m.rotation_deg.median < ROTATION_BOUND_DEG
+    assert m.position_m.median < POSITION_BOUND_M
 
 
 def test_diagnostics_report_the_state(running, mapped):
