@@ -1,0 +1,203 @@
+"""Fusion quality with the shipped default model on a freshly rendered synthetic room: fusing
+k = 3 anchors beats the best single anchor, and ray intersection beats composition when the
+anchors surround the query.
+
+The room (seed ``SEED``, never used in training, validation or selection) is seen by the
+benchmark camera (320×240, 10 Hz). It was chosen by ground truth alone (poses and depth
+overlap, never model outputs): 30 of its 50 query frames have >= 3 mapping frames within 1 m
+and 30° (the others are skipped), and 8 query frames 1.2 s apart leave room for a ring of
+anchors around them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+
+from relformer_ros.config import from_dict, load_yaml
+from relformer_ros.data.overlap import depth_overlap
+from relformer_ros.data.synthetic.generate import RenderConfig, sequence_poses
+from relformer_ros.data.synthetic.raycast import Renderer
+from relformer_ros.data.synthetic.scene import Scene, generate_scene
+from relformer_ros.data.synthetic.trajectory import look_at
+from relformer_ros.geometry.errors import position_error, rotation_error_deg
+from relformer_ros.localizer.fusion import FusionConfig
+from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
+from relformer_ros.models import default_model_path
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+SEED = 6226
+FRAMES = 300  # per sequence, 30 s at 10 Hz; only the frames used are rendered
+ANCHOR_EVERY, QUERY_EVERY = 6, 6  # 50 anchors; 50 query candidates
+# A query "has overlapping anchors" when >= 3 mapping frames are this close (ground truth).
+NEAR_M, NEAR_DEG, NEAR_COUNT = 1.0, 30.0, 3
+# Surrounding anchors: front, back, left and right of the query at this distance, all looking
+# at the point the query looks at (its centre-pixel depth), each seeing >= MIN_OVERLAP of it.
+RING_M, CLEARANCE_M, MIN_TARGET_M, MIN_OVERLAP = 0.5, 0.3, 1.5, 0.3
+RINGS, RING_EVERY = 8, 12  # query frames 1.2 s apart
+
+
+@dataclasses.dataclass(frozen=True)
+class Room:
+    cfg: RenderConfig
+    renderer: Renderer
+    scene: Scene
+    sequences: list[np.ndarray]  # per sequence (F, 4, 4) world_from_cam
+
+    def frame(self, s: int, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb, depth) of frame ``i`` of sequence ``s`` (0-based), as ``render_scene`` draws it."""
+        rng = np.random.default_rng([SEED, s + 1, i])
+        return self.renderer.render(self.sequences[s][i], rng)
+
+    def view(self, world_from_cam: np.ndarray, key: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.renderer.render(world_from_cam, np.random.default_rng([SEED, 99, key]))
+
+
+def _pose_distance(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (m) and angles (deg) between poses a (N, 4, 4) and b (4, 4)."""
+    dist = np.linalg.norm(a[:, :3, 3] - b[:3, 3], axis=1)
+    angle = np.asarray(rotation_error_deg(a[:, :3, :3], np.broadcast_to(b[:3, :3], (len(a), 3, 3))))
+    return dist, angle
+
+
+def _errors(pose: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    return (
+        float(position_error(pose[:3, 3], gt[:3, 3])),
+        float(rotation_error_deg(pose[:3, :3], gt[:3, :3])),
+    )
+
+
+@pytest.fixture(scope="module")
+def room() -> Room:
+    data = load_yaml(ROOT / "config" / "render" / "benchmark.yaml")
+    data.update(num_sequences=2, frames_per_sequence=FRAMES, test_sequences=1)
+    cfg = from_dict(RenderConfig, data)
+    scene = generate_scene(SEED, cfg.scene)
+    renderer = Renderer(scene, cfg.intrinsics(), noise_std=cfg.noise_std)
+    return Room(cfg, renderer, scene, sequence_poses(scene, cfg, SEED))
+
+
+@pytest.fixture(scope="module")
+def shipped() -> Localizer:
+    return Localizer.from_checkpoint(default_model_path(), LocalizerConfig(top_k=3, threads=1))
+
+
+@pytest.fixture(scope="module")
+def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
+    """Errors (position m, rotation deg) of the fused k = 3 pose and of the top-1 anchor's
+    candidate for every query with overlapping anchors (mapping: sequence 1, queries: 2)."""
+    K = room.cfg.intrinsics()
+    shipped.cfg = dataclasses.replace(shipped.cfg, top_k=3, fusion=FusionConfig())
+    shipped.clear_anchors()
+    anchor_rows = range(0, FRAMES, ANCHOR_EVERY)
+    for i in anchor_rows:
+        shipped.add_anchor(room.frame(0, i)[0], room.sequences[0][i], intrinsics=K)
+    anchor_poses = room.sequences[0][list(anchor_rows)]
+    fused, top1, refused = [], [], []
+    for i in range(0, FRAMES, QUERY_EVERY):
+        gt = room.sequences[1][i]
+        dist, angle = _pose_distance(anchor_poses, gt)
+        if np.sum((dist <= NEAR_M) & (angle <= NEAR_DEG)) < NEAR_COUNT:
+            continue
+        r = shipped.localize(room.frame(1, i)[0], K)
+        if not r.localized:
+            refused.append(r.reason)
+            continue
+        assert len(r.anchor_ids) == 3
+        fused.append(_errors(r.world_from_cam, gt))
+        # candidates are in retrieval order: row 0 is the most similar anchor's
+        top1.append(_errors(r.candidates[0], gt))
+    fused_a, top1_a = np.array(fused), np.array(top1)
+    print(
+        f"\n{len(fused)} queries fused ({len(refused)} refused: {refused}); median fused k=3 "
+        f"{np.median(fused_a[:, 0]):.3f} m / {np.median(fused_a[:, 1]):.2f}°, top-1 anchor "
+        f"{np.median(top1_a[:, 0]):.3f} m / {np.median(top1_a[:, 1]):.2f}°"
+    )
+    assert len(fused) >= 10 and len(fused) >= 2 * len(refused)
+    return {"fused": fused_a, "top1": top1_a}
+
+
+@pytest.mark.slow
+def test_fusing_three_anchors_beats_the_best_anchor_in_position(top3_vs_top1):
+    fused, top1 = top3_vs_top1["fused"][:, 0], top3_vs_top1["top1"][:, 0]
+    assert np.median(fused) < np.median(top1)
+
+
+@pytest.mark.slow
+def test_fusing_three_anchors_beats_the_best_anchor_in_rotation(top3_vs_top1):
+    fused, top1 = top3_vs_top1["fused"][:, 1], top3_vs_top1["top1"][:, 1]
+    assert np.median(fused) < np.median(top1)
+
+
+def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
+    """Query frame ``i`` of sequence 2 and four anchor poses around it (front, back, left,
+    right at ``RING_M``) looking at its centre-pixel point, or None when the ground truth says
+    the ring does not fit (an anchor too close to a surface, the point too near, or too little
+    overlap)."""
+    query = room.sequences[1][i]
+    rgb, depth = room.frame(1, i)
+    h, w = depth.shape
+    d = float(depth[h // 2, w // 2])
+    if d < MIN_TARGET_M:
+        return None
+    forward = query[:3, 2]
+    target = query[:3, 3] + d * forward
+    ahead = np.array([forward[0], forward[1], 0.0])
+    ahead /= np.linalg.norm(ahead)
+    left = np.array([-ahead[1], ahead[0], 0.0])
+    positions = query[:3, 3] + RING_M * np.stack([ahead, -ahead, left, -left])
+    if np.any(room.scene.clearance(positions) < CLEARANCE_M):
+        return None
+    K = room.cfg.intrinsics()
+    anchors = []
+    for j, p in enumerate(positions):
+        pose = look_at(p, target - p)
+        a_rgb, a_depth = room.view(pose, 10 * i + j)
+        if depth_overlap(depth, K, query, a_depth, K, pose) < MIN_OVERLAP:
+            return None
+        anchors.append((a_rgb, pose))
+    return rgb, anchors
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="shipped model a4f0646e: median position error with ray intersection 0.387 m vs "
+    "composition 0.236 m over 8 surrounded queries (rays better in 2/8); its translation "
+    "directions are off by a median ~35° here, and the ring's centre is the query itself",
+)
+def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
+    """Both position methods fuse the same four predictions (the robust rotation is shared);
+    every frame is fused (min_inlier_fraction 0): this compares positions, not refusals."""
+    K = room.cfg.intrinsics()
+    errors: dict[str, list[float]] = {"mean": [], "rays": []}
+    chosen = []
+    for i in range(0, FRAMES, RING_EVERY):
+        ring = _surrounding_anchors(room, i)
+        if ring is None:
+            continue
+        rgb, anchors = ring
+        shipped.clear_anchors()
+        for a_rgb, pose in anchors:
+            shipped.add_anchor(a_rgb, pose, intrinsics=K)
+        gt = room.sequences[1][i]
+        for mode in errors:
+            fusion = FusionConfig(mode=mode, min_inlier_fraction=0.0)
+            shipped.cfg = dataclasses.replace(shipped.cfg, top_k=4, fusion=fusion)
+            r = shipped.localize(rgb, K)
+            assert r.localized and r.position_method == mode, getattr(r, "reason", "")
+            errors[mode].append(_errors(r.world_from_cam, gt)[0])
+        chosen.append(i)
+        if len(chosen) == RINGS:
+            break
+    mean, rays = np.array(errors["mean"]), np.array(errors["rays"])
+    print(
+        f"\nqueries {chosen}: median position error rays {np.median(rays):.3f} m, composition "
+        f"{np.median(mean):.3f} m; rays better in {int(np.sum(rays < mean))}/{len(rays)}"
+    )
+    assert len(chosen) == RINGS
+    assert np.median(rays) < np.median(mean)
