@@ -33,11 +33,11 @@ import pathlib
 import platform
 import subprocess
 import tempfile
-import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
+from timing import time_calls
 from tqdm import tqdm
 
 from relformer_ros.config import from_dict, load_yaml
@@ -93,18 +93,6 @@ def load_average() -> str:
 def median_p95(values: list[float]) -> tuple[float, float]:
     a = np.asarray(values, dtype=np.float64)
     return float(np.median(a)), float(np.percentile(a, 95))
-
-
-def time_calls(fn: Callable[[], object], repeats: int, warmup: int = 3) -> list[float]:
-    """Wall times (ms) of ``repeats`` calls of ``fn`` after ``warmup`` untimed ones."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return times
 
 
 # -- the scene ---------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 
 import torch
+from timing import time_calls
 
 from relformer_ros.config import replace, to_dict
 from relformer_ros.model import ModelConfig, build_model, preset
@@ -34,14 +35,7 @@ STAT = {"median": statistics.median, "min": min}
 
 def time_ms(fn: Callable[[], object], repeats: int, stat: str = "median", warmup: int = 2) -> float:
     """Median (or min) wall time of ``fn()`` in milliseconds."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * STAT[stat](times)
+    return STAT[stat](time_calls(fn, repeats, warmup))
 
 
 def count(module: torch.nn.Module | None) -> int:
