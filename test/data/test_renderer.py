@@ -12,7 +12,7 @@ from relformer_ros.data import image_io
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.overlap import depth_overlap, reproject_depth
 from relformer_ros.data.seven_scenes import read_seven_scenes
-from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+from relformer_ros.data.synthetic.generate import RenderConfig, render_scene, sequence_poses
 from relformer_ros.data.synthetic.raycast import Renderer
 from relformer_ros.data.synthetic.scene import SceneConfig, generate_scene
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, generate_trajectory, look_at
@@ -145,6 +145,50 @@ def test_trajectory_is_smooth_free_and_looks_at_content(scene, trajectory):
     assert np.all(R[:, 2, 1] < -0.5)
     np.testing.assert_array_equal(trajectory, generate_trajectory(scene, 90, seed=3))
     assert not np.array_equal(trajectory, generate_trajectory(scene, 90, seed=4))
+
+
+def _overlapping_share(queries: np.ndarray, mapping: np.ndarray) -> float:
+    """Share of query poses with a mapping pose within 1 m and 30 degrees (the eval bounds)."""
+    d = np.linalg.norm(queries[:, None, :3, 3] - mapping[None, :, :3, 3], axis=2)
+    rel = np.einsum("qji,mjk->qmik", queries[:, :3, :3], mapping[:, :3, :3])
+    cos = (np.trace(rel, axis1=2, axis2=3) - 1) / 2
+    angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return float(((d <= 1.0) & (angle <= 30.0)).any(axis=1).mean())
+
+
+@pytest.mark.parametrize("seed", [2001, 2002])
+def test_a_revisiting_test_sequence_passes_over_the_mapped_area(seed):
+    # Seeds whose independent test sequences hardly overlap the mapping ones (measured: 7 and
+    # 1 of 100 frames within 1 m / 30 degrees); with ``revisit: test`` every query has a
+    # mapping frame within the bounds, while the mapping sequences stay exactly as they were.
+    cfg = RenderConfig(frames_per_sequence=100, trajectory=TrajectoryConfig(fps=10.0))
+    scene = generate_scene(seed, cfg.scene)
+    independent = sequence_poses(scene, cfg, seed)
+    revisiting = sequence_poses(scene, dataclasses.replace(cfg, revisit="test"), seed)
+    for before, after in zip(independent[:3], revisiting[:3], strict=True):
+        np.testing.assert_array_equal(before, after)
+    mapping = np.concatenate(revisiting[:3])
+    assert _overlapping_share(independent[3], mapping) < 0.2
+    assert _overlapping_share(revisiting[3], mapping) > 0.9
+    query = revisiting[3]
+    assert not np.array_equal(query, independent[3])
+    # Still a hand-held camera: free space, walking speed, upright, deterministic.
+    t = TrajectoryConfig()
+    assert scene.clearance(query[:, :3, 3]).min() >= t.clearance - 0.05
+    step = np.linalg.norm(np.diff(query[:, :3, 3], axis=0), axis=1)
+    assert step.max() < t.speed[1] * 1.3 / 10.0 + 1e-6
+    assert np.all(query[:, 2, 1] < -0.5)
+    np.testing.assert_array_equal(
+        query, sequence_poses(scene, dataclasses.replace(cfg, revisit="test"), seed)[3]
+    )
+
+
+def test_revisit_all_makes_every_later_sequence_revisit():
+    cfg = RenderConfig(frames_per_sequence=60, revisit="all", trajectory=TrajectoryConfig(fps=10.0))
+    scene = generate_scene(2002, cfg.scene)
+    poses = sequence_poses(scene, cfg, 2002)
+    for s in range(1, 4):
+        assert _overlapping_share(poses[s], np.concatenate(poses[:s])) > 0.9
 
 
 def test_render_scene_writes_what_the_reader_loads(rendered_scene, small_render_config):

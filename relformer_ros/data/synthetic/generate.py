@@ -6,6 +6,7 @@ import dataclasses
 import logging
 import pathlib
 from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 import yaml
@@ -32,6 +33,11 @@ class RenderConfig:
     num_sequences: int = 4
     frames_per_sequence: int = 500
     test_sequences: int = 1  # the last this-many sequences are listed in TestSplit.txt
+    # Which sequences walk again the path of an earlier one (a query pass over a mapped area,
+    # as in 7-Scenes): ``none`` (each explores on its own), ``test`` (each test sequence
+    # revisits one of the training sequences), ``all`` (every sequence after the first revisits
+    # an earlier one).
+    revisit: Literal["none", "test", "all"] = "none"
     noise_std: float = 2.0  # sensor noise, 8-bit levels
     write_depth: bool = True
     png_compression: int = 1
@@ -48,10 +54,20 @@ class RenderConfig:
 
 def sequence_poses(scene: Scene, cfg: RenderConfig, seed: int) -> list[np.ndarray]:
     """The (F, 4, 4) world_from_cam trajectories of every sequence of a scene."""
-    return [
-        generate_trajectory(scene, cfg.frames_per_sequence, seed * 1000 + s, cfg.trajectory)
-        for s in range(cfg.num_sequences)
-    ]
+    n_train = cfg.num_sequences - cfg.test_sequences
+    out: list[np.ndarray] = []
+    for s in range(cfg.num_sequences):
+        revisit = None
+        earlier = n_train if cfg.revisit == "test" else s
+        if s > 0 and (cfg.revisit == "all" or (cfg.revisit == "test" and s >= n_train > 0)):
+            pick = np.random.default_rng([seed, s, 0x5EE]).integers(earlier)
+            revisit = out[pick]
+        out.append(
+            generate_trajectory(
+                scene, cfg.frames_per_sequence, seed * 1000 + s, cfg.trajectory, revisit
+            )
+        )
+    return out
 
 
 def render_scene(

@@ -27,6 +27,8 @@ class TrajectoryConfig:
     target_distance: tuple[float, float] = (0.8, 6.0)  # accepted camera-target distance, m
     shake_deg: float = 1.5  # amplitude of hand shake (pitch/yaw/roll), degrees
     max_pitch_deg: float = 50.0  # gaze never tilts further up or down
+    revisit_offset: float = 0.6  # sideways wander of a revisiting pass from the earlier path, m
+    revisit_gaze_deg: float = 25.0  # yaw wander of its gaze from the earlier pass's (pitch half)
 
 
 def _smooth_noise(rng: np.random.Generator, n: int, fps: float, freqs=(0.3, 0.7, 1.5, 3.0)):
@@ -145,10 +147,52 @@ def _slerp_dir(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
     return (np.sin((1 - s) * ang) * a + np.sin(s * ang) * b) / np.sin(ang)
 
 
+def _revisit_path(
+    scene: Scene, rng: np.random.Generator, cfg: TrajectoryConfig, guide: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A second pass over the area of an earlier sequence with (N, 4, 4) poses ``guide``.
+
+    The dense path walks the guide's positions again (forwards or backwards, then back and
+    forth), sideways by up to ``cfg.revisit_offset`` metres; where that point is not free it
+    falls back to the guide. Returns the path and, per path point, the guide's viewing
+    direction there.
+    """
+    positions, forwards = guide[:, :3, 3], guide[:, :3, 2]
+    if rng.random() < 0.5:
+        positions, forwards = positions[::-1], forwards[::-1]
+    positions = np.concatenate([positions, positions[::-1][1:]] * 4)  # long enough for any speed
+    forwards = np.concatenate([forwards, forwards[::-1][1:]] * 4)
+    n = len(positions)
+    offset = cfg.revisit_offset * np.stack(
+        [_smooth_noise(rng, n, 10.0, (0.05, 0.12, 0.3)) for _ in range(3)], axis=1
+    )
+    offset[:, 2] *= 0.5
+    path = positions + offset
+    ok = scene.clearance(path) >= cfg.clearance
+    path[~ok] = positions[~ok]
+    return path, forwards
+
+
+def _along(path: np.ndarray, values: np.ndarray, speeds: np.ndarray, fps: float) -> np.ndarray:
+    """``values`` (one row per path point) at the frames of ``_resample(path, speeds, fps)``."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    arclen = np.concatenate([[0], np.cumsum(seg)])
+    s = np.minimum(np.concatenate([[0], np.cumsum(speeds[:-1] / fps)]), arclen[-1])
+    return np.stack([np.interp(s, arclen, values[:, i]) for i in range(values.shape[1])], axis=1)
+
+
 def generate_trajectory(
-    scene: Scene, num_frames: int, seed: int, cfg: TrajectoryConfig | None = None
+    scene: Scene,
+    num_frames: int,
+    seed: int,
+    cfg: TrajectoryConfig | None = None,
+    revisit: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(num_frames, 4, 4) world_from_cam poses of one hand-held-like sequence; deterministic."""
+    """(num_frames, 4, 4) world_from_cam poses of one hand-held-like sequence; deterministic.
+
+    ``revisit``: (N, 4, 4) poses of an earlier sequence whose path this one walks again (a
+    query pass over a mapped area, as in 7-Scenes); its gaze is chosen afresh.
+    """
     cfg = cfg or TrajectoryConfig()
     rng = np.random.default_rng([seed, 0x7AC])
     fps = cfg.fps
@@ -159,6 +203,8 @@ def generate_trajectory(
         0.02,
         cfg.speed[1] * 1.3,
     )
+    if revisit is not None:
+        return _revisit(scene, rng, cfg, np.asarray(revisit, dtype=float), speeds)
     path = _path(scene, rng, cfg, float(speeds.sum() / fps))
     positions = _resample(path, speeds, fps)
 
@@ -198,8 +244,41 @@ def generate_trajectory(
             forwards[j] = _slerp_dir(prev_dir, new_dir, s)
         i += turn
 
+    return _shaken_poses(rng, cfg, positions, forwards, 0.0)
+
+
+def _revisit(
+    scene: Scene,
+    rng: np.random.Generator,
+    cfg: TrajectoryConfig,
+    guide: np.ndarray,
+    speeds: np.ndarray,
+) -> np.ndarray:
+    """Poses of a pass over ``guide``'s area: its path offset sideways, its gaze turned away by
+    a slowly varying yaw/pitch of up to ``cfg.revisit_gaze_deg``."""
+    path, guide_forwards = _revisit_path(scene, rng, cfg, guide)
+    positions = _resample(path, speeds, cfg.fps)
+    forwards = _along(path, guide_forwards, speeds, cfg.fps)
+    forwards /= np.linalg.norm(forwards, axis=1, keepdims=True)
+    return _shaken_poses(rng, cfg, positions, forwards, np.deg2rad(cfg.revisit_gaze_deg))
+
+
+def _shaken_poses(
+    rng: np.random.Generator,
+    cfg: TrajectoryConfig,
+    positions: np.ndarray,
+    forwards: np.ndarray,
+    wander: float,
+) -> np.ndarray:
+    """(F, 4, 4) poses at ``positions`` looking along ``forwards``, plus hand shake and a slow
+    yaw/pitch wander of amplitude ``wander`` (radians)."""
+    num_frames, fps = len(positions), cfg.fps
+    max_pitch = np.deg2rad(cfg.max_pitch_deg)
     shake = np.deg2rad(cfg.shake_deg)
     yaw_n, pitch_n, roll_n = (shake * _smooth_noise(rng, num_frames, fps) for _ in range(3))
+    if wander > 0:
+        yaw_n = yaw_n + wander * _smooth_noise(rng, num_frames, fps, (0.05, 0.15, 0.4))
+        pitch_n = pitch_n + 0.5 * wander * _smooth_noise(rng, num_frames, fps, (0.05, 0.15, 0.4))
     poses = np.empty((num_frames, 4, 4))
     for j in range(num_frames):
         f = forwards[j]
