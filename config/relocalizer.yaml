@@ -14,6 +14,9 @@ relformer_localizer:
     threads: 2
     # (read-only) storage precision of the anchors' features: float16 or float32.
     precision: float16
+    # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU
+    # has native bf16 (AVX512-BF16 / AMX), else fp32), fp32, bf16 or int8.
+    inference_precision: auto
     # anchors retrieved per frame by global-descriptor similarity, then fused. [1, 64]
     top_k: 3
     # smallest cosine similarity of a retrieved anchor; a frame with none above it is not

@@ -35,6 +35,7 @@ from relformer_ros.localizer.persistence import (
 from relformer_ros.localizer.preprocess import Preprocessor
 from relformer_ros.localizer.retrieval import top_k
 from relformer_ros.model.checkpoint import load_checkpoint
+from relformer_ros.model.inference import InferenceModel, InferencePrecision
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
 
 logger = logging.getLogger(__name__)
@@ -49,6 +50,8 @@ class LocalizerConfig:
     map_frame: the frame of every anchor pose and every output pose.
     top_k / min_similarity: retrieval (cosine similarity of unit global descriptors).
     threads: torch intra-op threads (0: leave torch's setting).
+    inference_precision: compute precision of the relative-pose branches (``auto``: bf16 where
+        the CPU has native bf16, else fp32; see ``relformer_ros.model.inference``).
     feature_dtype: storage precision of anchor features.
     keep_images: store each anchor's model-input image (PNG) so that anchors can be re-encoded
         by another model.
@@ -59,6 +62,7 @@ class LocalizerConfig:
     top_k: int = 3
     min_similarity: float = 0.0
     threads: int = 2
+    inference_precision: InferencePrecision = "auto"
     feature_dtype: Literal["float16", "float32"] = "float16"
     keep_images: bool = True
     thumbnail_size: tuple[int, int] = (64, 48)
@@ -124,6 +128,7 @@ class Localizer:
         if self.cfg.threads > 0:
             torch.set_num_threads(self.cfg.threads)
         self.model = model.eval()
+        self.engine = InferenceModel(self.model, self.cfg.inference_precision)
         self.model_fingerprint = model_fingerprint
         self.preprocess = Preprocessor(model.cfg)
         self.buffer = AnchorBuffer(self.cfg.map_frame, self.cfg.buffer)
@@ -144,7 +149,7 @@ class Localizer:
         self, image: np.ndarray, intrinsics: Intrinsics | None
     ) -> tuple[Features, np.ndarray, torch.Tensor]:
         x = self.preprocess(image, intrinsics)
-        feats = self.model.extract(x[None], with_global=True)
+        feats = self.engine.extract(x[None], with_global=True)
         desc = feats.global_desc[0].double().numpy()
         desc = (desc / max(np.linalg.norm(desc), 1e-12)).astype(np.float32)
         return feats, desc, x
@@ -190,9 +195,10 @@ class Localizer:
 
     @torch.no_grad()
     def _project(self, stored: Features) -> ProjectedReference:
-        feats = stored.map(lambda t: t.float())
-        proj = self.model.project_reference(feats)
-        return proj.map(lambda t: t.to(self._dtype))
+        # kept in the compute precision when it is narrower than fp32 (bf16), else as stored
+        proj = self.engine.project_reference(stored.map(lambda t: t.float()))
+        dtype = self._dtype if self.engine.compute_dtype == torch.float32 else None
+        return proj if dtype is None else proj.map(lambda t: t.to(dtype))
 
     def _png(self, x: torch.Tensor) -> bytes:
         mean = np.array(self.model.cfg.normalization_mean, dtype=np.float32)
@@ -271,7 +277,7 @@ class Localizer:
     # -- localizing --------------------------------------------------------------------------
     def _query_features(self, x: torch.Tensor) -> tuple[Features, np.ndarray]:
         """Backbone features of one model input (3, H, W) and its unit (D,) float64 descriptor."""
-        feats = self.model.extract(x[None], with_global=True)
+        feats = self.engine.extract(x[None], with_global=True)
         desc = feats.global_desc[0].double().numpy()
         return feats, desc / max(np.linalg.norm(desc), 1e-12)
 
@@ -317,7 +323,7 @@ class Localizer:
             ref = self.buffer.projected_rows(rows)
             poses = self.buffer.poses[rows]
         clock.lap("retrieval")
-        out = self.model.relative_pose(dataclasses.replace(feats, global_desc=None), ref)
+        out = self.engine.relative_pose(dataclasses.replace(feats, global_desc=None), ref)
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
         similarities = tuple(float(s) for s in sims)

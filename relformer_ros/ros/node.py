@@ -197,7 +197,10 @@ class LocalizerNode(Node):
             loc = Localizer.from_checkpoint(path, s.localizer_config())
         except Exception as e:  # any unreadable checkpoint: say which file and why
             raise StartupError(f"cannot load the model {path}: {e}") from e
-        self._log.info(f"model {path} (fingerprint {loc.model_fingerprint[:12]})")
+        self._log.info(
+            f"model {path} (fingerprint {loc.model_fingerprint[:12]}), inference "
+            f"{loc.engine.precision} (requested {s.inference_precision})"
+        )
         return loc
 
     def _load_anchor_file_at_start(self, s: NodeSettings) -> None:

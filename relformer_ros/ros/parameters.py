@@ -22,6 +22,7 @@ from rclpy.parameter import Parameter
 from relformer_ros.localizer.anchors import BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.localizer import LocalizerConfig
+from relformer_ros.model.inference import PRECISIONS
 from relformer_ros.models import default_model_path
 
 Value = bool | int | float | str
@@ -118,6 +119,14 @@ SPECS: tuple[Spec, ...] = (
         "Storage precision of the anchors' features (float16 halves their memory).",
         read_only=True,
         choices=("float16", "float32"),
+    ),
+    Spec(
+        "inference_precision",
+        _LOC.inference_precision,
+        "Compute precision of the relative-pose branches: auto (bf16 where the CPU has native "
+        "bf16, else fp32), fp32, bf16 or int8 (docs/performance.md).",
+        read_only=True,
+        choices=PRECISIONS,
     ),
     Spec(
         "top_k",
@@ -270,6 +279,7 @@ class NodeSettings:
     model_path: str
     threads: int
     precision: str
+    inference_precision: str
     top_k: int
     min_similarity: float
     fusion_mode: str
@@ -310,6 +320,7 @@ class NodeSettings:
             min_similarity=self.min_similarity,
             threads=self.threads,
             feature_dtype=self.precision,
+            inference_precision=self.inference_precision,
             keyframe_distance_m=self.keyframe_distance_m,
             keyframe_angle_deg=self.keyframe_angle_deg,
             buffer=dataclasses.replace(_BUFFER, capacity=self.max_anchors),

@@ -26,7 +26,15 @@ from relformer_ros.ros.parameters import (
 )
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-READ_ONLY = {"model_path", "threads", "precision", "max_anchors", "map_frame", "use_compressed"}
+READ_ONLY = {
+    "model_path",
+    "threads",
+    "precision",
+    "inference_precision",
+    "max_anchors",
+    "map_frame",
+    "use_compressed",
+}
 
 
 def test_every_parameter_has_a_description_a_valid_default_and_the_right_descriptor():
