@@ -1,0 +1,162 @@
+"""Inference precision for the relative pose branches on CPU: fp32, bf16 or int8.
+
+What changes is where the time goes: the backbone (60-70 % of the default model's frame) and
+the pair projection, aggregator and heads of both branches (90 % of the paper-size model's):
+
+- ``fp32``: the reference.
+- ``bf16``: the branch weights are cast to bfloat16 once (no per-call autocast casting), their
+  inputs are cast on the way in; the backbone stays fp32; rotation decoding is float32.
+- ``bf16_full``: ``bf16`` and the backbone too, its weights bfloat16 and its layout channels-last
+  (oneDNN's fast layout); features and descriptors come out float32.
+- Both bf16 paths are fast only where the CPU has native bf16 (AVX512-BF16 or AMX); elsewhere it
+  is emulated, so they fall back to fp32 there, with a warning.
+- ``int8``: dynamic quantisation of every ``nn.Linear`` in the branches (int8 weights, int8
+  activations quantised per call); the backbone and convolutions stay fp32.
+- ``auto``: ``AUTO_BF16`` where the CPU has native bf16, else ``fp32``: the fastest path that
+  passed the accuracy check of benchmarks/bench_realtime.py (docs/performance.md). The node's
+  default.
+
+Outputs are float32 whatever the precision; ``tests`` check each against fp32 with the shipped
+model (test/model/test_inference.py).
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import logging
+import pathlib
+import warnings
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
+
+logger = logging.getLogger(__name__)
+
+InferencePrecision = Literal["auto", "fp32", "bf16", "bf16_full", "int8"]
+PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "bf16_full", "int8")
+AUTO_BF16 = "bf16"
+BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+@functools.cache
+def cpu_bf16_flags() -> tuple[str, ...]:
+    """The native-bf16 CPU flags of this machine (Linux /proc/cpuinfo; empty elsewhere)."""
+    try:
+        text = pathlib.Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[1].split())
+            return tuple(f for f in BF16_FLAGS if f in flags)
+    return ()
+
+
+def resolve_precision(requested: str, bf16_native: bool | None = None) -> str:
+    """The precision that will run for ``requested`` on this CPU (not ``auto``).
+
+    bf16_native: override the CPU check (tests); default: ``cpu_bf16_flags()`` is non-empty.
+    """
+    if requested not in PRECISIONS:
+        raise ValueError(f"unknown inference precision {requested!r}; expected one of {PRECISIONS}")
+    native = bool(cpu_bf16_flags()) if bf16_native is None else bf16_native
+    if requested == "auto":
+        return AUTO_BF16 if native else "fp32"
+    if requested.startswith("bf16") and not native:
+        logger.warning(
+            "inference precision %s requested but this CPU has no native bf16 (%s): using fp32",
+            requested,
+            " / ".join(BF16_FLAGS),
+        )
+        return "fp32"
+    return requested
+
+
+class InferenceModel:
+    """A Relformer prepared for inference at one precision; the localizer's hot path.
+
+    Same three stages as ``Relformer`` (``extract``, ``project_reference``, ``relative_pose``).
+    Features come out in float32, projected references in ``compute_dtype``, poses in float32;
+    inputs of any float dtype are cast on the way in.
+    The wrapped model is copied, never modified.
+    """
+
+    def __init__(
+        self, model: Relformer, precision: str = "fp32", bf16_native: bool | None = None
+    ) -> None:
+        self.requested = precision
+        self.precision = resolve_precision(precision, bf16_native)
+        self.cfg = model.cfg
+        net = model.eval()
+        if self.precision != "fp32":
+            net = copy.deepcopy(net)
+            for name in ("trans", "rot"):
+                setattr(net, name, _prepare_branch(getattr(net, name), self.precision))
+            if self.precision == "bf16_full":
+                net.backbone.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
+        self.net = net
+        bf16 = self.precision.startswith("bf16")
+        self.compute_dtype = torch.bfloat16 if bf16 else torch.float32
+
+    def _cast(self, feats: Features) -> Features:
+        maps = {
+            name: None
+            if getattr(feats, name) is None
+            else getattr(feats, name).to(self.compute_dtype)
+            for name in ("trans", "rot")
+        }
+        return type(feats)(**maps, global_desc=feats.global_desc)
+
+    @torch.no_grad()
+    def extract(self, images: Tensor, with_global: bool | None = None) -> Features:
+        """Backbone features, float32 whatever the backbone computed in."""
+        if self.precision != "bf16_full":
+            return self.net.extract(images, with_global)
+        x = images.to(dtype=torch.bfloat16, memory_format=torch.channels_last)
+        return self.net.extract(x, with_global).map(lambda t: t.float().contiguous())
+
+    @torch.no_grad()
+    def project_reference(self, ref: Features) -> ProjectedReference:
+        """The reference half of the pair projections, in ``compute_dtype``."""
+        return self.net.project_reference(self._cast(ref))
+
+    @torch.no_grad()
+    def relative_pose(
+        self, query: Features, ref: Features | ProjectedReference
+    ) -> dict[str, Tensor]:
+        """As ``Relformer.relative_pose``; 't', 'rot_params' and 'R' in float32."""
+        out = self.net.relative_pose(self._cast(query), self._cast(ref))
+        return {k: v.float() for k, v in out.items()}
+
+
+def _prepare_branch(branch: nn.Module, precision: str) -> nn.Module:
+    if precision.startswith("bf16"):
+        return _Bf16Branch(branch)
+    if precision == "int8":
+        with warnings.catch_warnings():  # torch.ao.quantization announces its move to torchao
+            warnings.simplefilter("ignore")
+            return torch.ao.quantization.quantize_dynamic(branch, {nn.Linear}, dtype=torch.qint8)
+    raise ValueError(f"no branch preparation for {precision!r}")
+
+
+class _Bf16Branch(nn.Module):
+    """A branch whose weights are bfloat16; its head's output is returned as float32."""
+
+    def __init__(self, branch: nn.Module) -> None:
+        super().__init__()
+        branch = branch.to(torch.bfloat16)
+        self.proj, self.agg = branch.proj, branch.agg
+        self.head = _FloatOut(branch.head)
+
+
+class _FloatOut(nn.Module):
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.module = module
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.module(x.to(torch.bfloat16)).float()
