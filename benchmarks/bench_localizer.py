@@ -11,9 +11,9 @@ measured here (docs/results.md); the bf16 rows report how far their fused poses 
 fp32 poses of the same frames (median). Configurations:
 
 - the shipped default model, fp32, k = 1, 3, 5 (``LocalizerConfig.top_k``);
-- the same wrapped in ``torch.autocast("cpu", torch.bfloat16)`` by this script (the localizer has
-  no compute-precision option; its ``feature_dtype`` / the node's ``precision`` only sets how
-  anchor features are stored);
+- the same wrapped in ``torch.autocast("cpu", torch.bfloat16)`` by this script (per-call
+  autocast; the localizer's own ``inference_precision`` options are compared by
+  bench_realtime.py);
 - the ``paper`` preset, fp32 eager, k = 1: bundled ImageNet Lite0 backbone weights and randomly
   initialised branches (its latency does not depend on the weights).
 
@@ -181,7 +181,8 @@ def paper_localizer(threads: int) -> Localizer:
     """``paper`` preset with the bundled Lite0 weights and random (seeded) branch weights."""
     torch.manual_seed(0)
     model = build_model(preset("paper"))
-    return Localizer(model, LocalizerConfig(threads=threads), model_fingerprint="paper-random")
+    cfg = LocalizerConfig(threads=threads, inference_precision="fp32")
+    return Localizer(model, cfg, model_fingerprint="paper-random")
 
 
 # -- memory ------------------------------------------------------------------------------------
@@ -300,7 +301,8 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = pathlib.Path(tmp_dir)
         mapping, queries = render_frames(tmp, args.seed, args.frames)
-        loc = Localizer.from_checkpoint(default_model_path(), LocalizerConfig(threads=args.threads))
+        cfg = LocalizerConfig(threads=args.threads, inference_precision="fp32")
+        loc = Localizer.from_checkpoint(default_model_path(), cfg)
         add_anchors(loc, mapping)
         timing = {"passes": args.passes, "warmup": args.warmup}
         runs = [bench_localize(loc, "default fp32", queries, k, **timing) for k in args.ks]

@@ -11,7 +11,8 @@ relformer_localizer:
     # (relformer_ros/models/default.pt).
     model_path: ""
     # (read-only) torch intra-op CPU threads; 0 leaves torch's default. [0, 256]
-    threads: 2
+    # 1: on a 2-core CPU that also receives the image stream, 2 threads were slower.
+    threads: 1
     # (read-only) storage precision of the anchors' features: float16 or float32.
     precision: float16
     # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU

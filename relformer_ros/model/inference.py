@@ -38,7 +38,7 @@ logger = logging.getLogger(__name__)
 
 InferencePrecision = Literal["auto", "fp32", "bf16", "bf16_full", "int8"]
 PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "bf16_full", "int8")
-AUTO_BF16 = "bf16"
+AUTO_BF16 = "bf16_full"
 BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 

@@ -83,7 +83,7 @@ class DemoConfig:
     seed: int = DEMO_SEED
     anchor_every: int = 5
     model_path: pathlib.Path | None = None
-    threads: int = 2
+    threads: int = 1
     top_k: int = 3
     rate: float = 1.0
     domain_id: int | None = None

@@ -98,6 +98,10 @@ class Spec:
 _FUSION = FusionConfig()
 _BUFFER = BufferConfig()
 _LOC = LocalizerConfig()
+# Measured with benchmarks/bench_node_soak.py (30 Hz stream, 2 cores): threads 2 processed 14 Hz
+# at 65 ms inference, threads 1 processed 22-26 Hz at 35-44 ms (OpenMP threads wait for a core
+# that the image transport holds).
+NODE_THREADS = 1
 
 SPECS: tuple[Spec, ...] = (
     Spec(
@@ -108,8 +112,9 @@ SPECS: tuple[Spec, ...] = (
     ),
     Spec(
         "threads",
-        _LOC.threads,
-        "torch intra-op CPU threads (0: leave torch's default).",
+        NODE_THREADS,
+        "torch intra-op CPU threads (0: leave torch's default). 1 by default: on a 2-core CPU "
+        "that also receives a 30 Hz stream, 2 threads made inference slower (docs/performance.md).",
         read_only=True,
         bounds=(0, 256),
     ),

@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, help="frames per sequence")
     p.add_argument("--anchor-every", type=int, default=5, help="mapping frames per anchor")
     p.add_argument("--model", type=pathlib.Path, default=None, help="checkpoint (default: shipped)")
-    p.add_argument("--threads", type=int, default=2, help="the node's torch threads")
+    p.add_argument("--threads", type=int, default=1, help="the node's torch threads")
     p.add_argument("--top-k", type=int, default=3, help="anchors fused per frame")
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random)")
