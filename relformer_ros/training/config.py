@@ -79,6 +79,9 @@ class TrainConfig:
         would provide (pure retrieval mixes retrieval failures into the model's score).
     checkpoint_every_epochs: also keep ``epoch-NNN.pt`` every this many epochs (0: only
         ``last.pt`` and ``best.pt``).
+    init_checkpoint: start from this checkpoint's weights (fine-tuning; its model config must
+        equal ``model``); the optimiser, schedule and loss weights start fresh. Ignored on
+        ``resume``, which restores everything from ``output_dir``.
     max_steps: stop after this many optimiser steps (0: run all epochs); for smoke tests.
     device: ``auto`` takes CUDA when present.
     precision: ``bf16`` runs the branches under bfloat16 autocast (fast on CPUs with AMX and on
@@ -103,6 +106,7 @@ class TrainConfig:
     feature_cache_dir: str | None = None
     num_workers: int = 0
     checkpoint_every_epochs: int = 0
+    init_checkpoint: str | None = None
     max_steps: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     precision: Literal["fp32", "bf16"] = "fp32"

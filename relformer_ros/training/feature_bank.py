@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
 import pathlib
 from collections.abc import Sequence
 
@@ -31,7 +32,9 @@ from relformer_ros.model.relformer import Features, Relformer
 
 logger = logging.getLogger(__name__)
 
-BANK_VERSION = 3  # 2: train-time views are centred crops (max_shift 0); 3: key by maps
+# 2: train-time views are centred crops (max_shift 0); 3: key by maps; 4: key by image size
+# and pose too (a dataset re-rendered in place must not reuse the old features)
+BANK_VERSION = 4
 
 
 def transform_config(
@@ -88,6 +91,13 @@ class FeatureBank:
         return self.global_desc[:: self.copies].float().numpy()
 
 
+def _size(path: pathlib.Path) -> int:
+    try:
+        return os.stat(path).st_size
+    except OSError:
+        return -1  # missing: reading it fails later with the reader's own error
+
+
 def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, seed: int) -> str:
     """Hash of everything the bank depends on (backbone, input, images, views)."""
     backbone = to_dict(model_cfg.backbone)
@@ -104,6 +114,11 @@ def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, 
         "copies": copies,
         "seed": seed,
         "images": [str(f.image_path) for f in frames],
+        # what changes when a dataset is written again in place (paths stay the same)
+        "sizes": [_size(f.image_path) for f in frames],
+        "poses": hashlib.sha256(
+            np.ascontiguousarray([f.world_from_cam for f in frames], dtype=np.float64).tobytes()
+        ).hexdigest(),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 

@@ -221,7 +221,14 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
     torch.manual_seed(cfg.seed)
-    model = build_model(cfg.model).to(device)
+    model = build_model(cfg.model)
+    if cfg.init_checkpoint and not resume:
+        start, _, meta = load_checkpoint(cfg.init_checkpoint, expected=cfg.model)
+        model.load_state_dict(start.state_dict())
+        logger.info(
+            "weights from %s (fingerprint %s)", cfg.init_checkpoint, meta["fingerprint"][:12]
+        )
+    model = model.to(device)
     loss_fn = build_loss(cfg.loss, cfg.model.rotation_repr).to(device)
     frame = cfg.model.translation_frame
     dtype = torch.float16 if cfg.feature_dtype == "float16" else torch.float32

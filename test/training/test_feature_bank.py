@@ -26,3 +26,23 @@ def test_key_follows_the_stored_maps_not_the_heads(tiny_scenes_root):
         bank_key(cfg, frames[:-1], 1, 0),
     ]
     assert key not in others and len(set(others)) == len(others)
+
+
+def test_key_changes_when_a_dataset_is_written_again_in_place(tiny_scenes_root, tmp_path):
+    import shutil
+
+    import numpy as np
+
+    root = tmp_path / "copy"
+    shutil.copytree(tiny_scenes_root, root)
+    frames = load_frames(DatasetConfig(root=str(root), split="train"))
+    cfg = preset("tiny")
+    key = bank_key(cfg, frames, 1, 0)
+    assert bank_key(cfg, load_frames(DatasetConfig(root=str(root), split="train")), 1, 0) == key
+    # another trajectory at the same paths: the poses differ
+    moved = [dataclasses.replace(frames[0], world_from_cam=np.eye(4)), *frames[1:]]
+    assert bank_key(cfg, moved, 1, 0) != key
+    # an image rewritten with other content
+    with open(frames[0].image_path, "ab") as f:
+        f.write(b"\0")
+    assert bank_key(cfg, frames, 1, 0) != key

@@ -6,9 +6,10 @@ import csv
 import json
 
 import pytest
+import torch
 
 from relformer_ros.config import ConfigError
-from relformer_ros.model.checkpoint import load_checkpoint
+from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint
 from relformer_ros.training.config import load_train_config, train_config_from_dict
 from relformer_ros.training.trainer import train, warmup_factor
 
@@ -131,3 +132,29 @@ def test_dotted_overrides_replace_nested_keys_and_reject_typos(tmp_path):
         load_train_config(path, ["epochs.x=1"])
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         load_train_config(path, ["model.variant"])
+
+
+def test_init_checkpoint_starts_from_its_weights_and_must_match_the_model(
+    tiny_scenes_root, tmp_path
+):
+    base = train(_cfg(tiny_scenes_root, tmp_path / "base", epochs=1), progress=False)
+    start = load_checkpoint(base.last_checkpoint)[0]
+    # learning rate 0 (no warm-up, no weight decay step): the weights stay the initial ones
+    frozen = _cfg(
+        tiny_scenes_root,
+        tmp_path / "ft",
+        epochs=1,
+        init_checkpoint=str(base.last_checkpoint),
+        optim={"lr": 0.0},
+    )
+    tuned = load_checkpoint(train(frozen, progress=False).last_checkpoint)[0]
+    for (name, a), b in zip(start.state_dict().items(), tuned.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    other = _cfg(
+        tiny_scenes_root,
+        tmp_path / "bad",
+        init_checkpoint=str(base.last_checkpoint),
+        model={"preset": "tiny", "variant": "conv", "backbone": {"freeze": True}},
+    )
+    with pytest.raises(CheckpointError, match="config"):
+        train(other, progress=False)
