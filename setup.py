@@ -27,6 +27,7 @@ setup(
     entry_points={
         "console_scripts": [
             "relformer-bag = relformer_ros.tools.bag:main",
+            "relformer-calibrate = relformer_ros.tools.calibrate:main",
             "relformer-eval = relformer_ros.tools.evaluate:main",
             "relformer-protocol = relformer_ros.tools.protocol:main",
             "relformer-render = relformer_ros.tools.render:main",

@@ -34,6 +34,7 @@ from relformer_ros.localizer.persistence import (
 )
 from relformer_ros.localizer.preprocess import Preprocessor
 from relformer_ros.localizer.retrieval import top_k
+from relformer_ros.model.calibration import Calibration, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.inference import InferenceModel, InferencePrecision
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
@@ -56,6 +57,9 @@ class LocalizerConfig:
     keep_images: store each anchor's model-input image (PNG) so that anchors can be re-encoded
         by another model.
     keyframe_distance_m / keyframe_angle_deg: automatic keyframing thresholds.
+    use_model_calibration: take the model's single-prediction error for the covariance from
+        its checkpoint's calibration (``relformer-calibrate``) instead of ``fusion``'s
+        ``model_position_sigma_m`` / ``model_rotation_sigma_deg`` (which stay the fallback).
     """
 
     map_frame: str = "map"
@@ -68,6 +72,7 @@ class LocalizerConfig:
     thumbnail_size: tuple[int, int] = (64, 48)
     keyframe_distance_m: float = 0.5
     keyframe_angle_deg: float = 15.0
+    use_model_calibration: bool = True
     buffer: BufferConfig = BufferConfig()
     fusion: FusionConfig = FusionConfig()
 
@@ -122,9 +127,29 @@ class Localizer:
     """
 
     def __init__(
-        self, model: Relformer, cfg: LocalizerConfig | None = None, model_fingerprint: str = ""
+        self,
+        model: Relformer,
+        cfg: LocalizerConfig | None = None,
+        model_fingerprint: str = "",
+        calibration: Calibration | None = None,
     ) -> None:
-        self.cfg = cfg or LocalizerConfig()
+        cfg = cfg or LocalizerConfig()
+        self.calibration = calibration if cfg.use_model_calibration else None
+        if self.calibration is not None:
+            fusion = dataclasses.replace(
+                cfg.fusion,
+                model_position_sigma_m=self.calibration.position_sigma_m,
+                model_rotation_sigma_deg=self.calibration.rotation_sigma_deg,
+            )
+            cfg = dataclasses.replace(cfg, fusion=fusion)
+        elif cfg.use_model_calibration:
+            logger.warning(
+                "the model has no calibration: the covariance uses the configured model error "
+                "%.2f m / %.1f deg (relformer-calibrate measures it)",
+                cfg.fusion.model_position_sigma_m,
+                cfg.fusion.model_rotation_sigma_deg,
+            )
+        self.cfg = cfg
         if self.cfg.threads > 0:
             torch.set_num_threads(self.cfg.threads)
         self.model = model.eval()
@@ -141,7 +166,7 @@ class Localizer:
     ) -> Localizer:
         """Load the model from a local checkpoint file."""
         model, _, meta = load_checkpoint(path, map_location="cpu")
-        return cls(model, cfg, meta["fingerprint"])
+        return cls(model, cfg, meta["fingerprint"], read_calibration(meta["extra"]))
 
     # -- anchors -----------------------------------------------------------------------------
     @torch.no_grad()

@@ -197,9 +197,13 @@ class LocalizerNode(Node):
             loc = Localizer.from_checkpoint(path, s.localizer_config())
         except Exception as e:  # any unreadable checkpoint: say which file and why
             raise StartupError(f"cannot load the model {path}: {e}") from e
+        fusion = loc.cfg.fusion
+        source = "calibrated" if loc.calibration is not None else "not calibrated, configured"
         self._log.info(
             f"model {path} (fingerprint {loc.model_fingerprint[:12]}), inference "
-            f"{loc.engine.precision} (requested {s.inference_precision})"
+            f"{loc.engine.precision} (requested {s.inference_precision}); model error "
+            f"{fusion.model_position_sigma_m:.2f} m / {fusion.model_rotation_sigma_deg:.1f} deg "
+            f"per axis ({source})"
         )
         return loc
 
