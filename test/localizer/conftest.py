@@ -30,4 +30,7 @@ def tiny_frames(tiny_scenes_root):
 
 @pytest.fixture
 def localizer(tiny_model):
-    return Localizer(tiny_model, LocalizerConfig(top_k=3, threads=1), model_fingerprint="tiny-a")
+    # fp32: these tests compare the localizer's numbers with the model's own (test_inference.py
+    # covers the other precisions)
+    cfg = LocalizerConfig(top_k=3, threads=1, inference_precision="fp32")
+    return Localizer(tiny_model, cfg, model_fingerprint="tiny-a")

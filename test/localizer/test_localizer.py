@@ -65,7 +65,9 @@ def test_not_localized_reasons(localizer, tiny_frames):
     images, poses, _ = tiny_frames
     assert localizer.localize(images[0]).reason == "no anchors"
     _add(localizer, images, poses, [0, 1])
-    strict = Localizer(localizer.model, LocalizerConfig(min_similarity=1.01, threads=1))
+    strict = Localizer(
+        localizer.model, LocalizerConfig(min_similarity=1.01, threads=1, inference_precision="fp32")
+    )
     _add(strict, images, poses, [0])
     result = strict.localize(images[5])
     assert isinstance(result, NotLocalized) and "below 1.01" in result.reason
@@ -78,7 +80,11 @@ def test_save_kill_load_restores_the_buffer_bit_for_bit(
     _add(localizer, images, poses, range(6), intr)
     localizer.remove_anchor(3)
     path = localizer.save(tmp_path / "anchors.pt")
-    fresh = Localizer(tiny_model, LocalizerConfig(threads=1), model_fingerprint="tiny-a")
+    fresh = Localizer(
+        tiny_model,
+        LocalizerConfig(threads=1, inference_precision="fp32"),
+        model_fingerprint="tiny-a",
+    )
     assert fresh.load(path) == 5
     assert _state(fresh) == _state(localizer)
     for a, b in zip(fresh.anchors(), localizer.anchors(), strict=True):
@@ -113,11 +119,19 @@ def test_bad_anchor_files_are_refused_and_the_buffer_is_kept(
         assert _state(localizer) == before
     with pytest.raises(AnchorFileError, match=r"checksum|unreadable"):
         localizer.load(flipped)
-    other = Localizer(tiny_model, LocalizerConfig(threads=1), model_fingerprint="tiny-b")
+    other = Localizer(
+        tiny_model,
+        LocalizerConfig(threads=1, inference_precision="fp32"),
+        model_fingerprint="tiny-b",
+    )
     with pytest.raises(AnchorFileError, match="made by model"):
         other.load(good)
     assert other.load(good, reencode=True) == 3
-    other_frame = Localizer(tiny_model, LocalizerConfig(map_frame="odom", threads=1), "tiny-a")
+    other_frame = Localizer(
+        tiny_model,
+        LocalizerConfig(map_frame="odom", threads=1, inference_precision="fp32"),
+        "tiny-a",
+    )
     with pytest.raises(AnchorFileError, match="frame 'map'"):
         other_frame.load(good)
 
@@ -177,22 +191,35 @@ def test_bad_poses_and_frames_are_refused(localizer, tiny_frames):
 
 def test_capacity_eviction_and_deduplication(tiny_model, tiny_frames):
     images, poses, _ = tiny_frames
-    fifo = Localizer(tiny_model, LocalizerConfig(threads=1, buffer=BufferConfig(capacity=3)))
+    fifo = Localizer(
+        tiny_model,
+        LocalizerConfig(threads=1, inference_precision="fp32", buffer=BufferConfig(capacity=3)),
+    )
     _add(fifo, images, poses, range(5))
     assert fifo.buffer.ids == [3, 4, 5]
     full = Localizer(
-        tiny_model, LocalizerConfig(threads=1, buffer=BufferConfig(capacity=2, evict="refuse"))
+        tiny_model,
+        LocalizerConfig(
+            threads=1, inference_precision="fp32", buffer=BufferConfig(capacity=2, evict="refuse")
+        ),
     )
     _add(full, images, poses, range(2))
     with pytest.raises(AnchorError, match="full"):
         full.add_anchor(images[3], poses[3])
     dedup = BufferConfig(dedup="refuse", dedup_distance_m=0.5, dedup_angle_deg=30)
-    refuse = Localizer(tiny_model, LocalizerConfig(threads=1, buffer=dedup))
+    refuse = Localizer(
+        tiny_model, LocalizerConfig(threads=1, inference_precision="fp32", buffer=dedup)
+    )
     _add(refuse, images, poses, [0])
     with pytest.raises(AnchorError, match="within"):
         refuse.add_anchor(images[0], poses[0])
     replace = Localizer(
-        tiny_model, LocalizerConfig(threads=1, buffer=dataclasses.replace(dedup, dedup="replace"))
+        tiny_model,
+        LocalizerConfig(
+            threads=1,
+            inference_precision="fp32",
+            buffer=dataclasses.replace(dedup, dedup="replace"),
+        ),
     )
     _add(replace, images, poses, [0])
     _, removed = replace.add_anchor(images[0], poses[0])
@@ -213,8 +240,13 @@ def test_fp32_and_fp16_storage_agree(tiny_model, tiny_frames):
     images, poses, intr = tiny_frames
     results = []
     for dtype in ("float32", "float16"):
-        loc = Localizer(tiny_model, LocalizerConfig(threads=1, feature_dtype=dtype,
-                                                    fusion=FusionConfig(mode="mean")))  # fmt: skip
+        cfg = LocalizerConfig(
+            threads=1,
+            inference_precision="fp32",
+            feature_dtype=dtype,
+            fusion=FusionConfig(mode="mean"),
+        )
+        loc = Localizer(tiny_model, cfg)
         _add(loc, images, poses, range(0, 10, 3), intr)
         results.append(loc.localize(images[12], intr))
     a, b = results

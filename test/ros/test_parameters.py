@@ -18,6 +18,7 @@ from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.ros import conversions
 from relformer_ros.ros.parameters import (
     DEFAULTS,
+    NODE_THREADS,
     SPECS,
     NodeSettings,
     ParameterError,
@@ -77,7 +78,10 @@ def test_save_on_shutdown_needs_an_anchor_file():
 
 
 def test_settings_map_onto_the_localizer_config():
-    assert NodeSettings.from_values(DEFAULTS).localizer_config() == LocalizerConfig()
+    # the node's defaults are the localizer's, except its thread count (measured under a stream)
+    expected = dataclasses.replace(LocalizerConfig(), threads=NODE_THREADS)
+    assert NodeSettings.from_values(DEFAULTS).localizer_config() == expected
+    assert NODE_THREADS == 1
     values = {
         **DEFAULTS,
         "top_k": 5,
@@ -87,13 +91,15 @@ def test_settings_map_onto_the_localizer_config():
         "covariance_floor_rotation_deg": 2.0,
         "max_anchors": 50,
         "precision": "float32",
-        "threads": 1,
+        "threads": 3,
+        "inference_precision": "int8",
         "map_frame": "world",
         "keyframe_distance_m": 1.0,
         "keyframe_angle_deg": 30.0,
     }
     cfg = NodeSettings.from_values(values).localizer_config()
-    assert (cfg.top_k, cfg.min_similarity, cfg.threads, cfg.map_frame) == (5, 0.25, 1, "world")
+    assert (cfg.top_k, cfg.min_similarity, cfg.threads, cfg.map_frame) == (5, 0.25, 3, "world")
+    assert cfg.inference_precision == "int8"
     assert (cfg.feature_dtype, cfg.buffer.capacity) == ("float32", 50)
     assert (cfg.keyframe_distance_m, cfg.keyframe_angle_deg) == (1.0, 30.0)
     assert (cfg.fusion.mode, cfg.fusion.floor_position_m, cfg.fusion.floor_rotation_deg) == (
