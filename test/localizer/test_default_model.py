@@ -57,7 +57,8 @@ def test_the_default_model_beats_the_nearest_anchor_on_a_fresh_unseen_scene(tmp_
     and 1 query sequence of 50 frames; every query paired with its most similar overlapping
     mapping frame, the same pairs for the model and the baseline."""
     data = load_yaml(ROOT / "config" / "render" / "benchmark.yaml")
-    data.update(num_sequences=4, frames_per_sequence=50)
+    # the room as chosen (independent sequences; the benchmark's query passes now revisit)
+    data.update(num_sequences=4, frames_per_sequence=50, revisit="none")
     render_scene(from_dict(RenderConfig, data), tmp_path / "room", seed=5003)
     cfg = EvalConfig(
         data=DatasetConfig(root=str(tmp_path)),

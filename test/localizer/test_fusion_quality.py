@@ -24,6 +24,7 @@ from relformer_ros.data.synthetic.raycast import Renderer
 from relformer_ros.data.synthetic.scene import Scene, generate_scene
 from relformer_ros.data.synthetic.trajectory import look_at
 from relformer_ros.geometry.errors import position_error, rotation_error_deg
+from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.models import default_model_path
@@ -71,10 +72,22 @@ def _errors(pose: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
     )
 
 
+def _mahalanobis(pose: np.ndarray, covariance: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
+    """Squared Mahalanobis distances of the true pose from the reported one, in position and
+    in rotation (small angles about the map axes, the covariance's convention)."""
+    dp = gt[:3, 3] - pose[:3, 3]
+    dr = np.asarray(matrix_to_axis_angle(gt[:3, :3] @ pose[:3, :3].T), dtype=np.float64)
+    return (
+        float(dp @ np.linalg.solve(covariance[:3, :3], dp)),
+        float(dr @ np.linalg.solve(covariance[3:, 3:], dr)),
+    )
+
+
 @pytest.fixture(scope="module")
 def room() -> Room:
     data = load_yaml(ROOT / "config" / "render" / "benchmark.yaml")
-    data.update(num_sequences=2, frames_per_sequence=FRAMES, test_sequences=1)
+    # the room as chosen (independent sequences; the benchmark's query passes now revisit)
+    data.update(num_sequences=2, frames_per_sequence=FRAMES, test_sequences=1, revisit="none")
     cfg = from_dict(RenderConfig, data)
     scene = generate_scene(SEED, cfg.scene)
     renderer = Renderer(scene, cfg.intrinsics(), noise_std=cfg.noise_std)
@@ -97,7 +110,7 @@ def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
     for i in anchor_rows:
         shipped.add_anchor(room.frame(0, i)[0], room.sequences[0][i], intrinsics=K)
     anchor_poses = room.sequences[0][list(anchor_rows)]
-    fused, top1, refused = [], [], []
+    fused, top1, refused, mahalanobis = [], [], [], []
     for i in range(0, FRAMES, QUERY_EVERY):
         gt = room.sequences[1][i]
         dist, angle = _pose_distance(anchor_poses, gt)
@@ -109,6 +122,7 @@ def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
             continue
         assert len(r.anchor_ids) == 3
         fused.append(_errors(r.world_from_cam, gt))
+        mahalanobis.append(_mahalanobis(r.world_from_cam, r.covariance, gt))
         # candidates are in retrieval order: row 0 is the most similar anchor's
         top1.append(_errors(r.candidates[0], gt))
     fused_a, top1_a = np.array(fused), np.array(top1)
@@ -118,7 +132,7 @@ def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
         f"{np.median(top1_a[:, 0]):.3f} m / {np.median(top1_a[:, 1]):.2f}°"
     )
     assert len(fused) >= 10 and len(fused) >= 2 * len(refused)
-    return {"fused": fused_a, "top1": top1_a}
+    return {"fused": fused_a, "top1": top1_a, "mahalanobis": np.array(mahalanobis)}
 
 
 @pytest.mark.slow
@@ -131,6 +145,21 @@ def test_fusing_three_anchors_beats_the_best_anchor_in_position(top3_vs_top1):
 def test_fusing_three_anchors_beats_the_best_anchor_in_rotation(top3_vs_top1):
     fused, top1 = top3_vs_top1["fused"][:, 1], top3_vs_top1["top1"][:, 1]
     assert np.median(fused) < np.median(top1)
+
+
+CHI2_3DOF_95 = 7.815  # 95 % of a 3-D Gaussian lies within this squared Mahalanobis distance
+
+
+@pytest.mark.slow
+def test_the_reported_covariance_contains_the_true_pose_on_most_frames(top3_vs_top1, shipped):
+    """Honest covariance (from the model's calibration in the checkpoint + candidate spread):
+    the true pose lies inside the reported 95 % ellipsoid on at least 80 % of the frames, in
+    position and in rotation, so a filter fed with it is not over-confident."""
+    assert shipped.calibration is not None, "the shipped model carries its calibration"
+    d2 = top3_vs_top1["mahalanobis"]
+    inside = np.mean(d2 <= CHI2_3DOF_95, axis=0)
+    print(f"\ninside the 95 % ellipsoid: position {inside[0]:.0%}, rotation {inside[1]:.0%}")
+    assert inside[0] >= 0.8 and inside[1] >= 0.8
 
 
 def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
@@ -166,9 +195,10 @@ def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="shipped model a4f0646e: median position error with ray intersection 0.387 m vs "
-    "composition 0.236 m over 8 surrounded queries (rays better in 2/8); its translation "
-    "directions are off by a median ~35° here, and the ring's centre is the query itself",
+    reason="shipped model a4f0646e (auto = bf16_full inference): median position error with ray "
+    "intersection 0.379 m vs composition 0.256 m over 8 surrounded queries (rays better in "
+    "2/8; fp32: 0.387 vs 0.236 m); its translation directions are off by a median ~35° here, "
+    "and the ring's centre is the query itself",
 )
 def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
     """Both position methods fuse the same four predictions (the robust rotation is shared);
