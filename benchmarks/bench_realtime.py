@@ -69,9 +69,9 @@ from relformer_ros.model.relformer import Relformer, build_model
 from relformer_ros.models import default_model_path
 
 TEST_ROOT = ROOT / "data_cache" / "benchmark" / "test"
-RENDER_TEST = [
-    "relformer-render", str(TEST_ROOT), "--num-scenes", "8", "--seed", "2000",
-    "--config", str(ROOT / "config" / "render" / "benchmark.yaml"),
+RENDER_TEST = [  # relformer-render, with this interpreter (the venv need not be activated)
+    sys.executable, "-m", "relformer_ros.tools.render", str(TEST_ROOT), "--num-scenes", "8",
+    "--seed", "2000", "--config", str(ROOT / "config" / "render" / "benchmark.yaml"),
 ]  # fmt: skip
 PRECISIONS = ("fp32", "bf16", "bf16_full", "int8")
 

@@ -10,13 +10,15 @@ bash scripts/setup.sh
 # shellcheck disable=SC1091
 . .venv/bin/activate
 
-render() {  # render DIR NUM SEED
-  [ -d "$1" ] || relformer-render "$1" --num-scenes "$2" --seed "$3" \
-    --config config/render/benchmark.yaml
+render() {  # render DIR NUM SEED CONFIG
+  [ -d "$1" ] || relformer-render "$1" --num-scenes "$2" --seed "$3" --config "$4"
 }
-render data_cache/benchmark/train 40 1000
-render data_cache/benchmark/val 4 3000
-render data_cache/benchmark/test 8 2000
+# Training and test scenes: three independent mapping passes and a query pass that revisits
+# one of them (training uses the mapping passes only; the seen protocol queries the revisiting
+# pass); validation scenes: four independent passes (docs/results.md).
+render data_cache/benchmark/train 40 1000 config/render/benchmark.yaml
+render data_cache/benchmark/val 4 3000 config/render/benchmark_val.yaml
+render data_cache/benchmark/test 8 2000 config/render/benchmark.yaml
 
 train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes to a no-op
   local out=$1
@@ -26,8 +28,10 @@ train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes 
   relformer-train config/train/default.yaml --output-dir "$out" \
     --set feature_cache_dir=runs/default/cache "${resume[@]}" "$@"
 }
-# The shipped model (relformer_ros/models/default.pt is runs/default/best.pt).
+# The shipped model (relformer_ros/models/default.pt is runs/default/best.pt), with its error
+# measured on the validation scenes for the localizer's covariance.
 train runs/default
+relformer-calibrate runs/default/best.pt --root data_cache/benchmark/val --threads 2
 # Ablations at a third of the budget (4 of the 12 epochs, the same schedule): the full model's
 # own 4-epoch checkpoint is runs/default/epoch-004.pt.
 train runs/variant-conv --epochs 4 --set model.variant=conv
