@@ -1,4 +1,4 @@
-"""Inference precision for the relative pose branches on CPU: fp32, bf16 or int8.
+"""Inference precision on CPU: fp32, bf16 (branches), bf16_full (backbone too), int8, auto.
 
 What changes is where the time goes: the backbone (60-70 % of the default model's frame) and
 the pair projection, aggregator and heads of both branches (90 % of the paper-size model's):
@@ -16,8 +16,8 @@ the pair projection, aggregator and heads of both branches (90 % of the paper-si
   passed the accuracy check of benchmarks/bench_realtime.py (docs/performance.md). The node's
   default.
 
-Outputs are float32 whatever the precision; ``tests`` check each against fp32 with the shipped
-model (test/model/test_inference.py).
+Outputs are float32 whatever the precision; test/model/test_inference.py checks each against
+fp32 with the shipped model, within stated tolerances.
 """
 
 from __future__ import annotations
