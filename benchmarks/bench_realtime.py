@@ -188,6 +188,19 @@ class _Backbone:
 
 
 # -- accuracy on the unseen benchmark --------------------------------------------------------------
+def _with_average(
+    out: dict[str, dict[str, tuple[float, float]]],
+) -> dict[str, dict[str, tuple[float, float]]]:
+    """Adds 'Avg.' (mean of the per-scene medians, as in the paper's tables) per precision."""
+    for by_scene in out.values():
+        values = list(by_scene.values())
+        by_scene["Avg."] = (
+            statistics.mean(v[0] for v in values),
+            statistics.mean(v[1] for v in values),
+        )
+    return out
+
+
 def accuracy(threads: int, max_queries: int) -> dict[str, dict[str, tuple[float, float]]]:
     """precision -> scene -> (median position m, median rotation deg), plus 'Avg.'."""
     from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs
@@ -235,13 +248,7 @@ def accuracy(threads: int, max_queries: int) -> dict[str, dict[str, tuple[float,
             )
             pos, rot = pose_errors(np.asarray(est), gt)
             out[p][sp.scene] = (float(np.median(pos)), float(np.median(rot)))
-    for p in PRECISIONS:
-        scenes = list(out[p].values())
-        out[p]["Avg."] = (
-            statistics.mean(s[0] for s in scenes),
-            statistics.mean(s[1] for s in scenes),
-        )
-    return out
+    return _with_average(out)
 
 
 def localizer_accuracy(
@@ -275,13 +282,7 @@ def localizer_accuracy(
                 est.append(r.world_from_cam)
             pos, rot = pose_errors(np.stack(est), gt)
             out[p][scene.name] = (float(np.median(pos)), float(np.median(rot)))
-    for p in PRECISIONS:
-        values = list(out[p].values())
-        out[p]["Avg."] = (
-            statistics.mean(v[0] for v in values),
-            statistics.mean(v[1] for v in values),
-        )
-    return out
+    return _with_average(out)
 
 
 # -- report ----------------------------------------------------------------------------------------
