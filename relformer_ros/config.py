@@ -18,12 +18,30 @@ class ConfigError(ValueError):
     """A config file or mapping does not match its dataclass (unknown key, wrong type)."""
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that rejects a key given twice in one mapping (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_yaml(path: str | pathlib.Path) -> dict[str, Any]:
-    """Read a YAML file that holds one mapping (an empty file gives ``{}``)."""
+    """Read a YAML file that holds one mapping (an empty file gives ``{}``).
+
+    A key given twice in a mapping is an error (a typo'd override must not pass silently).
+    """
     path = pathlib.Path(path)
     try:
         with path.open() as f:
-            data = yaml.safe_load(f)
+            data = yaml.load(f, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
     except yaml.YAMLError as e:

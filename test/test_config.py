@@ -1,11 +1,12 @@
 """Config loading: frozen dataclasses from YAML, defaults, nested types, unknown keys rejected."""
 
 import dataclasses
+import pathlib
 from typing import Literal
 
 import pytest
 
-from relformer_ros.config import ConfigError, from_dict, load, replace, to_dict
+from relformer_ros.config import ConfigError, from_dict, load, load_yaml, replace, to_dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +75,25 @@ def test_file_errors_name_the_file(tmp_path):
     unknown.write_text("bogus: 1\n")
     with pytest.raises(ConfigError, match=r"unknown.yaml: unknown key"):
         load(Outer, unknown)
+
+
+def test_a_key_given_twice_is_rejected_at_any_depth(tmp_path):
+    top = tmp_path / "top.yaml"
+    top.write_text("name: a\nname: b\n")
+    with pytest.raises(ConfigError, match=r"top\.yaml.*duplicate key 'name'"):
+        load(Outer, top)
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("inner:\n  layers: 2\n  layers: 3\n")
+    with pytest.raises(ConfigError, match="duplicate key 'layers'"):
+        load(Outer, nested)
+
+
+def test_every_shipped_config_loads_without_duplicate_keys():
+    root = pathlib.Path(__file__).resolve().parents[1] / "config"
+    files = sorted(root.rglob("*.yaml"))
+    assert len(files) >= 8
+    for f in files:
+        assert isinstance(load_yaml(f), dict), f
 
 
 def test_round_trip_and_replace_copy_never_mutate():

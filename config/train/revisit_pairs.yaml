@@ -8,7 +8,7 @@
 #   relformer-render data_cache/benchmark_revisit/val --num-scenes 4 --seed 3000 \
 #     --config config/render/benchmark_revisit_all.yaml
 #   relformer-train config/train/revisit_pairs.yaml
-model: cpu preset with 7x7 maps and 3x3 pair projections, frozen ImageNet
+# The default recipe (config/train/default.yaml): cpu preset, 7x7 maps, 3x3 pair projections, frozen ImageNet
 # Lite0 backbone (features computed once, the centred view of each image), branches trained on
 # pairs mined from 40 synthetic training scenes (seeds 1000-1039), validated on 4 other scenes
 # (seeds 3000-3003). Adam as in the paper (0.9/0.999, eps 1e-10, weight decay 1e-4) but lr 1e-3
