@@ -18,6 +18,9 @@ relformer_localizer:
     # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU
     # has native bf16 (AVX512-BF16 / AMX), else fp32), fp32, bf16 or int8.
     inference_precision: auto
+    # (read-only) run each frame/anchor pair in both orders and average the two relative poses
+    # (twice the branch cost, the backbone once; more accurate, docs/results.md).
+    symmetric_inference: true
     # anchors retrieved per frame by global-descriptor similarity, then fused. [1, 64]
     top_k: 3
     # smallest cosine similarity of a retrieved anchor; a frame with none above it is not

@@ -41,7 +41,7 @@ def load_yaml(path: str | pathlib.Path) -> dict[str, Any]:
     path = pathlib.Path(path)
     try:
         with path.open() as f:
-            data = yaml.load(f, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
+            data = yaml.load(f, Loader=_UniqueKeyLoader)  # a SafeLoader
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
     except yaml.YAMLError as e:

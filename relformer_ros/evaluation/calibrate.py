@@ -23,11 +23,15 @@ from relformer_ros.model.relformer import Relformer
 logger = logging.getLogger(__name__)
 
 
-def calibrate(model: Relformer, cfg: EvalConfig) -> Calibration:
-    """The model's error on ``cfg``'s evaluation pairs (held-out scenes; ``cfg.models`` unused)."""
+def calibrate(model: Relformer, cfg: EvalConfig, symmetric: bool = True) -> Calibration:
+    """The model's error on ``cfg``'s evaluation pairs (held-out scenes; ``cfg.models`` unused).
+
+    symmetric: measure the symmetric predictions (both pair orders averaged), as the localizer
+        makes them by default (``LocalizerConfig.symmetric``); False: the forward pass alone.
+    """
     pos_all, rot_all, scenes = [], [], []
     for sp in build_pairs(cfg):
-        est = predict_query_poses(model, sp, cfg.device)
+        est = predict_query_poses(model, sp, cfg.device, symmetric=symmetric)
         gt = np.stack([f.world_from_cam for f in sp.queries])
         pos, rot = pose_errors(est, gt)
         pos_all.append(pos)
@@ -46,9 +50,12 @@ def calibrate(model: Relformer, cfg: EvalConfig) -> Calibration:
         references=cfg.references,
         median_position_m=float(np.median(pos)),
         median_rotation_deg=float(np.median(rot)),
+        symmetric=symmetric,
     )
     logger.info(
-        "calibration on %d pairs of %d scenes: 1σ %.3f m / %.2f° per axis (medians %.3f m / %.2f°)",
+        "%s calibration on %d pairs of %d scenes: 1σ %.3f m / %.2f° per axis "
+        "(medians %.3f m / %.2f°)",
+        "symmetric" if symmetric else "forward",
         cal.pairs,
         len(scenes),
         cal.position_sigma_m,

@@ -50,6 +50,9 @@ class EvalConfig:
         by descriptor among database frames within ``overlap_distance_m`` and
         ``overlap_angle_deg`` of the query's true pose, like a published pair list: it measures
         the regressor on pairs that overlap, and uses ground truth to build them).
+    pair_orders: how each model is run: ``forward`` (query, reference) as trained;
+        ``symmetric`` both orders averaged (``model.symmetric``, the localizer's default);
+        ``both``: one row each, the symmetric one named ``<name>, symmetric``.
     """
 
     data: DatasetConfig
@@ -64,6 +67,7 @@ class EvalConfig:
     references: Literal["retrieval", "overlap"] = "retrieval"
     overlap_distance_m: float = 1.0
     overlap_angle_deg: float = 30.0
+    pair_orders: Literal["forward", "symmetric", "both"] = "both"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,16 +153,29 @@ def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
     return out
 
 
-def predict_query_poses(model: Relformer, pairs: ScenePairs, device: str = "cpu") -> np.ndarray:
-    """(N, 4, 4) query poses recovered from the model's relative poses."""
+SYMMETRIC_SUFFIX = ", symmetric"
+
+
+def predict_query_poses(
+    model: Relformer, pairs: ScenePairs, device: str = "cpu", symmetric: bool | None = False
+) -> np.ndarray | dict[bool, np.ndarray]:
+    """(N, 4, 4) query poses recovered from the model's relative poses.
+
+    symmetric: average both pair orders (``model.symmetric``); None: both ways, returned as
+    {False: forward poses, True: symmetric poses} (the backbone features computed once).
+    """
     frames = list(dict.fromkeys([*pairs.queries, *pairs.references]))
     index = {id(f): i for i, f in enumerate(frames)}
     bank = compute_bank(model, frames, dtype=torch.float32, device=device, desc=pairs.scene)
     qi = np.array([index[id(f)] for f in pairs.queries])
     ri = np.array([index[id(f)] for f in pairs.references])
-    t, R = predict_on_bank(model, bank, qi, ri, device)
     world_from_ref = np.stack([f.world_from_cam for f in pairs.references])
-    return np.asarray(apply_relative_pose(world_from_ref, R, t, frame=model.cfg.translation_frame))
+    out = {}
+    for sym in (False, True) if symmetric is None else (symmetric,):
+        t, R = predict_on_bank(model, bank, qi, ri, device, symmetric=sym)
+        frame = model.cfg.translation_frame
+        out[sym] = np.asarray(apply_relative_pose(world_from_ref, R, t, frame=frame))
+    return out if symmetric is None else out[symmetric]
 
 
 def evaluate(cfg: EvalConfig) -> EvalReport:
@@ -171,13 +188,20 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
         model, _, _ = load_checkpoint(path, map_location=cfg.device)
         methods[name] = model
     report = EvalReport({}, {}, {})
+    orders = {"forward": False, "symmetric": True, "both": None}[cfg.pair_orders]
     for sp in scene_pairs:
         gt = np.stack([f.world_from_cam for f in sp.queries])
+        estimates: dict[str, np.ndarray] = {}
         for name, model in methods.items():
             if model is None:
-                est = np.stack([f.world_from_cam for f in sp.references])
+                estimates[name] = np.stack([f.world_from_cam for f in sp.references])
+                continue
+            est = predict_query_poses(model, sp, cfg.device, symmetric=orders)
+            if orders is None:
+                estimates[name], estimates[name + SYMMETRIC_SUFFIX] = est[False], est[True]
             else:
-                est = predict_query_poses(model, sp, cfg.device)
+                estimates[name] = est
+        for name, est in estimates.items():
             pos, rot = pose_errors(est, gt)
             report.results.setdefault(name, {})[sp.scene] = summarize(pos, rot)
             report.errors.setdefault(name, {})[sp.scene] = (pos, rot)
@@ -185,7 +209,7 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
         logger.info(
             "scene %s: %s",
             sp.scene,
-            {m: round(report.results[m][sp.scene].median_rotation_deg, 2) for m in methods},
+            {m: round(report.results[m][sp.scene].median_rotation_deg, 2) for m in estimates},
         )
     _write(cfg, report, scene_pairs)
     return report

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_write, atomic_write_text
 from relformer_ros.config import to_dict
-from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig, evaluate
+from relformer_ros.evaluation.evaluate import NEAREST, SYMMETRIC_SUFFIX, EvalConfig, evaluate
 from relformer_ros.evaluation.metrics import ErrorSummary
 from relformer_ros.evaluation.plots import plot_error_cdfs
 from relformer_ros.evaluation.report import (
@@ -244,8 +244,9 @@ def _run_fold(
         (old_name, path), *_ = meta["config"]["models"].items()
         checkpoint = train_dir / pathlib.Path(path).name  # still right if the folder moved
         if (name := model_name(eval_cfg)) != old_name:  # same fold model, new display name
-            results = {name if m == old_name else m: r for m, r in results.items()}
-            errors = {name if m == old_name else m: e for m, e in errors.items()}
+            new = {old_name: name, old_name + SYMMETRIC_SUFFIX: name + SYMMETRIC_SUFFIX}
+            results = {new.get(m, m): r for m, r in results.items()}
+            errors = {new.get(m, m): e for m, e in errors.items()}
         reused = True
     else:
         checkpoint = _train_fold(tcfg, resume, progress)

@@ -25,6 +25,7 @@ from relformer_ros.geometry.poses import (
 )
 from relformer_ros.geometry.rotations import (
     axis_angle_to_matrix,
+    interpolate_rotation,
     is_rotation_matrix,
     matrix_to_axis_angle,
     matrix_to_quat,
@@ -43,6 +44,7 @@ __all__ = [
     "axis_angle_to_matrix",
     "chordal_mean_rotation",
     "compose",
+    "interpolate_rotation",
     "intersect_rays",
     "invert",
     "is_rotation_matrix",

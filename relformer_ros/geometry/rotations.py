@@ -212,3 +212,16 @@ def is_rotation_matrix(R: Array, atol: float = 1e-5) -> Array:
     eye = torch.eye(3, dtype=R.dtype, device=R.device)
     orthogonal = ((R.transpose(-1, -2) @ R - eye).abs() <= atol).all(-1).all(-1)
     return orthogonal & ((torch.linalg.det(R) - 1).abs() <= atol)
+
+
+@numpy_or_torch("R_a", "R_b")
+def interpolate_rotation(R_a: Array, R_b: Array, w: float = 0.5) -> Array:
+    """Geodesic interpolation ``R_a exp(w log(R_aᵀ R_b))`` of (..., 3, 3) rotations.
+
+    w = 0 gives R_a, w = 1 gives R_b, w = 0.5 the geodesic midpoint (the unique mean of two
+    rotations less than π apart).
+    """
+    check_shape(R_a, "R_a", (3, 3))
+    check_shape(R_b, "R_b", (3, 3))
+    delta = matrix_to_axis_angle(R_a.transpose(-1, -2) @ R_b)
+    return R_a @ axis_angle_to_matrix(w * delta)

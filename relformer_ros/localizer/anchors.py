@@ -214,6 +214,7 @@ class AnchorBuffer:
             }
             projected = [self._projected[a.id] for a in anchors]
             cache["projected"] = ProjectedReference.cat(projected) if projected else None
+            cache["features"] = Features.cat([a.features for a in anchors]) if anchors else None
             self._cache = cache
         return self._cache
 
@@ -235,6 +236,14 @@ class AnchorBuffer:
     def projected_rows(self, rows: np.ndarray) -> ProjectedReference:
         """Projected reference features (float32) of the given stacked rows."""
         stacked = self._stack()["projected"]
+        if stacked is None:
+            raise AnchorError("the anchor buffer is empty")
+        index = torch.as_tensor(rows, dtype=torch.long)
+        return stacked.map(lambda t: t.index_select(0, index).float())  # type: ignore[union-attr]
+
+    def feature_rows(self, rows: np.ndarray) -> Features:
+        """Stored backbone features (float32) of the given stacked rows."""
+        stacked = self._stack()["features"]
         if stacked is None:
             raise AnchorError("the anchor buffer is empty")
         index = torch.as_tensor(rows, dtype=torch.long)

@@ -53,6 +53,8 @@ class LocalizerConfig:
     threads: torch intra-op threads (0: leave torch's setting).
     inference_precision: compute precision of the relative-pose branches (``auto``: bf16 where
         the CPU has native bf16, else fp32; see ``relformer_ros.model.inference``).
+    symmetric: run each (frame, anchor) pair in both orders and average the two estimates
+        (``relformer_ros.model.symmetric``): twice the branch cost, the backbone once.
     feature_dtype: storage precision of anchor features.
     keep_images: store each anchor's model-input image (PNG) so that anchors can be re-encoded
         by another model.
@@ -67,6 +69,7 @@ class LocalizerConfig:
     min_similarity: float = 0.0
     threads: int = 2
     inference_precision: InferencePrecision = "auto"
+    symmetric: bool = True
     feature_dtype: Literal["float16", "float32"] = "float16"
     keep_images: bool = True
     thumbnail_size: tuple[int, int] = (64, 48)
@@ -142,6 +145,14 @@ class Localizer:
                 model_rotation_sigma_deg=self.calibration.rotation_sigma_deg,
             )
             cfg = dataclasses.replace(cfg, fusion=fusion)
+            if self.calibration.symmetric != cfg.symmetric:
+                logger.warning(
+                    "the model's calibration measured %s predictions, but symmetric is %s: "
+                    "recalibrate with relformer-calibrate%s for a matching covariance",
+                    "symmetric" if self.calibration.symmetric else "forward",
+                    cfg.symmetric,
+                    "" if cfg.symmetric else " --forward-only",
+                )
         elif cfg.use_model_calibration:
             logger.warning(
                 "the model has no calibration: the covariance uses the configured model error "
@@ -346,9 +357,14 @@ class Localizer:
                 return NotLocalized(reason, stamp_ns, timings_ms=clock.laps)
             ids = tuple(int(i) for i in self.buffer.stacked_ids[rows])
             ref = self.buffer.projected_rows(rows)
+            ref_feats = self.buffer.feature_rows(rows) if cfg.symmetric else None
             poses = self.buffer.poses[rows]
         clock.lap("retrieval")
-        out = self.engine.relative_pose(dataclasses.replace(feats, global_desc=None), ref)
+        query = dataclasses.replace(feats, global_desc=None)
+        if ref_feats is None:
+            out = self.engine.relative_pose(query, ref)
+        else:
+            out = self.engine.symmetric_relative_pose(query, ref_feats, ref)
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
         similarities = tuple(float(s) for s in sims)

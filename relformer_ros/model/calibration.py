@@ -23,7 +23,10 @@ CALIBRATION_KEY = "calibration"
 
 @dataclasses.dataclass(frozen=True)
 class Calibration:
-    """Per-axis 1σ of one relative-pose prediction, and what it was measured on."""
+    """Per-axis 1σ of one relative-pose prediction, and what it was measured on.
+
+    symmetric: measured on symmetric predictions (both pair orders averaged) or the forward pass.
+    """
 
     position_sigma_m: float
     rotation_sigma_deg: float
@@ -33,6 +36,7 @@ class Calibration:
     references: str
     median_position_m: float
     median_rotation_deg: float
+    symmetric: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "scenes": list(self.scenes)}
@@ -40,6 +44,8 @@ class Calibration:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Calibration:
         fields = {f.name for f in dataclasses.fields(cls)}
+        # calibrations written before symmetric inference existed measured the forward pass
+        data = {"symmetric": False, **data}
         if set(data) != fields:
             raise ValueError(f"calibration fields {sorted(data)} != {sorted(fields)}")
         cal = cls(**{**data, "scenes": tuple(data["scenes"])})

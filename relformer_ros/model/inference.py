@@ -33,6 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
+from relformer_ros.model.symmetric import combine_directions
 
 logger = logging.getLogger(__name__)
 
@@ -79,7 +80,8 @@ def resolve_precision(requested: str, bf16_native: bool | None = None) -> str:
 class InferenceModel:
     """A Relformer prepared for inference at one precision; the localizer's hot path.
 
-    Same three stages as ``Relformer`` (``extract``, ``project_reference``, ``relative_pose``).
+    Same three stages as ``Relformer`` (``extract``, ``project_reference``, ``relative_pose``),
+    plus ``symmetric_relative_pose`` (both pair orders averaged).
     Features come out in float32, projected references in ``compute_dtype``, poses in float32;
     inputs of any float dtype are cast on the way in.
     The wrapped model is copied, never modified.
@@ -131,6 +133,19 @@ class InferenceModel:
         """As ``Relformer.relative_pose``; 't', 'rot_params' and 'R' in float32."""
         out = self.net.relative_pose(self._cast(query), self._cast(ref))
         return {k: v.float() for k, v in out.items()}
+
+    @torch.no_grad()
+    def symmetric_relative_pose(
+        self, query: Features, ref: Features, ref_projected: ProjectedReference | None = None
+    ) -> dict[str, Tensor]:
+        """``ref_from_query`` averaged over both pair orders (``model.symmetric``), float32.
+
+        ref: the references' backbone features (the query side of the swapped pass);
+        ref_projected: their ``project_reference`` output if cached (else computed here).
+        """
+        forward = self.relative_pose(query, ref if ref_projected is None else ref_projected)
+        backward = self.relative_pose(ref, query)
+        return combine_directions(forward, backward, self.cfg.translation_frame)
 
 
 def _prepare_branch(branch: nn.Module, precision: str) -> nn.Module:

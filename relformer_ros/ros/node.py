@@ -201,7 +201,8 @@ class LocalizerNode(Node):
         source = "calibrated" if loc.calibration is not None else "not calibrated, configured"
         self._log.info(
             f"model {path} (fingerprint {loc.model_fingerprint[:12]}), inference "
-            f"{loc.engine.precision} (requested {s.inference_precision}); model error "
+            f"{loc.engine.precision} (requested {s.inference_precision}"
+            f"{', symmetric' if loc.cfg.symmetric else ''}); model error "
             f"{fusion.model_position_sigma_m:.2f} m / {fusion.model_rotation_sigma_deg:.1f} deg "
             f"per axis ({source})"
         )

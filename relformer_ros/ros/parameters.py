@@ -134,6 +134,13 @@ SPECS: tuple[Spec, ...] = (
         choices=PRECISIONS,
     ),
     Spec(
+        "symmetric_inference",
+        _LOC.symmetric,
+        "Run each frame/anchor pair in both orders and average the two relative poses (twice "
+        "the branch cost, the backbone once; more accurate, docs/results.md).",
+        read_only=True,
+    ),
+    Spec(
         "top_k",
         _LOC.top_k,
         "Anchors retrieved per frame (by global-descriptor similarity) and fused.",
@@ -285,6 +292,7 @@ class NodeSettings:
     threads: int
     precision: str
     inference_precision: str
+    symmetric_inference: bool
     top_k: int
     min_similarity: float
     fusion_mode: str
@@ -326,6 +334,7 @@ class NodeSettings:
             threads=self.threads,
             feature_dtype=self.precision,
             inference_precision=self.inference_precision,
+            symmetric=self.symmetric_inference,
             keyframe_distance_m=self.keyframe_distance_m,
             keyframe_angle_deg=self.keyframe_angle_deg,
             buffer=dataclasses.replace(_BUFFER, capacity=self.max_anchors),

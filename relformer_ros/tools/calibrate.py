@@ -23,6 +23,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--references", choices=["retrieval", "overlap"], default="overlap",
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
     p.add_argument("--max-queries", type=int, default=100, help="queries per scene (0: all)")
+    p.add_argument(
+        "--forward-only",
+        action="store_true",
+        help="measure the forward pass alone (for a localizer with symmetric inference off); "
+        "default: symmetric predictions, as the localizer makes them",
+    )
     p.add_argument("--output", help="write the calibrated checkpoint here instead")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--log-level", default="INFO")
@@ -51,13 +57,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         model, _, _ = load_checkpoint(args.checkpoint)
-        cal = calibrate(model, cfg)
+        cal = calibrate(model, cfg, symmetric=not args.forward_only)
         path = write_calibration(args.checkpoint, cal, args.output)
     except (CheckpointError, ValueError, OSError) as e:
         print(f"relformer-calibrate: error: {e}", file=sys.stderr)
         return 1
     print(
-        f"{path}: 1σ per axis {cal.position_sigma_m:.3f} m / {cal.rotation_sigma_deg:.2f}° "
+        f"{path}: {'forward' if args.forward_only else 'symmetric'} predictions, 1σ per axis "
+        f"{cal.position_sigma_m:.3f} m / {cal.rotation_sigma_deg:.2f}° "
         f"from {cal.pairs} pairs of {len(cal.scenes)} scenes under {cal.root} (medians "
         f"{cal.median_position_m:.3f} m / {cal.median_rotation_deg:.2f}°)"
     )

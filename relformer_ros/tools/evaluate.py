@@ -25,6 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-queries", type=int, help="queries per scene (evenly spaced; 0: all)")
     p.add_argument("--references", choices=["retrieval", "overlap"],
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
+    p.add_argument("--pair-orders", choices=["forward", "symmetric", "both"],
+                   help="run each model forward, symmetric (both orders averaged) or both "
+                   "(one row each; default)")  # fmt: skip
     p.add_argument("--threads", type=int)
     p.add_argument("--log-level", default="INFO")
     return p
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         ("max_queries_per_scene", args.max_queries),
         ("threads", args.threads),
         ("references", args.references),
+        ("pair_orders", args.pair_orders),
     ):
         if value is not None:
             data[key] = value

@@ -77,6 +77,8 @@ class TrainConfig:
     val_pairs: validation queries, drawn once, fixed; each gets the most similar frame of
         another sequence within ``val_overlap`` (metres, degrees) of its pose, as a mapping pass
         would provide (pure retrieval mixes retrieval failures into the model's score).
+    val_symmetric: score validation (and so choose ``best.pt``) on symmetric predictions, both
+        pair orders averaged, as the localizer makes them (``relformer_ros.model.symmetric``).
     checkpoint_every_epochs: also keep ``epoch-NNN.pt`` every this many epochs (0: only
         ``last.pt`` and ``best.pt``).
     init_checkpoint: start from this checkpoint's weights (fine-tuning; its model config must
@@ -97,6 +99,7 @@ class TrainConfig:
     pairs_per_epoch: int = 0
     val_pairs: int = 256
     val_overlap: tuple[float, float] = (1.0, 30.0)
+    val_symmetric: bool = False
     val_every_epochs: int = 1
     seed: int = 0
     output_dir: str = "runs/train"

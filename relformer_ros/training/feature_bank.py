@@ -29,6 +29,7 @@ from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.transforms import TransformConfig, build_transform
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.relformer import Features, Relformer
+from relformer_ros.model.symmetric import combine_directions
 
 logger = logging.getLogger(__name__)
 
@@ -221,10 +222,12 @@ def predict_on_bank(
     ref_rows: np.ndarray,
     device: torch.device | str = "cpu",
     batch: int = 64,
+    symmetric: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Predicted (t (P, 3), R (P, 3, 3)) float64 for image pairs of the bank's test-time view.
 
-    Runs in eval mode (restoring the previous mode) in batches of ``batch`` pairs.
+    symmetric: average both pair orders (``relformer_ros.model.symmetric``), as the localizer
+        does by default. Runs in eval mode (restoring the previous mode) in batches of ``batch``.
     """
     was = model.training
     model.eval()
@@ -233,7 +236,11 @@ def predict_on_bank(
     for s in range(0, len(q_all), batch):
         q, r = q_all[s : s + batch], r_all[s : s + batch]
         view = torch.zeros(len(q), dtype=torch.long)
-        out = model.relative_pose(bank.gather(q, view, device), bank.gather(r, view, device))
+        fq, fr = bank.gather(q, view, device), bank.gather(r, view, device)
+        out = model.relative_pose(fq, fr)
+        if symmetric:
+            back = model.relative_pose(fr, fq)
+            out = combine_directions(out, back, model.cfg.translation_frame)
         ts.append(out["t"].double().cpu().numpy())
         Rs.append(out["R"].double().cpu().numpy())
     model.train(was)

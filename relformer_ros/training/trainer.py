@@ -152,10 +152,17 @@ def validation_pairs(
 
 
 def evaluate_pairs(
-    model: Relformer, bank: FeatureBank, pairs: PairSet, device: torch.device
+    model: Relformer,
+    bank: FeatureBank,
+    pairs: PairSet,
+    device: torch.device,
+    symmetric: bool = False,
 ) -> dict[str, float]:
-    """Median errors of the recovered query poses and of the nearest-anchor baseline."""
-    t, R = predict_on_bank(model, bank, pairs.query, pairs.ref, device)
+    """Median errors of the recovered query poses and of the nearest-anchor baseline.
+
+    symmetric: the model's predictions averaged over both pair orders.
+    """
+    t, R = predict_on_bank(model, bank, pairs.query, pairs.ref, device, symmetric=symmetric)
     est = np.asarray(
         apply_relative_pose(pairs.world_from_ref, R, t, frame=model.cfg.translation_frame)
     )
@@ -364,7 +371,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 if val_pairs is not None and (
                     (epoch + 1) % cfg.val_every_epochs == 0 or last_epoch
                 ):
-                    record.update(evaluate_pairs(model, val_bank, val_pairs, device))
+                    record.update(
+                        evaluate_pairs(model, val_bank, val_pairs, device, cfg.val_symmetric)
+                    )
                     score = _score(record)
                     record["val_score"] = score
                     if score < best:

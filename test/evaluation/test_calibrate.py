@@ -56,17 +56,22 @@ def test_calibration_matches_the_evaluation_errors_and_reaches_the_localizer(
     torch.set_num_threads(1)
     model, _, meta = load_checkpoint(tiny_checkpoint)
     cal = calibrate(model.eval(), _cfg(tiny_scenes_root, tmp_path))
-    # the same pairs as relformer-eval: its per-pair errors give the same sigmas
+    forward = calibrate(model.eval(), _cfg(tiny_scenes_root, tmp_path), symmetric=False)
+    assert cal.symmetric and not forward.symmetric
+    # the same pairs as relformer-eval: its per-pair errors give the same sigmas, the symmetric
+    # calibration those of the symmetric rows, the forward one those of the forward rows
     cfg = _cfg(tiny_scenes_root, tmp_path)
     report = evaluate(dataclasses.replace(cfg, models={"tiny": str(tiny_checkpoint)}))
-    pos = np.concatenate([report.errors["tiny"][s][0] for s in report.errors["tiny"]])
-    rot = np.concatenate([report.errors["tiny"][s][1] for s in report.errors["tiny"]])
-    assert cal.pairs == len(pos) == 12
-    assert cal.position_sigma_m == pytest.approx(np.sqrt(np.mean(pos**2) / 3))
-    assert cal.rotation_sigma_deg == pytest.approx(
-        np.degrees(np.sqrt(np.mean(np.radians(rot) ** 2) / 3))
-    )
-    assert cal.median_rotation_deg == pytest.approx(np.median(rot))
+    for c, name in ((cal, "tiny, symmetric"), (forward, "tiny")):
+        pos = np.concatenate([report.errors[name][s][0] for s in report.errors[name]])
+        rot = np.concatenate([report.errors[name][s][1] for s in report.errors[name]])
+        assert c.pairs == len(pos) == 12
+        assert c.position_sigma_m == pytest.approx(np.sqrt(np.mean(pos**2) / 3))
+        assert c.rotation_sigma_deg == pytest.approx(
+            np.degrees(np.sqrt(np.mean(np.radians(rot) ** 2) / 3))
+        )
+        assert c.median_rotation_deg == pytest.approx(np.median(rot))
+    assert forward.median_rotation_deg != pytest.approx(cal.median_rotation_deg)
 
     out = write_calibration(tiny_checkpoint, cal, tmp_path / "calibrated.pt")
     _, _, new_meta = load_checkpoint(out)
@@ -101,7 +106,10 @@ def test_the_cli_calibrates_in_place_atomically_and_reports_bad_input(
     assert calibrate_main([*args, "--max-queries", "4", "--threads", "1"]) == 0
     assert "1σ per axis" in capsys.readouterr().out
     cal = read_calibration(load_checkpoint(path)[2]["extra"])
-    assert cal is not None and cal.pairs == 8 and cal.references == "retrieval"
+    assert cal is not None and cal.pairs == 8 and cal.references == "retrieval" and cal.symmetric
+    assert calibrate_main([*args, "--max-queries", "4", "--threads", "1", "--forward-only"]) == 0
+    assert "forward predictions" in capsys.readouterr().out
+    assert not read_calibration(load_checkpoint(path)[2]["extra"]).symmetric
     assert not list(tmp_path.glob("*.tmp*"))
 
 
@@ -109,6 +117,9 @@ def test_an_invalid_stored_calibration_is_refused():
     good = Calibration(0.3, 8.0, 10, ("a",), "root", "overlap", 0.2, 5.0).to_dict()
     assert read_calibration({}) is None
     assert read_calibration({CALIBRATION_KEY: good}).rotation_sigma_deg == 8.0
+    # written before symmetric inference existed: a forward-pass calibration
+    older = {k: v for k, v in good.items() if k != "symmetric"}
+    assert read_calibration({CALIBRATION_KEY: older}).symmetric is False
     for bad in ({**good, "position_sigma_m": -1.0}, {**good, "rotation_sigma_deg": float("nan")},
                 {k: v for k, v in good.items() if k != "pairs"}, {**good, "extra": 1}):  # fmt: skip
         with pytest.raises(CheckpointError, match="calibration is invalid"):

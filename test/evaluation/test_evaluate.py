@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from relformer_ros.data.pair_file import record_from_frames, write_pair_file
-from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig, build_pairs, evaluate
+from relformer_ros.evaluation.evaluate import (
+    NEAREST,
+    SYMMETRIC_SUFFIX,
+    EvalConfig,
+    build_pairs,
+    evaluate,
+)
 from relformer_ros.evaluation.metrics import pose_errors
 from relformer_ros.tools.evaluate import main as eval_main
 from relformer_ros.training.config import DatasetConfig, train_config_from_dict
@@ -38,7 +44,8 @@ def test_every_method_is_scored_on_the_same_pairs(tiny_scenes_root, tiny_checkpo
     )
     pairs = build_pairs(cfg)
     report = evaluate(cfg)
-    assert set(report.results) == {NEAREST, "tiny"}
+    sym = "tiny" + SYMMETRIC_SUFFIX
+    assert set(report.results) == {NEAREST, "tiny", sym}  # pair_orders "both" by default
     for sp in pairs:
         assert len(sp.queries) == 6 and all(r.scene == sp.scene for r in sp.references)
         assert all(q.sequence == "seq-02" for q in sp.queries)  # the test split
@@ -50,11 +57,22 @@ def test_every_method_is_scored_on_the_same_pairs(tiny_scenes_root, tiny_checkpo
         s = report.results[NEAREST][sp.scene]
         assert s.median_position_m == pytest.approx(np.median(pos))
         assert s.median_rotation_deg == pytest.approx(np.median(rot))
-        assert report.results["tiny"][sp.scene].count == 6
+        assert report.results["tiny"][sp.scene].count == report.results[sym][sp.scene].count == 6
+        assert report.results["tiny"][sp.scene] != report.results[sym][sp.scene]
     out = tmp_path / "eval"
     payload = json.loads((out / "results.json").read_text())
-    assert set(payload["results"]) == {NEAREST, "tiny"}
-    assert (out / "results.md").read_text().count("| tiny |") == 2
+    assert set(payload["results"]) == {NEAREST, "tiny", sym}
+    md = (out / "results.md").read_text()
+    assert md.count("| tiny |") == 2 and md.count(f"| {sym} |") == 2
+    assert (out / "error_cdf.png").stat().st_size > 0
+    # one order only: one row per model; the symmetric row is the same as in "both"
+    for orders, name in (("forward", "tiny"), ("symmetric", "tiny")):
+        one = evaluate(
+            dataclasses.replace(cfg, pair_orders=orders, output_dir=str(tmp_path / orders))
+        )
+        assert set(one.results) == {NEAREST, name}
+        expect = report.results["tiny" if orders == "forward" else sym]
+        assert one.results[name] == expect
     assert (out / "error_cdf.png").stat().st_size > 0
     assert len(list(out.glob("trajectory_*.png"))) == 2
 

@@ -9,7 +9,7 @@ import shutil
 import pytest
 import yaml
 
-from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig
+from relformer_ros.evaluation.evaluate import NEAREST, SYMMETRIC_SUFFIX, EvalConfig
 from relformer_ros.evaluation.metrics import ErrorSummary, average_of_medians
 from relformer_ros.evaluation.protocols import leave_one_scene_out, training_scenes
 from relformer_ros.evaluation.report import results_from_json
@@ -63,7 +63,7 @@ def test_each_fold_trains_without_its_scene_and_is_evaluated_on_it(loso, tiny_sc
         assert meta["protocol"] == "unseen"
         assert meta["config"]["data"]["scenes"] == [fold.scene]
         assert meta["config"]["models"] == {"relformer": str(fold.checkpoint)}
-        assert set(results) == {NEAREST, "relformer"}
+        assert set(results) == {NEAREST, "relformer", "relformer" + SYMMETRIC_SUFFIX}
         assert all(list(per) == [fold.scene] for per in results.values())
 
 
@@ -78,7 +78,7 @@ def test_merged_table_and_json_hold_every_fold(loso):
     assert payload["meta"]["protocol"] == "unseen"
     assert payload["meta"]["folds"][scenes[0]]["excluded_from_training"] == scenes[0]
     merged, _ = results_from_json((out / "results.json").read_text())
-    assert set(merged) == {NEAREST, "relformer"}
+    assert set(merged) == {NEAREST, "relformer", "relformer" + SYMMETRIC_SUFFIX}
     for method, per_scene in merged.items():
         assert list(per_scene) == scenes
         for scene in scenes:
@@ -120,7 +120,7 @@ def test_rerun_skips_finished_folds_and_finishes_interrupted_ones(loso, tmp_path
     assert any("resuming" in r.getMessage() for r in caplog.records)
     history = json.loads((out / f"fold-{scenes[0]}" / "train" / "history.json").read_text())
     assert [h["step"] for h in history] == [1, 2]
-    assert set(resumed.results) == {NEAREST, "tiny"}
+    assert set(resumed.results) == {NEAREST, "tiny", "tiny" + SYMMETRIC_SUFFIX}
     assert list(resumed.results["tiny"]) == scenes
 
 

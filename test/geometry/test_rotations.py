@@ -8,6 +8,7 @@ import torch
 
 from relformer_ros.geometry import (
     axis_angle_to_matrix,
+    interpolate_rotation,
     is_rotation_matrix,
     matrix_to_axis_angle,
     matrix_to_quat,
@@ -285,3 +286,35 @@ def test_gradcheck_matrix_to_quat_and_axis_angle():
     R = _rotations(np.random.default_rng(13), 3)
     _gradcheck(matrix_to_quat, R)
     _gradcheck(matrix_to_axis_angle, R)
+
+
+# -- geodesic interpolation -------------------------------------------------------------------
+
+
+def _angle_deg(Ra, Rb):
+    c = (np.trace(np.swapaxes(Ra, -1, -2) @ Rb, axis1=-2, axis2=-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def test_interpolate_rotation_ends_and_midpoint():
+    rng = np.random.default_rng(3)
+    Ra, Rb = _rotations(rng, 50), _rotations(rng, 50)
+    np.testing.assert_allclose(interpolate_rotation(Ra, Rb, 0.0), Ra, atol=1e-9)
+    np.testing.assert_allclose(interpolate_rotation(Ra, Rb, 1.0), Rb, atol=1e-9)
+    M = interpolate_rotation(Ra, Rb)
+    assert is_rotation_matrix(M).all()
+    gap = _angle_deg(Ra, Rb)
+    # the midpoint lies on the geodesic: half the angle to each end
+    np.testing.assert_allclose(_angle_deg(Ra, M), gap / 2, atol=1e-6)
+    np.testing.assert_allclose(_angle_deg(M, Rb), gap / 2, atol=1e-6)
+    # symmetric in its ends
+    np.testing.assert_allclose(interpolate_rotation(Rb, Ra), M, atol=1e-9)
+
+
+def test_interpolate_rotation_known_value_and_torch():
+    Rz = _rodrigues_reference([0, 0, 1], math.radians(40))
+    expect = _rodrigues_reference([0, 0, 1], math.radians(10))
+    np.testing.assert_allclose(interpolate_rotation(np.eye(3), Rz, 0.25), expect, atol=1e-12)
+    out = interpolate_rotation(torch.eye(3, dtype=torch.float64), torch.from_numpy(Rz), 0.25)
+    assert isinstance(out, torch.Tensor)
+    np.testing.assert_allclose(out.numpy(), expect, atol=1e-12)

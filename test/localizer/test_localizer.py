@@ -15,6 +15,7 @@ from relformer_ros.localizer.localizer import Localized, Localizer, LocalizerCon
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError
 from relformer_ros.model.config import preset
+from relformer_ros.model.symmetric import combine_directions
 
 
 def _add(loc, images, poses, idx, intr=None):
@@ -28,7 +29,11 @@ def _state(loc):
     ]
 
 
-def test_localize_uses_the_top_k_anchors_in_one_batched_pass(localizer, tiny_frames, tiny_model):
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_localize_uses_the_top_k_anchors_in_one_batched_pass(
+    localizer, tiny_frames, tiny_model, symmetric
+):
+    localizer = Localizer(tiny_model, dataclasses.replace(localizer.cfg, symmetric=symmetric))
     images, poses, intr = tiny_frames
     ids = _add(localizer, images, poses, range(0, 10, 2), intr)
     result = localizer.localize(images[11], intr, stamp_ns=123)
@@ -38,7 +43,8 @@ def test_localize_uses_the_top_k_anchors_in_one_batched_pass(localizer, tiny_fra
     assert list(result.similarities) == sorted(result.similarities, reverse=True)
     assert result.covariance.shape == (6, 6)
     assert {"backbone", "retrieval", "relative_pose", "fusion", "total"} <= set(result.timings_ms)
-    # the cached, pre-projected anchor path equals running the model on the raw pair
+    # the cached, pre-projected anchor path equals running the model on the raw pair (and, when
+    # symmetric, on the swapped pair too, the two combined)
     x_q = localizer.preprocess(images[11], intr)[None]
     with torch.no_grad():
         q = tiny_model.extract(x_q)
@@ -46,6 +52,9 @@ def test_localize_uses_the_top_k_anchors_in_one_batched_pass(localizer, tiny_fra
             anchor = localizer.buffer.get(anchor_id)
             ref = anchor.features.map(lambda t: t.float())
             out = tiny_model.relative_pose(q, ref)
+            if symmetric:
+                back = tiny_model.relative_pose(ref, q)
+                out = combine_directions(out, back, "reference")
             R, t = out["R"][0].double().numpy(), out["t"][0].double().numpy()
             expect = apply_relative_pose(anchor.world_from_cam, R, t, frame="reference")
             np.testing.assert_allclose(cand, expect, atol=2e-3)

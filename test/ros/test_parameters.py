@@ -32,6 +32,7 @@ READ_ONLY = {
     "threads",
     "precision",
     "inference_precision",
+    "symmetric_inference",
     "max_anchors",
     "map_frame",
     "use_compressed",
@@ -93,13 +94,14 @@ def test_settings_map_onto_the_localizer_config():
         "precision": "float32",
         "threads": 3,
         "inference_precision": "int8",
+        "symmetric_inference": False,
         "map_frame": "world",
         "keyframe_distance_m": 1.0,
         "keyframe_angle_deg": 30.0,
     }
     cfg = NodeSettings.from_values(values).localizer_config()
     assert (cfg.top_k, cfg.min_similarity, cfg.threads, cfg.map_frame) == (5, 0.25, 3, "world")
-    assert cfg.inference_precision == "int8"
+    assert cfg.inference_precision == "int8" and cfg.symmetric is False
     assert (cfg.feature_dtype, cfg.buffer.capacity) == ("float32", 50)
     assert (cfg.keyframe_distance_m, cfg.keyframe_angle_deg) == (1.0, 30.0)
     assert (cfg.fusion.mode, cfg.fusion.floor_position_m, cfg.fusion.floor_rotation_deg) == (
