@@ -49,6 +49,7 @@ from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.retrieval import top_k
 from relformer_ros.model.config import preset
+from relformer_ros.model.inference import cpu_flags
 from relformer_ros.model.relformer import build_model
 from relformer_ros.models import default_model_path
 
@@ -71,16 +72,6 @@ def cpu_model() -> str:
             if line.startswith("model name"):
                 return line.split(":", 1)[1].strip()
     return platform.processor() or "unknown"
-
-
-def cpu_flags(wanted: tuple[str, ...] = ("avx512_bf16", "amx_bf16", "amx_tile")) -> list[str]:
-    """Which of ``wanted`` the CPU advertises (bf16 matmul support)."""
-    with contextlib.suppress(OSError):
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                return [f for f in wanted if f in flags]
-    return []
 
 
 def load_average() -> str:

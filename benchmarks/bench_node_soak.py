@@ -36,10 +36,10 @@ from relformer_ros.ros.bag_player import Player, PlayOptions
 from relformer_ros.ros.demo import (
     DEMO_SEED,
     DemoClient,
-    _add_anchors,
-    _read_mapping_pass,
-    _ros_graph,
-    _send_camera_info,
+    add_anchors,
+    read_mapping_pass,
+    ros_graph,
+    send_camera_info,
 )
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
 from relformer_ros.ros.parameters import NODE_THREADS
@@ -92,14 +92,14 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
     }
     remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
     samples: list[dict[str, float]] = []
-    with _ros_graph(env):
+    with ros_graph(env):
         node = LocalizerProcess(params, remaps, env, run_dir / "node.log")
         client = DemoClient(layout.CAMERA_INFO_TOPIC)
         try:
             node.wait_for(client.services_ready, 120.0, "waiting for the node's services")
-            mapping = _read_mapping_pass(bags.mapping, 5)
-            _send_camera_info(client, node, mapping)
-            _add_anchors(client, node, mapping)
+            mapping = read_mapping_pass(bags.mapping, 5)
+            send_camera_info(client, node, mapping)
+            add_anchors(client, node, mapping)
             options = PlayOptions(
                 rate=args.rate,
                 loop=True,

@@ -51,7 +51,6 @@ from bench_localizer import (
     Run,
     add_anchors,
     bench_localize,
-    cpu_flags,
     cpu_model,
     load_average,
     median_p95,
@@ -64,7 +63,7 @@ from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.config import preset
-from relformer_ros.model.inference import InferenceModel, resolve_precision
+from relformer_ros.model.inference import InferenceModel, cpu_flags, resolve_precision
 from relformer_ros.model.relformer import Relformer, build_model
 from relformer_ros.models import default_model_path
 

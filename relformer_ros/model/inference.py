@@ -44,8 +44,8 @@ BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
 @functools.cache
-def cpu_bf16_flags() -> tuple[str, ...]:
-    """The native-bf16 CPU flags of this machine (Linux /proc/cpuinfo; empty elsewhere)."""
+def cpu_flags(wanted: tuple[str, ...] = (*BF16_FLAGS, "amx_tile")) -> tuple[str, ...]:
+    """Which of ``wanted`` this CPU advertises (Linux /proc/cpuinfo; empty elsewhere)."""
     try:
         text = pathlib.Path("/proc/cpuinfo").read_text()
     except OSError:
@@ -53,8 +53,13 @@ def cpu_bf16_flags() -> tuple[str, ...]:
     for line in text.splitlines():
         if line.startswith("flags"):
             flags = set(line.split(":", 1)[1].split())
-            return tuple(f for f in BF16_FLAGS if f in flags)
+            return tuple(f for f in wanted if f in flags)
     return ()
+
+
+def cpu_bf16_flags() -> tuple[str, ...]:
+    """The native-bf16 CPU flags of this machine (``BF16_FLAGS`` it has)."""
+    return cpu_flags(BF16_FLAGS)
 
 
 def resolve_precision(requested: str, bf16_native: bool | None = None) -> str:

@@ -126,7 +126,7 @@ class DemoReport:
 
 
 @contextlib.contextmanager
-def _ros_graph(env: dict[str, str]) -> Iterator[None]:
+def ros_graph(env: dict[str, str]) -> Iterator[None]:
     """This process joins the same private graph as its children while the block runs."""
     keys = (*ROS_GRAPH_KEYS, "ROS_LOG_DIR")
     saved = {k: os.environ.get(k) for k in keys}
@@ -202,13 +202,13 @@ class DemoClient:
 
 
 @dataclasses.dataclass(frozen=True)
-class _MappingPass:
+class MappingPass:
     camera_info: Any  # the first sensor_msgs/CameraInfo of the bag (rclpy message)
     camera_info_raw: bytes
     frames: list[tuple[Any, Any]]  # (sensor_msgs/Image, geometry_msgs/PoseStamped), rclpy
 
 
-def _read_mapping_pass(bag: pathlib.Path, every: int) -> _MappingPass:
+def read_mapping_pass(bag: pathlib.Path, every: int) -> MappingPass:
     """Every ``every``-th image of the mapping bag with its ground-truth pose, as rclpy messages.
 
     The bag's CDR bytes become the service request's messages unchanged (no pixel conversion).
@@ -243,10 +243,10 @@ def _read_mapping_pass(bag: pathlib.Path, every: int) -> _MappingPass:
             pose = poses.get(time_to_ns(image.header.stamp))
             if pose is not None:
                 frames.append((image, pose))
-    return _MappingPass(deserialize_message(info_raw, CameraInfo), info_raw, frames)
+    return MappingPass(deserialize_message(info_raw, CameraInfo), info_raw, frames)
 
 
-def _send_camera_info(client: DemoClient, node: LocalizerProcess, mapping: _MappingPass) -> None:
+def send_camera_info(client: DemoClient, node: LocalizerProcess, mapping: MappingPass) -> None:
     """Publish camera_info until the node's diagnostics show it (anchors then use it)."""
     info = mapping.camera_info
     size = f"{info.width}x{info.height}"
@@ -267,7 +267,7 @@ def _send_camera_info(client: DemoClient, node: LocalizerProcess, mapping: _Mapp
     )
 
 
-def _add_anchors(client: DemoClient, node: LocalizerProcess, mapping: _MappingPass) -> list[int]:
+def add_anchors(client: DemoClient, node: LocalizerProcess, mapping: MappingPass) -> list[int]:
     """Send the mapping frames through add_anchor; the ids of the anchors added."""
     from relformer_interfaces.srv import AddAnchor
     from tqdm import tqdm
@@ -391,7 +391,7 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
     estimate_bag = run_dir / "estimate_bag"
     node_log = run_dir / "node.log"
 
-    with _ros_graph(env):
+    with ros_graph(env):
         # 2. the node
         t = time.monotonic()
         params = {
@@ -422,16 +422,16 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
 
             # 3. anchors from the mapping pass
             t = time.monotonic()
-            mapping = _read_mapping_pass(bags.mapping, cfg.anchor_every)
+            mapping = read_mapping_pass(bags.mapping, cfg.anchor_every)
             if not mapping.frames:
                 raise DemoError(f"{bags.mapping}: no mapping frame with a ground-truth pose")
-            _send_camera_info(client, node, mapping)
+            send_camera_info(client, node, mapping)
             logger.info(
                 "adding %d anchors (1 in %d mapping frames) through add_anchor",
                 len(mapping.frames),
                 cfg.anchor_every,
             )
-            anchor_ids = _add_anchors(client, node, mapping)
+            anchor_ids = add_anchors(client, node, mapping)
             _save_anchors(client, anchor_file)
             seconds["anchors"] = time.monotonic() - t
 
