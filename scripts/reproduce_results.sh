@@ -49,6 +49,24 @@ models=(
   --model "conv, 4 ep=runs/variant-conv/best.pt"
   --model "baseline, 4 ep=runs/variant-baseline/best.pt"
 )
+# Experiments (not shipped; docs/results.md): the same model trained on revisiting rooms with
+# pairs shaped like the evaluation's, on 40 and on 80 rooms. REPRODUCE_EXPERIMENTS=1 adds them
+# (about 1.5 h more: 84 more scenes to render, two trainings).
+if [ "${REPRODUCE_EXPERIMENTS:-0}" = 1 ]; then
+  render data_cache/benchmark_revisit/train 80 1000 config/render/benchmark_revisit_all.yaml
+  render data_cache/benchmark_revisit/val 4 3000 config/render/benchmark_revisit_all.yaml
+  for exp in revisit_pairs revisit80; do
+    resume=()
+    if [ -f "runs/$exp/last.state.pt" ]; then resume=(--resume); fi
+    relformer-train "config/train/$exp.yaml" "${resume[@]}"
+  done
+  models+=(
+    --model "experiment: revisit pairs=runs/revisit_pairs/best.pt"
+    --model "experiment: revisit pairs, 80 rooms=runs/revisit80/best.pt"
+  )
+fi
+# Every model is reported twice: as trained (forward) and symmetric (both pair orders averaged,
+# how the localizer runs it by default): relformer-eval's --pair-orders both.
 # Unseen: test scenes never used in training or model selection.
 relformer-eval --root data_cache/benchmark/test "${models[@]}" --references overlap \
   --max-queries 100 --threads 2 --protocol unseen --output-dir runs/eval_unseen
