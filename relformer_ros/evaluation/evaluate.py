@@ -230,7 +230,7 @@ def _write(cfg: EvalConfig, report: EvalReport, scene_pairs: Sequence[ScenePairs
     report.files["results.md"] = out / "results.md"
     report.files["results.json"] = out / "results.json"
     report.files["cdf"] = plot_error_cdfs(
-        pooled, out / "error_cdf.png", title=f"{cfg.protocol} scenes"
+        pooled, out / "error_cdf.png", f"{cfg.protocol} scenes", paired_suffix=SYMMETRIC_SUFFIX
     )
     for sp in scene_pairs:
         gt = np.stack([f.position for f in sp.queries])

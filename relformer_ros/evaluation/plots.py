@@ -5,6 +5,7 @@ from __future__ import annotations
 import pathlib
 from collections.abc import Mapping
 
+import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -13,30 +14,48 @@ def plot_error_cdfs(
     errors: Mapping[str, tuple[np.ndarray, np.ndarray]],
     path: str | pathlib.Path,
     title: str = "",
+    paired_suffix: str = "",
 ) -> pathlib.Path:
     """Cumulative distributions of position (m) and rotation (deg) errors, one line per method.
 
     Args:
         errors: method -> (position errors (N,), rotation errors (N,)).
+        paired_suffix: a method named ``<base><suffix>`` is drawn dashed in ``<base>``'s colour
+            (e.g. a model's symmetric row next to its forward one).
     """
-    fig = Figure(figsize=(10, 4))
+    fig = Figure(figsize=(12, 4.5))
     axes = fig.subplots(1, 2)
+    bases = list(dict.fromkeys(_base(m, paired_suffix) for m in errors))
+    palette = matplotlib.colormaps["tab10" if len(bases) <= 10 else "tab20"]
+    colours = {b: palette(i % palette.N) for i, b in enumerate(bases)}
+    upper = [0.0, 0.0]
     for method, (pos, rot) in errors.items():
-        for ax, values in zip(axes, (pos, rot), strict=True):
+        base = _base(method, paired_suffix)
+        style = "--" if base != method else "-"
+        for k, (ax, values) in enumerate(zip(axes, (pos, rot), strict=True)):
             v = np.sort(np.asarray(values, dtype=np.float64).reshape(-1))
             if v.size:
-                ax.plot(v, np.arange(1, v.size + 1) / v.size, label=method)
-    for ax, unit in zip(axes, ("position error [m]", "rotation error [deg]"), strict=True):
+                ax.plot(v, np.arange(1, v.size + 1) / v.size, style, color=colours[base],
+                        label=method, linewidth=1.2)  # fmt: skip
+                upper[k] = max(upper[k], float(np.percentile(v, 98)))
+    for ax, unit, hi in zip(
+        axes, ("position error [m]", "rotation error [deg]"), upper, strict=True
+    ):
         ax.set_xlabel(unit)
         ax.set_ylabel("share of queries")
         ax.set_ylim(0, 1)
-        ax.set_xlim(left=0)
+        ax.set_xlim(0, hi * 1.05 if hi > 0 else None)
         ax.grid(alpha=0.3)
-    axes[1].legend(loc="lower right", fontsize=8)
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize=8)
     if title:
-        fig.suptitle(title)
-    fig.tight_layout()
+        fig.suptitle(f"{title} (the 2% largest errors are off the axes)")
+    fig.tight_layout(rect=(0, 0, 0.74, 1))
     return _save(fig, path)
+
+
+def _base(method: str, suffix: str) -> str:
+    return method[: -len(suffix)] if suffix and method.endswith(suffix) else method
 
 
 def horizontal_axes(positions: np.ndarray) -> tuple[int, int]:

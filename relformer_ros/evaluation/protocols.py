@@ -349,7 +349,10 @@ def _write_merged(
     }
     if pooled:
         report.files["cdf"] = plot_error_cdfs(
-            pooled, out / "error_cdf.png", title="unseen scenes (leave-one-scene-out)"
+            pooled,
+            out / "error_cdf.png",
+            title="unseen scenes (leave-one-scene-out)",
+            paired_suffix=SYMMETRIC_SUFFIX,
         )
 
 

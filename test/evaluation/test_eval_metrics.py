@@ -82,6 +82,10 @@ def test_plots_are_written_as_png(tmp_path):
     errors = {"a": (rng.random(50), 10 * rng.random(50)), "b": (rng.random(20), rng.random(20))}
     out = plot_error_cdfs(errors, tmp_path / "sub" / "cdf.png", title="t")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # many methods, each with its symmetric twin (drawn dashed in the same colour)
+    many = {f"m{i}{s}": errors["a"] for i in range(8) for s in ("", ", symmetric")}
+    out = plot_error_cdfs(many, tmp_path / "many.png", paired_suffix=", symmetric")
+    assert out.stat().st_size > 1000
     gt = np.c_[np.linspace(0, 4, 30), np.zeros(30) + 1.5, np.sin(np.linspace(0, 3, 30))]
     est = gt + 0.05
     est[3] = np.nan

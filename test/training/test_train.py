@@ -57,6 +57,19 @@ def test_training_writes_checkpoints_logs_and_is_deterministic(tiny_scenes_root,
     assert fp_a == fp_b, "training with the same seed on CPU must be deterministic"
 
 
+def test_symmetric_validation_scores_the_same_training_differently(tiny_scenes_root, tmp_path):
+    plain = train(_cfg(tiny_scenes_root, tmp_path / "a"), progress=False)
+    sym = train(_cfg(tiny_scenes_root, tmp_path / "s", val_symmetric=True), progress=False)
+    # validation does not touch the training: the same weights ...
+    fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (plain, sym)]
+    assert fp[0] == fp[1]
+    # ... scored on other predictions (the baseline's numbers are the same pairs')
+    h_plain = json.loads((tmp_path / "a" / "history.json").read_text())[-1]
+    h_sym = json.loads((tmp_path / "s" / "history.json").read_text())[-1]
+    assert h_sym["nearest_median_rotation_deg"] == h_plain["nearest_median_rotation_deg"]
+    assert h_sym["val_median_rotation_deg"] != h_plain["val_median_rotation_deg"]
+
+
 def test_resume_continues_exactly(tiny_scenes_root, tmp_path):
     full = train(_cfg(tiny_scenes_root, tmp_path / "full", epochs=3), progress=False)
     part = _cfg(tiny_scenes_root, tmp_path / "part", epochs=1)
