@@ -48,14 +48,16 @@ def test_the_default_model_localizes_an_unseen_scene(tiny_scenes_root):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 5 open: on this room the shipped model (a4f0646e4bef) measured 0.745 m / "
-    "29.24° against the nearest anchor's 0.473 m / 26.68° (50 queries); docs/results.md",
+    reason="issue 5 open: on this room the shipped model (a4f0646e4bef, symmetric) measured "
+    "0.645 m / 27.18° against the nearest anchor's 0.473 m / 26.68° (50 queries; forward "
+    "inference: 0.745 m / 29.24°); docs/results.md",
 )
 def test_the_default_model_beats_the_nearest_anchor_on_a_fresh_unseen_scene(tmp_path):
     """A room rendered now (seed 5003: never used in training or selection, picked because all
     its query frames have a mapping frame within 1 m and 30°), the benchmark camera, 3 mapping
     and 1 query sequence of 50 frames; every query paired with its most similar overlapping
-    mapping frame, the same pairs for the model and the baseline."""
+    mapping frame, the same pairs for the model and the baseline. The model runs as the
+    localizer runs it by default: symmetric (both pair orders averaged)."""
     data = load_yaml(ROOT / "config" / "render" / "benchmark.yaml")
     # the room as chosen (independent sequences; the benchmark's query passes now revisit)
     data.update(num_sequences=4, frames_per_sequence=50, revisit="none")
@@ -66,6 +68,7 @@ def test_the_default_model_beats_the_nearest_anchor_on_a_fresh_unseen_scene(tmp_
         output_dir=str(tmp_path / "eval"),
         references="overlap",
         threads=2,
+        pair_orders="symmetric",
     )
     results = evaluate(cfg).results
     model, nearest = results["default"]["room"], results[NEAREST]["room"]

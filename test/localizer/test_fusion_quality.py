@@ -195,10 +195,10 @@ def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="shipped model a4f0646e (auto = bf16_full inference): median position error with ray "
-    "intersection 0.379 m vs composition 0.256 m over 8 surrounded queries (rays better in "
-    "2/8; fp32: 0.387 vs 0.236 m); its translation directions are off by a median ~35° here, "
-    "and the ring's centre is the query itself",
+    reason="shipped model a4f0646e (auto = bf16_full, symmetric inference): median position "
+    "error with ray intersection 0.353 m vs composition 0.133 m over 8 surrounded queries (rays "
+    "better in 1/8; forward inference: 0.379 vs 0.256 m); rays need the predicted translation "
+    "directions, which are far off (~35° median here with forward inference)",
 )
 def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
     """Both position methods fuse the same four predictions (the robust rotation is shared);
