@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from relformer_ros.geometry._dispatch import Array, check_shape, numpy_or_torch
+from relformer_ros.geometry._dispatch import Array, broadcast_batch, check_shape, numpy_or_torch
 
 # Below these squared magnitudes the closed forms lose accuracy and Taylor series take over.
 _SMALL_ANGLE_SQ = 1e-6  # |rotation vector|^2, i.e. angles below 1e-3 rad
@@ -223,5 +223,6 @@ def interpolate_rotation(R_a: Array, R_b: Array, w: float = 0.5) -> Array:
     """
     check_shape(R_a, "R_a", (3, 3))
     check_shape(R_b, "R_b", (3, 3))
+    broadcast_batch(R_a=(R_a, 2), R_b=(R_b, 2))
     delta = matrix_to_axis_angle(R_a.transpose(-1, -2) @ R_b)
     return R_a @ axis_angle_to_matrix(w * delta)

@@ -36,6 +36,7 @@ CASES = {
     "axis_angle_to_matrix": (g.axis_angle_to_matrix, [_vectors], [np.ones(4)]),
     "matrix_to_axis_angle": (g.matrix_to_axis_angle, [_rotations], [np.ones(3)]),
     "is_rotation_matrix": (g.is_rotation_matrix, [_rotations], [np.ones((2, 3))]),
+    "interpolate_rotation": (g.interpolate_rotation, [_rotations] * 2, [np.ones(9), np.ones(3)]),
     "make_pose": (g.make_pose, [_rotations, _vectors], [np.eye(4), np.ones(4)]),
     "pose_rotation": (g.pose_rotation, [_poses], [np.eye(3)]),
     "pose_translation": (g.pose_translation, [_poses], [np.eye(3)]),
