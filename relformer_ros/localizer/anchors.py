@@ -235,15 +235,14 @@ class AnchorBuffer:
 
     def projected_rows(self, rows: np.ndarray) -> ProjectedReference:
         """Projected reference features (float32) of the given stacked rows."""
-        stacked = self._stack()["projected"]
-        if stacked is None:
-            raise AnchorError("the anchor buffer is empty")
-        index = torch.as_tensor(rows, dtype=torch.long)
-        return stacked.map(lambda t: t.index_select(0, index).float())  # type: ignore[union-attr]
+        return self._rows("projected", rows)  # type: ignore[return-value]
 
     def feature_rows(self, rows: np.ndarray) -> Features:
         """Stored backbone features (float32) of the given stacked rows."""
-        stacked = self._stack()["features"]
+        return self._rows("features", rows)
+
+    def _rows(self, key: str, rows: np.ndarray) -> Features:
+        stacked = self._stack()[key]
         if stacked is None:
             raise AnchorError("the anchor buffer is empty")
         index = torch.as_tensor(rows, dtype=torch.long)
