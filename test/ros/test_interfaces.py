@@ -35,6 +35,24 @@ def _call(node, client, request, timeout=10.0):
     return future.result()
 
 
+def _wait_until_answering(node, client, tries=10):
+    """``wait_for_service`` can return before DDS discovery has matched the response path (a
+    first request then goes unanswered, seen once in CI): resend a request the server rejects
+    without counting it until one is answered, so the real calls below start from a known
+    state."""
+    probe = AddAnchor.Request()
+    probe.pose.header.frame_id = "probe (not the map frame)"
+    for _ in range(tries):
+        future = client.call_async(probe)
+        rclpy.spin_until_future_complete(node, future, timeout_sec=2.0)
+        if future.done():
+            res = future.result()
+            assert not res.success and res.num_anchors == 0, res.message
+            return
+        client.remove_pending_request(future)
+    raise AssertionError(f"add_anchor never answered {tries} probes")
+
+
 def test_add_anchor_service_round_trip_across_processes(ros_env):
     server = subprocess.Popen(
         [sys.executable, str(SERVER)],
@@ -51,6 +69,7 @@ def test_add_anchor_service_round_trip_across_processes(ros_env):
         while not client.wait_for_service(timeout_sec=0.5):
             assert server.poll() is None, f"server died:\n{server.stdout.read()}"
             assert time.monotonic() < deadline, "add_anchor service never appeared"
+        _wait_until_answering(node, client)
 
         req = AddAnchor.Request()
         req.image.width, req.image.height, req.image.encoding = 4, 2, "rgb8"
