@@ -273,14 +273,19 @@ def retrieval_table(times: dict[int, list[float]], dim: int, k: int) -> str:
     return "\n".join(rows)
 
 
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_latency_arguments(p: argparse.ArgumentParser) -> None:
+    """The scene and timing-loop options shared by the localizer benchmarks."""
     p.add_argument("--frames", type=int, default=40, help="frames per sequence (anchors/queries)")
     p.add_argument("--passes", type=int, default=3, help="timed passes over the queries")
     p.add_argument("--warmup", type=int, default=10, help="untimed frames per configuration")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scene seed")
     p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5])
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_latency_arguments(p)
     p.add_argument("--paper-ks", type=int, nargs="*", default=[1], help="[] skips the paper run")
     p.add_argument("--no-bf16", action="store_true", help="skip the bf16 autocast runs")
     p.add_argument("--retrieval-sizes", type=int, nargs="+", default=[1000, 10000])

@@ -44,12 +44,12 @@ import time
 import numpy as np
 import torch
 from bench_localizer import (
-    DEFAULT_SEED,
     ROOT,
     STAGES,
     Frames,
     Run,
     add_anchors,
+    add_latency_arguments,
     bench_localize,
     cpu_model,
     load_average,
@@ -330,13 +330,8 @@ def accuracy_table(acc: dict[str, dict[str, tuple[float, float]]]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--frames", type=int, default=40, help="frames per sequence (anchors/queries)")
-    p.add_argument("--passes", type=int, default=3, help="timed passes over the queries")
+    add_latency_arguments(p)
     p.add_argument("--paper-queries", type=int, default=20, help="queries timed for paper rows")
-    p.add_argument("--warmup", type=int, default=10, help="untimed frames per configuration")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="latency scene seed")
-    p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5])
     p.add_argument("--max-queries", type=int, default=100, help="accuracy queries per scene")
     p.add_argument("--localizer-scenes", type=int, default=4, help="end-to-end accuracy scenes")
     p.add_argument("--anchor-step", type=int, default=3, help="every n-th mapping frame")

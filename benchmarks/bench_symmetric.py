@@ -22,8 +22,8 @@ import tempfile
 import numpy as np
 import torch
 from bench_localizer import (
-    DEFAULT_SEED,
     add_anchors,
+    add_latency_arguments,
     bench_localize,
     cpu_model,
     load_average,
@@ -42,12 +42,7 @@ def _ms(samples: list[float]) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--frames", type=int, default=40, help="frames per sequence (anchors/queries)")
-    p.add_argument("--passes", type=int, default=3, help="timed passes over the queries")
-    p.add_argument("--warmup", type=int, default=10, help="untimed frames per configuration")
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="scene seed")
-    p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5])
+    add_latency_arguments(p)
     p.add_argument("--precisions", nargs="+", default=["auto", "fp32"])
     args = p.parse_args()
     torch.set_num_threads(args.threads)
