@@ -209,11 +209,8 @@ class Localizer:
             )
         pose = check_pose(world_from_cam)
         feats, desc, x = self._encode(image, intrinsics)
-        stored = Features(
-            trans=None if feats.trans is None else feats.trans.to(self._dtype),
-            rot=None if feats.rot is None else feats.rot.to(self._dtype),
-            global_desc=None,
-        )
+        # the descriptor is kept separately (normalised, for retrieval)
+        stored = dataclasses.replace(feats, global_desc=None).map(lambda t: t.to(self._dtype))
         with self._lock:
             anchor = Anchor(
                 id=self.buffer.new_id(),

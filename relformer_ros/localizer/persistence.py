@@ -28,7 +28,7 @@ from relformer_ros.model.relformer import Features
 
 FORMAT = "relformer_ros.anchors"
 FORMAT_VERSION = 1
-_FEATURE_NAMES = ("trans", "rot", "global_desc")
+_FEATURE_NAMES = ("trans", "rot", "global_desc", "match")
 
 
 class AnchorFileError(RuntimeError):

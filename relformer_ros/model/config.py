@@ -125,6 +125,33 @@ class BranchConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CorrelationConfig:
+    """Local correlation of the two images' maps fed to both branches (not in the paper).
+
+    radius: displacements up to ``radius`` cells each way ((2r+1)² channels); 0 = off, the
+        paper's model. endpoint / pool: the map it correlates (pooled like a branch's), stored
+        per anchor L2-normalised (``Features.match``). See ``model/correlation.py``.
+    """
+
+    radius: int = 0
+    endpoint: str = "reduction_4"
+    pool: int = 1
+
+    def __post_init__(self) -> None:
+        if self.radius < 0:
+            raise ConfigError(f"correlation.radius must be >= 0, got {self.radius}")
+        if self.endpoint not in ENDPOINT_CHANNELS or self.endpoint == "reduction_6":
+            valid = sorted(set(ENDPOINT_CHANNELS) - {"reduction_6"})
+            raise ConfigError(f"unknown correlation endpoint {self.endpoint!r}; valid: {valid}")
+        if self.pool < 1:
+            raise ConfigError(f"correlation.pool must be >= 1, got {self.pool}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.radius > 0
+
+
+@dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """Everything needed to rebuild a Relformer model exactly (stored in every checkpoint)."""
 
@@ -138,20 +165,23 @@ class ModelConfig:
     backbone: BackboneConfig = BackboneConfig()
     trans: BranchConfig = BranchConfig(endpoint="reduction_4")
     rot: BranchConfig = BranchConfig(endpoint="reduction_3")
+    correlation: CorrelationConfig = CorrelationConfig()
 
     def __post_init__(self) -> None:
         h, w = self.input_size
         if h < 32 or w < 32 or h % 32 or w % 32:
             raise ConfigError(f"input_size must be multiples of 32 (>= 32), got {self.input_size}")
-        for name in ("trans", "rot"):
+        for name in ("trans", "rot", "correlation"):
             hf, wf = branch_map_size(self, name)
             if hf < 1 or wf < 1:
                 raise ConfigError(f"{name}: feature map {hf}×{wf} is empty at {self.input_size}")
+        if self.correlation.enabled and self.variant == "baseline":
+            raise ConfigError("correlation needs feature maps: not available for the baseline")
 
 
 def branch_map_size(cfg: ModelConfig, branch: str) -> tuple[int, int]:
-    """(H_f, W_f) of a branch's (pooled) feature map at ``cfg.input_size``."""
-    b: BranchConfig = getattr(cfg, branch)
+    """(H_f, W_f) of a branch's (or ``correlation``'s) pooled map at ``cfg.input_size``."""
+    b: BranchConfig | CorrelationConfig = getattr(cfg, branch)
     s = ENDPOINT_STRIDES[b.endpoint] * b.pool
     return cfg.input_size[0] // s, cfg.input_size[1] // s
 

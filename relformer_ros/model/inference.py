@@ -114,7 +114,7 @@ class InferenceModel:
             name: None
             if getattr(feats, name) is None
             else getattr(feats, name).to(self.compute_dtype)
-            for name in ("trans", "rot")
+            for name in ("trans", "rot", "match")
         }
         return type(feats)(**maps, global_desc=feats.global_desc)
 
@@ -169,7 +169,7 @@ class _Bf16Branch(nn.Module):
     def __init__(self, branch: nn.Module) -> None:
         super().__init__()
         branch = branch.to(torch.bfloat16)
-        self.proj, self.agg = branch.proj, branch.agg
+        self.proj, self.agg, self.corr = branch.proj, branch.agg, branch.corr
         self.head = _FloatOut(branch.head)
 
 

@@ -29,6 +29,12 @@ from relformer_ros.model.config import (
     ModelConfig,
     branch_map_size,
 )
+from relformer_ros.model.correlation import (
+    local_correlation,
+    normalize_map,
+    num_displacements,
+    pool_volume,
+)
 from relformer_ros.model.heads import MLPHead
 from relformer_ros.model.rotation_params import (
     PARAM_DIMS,
@@ -47,14 +53,17 @@ class Features:
     trans: (B, C_t, H_t, W_t) translation endpoint map (pooled per ``cfg.trans.pool``).
     rot: (B, C_r, H_r, W_r) rotation endpoint map (pooled per ``cfg.rot.pool``).
     global_desc: (B, 1280) average-pooled head features (baseline input; also for retrieval).
+    match: (B, C_c, H_c, W_c) unit-length map for the local correlation (only when
+        ``cfg.correlation`` is on).
     """
 
     trans: Tensor | None = None
     rot: Tensor | None = None
     global_desc: Tensor | None = None
+    match: Tensor | None = None
 
     def __len__(self) -> int:
-        for t in (self.trans, self.rot, self.global_desc):
+        for t in (self.trans, self.rot, self.global_desc, self.match):
             if t is not None:
                 return t.shape[0]
         return 0
@@ -89,7 +98,8 @@ class Features:
 class ProjectedReference(Features):
     """Reference features after the reference half of each branch's 1×1 projection.
 
-    trans / rot: (B, C_h, H_f, W_f) = W_r·F_ref (no bias); global_desc as in ``Features``.
+    trans / rot: (B, C_h, H_f, W_f) = W_r·F_ref (no bias); global_desc and match (the
+    correlation needs the unprojected map) as in ``Features``.
     """
 
 
@@ -102,10 +112,15 @@ class Branch(nn.Module):
         d = b.transformer.d_model
         self.proj: PairProjection | None = None
         self.agg: nn.Module | None = None
+        self.corr: nn.Conv2d | None = None  # correlation volume -> C_h (cfg.correlation)
         if cfg.variant == "baseline":
             self.head = MLPHead(2 * GLOBAL_DIM, out_dim, bias_init)
             return
         self.proj = PairProjection(ENDPOINT_CHANNELS[b.endpoint], d, b.pair_kernel)
+        if cfg.correlation.enabled:
+            self.corr = nn.Conv2d(num_displacements(cfg.correlation.radius), d, kernel_size=1)
+            nn.init.xavier_uniform_(self.corr.weight)
+            nn.init.zeros_(self.corr.bias)
         if cfg.variant == "transformer":
             h, w = branch_map_size(cfg, name)
             self.agg = TransformerAggregator(h, w, b.transformer)
@@ -136,6 +151,8 @@ class Relformer(nn.Module):
         if with_global is None:
             with_global = cfg.variant == "baseline"
         eps = [] if cfg.variant == "baseline" else [cfg.trans.endpoint, cfg.rot.endpoint]
+        if cfg.correlation.enabled:
+            eps.append(cfg.correlation.endpoint)
         if with_global:
             eps.append("reduction_6")
         return tuple(dict.fromkeys(eps))
@@ -158,6 +175,10 @@ class Relformer(nn.Module):
                 if b.pool > 1:
                     x = F.avg_pool2d(x, b.pool)
                 setattr(feats, name, x)
+        c = self.cfg.correlation
+        if c.enabled:
+            x = eps[c.endpoint]
+            feats.match = normalize_map(F.avg_pool2d(x, c.pool) if c.pool > 1 else x)
         if "reduction_6" in eps:
             feats.global_desc = eps["reduction_6"].mean(dim=(2, 3))
         return feats
@@ -166,6 +187,8 @@ class Relformer(nn.Module):
     def project_reference(self, ref: Features) -> ProjectedReference:
         """Reference half of each branch's pair projection, computed once per anchor."""
         out = ProjectedReference(global_desc=ref.global_desc)
+        if self.cfg.correlation.enabled:
+            out.match = self._check_map(ref, "match", "reference")
         if self.cfg.variant != "baseline":
             for name in _BRANCHES:
                 x = self._check_map(ref, name, "reference")
@@ -194,6 +217,13 @@ class Relformer(nn.Module):
             latents = {"trans": z, "rot": z}
         else:
             latents = {}
+            volume = None
+            if self.cfg.correlation.enabled:
+                volume = local_correlation(
+                    self._check_map(query, "match", "query"),
+                    self._check_map(ref, "match", "reference"),
+                    self.cfg.correlation.radius,
+                )
             for name in _BRANCHES:
                 branch: Branch = getattr(self, name)
                 q = self._check_map(query, name, "query")
@@ -201,8 +231,11 @@ class Relformer(nn.Module):
                     r = getattr(ref, name)
                 else:
                     r = branch.proj.project_reference(self._check_map(ref, name, "reference"))
-                paired = branch.proj.project_query(q) + r
-                latents[name] = branch.agg(paired.expand(n, -1, -1, -1))
+                paired = (branch.proj.project_query(q) + r).expand(n, -1, -1, -1)
+                if volume is not None:
+                    v = pool_volume(volume, tuple(paired.shape[2:]))
+                    paired = paired + branch.corr(v.to(paired.dtype))
+                latents[name] = branch.agg(paired)
         out["t"] = self.trans.head(latents["trans"])
         rep = self.cfg.rotation_repr
         out["rot_params"] = finalize_params(self.rot.head(latents["rot"]), rep)
@@ -225,8 +258,9 @@ class Relformer(nn.Module):
 
     def _check_map(self, feats: Features, name: str, side: str) -> Tensor:
         x = getattr(feats, name)
-        h, w = branch_map_size(self.cfg, name)
-        c = ENDPOINT_CHANNELS[getattr(self.cfg, name).endpoint]
+        cfg_name = "correlation" if name == "match" else name
+        h, w = branch_map_size(self.cfg, cfg_name)
+        c = ENDPOINT_CHANNELS[getattr(self.cfg, cfg_name).endpoint]
         if x is None or x.dim() != 4 or tuple(x.shape[1:]) != (c, h, w):
             got = None if x is None else tuple(x.shape)
             raise ValueError(f"{side} features.{name} must be (B, {c}, {h}, {w}), got {got}")

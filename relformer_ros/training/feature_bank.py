@@ -36,6 +36,7 @@ logger = logging.getLogger(__name__)
 # 2: train-time views are centred crops (max_shift 0); 3: key by maps; 4: key by image size
 # and pose too (a dataset re-rendered in place must not reuse the old features)
 BANK_VERSION = 4
+_BANK_TENSORS = ("trans", "rot", "global_desc", "match")
 
 
 def transform_config(
@@ -64,13 +65,15 @@ class FeatureBank:
     """Features of N images × ``copies`` views; row ``i * copies + c`` is image i, view c.
 
     trans, rot: (N·copies, C, H, W) maps (None for the baseline variant); global_desc:
-    (N·copies, 1280). Stored in the bank's dtype; ``gather`` returns float32 ``Features``.
+    (N·copies, 1280); match: the correlation map (None unless the model correlates). Stored in
+    the bank's dtype; ``gather`` returns float32 ``Features``.
     """
 
     copies: int
     trans: Tensor | None
     rot: Tensor | None
     global_desc: Tensor
+    match: Tensor | None = None
 
     @property
     def num_images(self) -> int:
@@ -84,7 +87,10 @@ class FeatureBank:
             return None if t is None else t.index_select(0, rows).to(device, torch.float32)
 
         return Features(
-            trans=take(self.trans), rot=take(self.rot), global_desc=take(self.global_desc)
+            trans=take(self.trans),
+            rot=take(self.rot),
+            global_desc=take(self.global_desc),
+            match=take(self.match),
         )
 
     def descriptors(self) -> np.ndarray:
@@ -112,6 +118,11 @@ def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, 
         "rot": [model_cfg.rot.endpoint, model_cfg.rot.pool],
         # the transformer and conv variants read the same maps; the baseline stores none
         "maps": model_cfg.variant != "baseline",
+        **(
+            {"match": [model_cfg.correlation.endpoint, model_cfg.correlation.pool]}
+            if model_cfg.correlation.enabled
+            else {}
+        ),
         "copies": copies,
         "seed": seed,
         "images": [str(f.image_path) for f in frames],
@@ -143,7 +154,7 @@ def compute_bank(
     test_tf, train_tf = build_transform(tcfg, train=False), build_transform(tcfg, train=True)
     was_training = model.training
     model.eval()
-    out: dict[str, list[Tensor]] = {"trans": [], "rot": [], "global_desc": []}
+    out: dict[str, list[Tensor]] = {"trans": [], "rot": [], "global_desc": [], "match": []}
     views: list[Tensor] = []
 
     def flush() -> None:
@@ -170,9 +181,7 @@ def compute_bank(
     model.train(was_training)
     return FeatureBank(
         copies=copies,
-        trans=torch.cat(out["trans"]) if out["trans"] else None,
-        rot=torch.cat(out["rot"]) if out["rot"] else None,
-        global_desc=torch.cat(out["global_desc"]),
+        **{name: torch.cat(parts) if parts else None for name, parts in out.items()},
     )
 
 
@@ -195,20 +204,15 @@ def cached_bank(
             data = torch.load(path, map_location="cpu", weights_only=True)
             if data.get("key") == key and data["global_desc"].dtype == dtype:
                 logger.info("loaded cached features %s", path)
-                return FeatureBank(data["copies"], data["trans"], data["rot"], data["global_desc"])
+                maps = {n: data.get(n) for n in _BANK_TENSORS}
+                return FeatureBank(copies=data["copies"], **maps)
         except Exception as e:  # a corrupt cache is recomputed, never trusted
             logger.warning("ignoring unreadable feature cache %s: %s", path, e)
     bank = compute_bank(
         model, frames, copies, seed, dtype, device=device, desc=desc, progress=progress
     )
     atomic_torch_save(
-        {
-            "key": key,
-            "copies": bank.copies,
-            "trans": bank.trans,
-            "rot": bank.rot,
-            "global_desc": bank.global_desc,
-        },
+        {"key": key, "copies": bank.copies, **{n: getattr(bank, n) for n in _BANK_TENSORS}},
         path,
     )
     return bank

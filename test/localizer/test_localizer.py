@@ -14,7 +14,8 @@ from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.localizer import Localized, Localizer, LocalizerConfig, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError
-from relformer_ros.model.config import preset
+from relformer_ros.model.config import CorrelationConfig, preset
+from relformer_ros.model.relformer import build_model
 from relformer_ros.model.symmetric import combine_directions
 
 
@@ -281,3 +282,35 @@ def test_a_camera_with_other_intrinsics_gets_the_same_model_input(tiny_frames):
     resampled = (pre(wide_view, K_wide) - reference).abs().mean()
     cropped = (pre(wide_view) - reference).abs().mean()
     assert resampled < 0.5 * cropped, (float(resampled), float(cropped))
+
+
+def test_a_correlating_model_localizes_and_its_anchors_round_trip(tiny_frames, tmp_path):
+    """The correlation extension's per-anchor map is stored, used and persisted like the rest."""
+    cfg = dataclasses.replace(preset("tiny"), correlation=CorrelationConfig(radius=2))
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    lcfg = LocalizerConfig(top_k=3, threads=1, inference_precision="fp32")
+    loc = Localizer(model, lcfg, model_fingerprint="tiny-corr")
+    images, poses, intr = tiny_frames
+    _add(loc, images, poses, range(0, 10, 2), intr)
+    assert all(a.features.match is not None for a in loc.anchors())
+    result = loc.localize(images[11], intr)
+    assert result.localized
+    q = model.extract(loc.preprocess(images[11], intr)[None])
+    with torch.no_grad():
+        for anchor_id, cand in zip(result.anchor_ids, result.candidates, strict=True):
+            anchor = loc.buffer.get(anchor_id)
+            ref = anchor.features.map(lambda t: t.float())
+            out = combine_directions(
+                model.relative_pose(q, ref), model.relative_pose(ref, q), "reference"
+            )
+            R, t = out["R"][0].double().numpy(), out["t"][0].double().numpy()
+            expect = apply_relative_pose(anchor.world_from_cam, R, t, frame="reference")
+            np.testing.assert_allclose(cand, expect, atol=2e-3)
+    fresh = Localizer(model, lcfg, model_fingerprint="tiny-corr")
+    assert fresh.load(loc.save(tmp_path / "corr.pt")) == 5
+    for a, b in zip(fresh.anchors(), loc.anchors(), strict=True):
+        assert torch.equal(a.features.match, b.features.match)
+    np.testing.assert_array_equal(
+        fresh.localize(images[11], intr).world_from_cam, result.world_from_cam
+    )
