@@ -53,6 +53,9 @@ class EvalConfig:
     pair_orders: how each model is run: ``forward`` (query, reference) as trained;
         ``symmetric`` both orders averaged (``model.symmetric``, the localizer's default);
         ``both``: one row each, the symmetric one named ``<name>, symmetric``.
+    trajectory_methods: the report rows drawn in the top-down trajectory plots (each must be a
+        row of the report). Empty: every model row up to ``MAX_TRAJECTORY_METHODS`` (beyond
+        that the symmetric rows, then the first of those); a plot with more is unreadable.
     """
 
     data: DatasetConfig
@@ -68,6 +71,7 @@ class EvalConfig:
     overlap_distance_m: float = 1.0
     overlap_angle_deg: float = 30.0
     pair_orders: Literal["forward", "symmetric", "both"] = "both"
+    trajectory_methods: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +158,31 @@ def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
 
 
 SYMMETRIC_SUFFIX = ", symmetric"
+MAX_TRAJECTORY_METHODS = 4
+
+
+def report_rows(cfg: EvalConfig) -> list[str]:
+    """The report's method rows, in order: the nearest anchor, then each model's."""
+    suffixes = {"forward": [""], "symmetric": [""], "both": ["", SYMMETRIC_SUFFIX]}
+    return [NEAREST] + [m + s for m in cfg.models for s in suffixes[cfg.pair_orders]]
+
+
+def trajectory_methods(cfg: EvalConfig, rows: Sequence[str]) -> list[str]:
+    """The model rows drawn in the trajectory plots (see ``EvalConfig.trajectory_methods``)."""
+    if cfg.trajectory_methods:
+        unknown = [m for m in cfg.trajectory_methods if m not in rows]
+        if unknown:
+            raise ValueError(
+                f"trajectory_methods {unknown} are not report rows; rows: {list(rows)}"
+            )
+        return list(cfg.trajectory_methods)
+    models = [m for m in rows if m != NEAREST]
+    if len(models) <= MAX_TRAJECTORY_METHODS:
+        return models
+    symmetric = [m for m in models if m.endswith(SYMMETRIC_SUFFIX)] or models
+    chosen = symmetric[:MAX_TRAJECTORY_METHODS]
+    logger.info("trajectory plots draw %s (set trajectory_methods to choose)", chosen)
+    return chosen
 
 
 def predict_query_poses(
@@ -182,6 +211,8 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
     """Run every method on every scene's pairs; write results.{md,json} and plots."""
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    if cfg.trajectory_methods:  # fail before the long run, not after it
+        trajectory_methods(cfg, report_rows(cfg))
     scene_pairs = build_pairs(cfg)
     methods: dict[str, Relformer | None] = {NEAREST: None}
     for name, path in cfg.models.items():
@@ -232,10 +263,11 @@ def _write(cfg: EvalConfig, report: EvalReport, scene_pairs: Sequence[ScenePairs
     report.files["cdf"] = plot_error_cdfs(
         pooled, out / "error_cdf.png", f"{cfg.protocol} scenes", paired_suffix=SYMMETRIC_SUFFIX
     )
+    drawn = trajectory_methods(cfg, list(report.positions))
     for sp in scene_pairs:
         gt = np.stack([f.position for f in sp.queries])
         refs = np.stack([f.position for f in sp.references])
-        est = {m: report.positions[m][sp.scene] for m in report.positions if m != NEAREST}
+        est = {m: report.positions[m][sp.scene] for m in drawn}
         report.files[f"trajectory/{sp.scene}"] = plot_trajectories(
             gt, est, out / f"trajectory_{sp.scene}.png", anchors=refs, title=sp.scene
         )

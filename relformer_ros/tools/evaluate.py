@@ -28,6 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pair-orders", choices=["forward", "symmetric", "both"],
                    help="run each model forward, symmetric (both orders averaged) or both "
                    "(one row each; default)")  # fmt: skip
+    p.add_argument("--trajectory-methods", nargs="+", metavar="ROW",
+                   help="report rows to draw in the trajectory plots (default: up to 4 models, "
+                   "the symmetric rows when there are more)")  # fmt: skip
     p.add_argument("--threads", type=int)
     p.add_argument("--log-level", default="INFO")
     return p
@@ -58,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         ("threads", args.threads),
         ("references", args.references),
         ("pair_orders", args.pair_orders),
+        ("trajectory_methods", args.trajectory_methods),
     ):
         if value is not None:
             data[key] = value

@@ -15,6 +15,8 @@ from relformer_ros.evaluation.evaluate import (
     EvalConfig,
     build_pairs,
     evaluate,
+    report_rows,
+    trajectory_methods,
 )
 from relformer_ros.evaluation.metrics import pose_errors
 from relformer_ros.tools.evaluate import main as eval_main
@@ -120,3 +122,20 @@ def test_overlap_references_stay_within_the_pose_bounds(tiny_scenes_root):
             assert rotation_angle_deg(q.world_from_cam, r.world_from_cam) <= 60.0
     tight = dataclasses.replace(loose, overlap_distance_m=1.0)
     assert build_pairs(tight) == []
+
+
+def test_trajectory_plots_draw_a_readable_selection_of_rows(tiny_scenes_root):
+    models = {f"m{i}": f"m{i}.pt" for i in range(5)}
+    cfg = EvalConfig(data=DatasetConfig(root=str(tiny_scenes_root)), models=models)
+    rows = report_rows(cfg)
+    assert rows[0] == NEAREST and len(rows) == 11 and rows[2] == "m0" + SYMMETRIC_SUFFIX
+    # ten model rows: the first four symmetric ones
+    assert trajectory_methods(cfg, rows) == [f"m{i}{SYMMETRIC_SUFFIX}" for i in range(4)]
+    few = dataclasses.replace(cfg, models={"a": "a.pt"})
+    assert trajectory_methods(few, report_rows(few)) == ["a", "a" + SYMMETRIC_SUFFIX]
+    chosen = dataclasses.replace(cfg, trajectory_methods=("m3", NEAREST))
+    assert trajectory_methods(chosen, rows) == ["m3", NEAREST]
+    # a misspelt row fails at once, before any pair is built or checkpoint read
+    bad = dataclasses.replace(cfg, trajectory_methods=("m9, symmetric",))
+    with pytest.raises(ValueError, match=r"\['m9, symmetric'\] are not report rows"):
+        evaluate(bad)
