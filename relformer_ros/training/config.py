@@ -20,6 +20,7 @@ import yaml
 
 from relformer_ros.config import ConfigError, from_dict, load_yaml, to_dict
 from relformer_ros.data.pairs import PairMiningConfig
+from relformer_ros.data.view_rotation import ViewRotationConfig
 from relformer_ros.model.config import ModelConfig, preset
 from relformer_ros.model.losses import LossConfig
 
@@ -71,6 +72,8 @@ class TrainConfig:
         views each, the first the plain test-time view) and train the branches on the stored
         maps; requires ``model.backbone.freeze``. Makes CPU training practical.
     feature_dtype: storage precision of precomputed maps.
+    view_rotation: turn every train-time copy (``feature_copies`` > 1) by a random rotation
+        about the camera centre, the labels following (``data.view_rotation``; off by default).
     feature_cache_dir: where precomputed features are cached (None: ``output_dir``/cache); runs
         that share a backbone and data can share one (the file name is a hash of both).
     pairs_per_epoch: pairs drawn per epoch from the pools (0: one per query with a pool).
@@ -105,6 +108,7 @@ class TrainConfig:
     output_dir: str = "runs/train"
     precompute_features: bool = True
     feature_copies: int = 2
+    view_rotation: ViewRotationConfig = ViewRotationConfig()
     feature_dtype: Literal["float16", "float32"] = "float16"
     feature_cache_dir: str | None = None
     num_workers: int = 0
@@ -120,6 +124,8 @@ class TrainConfig:
             raise ConfigError("precompute_features needs model.backbone.freeze: true")
         if self.feature_copies < 1:
             raise ConfigError(f"feature_copies must be >= 1, got {self.feature_copies}")
+        if self.view_rotation.enabled and self.feature_copies < 2:
+            raise ConfigError("view_rotation turns the train-time copies: set feature_copies >= 2")
         if self.epochs < 1 or self.optim.batch_size < 1:
             raise ConfigError("epochs and optim.batch_size must be positive")
         if self.model.input_size[0] != self.model.input_size[1]:

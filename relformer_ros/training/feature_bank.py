@@ -26,7 +26,9 @@ from relformer_ros.atomic import atomic_torch_save
 from relformer_ros.config import to_dict
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.image_io import read_rgb
+from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.transforms import TransformConfig, build_transform
+from relformer_ros.data.view_rotation import ViewRotationConfig, rotate_view, sample_view_rotation
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.relformer import Features, Relformer
 from relformer_ros.model.symmetric import combine_directions
@@ -36,7 +38,7 @@ logger = logging.getLogger(__name__)
 # 2: train-time views are centred crops (max_shift 0); 3: key by maps; 4: key by image size
 # and pose too (a dataset re-rendered in place must not reuse the old features)
 BANK_VERSION = 4
-_BANK_TENSORS = ("trans", "rot", "global_desc", "match")
+_BANK_TENSORS = ("trans", "rot", "global_desc", "match", "view_rotations")
 
 
 def transform_config(
@@ -66,7 +68,9 @@ class FeatureBank:
 
     trans, rot: (N·copies, C, H, W) maps (None for the baseline variant); global_desc:
     (N·copies, 1280); match: the correlation map (None unless the model correlates). Stored in
-    the bank's dtype; ``gather`` returns float32 ``Features``.
+    the bank's dtype; ``gather`` returns float32 ``Features``. view_rotations: (N·copies, 3, 3)
+    float64 ``cam_from_virtual`` of each view (identity unless copies were turned,
+    ``data.view_rotation``); None: all identity.
     """
 
     copies: int
@@ -74,6 +78,7 @@ class FeatureBank:
     rot: Tensor | None
     global_desc: Tensor
     match: Tensor | None = None
+    view_rotations: Tensor | None = None
 
     @property
     def num_images(self) -> int:
@@ -93,6 +98,15 @@ class FeatureBank:
             match=take(self.match),
         )
 
+    def view_poses(self, world_from_cam: Tensor) -> Tensor:
+        """(N, copies, 4, 4) poses of every view: ``world_from_cam · [cam_from_virtual | 0]``."""
+        n = self.num_images
+        poses = world_from_cam.to(torch.float64)[:, None].expand(n, self.copies, 4, 4).clone()
+        if self.view_rotations is not None:
+            turn = self.view_rotations.to(torch.float64).reshape(n, self.copies, 3, 3)
+            poses[..., :3, :3] = poses[..., :3, :3] @ turn
+        return poses
+
     def descriptors(self) -> np.ndarray:
         """(N, 1280) float32 global descriptors of the test-time view (for pair mining)."""
         return self.global_desc[:: self.copies].float().numpy()
@@ -105,8 +119,15 @@ def _size(path: pathlib.Path) -> int:
         return -1  # missing: reading it fails later with the reader's own error
 
 
-def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, seed: int) -> str:
+def bank_key(
+    model_cfg: ModelConfig,
+    frames: Sequence[PosedFrame],
+    copies: int,
+    seed: int,
+    view_rotation: ViewRotationConfig | None = None,
+) -> str:
     """Hash of everything the bank depends on (backbone, input, images, views)."""
+    turned = view_rotation is not None and view_rotation.enabled and copies > 1
     backbone = to_dict(model_cfg.backbone)
     payload = {
         "version": BANK_VERSION,
@@ -123,6 +144,7 @@ def bank_key(model_cfg: ModelConfig, frames: Sequence[PosedFrame], copies: int, 
             if model_cfg.correlation.enabled
             else {}
         ),
+        **({"view_rotation": to_dict(view_rotation)} if turned else {}),
         "copies": copies,
         "seed": seed,
         "images": [str(f.image_path) for f in frames],
@@ -146,16 +168,23 @@ def compute_bank(
     device: torch.device | str = "cpu",
     desc: str = "features",
     progress: bool = True,
+    view_rotation: ViewRotationConfig | None = None,
 ) -> FeatureBank:
-    """Run the (frozen) backbone over ``frames`` × ``copies`` views."""
+    """Run the (frozen) backbone over ``frames`` × ``copies`` views.
+
+    view_rotation: turn each train-time copy (1..) by a random rotation about the camera centre
+        (``data.view_rotation``; needs the frames' intrinsics); the turns are stored.
+    """
     if not frames:
         raise ValueError("no frames to extract features from")
+    turned = view_rotation is not None and view_rotation.enabled and copies > 1
     tcfg = transform_config(model.cfg)
     test_tf, train_tf = build_transform(tcfg, train=False), build_transform(tcfg, train=True)
     was_training = model.training
     model.eval()
     out: dict[str, list[Tensor]] = {"trans": [], "rot": [], "global_desc": [], "match": []}
     views: list[Tensor] = []
+    turns = np.tile(np.eye(3), (len(frames) * copies, 1, 1)) if turned else None
 
     def flush() -> None:
         feats = model.extract(torch.stack(views).to(device), with_global=True)
@@ -172,8 +201,20 @@ def compute_bank(
         for c in range(copies):
             if c == 0:
                 views.append(test_tf(image))
+                continue
+            if turns is not None:
+                intr = _intrinsics(frame, image)
+                R = sample_view_rotation(
+                    view_rotation,
+                    intr,
+                    tcfg.crop / tcfg.resize,
+                    np.random.default_rng([seed, i, c, 1]),
+                )
+                turns[i * copies + c] = R
+                view = rotate_view(image, intr, R)
             else:
-                views.append(train_tf(image, np.random.default_rng([seed, i, c])))
+                view = image
+            views.append(train_tf(view, np.random.default_rng([seed, i, c])))
         if len(views) >= batch_size:
             flush()
     if views:
@@ -182,7 +223,16 @@ def compute_bank(
     return FeatureBank(
         copies=copies,
         **{name: torch.cat(parts) if parts else None for name, parts in out.items()},
+        view_rotations=None if turns is None else torch.from_numpy(turns),
     )
+
+
+def _intrinsics(frame: PosedFrame, image: np.ndarray) -> Intrinsics:
+    if frame.intrinsics is None:
+        raise ValueError(f"{frame.image_path}: turned views need the camera intrinsics")
+    h, w = image.shape[:2]
+    intr = frame.intrinsics
+    return intr if (intr.width, intr.height) == (w, h) else intr.scaled(w, h)
 
 
 def cached_bank(
@@ -195,9 +245,10 @@ def cached_bank(
     device: torch.device | str,
     desc: str,
     progress: bool = True,
+    view_rotation: ViewRotationConfig | None = None,
 ) -> FeatureBank:
     """``compute_bank`` through an on-disk cache keyed by ``bank_key``."""
-    key = bank_key(model.cfg, frames, copies, seed)
+    key = bank_key(model.cfg, frames, copies, seed, view_rotation)
     path = pathlib.Path(cache_dir) / f"features-{key}.pt"
     if path.is_file():
         try:
@@ -209,7 +260,15 @@ def cached_bank(
         except Exception as e:  # a corrupt cache is recomputed, never trusted
             logger.warning("ignoring unreadable feature cache %s: %s", path, e)
     bank = compute_bank(
-        model, frames, copies, seed, dtype, device=device, desc=desc, progress=progress
+        model,
+        frames,
+        copies,
+        seed,
+        dtype,
+        device=device,
+        desc=desc,
+        progress=progress,
+        view_rotation=view_rotation,
     )
     atomic_torch_save(
         {"key": key, "copies": bank.copies, **{n: getattr(bank, n) for n in _BANK_TENSORS}},

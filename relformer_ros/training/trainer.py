@@ -253,6 +253,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         device,
         "train features",
         progress,
+        cfg.view_rotation,
     )
     pool = mine_pairs(train_frames, bank.descriptors(), cfg=cfg.train_data.mining)
     queries = pool.query_indices
@@ -300,7 +301,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         if new_log:
             writer.writerow(["step", "epoch", "lr", "loss", "loss_t", "loss_rot", "s_x", "s_q"])
 
-    poses = torch.as_tensor(np.stack([f.world_from_cam for f in train_frames]))
+    # every view's pose: a turned copy (cfg.view_rotation) is a camera turned about its centre
+    view_poses = bank.view_poses(
+        torch.as_tensor(np.stack([f.world_from_cam for f in train_frames]))
+    )
     stop = False
     try:
         for epoch in range(start_epoch, cfg.epochs):
@@ -309,7 +313,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 pool.neighbours, queries, cfg.pairs_per_epoch, bank.copies, rng
             )
             q, r, cq, cr = (a[rank::world] for a in (q, r, cq, cr))
-            R_rel, t_rel = relative_pose(poses[r], poses[q], frame=frame)
+            R_rel, t_rel = relative_pose(view_poses[r, cr], view_poses[q, cq], frame=frame)
             R_rel, t_rel = R_rel.float(), t_rel.float()
             model.train()
             bs = o.batch_size

@@ -46,3 +46,47 @@ def test_key_changes_when_a_dataset_is_written_again_in_place(tiny_scenes_root, 
     with open(frames[0].image_path, "ab") as f:
         f.write(b"\0")
     assert bank_key(cfg, frames, 1, 0) != key
+
+
+def test_turned_copies_store_their_turns_and_poses_follow(tiny_scenes_root, tmp_path):
+    import numpy as np
+    import torch
+
+    from relformer_ros.data.view_rotation import ViewRotationConfig, fits
+    from relformer_ros.geometry.rotations import is_rotation_matrix
+    from relformer_ros.model.relformer import build_model
+    from relformer_ros.training.feature_bank import cached_bank, compute_bank
+
+    frames = load_frames(DatasetConfig(root=str(tiny_scenes_root), split="train"))[:4]
+    torch.manual_seed(0)
+    model = build_model(preset("tiny")).eval()
+    turn = ViewRotationConfig(max_yaw_deg=8.0, max_pitch_deg=1.0, max_roll_deg=1.0)
+    assert bank_key(model.cfg, frames, 3, 0, turn) != bank_key(model.cfg, frames, 3, 0)
+    assert bank_key(model.cfg, frames, 1, 0, turn) == bank_key(model.cfg, frames, 1, 0)
+    args = (model, frames, 3, 0, torch.float32)
+    plain, turned = (
+        compute_bank(*args, progress=False),
+        compute_bank(*args, progress=False, view_rotation=turn),
+    )
+    assert plain.view_rotations is None
+    R = turned.view_rotations.reshape(4, 3, 3, 3).numpy()
+    assert np.array_equal(R[:, 0], np.tile(np.eye(3), (4, 1, 1)))  # copy 0: the test view
+    assert not np.allclose(R[:, 1:], np.eye(3)) and bool(is_rotation_matrix(R).all())
+    crop = 64 / round(64 * 256 / 224)  # the tiny preset's 64-px crop of a 73-px resize
+    assert all(fits(f.intrinsics, R[i, c], crop) for i, f in enumerate(frames) for c in (1, 2))
+    # the test-time views are untouched; the turned copies' features differ from the plain ones
+    rows0 = torch.arange(4) * 3
+    assert torch.equal(turned.trans[rows0], plain.trans[rows0])
+    assert not torch.allclose(turned.trans[rows0 + 1], plain.trans[rows0 + 1])
+    poses = torch.as_tensor(np.stack([f.world_from_cam for f in frames]))
+    view = turned.view_poses(poses).numpy()
+    assert np.allclose(view[:, 0], poses.numpy())
+    assert np.allclose(view[:, 1, :3, :3], poses.numpy()[:, :3, :3] @ R[:, 1])
+    assert np.allclose(view[:, 2, :3, 3], poses.numpy()[:, :3, 3])  # turned about the centre
+    # the cache keeps the turns
+    cached = cached_bank(
+        tmp_path, *args, device="cpu", desc="t", progress=False, view_rotation=turn
+    )
+    again = cached_bank(tmp_path, *args, device="cpu", desc="t", progress=False, view_rotation=turn)
+    assert torch.equal(cached.view_rotations, turned.view_rotations)
+    assert torch.equal(again.view_rotations, turned.view_rotations)

@@ -171,3 +171,17 @@ def test_init_checkpoint_starts_from_its_weights_and_must_match_the_model(
     )
     with pytest.raises(CheckpointError, match="config"):
         train(other, progress=False)
+
+
+def test_turned_views_train_and_need_copies(tiny_scenes_root, tmp_path):
+    turn = {"max_yaw_deg": 8.0, "max_pitch_deg": 1.0, "max_roll_deg": 1.0}
+    with pytest.raises(ConfigError, match="feature_copies >= 2"):
+        _cfg(tiny_scenes_root, tmp_path / "x", feature_copies=1, view_rotation=turn)
+    plain = train(_cfg(tiny_scenes_root, tmp_path / "plain", epochs=1), progress=False)
+    turned = train(
+        _cfg(tiny_scenes_root, tmp_path / "turned", epochs=1, view_rotation=turn), progress=False
+    )
+    # other views and labels: other weights; the run is recorded in its config
+    fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (plain, turned)]
+    assert fp[0] != fp[1]
+    assert load_train_config(tmp_path / "turned" / "config.yaml").view_rotation.max_yaw_deg == 8.0
