@@ -49,13 +49,16 @@ models=(
   --model "conv, 4 ep=runs/variant-conv/best.pt"
   --model "baseline, 4 ep=runs/variant-baseline/best.pt"
 )
+# the rows drawn in the trajectory plots (more than four are unreadable)
+traj=(--trajectory-methods "default" "default, symmetric" "baseline, 4 ep, symmetric")
 # Experiments (not shipped; docs/results.md): the same model trained on revisiting rooms with
-# pairs shaped like the evaluation's, on 40 and on 80 rooms. REPRODUCE_EXPERIMENTS=1 adds them
-# (about 1.5 h more: 84 more scenes to render, two trainings).
+# pairs shaped like the evaluation's, on 40 and on 80 rooms, and on the 40 rooms with turned
+# views (data/view_rotation.py). REPRODUCE_EXPERIMENTS=1 adds them (about 2.5 h more: 84 more
+# scenes to render, three trainings; the turned views' features alone take ~20 min).
 if [ "${REPRODUCE_EXPERIMENTS:-0}" = 1 ]; then
   render data_cache/benchmark_revisit/train 80 1000 config/render/benchmark_revisit_all.yaml
   render data_cache/benchmark_revisit/val 4 3000 config/render/benchmark_revisit_all.yaml
-  for exp in revisit_pairs revisit80; do
+  for exp in revisit_pairs revisit80 revisit_turned; do
     resume=()
     if [ -f "runs/$exp/last.state.pt" ]; then resume=(--resume); fi
     relformer-train "config/train/$exp.yaml" "${resume[@]}"
@@ -63,16 +66,20 @@ if [ "${REPRODUCE_EXPERIMENTS:-0}" = 1 ]; then
   models+=(
     --model "experiment: revisit pairs=runs/revisit_pairs/best.pt"
     --model "experiment: revisit pairs, 80 rooms=runs/revisit80/best.pt"
+    --model "experiment: turned views=runs/revisit_turned/best.pt"
   )
+  traj=(--trajectory-methods "default, symmetric" "experiment: revisit pairs, symmetric"
+    "experiment: turned views" "experiment: turned views, symmetric")
 fi
 # Every model is reported twice: as trained (forward) and symmetric (both pair orders averaged,
 # how the localizer runs it by default): relformer-eval's --pair-orders both.
 # Unseen: test scenes never used in training or model selection.
 relformer-eval --root data_cache/benchmark/test "${models[@]}" --references overlap \
-  --max-queries 100 --threads 2 --protocol unseen --output-dir runs/eval_unseen
+  --max-queries 100 --threads 2 --protocol unseen --output-dir runs/eval_unseen \
+  "${traj[@]}"
 # Seen: the held-out test sequence of eight training scenes, against their training sequences.
 relformer-eval --root data_cache/benchmark/train \
   --scenes synth-1000 synth-1001 synth-1002 synth-1003 synth-1004 synth-1005 synth-1006 synth-1007 \
   "${models[@]}" --references overlap --max-queries 100 --threads 2 --protocol seen \
-  --output-dir runs/eval_seen
+  --output-dir runs/eval_seen "${traj[@]}"
 echo "tables: runs/eval_unseen/results.md runs/eval_seen/results.md"
