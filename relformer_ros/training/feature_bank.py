@@ -112,6 +112,11 @@ class FeatureBank:
         return self.global_desc[:: self.copies].float().numpy()
 
 
+def _turns_copies(view_rotation: ViewRotationConfig | None, copies: int) -> bool:
+    """Whether the train-time copies (1..) are turned views."""
+    return view_rotation is not None and view_rotation.enabled and copies > 1
+
+
 def _size(path: pathlib.Path) -> int:
     try:
         return os.stat(path).st_size
@@ -127,7 +132,7 @@ def bank_key(
     view_rotation: ViewRotationConfig | None = None,
 ) -> str:
     """Hash of everything the bank depends on (backbone, input, images, views)."""
-    turned = view_rotation is not None and view_rotation.enabled and copies > 1
+    turned = _turns_copies(view_rotation, copies)
     backbone = to_dict(model_cfg.backbone)
     payload = {
         "version": BANK_VERSION,
@@ -177,7 +182,7 @@ def compute_bank(
     """
     if not frames:
         raise ValueError("no frames to extract features from")
-    turned = view_rotation is not None and view_rotation.enabled and copies > 1
+    turned = _turns_copies(view_rotation, copies)
     tcfg = transform_config(model.cfg)
     test_tf, train_tf = build_transform(tcfg, train=False), build_transform(tcfg, train=True)
     was_training = model.training
