@@ -103,6 +103,7 @@ class Client:
         self.diagnostics: dict[str, str] = {}
         self.diagnostics_at = -1.0  # monotonic time the latest diagnostics arrived
         self.diagnostic_message = ""
+        self.diagnostics_log: list[tuple[float, dict[str, str]]] = []  # (arrival, values), all
         n.create_subscription(PoseStamped, "pose", self._on_pose, qos.POSE_QOS)
         n.create_subscription(
             PoseWithCovarianceStamped, "pose_with_covariance", self.poses_cov.append, qos.POSE_QOS
@@ -130,6 +131,7 @@ class Client:
                 with self._lock:
                     self.diagnostics = {kv.key: kv.value for kv in status.values}
                     self.diagnostics_at = time.monotonic()
+                    self.diagnostics_log.append((self.diagnostics_at, self.diagnostics))
                     self.diagnostic_message = status.message
 
     def close(self) -> None:
@@ -205,7 +207,7 @@ class Client:
     def wait_for_diagnostics(
         self,
         check: Callable[[dict[str, str]], bool],
-        timeout: float = 5.0,
+        timeout: float = 15.0,
         newer_than: float = -1.0,
     ) -> dict[str, str]:
         """The latest diagnostics, once received after ``newer_than`` and passing ``check``."""
@@ -218,3 +220,8 @@ class Client:
         self.wait_until(ok, timeout, "diagnostics")
         with self._lock:
             return dict(self.diagnostics)
+
+    def diagnostics_between(self, start: float, end: float) -> list[dict[str, str]]:
+        """Every diagnostics message that arrived within [start, end] (monotonic seconds)."""
+        with self._lock:
+            return [dict(d) for t, d in self.diagnostics_log if start <= t <= end]

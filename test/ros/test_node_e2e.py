@@ -225,8 +225,13 @@ def test_a_30hz_stream_never_queues_and_services_are_not_blocked_by_inference(
     finally:
         streaming.clear()
         caller.join()
-    diag = client.wait_for_diagnostics(lambda d: float(d["input_rate_hz"] or 0) > 10)
+    stream_end = time.monotonic()
+    # the counters once every frame is accounted for; the input rate as reported while the
+    # stream ran (after it the 5 s rate window drains, so a late message would read low)
+    diag = client.wait_for_diagnostics(_idle, newer_than=stream_end)
     time.sleep(AGE_BOUND_S)
+    rates = [float(d["input_rate_hz"] or 0) for d in client.diagnostics_between(start, stream_end)]
+    assert rates and max(rates) > 10, rates
 
     with client._lock:
         answers = [
