@@ -26,9 +26,9 @@ relformer_localizer:
     # smallest cosine similarity of a retrieved anchor; a frame with none above it is not
     # localized. [-1.0, 1.0]
     min_similarity: 0.0
-    # fusion of the per-anchor candidates: auto (ray intersection when well conditioned, else
-    # mean), mean, or rays (not localized when the rays are ill-conditioned).
-    fusion_mode: auto
+    # fusion of the per-anchor candidates: mean (robust mean), rays (ray intersection; not
+    # localized when ill-conditioned), or auto (rays when well conditioned, else mean).
+    fusion_mode: mean
     # smallest reported 1-sigma position uncertainty of pose_with_covariance, m. [0.0, 100.0]
     covariance_floor_position_m: 0.02
     # smallest reported 1-sigma rotation uncertainty of pose_with_covariance, deg. [0.0, 180.0]

@@ -2,10 +2,11 @@
 
 Candidates are world_from_query_i = world_from_anchor_i ∘ (predicted ref_from_query_i).
 Rotation: robust chordal mean (outliers rejected). Position: the robust mean of the candidate
-centres, or — when the anchors are spread around the query — the least-squares intersection of
-the rays from each anchor centre along its predicted translation direction, which uses only
-the directions the model predicts and takes the scale from the anchors' known spacing (as
-Reloc3r does). ``auto`` intersects when the ray geometry is well conditioned.
+centres, or the least-squares intersection of the rays from each anchor centre along its
+predicted translation direction, which uses only the directions the model predicts and takes
+the scale from the anchors' known spacing (as Reloc3r does); ``auto`` intersects whenever the
+ray geometry is well conditioned. The default is the mean: the shipped models' translation
+directions are too far off for rays to help (docs/results.md, "Fusion of k anchors").
 
 Covariance (ROS order x, y, z, rot_x, rot_y, rot_z; rotations as small angles about the map
 axes) = the spread of the inlier candidates + the model's own calibrated error + a floor, so
@@ -19,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 
+from relformer_ros.config import ConfigError
 from relformer_ros.geometry.averaging import (
     intersect_rays,
     robust_mean_position,
@@ -32,7 +34,8 @@ from relformer_ros.geometry.rotations import matrix_to_axis_angle
 class FusionConfig:
     """Fusion and covariance settings.
 
-    mode: ``auto`` (rays when well conditioned, else mean), ``mean`` or ``rays``.
+    mode: ``mean`` (robust mean of the candidate centres), ``rays`` (ray intersection; an
+        ill-conditioned one is an error) or ``auto`` (rays when well conditioned, else mean).
     rotation_inlier_deg / position_inlier_m: robust averaging thresholds.
     max_ray_condition: largest accepted condition number of the ray intersection.
     min_inlier_fraction: below this share of agreeing candidates (with >= 3 candidates) the
@@ -42,7 +45,7 @@ class FusionConfig:
     floor_position_m / floor_rotation_deg: smallest reported 1σ.
     """
 
-    mode: Literal["auto", "mean", "rays"] = "auto"
+    mode: Literal["auto", "mean", "rays"] = "mean"
     rotation_inlier_deg: float = 15.0
     position_inlier_m: float = 0.5
     max_ray_condition: float = 50.0
@@ -51,6 +54,10 @@ class FusionConfig:
     model_rotation_sigma_deg: float = 8.0
     floor_position_m: float = 0.02
     floor_rotation_deg: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("auto", "mean", "rays"):
+            raise ConfigError(f"fusion.mode must be 'auto', 'mean' or 'rays', got {self.mode!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -156,8 +156,9 @@ SPECS: tuple[Spec, ...] = (
     Spec(
         "fusion_mode",
         _FUSION.mode,
-        "How candidates are fused: auto (ray intersection when well conditioned, else mean), "
-        "mean, or rays (not localized when the rays are ill-conditioned).",
+        "How candidates are fused: mean (robust mean of the candidates), rays (ray "
+        "intersection; not localized when ill-conditioned) or auto (rays when well "
+        "conditioned, else mean).",
         choices=("auto", "mean", "rays"),
     ),
     Spec(

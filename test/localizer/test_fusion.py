@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from relformer_ros.config import ConfigError
 from relformer_ros.geometry.poses import invert, make_pose, relative_pose
 from relformer_ros.geometry.rotations import axis_angle_to_matrix
 from relformer_ros.localizer.fusion import FusionConfig, FusionError, candidate_poses, fuse
@@ -55,7 +56,7 @@ def test_collinear_anchors_fall_back_to_the_mean():
     query = _look_at(np.array([0.0, 0.0, 1.5]), [3.0, 0.0, 1.5])
     anchors = np.stack([_look_at(np.array([-d, 0.0, 1.5]), [3.0, 0.0, 1.5]) for d in (1, 2, 3)])
     R, t = relative_pose(anchors, np.broadcast_to(query, anchors.shape), frame="reference")
-    fused = fuse(anchors, R, t, "reference")
+    fused = fuse(anchors, R, t, "reference", cfg=FusionConfig(mode="auto"))
     assert fused.position_method == "mean" and fused.ray_condition > 50
     with pytest.raises(FusionError, match="ill-conditioned"):
         fuse(anchors, R, t, "reference", cfg=FusionConfig(mode="rays"))
@@ -98,3 +99,15 @@ def test_candidate_poses_compose_anchor_and_relative_pose():
         candidate_poses(anchors, R, t, "world"), np.broadcast_to(query, anchors.shape), atol=1e-9
     )
     assert np.allclose(invert(invert(query)), query)
+
+
+def test_fusion_config_rejects_an_unknown_mode():
+    with pytest.raises(ConfigError, match=r"fusion\.mode must be .* got 'median'"):
+        FusionConfig(mode="median")
+
+
+def test_the_default_fusion_is_the_robust_mean_even_when_rays_are_well_conditioned():
+    query, anchors = _surrounding(n=4)
+    R, t = relative_pose(anchors, np.broadcast_to(query, anchors.shape), frame="reference")
+    assert fuse(anchors, R, t, "reference").position_method == "mean"
+    assert fuse(anchors, R, t, "reference", cfg=FusionConfig(mode="auto")).position_method == "rays"
