@@ -17,7 +17,7 @@ import numpy as np
 from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs, predict_query_poses
 from relformer_ros.evaluation.metrics import pose_errors
 from relformer_ros.model.calibration import CALIBRATION_KEY, Calibration, sigma_from_errors
-from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from relformer_ros.model.checkpoint import update_extra
 from relformer_ros.model.relformer import Relformer
 
 logger = logging.getLogger(__name__)
@@ -69,11 +69,8 @@ def calibrate(model: Relformer, cfg: EvalConfig, symmetric: bool = True) -> Cali
 def write_calibration(
     checkpoint: str | os.PathLike, calibration: Calibration, output: str | os.PathLike | None = None
 ) -> pathlib.Path:
-    """Store ``calibration`` in the checkpoint (atomically; in place unless ``output``)."""
-    model, cfg, meta = load_checkpoint(checkpoint)
-    extra = {**meta["extra"], CALIBRATION_KEY: calibration.to_dict()}
+    """Store ``calibration`` in the checkpoint's ``extra`` (atomically; in place unless
+    ``output``); config, weights and fingerprint stay as stored (``update_extra``)."""
     path = pathlib.Path(output or checkpoint)
-    fp = save_checkpoint(path, model, cfg, extra=extra)
-    if fp != meta["fingerprint"]:  # the weights are the same tensors: this cannot differ
-        raise CheckpointError(f"{path}: fingerprint changed while adding the calibration")
+    update_extra(checkpoint, {CALIBRATION_KEY: calibration.to_dict()}, output=path)
     return path

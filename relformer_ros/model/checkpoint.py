@@ -158,6 +158,34 @@ def load_checkpoint(
     return model, cfg, meta
 
 
+def update_extra(
+    path: str | os.PathLike,
+    updates: Mapping[str, Any],
+    output: str | os.PathLike | None = None,
+) -> str:
+    """Merge ``updates`` into a checkpoint's ``extra`` and write it atomically (in place unless
+    ``output``); returns the (unchanged) fingerprint.
+
+    The stored config, weights and fingerprint are copied as they are, not re-serialised: a
+    checkpoint written before a config field existed keeps its fingerprint (re-serialising
+    would add the field's default and change it), so anchor files made with it stay valid. The
+    file is verified first (``load_checkpoint``); nothing is written when it does not load.
+    """
+    path = pathlib.Path(path)
+    _, _, meta = load_checkpoint(path)
+    _check_plain(dict(updates), "extra")
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    if payload["fingerprint"] != meta["fingerprint"]:  # the file changed under us
+        raise CheckpointError(f"{path}: changed while it was being read")
+    payload["extra"] = {**payload["extra"], **updates}
+    out = pathlib.Path(output or path)
+    atomic_torch_save(payload, out)
+    logger.info(
+        "updated extra %s of %s (fingerprint %s)", sorted(updates), out, meta["fingerprint"][:12]
+    )
+    return str(meta["fingerprint"])
+
+
 def _structural(cfg: ModelConfig) -> ModelConfig:
     backbone = {**to_dict(cfg.backbone), "pretrained": False, "weights_path": None}
     return replace(cfg, backbone=backbone)

@@ -11,7 +11,7 @@ from relformer_ros.model import (
     preset,
     save_checkpoint,
 )
-from relformer_ros.model.checkpoint import FORMAT_VERSION, fingerprint
+from relformer_ros.model.checkpoint import FORMAT_VERSION, fingerprint, update_extra
 
 
 @pytest.fixture(scope="module")
@@ -141,3 +141,46 @@ def test_save_refuses_non_plain_extra_and_foreign_config(saved, tmp_path):
     with pytest.raises(CheckpointError, match="differs"):
         save_checkpoint(tmp_path / "y.pt", model, cfg=preset("paper"))
     assert not list(tmp_path.iterdir())
+
+
+def test_update_extra_keeps_an_older_files_config_and_fingerprint(saved, tmp_path):
+    """A file written before a config field existed (here: without ``correlation``) loads with
+    the field's default; adding to its ``extra`` (e.g. a calibration) must not re-serialise the
+    config, which would add the field and change the fingerprint anchor files are checked
+    against."""
+    _, _, path, _ = saved
+    payload = _payload(path)
+    del payload["config"]["correlation"]
+    old = _resave(payload, tmp_path / "old.pt")
+    _, _, meta = load_checkpoint(old)
+    before = old.read_bytes()
+    fp = update_extra(old, {"calibration": {"position_sigma_m": 0.5}})
+    after = _payload(old)
+    assert fp == meta["fingerprint"] == after["fingerprint"]
+    assert "correlation" not in after["config"] and after["config"] == payload["config"]
+    assert after["extra"] == {**payload["extra"], "calibration": {"position_sigma_m": 0.5}}
+    assert all(torch.equal(after["state_dict"][k], v) for k, v in payload["state_dict"].items())
+    assert load_checkpoint(old)[2]["extra"]["calibration"] == {"position_sigma_m": 0.5}
+    # to another file: the source is left as it was
+    copy = tmp_path / "copy.pt"
+    snapshot = old.read_bytes()
+    assert update_extra(old, {"note": "x"}, output=copy) == fp
+    assert old.read_bytes() == snapshot and load_checkpoint(copy)[2]["extra"]["note"] == "x"
+    assert before != snapshot
+
+
+def test_update_extra_refuses_bad_files_and_values_without_writing(saved, tmp_path):
+    _, _, path, _ = saved
+    edited = _payload(path)
+    edited["extra"] = {"a": 1}
+    bad = _resave(edited, tmp_path / "edited.pt", refingerprint=False)
+    bad.write_bytes(bad.read_bytes()[:-100])  # truncated
+    snapshot = bad.read_bytes()
+    with pytest.raises(CheckpointError, match="unreadable"):
+        update_extra(bad, {"b": 2})
+    assert bad.read_bytes() == snapshot
+    good = tmp_path / "good.pt"
+    good.write_bytes(path.read_bytes())
+    with pytest.raises(CheckpointError, match="extra"):
+        update_extra(good, {"b": object()})
+    assert good.read_bytes() == path.read_bytes()
