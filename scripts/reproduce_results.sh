@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce docs/results.md: render the synthetic benchmark, train the shipped model and the
 # ablation variants, evaluate them under the seen and unseen protocols.
-# About 1.5 h on a 2-core CPU (rendering ~15 min, features ~8 min, training ~60 min, eval ~10 min).
+# About 2.5 h on a 2-core CPU (rendering ~15 min, features ~30 min, training ~90 min, eval ~15 min).
 # Every step is skipped when its output exists, so an interrupted run picks up where it stopped
 # (training resumes from its last epoch).
 set -euo pipefail
@@ -28,10 +28,17 @@ train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes 
   relformer-train config/train/default.yaml --output-dir "$out" \
     --set feature_cache_dir=runs/default/cache "${resume[@]}" "$@"
 }
-# The shipped model (relformer_ros/models/default.pt is runs/default/best.pt), with its error
-# measured on the validation scenes for the localizer's covariance.
+# The base recipe (the model shipped until 2026-12-15, a4f0646e4bef), whose runs the ablations
+# below share their cached features and schedule with.
 train runs/default
 relformer-calibrate runs/default/best.pt --root data_cache/benchmark/val --threads 2
+# The shipped model (relformer_ros/models/default.pt is runs/turned/best.pt): the base recipe
+# with turned views (data/view_rotation.py; its features of 3 views per image take ~20 min),
+# with its error measured on the validation scenes for the localizer's covariance.
+turned_resume=()
+if [ -f runs/turned/last.state.pt ]; then turned_resume=(--resume); fi
+relformer-train config/train/turned.yaml "${turned_resume[@]}"
+relformer-calibrate runs/turned/best.pt --root data_cache/benchmark/val --threads 2
 # Ablations at a third of the budget (4 of the 12 epochs, the same schedule): the full model's
 # own 4-epoch checkpoint is runs/default/epoch-004.pt.
 train runs/variant-conv --epochs 4 --set model.variant=conv
@@ -42,7 +49,8 @@ train runs/variant-9d --epochs 4 --set model.rotation_repr=9d
 # The 4-epoch transformer is epoch-004.pt of the default run, which was also the best of its
 # first 4 epochs by the validation score (each variant's best.pt is its best of 4).
 models=(
-  --model default=runs/default/best.pt
+  --model default=runs/turned/best.pt
+  --model "base recipe (no turned views)=runs/default/best.pt"
   --model "transformer 6d, 4 ep=runs/default/epoch-004.pt"
   --model "transformer quat, 4 ep=runs/variant-quat/best.pt"
   --model "transformer 9d, 4 ep=runs/variant-9d/best.pt"
@@ -50,7 +58,8 @@ models=(
   --model "baseline, 4 ep=runs/variant-baseline/best.pt"
 )
 # the rows drawn in the trajectory plots (more than four are unreadable)
-traj=(--trajectory-methods "default" "default, symmetric" "baseline, 4 ep, symmetric")
+traj=(--trajectory-methods "default" "default, symmetric" "base recipe (no turned views), symmetric"
+  "baseline, 4 ep, symmetric")
 # Experiments (not shipped; docs/results.md): the same model trained on revisiting rooms with
 # pairs shaped like the evaluation's, on 40 and on 80 rooms, and on the 40 rooms with turned
 # views (data/view_rotation.py). REPRODUCE_EXPERIMENTS=1 adds them (about 2.5 h more: 84 more
@@ -66,10 +75,10 @@ if [ "${REPRODUCE_EXPERIMENTS:-0}" = 1 ]; then
   models+=(
     --model "experiment: revisit pairs=runs/revisit_pairs/best.pt"
     --model "experiment: revisit pairs, 80 rooms=runs/revisit80/best.pt"
-    --model "experiment: turned views=runs/revisit_turned/best.pt"
+    --model "experiment: revisit pairs, turned views=runs/revisit_turned/best.pt"
   )
-  traj=(--trajectory-methods "default, symmetric" "experiment: revisit pairs, symmetric"
-    "experiment: turned views" "experiment: turned views, symmetric")
+  traj=(--trajectory-methods "default, symmetric" "base recipe (no turned views), symmetric"
+    "experiment: revisit pairs, symmetric" "experiment: revisit pairs, turned views, symmetric")
 fi
 # Every model is reported twice: as trained (forward) and symmetric (both pair orders averaged,
 # how the localizer runs it by default): relformer-eval's --pair-orders both.

@@ -1,9 +1,11 @@
-# The shipped default model: cpu preset with 7x7 maps and 3x3 pair projections, frozen ImageNet
-# Lite0 backbone (features computed once, the centred view of each image), branches trained on
-# pairs mined from 40 synthetic training scenes (seeds 1000-1039), validated on 4 other scenes
-# (seeds 3000-3003). Adam as in the paper (0.9/0.999, eps 1e-10, weight decay 1e-4) but lr 1e-3
-# with warm-up and batch 32: at the paper's lr 1e-4 / batch 8 no run learned rotation within the
-# CPU budget (docs/results.md). bf16 autocast on CPU.
+# The base recipe (the shipped model until 2026-12-15; config/train/turned.yaml, the shipped
+# one now, adds turned views to it; the ablations use it as it is): cpu preset with 7x7 maps
+# and 3x3 pair projections, frozen ImageNet Lite0 backbone (features computed once, the
+# centred view of each image), branches trained on pairs mined from 40 synthetic training
+# scenes (seeds 1000-1039), validated on 4 other scenes (seeds 3000-3003). Adam as in the paper
+# (0.9/0.999, eps 1e-10, weight decay 1e-4) but lr 1e-3 with warm-up and batch 32: at the
+# paper's lr 1e-4 / batch 8 no run learned rotation within the CPU budget (docs/results.md).
+# bf16 autocast on CPU.
 # Reproduce: see docs/results.md (render, then `relformer-train config/train/default.yaml`).
 model:
   preset: cpu

@@ -1,8 +1,9 @@
-# Experiment: the shipped model's recipe (config/train/default.yaml) with turned views
-# (data/view_rotation.py), as config/train/revisit_turned.yaml does for the revisit-pairs recipe:
-# two extra train-time copies of each image seen by the camera turned about its centre, labels
-# from the turned poses. Same data, model, pairs, schedule and seed as default.yaml otherwise.
-#   relformer-train config/train/turned.yaml
+# The shipped default model (relformer_ros/models/default.pt, since 2026-12-15): the base recipe
+# config/train/default.yaml with turned views (data/view_rotation.py), as
+# config/train/revisit_turned.yaml does for the revisit-pairs recipe: two extra train-time
+# copies of each image seen by the camera turned about its centre, labels from the turned
+# poses. Same data, model, pairs, schedule and seed as default.yaml otherwise.
+#   relformer-train config/train/turned.yaml   (then relformer-calibrate, docs/results.md)
 model:
   preset: cpu
   backbone: {freeze: true}

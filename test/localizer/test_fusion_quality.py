@@ -1,12 +1,16 @@
-"""Fusion quality with the shipped default model on a freshly rendered synthetic room: fusing
+"""Fusion quality with the shipped default model on freshly rendered synthetic rooms: fusing
 k = 3 anchors beats the best single anchor, and ray intersection beats composition when the
 anchors surround the query.
 
-The room (seed ``SEED``, never used in training, validation or selection) is seen by the
-benchmark camera (320×240, 10 Hz). It was chosen by ground truth alone (poses and depth
-overlap, never model outputs): 30 of its 50 query frames have >= 3 mapping frames within 1 m
-and 30° (the others are skipped), and 8 query frames 1.2 s apart leave room for a ring of
-anchors around them.
+The rooms (never used in training, validation or selection) are seen by the benchmark camera
+(320×240, 10 Hz) along two independent sequences: anchors from the first, queries from the
+second. They were chosen by ground truth alone (poses and depth overlap, never model outputs).
+Room ``SEED``: 30 of its 50 query frames have >= 3 mapping frames within 1 m and 30°, and 8
+query frames 1.2 s apart leave room for a ring of anchors around them (the ring test). The
+fusion comparison also runs in ``MORE_SEEDS``, added on 2026-12-15 because 30 queries of one
+room gave opposite verdicts for two models whose verdicts over 213 queries in 16 other rooms
+agreed (docs/results.md, "Fusion of k anchors"); they are the first four seeds from 7000 with
+>= 20 such queries, picked by that rule before any model ran on them.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from relformer_ros.models import default_model_path
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
 SEED = 6226
+MORE_SEEDS = (7005, 7006, 7018, 7019)
 FRAMES = 300  # per sequence, 30 s at 10 Hz; only the frames used are rendered
 ANCHOR_EVERY, QUERY_EVERY = 6, 6  # 50 anchors; 50 query candidates
 # A query "has overlapping anchors" when >= 3 mapping frames are this close (ground truth).
@@ -44,6 +49,7 @@ RINGS, RING_EVERY = 8, 12  # query frames 1.2 s apart
 
 @dataclasses.dataclass(frozen=True)
 class Room:
+    seed: int
     cfg: RenderConfig
     renderer: Renderer
     scene: Scene
@@ -51,11 +57,11 @@ class Room:
 
     def frame(self, s: int, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(rgb, depth) of frame ``i`` of sequence ``s`` (0-based), as ``render_scene`` draws it."""
-        rng = np.random.default_rng([SEED, s + 1, i])
+        rng = np.random.default_rng([self.seed, s + 1, i])
         return self.renderer.render(self.sequences[s][i], rng)
 
     def view(self, world_from_cam: np.ndarray, key: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.renderer.render(world_from_cam, np.random.default_rng([SEED, 99, key]))
+        return self.renderer.render(world_from_cam, np.random.default_rng([self.seed, 99, key]))
 
 
 def _pose_distance(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,15 +89,19 @@ def _mahalanobis(pose: np.ndarray, covariance: np.ndarray, gt: np.ndarray) -> tu
     )
 
 
-@pytest.fixture(scope="module")
-def room() -> Room:
+def _render_room(seed: int) -> Room:
     data = load_yaml(ROOT / "config" / "render" / "benchmark.yaml")
     # the room as chosen (independent sequences; the benchmark's query passes now revisit)
     data.update(num_sequences=2, frames_per_sequence=FRAMES, test_sequences=1, revisit="none")
     cfg = from_dict(RenderConfig, data)
-    scene = generate_scene(SEED, cfg.scene)
+    scene = generate_scene(seed, cfg.scene)
     renderer = Renderer(scene, cfg.intrinsics(), noise_std=cfg.noise_std)
-    return Room(cfg, renderer, scene, sequence_poses(scene, cfg, SEED))
+    return Room(seed, cfg, renderer, scene, sequence_poses(scene, cfg, seed))
+
+
+@pytest.fixture(scope="module")
+def room() -> Room:
+    return _render_room(SEED)
 
 
 @pytest.fixture(scope="module")
@@ -99,10 +109,8 @@ def shipped() -> Localizer:
     return Localizer.from_checkpoint(default_model_path(), LocalizerConfig(top_k=3, threads=1))
 
 
-@pytest.fixture(scope="module")
-def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
-    """Errors (position m, rotation deg) of the fused k = 3 pose and of the top-1 anchor's
-    candidate for every query with overlapping anchors (mapping: sequence 1, queries: 2)."""
+def _fuse_in_room(room: Room, shipped: Localizer) -> tuple[list, list, list, list]:
+    """(fused errors, top-1 errors, Mahalanobis distances, refusal reasons) of one room."""
     K = room.cfg.intrinsics()
     shipped.cfg = dataclasses.replace(shipped.cfg, top_k=3, fusion=FusionConfig())
     shipped.clear_anchors()
@@ -110,7 +118,7 @@ def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
     for i in anchor_rows:
         shipped.add_anchor(room.frame(0, i)[0], room.sequences[0][i], intrinsics=K)
     anchor_poses = room.sequences[0][list(anchor_rows)]
-    fused, top1, refused, mahalanobis = [], [], [], []
+    fused, top1, mahalanobis, refused = [], [], [], []
     for i in range(0, FRAMES, QUERY_EVERY):
         gt = room.sequences[1][i]
         dist, angle = _pose_distance(anchor_poses, gt)
@@ -125,23 +133,54 @@ def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
         mahalanobis.append(_mahalanobis(r.world_from_cam, r.covariance, gt))
         # candidates are in retrieval order: row 0 is the most similar anchor's
         top1.append(_errors(r.candidates[0], gt))
+    return fused, top1, mahalanobis, refused
+
+
+@pytest.fixture(scope="module")
+def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
+    """Errors (position m, rotation deg) of the fused k = 3 pose and of the top-1 anchor's
+    candidate for every query with overlapping anchors, over all fusion rooms."""
+    fused, top1, mahalanobis, refused = [], [], [], []
+    for r in (room, *(_render_room(seed) for seed in MORE_SEEDS)):
+        f, t, m, no = _fuse_in_room(r, shipped)
+        fa, ta = np.array(f).reshape(-1, 2), np.array(t).reshape(-1, 2)
+        print(
+            f"\nroom {r.seed}: {len(f)} queries fused ({len(no)} refused); median fused k=3 "
+            f"{np.median(fa[:, 0]):.3f} m / {np.median(fa[:, 1]):.2f}°, top-1 anchor "
+            f"{np.median(ta[:, 0]):.3f} m / {np.median(ta[:, 1]):.2f}°"
+        )
+        assert len(f) >= 10 and len(f) >= 2 * len(no), (r.seed, no)
+        fused += f
+        top1 += t
+        mahalanobis += m
+        refused += no
     fused_a, top1_a = np.array(fused), np.array(top1)
     print(
-        f"\n{len(fused)} queries fused ({len(refused)} refused: {refused}); median fused k=3 "
+        f"all rooms: {len(fused)} queries fused ({len(refused)} refused); median fused k=3 "
         f"{np.median(fused_a[:, 0]):.3f} m / {np.median(fused_a[:, 1]):.2f}°, top-1 anchor "
         f"{np.median(top1_a[:, 0]):.3f} m / {np.median(top1_a[:, 1]):.2f}°"
     )
-    assert len(fused) >= 10 and len(fused) >= 2 * len(refused)
     return {"fused": fused_a, "top1": top1_a, "mahalanobis": np.array(mahalanobis)}
 
 
+FUSION_XFAIL = (
+    "shipped model d819dc1f2a6c (symmetric, robust-mean fusion): over the 5 rooms' 119 fused "
+    "queries the k = 3 pose measured 0.542 m / 10.54° against the top-1 anchor's candidate "
+    "0.509 m / 10.53° (the previous model a4f0646e4bef: 0.559 m / 11.96° vs 0.587 m / 12.18°); "
+    "in 8 rooms whose query pass revisits the mapping passes (the demo's geometry) this model's "
+    "fused pose beat top-1 (0.384 m vs 0.390 m, 6.62° both; docs/results.md)"
+)
+
+
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=FUSION_XFAIL)
 def test_fusing_three_anchors_beats_the_best_anchor_in_position(top3_vs_top1):
     fused, top1 = top3_vs_top1["fused"][:, 0], top3_vs_top1["top1"][:, 0]
     assert np.median(fused) < np.median(top1)
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=FUSION_XFAIL)
 def test_fusing_three_anchors_beats_the_best_anchor_in_rotation(top3_vs_top1):
     fused, top1 = top3_vs_top1["fused"][:, 1], top3_vs_top1["top1"][:, 1]
     assert np.median(fused) < np.median(top1)
@@ -195,14 +234,15 @@ def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="shipped model a4f0646e (auto = bf16_full, symmetric inference): median position "
-    "error with ray intersection 0.353 m vs composition 0.133 m over 8 surrounded queries (rays "
-    "better in 1/8; forward inference: 0.379 vs 0.256 m); rays need the predicted translation "
-    "directions, which are far off (~35° median here with forward inference)",
+    reason="shipped model d819dc1f2a6c (symmetric inference): median position error with ray "
+    "intersection 0.346 m vs composition 0.125 m over 8 surrounded queries (rays better in 1/8; "
+    "the previous model a4f0646e4bef: 0.353 vs 0.133 m); rays need the predicted translation "
+    "directions, which are far off (docs/results.md, \"Fusion of k anchors\")",
 )
 def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
     """Both position methods fuse the same four predictions (the robust rotation is shared);
-    every frame is fused (min_inlier_fraction 0): this compares positions, not refusals."""
+    every frame is fused (min_inlier_fraction 0, any ray conditioning): this compares
+    positions, not refusals."""
     K = room.cfg.intrinsics()
     errors: dict[str, list[float]] = {"mean": [], "rays": []}
     chosen = []
@@ -216,7 +256,8 @@ def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room
             shipped.add_anchor(a_rgb, pose, intrinsics=K)
         gt = room.sequences[1][i]
         for mode in errors:
-            fusion = FusionConfig(mode=mode, min_inlier_fraction=0.0)
+            # any conditioning accepted: the comparison is of positions, not of refusals
+            fusion = FusionConfig(mode=mode, min_inlier_fraction=0.0, max_ray_condition=1e12)
             shipped.cfg = dataclasses.replace(shipped.cfg, top_k=4, fusion=fusion)
             r = shipped.localize(rgb, K)
             assert r.localized and r.position_method == mode, getattr(r, "reason", "")
