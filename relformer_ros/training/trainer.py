@@ -227,6 +227,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
+    if resume:
+        done = _finished_run(cfg, out)
+        if done is not None:  # nothing left to train: no features to compute either
+            return done
+
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model)
     if cfg.init_checkpoint and not resume:
@@ -416,6 +421,27 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
 
 def _extra(cfg: TrainConfig, record: dict[str, Any]) -> dict[str, Any]:
     return {"train_config": json.dumps(to_dict(cfg)), "metrics": json.dumps(record)}
+
+
+def _finished_run(cfg: TrainConfig, out: pathlib.Path) -> TrainResult | None:
+    """The result of a run in ``out`` that already trained ``cfg.epochs`` epochs, else None."""
+    last_path, state_path = out / "last.pt", out / "last.state.pt"
+    if not (last_path.is_file() and state_path.is_file()):
+        return None  # _resume reports what is missing
+    state = torch.load(state_path, map_location="cpu", weights_only=True)
+    if int(state["epoch"]) < cfg.epochs:
+        return None
+    _, _, meta = load_checkpoint(last_path, expected=cfg.model)
+    if meta["fingerprint"] != state["fingerprint"]:
+        raise RuntimeError(
+            f"cannot resume: {state_path} belongs to another checkpoint than {last_path}"
+        )
+    history = json.loads(state["history"])
+    logger.info(
+        "%s already trained %d of %d epochs (step %d): nothing to do",
+        out, int(state["epoch"]), cfg.epochs, int(state["step"]),
+    )  # fmt: skip
+    return TrainResult(out, last_path, out / "best.pt", int(state["step"]), len(history), history)
 
 
 def _resume(model, loss_fn, opt, sched, last_path, state_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 
 import pytest
 import torch
@@ -82,6 +83,22 @@ def test_resume_continues_exactly(tiny_scenes_root, tmp_path):
     fp_resumed = load_checkpoint(resumed.last_checkpoint)[2]["fingerprint"]
     assert fp_full == fp_resumed
     assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
+
+
+def test_resuming_a_finished_run_does_nothing_not_even_features(tiny_scenes_root, tmp_path):
+    out = tmp_path / "done"
+    first = train(_cfg(tiny_scenes_root, out, epochs=1), progress=False)
+    shutil.rmtree(out / "cache")  # a feature computation would write it again
+    before = {p.name: p.read_bytes() for p in out.glob("*.pt")}
+    again = train(_cfg(tiny_scenes_root, out, epochs=1), resume=True, progress=False)
+    assert not (out / "cache").exists()
+    assert {p.name: p.read_bytes() for p in out.glob("*.pt")} == before
+    assert (again.steps, again.history) == (first.steps, first.history)
+    # a different model in the same folder is refused, not silently reported as done
+    conv = {"preset": "tiny", "variant": "conv", "backbone": {"freeze": True}}
+    other = _cfg(tiny_scenes_root, out, epochs=1, model=conv)
+    with pytest.raises(CheckpointError, match="does not match"):
+        train(other, resume=True, progress=False)
 
 
 def test_resume_without_a_run_fails_clearly(tiny_scenes_root, tmp_path):
