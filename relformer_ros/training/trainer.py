@@ -228,9 +228,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
     if resume:
-        done = _finished_run(cfg, out)
-        if done is not None:  # nothing left to train: no features to compute either
-            return done
+        finished = _finished_run(cfg, out)
+        if finished is not None:  # nothing left to train: no features to compute either
+            return finished
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model)
@@ -323,7 +323,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
             model.train()
             bs = o.batch_size
             n_batches = len(q) // bs
-            sums, done = np.zeros(3), 0
+            sums, done, dir_sum = np.zeros(3), 0, 0.0
             bar = tqdm(
                 range(n_batches),
                 desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -353,6 +353,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 step += 1
                 vals = [float(losses[k].detach()) for k in ("loss", "loss_t", "loss_rot")]
                 sums += vals
+                dir_sum += float(losses["loss_dir"])
                 done += 1
                 if writer is not None and step % LOG_EVERY == 0:
                     lr = bases[0] * warm
@@ -371,6 +372,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 "train_loss": float(sums[0] / max(done, 1)),
                 "train_loss_t": float(sums[1] / max(done, 1)),
                 "train_loss_rot": float(sums[2] / max(done, 1)),
+                "train_loss_dir": dir_sum / max(done, 1),  # 1 - cos of the Δx directions
                 "s_x": float(loss_fn.s_x.detach()),
                 "s_q": float(loss_fn.s_q.detach()),
                 "time": time.time(),

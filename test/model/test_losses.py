@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 
+from relformer_ros.config import ConfigError
 from relformer_ros.geometry.rotations import axis_angle_to_matrix, matrix_to_quat
 from relformer_ros.model.losses import LossConfig, PoseLoss, build_loss
 from relformer_ros.model.rotation_params import matrix_to_params
@@ -70,3 +71,34 @@ def test_quaternion_targets_are_sign_canonical_and_the_loss_sign_invariant():
 def test_shapes_are_checked():
     with pytest.raises(ValueError, match="shapes"):
         PoseLoss("6d")(pred([[0.0, 0, 0]], [[1.0, 0, 0, 0, 1, 0]]), torch.zeros(2, 3), R_GT)
+
+
+def test_the_direction_term_is_one_minus_cosine_over_long_enough_pairs():
+    t_gt = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.01], [0.0, 2.0, 0.0]])
+    # pair 0 at 90° (1 - cos = 1), pair 1 too short to count, pair 2 aligned but short (0)
+    p = pred([[0.0, 0.3, 0.0], [0.0, 0.0, -5.0], [0.0, 0.1, 0.0]], [[1.0, 0, 0, 0, 1, 0]] * 3)
+    R = torch.eye(3).expand(3, 3, 3)
+    plain = PoseLoss("6d")(p, t_gt, R)
+    weighted = build_loss(LossConfig(direction_weight=2.0, direction_min_m=0.05), "6d")(p, t_gt, R)
+    assert plain["loss_dir"].item() == pytest.approx(0.5)  # (1 + 0) / 2 pairs counted
+    assert weighted["loss"].item() == pytest.approx(plain["loss"].item() + 2.0 * 0.5)
+    # the term's own gradient (weighted minus plain) turns a short prediction towards +x
+    grads = []
+    for w in (0.0, 1.0):
+        t = torch.tensor([[0.0, 0.01, 0.0]], requires_grad=True)
+        out = build_loss(LossConfig(learned=False, direction_weight=w), "6d")(
+            {"t": t, "rot_params": torch.tensor([[1.0, 0, 0, 0, 1, 0]])}, t_gt[:1], R[:1]
+        )
+        out["loss"].backward()
+        grads.append(t.grad[0].clone())
+    own = grads[1] - grads[0]
+    assert own[0].item() < -1.0  # -d(cos)/dx = -1/|t| = -100 here: the length does not damp it
+    # no pair long enough: the term is 0 and does not break the graph
+    none = PoseLoss("6d", direction_weight=1.0)(p, t_gt * 0.0, R)
+    assert none["loss_dir"].item() == 0.0 and torch.isfinite(none["loss"])
+
+
+@pytest.mark.parametrize("field", ["direction_weight", "direction_min_m"])
+def test_direction_settings_must_be_non_negative(field):
+    with pytest.raises(ConfigError, match=f"loss.{field} must be >= 0"):
+        LossConfig(**{field: -1.0})
