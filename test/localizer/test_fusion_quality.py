@@ -180,7 +180,8 @@ def test_fusing_three_anchors_beats_the_best_anchor_in_position(top3_vs_top1):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=FUSION_XFAIL)
+# not strict: 0.01° apart, a CPU without bf16 (fp32 branches) may land on either side
+@pytest.mark.xfail(strict=False, reason=FUSION_XFAIL)
 def test_fusing_three_anchors_beats_the_best_anchor_in_rotation(top3_vs_top1):
     fused, top1 = top3_vs_top1["fused"][:, 1], top3_vs_top1["top1"][:, 1]
     assert np.median(fused) < np.median(top1)
@@ -237,7 +238,7 @@ def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
     reason="shipped model d819dc1f2a6c (symmetric inference): median position error with ray "
     "intersection 0.346 m vs composition 0.125 m over 8 surrounded queries (rays better in 1/8; "
     "the previous model a4f0646e4bef: 0.353 vs 0.133 m); rays need the predicted translation "
-    "directions, which are far off (docs/results.md, \"Fusion of k anchors\")",
+    'directions, which are far off (docs/results.md, "Fusion of k anchors")',
 )
 def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
     """Both position methods fuse the same four predictions (the robust rotation is shared);
