@@ -3,6 +3,7 @@
 # the shipped model's Δx has a median direction error of 65° while its length hedges short
 # (docs/results.md item 11). Same data, features (the shipped run's cache), model, schedule and
 # seed otherwise.
+# Measured (docs/results.md item 12): the translation did not gain; stopped after 7 epochs.
 #   relformer-train config/train/turned_direction.yaml
 model:
   preset: cpu
