@@ -85,19 +85,8 @@ def save_checkpoint(
     return fp
 
 
-def load_checkpoint(
-    path: str | os.PathLike,
-    map_location: str | torch.device = "cpu",
-    expected: ModelConfig | None = None,
-) -> tuple[Relformer, ModelConfig, dict[str, Any]]:
-    """Rebuild the exact model stored at a local ``path``.
-
-    expected: if given, the stored config must equal it (backbone.pretrained/weights_path
-        aside, which only matter when training starts).
-    Returns (model in train mode on ``map_location``, its config, meta) where meta holds
-    'fingerprint', 'format_version' and 'extra'.
-    """
-    path = pathlib.Path(path)
+def _read_payload(path: pathlib.Path) -> dict[str, Any]:
+    """The raw checkpoint dict, checked for format, version, fields and fingerprint."""
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
@@ -114,19 +103,43 @@ def load_checkpoint(
     missing = _KEYS - set(payload)
     if missing:
         raise CheckpointError(f"{path}: missing fields {sorted(missing)}")
-    cfg_dict, state = payload["config"], payload["state_dict"]
-    try:
-        cfg = from_dict(ModelConfig, cfg_dict)
-    except (ConfigError, TypeError) as e:
-        raise CheckpointError(f"{path}: stored config is invalid: {e}") from e
+    state = payload["state_dict"]
     if not isinstance(state, dict) or not all(isinstance(v, Tensor) for v in state.values()):
         raise CheckpointError(f"{path}: state_dict is not a mapping of tensors")
-    fp = fingerprint(cfg_dict, state)
+    fp = fingerprint(payload["config"], state)
     if fp != payload["fingerprint"]:
         raise CheckpointError(
             f"{path}: fingerprint mismatch (stored {str(payload['fingerprint'])[:12]}, computed "
             f"{fp[:12]}): the file is corrupt or was edited"
         )
+    return payload
+
+
+def _stored_config(path: pathlib.Path, payload: Mapping[str, Any]) -> ModelConfig:
+    try:
+        return from_dict(ModelConfig, payload["config"])
+    except (ConfigError, TypeError) as e:
+        raise CheckpointError(f"{path}: stored config is invalid: {e}") from e
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    map_location: str | torch.device = "cpu",
+    expected: ModelConfig | None = None,
+) -> tuple[Relformer, ModelConfig, dict[str, Any]]:
+    """Rebuild the exact model stored at a local ``path``.
+
+    expected: if given, the stored config must equal it (backbone.pretrained/weights_path
+        aside, which only matter when training starts).
+    Returns (model in train mode on ``map_location``, its config, meta) where meta holds
+    'fingerprint', 'format_version' and 'extra'.
+    """
+    path = pathlib.Path(path)
+    payload = _read_payload(path)
+    version = payload["format_version"]
+    state = payload["state_dict"]
+    cfg = _stored_config(path, payload)
+    fp = payload["fingerprint"]
     if expected is not None:
         diff = _config_diff(_structural(expected), _structural(cfg))
         if diff:
@@ -169,21 +182,18 @@ def update_extra(
     The stored config, weights and fingerprint are copied as they are, not re-serialised: a
     checkpoint written before a config field existed keeps its fingerprint (re-serialising
     would add the field's default and change it), so anchor files made with it stay valid. The
-    file is verified first (``load_checkpoint``); nothing is written when it does not load.
+    file is verified first (format, version, fingerprint); nothing is written when it fails.
     """
     path = pathlib.Path(path)
-    _, _, meta = load_checkpoint(path)
+    payload = _read_payload(path)
+    _stored_config(path, payload)  # a file whose config no longer parses is not rewritten
     _check_plain(dict(updates), "extra")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    if payload["fingerprint"] != meta["fingerprint"]:  # the file changed under us
-        raise CheckpointError(f"{path}: changed while it was being read")
     payload["extra"] = {**payload["extra"], **updates}
     out = pathlib.Path(output or path)
     atomic_torch_save(payload, out)
-    logger.info(
-        "updated extra %s of %s (fingerprint %s)", sorted(updates), out, meta["fingerprint"][:12]
-    )
-    return str(meta["fingerprint"])
+    fp = str(payload["fingerprint"])
+    logger.info("updated extra %s of %s (fingerprint %s)", sorted(updates), out, fp[:12])
+    return fp
 
 
 def _structural(cfg: ModelConfig) -> ModelConfig:
