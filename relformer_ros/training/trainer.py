@@ -40,6 +40,7 @@ from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
 from relformer_ros.evaluation.metrics import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.checkpoint import load_checkpoint, save_checkpoint
+from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.losses import build_loss
 from relformer_ros.model.relformer import Features, Relformer, build_model
 from relformer_ros.training.config import TrainConfig
@@ -433,11 +434,7 @@ def _finished_run(cfg: TrainConfig, out: pathlib.Path) -> TrainResult | None:
     state = torch.load(state_path, map_location="cpu", weights_only=True)
     if int(state["epoch"]) < cfg.epochs:
         return None
-    _, _, meta = load_checkpoint(last_path, expected=cfg.model)
-    if meta["fingerprint"] != state["fingerprint"]:
-        raise RuntimeError(
-            f"cannot resume: {state_path} belongs to another checkpoint than {last_path}"
-        )
+    _checked_last(cfg.model, last_path, state_path, state)
     history = json.loads(state["history"])
     logger.info(
         "%s already trained %d of %d epochs (step %d): nothing to do",
@@ -446,15 +443,23 @@ def _finished_run(cfg: TrainConfig, out: pathlib.Path) -> TrainResult | None:
     return TrainResult(out, last_path, out / "best.pt", int(state["step"]), len(history), history)
 
 
-def _resume(model, loss_fn, opt, sched, last_path, state_path):
-    if not (last_path.is_file() and state_path.is_file()):
-        raise FileNotFoundError(f"cannot resume: {last_path} or {state_path} is missing")
-    state = torch.load(state_path, map_location="cpu", weights_only=True)
-    saved, _, meta = load_checkpoint(last_path, expected=model.cfg)
+def _checked_last(
+    model_cfg: ModelConfig, last_path: pathlib.Path, state_path: pathlib.Path, state: dict
+) -> Relformer:
+    """``last.pt`` as a model, after checking that ``state`` (last.state.pt) belongs to it."""
+    saved, _, meta = load_checkpoint(last_path, expected=model_cfg)
     if meta["fingerprint"] != state["fingerprint"]:
         raise RuntimeError(
             f"cannot resume: {state_path} belongs to another checkpoint than {last_path}"
         )
+    return saved
+
+
+def _resume(model, loss_fn, opt, sched, last_path, state_path):
+    if not (last_path.is_file() and state_path.is_file()):
+        raise FileNotFoundError(f"cannot resume: {last_path} or {state_path} is missing")
+    state = torch.load(state_path, map_location="cpu", weights_only=True)
+    saved = _checked_last(model.cfg, last_path, state_path, state)
     model.load_state_dict(saved.state_dict())
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
