@@ -46,6 +46,7 @@ ENDPOINT_STRIDES = {
     "reduction_6": 32,
 }
 GLOBAL_DIM = ENDPOINT_CHANNELS["reduction_6"]
+POOL_MODES = ("average", "unshuffle")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,9 +100,14 @@ class BranchConfig:
 
     endpoint: backbone endpoint ``reduction_1`` .. ``reduction_5`` (strides 2..32; at 224 input
         ``reduction_3`` is 28×28×40, ``reduction_4`` 14×14×112, ``reduction_5`` 7×7×320).
-    pool: average-pool the endpoint map by this factor before pairing (1 = off); the cpu preset
+    pool: reduce the endpoint map by this factor before pairing (1 = off); the cpu preset
         uses it to shorten the rotation sequence. Applied in ``extract``, so stored anchor
-        features are already pooled.
+        features are already reduced.
+    pool_mode: how ``pool`` reduces the map: ``average`` (average pooling: each cell of the
+        reduced map is the mean of its pool×pool block, so where inside the block a feature
+        lies is lost) or ``unshuffle`` (space to depth, ``pixel_unshuffle``: the block's cells
+        are stacked as channels, pool² × C of them, so the sequence is as short as with
+        ``average`` and the positions inside the block are kept).
     pair_kernel: side of the pair projection's kernel. The paper's 1×1 (1) only mixes the two
         images at the same map position; 3 lets every paired token hold the reference's
         neighbourhood too, so the layers after it can compare a query feature with shifted
@@ -111,6 +117,7 @@ class BranchConfig:
 
     endpoint: str = "reduction_4"
     pool: int = 1
+    pool_mode: str = "average"
     pair_kernel: int = 1
     transformer: TransformerConfig = TransformerConfig()
 
@@ -120,6 +127,8 @@ class BranchConfig:
             raise ConfigError(f"unknown endpoint {self.endpoint!r}; valid: {valid}")
         if self.pool < 1:
             raise ConfigError(f"pool must be >= 1, got {self.pool}")
+        if self.pool_mode not in POOL_MODES:
+            raise ConfigError(f"unknown pool_mode {self.pool_mode!r}; valid: {list(POOL_MODES)}")
         if self.pair_kernel < 1 or self.pair_kernel % 2 == 0:
             raise ConfigError(f"pair_kernel must be odd and >= 1, got {self.pair_kernel}")
 
@@ -177,6 +186,14 @@ class ModelConfig:
                 raise ConfigError(f"{name}: feature map {hf}×{wf} is empty at {self.input_size}")
         if self.correlation.enabled and self.variant == "baseline":
             raise ConfigError("correlation needs feature maps: not available for the baseline")
+
+
+def branch_channels(cfg: ModelConfig, branch: str) -> int:
+    """Channels of a branch's (or ``correlation``'s) reduced map (``BranchConfig.pool_mode``)."""
+    b: BranchConfig | CorrelationConfig = getattr(cfg, branch)
+    c = ENDPOINT_CHANNELS[b.endpoint]
+    unshuffled = isinstance(b, BranchConfig) and b.pool_mode == "unshuffle"
+    return c * b.pool**2 if unshuffled else c
 
 
 def branch_map_size(cfg: ModelConfig, branch: str) -> tuple[int, int]:

@@ -24,9 +24,10 @@ from torch import Tensor, nn
 from relformer_ros.model.aggregation import ConvAggregator, PairProjection, TransformerAggregator
 from relformer_ros.model.backbone import EfficientNetBackbone, build_backbone
 from relformer_ros.model.config import (
-    ENDPOINT_CHANNELS,
     GLOBAL_DIM,
+    BranchConfig,
     ModelConfig,
+    branch_channels,
     branch_map_size,
 )
 from relformer_ros.model.correlation import (
@@ -50,8 +51,8 @@ _BRANCHES = ("trans", "rot")
 class Features:
     """Per-image backbone features; any field is None when the variant does not need it.
 
-    trans: (B, C_t, H_t, W_t) translation endpoint map (pooled per ``cfg.trans.pool``).
-    rot: (B, C_r, H_r, W_r) rotation endpoint map (pooled per ``cfg.rot.pool``).
+    trans: (B, C_t, H_t, W_t) translation endpoint map (reduced per ``cfg.trans.pool``).
+    rot: (B, C_r, H_r, W_r) rotation endpoint map (reduced per ``cfg.rot.pool``).
     global_desc: (B, 1280) average-pooled head features (baseline input; also for retrieval).
     match: (B, C_c, H_c, W_c) unit-length map for the local correlation (only when
         ``cfg.correlation`` is on).
@@ -116,7 +117,7 @@ class Branch(nn.Module):
         if cfg.variant == "baseline":
             self.head = MLPHead(2 * GLOBAL_DIM, out_dim, bias_init)
             return
-        self.proj = PairProjection(ENDPOINT_CHANNELS[b.endpoint], d, b.pair_kernel)
+        self.proj = PairProjection(branch_channels(cfg, name), d, b.pair_kernel)
         if cfg.correlation.enabled:
             self.corr = nn.Conv2d(num_displacements(cfg.correlation.radius), d, kernel_size=1)
             nn.init.xavier_uniform_(self.corr.weight)
@@ -171,10 +172,7 @@ class Relformer(nn.Module):
         if self.cfg.variant != "baseline":
             for name in _BRANCHES:
                 b = getattr(self.cfg, name)
-                x = eps[b.endpoint]
-                if b.pool > 1:
-                    x = F.avg_pool2d(x, b.pool)
-                setattr(feats, name, x)
+                setattr(feats, name, _reduce(eps[b.endpoint], b))
         c = self.cfg.correlation
         if c.enabled:
             x = eps[c.endpoint]
@@ -260,11 +258,20 @@ class Relformer(nn.Module):
         x = getattr(feats, name)
         cfg_name = "correlation" if name == "match" else name
         h, w = branch_map_size(self.cfg, cfg_name)
-        c = ENDPOINT_CHANNELS[getattr(self.cfg, cfg_name).endpoint]
+        c = branch_channels(self.cfg, cfg_name)
         if x is None or x.dim() != 4 or tuple(x.shape[1:]) != (c, h, w):
             got = None if x is None else tuple(x.shape)
             raise ValueError(f"{side} features.{name} must be (B, {c}, {h}, {w}), got {got}")
         return x
+
+
+def _reduce(x: Tensor, b: BranchConfig) -> Tensor:
+    """A branch's endpoint map reduced by ``b.pool`` as ``b.pool_mode`` says."""
+    if b.pool == 1:
+        return x
+    if b.pool_mode == "unshuffle":
+        return F.pixel_unshuffle(x, b.pool)
+    return F.avg_pool2d(x, b.pool)
 
 
 def build_model(cfg: ModelConfig) -> Relformer:

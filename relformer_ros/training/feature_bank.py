@@ -29,7 +29,7 @@ from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.transforms import TransformConfig, build_transform
 from relformer_ros.data.view_rotation import ViewRotationConfig, rotate_view, sample_view_rotation
-from relformer_ros.model.config import ModelConfig
+from relformer_ros.model.config import BranchConfig, ModelConfig
 from relformer_ros.model.relformer import Features, Relformer
 from relformer_ros.model.symmetric import combine_directions
 
@@ -117,6 +117,12 @@ def _turns_copies(view_rotation: ViewRotationConfig | None, copies: int) -> bool
     return view_rotation is not None and view_rotation.enabled and copies > 1
 
 
+def _map_key(b: BranchConfig) -> list:
+    """What a branch's stored map depends on (the default pool mode keeps the older keys)."""
+    key: list = [b.endpoint, b.pool]
+    return key if b.pool_mode == "average" or b.pool == 1 else [*key, b.pool_mode]
+
+
 def _size(path: pathlib.Path) -> int:
     try:
         return os.stat(path).st_size
@@ -140,8 +146,8 @@ def bank_key(
         "input_size": list(model_cfg.input_size),
         "mean": list(model_cfg.normalization_mean),
         "std": list(model_cfg.normalization_std),
-        "trans": [model_cfg.trans.endpoint, model_cfg.trans.pool],
-        "rot": [model_cfg.rot.endpoint, model_cfg.rot.pool],
+        "trans": _map_key(model_cfg.trans),
+        "rot": _map_key(model_cfg.rot),
         # the transformer and conv variants read the same maps; the baseline stores none
         "maps": model_cfg.variant != "baseline",
         **(

@@ -182,6 +182,32 @@ def test_pooled_branch_shortens_the_sequence():
     assert model.rot.agg.pos().shape == (17, 32)
 
 
+def test_unshuffled_branch_keeps_the_cells_of_each_block_as_channels():
+    tf = dataclasses.asdict(preset("tiny").rot.transformer)
+    rot = {"endpoint": "reduction_3", "pool": 2, "transformer": tf}
+    avg = build_model(tiny(rot=rot)).eval()
+    uns = build_model(tiny(rot={**rot, "pool_mode": "unshuffle"})).eval()
+    x = images(2)
+    with torch.no_grad():
+        endpoint = avg.backbone(x, ("reduction_3",))["reduction_3"]  # (2, 40, 8, 8)
+        fa, fu = avg.extract(x), uns.extract(x)
+        out = uns.relative_pose(fu, fu.take(slice(1, 2)))
+        staged = uns.relative_pose(fu, uns.project_reference(fu.take(slice(1, 2))))
+    assert fa.rot.shape == (2, 40, 4, 4) and fu.rot.shape == (2, 160, 4, 4)
+    # the four cells of block (0, 0) of channel 0, where average pooling keeps their mean only
+    assert torch.equal(fu.rot[:, 0:4, 0, 0], endpoint[:, 0, 0:2, 0:2].reshape(2, 4))
+    torch.testing.assert_close(fu.rot.view(2, 40, 4, 4, 4).mean(dim=2), fa.rot)
+    assert uns.rot.agg.pos().shape == avg.rot.agg.pos().shape == (17, 32)
+    assert out["R"].shape == (2, 3, 3) and torch.allclose(out["t"], staged["t"], atol=1e-6)
+    with pytest.raises(ValueError, match=r"features\.rot must be \(B, 160, 4, 4\)"):
+        uns.relative_pose(fa, fa)  # averaged maps into an unshuffling model
+
+
+def test_unknown_pool_mode_is_refused():
+    with pytest.raises(ConfigError, match="pool_mode 'max'"):
+        tiny(rot={"endpoint": "reduction_3", "pool": 2, "pool_mode": "max"})
+
+
 def test_bad_inputs_are_refused():
     model = make().eval()
     with pytest.raises(ValueError, match="images must be"):

@@ -16,11 +16,18 @@ def test_key_follows_the_stored_maps_not_the_heads(tiny_scenes_root):
     # same backbone maps: the conv ablation and other rotation parameters share the cache
     assert bank_key(replace(cfg, variant="conv"), frames, 1, 0) == key
     assert bank_key(replace(cfg, rotation_repr="quat"), frames, 1, 0) == key
-    # no maps (baseline), other pooling, views, seed or images: another cache
+    # pool_mode changes nothing where nothing is reduced
+    unreduced = dataclasses.replace(cfg, rot=dataclasses.replace(cfg.rot, pool_mode="unshuffle"))
+    assert bank_key(unreduced, frames, 1, 0) == key
+    # no maps (baseline), other pooling or pool mode, views, seed or images: another cache
     pooled = dataclasses.replace(cfg, rot=dataclasses.replace(cfg.rot, pool=2))
+    unshuffled = dataclasses.replace(
+        pooled, rot=dataclasses.replace(pooled.rot, pool_mode="unshuffle")
+    )
     others = [
         bank_key(replace(cfg, variant="baseline"), frames, 1, 0),
         bank_key(pooled, frames, 1, 0),
+        bank_key(unshuffled, frames, 1, 0),
         bank_key(cfg, frames, 2, 0),
         bank_key(cfg, frames, 2, 1),
         bank_key(cfg, frames[:-1], 1, 0),
