@@ -71,6 +71,9 @@ class TrainConfig:
     precompute_features: run the frozen backbone once per image (``feature_copies`` augmented
         views each, the first the plain test-time view) and train the branches on the stored
         maps; requires ``model.backbone.freeze``. Makes CPU training practical.
+    extra_train_data: more training datasets after ``train_data``, each mined with its own
+        ``mining`` (pairs never join two datasets); an epoch draws its queries from all of them
+        alike. Each has its own feature cache file, so a mix reuses the caches of its parts.
     feature_dtype: storage precision of precomputed maps.
     view_rotation: turn every train-time copy (``feature_copies`` > 1) by a random rotation
         about the camera centre, the labels following (``data.view_rotation``; off by default).
@@ -97,6 +100,7 @@ class TrainConfig:
     loss: LossConfig = LossConfig()
     optim: OptimConfig = OptimConfig()
     train_data: DatasetConfig = DatasetConfig()
+    extra_train_data: tuple[DatasetConfig, ...] = ()
     val_data: DatasetConfig | None = None
     epochs: int = 30
     pairs_per_epoch: int = 0

@@ -107,6 +107,42 @@ class FeatureBank:
             poses[..., :3, :3] = poses[..., :3, :3] @ turn
         return poses
 
+    @classmethod
+    def cat(cls, banks: Sequence[FeatureBank]) -> FeatureBank:
+        """One bank of the images of ``banks`` in order (same copies and stored maps)."""
+        if not banks:
+            raise ValueError("no banks to concatenate")
+        copies = {b.copies for b in banks}
+        if len(copies) != 1:
+            raise ValueError(f"banks with different copies per image: {sorted(copies)}")
+
+        def join(name: str) -> Tensor | None:
+            parts = [getattr(b, name) for b in banks]
+            if all(p is None for p in parts):
+                return None
+            if any(p is None for p in parts):
+                raise ValueError(f"some banks store {name} maps and some do not")
+            return torch.cat(parts)
+
+        turned = [b.view_rotations for b in banks]
+        return cls(
+            copies=copies.pop(),
+            trans=join("trans"),
+            rot=join("rot"),
+            global_desc=join("global_desc"),
+            match=join("match"),
+            view_rotations=None
+            if all(t is None for t in turned)
+            else torch.cat(
+                [
+                    torch.eye(3, dtype=torch.float64).expand(len(b.global_desc), 3, 3)
+                    if t is None
+                    else t.to(torch.float64)
+                    for b, t in zip(banks, turned, strict=True)
+                ]
+            ),
+        )
+
     def descriptors(self) -> np.ndarray:
         """(N, 1280) float32 global descriptors of the test-time view (for pair mining)."""
         return self.global_desc[:: self.copies].float().numpy()

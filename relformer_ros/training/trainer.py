@@ -248,25 +248,35 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
 
     # Features: every rank needs the whole bank (concurrent cache saves are atomic renames).
     cache = pathlib.Path(cfg.feature_cache_dir) if cfg.feature_cache_dir else out / "cache"
-    train_frames = load_frames(cfg.train_data)
-    bank = cached_bank(
-        cache,
-        model,
-        train_frames,
-        cfg.feature_copies,
-        cfg.seed,
-        dtype,
-        device,
-        "train features",
-        progress,
-        cfg.view_rotation,
-    )
-    pool = mine_pairs(train_frames, bank.descriptors(), cfg=cfg.train_data.mining)
-    queries = pool.query_indices
-    if len(queries) == 0:
-        raise ValueError("pair mining found no training pairs: loosen train_data.mining bounds")
+    train_frames: list[PosedFrame] = []
+    parts: list[FeatureBank] = []
+    neighbours: list[np.ndarray] = []
+    for i, data in enumerate((cfg.train_data, *cfg.extra_train_data)):
+        where = "train_data" if i == 0 else f"extra_train_data[{i - 1}]"
+        frames = load_frames(data)
+        bank = cached_bank(
+            cache,
+            model,
+            frames,
+            cfg.feature_copies,
+            cfg.seed,
+            dtype,
+            device,
+            "train features" if i == 0 else f"train features {i + 1}",
+            progress,
+            cfg.view_rotation,
+        )
+        pool = mine_pairs(frames, bank.descriptors(), cfg=data.mining)
+        if len(pool.query_indices) == 0:
+            raise ValueError(f"pair mining found no training pairs: loosen {where}.mining bounds")
+        offset = len(train_frames)  # this part's images follow the previous parts' in the bank
+        neighbours += [n + offset for n in pool.neighbours]
+        train_frames += frames
+        parts.append(bank)
+    bank = FeatureBank.cat(parts) if len(parts) > 1 else parts[0]
+    queries = np.array([i for i, n in enumerate(neighbours) if len(n)], dtype=np.int64)
     logger.info("%d training queries with a pool (mean pool %.1f)", len(queries),
-                np.mean([len(pool.neighbours[q]) for q in queries]))  # fmt: skip
+                np.mean([len(neighbours[q]) for q in queries]))  # fmt: skip
 
     val_bank: FeatureBank | None = None
     val_pairs: PairSet | None = None
@@ -315,9 +325,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     try:
         for epoch in range(start_epoch, cfg.epochs):
             rng = np.random.default_rng([cfg.seed, epoch])
-            q, r, cq, cr = _epoch_pairs(
-                pool.neighbours, queries, cfg.pairs_per_epoch, bank.copies, rng
-            )
+            q, r, cq, cr = _epoch_pairs(neighbours, queries, cfg.pairs_per_epoch, bank.copies, rng)
             q, r, cq, cr = (a[rank::world] for a in (q, r, cq, cr))
             R_rel, t_rel = relative_pose(view_poses[r, cr], view_poses[q, cq], frame=frame)
             R_rel, t_rel = R_rel.float(), t_rel.float()

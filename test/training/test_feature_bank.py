@@ -2,10 +2,13 @@
 
 import dataclasses
 
+import pytest
+import torch
+
 from relformer_ros.config import replace
 from relformer_ros.model.config import preset
 from relformer_ros.training.config import DatasetConfig
-from relformer_ros.training.feature_bank import bank_key
+from relformer_ros.training.feature_bank import FeatureBank, bank_key
 from relformer_ros.training.frames import load_frames
 
 
@@ -97,3 +100,26 @@ def test_turned_copies_store_their_turns_and_poses_follow(tiny_scenes_root, tmp_
     again = cached_bank(tmp_path, *args, device="cpu", desc="t", progress=False, view_rotation=turn)
     assert torch.equal(cached.view_rotations, turned.view_rotations)
     assert torch.equal(again.view_rotations, turned.view_rotations)
+
+
+def test_banks_concatenate_in_order_and_a_plain_part_gets_identity_turns():
+    def bank(n, fill, turned):
+        turns = torch.full((n * 2, 3, 3), fill, dtype=torch.float64) if turned else None
+        return FeatureBank(
+            copies=2,
+            trans=torch.full((n * 2, 4, 2, 2), fill),
+            rot=torch.full((n * 2, 3, 2, 2), fill),
+            global_desc=torch.full((n * 2, 5), fill),
+            view_rotations=turns,
+        )
+
+    both = FeatureBank.cat([bank(2, 1.0, turned=True), bank(1, 2.0, turned=False)])
+    assert both.num_images == 3 and both.match is None
+    assert torch.equal(both.trans[:, 0, 0, 0], torch.tensor([1.0, 1.0, 1.0, 1.0, 2.0, 2.0]))
+    assert torch.equal(both.view_rotations[4:], torch.eye(3, dtype=torch.float64).expand(2, 3, 3))
+    assert FeatureBank.cat([bank(1, 0.0, False), bank(1, 0.0, False)]).view_rotations is None
+    one_copy = FeatureBank(copies=1, trans=None, rot=None, global_desc=torch.zeros(1, 5))
+    with pytest.raises(ValueError, match="different copies"):
+        FeatureBank.cat([bank(1, 0.0, False), one_copy])
+    with pytest.raises(ValueError, match="some banks store trans"):
+        FeatureBank.cat([bank(1, 0.0, False), dataclasses.replace(bank(1, 0.0, False), trans=None)])

@@ -202,3 +202,40 @@ def test_turned_views_train_and_need_copies(tiny_scenes_root, tmp_path):
     fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (plain, turned)]
     assert fp[0] != fp[1]
     assert load_train_config(tmp_path / "turned" / "config.yaml").view_rotation.max_yaw_deg == 8.0
+
+
+def test_extra_training_datasets_are_mined_apart_and_trained_on_together(
+    tiny_scenes_root, tmp_path
+):
+    scenes = sorted(p.name for p in tiny_scenes_root.iterdir() if p.is_dir())
+    mining = {"num_neighbors": 5, "max_distance": None, "max_angle_deg": None}
+
+    def part(scene, **m):
+        return {"root": str(tiny_scenes_root), "split": "train", "scenes": [scene],
+                "mining": {**mining, **m}}  # fmt: skip
+
+    whole = train(_cfg(tiny_scenes_root, tmp_path / "whole", feature_copies=1), progress=False)
+    # the same frames in two datasets, in the same order: the same pools, pairs and weights
+    split = _cfg(
+        tiny_scenes_root,
+        tmp_path / "split",
+        feature_copies=1,
+        train_data=part(scenes[0]),
+        extra_train_data=[part(scenes[1])],
+    )
+    assert split.extra_train_data[0].scenes == (scenes[1],)
+    both = train(split, progress=False)
+    assert both.steps == whole.steps
+    # the backbone ran on other batches of images (float rounding), so equal up to rounding
+    a, b = (json.loads((tmp_path / n / "history.json").read_text()) for n in ("whole", "split"))
+    for key in ("train_loss_t", "train_loss_rot", "val_median_position_m", "val_score"):
+        assert [h[key] for h in a] == pytest.approx([h[key] for h in b], rel=1e-4), key
+    # each dataset keeps its own mining bounds, and a dataset without pairs is named
+    empty = _cfg(
+        tiny_scenes_root,
+        tmp_path / "empty",
+        train_data=part(scenes[0]),
+        extra_train_data=[part(scenes[1], max_distance=1e-6)],
+    )
+    with pytest.raises(ValueError, match=r"extra_train_data\[0\]\.mining"):
+        train(empty, progress=False)
