@@ -4,6 +4,8 @@
 # or 4x4 (rotation) block is kept as channels (448 and 640 of them). Question: is the translation
 # direction (65 degrees median error, docs/results.md item 11) lost in the averaging?
 #   relformer-train config/train/turned_unshuffle.yaml
+# Result (docs/results.md item 13): no. Stopped after epoch 5: translation training loss 0.727
+# (shipped run 0.711), validation score 1.657 (1.467), worse at 4 of the 5 epochs.
 model:
   preset: cpu
   backbone: {freeze: true}
