@@ -124,23 +124,19 @@ class FeatureBank:
                 raise ValueError(f"some banks store {name} maps and some do not")
             return torch.cat(parts)
 
-        turned = [b.view_rotations for b in banks]
+        def turns(b: FeatureBank) -> Tensor:  # a bank without turns has identity ones
+            if b.view_rotations is not None:
+                return b.view_rotations.to(torch.float64)
+            return torch.eye(3, dtype=torch.float64).expand(len(b.global_desc), 3, 3)
+
+        any_turned = any(b.view_rotations is not None for b in banks)
         return cls(
             copies=copies.pop(),
             trans=join("trans"),
             rot=join("rot"),
             global_desc=join("global_desc"),
             match=join("match"),
-            view_rotations=None
-            if all(t is None for t in turned)
-            else torch.cat(
-                [
-                    torch.eye(3, dtype=torch.float64).expand(len(b.global_desc), 3, 3)
-                    if t is None
-                    else t.to(torch.float64)
-                    for b, t in zip(banks, turned, strict=True)
-                ]
-            ),
+            view_rotations=torch.cat([turns(b) for b in banks]) if any_turned else None,
         )
 
     def descriptors(self) -> np.ndarray:
