@@ -3,65 +3,176 @@
 ``calibrate`` runs the model on evaluation pairs (``EvalConfig``: scenes it was not trained on)
 and summarises the errors as a ``Calibration`` (relformer_ros/model/calibration.py);
 ``write_calibration`` stores it in the checkpoint's ``extra`` (the weights and their fingerprint
-do not change), where the localizer picks it up for its covariance.
+do not change), where the localizer picks it up for its covariance. Given ``shrink_on`` pairs it
+first fits the model's ``TranslationShrink`` on them (``fit_translation_shrink``), and the
+error is that of the shrunk predictions.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import pathlib
+from collections.abc import Sequence
 
 import numpy as np
 
-from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs, predict_query_poses
+from relformer_ros.evaluation.evaluate import EvalConfig, ScenePairs, build_pairs, scene_bank
 from relformer_ros.evaluation.metrics import pose_errors
-from relformer_ros.model.calibration import CALIBRATION_KEY, Calibration, sigma_from_errors
+from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
+from relformer_ros.model.calibration import (
+    CALIBRATION_KEY,
+    Calibration,
+    TranslationShrink,
+    sigma_from_errors,
+)
 from relformer_ros.model.checkpoint import update_extra
 from relformer_ros.model.relformer import Relformer
+from relformer_ros.training.feature_bank import predict_on_bank
 
 logger = logging.getLogger(__name__)
 
+# the grid ``fit_translation_shrink`` searches (None: the same factor for every pair)
+SHRINK_SCALES = tuple(round(0.05 * i, 2) for i in range(31))  # 0 .. 1.5
+SHRINK_DISAGREEMENTS_M = (None, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5)
+MIN_SHRINK_PAIRS = 50
 
-def calibrate(model: Relformer, cfg: EvalConfig, symmetric: bool = True) -> Calibration:
-    """The model's error on ``cfg``'s evaluation pairs (held-out scenes; ``cfg.models`` unused).
+
+def fit_translation_shrink(
+    t: np.ndarray,
+    disagreement: np.ndarray,
+    t_true: np.ndarray,
+    min_pairs: int = MIN_SHRINK_PAIRS,
+) -> TranslationShrink:
+    """The grid's shrink with the lowest median error |factor · t − t_true| over the pairs.
+
+    t (P, 3): symmetric translations as predicted; disagreement (P,): their pair orders'
+    |t_forward − t_backward|; t_true (P, 3): the true translations in the same frame. Ties keep
+    the earlier grid point; scale 1 without a disagreement term (no shrink) is on the grid.
+    Fewer than ``min_pairs`` pairs are refused (a median of a handful is no fit).
+    """
+    t, t_true = np.asarray(t, dtype=np.float64), np.asarray(t_true, dtype=np.float64)
+    d = np.asarray(disagreement, dtype=np.float64)
+    if len(t) < min_pairs:
+        raise ValueError(
+            f"{len(t)} pairs are too few to fit a translation shrink (at least {min_pairs})"
+        )
+    best, best_err = TranslationShrink(1.0, None), np.inf
+    for d0 in SHRINK_DISAGREEMENTS_M:
+        for scale in SHRINK_SCALES:
+            cand = TranslationShrink(scale, d0)
+            err = float(np.median(np.linalg.norm(cand.factor(d)[:, None] * t - t_true, axis=1)))
+            if err < best_err - 1e-12:
+                best, best_err = cand, err
+    return best
+
+
+def _relative_predictions(
+    model: Relformer, sp: ScenePairs, device: str, symmetric: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Unshrunk (t, R, disagreement or None) for one scene's pairs, as ``relformer-eval``."""
+    bank, qi, ri = scene_bank(model, sp, device)
+    if not symmetric:
+        t, R = predict_on_bank(model, bank, qi, ri, device)
+        return t, R, None
+    return predict_on_bank(
+        model, bank, qi, ri, device, symmetric=True, outputs=("t", "R", "disagreement")
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Pooled:
+    """Unshrunk predictions of pooled evaluation pairs and their ground truth."""
+
+    t: np.ndarray
+    R: np.ndarray
+    disagreement: np.ndarray | None
+    world_from_ref: np.ndarray
+    world_from_query: np.ndarray
+    scenes: tuple[str, ...]
+    roots: str
+    references: str
+
+
+def _pooled_predictions(model: Relformer, cfgs: Sequence[EvalConfig], symmetric: bool) -> _Pooled:
+    ts, Rs, ds, refs, gts, scenes = [], [], [], [], [], []
+    for c in cfgs:
+        for sp in build_pairs(c):
+            t, R, d = _relative_predictions(model, sp, c.device, symmetric)
+            ts.append(t)
+            Rs.append(R)
+            ds.append(d)
+            refs.append(np.stack([f.world_from_cam for f in sp.references]))
+            gts.append(np.stack([f.world_from_cam for f in sp.queries]))
+            scenes.append(sp.scene)
+    roots = ", ".join(dict.fromkeys(str(c.data.root) for c in cfgs))
+    if not scenes:
+        raise ValueError(f"{roots}: no pairs to calibrate on")
+    return _Pooled(
+        *(np.concatenate(x) for x in (ts, Rs)),
+        np.concatenate(ds) if symmetric else None,
+        *(np.concatenate(x) for x in (refs, gts)),
+        tuple(scenes),
+        roots,
+        ", ".join(dict.fromkeys(c.references for c in cfgs)),
+    )
+
+
+def calibrate(
+    model: Relformer,
+    cfg: EvalConfig | Sequence[EvalConfig],
+    symmetric: bool = True,
+    shrink_on: Sequence[EvalConfig] = (),
+    min_shrink_pairs: int = MIN_SHRINK_PAIRS,
+) -> Calibration:
+    """The model's error on the evaluation pairs of ``cfg`` (held-out scenes; ``models``
+    unused); several configs pool their pairs.
 
     symmetric: measure the symmetric predictions (both pair orders averaged), as the localizer
         makes them by default (``LocalizerConfig.symmetric``); False: the forward pass alone.
+    shrink_on: evaluation configs (held-out scenes too; may include ``cfg``) whose pooled pairs
+        a ``TranslationShrink`` is fitted on (symmetric only; ``min_shrink_pairs``: see
+        ``fit_translation_shrink``); the error is then that of the shrunk predictions.
     """
-    pos_all, rot_all, scenes = [], [], []
-    for sp in build_pairs(cfg):
-        est = predict_query_poses(model, sp, cfg.device, symmetric=symmetric)
-        gt = np.stack([f.world_from_cam for f in sp.queries])
-        pos, rot = pose_errors(est, gt)
-        pos_all.append(pos)
-        rot_all.append(rot)
-        scenes.append(sp.scene)
-    if not scenes:
-        raise ValueError(f"{cfg.data.root}: no evaluation pairs to calibrate on")
-    pos, rot = np.concatenate(pos_all), np.concatenate(rot_all)
+    cfgs = [cfg] if isinstance(cfg, EvalConfig) else list(cfg)
+    frame = model.cfg.translation_frame
+    shrink = None
+    if shrink_on:
+        if not symmetric:
+            raise ValueError("a translation shrink is fitted on symmetric predictions only")
+        fit = _pooled_predictions(model, list(shrink_on), symmetric=True)
+        _, t_true = relative_pose(fit.world_from_ref, fit.world_from_query, frame=frame)
+        best = fit_translation_shrink(fit.t, fit.disagreement, t_true, min_shrink_pairs)
+        shrink = dataclasses.replace(best, pairs=len(fit.t), root=fit.roots)
+    p = _pooled_predictions(model, cfgs, symmetric)
+    t = p.t if shrink is None else p.t * shrink.factor(p.disagreement)[:, None]
+    est = np.asarray(apply_relative_pose(p.world_from_ref, p.R, t, frame=frame))
+    pos, rot = pose_errors(est, p.world_from_query)
     rot_sigma = np.degrees(sigma_from_errors(np.radians(rot)))
     cal = Calibration(
         position_sigma_m=sigma_from_errors(pos),
         rotation_sigma_deg=float(rot_sigma),
         pairs=len(pos),
-        scenes=tuple(scenes),
-        root=str(cfg.data.root),
-        references=cfg.references,
+        scenes=p.scenes,
+        root=p.roots,
+        references=p.references,
         median_position_m=float(np.median(pos)),
         median_rotation_deg=float(np.median(rot)),
         symmetric=symmetric,
+        translation_shrink=shrink,
     )
     logger.info(
         "%s calibration on %d pairs of %d scenes: 1σ %.3f m / %.2f° per axis "
-        "(medians %.3f m / %.2f°)",
+        "(medians %.3f m / %.2f°)%s",
         "symmetric" if symmetric else "forward",
         cal.pairs,
-        len(scenes),
+        len(p.scenes),
         cal.position_sigma_m,
         cal.rotation_sigma_deg,
         cal.median_position_m,
         cal.median_rotation_deg,
+        f", with {shrink}" if shrink else "",
     )
     return cal
 

@@ -26,11 +26,12 @@ from relformer_ros.evaluation.metrics import ErrorSummary, pose_errors, summariz
 from relformer_ros.evaluation.plots import plot_error_cdfs, plot_trajectories
 from relformer_ros.evaluation.report import median_table, results_to_json, threshold_table
 from relformer_ros.geometry.poses import apply_relative_pose
+from relformer_ros.model.calibration import TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.config import preset
 from relformer_ros.model.relformer import Relformer, build_model
 from relformer_ros.training.config import DatasetConfig
-from relformer_ros.training.feature_bank import compute_bank, predict_on_bank
+from relformer_ros.training.feature_bank import FeatureBank, compute_bank, predict_on_bank
 from relformer_ros.training.frames import load_frames, load_pair_file_frames, subsample
 
 logger = logging.getLogger(__name__)
@@ -185,23 +186,40 @@ def trajectory_methods(cfg: EvalConfig, rows: Sequence[str]) -> list[str]:
     return chosen
 
 
-def predict_query_poses(
-    model: Relformer, pairs: ScenePairs, device: str = "cpu", symmetric: bool | None = False
-) -> np.ndarray | dict[bool, np.ndarray]:
-    """(N, 4, 4) query poses recovered from the model's relative poses.
-
-    symmetric: average both pair orders (``model.symmetric``); None: both ways, returned as
-    {False: forward poses, True: symmetric poses} (the backbone features computed once).
-    """
+def scene_bank(
+    model: Relformer, pairs: ScenePairs, device: str = "cpu"
+) -> tuple[FeatureBank, np.ndarray, np.ndarray]:
+    """The backbone features (float32) of a scene's pair frames, each frame once, and the bank
+    rows of its queries and references."""
     frames = list(dict.fromkeys([*pairs.queries, *pairs.references]))
     index = {id(f): i for i, f in enumerate(frames)}
     bank = compute_bank(model, frames, dtype=torch.float32, device=device, desc=pairs.scene)
     qi = np.array([index[id(f)] for f in pairs.queries])
     ri = np.array([index[id(f)] for f in pairs.references])
+    return bank, qi, ri
+
+
+def predict_query_poses(
+    model: Relformer,
+    pairs: ScenePairs,
+    device: str = "cpu",
+    symmetric: bool | None = False,
+    shrink: TranslationShrink | None = None,
+) -> np.ndarray | dict[bool, np.ndarray]:
+    """(N, 4, 4) query poses recovered from the model's relative poses.
+
+    symmetric: average both pair orders (``model.symmetric``); None: both ways, returned as
+    {False: forward poses, True: symmetric poses} (the backbone features computed once).
+    shrink: the translation shrink of the symmetric predictions (the model's calibration's, as
+    the localizer applies it); the forward ones never shrink.
+    """
+    bank, qi, ri = scene_bank(model, pairs, device)
     world_from_ref = np.stack([f.world_from_cam for f in pairs.references])
     out = {}
     for sym in (False, True) if symmetric is None else (symmetric,):
-        t, R = predict_on_bank(model, bank, qi, ri, device, symmetric=sym)
+        t, R = predict_on_bank(
+            model, bank, qi, ri, device, symmetric=sym, shrink=shrink if sym else None
+        )
         frame = model.cfg.translation_frame
         out[sym] = np.asarray(apply_relative_pose(world_from_ref, R, t, frame=frame))
     return out if symmetric is None else out[symmetric]
@@ -215,9 +233,14 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
         trajectory_methods(cfg, report_rows(cfg))
     scene_pairs = build_pairs(cfg)
     methods: dict[str, Relformer | None] = {NEAREST: None}
+    shrinks: dict[str, TranslationShrink | None] = {}
     for name, path in cfg.models.items():
-        model, _, _ = load_checkpoint(path, map_location=cfg.device)
+        model, _, meta = load_checkpoint(path, map_location=cfg.device)
         methods[name] = model
+        cal = read_calibration(meta["extra"])
+        shrinks[name] = cal.translation_shrink if cal is not None else None
+        if shrinks[name] is not None:
+            logger.info("%s: symmetric rows with its calibrated %s", name, shrinks[name])
     report = EvalReport({}, {}, {})
     orders = {"forward": False, "symmetric": True, "both": None}[cfg.pair_orders]
     for sp in scene_pairs:
@@ -227,7 +250,7 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
             if model is None:
                 estimates[name] = np.stack([f.world_from_cam for f in sp.references])
                 continue
-            est = predict_query_poses(model, sp, cfg.device, symmetric=orders)
+            est = predict_query_poses(model, sp, cfg.device, orders, shrinks[name])
             if orders is None:
                 estimates[name], estimates[name + SYMMETRIC_SUFFIX] = est[False], est[True]
             else:

@@ -61,7 +61,9 @@ class LocalizerConfig:
     keyframe_distance_m / keyframe_angle_deg: automatic keyframing thresholds.
     use_model_calibration: take the model's single-prediction error for the covariance from
         its checkpoint's calibration (``relformer-calibrate``) instead of ``fusion``'s
-        ``model_position_sigma_m`` / ``model_rotation_sigma_deg`` (which stay the fallback).
+        ``model_position_sigma_m`` / ``model_rotation_sigma_deg`` (which stay the fallback),
+        and with symmetric inference its translation shrink, if it has one
+        (``model.calibration.TranslationShrink``).
     """
 
     map_frame: str = "map"
@@ -161,6 +163,13 @@ class Localizer:
                 cfg.fusion.model_rotation_sigma_deg,
             )
         self.cfg = cfg
+        # the calibrated translation shrink (symmetric calibrations only) applies with the
+        # calibration: the reported covariance was measured on the shrunk predictions
+        self._shrink = (
+            self.calibration.translation_shrink
+            if self.calibration is not None and cfg.symmetric
+            else None
+        )
         if self.cfg.threads > 0:
             torch.set_num_threads(self.cfg.threads)
         self.model = model.eval()
@@ -361,7 +370,7 @@ class Localizer:
         if ref_feats is None:
             out = self.engine.relative_pose(query, ref)
         else:
-            out = self.engine.symmetric_relative_pose(query, ref_feats, ref)
+            out = self.engine.symmetric_relative_pose(query, ref_feats, ref, self._shrink)
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
         similarities = tuple(float(s) for s in sims)

@@ -32,6 +32,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from relformer_ros.model.calibration import TranslationShrink
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
 from relformer_ros.model.symmetric import combine_directions
 
@@ -141,16 +142,21 @@ class InferenceModel:
 
     @torch.no_grad()
     def symmetric_relative_pose(
-        self, query: Features, ref: Features, ref_projected: ProjectedReference | None = None
+        self,
+        query: Features,
+        ref: Features,
+        ref_projected: ProjectedReference | None = None,
+        shrink: TranslationShrink | None = None,
     ) -> dict[str, Tensor]:
         """``ref_from_query`` averaged over both pair orders (``model.symmetric``), float32.
 
         ref: the references' backbone features (the query side of the swapped pass);
-        ref_projected: their ``project_reference`` output if cached (else computed here).
+        ref_projected: their ``project_reference`` output if cached (else computed here);
+        shrink: the model's calibrated translation shrink (``combine_directions``).
         """
         forward = self.relative_pose(query, ref if ref_projected is None else ref_projected)
         backward = self.relative_pose(ref, query)
-        return combine_directions(forward, backward, self.cfg.translation_frame)
+        return combine_directions(forward, backward, self.cfg.translation_frame, shrink)
 
 
 def _prepare_branch(branch: nn.Module, precision: str) -> nn.Module:

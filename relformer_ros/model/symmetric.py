@@ -13,6 +13,7 @@ from __future__ import annotations
 from torch import Tensor
 
 from relformer_ros.geometry.rotations import interpolate_rotation
+from relformer_ros.model.calibration import TranslationShrink
 
 
 def invert_relative(R: Tensor, t: Tensor, frame: str) -> tuple[Tensor, Tensor]:
@@ -30,18 +31,30 @@ def invert_relative(R: Tensor, t: Tensor, frame: str) -> tuple[Tensor, Tensor]:
 
 
 def combine_directions(
-    forward: dict[str, Tensor], backward: dict[str, Tensor], frame: str
+    forward: dict[str, Tensor],
+    backward: dict[str, Tensor],
+    frame: str,
+    shrink: TranslationShrink | None = None,
 ) -> dict[str, Tensor]:
     """One estimate from the (query, reference) and (reference, query) outputs.
 
-    forward / backward: model outputs with 'R' (B, 3, 3) and 't' (B, 3). Returns 'R', 't' of
-    ``ref_from_query`` and the forward pass's own as 'R_forward', 't_forward'.
+    forward / backward: model outputs with 'R' (B, 3, 3) and 't' (B, 3).
+    shrink: the model's calibrated translation shrink (``Calibration.translation_shrink``),
+        applied to the mean translation; None: the mean as it is.
+    Returns 'R', 't' of ``ref_from_query``, the forward pass's own as 'R_forward', 't_forward',
+    and 'disagreement' (B,): |t_forward − t_backward| in metres.
     """
     R_b, t_b = invert_relative(backward["R"], backward["t"], frame)
     R_f, t_f = forward["R"], forward["t"]
+    t_b = t_b.to(t_f.dtype)
+    disagreement = (t_f - t_b).norm(dim=-1)
+    t = 0.5 * (t_f + t_b)
+    if shrink is not None:
+        t = t * shrink.factor(disagreement)[..., None]
     return {
         "R": interpolate_rotation(R_f, R_b.to(R_f.dtype), 0.5),
-        "t": 0.5 * (t_f + t_b.to(t_f.dtype)),
+        "t": t,
         "R_forward": R_f,
         "t_forward": t_f,
+        "disagreement": disagreement,
     }

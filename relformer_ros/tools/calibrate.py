@@ -16,7 +16,8 @@ from relformer_ros.tools.logging_setup import setup_logging
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="relformer-calibrate", description=__doc__)
     p.add_argument("checkpoint", help="the checkpoint to calibrate (rewritten atomically)")
-    p.add_argument("--root", required=True, help="held-out scenes (7-Scenes format)")
+    p.add_argument("--root", required=True, nargs="+",
+                   help="held-out scenes (7-Scenes format); several pool their pairs")  # fmt: skip
     p.add_argument("--scenes", nargs="*", help="scene names (default: all under --root)")
     p.add_argument("--query-split", default="test", help="queries: this split of each scene")
     p.add_argument("--database-split", default="train", help="references: this split")
@@ -28,6 +29,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="measure the forward pass alone (for a localizer with symmetric inference off); "
         "default: symmetric predictions, as the localizer makes them",
+    )
+    p.add_argument(
+        "--shrink-root",
+        nargs="+",
+        help="also fit the translation shrink on these held-out scenes' pairs (symmetric only; "
+        "at least 50 pairs; may repeat --root): how far the localizer trusts a predicted "
+        "translation by how much the two pair orders disagree",
     )
     p.add_argument("--output", help="write the calibrated checkpoint here instead")
     p.add_argument("--threads", type=int, default=2)
@@ -47,17 +55,25 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    cfg = EvalConfig(
-        data=DatasetConfig(root=args.root, scenes=tuple(args.scenes or ())),
-        models={},
-        query_split=args.query_split,
-        database_split=args.database_split,
-        references=args.references,
-        max_queries_per_scene=args.max_queries,
-    )
+
+    def config(root: str) -> EvalConfig:
+        return EvalConfig(
+            data=DatasetConfig(root=root, scenes=tuple(args.scenes or ())),
+            models={},
+            query_split=args.query_split,
+            database_split=args.database_split,
+            references=args.references,
+            max_queries_per_scene=args.max_queries,
+        )
+
     try:
         model, _, _ = load_checkpoint(args.checkpoint)
-        cal = calibrate(model, cfg, symmetric=not args.forward_only)
+        cal = calibrate(
+            model,
+            [config(r) for r in args.root],
+            symmetric=not args.forward_only,
+            shrink_on=[config(r) for r in args.shrink_root or ()],
+        )
         path = write_calibration(args.checkpoint, cal, args.output)
     except (CheckpointError, ValueError, OSError) as e:
         print(f"relformer-calibrate: error: {e}", file=sys.stderr)
@@ -68,6 +84,12 @@ def main(argv: list[str] | None = None) -> int:
         f"from {cal.pairs} pairs of {len(cal.scenes)} scenes under {cal.root} (medians "
         f"{cal.median_position_m:.3f} m / {cal.median_rotation_deg:.2f}°)"
     )
+    if cal.translation_shrink is not None:
+        shrink = cal.translation_shrink
+        print(
+            f"translation shrink: scale {shrink.scale}, disagreement {shrink.disagreement_m} m "
+            f"(fitted on {shrink.pairs} pairs under {shrink.root})"
+        )
     return 0
 
 

@@ -29,6 +29,7 @@ from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.transforms import TransformConfig, build_transform
 from relformer_ros.data.view_rotation import ViewRotationConfig, rotate_view, sample_view_rotation
+from relformer_ros.model.calibration import TranslationShrink
 from relformer_ros.model.config import BranchConfig, ModelConfig
 from relformer_ros.model.relformer import Features, Relformer
 from relformer_ros.model.symmetric import combine_directions
@@ -329,15 +330,22 @@ def predict_on_bank(
     device: torch.device | str = "cpu",
     batch: int = 64,
     symmetric: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted (t (P, 3), R (P, 3, 3)) float64 for image pairs of the bank's test-time view.
+    shrink: TranslationShrink | None = None,
+    outputs: tuple[str, ...] = ("t", "R"),
+) -> tuple[np.ndarray, ...]:
+    """Predictions float64 for image pairs of the bank's test-time view, one array per name in
+    ``outputs``: by default (t (P, 3), R (P, 3, 3)); symmetric predictions also have
+    'disagreement' (P,) and 't_forward', 'R_forward' (``combine_directions``).
 
     symmetric: average both pair orders (``relformer_ros.model.symmetric``), as the localizer
-        does by default. Runs in eval mode (restoring the previous mode) in batches of ``batch``.
+        does by default; shrink: then apply the model's calibrated translation shrink.
+    Runs in eval mode (restoring the previous mode) in batches of ``batch``.
     """
+    if shrink is not None and not symmetric:
+        raise ValueError("a translation shrink applies to symmetric predictions only")
     was = model.training
     model.eval()
-    ts, Rs = [], []
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in outputs}
     q_all, r_all = torch.as_tensor(query_rows), torch.as_tensor(ref_rows)
     for s in range(0, len(q_all), batch):
         q, r = q_all[s : s + batch], r_all[s : s + batch]
@@ -346,8 +354,10 @@ def predict_on_bank(
         out = model.relative_pose(fq, fr)
         if symmetric:
             back = model.relative_pose(fr, fq)
-            out = combine_directions(out, back, model.cfg.translation_frame)
-        ts.append(out["t"].double().cpu().numpy())
-        Rs.append(out["R"].double().cpu().numpy())
+            out = combine_directions(out, back, model.cfg.translation_frame, shrink)
+        for name in outputs:
+            if name not in out:
+                raise ValueError(f"no prediction output {name!r}; these exist: {sorted(out)}")
+            parts[name].append(out[name].double().cpu().numpy())
     model.train(was)
-    return np.concatenate(ts), np.concatenate(Rs)
+    return tuple(np.concatenate(parts[name]) for name in outputs)

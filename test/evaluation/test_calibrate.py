@@ -107,10 +107,68 @@ def test_the_cli_calibrates_in_place_atomically_and_reports_bad_input(
     assert "1σ per axis" in capsys.readouterr().out
     cal = read_calibration(load_checkpoint(path)[2]["extra"])
     assert cal is not None and cal.pairs == 8 and cal.references == "retrieval" and cal.symmetric
+    # a shrink needs at least 50 pairs: 8 are refused, the file stays as it was
+    before = path.read_bytes()
+    assert calibrate_main([*args, "--max-queries", "4", "--threads", "1", "--shrink-root",
+                           str(tiny_scenes_root)]) == 1  # fmt: skip
+    assert "too few to fit a translation shrink" in capsys.readouterr().err
+    assert path.read_bytes() == before
     assert calibrate_main([*args, "--max-queries", "4", "--threads", "1", "--forward-only"]) == 0
     assert "forward predictions" in capsys.readouterr().out
     assert not read_calibration(load_checkpoint(path)[2]["extra"]).symmetric
     assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_the_fitted_shrink_lowers_the_median_error_where_the_orders_disagree():
+    from relformer_ros.evaluation.calibrate import fit_translation_shrink
+
+    rng = np.random.default_rng(0)
+    t_true = rng.normal(0, 0.3, size=(400, 3))
+    # half the pairs: both orders agree and are right; half: they disagree and are noise
+    noisy = np.arange(400) % 2 == 1
+    t = np.where(noisy[:, None], rng.normal(0, 0.3, size=(400, 3)), t_true)
+    d = np.where(noisy, 0.6, 0.01)
+    shrink = fit_translation_shrink(t, d, t_true)
+    assert shrink.disagreement_m is not None  # the disagreement matters here
+    f = shrink.factor(d)
+    assert f[0] > 0.9 and f[1] < 0.5
+    err = lambda x: np.median(np.linalg.norm(x - t_true, axis=1))  # noqa: E731
+    assert err(f[:, None] * t) < err(t)
+    # predictions that are right everywhere are not shrunk
+    assert fit_translation_shrink(t_true, d, t_true).factor(d) == pytest.approx(np.ones(400))
+    with pytest.raises(ValueError, match="too few"):
+        fit_translation_shrink(t[:10], d[:10], t_true[:10])
+
+
+def test_a_calibration_with_a_shrink_matches_relformer_eval_and_reaches_the_localizer(
+    tiny_scenes_root, tiny_checkpoint, tmp_path
+):
+    torch.set_num_threads(1)
+    model, _, _ = load_checkpoint(tiny_checkpoint)
+    cfg = _cfg(tiny_scenes_root, tmp_path)
+    # the shrink fitted on the same scenes twice (24 pooled pairs, enough for this test's
+    # minimum), the error measured on them once
+    cal = calibrate(model.eval(), cfg, shrink_on=[cfg, cfg], min_shrink_pairs=20)
+    assert cal.pairs == 12 and cal.translation_shrink.pairs == 24
+    assert cal.translation_shrink.root == str(tiny_scenes_root)
+    out = write_calibration(tiny_checkpoint, cal, tmp_path / "shrunk.pt")
+    assert read_calibration(load_checkpoint(out)[2]["extra"]) == cal
+    # relformer-eval applies the checkpoint's shrink to its symmetric rows: the same errors
+    report = evaluate(dataclasses.replace(cfg, models={"tiny": str(out)}))
+    pos = np.concatenate([e[0] for e in report.errors["tiny, symmetric"].values()])
+    assert cal.position_sigma_m == pytest.approx(np.sqrt(np.mean(pos**2) / 3))
+    assert cal.median_position_m == pytest.approx(np.median(pos))
+    # no shrink is on the grid: the fitted one is never worse on the pairs it was fitted on
+    assert cal.median_position_m <= calibrate(model.eval(), cfg).median_position_m + 1e-12
+    loc = Localizer.from_checkpoint(out, LocalizerConfig(threads=1))
+    assert loc._shrink == cal.translation_shrink
+    assert (
+        Localizer.from_checkpoint(out, LocalizerConfig(threads=1, symmetric=False))._shrink is None
+    )
+    with pytest.raises(ValueError, match="symmetric predictions only"):
+        calibrate(model.eval(), cfg, symmetric=False, shrink_on=[cfg])
+    with pytest.raises(ValueError, match="too few"):
+        calibrate(model.eval(), cfg, shrink_on=[cfg])  # 12 pairs
 
 
 def test_an_invalid_stored_calibration_is_refused():
@@ -120,7 +178,18 @@ def test_an_invalid_stored_calibration_is_refused():
     # written before symmetric inference existed: a forward-pass calibration
     older = {k: v for k, v in good.items() if k != "symmetric"}
     assert read_calibration({CALIBRATION_KEY: older}).symmetric is False
+    assert read_calibration({CALIBRATION_KEY: good}).translation_shrink is None
+    shrink = {"scale": 0.8, "disagreement_m": 0.5}
+    shrunk = {**good, "symmetric": True, "translation_shrink": shrink}
+    assert read_calibration({CALIBRATION_KEY: shrunk}).translation_shrink.factor(0.5) == 0.4
+    with_origin = {**good, "symmetric": True,
+                   "translation_shrink": {**shrink, "pairs": 470, "root": "val"}}  # fmt: skip
+    assert read_calibration({CALIBRATION_KEY: with_origin}).translation_shrink.pairs == 470
     for bad in ({**good, "position_sigma_m": -1.0}, {**good, "rotation_sigma_deg": float("nan")},
-                {k: v for k, v in good.items() if k != "pairs"}, {**good, "extra": 1}):  # fmt: skip
+                {k: v for k, v in good.items() if k != "pairs"}, {**good, "extra": 1},
+                {**shrunk, "translation_shrink": {"scale": 0.8}},
+                {**shrunk, "translation_shrink": {"scale": 3.0, "disagreement_m": None}},
+                {**shrunk, "translation_shrink": {**shrink, "origin": "x"}},
+                {**shrunk, "symmetric": False}):  # fmt: skip
         with pytest.raises(CheckpointError, match="calibration is invalid"):
             read_calibration({CALIBRATION_KEY: bad})

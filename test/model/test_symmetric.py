@@ -83,3 +83,31 @@ def test_inference_model_symmetric_pass_equals_both_orders_combined():
         torch.testing.assert_close(out["t"], expect["t"], atol=1e-5, rtol=0)
     # the two orders really differ for a network that is not antisymmetric
     assert not torch.allclose(expect["R"], fwd["R"], atol=1e-4)
+
+
+def test_a_translation_shrink_scales_by_how_much_the_two_orders_disagree():
+    from relformer_ros.model.calibration import TranslationShrink
+
+    world_from_ref, world_from_query = _poses(2, 6), _poses(2, 7)
+    R_true, t_true = relative_pose(world_from_ref, world_from_query)
+    fwd = _out(R_true, t_true + np.array([[0.0, 0, 0], [0.3, 0, 0]]))
+    R_inv = R_true.transpose(0, 2, 1)
+    t_b = t_true - np.array([[0.0, 0, 0], [0.3, 0, 0]])  # the backward pass, once inverted
+    back = _out(R_inv, -(R_inv @ t_b[..., None])[..., 0])
+    plain = combine_directions(fwd, back, "reference")
+    np.testing.assert_allclose(plain["disagreement"].numpy(), [0.0, 0.6], atol=1e-9)
+    shrunk = combine_directions(fwd, back, "reference", TranslationShrink(0.8, 0.6))
+    # agreeing orders keep `scale` of the mean translation, disagreeing by d0 half of that
+    np.testing.assert_allclose(shrunk["t"].numpy(), plain["t"].numpy() * [[0.8], [0.4]])
+    np.testing.assert_allclose(shrunk["R"].numpy(), plain["R"].numpy())
+    flat = combine_directions(fwd, back, "reference", TranslationShrink(0.5, None))
+    np.testing.assert_allclose(flat["t"].numpy(), 0.5 * plain["t"].numpy())
+
+
+def test_an_invalid_translation_shrink_is_refused():
+    from relformer_ros.model.calibration import TranslationShrink
+
+    for scale, d0, match in ((float("nan"), None, "finite"), (-0.1, None, r"\[0, 2\]"),
+                             (1.0, 0.0, "positive"), (1.0, float("inf"), "positive")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            TranslationShrink(scale, d0)
