@@ -14,6 +14,7 @@ from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.localizer import Localized, Localizer, LocalizerConfig, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError
+from relformer_ros.model.calibration import Calibration, TranslationShrink
 from relformer_ros.model.config import CorrelationConfig, preset
 from relformer_ros.model.relformer import build_model
 from relformer_ros.model.symmetric import combine_directions
@@ -30,11 +31,19 @@ def _state(loc):
     ]
 
 
-@pytest.mark.parametrize("symmetric", [True, False])
+@pytest.mark.parametrize(
+    ("symmetric", "shrink"),
+    [(True, None), (False, None), (True, TranslationShrink(0.7, 0.05))],
+    ids=["symmetric", "forward", "symmetric-calibrated-shrink"],
+)
 def test_localize_uses_the_top_k_anchors_in_one_batched_pass(
-    localizer, tiny_frames, tiny_model, symmetric
+    localizer, tiny_frames, tiny_model, symmetric, shrink
 ):
-    localizer = Localizer(tiny_model, dataclasses.replace(localizer.cfg, symmetric=symmetric))
+    cfg = dataclasses.replace(localizer.cfg, symmetric=symmetric)
+    calibration = None
+    if shrink is not None:  # a calibrated model: its shrink applies to every candidate
+        calibration = Calibration(0.3, 8.0, 400, ("v",), "val", "overlap", 0.3, 6.0, True, shrink)
+    localizer = Localizer(tiny_model, cfg, calibration=calibration)
     images, poses, intr = tiny_frames
     ids = _add(localizer, images, poses, range(0, 10, 2), intr)
     result = localizer.localize(images[11], intr, stamp_ns=123)
@@ -55,7 +64,7 @@ def test_localize_uses_the_top_k_anchors_in_one_batched_pass(
             out = tiny_model.relative_pose(q, ref)
             if symmetric:
                 back = tiny_model.relative_pose(ref, q)
-                out = combine_directions(out, back, "reference")
+                out = combine_directions(out, back, "reference", shrink)
             R, t = out["R"][0].double().numpy(), out["t"][0].double().numpy()
             expect = apply_relative_pose(anchor.world_from_cam, R, t, frame="reference")
             np.testing.assert_allclose(cand, expect, atol=2e-3)
