@@ -165,7 +165,7 @@ class Localizer:
         self.cfg = cfg
         # the calibrated translation shrink (symmetric calibrations only) applies with the
         # calibration: the reported covariance was measured on the shrunk predictions
-        self._shrink = (
+        self.translation_shrink = (
             self.calibration.translation_shrink
             if self.calibration is not None and cfg.symmetric
             else None
@@ -370,7 +370,9 @@ class Localizer:
         if ref_feats is None:
             out = self.engine.relative_pose(query, ref)
         else:
-            out = self.engine.symmetric_relative_pose(query, ref_feats, ref, self._shrink)
+            out = self.engine.symmetric_relative_pose(
+                query, ref_feats, ref, self.translation_shrink
+            )
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
         similarities = tuple(float(s) for s in sims)

@@ -8,8 +8,8 @@ number, so the covariance errs on the side of caution.
 
 A symmetric calibration may also hold a ``TranslationShrink``: how far to trust the predicted
 translation against the retrieval prior (the query is near its anchor), by how much the two pair
-orders disagree. It is fitted on the same held-out pairs and applied before the error is
-measured, so the 1σ is that of the shrunk predictions.
+orders disagree. It is fitted on held-out pairs too (``calibrate``'s ``shrink_on``) and applied
+before the error is measured, so the 1σ is that of the shrunk predictions.
 """
 
 from __future__ import annotations
@@ -67,6 +67,8 @@ class Calibration:
     """Per-axis 1σ of one relative-pose prediction, and what it was measured on.
 
     symmetric: measured on symmetric predictions (both pair orders averaged) or the forward pass.
+    translation_shrink: applied to the symmetric predictions before their error was measured
+        (and by the localizer), or None.
     """
 
     position_sigma_m: float

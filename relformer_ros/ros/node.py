@@ -205,6 +205,11 @@ class LocalizerNode(Node):
             f"{', symmetric' if loc.cfg.symmetric else ''}); model error "
             f"{fusion.model_position_sigma_m:.2f} m / {fusion.model_rotation_sigma_deg:.1f} deg "
             f"per axis ({source})"
+            + (
+                f"; translation shrink {shrink.scale} / (1 + (d / {shrink.disagreement_m} m)^2)"
+                if (shrink := loc.translation_shrink) is not None
+                else ""
+            )
         )
         return loc
 

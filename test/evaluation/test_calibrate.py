@@ -161,9 +161,12 @@ def test_a_calibration_with_a_shrink_matches_relformer_eval_and_reaches_the_loca
     # no shrink is on the grid: the fitted one is never worse on the pairs it was fitted on
     assert cal.median_position_m <= calibrate(model.eval(), cfg).median_position_m + 1e-12
     loc = Localizer.from_checkpoint(out, LocalizerConfig(threads=1))
-    assert loc._shrink == cal.translation_shrink
+    assert loc.translation_shrink == cal.translation_shrink
     assert (
-        Localizer.from_checkpoint(out, LocalizerConfig(threads=1, symmetric=False))._shrink is None
+        Localizer.from_checkpoint(
+            out, LocalizerConfig(threads=1, symmetric=False)
+        ).translation_shrink
+        is None
     )
     with pytest.raises(ValueError, match="symmetric predictions only"):
         calibrate(model.eval(), cfg, symmetric=False, shrink_on=[cfg])
