@@ -19,6 +19,9 @@ render() {  # render DIR NUM SEED CONFIG
 render data_cache/benchmark/train 40 1000 config/render/benchmark.yaml
 render data_cache/benchmark/val 4 3000 config/render/benchmark_val.yaml
 render data_cache/benchmark/test 8 2000 config/render/benchmark.yaml
+# The 4 validation rooms again, with sequences that revisit each other: with the validation
+# scenes above, the pairs the shipped model's translation shrink is fitted on.
+render data_cache/benchmark_revisit/val 4 3000 config/render/benchmark_revisit_all.yaml
 
 train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes to a no-op
   local out=$1
@@ -33,12 +36,14 @@ train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes 
 train runs/default
 relformer-calibrate runs/default/best.pt --root data_cache/benchmark/val --threads 2
 # The shipped model (relformer_ros/models/default.pt is runs/turned/best.pt): the base recipe
-# with turned views (data/view_rotation.py; its features of 3 views per image take ~20 min),
-# with its error measured on the validation scenes for the localizer's covariance.
+# with turned views (data/view_rotation.py; its features of 3 views per image take ~20 min).
+# Its calibration (since 2026-12-17) fits the translation shrink on both kinds of validation
+# pairs and measures the covariance's error on the base validation pairs, the shrink applied.
 turned_resume=()
 if [ -f runs/turned/last.state.pt ]; then turned_resume=(--resume); fi
 relformer-train config/train/turned.yaml "${turned_resume[@]}"
-relformer-calibrate runs/turned/best.pt --root data_cache/benchmark/val --threads 2
+relformer-calibrate runs/turned/best.pt --root data_cache/benchmark/val \
+  --shrink-root data_cache/benchmark/val data_cache/benchmark_revisit/val --threads 2
 # Ablations at a third of the budget (4 of the 12 epochs, the same schedule): the full model's
 # own 4-epoch checkpoint is runs/default/epoch-004.pt.
 train runs/variant-conv --epochs 4 --set model.variant=conv
@@ -66,7 +71,6 @@ traj=(--trajectory-methods "default" "default, symmetric" "base recipe (no turne
 # scenes to render, three trainings; the turned views' features alone take ~20 min).
 if [ "${REPRODUCE_EXPERIMENTS:-0}" = 1 ]; then
   render data_cache/benchmark_revisit/train 80 1000 config/render/benchmark_revisit_all.yaml
-  render data_cache/benchmark_revisit/val 4 3000 config/render/benchmark_revisit_all.yaml
   for exp in revisit_pairs revisit80 revisit_turned; do
     resume=()
     if [ -f "runs/$exp/last.state.pt" ]; then resume=(--resume); fi

@@ -164,11 +164,12 @@ def top3_vs_top1(room: Room, shipped: Localizer) -> dict[str, np.ndarray]:
 
 
 FUSION_XFAIL = (
-    "shipped model d819dc1f2a6c (symmetric, robust-mean fusion): over the 5 rooms' 119 fused "
-    "queries the k = 3 pose measured 0.542 m / 10.54° against the top-1 anchor's candidate "
-    "0.509 m / 10.53° (the previous model a4f0646e4bef: 0.559 m / 11.96° vs 0.587 m / 12.18°); "
+    "shipped model d819dc1f2a6c (symmetric, calibrated translation shrink, robust-mean fusion): "
+    "over the 5 rooms' 120 fused queries the k = 3 pose measured 0.573 m / 10.88° against the "
+    "top-1 anchor's candidate 0.528 m / 10.64° (without the shrink 0.542 m / 10.54° vs 0.509 m / "
+    "10.53°; the previous model a4f0646e4bef: 0.559 m / 11.96° vs 0.587 m / 12.18°); "
     "in 8 rooms whose query pass revisits the mapping passes (the demo's geometry) this model's "
-    "fused pose beat top-1 (0.384 m vs 0.390 m, 6.62° both; docs/results.md)"
+    "unshrunk fused pose beat top-1 (0.384 m vs 0.390 m, 6.62° both; docs/results.md)"
 )
 
 
@@ -235,9 +236,10 @@ def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="shipped model d819dc1f2a6c (symmetric inference): median position error with ray "
-    "intersection 0.346 m vs composition 0.125 m over 8 surrounded queries (rays better in 1/8; "
-    "the previous model a4f0646e4bef: 0.353 vs 0.133 m); rays need the predicted translation "
+    reason="shipped model d819dc1f2a6c (symmetric, calibrated translation shrink): median "
+    "position error with ray intersection 0.338 m vs composition 0.127 m over 8 surrounded "
+    "queries (rays better in 1/8; without the shrink 0.346 vs 0.125 m; the previous model "
+    "a4f0646e4bef: 0.353 vs 0.133 m); rays need the predicted translation "
     'directions, which are far off (docs/results.md, "Fusion of k anchors")',
 )
 def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
