@@ -42,7 +42,13 @@ def _run_demo(args: list[str], env: dict[str, str]) -> tuple[int, str, str]:
 
 def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
     out_dir = tmp_path / "demo"
-    tiny = f"--width 80 --height 60 --sequences 2 --frames {FRAMES} --anchor-every 2 --threads 1"
+    # replayed at half speed (5 Hz): a node on one thread of a CPU without bf16 needs ~90 ms a
+    # frame, and at 10 Hz it received only 4 of the 12 frames there (a newer image replaces one
+    # not yet taken); this checks the pipeline, the node's speed is benchmarked apart
+    tiny = (
+        f"--width 80 --height 60 --sequences 2 --frames {FRAMES} --anchor-every 2 --threads 1 "
+        "--rate 0.5"
+    )
     args = ["--out", str(out_dir), *tiny.split(), "--domain-id", ros_env["ROS_DOMAIN_ID"]]
     code, out, err = _run_demo(args, ros_env)
     assert code == 0, f"{out}\n{err[-3000:]}"
