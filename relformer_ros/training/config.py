@@ -93,7 +93,8 @@ class TrainConfig:
     max_steps: stop after this many optimiser steps (0: run all epochs); for smoke tests.
     device: ``auto`` takes CUDA when present.
     precision: ``bf16`` runs the branches under bfloat16 autocast (fast on CPUs with AMX and on
-        GPUs); the loss, optimiser and stored weights stay float32.
+        GPUs); the loss, optimiser and stored weights stay float32. On a CPU without native
+        bf16 it falls back to fp32 with a warning (``trainer.bf16_autocast``).
     """
 
     model: ModelConfig = dataclasses.field(default_factory=lambda: preset("cpu"))

@@ -41,6 +41,7 @@ from relformer_ros.evaluation.metrics import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from relformer_ros.model.config import ModelConfig
+from relformer_ros.model.inference import BF16_FLAGS, cpu_bf16_flags
 from relformer_ros.model.losses import build_loss
 from relformer_ros.model.relformer import Features, Relformer, build_model
 from relformer_ros.training.config import TrainConfig
@@ -208,6 +209,22 @@ def _epoch_pairs(
     return q.astype(np.int64), r, cq, cr
 
 
+def bf16_autocast(precision: str, device: torch.device) -> bool:
+    """Whether ``precision`` runs the branches under bf16 autocast on ``device``: not on a CPU
+    without native bf16, where it is emulated (6.7 s per step of the shipped recipe on a 2-core
+    AMD EPYC against 0.35 s in fp32), so it trains in fp32 there, with a warning."""
+    if precision != "bf16":
+        return False
+    if device.type == "cpu" and not cpu_bf16_flags():
+        logger.warning(
+            "precision bf16 requested but this CPU has no native bf16 (%s): bf16 autocast would "
+            "be emulated, many times slower; training in fp32",
+            " / ".join(BF16_FLAGS),
+        )
+        return False
+    return True
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> TrainResult:
     """Run (or resume) the training job ``cfg``; see the module docstring for its outputs."""
     if not cfg.precompute_features:
@@ -242,6 +259,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
             "weights from %s (fingerprint %s)", cfg.init_checkpoint, meta["fingerprint"][:12]
         )
     model = model.to(device)
+    bf16 = bf16_autocast(cfg.precision, device)
     loss_fn = build_loss(cfg.loss, cfg.model.rotation_repr).to(device)
     frame = cfg.model.translation_frame
     dtype = torch.float16 if cfg.feature_dtype == "float16" else torch.float32
@@ -344,7 +362,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                 qi, ri = torch.as_tensor(q[sl]), torch.as_tensor(r[sl])
                 qf = bank.gather(qi, torch.as_tensor(cq[sl]), device)
                 rf = bank.gather(ri, torch.as_tensor(cr[sl]), device)
-                with torch.autocast(device.type, torch.bfloat16, enabled=cfg.precision == "bf16"):
+                with torch.autocast(device.type, torch.bfloat16, enabled=bf16):
                     pred = pair_module(qf, rf)
                 pred = {k: v.float() for k, v in pred.items()}
                 losses = loss_fn(pred, t_rel[sl].to(device), R_rel[sl].to(device))

@@ -239,3 +239,23 @@ def test_extra_training_datasets_are_mined_apart_and_trained_on_together(
     )
     with pytest.raises(ValueError, match=r"extra_train_data\[0\]\.mining"):
         train(empty, progress=False)
+
+
+def test_bf16_trains_in_fp32_on_a_cpu_without_native_bf16(
+    tiny_scenes_root, tmp_path, monkeypatch, caplog
+):
+    """Emulated bf16 autocast is many times slower than fp32 (docs/results.md), so a bf16
+    config trains in fp32 there, with a warning; where the CPU has bf16, autocast runs."""
+    from relformer_ros.training import trainer
+
+    def fingerprint(name, precision):
+        cfg = _cfg(tiny_scenes_root, tmp_path / name, epochs=1, precision=precision)
+        return load_checkpoint(train(cfg, progress=False).last_checkpoint)[2]["fingerprint"]
+
+    monkeypatch.setattr(trainer, "cpu_bf16_flags", lambda: ())
+    fp32 = fingerprint("fp32", "fp32")
+    with caplog.at_level("WARNING", logger="relformer_ros.training.trainer"):
+        assert fingerprint("fallback", "bf16") == fp32
+    assert "no native bf16" in caplog.text
+    monkeypatch.setattr(trainer, "cpu_bf16_flags", lambda: ("amx_bf16",))
+    assert fingerprint("native", "bf16") != fp32
