@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from relformer_ros.evaluation.evaluate import EvalConfig, ScenePairs, build_pairs, scene_bank
+from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs, scene_bank
 from relformer_ros.evaluation.metrics import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.calibration import (
@@ -68,19 +68,6 @@ def fit_translation_shrink(
     return best
 
 
-def _relative_predictions(
-    model: Relformer, sp: ScenePairs, device: str, symmetric: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Unshrunk (t, R, disagreement or None) for one scene's pairs, as ``relformer-eval``."""
-    bank, qi, ri = scene_bank(model, sp, device)
-    if not symmetric:
-        t, R = predict_on_bank(model, bank, qi, ri, device)
-        return t, R, None
-    return predict_on_bank(
-        model, bank, qi, ri, device, symmetric=True, outputs=("t", "R", "disagreement")
-    )
-
-
 @dataclasses.dataclass(frozen=True)
 class _Pooled:
     """Unshrunk predictions of pooled evaluation pairs and their ground truth."""
@@ -95,27 +82,41 @@ class _Pooled:
     references: str
 
 
-def _pooled_predictions(model: Relformer, cfgs: Sequence[EvalConfig], symmetric: bool) -> _Pooled:
-    ts, Rs, ds, refs, gts, scenes = [], [], [], [], [], []
-    for c in cfgs:
-        for sp in build_pairs(c):
-            t, R, d = _relative_predictions(model, sp, c.device, symmetric)
-            ts.append(t)
-            Rs.append(R)
-            ds.append(d)
-            refs.append(np.stack([f.world_from_cam for f in sp.references]))
-            gts.append(np.stack([f.world_from_cam for f in sp.queries]))
-            scenes.append(sp.scene)
-    roots = ", ".join(dict.fromkeys(str(c.data.root) for c in cfgs))
-    if not scenes:
-        raise ValueError(f"{roots}: no pairs to calibrate on")
+def _predict(model: Relformer, cfg: EvalConfig, symmetric: bool) -> _Pooled:
+    """Unshrunk predictions on one config's pairs (as ``relformer-eval`` makes them)."""
+    outputs = ("t", "R", "disagreement") if symmetric else ("t", "R")
+    parts = []
+    for sp in build_pairs(cfg):
+        bank, qi, ri = scene_bank(model, sp, cfg.device)
+        pred = predict_on_bank(
+            model, bank, qi, ri, cfg.device, symmetric=symmetric, outputs=outputs
+        )
+        parts.append(
+            _Pooled(
+                *pred[:2],
+                pred[2] if symmetric else None,
+                np.stack([f.world_from_cam for f in sp.references]),
+                np.stack([f.world_from_cam for f in sp.queries]),
+                (sp.scene,),
+                str(cfg.data.root),
+                cfg.references,
+            )
+        )
+    if not parts:
+        raise ValueError(f"{cfg.data.root}: no pairs to calibrate on")
+    return _pool(parts)
+
+
+def _pool(parts: Sequence[_Pooled]) -> _Pooled:
+    def cat(name: str) -> np.ndarray | None:
+        arrays = [getattr(p, name) for p in parts]
+        return None if arrays[0] is None else np.concatenate(arrays)
+
     return _Pooled(
-        *(np.concatenate(x) for x in (ts, Rs)),
-        np.concatenate(ds) if symmetric else None,
-        *(np.concatenate(x) for x in (refs, gts)),
-        tuple(scenes),
-        roots,
-        ", ".join(dict.fromkeys(c.references for c in cfgs)),
+        *(cat(n) for n in ("t", "R", "disagreement", "world_from_ref", "world_from_query")),
+        tuple(s for p in parts for s in p.scenes),
+        ", ".join(dict.fromkeys(p.roots for p in parts)),
+        ", ".join(dict.fromkeys(p.references for p in parts)),
     )
 
 
@@ -136,16 +137,25 @@ def calibrate(
         ``fit_translation_shrink``); the error is then that of the shrunk predictions.
     """
     cfgs = [cfg] if isinstance(cfg, EvalConfig) else list(cfg)
+    if shrink_on and not symmetric:
+        raise ValueError("a translation shrink is fitted on symmetric predictions only")
     frame = model.cfg.translation_frame
+    done: list[tuple[EvalConfig, _Pooled]] = []  # a config in both lists is predicted once
+
+    def predict(c: EvalConfig) -> _Pooled:
+        for seen, pred in done:
+            if seen == c:
+                return pred
+        done.append((c, _predict(model, c, symmetric)))
+        return done[-1][1]
+
     shrink = None
     if shrink_on:
-        if not symmetric:
-            raise ValueError("a translation shrink is fitted on symmetric predictions only")
-        fit = _pooled_predictions(model, list(shrink_on), symmetric=True)
+        fit = _pool([predict(c) for c in shrink_on])
         _, t_true = relative_pose(fit.world_from_ref, fit.world_from_query, frame=frame)
         best = fit_translation_shrink(fit.t, fit.disagreement, t_true, min_shrink_pairs)
         shrink = dataclasses.replace(best, pairs=len(fit.t), root=fit.roots)
-    p = _pooled_predictions(model, cfgs, symmetric)
+    p = _pool([predict(c) for c in cfgs])
     t = p.t if shrink is None else p.t * shrink.factor(p.disagreement)[:, None]
     est = np.asarray(apply_relative_pose(p.world_from_ref, p.R, t, frame=frame))
     pos, rot = pose_errors(est, p.world_from_query)
