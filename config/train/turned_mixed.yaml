@@ -10,6 +10,10 @@
 # 6.89 deg on the v2 test scenes (nearest anchor 0.369 m / 10.27; shipped 0.41 m / 7.56), but
 # its validation on this config's val_data chose epoch 7 (score 1.419 vs the shipped run's
 # 1.357) and epoch 12 misses the fusion test's covariance bar (79 % vs 80 %): not shipped.
+# Retrained in fp32 on a CPU without native bf16 (item 17, 2026-12-17; add
+# --set precision=fp32 to get the same run on a CPU that has it): epoch 12 with its own
+# translation shrink 0.382 m / 7.14 deg on the test scenes (shipped 0.380 m / 7.56 deg), worse
+# than the shipped model in position on the seen sequences and in the fresh room: not shipped.
 model:
   preset: cpu
   backbone: {freeze: true}
