@@ -34,7 +34,7 @@ from relformer_ros.localizer.persistence import (
 )
 from relformer_ros.localizer.preprocess import Preprocessor
 from relformer_ros.localizer.retrieval import top_k
-from relformer_ros.model.calibration import Calibration, read_calibration
+from relformer_ros.model.calibration import Calibration, TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.inference import InferenceModel, InferencePrecision
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
@@ -140,22 +140,7 @@ class Localizer:
     ) -> None:
         cfg = cfg or LocalizerConfig()
         self.calibration = calibration if cfg.use_model_calibration else None
-        if self.calibration is not None:
-            fusion = dataclasses.replace(
-                cfg.fusion,
-                model_position_sigma_m=self.calibration.position_sigma_m,
-                model_rotation_sigma_deg=self.calibration.rotation_sigma_deg,
-            )
-            cfg = dataclasses.replace(cfg, fusion=fusion)
-            if self.calibration.symmetric != cfg.symmetric:
-                logger.warning(
-                    "the model's calibration measured %s predictions, but symmetric is %s: "
-                    "recalibrate with relformer-calibrate%s for a matching covariance",
-                    "symmetric" if self.calibration.symmetric else "forward",
-                    cfg.symmetric,
-                    "" if cfg.symmetric else " --forward-only",
-                )
-        elif cfg.use_model_calibration:
+        if self.calibration is None and cfg.use_model_calibration:
             logger.warning(
                 "the model has no calibration: the covariance uses the configured model error "
                 "%.2f m / %.1f deg (relformer-calibrate measures it)",
@@ -163,13 +148,6 @@ class Localizer:
                 cfg.fusion.model_rotation_sigma_deg,
             )
         self.cfg = cfg
-        # the calibrated translation shrink (symmetric calibrations only) applies with the
-        # calibration: the reported covariance was measured on the shrunk predictions
-        self.translation_shrink = (
-            self.calibration.translation_shrink
-            if self.calibration is not None and cfg.symmetric
-            else None
-        )
         if self.cfg.threads > 0:
             torch.set_num_threads(self.cfg.threads)
         self.model = model.eval()
@@ -179,6 +157,42 @@ class Localizer:
         self.buffer = AnchorBuffer(self.cfg.map_frame, self.cfg.buffer)
         self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
         self._lock = threading.RLock()
+
+    @property
+    def cfg(self) -> LocalizerConfig:
+        """The settings; the model's calibrated error stands in for the configured one."""
+        return self._settings[0]
+
+    @cfg.setter
+    def cfg(self, cfg: LocalizerConfig) -> None:
+        # Every assignment (the node's parameter changes too) goes through the calibration, so
+        # the covariance never falls back to the configured model error of a calibrated model.
+        # One attribute holds both settings and shrink: a frame reads them together.
+        cal = self.calibration
+        if cal is not None:
+            fusion = dataclasses.replace(
+                cfg.fusion,
+                model_position_sigma_m=cal.position_sigma_m,
+                model_rotation_sigma_deg=cal.rotation_sigma_deg,
+            )
+            cfg = dataclasses.replace(cfg, fusion=fusion)
+            if cal.symmetric != cfg.symmetric:
+                logger.warning(
+                    "the model's calibration measured %s predictions, but symmetric is %s: "
+                    "recalibrate with relformer-calibrate%s for a matching covariance",
+                    "symmetric" if cal.symmetric else "forward",
+                    cfg.symmetric,
+                    "" if cfg.symmetric else " --forward-only",
+                )
+        # the calibrated translation shrink (symmetric calibrations only) applies with the
+        # calibration: the reported covariance was measured on the shrunk predictions
+        shrink = cal.translation_shrink if cal is not None and cfg.symmetric else None
+        self._settings = (cfg, shrink)
+
+    @property
+    def translation_shrink(self) -> TranslationShrink | None:
+        """The calibrated translation shrink in use (symmetric inference only), or None."""
+        return self._settings[1]
 
     @classmethod
     def from_checkpoint(
@@ -292,6 +306,11 @@ class Localizer:
                 f"'{self.cfg.map_frame}'"
             )
         anchors = anchors_from_payload(payload)
+        if len(anchors) > self.buffer.cfg.capacity:
+            raise AnchorFileError(
+                f"{path}: holds {len(anchors)} anchors, more than the buffer's capacity "
+                f"{self.buffer.cfg.capacity}; raise the capacity (the node's max_anchors)"
+            )
         if payload["model_fingerprint"] != self.model_fingerprint:
             if not reencode:
                 raise AnchorFileError(
@@ -352,7 +371,7 @@ class Localizer:
         clock.lap("preprocess")
         feats, desc = self._query_features(x)
         clock.lap("backbone")
-        cfg = self.cfg
+        cfg, shrink = self._settings
         with self._lock:
             if len(self.buffer) == 0:
                 return NotLocalized("no anchors", stamp_ns)
@@ -370,9 +389,7 @@ class Localizer:
         if ref_feats is None:
             out = self.engine.relative_pose(query, ref)
         else:
-            out = self.engine.symmetric_relative_pose(
-                query, ref_feats, ref, self.translation_shrink
-            )
+            out = self.engine.symmetric_relative_pose(query, ref_feats, ref, shrink)
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
         similarities = tuple(float(s) for s in sims)

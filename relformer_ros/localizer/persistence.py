@@ -117,7 +117,11 @@ def save_anchors(
 def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:
     """Read and verify an anchor file (format, version, checksum); raises AnchorFileError."""
     path = pathlib.Path(path)
-    if not path.is_file():
+    try:
+        is_file = path.is_file()
+    except OSError as e:  # e.g. a folder on the way that this user may not enter
+        raise AnchorFileError(f"{path}: cannot read anchor file: {e.strerror or e}") from e
+    if not is_file:
         raise AnchorFileError(f"{path}: no such anchor file")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)

@@ -70,6 +70,24 @@ def test_localize_uses_the_top_k_anchors_in_one_batched_pass(
             np.testing.assert_allclose(cand, expect, atol=2e-3)
 
 
+def test_new_settings_keep_the_model_calibration(tiny_model, tiny_frames):
+    # the node swaps in a new LocalizerConfig on every parameter change: the calibrated error
+    # and shrink must survive it, or the covariance falls back to the configured model error
+    shrink = TranslationShrink(0.7, 0.05)
+    cal = Calibration(0.61, 8.7, 400, ("v",), "val", "overlap", 0.9, 9.0, True, shrink)
+    loc = Localizer(tiny_model, LocalizerConfig(threads=1, inference_precision="fp32"), "t", cal)
+    images, poses, intr = tiny_frames
+    _add(loc, images, poses, [0])
+    before = loc.localize(images[1], intr)
+    loc.cfg = dataclasses.replace(loc.cfg, top_k=5, fusion=FusionConfig())
+    fusion = loc.cfg.fusion
+    assert (fusion.model_position_sigma_m, fusion.model_rotation_sigma_deg) == (0.61, 8.7)
+    assert loc.cfg.top_k == 5 and loc.translation_shrink == shrink
+    np.testing.assert_allclose(loc.localize(images[1], intr).covariance, before.covariance)
+    loc.cfg = dataclasses.replace(loc.cfg, symmetric=False)  # the shrink is for symmetric only
+    assert loc.translation_shrink is None and loc.cfg.fusion.model_position_sigma_m == 0.61
+
+
 def test_retrieve_returns_the_anchors_localize_fuses(localizer, tiny_frames):
     images, poses, intr = tiny_frames
     assert localizer.retrieve(images[11], intr) == ((), ())
@@ -153,6 +171,20 @@ def test_bad_anchor_files_are_refused_and_the_buffer_is_kept(
     )
     with pytest.raises(AnchorFileError, match="frame 'map'"):
         other_frame.load(good)
+    small = Localizer(
+        tiny_model,
+        LocalizerConfig(threads=1, inference_precision="fp32", buffer=BufferConfig(capacity=2)),
+        "tiny-a",
+    )
+    _add(small, images, poses, [5])
+    kept = _state(small)
+    with pytest.raises(AnchorFileError, match="holds 3 anchors, more than the buffer's capacity 2"):
+        small.load(good)
+    assert _state(small) == kept
+    # a path the file system refuses to look at (here: a name too long) is a clear error too
+    with pytest.raises(AnchorFileError, match="cannot read anchor file"):
+        localizer.load(tmp_path / ("x" * 300) / "a.pt")
+    assert _state(localizer) == before
 
 
 def test_saving_into_a_missing_parent_that_is_a_file_fails_cleanly(
