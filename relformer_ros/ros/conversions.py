@@ -59,11 +59,14 @@ class ConversionError(ValueError):
 
 
 def time_to_ns(stamp: Time) -> int:
-    """Int nanoseconds of a ``builtin_interfaces/Time``."""
+    """Int nanoseconds of a ``builtin_interfaces/Time`` (before the epoch is refused)."""
     try:
-        return bag_messages.join_ns(stamp.sec, stamp.nanosec)
+        ns = bag_messages.join_ns(stamp.sec, stamp.nanosec)
     except ValueError as exc:
         raise ConversionError(f"bad stamp: {exc}") from exc
+    if ns < 0:
+        raise ConversionError(f"bad stamp: {stamp.sec} s {stamp.nanosec} ns is before the epoch")
+    return ns
 
 
 def ns_to_time(stamp_ns: int) -> Time:
@@ -196,7 +199,13 @@ def compressed_to_rgb(msg: CompressedImage) -> np.ndarray:
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if data.size == 0:
         raise ConversionError(f"compressed image ({msg.format!r}) has no data")
-    decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    try:
+        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV will allocate
+        raise ConversionError(
+            f"compressed image ({msg.format!r}, {data.size} bytes) refused by OpenCV: "
+            f"{str(exc).strip().splitlines()[-1]}"
+        ) from exc
     if decoded is None or decoded.size == 0:
         raise ConversionError(
             f"corrupt compressed image: OpenCV could not decode {data.size} bytes as {msg.format!r}"

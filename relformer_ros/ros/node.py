@@ -217,7 +217,11 @@ class LocalizerNode(Node):
         if not s.anchor_file:
             return
         path = pathlib.Path(s.anchor_file).expanduser()
-        if not path.exists():
+        try:
+            exists = path.exists()
+        except OSError as e:
+            raise StartupError(f"anchor_file {path} cannot be checked: {e.strerror or e}") from e
+        if not exists:
             self._log.info(f"anchor_file {path} does not exist yet; starting with no anchors")
             return
         try:

@@ -1,6 +1,7 @@
 """ROS message conversions: every image encoding, camera info, poses at the quaternion edge."""
 
 import math
+import zlib
 
 import cv2
 import numpy as np
@@ -181,6 +182,17 @@ def test_corrupt_and_empty_compressed_data():
         cv.compressed_to_rgb(_compressed("png", b""))
 
 
+def test_compressed_header_claiming_a_huge_image_is_a_conversion_error():
+    # a 40000 x 40000 PNG header in a few hundred bytes: OpenCV raises cv2.error (it refuses
+    # more than 2^30 pixels), which must not escape as anything but a ConversionError
+    _, data = cv2.imencode(".png", RGB)
+    png = bytearray(data.tobytes())
+    png[16:24] = (40000).to_bytes(4, "big") * 2
+    png[29:33] = zlib.crc32(bytes(png[12:29])).to_bytes(4, "big")
+    with pytest.raises(cv.ConversionError, match=r"refused by OpenCV.*pixels"):
+        cv.compressed_to_rgb(_compressed("png", bytes(png)))
+
+
 @pytest.mark.parametrize("fmt", ["tiff", "16UC1; compressedDepth png", ""])
 def test_unsupported_compressed_format(fmt):
     with pytest.raises(cv.ConversionError, match="unsupported compressed image format"):
@@ -345,3 +357,6 @@ def test_stamp_helpers():
         cv.ns_to_time(-1)
     with pytest.raises(cv.ConversionError, match="int32"):
         cv.ns_to_time(2**31 * 10**9)
+    # an image stamped before the epoch is bad input, not a pose to publish later
+    with pytest.raises(cv.ConversionError, match="before the epoch"):
+        cv.time_to_ns(Time(sec=-1, nanosec=500))
