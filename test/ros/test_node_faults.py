@@ -10,10 +10,12 @@ from __future__ import annotations
 import math
 import signal
 import time
+import zlib
 
 import cv2
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from localizer_harness import Client, NodeProcess, module_ros_env
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
@@ -105,6 +107,21 @@ def _compressed(data: bytes, fmt: str = "jpeg") -> CompressedImage:
     return msg
 
 
+def _huge_png_header() -> CompressedImage:
+    """A few hundred bytes of PNG whose header claims 40000 x 40000 pixels (cv2.error)."""
+    _, data = cv2.imencode(".png", GOOD[2][:8, :8])
+    png = bytearray(data.tobytes())
+    png[16:24] = (40000).to_bytes(4, "big") * 2
+    png[29:33] = zlib.crc32(bytes(png[12:29])).to_bytes(4, "big")
+    return _compressed(bytes(png), "png")
+
+
+def _before_the_epoch() -> Image:
+    msg = _valid()
+    msg.header.stamp = Time(sec=-1, nanosec=0)
+    return msg
+
+
 def _anchor_pose(frame="map", w=1.0, x=0.0):
     msg = PoseStamped()
     msg.header.frame_id = frame
@@ -170,6 +187,10 @@ TOPIC_FAULTS = [
         "corrupt compressed image",
         id="corrupt compressed data",
     ),
+    pytest.param(
+        "compressed_pub", _huge_png_header, "refused by OpenCV", id="huge compressed header"
+    ),
+    pytest.param("image_pub", _before_the_epoch, "before the epoch", id="stamp before 1970"),
     pytest.param(
         "compressed_pub",
         lambda: _compressed(b"x", "16UC1; compressedDepth"),
