@@ -13,6 +13,7 @@ import yaml
 from localizer_harness import Client, NodeProcess, module_ros_env
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
+from std_srvs.srv import Trigger
 
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.ros import conversions
@@ -255,3 +256,43 @@ def test_auto_keyframe_adds_anchors_from_anchor_pose_when_the_camera_moved(runni
         assert shown[2][0, 3] == pytest.approx(2.0)
     finally:
         assert _set(client, auto_keyframe=False).successful
+
+
+def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
+    """The node swaps in new localizer settings on every change; the covariance it publishes
+    must still use the shipped model's calibrated error, not the parameters' default."""
+    from relformer_ros.localizer.fusion import FusionConfig
+    from relformer_ros.model.calibration import read_calibration
+    from relformer_ros.model.checkpoint import load_checkpoint
+    from relformer_ros.models import default_model_path
+
+    node, client = running
+    cal = read_calibration(load_checkpoint(default_model_path())[2]["extra"])
+    assert cal is not None and cal.position_sigma_m != FusionConfig().model_position_sigma_m
+    rgb = np.random.default_rng(11).integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    assert client.call("clear_anchors", Trigger.Request())[0].success
+    assert client.add_anchor(rgb, np.eye(4), "map").success
+    # one candidate (top_k 1): the covariance is the model's error plus the floor, exactly
+    assert _set(client, top_k=1, min_similarity=0.5).successful
+    try:
+        stamp = time.time_ns()
+        client.image_pub.publish(conversions.rgb_to_image(rgb, stamp, "cam"))
+
+        def published() -> list:
+            stamps = [conversions.time_to_ns(m.header.stamp) for m in client.poses_cov]
+            return [m for m, s in zip(client.poses_cov, stamps, strict=True) if s == stamp]
+
+        client.wait_until(lambda: bool(published()), 10.0, "the frame's pose with covariance")
+        cov = np.asarray(published()[0].pose.covariance).reshape(6, 6)
+        floor_p, floor_r = (
+            DEFAULTS["covariance_floor_position_m"],
+            np.deg2rad(DEFAULTS["covariance_floor_rotation_deg"]),
+        )
+        np.testing.assert_allclose(np.diag(cov)[:3], cal.position_sigma_m**2 + floor_p**2)
+        np.testing.assert_allclose(
+            np.diag(cov)[3:], np.deg2rad(cal.rotation_sigma_deg) ** 2 + floor_r**2
+        )
+        assert node.alive()
+    finally:
+        assert _set(client, top_k=3, min_similarity=DEFAULTS["min_similarity"]).successful
+        client.call("clear_anchors", Trigger.Request())
