@@ -65,10 +65,15 @@ def subsample(frames: Sequence[PosedFrame], max_frames: int) -> list[PosedFrame]
 
 
 def load_pair_file_frames(cfg: DatasetConfig) -> list[tuple[PosedFrame, PosedFrame]]:
-    """(query, reference) frames of ``cfg.pair_file`` (column a is the query, b the reference)."""
+    """(query, reference) frames of ``cfg.pair_file`` (column a is the query, b the reference).
+
+    The rotation convention follows ``cfg.format``: lists of Cambridge Landmarks carry its
+    world-to-camera quaternions, those of 7-Scenes (and the renderer) camera-to-world.
+    """
     if cfg.pair_file is None:
         raise ValueError("the dataset config names no pair_file")
     records = read_pair_file(cfg.pair_file)
-    pairs = [frames_from_record(r, cfg.root) for r in records]
+    rotation = "cam_from_world" if cfg.format == "cambridge" else "world_from_cam"
+    pairs = [frames_from_record(r, cfg.root, rotation) for r in records]
     keep = [p for p in pairs if (not cfg.scenes or p[0].scene in cfg.scenes)]
     return [p for p in keep if p[0].scene not in cfg.exclude_scenes]

@@ -130,3 +130,20 @@ def test_bad_header_and_missing_file(published, tmp_path):
     (tmp_path / "empty.csv").write_text("")
     with pytest.raises(DataFormatError, match="empty file"):
         read_pair_file(tmp_path / "empty.csv")
+
+
+def test_a_cambridge_pair_list_is_read_with_world_to_camera_rotations(published, tmp_path):
+    # Cambridge lists copy the dataset's world-to-camera quaternion; 7-Scenes lists hold the
+    # camera-to-world one: the dataset format picks the convention for training and evaluation
+    from relformer_ros.training.config import DatasetConfig
+    from relformer_ros.training.frames import load_pair_file_frames
+
+    row = read_pair_file(published)[1]
+    seven = load_pair_file_frames(DatasetConfig(root=str(tmp_path), pair_file=str(published)))
+    cambridge = load_pair_file_frames(
+        DatasetConfig(root=str(tmp_path), format="cambridge", pair_file=str(published))
+    )
+    R = quat_to_matrix(row.quat_a)
+    np.testing.assert_allclose(seven[1][0].world_from_cam[:3, :3], R, atol=1e-12)
+    np.testing.assert_allclose(cambridge[1][0].world_from_cam[:3, :3], R.T, atol=1e-12)
+    np.testing.assert_allclose(cambridge[1][1].world_from_cam[:3, 3], row.position_b)
