@@ -6,7 +6,7 @@
 - ``last.pt`` / ``best.pt``: model checkpoints (``relformer_ros.model.checkpoint`` format);
   ``best`` by the validation score (median errors relative to the nearest-anchor baseline).
 - ``epoch-NNN.pt``: every ``checkpoint_every_epochs`` epochs, when set.
-- ``last.state.pt``: optimiser, schedule, loss weights and RNG states for ``resume``.
+- ``last.state.pt``: weights, optimiser, schedule, loss weights and RNG states for ``resume``.
 - ``train_log.csv``: one row per logged step; ``history.json``: one record per epoch.
 - ``config.yaml``: the resolved training config.
 
@@ -243,7 +243,6 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     is_main = rank == 0
     if is_main:
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
     if resume:
         finished = _finished_run(cfg, out)
@@ -325,6 +324,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
             model, loss_fn, opt, sched, last_path, state_path
         )
         logger.info("resumed from %s at epoch %d, step %d", last_path, start_epoch, step)
+    if is_main:  # after the resume checks: a refused resume leaves the run's config as it was
+        atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    # a fresh run in a used folder must not report the previous run's best.pt as its own
+    best_written = resume and best_path.is_file()
 
     log_file = None
     writer = None
@@ -417,6 +420,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                     if score < best:
                         best = score
                         save_checkpoint(best_path, model, extra=_extra(cfg, record))
+                        best_written = True
                 history.append(record)
                 logger.info(
                     "epoch %d: %s",
@@ -429,16 +433,20 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
                     save_checkpoint(
                         out / f"epoch-{epoch + 1:03d}.pt", model, extra=_extra(cfg, record)
                     )
+                # the state carries its own weights: a crash between the two writes leaves a
+                # last.pt one epoch ahead of it, and the run resumes from the state's epoch
                 state = {
                     "epoch": epoch + 1, "step": step, "best": best, "fingerprint": fp,
-                    "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                    "model": model.state_dict(), "optimizer": opt.state_dict(),
+                    "scheduler": sched.state_dict(),
                     "loss": loss_fn.state_dict(), "torch_rng": torch.get_rng_state(),
                     "history": json.dumps(history),
                 }  # fmt: skip
                 atomic_torch_save(state, state_path)
                 atomic_write_text(out / "history.json", json.dumps(history, indent=2))
-                if not best_path.is_file():
+                if not best_written:
                     save_checkpoint(best_path, model, extra=_extra(cfg, record))
+                    best_written = True
                 log_file.flush()
             if stop:
                 break
@@ -485,8 +493,13 @@ def _resume(model, loss_fn, opt, sched, last_path, state_path):
     if not (last_path.is_file() and state_path.is_file()):
         raise FileNotFoundError(f"cannot resume: {last_path} or {state_path} is missing")
     state = torch.load(state_path, map_location="cpu", weights_only=True)
-    saved = _checked_last(model.cfg, last_path, state_path, state)
-    model.load_state_dict(saved.state_dict())
+    if "model" in state:
+        # its own weights (since 2026-12-17); last.pt only has to hold the same model config
+        load_checkpoint(last_path, expected=model.cfg)
+        model.load_state_dict(state["model"])
+    else:
+        saved = _checked_last(model.cfg, last_path, state_path, state)
+        model.load_state_dict(saved.state_dict())
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
     loss_fn.load_state_dict(state["loss"])

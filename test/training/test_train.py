@@ -85,6 +85,29 @@ def test_resume_continues_exactly(tiny_scenes_root, tmp_path):
     assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
 
 
+def test_a_crash_between_last_pt_and_its_state_still_resumes_exactly(tiny_scenes_root, tmp_path):
+    # epoch 2 wrote last.pt, then the process died before last.state.pt: the state of epoch 1
+    # (with its own weights) is what is left, and resuming from it must give the same run
+    full = train(_cfg(tiny_scenes_root, tmp_path / "full", epochs=3), progress=False)
+    out = tmp_path / "crashed"
+    train(_cfg(tiny_scenes_root, out, epochs=1), progress=False)
+    state_epoch_1 = (out / "last.state.pt").read_bytes()
+    train(_cfg(tiny_scenes_root, out, epochs=2), resume=True, progress=False)
+    (out / "last.state.pt").write_bytes(state_epoch_1)
+    resumed = train(_cfg(tiny_scenes_root, out, epochs=3), resume=True, progress=False)
+    assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
+    fingerprint = load_checkpoint(resumed.last_checkpoint)[2]["fingerprint"]
+    assert fingerprint == load_checkpoint(full.last_checkpoint)[2]["fingerprint"]
+
+
+def test_a_fresh_run_in_a_used_folder_does_not_keep_the_old_best(tiny_scenes_root, tmp_path):
+    out = tmp_path / "used"
+    (out).mkdir()
+    (out / "best.pt").write_bytes(b"a previous run's best")
+    result = train(_cfg(tiny_scenes_root, out, epochs=1, val_data=None), progress=False)
+    assert load_checkpoint(result.best_checkpoint)[2]["fingerprint"]
+
+
 def test_resuming_a_finished_run_does_nothing_not_even_features(tiny_scenes_root, tmp_path):
     out = tmp_path / "done"
     first = train(_cfg(tiny_scenes_root, out, epochs=1), progress=False)
@@ -97,8 +120,10 @@ def test_resuming_a_finished_run_does_nothing_not_even_features(tiny_scenes_root
     # a different model in the same folder is refused, not silently reported as done
     conv = {"preset": "tiny", "variant": "conv", "backbone": {"freeze": True}}
     other = _cfg(tiny_scenes_root, out, epochs=1, model=conv)
+    config = (out / "config.yaml").read_text()
     with pytest.raises(CheckpointError, match="does not match"):
         train(other, resume=True, progress=False)
+    assert (out / "config.yaml").read_text() == config  # the refused resume kept the run's
 
 
 def test_resume_without_a_run_fails_clearly(tiny_scenes_root, tmp_path):
