@@ -25,10 +25,13 @@ def format_stamp(stamp_ns: int) -> str:
 
 def parse_stamp(text: str) -> int:
     """Int nanoseconds of a decimal seconds string (exact for up to 9 decimals)."""
-    whole, _, frac = text.strip().partition(".")
-    if not whole.lstrip("-").isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
+    text = text.strip()
+    negative = text.startswith("-")
+    whole, _, frac = text.removeprefix("-").partition(".")
+    if not whole.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
         return round(float(text) * 1e9)
-    return int(whole) * messages.NS_PER_S + int(frac.ljust(9, "0") or 0)
+    ns = int(whole) * messages.NS_PER_S + int(frac.ljust(9, "0") or 0)
+    return -ns if negative else ns
 
 
 def write_tum(trajectory: Trajectory, path: str | pathlib.Path) -> pathlib.Path:

@@ -12,6 +12,7 @@ Layout of one scene folder::
 
 from __future__ import annotations
 
+import math
 import pathlib
 import re
 from collections.abc import Iterable
@@ -103,6 +104,10 @@ def read_camera_file(path: str | pathlib.Path) -> Intrinsics:
         raise DataFormatError(path, f"not numbers: {fields}", 1) from None
     if w <= 0 or h <= 0 or not (fx > 0 and fy > 0):
         raise DataFormatError(path, f"sizes and focal lengths must be positive: {fields}", 1)
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)):
+        raise DataFormatError(
+            path, f"focal lengths and principal point must be finite: {fields}", 1
+        )
     return Intrinsics(w, h, fx, fy, cx, cy)
 
 

@@ -193,5 +193,8 @@ def write_calibration(
     """Store ``calibration`` in the checkpoint's ``extra`` (atomically; in place unless
     ``output``); config, weights and fingerprint stay as stored (``update_extra``)."""
     path = pathlib.Path(output or checkpoint)
+    # what the localizer will read back must be valid (e.g. no NaN or zero sigma), or the file
+    # would be written and then refused by every load
+    Calibration.from_dict(calibration.to_dict())
     update_extra(checkpoint, {CALIBRATION_KEY: calibration.to_dict()}, output=path)
     return path

@@ -331,9 +331,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="[%(levelname)s] %(name)s: %(message)s",
     )
+    from rosbags.rosbag2 import ReaderError, WriterError  # plain Exception subclasses
+
     try:
         return int(args.func(args) or 0)
-    except (ValueError, RuntimeError, FileNotFoundError, OSError) as exc:
+    except (ValueError, RuntimeError, OSError, ReaderError, WriterError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
 

@@ -186,6 +186,10 @@ def test_cli_eval_and_info(tmp_path, capsys):
     assert "/camera/image_raw" in text and "segment query" in text
     assert bag_cli.main([*argv, "--estimate-topic", "/nope"]) == 1
     assert "no topic ['/nope']" in capsys.readouterr().err
+    # a folder that is not a bag: rosbags' own error, reported without a traceback
+    (tmp_path / "not-a-bag").mkdir()
+    assert bag_cli.main(["info", str(tmp_path / "not-a-bag")]) == 1
+    assert capsys.readouterr().err.startswith("error: ")
 
 
 def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, capsys):

@@ -105,6 +105,13 @@ def test_camera_sidecar_overrides_default(scene):
     assert read_seven_scenes(scene, "test", intrinsics=given)[0].intrinsics == given
 
 
+@pytest.mark.parametrize("line", ["640 480 585 585 nan 240", "640 480 inf 585 320 240"])
+def test_camera_sidecar_with_non_finite_values_is_refused(scene, line):
+    (scene / "camera.txt").write_text(line + "\n")
+    with pytest.raises(DataFormatError, match=r"camera.txt.*(finite|positive)"):
+        read_camera_file(scene / "camera.txt")
+
+
 def test_find_scenes(scene):
     assert find_scenes(scene.parent) == [scene]
     assert find_scenes(scene) == [scene]

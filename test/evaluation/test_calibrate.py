@@ -73,6 +73,13 @@ def test_calibration_matches_the_evaluation_errors_and_reaches_the_localizer(
         assert c.median_rotation_deg == pytest.approx(np.median(rot))
     assert forward.median_rotation_deg != pytest.approx(cal.median_rotation_deg)
 
+    # a calibration the localizer could not read back is never written
+    with pytest.raises(ValueError, match="position_sigma_m must be a positive number"):
+        write_calibration(
+            tiny_checkpoint, dataclasses.replace(cal, position_sigma_m=float("nan")),
+            tmp_path / "nan.pt",
+        )  # fmt: skip
+    assert not (tmp_path / "nan.pt").exists()
     out = write_calibration(tiny_checkpoint, cal, tmp_path / "calibrated.pt")
     _, _, new_meta = load_checkpoint(out)
     assert new_meta["fingerprint"] == meta["fingerprint"]  # same weights
