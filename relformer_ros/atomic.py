@@ -64,3 +64,36 @@ def fsync_dir(folder: str | os.PathLike) -> None:
         pass
     finally:
         os.close(fd)
+
+
+@contextlib.contextmanager
+def staged_directory(path: str | os.PathLike) -> Iterator[pathlib.Path]:
+    """A folder to fill, named like ``path`` inside a hidden sibling folder (not created yet:
+    writers such as rosbags refuse an existing one and name their files after it), renamed to
+    ``path`` when the block exits cleanly; on an error it is removed, so ``path`` never holds a
+    partial result.
+
+    Raises:
+        FileExistsError: ``path`` exists already (nothing is replaced).
+    """
+    import shutil
+    import uuid
+
+    path = pathlib.Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists already")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    holder = path.parent / f".{path.name}.{uuid.uuid4().hex[:12]}.partial"
+    holder.mkdir()
+    stage = holder / path.name
+    try:
+        yield stage
+        for f in stage.rglob("*"):
+            if f.is_file():
+                with open(f, "rb") as handle:
+                    os.fsync(handle.fileno())
+        fsync_dir(stage)
+        os.rename(stage, path)
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)
+    fsync_dir(path.parent)

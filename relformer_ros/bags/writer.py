@@ -6,9 +6,11 @@ import dataclasses
 import logging
 import pathlib
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
+from relformer_ros.atomic import staged_directory
 from relformer_ros.bags import layout, messages
 from relformer_ros.data.intrinsics import Intrinsics
 
@@ -91,17 +93,40 @@ def write_posed_bag(
 
     Raises:
         ValueError: unknown storage or role, an image of the wrong size or dtype, a bad pose.
-        rosbags.rosbag2.WriterError: ``path`` exists already.
+        FileExistsError: ``path`` exists already.
+
+    The bag is written into a hidden sibling folder and renamed to ``path`` when complete: an
+    error or a kill mid-way never leaves a partial bag that reads as a whole one.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from tqdm import tqdm
 
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
     for source in sequences:
         layout.Segment(source.name, source.role, 0, 0, 0)  # validates the role up front
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    writer = Writer(pathlib.Path(path), version=BAG_VERSION, storage_plugin=plugin)
+    with staged_directory(path) as stage:
+        writer = Writer(stage, version=BAG_VERSION, storage_plugin=plugin)
+        segments = _write_frames(
+            writer, sequences, intrinsics, topics, rate_hz, start_ns, gap_s, progress
+        )
+    logger.info("wrote %s (%s, %d frames)", path, storage, sum(s.count for s in segments))
+    return segments
+
+
+def _write_frames(
+    writer: Any,
+    sequences: Sequence[SequenceSource],
+    intrinsics: Intrinsics,
+    topics: BagTopics,
+    rate_hz: float,
+    start_ns: int,
+    gap_s: float,
+    progress: bool,
+) -> list[layout.Segment]:
+    """The frames of ``sequences`` into an open-able rosbags ``writer``; returns the segments."""
+    from tqdm import tqdm
+
     segments: list[layout.Segment] = []
     writer.open()
     try:
@@ -144,11 +169,8 @@ def write_posed_bag(
             segments.append(layout.Segment(source.name, source.role, first, last, count))
             next_start = last + round(period_ns) + round(gap_s * 1e9)
         writer.set_custom_data(layout.SEGMENTS_KEY, layout.segments_to_json(segments))
-    except BaseException:
-        writer.close()  # keep what was written readable; the caller sees the error
-        raise
-    writer.close()
-    logger.info("wrote %s (%s, %d frames)", path, storage, sum(s.count for s in segments))
+    finally:
+        writer.close()  # on an error the staged folder is removed after this
     return segments
 
 
@@ -175,7 +197,10 @@ def write_raw_messages(
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     count = 0
-    with Writer(pathlib.Path(path), version=BAG_VERSION, storage_plugin=plugin) as bag:
+    with (
+        staged_directory(path) as stage,
+        Writer(stage, version=BAG_VERSION, storage_plugin=plugin) as bag,
+    ):
         conn = bag.add_connection(
             topic, msgtype, typestore=messages.typestore(), offered_qos_profiles=offered_qos()
         )

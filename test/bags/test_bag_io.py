@@ -117,6 +117,24 @@ def test_writer_rejects_bad_input(tmp_path):
         write_posed_bag(tmp_path / "c", [], INTR, storage="bag")
 
 
+def test_a_failed_bag_write_leaves_no_bag_and_an_existing_one_untouched(tmp_path):
+    images, ps = _sequence(4, 5)
+    frames = list(zip(images, ps, strict=True))
+    frames[2] = (np.zeros((2, 2, 3), np.uint8), ps[2])  # fails after two frames were written
+    with pytest.raises(ValueError, match="frame 2"):
+        write_posed_bag(tmp_path / "bag", [SequenceSource("s", "query", frames)], INTR)
+    assert list(tmp_path.iterdir()) == []  # neither a partial bag nor its staging folder
+    good = tmp_path / "good"
+    write_posed_bag(good, [SequenceSource("s", "query", zip(images, ps, strict=True))], INTR)
+    before = {p: p.read_bytes() for p in good.rglob("*") if p.is_file()}
+    with pytest.raises(FileExistsError, match="exists already"):
+        write_posed_bag(good, [SequenceSource("s", "query", zip(images, ps, strict=True))], INTR)
+    assert {p: p.read_bytes() for p in good.rglob("*") if p.is_file()} == before
+    with pytest.raises(FileExistsError, match="exists already"):
+        write_raw_messages(good, "/t", "std_msgs/msg/String", [])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["good"]
+
+
 def test_read_trajectory_errors(tmp_path):
     images, ps = _sequence(2, 4)
     bag = tmp_path / "bag"
@@ -206,6 +224,7 @@ def test_tum_stamps_are_exact_and_bad_lines_named(tmp_path):
     assert parse_stamp("1500000000.000000007") == 1_500_000_000_000_000_007
     assert parse_stamp("12.5") == 12_500_000_000
     assert parse_stamp("1e3") == 10**12
+    assert parse_stamp("-0.5") == -500_000_000 and parse_stamp("-2.25") == -2_250_000_000
     path = tmp_path / "bad.tum"
     path.write_text("# header\n1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n")
     with pytest.raises(ValueError, match=r"bad.tum:3: expected 8 values, got 7"):
