@@ -7,6 +7,7 @@ import json
 import logging
 import pathlib
 
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import layout
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.plot import plot_evaluation
@@ -60,7 +61,7 @@ def evaluate(
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
     metrics_json = out / "metrics.json"
     payload = {"tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
-    metrics_json.write_text(json.dumps(payload, indent=2) + "\n")
+    atomic_write_text(metrics_json, json.dumps(payload, indent=2) + "\n")
     png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)
     logger.info("evaluation written to %s", out)
     return EvalReport(metrics, est_tum, gt_tum, metrics_json, png)

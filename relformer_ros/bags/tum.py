@@ -11,6 +11,7 @@ import pathlib
 
 import numpy as np
 
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import messages
 from relformer_ros.bags.trajectory import Trajectory
 
@@ -43,7 +44,7 @@ def write_tum(trajectory: Trajectory, path: str | pathlib.Path) -> pathlib.Path:
         t, q = messages.pose_to_xyzw(pose)
         values = " ".join(f"{v:.9f}" for v in (*t, *q))
         lines.append(f"{format_stamp(int(stamp))} {values}")
-    path.write_text("\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 
 

@@ -22,6 +22,7 @@ from typing import Literal
 
 import numpy as np
 
+from relformer_ros.atomic import atomic_open
 from relformer_ros.data.format_error import DataFormatError
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.geometry.poses import make_pose
@@ -144,8 +145,8 @@ def _parse_row(
 
 
 def write_pair_file(path: str | pathlib.Path, records: Sequence[PairRecord]) -> None:
-    """Write ``records`` as a Relformer pair CSV (9 significant digits)."""
-    with pathlib.Path(path).open("w", newline="") as f:
+    """Write ``records`` as a Relformer pair CSV (9 significant digits; atomically)."""
+    with atomic_open(path, "w") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(HEADER)
         for r in records:

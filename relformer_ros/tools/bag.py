@@ -30,6 +30,20 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0:  # also NaN
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
 def _add_stamp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     p.add_argument("--rate-hz", type=_positive_float, default=layout.RATE_HZ, help="stamp rate")
@@ -39,9 +53,11 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
         default=layout.DEFAULT_START_NS,
         help="header stamp of the first frame (default 2026-01-01T00:00:00Z)",
     )
-    p.add_argument("--gap-s", type=float, default=1.0, help="time between sequences")
-    p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
-    p.add_argument("--max-frames", type=int, default=None, help="at most this many per sequence")
+    p.add_argument("--gap-s", type=_non_negative_float, default=1.0, help="time between sequences")
+    p.add_argument("--stride", type=_positive_int, default=1, help="keep every n-th frame")
+    p.add_argument(
+        "--max-frames", type=_positive_int, default=None, help="at most this many per sequence"
+    )
     p.add_argument(
         "--separate-bags",
         action="store_true",

@@ -192,6 +192,16 @@ def test_cli_eval_and_info(tmp_path, capsys):
     assert capsys.readouterr().err.startswith("error: ")
 
 
+@pytest.mark.parametrize(
+    "bad", [["--gap-s", "-1"], ["--gap-s", "nan"], ["--max-frames", "0"], ["--stride", "0"]]
+)
+def test_cli_refuses_negative_gaps_and_frame_counts(tmp_path, capsys, bad):
+    with pytest.raises(SystemExit) as exit_:
+        bag_cli.main(["from-7scenes", str(tmp_path), str(tmp_path / "out"), *bad])
+    assert exit_.value.code == 2 and "must be >=" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, capsys):
     out = tmp_path / "synth"
     argv = ["record-synthetic", str(out), "--frames", "3", "--width", "16", "--height", "12"]
