@@ -16,6 +16,7 @@ import shutil
 import tempfile
 from collections.abc import Callable
 
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import layout
 from relformer_ros.bags.seven_scenes import ConvertOptions, convert_scene
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
@@ -117,8 +118,6 @@ def cached_synthetic_bags(
             f"scene {seed} needs a mapping and a query pass; got {sorted(map(str, written))} "
             f"(num_sequences {cfg.num_sequences}, test_sequences {cfg.test_sequences})"
         )
-    tmp = stamp_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(wanted, indent=2) + "\n")
-    tmp.replace(stamp_path)
+    atomic_write_text(stamp_path, json.dumps(wanted, indent=2) + "\n")
     segments = (*written[mapping], *written[query])
     return SyntheticBags(mapping, query, segments, reused=False)

@@ -20,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.data.format_error import DataFormatError
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.intrinsics import Intrinsics
@@ -87,8 +88,8 @@ def read_split_file(path: str | pathlib.Path) -> list[int]:
 
 
 def write_split_file(path: str | pathlib.Path, sequences: Iterable[int]) -> None:
-    """Write a split file listing ``sequences`` (numbers, e.g. ``[1, 2]``)."""
-    pathlib.Path(path).write_text("".join(f"sequence{n}\n" for n in sequences))
+    """Write a split file listing ``sequences`` (numbers, e.g. ``[1, 2]``), atomically."""
+    atomic_write_text(path, "".join(f"sequence{n}\n" for n in sequences))
 
 
 def read_camera_file(path: str | pathlib.Path) -> Intrinsics:

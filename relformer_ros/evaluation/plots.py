@@ -9,6 +9,8 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
+from relformer_ros.atomic import atomic_open
+
 
 def plot_error_cdfs(
     errors: Mapping[str, tuple[np.ndarray, np.ndarray]],
@@ -108,8 +110,6 @@ def plot_trajectories(
 def _save(fig: Figure, path: str | pathlib.Path) -> pathlib.Path:
     # A Figure without pyplot: no global backend state, nothing to close; written atomically.
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120, format="png")
-    tmp.replace(path)
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, dpi=120, format="png")
     return path

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from relformer_ros.data import image_io
+from relformer_ros.data.format_error import DataFormatError
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.overlap import depth_overlap, reproject_depth
 from relformer_ros.data.seven_scenes import read_seven_scenes
@@ -223,6 +224,43 @@ def test_render_scene_is_deterministic(tmp_path, rendered_scene, small_render_co
         assert (out / "seq-01" / name).read_bytes() == (
             rendered_scene / "seq-01" / name
         ).read_bytes()
+
+
+def test_an_interrupted_render_over_a_scene_never_reads_as_complete(tmp_path):
+    """Rendering again into a scene's folder first removes its completion marker (the split
+    files) and its old frames; a render stopped part-way leaves a folder the reader refuses."""
+    cfg = RenderConfig(
+        width=32, height=24, num_sequences=2, frames_per_sequence=4, test_sequences=1,
+        scene=SceneConfig(texture_size=32), write_depth=False,
+    )  # fmt: skip
+    out = render_scene(cfg, tmp_path / "synth-003", 3)
+    assert len(read_seven_scenes(out, "all")) == 8
+
+    class Stop(Exception):
+        pass
+
+    count = 0
+
+    def stop_after_five() -> None:
+        nonlocal count
+        count += 1
+        if count == 5:
+            raise Stop
+
+    shorter = dataclasses.replace(cfg, frames_per_sequence=3)
+    with pytest.raises(Stop):
+        render_scene(shorter, out, 4, on_frame=stop_after_five)
+    assert not (out / "TrainSplit.txt").exists() and not (out / "TestSplit.txt").exists()
+    for split in ("train", "test"):
+        with pytest.raises(DataFormatError, match="split file not found"):
+            read_seven_scenes(out, split)
+    # a finished render in place holds only its own frames (none of the 4-frame render's)
+    render_scene(shorter, out, 4)
+    frames = read_seven_scenes(out, "all")
+    assert len(frames) == 6
+    assert sorted(p.name for p in (out / "seq-01").iterdir()) == [
+        f"frame-{i:06d}.{kind}" for i in range(3) for kind in ("color.png", "pose.txt")
+    ]
 
 
 def test_cli_renders_with_overrides(tmp_path):

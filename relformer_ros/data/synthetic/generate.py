@@ -11,6 +11,7 @@ from typing import Literal
 import numpy as np
 import yaml
 
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.config import to_dict
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.synthetic.raycast import Renderer
@@ -100,7 +101,7 @@ def render_scene(
         n_train = cfg.num_sequences - cfg.test_sequences
         writer.write_splits(range(1, n_train + 1), range(n_train + 1, cfg.num_sequences + 1))
     info = {"seed": seed, "config": to_dict(cfg)}
-    (out_dir / SCENE_INFO_FILE).write_text(yaml.safe_dump(info, sort_keys=False))
+    atomic_write_text(out_dir / SCENE_INFO_FILE, yaml.safe_dump(info, sort_keys=False))
     return out_dir
 
 

@@ -1,4 +1,10 @@
-"""Writes rendered frames in the 7-Scenes on-disk format (``relformer_ros.data.seven_scenes``)."""
+"""Writes rendered frames in the 7-Scenes on-disk format (``relformer_ros.data.seven_scenes``).
+
+The split files are what makes a folder a scene for the reader, so they are the completion
+marker: the writer removes old ones when it opens a folder, and writes the new ones (atomically)
+only after every queued image is on disk. A render interrupted at any point, even over an older
+scene in the same folder, leaves a folder the reader refuses, never a mix of two renders.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.data import image_io
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.seven_scenes import (
@@ -34,10 +41,13 @@ class SevenScenesWriter:
     ) -> None:
         self.scene_dir = pathlib.Path(scene_dir)
         self.scene_dir.mkdir(parents=True, exist_ok=True)
-        (self.scene_dir / CAMERA_FILE).write_text(intrinsics.to_line() + "\n")
+        for name in SPLIT_FILES.values():  # an older scene here is no longer complete
+            (self.scene_dir / name).unlink(missing_ok=True)
+        atomic_write_text(self.scene_dir / CAMERA_FILE, intrinsics.to_line() + "\n")
         self.png_compression = png_compression
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         self._pending: list[concurrent.futures.Future] = []
+        self._sequences: set[int] = set()
 
     @staticmethod
     def sequence_dir_name(sequence: int) -> str:
@@ -54,7 +64,9 @@ class SevenScenesWriter:
     ) -> None:
         """Queue ``frame-<index>.{color.png,depth.png,pose.txt}`` in ``seq-<sequence>``."""
         seq_dir = self.scene_dir / self.sequence_dir_name(sequence)
-        seq_dir.mkdir(exist_ok=True)
+        if sequence not in self._sequences:
+            self._start_sequence(seq_dir)
+            self._sequences.add(sequence)
         stem = seq_dir / f"frame-{index:06d}"
         write_pose_file(f"{stem}.pose.txt", world_from_cam)
         pending = []
@@ -70,13 +82,25 @@ class SevenScenesWriter:
         self._pending = [*pending, job]
 
     @staticmethod
+    def _start_sequence(seq_dir: pathlib.Path) -> None:
+        """Create ``seq_dir``, removing the frames an older render left there."""
+        seq_dir.mkdir(exist_ok=True)
+        for pattern in ("frame-*.color.png", "frame-*.depth.png", "frame-*.pose.txt"):
+            for old in seq_dir.glob(pattern):
+                old.unlink()
+
+    @staticmethod
     def _encode(stem: str, rgb: np.ndarray, depth: np.ndarray | None, level: int) -> None:
         image_io.write_rgb(f"{stem}.color.png", rgb, level)
         if depth is not None:
             image_io.write_depth(f"{stem}.depth.png", depth, level)
 
     def write_splits(self, train: Iterable[int], test: Iterable[int]) -> None:
-        """Write TrainSplit.txt and TestSplit.txt listing 1-based sequence numbers."""
+        """Write TrainSplit.txt and TestSplit.txt listing 1-based sequence numbers, once every
+        queued image is written (the split files mark the scene complete)."""
+        for f in self._pending:
+            f.result()
+        self._pending = []
         write_split_file(self.scene_dir / SPLIT_FILES["train"], train)
         write_split_file(self.scene_dir / SPLIT_FILES["test"], test)
 
