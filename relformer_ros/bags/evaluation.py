@@ -26,15 +26,22 @@ class EvalReport:
     ground_truth_tum: pathlib.Path
     metrics_json: pathlib.Path
     plot_png: pathlib.Path
+    scored: str = "all poses"  # which poses count: "all poses" or "<role> segments"
 
 
 def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: str) -> Trajectory:
-    """The poses of ``trajectory`` inside the segments of ``role`` (all of them if none match)."""
+    """The poses of ``trajectory`` inside the segments of ``role``.
+
+    Raises:
+        ValueError: no segment has that role (scoring every pose instead would silently count
+            the mapping frames as queries).
+    """
     import numpy as np
 
     chosen = [s for s in segments if s.role == role]
     if not chosen:
-        return trajectory
+        found = sorted({s.role for s in segments}) or "no segments"
+        raise ValueError(f"no {role} segment in the bag's metadata (it has {found})")
     keep = np.zeros(len(trajectory), dtype=bool)
     for s in chosen:
         keep |= (trajectory.stamps_ns >= s.start_ns) & (trajectory.stamps_ns <= s.end_ns)
@@ -52,19 +59,23 @@ def evaluate(
     tolerance_ns: int = 0,
     plane: str = "xy",
     title: str = "",
+    scored: str = "all poses",
 ) -> EvalReport:
-    """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG."""
+    """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG.
+
+    scored: which poses the trajectories hold (recorded in metrics.json).
+    """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     matches, metrics = evaluate_trajectories(estimate, ground_truth, tolerance_ns)
     est_tum = write_tum(estimate, out / "estimate.tum")
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
     metrics_json = out / "metrics.json"
-    payload = {"tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
+    payload = {"scored": scored, "tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
     atomic_write_text(metrics_json, json.dumps(payload, indent=2) + "\n")
     png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)
     logger.info("evaluation written to %s", out)
-    return EvalReport(metrics, est_tum, gt_tum, metrics_json, png)
+    return EvalReport(metrics, est_tum, gt_tum, metrics_json, png, scored)
 
 
 def evaluate_bag(
@@ -75,22 +86,36 @@ def evaluate_bag(
     estimate_topic: str = layout.ESTIMATE_TOPIC,
     ground_truth_topic: str = layout.GROUND_TRUTH_TOPIC,
     tolerance_ns: int = 0,
-    role: str | None = "query",
+    role: str | None = "auto",
     plane: str = "xy",
 ) -> EvalReport:
     """Read both trajectories from one bag (or two) and ``evaluate`` them.
 
-    With ``role`` set and the ground-truth bag carrying segment metadata, only poses stamped
-    inside segments of that role count, on both sides (mapping frames are anchors, not queries).
+    role: only poses stamped inside the ground-truth bag's segments of this role count, on both
+        sides (mapping frames are anchors, not queries); ``"auto"``: the query segments if the
+        bag's metadata has any, else every pose; None: every pose.
+
+    Raises:
+        ValueError: ``role`` names a role the bag has no segment of.
     """
     gt_bag = pathlib.Path(ground_truth_bag or estimate_bag)
     ground_truth = read_trajectory(gt_bag, ground_truth_topic)
     estimate = read_trajectory(estimate_bag, estimate_topic)
+    segments = read_segments(gt_bag) if role is not None else []
+    if role == "auto":
+        role = "query" if any(s.role == "query" for s in segments) else None
+        if role is None:
+            logger.info("%s has no query segments in its metadata: scoring every pose", gt_bag)
     if role is not None:
-        segments = read_segments(gt_bag)
         ground_truth = only_segments(ground_truth, segments, role)
         estimate = only_segments(estimate, segments, role)
     title = f"{pathlib.Path(estimate_bag).name}: {estimate_topic} vs {ground_truth_topic}"
     return evaluate(
-        estimate, ground_truth, out_dir, tolerance_ns=tolerance_ns, plane=plane, title=title
+        estimate,
+        ground_truth,
+        out_dir,
+        tolerance_ns=tolerance_ns,
+        plane=plane,
+        title=title,
+        scored="all poses" if role is None else f"{role} segments",
     )

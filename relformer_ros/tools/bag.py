@@ -194,7 +194,8 @@ def cmd_play(args: argparse.Namespace) -> int:
 def _print_metrics(report) -> None:
     m = report.metrics
     rows = [
-        ("frames localized", f"{m.num_matched}/{m.num_ground_truth} ({m.localized_fraction:.1%})")
+        ("scored", report.scored),
+        ("frames localized", f"{m.num_matched}/{m.num_ground_truth} ({m.localized_fraction:.1%})"),
     ]
     for name, stats, unit in (
         ("position error", m.position_m, "m"),
@@ -328,7 +329,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimate-topic", default=layout.ESTIMATE_TOPIC)
     p.add_argument("--ground-truth-topic", default=layout.GROUND_TRUTH_TOPIC)
     p.add_argument("--tolerance-ms", type=float, default=0.0, help="stamp matching tolerance")
-    p.add_argument("--role", choices=(*layout.ROLES, "all"), default="query")
+    p.add_argument(
+        "--role",
+        choices=(*layout.ROLES, "all", "auto"),
+        default="auto",
+        help="score the poses in the ground-truth bag's segments of this role; auto (default): "
+        "the query segments if its metadata has any, else all poses",
+    )
     p.add_argument("--plane", choices=("xy", "xz", "yz"), default="xy", help="top-down plane")
     p.add_argument("--out", default="eval", help="output folder")
     p.set_defaults(func=cmd_eval)

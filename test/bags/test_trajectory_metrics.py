@@ -167,6 +167,29 @@ def test_evaluate_bag_counts_only_query_segments(tmp_path):
     assert everything.metrics.num_ground_truth == 12
 
 
+def test_a_role_needs_segments_of_that_role(tmp_path, capsys):
+    """A ground-truth bag without segment metadata is scored whole only when asked to (or by
+    the default ``auto``, which says so); asking for query segments it lacks is an error, not a
+    silent count of the mapping frames as queries."""
+    bag, gt, _ = _gt_bag(tmp_path)
+    plain = _estimate_bag(tmp_path / "plain", gt)  # the same poses, no segment metadata
+    est = _estimate_bag(tmp_path / "est", gt, shift=0.2)
+    auto = evaluate_bag(est, tmp_path / "e1", ground_truth_bag=plain, ground_truth_topic="/pose")
+    assert auto.scored == "all poses" and auto.metrics.num_ground_truth == 12
+    assert json.loads(auto.metrics_json.read_text())["scored"] == "all poses"
+    with pytest.raises(ValueError, match="no query segment"):
+        evaluate_bag(
+            est, tmp_path / "e2", ground_truth_bag=plain, ground_truth_topic="/pose", role="query"
+        )
+    segmented = evaluate_bag(est, tmp_path / "e3", ground_truth_bag=bag)
+    assert segmented.scored == "query segments" and segmented.metrics.num_ground_truth == 6
+    argv = ["eval", str(est), "--ground-truth-bag", str(plain), "--ground-truth-topic", "/pose"]
+    assert bag_cli.main([*argv, "--role", "query", "--out", str(tmp_path / "e4")]) == 1
+    assert "no query segment" in capsys.readouterr().err
+    assert bag_cli.main([*argv, "--out", str(tmp_path / "e5")]) == 0
+    assert re.search(r"scored +all poses", capsys.readouterr().out)
+
+
 def test_cli_eval_and_info(tmp_path, capsys):
     bag, gt, _ = _gt_bag(tmp_path)
     est_bag = _estimate_bag(tmp_path / "est", gt, shift=0.1)

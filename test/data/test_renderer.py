@@ -236,7 +236,7 @@ def test_an_interrupted_render_over_a_scene_never_reads_as_complete(tmp_path):
     out = render_scene(cfg, tmp_path / "synth-003", 3)
     assert len(read_seven_scenes(out, "all")) == 8
 
-    class Stop(Exception):
+    class StopRenderError(Exception):
         pass
 
     count = 0
@@ -245,10 +245,10 @@ def test_an_interrupted_render_over_a_scene_never_reads_as_complete(tmp_path):
         nonlocal count
         count += 1
         if count == 5:
-            raise Stop
+            raise StopRenderError
 
     shorter = dataclasses.replace(cfg, frames_per_sequence=3)
-    with pytest.raises(Stop):
+    with pytest.raises(StopRenderError):
         render_scene(shorter, out, 4, on_frame=stop_after_five)
     assert not (out / "TrainSplit.txt").exists() and not (out / "TestSplit.txt").exists()
     for split in ("train", "test"):
