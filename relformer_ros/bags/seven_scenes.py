@@ -89,7 +89,14 @@ def convert_sequence(
     options: ConvertOptions = ConvertOptions(),
 ) -> list[layout.Segment]:
     """One ``seq-XX`` folder (inside a scene folder) -> one bag with a single ``role`` segment."""
-    seq_dir = pathlib.Path(seq_dir)
+    seq_dir = pathlib.Path(seq_dir).resolve()  # "." or "../seq-01" name the folder itself
+    if not seq_dir.is_dir():
+        raise ValueError(f"{seq_dir}: sequence folder not found")
+    if not seq_dir.name.startswith("seq-"):
+        raise ValueError(
+            f"{seq_dir}: not a 7-Scenes sequence folder (expected a seq-XX folder inside a scene "
+            "folder; for a whole scene pass the scene folder)"
+        )
     scene_dir = seq_dir.parent
     frames = [
         f for f in seven_scenes.read_seven_scenes(scene_dir, "all") if f.sequence == seq_dir.name

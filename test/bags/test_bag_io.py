@@ -199,6 +199,20 @@ def test_convert_one_sequence_with_stride(tmp_path):
     assert np.all(np.diff(trajectory.stamps_ns) == 100_000_000)
 
 
+def test_convert_sequence_names_the_folder_it_was_given(tmp_path, monkeypatch):
+    scene = _seven_scenes_folder(tmp_path / "scene", sequences=(3,), train=(1,), test=())
+    monkeypatch.chdir(scene / "seq-01")
+    segments = convert_sequence(".", tmp_path / "bag", "query")  # "." is seq-01 itself
+    assert [(s.name, s.count) for s in segments] == [("seq-01", 3)]
+    renamed = scene / "sequence1"
+    (scene / "seq-01").rename(renamed)
+    with pytest.raises(ValueError, match="not a 7-Scenes sequence folder"):
+        convert_sequence(renamed, tmp_path / "bag2")
+    with pytest.raises(ValueError, match="sequence folder not found"):
+        convert_sequence(scene / "seq-09", tmp_path / "bag3")
+    assert not (tmp_path / "bag2").exists() and not (tmp_path / "bag3").exists()
+
+
 def test_tum_format_and_quaternion_order(tmp_path):
     s = math.sqrt(0.5)
     yaw90 = poses.pose_from_quat_translation(np.array([s, 0, 0, s]), np.array([1.0, 2.0, 3.0]))
