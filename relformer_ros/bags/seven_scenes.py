@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import pathlib
 from collections.abc import Iterator, Sequence
 
@@ -89,7 +90,8 @@ def convert_sequence(
     options: ConvertOptions = ConvertOptions(),
 ) -> list[layout.Segment]:
     """One ``seq-XX`` folder (inside a scene folder) -> one bag with a single ``role`` segment."""
-    seq_dir = pathlib.Path(seq_dir).resolve()  # "." or "../seq-01" name the folder itself
+    # "." or "../seq-01" name the folder itself (normalised, symlinks kept: their name counts)
+    seq_dir = pathlib.Path(os.path.abspath(seq_dir))
     if not seq_dir.is_dir():
         raise ValueError(f"{seq_dir}: sequence folder not found")
     if not seq_dir.name.startswith("seq-"):
