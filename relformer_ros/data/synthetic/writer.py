@@ -98,20 +98,23 @@ class SevenScenesWriter:
     def write_splits(self, train: Iterable[int], test: Iterable[int]) -> None:
         """Write TrainSplit.txt and TestSplit.txt listing 1-based sequence numbers, once every
         queued image is written (the split files mark the scene complete)."""
-        for f in self._pending:
-            f.result()
-        self._pending = []
+        self._wait()
         write_split_file(self.scene_dir / SPLIT_FILES["train"], train)
         write_split_file(self.scene_dir / SPLIT_FILES["test"], test)
 
     def close(self) -> None:
         """Wait for all queued images; re-raises the first write error."""
         try:
-            for f in self._pending:
-                f.result()
+            self._wait()
         finally:
             self._pool.shutdown(wait=True)
             self._pending = []
+
+    def _wait(self) -> None:
+        """Block until every queued image is written; re-raises the first write error."""
+        for f in self._pending:
+            f.result()
+        self._pending = []
 
     def __enter__(self) -> SevenScenesWriter:
         return self
