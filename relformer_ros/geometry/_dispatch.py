@@ -47,21 +47,27 @@ def _torch_compatible(x: np.ndarray) -> np.ndarray:
     return x if x.flags.writeable else x.copy()
 
 
-def numpy_or_torch(*array_args: str) -> Callable[[F], F]:
+def numpy_or_torch(*array_args: str, keep_dtype: Sequence[str] = ()) -> Callable[[F], F]:
     """Decorate a torch implementation so that it also takes and returns numpy arrays.
 
     The named parameters are the array inputs. If any of them is a torch tensor the call runs in
     torch (differentiable; numpy inputs are moved to that tensor's device) and returns tensors;
     otherwise array-likes are converted with ``np.asarray``, the call runs without autograd and
     tensors in the result (also inside tuples and lists) come back as numpy arrays. Integer
-    inputs are promoted to float, and all array inputs to one common dtype.
+    inputs are promoted to float, and all array inputs to one common dtype, except those named
+    in ``keep_dtype`` (e.g. weights): they keep their own floating dtype (integers become float64
+    in numpy, the default float dtype in torch) and do not take part in choosing the common one.
     """
+    keep_dtype = tuple(keep_dtype)
 
     def decorate(fn: F) -> F:
         signature = inspect.signature(fn)
-        unknown = set(array_args) - set(signature.parameters)
+        unknown = (set(array_args) | set(keep_dtype)) - set(signature.parameters)
         if unknown:
             raise TypeError(f"{fn.__name__} has no parameters {sorted(unknown)}")
+        stray = set(keep_dtype) - set(array_args)
+        if stray:
+            raise TypeError(f"keep_dtype names non-array parameters {sorted(stray)}")
 
         @functools.wraps(fn)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -77,10 +83,12 @@ def numpy_or_torch(*array_args: str) -> Callable[[F], F]:
                 if not isinstance(value, torch.Tensor):
                     value = torch.from_numpy(_torch_compatible(np.asarray(value)))
                 converted[name] = value.to(device=device) if device is not None else value
-            if converted:
-                common = _common_float_dtype(list(converted.values()), numpy_mode)
-                for name, value in converted.items():
-                    given[name] = value.to(dtype=common)
+            shared = [v for n, v in converted.items() if n not in keep_dtype]
+            common = _common_float_dtype(shared, numpy_mode) if shared else None
+            for name, value in converted.items():
+                own = name in keep_dtype or common is None
+                dtype = _common_float_dtype([value], numpy_mode) if own else common
+                given[name] = value.to(dtype=dtype)
             if not numpy_mode:
                 return fn(*bound.args, **bound.kwargs)
             with torch.no_grad():

@@ -1,7 +1,15 @@
-"""Fusing a few pose candidates: rotation and position means (plain and robust), ray intersection.
+"""Fusing pose candidates: rotation and position means (plain and robust), ray intersection.
 
-These run at inference time on a handful of candidates (one per retrieved anchor), so they are
-numpy only: tensors are accepted (detached, moved to the CPU) and results are numpy arrays.
+Every function takes numpy arrays or torch tensors and returns the same type (see
+`numpy_or_torch`), batched over leading dimensions: ``N >= 1`` candidates sit in the dimension
+before the per-candidate shape, ``Rs (..., N, 3, 3)``, ``ts / origins / directions (..., N, 3)``,
+``weights (..., N)``, and all batch dimensions broadcast. All candidates of one call share one
+frame (usually the world or map frame); results are expressed in that same frame.
+
+``chordal_mean_rotation`` and ``intersect_rays`` are closed forms and differentiable in torch.
+The robust means select inliers iteratively, which is discrete: they run in numpy on the CPU, one
+batch element at a time, and in torch their estimate carries the gradient of the plain weighted
+mean of the inliers they selected (the selection itself has none).
 """
 
 from __future__ import annotations
@@ -10,29 +18,127 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+import torch
+from torch.autograd.function import once_differentiable
 
-from relformer_ros.geometry._dispatch import as_numpy
+from relformer_ros.geometry._dispatch import Array, broadcast_batch, numpy_or_torch
 from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.geometry.rotations import project_to_so3
 
+# -- validation -----------------------------------------------------------------------------------
 
-def _check_stack(x: object, name: str, tail: tuple[int, ...]) -> np.ndarray:
-    x = as_numpy(x, name)
-    if x.ndim != 1 + len(tail) or x.shape[1:] != tail or x.shape[0] == 0:
+
+def _check_stack(x: torch.Tensor, name: str, tail: tuple[int, ...]) -> int:
+    """Validate ``x`` of shape (..., N, *tail) with N >= 1 and finite values; returns N."""
+    k = len(tail)
+    if x.ndim < k + 1 or tuple(x.shape[x.ndim - k :]) != tail or x.shape[-k - 1] == 0:
         dims = ", ".join(str(d) for d in tail)
-        raise ValueError(f"{name} must have shape (N, {dims}) with N >= 1, got {x.shape}")
-    return x
+        raise ValueError(
+            f"{name} must have shape (..., N, {dims}) with N >= 1, got {tuple(x.shape)}"
+        )
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains non-finite values")
+    return x.shape[-k - 1]
 
 
-def _check_weights(weights: object, n: int) -> np.ndarray:
+def _check_weights(
+    weights: torch.Tensor | None, like: torch.Tensor, name: str, k: int
+) -> torch.Tensor:
+    """Weights (..., N) for the candidates ``like`` (..., N, *tail) (``k = len(tail)``).
+
+    Uniform (float64) when None. Checks the shape, finiteness, signs, a positive sum
+    per batch element, and that the batch dimensions broadcast with those of ``like``.
+    """
+    n = like.shape[-k - 1]
     if weights is None:
-        return np.ones(n)
-    w = as_numpy(weights, "weights")
-    if w.shape != (n,):
-        raise ValueError(f"weights must have shape ({n},), got {w.shape}")
-    if (w < 0).any() or w.sum() <= 0:
+        return torch.ones(n, dtype=torch.float64, device=like.device)
+    if weights.ndim < 1 or weights.shape[-1] != n:
+        raise ValueError(
+            f"weights must have shape (..., {n}) to match {name} {tuple(like.shape)}, "
+            f"got {tuple(weights.shape)}"
+        )
+    if not bool(torch.isfinite(weights).all()):
+        raise ValueError("weights contains non-finite values")
+    if bool((weights < 0).any()) or bool((weights.sum(-1) <= 0).any()):
         raise ValueError("weights must be non-negative with a positive sum")
-    return w
+    broadcast_batch(**{name: (like, k + 1)}, weights=(weights, 1))
+    return weights
+
+
+# -- chordal mean ---------------------------------------------------------------------------------
+
+
+class _NearestRotation(torch.autograd.Function):
+    """``U diag(1, 1, det(U Vᵀ)) Vᵀ`` for ``M = U S Vᵀ``, with a backward stable at equal S.
+
+    Autograd through `torch.linalg.svd` divides by differences of singular values, so it gives
+    NaN for the chordal mean of a single rotation or of identical ones (``M = c R``). Writing
+    ``M = R P`` with ``P = V diag(s1, s2, det s3) Vᵀ`` symmetric, the derivative of R only divides
+    by sums of those signed singular values: ``Uᵀ dR V = (X - Xᵀ) / (s_i + s_j)`` with
+    ``X = Uᵀ dM V`` and U's last column signed. It is infinite only where the nearest rotation is
+    not unique (``s2 == s3`` with a reflection, or rank M < 2).
+    """
+
+    @staticmethod
+    def forward(ctx, M: torch.Tensor) -> torch.Tensor:
+        U, S, Vh = torch.linalg.svd(M)
+        det = torch.linalg.det(U @ Vh)
+        ones = torch.ones_like(det)
+        signs = torch.stack((ones, ones, det), -1)
+        U = U * signs[..., None, :]
+        ctx.save_for_backward(U, S * signs, Vh)
+        return U @ Vh
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        U, S, Vh = ctx.saved_tensors
+        H = U.transpose(-1, -2) @ grad @ Vh.transpose(-1, -2)
+        sums = S[..., :, None] + S[..., None, :]
+        # The diagonal of H - Hᵀ is zero; keep its denominator away from zero.
+        eye = torch.eye(3, dtype=torch.bool, device=S.device)
+        sums = torch.where(eye, torch.ones_like(sums), sums)
+        return U @ ((H - H.transpose(-1, -2)) / sums) @ Vh
+
+
+def _nearest_rotation(M: torch.Tensor) -> torch.Tensor:
+    # SVD and det have no half-precision kernels (bf16 autocast): project in float32 at least.
+    dtype = torch.promote_types(M.dtype, torch.float32)
+    with torch.autocast(M.device.type, enabled=False):
+        return _NearestRotation.apply(M.to(dtype)).to(M.dtype)
+
+
+def _chordal_mean(Rs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    return _nearest_rotation((w.to(Rs.dtype)[..., None, None] * Rs).sum(-3))
+
+
+@numpy_or_torch("Rs", "weights", keep_dtype=("weights",))
+def chordal_mean_rotation(Rs: Array, weights: Array | None = None) -> Array:
+    """L2 chordal mean of rotations: the rotation nearest (Frobenius) to ``sum_i w_i R_i``.
+
+    Minimises ``sum_i w_i |R - R_i|_F²`` over rotations R. It commutes with a fixed rotation G on
+    either side: the mean of ``G R_i`` is ``G`` times the mean, that of ``R_i G`` the mean times G.
+
+    Args:
+        Rs: (..., N, 3, 3) rotations, N >= 1, all mapping into the same frame.
+        weights: (..., N), non-negative with a positive sum for each batch element; uniform if
+            None. Cast to ``Rs``'s dtype; batch dimensions broadcast with those of ``Rs``.
+
+    Returns:
+        (..., 3, 3) rotation, in ``Rs``'s dtype. In torch it is differentiable in ``Rs`` and
+        ``weights`` wherever the nearest rotation is unique (also for N = 1 and for identical
+        rotations, where autograd through an SVD would give NaN).
+
+    Raises:
+        ValueError: on a wrong shape, N = 0, non-finite values, negative weights, a zero weight
+            sum, or batch dimensions that do not broadcast.
+    """
+    _check_stack(Rs, "Rs", (3, 3))
+    w = _check_weights(weights, Rs, "Rs", 2)
+    return _chordal_mean(Rs, w)
+
+
+# -- robust means (numpy, one problem at a time) --------------------------------------------------
 
 
 def _inlier_weights(w: np.ndarray, inliers: np.ndarray) -> np.ndarray:
@@ -48,41 +154,9 @@ def _ensure_one(inliers: np.ndarray, distances: np.ndarray) -> np.ndarray:
     return inliers
 
 
-def chordal_mean_rotation(Rs: object, weights: object = None) -> np.ndarray:
-    """L2 chordal mean of rotations: the rotation nearest (Frobenius) to ``sum_i w_i R_i``.
-
-    Args:
-        Rs: (N, 3, 3) rotations, N >= 1.
-        weights: (N,) non-negative with a positive sum; uniform if None.
-
-    Returns:
-        (3, 3) rotation.
-    """
-    Rs = _check_stack(Rs, "Rs", (3, 3))
-    w = _check_weights(weights, len(Rs))
-    return project_to_so3(np.einsum("n,nij->ij", w.astype(Rs.dtype), Rs))
-
-
-def robust_mean_rotation(
-    Rs: object, weights: object = None, threshold_deg: float = 15.0, max_iter: int = 10
+def _robust_rotation_one(
+    Rs: np.ndarray, w: np.ndarray, threshold_deg: float, max_iter: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Chordal mean of the rotations within ``threshold_deg`` of the estimate, iterated.
-
-    Starts from the weighted medoid (the candidate with the smallest weighted sum of geodesic
-    distances to all others), so a minority of outliers cannot capture the estimate, then
-    alternates inlier selection and `chordal_mean_rotation` until the inlier set is stable.
-
-    Args:
-        Rs: (N, 3, 3) rotations; weights: (N,) as in `chordal_mean_rotation`.
-        threshold_deg: inlier threshold on the geodesic distance to the estimate.
-        max_iter: maximum number of re-estimations.
-
-    Returns:
-        (3, 3) rotation and (N,) bool inlier mask (at least one inlier), consistent with each
-        other: the rotation is the mean of the returned inliers.
-    """
-    Rs = _check_stack(Rs, "Rs", (3, 3))
-    w = _check_weights(weights, len(Rs))
     pairwise = rotation_error_deg(Rs[:, None], Rs[None, :])
     estimate = Rs[np.argmin(pairwise @ w)]
     inliers = np.zeros(len(Rs), dtype=bool)
@@ -92,7 +166,8 @@ def robust_mean_rotation(
         if np.array_equal(new, inliers):
             break
         inliers = new
-        estimate = chordal_mean_rotation(Rs[inliers], _inlier_weights(w, inliers))
+        w_in = _inlier_weights(w, inliers)
+        estimate = project_to_so3(np.einsum("n,nij->ij", w_in.astype(Rs.dtype), Rs[inliers]))
     return estimate, inliers
 
 
@@ -110,25 +185,9 @@ def _geometric_median(ts: np.ndarray, w: np.ndarray, iters: int = 100) -> np.nda
     return point
 
 
-def robust_mean_position(
-    ts: object, weights: object = None, threshold_m: float = 0.5, max_iter: int = 10
+def _robust_position_one(
+    ts: np.ndarray, w: np.ndarray, threshold_m: float, max_iter: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted mean of the positions within ``threshold_m`` of the estimate, iterated.
-
-    Starts from the weighted geometric median, then alternates inlier selection and weighted
-    mean until the inlier set is stable.
-
-    Args:
-        ts: (N, 3) positions, N >= 1; weights: (N,) non-negative with a positive sum.
-        threshold_m: inlier threshold on the distance to the estimate, metres.
-        max_iter: maximum number of re-estimations.
-
-    Returns:
-        (3,) position and (N,) bool inlier mask (at least one inlier); the position is the
-        weighted mean of the returned inliers.
-    """
-    ts = _check_stack(ts, "ts", (3,))
-    w = _check_weights(weights, len(ts))
     estimate = _geometric_median(ts, w)
     inliers = np.zeros(len(ts), dtype=bool)
     for _ in range(max(1, max_iter)):
@@ -141,59 +200,219 @@ def robust_mean_position(
     return estimate.astype(ts.dtype), inliers
 
 
+def _robust_batched(
+    x: torch.Tensor, w: torch.Tensor, k: int, solve_one, differentiable_mean
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Run ``solve_one(x_b, w_b) -> (estimate, inliers)`` in numpy for every batch element.
+
+    ``x`` is (..., N, *tail) with ``k = len(tail)``, ``w`` (..., N). The estimate keeps the exact
+    numpy value; where autograd is recording it also carries the gradient of
+    ``differentiable_mean(x, inlier weights)``, the estimate recomputed in torch from the
+    selected inliers.
+    """
+    n, tail = x.shape[-k - 1], tuple(x.shape[x.ndim - k :])
+    batch = broadcast_batch(x=(x, k + 1), weights=(w, 1))
+    x_b, w_b = x.expand(*batch, n, *tail), w.expand(*batch, n)
+    x_np = x_b.detach().cpu().numpy().reshape(-1, n, *tail)
+    w_np = w_b.detach().cpu().numpy().reshape(-1, n)
+    estimates = np.empty((len(x_np), *tail), dtype=x_np.dtype)
+    inliers = np.empty((len(x_np), n), dtype=bool)
+    for i, (x_i, w_i) in enumerate(zip(x_np, w_np, strict=True)):
+        estimates[i], inliers[i] = solve_one(x_i, w_i)
+    estimate = torch.from_numpy(estimates.reshape(*batch, *tail)).to(x.device)
+    mask = torch.from_numpy(inliers.reshape(*batch, n)).to(x.device)
+    if torch.is_grad_enabled() and (x.requires_grad or w.requires_grad):
+        w_in = torch.where(mask, w_b, torch.zeros_like(w_b))
+        none = (w_in.sum(-1, keepdim=True) <= 0).expand_as(w_in)
+        w_in = torch.where(none, mask.to(w_in.dtype), w_in)
+        recomputed = differentiable_mean(x_b, w_in)
+        # Same value as the numpy estimate, gradient of the torch recomputation.
+        estimate = estimate + (recomputed - recomputed.detach())
+    return estimate, mask
+
+
+def _weighted_mean_position(ts: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    w = w.to(ts.dtype)
+    return (w[..., None] * ts).sum(-2) / w.sum(-1, keepdim=True)
+
+
+@numpy_or_torch("Rs", "weights", keep_dtype=("weights",))
+def robust_mean_rotation(
+    Rs: Array, weights: Array | None = None, threshold_deg: float = 15.0, max_iter: int = 10
+) -> tuple[Array, Array]:
+    """Chordal mean of the rotations within ``threshold_deg`` of the estimate, iterated.
+
+    Starts from the weighted medoid (the candidate with the smallest weighted sum of geodesic
+    distances to all others), so a minority of outliers cannot capture the estimate, then
+    alternates inlier selection and `chordal_mean_rotation` until the inlier set is stable.
+    Each batch element is solved on its own, in numpy on the CPU. Like the chordal mean, it
+    commutes with a fixed rotation applied on either side of every candidate.
+
+    Args:
+        Rs: (..., N, 3, 3) rotations; weights: (..., N) as in `chordal_mean_rotation`.
+        threshold_deg: inlier threshold on the geodesic distance to the estimate.
+        max_iter: maximum number of re-estimations.
+
+    Returns:
+        (..., 3, 3) rotation and (..., N) bool inlier mask (at least one inlier per batch
+        element), consistent with each other: the rotation is the chordal mean of the returned
+        inliers (their weights, or uniform if all of those are zero). In torch the rotation is
+        differentiable in ``Rs`` and ``weights`` for the selected inliers; the mask is not.
+    """
+    _check_stack(Rs, "Rs", (3, 3))
+    w = _check_weights(weights, Rs, "Rs", 2)
+    return _robust_batched(
+        Rs,
+        w,
+        2,
+        lambda R, w_i: _robust_rotation_one(R, w_i, threshold_deg, max_iter),
+        _chordal_mean,
+    )
+
+
+@numpy_or_torch("ts", "weights", keep_dtype=("weights",))
+def robust_mean_position(
+    ts: Array, weights: Array | None = None, threshold_m: float = 0.5, max_iter: int = 10
+) -> tuple[Array, Array]:
+    """Weighted mean of the positions within ``threshold_m`` of the estimate, iterated.
+
+    Starts from the weighted geometric median, then alternates inlier selection and weighted
+    mean until the inlier set is stable. Each batch element is solved on its own, in numpy on the
+    CPU.
+
+    Args:
+        ts: (..., N, 3) positions, N >= 1, all in the same frame; weights: (..., N) non-negative
+            with a positive sum per batch element; batch dimensions broadcast.
+        threshold_m: inlier threshold on the distance to the estimate, metres.
+        max_iter: maximum number of re-estimations.
+
+    Returns:
+        (..., 3) position (in ``ts``'s dtype) and (..., N) bool inlier mask (at least one inlier
+        per batch element); the position is the weighted mean of the returned inliers. In torch
+        the position is differentiable in ``ts`` and ``weights`` for the selected inliers.
+    """
+    _check_stack(ts, "ts", (3,))
+    w = _check_weights(weights, ts, "ts", 1)
+    return _robust_batched(
+        ts,
+        w,
+        1,
+        lambda t, w_i: _robust_position_one(t, w_i, threshold_m, max_iter),
+        _weighted_mean_position,
+    )
+
+
+# -- ray intersection -----------------------------------------------------------------------------
+
+
 @dataclass(frozen=True)
 class RayIntersection:
     """Least-squares ray intersection; unpacks as ``point, condition = intersect_rays(...)``.
 
     Attributes:
-        point: (3,) point minimising the weighted sum of squared distances to the lines.
-        condition: largest over smallest eigenvalue of ``sum_i w_i (I - d_i d_iᵀ)``; inf when
-            the rays are (numerically) parallel or fewer than two are non-parallel.
-        residuals: (N,) distance of ``point`` from each line.
+        point: (..., 3) point minimising the weighted sum of squared distances to the lines, in
+            the frame of the origins and directions.
+        condition: (...,) largest over smallest eigenvalue of ``A = sum_i w_i (I - d_i d_iᵀ)``, at
+            least 1 and inf when the rays are (numerically) parallel or fewer than two
+            non-parallel rays have weight. Invariant under a rigid motion of all rays. A Python
+            float for an unbatched numpy call, else an array or tensor in ``point``'s dtype.
+        residuals: (..., N) distance of ``point`` from each line.
     """
 
-    point: np.ndarray
-    condition: float
-    residuals: np.ndarray
+    point: Array
+    condition: float | Array
+    residuals: Array
 
-    def __iter__(self) -> Iterator[np.ndarray | float]:
+    def __iter__(self) -> Iterator[Array | float]:
         # Lets callers that expect the (point, condition) pair unpack it.
         return iter((self.point, self.condition))
 
 
-def intersect_rays(origins: object, directions: object, weights: object = None) -> RayIntersection:
+# eigenvalue ratio below which the system counts as singular (condition inf)
+_SINGULAR_RATIO = 1e-12
+
+
+@numpy_or_torch("origins", "directions", "weights", keep_dtype=("weights",))
+def _intersect_rays(
+    origins: Array, directions: Array, weights: Array | None
+) -> tuple[Array, Array, Array]:
+    _check_stack(origins, "origins", (3,))
+    _check_stack(directions, "directions", (3,))
+    if origins.shape[-2] != directions.shape[-2]:
+        raise ValueError(
+            "origins and directions must have the same shape (..., N, 3) up to broadcasting "
+            f"batch dimensions, got {tuple(origins.shape)} and {tuple(directions.shape)}"
+        )
+    w = _check_weights(weights, origins, "origins", 1)
+    broadcast_batch(origins=(origins, 2), directions=(directions, 2), weights=(w, 1))
+    dtype = origins.dtype
+    # 3x3 systems: solve in float64 whatever the input dtype, so that `condition` keeps its
+    # meaning (and its inf threshold) for float32 inputs too.
+    work = torch.float64
+    o, d, w = origins.to(work), directions.to(work), w.to(work)
+    lengths = torch.linalg.vector_norm(d, dim=-1, keepdim=True)
+    if bool((lengths == 0).any()):
+        raise ValueError("directions must be non-zero")
+    d = d / lengths
+    eye = torch.eye(3, dtype=work, device=o.device)
+    projectors = eye - d[..., :, None] * d[..., None, :]  # (..., N, 3, 3), onto each normal plane
+    A = (w[..., None, None] * projectors).sum(-3)
+    b = (w[..., None] * (projectors @ o[..., None])[..., 0]).sum(-2)
+
+    eigenvalues = torch.linalg.eigvalsh(A)  # ascending; differentiable, also when repeated
+    smallest, largest = eigenvalues[..., 0], eigenvalues[..., -1]
+    tiny = torch.finfo(work).tiny
+    regular = (smallest > _SINGULAR_RATIO * largest.clamp(min=tiny)).detach()
+    ratio = largest / torch.where(regular, smallest, torch.ones_like(smallest))
+    condition = torch.where(regular, ratio, torch.full_like(ratio, float("inf")))
+
+    # Full rank in the sense of numpy's lstsq (rcond = 3 eps): solve the normal equations.
+    cutoff = (3 * torch.finfo(work).eps * largest).detach()
+    full_rank = smallest.detach() > cutoff
+    A_safe = torch.where(full_rank[..., None, None], A, eye)
+    solved = torch.linalg.solve(A_safe, b[..., None])[..., 0]
+    # Otherwise the minimum-norm least-squares solution, through a (constant) pseudo-inverse.
+    values, vectors = torch.linalg.eigh(A.detach())
+    keep = values > cutoff[..., None]
+    inverse = torch.where(keep, 1 / torch.where(keep, values, torch.ones_like(values)), 0)
+    pinv = vectors @ (inverse[..., :, None] * vectors.transpose(-1, -2))
+    least_norm = (pinv @ b[..., None])[..., 0]
+    point = torch.where(full_rank[..., None], solved, least_norm)
+
+    offsets = (projectors @ (point[..., None, :] - o)[..., None])[..., 0]
+    residuals = torch.linalg.vector_norm(offsets, dim=-1)
+    return point.to(dtype), condition, residuals.to(dtype)
+
+
+def intersect_rays(
+    origins: Array, directions: Array, weights: Array | None = None
+) -> RayIntersection:
     """Point closest to the lines ``o_i + s d_i`` (s unrestricted), weighted least squares.
 
-    Solves ``sum_i w_i (I - d_i d_iᵀ) p = sum_i w_i (I - d_i d_iᵀ) o_i`` with unit ``d_i``.
-    When ill-conditioned (``condition`` inf) the minimum-norm least-squares solution is returned;
-    callers should refuse it above a condition threshold of their choice.
+    Solves ``sum_i w_i (I - d_i d_iᵀ) p = sum_i w_i (I - d_i d_iᵀ) o_i`` with unit ``d_i``
+    (a 3x3 system per batch element, in float64). When the system is rank deficient the
+    minimum-norm least-squares solution is returned; ``condition`` is inf once the smallest
+    eigenvalue is at most 1e-12 times the largest. Callers should refuse the point above a
+    condition threshold of their choice. The result moves with the rays: rotating and
+    translating every origin and rotating every direction rotates and translates the point and
+    leaves condition and residuals alone.
 
     Args:
-        origins: (N, 3); directions: (N, 3), non-zero, any length; weights: (N,) non-negative.
+        origins: (..., N, 3) points on the lines (e.g. camera centres), N >= 1.
+        directions: (..., N, 3) non-zero directions, any length, in the frame of ``origins``.
+        weights: (..., N) non-negative with a positive sum per batch element; uniform if None.
+            Batch dimensions of all three broadcast.
 
     Returns:
-        `RayIntersection` (point, condition, residuals).
+        `RayIntersection` (point, condition, residuals), numpy or torch like the inputs, point
+        and residuals in the inputs' dtype. In torch all three are differentiable in origins,
+        directions and weights where the system has full rank (``condition`` where it is
+        finite and its extreme eigenvalues are simple); elsewhere the point's gradient flows
+        only through the right-hand side.
     """
-    origins = _check_stack(origins, "origins", (3,))
-    directions = _check_stack(directions, "directions", (3,))
-    if directions.shape != origins.shape:
-        raise ValueError(
-            f"origins and directions must have the same shape, got {origins.shape} "
-            f"and {directions.shape}"
-        )
-    w = _check_weights(weights, len(origins))
-    lengths = np.linalg.norm(directions, axis=1, keepdims=True)
-    if (lengths == 0).any():
-        raise ValueError("directions must be non-zero")
-    d = directions / lengths
-    projectors = np.eye(3) - d[:, :, None] * d[:, None, :]  # (N, 3, 3), onto each ray's normal
-    A = np.einsum("n,nij->ij", w, projectors)
-    b = np.einsum("n,nij,nj->i", w, projectors, origins)
-    eigenvalues = np.linalg.eigvalsh(A)
-    tolerance = 1e-12 * max(eigenvalues[-1], np.finfo(float).tiny)
-    condition = (
-        float(eigenvalues[-1] / eigenvalues[0]) if eigenvalues[0] > tolerance else float("inf")
-    )
-    point = np.linalg.lstsq(A, b, rcond=None)[0]
-    residuals = np.linalg.norm(np.einsum("nij,nj->ni", projectors, point - origins), axis=1)
-    return RayIntersection(point.astype(origins.dtype), condition, residuals)
+    point, condition, residuals = _intersect_rays(origins, directions, weights)
+    if isinstance(point, np.ndarray):
+        condition = float(condition) if point.ndim == 1 else condition.astype(point.dtype)
+    else:
+        condition = condition.to(point.dtype)
+    return RayIntersection(point, condition, residuals)
