@@ -25,13 +25,17 @@ fi
 # Everything that changes what setup produces goes into the stamp.
 inputs_hash() {
   {
-    cat requirements.txt setup.py setup.cfg package.xml scripts/setup.sh scripts/patch_wheel_cmake.py
+    cat requirements.txt constraints.txt setup.py setup.cfg package.xml scripts/setup.sh \
+      scripts/patch_wheel_cmake.py scripts/check_pins.py
     find interfaces -type f -not -path '*/__pycache__/*' | LC_ALL=C sort | xargs cat
   } | sha256sum | cut -d' ' -f1
 }
+# The import checks run with -P from / so they see what is installed in the venv, not the
+# relformer_ros folder of the current directory.
+imports_ok() { (cd / && "$venv/bin/python" -P -c 'import rclpy, relformer_interfaces.srv, relformer_ros'); }
 want="$(inputs_hash)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/python" ] \
-   && "$venv/bin/python" -c 'import rclpy, relformer_interfaces.srv, relformer_ros' 2>/dev/null; then
+   && imports_ok 2>/dev/null; then
   log "up to date ($venv)"
   exit 0
 fi
@@ -42,13 +46,21 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 py="$venv/bin/python"
 export PIP_DISABLE_PIP_VERSION_CHECK=1
-log "installing pinned dependencies (requirements.txt)"
-"$py" -m pip install --quiet pip==26.3 2>&1 | grep -v 'is ignored' || true
-"$py" -m pip install --quiet -r requirements.txt 2>&1 | grep -v 'is ignored' || true
-# pip's exit status is lost in the filter above: check the result instead.
-"$py" -m pip check >/dev/null 2>&1 || "$py" -m pip check | grep -v '^ros-' || true
-"$py" -c 'import torch, rclpy, cv2, rosbags, efficientnet_lite_pytorch' \
-  || { echo "[setup] error: dependency installation failed" >&2; exit 1; }
+# pip, quiet, without its "... is ignored" notes about the ROS wheels; its exit status is kept.
+pip_install() {
+  local out status=0
+  out="$("$py" -m pip install --quiet "$@" 2>&1)" || status=$?
+  if [ -n "$out" ]; then printf '%s\n' "$out" | grep -v 'is ignored' >&2 || true; fi
+  if [ "$status" -ne 0 ]; then
+    echo "[setup] error: pip install $* failed (exit $status)" >&2
+    exit "$status"
+  fi
+}
+log "installing pinned dependencies (requirements.txt, locked by constraints.txt)"
+pip_install pip==26.3
+pip_install -r requirements.txt -c constraints.txt
+# Every pin honoured (a failed or partial install must not leave old versions behind silently).
+"$py" scripts/check_pins.py || { echo "[setup] error: the venv does not match the pins" >&2; exit 1; }
 
 log "patching the ROS wheels' CMake exports for this Python"
 "$py" scripts/patch_wheel_cmake.py "$venv"
@@ -71,9 +83,8 @@ mkdir -p "$build"
 )
 
 log "installing relformer_ros (editable)"
-"$py" -m pip install --quiet --no-deps --no-build-isolation -e . 2>&1 | grep -v 'is ignored' || true
-"$py" -c 'import rclpy, relformer_interfaces.srv, relformer_ros' \
-  || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces and relformer_ros" >&2; exit 1; }
+pip_install --no-deps --no-build-isolation -e .
+imports_ok || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces and relformer_ros" >&2; exit 1; }
 
 echo "$want" >"$stamp"
 log "done ($venv)"
