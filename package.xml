@@ -19,10 +19,18 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>relformer_interfaces</exec_depend>
+  <!-- Python libraries with rosdep keys. torch (exactly 2.13.0, CPU build), rosbags and the
+       EfficientNet packages have none: install them with pip from requirements.txt
+       (make setup does, with every version pinned by constraints.txt). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-skimage</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
+  <!-- rosdep's key for pytest -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,10 +1,20 @@
 """ament_python packaging of relformer_ros (also installable with plain pip)."""
 
-from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 package_name = "relformer_ros"
+
+
+def config_files() -> list[tuple[str, list[str]]]:
+    """Every folder under config/ (node parameters, model presets, training and render configs)."""
+    folders = sorted({p.parent for p in Path("config").rglob("*.yaml")})
+    return [
+        (f"share/{package_name}/{folder.as_posix()}", sorted(str(p) for p in folder.glob("*.yaml")))
+        for folder in folders
+    ]
+
 
 setup(
     name=package_name,
@@ -14,9 +24,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
-        (f"share/{package_name}/config", glob("config/*.yaml")),
-        (f"share/{package_name}/config/model", glob("config/model/*.yaml")),
-        (f"share/{package_name}/config/train", glob("config/train/*.yaml")),
+        *config_files(),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -28,6 +36,7 @@ setup(
         "console_scripts": [
             "relformer-bag = relformer_ros.tools.bag:main",
             "relformer-calibrate = relformer_ros.tools.calibrate:main",
+            "relformer-demo = relformer_ros.tools.demo:main",
             "relformer-eval = relformer_ros.tools.evaluate:main",
             "relformer-protocol = relformer_ros.tools.protocol:main",
             "relformer-render = relformer_ros.tools.render:main",

@@ -28,6 +28,14 @@ def test_package_xml_is_format3_ament_python_with_declared_dependencies():
         "visualization_msgs",
         "diagnostic_msgs",
         "relformer_interfaces",
+        # the libraries the package imports that have rosdep keys
+        "python3-numpy",
+        "python3-opencv",
+        "python3-yaml",
+        "python3-scipy",
+        "python3-matplotlib",
+        "python3-skimage",
+        "python3-tqdm",
     } <= exec_deps
     assert "python3-pytest" in {d.name for d in pkg.test_depends}
 
@@ -53,12 +61,62 @@ def test_only_the_ros_subpackage_imports_rclpy():
     assert not offenders, f"rclpy imported outside relformer_ros/ros/: {offenders}"
 
 
+def test_pins_are_checked_and_the_lock_is_current(tmp_path):
+    """setup.sh's pin check fails on a version the venv does not have; constraints.txt is the
+    resolved closure of requirements.txt (re-run scripts/lock_requirements.py after editing)."""
+    check = ROOT / "scripts" / "check_pins.py"
+    bad = tmp_path / "requirements.txt"
+    bad.write_text("numpy==0.0.1\nPyYAML\nno-such-package-here==1.0\n")
+    proc = subprocess.run(
+        [sys.executable, str(check), str(bad)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 1
+    assert "numpy" in proc.stderr and "==0.0.1 pinned" in proc.stderr
+    assert "no-such-package-here is not installed" in proc.stderr
+    assert "PyYAML" not in proc.stderr
+    proc = subprocess.run([sys.executable, str(check)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        from lock_requirements import canonical, closure, read_requirements
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    resolved = closure(read_requirements(ROOT / "requirements.txt"))
+    locked = {
+        canonical(r.name): str(r.specifier) for r in read_requirements(ROOT / "constraints.txt")
+    }
+    assert locked == {canonical(n): f"=={v}" for n, v in resolved.items()}
+
+
+def test_every_tool_has_a_console_script():
+    """Each CLI in relformer_ros/tools/ is installed as a command (setup.py console_scripts)."""
+    import ast
+
+    text = (ROOT / "setup.py").read_text()
+    scripts = {}
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and " = " in node.value:
+            name, target = (part.strip() for part in node.value.split("=", 1))
+            scripts[target] = name
+    tools = []
+    for path in sorted((ROOT / "relformer_ros/tools").glob("*.py")):
+        if "def main(" in path.read_text():
+            tools.append(f"relformer_ros.tools.{path.stem}:main")
+    assert tools, "no tools found"
+    missing = [t for t in tools if t not in scripts]
+    assert not missing, f"tools without a console script in setup.py: {missing}"
+    # ...and each command is on the venv's PATH (make setup installed them).
+    for target, name in scripts.items():
+        assert (VENV / "bin" / name).is_file(), f"{name} ({target}) is not installed in the venv"
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("cmake") is None, reason="cmake not installed")
 def test_colcon_builds_both_packages(tmp_path):
+    # make setup installs cmake's inputs and colcon; their absence is a broken setup, not a skip.
+    assert shutil.which("cmake"), "cmake is required (README: Python 3.11, cmake, g++, make)"
     colcon = VENV / "bin" / "colcon"
-    if not colcon.exists():
-        pytest.skip("colcon not installed in the venv")
+    assert colcon.exists(), "colcon is not installed in the venv (requirements.txt pins it)"
     env = dict(os.environ)
     env.update(
         AMENT_PREFIX_PATH=str(VENV),
@@ -92,6 +150,13 @@ def test_colcon_builds_both_packages(tmp_path):
     assert (share / "ament_index/resource_index/packages/relformer_ros").is_file()
     assert (share / "relformer_ros/package.xml").is_file()
     assert list((share / "relformer_ros/config").glob("*.yaml"))
+    for sub in ("model", "train", "render"):
+        assert list((share / "relformer_ros/config" / sub).glob("*.yaml")), sub
+    # ros2 run looks for the executables in lib/<package>/.
+    lib = install / "relformer_ros" / "lib" / "relformer_ros"
+    assert {"relformer_localizer", "relformer-demo", "relformer-bag"} <= {
+        p.name for p in lib.iterdir()
+    }
     srv_dir = install / "relformer_interfaces/share/relformer_interfaces/srv"
     assert {"AddAnchor.srv", "RemoveAnchor.srv", "SaveAnchors.srv", "LoadAnchors.srv"} <= {
         p.name for p in srv_dir.iterdir()
@@ -113,3 +178,23 @@ def test_colcon_builds_both_packages(tmp_path):
         [sys.executable, "-c", check], env=env_run, capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 0, proc.stderr
+
+    # The installed (not the editable) relformer_ros finds its config in the install's share.
+    py_site = next((install / "relformer_ros" / "lib").glob("python3*/site-packages"))
+    check = (
+        "import relformer_ros.resources as r; "
+        f"assert r.__file__.startswith({str(py_site)!r}), r.__file__; "
+        "print(r.config_path('render', 'benchmark.yaml'))"
+    )
+    env_run["PYTHONPATH"] = f"{py_site}:{site}"
+    env_run["AMENT_PREFIX_PATH"] = f"{install / 'relformer_ros'}:{VENV}"
+    proc = subprocess.run(
+        [sys.executable, "-c", check],
+        env=env_run,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == str(share / "relformer_ros/config/render/benchmark.yaml")

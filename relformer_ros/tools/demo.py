@@ -21,8 +21,9 @@ if TYPE_CHECKING:
     from relformer_ros.bags.metrics import ErrorStats
     from relformer_ros.ros.demo import DemoReport
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-RENDER_CONFIG = ROOT / "config" / "render" / "benchmark.yaml"
+from relformer_ros.resources import config_path, default_cache_dir
+
+RENDER_CONFIG = ("render", "benchmark.yaml")
 """The camera and trajectories of the synthetic benchmark (docs/results.md), in a new room."""
 
 
@@ -31,11 +32,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--out",
         type=pathlib.Path,
-        default=ROOT / "data_cache" / "demo",
-        help="cache (scene-SEED/: the bags, reused) and outputs (run/: replaced each run)",
+        default=None,
+        help="cache (scene-SEED/: the bags, reused) and outputs (run/: replaced each run); "
+        "default: data_cache/demo of a source checkout, else ~/.cache/relformer_ros/demo",
     )
     p.add_argument("--seed", type=int, default=None, help="room seed (default 9001, unseen)")
-    p.add_argument("--config", type=pathlib.Path, default=RENDER_CONFIG, help="render config")
+    p.add_argument(
+        "--config",
+        type=pathlib.Path,
+        default=None,
+        help="render config (default: the installed config/render/benchmark.yaml)",
+    )
     p.add_argument("--width", type=int, help="image width (overrides the config)")
     p.add_argument("--height", type=int, help="image height")
     p.add_argument("--sequences", type=int, help="sequences (the last one is the query pass)")
@@ -134,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     from relformer_ros.tools.render import config_from_args
 
     try:
+        if args.config is None:
+            args.config = config_path(*RENDER_CONFIG)
+        if args.out is None:
+            args.out = default_cache_dir("demo")
         overrides = argparse.Namespace(**vars(args), test_sequences=1, no_depth=True)
         render = config_from_args(overrides)
         from relformer_ros.ros.demo import DEMO_SEED, DemoConfig, run_demo
@@ -149,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
             rate=args.rate,
             domain_id=args.domain_id,
         )
-    except (ConfigError, ValueError) as e:
+    except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f"relformer-demo: error: {e}", file=sys.stderr)
         return 2
     try:
