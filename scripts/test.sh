@@ -1,13 +1,10 @@
 #!/usr/bin/env bash
-# The test command: lint + format check, then the whole pytest suite. Any failure fails
-# the run; pytest's exit 5 (no tests collected) is a failure too.
+# The test command: the whole pytest suite, ruff's lint and format check included
+# (test/test_lint.py). Any failure fails the run; pytest's exit 5 (no tests collected) is a
+# failure too.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup.sh
-echo "[test] ruff check"
-.venv/bin/ruff check .
-echo "[test] ruff format --check"
-.venv/bin/ruff format --check .
-echo "[test] pytest"
+echo "[test] pytest (ruff included)"
 .venv/bin/python -m pytest "$@"

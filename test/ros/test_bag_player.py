@@ -8,15 +8,14 @@ import time
 
 import numpy as np
 import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image
 
-rclpy = pytest.importorskip("rclpy")
-from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
-from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
-
-from relformer_ros.bags.writer import SequenceSource, write_posed_bag  # noqa: E402
-from relformer_ros.data.intrinsics import Intrinsics  # noqa: E402
-from relformer_ros.ros import conversions, qos  # noqa: E402
+from relformer_ros.bags.writer import SequenceSource, write_posed_bag
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.ros import conversions, qos
 
 N = 15
 PERIOD_S = 1 / 30

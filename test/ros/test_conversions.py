@@ -6,8 +6,6 @@ import zlib
 import cv2
 import numpy as np
 import pytest
-
-pytest.importorskip("sensor_msgs")
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image

@@ -6,10 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
-rclpy = pytest.importorskip("rclpy")
-from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors  # noqa: E402
+import rclpy
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
 
 SERVER = Path(__file__).with_name("add_anchor_server.py")
 
