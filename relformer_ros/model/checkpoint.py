@@ -10,11 +10,17 @@ The fingerprint covers the canonical JSON of the config and every tensor's name,
 bytes, so it is the same for every save of the same weights and any bit flip is detected.
 Loading rebuilds the model from the stored config without touching backbone weight files (the
 checkpoint holds all weights) and loads the state dict strictly; anything that does not fit
-raises ``CheckpointError`` naming the problem.
+raises ``CheckpointError`` naming the problem: a wrong format version (an int), a config that
+is not a mapping or has an empty section, weights of another name set, shape or dtype.
+
+``extra`` (calibration, training provenance) is deliberately outside the fingerprint: tools such
+as ``relformer-calibrate`` update it in place (atomically), and the fingerprint keeps naming the
+weights and architecture it was computed for (anchor files record it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -96,7 +102,7 @@ def _read_payload(path: pathlib.Path) -> dict[str, Any]:
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
     version = payload.get("format_version")
-    if version != FORMAT_VERSION:
+    if type(version) is not int or version != FORMAT_VERSION:
         raise CheckpointError(
             f"{path}: format version {version!r}, this code reads version {FORMAT_VERSION}"
         )
@@ -115,9 +121,30 @@ def _read_payload(path: pathlib.Path) -> dict[str, Any]:
     return payload
 
 
+def _empty_sections(cls: type, data: Mapping[str, Any], where: str = "") -> list[str]:
+    """Dotted names of nested config sections stored as None (from_dict would default them)."""
+    found = []
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else None
+        if not dataclasses.is_dataclass(default) or f.name not in data:
+            continue
+        value = data[f.name]
+        if not isinstance(value, Mapping):
+            found.append(f"{where}{f.name}")
+        else:
+            found += _empty_sections(type(default), value, f"{where}{f.name}.")
+    return found
+
+
 def _stored_config(path: pathlib.Path, payload: Mapping[str, Any]) -> ModelConfig:
+    data = payload["config"]
+    if not isinstance(data, Mapping):
+        raise CheckpointError(f"{path}: stored config is not a mapping: {type(data).__name__}")
+    empty = _empty_sections(ModelConfig, data)
+    if empty:
+        raise CheckpointError(f"{path}: stored config has sections that are not mappings: {empty}")
     try:
-        return from_dict(ModelConfig, payload["config"])
+        return from_dict(ModelConfig, data)
     except (ConfigError, TypeError) as e:
         raise CheckpointError(f"{path}: stored config is invalid: {e}") from e
 
@@ -164,6 +191,14 @@ def load_checkpoint(
     ]
     if bad:
         raise CheckpointError(f"{path}: shape mismatch: {'; '.join(bad[:5])}")
+    # load_state_dict would cast silently (e.g. float16 weights into the float32 model).
+    bad = [
+        f"{k}: stored {state[k].dtype} vs model {own[k].dtype}"
+        for k in own
+        if state[k].dtype != own[k].dtype
+    ]
+    if bad:
+        raise CheckpointError(f"{path}: dtype mismatch: {'; '.join(bad[:5])}")
     model.load_state_dict(state, strict=True)
     model.to(map_location)
     meta = {"fingerprint": fp, "format_version": version, "extra": payload["extra"]}

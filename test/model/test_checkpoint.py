@@ -99,6 +99,10 @@ def test_wrong_format_or_version_is_refused(saved, tmp_path):
     torch.save({"model": {}}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match=r"not a relformer_ros.model checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
+    p = _payload(path)
+    p["format_version"] = True  # == 1 in Python, but not a version number
+    with pytest.raises(CheckpointError, match="format version True"):
+        load_checkpoint(_resave(p, tmp_path / "bool.pt"))
 
 
 def test_weights_that_do_not_fit_are_refused(saved, tmp_path):
@@ -123,6 +127,31 @@ def test_weights_that_do_not_fit_are_refused(saved, tmp_path):
     p["config"]["colour"] = "red"
     with pytest.raises(CheckpointError, match="stored config is invalid"):
         load_checkpoint(_resave(p, tmp_path / "badcfg.pt"))
+    p = _payload(path)
+    p["state_dict"]["trans.head.out.bias"] = p["state_dict"]["trans.head.out.bias"].half()
+    with pytest.raises(CheckpointError, match=r"dtype mismatch.*trans.head.out.bias.*float16"):
+        load_checkpoint(_resave(p, tmp_path / "dtype.pt"))
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda c: None, "stored config is not a mapping: NoneType"),
+        (lambda c: {**c, "trans": None}, r"sections that are not mappings: \['trans'\]"),
+        (
+            lambda c: {**c, "rot": {**c["rot"], "transformer": None}},
+            r"not mappings: \['rot.transformer'\]",
+        ),
+    ],
+)
+def test_a_missing_config_section_is_refused_not_defaulted(saved, tmp_path, edit, message):
+    """from_dict reads None as "use the defaults": for a checkpoint that would be the paper
+    model, refused later with a misleading weight error (or not at all)."""
+    _, _, path, _ = saved
+    p = _payload(path)
+    p["config"] = edit(p["config"])
+    with pytest.raises(CheckpointError, match=message):
+        load_checkpoint(_resave(p, tmp_path / "section.pt"))
 
 
 def test_expected_config_must_match(saved):
