@@ -1,71 +1,29 @@
 """A real learning signal: the transformer variant learns relative poses of rendered views.
 
-Views: a pinhole camera inside a textured box room (ray cast in numpy, exact poses; walls at
-different depths give parallax, so rotation and translation are separable). Frozen pretrained
-Lite0 backbone at 96×96, features computed once per image; only the two branches train, on
-random pairs of training images. Validation pairs use images never seen in training.
+Views come from the project's own renderer (`relformer_ros.data.synthetic`): a procedural room
+(textured walls, furniture, posters, lights), seen from random poses around its most open
+point, ±15° about each camera axis and ±0.4 m, with exact poses. Frozen pretrained Lite0
+backbone at 96×96, features computed once per image; only the two branches train, on random
+pairs of training images. Validation pairs use images never seen in training.
 """
 
-import cv2
 import numpy as np
 import pytest
 import torch
 
 from relformer_ros.config import from_dict
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.synthetic.raycast import Renderer
+from relformer_ros.data.synthetic.scene import generate_scene
+from relformer_ros.data.synthetic.trajectory import look_at
 from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.geometry.poses import make_pose, relative_pose
 from relformer_ros.geometry.rotations import axis_angle_to_matrix
 from relformer_ros.model import ModelConfig, PoseLoss, build_model
 
 SIZE = 96
-ROOM_HALF = np.array([1.5, 1.2, 2.5])  # x, y, z half extents; the camera looks along +z
+SCENE_SEED = 0
 MEAN, STD = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])
-
-
-def _texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
-    img = cv2.resize(rng.integers(0, 256, (16, 16, 3), dtype=np.uint8), (size, size))
-    for _ in range(40):
-        colour = tuple(int(v) for v in rng.integers(0, 256, 3))
-        x, y = (int(v) for v in rng.integers(0, size, 2))
-        r = int(rng.integers(4, size // 6))
-        if rng.random() < 0.5:
-            cv2.circle(img, (x, y), r, colour, -1)
-        else:
-            cv2.rectangle(img, (x, y), (x + r, y + r), colour, -1)
-    return img
-
-
-def render(world_from_cam: np.ndarray, textures: list[np.ndarray], size: int = SIZE) -> np.ndarray:
-    """(size, size, 3) float RGB in [0, 1] seen by an optical-frame camera (x right, y down)."""
-    f = 0.5 * size / np.tan(np.deg2rad(30.0))  # 60° field of view
-    v, u = np.mgrid[0:size, 0:size] + 0.5
-    rays = np.stack([(u - size / 2) / f, (v - size / 2) / f, np.ones_like(u)], -1)
-    rays = rays @ world_from_cam[:3, :3].T
-    origin = world_from_cam[:3, 3]
-    depth = np.full((size, size), np.inf)
-    image = np.zeros((size, size, 3), np.float32)
-    faces = [(axis, sign) for axis in range(3) for sign in (-1, 1)]
-    for (axis, sign), tex in zip(faces, textures, strict=True):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (sign * ROOM_HALF[axis] - origin[axis]) / rays[..., axis]
-        t = np.where(t > 0, t, np.inf)
-        hit = np.nan_to_num(origin + t[..., None] * rays, posinf=0.0, neginf=0.0)
-        a, b = (k for k in range(3) if k != axis)
-        scale = (tex.shape[0] - 1) / 2
-        map_u = ((hit[..., a] / ROOM_HALF[a] + 1) * scale).astype(np.float32)
-        map_v = ((hit[..., b] / ROOM_HALF[b] + 1) * scale).astype(np.float32)
-        colour = cv2.remap(tex, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        nearer = t < depth
-        depth[nearer] = t[nearer]
-        image[nearer] = colour[nearer] / 255.0
-    return image
-
-
-def random_poses(rng: np.random.Generator, n: int) -> np.ndarray:
-    """(n, 4, 4) world_from_cam: ±15° about each axis, ±0.4 m around the room centre."""
-    R = axis_angle_to_matrix(np.deg2rad(rng.uniform(-15, 15, (n, 3))))
-    return make_pose(R, rng.uniform(-0.4, 0.4, (n, 3)))
-
 
 CFG = {
     "preset": "learning-test",
@@ -83,14 +41,36 @@ CFG = {
 }
 
 
+def open_viewpoint(scene) -> tuple[np.ndarray, float]:
+    """The grid point at 1.5 m height farthest from every surface, looking at the far wall."""
+    lo, hi = scene.room_lo, scene.room_hi
+    xs, ys = (np.linspace(lo[i] + 0.5, hi[i] - 0.5, 25) for i in range(2))
+    grid = np.stack(np.meshgrid(xs, ys, [1.5]), -1).reshape(-1, 3)
+    clearance = scene.clearance(grid)
+    centre = grid[np.argmax(clearance)]
+    forward = np.array([1.0 if hi[0] - centre[0] > centre[0] - lo[0] else -1.0, 0.0, 0.0])
+    return look_at(centre, forward), float(clearance.max())
+
+
+def random_poses(base: np.ndarray, rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 4, 4) world_from_cam: ``base`` turned ±15° about each camera axis, moved ±0.4 m."""
+    R = axis_angle_to_matrix(np.deg2rad(rng.uniform(-15, 15, (n, 3))))
+    return base @ make_pose(R, rng.uniform(-0.4, 0.4, (n, 3)))
+
+
 @pytest.mark.slow
 def test_training_beats_the_identity_prediction_on_held_out_pairs():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    n_train, n_val, steps, batch = 384, 48, 500, 64
-    textures = [_texture(rng) for _ in range(6)]
-    poses = random_poses(rng, n_train + n_val)
-    images = np.stack([render(p, textures) for p in poses])
+    n_train, n_val, steps, batch = 320, 48, 400, 64
+    scene = generate_scene(SCENE_SEED)
+    base, clearance = open_viewpoint(scene)
+    # Every camera centre stays inside free space: at most 0.4·√3 m from the viewpoint.
+    assert clearance > 0.4 * np.sqrt(3) + 0.1
+    f = 0.5 * SIZE / np.tan(np.deg2rad(30.0))  # 60° field of view
+    renderer = Renderer(scene, Intrinsics(SIZE, SIZE, f, f, SIZE / 2, SIZE / 2), noise_std=1.0)
+    poses = random_poses(base, rng, n_train + n_val)
+    images = np.stack([renderer.render(p, rng)[0] for p in poses]).astype(np.float32) / 255.0
     x = torch.from_numpy(((images - MEAN) / STD).transpose(0, 3, 1, 2)).float()
 
     model = build_model(from_dict(ModelConfig, CFG))
@@ -126,6 +106,6 @@ def test_training_beats_the_identity_prediction_on_held_out_pairs():
         f"median rot {rot_err:.2f}° vs identity {rot_identity:.2f}°, "
         f"pos {pos_err:.3f} m vs zero motion {pos_identity:.3f} m"
     )
-    # Reached about 0.45x both on this machine; identity is ~18° and ~0.5 m.
+    # Identity is ~20° and ~0.55 m here; trained, about 0.3x and 0.5x of them on this machine.
     assert rot_err < 0.7 * rot_identity
     assert pos_err < 0.75 * pos_identity

@@ -256,6 +256,11 @@ def test_paper_preset_matches_the_paper():
         t = b.transformer
         assert (t.d_model, t.layers, t.heads, t.ff, t.dropout) == (512, 6, 8, 2048, 0.1)
     assert (cfg.trans.endpoint, cfg.rot.endpoint) == ("reduction_4", "reduction_3")
+    # The paper's maps as they are: no pooling, the 1×1 pair projection, no correlation volume.
+    for b in (cfg.trans, cfg.rot):
+        assert (b.pool, b.pair_kernel) == (1, 1)
+    assert not cfg.correlation.enabled
+    assert cfg.variant == "transformer" and cfg.backbone.name == "efficientnet-lite0"
     assert cfg.input_size == (224, 224) and cfg.rotation_repr == "6d"
     assert cfg.translation_frame == "reference"
 
