@@ -1,8 +1,9 @@
 """CPU latency and parameter counts of every model preset/variant, split by stage.
 
 Run: ``.venv/bin/python benchmarks/bench_model.py [--repeats 10] [--threads 2]``
-(``--sweep`` also times candidate sizes for the ``cpu`` preset's branches; ``--accuracy`` trains
-those candidates briefly on synthetic views and prints their validation errors side by side).
+(``--sweep`` also times candidate sizes for the ``cpu`` preset's branches; their accuracy comes
+from training them with the shipped recipe: ``scripts/experiments/cpu_preset_sweep.sh``,
+docs/model.md "The cpu preset").
 
 Per pair, fp32, batch 1, ``torch.inference_mode``, median of ``--repeats`` runs after warm-up:
 ``backbone`` is one image (the query; the reference's features are cached per anchor by the
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from collections.abc import Callable
 
 import torch
@@ -24,7 +24,7 @@ from timing import time_calls
 
 from relformer_ros.config import replace, to_dict
 from relformer_ros.model import ModelConfig, build_model, preset
-from relformer_ros.model.config import branch_map_size
+from relformer_ros.model.config import PRESETS, branch_map_size
 from relformer_ros.model.rotation_params import finalize_params, params_to_matrix
 
 VARIANTS = ("baseline", "conv", "transformer")
@@ -125,7 +125,8 @@ def fmt(name: str, variant: str, cfg: ModelConfig, r: dict[str, float]) -> str:
 
 
 def sweep_configs() -> list[tuple[str, ModelConfig]]:
-    """Candidate branch sizes considered for the cpu preset (transformer variant)."""
+    """Candidate branch sizes for the cpu preset (transformer variant): its 7×7 maps with the 3×3
+    pair projection at several widths and depths, and the first cpu preset's 14×14 maps."""
     base = preset("cpu")
     out = []
     for d, layers, heads, ff in (
@@ -135,117 +136,32 @@ def sweep_configs() -> list[tuple[str, ModelConfig]]:
         (512, 2, 8, 1024),
         (512, 6, 8, 2048),
     ):
-        for pool in (1, 2):
-            tr = {"d_model": d, "layers": layers, "heads": heads, "ff": ff, "dropout": 0.1}
-            cfg = replace(
-                base,
-                trans={**to_dict(base.trans), "transformer": tr},
-                rot={**to_dict(base.rot), "pool": pool, "transformer": tr},
-            )
-            out.append((f"d{d} L{layers} ff{ff} rot-pool{pool}", cfg))
-    return out
-
-
-def _room_renderer():
-    # The learning test's box-room ray caster (kept in one place; this is a dev script).
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "test" / "model" / "test_learning.py"
-    spec = importlib.util.spec_from_file_location("_room", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def accuracy(
-    candidates: list[tuple[str, ModelConfig]],
-    size: int = 128,
-    n_train: int = 384,
-    n_val: int = 64,
-    steps: int = 300,
-    batch: int = 16,
-    seed: int = 0,
-) -> None:
-    """Train each candidate's branches (frozen pretrained Lite0) on the same synthetic box-room
-    views at ``size`` px; print median validation errors. Training at 224 px costs ~1.5 s a step
-    on one core, hence the smaller input (the 28→14 pooling question becomes 16→8). A short
-    synthetic run ranks sizes only roughly: the real comparison needs trained 7-Scenes models."""
-    import numpy as np
-
-    from relformer_ros.geometry.errors import position_error, rotation_error_deg
-    from relformer_ros.geometry.poses import relative_pose
-    from relformer_ros.model import PoseLoss
-    from relformer_ros.model.relformer import Features
-
-    room = _room_renderer()
-    candidates = [(lb, replace(c, input_size=[size, size])) for lb, c in candidates]
-    rng = np.random.default_rng(0)
-    textures = [room._texture(rng) for _ in range(6)]
-    poses = room.random_poses(rng, n_train + n_val)
-    images = np.stack([room.render(p, textures, size) for p in poses])
-    x = torch.from_numpy(((images - room.MEAN) / room.STD).transpose(0, 3, 1, 2)).float()
-    frozen = {"name": "efficientnet-lite0", "pretrained": True, "freeze": True}
-    base_cfg = replace(preset("cpu"), input_size=[size, size], backbone=frozen)
-    base = build_model(replace(base_cfg, rot={"endpoint": "reduction_3"}))
-    with torch.inference_mode():
-        full = Features.cat([base.eval().extract(x[i : i + 32]) for i in range(0, len(x), 32)])
-    P = torch.from_numpy(poses).float()
-    ref = torch.arange(n_train, n_train + n_val)
-    query = torch.roll(ref, 1)
-    R_val, t_val = relative_pose(P[ref], P[query])
-    ident_r = rotation_error_deg(torch.eye(3).expand_as(R_val), R_val).median().item()
-    ident_t = t_val.norm(dim=-1).median().item()
-    print(
-        f"\nsynthetic box room, {size} px, {n_train} train / {n_val} val images, {steps} steps "
-        f"x {batch} pairs; identity: {ident_r:.2f} deg, {ident_t:.3f} m"
-    )
-    print(f"{'candidate':<28} {'rot deg':>8} {'pos m':>7} {'ms/step':>8}")
-    for label, cfg in candidates:
-        torch.manual_seed(seed)
-        model = build_model(replace(cfg, backbone=frozen))
-        pool = cfg.rot.pool
-        feats = Features(
-            trans=full.trans,
-            rot=torch.nn.functional.avg_pool2d(full.rot, pool) if pool > 1 else full.rot,
+        tr = {"d_model": d, "layers": layers, "heads": heads, "ff": ff, "dropout": 0.1}
+        cfg = replace(
+            base,
+            trans={**to_dict(base.trans), "transformer": tr},
+            rot={**to_dict(base.rot), "transformer": tr},
         )
-        loss_fn = PoseLoss(cfg.rotation_repr)
-        params = [p for p in model.parameters() if p.requires_grad]
-        opt = torch.optim.Adam([*params, *loss_fn.parameters()], lr=1e-3)
-        g = torch.Generator().manual_seed(seed + 1)
-        model.train()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            r, q = torch.randint(0, n_train, (2, batch), generator=g)
-            R, t = relative_pose(P[r], P[q], frame=cfg.translation_frame)
-            out = model.relative_pose(feats.take(q), feats.take(r))
-            loss = loss_fn(out, t, R)["loss"]
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        ms = 1e3 * (time.perf_counter() - t0) / steps
-        model.eval()
-        with torch.inference_mode():
-            out = model.relative_pose(feats.take(query), feats.take(ref))
-        rot = rotation_error_deg(out["R"], R_val).median().item()
-        pos = position_error(out["t"], t_val).median().item()
-        print(f"{label:<28} {rot:>8.2f} {pos:>7.3f} {ms:>8.0f}", flush=True)
+        out.append((f"d{d} L{layers} ff{ff} 7x7 k3", cfg))
+    tr = to_dict(base.trans.transformer)
+    first = replace(
+        base,
+        trans={"endpoint": "reduction_4", "pool": 1, "pair_kernel": 1, "transformer": tr},
+        rot={"endpoint": "reduction_3", "pool": 2, "pair_kernel": 1, "transformer": tr},
+    )
+    out.append(("d256 L2 ff512 14x14 k1 (first cpu)", first))
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--presets", nargs="*", default=["paper", "cpu"])
+    parser.add_argument("--presets", nargs="*", default=list(PRESETS), choices=list(PRESETS))
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--stat", choices=sorted(STAT), default="median")
     parser.add_argument("--sweep", action="store_true", help="also time cpu-preset candidates")
-    parser.add_argument("--accuracy", action="store_true", help="short synthetic training study")
-    parser.add_argument("--only", nargs="*", help="candidate labels for --sweep/--accuracy")
-    parser.add_argument("--acc-size", type=int, default=128)
-    parser.add_argument("--acc-steps", type=int, default=300)
-    parser.add_argument("--acc-batch", type=int, default=16)
-    parser.add_argument("--acc-seed", type=int, default=0, help="initialisation and pair order")
+    parser.add_argument("--only", nargs="*", help="candidate labels for --sweep")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(
@@ -264,14 +180,6 @@ def main(argv: list[str] | None = None) -> None:
         for label, cfg in candidates:
             r = bench(cfg, args.repeats, args.stat)
             print(fmt("cand", "transformer", cfg, r), " ", label, flush=True)
-    if args.accuracy:
-        accuracy(
-            candidates,
-            args.acc_size,
-            steps=args.acc_steps,
-            batch=args.acc_batch,
-            seed=args.acc_seed,
-        )
 
 
 if __name__ == "__main__":

@@ -4,8 +4,10 @@ Where the position encoding goes: the paper says it is "added to the input befor
 Transformer Encoder layer" and that it uses DETR's implementation. DETR (``normalize_before``)
 adds it to the *normalised* input of every layer, and only to the attention queries and keys,
 not to the values nor to the residual stream; so does the original Relformer code. We do the
-same, so the encoding is re-injected at every layer without accumulating in the residual path.
-The stack ends with a LayerNorm, as DETR's pre-LN encoder does.
+same, so the encoding is re-injected at every layer without accumulating in the residual path
+(DETR: ``TransformerEncoderLayer.forward_pre`` in ``models/transformer.py``, written anew here).
+The stack ends with a LayerNorm, as DETR's pre-LN encoder does. ``test/model/test_modules.py``
+checks the layer against this computation written out by hand.
 """
 
 from __future__ import annotations
