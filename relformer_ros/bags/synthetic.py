@@ -64,10 +64,16 @@ def record_synthetic(
 def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:
     """The JSON-ready record of everything the cached bags depend on."""
     bag_options = {k: v for k, v in dataclasses.asdict(options).items() if k != "progress"}
+    render = dataclasses.asdict(cfg)
+    # Explicit camera overrides left unset are not part of the record (stamps written before
+    # RenderConfig had them stay valid).
+    for key in ("fx", "fy", "cx", "cy"):
+        if render.get(key) is None:
+            render.pop(key, None)
     stamp = {
         "version": STAMP_VERSION,
         "seed": int(seed),
-        "render": dataclasses.asdict(cfg),
+        "render": render,
         "bags": bag_options,
     }
     return json.loads(json.dumps(stamp))  # tuples -> lists, as read back from the file

@@ -27,10 +27,20 @@ class Intrinsics:
 
     @classmethod
     def seven_scenes(cls, width: int = 640, height: int = 480) -> Intrinsics:
-        """The 7-Scenes colour camera (640x480, focal 585, centred) scaled to the given size."""
-        return cls(*SEVEN_SCENES_SIZE, SEVEN_SCENES_FOCAL, SEVEN_SCENES_FOCAL, 320.0, 240.0).scaled(
-            width, height
-        )
+        """The 7-Scenes colour camera (640x480, focal 585, centred) at ``width`` pixels across.
+
+        Both focal lengths scale by ``width / 640`` (square pixels: the horizontal field of view
+        is 7-Scenes' at any size, the vertical one follows the aspect ratio) and the principal
+        point is the image centre. At 4:3 sizes this is exactly ``scaled(width, height)`` of the
+        640x480 camera, bit for bit (``width / 640`` and ``height / 480`` are then the same
+        float), so cameras written before are unchanged.
+        """
+        s = width / SEVEN_SCENES_SIZE[0]
+        f = SEVEN_SCENES_FOCAL * s
+        # cx, cy as ``scaled`` computes them (the centre, in the same float arithmetic)
+        cx = SEVEN_SCENES_SIZE[0] / 2 * s
+        cy = SEVEN_SCENES_SIZE[1] / 2 * (height / SEVEN_SCENES_SIZE[1])
+        return cls(width, height, f, f, cx, cy)
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802 (the usual name of the calibration matrix)

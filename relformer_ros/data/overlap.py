@@ -69,8 +69,11 @@ def depth_overlap(
     stride: int = 4,
     rel_tol: float = 0.05,
 ) -> float:
-    """Fraction of a's valid pixels that are seen in b: in front of b, inside its image, and
-    within ``rel_tol`` (relative) of b's depth there (so not occluded)."""
+    """Fraction of a's valid pixels that are seen in b.
+
+    Seen: in front of b, inside its image, and within ``rel_tol`` (relative) of b's depth there
+    (so not occluded).
+    """
     _, uv, z = reproject_depth(depth_a, K_a, world_from_a, K_b, world_from_b, stride)
     if len(z) == 0:
         return 0.0

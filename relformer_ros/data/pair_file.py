@@ -42,7 +42,11 @@ QUAT_NORM_TOL = 1e-3
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class PairRecord:
-    """One row of a pair file; ``a`` = query, ``b`` = reference, quaternions w-first as stored."""
+    """One row of a pair file; ``a`` = query, ``b`` = reference, quaternions w-first as stored.
+
+    ``source`` and ``line`` say where a row was read (None for records made in memory), so a
+    later check of the row (e.g. its images exist) can name the file and line.
+    """
 
     path_a: str
     path_b: str
@@ -55,6 +59,8 @@ class PairRecord:
     position_b: np.ndarray
     quat_b: np.ndarray
     unnamed: str = ""
+    source: pathlib.Path | None = None
+    line: int | None = None
 
     def poses(
         self, rotation: RotationConvention = "world_from_cam"
@@ -79,7 +85,7 @@ def read_pair_file(path: str | pathlib.Path, quat_tol: float = QUAT_NORM_TOL) ->
     """Read a Relformer pair CSV; extra columns are ignored, malformed rows raise with the line."""
     path = pathlib.Path(path)
     try:
-        f = path.open(newline="")
+        f = path.open(newline="", encoding="utf-8-sig")  # a BOM is not part of the header
     except FileNotFoundError:
         raise DataFormatError(path, "pair file not found") from None
     with f:
@@ -141,6 +147,8 @@ def _parse_row(
         position_b=pos_b,
         quat_b=q_b / np.linalg.norm(q_b),
         unnamed="" if unnamed is None else row[unnamed],
+        source=path,
+        line=lineno,
     )
 
 
@@ -192,8 +200,14 @@ def frames_from_record(
     record: PairRecord,
     dataset_root: str | pathlib.Path,
     rotation: RotationConvention = "world_from_cam",
+    check_images: bool = True,
 ) -> tuple[PosedFrame, PosedFrame]:
-    """(query, reference) frames of a row; images are ``dataset_root/<scene>/<img_path>``."""
+    """(query, reference) frames of a row; images are ``dataset_root/<scene>/<img_path>``.
+
+    check_images: raise ``DataFormatError`` if an image is not there, naming the pair file and
+        line the record was read from (``record.source``, ``record.line``), rather than failing
+        later, without either, when the image is loaded.
+    """
     root = pathlib.Path(dataset_root)
     world_from_a, world_from_b = record.poses(rotation)
     frames = []
@@ -202,9 +216,14 @@ def frames_from_record(
         (record.path_b, record.scene_b, world_from_b),
     ):
         rel = pathlib.PurePosixPath(path.lstrip("/"))
+        image_path = root / scene / rel
+        if check_images and not image_path.is_file():
+            if record.source is None:
+                raise DataFormatError(image_path, "image of a pair record not found")
+            raise DataFormatError(record.source, f"image {image_path} not found", record.line)
         frames.append(
             PosedFrame(
-                image_path=root / scene / rel,
+                image_path=image_path,
                 world_from_cam=pose,
                 scene=scene,
                 sequence=rel.parent.as_posix(),

@@ -1,5 +1,9 @@
-"""Pair mining: nearest neighbours by global image descriptor (cosine similarity), kept in a pool
-filtered by pose bounds, from which training samples pairs; plus the seen/unseen scene split."""
+"""Pair mining: descriptor nearest neighbours filtered by pose bounds, and the scene split.
+
+A query's pool holds its nearest neighbours by global image descriptor (cosine similarity) that
+pass the pose bounds; training samples pairs from it. ``leave_one_scene_out`` splits seen from
+unseen scenes.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from relformer_ros.data.frame import PosedFrame
+from relformer_ros.geometry.errors import rotation_error_deg
 
 Descriptors = np.ndarray | Callable[[PosedFrame], np.ndarray]
 
@@ -79,10 +84,11 @@ def _codes(a: list, b: list) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rotation_angle_deg(world_from_a: np.ndarray, world_from_b: np.ndarray) -> np.ndarray:
-    """Angle in degrees of the relative rotation between (..., 4, 4) poses."""
-    Ra, Rb = world_from_a[..., :3, :3], world_from_b[..., :3, :3]
-    trace = np.einsum("...ij,...ij->...", Ra, Rb)  # trace(Ra^T Rb)
-    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+    """Angle in degrees of the relative rotation between (..., 4, 4) poses.
+
+    The geodesic ``geometry.errors.rotation_error_deg`` of their rotation blocks.
+    """
+    return rotation_error_deg(world_from_a[..., :3, :3], world_from_b[..., :3, :3])
 
 
 def mine_pairs(

@@ -29,6 +29,8 @@ Split = Literal["train", "test", "all"]
 
 SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
 CAMERA_FILE = "camera.txt"
+COLOR_SUFFIX = ".color.png"
+FRAME_SUFFIXES = (COLOR_SUFFIX, ".pose.txt", ".depth.png")
 _SPLIT_LINE = re.compile(r"^sequence(\d+)$")
 _POSE_ORTHO_TOL = 1e-2
 
@@ -70,12 +72,17 @@ def write_pose_file(path: str | pathlib.Path, world_from_cam: np.ndarray) -> Non
 
 def read_split_file(path: str | pathlib.Path) -> list[int]:
     """Sequence numbers listed in a ``TrainSplit.txt``/``TestSplit.txt`` (``sequenceN`` lines)."""
+    return [n for _, n in read_split_entries(path)]
+
+
+def read_split_entries(path: str | pathlib.Path) -> list[tuple[int, int]]:
+    """(line number, sequence number) of each ``sequenceN`` line of a split file."""
     path = pathlib.Path(path)
     try:
         lines = path.read_text().splitlines()
     except FileNotFoundError:
         raise DataFormatError(path, "split file not found") from None
-    seqs = []
+    entries = []
     for lineno, line in enumerate(lines, 1):
         line = line.strip()
         if not line:
@@ -83,8 +90,8 @@ def read_split_file(path: str | pathlib.Path) -> list[int]:
         m = _SPLIT_LINE.match(line)
         if m is None:
             raise DataFormatError(path, f"expected 'sequenceN', got {line!r}", lineno)
-        seqs.append(int(m.group(1)))
-    return seqs
+        entries.append((lineno, int(m.group(1))))
+    return entries
 
 
 def write_split_file(path: str | pathlib.Path, sequences: Iterable[int]) -> None:
@@ -115,6 +122,8 @@ def read_camera_file(path: str | pathlib.Path) -> Intrinsics:
 def find_scenes(root: str | pathlib.Path) -> list[pathlib.Path]:
     """Scene folders under ``root`` (``root`` itself or its children) that have a TrainSplit.txt."""
     root = pathlib.Path(root)
+    if not root.is_dir():
+        raise DataFormatError(root, "dataset root not found (no such folder)")
     if (root / SPLIT_FILES["train"]).is_file():
         return [root]
     return sorted(p for p in root.iterdir() if (p / SPLIT_FILES["train"]).is_file())
@@ -130,24 +139,31 @@ def read_seven_scenes(
     Args:
         scene_dir: the scene folder (its name becomes ``PosedFrame.scene``).
         split: ``train``/``test`` read the sequences of TrainSplit.txt/TestSplit.txt; ``all``
-            reads every ``seq-XX`` folder.
+            reads every ``seq-XX`` folder (an empty one gives no frames).
         intrinsics: the colour camera; default: ``camera.txt`` if present, else 7-Scenes'.
     Returns:
         list of ``PosedFrame`` (depth_path set where a depth image exists).
+    Raises:
+        DataFormatError: a missing or malformed split, pose or camera file; a split line whose
+            sequence folder is missing or holds no frames (names the split file and line); a
+            pose or depth file without its colour image (names the missing image).
     """
     scene_dir = pathlib.Path(scene_dir)
     if not scene_dir.is_dir():
         raise DataFormatError(scene_dir, "scene folder not found")
+    # (folder, the split file and line that list it; None for ``all``)
+    seq_dirs: list[tuple[pathlib.Path, pathlib.Path | None, int | None]] = []
     if split == "all":
-        seq_dirs = sorted(p for p in scene_dir.glob("seq-*") if p.is_dir())
+        seq_dirs = [(p, None, None) for p in sorted(scene_dir.glob("seq-*")) if p.is_dir()]
     elif split in SPLIT_FILES:
         split_path = scene_dir / SPLIT_FILES[split]
-        seq_dirs = []
-        for n in read_split_file(split_path):
+        for lineno, n in read_split_entries(split_path):
             seq_dir = scene_dir / f"seq-{n:02d}"
             if not seq_dir.is_dir():
-                raise DataFormatError(split_path, f"lists sequence{n} but {seq_dir} does not exist")
-            seq_dirs.append(seq_dir)
+                raise DataFormatError(
+                    split_path, f"lists sequence{n} but {seq_dir} does not exist", lineno
+                )
+            seq_dirs.append((seq_dir, split_path, lineno))
     else:
         raise ValueError(f"split must be 'train', 'test' or 'all', got {split!r}")
     if intrinsics is None:
@@ -156,13 +172,17 @@ def read_seven_scenes(
             read_camera_file(camera_path) if camera_path.is_file() else Intrinsics.seven_scenes()
         )
     frames = []
-    for seq_dir in seq_dirs:
-        for image_path in sorted(seq_dir.glob("frame-*.color.png")):
-            stem = image_path.name[: -len(".color.png")]
+    for seq_dir, split_path, lineno in seq_dirs:
+        stems = sequence_frame_stems(seq_dir)
+        if not stems and split_path is not None:
+            raise DataFormatError(
+                split_path, f"lists sequence folder {seq_dir}, which holds no frames", lineno
+            )
+        for stem in stems:
             depth_path = seq_dir / f"{stem}.depth.png"
             frames.append(
                 PosedFrame(
-                    image_path=image_path,
+                    image_path=seq_dir / f"{stem}{COLOR_SUFFIX}",
                     world_from_cam=read_pose_file(seq_dir / f"{stem}.pose.txt"),
                     scene=scene_dir.name,
                     sequence=seq_dir.name,
@@ -172,3 +192,24 @@ def read_seven_scenes(
                 )
             )
     return frames
+
+
+def sequence_frame_stems(seq_dir: str | pathlib.Path) -> list[str]:
+    """The ``frame-XXXXXX`` stems of a ``seq-XX`` folder, in frame order.
+
+    A frame is its colour image; a pose or depth file without one (a frame whose image was
+    lost) raises ``DataFormatError`` naming the missing image rather than dropping the frame.
+    """
+    seq_dir = pathlib.Path(seq_dir)
+    stems: dict[str, list[str]] = {}
+    for suffix in FRAME_SUFFIXES:
+        for path in seq_dir.glob(f"frame-*{suffix}"):
+            stems.setdefault(path.name[: -len(suffix)], []).append(path.name)
+    for stem in sorted(stems):
+        if f"{stem}{COLOR_SUFFIX}" not in stems[stem]:
+            found = " and ".join(sorted(stems[stem]))
+            raise DataFormatError(
+                seq_dir / f"{stem}{COLOR_SUFFIX}",
+                f"colour image not found, but the frame has {found}",
+            )
+    return sorted(stems, key=lambda stem: stem + COLOR_SUFFIX)

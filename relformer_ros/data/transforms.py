@@ -1,5 +1,7 @@
-"""Image transforms of the paper's training recipe (OpenCV + torch, no torchvision): resize the
-smaller edge, random crop and colour jitter at train time, centre crop at test, ImageNet norm.
+"""Image transforms of the paper's training recipe (OpenCV + torch, no torchvision).
+
+Resize the smaller edge, random crop and colour jitter at train time, centre crop at test,
+ImageNet normalisation.
 
 A crop is a change of the principal point: shifting the window by s pixels turns the image like a
 camera rotation of about atan(s / f). Cropping the query and the reference independently
@@ -57,8 +59,10 @@ def center_crop(image: np.ndarray, size: int) -> np.ndarray:
 def random_crop(
     image: np.ndarray, size: int, rng: np.random.Generator, max_shift: int | None = None
 ) -> np.ndarray:
-    """A uniformly placed ``size`` x ``size`` window of (H, W, C), at most ``max_shift`` px (per
-    axis) from the centred window when given."""
+    """A uniformly placed ``size`` x ``size`` window of (H, W, C).
+
+    At most ``max_shift`` px (per axis) from the centred window when given.
+    """
     h, w = image.shape[:2]
     if h < size or w < size:
         raise ValueError(f"image {h}x{w} is smaller than the crop {size}")

@@ -27,6 +27,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=pathlib.Path, help="YAML RenderConfig (keys as its fields)")
     p.add_argument("--width", type=int, help="image width (overrides the config)")
     p.add_argument("--height", type=int, help="image height")
+    p.add_argument(
+        "--focal", type=float, help="focal length in pixels, both axes (default: 585 * width/640)"
+    )
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        metavar=("FX", "FY", "CX", "CY"),
+        help="the whole pinhole camera in pixels (overrides --focal)",
+    )
     p.add_argument("--sequences", type=int, help="sequences per scene")
     p.add_argument("--frames", type=int, help="frames per sequence")
     p.add_argument("--test-sequences", type=int, help="sequences in TestSplit.txt")
@@ -46,7 +56,12 @@ def config_from_args(args: argparse.Namespace) -> RenderConfig:
         "frames_per_sequence": args.frames,
         "test_sequences": args.test_sequences,
         "write_depth": False if args.no_depth else None,
+        # callers with their own parsers (the demo) may not have the camera options
+        "focal": getattr(args, "focal", None),
     }
+    intrinsics = getattr(args, "intrinsics", None)
+    if intrinsics is not None:
+        overrides.update(zip(("fx", "fy", "cx", "cy"), intrinsics, strict=True))
     return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
 
 

@@ -77,6 +77,10 @@ class TrainConfig:
     feature_dtype: storage precision of precomputed maps.
     view_rotation: turn every train-time copy (``feature_copies`` > 1) by a random rotation
         about the camera centre, the labels following (``data.view_rotation``; off by default).
+    crop_shift: how far (pixels of the resized image, per axis) the train-time copies' crop
+        may move from the centre: 0 (default) keeps it centred, ``null`` is the paper's random
+        crop anywhere. Centred because independent random crops of the two pair images turn
+        them by up to ±10° that the relative-pose target does not contain (docs/data.md).
     feature_cache_dir: where precomputed features are cached (None: ``output_dir``/cache); runs
         that share a backbone and data can share one (the file name is a hash of both).
     pairs_per_epoch: pairs drawn per epoch from the pools (0: one per query with a pool).
@@ -114,6 +118,7 @@ class TrainConfig:
     precompute_features: bool = True
     feature_copies: int = 2
     view_rotation: ViewRotationConfig = ViewRotationConfig()
+    crop_shift: int | None = 0  # = feature_bank.DEFAULT_CROP_SHIFT (not in the cache key)
     feature_dtype: Literal["float16", "float32"] = "float16"
     feature_cache_dir: str | None = None
     num_workers: int = 0
@@ -129,6 +134,8 @@ class TrainConfig:
             raise ConfigError("precompute_features needs model.backbone.freeze: true")
         if self.feature_copies < 1:
             raise ConfigError(f"feature_copies must be >= 1, got {self.feature_copies}")
+        if self.crop_shift is not None and self.crop_shift < 0:
+            raise ConfigError(f"crop_shift must be >= 0 or null, got {self.crop_shift}")
         if self.view_rotation.enabled and self.feature_copies < 2:
             raise ConfigError("view_rotation turns the train-time copies: set feature_copies >= 2")
         if self.epochs < 1 or self.optim.batch_size < 1:

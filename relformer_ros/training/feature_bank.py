@@ -2,7 +2,8 @@
 
 With a frozen backbone the per-image features do not change during training, so they are
 computed once: copy 0 of each image is the test-time view (resize + centre crop), copies 1.. are
-train-time views (random crop + colour jitter, seeded by (seed, image, copy)). Training then
+train-time views (crop up to ``crop_shift`` px from the centre, centred by default, + colour
+jitter, seeded by (seed, image, copy)). Training then
 runs only the branches, which makes CPU training practical. The bank is cached on disk under a
 key of everything it depends on, so a resumed run does not recompute it.
 """
@@ -40,15 +41,18 @@ logger = logging.getLogger(__name__)
 # and pose too (a dataset re-rendered in place must not reuse the old features)
 BANK_VERSION = 4
 _BANK_TENSORS = ("trans", "rot", "global_desc", "match", "view_rotations")
+DEFAULT_CROP_SHIFT = 0
+"""Train-time crop offset of the bank's copies, px: centred (``TrainConfig.crop_shift``)."""
 
 
 def transform_config(
-    cfg: ModelConfig, jitter: float = 0.5, max_shift: int | None = 0
+    cfg: ModelConfig, jitter: float = 0.5, max_shift: int | None = DEFAULT_CROP_SHIFT
 ) -> TransformConfig:
     """The paper's transform scaled to the model's input: resize to 256/224 of the crop.
 
     Train-time views keep the centred crop by default (``max_shift`` 0): an independent random
     crop of each pair image is a rotation the target does not contain (see data/transforms.py).
+    ``max_shift=None`` is the paper's random crop (anywhere in the resized image).
     """
     crop = cfg.input_size[0]
     return TransformConfig(
@@ -169,9 +173,15 @@ def bank_key(
     copies: int,
     seed: int,
     view_rotation: ViewRotationConfig | None = None,
+    crop_shift: int | None = DEFAULT_CROP_SHIFT,
 ) -> str:
-    """Hash of everything the bank depends on (backbone, input, images, views)."""
+    """Hash of everything the bank depends on (backbone, input, images, views).
+
+    ``crop_shift`` enters the key only where train-time copies exist and it is not the default,
+    so banks made before it existed keep their keys.
+    """
     turned = _turns_copies(view_rotation, copies)
+    shifted = copies > 1 and crop_shift != DEFAULT_CROP_SHIFT
     backbone = to_dict(model_cfg.backbone)
     payload = {
         "version": BANK_VERSION,
@@ -189,6 +199,7 @@ def bank_key(
             else {}
         ),
         **({"view_rotation": to_dict(view_rotation)} if turned else {}),
+        **({"crop_shift": crop_shift} if shifted else {}),
         "copies": copies,
         "seed": seed,
         "images": [str(f.image_path) for f in frames],
@@ -213,16 +224,19 @@ def compute_bank(
     desc: str = "features",
     progress: bool = True,
     view_rotation: ViewRotationConfig | None = None,
+    crop_shift: int | None = DEFAULT_CROP_SHIFT,
 ) -> FeatureBank:
     """Run the (frozen) backbone over ``frames`` × ``copies`` views.
 
     view_rotation: turn each train-time copy (1..) by a random rotation about the camera centre
         (``data.view_rotation``; needs the frames' intrinsics); the turns are stored.
+    crop_shift: the train-time copies' crop offset from the centre in pixels of the resized
+        image (``TransformConfig.max_shift``): 0 centred, None the paper's random crop.
     """
     if not frames:
         raise ValueError("no frames to extract features from")
     turned = _turns_copies(view_rotation, copies)
-    tcfg = transform_config(model.cfg)
+    tcfg = transform_config(model.cfg, max_shift=crop_shift)
     test_tf, train_tf = build_transform(tcfg, train=False), build_transform(tcfg, train=True)
     was_training = model.training
     model.eval()
@@ -290,9 +304,10 @@ def cached_bank(
     desc: str,
     progress: bool = True,
     view_rotation: ViewRotationConfig | None = None,
+    crop_shift: int | None = DEFAULT_CROP_SHIFT,
 ) -> FeatureBank:
     """``compute_bank`` through an on-disk cache keyed by ``bank_key``."""
-    key = bank_key(model.cfg, frames, copies, seed, view_rotation)
+    key = bank_key(model.cfg, frames, copies, seed, view_rotation, crop_shift)
     path = pathlib.Path(cache_dir) / f"features-{key}.pt"
     if path.is_file():
         try:
@@ -313,6 +328,7 @@ def cached_bank(
         desc=desc,
         progress=progress,
         view_rotation=view_rotation,
+        crop_shift=crop_shift,
     )
     atomic_torch_save(
         {"key": key, "copies": bank.copies, **{n: getattr(bank, n) for n in _BANK_TENSORS}},

@@ -74,6 +74,7 @@ def load_pair_file_frames(cfg: DatasetConfig) -> list[tuple[PosedFrame, PosedFra
         raise ValueError("the dataset config names no pair_file")
     records = read_pair_file(cfg.pair_file)
     rotation = "cam_from_world" if cfg.format == "cambridge" else "world_from_cam"
-    pairs = [frames_from_record(r, cfg.root, rotation) for r in records]
-    keep = [p for p in pairs if (not cfg.scenes or p[0].scene in cfg.scenes)]
-    return [p for p in keep if p[0].scene not in cfg.exclude_scenes]
+    # Rows of scenes left out are not resolved: their images need not be on disk.
+    keep = [r for r in records if not cfg.scenes or r.scene_a in cfg.scenes]
+    keep = [r for r in keep if r.scene_a not in cfg.exclude_scenes]
+    return [frames_from_record(r, cfg.root, rotation) for r in keep]

@@ -282,6 +282,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
             "train features" if i == 0 else f"train features {i + 1}",
             progress,
             cfg.view_rotation,
+            crop_shift=cfg.crop_shift,
         )
         pool = mine_pairs(frames, bank.descriptors(), cfg=data.mining)
         if len(pool.query_indices) == 0:

@@ -6,7 +6,7 @@ import dataclasses
 import json
 
 from relformer_ros.bags.seven_scenes import ConvertOptions
-from relformer_ros.bags.synthetic import STAMP_FILE, cached_synthetic_bags
+from relformer_ros.bags.synthetic import STAMP_FILE, bags_stamp, cached_synthetic_bags
 from relformer_ros.bags.trajectory import read_segments, read_trajectory
 from relformer_ros.data.synthetic.generate import RenderConfig
 from relformer_ros.data.synthetic.scene import SceneConfig
@@ -55,3 +55,13 @@ def test_a_damaged_cache_is_rendered_again(tmp_path):
     (cache / "query" / "metadata.yaml").unlink()  # e.g. a render stopped half-way
     rebuilt = cached_synthetic_bags(CFG, 7, cache)
     assert not rebuilt.reused and (rebuilt.query / "metadata.yaml").is_file()
+
+
+def test_unset_camera_overrides_leave_older_stamps_valid():
+    """RenderConfig's fx/fy/cx/cy (None: the 7-Scenes camera) are not in the stamp unless set,
+    so bags rendered before the fields existed are still reused."""
+    options = ConvertOptions(progress=False)
+    plain = bags_stamp(RenderConfig(), 1, options)
+    assert not {"fx", "fy", "cx", "cy"} & set(plain["render"])
+    given = bags_stamp(RenderConfig(fx=200.0, fy=200.0, cx=160.0, cy=120.0), 1, options)
+    assert given["render"]["fx"] == 200.0 and given != plain

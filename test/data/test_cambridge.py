@@ -88,3 +88,12 @@ def test_missing_list_and_unchecked_images(scene):
         read_cambridge(scene, "test")
     (scene / "seq1" / "frame00001.png").unlink()
     assert len(read_cambridge(scene, "train", check_images=False)) == 2
+
+
+@pytest.mark.parametrize("lines", ["", "Visual Landmark Dataset V1\n", HEADER.rstrip("\n")])
+def test_a_list_with_fewer_than_three_header_lines_is_refused(scene, lines):
+    path = scene / "dataset_train.txt"
+    path.write_text(lines)
+    with pytest.raises(DataFormatError, match="expected 3 header lines") as err:
+        read_cambridge(scene, "train")
+    assert err.value.path == path and str(err.value).startswith(f"{path}")

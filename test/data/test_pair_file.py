@@ -78,9 +78,19 @@ def test_round_trip(published, tmp_path):
         np.testing.assert_allclose(a.position_b, b.position_b, atol=1e-8)
 
 
+def _touch_images(root: pathlib.Path, text: str = PUBLISHED) -> None:
+    """Empty files at the images the rows of ``text`` name (enough for the existence check)."""
+    for line in text.splitlines()[1:]:
+        a, b, scene_a, scene_b = line.split(",")[:4]
+        for scene, path in ((scene_a, a), (scene_b, b)):
+            image = root / scene / path.lstrip("/")
+            image.parent.mkdir(parents=True, exist_ok=True)
+            image.touch()
+
+
 def test_frames_from_and_to_records(published, tmp_path):
     row = read_pair_file(published)[1]
-    query, ref = frames_from_record(row, tmp_path / "7Scenes")
+    query, ref = frames_from_record(row, tmp_path / "7Scenes", check_images=False)
     assert query.image_path == tmp_path / "7Scenes" / "fire" / "seq-03" / "frame-000000.color.png"
     assert ref.sequence == "seq-02" and ref.scene == "fire"
     assert query.relative_image_path == row.path_a
@@ -139,6 +149,7 @@ def test_a_cambridge_pair_list_is_read_with_world_to_camera_rotations(published,
     from relformer_ros.training.frames import load_pair_file_frames
 
     row = read_pair_file(published)[1]
+    _touch_images(tmp_path)
     seven = load_pair_file_frames(DatasetConfig(root=str(tmp_path), pair_file=str(published)))
     cambridge = load_pair_file_frames(
         DatasetConfig(root=str(tmp_path), format="cambridge", pair_file=str(published))
@@ -147,3 +158,44 @@ def test_a_cambridge_pair_list_is_read_with_world_to_camera_rotations(published,
     np.testing.assert_allclose(seven[1][0].world_from_cam[:3, :3], R, atol=1e-12)
     np.testing.assert_allclose(cambridge[1][0].world_from_cam[:3, :3], R.T, atol=1e-12)
     np.testing.assert_allclose(cambridge[1][1].world_from_cam[:3, 3], row.position_b)
+
+
+def test_records_remember_their_file_and_line(published):
+    rows = read_pair_file(published)
+    assert [(r.source, r.line) for r in rows] == [(published, 2), (published, 3)]
+    made = record_from_frames(*frames_from_record(rows[0], "/d", check_images=False))
+    assert (made.source, made.line) == (None, None)
+
+
+def test_a_missing_image_names_the_pair_file_and_line(published, tmp_path):
+    root = tmp_path / "7Scenes"
+    _touch_images(root)
+    rows = read_pair_file(published)
+    assert frames_from_record(rows[1], root)[1].image_path.is_file()
+    missing = root / "fire" / "seq-02" / "frame-000837.color.png"
+    missing.unlink()
+    frames_from_record(rows[0], root)  # row 2 names other images
+    with pytest.raises(DataFormatError) as err:
+        frames_from_record(rows[1], root)
+    assert str(err.value) == f"{published}:3: image {missing} not found"
+    assert (err.value.path, err.value.line) == (published, 3)
+    # the training/evaluation loader checks when it resolves the rows against the root
+    from relformer_ros.training.config import DatasetConfig
+    from relformer_ros.training.frames import load_pair_file_frames
+
+    with pytest.raises(DataFormatError, match=f"{published}:3: image"):
+        load_pair_file_frames(DatasetConfig(root=str(root), pair_file=str(published)))
+    # a record made in memory names the image itself
+    made = record_from_frames(*frames_from_record(rows[1], root, check_images=False))
+    with pytest.raises(DataFormatError, match="image of a pair record not found") as err:
+        frames_from_record(made, root)
+    assert err.value.path == missing
+
+
+def test_a_byte_order_mark_is_not_part_of_the_header(published):
+    # spreadsheet exports often start with a UTF-8 BOM; it would glue onto "img_path_a"
+    published.write_text(PUBLISHED, encoding="utf-8-sig")
+    assert published.read_bytes().startswith(b"\xef\xbb\xbfimg_path_a,")
+    rows = read_pair_file(published)
+    assert len(rows) == 2 and rows[0].path_a == "/seq-03/frame-000000.color.png"
+    assert rows[1].line == 3

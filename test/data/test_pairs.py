@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -158,6 +159,86 @@ def test_mined_pairs_overlap_in_rendered_scene():
         cfg=PairMiningConfig(num_neighbors=3, max_distance=None, max_angle_deg=None),
     ).pairs()
     assert np.median([overlap(i, j) for i, j in by_appearance]) > 0.3
+
+
+@pytest.fixture(scope="module")
+def revisited_scene(tmp_path_factory, small_render_config):
+    """The shared small render config, but a mapping and a revisiting query pass of 20 frames
+    13 s apart each: the shared scene's 0.4 s sequences overlap fully within a sequence and
+    not at all across, which no descriptor could get wrong."""
+    from relformer_ros.data.synthetic.generate import render_scene
+    from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
+
+    cfg = dataclasses.replace(
+        small_render_config,
+        frames_per_sequence=20,
+        revisit="test",
+        trajectory=TrajectoryConfig(fps=1.5),
+    )
+    return render_scene(cfg, tmp_path_factory.mktemp("revisit") / "synth-007", 7)
+
+
+def test_pairs_mined_with_the_feature_bank_descriptor_overlap(revisited_scene):
+    """Training mines with ``FeatureBank.descriptors()`` (the pretrained backbone's pooled
+    features), not thumbnails: its pairs overlap in ground truth (rendered depth reprojected
+    through the true poses), and across passes it finds the views of the same content."""
+    import torch
+
+    from relformer_ros.data.image_io import read_depth
+    from relformer_ros.data.seven_scenes import read_seven_scenes
+    from relformer_ros.model.config import preset
+    from relformer_ros.model.relformer import build_model
+    from relformer_ros.training.feature_bank import compute_bank
+
+    frames = read_seven_scenes(revisited_scene, "all")
+    torch.manual_seed(0)
+    model = build_model(preset("tiny"))  # bundled ImageNet Lite0 weights, nothing downloaded
+    desc = compute_bank(model, frames, progress=False).descriptors()
+    assert desc.shape == (len(frames), 1280) and np.all(np.isfinite(desc))
+    depths = [read_depth(f.depth_path) for f in frames]
+    K = frames[0].intrinsics
+
+    def overlap(i: int, j: int) -> float:
+        a, b = frames[i], frames[j]
+        return depth_overlap(depths[i], K, a.world_from_cam, depths[j], K, b.world_from_cam, 2)
+
+    rng = np.random.default_rng(0)
+    random_pairs = [(i, j) for i, j in rng.integers(0, len(frames), size=(200, 2)) if i != j]
+    random_overlap = np.array([overlap(i, j) for i, j in random_pairs])
+    cross = [(i, j) for i, j in random_pairs if frames[i].sequence != frames[j].sequence]
+    random_cross = np.array([overlap(i, j) for i, j in cross])
+
+    cfg = PairMiningConfig(num_neighbors=5, max_distance=2.0, max_angle_deg=45.0)
+    pool = mine_pairs(frames, desc, cfg=cfg)
+    assert len(pool.query_indices) > 0.7 * len(frames)
+    mined = np.array([overlap(i, j) for i, j in pool.pairs()])
+    assert np.mean(mined > 0.1) > 0.9
+    assert np.median(mined) > 0.4 and np.median(mined) > 2 * np.median(random_overlap)
+    # The mapping pass's most similar frame to each query-pass frame, by descriptor alone
+    across = PairMiningConfig(
+        num_neighbors=1, max_distance=None, max_angle_deg=None, exclude_same_sequence=True
+    )
+    top = np.array([overlap(i, j) for i, j in mine_pairs(frames, desc, cfg=across).pairs()])
+    assert np.median(top) > 0.4 and np.median(top) > 2 * np.mean(random_cross)
+
+
+def test_rotation_angle_is_the_geodesic_rotation_error():
+    from scipy.spatial.transform import Rotation
+
+    from relformer_ros.geometry.errors import rotation_error_deg
+
+    rng = np.random.default_rng(0)
+    a, b = np.tile(np.eye(4), (5, 1, 1)), np.tile(np.eye(4), (5, 1, 1))
+    a[:, :3, :3] = Rotation.random(5, random_state=1).as_matrix()
+    b[:, :3, :3] = Rotation.random(5, random_state=2).as_matrix()
+    b[:, :3, 3] = rng.normal(size=(5, 3))  # translations do not matter
+    np.testing.assert_array_equal(
+        rotation_angle_deg(a, b), rotation_error_deg(a[:, :3, :3], b[:, :3, :3])
+    )
+    # a tiny turn stays accurate (arccos of the trace loses half its digits there)
+    tiny = np.eye(4)
+    tiny[:3, :3] = Rotation.from_rotvec([0.0, 1e-7, 0.0]).as_matrix()
+    assert rotation_angle_deg(np.eye(4), tiny) == pytest.approx(np.degrees(1e-7), rel=1e-6)
 
 
 def test_thumbnail_descriptor_reads_frames(rendered_scene):

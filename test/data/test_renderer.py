@@ -146,6 +146,44 @@ def test_trajectory_is_smooth_free_and_looks_at_content(scene, trajectory):
     assert np.all(R[:, 2, 1] < -0.5)
     np.testing.assert_array_equal(trajectory, generate_trajectory(scene, 90, seed=3))
     assert not np.array_equal(trajectory, generate_trajectory(scene, 90, seed=4))
+    # Gaze on content: the optical axis points at a landmark (poster centre, furniture top,
+    # solid) within 5 degrees most of the time (holds; turns and hand shake are the rest).
+    # A random direction does so about 4 % of the time in this scene.
+    assert _on_landmark_share(trajectory, scene.landmarks) > 0.7
+    # Occasional fast turns: 20 s sequences of the scene, each compared with the same sequence
+    # with fast turns switched off (same path, same turn draws, only the durations differ).
+    cfg = RenderConfig(frames_per_sequence=600, scene=SMALL_SCENE)
+    slow_cfg = dataclasses.replace(
+        cfg, trajectory=dataclasses.replace(cfg.trajectory, fast_turn_probability=0.0)
+    )
+    sequences = sequence_poses(scene, cfg, 11)
+    peaks = np.array([_angular_speed_deg(T, cfg.trajectory.fps).max() for T in sequences])
+    slow = np.array(
+        [
+            _angular_speed_deg(T, cfg.trajectory.fps).max()
+            for T in sequence_poses(scene, slow_cfg, 11)
+        ]
+    )
+    assert peaks.max() > 360.0  # e.g. 90 degrees in a 0.25 s turn
+    assert np.any(peaks > 2 * slow)
+    for T in sequences:
+        assert _on_landmark_share(T, scene.landmarks) > 0.7
+
+
+def _angular_speed_deg(poses: np.ndarray, fps: float) -> np.ndarray:
+    """(F - 1,) rotation speed in degrees per second between consecutive (F, 4, 4) poses."""
+    R = poses[:, :3, :3]
+    rel = np.einsum("nji,njk->nik", R[:-1], R[1:])
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    return np.degrees(np.arccos(cos)) * fps
+
+
+def _on_landmark_share(poses: np.ndarray, landmarks: np.ndarray, tol_deg: float = 5.0) -> float:
+    """Share of (F, 4, 4) poses whose optical axis passes within ``tol_deg`` of a landmark."""
+    to_landmark = landmarks[None] - poses[:, None, :3, 3]
+    to_landmark /= np.linalg.norm(to_landmark, axis=2, keepdims=True)
+    cos = np.einsum("fk,fmk->fm", poses[:, :3, 2], to_landmark).max(axis=1)
+    return float((cos > np.cos(np.radians(tol_deg))).mean())
 
 
 def _overlapping_share(queries: np.ndarray, mapping: np.ndarray) -> float:
@@ -300,3 +338,41 @@ def test_cli_renders_with_overrides(tmp_path):
 def test_render_config_validates():
     with pytest.raises(ValueError, match="test_sequences"):
         render_scene(RenderConfig(num_sequences=1, test_sequences=2), "/nonexistent", 0)
+
+
+def test_render_camera_has_square_pixels_and_4_3_sizes_keep_their_camera():
+    # 4:3 sizes give exactly the camera written to camera.txt before (rendered caches stay valid)
+    assert RenderConfig().intrinsics() == Intrinsics(320, 240, 292.5, 292.5, 160.0, 120.0)
+    assert RenderConfig().intrinsics().to_line() == "320 240 292.5 292.5 160.0 120.0"
+    full = Intrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
+    for w, h in [(64, 48), (80, 60), (96, 72), (400, 300), (1024, 768)]:
+        assert RenderConfig(width=w, height=h).intrinsics() == full.scaled(w, h)
+    # other shapes: one focal length for both axes (scaled to the width), centred
+    square = RenderConfig(width=320, height=320).intrinsics()
+    assert (square.fx, square.fy, square.cx, square.cy) == (292.5, 292.5, 160.0, 160.0)
+    wide = RenderConfig(width=80, height=64).intrinsics()
+    assert wide.fx == wide.fy == pytest.approx(73.125) and (wide.cx, wide.cy) == (40.0, 32.0)
+
+
+def test_render_camera_can_be_given_in_the_config_and_on_the_command_line(tmp_path):
+    from relformer_ros.config import ConfigError, from_dict
+    from relformer_ros.tools.render import build_parser, config_from_args
+
+    K = RenderConfig(width=64, height=48, focal=50.0, fy=52.0, cx=31.0).intrinsics()
+    assert (K.fx, K.fy, K.cx, K.cy) == (50.0, 52.0, 31.0, 24.0)
+    data = {"width": 64, "height": 48, "fx": 40, "fy": 41.5, "cx": 30, "cy": 25.5}
+    assert from_dict(RenderConfig, data).intrinsics() == Intrinsics(64, 48, 40.0, 41.5, 30.0, 25.5)
+    with pytest.raises(ConfigError, match=r"unknown key.*'fz'"):
+        from_dict(RenderConfig, {"fz": 40.0})
+    for bad in ({"focal": 0.0}, {"fx": -1.0}, {"fy": float("nan")}, {"cx": float("inf")}):
+        with pytest.raises(ConfigError, match=f"{next(iter(bad))} must be"):
+            from_dict(RenderConfig, bad)
+    config = tmp_path / "render.yaml"
+    config.write_text("width: 64\nheight: 48\ncy: 20.0\n")
+    args = build_parser().parse_args(["out", "--config", str(config), "--focal", "60"])
+    K = config_from_args(args).intrinsics()
+    assert (K.fx, K.fy, K.cx, K.cy) == (60.0, 60.0, 32.0, 20.0)
+    args = build_parser().parse_args(["out", "--intrinsics", "100", "101", "150", "110"])
+    assert config_from_args(args).intrinsics() == Intrinsics(320, 240, 100.0, 101.0, 150.0, 110.0)
+    with pytest.raises(SystemExit, match="focal must be"):
+        render_main([str(tmp_path / "bad"), "--focal", "0", "--quiet"])

@@ -172,3 +172,84 @@ def test_intrinsics_scaling():
     np.testing.assert_allclose(K.K, [[292.5, 0, 160], [0, 292.5, 120], [0, 0, 1]])
     assert K.scaled(640, 480) == Intrinsics.seven_scenes()
     assert K.to_line() == "320 240 292.5 292.5 160.0 120.0"
+
+
+@pytest.mark.parametrize("left", [("pose.txt",), ("pose.txt", "depth.png"), ("depth.png",)])
+def test_a_frame_without_its_colour_image_names_the_missing_image(scene, left):
+    # frames are found by their colour images: a lost image must not drop the frame silently
+    seq = scene / "seq-03"
+    (seq / "frame-000001.color.png").unlink()
+    for kind in {"pose.txt", "depth.png"} - set(left):
+        (seq / f"frame-000001.{kind}").unlink()
+    for split in ("train", "all"):
+        with pytest.raises(DataFormatError, match="colour image not found") as err:
+            read_seven_scenes(scene, split)
+        assert err.value.path == seq / "frame-000001.color.png"
+        assert all(f"frame-000001.{kind}" in str(err.value) for kind in left)
+    # the other split does not read seq-03
+    assert len(read_seven_scenes(scene, "test")) == 2
+
+
+def test_a_split_sequence_without_frames_names_split_file_line_and_folder(scene):
+    for f in (scene / "seq-03").iterdir():
+        f.unlink()
+    with pytest.raises(DataFormatError, match=r"seq-03, which holds no frames") as err:
+        read_seven_scenes(scene, "train")
+    assert str(err.value).startswith(f"{scene / 'TrainSplit.txt'}:2:")
+    assert err.value.line == 2
+    # ``all`` has no split line to blame: an empty folder just gives no frames
+    assert [f.sequence for f in read_seven_scenes(scene, "all")].count("seq-03") == 0
+
+
+def test_split_lists_missing_sequence_with_its_line(scene):
+    (scene / "TestSplit.txt").write_text("sequence2\n\nsequence7\n")
+    with pytest.raises(DataFormatError, match="seq-07 does not exist") as err:
+        read_seven_scenes(scene, "test")
+    assert err.value.line == 3
+
+
+def test_find_scenes_on_a_missing_root_names_it(tmp_path):
+    with pytest.raises(DataFormatError, match="dataset root not found") as err:
+        find_scenes(tmp_path / "nope")
+    assert err.value.path == tmp_path / "nope"
+    (tmp_path / "file").write_text("")
+    with pytest.raises(DataFormatError, match=r"file: dataset root not found"):
+        find_scenes(tmp_path / "file")
+
+
+def test_unreadable_or_wrongly_typed_depth_png_names_the_file(tmp_path):
+    import cv2
+
+    garbage = tmp_path / "garbage.depth.png"
+    garbage.write_bytes(b"not a png")
+    with pytest.raises(DataFormatError, match="not found or not readable") as err:
+        image_io.read_depth(garbage)
+    assert err.value.path == garbage
+    with pytest.raises(DataFormatError, match="not found or not readable"):
+        image_io.read_depth(tmp_path / "missing.depth.png")
+    eight_bit = tmp_path / "8bit.depth.png"  # 7-Scenes depth is uint16 millimetres
+    cv2.imwrite(str(eight_bit), np.full((4, 4), 200, np.uint8))
+    with pytest.raises(DataFormatError, match="expected 1-channel uint16, got uint8") as err:
+        image_io.read_depth(eight_bit)
+    assert str(err.value).startswith(f"{eight_bit}:")
+    colour = tmp_path / "colour.depth.png"
+    cv2.imwrite(str(colour), np.full((4, 4, 3), 1000, np.uint16))
+    with pytest.raises(DataFormatError, match=r"uint16 \(4, 4, 3\)"):
+        image_io.read_depth(colour)
+
+
+@pytest.mark.parametrize(("width", "height"), [(320, 320), (640, 360), (100, 400), (1, 1)])
+def test_seven_scenes_camera_has_square_pixels_and_a_centred_principal_point(width, height):
+    K = Intrinsics.seven_scenes(width, height)
+    assert (K.width, K.height) == (width, height)
+    assert K.fx == K.fy == pytest.approx(585.0 * width / 640, rel=1e-15)
+    assert K.cx == pytest.approx(width / 2, rel=1e-15) and K.cy == pytest.approx(height / 2)
+
+
+def test_seven_scenes_camera_at_4_3_sizes_is_exactly_the_scaled_camera():
+    # cameras written to camera.txt (and rendered caches) before square pixels stay bit for bit
+    full = Intrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
+    for width in range(4, 4001, 4):
+        height = width * 3 // 4
+        assert Intrinsics.seven_scenes(width, height) == full.scaled(width, height), width
+    assert Intrinsics.seven_scenes(96, 72).to_line() == full.scaled(96, 72).to_line()

@@ -7,7 +7,7 @@ import torch
 
 from relformer_ros.config import replace
 from relformer_ros.model.config import preset
-from relformer_ros.training.config import DatasetConfig
+from relformer_ros.training.config import DatasetConfig, TrainConfig
 from relformer_ros.training.feature_bank import FeatureBank, bank_key
 from relformer_ros.training.frames import load_frames
 
@@ -123,3 +123,93 @@ def test_banks_concatenate_in_order_and_a_plain_part_gets_identity_turns():
         FeatureBank.cat([bank(1, 0.0, False), one_copy])
     with pytest.raises(ValueError, match="some banks store trans"):
         FeatureBank.cat([bank(1, 0.0, False), dataclasses.replace(bank(1, 0.0, False), trans=None)])
+
+
+def _fixed_frames():
+    """Three frames at fixed (absent) paths and poses: keys that depend on nothing local."""
+    import pathlib
+
+    import numpy as np
+
+    from relformer_ros.data.frame import PosedFrame
+
+    root = pathlib.Path("/nonexistent/relformer-key-test/scene")
+    frames = []
+    for i in range(3):
+        T = np.eye(4)
+        T[0, 3] = 0.5 * i
+        image = root / "seq-01" / f"frame-{i:06d}.color.png"
+        frames.append(PosedFrame(image, T, "scene", "seq-01", root))
+    return frames
+
+
+# Keys of the two shipped recipes (the base and the shipped model's) on ``_fixed_frames``, as
+# computed before ``crop_shift`` existed: a changed value here means every cache of these runs
+# would be recomputed. Update only with a BANK_VERSION bump (or a deliberate key change).
+_SHIPPED_KEYS = {"default.yaml": "c66b5a5d71234866", "turned.yaml": "cbb52de8677b9b4c"}
+
+
+@pytest.mark.parametrize("name", sorted(_SHIPPED_KEYS))
+def test_the_default_crop_keeps_the_keys_of_existing_caches(name):
+    import pathlib
+
+    from relformer_ros.training.config import load_train_config
+
+    path = pathlib.Path(__file__).parents[2] / "config" / "train" / name
+    cfg = load_train_config(path)
+    assert cfg.crop_shift == 0
+    frames = _fixed_frames()
+    args = (cfg.model, frames, cfg.feature_copies, cfg.seed, cfg.view_rotation)
+    assert bank_key(*args) == bank_key(*args, cfg.crop_shift) == _SHIPPED_KEYS[name]
+
+
+def test_a_crop_shift_other_than_the_default_gets_its_own_cache():
+    from relformer_ros.training.feature_bank import DEFAULT_CROP_SHIFT
+
+    default = {f.name: f.default for f in dataclasses.fields(TrainConfig)}["crop_shift"]
+    assert DEFAULT_CROP_SHIFT == 0 and default == DEFAULT_CROP_SHIFT
+    cfg, frames = preset("tiny"), _fixed_frames()
+    centred = bank_key(cfg, frames, 2, 0)
+    assert bank_key(cfg, frames, 2, 0, crop_shift=0) == centred
+    keys = {bank_key(cfg, frames, 2, 0, crop_shift=s) for s in (None, 4, 8)}
+    assert len(keys) == 3 and centred not in keys
+    # one copy is the test-time view only: no crop to shift, the cache is shared
+    assert bank_key(cfg, frames, 1, 0, crop_shift=None) == bank_key(cfg, frames, 1, 0)
+
+
+def test_crop_shift_reaches_the_train_time_views(tiny_scenes_root):
+    from relformer_ros.model.relformer import build_model
+    from relformer_ros.training.feature_bank import compute_bank, transform_config
+
+    assert transform_config(preset("tiny")).max_shift == 0
+    assert transform_config(preset("tiny"), max_shift=None).max_shift is None
+    frames = load_frames(DatasetConfig(root=str(tiny_scenes_root), split="train"))[:3]
+    torch.manual_seed(0)
+    model = build_model(preset("tiny")).eval()
+    args = (model, frames, 2, 0, torch.float32)
+    centred = compute_bank(*args, progress=False)
+    assert torch.equal(compute_bank(*args, progress=False, crop_shift=0).trans, centred.trans)
+    paper = compute_bank(*args, progress=False, crop_shift=None)  # the paper's random crop
+    test_rows = torch.arange(3) * 2
+    assert torch.equal(paper.trans[test_rows], centred.trans[test_rows])
+    assert not torch.allclose(paper.trans[test_rows + 1], centred.trans[test_rows + 1])
+
+
+def test_train_config_reads_crop_shift_from_yaml(tmp_path):
+    from relformer_ros.config import ConfigError
+    from relformer_ros.training.config import load_train_config
+
+    path = tmp_path / "train.yaml"
+    frozen = "model: {backbone: {freeze: true}}\n"
+    path.write_text(frozen)
+    assert load_train_config(path).crop_shift == 0
+    path.write_text(frozen + "crop_shift: null\n")
+    assert load_train_config(path).crop_shift is None
+    path.write_text(frozen + "crop_shift: 12\n")
+    assert load_train_config(path).crop_shift == 12
+    path.write_text(frozen + "crop_shift: -1\n")
+    with pytest.raises(ConfigError, match="crop_shift must be >= 0"):
+        load_train_config(path)
+    path.write_text(frozen + "crop_shift: 1.5\n")
+    with pytest.raises(ConfigError, match="crop_shift"):
+        load_train_config(path)

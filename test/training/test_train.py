@@ -229,6 +229,22 @@ def test_turned_views_train_and_need_copies(tiny_scenes_root, tmp_path):
     assert load_train_config(tmp_path / "turned" / "config.yaml").view_rotation.max_yaw_deg == 8.0
 
 
+def test_the_paper_random_crop_reaches_training(tiny_scenes_root, tmp_path):
+    """crop_shift: null (the paper's random crop) gives the train bank its own cache and other
+    weights than the default centred crop."""
+    centred = train(_cfg(tiny_scenes_root, tmp_path / "centred", epochs=1), progress=False)
+    random_crop = train(
+        _cfg(tiny_scenes_root, tmp_path / "random", epochs=1, crop_shift=None), progress=False
+    )
+    banks = [sorted(p.name for p in (tmp_path / d / "cache").glob("features-*.pt")) for d in
+             ("centred", "random")]  # fmt: skip
+    # the validation bank (one copy, always centred) is shared; the train banks differ
+    assert len(banks[0]) == len(banks[1]) == 2 and len(set(banks[0]) & set(banks[1])) == 1
+    fp = [load_checkpoint(r.last_checkpoint)[2]["fingerprint"] for r in (centred, random_crop)]
+    assert fp[0] != fp[1]
+    assert load_train_config(tmp_path / "random" / "config.yaml").crop_shift is None
+
+
 def test_extra_training_datasets_are_mined_apart_and_trained_on_together(
     tiny_scenes_root, tmp_path
 ):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import pathlib
 from collections.abc import Callable
 from typing import Literal
@@ -12,7 +13,7 @@ import numpy as np
 import yaml
 
 from relformer_ros.atomic import atomic_write_text
-from relformer_ros.config import to_dict
+from relformer_ros.config import ConfigError, to_dict
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.synthetic.raycast import Renderer
 from relformer_ros.data.synthetic.scene import Scene, SceneConfig, generate_scene
@@ -26,11 +27,20 @@ SCENE_INFO_FILE = "synthetic.yaml"
 
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
-    """What ``render_scene`` writes; defaults give a 7-Scenes-like camera at 320x240."""
+    """What ``render_scene`` writes; defaults give a 7-Scenes-like camera at 320x240.
+
+    The camera is ``Intrinsics.seven_scenes(width, height)`` (585 px at 640 px across, square
+    pixels, centred) unless ``focal`` (both focal lengths) or ``fx``/``fy``/``cx``/``cy`` (each
+    one, taking precedence over ``focal``) are given, all in pixels.
+    """
 
     width: int = 320
     height: int = 240
-    focal: float | None = None  # pixels; None: 7-Scenes' 585 at 640 px, scaled to ``width``
+    focal: float | None = None  # None: 7-Scenes' 585 at 640 px, both scaled by width / 640
+    fx: float | None = None  # None: ``focal`` or the default
+    fy: float | None = None
+    cx: float | None = None  # None: the image centre
+    cy: float | None = None
     num_sequences: int = 4
     frames_per_sequence: int = 500
     test_sequences: int = 1  # the last this-many sequences are listed in TestSplit.txt
@@ -45,12 +55,27 @@ class RenderConfig:
     scene: SceneConfig = dataclasses.field(default_factory=SceneConfig)
     trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
 
+    def __post_init__(self) -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ConfigError(f"width and height must be positive, got {self.width}x{self.height}")
+        for name in ("focal", "fx", "fy"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be a positive number of pixels, got {v}")
+        for name in ("cx", "cy"):
+            v = getattr(self, name)
+            if v is not None and not math.isfinite(v):
+                raise ConfigError(f"{name} must be a finite number of pixels, got {v}")
+
     def intrinsics(self) -> Intrinsics:
         """The render camera."""
         K = Intrinsics.seven_scenes(self.width, self.height)
         if self.focal is not None:
             K = dataclasses.replace(K, fx=float(self.focal), fy=float(self.focal))
-        return K
+        given = {
+            k: float(v) for k in ("fx", "fy", "cx", "cy") if (v := getattr(self, k)) is not None
+        }
+        return dataclasses.replace(K, **given)
 
 
 def sequence_poses(scene: Scene, cfg: RenderConfig, seed: int) -> list[np.ndarray]:

@@ -1,5 +1,8 @@
-"""CPU ray-casting renderer: one primary ray per pixel against the room, boxes, cylinders and
-spheres (vectorised numpy), textured and Lambert-shaded, returning colour and z-depth."""
+"""CPU ray-casting renderer returning colour and z-depth.
+
+One primary ray per pixel against the room, boxes, cylinders and spheres (vectorised numpy),
+textured and Lambert-shaded.
+"""
 
 from __future__ import annotations
 

@@ -85,8 +85,10 @@ class Scene:
     landmarks: np.ndarray
 
     def clearance(self, points: np.ndarray) -> np.ndarray:
-        """(P,) distance from each of (P, 3) points to the nearest surface (<= 0 inside a solid
-        or outside the room)."""
+        """(P,) distance from each of (P, 3) points to the nearest surface.
+
+        It is <= 0 inside a solid or outside the room.
+        """
         p = np.atleast_2d(np.asarray(points, dtype=np.float64))
         d = np.min(np.concatenate([p - self.room_lo, self.room_hi - p], axis=1), axis=1)
         for c, h, yaw in zip(self.box_center, self.box_half, self.box_yaw, strict=True):

@@ -1,5 +1,8 @@
-"""Texture bank for synthetic scenes: real photographs (scikit-image's bundled images) and
-procedural patterns, varied per scene by seed, stored as one square mip-mapped atlas."""
+"""Texture bank for synthetic scenes, stored as one square mip-mapped atlas.
+
+Real photographs (scikit-image's bundled images) and procedural patterns, varied per scene by
+seed.
+"""
 
 from __future__ import annotations
 

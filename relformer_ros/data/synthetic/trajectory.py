@@ -1,5 +1,8 @@
-"""Hand-held-like camera trajectories through a synthetic scene: smooth paths in free space,
-gaze that moves between content (posters, furniture) with occasional fast turns, and shake."""
+"""Hand-held-like camera trajectories through a synthetic scene.
+
+Smooth paths in free space, gaze that moves between content (posters, furniture) with
+occasional fast turns, and hand shake.
+"""
 
 from __future__ import annotations
 
@@ -254,8 +257,11 @@ def _revisit(
     guide: np.ndarray,
     speeds: np.ndarray,
 ) -> np.ndarray:
-    """Poses of a pass over ``guide``'s area: its path offset sideways, its gaze turned away by
-    a slowly varying yaw/pitch of up to ``cfg.revisit_gaze_deg``."""
+    """Poses of a pass over ``guide``'s area, its path offset sideways and its gaze turned.
+
+    The gaze turns away from the guide's by a slowly varying yaw/pitch of up to
+    ``cfg.revisit_gaze_deg``.
+    """
     path, guide_forwards = _revisit_path(scene, rng, cfg, guide)
     positions = _resample(path, speeds, cfg.fps)
     forwards = _along(path, guide_forwards, speeds, cfg.fps)
@@ -270,8 +276,10 @@ def _shaken_poses(
     forwards: np.ndarray,
     wander: float,
 ) -> np.ndarray:
-    """(F, 4, 4) poses at ``positions`` looking along ``forwards``, plus hand shake and a slow
-    yaw/pitch wander of amplitude ``wander`` (radians)."""
+    """(F, 4, 4) poses at ``positions`` looking along ``forwards``, shaken and wandering.
+
+    Hand shake plus a slow yaw/pitch wander of amplitude ``wander`` (radians).
+    """
     num_frames, fps = len(positions), cfg.fps
     max_pitch = np.deg2rad(cfg.max_pitch_deg)
     shake = np.deg2rad(cfg.shake_deg)

@@ -96,8 +96,10 @@ class SevenScenesWriter:
             image_io.write_depth(f"{stem}.depth.png", depth, level)
 
     def write_splits(self, train: Iterable[int], test: Iterable[int]) -> None:
-        """Write TrainSplit.txt and TestSplit.txt listing 1-based sequence numbers, once every
-        queued image is written (the split files mark the scene complete)."""
+        """Write TrainSplit.txt and TestSplit.txt listing 1-based sequence numbers.
+
+        Written once every queued image is on disk (the split files mark the scene complete).
+        """
         self._wait()
         write_split_file(self.scene_dir / SPLIT_FILES["train"], train)
         write_split_file(self.scene_dir / SPLIT_FILES["test"], test)
