@@ -1,4 +1,4 @@
-# Real-time CPU preset (sizes chosen by measurement, see docs/model.md).
+# Real-time CPU preset: the shipped model's architecture (chosen by measurement, docs/model.md).
 # Copy of relformer_ros.model.config preset 'cpu'; load with relformer_ros.config.load(ModelConfig, path).
 preset: cpu
 variant: transformer
@@ -11,9 +11,13 @@ backbone: {name: efficientnet-lite0, pretrained: true, weights_path: null, freez
   frozen_stages: 0}
 trans:
   endpoint: reduction_4
-  pool: 1
+  pool: 2
+  pool_mode: average
+  pair_kernel: 3
   transformer: {d_model: 256, layers: 2, heads: 4, ff: 512, dropout: 0.1}
 rot:
   endpoint: reduction_3
-  pool: 2
+  pool: 4
+  pool_mode: average
+  pair_kernel: 3
   transformer: {d_model: 256, layers: 2, heads: 4, ff: 512, dropout: 0.1}

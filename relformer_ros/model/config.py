@@ -101,8 +101,8 @@ class BranchConfig:
     endpoint: backbone endpoint ``reduction_1`` .. ``reduction_5`` (strides 2..32; at 224 input
         ``reduction_3`` is 28×28×40, ``reduction_4`` 14×14×112, ``reduction_5`` 7×7×320).
     pool: reduce the endpoint map by this factor before pairing (1 = off); the cpu preset
-        uses it to shorten the rotation sequence. Applied in ``extract``, so stored anchor
-        features are already reduced.
+        pools both maps to 7×7 (translation by 2, rotation by 4). Applied in ``extract``, so
+        stored anchor features are already reduced.
     pool_mode: how ``pool`` reduces the map: ``average`` (average pooling: each cell of the
         reduced map is the mean of its pool×pool block, so where inside the block a feature
         lies is lost) or ``unshuffle`` (space to depth, ``pixel_unshuffle``: the block's cells
@@ -205,14 +205,15 @@ def branch_map_size(cfg: ModelConfig, branch: str) -> tuple[int, int]:
 
 _PAPER = ModelConfig()
 
-# Chosen by measurement on the 2-core CPU (docs/model.md): C_h 256, 2 layers, 4 heads and the
-# rotation map pooled 28×28 -> 14×14 cut the two branches from 218 ms to 7.6 ms per pair, with no
-# measurable accuracy cost in a short synthetic study.
+# The architecture of the shipped model (docs/model.md, "How the cpu preset was chosen"):
+# C_h 256, 2 layers and 4 heads per branch; both maps pooled to 7×7 (translation 14×14 / 2, rotation 28×28 / 4) with a
+# 3×3 pair projection, chosen by training on the synthetic benchmark (a rotation of ~6° moves the
+# content by one 7×7 cell, within the 3×3 kernel's reach) and by latency on the 2-core CPU.
 _CPU_TRANSFORMER = TransformerConfig(d_model=256, layers=2, heads=4, ff=512, dropout=0.1)
 _CPU = ModelConfig(
     preset="cpu",
-    trans=BranchConfig(endpoint="reduction_4", pool=1, transformer=_CPU_TRANSFORMER),
-    rot=BranchConfig(endpoint="reduction_3", pool=2, transformer=_CPU_TRANSFORMER),
+    trans=BranchConfig(endpoint="reduction_4", pool=2, pair_kernel=3, transformer=_CPU_TRANSFORMER),
+    rot=BranchConfig(endpoint="reduction_3", pool=4, pair_kernel=3, transformer=_CPU_TRANSFORMER),
 )
 
 # Contract tests only: 64×64 input (4×4 / 8×8 maps). The backbone keeps the bundled ImageNet
