@@ -206,9 +206,10 @@ def branch_map_size(cfg: ModelConfig, branch: str) -> tuple[int, int]:
 _PAPER = ModelConfig()
 
 # The architecture of the shipped model (docs/model.md, "How the cpu preset was chosen"):
-# C_h 256, 2 layers and 4 heads per branch; both maps pooled to 7×7 (translation 14×14 / 2, rotation 28×28 / 4) with a
-# 3×3 pair projection, chosen by training on the synthetic benchmark (a rotation of ~6° moves the
-# content by one 7×7 cell, within the 3×3 kernel's reach) and by latency on the 2-core CPU.
+# C_h 256, 2 layers and 4 heads per branch; both maps pooled to 7×7 (translation 14×14 / 2,
+# rotation 28×28 / 4) with a 3×3 pair projection, chosen by training on the synthetic benchmark
+# (a rotation of ~6° moves the content by one 7×7 cell, within the 3×3 kernel's reach) and by
+# latency on the 2-core CPU.
 _CPU_TRANSFORMER = TransformerConfig(d_model=256, layers=2, heads=4, ff=512, dropout=0.1)
 _CPU = ModelConfig(
     preset="cpu",
