@@ -25,13 +25,16 @@ def source_checkout() -> Path | None:
 
 
 def _share_candidates() -> list[Path]:
-    prefixes = [Path(sys.prefix)]
-    prefixes += [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    # A colcon install puts the package at <prefix>/lib/python3.X/site-packages/relformer_ros.
+    # This module's own install prefix first: a colcon or pip install puts the package at
+    # <prefix>/lib/python3.X/site-packages/relformer_ros and its data at <prefix>/share, so a
+    # stale share folder of another prefix (AMENT_PREFIX_PATH, the interpreter's) never wins.
+    prefixes = []
     here = Path(__file__).resolve().parents
     if len(here) > 4:
         prefixes.append(here[4])
-    return [prefix / "share" / PACKAGE for prefix in prefixes]
+    prefixes += [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(Path(sys.prefix))
+    return [prefix / "share" / PACKAGE for prefix in dict.fromkeys(prefixes)]
 
 
 def share_dir() -> Path:

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from packaging.requirements import Requirement
-from packaging.version import Version
+from packaging.version import InvalidVersion, Version
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,14 +39,28 @@ def main(argv: list[str] | None = None) -> int:
         ROOT / "requirements.txt",
         ROOT / "constraints.txt",
     ]
-    installed = {canonical(d.metadata["Name"]): d.version for d in md.distributions()}
+    installed: dict[str, str] = {}
     problems = []
+    for dist in md.distributions():
+        name = dist.metadata["Name"] if dist.metadata is not None else None
+        if not name:  # a half-written install: a dist-info folder without METADATA
+            problems.append(f"a package without metadata at {getattr(dist, '_path', '?')}")
+            continue
+        key = canonical(name)
+        if key in installed and installed[key] != dist.version:
+            problems.append(f"{name} is installed twice ({installed[key]} and {dist.version})")
+        installed[key] = dist.version
     for file in files:
         for req in pins(file):
             have = installed.get(canonical(req.name))
             if have is None:
                 problems.append(f"{file.name}: {req.name} is not installed")
-            elif not req.specifier.contains(Version(have), prereleases=True):
+                continue
+            try:
+                ok = req.specifier.contains(Version(have), prereleases=True)
+            except InvalidVersion:
+                ok = False
+            if not ok:
                 problems.append(f"{file.name}: {req.name} {have} installed, {req.specifier} pinned")
     for p in problems:
         print(f"[setup] error: {p}", file=sys.stderr)

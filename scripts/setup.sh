@@ -56,11 +56,22 @@ pip_install() {
     exit "$status"
   fi
 }
-log "installing pinned dependencies (requirements.txt, locked by constraints.txt)"
 pip_install pip==26.3
-pip_install -r requirements.txt -c constraints.txt
+# The lock is used while it was made from this requirements.txt (its header holds the hash).
+req_hash="# requirements.txt sha256 $(sha256sum requirements.txt | cut -d' ' -f1)"
+if grep -qxF "$req_hash" constraints.txt; then
+  log "installing pinned dependencies (requirements.txt, locked by constraints.txt)"
+  pip_install -r requirements.txt -c constraints.txt
+  pin_files=(requirements.txt constraints.txt)
+else
+  log "warning: constraints.txt was made from another requirements.txt: installing without it;"
+  log "         refresh it with: .venv/bin/python scripts/lock_requirements.py"
+  pip_install -r requirements.txt
+  pin_files=(requirements.txt)
+fi
 # Every pin honoured (a failed or partial install must not leave old versions behind silently).
-"$py" scripts/check_pins.py || { echo "[setup] error: the venv does not match the pins" >&2; exit 1; }
+"$py" scripts/check_pins.py "${pin_files[@]}" \
+  || { echo "[setup] error: the venv does not match the pins" >&2; exit 1; }
 
 log "patching the ROS wheels' CMake exports for this Python"
 "$py" scripts/patch_wheel_cmake.py "$venv"

@@ -79,7 +79,7 @@ def test_pins_are_checked_and_the_lock_is_current(tmp_path):
 
     sys.path.insert(0, str(ROOT / "scripts"))
     try:
-        from lock_requirements import canonical, closure, read_requirements
+        from lock_requirements import canonical, closure, read_requirements, requirements_hash
     finally:
         sys.path.remove(str(ROOT / "scripts"))
     resolved = closure(read_requirements(ROOT / "requirements.txt"))
@@ -87,6 +87,10 @@ def test_pins_are_checked_and_the_lock_is_current(tmp_path):
         canonical(r.name): str(r.specifier) for r in read_requirements(ROOT / "constraints.txt")
     }
     assert locked == {canonical(n): f"=={v}" for n, v in resolved.items()}
+    # setup uses the lock only while its header names this requirements.txt
+    assert requirements_hash() in (ROOT / "constraints.txt").read_text().splitlines()
+    # no local build labels (torch's "+cpu"): the lock must resolve on a plain registry too
+    assert not [r for r in read_requirements(ROOT / "constraints.txt") if "+" in str(r.specifier)]
 
 
 def test_every_tool_has_a_console_script():

@@ -70,6 +70,10 @@ def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:
     for key in ("fx", "fy", "cx", "cy"):
         if render.get(key) is None:
             render.pop(key, None)
+    if cfg.width * 3 != cfg.height * 4:
+        # The default camera of non-4:3 sizes changed on 2026-12-17 (square pixels): such bags
+        # record the camera itself, so ones rendered with the old camera are not reused.
+        render["camera"] = cfg.intrinsics().to_line()
     stamp = {
         "version": STAMP_VERSION,
         "seed": int(seed),

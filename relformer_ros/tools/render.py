@@ -62,6 +62,9 @@ def config_from_args(args: argparse.Namespace) -> RenderConfig:
     intrinsics = getattr(args, "intrinsics", None)
     if intrinsics is not None:
         overrides.update(zip(("fx", "fy", "cx", "cy"), intrinsics, strict=True))
+    elif overrides["focal"] is not None:
+        # --focal sets both focal lengths, also over fx/fy the YAML file may give
+        cfg = dataclasses.replace(cfg, fx=None, fy=None)
     return dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
 
 

@@ -65,3 +65,7 @@ def test_unset_camera_overrides_leave_older_stamps_valid():
     assert not {"fx", "fy", "cx", "cy"} & set(plain["render"])
     given = bags_stamp(RenderConfig(fx=200.0, fy=200.0, cx=160.0, cy=120.0), 1, options)
     assert given["render"]["fx"] == 200.0 and given != plain
+    # a non-4:3 size records its camera (its default changed: square pixels since 2026-12-17)
+    square = bags_stamp(RenderConfig(width=64, height=64), 1, options)
+    assert square["render"]["camera"] == RenderConfig(width=64, height=64).intrinsics().to_line()
+    assert "camera" not in plain["render"]

@@ -368,9 +368,10 @@ def test_render_camera_can_be_given_in_the_config_and_on_the_command_line(tmp_pa
         with pytest.raises(ConfigError, match=f"{next(iter(bad))} must be"):
             from_dict(RenderConfig, bad)
     config = tmp_path / "render.yaml"
-    config.write_text("width: 64\nheight: 48\ncy: 20.0\n")
+    config.write_text("width: 64\nheight: 48\ncy: 20.0\nfx: 40.0\n")
     args = build_parser().parse_args(["out", "--config", str(config), "--focal", "60"])
     K = config_from_args(args).intrinsics()
+    # --focal sets both focal lengths, over the file's fx too; the file's cy stays
     assert (K.fx, K.fy, K.cx, K.cy) == (60.0, 60.0, 32.0, 20.0)
     args = build_parser().parse_args(["out", "--intrinsics", "100", "101", "150", "110"])
     assert config_from_args(args).intrinsics() == Intrinsics(320, 240, 100.0, 101.0, 150.0, 110.0)

@@ -8,13 +8,14 @@ import pathlib
 import numpy as np
 import pytest
 
-from relformer_ros.config import from_dict, load_yaml
+from relformer_ros.config import from_dict, load_yaml, replace, to_dict
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig, evaluate
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.checkpoint import load_checkpoint
+from relformer_ros.model.config import preset
 from relformer_ros.models import default_model_path
 from relformer_ros.training.config import DatasetConfig
 
@@ -28,6 +29,8 @@ def test_the_default_model_ships_inside_the_package():
     _, cfg, meta = load_checkpoint(path)
     assert cfg.preset == "cpu" and cfg.translation_frame == "reference"
     assert len(meta["fingerprint"]) == 64
+    # the cpu preset names the shipped architecture (only the training-time freeze differs)
+    assert replace(cfg, backbone={**to_dict(cfg.backbone), "freeze": False}) == preset("cpu")
 
 
 @pytest.mark.slow

@@ -106,6 +106,6 @@ def test_training_beats_the_identity_prediction_on_held_out_pairs():
         f"median rot {rot_err:.2f}° vs identity {rot_identity:.2f}°, "
         f"pos {pos_err:.3f} m vs zero motion {pos_identity:.3f} m"
     )
-    # Identity is ~20° and ~0.55 m here; trained, about 0.3x and 0.5x of them on this machine.
+    # Measured here: identity 20.29° / 0.457 m, trained 5.47° / 0.281 m (0.27x and 0.61x).
     assert rot_err < 0.7 * rot_identity
     assert pos_err < 0.75 * pos_identity

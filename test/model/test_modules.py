@@ -124,11 +124,13 @@ def test_preset_maps_tokens_and_encodings_at_224(name):
     model = build_model(cfg).eval()
     with torch.no_grad():
         feats = model.extract(torch.zeros(1, 3, 224, 224))
-    expected = {"paper": {"trans": (112, 14, 14), "rot": (40, 28, 28)}}.get(
-        name, {"trans": (112, 7, 7), "rot": (40, 7, 7)}
-    )
+    # (channels, map height, width, pair-projection kernel)
+    expected = {
+        "paper": {"trans": (112, 14, 14, 1), "rot": (40, 28, 28, 1)},
+        "cpu": {"trans": (112, 7, 7, 3), "rot": (40, 7, 7, 3)},
+    }[name]
     for branch in ("trans", "rot"):
-        c, h, w = expected[branch]
+        c, h, w, k = expected[branch]
         assert tuple(getattr(feats, branch).shape) == (1, c, h, w)
         assert branch_map_size(cfg, branch) == (h, w)
         agg = getattr(model, branch).agg
@@ -137,5 +139,4 @@ def test_preset_maps_tokens_and_encodings_at_224(name):
         assert agg.pos.row_embed.shape == (h + 1, d // 2)
         assert agg.pos.col_embed.shape == (w + 1, d // 2)
         proj = getattr(model, branch).proj.conv
-        k = getattr(cfg, branch).pair_kernel
         assert tuple(proj.weight.shape) == (d, 2 * c, k, k)

@@ -175,11 +175,12 @@ def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone_and
 
 def test_dotted_overrides_replace_nested_keys_and_reject_typos(tmp_path):
     path = tmp_path / "t.yaml"
-    path.write_text("model: {preset: cpu, backbone: {freeze: true}, rot: {pool: 4}}\nepochs: 3\n")
+    # values unlike the cpu preset's (rot: pool 4, pair_kernel 3), so ignoring them would show
+    path.write_text("model: {preset: cpu, backbone: {freeze: true}, rot: {pool: 2}}\nepochs: 3\n")
     cfg = load_train_config(
-        path, ["model.variant=conv", "model.rot.pair_kernel=3", "optim.lr=2e-3", "epochs=5"]
+        path, ["model.variant=conv", "model.rot.pair_kernel=5", "optim.lr=2e-3", "epochs=5"]
     )
-    assert (cfg.model.variant, cfg.model.rot.pair_kernel, cfg.model.rot.pool) == ("conv", 3, 4)
+    assert (cfg.model.variant, cfg.model.rot.pair_kernel, cfg.model.rot.pool) == ("conv", 5, 2)
     assert cfg.optim.lr == 2e-3 and cfg.epochs == 5
     with pytest.raises(ConfigError, match="variantt"):
         load_train_config(path, ["model.variantt=conv"])
