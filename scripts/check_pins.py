@@ -9,29 +9,13 @@ in place by a failed install) stops setup instead of passing silently.
 from __future__ import annotations
 
 import importlib.metadata as md
-import re
 import sys
 from pathlib import Path
 
-from packaging.requirements import Requirement
+from lock_requirements import canonical, read_requirements
 from packaging.version import InvalidVersion, Version
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def canonical(name: str) -> str:
-    return re.sub(r"[-_.]+", "-", name).lower()
-
-
-def pins(path: Path) -> list[Requirement]:
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        line = line.split("#", 1)[0].strip()
-        if line:
-            out.append(Requirement(line))
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,7 +35,10 @@ def main(argv: list[str] | None = None) -> int:
             problems.append(f"{name} is installed twice ({installed[key]} and {dist.version})")
         installed[key] = dist.version
     for file in files:
-        for req in pins(file):
+        if not file.is_file():
+            problems.append(f"{file}: no such requirements file")
+            continue
+        for req in read_requirements(file):
             have = installed.get(canonical(req.name))
             if have is None:
                 problems.append(f"{file.name}: {req.name} is not installed")

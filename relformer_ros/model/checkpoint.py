@@ -184,21 +184,15 @@ def load_checkpoint(
             f"{'...' if len(missing_keys) > 5 else ''} ({len(missing_keys)}), unexpected "
             f"{unexpected[:5]}{'...' if len(unexpected) > 5 else ''} ({len(unexpected)})"
         )
-    bad = [
-        f"{k}: stored {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
-        for k in own
-        if state[k].shape != own[k].shape
-    ]
-    if bad:
-        raise CheckpointError(f"{path}: shape mismatch: {'; '.join(bad[:5])}")
-    # load_state_dict would cast silently (e.g. float16 weights into the float32 model).
-    bad = [
-        f"{k}: stored {state[k].dtype} vs model {own[k].dtype}"
-        for k in own
-        if state[k].dtype != own[k].dtype
-    ]
-    if bad:
-        raise CheckpointError(f"{path}: dtype mismatch: {'; '.join(bad[:5])}")
+    # Shapes, then dtypes: load_state_dict would cast silently (float16 weights into float32).
+    for what, of in (("shape", lambda t: tuple(t.shape)), ("dtype", lambda t: t.dtype)):
+        bad = [
+            f"{k}: stored {of(state[k])} vs model {of(own[k])}"
+            for k in own
+            if of(state[k]) != of(own[k])
+        ]
+        if bad:
+            raise CheckpointError(f"{path}: {what} mismatch: {'; '.join(bad[:5])}")
     model.load_state_dict(state, strict=True)
     model.to(map_location)
     meta = {"fingerprint": fp, "format_version": version, "extra": payload["extra"]}
