@@ -26,7 +26,7 @@ fi
 inputs_hash() {
   {
     cat requirements.txt constraints.txt setup.py setup.cfg package.xml scripts/setup.sh \
-      scripts/patch_wheel_cmake.py scripts/check_pins.py
+      scripts/patch_wheel_cmake.py scripts/check_pins.py scripts/lock_requirements.py
     find interfaces -type f -not -path '*/__pycache__/*' | LC_ALL=C sort | xargs cat
   } | sha256sum | cut -d' ' -f1
 }
