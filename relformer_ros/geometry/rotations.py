@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from torch.autograd.function import once_differentiable
 
 from relformer_ros.geometry._dispatch import Array, broadcast_batch, check_shape, numpy_or_torch
 
@@ -26,15 +27,44 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows, -2)
 
 
+class _NearestRotation(torch.autograd.Function):
+    """``U diag(1, 1, det(U Vᵀ)) Vᵀ`` for ``M = U S Vᵀ``, with a backward stable at equal S.
+
+    Autograd through `torch.linalg.svd` divides by differences of singular values, so it gives
+    NaN for the chordal mean of a single rotation or of identical ones (``M = c R``). Writing
+    ``M = R P`` with ``P = V diag(s1, s2, det s3) Vᵀ`` symmetric, the derivative of R only divides
+    by sums of those signed singular values: ``Uᵀ dR V = (X - Xᵀ) / (s_i + s_j)`` with
+    ``X = Uᵀ dM V`` and U's last column signed. It is infinite only where the nearest rotation is
+    not unique (``s2 == s3`` with a reflection, or rank M < 2).
+    """
+
+    @staticmethod
+    def forward(ctx, M: torch.Tensor) -> torch.Tensor:
+        U, S, Vh = torch.linalg.svd(M)
+        det = torch.linalg.det(U @ Vh)
+        ones = torch.ones_like(det)
+        signs = torch.stack((ones, ones, det), -1)
+        U = U * signs[..., None, :]
+        ctx.save_for_backward(U, S * signs, Vh)
+        return U @ Vh
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        U, S, Vh = ctx.saved_tensors
+        H = U.transpose(-1, -2) @ grad @ Vh.transpose(-1, -2)
+        sums = S[..., :, None] + S[..., None, :]
+        # The diagonal of H - Hᵀ is zero; keep its denominator away from zero.
+        eye = torch.eye(3, dtype=torch.bool, device=S.device)
+        sums = torch.where(eye, torch.ones_like(sums), sums)
+        return U @ ((H - H.transpose(-1, -2)) / sums) @ Vh
+
+
 def _project_to_so3(M: torch.Tensor) -> torch.Tensor:
     # SVD and det have no half-precision kernels (bf16 autocast): project in float32 at least
     dtype = torch.promote_types(M.dtype, torch.float32)
     with torch.autocast(M.device.type, enabled=False):
-        U, _, Vh = torch.linalg.svd(M.to(dtype))
-        # The sign is locally constant in M, so it carries no gradient.
-        det = torch.linalg.det(U @ Vh).detach()
-        ones = torch.ones_like(det)
-        return (U * torch.stack((ones, ones, det), -1)[..., None, :]) @ Vh
+        return _NearestRotation.apply(M.to(dtype))
 
 
 @numpy_or_torch("d6")

@@ -18,7 +18,6 @@ from relformer_ros.geometry import (
     robust_mean_rotation,
     rotation_error_deg,
 )
-from relformer_ros.geometry.averaging import _nearest_rotation
 
 
 def _noisy_around(rng, R0, n, sigma_deg):
@@ -86,6 +85,14 @@ def test_chordal_mean_gradient_is_finite_for_one_or_identical_rotations():
         assert Rs.grad.abs().max() > 0
 
 
+def _svd_projection(M: torch.Tensor) -> torch.Tensor:
+    # The textbook projection, differentiated by autograd through torch.linalg.svd.
+    U, _, Vh = torch.linalg.svd(M)
+    det = torch.linalg.det(U @ Vh).detach()
+    ones = torch.ones_like(det)
+    return (U * torch.stack((ones, ones, det), -1)[..., None, :]) @ Vh
+
+
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_nearest_rotation_gradient_matches_autograd_through_the_svd(sign):
     # generic matrices (distinct singular values), with and without a reflection to undo
@@ -93,13 +100,13 @@ def test_nearest_rotation_gradient_matches_autograd_through_the_svd(sign):
     M[:, 0] *= sign * np.sign(np.linalg.det(M))[:, None]
     assert (sign * np.linalg.det(M) > 0).all()
     M = torch.tensor(M, requires_grad=True)
-    assert torch.autograd.gradcheck(_nearest_rotation, (M,))
+    assert torch.autograd.gradcheck(project_to_so3, (M,))
     probe = torch.from_numpy(np.random.default_rng(23).normal(size=(4, 3, 3)))
-    ours = torch.autograd.grad((_nearest_rotation(M) * probe).sum(), M)[0]
-    reference = torch.autograd.grad((project_to_so3(M) * probe).sum(), M)[0]
+    ours = torch.autograd.grad((project_to_so3(M) * probe).sum(), M)[0]
+    reference = torch.autograd.grad((_svd_projection(M) * probe).sum(), M)[0]
     np.testing.assert_allclose(ours.numpy(), reference.numpy(), atol=1e-10)
     np.testing.assert_allclose(
-        _nearest_rotation(M).detach().numpy(), project_to_so3(M).detach().numpy(), atol=1e-14
+        project_to_so3(M).detach().numpy(), _svd_projection(M).detach().numpy(), atol=1e-14
     )
 
 
