@@ -24,6 +24,7 @@ import torch
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.localizer.geometric.features import LocalFeatures
 from relformer_ros.model.relformer import Features, ProjectedReference
 
 logger = logging.getLogger(__name__)
@@ -48,6 +49,9 @@ class Anchor:
         intrinsics: the anchor camera, if known.
         image_png: the model-input image as PNG bytes (for re-encoding with another model), or
             empty when not kept.
+        local_features: keypoints and descriptors for the geometric stage, if extracted.
+        depth_points: (N, 3) float64 world points of ``local_features``' keypoints from the
+            anchor's depth image (NaN where it had no valid depth), or None without depth.
     """
 
     id: int
@@ -59,6 +63,8 @@ class Anchor:
     thumbnail: np.ndarray
     intrinsics: Intrinsics | None = None
     image_png: bytes = b""
+    local_features: LocalFeatures | None = None
+    depth_points: np.ndarray | None = None
 
     @property
     def position(self) -> np.ndarray:

@@ -1,9 +1,12 @@
-"""The Localizer facade: anchors in, camera frames in, fused poses (or a reason) out. No rclpy.
+"""The Localizer facade: anchors in, camera frames in, poses (or a reason) out. No rclpy.
 
 The data path of one frame: preprocess -> backbone once -> retrieve top-k anchors by descriptor
 -> one batched relative-pose pass against their stored, pre-projected features -> candidates
--> fusion with covariance. Everything per anchor (features, the reference half of the pair
-projection, descriptor) is computed once when the anchor is added.
+-> fusion with covariance (the Relformer prior) -> local features -> matches to the retrieved
+anchors -> absolute / relative pose RANSAC + refinement -> verification: the geometric pose
+when it verifies, else the prior (``GeometryConfig.mode``). Everything per anchor (features,
+the reference half of the pair projection, descriptor, local features, its map points) is
+computed when the anchor is added.
 """
 
 from __future__ import annotations
@@ -24,11 +27,18 @@ import torch
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
-from relformer_ros.localizer.fusion import FusionConfig, FusionError, fuse
+from relformer_ros.localizer.fusion import FusedPose, FusionConfig, FusionError, fuse
+from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
+from relformer_ros.localizer.geometric.config import GeometryConfig
+from relformer_ros.localizer.geometric.depth import check_depth, depth_points
+from relformer_ros.localizer.geometric.features import FeatureExtractor
+from relformer_ros.localizer.geometric.stage import GeometricFailure, GeometricStage
+from relformer_ros.localizer.geometric.verification import Prior
 from relformer_ros.localizer.persistence import (
     AnchorFileError,
     anchors_from_payload,
     intrinsics_from_list,
+    map_state_from_payload,
     read_anchor_file,
     save_anchors,
 )
@@ -64,6 +74,7 @@ class LocalizerConfig:
         ``model_position_sigma_m`` / ``model_rotation_sigma_deg`` (which stay the fallback),
         and with symmetric inference its translation shrink, if it has one
         (``model.calibration.TranslationShrink``).
+    geometry: the geometric stage (``localizer.geometric.config.GeometryConfig``).
     """
 
     map_frame: str = "map"
@@ -80,11 +91,20 @@ class LocalizerConfig:
     use_model_calibration: bool = True
     buffer: BufferConfig = BufferConfig()
     fusion: FusionConfig = FusionConfig()
+    geometry: GeometryConfig = GeometryConfig()
 
 
 @dataclasses.dataclass(frozen=True)
 class Localized:
-    """A fused pose of one frame (covariance in ROS order x, y, z, rot_x, rot_y, rot_z)."""
+    """The pose of one frame (covariance in ROS order x, y, z, rot_x, rot_y, rot_z).
+
+    method: what made the pose: ``absolute`` (2D–3D against the anchors' points), ``relative``
+        (generalized relative pose to several anchors) or ``relformer`` (the fused Relformer
+        candidates). num_inliers / num_matches: the geometric pose's (0 for ``relformer``);
+        geometric_reason: why the geometric stage did not verify (empty when it did or did not
+        run). candidates / inliers / position_method / ray_condition describe the Relformer
+        fusion (empty candidates when it did not run or failed).
+    """
 
     world_from_cam: np.ndarray
     covariance: np.ndarray
@@ -97,6 +117,10 @@ class Localized:
     position_method: str
     ray_condition: float | None
     timings_ms: dict[str, float]
+    method: str = "relformer"
+    num_inliers: int = 0
+    num_matches: int = 0
+    geometric_reason: str = ""
 
     localized = True
 
@@ -155,6 +179,9 @@ class Localizer:
         self.model_fingerprint = model_fingerprint
         self.preprocess = Preprocessor(model.cfg)
         self.buffer = AnchorBuffer(self.cfg.map_frame, self.cfg.buffer)
+        self.extractor = FeatureExtractor(self.cfg.geometry)
+        self.anchor_map = AnchorMap(self.cfg.geometry)
+        self.geometric = GeometricStage(self.cfg.geometry, self.anchor_map)
         self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
         self._lock = threading.RLock()
 
@@ -188,6 +215,10 @@ class Localizer:
         # calibration: the reported covariance was measured on the shrunk predictions
         shrink = cal.translation_shrink if cal is not None and cfg.symmetric else None
         self._settings = (cfg, shrink)
+        if hasattr(self, "geometric"):
+            # thresholds apply at once; the feature backend and budget stay those the anchors
+            # were extracted with (the node makes them read-only)
+            self.anchor_map.cfg = self.geometric.cfg = cfg.geometry
 
     @property
     def translation_shrink(self) -> TranslationShrink | None:
@@ -220,10 +251,14 @@ class Localizer:
         frame_id: str | None = None,
         stamp_ns: int = 0,
         intrinsics: Intrinsics | None = None,
+        depth: np.ndarray | None = None,
     ) -> tuple[Anchor, list[int]]:
         """Encode ``image`` and store it as an anchor; returns (anchor, ids evicted/replaced).
 
-        Raises AnchorError / ImageError (buffer unchanged) for bad poses, frames or images.
+        ``depth``: an optional (H, W) float z-depth in metres aligned with ``image`` (0 or NaN:
+        no reading); its keypoints then take their map points from it.
+        Raises AnchorError / ImageError / DepthError (buffer unchanged) for bad poses, frames,
+        images or depth.
         """
         frame_id = self.cfg.map_frame if frame_id is None else frame_id
         if frame_id != self.cfg.map_frame:
@@ -232,6 +267,11 @@ class Localizer:
             )
         pose = check_pose(world_from_cam)
         feats, desc, x = self._encode(image, intrinsics)
+        local = self.extractor(image, self._camera(image, intrinsics))
+        geo = self.cfg.geometry
+        points = None
+        if depth is not None:
+            points = depth_points(local, check_depth(depth, image.shape), pose, geo.depth_range_m)
         # the descriptor is kept separately (normalised, for retrieval)
         stored = dataclasses.replace(feats, global_desc=None).map(lambda t: t.to(self._dtype))
         with self._lock:
@@ -245,9 +285,29 @@ class Localizer:
                 thumbnail=cv2.resize(image, self.cfg.thumbnail_size, interpolation=cv2.INTER_AREA),
                 intrinsics=intrinsics,
                 image_png=self._png(x) if self.cfg.keep_images else b"",
+                local_features=local,
+                depth_points=points,
             )
             evicted = self.buffer.add(anchor, self._project(stored))
+            for anchor_id in evicted:
+                self.anchor_map.remove(anchor_id)
+            self._map_add(anchor)
         return anchor, evicted
+
+    def _camera(self, image: np.ndarray, intrinsics: Intrinsics | None) -> Intrinsics:
+        """The image's camera; without intrinsics, the 7-Scenes camera at its size (what the
+        model's fallback preprocessing assumes too)."""
+        h, w = image.shape[:2]
+        return Intrinsics.seven_scenes(w, h) if intrinsics is None else intrinsics.scaled(w, h)
+
+    def _map_add(self, anchor: Anchor) -> None:
+        """Match ``anchor`` to its covisible neighbours and triangulate (lock held)."""
+        if anchor.local_features is None:
+            return
+        sims = self.buffer.descriptors @ anchor.descriptor
+        similarity = {int(i): float(s) for i, s in zip(self.buffer.stacked_ids, sims, strict=True)}
+        neighbours = self.anchor_map.covisible(anchor.world_from_cam, similarity)
+        self.anchor_map.add(_view(anchor), [n for n in neighbours if n != anchor.id])
 
     @torch.no_grad()
     def _project(self, stored: Features) -> ProjectedReference:
@@ -265,10 +325,13 @@ class Localizer:
 
     def remove_anchor(self, anchor_id: int) -> Anchor:
         with self._lock:
-            return self.buffer.remove(anchor_id)
+            anchor = self.buffer.remove(anchor_id)
+            self.anchor_map.remove(anchor_id)
+            return anchor
 
     def clear_anchors(self) -> int:
         with self._lock:
+            self.anchor_map.clear()
             return self.buffer.clear()
 
     def anchors(self) -> Iterator[Anchor]:
@@ -290,14 +353,21 @@ class Localizer:
         """Save the buffer atomically (AnchorFileError if the path is unwritable)."""
         with self._lock:
             return save_anchors(
-                path, self.buffer, self.model_fingerprint, self.preprocess.canonical
+                path,
+                self.buffer,
+                self.model_fingerprint,
+                self.preprocess.canonical,
+                self.anchor_map,
             )
 
     def load(self, path: str | os.PathLike, reencode: bool = False) -> int:
         """Replace the buffer with the file's anchors; returns how many.
 
-        A file from another model is refused unless ``reencode`` and it kept images. On any
-        error the current buffer is unchanged.
+        A file from another model is refused unless ``reencode`` and it kept images. The anchor
+        map is restored as saved; anchors without local features of this localizer's backend
+        (a version-1 file, or another ``geometry.features``) get them from their kept images
+        and the map is rebuilt (refused when an image was not kept). On any error the current
+        buffer is unchanged.
         """
         payload = read_anchor_file(path)
         if payload["frame_id"] != self.cfg.map_frame:
@@ -319,10 +389,47 @@ class Localizer:
                 )
             old = intrinsics_from_list(payload["image_camera"])
             anchors = [self._reencode(a, old, path) for a in anchors]
+        image_camera = intrinsics_from_list(payload["image_camera"])
+        fresh = [self._local_of(a, image_camera, path) for a in anchors]
+        anchors = [a for a, _ in fresh]
+        new_map = self._loaded_map(anchors, payload, rebuild=any(f for _, f in fresh))
         projected = [self._project(a.features) for a in anchors]
         with self._lock:
             self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
+            self.anchor_map = self.geometric.map = new_map
         return len(anchors)
+
+    def _local_of(self, a: Anchor, image_camera: Intrinsics | None, path) -> tuple[Anchor, bool]:
+        """(the anchor with local features of this backend, whether they were re-extracted)."""
+        backend = self.cfg.geometry.features
+        if a.local_features is not None and a.local_features.backend == backend:
+            return a, False
+        if not a.image_png or image_camera is None:
+            raise AnchorFileError(
+                f"{path}: anchor {a.id} has no {backend} local features and kept no image to "
+                "extract them from"
+            )
+        bgr = cv2.imdecode(np.frombuffer(a.image_png, np.uint8), cv2.IMREAD_COLOR)
+        local = self.extractor(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), image_camera)
+        logger.info("anchor %d: %s features re-extracted from its kept image", a.id, backend)
+        return dataclasses.replace(a, local_features=local, depth_points=None), True
+
+    def _loaded_map(self, anchors: list[Anchor], payload, rebuild: bool) -> AnchorMap:
+        new_map = AnchorMap(self.cfg.geometry)
+        state = None if rebuild else map_state_from_payload(payload)
+        if state is not None:
+            try:
+                new_map.restore([_view(a) for a in anchors], *state)
+            except ValueError as e:
+                raise AnchorFileError(f"anchor map: {e}") from None
+            return new_map
+        descriptors = np.stack([a.descriptor for a in anchors]) if anchors else None
+        for i, a in enumerate(anchors):
+            sims = descriptors[:i] @ a.descriptor
+            similarity = {b.id: float(v) for b, v in zip(anchors[:i], sims, strict=True)}
+            neighbours = new_map.covisible(a.world_from_cam, similarity)
+            new_map.add(_view(a), neighbours)
+        return new_map
 
     def _reencode(self, a: Anchor, image_camera: Intrinsics | None, path) -> Anchor:
         if not a.image_png:
@@ -367,24 +474,62 @@ class Localizer:
         clock = _Laps()
         if len(self.buffer) == 0:
             return NotLocalized("no anchors", stamp_ns)
+        cfg, shrink = self._settings
+        geo = cfg.geometry
         x = self.preprocess(image, intrinsics)
         clock.lap("preprocess")
         feats, desc = self._query_features(x)
         clock.lap("backbone")
-        cfg, shrink = self._settings
         with self._lock:
-            if len(self.buffer) == 0:
-                return NotLocalized("no anchors", stamp_ns)
-            rows, sims = top_k(desc, self.buffer.descriptors, cfg.top_k, cfg.min_similarity)
-            if len(rows) == 0:
-                best = float(np.max(self.buffer.descriptors @ desc))
-                reason = f"best similarity {best:.3f} is below {cfg.min_similarity}"
-                return NotLocalized(reason, stamp_ns, timings_ms=clock.laps)
-            ids = tuple(int(i) for i in self.buffer.stacked_ids[rows])
-            ref = self.buffer.projected_rows(rows)
-            ref_feats = self.buffer.feature_rows(rows) if cfg.symmetric else None
-            poses = self.buffer.poses[rows]
+            retrieved = self._retrieve(desc, cfg)
         clock.lap("retrieval")
+        if isinstance(retrieved, str):
+            return NotLocalized(retrieved, stamp_ns, timings_ms=clock.laps)
+        ids, sims, prior_inputs = retrieved
+        fused: FusedPose | str = "not run (geometry.mode: geometric)"
+        if geo.mode != "geometric":
+            fused = self._relformer(feats, prior_inputs, sims, shrink, cfg, clock)
+        if geo.mode == "relformer":
+            return self._result(fused, None, ids, sims, stamp_ns, clock, cfg)
+        local = self.extractor(image, self._camera(image, intrinsics))
+        clock.lap("local_features")
+        prior = (
+            None
+            if isinstance(fused, str)
+            else Prior.from_covariance(fused.world_from_cam, fused.covariance)
+        )
+        laps: dict[str, float] = {}
+        with self._lock:
+            geometric = self.geometric.estimate(
+                local, list(ids[: geo.candidate_anchors]), prior, laps
+            )
+        clock.laps.update(laps)
+        clock.skip()
+        return self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
+
+    def _retrieve(self, desc: np.ndarray, cfg: LocalizerConfig):
+        """(ids, similarities, (rows, projected, features, poses) of the top_k) or a reason
+        (lock held)."""
+        if len(self.buffer) == 0:
+            return "no anchors"
+        n = (
+            cfg.top_k
+            if cfg.geometry.mode == "relformer"
+            else max(cfg.top_k, cfg.geometry.candidate_anchors)
+        )
+        rows, sims = top_k(desc, self.buffer.descriptors, n, cfg.min_similarity)
+        if len(rows) == 0:
+            best = float(np.max(self.buffer.descriptors @ desc))
+            return f"best similarity {best:.3f} is below {cfg.min_similarity}"
+        ids = tuple(int(i) for i in self.buffer.stacked_ids[rows])
+        k_rows = rows[: cfg.top_k]
+        ref = self.buffer.projected_rows(k_rows)
+        ref_feats = self.buffer.feature_rows(k_rows) if cfg.symmetric else None
+        return ids, tuple(float(s) for s in sims), (ref, ref_feats, self.buffer.poses[k_rows])
+
+    def _relformer(self, feats, prior_inputs, sims, shrink, cfg, clock) -> FusedPose | str:
+        """Relformer's fused pose of the top_k anchors, or why the candidates do not fuse."""
+        ref, ref_feats, poses = prior_inputs
         query = dataclasses.replace(feats, global_desc=None)
         if ref_feats is None:
             out = self.engine.relative_pose(query, ref)
@@ -392,26 +537,68 @@ class Localizer:
             out = self.engine.symmetric_relative_pose(query, ref_feats, ref, shrink)
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
-        similarities = tuple(float(s) for s in sims)
         frame = self.model.cfg.translation_frame
+        weights = np.asarray(sims[: len(poses)])
         try:
-            fused = fuse(poses, R, t, frame, weights=np.asarray(sims), cfg=cfg.fusion)
+            return fuse(poses, R, t, frame, weights=weights, cfg=cfg.fusion)
         except FusionError as e:
-            return NotLocalized(str(e), stamp_ns, ids, similarities, clock.laps)
-        clock.lap("fusion")
+            return str(e)
+        finally:
+            clock.lap("fusion")
+
+    def _result(self, fused, geometric, ids, sims, stamp_ns, clock, cfg):
+        """The published answer: a verified geometric pose, else the prior (hybrid), else why
+        not."""
+        geo_ok = geometric is not None and not isinstance(geometric, GeometricFailure)
+        reason = geometric.reason if isinstance(geometric, GeometricFailure) else ""
+        if not geo_ok and (isinstance(fused, str) or cfg.geometry.mode == "geometric"):
+            parts = [] if geometric is None else [f"geometry: {reason}"]
+            if cfg.geometry.mode != "geometric":
+                parts.append(f"relformer: {fused}")
+            return NotLocalized("; ".join(parts), stamp_ns, ids, sims, clock.total())
+        common = dict(frame_id=cfg.map_frame, stamp_ns=stamp_ns, anchor_ids=ids, similarities=sims)
+        relformer = (
+            {}
+            if isinstance(fused, str)
+            else dict(
+                candidates=fused.candidates,
+                inliers=fused.inliers,
+                position_method=fused.position_method,
+                ray_condition=fused.ray_condition,
+            )
+        )
+        relformer = relformer or dict(
+            candidates=np.zeros((0, 4, 4)),
+            inliers=np.zeros(0, bool),
+            position_method="none",
+            ray_condition=None,
+        )
+        if geo_ok:
+            return Localized(
+                world_from_cam=geometric.world_from_cam,
+                covariance=geometric.covariance,
+                timings_ms=clock.total(),
+                method=geometric.method,
+                num_inliers=geometric.num_inliers,
+                num_matches=geometric.num_matches,
+                **common,
+                **relformer,
+            )
         return Localized(
             world_from_cam=fused.world_from_cam,
             covariance=fused.covariance,
-            frame_id=cfg.map_frame,
-            stamp_ns=stamp_ns,
-            anchor_ids=ids,
-            similarities=similarities,
-            candidates=fused.candidates,
-            inliers=fused.inliers,
-            position_method=fused.position_method,
-            ray_condition=fused.ray_condition,
             timings_ms=clock.total(),
+            method="relformer",
+            num_inliers=0 if geometric is None else geometric.num_inliers,
+            num_matches=0 if geometric is None else geometric.num_matches,
+            geometric_reason=reason,
+            **common,
+            **relformer,
         )
+
+
+def _view(anchor: Anchor) -> AnchorView:
+    return AnchorView(anchor.id, anchor.world_from_cam, anchor.local_features, anchor.depth_points)
 
 
 class _Laps:
@@ -425,6 +612,10 @@ class _Laps:
         now = time.perf_counter()
         self.laps[name] = (now - self._last) * 1e3
         self._last = now
+
+    def skip(self) -> None:
+        """Start the next lap now (time already booked by named stages)."""
+        self._last = time.perf_counter()
 
     def total(self) -> dict[str, float]:
         return {**self.laps, "total": (self._last - self._start) * 1e3}

@@ -2,8 +2,16 @@
 
 Layout (plain tensors, numbers and strings, read with ``torch.load(weights_only=True)``)::
 
-    {"format": "relformer_ros.anchors", "format_version": 1, "frame_id": str,
-     "model_fingerprint": str, "next_id": int, "anchors": [ {...}, ... ], "checksum": sha256}
+    {"format": "relformer_ros.anchors", "format_version": 2, "frame_id": str,
+     "model_fingerprint": str, "next_id": int, "anchors": [ {...}, ... ],
+     "map": {"edges": [[a, b, (M, 2) int32], ...], "points": [[id, (N, 3) float64], ...]},
+     "checksum": sha256}
+
+Each anchor record holds its local features (``local_features``: backend, keypoints,
+descriptors, camera) and depth points; ``map`` holds the anchor map's verified anchor–anchor
+matches and every anchor's world points exactly as computed, so a loaded map is the saved one
+bit for bit. Version 1 files (before the geometric stage) have neither: they are read, and the
+Localizer re-extracts local features from their kept images (or refuses a file without them).
 
 The model fingerprint ties the stored features to the model that computed them: loading a file
 made by another model is refused (or, by choice, the anchors are re-encoded from their stored
@@ -24,10 +32,13 @@ import torch
 from relformer_ros.atomic import atomic_torch_save
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer
+from relformer_ros.localizer.geometric.anchor_map import AnchorMap
+from relformer_ros.localizer.geometric.features import LocalFeatures
 from relformer_ros.model.relformer import Features
 
 FORMAT = "relformer_ros.anchors"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 _FEATURE_NAMES = ("trans", "rot", "global_desc", "match")
 
 
@@ -59,7 +70,57 @@ def _anchor_record(a: Anchor) -> dict[str, Any]:
         "image_png": torch.frombuffer(bytearray(a.image_png), dtype=torch.uint8)
         if a.image_png
         else torch.zeros(0, dtype=torch.uint8),
+        "local_features": _local_record(a.local_features),
+        "depth_points": None
+        if a.depth_points is None
+        else torch.from_numpy(np.ascontiguousarray(a.depth_points)),
     }
+
+
+def _local_record(f: LocalFeatures | None) -> dict[str, Any] | None:
+    if f is None:
+        return None
+    return {
+        "backend": f.backend,
+        "keypoints": torch.from_numpy(np.ascontiguousarray(f.keypoints)),
+        "descriptors": torch.from_numpy(np.ascontiguousarray(f.descriptors)),
+        "camera": _intrinsics_list(f.camera),
+    }
+
+
+def _local_from_record(r: dict[str, Any] | None) -> LocalFeatures | None:
+    if r is None:
+        return None
+    return LocalFeatures(
+        r["backend"],
+        r["keypoints"].numpy(),
+        r["descriptors"].numpy(),
+        intrinsics_from_list(r["camera"]),
+    )
+
+
+def _map_record(anchor_map: AnchorMap | None) -> dict[str, Any]:
+    if anchor_map is None:
+        return {"edges": [], "points": []}
+    edges = [
+        [a, b, torch.from_numpy(np.ascontiguousarray(m))]
+        for (a, b), m in sorted(anchor_map.edges.items())
+    ]
+    points = [
+        [i, torch.from_numpy(np.ascontiguousarray(anchor_map.points(i)))] for i in anchor_map.ids
+    ]
+    return {"edges": edges, "points": points}
+
+
+def map_state_from_payload(
+    payload: dict[str, Any],
+) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, np.ndarray]] | None:
+    """(edges, points) of a version-2 payload's anchor map; None for a version-1 file."""
+    if payload["format_version"] < 2:
+        return None
+    edges = {(int(a), int(b)): m.numpy() for a, b, m in payload["map"]["edges"]}
+    points = {int(i): x.numpy() for i, x in payload["map"]["points"]}
+    return edges, points
 
 
 def _digest(payload: dict[str, Any]) -> str:
@@ -90,8 +151,9 @@ def save_anchors(
     buffer: AnchorBuffer,
     model_fingerprint: str,
     image_camera: Intrinsics | None = None,
+    anchor_map: AnchorMap | None = None,
 ) -> pathlib.Path:
-    """Write every anchor of ``buffer`` to ``path`` atomically; returns the path.
+    """Write every anchor of ``buffer`` (and ``anchor_map``) to ``path`` atomically.
 
     image_camera: the camera of the anchors' stored images (the model's canonical input camera),
         needed to re-encode them with another model.
@@ -104,6 +166,7 @@ def save_anchors(
         "next_id": buffer.next_id,
         "image_camera": _intrinsics_list(image_camera),
         "anchors": [_anchor_record(a) for a in buffer],
+        "map": _map_record(anchor_map),
     }
     payload["checksum"] = _digest(payload)
     path = pathlib.Path(path)
@@ -129,10 +192,10 @@ def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:
         raise AnchorFileError(f"{path}: unreadable (truncated or not an anchor file): {e}") from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise AnchorFileError(f"{path}: not a {FORMAT} file")
-    if payload.get("format_version") != FORMAT_VERSION:
+    if payload.get("format_version") not in READABLE_VERSIONS:
         raise AnchorFileError(
             f"{path}: format version {payload.get('format_version')!r}, this code reads "
-            f"{FORMAT_VERSION}"
+            f"{' and '.join(map(str, READABLE_VERSIONS))}"
         )
     if payload.get("checksum") != _digest(payload):
         raise AnchorFileError(f"{path}: checksum mismatch: the file is corrupt or was edited")
@@ -154,6 +217,8 @@ def anchors_from_payload(payload: dict[str, Any]) -> list[Anchor]:
                 thumbnail=r["thumbnail"].numpy(),
                 intrinsics=intrinsics_from_list(r["intrinsics"]),
                 image_png=r["image_png"].numpy().tobytes(),
+                local_features=_local_from_record(r.get("local_features")),
+                depth_points=None if r.get("depth_points") is None else r["depth_points"].numpy(),
             )
         )
     return anchors

@@ -1,0 +1,76 @@
+"""Covariance of a camera pose refined on 2D–3D correspondences (Gauss–Newton information).
+
+The pose is perturbed as the localizer reports it (ROS order): the camera centre moves by
+δp in the world frame and the rotation turns by small angles δr about the world axes,
+``R = exp([δr]) R₀``. The covariance is ``σ² (JᵀJ)⁻¹`` with J the (2N, 6) Jacobian of the
+reprojection residuals and σ² their variance (sum of squares over 2N − 6 degrees of freedom),
+so a fit whose residuals are larger reports a larger uncertainty.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from relformer_ros.geometry.rotations import axis_angle_to_matrix
+
+_STEP = 1e-6
+
+
+def _residuals(
+    K: np.ndarray, R: np.ndarray, c: np.ndarray, uv: np.ndarray, X: np.ndarray
+) -> np.ndarray:
+    cam = (X - c) @ R  # rows: R^T (X - c)
+    x = cam @ K.T
+    return (x[:, :2] / x[:, 2:3] - uv).reshape(-1)
+
+
+def reprojection_jacobian(
+    K: np.ndarray, world_from_cam: np.ndarray, uv: np.ndarray, X: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(residuals (2N,), Jacobian (2N, 6)) at ``world_from_cam`` by central differences."""
+    R0, c0 = world_from_cam[:3, :3], world_from_cam[:3, 3]
+    r0 = _residuals(K, R0, c0, uv, X)
+    J = np.empty((r0.size, 6))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = _STEP
+        cols = []
+        for s in (1.0, -1.0):
+            R = np.asarray(axis_angle_to_matrix(s * d[3:])) @ R0
+            cols.append(_residuals(K, R, c0 + s * d[:3], uv, X))
+        J[:, j] = (cols[0] - cols[1]) / (2 * _STEP)
+    return r0, J
+
+
+def absolute_pose_covariance(
+    K: np.ndarray,
+    world_from_cam: np.ndarray,
+    uv: np.ndarray,
+    X: np.ndarray,
+    min_sigma_px: float = 0.0,
+) -> tuple[np.ndarray, float]:
+    """(6, 6) covariance (x, y, z, rot_x, rot_y, rot_z about the world axes) and the residual
+    RMS in pixels.
+
+    Args:
+        K: (3, 3) camera matrix; uv (N, 2) inlier pixels; X (N, 3) their world points; N >= 4.
+        min_sigma_px: smallest pixel σ used (a near-perfect fit must not claim zero error).
+    Returns:
+        inf on the diagonal when the information matrix is singular (a degenerate fit).
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    X = np.asarray(X, dtype=np.float64)
+    n = len(uv)
+    if n < 4:
+        raise ValueError(f"a pose covariance needs at least 4 correspondences, got {n}")
+    r, J = reprojection_jacobian(K, np.asarray(world_from_cam, dtype=np.float64), uv, X)
+    rms = float(np.sqrt(np.mean(r**2) * 2))  # per point (2D distance)
+    var = max(float(r @ r) / max(2 * n - 6, 1), min_sigma_px**2)
+    info = J.T @ J
+    try:
+        cov = var * np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return np.diag(np.full(6, np.inf)), rms
+    if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+        return np.diag(np.full(6, np.inf)), rms
+    return 0.5 * (cov + cov.T), rms

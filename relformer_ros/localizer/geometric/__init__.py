@@ -1,0 +1,1 @@
+"""Geometric refinement against the anchors: local features, the anchor map, PoseLib poses."""

@@ -1,0 +1,262 @@
+"""The anchor map: verified matches between covisible anchors and the 3D points they give.
+
+Every anchor's keypoints may carry a world point. An anchor added is matched to its covisible
+neighbours (optical axes within ``covisible_max_angle_deg``, most similar global descriptors
+first); a match survives when it lies on the epipolar lines of the two known poses (Sampson
+distance). Each keypoint of an anchor and its matches in the neighbours form a small track,
+triangulated by DLT and kept when it reprojects within ``max_triangulation_error_px`` in
+every view and its rays meet at ``min_triangulation_angle_deg`` or more. A keypoint with a
+valid depth reading takes its point from the depth image instead.
+
+The points of an anchor depend only on its own edges, so adding or removing an anchor
+recomputes just that anchor and its neighbours: the map is the same whichever order the
+anchors came in, and removal leaves no point that a removed anchor supported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from relformer_ros.geometry.epipolar import fundamental_from_poses, sampson_error
+from relformer_ros.geometry.triangulation import (
+    projection_matrix,
+    reprojection_errors,
+    triangulate_dlt,
+    triangulation_angle_deg,
+)
+from relformer_ros.localizer.geometric.config import GeometryConfig
+from relformer_ros.localizer.geometric.features import LocalFeatures
+from relformer_ros.localizer.geometric.matching import match_features
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class AnchorView:
+    """What the map needs of one anchor: its pose, local features and depth points."""
+
+    id: int
+    world_from_cam: np.ndarray
+    features: LocalFeatures
+    depth_points: np.ndarray | None = None  # (N, 3) world points, NaN where no depth
+
+
+def optical_axis(world_from_cam: np.ndarray) -> np.ndarray:
+    """(3,) the camera's viewing direction (its z axis) in the world."""
+    return world_from_cam[:3, 2]
+
+
+def _edge_key(a: int, b: int) -> tuple[int, int]:
+    return (a, b) if a < b else (b, a)
+
+
+class AnchorMap:
+    """Edges (verified anchor–anchor matches) and per-anchor world points; not thread-safe
+    (the Localizer's lock guards it)."""
+
+    def __init__(self, cfg: GeometryConfig) -> None:
+        self.cfg = cfg
+        self._views: dict[int, AnchorView] = {}
+        self._edges: dict[tuple[int, int], np.ndarray] = {}
+        self._points: dict[int, np.ndarray] = {}
+
+    # -- queries -----------------------------------------------------------------------------
+    def __contains__(self, anchor_id: int) -> bool:
+        return anchor_id in self._views
+
+    def __len__(self) -> int:
+        return len(self._views)
+
+    def view(self, anchor_id: int) -> AnchorView:
+        return self._views[anchor_id]
+
+    def points(self, anchor_id: int) -> np.ndarray:
+        """(N, 3) world points of the anchor's keypoints, NaN where none."""
+        return self._points[anchor_id]
+
+    def num_points(self, anchor_id: int) -> int:
+        return int(np.isfinite(self._points[anchor_id][:, 0]).sum())
+
+    def neighbours(self, anchor_id: int) -> list[int]:
+        """Anchors with verified matches to ``anchor_id``."""
+        return sorted(b if a == anchor_id else a for a, b in self._edges if anchor_id in (a, b))
+
+    @property
+    def ids(self) -> list[int]:
+        return list(self._views)
+
+    @property
+    def edges(self) -> dict[tuple[int, int], np.ndarray]:
+        """(a, b) with a < b -> (M, 2) int32 keypoint rows (in a, in b)."""
+        return dict(self._edges)
+
+    def covisible(self, world_from_cam: np.ndarray, similarity: Mapping[int, float]) -> list[int]:
+        """Up to ``covisible_anchors`` ids facing within the angle limit, most similar first
+        (``similarity``: global-descriptor similarity per id; ids missing from it rank last,
+        nearest in position first)."""
+        axis = optical_axis(world_from_cam)
+        cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
+        ok = [i for i, v in self._views.items() if optical_axis(v.world_from_cam) @ axis >= cos_max]
+
+        def rank(i: int) -> tuple[float, float]:
+            dist = float(
+                np.linalg.norm(self._views[i].world_from_cam[:3, 3] - world_from_cam[:3, 3])
+            )
+            return (-similarity.get(i, -np.inf), dist)
+
+        return sorted(ok, key=rank)[: self.cfg.covisible_anchors]
+
+    # -- changes -----------------------------------------------------------------------------
+    def add(self, view: AnchorView, neighbours: Iterable[int]) -> None:
+        """Insert ``view``, match it to ``neighbours`` and recompute the points involved."""
+        if view.id in self._views:
+            raise ValueError(f"anchor {view.id} is already in the map")
+        self._views[view.id] = view
+        touched = [view.id]
+        for other in neighbours:
+            if other == view.id or other not in self._views:
+                continue
+            pairs = self._verified_matches(view, self._views[other])
+            if len(pairs):
+                self._edges[_edge_key(view.id, other)] = (
+                    pairs if view.id < other else pairs[:, ::-1].copy()
+                )
+                touched.append(other)
+        for anchor_id in touched:
+            self._points[anchor_id] = self._triangulate(anchor_id)
+
+    def remove(self, anchor_id: int) -> None:
+        """Drop an anchor, its edges, and recompute its former neighbours (no-op if absent)."""
+        if anchor_id not in self._views:
+            return
+        former = self.neighbours(anchor_id)
+        for key in [k for k in self._edges if anchor_id in k]:
+            del self._edges[key]
+        del self._views[anchor_id]
+        del self._points[anchor_id]
+        for other in former:
+            self._points[other] = self._triangulate(other)
+
+    def clear(self) -> None:
+        self._views.clear()
+        self._edges.clear()
+        self._points.clear()
+
+    def restore(
+        self,
+        views: Iterable[AnchorView],
+        edges: Mapping[tuple[int, int], np.ndarray],
+        points: Mapping[int, np.ndarray],
+    ) -> None:
+        """Replace the whole map with stored state (as saved; nothing is recomputed)."""
+        views = {v.id: v for v in views}
+        for (a, b), m in edges.items():
+            if a >= b or a not in views or b not in views:
+                raise ValueError(f"edge ({a}, {b}) names an unknown anchor or is not ordered")
+            na, nb = len(views[a].features), len(views[b].features)
+            if (
+                m.ndim != 2
+                or m.shape[1] != 2
+                or (len(m) and (m[:, 0].max() >= na or m[:, 1].max() >= nb or m.min() < 0))
+            ):
+                raise ValueError(f"edge ({a}, {b}): keypoint rows out of range")
+        for i, v in views.items():
+            if i not in points or points[i].shape != (len(v.features), 3):
+                raise ValueError(f"anchor {i}: points missing or not ({len(v.features)}, 3)")
+        self._views = views
+        self._edges = {k: np.asarray(v, np.int32) for k, v in edges.items()}
+        self._points = {i: np.asarray(points[i], np.float64) for i in views}
+
+    # -- building ----------------------------------------------------------------------------
+    def _verified_matches(self, a: AnchorView, b: AnchorView) -> np.ndarray:
+        pairs = match_features(a.features, b.features, self.cfg.ratio_test)
+        if len(pairs) == 0:
+            return np.zeros((0, 2), np.int32)
+        F = fundamental_from_poses(
+            a.features.camera.K, a.world_from_cam, b.features.camera.K, b.world_from_cam
+        )
+        uv_a = a.features.keypoints[pairs[:, 0]].astype(np.float64)
+        uv_b = b.features.keypoints[pairs[:, 1]].astype(np.float64)
+        ok = sampson_error(F, uv_a, uv_b) <= self.cfg.max_epipolar_error_px
+        return pairs[ok].astype(np.int32)
+
+    def _observations(self, anchor_id: int):
+        """(keypoint rows (M,), (P (M, 3, 4), pixels (M, 2), centres (M, 3))) of the anchor's
+        matches in its neighbours."""
+        rows, mats, pix, centres = [], [], [], []
+        for (a, b), m in self._edges.items():
+            if anchor_id not in (a, b):
+                continue
+            mine, theirs = (m[:, 0], m[:, 1]) if a == anchor_id else (m[:, 1], m[:, 0])
+            other = self._views[b if a == anchor_id else a]
+            P = projection_matrix(other.features.camera.K, other.world_from_cam)
+            rows.append(mine)
+            mats.append(np.broadcast_to(P, (len(m), 3, 4)))
+            pix.append(other.features.keypoints[theirs].astype(np.float64))
+            centres.append(np.broadcast_to(other.world_from_cam[:3, 3], (len(m), 3)))
+        if not rows:
+            return np.zeros(0, np.int64), None
+        obs = (np.concatenate(mats), np.concatenate(pix), np.concatenate(centres))
+        return np.concatenate(rows).astype(np.int64), obs
+
+    def _triangulate(self, anchor_id: int) -> np.ndarray:
+        view = self._views[anchor_id]
+        n = len(view.features)
+        points = np.full((n, 3), np.nan)
+        rows, obs = self._observations(anchor_id)
+        if len(rows):
+            P_self = projection_matrix(view.features.camera.K, view.world_from_cam)
+            kps = view.features.keypoints.astype(np.float64)
+            tracks = _pad_tracks(rows, obs, (P_self, kps, view.world_from_cam[:3, 3]))
+            kp_rows, X = _triangulate_tracks(*tracks, self.cfg)
+            points[kp_rows] = X
+        if view.depth_points is not None:
+            has_depth = np.isfinite(view.depth_points[:, 0])
+            points[has_depth] = view.depth_points[has_depth]
+        return points
+
+
+def _pad_tracks(rows, obs, own):
+    """Tracks padded to the longest: (kp rows (T,), P (T, L, 3, 4), uv (T, L, 2),
+    centres (T, L, 3), valid (T, L)); view 0 of every track is the anchor itself.
+
+    ``obs`` = (P (M, 3, 4), uv (M, 2), centres (M, 3)) of the matches, ``rows`` their (M,)
+    keypoint rows in the anchor; ``own`` = (P (3, 4), keypoints (N, 2), centre (3,)).
+    """
+    order = np.argsort(rows, kind="stable")
+    rows = rows[order]
+    kp_rows, start, counts = np.unique(rows, return_index=True, return_counts=True)
+    T, L = len(kp_rows), int(counts.max()) + 1
+    P, uv, centres = np.zeros((T, L, 3, 4)), np.zeros((T, L, 2)), np.zeros((T, L, 3))
+    valid = np.zeros((T, L), bool)
+    P[:, 0], uv[:, 0], centres[:, 0], valid[:, 0] = own[0], own[1][kp_rows], own[2], True
+    slot = np.arange(len(rows)) - np.repeat(start, counts) + 1
+    track = np.repeat(np.arange(T), counts)
+    P[track, slot], uv[track, slot] = obs[0][order], obs[1][order]
+    centres[track, slot], valid[track, slot] = obs[2][order], True
+    return kp_rows, P, uv, centres, valid
+
+
+def _check(P, uv, centres, views, X, cfg: GeometryConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(views within the reprojection bound (T, L), rays wide enough (T,))."""
+    with np.errstate(invalid="ignore"):
+        good = views & (reprojection_errors(P, uv, X) <= cfg.max_triangulation_error_px)
+    wide = triangulation_angle_deg(centres, X, good) >= cfg.min_triangulation_angle_deg
+    return good, wide
+
+
+def _triangulate_tracks(kp_rows, P, uv, centres, valid, cfg: GeometryConfig):
+    """Triangulate, drop the views that reproject badly, triangulate again; keep the tracks
+    whose own view and at least one other pass both times and whose rays are wide enough."""
+    X = _finite(triangulate_dlt(P, uv, valid))
+    good, _ = _check(P, uv, centres, valid, X, cfg)
+    X2 = triangulate_dlt(P, uv, good)
+    finite = np.all(np.isfinite(X2), axis=1)
+    good2, wide = _check(P, uv, centres, good, _finite(X2), cfg)
+    keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= 2) & (good2 == good).all(1) & wide
+    return kp_rows[keep], X2[keep]
+
+
+def _finite(X: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(X), X, 0.0)

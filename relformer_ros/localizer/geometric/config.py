@@ -1,0 +1,94 @@
+"""Settings of the geometric stage of the hybrid localizer (one frozen dataclass)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from relformer_ros.config import ConfigError
+
+Mode = Literal["hybrid", "geometric", "relformer"]
+Backend = Literal["orb", "sift"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GeometryConfig:
+    """The geometric stage: features, the anchor map, the pose solvers and their verification.
+
+    mode: ``hybrid`` (a verified geometric pose, else Relformer's fused pose), ``geometric``
+        (geometric poses only; a frame that does not verify is not localized) or ``relformer``
+        (the geometric stage off).
+    features: local feature backend, ``orb`` (fast) or ``sift`` (slower, more accurate).
+    max_keypoints: keypoints kept per image (strongest first).
+    working_size: long side in pixels the image is shrunk to before extraction (0: native;
+        never enlarged).
+    ratio_test: Lowe's ratio of the best to the second-best descriptor distance.
+    covisible_anchors: existing anchors an added anchor is matched and triangulated with.
+    covisible_max_angle_deg: largest angle between two anchors' optical axes for them to be
+        matched (anchors near in position but facing elsewhere share nothing).
+    max_epipolar_error_px: largest Sampson distance of an anchor–anchor match under the epipolar
+        geometry of their known poses.
+    max_triangulation_error_px: largest reprojection error of a triangulated point in any view.
+    min_triangulation_angle_deg: smallest angle between the rays of a triangulated point.
+    depth_range_m: (near, far) depth accepted from an anchor's depth image.
+    candidate_anchors: retrieved anchors the query is matched to (re-ranked by 3D matches).
+    ransac_max_error_px: RANSAC inlier threshold (reprojection, working-size pixels).
+    ransac_epipolar_error_px: RANSAC threshold of the generalized relative pose (Sampson).
+    ransac_min_iterations / ransac_max_iterations: bounds of every RANSAC.
+    min_inliers / min_inlier_ratio: the smallest verified inlier count and inlier share.
+    max_rms_px: largest inlier reprojection RMS of a verified pose.
+    min_inlier_spread: smallest share of the image's diagonal spanned by the inliers' box (a
+        pose carried by one small cluster is not verified).
+    prior_gate_sigmas: a geometric pose that disagrees with Relformer's fused pose by more than
+        this many of the prior's σ is not verified (position: plus the inliers' median depth,
+        which keeps the gate free of a fixed scale).
+    min_pixel_sigma_px: smallest pixel σ in the covariance of a geometric pose.
+    covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
+        true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
+    floor_position_m / floor_rotation_deg: smallest reported 1σ of a geometric pose.
+    """
+
+    mode: Mode = "hybrid"
+    features: Backend = "orb"
+    max_keypoints: int = 1500
+    working_size: int = 640
+    ratio_test: float = 0.85
+    covisible_anchors: int = 4
+    covisible_max_angle_deg: float = 60.0
+    max_epipolar_error_px: float = 2.0
+    max_triangulation_error_px: float = 3.0
+    min_triangulation_angle_deg: float = 1.5
+    depth_range_m: tuple[float, float] = (0.1, 20.0)
+    candidate_anchors: int = 3
+    ransac_max_error_px: float = 4.0
+    ransac_epipolar_error_px: float = 2.0
+    ransac_min_iterations: int = 100
+    ransac_max_iterations: int = 2000
+    min_inliers: int = 20
+    min_inlier_ratio: float = 0.2
+    max_rms_px: float = 2.5
+    min_inlier_spread: float = 0.15
+    prior_gate_sigmas: float = 6.0
+    min_pixel_sigma_px: float = 0.3
+    covariance_scale: float = 1.0
+    floor_position_m: float = 0.002
+    floor_rotation_deg: float = 0.02
+
+    def __post_init__(self) -> None:
+        checks = {
+            "max_keypoints": self.max_keypoints >= 8,
+            "working_size": self.working_size == 0 or self.working_size >= 64,
+            "ratio_test": 0.0 < self.ratio_test <= 1.0,
+            "covisible_anchors": self.covisible_anchors >= 0,
+            "candidate_anchors": self.candidate_anchors >= 1,
+            "ransac_min_iterations": self.ransac_min_iterations >= 1,
+            "ransac_max_iterations": self.ransac_min_iterations <= self.ransac_max_iterations,
+            "min_inliers": self.min_inliers >= 6,
+            "min_inlier_ratio": 0.0 <= self.min_inlier_ratio <= 1.0,
+            "depth_range_m": 0.0 <= self.depth_range_m[0] < self.depth_range_m[1],
+            "covariance_scale": self.covariance_scale > 0.0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            values = {k: getattr(self, k) for k in bad}
+            raise ConfigError(f"geometry: invalid value(s) {values}")

@@ -1,0 +1,210 @@
+"""The geometric stage of one frame: match the retrieved anchors, solve, verify, covariance.
+
+query features -> matches to each candidate anchor -> 2D–3D correspondences through the
+anchors' points -> absolute pose (PoseLib LO-RANSAC + refinement, Relformer's pose as a
+hypothesis) -> verification; where too few 3D points are seen, the generalized relative pose
+over the anchors' 2D–2D matches instead. The result says which solver made it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from relformer_ros.geometry.pose_covariance import absolute_pose_covariance
+from relformer_ros.geometry.triangulation import project, projection_matrix, triangulate_dlt
+from relformer_ros.localizer.geometric.anchor_map import AnchorMap
+from relformer_ros.localizer.geometric.config import GeometryConfig
+from relformer_ros.localizer.geometric.features import LocalFeatures
+from relformer_ros.localizer.geometric.matching import match_features
+from relformer_ros.localizer.geometric.solvers import (
+    RansacBounds,
+    absolute_pose,
+    generalized_relative_pose,
+)
+from relformer_ros.localizer.geometric.verification import Evidence, Prior, rejection
+
+
+@dataclasses.dataclass(frozen=True)
+class GeometricPose:
+    """A verified geometric pose (covariance in ROS order, rotations about the map axes)."""
+
+    world_from_cam: np.ndarray
+    covariance: np.ndarray
+    method: str  # "absolute" or "relative"
+    num_inliers: int
+    num_matches: int
+    rms_px: float
+    anchor_ids: tuple[int, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class GeometricFailure:
+    """Why no geometric pose verified (and how many matches there were)."""
+
+    reason: str
+    num_inliers: int = 0
+    num_matches: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class _Matches:
+    anchor_ids: list[int]
+    pairs: list[np.ndarray]  # per anchor (M, 2): query row, anchor row
+
+
+class GeometricStage:
+    """Runs the geometric stage against an ``AnchorMap`` (the caller holds its lock)."""
+
+    def __init__(self, cfg: GeometryConfig, anchor_map: AnchorMap) -> None:
+        self.cfg = cfg
+        self.map = anchor_map
+
+    def bounds(self, key_error: float) -> RansacBounds:
+        c = self.cfg
+        return RansacBounds(key_error, c.ransac_min_iterations, c.ransac_max_iterations)
+
+    def estimate(
+        self,
+        query: LocalFeatures,
+        candidates: list[int],
+        prior: Prior | None,
+        timings: dict[str, float] | None = None,
+    ) -> GeometricPose | GeometricFailure:
+        """The verified pose of ``query`` against the ``candidates`` (anchor ids, best first)."""
+        timings = {} if timings is None else timings
+        start = time.perf_counter()
+        matches = self._match(query, [i for i in candidates if i in self.map])
+        timings["matching"] = (time.perf_counter() - start) * 1e3
+        start = time.perf_counter()
+        try:
+            return self._solve(query, matches, prior)
+        finally:
+            timings["geometric_pose"] = (time.perf_counter() - start) * 1e3
+
+    def _match(self, query: LocalFeatures, ids: list[int]) -> _Matches:
+        pairs = [match_features(query, self.map.view(i).features, self.cfg.ratio_test) for i in ids]
+        # re-rank: the anchors with the most matches to triangulated points first
+        n3d = [
+            int(np.isfinite(self.map.points(i)[p[:, 1], 0]).sum())
+            for i, p in zip(ids, pairs, strict=True)
+        ]
+        order = np.argsort(-np.asarray(n3d), kind="stable")
+        return _Matches([ids[k] for k in order], [pairs[k] for k in order])
+
+    def _solve(
+        self, query: LocalFeatures, m: _Matches, prior: Prior | None
+    ) -> GeometricPose | GeometricFailure:
+        if not m.anchor_ids:
+            return GeometricFailure("no anchor has local features")
+        q_rows, X, used = self._correspondences(m)
+        failure = GeometricFailure(f"{len(q_rows)} 2D-3D matches < {self.cfg.min_inliers}")
+        if len(q_rows) >= self.cfg.min_inliers:
+            result = self._absolute(query, q_rows, X, used, prior)
+            if isinstance(result, GeometricPose):
+                return result
+            failure = result
+        relative = self._relative(query, m, prior)
+        if isinstance(relative, GeometricPose):
+            return relative
+        return GeometricFailure(
+            f"absolute: {failure.reason}; relative: {relative.reason}",
+            max(failure.num_inliers, relative.num_inliers),
+            max(failure.num_matches, relative.num_matches),
+        )
+
+    def _correspondences(self, m: _Matches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(query rows, world points, anchor id per row), one point per query keypoint (from the
+        best-ranked anchor that has one)."""
+        rows, pts, ids = [], [], []
+        for anchor_id, pairs in zip(m.anchor_ids, m.pairs, strict=True):
+            X = self.map.points(anchor_id)[pairs[:, 1]]
+            ok = np.isfinite(X[:, 0])
+            rows.append(pairs[ok, 0])
+            pts.append(X[ok])
+            ids.append(np.full(int(ok.sum()), anchor_id))
+        if not rows:
+            return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64)
+        rows_a, pts_a, ids_a = np.concatenate(rows), np.concatenate(pts), np.concatenate(ids)
+        _, first = np.unique(rows_a, return_index=True)
+        first = np.sort(first)
+        return rows_a[first], pts_a[first], ids_a[first]
+
+    def _absolute(self, query, q_rows, X, used, prior) -> GeometricPose | GeometricFailure:
+        uv = query.keypoints[q_rows].astype(np.float64)
+        hypothesis = None if prior is None else prior.world_from_cam
+        est = absolute_pose(
+            uv, X, query.camera, self.bounds(self.cfg.ransac_max_error_px), hypothesis
+        )
+        if est is None:
+            return GeometricFailure("absolute pose RANSAC found no pose", 0, len(q_rows))
+        inl = est.inliers
+        ids = tuple(int(i) for i in dict.fromkeys(used[inl].tolist()))
+        return self._verified(
+            query, est.world_from_cam, uv[inl], X[inl], len(q_rows), prior, "absolute", ids
+        )
+
+    def _relative(self, query, m: _Matches, prior) -> GeometricPose | GeometricFailure:
+        sets = [(i, p) for i, p in zip(m.anchor_ids, m.pairs, strict=True) if len(p) >= 5]
+        total = sum(len(p) for _, p in sets)
+        if len(sets) < 2:
+            return GeometricFailure("fewer than 2 anchors with 5 matches", 0, total)
+        views = [self.map.view(i) for i, _ in sets]
+        est = generalized_relative_pose(
+            [v.world_from_cam for v in views],
+            [v.features.camera for v in views],
+            [v.features.keypoints[p[:, 1]] for v, (_, p) in zip(views, sets, strict=True)],
+            [query.keypoints[p[:, 0]] for _, p in sets],
+            query.camera,
+            self.bounds(self.cfg.ransac_epipolar_error_px),
+            None if prior is None else prior.world_from_cam,
+        )
+        if est is None:
+            return GeometricFailure("generalized relative pose found no pose", 0, total)
+        uv, X, ids = self._two_view_points(query, est.world_from_cam, views, sets, est.inliers)
+        if len(uv) < 4:
+            return GeometricFailure(f"{len(uv)} relative inliers triangulate", len(uv), total)
+        return self._verified(query, est.world_from_cam, uv, X, total, prior, "relative", ids)
+
+    def _two_view_points(self, query, world_from_cam, views, sets, inliers):
+        """Query pixels and world points of the relative inliers, each triangulated from the
+        query (at the estimated pose) and its anchor; only points in front of both."""
+        P_q = projection_matrix(query.camera.K, world_from_cam)
+        uv_all, X_all, ids, start = [], [], [], 0
+        for v, (anchor_id, p) in zip(views, sets, strict=True):
+            mask = inliers[start : start + len(p)]
+            start += len(p)
+            p = p[mask]
+            if len(p) == 0:
+                continue
+            P_a = projection_matrix(v.features.camera.K, v.world_from_cam)
+            uv_q = query.keypoints[p[:, 0]].astype(np.float64)
+            uv_a = v.features.keypoints[p[:, 1]].astype(np.float64)
+            P = np.broadcast_to(np.stack([P_q, P_a]), (len(p), 2, 3, 4))
+            X = triangulate_dlt(P, np.stack([uv_q, uv_a], axis=1))
+            _, dq = project(P_q, X)
+            _, da = project(P_a, X)
+            ok = np.isfinite(X[:, 0]) & (dq > 0) & (da > 0)
+            uv_all.append(uv_q[ok])
+            X_all.append(X[ok])
+            ids.append(anchor_id)
+        if not uv_all:
+            return np.zeros((0, 2)), np.zeros((0, 3)), ()
+        return np.concatenate(uv_all), np.concatenate(X_all), tuple(ids)
+
+    def _verified(self, query, pose, uv, X, num_matches, prior, method, ids):
+        cov, rms = absolute_pose_covariance(
+            query.camera.K, pose, uv, X, min_sigma_px=self.cfg.min_pixel_sigma_px
+        )
+        depth = (X - pose[:3, 3]) @ pose[:3, 2]
+        diagonal = float(np.hypot(query.camera.width, query.camera.height))
+        ev = Evidence(pose, len(uv), num_matches, rms, uv, diagonal, float(np.median(depth)))
+        why = rejection(ev, prior, self.cfg)
+        if why is not None:
+            return GeometricFailure(why, len(uv), num_matches)
+        cov = cov * self.cfg.covariance_scale
+        floor = [self.cfg.floor_position_m] * 3 + [np.radians(self.cfg.floor_rotation_deg)] * 3
+        cov = cov + np.diag(np.square(floor))
+        return GeometricPose(pose, cov, method, len(uv), num_matches, rms, ids)

@@ -1,0 +1,73 @@
+"""Is a geometric pose to be trusted? Inliers, their share and spread, residuals, the prior."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.localizer.geometric.config import GeometryConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class Prior:
+    """Relformer's fused pose and its 1σ (the largest axis of its covariance)."""
+
+    world_from_cam: np.ndarray
+    position_sigma_m: float
+    rotation_sigma_deg: float
+
+    @classmethod
+    def from_covariance(cls, world_from_cam: np.ndarray, covariance: np.ndarray) -> Prior:
+        sp = float(np.sqrt(np.max(np.linalg.eigvalsh(covariance[:3, :3]))))
+        sr = float(np.degrees(np.sqrt(np.max(np.linalg.eigvalsh(covariance[3:, 3:])))))
+        return cls(world_from_cam, sp, sr)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evidence:
+    """What a geometric pose rests on."""
+
+    world_from_cam: np.ndarray
+    num_inliers: int
+    num_matches: int
+    rms_px: float
+    inlier_uv: np.ndarray  # (n, 2) query pixels of the inliers
+    image_diagonal_px: float
+    median_depth_m: float  # of the inlier points in the query camera
+
+
+def spread(uv: np.ndarray, diagonal: float) -> float:
+    """Diagonal of the inliers' 5–95 % box as a share of the image diagonal."""
+    if len(uv) < 2:
+        return 0.0
+    lo, hi = np.percentile(uv, [5, 95], axis=0)
+    return float(np.linalg.norm(hi - lo) / diagonal)
+
+
+def rejection(ev: Evidence, prior: Prior | None, cfg: GeometryConfig) -> str | None:
+    """Why ``ev`` is not a verified pose, or None when it is."""
+    if ev.num_inliers < cfg.min_inliers:
+        return f"{ev.num_inliers} inliers < {cfg.min_inliers}"
+    ratio = ev.num_inliers / max(ev.num_matches, 1)
+    if ratio < cfg.min_inlier_ratio:
+        return f"inlier ratio {ratio:.2f} < {cfg.min_inlier_ratio}"
+    if not np.isfinite(ev.rms_px) or ev.rms_px > cfg.max_rms_px:
+        return f"reprojection RMS {ev.rms_px:.2f} px > {cfg.max_rms_px}"
+    s = spread(ev.inlier_uv, ev.image_diagonal_px)
+    if s < cfg.min_inlier_spread:
+        return f"inliers span {s:.2f} of the image < {cfg.min_inlier_spread}"
+    if prior is None:
+        return None
+    n = cfg.prior_gate_sigmas
+    rot = float(rotation_error_deg(ev.world_from_cam[:3, :3], prior.world_from_cam[:3, :3]))
+    if rot > n * prior.rotation_sigma_deg:
+        return (
+            f"{rot:.1f}° from the Relformer prior (> {n} σ = {n * prior.rotation_sigma_deg:.1f}°)"
+        )
+    dist = float(np.linalg.norm(ev.world_from_cam[:3, 3] - prior.world_from_cam[:3, 3]))
+    gate = n * prior.position_sigma_m + ev.median_depth_m
+    if dist > gate:
+        return f"{dist:.2f} m from the Relformer prior (> {gate:.2f} m)"
+    return None
