@@ -61,8 +61,10 @@ def triangulate_dlt(P: np.ndarray, uv: np.ndarray, valid: np.ndarray | None = No
         A = A * np.concatenate([valid, valid], axis=1)[..., None]  # zero rows leave AᵀA as is
     if A.shape[0] == 0:
         return np.zeros((0, 3))
-    _, _, vt = np.linalg.svd(A)
-    Xh = vt[:, -1, :]
+    # the null vector of A is the eigenvector of the 4x4 AᵀA with the smallest eigenvalue
+    # (rows are unit-norm, so squaring the condition number costs nothing in float64)
+    _, vecs = np.linalg.eigh(np.einsum("tki,tkj->tij", A, A))
+    Xh = vecs[:, :, 0]
     with np.errstate(divide="ignore", invalid="ignore"):
         X = Xh[:, :3] / Xh[:, 3:4]
     X[np.abs(Xh[:, 3]) < 1e-12] = np.nan

@@ -92,20 +92,38 @@ class AnchorMap:
         return dict(self._edges)
 
     def covisible(self, world_from_cam: np.ndarray, similarity: Mapping[int, float]) -> list[int]:
-        """Up to ``covisible_anchors`` ids facing within the angle limit, most similar first
-        (``similarity``: global-descriptor similarity per id; ids missing from it rank last,
-        nearest in position first)."""
+        """Up to ``covisible_anchors`` ids to match a new anchor with.
+
+        Candidates face within ``covisible_max_angle_deg``; of the most similar ones (global
+        descriptor ``similarity`` per id; ids missing from it rank last, nearest first), the
+        most similar is taken, then repeatedly the one farthest from all taken so far and from
+        the new anchor: near-duplicates add little parallax, wide baselines triangulate well.
+        """
         axis = optical_axis(world_from_cam)
         cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
-        ok = [i for i, v in self._views.items() if optical_axis(v.world_from_cam) @ axis >= cos_max]
+        here = world_from_cam[:3, 3]
 
         def rank(i: int) -> tuple[float, float]:
-            dist = float(
-                np.linalg.norm(self._views[i].world_from_cam[:3, 3] - world_from_cam[:3, 3])
-            )
+            dist = float(np.linalg.norm(self._views[i].world_from_cam[:3, 3] - here))
             return (-similarity.get(i, -np.inf), dist)
 
-        return sorted(ok, key=rank)[: self.cfg.covisible_anchors]
+        facing = [
+            i for i, v in self._views.items() if optical_axis(v.world_from_cam) @ axis >= cos_max
+        ]
+        pool = sorted(facing, key=rank)[: self.cfg.covisible_anchors * self.cfg.covisible_pool]
+        chosen: list[int] = []
+        taken = [here]
+        while pool and len(chosen) < self.cfg.covisible_anchors:
+            if not chosen:
+                pick = pool[0]
+            else:
+                centres = np.stack([self._views[i].world_from_cam[:3, 3] for i in pool])
+                gaps = np.linalg.norm(centres[:, None] - np.stack(taken)[None], axis=2).min(1)
+                pick = pool[int(np.argmax(gaps))]
+            chosen.append(pick)
+            taken.append(self._views[pick].world_from_cam[:3, 3])
+            pool.remove(pick)
+        return chosen
 
     # -- changes -----------------------------------------------------------------------------
     def add(self, view: AnchorView, neighbours: Iterable[int]) -> None:
@@ -117,11 +135,12 @@ class AnchorMap:
         for other in neighbours:
             if other == view.id or other not in self._views:
                 continue
-            pairs = self._verified_matches(view, self._views[other])
+            # matched lower id first: the ratio test is one-sided, so the edge must not depend
+            # on which of the two anchors came first
+            a, b = sorted((view, self._views[other]), key=lambda v: v.id)
+            pairs = self._verified_matches(a, b)
             if len(pairs):
-                self._edges[_edge_key(view.id, other)] = (
-                    pairs if view.id < other else pairs[:, ::-1].copy()
-                )
+                self._edges[_edge_key(view.id, other)] = pairs
                 touched.append(other)
         for anchor_id in touched:
             self._points[anchor_id] = self._triangulate(anchor_id)
@@ -254,7 +273,8 @@ def _triangulate_tracks(kp_rows, P, uv, centres, valid, cfg: GeometryConfig):
     X2 = triangulate_dlt(P, uv, good)
     finite = np.all(np.isfinite(X2), axis=1)
     good2, wide = _check(P, uv, centres, good, _finite(X2), cfg)
-    keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= 2) & (good2 == good).all(1) & wide
+    keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= cfg.min_track_views)
+    keep &= (good2 == good).all(1) & wide
     return kp_rows[keep], X2[keep]
 
 

@@ -24,12 +24,16 @@ class GeometryConfig:
         never enlarged).
     ratio_test: Lowe's ratio of the best to the second-best descriptor distance.
     covisible_anchors: existing anchors an added anchor is matched and triangulated with.
+    covisible_pool: the neighbours are chosen among the ``covisible_pool × covisible_anchors``
+        most similar anchors, spread out for parallax (``AnchorMap.covisible``).
     covisible_max_angle_deg: largest angle between two anchors' optical axes for them to be
         matched (anchors near in position but facing elsewhere share nothing).
     max_epipolar_error_px: largest Sampson distance of an anchor–anchor match under the epipolar
         geometry of their known poses.
     max_triangulation_error_px: largest reprojection error of a triangulated point in any view.
     min_triangulation_angle_deg: smallest angle between the rays of a triangulated point.
+    min_track_views: views (the anchor and its neighbours) a triangulated point must reproject
+        well in; 2 cannot catch a wrong match that slides along its epipolar line.
     depth_range_m: (near, far) depth accepted from an anchor's depth image.
     candidate_anchors: retrieved anchors the query is matched to (re-ranked by 3D matches).
     ransac_max_error_px: RANSAC inlier threshold (reprojection, working-size pixels).
@@ -54,10 +58,12 @@ class GeometryConfig:
     working_size: int = 640
     ratio_test: float = 0.85
     covisible_anchors: int = 4
+    covisible_pool: int = 3
     covisible_max_angle_deg: float = 60.0
     max_epipolar_error_px: float = 2.0
     max_triangulation_error_px: float = 3.0
     min_triangulation_angle_deg: float = 1.5
+    min_track_views: int = 3
     depth_range_m: tuple[float, float] = (0.1, 20.0)
     candidate_anchors: int = 3
     ransac_max_error_px: float = 4.0
@@ -80,6 +86,8 @@ class GeometryConfig:
             "working_size": self.working_size == 0 or self.working_size >= 64,
             "ratio_test": 0.0 < self.ratio_test <= 1.0,
             "covisible_anchors": self.covisible_anchors >= 0,
+            "covisible_pool": self.covisible_pool >= 1,
+            "min_track_views": self.min_track_views >= 2,
             "candidate_anchors": self.candidate_anchors >= 1,
             "ransac_min_iterations": self.ransac_min_iterations >= 1,
             "ransac_max_iterations": self.ransac_min_iterations <= self.ransac_max_iterations,

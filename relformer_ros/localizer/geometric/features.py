@@ -68,8 +68,9 @@ class FeatureExtractor:
         self.working_size = cfg.working_size
         if self.backend == "orb":
             # a low FAST threshold still finds corners in dim or weakly textured views
+            self._scale = 1.2
             self._detector = cv2.ORB_create(
-                nfeatures=cfg.max_keypoints, scaleFactor=1.2, nlevels=8, fastThreshold=10
+                nfeatures=cfg.max_keypoints, scaleFactor=self._scale, nlevels=8, fastThreshold=10
             )
         else:
             self._detector = cv2.SIFT_create(nfeatures=cfg.max_keypoints)
@@ -90,7 +91,14 @@ class FeatureExtractor:
                 self.backend, np.zeros((0, 2), np.float32), np.zeros((0, d), np.uint8), work
             )
         order = np.argsort([-k.response for k in kps], kind="stable")[: self.max_keypoints]
-        pts = np.array([kps[i].pt for i in order], dtype=np.float32) + np.float32(0.5)
+        pts = np.array([kps[i].pt for i in order], dtype=np.float64) + 0.5
+        if self.backend == "orb":
+            # ORB reports a pyramid level's pixel (x, y) as (x, y) * s; that pixel's centre lies
+            # at (x + 0.5) * s in the full image (pixel corners at integers), half a level
+            # pixel further than reported
+            scale = np.array([self._scale ** kps[i].octave for i in order])
+            pts += (0.5 * (scale - 1.0))[:, None]
+        pts = pts.astype(np.float32)
         desc = np.asarray(desc)[order]
         if self.backend == "sift":
             desc = np.clip(np.rint(desc), 0, 255)

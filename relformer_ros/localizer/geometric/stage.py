@@ -18,7 +18,7 @@ from relformer_ros.geometry.triangulation import project, projection_matrix, tri
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.geometric.features import LocalFeatures
-from relformer_ros.localizer.geometric.matching import match_features
+from relformer_ros.localizer.geometric.matching import match_many
 from relformer_ros.localizer.geometric.solvers import (
     RansacBounds,
     absolute_pose,
@@ -75,45 +75,41 @@ class GeometricStage:
     ) -> GeometricPose | GeometricFailure:
         """The verified pose of ``query`` against the ``candidates`` (anchor ids, best first)."""
         timings = {} if timings is None else timings
+        ids = [i for i in candidates if i in self.map]
+        if not ids:
+            return GeometricFailure("no retrieved anchor has local features")
         start = time.perf_counter()
-        matches = self._match(query, [i for i in candidates if i in self.map])
+        matches = self._match(query, ids, with_points_only=True)
         timings["matching"] = (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
-        try:
-            return self._solve(query, matches, prior)
-        finally:
-            timings["geometric_pose"] = (time.perf_counter() - start) * 1e3
-
-    def _match(self, query: LocalFeatures, ids: list[int]) -> _Matches:
-        pairs = [match_features(query, self.map.view(i).features, self.cfg.ratio_test) for i in ids]
-        # re-rank: the anchors with the most matches to triangulated points first
-        n3d = [
-            int(np.isfinite(self.map.points(i)[p[:, 1], 0]).sum())
-            for i, p in zip(ids, pairs, strict=True)
-        ]
-        order = np.argsort(-np.asarray(n3d), kind="stable")
-        return _Matches([ids[k] for k in order], [pairs[k] for k in order])
-
-    def _solve(
-        self, query: LocalFeatures, m: _Matches, prior: Prior | None
-    ) -> GeometricPose | GeometricFailure:
-        if not m.anchor_ids:
-            return GeometricFailure("no anchor has local features")
-        q_rows, X, used = self._correspondences(m)
-        failure = GeometricFailure(f"{len(q_rows)} 2D-3D matches < {self.cfg.min_inliers}")
+        q_rows, X, used = self._correspondences(matches)
+        absolute = GeometricFailure(f"{len(q_rows)} 2D-3D matches < {self.cfg.min_inliers}")
         if len(q_rows) >= self.cfg.min_inliers:
-            result = self._absolute(query, q_rows, X, used, prior)
-            if isinstance(result, GeometricPose):
-                return result
-            failure = result
-        relative = self._relative(query, m, prior)
+            absolute = self._absolute(query, q_rows, X, used, prior)
+        timings["geometric_pose"] = (time.perf_counter() - start) * 1e3
+        if isinstance(absolute, GeometricPose):
+            return absolute
+        start = time.perf_counter()
+        relative = self._relative(query, self._match(query, ids, with_points_only=False), prior)
+        timings["relative_geometry"] = (time.perf_counter() - start) * 1e3
         if isinstance(relative, GeometricPose):
             return relative
         return GeometricFailure(
-            f"absolute: {failure.reason}; relative: {relative.reason}",
-            max(failure.num_inliers, relative.num_inliers),
-            max(failure.num_matches, relative.num_matches),
+            f"absolute: {absolute.reason}; relative: {relative.reason}",
+            max(absolute.num_inliers, relative.num_inliers),
+            max(absolute.num_matches, relative.num_matches),
         )
+
+    def _match(self, query: LocalFeatures, ids: list[int], with_points_only: bool) -> _Matches:
+        """Matches to each anchor (only to keypoints with a map point when asked), re-ranked:
+        the anchors with the most matches to map points first."""
+        feats = [self.map.view(i).features for i in ids]
+        has_point = [np.isfinite(self.map.points(i)[:, 0]) for i in ids]
+        rows = [np.nonzero(h)[0] for h in has_point] if with_points_only else None
+        pairs = match_many(query, feats, self.cfg.ratio_test, rows)
+        n3d = [int(h[p[:, 1]].sum()) for h, p in zip(has_point, pairs, strict=True)]
+        order = np.argsort(-np.asarray(n3d), kind="stable")
+        return _Matches([ids[k] for k in order], [pairs[k] for k in order])
 
     def _correspondences(self, m: _Matches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(query rows, world points, anchor id per row), one point per query keypoint (from the

@@ -1,0 +1,125 @@
+"""Properties of the Gauss–Newton pose covariance: its Jacobian, calibration and guards."""
+
+import numpy as np
+import pytest
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.geometry.epipolar import skew
+from relformer_ros.geometry.pose_covariance import absolute_pose_covariance, reprojection_jacobian
+from relformer_ros.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from relformer_ros.localizer.geometric.solvers import RansacBounds, absolute_pose
+
+CAMERA = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
+K = CAMERA.K
+
+
+def _scene(rng, n=100):
+    """A posed camera and ``n`` points spread over its image at depths 3–7 m:
+    (world_from_cam, exact pixels (n, 2), world points (n, 3))."""
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_to_matrix(np.array([0.1, -0.2, 0.05]))
+    T[:3, 3] = [0.5, -0.3, 1.0]
+    uv = rng.uniform([0.0, 0.0], [640.0, 480.0], size=(n, 2))
+    depth = rng.uniform(3.0, 7.0, n)
+    cam = np.column_stack([(uv - [320.0, 240.0]) / 500.0 * depth[:, None], depth])
+    return T, uv, cam @ T[:3, :3].T + T[:3, 3]
+
+
+def _pose_error(T_est, T_true):
+    """(6,) error in the covariance's parameters: centre offset, world-axis rotation vector."""
+    dr = matrix_to_axis_angle(T_est[:3, :3] @ T_true[:3, :3].T)
+    return np.concatenate([T_est[:3, 3] - T_true[:3, 3], dr])
+
+
+def test_jacobian_matches_the_analytic_derivative():
+    rng = np.random.default_rng(0)
+    T, uv, X = _scene(rng, 30)
+    uv_obs = uv + rng.normal(size=uv.shape)
+    r, J = reprojection_jacobian(K, T, uv_obs, X)
+    np.testing.assert_allclose(r, (uv - uv_obs).reshape(-1), atol=1e-9)
+    # x_cam = R0ᵀ exp(-[δr]) (X - c - δp): d x_cam/dδp = -R0ᵀ, d x_cam/dδr = R0ᵀ [X - c]x
+    R0, c = T[:3, :3], T[:3, 3]
+    cam = (X - c) @ R0
+    x, y, z = cam.T
+    d_proj = np.zeros((len(X), 2, 3))  # d(u, v)/d x_cam
+    d_proj[:, 0, 0] = d_proj[:, 1, 1] = 500.0 / z
+    d_proj[:, 0, 2] = -500.0 * x / z**2
+    d_proj[:, 1, 2] = -500.0 * y / z**2
+    d_cam = np.concatenate(
+        [np.broadcast_to(-R0.T, (len(X), 3, 3)), np.stack([R0.T @ skew(w) for w in X - c])],
+        axis=2,
+    )  # (N, 3, 6)
+    expected = np.einsum("nij,njk->nik", d_proj, d_cam).reshape(-1, 6)
+    np.testing.assert_allclose(J, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
+    # a brute-force difference with a larger step agrees as well
+    j = 4
+    for step in (1e-4, -1e-4):
+        d = np.zeros(6)
+        d[j] = step
+        Tp = T.copy()
+        Tp[:3, :3] = axis_angle_to_matrix(d[3:]) @ R0
+        Tp[:3, 3] = c + d[:3]
+        rp, _ = reprojection_jacobian(K, Tp, uv_obs, X)
+        np.testing.assert_allclose((rp - r) / step, J[:, j], rtol=1e-2, atol=1e-3)
+
+
+def test_predicted_covariance_matches_the_spread_of_refined_poses():
+    # 200 trials of 100 points with σ = 1 px, each solved by PoseLib (LO-RANSAC + refinement).
+    # Measured (seed 1): empirical/predicted trace 1.02 (position) and 0.99 (rotation), mean
+    # squared Mahalanobis distance 6.15 (6 expected); over seeds 1–6 the ratios are 0.99–1.13
+    # and the Mahalanobis mean 6.15–6.47 (PoseLib's robust refinement loses a few per cent of
+    # efficiency to least squares). The fits' own covariances are within 2 % of the prediction.
+    rng = np.random.default_rng(1)
+    T, uv, X = _scene(rng)
+    sigma = 1.0
+    predicted, _ = absolute_pose_covariance(K, T, uv, X, min_sigma_px=sigma)
+    bounds = RansacBounds(4.0, 20, 100)
+    errors, per_trial = [], []
+    for trial in range(200):
+        noisy = uv + rng.normal(scale=sigma, size=uv.shape)
+        est = absolute_pose(noisy, X, CAMERA, bounds)
+        assert est is not None and est.inliers.mean() > 0.95
+        errors.append(_pose_error(est.world_from_cam, T))
+        if trial < 20:  # the covariance each fit would report (σ from its own residuals)
+            cov, rms = absolute_pose_covariance(K, est.world_from_cam, noisy, X)
+            per_trial.append(cov)
+            # rms² ≈ Σr² / N ≈ (2N − 6) σ² / N
+            assert rms == pytest.approx(np.sqrt(1.94) * sigma, rel=0.15)
+    E = np.array(errors)
+    empirical = E.T @ E / len(E)
+    for block in (slice(0, 3), slice(3, 6)):
+        ratio = np.trace(empirical[block, block]) / np.trace(predicted[block, block])
+        assert 0.7 < ratio < 1.4
+    mahalanobis = np.einsum("ni,ij,nj->n", E, np.linalg.inv(predicted), E)
+    assert 4.8 < mahalanobis.mean() < 7.8
+    # what the fits report agrees with the covariance at the true σ
+    reported = np.mean(per_trial, axis=0)
+    np.testing.assert_allclose(np.diag(reported), np.diag(predicted), rtol=0.1)
+
+
+def test_covariance_scales_with_the_pixel_sigma_and_is_symmetric():
+    rng = np.random.default_rng(2)
+    T, uv, X = _scene(rng, 40)
+    cov1, rms = absolute_pose_covariance(K, T, uv, X, min_sigma_px=1.0)
+    cov3, _ = absolute_pose_covariance(K, T, uv, X, min_sigma_px=3.0)
+    assert rms < 1e-9  # exact data
+    np.testing.assert_allclose(cov3, 9.0 * cov1, rtol=1e-12)
+    np.testing.assert_array_equal(cov1, cov1.T)
+    assert (np.linalg.eigvalsh(cov1) > 0).all()
+
+
+def test_fewer_than_four_points_raise():
+    rng = np.random.default_rng(3)
+    T, uv, X = _scene(rng, 3)
+    with pytest.raises(ValueError):
+        absolute_pose_covariance(K, T, uv, X)
+
+
+def test_degenerate_points_give_an_infinite_covariance():
+    rng = np.random.default_rng(4)
+    T, uv, X = _scene(rng, 10)
+    same_X = np.repeat(X[:1], 10, axis=0)
+    same_uv = np.repeat(uv[:1], 10, axis=0) + rng.normal(size=(10, 2))
+    cov, rms = absolute_pose_covariance(K, T, same_uv, same_X, min_sigma_px=0.3)
+    assert np.isinf(np.diag(cov)).all()
+    assert np.isfinite(rms)
