@@ -11,9 +11,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from relformer_ros.geometry.rotations import axis_angle_to_matrix
-
 _STEP = 1e-6
+
+
+def _rodrigues(v: np.ndarray) -> np.ndarray:
+    """(3, 3) exp([v]) (numpy; called 12 times per covariance, so no torch round trip)."""
+    theta = float(np.linalg.norm(v))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = v / theta
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * (K @ K)
 
 
 def _residuals(
@@ -36,7 +44,7 @@ def reprojection_jacobian(
         d[j] = _STEP
         cols = []
         for s in (1.0, -1.0):
-            R = np.asarray(axis_angle_to_matrix(s * d[3:])) @ R0
+            R = _rodrigues(s * d[3:]) @ R0
             cols.append(_residuals(K, R, c0 + s * d[:3], uv, X))
         J[:, j] = (cols[0] - cols[1]) / (2 * _STEP)
     return r0, J
@@ -48,6 +56,7 @@ def absolute_pose_covariance(
     uv: np.ndarray,
     X: np.ndarray,
     min_sigma_px: float = 0.0,
+    point_sigma_m: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """(6, 6) covariance (x, y, z, rot_x, rot_y, rot_z about the world axes) and the residual
     RMS in pixels.
@@ -55,6 +64,9 @@ def absolute_pose_covariance(
     Args:
         K: (3, 3) camera matrix; uv (N, 2) inlier pixels; X (N, 3) their world points; N >= 4.
         min_sigma_px: smallest pixel σ used (a near-perfect fit must not claim zero error).
+        point_sigma_m: (N,) 1σ of each world point (metres, isotropic). Each residual then has
+            variance ``σ_px² + (f / z)² σ_X²`` (z its depth in the camera) and the covariance is
+            the weighted information's inverse, scaled up (never down) by χ² / dof.
     Returns:
         inf on the diagonal when the information matrix is singular (a degenerate fit).
     """
@@ -63,12 +75,22 @@ def absolute_pose_covariance(
     n = len(uv)
     if n < 4:
         raise ValueError(f"a pose covariance needs at least 4 correspondences, got {n}")
-    r, J = reprojection_jacobian(K, np.asarray(world_from_cam, dtype=np.float64), uv, X)
+    pose = np.asarray(world_from_cam, dtype=np.float64)
+    r, J = reprojection_jacobian(K, pose, uv, X)
     rms = float(np.sqrt(np.mean(r**2) * 2))  # per point (2D distance)
-    var = max(float(r @ r) / max(2 * n - 6, 1), min_sigma_px**2)
-    info = J.T @ J
+    dof = max(2 * n - 6, 1)
+    if point_sigma_m is None:
+        var = np.full(2 * n, max(float(r @ r) / dof, min_sigma_px**2))
+        scale = 1.0
+    else:
+        depth = np.maximum((X - pose[:3, 3]) @ pose[:3, 2], 1e-9)
+        f = 0.5 * (K[0, 0] + K[1, 1])
+        per_point = min_sigma_px**2 + (f * np.asarray(point_sigma_m, np.float64) / depth) ** 2
+        var = np.repeat(per_point, 2)
+        scale = max(1.0, float(np.sum(r**2 / var)) / dof)
+    info = J.T @ (J / var[:, None])
     try:
-        cov = var * np.linalg.inv(info)
+        cov = scale * np.linalg.inv(info)
     except np.linalg.LinAlgError:
         return np.diag(np.full(6, np.inf)), rms
     if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):

@@ -4,7 +4,8 @@ Layout (plain tensors, numbers and strings, read with ``torch.load(weights_only=
 
     {"format": "relformer_ros.anchors", "format_version": 2, "frame_id": str,
      "model_fingerprint": str, "next_id": int, "anchors": [ {...}, ... ],
-     "map": {"edges": [[a, b, (M, 2) int32], ...], "points": [[id, (N, 3) float64], ...]},
+     "map": {"edges": [[a, b, (M, 2) int32], ...],
+             "points": [[id, (N, 3) float64 points, (N,) float64 sigmas], ...]},
      "checksum": sha256}
 
 Each anchor record holds its local features (``local_features``: backend, keypoints,
@@ -107,20 +108,27 @@ def _map_record(anchor_map: AnchorMap | None) -> dict[str, Any]:
         for (a, b), m in sorted(anchor_map.edges.items())
     ]
     points = [
-        [i, torch.from_numpy(np.ascontiguousarray(anchor_map.points(i)))] for i in anchor_map.ids
+        [
+            i,
+            torch.from_numpy(np.ascontiguousarray(anchor_map.points(i))),
+            torch.from_numpy(np.ascontiguousarray(anchor_map.sigmas(i))),
+        ]
+        for i in anchor_map.ids
     ]
     return {"edges": edges, "points": points}
 
 
-def map_state_from_payload(
-    payload: dict[str, Any],
-) -> tuple[dict[tuple[int, int], np.ndarray], dict[int, np.ndarray]] | None:
-    """(edges, points) of a version-2 payload's anchor map; None for a version-1 file."""
+MapState = tuple[dict[tuple[int, int], np.ndarray], dict[int, np.ndarray], dict[int, np.ndarray]]
+
+
+def map_state_from_payload(payload: dict[str, Any]) -> MapState | None:
+    """(edges, points, sigmas) of a version-2 payload's anchor map; None for version 1."""
     if payload["format_version"] < 2:
         return None
     edges = {(int(a), int(b)): m.numpy() for a, b, m in payload["map"]["edges"]}
-    points = {int(i): x.numpy() for i, x in payload["map"]["points"]}
-    return edges, points
+    points = {int(i): x.numpy() for i, x, _ in payload["map"]["points"]}
+    sigmas = {int(i): sg.numpy() for i, _, sg in payload["map"]["points"]}
+    return edges, points, sigmas
 
 
 def _digest(payload: dict[str, Any]) -> str:

@@ -30,6 +30,7 @@ from relformer_ros.data.synthetic.trajectory import look_at
 from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.fusion import FusionConfig
+from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.models import default_model_path
 
@@ -99,6 +100,9 @@ def _render_room(seed: int) -> Room:
     return Room(seed, cfg, renderer, scene, sequence_poses(scene, cfg, seed))
 
 
+RELFORMER_ONLY = GeometryConfig(mode="relformer")
+
+
 @pytest.fixture(scope="module")
 def room() -> Room:
     return _render_room(SEED)
@@ -106,7 +110,10 @@ def room() -> Room:
 
 @pytest.fixture(scope="module")
 def shipped() -> Localizer:
-    return Localizer.from_checkpoint(default_model_path(), LocalizerConfig(top_k=3, threads=1))
+    # this file measures Relformer's fusion: the geometric stage is off
+    return Localizer.from_checkpoint(
+        default_model_path(), LocalizerConfig(top_k=3, threads=1, geometry=RELFORMER_ONLY)
+    )
 
 
 def _fuse_in_room(room: Room, shipped: Localizer) -> tuple[list, list, list, list]:

@@ -60,6 +60,7 @@ class AnchorMap:
         self._views: dict[int, AnchorView] = {}
         self._edges: dict[tuple[int, int], np.ndarray] = {}
         self._points: dict[int, np.ndarray] = {}
+        self._sigmas: dict[int, np.ndarray] = {}
 
     # -- queries -----------------------------------------------------------------------------
     def __contains__(self, anchor_id: int) -> bool:
@@ -74,6 +75,11 @@ class AnchorMap:
     def points(self, anchor_id: int) -> np.ndarray:
         """(N, 3) world points of the anchor's keypoints, NaN where none."""
         return self._points[anchor_id]
+
+    def sigmas(self, anchor_id: int) -> np.ndarray:
+        """(N,) 1σ in metres of each point (from its triangulation angle or depth), NaN where
+        none."""
+        return self._sigmas[anchor_id]
 
     def num_points(self, anchor_id: int) -> int:
         return int(np.isfinite(self._points[anchor_id][:, 0]).sum())
@@ -143,7 +149,7 @@ class AnchorMap:
                 self._edges[_edge_key(view.id, other)] = pairs
                 touched.append(other)
         for anchor_id in touched:
-            self._points[anchor_id] = self._triangulate(anchor_id)
+            self._points[anchor_id], self._sigmas[anchor_id] = self._triangulate(anchor_id)
 
     def remove(self, anchor_id: int) -> None:
         """Drop an anchor, its edges, and recompute its former neighbours (no-op if absent)."""
@@ -154,19 +160,22 @@ class AnchorMap:
             del self._edges[key]
         del self._views[anchor_id]
         del self._points[anchor_id]
+        del self._sigmas[anchor_id]
         for other in former:
-            self._points[other] = self._triangulate(other)
+            self._points[other], self._sigmas[other] = self._triangulate(other)
 
     def clear(self) -> None:
         self._views.clear()
         self._edges.clear()
         self._points.clear()
+        self._sigmas.clear()
 
     def restore(
         self,
         views: Iterable[AnchorView],
         edges: Mapping[tuple[int, int], np.ndarray],
         points: Mapping[int, np.ndarray],
+        sigmas: Mapping[int, np.ndarray],
     ) -> None:
         """Replace the whole map with stored state (as saved; nothing is recomputed)."""
         views = {v.id: v for v in views}
@@ -183,9 +192,12 @@ class AnchorMap:
         for i, v in views.items():
             if i not in points or points[i].shape != (len(v.features), 3):
                 raise ValueError(f"anchor {i}: points missing or not ({len(v.features)}, 3)")
+            if i not in sigmas or sigmas[i].shape != (len(v.features),):
+                raise ValueError(f"anchor {i}: point sigmas missing or not ({len(v.features)},)")
         self._views = views
         self._edges = {k: np.asarray(v, np.int32) for k, v in edges.items()}
         self._points = {i: np.asarray(points[i], np.float64) for i in views}
+        self._sigmas = {i: np.asarray(sigmas[i], np.float64) for i in views}
 
     # -- building ----------------------------------------------------------------------------
     def _verified_matches(self, a: AnchorView, b: AnchorView) -> np.ndarray:
@@ -219,21 +231,37 @@ class AnchorMap:
         obs = (np.concatenate(mats), np.concatenate(pix), np.concatenate(centres))
         return np.concatenate(rows).astype(np.int64), obs
 
-    def _triangulate(self, anchor_id: int) -> np.ndarray:
+    def _triangulate(self, anchor_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """(points (N, 3), sigmas (N,)) of one anchor's keypoints, NaN where none."""
         view = self._views[anchor_id]
         n = len(view.features)
         points = np.full((n, 3), np.nan)
+        sigmas = np.full(n, np.nan)
         rows, obs = self._observations(anchor_id)
         if len(rows):
             P_self = projection_matrix(view.features.camera.K, view.world_from_cam)
             kps = view.features.keypoints.astype(np.float64)
             tracks = _pad_tracks(rows, obs, (P_self, kps, view.world_from_cam[:3, 3]))
-            kp_rows, X = _triangulate_tracks(*tracks, self.cfg)
+            kp_rows, X, angle = _triangulate_tracks(*tracks, self.cfg)
             points[kp_rows] = X
+            sigmas[kp_rows] = self.ray_sigma(view, X) / np.sin(np.radians(angle))
         if view.depth_points is not None:
             has_depth = np.isfinite(view.depth_points[:, 0])
-            points[has_depth] = view.depth_points[has_depth]
-        return points
+            D = view.depth_points[has_depth]
+            points[has_depth] = D
+            depth_sigma = (
+                self.cfg.depth_sigma_ratio
+                * (D - view.world_from_cam[:3, 3])
+                @ (view.world_from_cam[:3, 2])
+            )
+            sigmas[has_depth] = np.maximum(depth_sigma, self.ray_sigma(view, D))
+        return points, sigmas
+
+    def ray_sigma(self, view: AnchorView, X: np.ndarray) -> np.ndarray:
+        """(n,) lateral 1σ of points at X seen from the anchor with the keypoint σ."""
+        cam = view.features.camera
+        dist = np.linalg.norm(X - view.world_from_cam[:3, 3], axis=1)
+        return dist * self.cfg.keypoint_sigma_px / (0.5 * (cam.fx + cam.fy))
 
 
 def _pad_tracks(rows, obs, own):
@@ -273,9 +301,10 @@ def _triangulate_tracks(kp_rows, P, uv, centres, valid, cfg: GeometryConfig):
     X2 = triangulate_dlt(P, uv, good)
     finite = np.all(np.isfinite(X2), axis=1)
     good2, wide = _check(P, uv, centres, good, _finite(X2), cfg)
+    angle = triangulation_angle_deg(centres, _finite(X2), good2)
     keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= cfg.min_track_views)
     keep &= (good2 == good).all(1) & wide
-    return kp_rows[keep], X2[keep]
+    return kp_rows[keep], X2[keep], angle[keep]
 
 
 def _finite(X: np.ndarray) -> np.ndarray:

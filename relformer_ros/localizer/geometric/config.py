@@ -35,6 +35,10 @@ class GeometryConfig:
     min_track_views: views (the anchor and its neighbours) a triangulated point must reproject
         well in; 2 cannot catch a wrong match that slides along its epipolar line.
     depth_range_m: (near, far) depth accepted from an anchor's depth image.
+    keypoint_sigma_px: 1σ of a keypoint's position (ORB's FAST corners measured ~0.8 px on the
+        renderer's images, SIFT's ~0.25 px); with the triangulation angle it gives each map
+        point's σ (``AnchorMap.sigmas``), which the covariance of a pose carries.
+    depth_sigma_ratio: 1σ of a depth reading as a share of the depth.
     candidate_anchors: retrieved anchors the query is matched to (re-ranked by 3D matches).
     ransac_max_error_px: RANSAC inlier threshold (reprojection, working-size pixels).
     ransac_epipolar_error_px: RANSAC threshold of the generalized relative pose (Sampson).
@@ -46,6 +50,10 @@ class GeometryConfig:
     prior_gate_sigmas: a geometric pose that disagrees with Relformer's fused pose by more than
         this many of the prior's σ is not verified (position: plus the inliers' median depth,
         which keeps the gate free of a fixed scale).
+    relative_prior_gate_sigmas: the same gate for a relative pose, which needs a prior (its
+        RANSAC has wrong solutions that fit as many matches as the right one).
+    max_sigma_depth_ratio: a pose whose position σ exceeds this share of the inliers' median
+        depth is not verified (ill-conditioned: a far, flat or poorly triangulated scene).
     min_pixel_sigma_px: smallest pixel σ in the covariance of a geometric pose.
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
@@ -65,6 +73,8 @@ class GeometryConfig:
     min_triangulation_angle_deg: float = 1.5
     min_track_views: int = 3
     depth_range_m: tuple[float, float] = (0.1, 20.0)
+    keypoint_sigma_px: float = 0.8
+    depth_sigma_ratio: float = 0.01
     candidate_anchors: int = 3
     ransac_max_error_px: float = 4.0
     ransac_epipolar_error_px: float = 2.0
@@ -75,6 +85,8 @@ class GeometryConfig:
     max_rms_px: float = 2.5
     min_inlier_spread: float = 0.15
     prior_gate_sigmas: float = 6.0
+    relative_prior_gate_sigmas: float = 2.0
+    max_sigma_depth_ratio: float = 0.05
     min_pixel_sigma_px: float = 0.3
     covariance_scale: float = 1.0
     floor_position_m: float = 0.002

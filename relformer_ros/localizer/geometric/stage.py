@@ -14,7 +14,12 @@ import time
 import numpy as np
 
 from relformer_ros.geometry.pose_covariance import absolute_pose_covariance
-from relformer_ros.geometry.triangulation import project, projection_matrix, triangulate_dlt
+from relformer_ros.geometry.triangulation import (
+    project,
+    projection_matrix,
+    triangulate_dlt,
+    triangulation_angle_deg,
+)
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.geometric.features import LocalFeatures
@@ -50,6 +55,23 @@ class GeometricFailure:
 
 
 @dataclasses.dataclass(frozen=True)
+class _Correspondences:
+    rows: np.ndarray  # (n,) query keypoint rows
+    X: np.ndarray  # (n, 3) world points
+    sigma: np.ndarray  # (n,) their 1σ, m
+    anchor_ids: np.ndarray  # (n,) the anchor each point came from
+
+
+@dataclasses.dataclass(frozen=True)
+class _Fit:
+    """The inliers a pose rests on: query pixels, world points and the points' σ."""
+
+    uv: np.ndarray
+    X: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
 class _Matches:
     anchor_ids: list[int]
     pairs: list[np.ndarray]  # per anchor (M, 2): query row, anchor row
@@ -82,10 +104,10 @@ class GeometricStage:
         matches = self._match(query, ids, with_points_only=True)
         timings["matching"] = (time.perf_counter() - start) * 1e3
         start = time.perf_counter()
-        q_rows, X, used = self._correspondences(matches)
-        absolute = GeometricFailure(f"{len(q_rows)} 2D-3D matches < {self.cfg.min_inliers}")
-        if len(q_rows) >= self.cfg.min_inliers:
-            absolute = self._absolute(query, q_rows, X, used, prior)
+        c = self._correspondences(matches)
+        absolute = GeometricFailure(f"{len(c.rows)} 2D-3D matches < {self.cfg.min_inliers}")
+        if len(c.rows) >= self.cfg.min_inliers:
+            absolute = self._absolute(query, c, prior)
         timings["geometric_pose"] = (time.perf_counter() - start) * 1e3
         if isinstance(absolute, GeometricPose):
             return absolute
@@ -111,42 +133,41 @@ class GeometricStage:
         order = np.argsort(-np.asarray(n3d), kind="stable")
         return _Matches([ids[k] for k in order], [pairs[k] for k in order])
 
-    def _correspondences(self, m: _Matches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(query rows, world points, anchor id per row), one point per query keypoint (from the
-        best-ranked anchor that has one)."""
-        rows, pts, ids = [], [], []
+    def _correspondences(self, m: _Matches) -> _Correspondences:
+        """One world point per matched query keypoint (from the best-ranked anchor that has
+        one)."""
+        parts = []
         for anchor_id, pairs in zip(m.anchor_ids, m.pairs, strict=True):
             X = self.map.points(anchor_id)[pairs[:, 1]]
             ok = np.isfinite(X[:, 0])
-            rows.append(pairs[ok, 0])
-            pts.append(X[ok])
-            ids.append(np.full(int(ok.sum()), anchor_id))
-        if not rows:
-            return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64)
-        rows_a, pts_a, ids_a = np.concatenate(rows), np.concatenate(pts), np.concatenate(ids)
-        _, first = np.unique(rows_a, return_index=True)
+            sigma = self.map.sigmas(anchor_id)[pairs[ok, 1]]
+            parts.append((pairs[ok, 0], X[ok], sigma, np.full(int(ok.sum()), anchor_id)))
+        rows, X, sigma, ids = (np.concatenate(c) for c in zip(*parts, strict=True))
+        _, first = np.unique(rows, return_index=True)
         first = np.sort(first)
-        return rows_a[first], pts_a[first], ids_a[first]
+        return _Correspondences(rows[first], X[first], sigma[first], ids[first])
 
-    def _absolute(self, query, q_rows, X, used, prior) -> GeometricPose | GeometricFailure:
-        uv = query.keypoints[q_rows].astype(np.float64)
+    def _absolute(self, query, c: _Correspondences, prior) -> GeometricPose | GeometricFailure:
+        uv = query.keypoints[c.rows].astype(np.float64)
         hypothesis = None if prior is None else prior.world_from_cam
-        est = absolute_pose(
-            uv, X, query.camera, self.bounds(self.cfg.ransac_max_error_px), hypothesis
-        )
+        bounds = self.bounds(self.cfg.ransac_max_error_px)
+        est = absolute_pose(uv, c.X, query.camera, bounds, hypothesis)
         if est is None:
-            return GeometricFailure("absolute pose RANSAC found no pose", 0, len(q_rows))
+            return GeometricFailure("absolute pose RANSAC found no pose", 0, len(c.rows))
         inl = est.inliers
-        ids = tuple(int(i) for i in dict.fromkeys(used[inl].tolist()))
-        return self._verified(
-            query, est.world_from_cam, uv[inl], X[inl], len(q_rows), prior, "absolute", ids
-        )
+        ids = tuple(int(i) for i in dict.fromkeys(c.anchor_ids[inl].tolist()))
+        fit = _Fit(uv[inl], c.X[inl], c.sigma[inl])
+        return self._verified(query, est.world_from_cam, fit, len(c.rows), prior, "absolute", ids)
 
     def _relative(self, query, m: _Matches, prior) -> GeometricPose | GeometricFailure:
         sets = [(i, p) for i, p in zip(m.anchor_ids, m.pairs, strict=True) if len(p) >= 5]
         total = sum(len(p) for _, p in sets)
         if len(sets) < 2:
             return GeometricFailure("fewer than 2 anchors with 5 matches", 0, total)
+        if prior is None:
+            # the generalized relative pose has wrong solutions that fit as many matches as the
+            # right one (two anchors seeing the same points); only the prior tells them apart
+            return GeometricFailure("no Relformer prior to check a relative pose against", 0, total)
         views = [self.map.view(i) for i, _ in sets]
         est = generalized_relative_pose(
             [v.world_from_cam for v in views],
@@ -159,16 +180,16 @@ class GeometricStage:
         )
         if est is None:
             return GeometricFailure("generalized relative pose found no pose", 0, total)
-        uv, X, ids = self._two_view_points(query, est.world_from_cam, views, sets, est.inliers)
-        if len(uv) < 4:
-            return GeometricFailure(f"{len(uv)} relative inliers triangulate", len(uv), total)
-        return self._verified(query, est.world_from_cam, uv, X, total, prior, "relative", ids)
+        fit, ids = self._two_view_points(query, est.world_from_cam, views, sets, est.inliers)
+        if len(fit.uv) < 4:
+            return GeometricFailure(f"{len(fit.uv)} relative inliers triangulate", 0, total)
+        return self._verified(query, est.world_from_cam, fit, total, prior, "relative", ids)
 
     def _two_view_points(self, query, world_from_cam, views, sets, inliers):
         """Query pixels and world points of the relative inliers, each triangulated from the
         query (at the estimated pose) and its anchor; only points in front of both."""
         P_q = projection_matrix(query.camera.K, world_from_cam)
-        uv_all, X_all, ids, start = [], [], [], 0
+        uv_all, X_all, sigma_all, ids, start = [], [], [], [], 0
         for v, (anchor_id, p) in zip(views, sets, strict=True):
             mask = inliers[start : start + len(p)]
             start += len(p)
@@ -183,24 +204,31 @@ class GeometricStage:
             _, dq = project(P_q, X)
             _, da = project(P_a, X)
             ok = np.isfinite(X[:, 0]) & (dq > 0) & (da > 0)
+            centres = np.stack([world_from_cam[:3, 3], v.world_from_cam[:3, 3]])
+            angle = triangulation_angle_deg(np.broadcast_to(centres, (len(p), 2, 3)), X)
+            sigma = self.map.ray_sigma(v, X) / np.sin(np.radians(np.maximum(angle, 1e-3)))
             uv_all.append(uv_q[ok])
             X_all.append(X[ok])
+            sigma_all.append(sigma[ok])
             ids.append(anchor_id)
         if not uv_all:
-            return np.zeros((0, 2)), np.zeros((0, 3)), ()
-        return np.concatenate(uv_all), np.concatenate(X_all), tuple(ids)
+            return _Fit(np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0)), ()
+        fit = _Fit(np.concatenate(uv_all), np.concatenate(X_all), np.concatenate(sigma_all))
+        return fit, tuple(ids)
 
-    def _verified(self, query, pose, uv, X, num_matches, prior, method, ids):
+    def _verified(self, query, pose, fit: _Fit, num_matches, prior, method, ids):
         cov, rms = absolute_pose_covariance(
-            query.camera.K, pose, uv, X, min_sigma_px=self.cfg.min_pixel_sigma_px
+            query.camera.K, pose, fit.uv, fit.X, self.cfg.min_pixel_sigma_px, fit.sigma
         )
-        depth = (X - pose[:3, 3]) @ pose[:3, 2]
+        depth = (fit.X - pose[:3, 3]) @ pose[:3, 2]
         diagonal = float(np.hypot(query.camera.width, query.camera.height))
-        ev = Evidence(pose, len(uv), num_matches, rms, uv, diagonal, float(np.median(depth)))
-        why = rejection(ev, prior, self.cfg)
+        ev = Evidence(
+            pose, len(fit.uv), num_matches, rms, fit.uv, diagonal, float(np.median(depth)), cov
+        )
+        why = rejection(ev, prior, self.cfg, strict_prior=method == "relative")
         if why is not None:
-            return GeometricFailure(why, len(uv), num_matches)
+            return GeometricFailure(why, len(fit.uv), num_matches)
         cov = cov * self.cfg.covariance_scale
         floor = [self.cfg.floor_position_m] * 3 + [np.radians(self.cfg.floor_rotation_deg)] * 3
         cov = cov + np.diag(np.square(floor))
-        return GeometricPose(pose, cov, method, len(uv), num_matches, rms, ids)
+        return GeometricPose(pose, cov, method, len(fit.uv), num_matches, rms, ids)

@@ -36,6 +36,7 @@ class Evidence:
     inlier_uv: np.ndarray  # (n, 2) query pixels of the inliers
     image_diagonal_px: float
     median_depth_m: float  # of the inlier points in the query camera
+    covariance: np.ndarray  # (6, 6) of the pose
 
 
 def spread(uv: np.ndarray, diagonal: float) -> float:
@@ -46,8 +47,11 @@ def spread(uv: np.ndarray, diagonal: float) -> float:
     return float(np.linalg.norm(hi - lo) / diagonal)
 
 
-def rejection(ev: Evidence, prior: Prior | None, cfg: GeometryConfig) -> str | None:
-    """Why ``ev`` is not a verified pose, or None when it is."""
+def rejection(
+    ev: Evidence, prior: Prior | None, cfg: GeometryConfig, strict_prior: bool = False
+) -> str | None:
+    """Why ``ev`` is not a verified pose, or None when it is (``strict_prior``: the tighter
+    ``relative_prior_gate_sigmas`` of the relative pose)."""
     if ev.num_inliers < cfg.min_inliers:
         return f"{ev.num_inliers} inliers < {cfg.min_inliers}"
     ratio = ev.num_inliers / max(ev.num_matches, 1)
@@ -58,9 +62,15 @@ def rejection(ev: Evidence, prior: Prior | None, cfg: GeometryConfig) -> str | N
     s = spread(ev.inlier_uv, ev.image_diagonal_px)
     if s < cfg.min_inlier_spread:
         return f"inliers span {s:.2f} of the image < {cfg.min_inlier_spread}"
+    sigma_p = float(np.sqrt(max(np.max(np.linalg.eigvalsh(ev.covariance[:3, :3])), 0.0)))
+    if not np.isfinite(sigma_p) or sigma_p > cfg.max_sigma_depth_ratio * ev.median_depth_m:
+        return (
+            f"position σ {sigma_p:.3f} m > {cfg.max_sigma_depth_ratio} of the scene depth "
+            f"{ev.median_depth_m:.2f} m"
+        )
     if prior is None:
         return None
-    n = cfg.prior_gate_sigmas
+    n = cfg.relative_prior_gate_sigmas if strict_prior else cfg.prior_gate_sigmas
     rot = float(rotation_error_deg(ev.world_from_cam[:3, :3], prior.world_from_cam[:3, :3]))
     if rot > n * prior.rotation_sigma_deg:
         return (
