@@ -136,24 +136,30 @@ def test_restore_round_trip():
     _, views, _ = _scene(4)
     m = _build(views, range(3))
     restored = AnchorMap(CFG)
-    restored.restore(views[:3], m.edges, {i: m.points(i) for i in m.ids})
+    sigmas = {i: m.sigmas(i) for i in m.ids}
+    restored.restore(views[:3], m.edges, {i: m.points(i) for i in m.ids}, sigmas)
     _assert_same_map(m, restored, atol=0.0)
+    for i in m.ids:
+        assert np.array_equal(restored.sigmas(i), m.sigmas(i), equal_nan=True)
     # the restored map goes on as the original does
     m.add(views[3], [0, 1, 2])
     restored.add(views[3], [0, 1, 2])
     _assert_same_map(m, restored)
     # stored state that does not fit the views is refused
     points = {i: m.points(i) for i in range(3)}
+    sigmas = {i: m.sigmas(i) for i in range(3)}
     edges = {k: v for k, v in m.edges.items() if 3 not in k}
     bad_order = {(1, 0): edges[(0, 1)][:, ::-1]}
     bad_rows = {(0, 1): edges[(0, 1)] + len(views[0].features)}
     for bad_edges in (bad_order, bad_rows, {(0, 7): edges[(0, 1)]}):
         with pytest.raises(ValueError):
-            AnchorMap(CFG).restore(views[:3], bad_edges, points)
+            AnchorMap(CFG).restore(views[:3], bad_edges, points, sigmas)
     with pytest.raises(ValueError):
-        AnchorMap(CFG).restore(views[:3], edges, {0: points[0], 1: points[1]})
+        AnchorMap(CFG).restore(views[:3], edges, {0: points[0], 1: points[1]}, sigmas)
     with pytest.raises(ValueError):
-        AnchorMap(CFG).restore(views[:3], edges, {**points, 2: points[2][:-1]})
+        AnchorMap(CFG).restore(views[:3], edges, {**points, 2: points[2][:-1]}, sigmas)
+    with pytest.raises(ValueError):
+        AnchorMap(CFG).restore(views[:3], edges, points, {**sigmas, 2: sigmas[2][:-1]})
 
 
 def test_depth_points_take_priority():

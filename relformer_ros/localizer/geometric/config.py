@@ -71,7 +71,7 @@ class GeometryConfig:
     max_epipolar_error_px: float = 2.0
     max_triangulation_error_px: float = 3.0
     min_triangulation_angle_deg: float = 1.5
-    min_track_views: int = 3
+    min_track_views: int = 2
     depth_range_m: tuple[float, float] = (0.1, 20.0)
     keypoint_sigma_px: float = 0.8
     depth_sigma_ratio: float = 0.01
