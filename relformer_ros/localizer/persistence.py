@@ -125,9 +125,12 @@ def map_state_from_payload(payload: dict[str, Any]) -> MapState | None:
     """(edges, points, sigmas) of a version-2 payload's anchor map; None for version 1."""
     if payload["format_version"] < 2:
         return None
-    edges = {(int(a), int(b)): m.numpy() for a, b, m in payload["map"]["edges"]}
-    points = {int(i): x.numpy() for i, x, _ in payload["map"]["points"]}
-    sigmas = {int(i): sg.numpy() for i, _, sg in payload["map"]["points"]}
+    try:
+        edges = {(int(a), int(b)): m.numpy() for a, b, m in payload["map"]["edges"]}
+        points = {int(i): x.numpy() for i, x, _ in payload["map"]["points"]}
+        sigmas = {int(i): sg.numpy() for i, _, sg in payload["map"]["points"]}
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise AnchorFileError(f"the anchor map in the file is malformed: {e}") from None
     return edges, points, sigmas
 
 
@@ -138,7 +141,10 @@ def _digest(payload: dict[str, Any]) -> str:
         if isinstance(value, torch.Tensor):
             t = value.detach().cpu().contiguous()
             h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
-            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+            # bf16 has no numpy dtype: its bits go through int16 (an empty tensor has no
+            # viewable storage, hence no view(torch.uint8))
+            bits = t.view(torch.int16) if t.dtype == torch.bfloat16 else t
+            h.update(bits.numpy().tobytes())
         elif isinstance(value, dict):
             for k in sorted(value):
                 h.update(f"K{k}".encode())

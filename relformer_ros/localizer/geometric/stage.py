@@ -111,6 +111,12 @@ class GeometricStage:
         timings["geometric_pose"] = (time.perf_counter() - start) * 1e3
         if isinstance(absolute, GeometricPose):
             return absolute
+        if absolute.num_inliers >= self.cfg.min_inliers:
+            # enough map points were matched and the pose still did not verify: the relative
+            # pose would rest on the same matches
+            return GeometricFailure(
+                f"absolute: {absolute.reason}", absolute.num_inliers, absolute.num_matches
+            )
         start = time.perf_counter()
         relative = self._relative(query, self._match(query, ids, with_points_only=False), prior)
         timings["relative_geometry"] = (time.perf_counter() - start) * 1e3
