@@ -65,3 +65,93 @@ relformer_localizer:
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
+    # (read-only) depth image topic aligned with image (16UC1 millimetres or 32FC1 metres, e.g.
+    # /camera/aligned_depth_to_color/image_raw): a frame auto_keyframe makes an anchor (or an
+    # add_anchor call without depth) takes the depth image of its stamp (within
+    # time_tolerance_s). Empty: no depth subscription.
+    depth_topic: ""
+    # The geometric stage: local features matched to the retrieved anchors, absolute /
+    # generalized relative pose RANSAC, verified against inliers, residuals and the Relformer
+    # prior (relformer_ros/localizer/geometric/config.py, GeometryConfig). Parameter names are
+    # geometry.<name> (ros2 param set /relformer_localizer geometry.mode relformer).
+    geometry:
+      # hybrid: the geometric pose when it verifies, else Relformer's fused pose; geometric:
+      # geometric poses only (a frame that does not verify is not localized); relformer: the
+      # geometric stage off.
+      mode: hybrid
+      # (read-only) local feature backend: orb (fast) or sift (slower, more accurate). Anchors
+      # are extracted with it (an anchor file made with another is re-extracted from its
+      # kept images).
+      features: orb
+      # (read-only) local features kept per image, strongest first. [8, 100000]
+      max_keypoints: 1500
+      # (read-only) long side in pixels an image is shrunk to before feature extraction; 0:
+      # native (never enlarged), else at least 64. [0, 16384]
+      working_size: 640
+      # Lowe's ratio test: largest best / second-best descriptor distance of a match; above 0.
+      # [0.0, 1.0]
+      ratio_test: 0.85
+      # existing anchors an added anchor is matched and triangulated with. [0, 64]
+      covisible_anchors: 4
+      # the covisible anchors are chosen among the covisible_pool x covisible_anchors most
+      # similar ones, spread out for parallax. [1, 64]
+      covisible_pool: 3
+      # largest angle between two anchors' optical axes for them to be matched, deg.
+      # [0.0, 180.0]
+      covisible_max_angle_deg: 60.0
+      # largest Sampson distance of an anchor-anchor match under their known poses, px.
+      # [0.0, 100.0]
+      max_epipolar_error_px: 2.0
+      # largest reprojection error of a triangulated anchor point in any view, px. [0.0, 100.0]
+      max_triangulation_error_px: 3.0
+      # views (the anchor and its covisible neighbours) a triangulated anchor point must
+      # reproject well in; 2 cannot catch a wrong match along its epipolar line. [2, 64]
+      min_track_views: 3
+      # smallest angle between the rays of a triangulated anchor point, deg. [0.0, 90.0]
+      min_triangulation_angle_deg: 1.5
+      # (near, far) depth accepted from an anchor's depth image, m; near < far. Each in
+      # [0.0, 1000.0]
+      depth_range_m: [0.1, 20.0]
+      # 1-sigma of a keypoint's position, px; with the triangulation angle it gives each anchor
+      # point's sigma, which a geometric pose's covariance carries. [0.01, 100.0]
+      keypoint_sigma_px: 0.8
+      # 1-sigma of a depth reading as a share of the depth. [0.0, 1.0]
+      depth_sigma_ratio: 0.01
+      # retrieved anchors a frame's local features are matched to. [1, 64]
+      candidate_anchors: 3
+      # RANSAC inlier threshold of the absolute pose (reprojection, working-size px).
+      # [0.1, 100.0]
+      ransac_max_error_px: 4.0
+      # RANSAC inlier threshold of the generalized relative pose (Sampson distance, px).
+      # [0.1, 100.0]
+      ransac_epipolar_error_px: 2.0
+      # fewest iterations of every RANSAC; at most ransac_max_iterations. [1, 1000000]
+      ransac_min_iterations: 100
+      # most iterations of every RANSAC (bounds a frame's geometric time). [1, 1000000]
+      ransac_max_iterations: 2000
+      # fewest inliers of a verified geometric pose. [6, 100000]
+      min_inliers: 20
+      # smallest share of the matches that are inliers in a verified pose. [0.0, 1.0]
+      min_inlier_ratio: 0.2
+      # largest inlier reprojection RMS of a verified pose, px. [0.1, 100.0]
+      max_rms_px: 2.5
+      # smallest share of the image diagonal spanned by the inliers' box. [0.0, 1.0]
+      min_inlier_spread: 0.15
+      # a geometric pose further from Relformer's fused pose than this many of its sigma is not
+      # verified (position: plus the inliers' median depth). [0.0, 1000.0]
+      prior_gate_sigmas: 6.0
+      # the same gate for a generalized relative pose, which needs the Relformer prior.
+      # [0.0, 1000.0]
+      relative_prior_gate_sigmas: 2.0
+      # a geometric pose whose position sigma exceeds this share of the inliers' median depth
+      # is not verified. [0.0, 100.0]
+      max_sigma_depth_ratio: 0.05
+      # smallest pixel sigma in the covariance of a geometric pose, px. [0.0, 100.0]
+      min_pixel_sigma_px: 0.3
+      # factor on the Gauss-Newton covariance (variance) of a geometric pose; above 0.
+      # [0.0, 1e6]
+      covariance_scale: 1.0
+      # smallest reported 1-sigma position of a geometric pose, m. [0.0, 100.0]
+      floor_position_m: 0.002
+      # smallest reported 1-sigma rotation of a geometric pose, deg. [0.0, 180.0]
+      floor_rotation_deg: 0.02

@@ -3,7 +3,7 @@
 <package format="3">
   <name>relformer_interfaces</name>
   <version>0.1.0</version>
-  <description>Service definitions of the relformer_ros relocalization node (anchor management).</description>
+  <description>Service and message definitions of the relformer_ros relocalization node (anchor management, per-frame localization info).</description>
   <maintainer email="relformer-ros@example.com">relformer_ros developers</maintainer>
   <license>MIT</license>
 
@@ -12,6 +12,7 @@
 
   <depend>geometry_msgs</depend>
   <depend>sensor_msgs</depend>
+  <depend>std_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -12,6 +12,9 @@ No node logic and no rclpy here, only message types. Conventions:
   quaternions are (x, y, z, w); the package's are (w, x, y, z). The reorder happens in
   ``relformer_ros.bags.messages.pose_from_xyzw`` / ``pose_to_xyzw``, shared with the bag tools.
   A quaternion within ``QUAT_NORM_TOL`` (1e-3) of unit norm is normalised; beyond, rejected.
+* Depth images (REP 118) come out as (H, W) float32 metres, 0 where there is no reading:
+  ``16UC1`` in millimetres (0 = no reading), ``32FC1`` in metres (0, NaN, inf, negative = no
+  reading).
 * ``CameraInfo`` K has pixel centres on integers; ``Intrinsics`` measures from the pixel corner:
   the half-pixel shift is in ``relformer_ros.bags.camera``.
 
@@ -39,6 +42,7 @@ from std_msgs.msg import Header
 
 from relformer_ros.bags import messages as bag_messages
 from relformer_ros.bags.camera import intrinsics_from_k, intrinsics_to_k
+from relformer_ros.data.image_io import depth_to_uint16_mm
 from relformer_ros.data.intrinsics import Intrinsics
 
 QUAT_NORM_TOL = bag_messages.QUAT_NORM_TOL
@@ -50,6 +54,11 @@ CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "mono16": 
 BYTES_PER_CHANNEL = {"mono16": 2}
 ENCODINGS = tuple(CHANNELS) + tuple(ALIASES)
 """Every encoding ``image_to_rgb`` reads."""
+
+DEPTH_ENCODINGS = {"16UC1": ("u2", 1000.0), "32FC1": ("f4", 1.0)}
+"""Depth encodings ``depth_to_metres`` reads: (numpy type, units per metre)."""
+ASPECT_TOL = 1e-3
+"""Largest difference of width / height between a depth image and its colour image."""
 
 COV_SYMMETRY_TOL = 1e-9
 
@@ -95,6 +104,26 @@ def mono16_to_mono8(values: np.ndarray) -> np.ndarray:
     return ((values.astype(np.uint32) + 128) // 257).astype(np.uint8)
 
 
+def _rows(msg: Image, what: str, itemsize: int, channels: int = 1) -> np.ndarray:
+    """The (height, width * channels * itemsize) uint8 rows of ``msg`` without row padding."""
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height == 0 or width == 0:
+        raise ConversionError(f"zero-size {what}: {width}x{height} ({msg.encoding})")
+    row_bytes = width * channels * itemsize
+    if step < row_bytes:
+        raise ConversionError(
+            f"{what} step {step} is smaller than one row: {width} px x {channels} ch x "
+            f"{itemsize} B = {row_bytes} B ({msg.encoding})"
+        )
+    data = np.frombuffer(msg.data, dtype=np.uint8)
+    if data.size != step * height:
+        raise ConversionError(
+            f"{what} data has {data.size} bytes, expected step*height = {step}*{height} = "
+            f"{step * height} ({width}x{height} {msg.encoding})"
+        )
+    return data.reshape(height, step)[:, :row_bytes]
+
+
 def image_to_rgb(msg: Image) -> np.ndarray:
     """(H, W, 3) uint8 RGB copy of a ``sensor_msgs/Image`` (row padding in ``step`` honoured).
 
@@ -107,24 +136,10 @@ def image_to_rgb(msg: Image) -> np.ndarray:
         raise ConversionError(
             f"unsupported image encoding {msg.encoding!r}; supported: {', '.join(ENCODINGS)}"
         )
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    if height == 0 or width == 0:
-        raise ConversionError(f"zero-size image: {width}x{height} ({msg.encoding})")
+    height, width = int(msg.height), int(msg.width)
     channels = CHANNELS[encoding]
     itemsize = BYTES_PER_CHANNEL.get(encoding, 1)
-    row_bytes = width * channels * itemsize
-    if step < row_bytes:
-        raise ConversionError(
-            f"image step {step} is smaller than one row: {width} px x {channels} ch x "
-            f"{itemsize} B = {row_bytes} B ({msg.encoding})"
-        )
-    data = np.frombuffer(msg.data, dtype=np.uint8)
-    if data.size != step * height:
-        raise ConversionError(
-            f"image data has {data.size} bytes, expected step*height = {step}*{height} = "
-            f"{step * height} ({width}x{height} {msg.encoding})"
-        )
-    rows = data.reshape(height, step)[:, :row_bytes]
+    rows = _rows(msg, "image", itemsize, channels)
     if itemsize == 2:
         dtype = np.dtype(">u2" if msg.is_bigendian else "<u2")
         values = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
@@ -173,6 +188,71 @@ def rgb_to_image(
     msg.height, msg.width, msg.encoding, msg.is_bigendian = height, width, encoding, 0
     msg.step = pixels.nbytes // height
     msg.data = pixels.tobytes()
+    return msg
+
+
+def is_empty(msg: Image) -> bool:
+    """Whether ``msg`` is a default ``sensor_msgs/Image`` (no size, no data): "none given"."""
+    return msg.width == 0 and msg.height == 0 and len(msg.data) == 0
+
+
+def depth_to_metres(msg: Image, image_size: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W) float32 metres of a depth ``sensor_msgs/Image``, 0 where there is no reading.
+
+    Args:
+        msg: ``16UC1`` (millimetres) or ``32FC1`` (metres); row padding and byte order honoured.
+        image_size: (width, height) of the colour image the depth is aligned with: its aspect
+            ratio must be the same (the depth may be smaller or larger).
+
+    Raises:
+        ConversionError: another encoding, zero size, step smaller than a row, data size not
+            ``step * height``, an aspect ratio other than the colour image's.
+    """
+    if msg.encoding not in DEPTH_ENCODINGS:
+        raise ConversionError(
+            f"unsupported depth encoding {msg.encoding!r}; supported: 16UC1 (millimetres), "
+            "32FC1 (metres)"
+        )
+    kind, per_metre = DEPTH_ENCODINGS[msg.encoding]
+    height, width = int(msg.height), int(msg.width)
+    rows = _rows(msg, "depth image", int(kind[1]))
+    if image_size is not None:
+        w, h = image_size
+        if abs(width / height - w / h) > ASPECT_TOL:
+            raise ConversionError(
+                f"depth image is {width}x{height} (aspect {width / height:.3f}), the colour image "
+                f"{w}x{h} ({w / h:.3f}): not aligned with it"
+            )
+    dtype = np.dtype((">" if msg.is_bigendian else "<") + kind)
+    values = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
+    with np.errstate(invalid="ignore"):  # NaN readings are no readings
+        metres = values.astype(np.float32) / np.float32(per_metre)
+        return np.where(np.isfinite(metres) & (metres > 0), metres, np.float32(0.0))
+
+
+def metres_to_depth(
+    depth_m: np.ndarray, stamp: Time | int, frame_id: str, encoding: str = "16UC1"
+) -> Image:
+    """A depth ``sensor_msgs/Image`` (no row padding, little endian) of (H, W) metres.
+
+    ``16UC1``: rounded millimetres, 0 for no reading (NaN, <= 0) and beyond 65.534 m;
+    ``32FC1``: metres as given.
+    """
+    depth_m = np.asarray(depth_m)
+    if depth_m.ndim != 2 or depth_m.size == 0:
+        raise ConversionError(f"expected a non-empty (H, W) depth array, got {depth_m.shape}")
+    if encoding == "16UC1":
+        pixels = depth_to_uint16_mm(depth_m).astype("<u2")
+    elif encoding == "32FC1":
+        pixels = depth_m.astype("<f4")
+    else:
+        raise ConversionError(f"cannot write depth encoding {encoding!r}; use 16UC1 or 32FC1")
+    msg = Image()
+    msg.header = _header(stamp, frame_id)
+    msg.height, msg.width = depth_m.shape
+    msg.encoding, msg.is_bigendian = encoding, 0
+    msg.step = pixels.itemsize * msg.width
+    msg.data = np.ascontiguousarray(pixels).tobytes()
     return msg
 
 

@@ -6,16 +6,25 @@
    settings are unchanged (``relformer_ros.bags.synthetic``);
 2. start ``relformer_localizer`` as a child process (``python -m
    relformer_ros.tools.localizer_node --ros-args ...``) on a private, loopback-only ROS graph,
-   the bag's camera topics remapped onto its ``image`` and ``camera_info``;
+   the bag's camera topics remapped onto its ``image`` and ``camera_info``; it runs its default
+   ``geometry.mode`` (hybrid);
 3. publish the camera's ``camera_info``, then send every n-th mapping image with its
    ground-truth pose through the ``add_anchor`` service, and save the anchors
    (``save_anchors``) for the baseline;
-4. replay the query bag at its recorded rate (``bag_player``) while recording ``/pose``;
-5. stop the node with SIGINT; any exit code but 0 fails the demo;
-6. score the recorded poses against the query's ground truth (``relformer_ros.bags.evaluation``:
-   TUM files, metrics.json, a PNG), next to the nearest-anchor baseline on the same frames: the
-   pose of the anchor that retrieval ranks first, recomputed here with the same model and the
-   node's saved anchors (the node does not publish which anchors it used).
+4. replay the query bag at its recorded rate (``bag_player``) while recording ``/pose`` and the
+   node's ``localization_info`` (which method made each pose, keyed by the image stamp);
+5. the depth pass (``DemoConfig.depth_pass``): ``clear_anchors``, the same anchors again with
+   their depth images (16UC1), the query bag replayed again. The mapping bag holds no depth
+   (the bags are written from colour renders, and the render folder is not kept), so each
+   anchor's depth is rendered again here from the same room at its ground-truth pose: what an
+   RGB-D camera registered to the colour camera would give;
+6. stop the node with SIGINT; any exit code but 0 fails the demo;
+7. score the recorded poses against the query's ground truth (``relformer_ros.bags.evaluation``:
+   TUM files, metrics.json, a PNG), next to the nearest-anchor baseline on the same frames as the
+   first pass: the pose of the anchor that retrieval ranks first, recomputed here with the same
+   model and the node's saved anchors. Each pass also counts the query frames by the method the
+   node reported for them (absolute, relative, relformer, not localized, or no report: dropped
+   while the node was busy).
 """
 
 from __future__ import annotations
@@ -28,8 +37,11 @@ import pathlib
 import shutil
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator
 from typing import Any
+
+import numpy as np
 
 from relformer_ros.bags import layout
 from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segments
@@ -50,10 +62,18 @@ DEMO_SEED = 9001
 SEEN_SEEDS = (range(1000, 1040), range(3000, 3004))
 """Seeds of the shipped model's training and validation scenes."""
 POSE_TOPIC = "/pose"
+INFO_TOPIC = "/localization_info"
+METHOD_ROWS = ("absolute", "relative", "relformer", "not localized", "not processed")
+"""How a query frame ended, as counted from localization_info (not processed: no report, the
+frame was dropped while the node was busy or never arrived)."""
+DEPTH_ENCODING = "16UC1"
+"""The depth pass sends millimetres, as RGB-D camera drivers do."""
 SERVICE_TIMEOUT_S = 30.0
 INTRINSICS_TIMEOUT_S = 10.0
 DIAGNOSTICS_WAIT_S = 2.5
 """After the replay, how long to wait for the node's next /diagnostics (it sends them at 1 Hz)."""
+NODE_ROW = "relformer_localizer (/pose)"
+DEPTH_ROW = "relformer_localizer, depth anchors (/pose)"
 
 
 class DemoError(RuntimeError):
@@ -74,6 +94,7 @@ class DemoConfig:
         threads: the node's torch threads (the baseline here uses one).
         top_k: anchors the node fuses per frame.
         rate: replay speed factor (1: the recorded rate, like a live camera).
+        depth_pass: also run the query pass against the same anchors with depth images.
         domain_id: ROS_DOMAIN_ID of the private graph (None: a random one).
         start_timeout_s: how long the node may take to offer its services.
     """
@@ -86,6 +107,7 @@ class DemoConfig:
     threads: int = 1
     top_k: int = 3
     rate: float = 1.0
+    depth_pass: bool = True
     domain_id: int | None = None
     start_timeout_s: float = 120.0
 
@@ -98,16 +120,23 @@ class DemoConfig:
 
 @dataclasses.dataclass(frozen=True)
 class Scored:
-    """One row of the demo's table: poses of one method scored against ground truth."""
+    """One row of the demo's table: poses of one method scored against ground truth.
+
+    methods: for a node pass, the query frames per ``METHOD_ROWS`` entry; counters: the node's
+    frame counters (``frames_*`` of /diagnostics) during the pass.
+    """
 
     name: str
     metrics: TrajectoryMetrics
     tum: pathlib.Path | None = None
+    methods: dict[str, int] | None = None
+    counters: dict[str, int] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class DemoReport:
-    """What ``run_demo`` did and measured (``rows[0]`` is the node)."""
+    """What ``run_demo`` did and measured (``rows[0]`` is the node; then the node with depth
+    anchors, when the depth pass ran; the last is the nearest-anchor baseline)."""
 
     config: DemoConfig
     model_path: pathlib.Path
@@ -148,8 +177,10 @@ class DemoClient:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
+        from relformer_interfaces.msg import LocalizationInfo
         from relformer_interfaces.srv import AddAnchor, SaveAnchors
         from sensor_msgs.msg import CameraInfo
+        from std_srvs.srv import Trigger
 
         from relformer_ros.ros import qos
 
@@ -158,10 +189,13 @@ class DemoClient:
         self.node = rclpy.create_node("relformer_demo", context=self.context)
         self.add_anchor = self.node.create_client(AddAnchor, "add_anchor")
         self.save_anchors = self.node.create_client(SaveAnchors, "save_anchors")
+        self.clear_anchors = self.node.create_client(Trigger, "clear_anchors")
         self.camera_info = self.node.create_publisher(CameraInfo, camera_info_topic, qos.SENSOR_QOS)
         self._lock = threading.Lock()
         self._diagnostics: tuple[float, dict[str, str]] = (-1.0, {})
+        self._infos: dict[int, str] = {}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        self.node.create_subscription(LocalizationInfo, INFO_TOPIC, self._on_info, qos.POSE_QOS)
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._spinner = threading.Thread(target=self._executor.spin, name="demo-spin", daemon=True)
@@ -174,6 +208,19 @@ class DemoClient:
                 with self._lock:
                     self._diagnostics = (time.monotonic(), values)
 
+    def _on_info(self, msg: Any) -> None:
+        from relformer_ros.ros.conversions import time_to_ns
+
+        with self._lock:
+            self._infos[time_to_ns(msg.header.stamp)] = msg.method if msg.localized else ""
+
+    def take_infos(self) -> dict[int, str]:
+        """Image stamp -> method ("" when not localized) of the frames reported since the last
+        call (the node's localization_info)."""
+        with self._lock:
+            infos, self._infos = self._infos, {}
+        return infos
+
     def diagnostics(self, newer_than: float = -1.0) -> dict[str, str] | None:
         """The node's latest diagnostics received after monotonic time ``newer_than``."""
         with self._lock:
@@ -181,7 +228,8 @@ class DemoClient:
         return dict(values) if received > newer_than and values else None
 
     def services_ready(self) -> bool:
-        return self.add_anchor.service_is_ready() and self.save_anchors.service_is_ready()
+        clients = (self.add_anchor, self.save_anchors, self.clear_anchors)
+        return all(c.service_is_ready() for c in clients)
 
     def call(self, client: Any, request: Any, timeout_s: float = SERVICE_TIMEOUT_S) -> Any:
         done = threading.Event()
@@ -267,19 +315,64 @@ def send_camera_info(client: DemoClient, node: LocalizerProcess, mapping: Mappin
     )
 
 
-def add_anchors(client: DemoClient, node: LocalizerProcess, mapping: MappingPass) -> list[int]:
-    """Send the mapping frames through add_anchor; the ids of the anchors added."""
+def render_depth(render: RenderConfig, seed: int, mapping: MappingPass) -> list[Any]:
+    """16UC1 depth images (rclpy) of the mapping frames: room ``seed`` rendered again at each
+    frame's ground-truth pose with the bag's camera, stamped and framed like the image."""
+    from tqdm import tqdm
+
+    from relformer_ros.data.synthetic.raycast import Renderer
+    from relformer_ros.data.synthetic.scene import generate_scene
+    from relformer_ros.ros import conversions
+
+    renderer = Renderer(generate_scene(seed, render.scene), render.intrinsics(), noise_std=0.0)
+    out = []
+    for image, pose in tqdm(mapping.frames, desc="render depth", unit="anchor"):
+        world_from_cam, _, _ = conversions.pose_stamped_to_matrix(pose)
+        _, depth = renderer.render(world_from_cam)
+        if depth.shape != (image.height, image.width):
+            raise DemoError(
+                f"rendered depth is {depth.shape[1]}x{depth.shape[0]}, the mapping image "
+                f"{image.width}x{image.height}: the bags were made with other render settings"
+            )
+        out.append(
+            conversions.metres_to_depth(
+                depth, image.header.stamp, image.header.frame_id, DEPTH_ENCODING
+            )
+        )
+    return out
+
+
+def add_anchors(
+    client: DemoClient,
+    node: LocalizerProcess,
+    mapping: MappingPass,
+    depths: list[Any] | None = None,
+) -> list[int]:
+    """Send the mapping frames (with their ``depths``, if given) through add_anchor; the ids of
+    the anchors added."""
     from relformer_interfaces.srv import AddAnchor
     from tqdm import tqdm
 
     ids = []
-    for image, pose in tqdm(mapping.frames, desc="add_anchor", unit="anchor"):
+    desc = "add_anchor" if depths is None else "add_anchor with depth"
+    for k, (image, pose) in enumerate(tqdm(mapping.frames, desc=desc, unit="anchor")):
         node.check_alive("anchors were being added")
-        response = client.call(client.add_anchor, AddAnchor.Request(image=image, pose=pose))
+        request = AddAnchor.Request(image=image, pose=pose)
+        if depths is not None:
+            request.depth = depths[k]
+        response = client.call(client.add_anchor, request)
         if not response.success:
             raise DemoError(f"add_anchor refused a mapping frame: {response.message}")
         ids.append(response.anchor_id)
     return ids
+
+
+def _clear_anchors(client: DemoClient) -> None:
+    from std_srvs.srv import Trigger
+
+    response = client.call(client.clear_anchors, Trigger.Request())
+    if not response.success:
+        raise DemoError(f"clear_anchors failed: {response.message}")
 
 
 def _save_anchors(client: DemoClient, path: pathlib.Path) -> None:
@@ -291,7 +384,7 @@ def _save_anchors(client: DemoClient, path: pathlib.Path) -> None:
 
 
 def _replay_query(
-    cfg: DemoConfig, query_bag: pathlib.Path, estimate_bag: pathlib.Path, frames: int
+    cfg: DemoConfig, query_bag: pathlib.Path, estimate_bag: pathlib.Path, frames: int, desc: str
 ):
     from tqdm import tqdm
 
@@ -304,13 +397,89 @@ def _replay_query(
         delay_s=0.5,  # the node's pose publisher and our recorder finish matching
         record_topic=POSE_TOPIC,
     )
-    with tqdm(total=frames, desc="replay", unit="frame") as bar:
+    with tqdm(total=frames, desc=desc, unit="frame") as bar:
 
         def published(topic: str) -> None:
             if topic == layout.IMAGE_TOPIC:
                 bar.update(1)
 
         return play_and_record(query_bag, options, estimate_bag, on_publish=published)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Pass:
+    """What one replay of the query bag through the node left: its poses, reports, counters."""
+
+    name: str
+    estimate_bag: pathlib.Path
+    num_poses: int
+    infos: dict[int, str]
+    diagnostics: dict[str, str]
+    counters: dict[str, int]
+
+
+COUNTERS = ("received", "dropped", "rejected", "localized", "not_localized")
+
+
+def _counters(diagnostics: dict[str, str]) -> dict[str, int]:
+    return {k: int(diagnostics.get(f"frames_{k}") or 0) for k in COUNTERS}
+
+
+def _query_pass(
+    cfg: DemoConfig,
+    client: DemoClient,
+    node: LocalizerProcess,
+    name: str,
+    query_bag: pathlib.Path,
+    estimate_bag: pathlib.Path,
+    num_query: int,
+    before: dict[str, int],
+) -> _Pass:
+    """Replay the query bag through the node, recording /pose and localization_info, then wait
+    for the node's next diagnostics; ``before``: its frame counters before the replay."""
+    logger.info(
+        "replaying the query pass (%s): %d frames at %.0f Hz x %.2g, recording %s and %s",
+        name,
+        num_query,
+        cfg.render.trajectory.fps,
+        cfg.rate,
+        POSE_TOPIC,
+        INFO_TOPIC,
+    )
+    client.take_infos()  # a late report of an earlier pass is not this one's
+    replay, num_poses = _replay_query(cfg, query_bag, estimate_bag, num_query, f"replay ({name})")
+    replay_end = time.monotonic()
+    diagnostics = None
+    while diagnostics is None and time.monotonic() < replay_end + DIAGNOSTICS_WAIT_S:
+        time.sleep(0.05)
+        diagnostics = client.diagnostics(newer_than=replay_end)
+    diagnostics = diagnostics or client.diagnostics() or {}
+    logger.info(
+        "replayed %d messages in %.1f s; %d poses recorded", replay.total, replay.wall_s, num_poses
+    )
+    node.check_alive(f"the query pass ({name}) was replayed")
+    counters = {k: v - before.get(k, 0) for k, v in _counters(diagnostics).items()}
+    return _Pass(name, estimate_bag, num_poses, client.take_infos(), diagnostics, counters)
+
+
+def method_counts(infos: dict[int, str], stamps_ns: np.ndarray) -> dict[str, int]:
+    """Query frames per ``METHOD_ROWS`` entry, from the node's reports keyed by image stamp."""
+    counts = Counter(
+        "not processed" if int(s) not in infos else (infos[int(s)] or "not localized")
+        for s in stamps_ns
+    )
+    return {m: counts.get(m, 0) for m in METHOD_ROWS}
+
+
+def _score_pass(
+    p: _Pass, out_dir: pathlib.Path, query_bag: pathlib.Path, query_stamps: np.ndarray
+) -> tuple[EvalReport, Scored]:
+    evaluation = evaluate_bag(
+        p.estimate_bag, out_dir, ground_truth_bag=query_bag, estimate_topic=POSE_TOPIC
+    )
+    methods = method_counts(p.infos, query_stamps)
+    scored = Scored(p.name, evaluation.metrics, evaluation.estimate_tum, methods, p.counters)
+    return evaluation, scored
 
 
 def _score_baseline(
@@ -437,28 +606,41 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
 
             # 4. the query pass
             t = time.monotonic()
-            logger.info(
-                "replaying the query pass: %d frames at %.0f Hz x %.2g, recording %s",
-                num_query,
-                r.trajectory.fps,
-                cfg.rate,
-                POSE_TOPIC,
-            )
-            replay, num_poses = _replay_query(cfg, bags.query, estimate_bag, num_query)
-            replay_end = time.monotonic()
-            diagnostics = None
-            while diagnostics is None and time.monotonic() < replay_end + DIAGNOSTICS_WAIT_S:
-                time.sleep(0.05)
-                diagnostics = client.diagnostics(newer_than=replay_end)
-            diagnostics = diagnostics or client.diagnostics() or {}
+            passes = [
+                _query_pass(
+                    cfg, client, node, NODE_ROW, bags.query, estimate_bag, num_query, before={}
+                )
+            ]
             seconds["replay"] = time.monotonic() - t
-            logger.info(
-                "replayed %d messages in %.1f s; %d poses recorded",
-                replay.total,
-                replay.wall_s,
-                num_poses,
-            )
-            node.check_alive("the query pass was replayed")
+
+            # 5. the same anchors with depth, the query pass again
+            if cfg.depth_pass:
+                t = time.monotonic()
+                logger.info(
+                    "depth pass: clear_anchors, then the %d anchors again with depth images "
+                    "(%s, rendered at their ground-truth poses)",
+                    len(mapping.frames),
+                    DEPTH_ENCODING,
+                )
+                depths = render_depth(r, cfg.seed, mapping)
+                _clear_anchors(client)
+                add_anchors(client, node, mapping, depths)
+                seconds["depth anchors"] = time.monotonic() - t
+                t = time.monotonic()
+                before = _counters(passes[0].diagnostics)
+                passes.append(
+                    _query_pass(
+                        cfg,
+                        client,
+                        node,
+                        DEPTH_ROW,
+                        bags.query,
+                        run_dir / "estimate_depth_bag",
+                        num_query,
+                        before,
+                    )
+                )
+                seconds["depth replay"] = time.monotonic() - t
         except BaseException:
             if client is not None:
                 client.close()
@@ -466,7 +648,7 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
                 node.stop()
             raise
         client.close()
-        # 5. SIGINT, as a user would stop it
+        # 6. SIGINT, as a user would stop it
         logger.info("stopping the node with SIGINT")
         exit_code = node.stop()
     if exit_code != 0:
@@ -474,27 +656,29 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
             f"the node exited with code {exit_code} after SIGINT (expected 0); the end of its "
             f"log ({node_log}):\n{node.log_tail()}"
         )
-    if num_poses == 0:
-        raise DemoError(
-            f"the node published no pose for the {num_query} query frames (its diagnostics: "
-            f"{diagnostics or 'none received'}); the end of its log ({node_log}):\n"
-            f"{node.log_tail()}"
-        )
+    for p in passes:
+        if p.num_poses == 0:
+            raise DemoError(
+                f"the node published no pose for the {num_query} query frames ({p.name}; its "
+                f"diagnostics: {p.diagnostics or 'none received'}); the end of its log "
+                f"({node_log}):\n{node.log_tail()}"
+            )
 
-    # 6. scores
+    # 7. scores
     t = time.monotonic()
     logger.info("scoring the node's poses against ground truth")
-    evaluation = evaluate_bag(
-        estimate_bag, run_dir, ground_truth_bag=bags.query, estimate_topic=POSE_TOPIC
-    )
     ground_truth = only_segments(
         read_trajectory(bags.query, layout.GROUND_TRUTH_TOPIC), query_segments, "query"
     )
+    query_stamps = ground_truth.stamps_ns
+    evaluation, node_row = _score_pass(passes[0], run_dir, bags.query, query_stamps)
+    rows = [node_row]
+    if len(passes) > 1:
+        rows.append(_score_pass(passes[1], run_dir / "depth", bags.query, query_stamps)[1])
     estimate = only_segments(read_trajectory(estimate_bag, POSE_TOPIC), query_segments, "query")
     logger.info("nearest-anchor baseline: retrieval with the same model and the node's anchors")
-    rows = (
-        Scored("relformer_localizer (/pose)", evaluation.metrics, evaluation.estimate_tum),
-        _score_baseline(cfg, model_path, anchor_file, bags.query, estimate, ground_truth, run_dir),
+    rows.append(
+        _score_baseline(cfg, model_path, anchor_file, bags.query, estimate, ground_truth, run_dir)
     )
     seconds["scoring"] = time.monotonic() - t
     seconds["total"] = time.monotonic() - t0
@@ -507,8 +691,8 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
         num_anchors=len(anchor_ids),
         num_query_frames=num_query,
         evaluation=evaluation,
-        rows=rows,
-        diagnostics=diagnostics,
+        rows=tuple(rows),
+        diagnostics=passes[0].diagnostics,
         node_exit_code=exit_code,
         node_log=node_log,
         anchor_file=anchor_file,

@@ -1,4 +1,5 @@
-"""What the node reports on /diagnostics: frame counters, rates, latency, localized or why not.
+"""What the node reports on /diagnostics: frame counters, rates, latency, localized or why not,
+and which method made the poses (absolute, relative, relformer).
 
 ``FrameStats`` is updated from the image callback and the worker thread (thread-safe);
 ``diagnostic_status`` turns one ``snapshot()`` into a ``diagnostic_msgs/DiagnosticStatus``.
@@ -20,6 +21,8 @@ LATENCY_WINDOW = 50
 """Frames over which the latency median and maximum are taken."""
 NO_INPUT_S = 2.0
 """No image for this long: the status says so (WARN)."""
+METHODS = ("absolute", "relative", "relformer")
+"""What can make a pose (``Localized.method``)."""
 
 
 class RateMeter:
@@ -66,6 +69,11 @@ class Snapshot:
     last_reason: str
     last_error: str
     seconds_since_input: float | None
+    methods: dict[str, int]  # frames localized by each of METHODS
+    last_method: str  # of the last processed frame ("" when it was not localized)
+    last_inliers: int
+    last_matches: int
+    last_geometric_reason: str  # why its geometry did not verify when relformer made the pose
 
 
 class FrameStats:
@@ -73,8 +81,9 @@ class FrameStats:
 
     received: frames that arrived (valid or not); rejected: unusable (bad encoding, stale...);
     dropped: replaced in the mailbox by a newer frame before the worker took them;
-    processed = localized + not_localized. Latency is from a frame's arrival to its pose
-    being published (waiting in the mailbox included); inference is the localizer's own time.
+    processed = localized + not_localized, localized = the sum of ``methods``. Latency is from
+    a frame's arrival to its pose being published (waiting in the mailbox included); inference
+    is the localizer's own time.
     """
 
     def __init__(self) -> None:
@@ -90,6 +99,10 @@ class FrameStats:
         self.last_localized: bool | None = None
         self.last_reason = ""
         self.last_error = ""
+        self.methods = dict.fromkeys(METHODS, 0)
+        self.last_method = ""
+        self.last_inliers = self.last_matches = 0
+        self.last_geometric_reason = ""
 
     def on_received(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
@@ -114,13 +127,22 @@ class FrameStats:
         latency_ms: float,
         inference_ms: float | None,
         now: float | None = None,
+        *,
+        method: str = "",
+        inliers: int = 0,
+        matches: int = 0,
+        geometric_reason: str = "",
     ) -> None:
+        """One processed frame; ``method`` (one of METHODS) when it was localized."""
+        if localized and method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         now = time.monotonic() if now is None else now
         with self._lock:
             self.processed += 1
             self._processed.tick(now)
             if localized:
                 self.localized += 1
+                self.methods[method] += 1
                 self._output.tick(now)
                 self._latency.append(latency_ms)
             else:
@@ -129,6 +151,9 @@ class FrameStats:
                 self._inference.append(inference_ms)
             self.last_localized = localized
             self.last_reason = reason
+            self.last_method = method if localized else ""
+            self.last_inliers, self.last_matches = int(inliers), int(matches)
+            self.last_geometric_reason = geometric_reason
 
     def snapshot(self, now: float | None = None) -> Snapshot:
         now = time.monotonic() if now is None else now
@@ -152,11 +177,20 @@ class FrameStats:
                 last_reason=self.last_reason,
                 last_error=self.last_error,
                 seconds_since_input=None if self._last_input is None else now - self._last_input,
+                methods=dict(self.methods),
+                last_method=self.last_method,
+                last_inliers=self.last_inliers,
+                last_matches=self.last_matches,
+                last_geometric_reason=self.last_geometric_reason,
             )
 
 
 def _fmt(value: float | None, digits: int = 1) -> str:
     return "" if value is None else f"{value:.{digits}f}"
+
+
+def _share(count: int, total: int) -> str:
+    return "" if total == 0 else f"{count / total:.3f}"
 
 
 def diagnostic_status(
@@ -167,11 +201,16 @@ def diagnostic_status(
     num_anchors: int,
     image_topic: str,
     intrinsics: str,
+    depth: str = "off",
 ) -> DiagnosticStatus:
     """The node's DiagnosticStatus: level and message say whether it localizes, and why not.
 
-    OK: the last processed frame was localized. WARN: it was not (the message gives the
-    localizer's reason), or no image arrived for ``NO_INPUT_S``, or none yet.
+    OK: the last processed frame was localized (the message names the method). WARN: it was
+    not (the message gives the localizer's reason), or no image arrived for ``NO_INPUT_S``, or
+    none yet. ``frames_<method>`` count the frames each method localized, ``share_<method>`` and
+    ``share_not_localized`` are shares of the processed frames; ``method``, ``inliers``,
+    ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
+    input (``off`` without ``depth_topic``).
     """
     if snap.seconds_since_input is None:
         level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
@@ -182,7 +221,7 @@ def diagnostic_status(
         level = DiagnosticStatus.WARN
         message = "no frame processed yet" + (f" ({snap.last_error})" if snap.last_error else "")
     elif snap.last_localized:
-        level, message = DiagnosticStatus.OK, "localized"
+        level, message = DiagnosticStatus.OK, f"localized ({snap.last_method})"
     else:
         level, message = DiagnosticStatus.WARN, f"not localized: {snap.last_reason}"
     values = {
@@ -200,8 +239,16 @@ def diagnostic_status(
         "frames_rejected": str(snap.rejected),
         "frames_localized": str(snap.localized),
         "frames_not_localized": str(snap.not_localized),
+        **{f"frames_{m}": str(n) for m, n in snap.methods.items()},
+        **{f"share_{m}": _share(n, snap.processed) for m, n in snap.methods.items()},
+        "share_not_localized": _share(snap.not_localized, snap.processed),
+        "method": snap.last_method,
+        "inliers": str(snap.last_inliers),
+        "matches": str(snap.last_matches),
+        "geometric_reason": snap.last_geometric_reason,
         "last_input_error": snap.last_error,
         "intrinsics": intrinsics,
+        "depth": depth,
     }
     return DiagnosticStatus(
         level=level,

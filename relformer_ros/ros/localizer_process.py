@@ -53,12 +53,27 @@ def private_ros_env(
     return env
 
 
-def ros_args(params: Mapping[str, Any], remaps: Mapping[str, str] | None = None) -> list[str]:
-    """``--ros-args -p name:=value ... -r from:=to ...`` (bools lower case, as ROS reads YAML)."""
+def _yaml_value(value: Any) -> str:
+    """``value`` as ROS reads a ``-p`` value (YAML): bools lower case, sequences in brackets."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    return str(value)
+
+
+def ros_args(
+    params: Mapping[str, Any],
+    remaps: Mapping[str, str] | None = None,
+    params_file: str | pathlib.Path | None = None,
+) -> list[str]:
+    """``--ros-args [--params-file F] -p name:=value ... -r from:=to ...`` (values written as
+    YAML; ``-p`` values override the file's)."""
     out = ["--ros-args"]
+    if params_file is not None:
+        out += ["--params-file", str(params_file)]
     for name, value in params.items():
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        out += ["-p", f"{name}:={text}"]
+        out += ["-p", f"{name}:={_yaml_value(value)}"]
     for source, target in (remaps or {}).items():
         out += ["-r", f"{source}:={target}"]
     return out
@@ -72,6 +87,7 @@ class LocalizerProcess:
         remaps: topic remappings (``-r``), e.g. ``{"image": "/camera/image_raw"}``.
         env: the child's environment (``private_ros_env``).
         log_path: file receiving the node's output.
+        params_file: a ROS params file read before ``params`` (e.g. config/relocalizer.yaml).
     """
 
     def __init__(
@@ -80,9 +96,10 @@ class LocalizerProcess:
         remaps: Mapping[str, str],
         env: Mapping[str, str],
         log_path: str | pathlib.Path,
+        params_file: str | pathlib.Path | None = None,
     ) -> None:
         self.log_path = pathlib.Path(log_path)
-        self.command = [*NODE_COMMAND, *ros_args(params, remaps)]
+        self.command = [*NODE_COMMAND, *ros_args(params, remaps, params_file)]
         self._log = self.log_path.open("w")
         try:
             self.proc = subprocess.Popen(

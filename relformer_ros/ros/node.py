@@ -6,7 +6,8 @@ Thin glue over ``relformer_ros.localizer.Localizer``: messages are converted at 
 * the image callbacks (``image``, ``image/compressed``) convert the message and put the frame
   into a one-slot ``Mailbox`` (the newest frame replaces a waiting one); they never run the model;
 * a ``Worker`` thread takes frames, localizes them and publishes ``pose`` and
-  ``pose_with_covariance`` stamped with the image's own stamp (nothing when not localized);
+  ``pose_with_covariance`` stamped with the image's own stamp (nothing when not localized), and
+  ``localization_info`` (which method made the pose, or why there is none) for every frame;
 * services run in a reentrant callback group on a ``MultiThreadedExecutor``, separate from the
   input callbacks and the diagnostics timer, so a busy model never delays a service call.
 
@@ -35,14 +36,16 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.localizer.anchors import AnchorError
-from relformer_ros.localizer.localizer import Localized, Localizer
+from relformer_ros.localizer.anchors import Anchor, AnchorError
+from relformer_ros.localizer.geometric.depth import DepthError
+from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError
 from relformer_ros.ros import conversions, qos
@@ -58,7 +61,7 @@ from relformer_ros.ros.parameters import (
     check_value,
     declare_parameters,
 )
-from relformer_ros.ros.pose_history import PoseHistory
+from relformer_ros.ros.stamped_history import StampedHistory
 from relformer_ros.ros.worker import Mailbox, Worker
 
 NODE_NAME = "relformer_localizer"
@@ -67,6 +70,13 @@ EXECUTOR_THREADS = 4
 SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
+POSE_HISTORY = 512
+"""anchor_pose messages kept for matching by stamp."""
+DEPTH_HISTORY = 30
+"""Depth images kept for matching by stamp (1 s at 30 Hz; about 18 MB of 640x480 16UC1)."""
+DEPTH_WAIT_S = 0.2
+"""How long a new anchor waits for the depth image of its stamp: colour and depth arrive in
+either order, and a frame is taken at once when there is nothing to localize against."""
 
 
 class StartupError(RuntimeError):
@@ -93,6 +103,18 @@ def _describe(intr: Intrinsics | None) -> str:
     return f"{intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f}"
 
 
+def _describe_depth(msg: Image) -> str:
+    return f"{msg.width}x{msg.height} {msg.encoding}"
+
+
+def _depth_points(anchor: Anchor) -> str:
+    """How many of the anchor's keypoints got a 3D point from its depth image."""
+    points = anchor.depth_points
+    n = 0 if points is None else int(np.isfinite(points[:, 0]).sum())
+    total = 0 if anchor.local_features is None else len(anchor.local_features)
+    return f"{n}/{total} keypoints with a depth point"
+
+
 class LocalizerNode(Node):
     """The relocalization node (see the module docstring); ``close()`` before destroying it."""
 
@@ -116,7 +138,9 @@ class LocalizerNode(Node):
         self._load_anchor_file_at_start(s)
 
         self.stats = FrameStats()
-        self._poses = PoseHistory()
+        self._poses: StampedHistory[np.ndarray] = StampedHistory(POSE_HISTORY)
+        self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
+        self._depth_counts = {"received": 0, "keyframes": 0}
         self._frame_lock = threading.Lock()
         self._latest: Frame | None = None
         self._intrinsics: Intrinsics | None = None
@@ -133,6 +157,7 @@ class LocalizerNode(Node):
             PoseWithCovarianceStamped, "pose_with_covariance", qos.POSE_QOS
         )
         self._markers_pub = self.create_publisher(MarkerArray, "anchors", qos.LATCHED_QOS)
+        self._info_pub = self.create_publisher(LocalizationInfo, "localization_info", qos.POSE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
         self._mailbox: Mailbox[Frame] = Mailbox()
@@ -164,6 +189,16 @@ class LocalizerNode(Node):
             qos.POSE_QOS,
             callback_group=self._input_group,
         )
+        self._depth_topic = ""
+        if s.depth_topic:
+            self.create_subscription(
+                Image,
+                s.depth_topic,
+                self._on_depth,
+                qos.SENSOR_QOS,
+                callback_group=self._input_group,
+            )
+            self._depth_topic = self.resolve_topic_name(s.depth_topic)
         for srv_type, name, handler in (
             (AddAnchor, "add_anchor", self._srv_add_anchor),
             (RemoveAnchor, "remove_anchor", self._srv_remove_anchor),
@@ -183,6 +218,8 @@ class LocalizerNode(Node):
             f"ready: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
             f"{s.resolved_model_path()}, listening on {self._image_topic}"
             + (" and its /compressed" if s.use_compressed else "")
+            + (f", depth on {self._depth_topic}" if self._depth_topic else "")
+            + f"; geometry.mode {s.geometry.mode} ({s.geometry.features} features)"
         )
 
     # -- start-up and shutdown ---------------------------------------------------------------
@@ -359,6 +396,39 @@ class LocalizerNode(Node):
             return
         self._poses.add(stamp_ns, pose)
 
+    def _on_depth(self, msg: Image) -> None:
+        # kept as the message: only the few frames that become anchors are ever converted
+        s = self.settings
+        try:
+            if s.camera_frame and msg.header.frame_id != s.camera_frame:
+                raise ConversionError(
+                    f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
+                )
+            stamp_ns = conversions.time_to_ns(msg.header.stamp)
+        except ConversionError as e:
+            self._warn_input(f"depth image ignored: {e}")
+            return
+        self._depths.add(stamp_ns, msg)
+        with self._frame_lock:
+            self._depth_counts["received"] += 1
+
+    def _matched_depth(self, stamp_ns: int, rgb: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """(metres, what it is) of the depth_topic image matched to ``stamp_ns``; (None, why
+        there is none) without a match. ConversionError for a matched image that is unusable."""
+        if not self._depth_topic:
+            return None, "none"
+        tolerance_s = self.settings.time_tolerance_s
+        match = self._depths.match(stamp_ns, round(tolerance_s * 1e9), wait_s=DEPTH_WAIT_S)
+        if match is None:
+            return None, f"none (no depth image within {tolerance_s} s on {self._depth_topic})"
+        msg, depth_stamp = match
+        try:
+            depth = conversions.depth_to_metres(msg, (rgb.shape[1], rgb.shape[0]))
+        except ConversionError as e:
+            where = f"depth image at {depth_stamp} on {self._depth_topic}"
+            raise ConversionError(f"{where}: {e}") from None
+        return depth, f"{self._depth_topic} at {depth_stamp} ({_describe_depth(msg)})"
+
     # -- the worker thread -------------------------------------------------------------------
     def _process(self, frame: Frame) -> None:
         try:
@@ -370,10 +440,21 @@ class LocalizerNode(Node):
             self._publish_pose(result)
             latency_ms = (time.monotonic() - frame.received) * 1e3
             inference = result.timings_ms.get("total")
-            self.stats.on_processed(True, "", latency_ms, inference)
+            self.stats.on_processed(
+                True,
+                "",
+                latency_ms,
+                inference,
+                method=result.method,
+                inliers=result.num_inliers,
+                matches=result.num_matches,
+                geometric_reason=result.geometric_reason,
+            )
         else:
-            inference = sum(result.timings_ms.values()) if result.timings_ms else None
+            laps = result.timings_ms  # no "total" when it ended at retrieval
+            inference = laps.get("total", sum(laps.values())) if laps else None
             self.stats.on_processed(False, result.reason, 0.0, inference)
+        self._publish_info(result, inference)
         if self.settings.auto_keyframe:
             self._maybe_add_keyframe(frame)
 
@@ -390,21 +471,50 @@ class LocalizerNode(Node):
         self._pose_pub.publish(pose)
         self._pose_cov_pub.publish(cov)
 
+    def _publish_info(self, result: Localized | NotLocalized, inference_ms: float | None) -> None:
+        msg = LocalizationInfo(localized=result.localized)
+        msg.header.frame_id = self.settings.map_frame
+        msg.header.stamp = conversions.ns_to_time(result.stamp_ns)
+        if isinstance(result, Localized):
+            msg.method, msg.reason = result.method, result.geometric_reason
+            msg.num_inliers, msg.num_matches = result.num_inliers, result.num_matches
+        else:
+            msg.reason = result.reason
+        msg.anchor_ids = [int(i) for i in result.anchor_ids]
+        msg.similarities = [float(v) for v in result.similarities]
+        msg.inference_ms = float(inference_ms or 0.0)
+        self._info_pub.publish(msg)
+
     def _maybe_add_keyframe(self, frame: Frame) -> None:
         tolerance_ns = round(self.settings.time_tolerance_s * 1e9)
         match = self._poses.match(frame.stamp_ns, tolerance_ns)
         if match is None or not self.localizer.should_add_keyframe(match[0]):
             return
         try:
+            depth, depth_from = self._matched_depth(frame.stamp_ns, frame.rgb)
+        except ConversionError as e:  # the keyframe is still worth having, without depth
+            self._warn_input(f"keyframe added without depth: {e}")
+            depth, depth_from = None, "none (unusable)"
+        if depth is None and self._depth_topic:
+            self._warn_input(f"keyframe depth: {depth_from}")
+        try:
             anchor, evicted = self.localizer.add_anchor(
-                frame.rgb, match[0], stamp_ns=frame.stamp_ns, intrinsics=frame.intrinsics
+                frame.rgb,
+                match[0],
+                stamp_ns=frame.stamp_ns,
+                intrinsics=frame.intrinsics,
+                depth=depth,
             )
-        except (AnchorError, ImageError) as e:
+        except (AnchorError, ImageError, DepthError) as e:
             self._warn_input(f"keyframe not added: {e}")
             return
+        if depth is not None:
+            with self._frame_lock:
+                self._depth_counts["keyframes"] += 1
         self._log.info(
             f"keyframe: anchor {anchor.id} added ({len(self.localizer.buffer)} anchors"
             + (f", {evicted} removed" if evicted else "")
+            + (f"; depth {_depth_points(anchor)} from {depth_from}" if depth is not None else "")
             + ")"
         )
         self._publish_markers()
@@ -423,6 +533,13 @@ class LocalizerNode(Node):
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
             intrinsics = _describe(self._intrinsics)
+            counts = dict(self._depth_counts)
+        depth = "off"
+        if self._depth_topic:
+            depth = (
+                f"{self._depth_topic}: {counts['received']} images received, "
+                f"{counts['keyframes']} keyframes with depth"
+            )
         status = diagnostic_status(
             self.stats.snapshot(),
             name=f"{self.get_name()}: localization",
@@ -430,6 +547,7 @@ class LocalizerNode(Node):
             num_anchors=len(self.localizer.buffer),
             image_topic=self._image_topic,
             intrinsics=intrinsics,
+            depth=depth,
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -498,9 +616,22 @@ class LocalizerNode(Node):
                 return
             pose_from = "request"
         try:
+            if conversions.is_empty(req.depth):  # none given: depth_topic's, if any
+                depth, depth_from = self._matched_depth(stamp_ns, rgb)
+            else:
+                size = (rgb.shape[1], rgb.shape[0])
+                depth = conversions.depth_to_metres(req.depth, size)
+                depth_from = f"request ({_describe_depth(req.depth)})"
+        except ConversionError as e:
+            res.message = f"request depth: {e}" if not conversions.is_empty(req.depth) else str(e)
+            return
+        try:
             anchor, evicted = self.localizer.add_anchor(
-                rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr
+                rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr, depth=depth
             )
+        except DepthError as e:
+            res.message = f"depth: {e}"
+            return
         except (AnchorError, ImageError) as e:
             res.message = str(e)
             return
@@ -508,7 +639,8 @@ class LocalizerNode(Node):
         res.success, res.anchor_id = True, anchor.id
         res.message = (
             f"anchor {anchor.id} added: {source} image {rgb.shape[1]}x{rgb.shape[0]}, "
-            f"intrinsics {_describe(intr)}, pose from {pose_from}"
+            f"intrinsics {_describe(intr)}, pose from {pose_from}, depth "
+            + (f"{depth_from}: {_depth_points(anchor)}" if depth is not None else depth_from)
             + (f"; removed {evicted}" if evicted else "")
         )
         self._log.info(res.message)

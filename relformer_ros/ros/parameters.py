@@ -1,31 +1,42 @@
 """The node's parameters: declared in one place with descriptors, validated, mapped to settings.
 
 ``SPECS`` is the single list: name, default (which fixes the ROS type), range or choices,
-read-only, description. ``declare_parameters`` declares them all on a node and collects every
-problem (wrong type, out of range, not a choice, unknown name, inconsistent combination) into one
-``ParameterError``; ``check_change`` validates run-time changes with the same rules (rclpy itself
-refuses changes to read-only parameters). ``NodeSettings`` holds the values, typed, and maps them
-onto ``LocalizerConfig``.
+read-only, description. The geometric stage's settings are ``geometry.<field>`` of
+``GeometryConfig`` (nested ``geometry:`` in a params file), with its defaults.
+``declare_parameters`` declares them all on a node and collects every problem (wrong type, out
+of range, not a choice, unknown name, inconsistent combination) into one ``ParameterError``;
+``check_change`` validates run-time changes with the same rules (rclpy itself refuses changes to
+read-only parameters). ``NodeSettings`` holds the values, typed, and maps them onto
+``LocalizerConfig``.
 """
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import pathlib
+import typing
 from collections.abc import Mapping
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    InvalidTopicNameException,
+)
 from rclpy.parameter import Parameter
+from rclpy.validate_topic_name import validate_topic_name
 
+from relformer_ros.config import ConfigError
 from relformer_ros.localizer.anchors import BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig
+from relformer_ros.localizer.geometric.config import Backend, GeometryConfig, Mode
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.model.inference import PRECISIONS
 from relformer_ros.models import default_model_path
 
-Value = bool | int | float | str
+Value = bool | int | float | str | tuple[float, ...]
 
 # Parameters every rclpy node has, or that rclpy derives from the command line, which are
 # therefore never "unknown" overrides.
@@ -44,7 +55,8 @@ class ParameterError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class Spec:
-    """One parameter: its default fixes the type; ``bounds`` is an inclusive (lo, hi) range."""
+    """One parameter: its default fixes the type; ``bounds`` is an inclusive (lo, hi) range (of
+    each element, for a tuple of doubles: a ROS double array of that length)."""
 
     name: str
     default: Value
@@ -53,6 +65,7 @@ class Spec:
     bounds: tuple[float, float] | None = None
     choices: tuple[str, ...] = ()
     non_empty: bool = False
+    array_rule: str = ""  # a tuple's further rule in words (checked in check_combination)
 
     def descriptor(self) -> ParameterDescriptor:
         d = ParameterDescriptor(
@@ -62,7 +75,13 @@ class Spec:
             d.additional_constraints = "one of: " + ", ".join(self.choices)
         elif self.non_empty:
             d.additional_constraints = "must not be empty"
-        if self.bounds is not None:
+        if isinstance(self.default, tuple):
+            # ROS ranges apply to scalars only: an array's bounds are stated in words
+            lo, hi = self.bounds or (-float("inf"), float("inf"))
+            d.additional_constraints = f"{len(self.default)} doubles, each in [{lo}, {hi}]" + (
+                f"; {self.array_rule}" if self.array_rule else ""
+            )
+        elif self.bounds is not None:
             lo, hi = self.bounds
             if isinstance(self.default, int) and not isinstance(self.default, bool):
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
@@ -75,10 +94,20 @@ class Spec:
     @property
     def type_name(self) -> str:
         """The ROS parameter type of the default: bool, integer, double or string."""
-        return {bool: "bool", int: "integer", float: "double", str: "string"}[type(self.default)]
+        return {bool: "bool", int: "integer", float: "double", str: "string"}.get(
+            type(self.default), "double_array"
+        )
+
+    def normalize(self, value: Any) -> Any:
+        """``value`` as the settings hold it: a double array (list, array.array) as a tuple."""
+        if isinstance(self.default, tuple) and isinstance(value, list | tuple | array.array):
+            return tuple(value)
+        return value
 
     def check(self, value: Any) -> str | None:
         """Why ``value`` is not acceptable for this parameter, or None."""
+        if isinstance(self.default, tuple):
+            return self._check_array(value)
         expected = type(self.default)
         if type(value) is not expected:
             hint = " (write doubles with a decimal point, e.g. 1.0)" if expected is float else ""
@@ -94,10 +123,34 @@ class Spec:
             return f"{self.name}: must not be empty"
         return None
 
+    def _check_array(self, value: Any) -> str | None:
+        n = len(self.default)
+        values = list(value) if isinstance(value, list | tuple | array.array) else None
+        if values is None or len(values) != n or any(type(v) is not float for v in values):
+            return (
+                f"{self.name}: expected {n} doubles, e.g. {list(self.default)}, got {value!r} "
+                "(write doubles with a decimal point, e.g. 1.0)"
+            )
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            out = [v for v in values if not lo <= v <= hi]
+            if out:
+                return f"{self.name}: {out[0]!r} is out of range [{lo}, {hi}]"
+        return None
+
 
 _FUSION = FusionConfig()
 _BUFFER = BufferConfig()
 _LOC = LocalizerConfig()
+_GEO = _LOC.geometry
+GEOMETRY_PREFIX = "geometry."
+
+
+def _geometry(field: str, description: str, **kwargs: Any) -> Spec:
+    """The spec of ``GeometryConfig.<field>``, with the config's default."""
+    return Spec(GEOMETRY_PREFIX + field, getattr(_GEO, field), description, **kwargs)
+
+
 # Measured with benchmarks/bench_node_soak.py (30 Hz stream, 2 cores): threads 2 processed 14 Hz
 # at 65 ms inference, threads 1 processed 22-26 Hz at 35-44 ms (OpenMP threads wait for a core
 # that the image transport holds).
@@ -249,6 +302,192 @@ SPECS: tuple[Spec, ...] = (
         "Also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg or png).",
         read_only=True,
     ),
+    Spec(
+        "depth_topic",
+        "",
+        "Depth image topic aligned with image (16UC1 millimetres or 32FC1 metres, e.g. "
+        "/camera/aligned_depth_to_color/image_raw). A frame that auto_keyframe (or add_anchor "
+        "without a depth) makes an anchor takes the depth image of its stamp (within "
+        "time_tolerance_s). Empty: no depth subscription.",
+        read_only=True,
+    ),
+    _geometry(
+        "mode",
+        "hybrid: the geometric pose when it verifies, else Relformer's fused pose; geometric: "
+        "geometric poses only (a frame that does not verify is not localized); relformer: the "
+        "geometric stage off.",
+        choices=typing.get_args(Mode),
+    ),
+    _geometry(
+        "features",
+        "Local feature backend: orb (fast) or sift (slower, more accurate). Anchors are "
+        "extracted with it (a file made with another is re-extracted from its kept images).",
+        read_only=True,
+        choices=typing.get_args(Backend),
+    ),
+    _geometry(
+        "max_keypoints",
+        "Local features kept per image, strongest first (anchors are extracted with it).",
+        read_only=True,
+        bounds=(8, 100_000),
+    ),
+    _geometry(
+        "working_size",
+        "Long side in pixels an image is shrunk to before feature extraction (0: native; "
+        "never enlarged; else at least 64). Anchors are extracted with it.",
+        read_only=True,
+        bounds=(0, 16384),
+    ),
+    _geometry(
+        "ratio_test",
+        "Lowe's ratio test: largest ratio of the best to the second-best descriptor distance "
+        "of a match (above 0).",
+        bounds=(0.0, 1.0),
+    ),
+    _geometry(
+        "covisible_anchors",
+        "Existing anchors an added anchor is matched and triangulated with (0: no "
+        "triangulation; depth anchors still carry points).",
+        bounds=(0, 64),
+    ),
+    _geometry(
+        "covisible_pool",
+        "The covisible anchors of an added anchor are chosen among the covisible_pool x "
+        "covisible_anchors most similar ones, spread out for parallax.",
+        bounds=(1, 64),
+    ),
+    _geometry(
+        "covisible_max_angle_deg",
+        "Largest angle between two anchors' optical axes for them to be matched, degrees.",
+        bounds=(0.0, 180.0),
+    ),
+    _geometry(
+        "max_epipolar_error_px",
+        "Largest Sampson distance of an anchor-anchor match under the epipolar geometry of "
+        "their known poses, pixels.",
+        bounds=(0.0, 100.0),
+    ),
+    _geometry(
+        "max_triangulation_error_px",
+        "Largest reprojection error of a triangulated anchor point in any of its views, pixels.",
+        bounds=(0.0, 100.0),
+    ),
+    _geometry(
+        "min_track_views",
+        "Views (the anchor and its covisible neighbours) a triangulated anchor point must "
+        "reproject well in; 2 cannot catch a wrong match that slides along its epipolar line.",
+        bounds=(2, 64),
+    ),
+    _geometry(
+        "min_triangulation_angle_deg",
+        "Smallest angle between the rays of a triangulated anchor point, degrees.",
+        bounds=(0.0, 90.0),
+    ),
+    _geometry(
+        "depth_range_m",
+        "(near, far) depth accepted from an anchor's depth image, metres; other readings are "
+        "ignored.",
+        bounds=(0.0, 1000.0),
+        array_rule="near < far",
+    ),
+    _geometry(
+        "keypoint_sigma_px",
+        "1-sigma of a keypoint's position, pixels; with the triangulation angle it gives each "
+        "anchor point's sigma, which a geometric pose's covariance carries (applies to anchors "
+        "added after a change).",
+        bounds=(0.01, 100.0),
+    ),
+    _geometry(
+        "depth_sigma_ratio",
+        "1-sigma of a depth reading as a share of the depth (applies to anchors added after a "
+        "change).",
+        bounds=(0.0, 1.0),
+    ),
+    _geometry(
+        "candidate_anchors",
+        "Retrieved anchors a frame's local features are matched to (re-ranked by their 3D "
+        "matches).",
+        bounds=(1, 64),
+    ),
+    _geometry(
+        "ransac_max_error_px",
+        "RANSAC inlier threshold of the absolute pose: reprojection error in working-size pixels.",
+        bounds=(0.1, 100.0),
+    ),
+    _geometry(
+        "ransac_epipolar_error_px",
+        "RANSAC inlier threshold of the generalized relative pose: Sampson distance, pixels.",
+        bounds=(0.1, 100.0),
+    ),
+    _geometry(
+        "ransac_min_iterations",
+        "Fewest iterations of every RANSAC (at most ransac_max_iterations).",
+        bounds=(1, 1_000_000),
+    ),
+    _geometry(
+        "ransac_max_iterations",
+        "Most iterations of every RANSAC (bounds the time of a frame's geometric stage).",
+        bounds=(1, 1_000_000),
+    ),
+    _geometry(
+        "min_inliers",
+        "Fewest inliers of a verified geometric pose.",
+        bounds=(6, 100_000),
+    ),
+    _geometry(
+        "min_inlier_ratio",
+        "Smallest share of the matches that are inliers in a verified geometric pose.",
+        bounds=(0.0, 1.0),
+    ),
+    _geometry(
+        "max_rms_px",
+        "Largest inlier reprojection RMS of a verified geometric pose, pixels.",
+        bounds=(0.1, 100.0),
+    ),
+    _geometry(
+        "min_inlier_spread",
+        "Smallest share of the image diagonal spanned by the inliers' box (a pose carried by "
+        "one small cluster is not verified).",
+        bounds=(0.0, 1.0),
+    ),
+    _geometry(
+        "prior_gate_sigmas",
+        "A geometric pose further from Relformer's fused pose than this many of its sigma is "
+        "not verified (position: plus the inliers' median depth).",
+        bounds=(0.0, 1000.0),
+    ),
+    _geometry(
+        "relative_prior_gate_sigmas",
+        "The same gate for a generalized relative pose, which needs the Relformer prior (its "
+        "RANSAC has wrong solutions that fit as many matches as the right one).",
+        bounds=(0.0, 1000.0),
+    ),
+    _geometry(
+        "max_sigma_depth_ratio",
+        "A geometric pose whose position sigma exceeds this share of the inliers' median depth "
+        "is not verified (a far, flat or poorly triangulated scene).",
+        bounds=(0.0, 100.0),
+    ),
+    _geometry(
+        "min_pixel_sigma_px",
+        "Smallest pixel sigma in the covariance of a geometric pose, pixels.",
+        bounds=(0.0, 100.0),
+    ),
+    _geometry(
+        "covariance_scale",
+        "Factor on the Gauss-Newton covariance (variance) of a geometric pose (above 0).",
+        bounds=(0.0, 1e6),
+    ),
+    _geometry(
+        "floor_position_m",
+        "Smallest reported 1-sigma position uncertainty of a geometric pose, metres.",
+        bounds=(0.0, 100.0),
+    ),
+    _geometry(
+        "floor_rotation_deg",
+        "Smallest reported 1-sigma rotation uncertainty of a geometric pose, degrees.",
+        bounds=(0.0, 180.0),
+    ),
 )
 SPECS_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}
 DEFAULTS: dict[str, Value] = {s.name: s.default for s in SPECS}
@@ -264,6 +503,12 @@ def check_value(name: str, value: Any) -> str | None:
         path = pathlib.Path(value).expanduser()
         if not path.is_file():
             problem = f"model_path: no such file {path}"
+    if problem is None and name == "depth_topic" and value:
+        try:
+            validate_topic_name(value)
+        except InvalidTopicNameException as e:
+            why = str(e).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
+            problem = f"depth_topic: {value!r} is not a valid topic name: {why}"
     return problem
 
 
@@ -274,7 +519,29 @@ def check_combination(values: Mapping[str, Any]) -> list[str]:
     save, path = values.get("save_on_shutdown"), values.get("anchor_file")
     if save is True and path is not None and not path.strip():
         problems.append("save_on_shutdown is true but anchor_file is empty")
+    geometry = _geometry_values(values)
+    if geometry is not None:
+        # the config's own rules (near < far, min <= max iterations, working_size 0 or >= 64,
+        # ratio_test above 0, ...): whatever it refuses, the node refuses before applying it
+        try:
+            GeometryConfig(**geometry)
+        except (ConfigError, TypeError, ValueError) as e:
+            problems.append(str(e))
     return problems
+
+
+def _geometry_values(values: Mapping[str, Any]) -> dict[str, Any] | None:
+    """``GeometryConfig`` keyword arguments of ``values``, or None when one is missing (a field
+    without a parameter keeps its default; test_parameters asks for one per field)."""
+    out = {}
+    for field in dataclasses.fields(GeometryConfig):
+        name = GEOMETRY_PREFIX + field.name
+        if name not in SPECS_BY_NAME:
+            continue
+        if name not in values:
+            return None
+        out[field.name] = SPECS_BY_NAME[name].normalize(values[name])
+    return out
 
 
 def check_change(changes: Mapping[str, Any], current: Mapping[str, Any]) -> str | None:
@@ -287,7 +554,8 @@ def check_change(changes: Mapping[str, Any], current: Mapping[str, Any]) -> str 
 
 @dataclasses.dataclass(frozen=True)
 class NodeSettings:
-    """Every parameter value, typed (see ``SPECS`` for their meaning)."""
+    """Every parameter value, typed (see ``SPECS`` for their meaning); the ``geometry.*``
+    parameters as one ``GeometryConfig``."""
 
     model_path: str
     threads: int
@@ -311,13 +579,28 @@ class NodeSettings:
     anchor_file: str
     save_on_shutdown: bool
     use_compressed: bool
+    depth_topic: str
+    geometry: GeometryConfig
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> NodeSettings:
-        return cls(**{name: values[name] for name in SPECS_BY_NAME})
+        """The settings of parameter values by ROS name (validated: see ``check_change``)."""
+        geometry = _geometry_values(values)
+        if geometry is None:
+            missing = [n for n in SPECS_BY_NAME if n not in values]
+            raise KeyError(f"no value for {', '.join(missing)}")
+        plain = {n: values[n] for n in SPECS_BY_NAME if not n.startswith(GEOMETRY_PREFIX)}
+        return cls(**plain, geometry=GeometryConfig(**geometry))
 
     def values(self) -> dict[str, Value]:
-        return dataclasses.asdict(self)
+        """Parameter values by ROS name (``geometry.<field>``, double arrays as tuples)."""
+        out: dict[str, Value] = {
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "geometry"
+        }
+        for field in dataclasses.fields(GeometryConfig):
+            if GEOMETRY_PREFIX + field.name in SPECS_BY_NAME:
+                out[GEOMETRY_PREFIX + field.name] = getattr(self.geometry, field.name)
+        return out
 
     def localizer_config(self) -> LocalizerConfig:
         """The ``LocalizerConfig`` these settings describe (other fields at their defaults)."""
@@ -340,6 +623,7 @@ class NodeSettings:
             keyframe_angle_deg=self.keyframe_angle_deg,
             buffer=dataclasses.replace(_BUFFER, capacity=self.max_anchors),
             fusion=fusion,
+            geometry=self.geometry,
         )
 
     def resolved_model_path(self) -> pathlib.Path:
@@ -360,9 +644,9 @@ def declare_parameters(node: Any) -> NodeSettings:
     values: dict[str, Any] = {}
     for spec in SPECS:
         try:
-            values[spec.name] = node.declare_parameter(
-                spec.name, spec.default, spec.descriptor()
-            ).value
+            values[spec.name] = spec.normalize(
+                node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
+            )
         except InvalidParameterTypeException:
             given = _override_value(node, spec.name)
             problems.append(spec.check(given) or f"{spec.name}: wrong type {given!r}")

@@ -1,11 +1,13 @@
 """The demo (``make demo``): the relformer_localizer node relocalizes in a room it never saw.
 
 Renders (or reuses) a small synthetic room as a mapping bag and a query bag, starts the node
-with the shipped model as its own process on a private ROS graph, adds anchors from the
-mapping pass through its ``add_anchor`` service, replays the query pass at its recorded rate
-and prints the node's errors against ground truth next to the nearest-anchor baseline, with
-the share of frames localized, latency, output rate and the paths of the TUM trajectories and
-the plot. The work is ``relformer_ros.ros.demo.run_demo``; this is its command line.
+(hybrid localizer) with the shipped model as its own process on a private ROS graph, adds
+anchors from the mapping pass through its ``add_anchor`` service, replays the query pass at its
+recorded rate, then again against the same anchors given with depth images, and prints the
+node's errors against ground truth in both passes next to the nearest-anchor baseline, the
+share of query frames each method localized (absolute, relative, relformer), the share
+localized, latency, output rate and the paths of the TUM trajectories and the plot. The work
+is ``relformer_ros.ros.demo.run_demo``; this is its command line.
 """
 
 from __future__ import annotations
@@ -52,6 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="the node's torch threads")
     p.add_argument("--top-k", type=int, default=3, help="anchors fused per frame")
     p.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
+    p.add_argument(
+        "--no-depth-pass",
+        action="store_true",
+        help="skip the second query pass against the anchors with depth images",
+    )
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: random)")
     p.add_argument("--log-level", default="WARNING", help="level of the package's other loggers")
     return p
@@ -75,16 +82,41 @@ def _stats(stats: ErrorStats | None, digits: int) -> tuple[str, str]:
     return f"{stats.median:.{digits}f}", f"{stats.mean:.{digits}f}"
 
 
+def _share(n: int, total: int) -> str:
+    return f"{n / total:.0%}" if total else "-"
+
+
+def _methods_table(report: DemoReport) -> list[str]:
+    from relformer_ros.ros.demo import METHOD_ROWS
+
+    node_rows = [row for row in report.rows if row.methods is not None]
+    total = report.num_query_frames
+    lines = [
+        f"how the {total} query frames were localized (the node's localization_info, by stamp; "
+        "not processed: dropped while the node was busy):",
+        "",
+        "| poses | " + " | ".join(METHOD_ROWS) + " |",
+        "|---" * (len(METHOD_ROWS) + 1) + "|",
+    ]
+    for row in node_rows:
+        shares = (_share(row.methods[m], total) for m in METHOD_ROWS)
+        lines.append(f"| {row.name} | " + " | ".join(shares) + " |")
+    return lines
+
+
 def format_report(report: DemoReport) -> str:
-    """The demo's summary: the error table, then localized share, latency, rate and paths."""
+    """The demo's summary: the error table, the methods table, then localized share, latency,
+    rate and paths."""
     cfg, m = report.config, report.evaluation.metrics
     r = cfg.render
     lines = [
         "",
         f"relformer_localizer in synthetic room {cfg.seed} (never seen in training), "
         f"{r.width}x{r.height}, model {report.model_path}",
-        f"{report.num_anchors} anchors from the mapping pass via add_anchor; "
-        f"{report.num_query_frames} query frames replayed at {r.trajectory.fps * cfg.rate:g} Hz",
+        f"{report.num_anchors} anchors from the mapping pass via add_anchor"
+        + (" (then again with 16UC1 depth images)" if cfg.depth_pass else "")
+        + f"; {report.num_query_frames} query frames replayed at "
+        f"{r.trajectory.fps * cfg.rate:g} Hz" + (" in each pass" if cfg.depth_pass else ""),
         "",
         "| poses | frames | median position [m] | mean position [m] "
         "| median rotation [deg] | mean rotation [deg] |",
@@ -98,7 +130,10 @@ def format_report(report: DemoReport) -> str:
     d = report.diagnostics
     lines += [
         "",
-        "(the baseline is scored on the frames the node localized)",
+        "(the baseline is scored on the frames the node localized in its first pass)",
+        "",
+        *_methods_table(report),
+        "",
         f"localized:   {m.num_matched}/{m.num_ground_truth} query frames "
         f"({m.localized_fraction:.1%}); the node received {d.get('frames_received', '?')}, "
         f"dropped {d.get('frames_dropped', '?')} (a newer frame came while it was busy), "
@@ -117,6 +152,17 @@ def format_report(report: DemoReport) -> str:
         )
     if m.rate_hz is not None:
         lines.append(f"output rate: {m.rate_hz:.1f} Hz of poses")
+    for row in report.rows[1:]:
+        if row.counters is None:
+            continue
+        dm, c = row.metrics, row.counters
+        latency = "" if dm.latency_ms is None else f", latency median {dm.latency_ms.median:.0f} ms"
+        rate = "" if dm.rate_hz is None else f", output rate {dm.rate_hz:.1f} Hz"
+        lines.append(
+            f"depth pass:  localized {dm.num_matched}/{dm.num_ground_truth} "
+            f"({dm.localized_fraction:.1%}); received {c['received']}, dropped {c['dropped']}, "
+            f"did not localize {c['not_localized']}{latency}{rate}"
+        )
     lines += [
         f"node:        stopped with SIGINT, exit code {report.node_exit_code}; "
         f"log {report.node_log}",
@@ -158,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
             threads=args.threads,
             top_k=args.top_k,
             rate=args.rate,
+            depth_pass=not args.no_depth_pass,
             domain_id=args.domain_id,
         )
     except (ConfigError, ValueError, FileNotFoundError) as e:

@@ -23,6 +23,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.executors import MultiThreadedExecutor
+from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
@@ -63,8 +64,9 @@ class NodeProcess(LocalizerProcess):
         env: dict[str, str],
         log_path: pathlib.Path,
         remaps: dict[str, str] | None = None,
+        params_file: pathlib.Path | None = None,
     ):
-        super().__init__(params, remaps or {}, env, log_path)
+        super().__init__(params, remaps or {}, env, log_path, params_file)
 
     def wait_for_log(self, text: str, timeout: float = 5.0, start: int = 0) -> str:
         """The log from ``start`` once ``text`` appears in it (AssertionError on timeout)."""
@@ -104,12 +106,15 @@ class Client:
         self.diagnostics_at = -1.0  # monotonic time the latest diagnostics arrived
         self.diagnostic_message = ""
         self.diagnostics_log: list[tuple[float, dict[str, str]]] = []  # (arrival, values), all
+        self.infos: dict[int, LocalizationInfo] = {}  # image stamp -> the node's report
+        self.status_log: list[tuple[float, str]] = []  # (arrival, status message), all
         n.create_subscription(PoseStamped, "pose", self._on_pose, qos.POSE_QOS)
         n.create_subscription(
             PoseWithCovarianceStamped, "pose_with_covariance", self.poses_cov.append, qos.POSE_QOS
         )
         n.create_subscription(MarkerArray, "anchors", self._on_markers, qos.LATCHED_QOS)
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
+        n.create_subscription(LocalizationInfo, "localization_info", self._on_info, qos.POSE_QOS)
         self.clients = {name: n.create_client(t, name) for name, t in SERVICES.items()}
         self._executor = MultiThreadedExecutor(num_threads=2, context=self.context)
         self._executor.add_node(n)
@@ -120,6 +125,10 @@ class Client:
     def _on_pose(self, msg: PoseStamped) -> None:
         with self._lock:
             self.poses.append((time.monotonic(), msg))
+
+    def _on_info(self, msg: LocalizationInfo) -> None:
+        with self._lock:
+            self.infos[conversions.time_to_ns(msg.header.stamp)] = msg
 
     def _on_markers(self, msg: MarkerArray) -> None:
         with self._lock:
@@ -133,6 +142,7 @@ class Client:
                     self.diagnostics_at = time.monotonic()
                     self.diagnostics_log.append((self.diagnostics_at, self.diagnostics))
                     self.diagnostic_message = status.message
+                    self.status_log.append((self.diagnostics_at, status.message))
 
     def close(self) -> None:
         if self._closed:

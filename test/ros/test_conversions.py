@@ -358,3 +358,80 @@ def test_stamp_helpers():
     # an image stamped before the epoch is bad input, not a pose to publish later
     with pytest.raises(cv.ConversionError, match="before the epoch"):
         cv.time_to_ns(Time(sec=-1, nanosec=500))
+
+
+DEPTH_M = np.array([[0.5, 1.25, 0.0], [np.nan, 3.0, 65.0]], dtype=np.float32)
+"""Depth in metres with no readings (0, NaN) and a far one (beyond 16UC1's 65.534 m)."""
+
+
+@pytest.mark.parametrize("pad", [0, 2])
+@pytest.mark.parametrize("bigendian", [0, 1])
+def test_16uc1_depth_is_millimetres_with_zero_as_no_reading(pad, bigendian):
+    mm = np.array([[500, 1250, 0], [0, 3000, 65535]], dtype=">u2" if bigendian else "<u2")
+    out = cv.depth_to_metres(_image("16UC1", mm, pad, bigendian))
+    assert out.dtype == np.float32 and out.shape == (2, 3)
+    np.testing.assert_allclose(out, [[0.5, 1.25, 0.0], [0.0, 3.0, 65.535]], rtol=1e-6)
+
+
+@pytest.mark.parametrize("pad", [0, 4])
+@pytest.mark.parametrize("bigendian", [0, 1])
+def test_32fc1_depth_is_metres_with_nan_inf_and_negative_as_no_reading(pad, bigendian):
+    m = np.array([[0.5, np.nan, -1.0], [np.inf, 3.0, 0.0]], dtype=">f4" if bigendian else "<f4")
+    out = cv.depth_to_metres(_image("32FC1", m, pad, bigendian))
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out, [[0.5, 0.0, 0.0], [0.0, 3.0, 0.0]])
+
+
+@pytest.mark.parametrize("encoding", ["16UC1", "32FC1"])
+def test_metres_to_depth_round_trip(encoding):
+    msg = cv.metres_to_depth(DEPTH_M, STAMP_NS, "cam", encoding)
+    assert (msg.width, msg.height, msg.encoding, msg.header.frame_id) == (3, 2, encoding, "cam")
+    assert cv.time_to_ns(msg.header.stamp) == STAMP_NS
+    out = cv.depth_to_metres(msg, image_size=(6, 4))  # same aspect as its 3x2: accepted
+    expected = np.where(np.isfinite(DEPTH_M), DEPTH_M, 0.0)
+    if encoding == "16UC1":  # millimetres; 65 m fits (65000 mm)
+        np.testing.assert_allclose(out, expected, atol=5e-4)
+    else:
+        np.testing.assert_array_equal(out, expected)
+    with pytest.raises(cv.ConversionError, match="use 16UC1 or 32FC1"):
+        cv.metres_to_depth(DEPTH_M, STAMP_NS, "cam", "mono16")
+
+
+@pytest.mark.parametrize(
+    ("msg", "size", "match"),
+    [
+        (
+            _image("mono16", np.zeros((2, 3), "<u2")),
+            None,
+            r"unsupported depth encoding 'mono16'; supported: 16UC1 \(millimetres\), 32FC1",
+        ),
+        (_image("rgb8", RGB), None, "unsupported depth encoding 'rgb8'"),
+        (Image(width=3, height=0, encoding="16UC1", step=6), None, "zero-size depth image: 3x0"),
+        (
+            Image(width=3, height=2, encoding="16UC1", step=6, data=bytes(10)),
+            None,
+            r"depth image data has 10 bytes, expected step\*height = 6\*2 = 12",
+        ),
+        (
+            Image(width=3, height=2, encoding="32FC1", step=6, data=bytes(12)),
+            None,
+            "depth image step 6 is smaller than one row: 3 px x 1 ch x 4 B = 12 B",
+        ),
+        (
+            _image("16UC1", np.zeros((4, 4), "<u2")),
+            (640, 480),
+            r"depth image is 4x4 \(aspect 1.000\), the colour image 640x480 \(1.333\): not "
+            "aligned",
+        ),
+    ],
+)
+def test_bad_depth_images_are_named(msg, size, match):
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.depth_to_metres(msg, size)
+
+
+def test_only_a_default_image_is_empty():
+    assert cv.is_empty(Image())
+    assert not cv.is_empty(Image(width=0, height=4))
+    assert not cv.is_empty(Image(data=b"\x00"))
+    assert not cv.is_empty(cv.metres_to_depth(DEPTH_M, 0, "cam"))

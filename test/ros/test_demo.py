@@ -1,4 +1,5 @@
-"""The demo end to end, as ``make demo`` runs it, on a tiny room: node process, services, replay.
+"""The demo end to end, as ``make demo`` runs it, on a tiny room: node process, services, replay,
+the depth pass, the methods table.
 
 The demo command runs in a subprocess (it starts the node as a process of its own) on the
 test's private ROS domain, with 80x60 images and one mapping and one query sequence of 12
@@ -58,7 +59,9 @@ def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
         "starting relformer_localizer",
         "the node is up",
         "through add_anchor",
-        "replaying the query pass",
+        "replaying the query pass (relformer_localizer (/pose))",
+        "depth pass: clear_anchors, then the 6 anchors again with depth images (16UC1",
+        "replaying the query pass (relformer_localizer, depth anchors (/pose))",
         "stopping the node with SIGINT",
     )
     for step in steps:
@@ -72,6 +75,22 @@ def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
     localized, total = int(node_row.group(1)), int(node_row.group(2))
     assert total == FRAMES and localized >= FRAMES // 2, out
     assert int(baseline_row.group(1)) == localized  # scored on the same frames
+    depth_row = re.search(r"\| relformer_localizer, depth anchors \(/pose\) \| (\d+)/(\d+) \|", out)
+    assert depth_row and int(depth_row.group(2)) == FRAMES, out
+    assert int(depth_row.group(1)) >= FRAMES // 2, out
+
+    # each pass's query frames by method: the shares of each row add up to all frames
+    header = "| poses | absolute | relative | relformer | not localized | not processed |"
+    assert header in out, out
+    for name in (r"relformer_localizer \(/pose\)", r"relformer_localizer, depth anchors \(/pose\)"):
+        row = re.search(
+            rf"^\| {name} \| (\d+)% \| (\d+)% \| (\d+)% \| (\d+)% \| (\d+)% \|$", out, re.M
+        )
+        assert row, out
+        shares = [int(g) for g in row.groups()]
+        assert abs(sum(shares) - 100) <= 3, shares  # each rounded to a percent
+        assert sum(shares[:3]) >= 50, shares  # localized, as the table above says
+    assert "depth pass:  localized" in out, out
     assert "6 anchors from the mapping pass via add_anchor" in out, out
     for what in ("latency:", "output rate:", "stopped with SIGINT, exit code 0"):
         assert what in out, out
@@ -83,9 +102,11 @@ def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
     assert 0 < metrics["latency_ms"]["median"] < 5000
     estimate = (run / "estimate.tum").read_text().splitlines()
     assert len([line for line in estimate if not line.startswith("#")]) == localized
-    for name in ("ground_truth.tum", "nearest_anchor.tum", "trajectory.png"):
+    for name in ("ground_truth.tum", "nearest_anchor.tum", "trajectory.png", "depth/estimate.tum"):
         assert (run / name).stat().st_size > 0 and f"{run / name}\n" in out, name
-    assert "saved 6 anchors" in (run / "node.log").read_text()
+    node_log = (run / "node.log").read_text()
+    assert "saved 6 anchors" in node_log
+    assert node_log.count("depth request (80x60 16UC1)") == 6, node_log
 
 
 def test_the_demo_fails_clearly_when_the_node_cannot_start(ros_env, tmp_path):

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
 
 SERVER = Path(__file__).with_name("add_anchor_server.py")
@@ -15,6 +16,8 @@ SERVER = Path(__file__).with_name("add_anchor_server.py")
 def test_service_definitions_have_the_documented_fields():
     req, res = AddAnchor.Request(), AddAnchor.Response()
     assert type(req.image).__name__ == "Image" and type(req.pose).__name__ == "PoseStamped"
+    # the optional depth image: a default (empty) Image means none
+    assert type(req.depth).__name__ == "Image" and (req.depth.width, req.depth.height) == (0, 0)
     assert {"success", "message", "anchor_id", "num_anchors"} <= set(
         res.get_fields_and_field_types()
     )
@@ -24,6 +27,20 @@ def test_service_definitions_have_the_documented_fields():
         assert {"success", "message", "path", "num_anchors"} <= set(
             srv.Response.get_fields_and_field_types()
         )
+
+
+def test_the_localization_info_message_has_the_documented_fields():
+    assert LocalizationInfo.get_fields_and_field_types() == {
+        "header": "std_msgs/Header",
+        "localized": "boolean",
+        "method": "string",
+        "num_inliers": "uint32",
+        "num_matches": "uint32",
+        "reason": "string",
+        "anchor_ids": "sequence<uint32>",
+        "similarities": "sequence<float>",
+        "inference_ms": "float",
+    }
 
 
 def _call(node, client, request, timeout=10.0):

@@ -46,6 +46,7 @@ from relformer_ros.localizer.persistence import read_anchor_file
 from relformer_ros.models import default_model_path
 from relformer_ros.ros import conversions
 from relformer_ros.ros.bag_player import Player, PlayOptions
+from relformer_ros.ros.diagnostics import METHODS
 
 MAP = "test_map"
 FRAMES = 48
@@ -168,6 +169,16 @@ def test_query_pass_is_localized_in_the_map_frame_at_the_input_stamps(running, s
     assert all(m.header.frame_id == MAP for m in got_cov)
     stamps = [conversions.time_to_ns(m.header.stamp) for m in got]
     assert set(stamps) <= set(sent) and len(set(stamps)) == len(stamps)
+    # every processed frame is reported on localization_info, a pose with the method that made
+    # it; a frame without a pose says why
+    client.wait_until(lambda: set(sent) <= set(client.infos), 2.0, "every frame's info")
+    with client._lock:
+        infos = {s: client.infos[s] for s in sent}
+    assert {s for s, i in infos.items() if i.localized} == set(stamps)
+    assert all(i.method in METHODS for s, i in infos.items() if s in stamps)
+    assert all(not i.method and i.reason for i in infos.values() if not i.localized)
+    assert all(i.header.frame_id == MAP and len(i.anchor_ids) > 0 for i in infos.values())
+    methods = {m: sum(i.method == m for i in infos.values()) for m in METHODS}
     cov_stamps = {conversions.time_to_ns(m.header.stamp) for m in got_cov}
     assert set(stamps) <= cov_stamps
     for m in got_cov:
@@ -185,7 +196,8 @@ def test_query_pass_is_localized_in_the_map_frame_at_the_input_stamps(running, s
         base_pos.append(np.linalg.norm(nearest[:3, 3] - gt[:3, 3]))
         base_rot.append(float(rotation_error_deg(nearest[:3, :3], gt[:3, :3])))
     print(
-        f"\nlocalized {len(got)}/{len(sent)}; median position {np.median(pos_err):.3f} m, "
+        f"\nlocalized {len(got)}/{len(sent)} ({methods}); median position "
+        f"{np.median(pos_err):.3f} m, "
         f"rotation {np.median(rot_err):.2f} deg; nearest anchor (oracle) "
         f"{np.median(base_pos):.3f} m, {np.median(base_rot):.2f} deg"
     )
@@ -389,6 +401,24 @@ def test_diagnostics_report_the_state(running, mapped):
         assert key in diag
     assert int(diag["frames_received"]) >= int(diag["frames_localized"]) > 0
     assert int(diag["frames_rejected"]) == 0, diag["last_input_error"]
+    # which method made the poses: counts add up to the localized frames, shares to one
+    counts = {m: int(diag[f"frames_{m}"]) for m in METHODS}
+    assert sum(counts.values()) == int(diag["frames_localized"]), diag
+    shares = [float(diag[f"share_{m}"]) for m in (*METHODS, "not_localized")]
+    assert sum(shares) == pytest.approx(1.0, abs=0.005), diag
+    # the last processed frame's method, inliers and (for a relformer pose) why geometry fell
+    # back; the status message names the method while frames arrive (later: "no image for")
+    if diag["localized"] == "true":
+        assert diag["method"] in METHODS, diag
+        if diag["method"] == "relformer":
+            assert diag["geometric_reason"], diag
+        else:
+            assert int(diag["inliers"]) >= 6 and diag["geometric_reason"] == "", diag
+    else:
+        assert diag["method"] == "" and diag["reason"], diag
+    messages = {m for _, m in client.status_log if m.startswith("localized")}
+    assert messages and messages <= {f"localized ({m})" for m in METHODS}, messages
+    assert diag["depth"] == "off"
 
 
 def test_sigterm_shuts_down_cleanly_and_saves_the_anchors(running, mapped):

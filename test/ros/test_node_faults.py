@@ -1,6 +1,6 @@
 """relformer_localizer under bad input and crashes: a clear log line or service message, the node
 keeps running and answering, the anchor buffer is unchanged; SIGKILL after save_anchors loses
-nothing.
+nothing. add_anchor with a depth image (16UC1, 32FC1) works, a malformed one is refused.
 
 One node process serves the module (it is replaced once, by the restart after SIGKILL).
 """
@@ -8,6 +8,7 @@ One node process serves the module (it is replaced once, by the restart after SI
 from __future__ import annotations
 
 import math
+import re
 import signal
 import time
 import zlib
@@ -30,6 +31,8 @@ CAMERA = "camera_optical_frame"
 RNG = np.random.default_rng(7)
 GOOD = [RNG.integers(0, 256, (60, 80, 3), dtype=np.uint8) for _ in range(3)]
 INTR = Intrinsics(80, 60, 70.0, 70.0, 40.0, 30.0)
+TEXTURED = RNG.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+"""Big enough for ORB keypoints (it keeps 31 px from the border: none in 80x60)."""
 
 
 def _pose(x: float) -> np.ndarray:
@@ -235,8 +238,19 @@ def _pose_msg(frame="map", w=1.0, position=(0.0, 0.0, 0.0)):
     return msg
 
 
-def _add(image, pose):
-    return "add_anchor", AddAnchor.Request(image=image, pose=pose)
+def _add(image, pose, depth=None):
+    request = AddAnchor.Request(image=image, pose=pose)
+    if depth is not None:
+        request.depth = depth
+    return "add_anchor", request
+
+
+def _depth(width=80, height=60, encoding="16UC1", data=None):
+    """A 2-byte depth image for GOOD[2] (80x60): 2000 everywhere unless ``data`` is given."""
+    msg = Image(width=width, height=height, encoding=encoding, step=2 * width)
+    msg.data = np.full((height, width), 2000, "<u2").tobytes() if data is None else data
+    msg.header.frame_id = CAMERA
+    return msg
 
 
 # (request factory -> (service, request), expected text of the response message)
@@ -278,6 +292,28 @@ SERVICE_FAULTS = [
         id="no pose and no anchor_pose",
     ),
     pytest.param(
+        lambda: _add(_valid(), _pose_msg(), _depth(encoding="mono16")),
+        "request depth: unsupported depth encoding 'mono16'; supported: 16UC1 (millimetres), "
+        "32FC1 (metres)",
+        id="depth: unsupported encoding",
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(), _depth(data=bytes(100))),
+        "request depth: depth image data has 100 bytes, expected step*height = 160*60 = 9600",
+        id="depth: data size mismatch",
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(), _depth(width=80, height=0, data=b"")),
+        "request depth: zero-size depth image: 80x0 (16UC1)",
+        id="depth: zero size",
+    ),
+    pytest.param(
+        lambda: _add(_valid(), _pose_msg(), _depth(width=60, height=60)),
+        "request depth: depth image is 60x60 (aspect 1.000), the colour image 80x60 (1.333): "
+        "not aligned with it",
+        id="depth: other aspect ratio",
+    ),
+    pytest.param(
         lambda: ("remove_anchor", RemoveAnchor.Request(anchor_id=99)),
         "no anchor with id 99",
         id="unknown anchor id",
@@ -306,6 +342,41 @@ def test_bad_service_calls_are_refused_with_a_reason(running, two_anchors, make,
     node.wait_for_log(f"{name} refused: ", start=start)
     assert node.alive() and client.ping() == 2
     assert client.anchor_poses().keys() == two_anchors.keys()
+
+
+@pytest.mark.parametrize(
+    ("encoding", "size"),
+    [("16UC1", (160, 120)), ("32FC1", (160, 120)), ("32FC1", (80, 60))],
+    ids=["16UC1", "32FC1", "32FC1 at half size"],
+)
+def test_add_anchor_with_a_depth_image_gives_its_keypoints_points(
+    running, two_anchors, encoding, size
+):
+    """A wall 2 m away, half of it without readings (0 mm / NaN): the response says how many
+    keypoints took a point from the depth, a share near the valid half."""
+    client = running["client"]
+    w, h = size
+    metres = np.full((h, w), 2.0)
+    metres[:, : w // 2] = 0.0 if encoding == "16UC1" else np.nan
+    depth = conversions.metres_to_depth(metres, 0, CAMERA, encoding)
+    image = conversions.rgb_to_image(TEXTURED, time.time_ns(), CAMERA)
+    res, _ = client.call(*_add(image, _pose_msg(position=(4.0, 0.0, 0.0)), depth))
+    assert res.success and res.num_anchors == 3, res.message
+    found = re.search(rf"depth request \({w}x{h} {encoding}\): (\d+)/(\d+) keypoints", res.message)
+    assert found, res.message
+    with_depth, keypoints = int(found.group(1)), int(found.group(2))
+    assert keypoints >= 20 and 0.3 * keypoints < with_depth < 0.7 * keypoints, res.message
+    removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=res.anchor_id))
+    assert removed.success and removed.num_anchors == 2
+    assert client.ping() == 2 and running["node"].alive()
+
+
+def test_add_anchor_without_depth_says_so(running, two_anchors):
+    client = running["client"]
+    res, _ = client.call(*_add(_valid(), _pose_msg(position=(5.0, 0.0, 0.0))))
+    assert res.success and res.message.endswith("depth none"), res.message
+    removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=res.anchor_id))
+    assert removed.success and client.ping() == 2
 
 
 def test_a_corrupt_anchor_file_is_refused_and_the_buffer_kept(running, two_anchors, env_dir):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import re
 import time
 
 import numpy as np
@@ -13,14 +14,18 @@ import yaml
 from localizer_harness import Client, NodeProcess, module_ros_env
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
+from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
+from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import LocalizerConfig
-from relformer_ros.ros import conversions
+from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.parameters import (
     DEFAULTS,
+    GEOMETRY_PREFIX,
     NODE_THREADS,
     SPECS,
+    SPECS_BY_NAME,
     NodeSettings,
     ParameterError,
     check_change,
@@ -37,6 +42,11 @@ READ_ONLY = {
     "max_anchors",
     "map_frame",
     "use_compressed",
+    "depth_topic",
+    # anchors are extracted with them
+    "geometry.features",
+    "geometry.max_keypoints",
+    "geometry.working_size",
 }
 
 
@@ -47,7 +57,9 @@ def test_every_parameter_has_a_description_a_valid_default_and_the_right_descrip
         assert len(spec.description) > 20, spec.name
         assert check_value(spec.name, spec.default) is None, spec.name
         assert d.read_only == (spec.name in READ_ONLY), spec.name
-        if spec.bounds is not None:
+        if isinstance(spec.default, tuple):  # ROS ranges are for scalars: stated in words
+            assert f"each in [{spec.bounds[0]}, {spec.bounds[1]}]" in d.additional_constraints
+        elif spec.bounds is not None:
             rng = d.integer_range or d.floating_point_range
             assert (rng[0].from_value, rng[0].to_value) == spec.bounds, spec.name
         if spec.choices:
@@ -67,10 +79,54 @@ def test_every_parameter_has_a_description_a_valid_default_and_the_right_descrip
         ("model_path", "/no/such/model.pt", "model_path: no such file /no/such/model.pt"),
         ("keyframe_angle_deg", 200.0, "out of range [0.0, 180.0]"),
         ("topk", 3, "unknown parameter 'topk'"),
+        ("geometry.mode", "pnp", "geometry.mode: 'pnp' is not one of hybrid, geometric, relformer"),
+        ("geometry.features", "superpoint", "'superpoint' is not one of orb, sift"),
+        ("geometry.min_inliers", 3, "geometry.min_inliers: 3 is out of range [6, 100000]"),
+        ("geometry.ratio_test", 1.5, "out of range [0.0, 1.0]"),
+        ("geometry.depth_range_m", [1, 20], "expected 2 doubles, e.g. [0.1, 20.0]"),
+        ("geometry.depth_range_m", [0.1, 2000.0], "2000.0 is out of range [0.0, 1000.0]"),
+        ("geometry.depth_range_m", [0.1], "expected 2 doubles"),
+        ("geometry.modes", "hybrid", "unknown parameter 'geometry.modes'"),
+        ("depth_topic", "depth image", "depth_topic: 'depth image' is not a valid topic name"),
     ],
 )
 def test_invalid_values_are_rejected_with_a_clear_message(name, value, expected):
     assert expected in check_value(name, value)
+
+
+def test_every_geometry_setting_is_a_parameter_with_the_configs_default():
+    geometry = {s.name for s in SPECS if s.name.startswith(GEOMETRY_PREFIX)}
+    fields = {f.name for f in dataclasses.fields(GeometryConfig)}
+    assert geometry == {GEOMETRY_PREFIX + f for f in fields}
+    for field in fields:
+        assert DEFAULTS[GEOMETRY_PREFIX + field] == getattr(GeometryConfig(), field), field
+
+
+@pytest.mark.parametrize(
+    ("changes", "expected"),
+    [
+        ({"geometry.depth_range_m": (5.0, 1.0)}, "depth_range_m"),
+        ({"geometry.ransac_min_iterations": 3000}, "ransac_max_iterations"),
+        ({"geometry.working_size": 32}, "working_size"),
+        ({"geometry.ratio_test": 0.0}, "ratio_test"),
+    ],
+)
+def test_geometry_combinations_the_config_refuses_are_refused(changes, expected):
+    """Each value is in its range, but GeometryConfig's own rules refuse it: so does the node
+    (before applying it, which would raise)."""
+    assert all(check_value(n, v) is None for n, v in changes.items())
+    problem = check_change(changes, DEFAULTS)
+    assert problem is not None and expected in problem, problem
+
+
+def test_a_double_array_parameter_round_trips_as_a_tuple():
+    spec = SPECS_BY_NAME["geometry.depth_range_m"]
+    assert spec.type_name == "double_array"
+    assert spec.normalize([0.2, 5.0]) == (0.2, 5.0)
+    values = {**DEFAULTS, "geometry.depth_range_m": [0.2, 5.0]}
+    settings = NodeSettings.from_values(values)
+    assert settings.geometry.depth_range_m == (0.2, 5.0)
+    assert settings.values()["geometry.depth_range_m"] == (0.2, 5.0)
 
 
 def test_save_on_shutdown_needs_an_anchor_file():
@@ -99,6 +155,13 @@ def test_settings_map_onto_the_localizer_config():
         "map_frame": "world",
         "keyframe_distance_m": 1.0,
         "keyframe_angle_deg": 30.0,
+        "geometry.mode": "geometric",
+        "geometry.features": "sift",
+        "geometry.max_keypoints": 500,
+        "geometry.min_inliers": 30,
+        "geometry.depth_range_m": (0.3, 8.0),
+        "geometry.ransac_min_iterations": 50,
+        "geometry.ransac_max_iterations": 500,
     }
     cfg = NodeSettings.from_values(values).localizer_config()
     assert (cfg.top_k, cfg.min_similarity, cfg.threads, cfg.map_frame) == (5, 0.25, 3, "world")
@@ -110,16 +173,39 @@ def test_settings_map_onto_the_localizer_config():
         0.1,
         2.0,
     )
-    assert dataclasses.asdict(NodeSettings.from_values(values)) == values
+    geo = cfg.geometry
+    assert (geo.mode, geo.features, geo.max_keypoints, geo.min_inliers) == (
+        "geometric",
+        "sift",
+        500,
+        30,
+    )
+    assert geo.depth_range_m == (0.3, 8.0)
+    assert (geo.ransac_min_iterations, geo.ransac_max_iterations) == (50, 500)
+    assert geo.ratio_test == GeometryConfig().ratio_test  # the others at the defaults
+    assert NodeSettings.from_values(values).values() == values
+
+
+def _flatten(params: dict, prefix: str = "") -> dict:
+    """Nested params-file keys as ROS names (``geometry: {mode: x}`` -> ``geometry.mode``);
+    lists as tuples, as the settings hold double arrays."""
+    out = {}
+    for key, value in params.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = tuple(value) if isinstance(value, list) else value
+    return out
 
 
 def test_the_params_file_and_the_readme_document_every_parameter():
     text = (ROOT / "config" / "relocalizer.yaml").read_text()
     params = yaml.safe_load(text)["relformer_localizer"]["ros__parameters"]
-    assert params == DEFAULTS
+    assert _flatten(params) == DEFAULTS
     lines = text.splitlines()
     for spec in SPECS:  # a comment right above each parameter
-        i = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{spec.name}:"))
+        key = spec.name.removeprefix(GEOMETRY_PREFIX)
+        i = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{key}:"))
         assert lines[i - 1].strip().startswith("#"), spec.name
     readme = (ROOT / "README.md").read_text()
     for spec in SPECS:
@@ -142,12 +228,14 @@ def test_invalid_values_at_start_up_stop_the_node_with_every_problem_listed(env_
         "model_path": "/no/such/model.pt",
         "keyframe_distance": 1.0,
         "save_on_shutdown": True,
+        "geometry.mode": "pnp",
     }
     node = NodeProcess(params, env, tmp / "invalid.log")
     assert node.wait(timeout=60) == 2
     log = node.log()
     for expected in (
-        "invalid parameters (6)",
+        "invalid parameters (7)",
+        "geometry.mode: 'pnp' is not one of hybrid, geometric, relformer",
         "top_k: 0 is out of range [1, 64]",
         "fusion_mode: 'median' is not one of auto, mean, rays",
         "min_similarity: expected type double, got 1",
@@ -158,6 +246,14 @@ def test_invalid_values_at_start_up_stop_the_node_with_every_problem_listed(env_
         assert expected in log, log
 
 
+def test_a_geometry_combination_the_config_refuses_stops_the_node(env_dir):
+    env, tmp = env_dir
+    params = {"geometry.depth_range_m": [5.0, 1.0]}  # a double array on the command line
+    node = NodeProcess(params, env, tmp / "depth_range.log")
+    assert node.wait(timeout=60) == 2
+    assert "geometry: invalid value(s) {'depth_range_m': (5.0, 1.0)}" in node.log(), node.log()
+
+
 def test_an_unloadable_model_stops_the_node(env_dir):
     env, tmp = env_dir
     (tmp / "garbage.pt").write_bytes(b"not a checkpoint")
@@ -166,10 +262,16 @@ def test_an_unloadable_model_stops_the_node(env_dir):
     assert f"cannot load the model {tmp / 'garbage.pt'}" in node.log(), node.log()
 
 
+PARAMS_FILE = ROOT / "config" / "relocalizer.yaml"
+OVERRIDES = {"threads": 1, "depth_topic": "depth"}
+
+
 @pytest.fixture(scope="module")
 def running(env_dir):
+    """The node started from the shipped params file (nested geometry: names, a double array)
+    with ``OVERRIDES``."""
     env, tmp = env_dir
-    node = NodeProcess({"threads": 1}, env, tmp / "node.log")
+    node = NodeProcess(OVERRIDES, env, tmp / "node.log", params_file=PARAMS_FILE)
     client = Client()
     try:
         client.wait_for_services(node)
@@ -196,6 +298,18 @@ def _get(client, name):
     return parameter_value_to_python(res.values[0])
 
 
+def test_every_parameter_is_declared_with_the_params_files_value(running):
+    node, client = running
+    names = [s.name for s in SPECS]
+    res, _ = client.call("get_parameters", GetParameters.Request(names=names))
+    got = {
+        n: SPECS_BY_NAME[n].normalize(parameter_value_to_python(v))
+        for n, v in zip(names, res.values, strict=True)
+    }
+    assert got == {**DEFAULTS, **OVERRIDES}
+    assert "geometry.mode hybrid (orb features)" in node.log()
+
+
 @pytest.mark.parametrize(
     ("values", "expected"),
     [
@@ -205,6 +319,13 @@ def _get(client, name):
         ({"use_compressed": True}, "read-only"),
         ({"save_on_shutdown": True}, "save_on_shutdown is true but anchor_file is empty"),
         ({"min_similarity": 1}, "Wrong parameter type"),
+        ({"geometry.mode": "pnp"}, "geometry.mode: 'pnp' is not one of hybrid, geometric"),
+        ({"geometry.features": "sift"}, "read-only"),
+        ({"geometry.working_size": 320}, "read-only"),
+        ({"depth_topic": "other"}, "read-only"),
+        ({"geometry.min_inliers": 2}, "out of range"),  # rclpy checks the range first
+        ({"geometry.depth_range_m": [5.0, 1.0]}, "{'depth_range_m': (5.0, 1.0)}"),
+        ({"geometry.ransac_min_iterations": 5000}, "ransac_max_iterations"),
     ],
 )
 def test_run_time_changes_are_validated(running, values, expected):
@@ -222,6 +343,25 @@ def test_a_valid_run_time_change_is_applied(running):
     node.wait_for_log("parameters changed: top_k=5", start=start)
     node.wait_for_log("parameters changed: fusion_mode='mean'", start=start)
     assert _set(client, top_k=3, fusion_mode="auto").successful
+
+
+def test_valid_geometry_changes_are_applied(running):
+    node, client = running
+    start = len(node.log())
+    assert _get(client, "geometry.mode") == "hybrid"
+    changes = {"geometry.mode": "relformer", "geometry.depth_range_m": [0.2, 8.0]}
+    try:
+        for name, value in changes.items():
+            assert _set(client, **{name: value}).successful, name
+            assert _get(client, name) == value
+        node.wait_for_log("parameters changed: geometry.mode='relformer'", start=start)
+        node.wait_for_log("parameters changed: geometry.depth_range_m=", start=start)
+        assert node.alive()
+    finally:
+        defaults = {n: DEFAULTS[n] for n in changes}
+        for name, value in defaults.items():
+            value = list(value) if isinstance(value, tuple) else value
+            assert _set(client, **{name: value}).successful, name
 
 
 def test_auto_keyframe_adds_anchors_from_anchor_pose_when_the_camera_moved(running):
@@ -256,6 +396,64 @@ def test_auto_keyframe_adds_anchors_from_anchor_pose_when_the_camera_moved(runni
         assert shown[2][0, 3] == pytest.approx(2.0)
     finally:
         assert _set(client, auto_keyframe=False).successful
+
+
+def test_auto_keyframe_takes_the_depth_image_of_the_frames_stamp(running):
+    """depth_topic: the keyframe added from an (anchor_pose, image) pair carries the depth
+    image with the same stamp: its keypoints get points (half of the view has readings)."""
+    node, client = running
+    depth_pub = client.node.create_publisher(Image, "depth", qos.SENSOR_QOS)
+    rng = np.random.default_rng(5)
+    metres = np.full((120, 160), 2.5)
+    metres[:, :80] = 0.0
+
+    def receiving(d: dict[str, str]) -> bool:
+        depth_pub.publish(conversions.metres_to_depth(metres, 1, "cam", "16UC1"))
+        return not d["depth"].startswith("/depth: 0 images")
+
+    def idle(d: dict[str, str]) -> bool:
+        """No frame of an earlier test is still in the node (it would make the keyframe)."""
+        n = {k: int(d[f"frames_{k}"]) for k in ("received", "dropped", "rejected")}
+        done = int(d["frames_localized"]) + int(d["frames_not_localized"])
+        return n["received"] == n["dropped"] + n["rejected"] + done
+
+    try:
+        # the new publisher first matches the node's subscription (best effort: a depth image
+        # sent before would be lost, and its frame made a keyframe without depth)
+        client.wait_for_diagnostics(receiving, newer_than=time.monotonic())
+        client.wait_for_diagnostics(idle, newer_than=time.monotonic())
+        assert client.call("clear_anchors", Trigger.Request())[0].success
+        assert _set(client, auto_keyframe=True).successful
+        start = len(node.log())
+        deadline = time.monotonic() + 10.0
+        while client.ping() == 0 and time.monotonic() < deadline:
+            stamp = time.time_ns()
+            client.anchor_pose_pub.publish(
+                conversions.matrix_to_pose_stamped(np.eye(4), "map", stamp)
+            )
+            for _ in range(2):  # best effort: twice (the node keeps one per stamp)
+                depth_pub.publish(conversions.metres_to_depth(metres, stamp, "cam", "16UC1"))
+            time.sleep(0.05)
+            rgb = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+            client.image_pub.publish(conversions.rgb_to_image(rgb, stamp, "cam"))
+            time.sleep(0.2)
+        log = node.wait_for_log("keyframe: anchor", start=start)
+        found = re.search(
+            r"keyframe: anchor \d+ added \(1 anchors; depth (\d+)/(\d+) keypoints with a depth "
+            r"point from /depth at \d+ \(160x120 16UC1\)\)",
+            log,
+        )
+        assert found, log
+        with_depth, keypoints = int(found.group(1)), int(found.group(2))
+        assert keypoints >= 20 and 0.3 * keypoints < with_depth < 0.7 * keypoints, log
+        diag = client.wait_for_diagnostics(
+            lambda d: "1 keyframes with depth" in d["depth"], newer_than=time.monotonic()
+        )
+        assert diag["depth"].startswith("/depth: ") and "images received" in diag["depth"]
+    finally:
+        assert _set(client, auto_keyframe=False).successful
+        client.call("clear_anchors", Trigger.Request())
+        client.node.destroy_publisher(depth_pub)
 
 
 def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):

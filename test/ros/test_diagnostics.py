@@ -1,0 +1,118 @@
+"""What /diagnostics says about the methods, the stamped histories the node matches inputs with,
+and the command line the node is started with (no ROS graph)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from relformer_ros.ros.diagnostics import METHODS, FrameStats, diagnostic_status
+from relformer_ros.ros.localizer_process import ros_args
+from relformer_ros.ros.stamped_history import StampedHistory
+
+
+def _status(stats: FrameStats, now: float) -> tuple[DiagnosticStatus, dict[str, str]]:
+    status = diagnostic_status(
+        stats.snapshot(now),
+        name="relformer_localizer: localization",
+        hardware_id="/relformer_localizer",
+        num_anchors=3,
+        image_topic="/image",
+        intrinsics="none",
+    )
+    return status, {kv.key: kv.value for kv in status.values}
+
+
+def test_method_counts_shares_and_the_last_frame():
+    stats = FrameStats()
+    frames = [
+        ("absolute", 120, 150, ""),
+        ("absolute", 90, 130, ""),
+        ("relative", 40, 70, ""),
+        ("relformer", 12, 60, "absolute: 12 inliers < 20; relative: no pose"),
+    ]
+    for t, (method, inliers, matches, why) in enumerate(frames):
+        stats.on_received(float(t))
+        kwargs = dict(method=method, inliers=inliers, matches=matches, geometric_reason=why)
+        stats.on_processed(True, "", 10.0, 5.0, now=float(t), **kwargs)
+    stats.on_received(4.0)
+    stats.on_processed(False, "geometry: ...; relformer: no anchors", 0.0, 1.0, now=4.0)
+    _, values = _status(stats, 4.0)
+    assert [values[f"frames_{m}"] for m in METHODS] == ["2", "1", "1"]
+    assert values["frames_localized"] == "4" and values["frames_not_localized"] == "1"
+    assert [values[f"share_{m}"] for m in METHODS] == ["0.400", "0.200", "0.200"]
+    assert values["share_not_localized"] == "0.200"
+    # the last frame was not localized: no method, its reason
+    assert values["method"] == "" and values["reason"].startswith("geometry: ")
+    assert values["depth"] == "off"
+
+    stats.on_received(5.0)
+    stats.on_processed(
+        True, "", 10.0, 5.0, now=5.0, method="relformer", inliers=8, geometric_reason="why"
+    )
+    status, values = _status(stats, 5.0)
+    assert status.level == DiagnosticStatus.OK and status.message == "localized (relformer)"
+    assert (values["method"], values["inliers"], values["geometric_reason"]) == (
+        "relformer",
+        "8",
+        "why",
+    )
+
+
+def test_no_frame_processed_has_empty_shares_and_an_unknown_method_is_a_bug():
+    _, values = _status(FrameStats(), 0.0)
+    assert all(values[f"share_{m}"] == "" for m in METHODS) and values["method"] == ""
+    with pytest.raises(ValueError, match="method must be one of"):
+        FrameStats().on_processed(True, "", 1.0, 1.0, method="pnp")
+
+
+def test_stamped_history_matches_the_nearest_stamp_within_the_tolerance_and_stays_bounded():
+    history: StampedHistory[str] = StampedHistory(maxlen=3)
+    for stamp in (100, 300, 200, 400):  # out of order; the oldest (100) is forgotten
+        history.add(stamp, f"item {stamp}")
+    assert len(history) == 3
+    assert history.match(100, 10) is None
+    assert history.match(290, 15) == ("item 300", 300)
+    assert history.match(250, 49) is None
+    history.add(300, "again")
+    assert history.match(300, 0) == ("again", 300) and len(history) == 3
+    with pytest.raises(ValueError, match="maxlen"):
+        StampedHistory(0)
+
+
+def test_a_match_can_wait_for_the_item_of_its_stamp():
+    history: StampedHistory[str] = StampedHistory()
+    start = time.monotonic()
+    assert history.match(1000, 5, wait_s=0.05) is None
+    assert time.monotonic() - start >= 0.05
+    later = threading.Timer(0.05, lambda: history.add(1003, "depth"))
+    later.start()
+    try:
+        assert history.match(1000, 5, wait_s=5.0) == ("depth", 1003)
+        assert time.monotonic() - start < 2.0  # woken by the add, not the timeout
+    finally:
+        later.join()
+
+
+def test_ros_args_write_values_as_yaml_and_put_the_params_file_first():
+    args = ros_args(
+        {"auto_keyframe": True, "geometry.depth_range_m": (0.1, 20.0), "top_k": 3},
+        {"image": "/camera/image_raw"},
+        params_file="config/relocalizer.yaml",
+    )
+    assert args == [
+        "--ros-args",
+        "--params-file",
+        "config/relocalizer.yaml",
+        "-p",
+        "auto_keyframe:=true",
+        "-p",
+        "geometry.depth_range_m:=[0.1, 20.0]",
+        "-p",
+        "top_k:=3",
+        "-r",
+        "image:=/camera/image_raw",
+    ]
