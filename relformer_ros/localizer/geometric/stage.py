@@ -117,6 +117,13 @@ class GeometricStage:
             return GeometricFailure(
                 f"absolute: {absolute.reason}", absolute.num_inliers, absolute.num_matches
             )
+        if prior is None:
+            # the generalized relative pose has wrong solutions that fit as many matches as the
+            # right one (two anchors seeing the same points); only the prior tells them apart
+            reason = "relative: no Relformer prior to check a relative pose against"
+            return GeometricFailure(
+                f"absolute: {absolute.reason}; {reason}", absolute.num_inliers, absolute.num_matches
+            )
         start = time.perf_counter()
         relative = self._relative(query, self._match(query, ids, with_points_only=False), prior)
         timings["relative_geometry"] = (time.perf_counter() - start) * 1e3
@@ -170,10 +177,6 @@ class GeometricStage:
         total = sum(len(p) for _, p in sets)
         if len(sets) < 2:
             return GeometricFailure("fewer than 2 anchors with 5 matches", 0, total)
-        if prior is None:
-            # the generalized relative pose has wrong solutions that fit as many matches as the
-            # right one (two anchors seeing the same points); only the prior tells them apart
-            return GeometricFailure("no Relformer prior to check a relative pose against", 0, total)
         views = [self.map.view(i) for i, _ in sets]
         est = generalized_relative_pose(
             [v.world_from_cam for v in views],
