@@ -9,8 +9,10 @@ every view and its rays meet at ``min_triangulation_angle_deg`` or more. A keypo
 valid depth reading takes its point from the depth image instead.
 
 The points of an anchor depend only on its own edges, so adding or removing an anchor
-recomputes just that anchor and its neighbours: the map is the same whichever order the
-anchors came in, and removal leaves no point that a removed anchor supported.
+recomputes just that anchor and its neighbours, and removal leaves no edge or point that a
+removed anchor supported. Neighbours are chosen when an anchor is added, among the anchors then
+in the map: a removal does not re-match the survivors, so after evictions the map can hold
+fewer edges than one built afresh from the same anchors.
 """
 
 from __future__ import annotations

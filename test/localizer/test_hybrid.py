@@ -1,0 +1,217 @@
+"""The hybrid localizer with the shipped model on a rendered room: accurate verified geometric
+poses, the three modes, and an anchor file that round-trips the features and the map exactly.
+
+Anchors: every 5th frame of the room's first sequence (20, one of them with its depth image);
+queries: 8 frames of the second sequence, which walks again the first one's path
+(``hybrid_room``). The bounds carry a 2–3x margin over the values measured on commit 32e0a32
+(each test's docstring says them).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+
+import numpy as np
+import pytest
+from hybrid_room import (
+    ADD_S,
+    CHI2_6DOF_999,
+    FRAMES,
+    LOAD_S,
+    LOCALIZE_S,
+    assert_spd,
+    mahalanobis,
+    pose_errors,
+    render_room,
+    shipped,
+    time_limit,
+)
+
+from relformer_ros.data.synthetic.trajectory import look_at
+from relformer_ros.localizer.localizer import Localized, NotLocalized
+
+ANCHOR_FRAMES = range(0, FRAMES, 5)
+DEPTH_FRAME = 50  # this anchor carries its depth image
+QUERY_FRAMES = (5, 17, 29, 41, 53, 65, 77, 89)
+GEOMETRY_TIMINGS = {"local_features", "matching", "geometric_pose"}
+RELFORMER_TIMINGS = {"relative_pose", "fusion"}
+
+
+@pytest.fixture(scope="module")
+def room():
+    return render_room()
+
+
+@pytest.fixture(scope="module")
+def mapped(room):
+    """A localizer holding the room's anchors (never changed by the tests: modes are set and
+    restored with ``_mode``)."""
+    loc = shipped()
+    for i in ANCHOR_FRAMES:
+        rgb, depth = room.frame(0, i)
+        if i == DEPTH_FRAME:
+            depth = depth.copy()
+            depth[:, :80] = 0.0  # a sensor dropout: keypoints there get no depth
+        with time_limit(ADD_S):
+            loc.add_anchor(
+                rgb,
+                room.sequences[0][i],
+                intrinsics=room.camera,
+                depth=depth if i == DEPTH_FRAME else None,
+            )
+    return loc
+
+
+@contextlib.contextmanager
+def _mode(loc, mode: str):
+    before = loc.cfg
+    loc.cfg = dataclasses.replace(before, geometry=dataclasses.replace(before.geometry, mode=mode))
+    try:
+        yield loc
+    finally:
+        loc.cfg = before
+
+
+def _localize(loc, rgb, K):
+    with time_limit(LOCALIZE_S):
+        return loc.localize(rgb, K)
+
+
+@pytest.fixture(scope="module")
+def hybrid(room, mapped):
+    """{query frame: (result, truth)} in the default (hybrid) mode."""
+    assert mapped.cfg.geometry.mode == "hybrid"
+    return {
+        i: (_localize(mapped, room.frame(1, i)[0], room.camera), room.sequences[1][i])
+        for i in QUERY_FRAMES
+    }
+
+
+def test_hybrid_localizes_most_queries_with_an_accurate_absolute_pose(hybrid):
+    """Measured: 8/8 absolute (201–963 inliers), median 2.0 cm / 0.44°, worst 5.4 cm / 1.09°
+    (bounds: >= 7/8 absolute, median < 4 cm / 1°, each < 20 cm / 3°)."""
+    errors, methods = [], []
+    for i, (r, gt) in hybrid.items():
+        assert isinstance(r, Localized), getattr(r, "reason", "")
+        methods.append(r.method)
+        line = f"query {i}: {r.method} {r.num_inliers}/{r.num_matches}"
+        if r.method == "absolute":
+            errors.append(pose_errors(r.world_from_cam, gt))
+            assert r.num_inliers >= r.num_matches * 0.2 and r.num_inliers >= 20
+            assert not r.geometric_reason
+            assert set(r.timings_ms) >= GEOMETRY_TIMINGS | RELFORMER_TIMINGS
+            line += f" {errors[-1][0]:.4f} m {errors[-1][1]:.3f}°"
+        print(line)
+    e = np.array(errors)
+    print(f"median {np.median(e[:, 0]):.4f} m / {np.median(e[:, 1]):.3f}°, worst {e.max(0)}")
+    assert methods.count("absolute") >= 7
+    assert np.median(e[:, 0]) < 0.04 and np.median(e[:, 1]) < 1.0
+    assert np.all(e[:, 0] < 0.2) and np.all(e[:, 1] < 3.0)
+
+
+def test_every_covariance_is_symmetric_positive_definite_above_its_floor(hybrid, mapped):
+    """The geometric covariance adds the configured floor to a PSD Gauss–Newton covariance: its
+    position block's eigenvalues are >= floor_position_m², its rotation block's >=
+    floor_rotation_deg² (rad). The truth lies inside every pose's 99.9 % ellipsoid (measured:
+    6-dof Mahalanobis d² 0.3–2.1, the bound 22.5: conservative here)."""
+    geo = mapped.cfg.geometry
+    d2 = []
+    for r, gt in hybrid.values():
+        assert_spd(r.covariance)
+        if r.method != "relformer":
+            pos = np.linalg.eigvalsh(r.covariance[:3, :3]).min()
+            rot = np.linalg.eigvalsh(r.covariance[3:, 3:]).min()
+            assert pos >= geo.floor_position_m**2 * (1 - 1e-9)
+            assert rot >= np.radians(geo.floor_rotation_deg) ** 2 * (1 - 1e-9)
+        d2.append(mahalanobis(r.world_from_cam, r.covariance, gt))
+    print(f"Mahalanobis d² {np.round(d2, 1)}")
+    assert max(d2) < CHI2_6DOF_999
+
+
+def test_geometric_mode_gives_the_verified_poses_and_refuses_with_a_reason(room, mapped, hybrid):
+    """Without the Relformer prior (nothing of it runs) the same queries verify as accurately
+    (measured: the hybrid's errors, 5.4 / 2.0 / 2.1 cm); the view turned away from everything
+    the anchors saw is not localized, and says why (6 inliers; no prior for a relative pose)."""
+    with _mode(mapped, "geometric"):
+        for i in QUERY_FRAMES[:3]:
+            r = _localize(mapped, room.frame(1, i)[0], room.camera)
+            assert isinstance(r, Localized) and r.method in ("absolute", "relative")
+            assert not RELFORMER_TIMINGS & set(r.timings_ms)
+            assert r.candidates.shape == (0, 4, 4) and r.position_method == "none"
+            dist, angle = pose_errors(r.world_from_cam, hybrid[i][1])
+            print(f"query {i}: geometric {r.method} {dist:.4f} m {angle:.3f}°")
+            assert dist < 0.2 and angle < 3.0
+            assert_spd(r.covariance)
+        gt = room.sequences[1][QUERY_FRAMES[3]]
+        away = look_at(gt[:3, 3], -gt[:3, 2])
+        r = _localize(mapped, room.view(away, 0)[0], room.camera)
+    print(f"turned away: {getattr(r, 'reason', r)}")
+    assert isinstance(r, NotLocalized)
+    assert r.reason.startswith("geometry: absolute: ") and "; relative: " in r.reason
+    assert "relformer" not in r.reason
+    assert r.anchor_ids and r.timings_ms["total"] > 0
+
+
+def test_relformer_mode_gives_the_fused_pose_and_runs_no_geometry(room, mapped, hybrid):
+    """Relformer mode is the fusion the hybrid ran as its prior: the same candidates, or the
+    same refusal (measured: query 5's candidates disagree, which the hybrid's absolute pose
+    did not need)."""
+    localized = 0
+    with _mode(mapped, "relformer"):
+        for i in QUERY_FRAMES[:3]:
+            r = _localize(mapped, room.frame(1, i)[0], room.camera)
+            prior = hybrid[i][0]
+            assert r.anchor_ids == prior.anchor_ids
+            if len(prior.candidates) == 0:  # the hybrid's fusion did not fuse either
+                assert isinstance(r, NotLocalized) and r.reason.startswith("relformer: ")
+                print(f"query {i}: {r.reason}")
+                continue
+            localized += 1
+            assert isinstance(r, Localized) and r.method == "relformer"
+            assert r.num_inliers == r.num_matches == 0 and r.geometric_reason == ""
+            assert set(r.timings_ms) >= RELFORMER_TIMINGS
+            assert not (GEOMETRY_TIMINGS | {"relative_geometry"}) & set(r.timings_ms)
+            assert_spd(r.covariance)
+            np.testing.assert_array_equal(r.candidates, prior.candidates)
+            assert r.position_method == prior.position_method
+    assert localized >= 2
+
+
+def test_an_anchor_file_round_trips_features_depth_and_map_bit_exactly(room, mapped, tmp_path):
+    path = mapped.save(tmp_path / "anchors.pt")
+    loaded = shipped()
+    with time_limit(LOAD_S):
+        assert loaded.load(path) == len(mapped.buffer)
+    before, after = list(mapped.anchors()), list(loaded.anchors())
+    assert [a.id for a in after] == [a.id for a in before]
+    assert loaded.buffer.next_id == mapped.buffer.next_id
+    with_depth = 0
+    for a, b in zip(before, after, strict=True):
+        fa, fb = a.local_features, b.local_features
+        assert fb.backend == fa.backend and fb.camera == fa.camera
+        for name in ("keypoints", "descriptors"):
+            x, y = getattr(fa, name), getattr(fb, name)
+            assert y.dtype == x.dtype and np.array_equal(x, y)
+        if a.depth_points is None:
+            assert b.depth_points is None
+        else:
+            with_depth += 1
+            assert np.isnan(a.depth_points).any()  # keypoints without depth stay NaN
+            assert np.array_equal(a.depth_points, b.depth_points, equal_nan=True)
+    assert with_depth == 1
+    m, n = mapped.anchor_map, loaded.anchor_map
+    assert loaded.geometric.map is n and m.ids == n.ids
+    assert sorted(m.edges) == sorted(n.edges) and len(m.edges) > 0
+    for key, pairs in m.edges.items():
+        assert n.edges[key].dtype == pairs.dtype and np.array_equal(n.edges[key], pairs)
+    for i in m.ids:
+        assert np.array_equal(m.points(i), n.points(i), equal_nan=True)
+        assert np.array_equal(m.sigmas(i), n.sigmas(i), equal_nan=True)
+        assert n.view(i).features is loaded.buffer.get(i).local_features
+    # the same answer, bit for bit
+    rgb = room.frame(1, QUERY_FRAMES[1])[0]
+    r1, r2 = _localize(mapped, rgb, room.camera), _localize(loaded, rgb, room.camera)
+    assert r2.method == r1.method == "absolute" and r2.num_inliers == r1.num_inliers
+    assert np.array_equal(r1.world_from_cam, r2.world_from_cam)
+    assert np.array_equal(r1.covariance, r2.covariance)

@@ -1,0 +1,213 @@
+"""The anchor map follows the anchor buffer (eviction, removal) and old anchor files load.
+
+With the shipped model on a rendered room (``hybrid_room``): after eviction or removal the map
+holds exactly the buffer's anchors and equals the map a fresh localizer builds from the
+surviving anchors added in the same order (compared by insertion order: ids differ); a
+version-1 anchor file (before the geometric stage: no local features, no map) gets its local
+features from the kept images and a rebuilt map, and is refused, the buffer unchanged, when
+it kept no images.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hybrid_room import ADD_S, LOAD_S, LOCALIZE_S, pose_errors, render_room, shipped, time_limit
+
+from relformer_ros.localizer import persistence
+from relformer_ros.localizer.anchors import BufferConfig
+from relformer_ros.localizer.localizer import LocalizerConfig
+from relformer_ros.localizer.persistence import AnchorFileError
+
+OLD_FILE_FRAMES = (20, 25, 30, 35)
+OLD_FILE_QUERY = 29  # of the second sequence; sees what those anchors see
+
+
+@pytest.fixture(scope="module")
+def room():
+    return render_room()
+
+
+def _add(loc, room, frames) -> list[int]:
+    """Add frames of the first sequence in order, checking after each add that the map holds
+    exactly the buffer's anchors and nothing evicted; the ids added."""
+    ids, gone = [], set()
+    for i in frames:
+        with time_limit(ADD_S):
+            anchor, evicted = loc.add_anchor(
+                room.frame(0, i)[0], room.sequences[0][i], intrinsics=room.camera
+            )
+        ids.append(anchor.id)
+        gone |= set(evicted)
+        _assert_map_follows_buffer(loc, gone)
+    return ids
+
+
+def _assert_map_follows_buffer(loc, gone=()) -> None:
+    m = loc.anchor_map
+    assert m.ids == loc.buffer.ids
+    assert not set(gone) & set(m.ids)
+    assert all(a in m and b in m for a, b in m.edges)
+
+
+def _assert_same_map(a, b) -> None:
+    """The maps of localizers ``a`` and ``b`` are the same, anchors matched by insertion order:
+    the same edges (keypoint pairs exactly), the same points (NaN where NaN; 1e-9 m: the
+    triangulation sums a track's views in the order of its edges)."""
+    ids_a, ids_b = a.buffer.ids, b.buffer.ids
+    assert len(ids_a) == len(ids_b)
+    to_b = dict(zip(ids_a, ids_b, strict=True))  # increasing in both: edge keys keep their order
+    ma, mb = a.anchor_map, b.anchor_map
+    edges = {(to_b[i], to_b[j]): pairs for (i, j), pairs in ma.edges.items()}
+    points_a = [ma.num_points(i) for i in ids_a]
+    points_b = [mb.num_points(i) for i in ids_b]
+    print(f"points per anchor: {points_a} (fresh: {points_b})")
+    missing, extra = sorted(set(mb.edges) - set(edges)), sorted(set(edges) - set(mb.edges))
+    assert not missing and not extra, (
+        f"edges (fresh ids) only in the fresh map: {missing}, only in this one: {extra}"
+    )
+    for key, pairs in edges.items():
+        np.testing.assert_array_equal(pairs, mb.edges[key])
+    assert points_a == points_b
+    for i in ids_a:
+        for name in ("points", "sigmas"):
+            x, y = getattr(ma, name)(i), getattr(mb, name)(to_b[i])
+            np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+
+
+_NOT_REMATCHED = pytest.mark.xfail(
+    strict=True,
+    reason="known limitation: an anchor's neighbours are chosen once, when it is added; "
+    "eviction and removal drop edges and re-triangulate but never re-match the survivors",
+)
+
+
+@pytest.mark.parametrize(
+    ("capacity", "frames"),
+    [
+        pytest.param(3, range(20, 45, 5), id="all-neighbours"),
+        pytest.param(6, range(0, 50, 5), id="more-than-covisible-anchors", marks=_NOT_REMATCHED),
+    ],
+)
+def test_eviction_leaves_the_map_of_the_surviving_anchors(room, capacity, frames):
+    """evict: oldest. Capacity 3 keeps every anchor a neighbour of every other
+    (covisible_anchors 4); capacity 6 does not.
+
+    Fails on 32e0a32 with capacity 6: an anchor's neighbours are chosen once, when it is
+    added, among the anchors then in the buffer; eviction drops the edges to the evicted ones
+    and never matches the survivors with each other instead. The survivors (frames 20–45)
+    miss 3 of the fresh map's edges (20–30, 25–35, 30–40) and 5 of 6 anchors have fewer
+    points (613, 768, 710, 787, 761 vs 644, 790, 773, 809, 794).
+    """
+    loc = shipped(LocalizerConfig(threads=2, buffer=BufferConfig(capacity=capacity)))
+    ids = _add(loc, room, frames)
+    assert loc.buffer.ids == ids[-capacity:]
+    fresh = shipped()
+    _add(fresh, room, list(frames)[-capacity:])
+    _assert_same_map(loc, fresh)
+
+
+@pytest.mark.parametrize(
+    ("frames", "removed"),
+    [
+        pytest.param((20, 25, 30, 35, 40), 30, id="all-neighbours"),
+        pytest.param(
+            (0, 5, 10, 15, 20, 25, 30), 15, id="more-than-covisible-anchors", marks=_NOT_REMATCHED
+        ),
+    ],
+)
+def test_removal_leaves_the_map_of_the_remaining_anchors(room, frames, removed):
+    """Fails on 32e0a32 with 7 anchors (removing frame 15), as eviction does: the edge 5–30,
+    which frame 30's anchor did not pick while frame 15's was there, is never made (points
+    816 and 480 vs 815 and 486 of a fresh build)."""
+    loc = shipped()
+    ids = dict(zip(frames, _add(loc, room, frames), strict=True))
+    with time_limit(ADD_S):
+        loc.remove_anchor(ids[removed])
+    _assert_map_follows_buffer(loc, {ids[removed]})
+    fresh = shipped()
+    _add(fresh, room, [f for f in frames if f != removed])
+    _assert_same_map(loc, fresh)
+
+
+def _as_version_1(path, out):
+    """Rewrite a version-2 anchor file in the version-1 layout: no map, no local features or
+    depth points per anchor (the checksum recomputed)."""
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    assert payload["format_version"] == 2
+    del payload["map"]
+    for record in payload["anchors"]:
+        del record["local_features"], record["depth_points"]
+    payload["format_version"] = 1
+    payload["checksum"] = persistence._digest(payload)
+    torch.save(payload, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def old_anchors(room):
+    """A localizer with four anchors (their images kept, the default)."""
+    loc = shipped()
+    _add(loc, room, OLD_FILE_FRAMES)
+    return loc
+
+
+def _state(loc):
+    m = loc.anchor_map
+    return (
+        loc.buffer.ids,
+        loc.buffer.next_id,
+        m.ids,
+        {k: v.tobytes() for k, v in m.edges.items()},
+        {i: m.points(i).tobytes() for i in m.ids},
+        [a.local_features for a in loc.anchors()],
+    )
+
+
+def test_a_version_1_file_gets_features_from_its_kept_images_and_a_map(room, old_anchors, tmp_path):
+    """Measured: 299–488 points per anchor (611–772 from the 320×240 originals: the kept
+    image is the 224×224 model input), 6 edges; the query verifies an absolute pose 11.9 cm /
+    4.2° off (5.5 cm / 2.0° with the original features)."""
+    v1 = _as_version_1(old_anchors.save(tmp_path / "v2.pt"), tmp_path / "v1.pt")
+    loc = shipped()
+    with time_limit(LOAD_S):
+        assert loc.load(v1) == len(OLD_FILE_FRAMES)
+    assert loc.buffer.ids == old_anchors.buffer.ids
+    _assert_map_follows_buffer(loc)
+    assert loc.geometric.map is loc.anchor_map
+    for a in loc.anchors():
+        # extracted from the kept model-input image, seen by the model's canonical camera
+        assert a.local_features.backend == "orb" and a.depth_points is None
+        assert a.local_features.camera == loc.preprocess.canonical
+        assert len(a.local_features) > 100
+        assert loc.anchor_map.view(a.id).features is a.local_features
+    points = [loc.anchor_map.num_points(i) for i in loc.buffer.ids]
+    print(f"version-1 file: points per anchor {points}, {len(loc.anchor_map.edges)} edges")
+    assert all(n > 50 for n in points) and len(loc.anchor_map.edges) >= 3
+    gt = room.sequences[1][OLD_FILE_QUERY]
+    with time_limit(LOCALIZE_S):
+        r = loc.localize(room.frame(1, OLD_FILE_QUERY)[0], room.camera)
+    assert r.localized, r.reason
+    print(f"query after loading it: {r.method} {pose_errors(r.world_from_cam, gt)}")
+    assert r.method == "absolute"
+    # saved again it is a version-2 file that loads the same map back exactly
+    again = shipped()
+    with time_limit(LOAD_S):
+        again.load(loc.save(tmp_path / "upgraded.pt"))
+    assert _state(again)[:5] == _state(loc)[:5]
+
+
+def test_a_version_1_file_without_images_is_refused_and_the_buffer_kept(
+    room, old_anchors, tmp_path
+):
+    bare = shipped(LocalizerConfig(threads=2, keep_images=False))
+    _add(bare, room, OLD_FILE_FRAMES[:2])
+    v1 = _as_version_1(bare.save(tmp_path / "v2.pt"), tmp_path / "v1.pt")
+    before = _state(old_anchors)
+    with time_limit(LOAD_S), pytest.raises(AnchorFileError, match="kept no image"):
+        old_anchors.load(v1)
+    after = _state(old_anchors)
+    assert after[:5] == before[:5]
+    assert all(x is y for x, y in zip(after[5], before[5], strict=True))
