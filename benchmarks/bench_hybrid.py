@@ -47,6 +47,7 @@ import time
 import cv2
 import numpy as np
 import torch
+import yaml
 from bench_localizer import ROOT, cpu_model, load_average
 from scipy.stats import chi2
 from sift_reference import SiftReference, SiftView
@@ -178,8 +179,13 @@ def outcome(result, true: np.ndarray) -> Outcome:
 
 
 # -- one scene ---------------------------------------------------------------------------------
+# GeometryConfig fields set by --geometry KEY=VALUE (the same for every scene and backend)
+GEOMETRY_OVERRIDES: dict[str, object] = {}
+
+
 def make_localizer(backend: str, threads: int) -> Localizer:
-    cfg = LocalizerConfig(threads=threads, geometry=GeometryConfig(features=backend))
+    geometry = from_dict(GeometryConfig, {**GEOMETRY_OVERRIDES, "features": backend})
+    cfg = LocalizerConfig(threads=threads, geometry=geometry)
     return Localizer.from_checkpoint(default_model_path(), cfg)
 
 
@@ -572,11 +578,21 @@ def main(argv: list[str] | None = None) -> None:
         help="feature backends of the real sets (default: --features)",
     )
     p.add_argument("--threads", type=int, default=LocalizerConfig().threads)
+    p.add_argument(
+        "--geometry",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="GeometryConfig overrides, e.g. working_size=1024 max_keypoints=4000",
+    )
     p.add_argument("--out", type=pathlib.Path, default=None, help="write JSON + PNG here")
     p.add_argument(
         "--replay", type=pathlib.Path, default=None, help="print the tables of a saved JSON"
     )
     args = p.parse_args(argv)
+    for item in args.geometry:
+        key, _, value = item.partition("=")
+        GEOMETRY_OVERRIDES[key] = yaml.safe_load(value)
     if args.replay is not None:
         replay(args.replay)
         return
