@@ -106,7 +106,7 @@ relformer_localizer:
       max_triangulation_error_px: 3.0
       # views (the anchor and its covisible neighbours) a triangulated anchor point must
       # reproject well in; 2 cannot catch a wrong match along its epipolar line. [2, 64]
-      min_track_views: 3
+      min_track_views: 2
       # smallest angle between the rays of a triangulated anchor point, deg. [0.0, 90.0]
       min_triangulation_angle_deg: 1.5
       # (near, far) depth accepted from an anchor's depth image, m; near < far. Each in
