@@ -1,10 +1,11 @@
 """Descriptor matching: nearest neighbours by one matrix product, Lowe's ratio test, one-to-one.
 
-Distances come from a single BLAS product per call: ORB's binary strings as ±1 vectors
-(Hamming = (256 − a·b) / 2), SIFT's as float vectors (squared L2 = |a|² + |b|² − 2 a·b). Matching
-a query against several anchors stacks their descriptors into one product; the ratio test and
-the one-to-one rule are applied per anchor, so the same scene point seen by two anchors does not
-make its own match ambiguous.
+Similarities come from a single BLAS product per call: ORB's binary strings as ±1 vectors
+(Hamming = (256 − a·b) / 2), SIFT's as float vectors (squared L2 = |a|² − (2 a·b − |b|²), the
+bracket ranking the columns of a row). Matching a query against several anchors stacks their
+descriptors into one product; the two best columns, the ratio test and the one-to-one rule are
+taken per anchor (two passes over its block, no sort), so the same scene point seen by two
+anchors does not make its own match ambiguous.
 """
 
 from __future__ import annotations
@@ -23,30 +24,50 @@ def _vectors(f: LocalFeatures, rows: np.ndarray | None) -> np.ndarray:
     return desc.astype(np.float32)
 
 
-def _distances(q: np.ndarray, db: np.ndarray, backend: str) -> np.ndarray:
-    dot = q @ db.T
+def _similarities(q: np.ndarray, db: np.ndarray, backend: str) -> np.ndarray:
+    """(Nq, Ndb) float32, larger is closer: a·b (ORB) or 2 a·b − |b|² (SIFT)."""
+    s = q @ db.T
+    if backend != "orb":
+        s *= 2.0
+        s -= np.einsum("ij,ij->i", db, db)[None, :]
+    return s
+
+
+def _distances(s: np.ndarray, q_sq: np.ndarray, dims: int, backend: str) -> np.ndarray:
+    """Descriptor distances of similarities ``s`` (rows of the query with |q|² = ``q_sq``)."""
     if backend == "orb":
-        return (q.shape[1] - dot) * 0.5
-    sq = np.einsum("ij,ij->i", q, q)[:, None] + np.einsum("ij,ij->i", db, db)[None, :] - 2 * dot
-    return np.sqrt(np.maximum(sq, 0.0))
+        return (dims - s) * 0.5
+    return np.sqrt(np.maximum(q_sq - s, 0.0))
 
 
-def _ratio_one_to_one(d: np.ndarray, ratio: float) -> np.ndarray:
-    """(M, 2) (row, column) matches of a distance block."""
-    if d.shape[0] == 0 or d.shape[1] < 2:
-        return np.zeros((0, 2), np.int64)
-    best = np.argmin(d, axis=1)
-    two = np.partition(d, 1, axis=1)[:, :2]
-    rows = np.nonzero(two[:, 0] < ratio * two[:, 1])[0]
-    cols = best[rows]
-    # one-to-one: a column claimed twice keeps its closest row
-    order = np.lexsort((two[rows, 0], cols))
+def _top_two(block: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of a similarity block: the best column, its and the runner-up's similarity.
+    The best entries are overwritten (the block is a scratch view)."""
+    rows = np.arange(block.shape[0])
+    best = block.argmax(axis=1)
+    first = block[rows, best]
+    block[rows, best] = -np.inf
+    return best, first, block.max(axis=1)
+
+
+def _one_to_one(rows: np.ndarray, cols: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(M, 2) (row, column) pairs, sorted by row; a column claimed twice keeps its closest row."""
+    order = np.lexsort((dist, cols))
     rows, cols = rows[order], cols[order]
     first = np.ones(len(cols), bool)
     first[1:] = cols[1:] != cols[:-1]
-    keep = np.sort(np.nonzero(first)[0])
-    pairs = np.stack([rows[keep], cols[keep]], axis=1)
+    pairs = np.stack([rows[first], cols[first]], axis=1)
     return pairs[np.argsort(pairs[:, 0], kind="stable")]
+
+
+def _block_matches(block, q_sq, dims, backend, ratio) -> np.ndarray:
+    if block.shape[0] == 0 or block.shape[1] < 2:
+        return np.zeros((0, 2), np.int64)
+    best, first, second = _top_two(block)
+    d1 = _distances(first, q_sq, dims, backend)
+    d2 = _distances(second, q_sq, dims, backend)
+    rows = np.nonzero(d1 < ratio * d2)[0]
+    return _one_to_one(rows, best[rows], d1[rows]).astype(np.int64)
 
 
 def match_many(
@@ -66,11 +87,14 @@ def match_many(
             raise ValueError(f"cannot match {query.backend} features with {a.backend} features")
     if len(query) < 1 or not anchors:
         return [np.zeros((0, 2), np.int64) for _ in anchors]
+    q = _vectors(query, None)
+    q_sq = np.einsum("ij,ij->i", q, q)
     blocks = [_vectors(a, r) for a, r in zip(anchors, anchor_rows, strict=True)]
-    d = _distances(_vectors(query, None), np.concatenate(blocks), query.backend)
+    s = _similarities(q, np.concatenate(blocks), query.backend)
     out, start = [], 0
     for block, rows in zip(blocks, anchor_rows, strict=True):
-        pairs = _ratio_one_to_one(d[:, start : start + len(block)], ratio)
+        view = s[:, start : start + len(block)]
+        pairs = _block_matches(view, q_sq, q.shape[1], query.backend, ratio)
         start += len(block)
         if rows is not None and len(pairs):
             pairs[:, 1] = rows[pairs[:, 1]]
