@@ -10,7 +10,7 @@ from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.localizer.geometric.features import DESCRIPTOR_SIZE, LocalFeatures
 from relformer_ros.localizer.geometric.matching import match_features, match_many
 
-CAMERA = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+CAMERA = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
 
 
 def _features(backend: str, desc: np.ndarray) -> LocalFeatures:
