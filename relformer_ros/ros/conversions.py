@@ -16,13 +16,18 @@ No node logic and no rclpy here, only message types. Conventions:
   ``16UC1`` in millimetres (0 = no reading), ``32FC1`` in metres (0, NaN, inf, negative = no
   reading).
 * ``CameraInfo`` K has pixel centres on integers; ``Intrinsics`` measures from the pixel corner:
-  the half-pixel shift is in ``relformer_ros.bags.camera``.
+  the half-pixel shift is in ``relformer_ros.bags.camera``. A camera_info is refused unless its
+  principal point lies in the image and both fields of view are within ``FOV_RANGE_DEG``.
+* A pixel budget (``max_pixels``, the node's ``max_image_pixels``) is checked before any copy:
+  from ``width`` x ``height`` of an ``Image``, from the PNG/JPEG header of a
+  ``CompressedImage`` (``relformer_ros.data.compressed_header``) before it is decoded.
 
 Every failure raises ``ConversionError`` (a ``ValueError``) naming the problem.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Any
 
@@ -42,6 +47,7 @@ from std_msgs.msg import Header
 
 from relformer_ros.bags import messages as bag_messages
 from relformer_ros.bags.camera import intrinsics_from_k, intrinsics_to_k
+from relformer_ros.data.compressed_header import ImageHeaderError, read_compressed_header
 from relformer_ros.data.image_io import depth_to_uint16_mm
 from relformer_ros.data.intrinsics import Intrinsics
 
@@ -61,6 +67,9 @@ ASPECT_TOL = 1e-3
 """Largest difference of width / height between a depth image and its colour image."""
 
 COV_SYMMETRY_TOL = 1e-9
+FOV_RANGE_DEG = (1.0, 179.0)
+"""Plausible horizontal and vertical field of view of a camera_info, degrees (inclusive): a
+focal length far outside it (fx = 1e9 or 1e-6 px) is a unit or calibration mistake."""
 
 
 class ConversionError(ValueError):
@@ -104,11 +113,36 @@ def mono16_to_mono8(values: np.ndarray) -> np.ndarray:
     return ((values.astype(np.uint32) + 128) // 257).astype(np.uint8)
 
 
-def _rows(msg: Image, what: str, itemsize: int, channels: int = 1) -> np.ndarray:
-    """The (height, width * channels * itemsize) uint8 rows of ``msg`` without row padding."""
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+def check_pixels(width: int, height: int, max_pixels: int | None, what: str) -> None:
+    """ConversionError when ``width`` x ``height`` is above ``max_pixels`` (None: no budget)."""
+    if max_pixels is not None and width * height > max_pixels:
+        raise ConversionError(
+            f"{what} {width}x{height} = {width * height} px is above the pixel budget of "
+            f"{max_pixels} px (max_image_pixels)"
+        )
+
+
+def _check_size(msg: Image, what: str, max_pixels: int | None) -> None:
+    """Zero width or height (naming the field), or above the budget: ConversionError."""
+    height, width = int(msg.height), int(msg.width)
     if height == 0 or width == 0:
-        raise ConversionError(f"zero-size {what}: {width}x{height} ({msg.encoding})")
+        zero = {1: "width is", 2: "height is", 3: "width and height are"}[
+            (width == 0) + 2 * (height == 0)
+        ]
+        size = len(msg.data)
+        raise ConversionError(
+            f"zero-size {what}: {width}x{height} ({msg.encoding}): {zero} 0"
+            + (f" but data has {size} bytes" if size else "")
+        )
+    check_pixels(width, height, max_pixels, what)
+
+
+def _rows(
+    msg: Image, what: str, itemsize: int, channels: int = 1, max_pixels: int | None = None
+) -> np.ndarray:
+    """The (height, width * channels * itemsize) uint8 rows of ``msg`` without row padding."""
+    _check_size(msg, what, max_pixels)
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
     row_bytes = width * channels * itemsize
     if step < row_bytes:
         raise ConversionError(
@@ -124,11 +158,12 @@ def _rows(msg: Image, what: str, itemsize: int, channels: int = 1) -> np.ndarray
     return data.reshape(height, step)[:, :row_bytes]
 
 
-def image_to_rgb(msg: Image) -> np.ndarray:
+def image_to_rgb(msg: Image, max_pixels: int | None = None) -> np.ndarray:
     """(H, W, 3) uint8 RGB copy of a ``sensor_msgs/Image`` (row padding in ``step`` honoured).
 
     Raises:
-        ConversionError: unsupported encoding, zero size, step smaller than a row, data size not
+        ConversionError: unsupported encoding, zero width or height, more than ``max_pixels``
+            pixels (checked before any copy), step smaller than a row, data size not
             ``step * height``.
     """
     encoding = ALIASES.get(msg.encoding, msg.encoding)
@@ -139,7 +174,7 @@ def image_to_rgb(msg: Image) -> np.ndarray:
     height, width = int(msg.height), int(msg.width)
     channels = CHANNELS[encoding]
     itemsize = BYTES_PER_CHANNEL.get(encoding, 1)
-    rows = _rows(msg, "image", itemsize, channels)
+    rows = _rows(msg, "image", itemsize, channels, max_pixels)
     if itemsize == 2:
         dtype = np.dtype(">u2" if msg.is_bigendian else "<u2")
         values = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
@@ -196,17 +231,21 @@ def is_empty(msg: Image) -> bool:
     return msg.width == 0 and msg.height == 0 and len(msg.data) == 0
 
 
-def depth_to_metres(msg: Image, image_size: tuple[int, int] | None = None) -> np.ndarray:
+def depth_to_metres(
+    msg: Image, image_size: tuple[int, int] | None = None, max_pixels: int | None = None
+) -> np.ndarray:
     """(H, W) float32 metres of a depth ``sensor_msgs/Image``, 0 where there is no reading.
 
     Args:
         msg: ``16UC1`` (millimetres) or ``32FC1`` (metres); row padding and byte order honoured.
         image_size: (width, height) of the colour image the depth is aligned with: its aspect
             ratio must be the same (the depth may be smaller or larger).
+        max_pixels: the pixel budget (None: none).
 
     Raises:
-        ConversionError: another encoding, zero size, step smaller than a row, data size not
-            ``step * height``, an aspect ratio other than the colour image's.
+        ConversionError: another encoding, zero size, above ``max_pixels``, step smaller than
+            a row, data size not ``step * height``, an aspect ratio other than the colour
+            image's.
     """
     if msg.encoding not in DEPTH_ENCODINGS:
         raise ConversionError(
@@ -215,7 +254,7 @@ def depth_to_metres(msg: Image, image_size: tuple[int, int] | None = None) -> np
         )
     kind, per_metre = DEPTH_ENCODINGS[msg.encoding]
     height, width = int(msg.height), int(msg.width)
-    rows = _rows(msg, "depth image", int(kind[1]))
+    rows = _rows(msg, "depth image", int(kind[1]), max_pixels=max_pixels)
     if image_size is not None:
         w, h = image_size
         if abs(width / height - w / h) > ASPECT_TOL:
@@ -259,17 +298,19 @@ def metres_to_depth(
 _COMPRESSED_RGB_ORDER = re.compile(r"compressed\s+rgba?(8|16)\b")
 
 
-def compressed_to_rgb(msg: CompressedImage) -> np.ndarray:
+def compressed_to_rgb(msg: CompressedImage, max_pixels: int | None = None) -> np.ndarray:
     """(H, W, 3) uint8 RGB of a jpeg or png ``sensor_msgs/CompressedImage``.
 
     ``format`` may be plain (``jpeg``, ``jpg``, ``png``) or image_transport's
     ``"<encoding>; <jpeg|png> compressed <encoding>"``. The payload is taken to be in OpenCV's
     BGR order unless the format says it was compressed from rgb8/rgba8. 16-bit png is scaled like
-    mono16.
+    mono16. The size in the payload's PNG/JPEG header is checked against ``max_pixels`` before
+    anything is decoded; the payload must be a PNG or JPEG, whatever ``format`` says.
 
     Raises:
-        ConversionError: empty payload, a format other than jpeg/png (e.g. compressedDepth),
-            data OpenCV cannot decode.
+        ConversionError: empty payload, a format other than jpeg/png (e.g. compressedDepth), a
+            payload that is not a PNG or JPEG or whose header is malformed, more than
+            ``max_pixels`` pixels, data OpenCV cannot decode.
     """
     fmt = msg.format.strip().lower()
     if "compresseddepth" in fmt.replace(" ", "") or not re.search(r"\b(jpe?g|png)\b", fmt):
@@ -280,15 +321,17 @@ def compressed_to_rgb(msg: CompressedImage) -> np.ndarray:
     if data.size == 0:
         raise ConversionError(f"compressed image ({msg.format!r}) has no data")
     try:
-        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV will allocate
+        header = read_compressed_header(data)
+    except ImageHeaderError as exc:
         raise ConversionError(
-            f"compressed image ({msg.format!r}, {data.size} bytes) refused by OpenCV: "
-            f"{str(exc).strip().splitlines()[-1]}"
+            f"corrupt compressed image ({msg.format!r}, {data.size} bytes): {exc}"
         ) from exc
-    if decoded is None or decoded.size == 0:
+    check_pixels(header.width, header.height, max_pixels, f"compressed {header.kind} image")
+    decoded = _decode(data, msg.format)
+    if decoded.shape[:2] != (header.height, header.width):
         raise ConversionError(
-            f"corrupt compressed image: OpenCV could not decode {data.size} bytes as {msg.format!r}"
+            f"corrupt compressed image: decoded {decoded.shape[1]}x{decoded.shape[0]}, its "
+            f"header says {header.width}x{header.height}"
         )
     if decoded.dtype == np.uint16:
         decoded = mono16_to_mono8(decoded)
@@ -301,6 +344,22 @@ def compressed_to_rgb(msg: CompressedImage) -> np.ndarray:
     return np.ascontiguousarray(pixels if rgb_order else pixels[:, :, ::-1])
 
 
+def _decode(data: np.ndarray, fmt: str) -> np.ndarray:
+    """OpenCV's decoding of a PNG/JPEG payload (ConversionError when it fails)."""
+    try:
+        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV will allocate
+        raise ConversionError(
+            f"compressed image ({fmt!r}, {data.size} bytes) refused by OpenCV: "
+            f"{str(exc).strip().splitlines()[-1]}"
+        ) from exc
+    if decoded is None or decoded.size == 0:
+        raise ConversionError(
+            f"corrupt compressed image: OpenCV could not decode {data.size} bytes as {fmt!r}"
+        )
+    return decoded
+
+
 def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -> Intrinsics:
     """The pinhole ``Intrinsics`` of a ``sensor_msgs/CameraInfo``.
 
@@ -310,7 +369,9 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
             they are an error, since the node expects rectified images.
 
     Raises:
-        ConversionError: zero size, invalid K, non-zero D (unless allowed), binning or ROI.
+        ConversionError: zero size, invalid K (non-finite, non-positive focal lengths, skew),
+            a principal point outside the image, a field of view outside ``FOV_RANGE_DEG``,
+            non-zero D (unless allowed), binning or ROI.
     """
     d = np.asarray(msg.d, dtype=np.float64)
     if d.size and not np.all(np.isfinite(d)):
@@ -333,9 +394,34 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
                 "supported"
             )
     try:
-        return intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
+        intrinsics = intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
     except ValueError as exc:
         raise ConversionError(f"camera_info: {exc}") from exc
+    check_plausible(intrinsics)
+    return intrinsics
+
+
+def check_plausible(intrinsics: Intrinsics) -> None:
+    """ConversionError unless the principal point lies in the image and both fields of view are
+    within ``FOV_RANGE_DEG``."""
+    i = intrinsics
+    for name, c, size in (("cx", i.cx, i.width), ("cy", i.cy, i.height)):
+        if not 0.0 <= c <= size:  # Intrinsics measure from the pixel corner
+            raise ConversionError(
+                f"camera_info principal point {name} = {c - 0.5:g} (K) lies outside the "
+                f"{i.width}x{i.height} image"
+            )
+    lo, hi = FOV_RANGE_DEG
+    for name, f, size, axis in (
+        ("fx", i.fx, i.width, "horizontal"),
+        ("fy", i.fy, i.height, "vertical"),
+    ):
+        fov = math.degrees(2.0 * math.atan(size / (2.0 * f)))
+        if not lo <= fov <= hi:
+            raise ConversionError(
+                f"camera_info {axis} field of view {fov:.4g} deg ({name} = {f:g} px over "
+                f"{size} px) is outside [{lo:g}, {hi:g}] deg"
+            )
 
 
 def intrinsics_to_camera_info(
@@ -363,29 +449,41 @@ def _check_frame(frame_id: str, expected_frame: str | None, what: str) -> None:
         raise ConversionError(f"{what} is in frame {frame_id!r}, expected {expected_frame!r}")
 
 
-def pose_to_matrix(pose: Pose) -> np.ndarray:
-    """(4, 4) ``world_from_cam`` of a ``geometry_msgs/Pose`` (validated, see module notes)."""
+def pose_to_matrix(pose: Pose, max_coordinate_m: float | None = None) -> np.ndarray:
+    """(4, 4) ``world_from_cam`` of a ``geometry_msgs/Pose`` (validated, see module notes);
+    a position coordinate beyond ``max_coordinate_m`` (absolute, metres) is refused."""
     p, o = pose.position, pose.orientation
     try:
-        return bag_messages.pose_from_xyzw((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+        matrix = bag_messages.pose_from_xyzw((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
     except ValueError as exc:
         raise ConversionError(str(exc)) from exc
+    if max_coordinate_m is not None:
+        for axis, value in zip("xyz", (p.x, p.y, p.z), strict=True):
+            if abs(value) > max_coordinate_m:
+                raise ConversionError(
+                    f"position {axis} = {value:g} m is beyond max_coordinate_m "
+                    f"{max_coordinate_m:g} m"
+                )
+    return matrix
 
 
 def pose_stamped_to_matrix(
-    msg: PoseStamped | PoseWithCovarianceStamped, expected_frame: str | None = None
+    msg: PoseStamped | PoseWithCovarianceStamped,
+    expected_frame: str | None = None,
+    max_coordinate_m: float | None = None,
 ) -> tuple[np.ndarray, str, int]:
     """(world_from_cam (4, 4), frame_id, stamp_ns) of a PoseStamped (or ...WithCovariance...).
 
     Raises:
         ConversionError: non-finite values, a quaternion norm off by more than ``QUAT_NORM_TOL``,
-            an empty frame id or one other than ``expected_frame``.
+            a coordinate beyond ``max_coordinate_m``, an empty frame id or one other than
+            ``expected_frame``.
     """
     what = type(msg).__name__
     _check_frame(msg.header.frame_id, expected_frame, what)
     pose = msg.pose.pose if isinstance(msg, PoseWithCovarianceStamped) else msg.pose
     try:
-        matrix = pose_to_matrix(pose)
+        matrix = pose_to_matrix(pose, max_coordinate_m)
     except ConversionError as exc:
         raise ConversionError(f"{what}: {exc}") from exc
     return matrix, msg.header.frame_id, time_to_ns(msg.header.stamp)

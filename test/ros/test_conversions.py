@@ -435,3 +435,118 @@ def test_only_a_default_image_is_empty():
     assert not cv.is_empty(Image(width=0, height=4))
     assert not cv.is_empty(Image(data=b"\x00"))
     assert not cv.is_empty(cv.metres_to_depth(DEPTH_M, 0, "cam"))
+
+
+# -- sanity limits: pixel budget, zero sizes, implausible cameras, far poses ----------------------
+BUDGET = 9_123_840  # the node's default max_image_pixels
+
+
+def _png_claiming(width, height):
+    _, data = cv2.imencode(".png", RGB)
+    png = bytearray(data.tobytes())
+    png[16:24] = width.to_bytes(4, "big") + height.to_bytes(4, "big")
+    png[29:33] = zlib.crc32(bytes(png[12:29])).to_bytes(4, "big")
+    return bytes(png)
+
+
+def test_a_raw_image_above_the_budget_is_refused_before_its_data_is_read():
+    # the size alone decides: the (short) data is not looked at
+    msg = Image(width=20000, height=20000, encoding="rgb8", step=60000, data=bytes(16))
+    with pytest.raises(
+        cv.ConversionError,
+        match=r"image 20000x20000 = 400000000 px is above the pixel budget of 9123840 px "
+        r"\(max_image_pixels\)",
+    ):
+        cv.image_to_rgb(msg, BUDGET)
+    small = _image("rgb8", RGB)
+    np.testing.assert_array_equal(cv.image_to_rgb(small, 35), RGB)  # 7x5 = 35: at the budget
+    with pytest.raises(cv.ConversionError, match="7x5 = 35 px is above the pixel budget of 34"):
+        cv.image_to_rgb(small, 34)
+
+
+def test_a_compressed_image_above_the_budget_is_refused_from_its_header():
+    msg = _compressed("png", _png_claiming(20000, 20000))
+    with pytest.raises(
+        cv.ConversionError, match=r"compressed png image 20000x20000 = 400000000 px is above"
+    ):
+        cv.compressed_to_rgb(msg, BUDGET)
+    _, jpeg = cv2.imencode(".jpg", RGB)
+    with pytest.raises(cv.ConversionError, match="compressed jpeg image 7x5 = 35 px is above"):
+        cv.compressed_to_rgb(_compressed("jpeg", jpeg), 34)
+    assert cv.compressed_to_rgb(_compressed("jpeg", jpeg), 35).shape == (5, 7, 3)
+
+
+def test_a_compressed_payload_must_be_png_or_jpeg_whatever_the_format_says():
+    _, bmp = cv2.imencode(".bmp", RGB)  # OpenCV would decode it (and any size it claims)
+    with pytest.raises(cv.ConversionError, match=r"corrupt compressed image.*not a PNG or JPEG"):
+        cv.compressed_to_rgb(_compressed("jpeg", bmp))
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "data", "match"),
+    [
+        (0, 240, bytes(230_400), r"zero-size image: 0x240 \(rgb8\): width is 0 but data has "),
+        (320, 0, bytes(9), r"zero-size image: 320x0 \(rgb8\): height is 0 but data has 9 bytes"),
+        (0, 0, b"", r"zero-size image: 0x0 \(rgb8\): width and height are 0$"),
+    ],
+)
+def test_a_zero_dimension_is_named(width, height, data, match):
+    msg = Image(width=width, height=height, encoding="rgb8", step=3 * width, data=data)
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.image_to_rgb(msg, BUDGET)
+
+
+def test_a_depth_image_above_the_budget_is_refused():
+    msg = Image(width=4000, height=3000, encoding="16UC1", step=8000, data=b"")
+    with pytest.raises(cv.ConversionError, match="depth image 4000x3000 = 12000000 px is above"):
+        cv.depth_to_metres(msg, (640, 480), BUDGET)
+
+
+def _info(fx=585.0, fy=586.0, cx=319.5, cy=239.5, width=640, height=480):
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.width, msg.height = width, height
+    msg.k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    return msg
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"fx": 1e9}, r"horizontal field of view 3.667e-05 deg \(fx = 1e\+09 px over 640 px\) is "),
+        ({"fy": 1e-6}, r"vertical field of view 180 deg \(fy = 1e-06 px over 480 px\) is outside"),
+        ({"fx": 1.0}, r"horizontal field of view 179.6 deg .* is outside \[1, 179\] deg"),
+        ({"cx": -5000.0}, r"principal point cx = -5000 \(K\) lies outside the 640x480 image"),
+        ({"cy": 480.0}, r"principal point cy = 480 \(K\) lies outside"),
+        ({"fx": 0.0}, "focal lengths must be positive"),
+        ({"fy": -585.0}, "focal lengths must be positive"),
+        ({"fx": math.inf}, "non-finite"),
+        ({"cy": math.nan}, "non-finite"),
+    ],
+)
+def test_an_implausible_camera_info_is_refused(kwargs, match):
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.camera_info_to_intrinsics(_info(**kwargs))
+
+
+def test_plausible_camera_infos_at_the_edges():
+    assert cv.camera_info_to_intrinsics(_info(cx=-0.5, cy=479.5)).cx == 0.0
+    # a 170-degree fisheye-like and a 2-degree telephoto pinhole are fine
+    wide = 640 / (2 * math.tan(math.radians(85)))
+    assert cv.camera_info_to_intrinsics(_info(fx=wide, fy=wide * 480 / 640 * 1.3))
+    assert cv.camera_info_to_intrinsics(_info(fx=18_000.0, fy=13_000.0))
+
+
+def test_a_pose_beyond_max_coordinate_is_refused():
+    msg = PoseStamped()
+    msg.header.frame_id = "map"
+    msg.pose.orientation.w = 1.0
+    msg.pose.position.y = -1e12
+    with pytest.raises(
+        cv.ConversionError,
+        match=r"PoseStamped: position y = -1e\+12 m is beyond max_coordinate_m 100000 m",
+    ):
+        cv.pose_stamped_to_matrix(msg, "map", 1e5)
+    msg.pose.position.y = -1e5  # at the limit
+    assert cv.pose_stamped_to_matrix(msg, "map", 1e5)[0][1, 3] == -1e5
+    msg.pose.position.y = -1e12
+    assert cv.pose_stamped_to_matrix(msg)[0][1, 3] == -1e12  # no limit given
