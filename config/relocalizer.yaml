@@ -53,6 +53,13 @@ relformer_localizer:
     # images stamped more than this after the node's clock are dropped as from the future, s;
     # 0: no check. [0.0, 1e6]
     max_future_s: 1.0
+    # largest image (width x height, pixels) taken from image, image/compressed, add_anchor and
+    # depth images: a larger one is refused before it is copied or decoded (a compressed one by
+    # its PNG/JPEG header). 4K UHD (3840x2160) plus 10 %. [256, 1073741824]
+    max_image_pixels: 9123840
+    # largest absolute x, y or z of an anchor pose (add_anchor, anchor_pose) in map_frame, m;
+    # a pose beyond it is refused. [1.0, 1e9]
+    max_coordinate_m: 100000.0
     # (read-only) frame of every anchor pose (add_anchor, anchor_pose) and every output pose.
     map_frame: map
     # expected frame_id of images and camera_info (the camera optical frame, REP 103); others

@@ -56,6 +56,7 @@ class Snapshot:
     received: int
     dropped: int
     rejected: int
+    refused: int  # other input refused: camera_info, anchor_pose, depth images
     processed: int
     localized: int
     not_localized: int
@@ -79,7 +80,10 @@ class Snapshot:
 class FrameStats:
     """Counters of the frame pipeline; every method is thread-safe.
 
-    received: frames that arrived (valid or not); rejected: unusable (bad encoding, stale...);
+    received: frames that arrived (valid or not); rejected: unusable (bad encoding, stale, above
+    the pixel budget...); refused: other input that was not used (camera_info, anchor_pose,
+    depth images), which leaves the previous good one in force; ``last_error`` is the latest of
+    either, prefixed with what it was;
     dropped: replaced in the mailbox by a newer frame before the worker took them;
     processed = localized + not_localized, localized = the sum of ``methods``. Latency is from
     a frame's arrival to its pose being published (waiting in the mailbox included); inference
@@ -88,7 +92,7 @@ class FrameStats:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self.received = self.dropped = self.rejected = 0
+        self.received = self.dropped = self.rejected = self.refused = 0
         self.processed = self.localized = self.not_localized = 0
         self._input = RateMeter()
         self._processed = RateMeter()
@@ -118,6 +122,12 @@ class FrameStats:
     def on_rejected(self, error: str) -> None:
         with self._lock:
             self.rejected += 1
+            self.last_error = error
+
+    def on_refused(self, error: str) -> None:
+        """Input other than a frame was not used (``error`` says what and why)."""
+        with self._lock:
+            self.refused += 1
             self.last_error = error
 
     def on_processed(
@@ -164,6 +174,7 @@ class FrameStats:
                 received=self.received,
                 dropped=self.dropped,
                 rejected=self.rejected,
+                refused=self.refused,
                 processed=self.processed,
                 localized=self.localized,
                 not_localized=self.not_localized,
@@ -210,7 +221,8 @@ def diagnostic_status(
     none yet. ``frames_<method>`` count the frames each method localized, ``share_<method>`` and
     ``share_not_localized`` are shares of the processed frames; ``method``, ``inliers``,
     ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
-    input (``off`` without ``depth_topic``).
+    input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
+    anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input.
     """
     if snap.seconds_since_input is None:
         level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
@@ -237,6 +249,7 @@ def diagnostic_status(
         "frames_received": str(snap.received),
         "frames_dropped": str(snap.dropped),
         "frames_rejected": str(snap.rejected),
+        "inputs_refused": str(snap.refused),
         "frames_localized": str(snap.localized),
         "frames_not_localized": str(snap.not_localized),
         **{f"frames_{m}": str(n) for m, n in snap.methods.items()},

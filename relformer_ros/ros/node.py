@@ -47,7 +47,7 @@ from relformer_ros.localizer.anchors import Anchor, AnchorError
 from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
-from relformer_ros.localizer.preprocess import ImageError
+from relformer_ros.localizer.preprocess import ImageError, check_image
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
@@ -324,6 +324,11 @@ class LocalizerNode(Node):
         self.stats.on_rejected(f"{what}: {error}")
         self._warn_input(f"{what} dropped: {error}")
 
+    def _refuse(self, what: str, error: str) -> None:
+        """Input other than a frame not used (the previous good one stays): log and count."""
+        self.stats.on_refused(f"{what}: {error}")
+        self._warn_input(f"{what} ignored: {error}")
+
     # -- inputs ------------------------------------------------------------------------------
     def _check_image_header(self, frame_id: str, stamp_ns: int) -> None:
         s = self.settings
@@ -352,8 +357,8 @@ class LocalizerNode(Node):
         try:
             stamp_ns = conversions.time_to_ns(header.stamp)
             self._check_image_header(header.frame_id, stamp_ns)
-            rgb = convert()
-        except ConversionError as e:
+            rgb = check_image(convert())
+        except (ConversionError, ImageError) as e:  # never the latest frame, never localized
             self._reject(what, str(e))
             return
         with self._frame_lock:
@@ -363,11 +368,13 @@ class LocalizerNode(Node):
             self.stats.on_dropped()
 
     def _on_image(self, msg: Image) -> None:
-        self._accept_frame("image", lambda: conversions.image_to_rgb(msg), msg.header)
+        budget = self.settings.max_image_pixels
+        self._accept_frame("image", lambda: conversions.image_to_rgb(msg, budget), msg.header)
 
     def _on_compressed(self, msg: CompressedImage) -> None:
+        budget = self.settings.max_image_pixels
         self._accept_frame(
-            "compressed image", lambda: conversions.compressed_to_rgb(msg), msg.header
+            "compressed image", lambda: conversions.compressed_to_rgb(msg, budget), msg.header
         )
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
@@ -378,8 +385,8 @@ class LocalizerNode(Node):
                     f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
                 )
             intr = conversions.camera_info_to_intrinsics(msg)
-        except ConversionError as e:
-            self._warn_input(f"camera_info ignored: {e}")
+        except ConversionError as e:  # the previous good camera_info stays in force
+            self._refuse("camera_info", str(e))
             return
         with self._frame_lock:
             if intr != self._intrinsics:
@@ -389,10 +396,10 @@ class LocalizerNode(Node):
     def _on_anchor_pose(self, msg: PoseStamped) -> None:
         try:
             pose, _, stamp_ns = conversions.pose_stamped_to_matrix(
-                msg, expected_frame=self.settings.map_frame
+                msg, self.settings.map_frame, self.settings.max_coordinate_m
             )
         except ConversionError as e:
-            self._warn_input(f"anchor_pose ignored: {e}")
+            self._refuse("anchor_pose", str(e))
             return
         self._poses.add(stamp_ns, pose)
 
@@ -406,7 +413,7 @@ class LocalizerNode(Node):
                 )
             stamp_ns = conversions.time_to_ns(msg.header.stamp)
         except ConversionError as e:
-            self._warn_input(f"depth image ignored: {e}")
+            self._refuse("depth image", str(e))
             return
         self._depths.add(stamp_ns, msg)
         with self._frame_lock:
@@ -423,7 +430,8 @@ class LocalizerNode(Node):
             return None, f"none (no depth image within {tolerance_s} s on {self._depth_topic})"
         msg, depth_stamp = match
         try:
-            depth = conversions.depth_to_metres(msg, (rgb.shape[1], rgb.shape[0]))
+            size = (rgb.shape[1], rgb.shape[0])
+            depth = conversions.depth_to_metres(msg, size, self.settings.max_image_pixels)
         except ConversionError as e:
             where = f"depth image at {depth_stamp} on {self._depth_topic}"
             raise ConversionError(f"{where}: {e}") from None
@@ -572,30 +580,37 @@ class LocalizerNode(Node):
 
         return call
 
-    def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
-        s = self.settings
-        res.success, res.anchor_id = False, 0
-        if req.image.width == 0 or req.image.height == 0:
+    def _request_frame(self, image: Image) -> tuple[Frame, str]:
+        """The frame add_anchor encodes and where it is from: the request's image, or the latest
+        frame when the request has none (ConversionError saying why neither can be used)."""
+        if conversions.is_empty(image):
             with self._frame_lock:
                 frame = self._latest
             if frame is None:
-                res.message = (
+                raise ConversionError(
                     f"no image in the request and none received yet on {self._image_topic}"
                 )
-                return
-            rgb, stamp_ns, intr, source = frame.rgb, frame.stamp_ns, frame.intrinsics, "latest"
-        else:
-            try:
-                rgb = conversions.image_to_rgb(req.image)
-                stamp_ns = conversions.time_to_ns(req.image.header.stamp)
-            except ConversionError as e:
-                res.message = f"request image: {e}"
-                return
-            with self._frame_lock:
-                intr = self._intrinsics
-            if intr is not None and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
-                intr = None  # not from the camera of camera_info
-            source = "request"
+            return frame, "latest"
+        try:
+            rgb = conversions.image_to_rgb(image, self.settings.max_image_pixels)
+            stamp_ns = conversions.time_to_ns(image.header.stamp)
+        except ConversionError as e:
+            raise ConversionError(f"request image: {e}") from None
+        with self._frame_lock:
+            intr = self._intrinsics
+        if intr is not None and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
+            intr = None  # not from the camera of camera_info
+        return Frame(rgb, stamp_ns, intr, time.monotonic()), "request"
+
+    def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
+        s = self.settings
+        res.success, res.anchor_id = False, 0
+        try:
+            frame, source = self._request_frame(req.image)
+        except ConversionError as e:
+            res.message = str(e)
+            return
+        rgb, stamp_ns, intr = frame.rgb, frame.stamp_ns, frame.intrinsics
 
         if not req.pose.header.frame_id:  # no pose given: the anchor_pose matched by stamp
             match = self._poses.match(stamp_ns, round(s.time_tolerance_s * 1e9))
@@ -609,7 +624,7 @@ class LocalizerNode(Node):
         else:
             try:
                 pose, _, _ = conversions.pose_stamped_to_matrix(
-                    req.pose, expected_frame=s.map_frame
+                    req.pose, s.map_frame, s.max_coordinate_m
                 )
             except ConversionError as e:
                 res.message = f"request pose: {e}"
@@ -620,7 +635,7 @@ class LocalizerNode(Node):
                 depth, depth_from = self._matched_depth(stamp_ns, rgb)
             else:
                 size = (rgb.shape[1], rgb.shape[0])
-                depth = conversions.depth_to_metres(req.depth, size)
+                depth = conversions.depth_to_metres(req.depth, size, s.max_image_pixels)
                 depth_from = f"request ({_describe_depth(req.depth)})"
         except ConversionError as e:
             res.message = f"request depth: {e}" if not conversions.is_empty(req.depth) else str(e)

@@ -155,6 +155,10 @@ def _geometry(field: str, description: str, **kwargs: Any) -> Spec:
 # at 65 ms inference, threads 1 processed 22-26 Hz at 35-44 ms (OpenMP threads wait for a core
 # that the image transport holds).
 NODE_THREADS = 1
+MAX_IMAGE_PIXELS = 9_123_840
+"""4K UHD (3840 x 2160 = 8,294,400 px) plus 10 %: every common camera fits, a decompression bomb
+does not (20000 x 20000 px would take 1.2 GB as RGB)."""
+MAX_COORDINATE_M = 1e5
 
 SPECS: tuple[Spec, ...] = (
     Spec(
@@ -271,6 +275,21 @@ SPECS: tuple[Spec, ...] = (
         "Images stamped more than this after the node's clock are dropped as from the future, "
         "seconds (0: no check).",
         bounds=(0.0, 1e6),
+    ),
+    Spec(
+        "max_image_pixels",
+        MAX_IMAGE_PIXELS,
+        "Largest image (width x height) taken from image, image/compressed, add_anchor and depth "
+        "images; a larger one is refused before it is copied or decoded (a compressed image by "
+        "the size in its PNG/JPEG header). Default: 4K UHD plus 10 %.",
+        bounds=(256, 1 << 30),
+    ),
+    Spec(
+        "max_coordinate_m",
+        MAX_COORDINATE_M,
+        "Largest absolute x, y or z of an anchor pose (add_anchor, anchor_pose) in map_frame, "
+        "metres; a pose beyond it is refused.",
+        bounds=(1.0, 1e9),
     ),
     Spec(
         "map_frame",
@@ -574,6 +593,8 @@ class NodeSettings:
     time_tolerance_s: float
     max_image_age_s: float
     max_future_s: float
+    max_image_pixels: int
+    max_coordinate_m: float
     map_frame: str
     camera_frame: str
     anchor_file: str

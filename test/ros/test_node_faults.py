@@ -111,7 +111,8 @@ def _compressed(data: bytes, fmt: str = "jpeg") -> CompressedImage:
 
 
 def _huge_png_header() -> CompressedImage:
-    """A few hundred bytes of PNG whose header claims 40000 x 40000 pixels (cv2.error)."""
+    """A few hundred bytes of PNG whose header claims 40000 x 40000 pixels (refused from the
+    header, before OpenCV sees it)."""
     _, data = cv2.imencode(".png", GOOD[2][:8, :8])
     png = bytearray(data.tobytes())
     png[16:24] = (40000).to_bytes(4, "big") * 2
@@ -191,7 +192,10 @@ TOPIC_FAULTS = [
         id="corrupt compressed data",
     ),
     pytest.param(
-        "compressed_pub", _huge_png_header, "refused by OpenCV", id="huge compressed header"
+        "compressed_pub",
+        _huge_png_header,
+        "compressed png image 40000x40000 = 1600000000 px is above the pixel budget",
+        id="huge compressed header",
     ),
     pytest.param("image_pub", _before_the_epoch, "before the epoch", id="stamp before 1970"),
     pytest.param(
