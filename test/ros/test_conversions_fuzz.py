@@ -37,7 +37,7 @@ FUZZ = settings(
 )
 
 ENCODINGS = st.sampled_from([*cv.ENCODINGS, "yuv422", "32FC1", "rgb16", "", "RGB8"])
-SIZES = st.one_of(st.integers(0, 40), st.sampled_from([2**31 - 1, 2**32 - 1, 65536, 100_000]))
+SIZES = st.one_of(st.integers(0, 120), st.sampled_from([2**31 - 1, 2**32 - 1, 65536, 100_000]))
 
 
 def _converted_within_budget(convert):
@@ -63,17 +63,41 @@ def _check_rgb(out, width=None, height=None):
 
 
 @st.composite
-def raw_images(draw):
+def consistent_raw_images(draw):
+    """Well-formed images of a known encoding, some above the budget (up to 120 x 120)."""
+    width, height = draw(st.integers(1, 120)), draw(st.integers(1, 120))
+    encoding = draw(st.sampled_from(cv.ENCODINGS))
+    known = cv.ALIASES.get(encoding, encoding)
+    step = width * cv.CHANNELS[known] * cv.BYTES_PER_CHANNEL.get(known, 1) + draw(st.integers(0, 3))
+    msg = Image(width=width, height=height, encoding=encoding, step=step)
+    msg.is_bigendian = draw(st.integers(0, 1))
+    msg.data = bytes(step * height)
+    return msg
+
+
+@st.composite
+def arbitrary_raw_images(draw):
     width, height = draw(SIZES), draw(SIZES)
     encoding = draw(ENCODINGS)
-    row = width * cv.CHANNELS.get(cv.ALIASES.get(encoding, encoding), 3) * 2
-    step = draw(st.one_of(st.integers(0, min(row, 400) + 8), st.just(2**32 - 1)))
+    known = cv.ALIASES.get(encoding, encoding)
+    row = width * cv.CHANNELS.get(known, 3) * cv.BYTES_PER_CHANNEL.get(known, 1)
+    step = draw(
+        st.one_of(
+            st.integers(0, 8).map(lambda pad: row + pad),  # a whole row and some padding
+            st.integers(0, min(row, 400) + 8),
+            st.just(2**32 - 1),
+        )
+    )
     consistent = step * height <= 1 << 16 and draw(st.booleans())
     size = step * height if consistent else draw(st.integers(0, 4096))
     msg = Image(width=width, height=height, encoding=encoding, step=step)
     msg.is_bigendian = draw(st.integers(0, 1))
     msg.data = draw(st.binary(min_size=size, max_size=size)) if size < 4096 else bytes(size)
     return msg
+
+
+def raw_images():
+    return st.one_of(arbitrary_raw_images(), consistent_raw_images())
 
 
 def _should_convert(msg: Image) -> bool:

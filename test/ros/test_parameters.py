@@ -88,10 +88,20 @@ def test_every_parameter_has_a_description_a_valid_default_and_the_right_descrip
         ("geometry.depth_range_m", [0.1], "expected 2 doubles"),
         ("geometry.modes", "hybrid", "unknown parameter 'geometry.modes'"),
         ("depth_topic", "depth image", "depth_topic: 'depth image' is not a valid topic name"),
+        ("max_image_pixels", 100, "max_image_pixels: 100 is out of range [256, 1073741824]"),
+        ("max_image_pixels", 1e7, "max_image_pixels: expected type integer"),
+        ("max_coordinate_m", 0.5, "max_coordinate_m: 0.5 is out of range [1.0, 1000000000.0]"),
     ],
 )
 def test_invalid_values_are_rejected_with_a_clear_message(name, value, expected):
     assert expected in check_value(name, value)
+
+
+def test_the_input_limits_default_to_4k_and_100_km():
+    # 4K UHD fits with 10 % to spare; the 20000 x 20000 PNG of issue 21 does not
+    assert 3840 * 2160 * 1.09 < DEFAULTS["max_image_pixels"] <= 3840 * 2160 * 1.1 < 20000**2
+    assert DEFAULTS["max_coordinate_m"] == 1e5
+    assert not SPECS_BY_NAME["max_image_pixels"].read_only
 
 
 def test_every_geometry_setting_is_a_parameter_with_the_configs_default():
