@@ -258,16 +258,17 @@ GOOD_INTRINSICS = "80x60 fx=70.0 fy=70.0"
 )
 def test_an_implausible_camera_info_is_refused_and_the_good_one_kept(running, make, expected):
     node, client = running
-    good = lambda: client.info_pub.publish(_info())  # noqa: E731
     deadline = time.monotonic() + 10.0
-    while True:  # the good camera_info in force first
-        good()
+    while True:  # the good camera_info in force first (best effort: republished until it is)
+        client.info_pub.publish(_info())
         try:
-            client.wait_for_diagnostics(lambda d: d["intrinsics"] == GOOD_INTRINSICS, timeout=1.5)
+            diag = client.wait_for_diagnostics(
+                lambda d: d["intrinsics"] == GOOD_INTRINSICS, timeout=1.5
+            )
             break
         except AssertionError:
             assert time.monotonic() < deadline, node.log_tail()
-    refused = int(client.diagnostics["inputs_refused"])
+    refused = int(diag["inputs_refused"])
     _publish_until_logged(node, lambda: client.info_pub.publish(make()), expected)
     since = time.monotonic()
     diag = client.wait_for_diagnostics(
