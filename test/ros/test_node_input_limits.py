@@ -101,10 +101,25 @@ def _make_good_frame_latest(node, client) -> None:
 
 def _bomb_png(side: int = BOMB_SIDE) -> bytes:
     """A real, decodable grey PNG of ``side`` x ``side`` black pixels (~0.4 MB at 20000)."""
-    deflate = zlib.compressobj(9)
-    row = bytes(side + 1)  # filter byte 0, then the pixels
-    idat = b"".join(deflate.compress(row) for _ in range(side)) + deflate.flush()
+    return _png_chunks(side, _zeros_zlib(side + 1, side))  # each row: filter byte 0, pixels
 
+
+def _zeros_zlib(row_bytes: int, rows: int) -> bytes:
+    """A zlib stream of ``rows * row_bytes`` zeros, made fast: one block of rows is compressed
+    once and repeated (a full flush makes each copy independent of the bytes before it)."""
+    per_block = math.gcd(rows, 1000)
+    chunk = bytes(row_bytes * per_block)
+    deflate = zlib.compressobj(9)
+    first = deflate.compress(chunk) + deflate.flush(zlib.Z_FULL_FLUSH)
+    header, block = first[:2], first[2:]
+    adler = 1
+    for _ in range(rows // per_block):
+        adler = zlib.adler32(chunk, adler)
+    # an empty final block (fixed Huffman), then the checksum of all the data
+    return header + block * (rows // per_block) + b"\x03\x00" + adler.to_bytes(4, "big")
+
+
+def _png_chunks(side: int, idat: bytes) -> bytes:
     def chunk(kind: bytes, body: bytes) -> bytes:
         crc = zlib.crc32(kind + body).to_bytes(4, "big")
         return len(body).to_bytes(4, "big") + kind + body + crc
@@ -292,6 +307,7 @@ def test_an_anchor_pose_beyond_max_coordinate_is_refused(running):
 
 
 def test_the_bomb_png_is_a_real_png():
-    """The PNG above is what OpenCV would decode: checked at a small size."""
+    """The PNG above is what OpenCV would decode, its zlib stream exact: checked at small sizes."""
     decoded = cv2.imdecode(np.frombuffer(_bomb_png(300), np.uint8), cv2.IMREAD_UNCHANGED)
     assert decoded.shape == (300, 300) and not decoded.any()
+    assert zlib.decompress(_zeros_zlib(2001, 2000)) == bytes(2001 * 2000)
