@@ -412,6 +412,8 @@ class LocalizerNode(Node):
                     f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
                 )
             stamp_ns = conversions.time_to_ns(msg.header.stamp)
+            # an oversized one is not kept for later either (DEPTH_HISTORY of them)
+            conversions.check_pixels(msg.width, msg.height, s.max_image_pixels, "depth image")
         except ConversionError as e:
             self._refuse("depth image", str(e))
             return

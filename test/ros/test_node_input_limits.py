@@ -1,5 +1,6 @@
 """relformer_localizer's sanity limits on its input, the node as a process: a pixel budget
-(``max_image_pixels``, checked from the PNG header before decoding), zero dimensions that are
+(``max_image_pixels``, checked from the PNG header before decoding, and for depth_topic images on
+arrival), zero dimensions that are
 named, poses beyond ``max_coordinate_m``, implausible camera_info. A refused frame never becomes
 the latest frame, a refused camera_info leaves the previous good one in force; each refusal is a
 clear log line and shows on /diagnostics or in the service response; peak RSS stays bounded.
@@ -24,7 +25,7 @@ from relformer_interfaces.srv import AddAnchor, RemoveAnchor
 from sensor_msgs.msg import CompressedImage, Image
 
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.ros import conversions
+from relformer_ros.ros import conversions, qos
 
 CAMERA = "camera_optical_frame"
 BUDGET = 40_000
@@ -47,6 +48,7 @@ def running(tmp_path_factory):
         "use_compressed": True,
         "max_image_pixels": BUDGET,
         "max_coordinate_m": 1e5,
+        "depth_topic": "depth",
     }
     with module_ros_env(tmp) as env:
         node, client = NodeProcess(params, env, tmp / "node.log"), Client()
@@ -303,6 +305,19 @@ def test_an_anchor_pose_beyond_max_coordinate_is_refused(running):
     _publish_until_logged(node, lambda: client.anchor_pose_pub.publish(msg), expected)
     diag = client.wait_for_diagnostics(lambda d: d["last_input_error"].startswith("anchor_pose"))
     assert "beyond max_coordinate_m" in diag["last_input_error"]
+    assert node.alive()
+
+
+def test_a_depth_image_above_the_budget_is_refused_on_arrival(running):
+    node, client = running
+    publisher = client.node.create_publisher(Image, "depth", qos.SENSOR_QOS)
+    expected = (
+        "depth image ignored: depth image 400x300 = 120000 px is above the pixel budget of "
+        f"{BUDGET} px"
+    )
+    _publish_until_logged(node, lambda: publisher.publish(_depth(400, 300)), expected)
+    diag = client.wait_for_diagnostics(lambda d: d["last_input_error"].startswith("depth image"))
+    assert diag["depth"].startswith("/depth: 0 images received"), diag["depth"]
     assert node.alive()
 
 
