@@ -1,9 +1,9 @@
 """relformer_localizer's sanity limits on its input, the node as a process: a pixel budget
-(``max_image_pixels``, checked from the PNG header before decoding, and for depth_topic images on
-arrival), zero dimensions that are
-named, poses beyond ``max_coordinate_m``, implausible camera_info. A refused frame never becomes
-the latest frame, a refused camera_info leaves the previous good one in force; each refusal is a
-clear log line and shows on /diagnostics or in the service response; peak RSS stays bounded.
+(``max_image_pixels``: checked from the PNG header before decoding, for depth_topic images on
+arrival), zero dimensions that are named, poses beyond ``max_coordinate_m``, implausible
+camera_info. A refused frame never becomes the latest frame, a refused camera_info leaves the
+previous good one in force; each refusal is a clear log line and shows on /diagnostics or in the
+service response; peak RSS stays bounded.
 
 One node process serves the module, with a small pixel budget (``BUDGET``) so that images above
 it are small enough for best-effort delivery.
