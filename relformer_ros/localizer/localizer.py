@@ -46,7 +46,7 @@ from relformer_ros.localizer.preprocess import Preprocessor
 from relformer_ros.localizer.retrieval import top_k
 from relformer_ros.model.calibration import Calibration, TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
-from relformer_ros.model.inference import InferenceModel, InferencePrecision
+from relformer_ros.model.inference import InferenceBackend, InferenceModel, InferencePrecision
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
 
 logger = logging.getLogger(__name__)
@@ -63,6 +63,10 @@ class LocalizerConfig:
     threads: torch intra-op threads (0: leave torch's setting).
     inference_precision: compute precision of the relative-pose branches (``auto``: bf16 where
         the CPU has native bf16, else fp32; see ``relformer_ros.model.inference``).
+    inference_backend: what runs the backbone: ``auto`` (ONNX Runtime unless the precision is
+        ``bf16_full`` or it cannot), ``torch`` or ``onnxruntime`` (``model.inference``).
+    model_cache_dir: where the exported ONNX backbone is cached ("": the user cache,
+        ``$XDG_CACHE_HOME/relformer_ros/onnx``).
     symmetric: run each (frame, anchor) pair in both orders and average the two estimates
         (``relformer_ros.model.symmetric``): twice the branch cost, the backbone once.
     feature_dtype: storage precision of anchor features.
@@ -82,6 +86,8 @@ class LocalizerConfig:
     min_similarity: float = 0.0
     threads: int = 2
     inference_precision: InferencePrecision = "auto"
+    inference_backend: InferenceBackend = "auto"
+    model_cache_dir: str = ""
     symmetric: bool = True
     feature_dtype: Literal["float16", "float32"] = "float16"
     keep_images: bool = True
@@ -175,7 +181,13 @@ class Localizer:
         if self.cfg.threads > 0:
             torch.set_num_threads(self.cfg.threads)
         self.model = model.eval()
-        self.engine = InferenceModel(self.model, self.cfg.inference_precision)
+        self.engine = InferenceModel(
+            self.model,
+            self.cfg.inference_precision,
+            backend=self.cfg.inference_backend,
+            threads=self.cfg.threads,
+            cache_dir=self.cfg.model_cache_dir or None,
+        )
         self.model_fingerprint = model_fingerprint
         self.preprocess = Preprocessor(model.cfg)
         self.buffer = AnchorBuffer(self.cfg.map_frame, self.cfg.buffer)

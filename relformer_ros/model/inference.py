@@ -18,6 +18,15 @@ the pair projection, aggregator and heads of both branches (90 % of the paper-si
 
 Outputs are float32 whatever the precision; test/model/test_inference.py checks each against
 fp32 with the shipped model, within stated tolerances.
+
+The backbone can run under ONNX Runtime instead of PyTorch (``backend``; ``model.onnx_backbone``):
+
+- ``torch``: eager PyTorch, the reference.
+- ``onnxruntime``: the backbone exported and run by ONNX Runtime (fp32; about 3x faster on
+  CPUs without native bf16); an error when it cannot (not installed, export failed, outputs
+  that disagree with PyTorch).
+- ``auto``: ``onnxruntime`` unless the precision is ``bf16_full`` (PyTorch's native-bf16
+  backbone) or ONNX Runtime cannot run it (then ``torch``, with a warning).
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import torch
 from torch import Tensor, nn
 
 from relformer_ros.model.calibration import TranslationShrink
+from relformer_ros.model.onnx_backbone import OnnxBackbone, OnnxBackboneError
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
 from relformer_ros.model.symmetric import combine_directions
 
@@ -41,6 +51,8 @@ logger = logging.getLogger(__name__)
 InferencePrecision = Literal["auto", "fp32", "bf16", "bf16_full", "int8"]
 PRECISIONS: tuple[str, ...] = ("auto", "fp32", "bf16", "bf16_full", "int8")
 AUTO_BF16 = "bf16_full"
+InferenceBackend = Literal["auto", "torch", "onnxruntime"]
+BACKENDS: tuple[str, ...] = ("auto", "torch", "onnxruntime")
 BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
@@ -94,7 +106,13 @@ class InferenceModel:
     """
 
     def __init__(
-        self, model: Relformer, precision: str = "fp32", bf16_native: bool | None = None
+        self,
+        model: Relformer,
+        precision: str = "fp32",
+        bf16_native: bool | None = None,
+        backend: str = "torch",
+        threads: int = 1,
+        cache_dir: str | None = None,
     ) -> None:
         self.requested = precision
         self.precision = resolve_precision(precision, bf16_native)
@@ -109,6 +127,39 @@ class InferenceModel:
         self.net = net
         bf16 = self.precision.startswith("bf16")
         self.compute_dtype = torch.bfloat16 if bf16 else torch.float32
+        self._onnx_args = (threads, cache_dir)
+        self._onnx: dict[tuple[str, ...], OnnxBackbone] = {}
+        self.backend = self._resolve_backend(backend)
+
+    def _resolve_backend(self, backend: str) -> str:
+        """The backend that runs the backbone (``torch`` or ``onnxruntime``), built now."""
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown inference backend {backend!r}; expected one of {BACKENDS}")
+        if backend == "torch" or (backend == "auto" and self.precision == "bf16_full"):
+            return "torch"
+        try:
+            self._onnx_backbone(self.net.needed_endpoints(True))
+        except OnnxBackboneError as e:
+            if backend == "onnxruntime":
+                raise
+            logger.warning("ONNX Runtime cannot run the backbone (%s): using PyTorch", e)
+            return "torch"
+        if self.precision == "bf16_full":
+            logger.info("backend onnxruntime: the backbone runs in fp32 (bf16_full's is PyTorch)")
+        return "onnxruntime"
+
+    def _onnx_backbone(self, endpoints: tuple[str, ...]) -> OnnxBackbone:
+        if endpoints not in self._onnx:
+            threads, cache_dir = self._onnx_args
+            backbone = self.net.backbone
+            if self.precision == "bf16_full":  # export the fp32 weights
+                backbone = copy.deepcopy(backbone).to(
+                    torch.float32, memory_format=torch.contiguous_format
+                )
+            self._onnx[endpoints] = OnnxBackbone(
+                backbone, endpoints, self.cfg.input_size, threads, cache_dir
+            )
+        return self._onnx[endpoints]
 
     def _cast(self, feats: Features) -> Features:
         maps = {
@@ -122,6 +173,10 @@ class InferenceModel:
     @torch.no_grad()
     def extract(self, images: Tensor, with_global: bool | None = None) -> Features:
         """Backbone features, float32 whatever the backbone computed in."""
+        if self.backend == "onnxruntime":
+            self.net.check_images(images)
+            eps = self._onnx_backbone(self.net.needed_endpoints(with_global))(images)
+            return self.net.features_from_endpoints(eps)
         if self.precision != "bf16_full":
             return self.net.extract(images, with_global)
         x = images.to(dtype=torch.bfloat16, memory_format=torch.channels_last)

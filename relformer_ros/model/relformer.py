@@ -164,10 +164,19 @@ class Relformer(nn.Module):
         with_global: also compute the 1280-d global descriptor (default: only for baseline;
             it costs the last backbone stages and the head convolution).
         """
+        self.check_images(images)
+        return self.features_from_endpoints(
+            self.backbone(images, self.needed_endpoints(with_global))
+        )
+
+    def check_images(self, images: Tensor) -> None:
+        """Raise ValueError unless ``images`` is (B, 3, H, W) with (H, W) = cfg.input_size."""
         h, w = self.cfg.input_size
         if images.dim() != 4 or tuple(images.shape[1:]) != (3, h, w):
             raise ValueError(f"images must be (B, 3, {h}, {w}), got {tuple(images.shape)}")
-        eps = self.backbone(images, self.needed_endpoints(with_global))
+
+    def features_from_endpoints(self, eps: dict[str, Tensor]) -> Features:
+        """The ``Features`` of backbone endpoints (those of ``needed_endpoints``)."""
         feats = Features()
         if self.cfg.variant != "baseline":
             for name in _BRANCHES:

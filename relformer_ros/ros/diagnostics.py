@@ -213,6 +213,7 @@ def diagnostic_status(
     image_topic: str,
     intrinsics: str,
     depth: str = "off",
+    inference: str = "",
 ) -> DiagnosticStatus:
     """The node's DiagnosticStatus: level and message say whether it localizes, and why not.
 
@@ -222,7 +223,8 @@ def diagnostic_status(
     ``share_not_localized`` are shares of the processed frames; ``method``, ``inliers``,
     ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
-    anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input.
+    anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
+    ``inference`` what runs the model (backend and precision).
     """
     if snap.seconds_since_input is None:
         level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
@@ -240,6 +242,7 @@ def diagnostic_status(
         "localized": "" if snap.last_localized is None else str(snap.last_localized).lower(),
         "reason": snap.last_reason,
         "anchors": str(num_anchors),
+        "inference": inference,
         "input_rate_hz": _fmt(snap.input_rate_hz, 2),
         "processed_rate_hz": _fmt(snap.processed_rate_hz, 2),
         "output_rate_hz": _fmt(snap.output_rate_hz, 2),

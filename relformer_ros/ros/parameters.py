@@ -33,7 +33,7 @@ from relformer_ros.localizer.anchors import BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.geometric.config import Backend, GeometryConfig, Mode
 from relformer_ros.localizer.localizer import LocalizerConfig
-from relformer_ros.model.inference import PRECISIONS
+from relformer_ros.model.inference import BACKENDS, PRECISIONS
 from relformer_ros.models import default_model_path
 
 Value = bool | int | float | str | tuple[float, ...]
@@ -189,6 +189,22 @@ SPECS: tuple[Spec, ...] = (
         "bf16, else fp32), fp32, bf16 or int8 (docs/performance.md).",
         read_only=True,
         choices=PRECISIONS,
+    ),
+    Spec(
+        "inference_backend",
+        _LOC.inference_backend,
+        "What runs the backbone: auto (ONNX Runtime, exported from the model at start and "
+        "checked against PyTorch, unless the precision is bf16_full or it cannot run; then "
+        "PyTorch), torch or onnxruntime (docs/performance.md).",
+        read_only=True,
+        choices=BACKENDS,
+    ),
+    Spec(
+        "model_cache_dir",
+        _LOC.model_cache_dir,
+        "Folder of the cached ONNX backbone (empty: $XDG_CACHE_HOME/relformer_ros/onnx); a "
+        "cached graph is checked against PyTorch at each start and rebuilt when it disagrees.",
+        read_only=True,
     ),
     Spec(
         "symmetric_inference",
@@ -580,6 +596,8 @@ class NodeSettings:
     threads: int
     precision: str
     inference_precision: str
+    inference_backend: str
+    model_cache_dir: str
     symmetric_inference: bool
     top_k: int
     min_similarity: float
@@ -639,6 +657,8 @@ class NodeSettings:
             threads=self.threads,
             feature_dtype=self.precision,
             inference_precision=self.inference_precision,
+            inference_backend=self.inference_backend,
+            model_cache_dir=self.model_cache_dir,
             symmetric=self.symmetric_inference,
             keyframe_distance_m=self.keyframe_distance_m,
             keyframe_angle_deg=self.keyframe_angle_deg,
