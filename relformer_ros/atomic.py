@@ -1,7 +1,12 @@
 """Atomic file writes: temp file in the same folder, flush + fsync, rename, fsync the folder.
 
 A crash at any point leaves either the previous file or the complete new one, never a torn
-file; a failed write removes its temp file and leaves the previous file untouched.
+file; a failed write removes its temp file and leaves the previous file untouched. A replaced
+file keeps its permission bits (a new one is created 0600, like ``mkstemp``).
+
+The temp file of ``path`` is named ``.<name>.<pid>.<8 random characters>.tmp`` (before pid
+naming: ``.<name>.<8 random characters>.tmp``); a process killed mid-write leaves it behind, and
+``remove_stale_temp_files`` removes those whose writer is no longer running.
 """
 
 from __future__ import annotations
@@ -9,9 +14,23 @@ from __future__ import annotations
 import contextlib
 import os
 import pathlib
+import re
+import stat
 import tempfile
 from collections.abc import Callable, Iterator
 from typing import IO, Any
+
+# tempfile's names: 8 characters of its alphabet (tempfile._RandomNameSequence)
+_RANDOM = "[a-z0-9_]{8}"
+
+
+def _temp_pattern(name: str) -> re.Pattern[str]:
+    """Temp files of a target named ``name``: group 1 is the writer's pid (None before pids)."""
+    return re.compile(rf"\.{re.escape(name)}\.(?:([0-9]+)\.)?{_RANDOM}\.tmp")
+
+
+def _make_temp(path: pathlib.Path) -> tuple[int, str]:
+    return tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
 
 
 @contextlib.contextmanager
@@ -21,8 +40,9 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
         raise ValueError(f"atomic_open writes only ('wb' or 'w'), got {mode!r}")
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _make_temp(path)
     try:
+        _keep_mode(fd, path)
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
@@ -32,6 +52,15 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
         pathlib.Path(tmp).unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+
+
+def _keep_mode(fd: int, path: pathlib.Path) -> None:
+    """Give the temp file ``fd`` the permission bits of the file it will replace, if any."""
+    try:
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        return
+    os.fchmod(fd, mode)
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> None:
@@ -50,6 +79,55 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     import torch
 
     atomic_write(path, lambda f: torch.save(obj, f))
+
+
+def check_writable(path: str | os.PathLike) -> None:
+    """Raise OSError unless an atomic write of ``path`` could start now (its folder exists and
+    takes a new file): a temp file is created there and removed at once."""
+    path = pathlib.Path(path)
+    fd, tmp = _make_temp(path)
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def _pid_running(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # callers clean up only when none of their own writes is under way
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def remove_stale_temp_files(path: str | os.PathLike) -> list[pathlib.Path]:
+    """Remove the temp files of ``path`` that a killed writer left beside it; the removed paths.
+
+    Only regular files whose name is this module's temp name for ``path`` are touched, and of
+    those only ones whose writer (the pid in the name) is not running or is this process (the
+    caller then has no write of ``path`` under way); unreadable folders are skipped.
+    """
+    path = pathlib.Path(path)
+    pattern = _temp_pattern(path.name)
+    removed = []
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return removed
+    for entry in entries:
+        found = pattern.fullmatch(entry.name)
+        if found is None or (found.group(1) and _pid_running(int(found.group(1)))):
+            continue
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            os.unlink(entry.path)
+        except OSError:
+            continue
+        removed.append(pathlib.Path(entry.path))
+    return removed
 
 
 def fsync_dir(folder: str | os.PathLike) -> None:

@@ -26,6 +26,7 @@ import torch
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.poses import check_rigid
+from relformer_ros.localizer.anchor_checks import AnchorLayout, check_payload
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
 from relformer_ros.localizer.fusion import FusedPose, FusionConfig, FusionError, fuse
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
@@ -35,6 +36,7 @@ from relformer_ros.localizer.geometric.features import FeatureExtractor
 from relformer_ros.localizer.geometric.stage import GeometricFailure, GeometricStage
 from relformer_ros.localizer.geometric.verification import Prior
 from relformer_ros.localizer.persistence import (
+    FEATURE_NAMES,
     AnchorFileError,
     anchors_from_payload,
     intrinsics_from_list,
@@ -184,6 +186,7 @@ class Localizer:
         self.geometric = GeometricStage(self.cfg.geometry, self.anchor_map)
         self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
         self._lock = threading.RLock()
+        self._layout: AnchorLayout | None = None
 
     @property
     def cfg(self) -> LocalizerConfig:
@@ -370,12 +373,17 @@ class Localizer:
         buffer is unchanged.
         """
         payload = read_anchor_file(path)
+        same_model = payload.get("model_fingerprint") == self.model_fingerprint
+        try:
+            check_payload(payload, self.anchor_layout() if same_model else None)
+        except AnchorFileError as e:
+            raise AnchorFileError(f"{path}: {e}") from None
         if payload["frame_id"] != self.cfg.map_frame:
             raise AnchorFileError(
                 f"{path}: anchors are in frame '{payload['frame_id']}', the map frame is "
                 f"'{self.cfg.map_frame}'"
             )
-        anchors = anchors_from_payload(payload)
+        anchors = [self._stored_dtype(a) for a in anchors_from_payload(payload)]
         if len(anchors) > self.buffer.cfg.capacity:
             raise AnchorFileError(
                 f"{path}: holds {len(anchors)} anchors, more than the buffer's capacity "
@@ -392,12 +400,31 @@ class Localizer:
         image_camera = intrinsics_from_list(payload["image_camera"])
         fresh = [self._local_of(a, image_camera, path) for a in anchors]
         anchors = [a for a, _ in fresh]
-        new_map = self._loaded_map(anchors, payload, rebuild=any(f for _, f in fresh))
+        new_map = self._loaded_map(anchors, payload, any(f for _, f in fresh), path)
         projected = [self._project(a.features) for a in anchors]
         with self._lock:
             self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
             self.anchor_map = self.geometric.map = new_map
         return len(anchors)
+
+    @torch.no_grad()
+    def anchor_layout(self) -> AnchorLayout:
+        """The descriptor length and feature shapes of this model's anchors (computed once)."""
+        if self._layout is None:
+            canonical = self.preprocess.canonical
+            blank = np.zeros((canonical.height, canonical.width, 3), np.uint8)
+            feats, desc, _ = self._encode(blank, canonical)
+            shapes = tuple(
+                (name, None if (t := getattr(feats, name)) is None else tuple(t.shape[1:]))
+                for name in FEATURE_NAMES
+                if name != "global_desc"
+            )
+            self._layout = AnchorLayout(int(desc.shape[0]), (*shapes, ("global_desc", None)))
+        return self._layout
+
+    def _stored_dtype(self, a: Anchor) -> Anchor:
+        """``a`` with its features in this localizer's storage precision (a no-op when equal)."""
+        return dataclasses.replace(a, features=a.features.map(lambda t: t.to(self._dtype)))
 
     def _local_of(self, a: Anchor, image_camera: Intrinsics | None, path) -> tuple[Anchor, bool]:
         """(the anchor with local features of this backend, whether they were re-extracted)."""
@@ -414,14 +441,15 @@ class Localizer:
         logger.info("anchor %d: %s features re-extracted from its kept image", a.id, backend)
         return dataclasses.replace(a, local_features=local, depth_points=None), True
 
-    def _loaded_map(self, anchors: list[Anchor], payload, rebuild: bool) -> AnchorMap:
+    def _loaded_map(self, anchors: list[Anchor], payload, rebuild: bool, path) -> AnchorMap:
         new_map = AnchorMap(self.cfg.geometry)
-        state = None if rebuild else map_state_from_payload(payload)
-        if state is not None:
-            try:
+        try:
+            state = None if rebuild else map_state_from_payload(payload)
+            if state is not None:
                 new_map.restore([_view(a) for a in anchors], *state)
-            except ValueError as e:
-                raise AnchorFileError(f"anchor map: {e}") from None
+        except (AnchorFileError, ValueError) as e:
+            raise AnchorFileError(f"{path}: anchor map: {e}") from None
+        if state is not None:
             return new_map
         descriptors = np.stack([a.descriptor for a in anchors]) if anchors else None
         for i, a in enumerate(anchors):

@@ -25,12 +25,13 @@ from __future__ import annotations
 import hashlib
 import os
 import pathlib
+import stat
 from typing import Any
 
 import numpy as np
 import torch
 
-from relformer_ros.atomic import atomic_torch_save
+from relformer_ros.atomic import atomic_torch_save, remove_stale_temp_files
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap
@@ -40,7 +41,7 @@ from relformer_ros.model.relformer import Features
 FORMAT = "relformer_ros.anchors"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
-_FEATURE_NAMES = ("trans", "rot", "global_desc", "match")
+FEATURE_NAMES = ("trans", "rot", "global_desc", "match")
 
 
 class AnchorFileError(RuntimeError):
@@ -64,7 +65,7 @@ def _anchor_record(a: Anchor) -> dict[str, Any]:
         "world_from_cam": torch.from_numpy(np.ascontiguousarray(a.world_from_cam)),
         "frame_id": a.frame_id,
         "stamp_ns": int(a.stamp_ns),
-        "features": {n: getattr(a.features, n) for n in _FEATURE_NAMES},
+        "features": {n: getattr(a.features, n) for n in FEATURE_NAMES},
         "descriptor": torch.from_numpy(np.ascontiguousarray(a.descriptor)),
         "thumbnail": torch.from_numpy(np.ascontiguousarray(a.thumbnail)),
         "intrinsics": _intrinsics_list(a.intrinsics),
@@ -130,11 +131,11 @@ def map_state_from_payload(payload: dict[str, Any]) -> MapState | None:
         points = {int(i): x.numpy() for i, x, _ in payload["map"]["points"]}
         sigmas = {int(i): sg.numpy() for i, _, sg in payload["map"]["points"]}
     except (KeyError, TypeError, ValueError, AttributeError) as e:
-        raise AnchorFileError(f"the anchor map in the file is malformed: {e}") from None
+        raise AnchorFileError(f"malformed: {e}") from None
     return edges, points, sigmas
 
 
-def _digest(payload: dict[str, Any]) -> str:
+def payload_digest(payload: dict[str, Any]) -> str:
     h = hashlib.sha256()
 
     def feed(value: Any) -> None:
@@ -182,8 +183,10 @@ def save_anchors(
         "anchors": [_anchor_record(a) for a in buffer],
         "map": _map_record(anchor_map),
     }
-    payload["checksum"] = _digest(payload)
+    payload["checksum"] = payload_digest(payload)
     path = pathlib.Path(path)
+    check_replaceable(path)
+    remove_stale_temp_files(path)
     try:
         atomic_torch_save(payload, path)
     except OSError as e:
@@ -191,28 +194,64 @@ def save_anchors(
     return path
 
 
+def check_replaceable(path: pathlib.Path) -> None:
+    """Refuse to save over anything but an anchor file of this format (or nothing)."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e
+    if not stat.S_ISREG(st.st_mode):
+        raise AnchorFileError(f"{path} is not a regular file; refusing to replace it")
+    try:
+        _read_payload(path)
+    except AnchorFileError:
+        raise AnchorFileError(
+            f"{path} exists and is not a {FORMAT} file; refusing to replace it"
+        ) from None
+
+
 def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:
-    """Read and verify an anchor file (format, version, checksum); raises AnchorFileError."""
+    """Read and verify an anchor file (format, version, checksum); raises AnchorFileError.
+
+    The messages never quote the file's content (it may not be an anchor file at all).
+    """
     path = pathlib.Path(path)
-    try:
-        is_file = path.is_file()
-    except OSError as e:  # e.g. a folder on the way that this user may not enter
-        raise AnchorFileError(f"{path}: cannot read anchor file: {e.strerror or e}") from e
-    if not is_file:
-        raise AnchorFileError(f"{path}: no such anchor file")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise AnchorFileError(f"{path}: unreadable (truncated or not an anchor file): {e}") from e
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise AnchorFileError(f"{path}: not a {FORMAT} file")
+    payload = _read_payload(path)
     if payload.get("format_version") not in READABLE_VERSIONS:
         raise AnchorFileError(
             f"{path}: format version {payload.get('format_version')!r}, this code reads "
             f"{' and '.join(map(str, READABLE_VERSIONS))}"
         )
-    if payload.get("checksum") != _digest(payload):
+    try:
+        digest = payload_digest(payload)
+    except Exception:  # a field the writer never produces (an unhashable key, a quantized tensor)
+        digest = None
+    if payload.get("checksum") != digest:
         raise AnchorFileError(f"{path}: checksum mismatch: the file is corrupt or was edited")
+    return payload
+
+
+def _read_payload(path: pathlib.Path) -> dict[str, Any]:
+    """The unpickled payload of a regular file tagged with this FORMAT (nothing verified)."""
+    try:
+        # O_NONBLOCK: a FIFO must not hang the reader; fstat then tells what was opened
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise AnchorFileError(f"{path}: no such anchor file") from None
+    except OSError as e:  # e.g. a folder on the way that this user may not enter
+        raise AnchorFileError(f"{path}: cannot read anchor file: {e.strerror or e}") from None
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise AnchorFileError(f"{path}: not a regular file")
+        try:
+            payload = torch.load(f, map_location="cpu", weights_only=True)
+        except Exception:
+            # torch's message quotes the bytes it choked on: not repeated here
+            raise AnchorFileError(f"{path}: unreadable (truncated or not an anchor file)") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise AnchorFileError(f"{path}: not a {FORMAT} file")
     return payload
 
 

@@ -141,7 +141,7 @@ def _as_version_1(path, out):
     for record in payload["anchors"]:
         del record["local_features"], record["depth_points"]
     payload["format_version"] = 1
-    payload["checksum"] = persistence._digest(payload)
+    payload["checksum"] = persistence.payload_digest(payload)
     torch.save(payload, out)
     return out
 
