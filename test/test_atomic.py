@@ -1,0 +1,113 @@
+"""Atomic writes: a replaced file keeps its mode; the temp files a killed writer left are removed
+(only this module's, next to the target, and only when their writer is gone)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import stat
+import subprocess
+import sys
+
+import pytest
+
+from relformer_ros.atomic import (
+    atomic_write_text,
+    check_writable,
+    remove_stale_temp_files,
+)
+
+# a child that starts an atomic write of the target and hangs in it until killed
+_HANG = """
+import sys, time
+from relformer_ros.atomic import atomic_write
+def write(f):
+    f.write(b"partial")
+    f.flush()
+    print("writing", flush=True)
+    time.sleep(60)
+atomic_write(sys.argv[1], write)
+"""
+
+
+def _killed_writer(target) -> int:
+    """Start a writer of ``target``, SIGKILL it mid-write; its pid."""
+    child = subprocess.Popen([sys.executable, "-c", _HANG, str(target)], stdout=subprocess.PIPE)
+    try:
+        assert child.stdout.readline() == b"writing\n"
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    return child.pid
+
+
+def test_a_replaced_file_keeps_its_mode_and_a_new_one_is_private(tmp_path):
+    shared = tmp_path / "shared.txt"
+    shared.write_text("old")
+    shared.chmod(0o644)
+    atomic_write_text(shared, "new")
+    assert shared.read_text() == "new" and stat.S_IMODE(shared.stat().st_mode) == 0o644
+    fresh = tmp_path / "fresh.txt"
+    atomic_write_text(fresh, "x")
+    assert stat.S_IMODE(fresh.stat().st_mode) == 0o600
+
+
+def test_a_killed_writer_leaves_a_temp_file_that_is_removed_after(tmp_path):
+    target = tmp_path / "anchors.pt"
+    target.write_text("previous")
+    pid = _killed_writer(target)
+    left = [p for p in tmp_path.iterdir() if p != target]
+    assert len(left) == 1 and left[0].name.startswith(f".anchors.pt.{pid}.")
+    assert target.read_text() == "previous"
+    assert remove_stale_temp_files(target) == left
+    assert sorted(tmp_path.iterdir()) == [target]
+
+
+def test_only_the_targets_own_temp_names_of_dead_writers_are_removed(tmp_path):
+    target = tmp_path / "anchors.pt"
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        keep = [
+            tmp_path / f".anchors.pt.{live.pid}.abcd1234.tmp",  # its writer still runs
+            tmp_path / ".other.pt.1.abcd1234.tmp",  # another target's
+            tmp_path / ".anchors.pt.abcd123.tmp",  # not tempfile's 8 characters
+            tmp_path / "anchors.pt.1.abcd1234.tmp",  # not hidden
+            tmp_path / ".anchors.pt.1.abcd1234.tmp.bak",
+            tmp_path / ".anchorsXpt.1.abcd1234.tmp",  # the dot is literal
+        ]
+        for p in keep:
+            p.write_text("x")
+        folder = tmp_path / ".anchors.pt.1.folder00.tmp"
+        folder.mkdir()
+        link = tmp_path / ".anchors.pt.2.symlink0.tmp"
+        link.symlink_to(keep[1])
+        dead = _dead_pid()
+        stale = [
+            tmp_path / f".anchors.pt.{dead}.abcd_123.tmp",
+            tmp_path / ".anchors.pt.zz99zz99.tmp",  # named before pids were
+        ]
+        for p in stale:
+            p.write_text("x")
+        assert sorted(remove_stale_temp_files(target)) == sorted(stale)
+        assert all(p.exists() for p in keep) and folder.is_dir() and link.is_symlink()
+    finally:
+        live.kill()
+        live.wait(timeout=10)
+
+
+def _dead_pid() -> int:
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait(timeout=30)
+    return child.pid
+
+
+def test_check_writable_leaves_nothing_and_says_why(tmp_path):
+    check_writable(tmp_path / "a.pt")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(FileNotFoundError):
+        check_writable(tmp_path / "missing" / "a.pt")
+    if os.geteuid() != 0:  # root writes into a read-only folder
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        with pytest.raises(PermissionError):
+            check_writable(locked / "a.pt")
