@@ -58,10 +58,19 @@ relformer_localizer:
     # expected frame_id of images and camera_info (the camera optical frame, REP 103); others
     # are dropped. Empty: accept any.
     camera_frame: ""
-    # anchor file: loaded at start when it exists (the node refuses to start if it cannot be
-    # read), and the default path of save_anchors / load_anchors. Empty: none.
+    # (read-only) anchor file: loaded at start when it exists (the node exits with code 2 if
+    # it cannot be used), and the path of save_anchors / load_anchors requests with an empty
+    # path. Set by the operator, so it may lie outside anchor_directory; a relative path is
+    # taken inside anchor_directory. Empty: none.
     anchor_file: ""
-    # save the anchors to anchor_file on a clean shutdown (SIGINT/SIGTERM); needs anchor_file.
+    # (read-only) the only folder whose files save_anchors / load_anchors requests may name
+    # (relative names inside it; symlink, '..' or absolute escapes, devices and other special
+    # files, NUL bytes and '~' refused). Empty: $XDG_DATA_HOME/relformer_ros/anchors
+    # (~/.local/share/relformer_ros/anchors).
+    anchor_directory: ""
+    # save the anchors to anchor_file on a clean shutdown (SIGINT, SIGTERM, SIGHUP); needs
+    # anchor_file, which must be writable (checked at start: exit code 2); a failed shutdown
+    # save makes the exit code 1.
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false

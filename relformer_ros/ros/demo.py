@@ -572,6 +572,8 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
             # replayed frames carry their recording's stamps, not the node clock's time
             "max_image_age_s": 0.0,
             "max_future_s": 0.0,
+            # save_anchors requests may name files of this folder only
+            "anchor_directory": str(run_dir),
         }
         remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
         logger.info(

@@ -42,7 +42,14 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from relformer_ros.atomic import remove_stale_temp_files
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.localizer.anchor_store import (
+    AnchorPathError,
+    ensure_directory,
+    resolve_in_store,
+    unwritable_reason,
+)
 from relformer_ros.localizer.anchors import Anchor, AnchorError
 from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
@@ -67,7 +74,9 @@ from relformer_ros.ros.worker import Mailbox, Worker
 NODE_NAME = "relformer_localizer"
 DIAGNOSTICS_PERIOD_S = 1.0
 EXECUTOR_THREADS = 4
-SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""Each stops the node cleanly (save_on_shutdown included): SIGHUP is what a closed terminal
+or an ssh session's end sends."""
 LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
 POSE_HISTORY = 512
@@ -80,7 +89,15 @@ either order, and a frame is taken at once when there is nothing to localize aga
 
 
 class StartupError(RuntimeError):
-    """The node cannot start (model or anchor file unusable); the message says why."""
+    """The node cannot start (model or anchor file unusable); the message says why.
+
+    exit_code: the process's exit code (1: the model, 2: the anchor file, like invalid
+    parameters: a setting to fix).
+    """
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 @dataclasses.dataclass(frozen=True)
@@ -233,7 +250,7 @@ class LocalizerNode(Node):
         try:
             loc = Localizer.from_checkpoint(path, s.localizer_config())
         except Exception as e:  # any unreadable checkpoint: say which file and why
-            raise StartupError(f"cannot load the model {path}: {e}") from e
+            raise StartupError(f"cannot load the model {path}: {e}", 1) from e
         fusion = loc.cfg.fusion
         source = "calibrated" if loc.calibration is not None else "not calibrated, configured"
         self._log.info(
@@ -251,13 +268,19 @@ class LocalizerNode(Node):
         return loc
 
     def _load_anchor_file_at_start(self, s: NodeSettings) -> None:
-        if not s.anchor_file:
+        path = s.anchor_file_path()
+        if path is None:
             return
-        path = pathlib.Path(s.anchor_file).expanduser()
+        for stale in remove_stale_temp_files(path):
+            self._log.info(f"removed {stale.name}, left by a save that was killed")
+        if s.save_on_shutdown:
+            self._check_writable(path)
         try:
             exists = path.exists()
         except OSError as e:
-            raise StartupError(f"anchor_file {path} cannot be checked: {e.strerror or e}") from e
+            raise StartupError(
+                f"anchor_file {path} cannot be checked: {e.strerror or e}", 2
+            ) from None
         if not exists:
             self._log.info(f"anchor_file {path} does not exist yet; starting with no anchors")
             return
@@ -267,21 +290,35 @@ class LocalizerNode(Node):
             # refusing to start beats running without the map and maybe saving over the file
             raise StartupError(
                 f"anchor_file cannot be loaded: {e}; move the file away or set anchor_file to "
-                "another path"
-            ) from e
+                "another path",
+                2,
+            ) from None
         self._log.info(f"loaded {n} anchors from {path}")
 
-    def close(self) -> None:
-        """Stop the worker and, when configured, save the anchors (clean shutdown)."""
+    def _check_writable(self, path: pathlib.Path) -> None:
+        """StartupError (exit 2) unless a shutdown save of ``path`` could be written."""
+        why = unwritable_reason(path)
+        if why:
+            raise StartupError(
+                f"save_on_shutdown is true but anchor_file {path} cannot be written: {why}", 2
+            )
+
+    def close(self) -> bool:
+        """Stop the worker and, when configured, save the anchors (clean shutdown); False when
+        that save failed."""
         if not self._worker.stop(timeout=10.0):
             self._log.warning("the localize thread did not stop within 10 s")
         s = self.settings
-        if s.save_on_shutdown and s.anchor_file:
-            try:
-                path = self.localizer.save(pathlib.Path(s.anchor_file).expanduser())
-                self._log.info(f"saved {len(self.localizer.buffer)} anchors to {path}")
-            except AnchorFileError as e:
-                self._log.error(f"could not save the anchors on shutdown: {e}")
+        path = s.anchor_file_path()
+        if not (s.save_on_shutdown and path is not None):
+            return True
+        try:
+            self.localizer.save(path)
+        except AnchorFileError as e:
+            self._log.error(f"could not save the anchors on shutdown: {e}")
+            return False
+        self._log.info(f"saved {len(self.localizer.buffer)} anchors to {path}")
+        return True
 
     # -- parameters --------------------------------------------------------------------------
     def _on_set_parameters(self, params: Sequence[Any]) -> SetParametersResult:
@@ -291,6 +328,10 @@ class LocalizerNode(Node):
             reason = next((r for n, v in changes.items() if (r := check_value(n, v))), None)
         else:
             reason = check_change(changes, self._settings.values())
+            path = self._settings.anchor_file_path()
+            if not reason and changes.get("save_on_shutdown") is True and path is not None:
+                why = unwritable_reason(path)
+                reason = why and f"save_on_shutdown: anchor_file {path} cannot be written: {why}"
         if reason:
             if self._settings is not None:
                 self._log.warning(f"parameter change refused: {reason}")
@@ -661,17 +702,24 @@ class LocalizerNode(Node):
         res.success, res.message = True, f"removed {n} anchors"
         self._log.info(res.message)
 
-    def _anchor_path(self, requested: str) -> pathlib.Path | None:
-        path = requested.strip() or self.settings.anchor_file
-        return pathlib.Path(path).expanduser() if path else None
+    def _anchor_path(self, requested: str, must_exist: bool) -> pathlib.Path:
+        """The file a save/load request names (AnchorFileError why it may not): an empty path
+        is the operator's anchor_file, any other must lie in the anchor store."""
+        s = self.settings
+        if not requested:
+            path = s.anchor_file_path()
+            if path is None:
+                raise AnchorPathError("no path in the request and anchor_file is empty")
+            return path
+        store = s.anchor_store()
+        if not must_exist:
+            ensure_directory(store)
+        return resolve_in_store(store, requested, must_exist)
 
     def _srv_save_anchors(self, req: SaveAnchors.Request, res: SaveAnchors.Response) -> None:
-        path = self._anchor_path(req.path)
-        if path is None:
-            res.success, res.message = False, "no path in the request and anchor_file is empty"
-            return
-        res.path = str(path)
         try:
+            path = self._anchor_path(req.path, must_exist=False)
+            res.path = str(path)
             self.localizer.save(path)
         except AnchorFileError as e:
             res.success, res.message = False, str(e)
@@ -681,12 +729,9 @@ class LocalizerNode(Node):
         self._log.info(res.message)
 
     def _srv_load_anchors(self, req: LoadAnchors.Request, res: LoadAnchors.Response) -> None:
-        path = self._anchor_path(req.path)
-        if path is None:
-            res.success, res.message = False, "no path in the request and anchor_file is empty"
-            return
-        res.path = str(path)
         try:
+            path = self._anchor_path(req.path, must_exist=True)
+            res.path = str(path)
             n = self.localizer.load(path)
         except AnchorFileError as e:
             res.success, res.message = False, f"{e}; the anchors are unchanged"
@@ -700,8 +745,9 @@ def run(args: Sequence[str] | None = None) -> int:
     """Start rclpy and the node, spin until SIGINT/SIGTERM, shut down cleanly; the exit code.
 
     ``args``: the command line (``--ros-args ...`` is read from it; default ``sys.argv``).
-    Returns 0 after a signal, 2 for invalid parameters, 1 when the model or the anchor file
-    cannot be loaded.
+    Returns 0 after a signal, 2 for invalid parameters or an unusable anchor file (one that
+    cannot be loaded, or with save_on_shutdown one that cannot be written), 1 when the model
+    cannot be loaded or the shutdown save failed.
     """
     context = rclpy.Context()
     # our own handlers (not rclpy's): a signal only sets an event, and the spin loop below
@@ -717,17 +763,18 @@ def run(args: Sequence[str] | None = None) -> int:
                 node = LocalizerNode(context=context)
             except (ParameterError, StartupError) as e:
                 log.error(str(e))
-                return 2 if isinstance(e, ParameterError) else 1
+                return 2 if isinstance(e, ParameterError) else e.exit_code
             executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=context)
             executor.add_node(node)
+            saved = False
             try:
                 while not stop.is_set() and context.ok():
                     executor.spin_once(timeout_sec=0.1)
             finally:
                 log.info("shutting down")
-                node.close()
+                saved = node.close()
                 executor.shutdown(timeout_sec=2.0)
-            return 0
+            return 0 if saved else 1
     finally:
         if node is not None:
             node.destroy_node()

@@ -29,6 +29,7 @@ from rclpy.parameter import Parameter
 from rclpy.validate_topic_name import validate_topic_name
 
 from relformer_ros.config import ConfigError
+from relformer_ros.localizer.anchor_store import anchor_directory
 from relformer_ros.localizer.anchors import BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.geometric.config import Backend, GeometryConfig, Mode
@@ -288,13 +289,27 @@ SPECS: tuple[Spec, ...] = (
     Spec(
         "anchor_file",
         "",
-        "Anchor file loaded at start when it exists, and the default path of save_anchors / "
-        "load_anchors. Empty: none.",
+        "Anchor file loaded at start when it exists (an unusable one stops the node), and the "
+        "path of save_anchors / load_anchors requests with an empty path. Set by the operator, "
+        "so it may lie outside anchor_directory; a relative path is taken inside "
+        "anchor_directory. Empty: none.",
+        read_only=True,
+    ),
+    Spec(
+        "anchor_directory",
+        "",
+        "The only folder whose files save_anchors / load_anchors requests may name: a relative "
+        "name is taken inside it, and a path that resolves outside it (symlink, '..', absolute), "
+        "names a device or other special file, holds a NUL or starts with '~' is refused. "
+        "Empty: $XDG_DATA_HOME/relformer_ros/anchors (~/.local/share/relformer_ros/anchors).",
+        read_only=True,
     ),
     Spec(
         "save_on_shutdown",
         False,
-        "Save the anchors to anchor_file on a clean shutdown (SIGINT/SIGTERM).",
+        "Save the anchors to anchor_file on a clean shutdown (SIGINT, SIGTERM, SIGHUP); "
+        "anchor_file must be writable when it is set (at start too), and a failed save makes "
+        "the exit code 1.",
     ),
     Spec(
         "use_compressed",
@@ -577,6 +592,7 @@ class NodeSettings:
     map_frame: str
     camera_frame: str
     anchor_file: str
+    anchor_directory: str
     save_on_shutdown: bool
     use_compressed: bool
     depth_topic: str
@@ -625,6 +641,16 @@ class NodeSettings:
             fusion=fusion,
             geometry=self.geometry,
         )
+
+    def anchor_store(self) -> pathlib.Path:
+        """The resolved ``anchor_directory`` (its per-user default when empty)."""
+        return anchor_directory(self.anchor_directory)
+
+    def anchor_file_path(self) -> pathlib.Path | None:
+        """``anchor_file`` (``~`` expanded, a relative one inside the store), or None."""
+        if not self.anchor_file:
+            return None
+        return self.anchor_store() / pathlib.Path(self.anchor_file).expanduser()
 
     def resolved_model_path(self) -> pathlib.Path:
         """``model_path``, or the shipped default model when it is empty."""

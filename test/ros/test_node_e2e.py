@@ -95,6 +95,7 @@ def running(tmp_path_factory):
         "threads": 1,
         "map_frame": MAP,
         "anchor_file": str(tmp / "anchors.pt"),
+        "anchor_directory": str(tmp),
         "save_on_shutdown": True,
     }
     with module_ros_env(tmp) as env:
@@ -363,12 +364,12 @@ def test_a_30hz_bag_replayed_through_the_node_is_localized_at_its_stamps(
 
     # baselines on the same frames: the pose of the anchor retrieval ranks first (what the
     # model has to beat) and of the anchor nearest to the ground truth (an oracle)
-    saved, _ = client.call("save_anchors", SaveAnchors.Request(path=str(tmp_path / "a.pt")))
+    saved, _ = client.call("save_anchors", SaveAnchors.Request(path="baseline.pt"))
     assert saved.success, saved.message
     localizer = Localizer.from_checkpoint(
         default_model_path(), LocalizerConfig(map_frame=MAP, threads=1)
     )
-    localizer.load(tmp_path / "a.pt")
+    localizer.load(saved.path)
     retrieved = retrieval_baseline(localizer, bag, stamps)
     _, top1 = evaluate_trajectories(retrieved, ground_truth)
     assert top1.num_matched == len(recorded)

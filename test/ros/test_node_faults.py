@@ -52,6 +52,7 @@ def _params(tmp):
     return {
         "threads": 1,
         "anchor_file": str(tmp / "anchors.pt"),
+        "anchor_directory": str(tmp),
         "camera_frame": CAMERA,
         "max_image_age_s": 10.0,
         "max_future_s": 1.0,
@@ -319,14 +320,14 @@ SERVICE_FAULTS = [
         id="unknown anchor id",
     ),
     pytest.param(
-        lambda: ("load_anchors", LoadAnchors.Request(path="/nonexistent.pt")),
+        lambda: ("load_anchors", LoadAnchors.Request(path="nonexistent.pt")),
         "no such anchor file",
         id="missing anchor file",
     ),
     pytest.param(
-        lambda: ("save_anchors", SaveAnchors.Request(path="/proc/x/a.pt")),
-        "cannot write anchor file /proc/x/a.pt",
-        id="unwritable anchor path",
+        lambda: ("save_anchors", SaveAnchors.Request(path="no/such/folder/a.pt")),
+        "its folder does not exist (folders are never created)",
+        id="anchor path in a missing folder",
     ),
 ]
 
@@ -453,8 +454,9 @@ def test_an_unreadable_anchor_file_at_start_up_stops_the_node(env_dir):
     bad = tmp / "truncated.pt"
     bad.write_bytes((tmp / "anchors.pt").read_bytes()[:100])
     node = NodeProcess({**_params(tmp), "anchor_file": str(bad)}, env, tmp / "node-3.log")
-    assert node.wait(timeout=60) == 1
+    assert node.wait(timeout=60) == 2
     assert f"anchor_file cannot be loaded: {bad}: unreadable" in node.log(), node.log()
+    assert "Traceback" not in node.log()
     assert bad.stat().st_size == 100  # left as it was, never saved over
 
 

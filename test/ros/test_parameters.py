@@ -41,6 +41,9 @@ READ_ONLY = {
     "symmetric_inference",
     "max_anchors",
     "map_frame",
+    # set by the operator: a service caller must not redirect the trusted anchor file
+    "anchor_file",
+    "anchor_directory",
     "use_compressed",
     "depth_topic",
     # anchors are extracted with them
