@@ -24,6 +24,17 @@ POSE_TOL = 1e-3
 """Rotation orthonormality tolerance, as for add_anchor poses (localizer.QUAT_TOL)."""
 MAX_ID = 2**63 - 1
 FEATURE_DTYPES = (torch.float16, torch.bfloat16, torch.float32)
+RECORD_KEYS = (
+    "world_from_cam",
+    "frame_id",
+    "stamp_ns",
+    "features",
+    "descriptor",
+    "thumbnail",
+    "intrinsics",
+    "image_png",
+)
+"""Keys every anchor record has (local_features and depth_points: version 2 only)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +85,9 @@ def _check_header(payload: Mapping[str, Any]) -> None:
         if not isinstance(payload.get(key), kind):
             raise _RefusedError(f"{key} is missing or not a {kind.__name__}")
     _integer(payload.get("next_id"), "next_id", 1)
-    if payload.get("image_camera") is not None:
+    if "image_camera" not in payload:
+        raise _RefusedError("image_camera is missing")
+    if payload["image_camera"] is not None:
         _intrinsics(payload["image_camera"], "image_camera")
     if not isinstance(payload.get("anchors"), list):
         raise _RefusedError("anchors is missing or not a list")
@@ -95,6 +108,9 @@ def _check_record(i: int, r: Any, frame_id: str, layout: AnchorLayout | None) ->
 
 
 def _check_fields(r: dict[str, Any], frame_id: str, layout: AnchorLayout | None) -> None:
+    missing = [k for k in RECORD_KEYS if k not in r]
+    if missing:
+        raise _RefusedError(f"{', '.join(missing)} missing")
     try:
         check_rigid(_tensor(r, "world_from_cam", (torch.float64,), 2).numpy(), "pose", POSE_TOL)
     except ValueError as e:
@@ -146,7 +162,8 @@ def _check_local(local: Any) -> int | None:
     """The keypoint count of a local-features record (None without one)."""
     if local is None:
         return None
-    if not isinstance(local, dict) or local.get("backend") not in DESCRIPTOR_SIZE:
+    backend = local.get("backend") if isinstance(local, dict) else None
+    if not isinstance(backend, str) or backend not in DESCRIPTOR_SIZE:
         raise _RefusedError("local_features is malformed or of an unknown backend")
     kp = _tensor(local, "keypoints", (torch.float32,), 2, finite=True, what="keypoints")
     desc = _tensor(local, "descriptors", (torch.uint8,), 2, what="local descriptors")
