@@ -369,8 +369,9 @@ class Localizer:
         A file from another model is refused unless ``reencode`` and it kept images. The anchor
         map is restored as saved; anchors without local features of this localizer's backend
         (a version-1 file, or another ``geometry.features``) get them from their kept images
-        and the map is rebuilt (refused when an image was not kept). On any error the current
-        buffer is unchanged.
+        and the map is rebuilt (refused when an image was not kept). Every field of the file is
+        checked first (``anchor_checks``: poses, ids, shapes for this model); on any error
+        (AnchorFileError, one line) the buffer, the map and the id counter are unchanged.
         """
         payload = read_anchor_file(path)
         same_model = payload.get("model_fingerprint") == self.model_fingerprint

@@ -17,7 +17,10 @@ Localizer re-extracts local features from their kept images (or refuses a file w
 The model fingerprint ties the stored features to the model that computed them: loading a file
 made by another model is refused (or, by choice, the anchors are re-encoded from their stored
 images). Saving goes to a temp file that is fsynced and renamed, so a crash mid-save leaves
-the previous file intact.
+the previous file intact; the temp files such a crash leaves are removed by the next save. A
+save replaces only an anchor file of this format (never another file) and keeps its permission
+bits. The checksum proves a file unchanged, not well-formed: ``anchor_checks`` checks every
+field before the Localizer uses any of it.
 """
 
 from __future__ import annotations
