@@ -110,10 +110,22 @@ def remove_stale_temp_files(path: str | os.PathLike) -> list[pathlib.Path]:
     caller then has no write of ``path`` under way); unreadable folders are skipped.
     """
     path = pathlib.Path(path)
-    pattern = _temp_pattern(path.name)
-    removed = []
+    return _remove_stale(path.parent, _temp_pattern(path.name))
+
+
+_ANY_TARGET = re.compile(rf"\..+\.([0-9]+)\.{_RANDOM}\.tmp")
+
+
+def remove_stale_temp_files_in(folder: str | os.PathLike) -> list[pathlib.Path]:
+    """``remove_stale_temp_files`` for every target in ``folder`` at once: the pid-named temp
+    files (of any target name) whose writer is not running or is this process."""
+    return _remove_stale(pathlib.Path(folder), _ANY_TARGET)
+
+
+def _remove_stale(folder: pathlib.Path, pattern: re.Pattern[str]) -> list[pathlib.Path]:
+    removed: list[pathlib.Path] = []
     try:
-        entries = list(os.scandir(path.parent))
+        entries = list(os.scandir(folder))
     except OSError:
         return removed
     for entry in entries:

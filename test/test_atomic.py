@@ -15,6 +15,7 @@ from relformer_ros.atomic import (
     atomic_write_text,
     check_writable,
     remove_stale_temp_files,
+    remove_stale_temp_files_in,
 )
 
 # a child that starts an atomic write of the target and hangs in it until killed
@@ -111,3 +112,22 @@ def test_check_writable_leaves_nothing_and_says_why(tmp_path):
         locked.mkdir(mode=0o500)
         with pytest.raises(PermissionError):
             check_writable(locked / "a.pt")
+
+
+def test_a_folder_sweep_removes_dead_writers_temp_files_of_every_target(tmp_path):
+    dead = _dead_pid()
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        stale = [tmp_path / f".a.pt.{dead}.abcd1234.tmp", tmp_path / f".b.pt.{dead}.x_y_z_00.tmp"]
+        keep = [
+            tmp_path / f".c.pt.{live.pid}.abcd1234.tmp",  # its writer still runs
+            tmp_path / ".d.pt.abcd1234.tmp",  # no pid: only a sweep of its own target takes it
+            tmp_path / "notes.tmp",
+        ]
+        for p in stale + keep:
+            p.write_text("x")
+        assert sorted(remove_stale_temp_files_in(tmp_path)) == sorted(stale)
+        assert all(p.exists() for p in keep)
+    finally:
+        live.kill()
+        live.wait(timeout=10)

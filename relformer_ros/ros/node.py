@@ -42,7 +42,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from relformer_ros.atomic import remove_stale_temp_files
+from relformer_ros.atomic import remove_stale_temp_files, remove_stale_temp_files_in
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.localizer.anchor_store import (
     AnchorPathError,
@@ -269,10 +269,13 @@ class LocalizerNode(Node):
 
     def _load_anchor_file_at_start(self, s: NodeSettings) -> None:
         path = s.anchor_file_path()
+        stale = remove_stale_temp_files_in(s.anchor_store())
+        if path is not None:
+            stale += remove_stale_temp_files(path)
+        for name in sorted({p.name for p in stale}):
+            self._log.info(f"removed {name}, left by a save that was killed")
         if path is None:
             return
-        for stale in remove_stale_temp_files(path):
-            self._log.info(f"removed {stale.name}, left by a save that was killed")
         if s.save_on_shutdown:
             self._check_writable(path)
         try:

@@ -73,12 +73,14 @@ def _params(store, **more):
 
 @pytest.fixture(scope="module")
 def running(env_dir, dirs):
-    """The module's node (two anchors), started with a killed save's temp file beside its
-    anchor_file; {"node", "client", "stale", "next_id": the id the next anchor gets}."""
+    """The module's node (two anchors), started with killed saves' temp files in its store;
+    {"node", "client", "stale": those files, "next_id": the id the next anchor gets}."""
     env, tmp = env_dir
     store, _ = dirs
     stale = store / f".anchors.pt.{_dead_pid()}.abcd1234.tmp"
     stale.write_bytes(b"partial")
+    other = store / f".other.pt.{_dead_pid()}.abcd1234.tmp"  # a request's save, killed
+    other.write_bytes(b"partial")
     node = NodeProcess(_params(store), env, tmp / "node.log")
     client = Client()
     try:
@@ -86,17 +88,17 @@ def running(env_dir, dirs):
         for i in range(2):
             assert client.add_anchor(IMAGES[i], _pose(float(i)), "map").success
         client.wait_for_markers(2)
-        yield {"node": node, "client": client, "stale": stale, "next_id": 3}
+        yield {"node": node, "client": client, "stale": [stale, other], "next_id": 3}
     finally:
         client.close()
         node.stop()
 
 
-def test_a_killed_saves_temp_file_is_removed_at_start(running):
-    assert not running["stale"].exists()
-    assert f"removed {running['stale'].name}, left by a save that was killed" in (
-        running["node"].log()
-    )
+def test_killed_saves_temp_files_are_removed_at_start(running):
+    """Beside anchor_file and anywhere in anchor_directory."""
+    for stale in running["stale"]:
+        assert not stale.exists()
+        assert f"removed {stale.name}, left by a save that was killed" in running["node"].log()
 
 
 def _outside_untouched(outside):
