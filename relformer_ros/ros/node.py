@@ -709,7 +709,7 @@ class LocalizerNode(Node):
         """The file a save/load request names (AnchorFileError why it may not): an empty path
         is the operator's anchor_file, any other must lie in the anchor store."""
         s = self.settings
-        if not requested:
+        if not requested.strip():
             path = s.anchor_file_path()
             if path is None:
                 raise AnchorPathError("no path in the request and anchor_file is empty")
@@ -745,7 +745,8 @@ class LocalizerNode(Node):
 
 
 def run(args: Sequence[str] | None = None) -> int:
-    """Start rclpy and the node, spin until SIGINT/SIGTERM, shut down cleanly; the exit code.
+    """Start rclpy and the node, spin until SIGINT/SIGTERM/SIGHUP, shut down cleanly; the exit
+    code.
 
     ``args``: the command line (``--ros-args ...`` is read from it; default ``sys.argv``).
     Returns 0 after a signal, 2 for invalid parameters or an unusable anchor file (one that

@@ -1,8 +1,9 @@
 """relformer_localizer and its files, as a process over its services: requests reach only regular
 files inside anchor_directory (every escape refused, nothing outside touched); a crafted anchor
 file changes nothing; stale temp files of killed saves are removed at start and before a save;
-save_on_shutdown checks at start that anchor_file is writable (exit 2), a failed shutdown save
-exits 1, and SIGHUP saves like SIGTERM. A bad anchor_file at start is one error line, exit 2.
+save_on_shutdown checks that anchor_file is writable at start (exit 2) and when set at run time
+(refused), a failed shutdown save exits 1, and SIGHUP saves like SIGTERM. A bad anchor_file at
+start is one error line, exit 2.
 
 One node serves most of the module; the start-up cases start their own.
 """
@@ -20,6 +21,8 @@ import numpy as np
 import pytest
 import torch
 from localizer_harness import Client, NodeProcess, module_ros_env
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from relformer_interfaces.srv import LoadAnchors, RemoveAnchor, SaveAnchors
 
 from relformer_ros.localizer import persistence
@@ -309,18 +312,37 @@ def test_save_on_shutdown_to_an_unwritable_anchor_file_stops_the_start(env_dir, 
     assert "Traceback" not in log
 
 
-def test_a_failed_shutdown_save_exits_1_and_leaves_the_file(env_dir, dirs):
+def _set(client, **values):
+    req = SetParameters.Request(
+        parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+    )
+    res, _ = client.call("set_parameters", req)
+    return res.results[0]
+
+
+def test_save_on_shutdown_checks_at_run_time_and_a_failed_shutdown_save_exits_1(env_dir, dirs):
     env, tmp = env_dir
     store, _ = dirs
     path = store / "later.pt"
-    node = NodeProcess(_params(store, anchor_file=str(path)), env, tmp / "shutdown-fail.log")
+    params = _params(store, anchor_file=str(path), save_on_shutdown=False)
+    node = NodeProcess(params, env, tmp / "shutdown-fail.log")
     client = Client("files_shutdown_client")
     try:
+        setter = client.node.create_client(SetParameters, "/relformer_localizer/set_parameters")
+        client.clients["set_parameters"] = setter
         client.wait_for_services(node)
-        path.write_bytes(b"someone else's file, written after the start")
+        path.write_bytes(b"someone else's file")
+        refused = _set(client, save_on_shutdown=True)
+        assert not refused.successful, refused.reason
+        assert f"anchor_file {path} cannot be written" in refused.reason
+        assert "refusing to replace it" in refused.reason
+        path.unlink()
+        accepted = _set(client, save_on_shutdown=True)
+        assert accepted.successful, accepted.reason
+        path.write_bytes(b"someone else's file, written after the change")
         assert node.stop(signal.SIGTERM) == 1, node.log()
     finally:
         client.close()
         node.stop()
     assert "could not save the anchors on shutdown" in node.log()
-    assert path.read_bytes() == b"someone else's file, written after the start"
+    assert path.read_bytes() == b"someone else's file, written after the change"
