@@ -38,6 +38,8 @@ READ_ONLY = {
     "threads",
     "precision",
     "inference_precision",
+    "inference_backend",
+    "model_cache_dir",
     "symmetric_inference",
     "max_anchors",
     "map_frame",
