@@ -7,11 +7,16 @@ from setuptools import find_packages, setup
 package_name = "relformer_ros"
 
 
+CONFIG_SUFFIXES = (".yaml", ".xml")  # parameters and presets; the Fast DDS profile
+
+
 def config_files() -> list[tuple[str, list[str]]]:
-    """Every folder under config/ (node parameters, model presets, training and render configs)."""
-    folders = sorted({p.parent for p in Path("config").rglob("*.yaml")})
+    """Every folder under config/ (node parameters, model presets, training and render configs,
+    the Fast DDS large-images profile)."""
+    files = sorted(p for p in Path("config").rglob("*") if p.suffix in CONFIG_SUFFIXES)
+    folders = sorted({p.parent for p in files})
     return [
-        (f"share/{package_name}/{folder.as_posix()}", sorted(str(p) for p in folder.glob("*.yaml")))
+        (f"share/{package_name}/{folder.as_posix()}", [str(p) for p in files if p.parent == folder])
         for folder in folders
     ]
 

@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
 
 logger = logging.getLogger(__name__)
@@ -318,6 +319,9 @@ def play_bag(
 ) -> PlayReport:
     """Start rclpy, replay ``bag`` with a ``Player`` and shut down; SIGINT/SIGTERM stop cleanly.
 
+    The participant uses the shipped Fast DDS large-images profile (``fastdds_profile``) unless
+    the environment names a profiles file already, or this process created one before.
+
     ``on_publish``: see ``Player``.
 
     Returns:
@@ -328,9 +332,12 @@ def play_bag(
     from rclpy.signals import SignalHandlerOptions
 
     context = rclpy.Context()
-    # args=[]: never let rcl read sys.argv (it would take "--remap a:=b" as a global remap rule)
-    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(node_name, context=context)
+    # Images of 0.5 MB or more reach best-effort subscribers only with the large-images
+    # transport profile on this (the publishing) side; the user's own profile file wins.
+    with large_images_profile():
+        # args=[]: never let rcl read sys.argv (it would take "--remap a:=b" as a global remap)
+        rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node(node_name, context=context)
     executor = None
     spinner = None
     previous: dict[int, Any] = {}

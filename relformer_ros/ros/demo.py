@@ -48,6 +48,7 @@ from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segment
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
 from relformer_ros.data.synthetic.generate import RenderConfig
+from relformer_ros.fastdds_profile import PROFILE_VARS, large_images_env
 from relformer_ros.ros.localizer_process import (
     ROS_GRAPH_KEYS,
     LocalizerProcess,
@@ -156,8 +157,9 @@ class DemoReport:
 
 @contextlib.contextmanager
 def ros_graph(env: dict[str, str]) -> Iterator[None]:
-    """This process joins the same private graph as its children while the block runs."""
-    keys = (*ROS_GRAPH_KEYS, "ROS_LOG_DIR")
+    """This process joins the same private graph as its children while the block runs (and
+    uses the same Fast DDS profile file, when ``env`` names one)."""
+    keys = (*ROS_GRAPH_KEYS, "ROS_LOG_DIR", *PROFILE_VARS)
     saved = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: env[k] for k in keys if k in env})
     try:
@@ -555,7 +557,8 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
     run_dir = pathlib.Path(cfg.out) / "run"
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
-    env = private_ros_env(cfg.domain_id, log_dir=run_dir / "ros_log")
+    # the demo's own process publishes the images: it carries the large-images profile
+    env = large_images_env(private_ros_env(cfg.domain_id, log_dir=run_dir / "ros_log"))
     anchor_file = run_dir / "anchors.pt"
     estimate_bag = run_dir / "estimate_bag"
     node_log = run_dir / "node.log"

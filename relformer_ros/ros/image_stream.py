@@ -1,0 +1,138 @@
+"""A synthetic best-effort image stream and a counting subscriber, one per process: the
+transport check behind ``benchmarks/bench_transport.py`` and the transport tests.
+
+``publish_images`` sends ``count`` rgb8 frames of one size at a fixed rate, stamped 1, 2, ...
+seconds of frame index (``header.stamp.sec`` = index); ``count_images`` counts the distinct
+frames that arrive. Whether frames of a given size arrive depends on the publisher's Fast DDS
+transports (``relformer_ros.fastdds_profile``), so each role runs in its own process with its
+own environment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+TOPIC = "/transport_check/image"
+DONE_TOPIC = "/transport_check/done"
+
+# What camera drivers offer: best effort, volatile. The publisher's depth does not matter for
+# best effort; the counter keeps 50 so that a slow executor never hides transport losses.
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=5,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+COUNT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=50,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+DONE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Published:
+    """What ``publish_images`` sent: frames, their size, and whether a subscriber matched."""
+
+    frames: int
+    nbytes: int
+    matched: bool
+    seconds: float
+
+
+def publish_images(
+    width: int,
+    height: int,
+    count: int,
+    rate_hz: float,
+    *,
+    match_timeout_s: float = 10.0,
+    linger_s: float = 0.5,
+) -> Published:
+    """Wait (bounded) for a subscriber, publish ``count`` frames at ``rate_hz``, then announce
+    the total on ``DONE_TOPIC`` (reliable, latched) and linger ``linger_s``."""
+    import numpy as np
+    import rclpy
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import UInt32
+
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    node = rclpy.create_node("transport_check_publisher", context=context)
+    try:
+        pub = node.create_publisher(Image, TOPIC, STREAM_QOS)
+        done = node.create_publisher(UInt32, DONE_TOPIC, DONE_QOS)
+        deadline = time.monotonic() + match_timeout_s
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        matched = pub.get_subscription_count() > 0
+        time.sleep(0.3)  # let the subscriber's side of the match settle too
+        msg = Image(width=width, height=height, encoding="rgb8", step=width * 3)
+        msg.header.frame_id = "camera"
+        pixels = np.random.default_rng(0).integers(0, 256, width * height * 3, dtype=np.uint8)
+        msg.data = pixels.tobytes()
+        start = time.monotonic()
+        for i in range(count):
+            delay = start + i / rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            msg.header.stamp.sec = i + 1
+            pub.publish(msg)
+        seconds = time.monotonic() - start
+        time.sleep(linger_s)  # best effort: the last frames are still on their way
+        done.publish(UInt32(data=count))
+        time.sleep(linger_s)
+        return Published(count, len(msg.data), matched, seconds)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@dataclasses.dataclass(frozen=True)
+class Counted:
+    """What ``count_images`` saw: distinct frames received, and the publisher's total (-1 if
+    its announcement never came)."""
+
+    received: int
+    published: int
+
+
+def count_images(timeout_s: float) -> Counted:
+    """Count distinct frames on ``TOPIC`` until the publisher announces its total (then a short
+    grace period) or ``timeout_s`` passes."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import UInt32
+
+    context = rclpy.Context()
+    rclpy.init(args=[], context=context)
+    node = rclpy.create_node("transport_check_counter", context=context)
+    seen: set[int] = set()
+    announced: list[int] = []
+    try:
+        node.create_subscription(Image, TOPIC, lambda m: seen.add(m.header.stamp.sec), COUNT_QOS)
+        node.create_subscription(UInt32, DONE_TOPIC, lambda m: announced.append(m.data), DONE_QOS)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + timeout_s
+        while not announced and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        grace = time.monotonic() + 0.2
+        while time.monotonic() < min(grace, deadline):
+            executor.spin_once(timeout_sec=0.02)
+        executor.shutdown(timeout_sec=1.0)
+        return Counted(len(seen), announced[0] if announced else -1)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
