@@ -1,5 +1,5 @@
 """What the node reports on /diagnostics: frame counters, rates, latency, localized or why not,
-and which method made the poses (absolute, relative, relformer).
+which method made the poses (absolute, relative, relformer), and frames lost on the way.
 
 ``FrameStats`` is updated from the image callback and the worker thread (thread-safe);
 ``diagnostic_status`` turns one ``snapshot()`` into a ``diagnostic_msgs/DiagnosticStatus``.
@@ -15,6 +15,9 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+from relformer_ros.fastdds_profile import PROFILE_FILE, profile_path
+from relformer_ros.ros.frame_gaps import FrameGaps, GapReport
 
 RATE_WINDOW_S = 5.0
 LATENCY_WINDOW = 50
@@ -75,6 +78,7 @@ class Snapshot:
     last_inliers: int
     last_matches: int
     last_geometric_reason: str  # why its geometry did not verify when relformer made the pose
+    gaps: GapReport = GapReport(0, 0, 0, None, 0)  # frames missing by their stamps
 
 
 class FrameStats:
@@ -107,6 +111,11 @@ class FrameStats:
         self.last_method = ""
         self.last_inliers = self.last_matches = 0
         self.last_geometric_reason = ""
+        self._gaps = FrameGaps()
+
+    def on_stamp(self, stamp_ns: int, nbytes: int) -> None:
+        """The stamp and wire size of a received frame (for the frames missing between them)."""
+        self._gaps.add(stamp_ns, nbytes)
 
     def on_received(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
@@ -193,6 +202,7 @@ class FrameStats:
                 last_inliers=self.last_inliers,
                 last_matches=self.last_matches,
                 last_geometric_reason=self.last_geometric_reason,
+                gaps=self._gaps.report(),
             )
 
 
@@ -202,6 +212,27 @@ def _fmt(value: float | None, digits: int = 1) -> str:
 
 def _share(count: int, total: int) -> str:
     return "" if total == 0 else f"{count / total:.3f}"
+
+
+def _profile_hint() -> str:
+    try:
+        return str(profile_path())
+    except FileNotFoundError:  # an install without its share folder
+        return PROFILE_FILE
+
+
+def _loss_message(gaps: GapReport, image_topic: str) -> str:
+    message = (
+        f"~{gaps.recent_missing} of {gaps.recent_expected} recent frames on {image_topic} "
+        "missing (gaps in their stamps)"
+    )
+    if gaps.large_frames:
+        message += (
+            f": {gaps.frame_bytes / 1e6:.1f} MB frames over best effort; give the camera "
+            f"driver's process FASTRTPS_DEFAULT_PROFILES_FILE={_profile_hint()} (README: "
+            "Large images over best effort)"
+        )
+    return message
 
 
 def diagnostic_status(
@@ -225,6 +256,10 @@ def diagnostic_status(
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
     anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
     ``inference`` what runs the model (backend and precision).
+
+    ``frames_missing_estimate`` counts the frames missing between received stamps (the stream's
+    period learnt from them); when ``WARN_SHARE`` of the recent ones are missing the level is
+    WARN and the message says so, naming the Fast DDS large-images profile for large frames.
     """
     if snap.seconds_since_input is None:
         level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
@@ -238,6 +273,15 @@ def diagnostic_status(
         level, message = DiagnosticStatus.OK, f"localized ({snap.last_method})"
     else:
         level, message = DiagnosticStatus.WARN, f"not localized: {snap.last_reason}"
+    gaps = snap.gaps
+    if (
+        gaps.warn
+        and snap.seconds_since_input is not None
+        and snap.seconds_since_input <= NO_INPUT_S
+    ):
+        loss = _loss_message(gaps, image_topic)
+        message = loss if level == DiagnosticStatus.OK else f"{message}; {loss}"
+        level = DiagnosticStatus.WARN
     values = {
         "localized": "" if snap.last_localized is None else str(snap.last_localized).lower(),
         "reason": snap.last_reason,
@@ -265,6 +309,10 @@ def diagnostic_status(
         "last_input_error": snap.last_error,
         "intrinsics": intrinsics,
         "depth": depth,
+        "frames_missing_estimate": str(gaps.missing),
+        "frames_missing_share_recent": _fmt(gaps.recent_share, 3),
+        "frame_period_ms": _fmt(None if gaps.period_s is None else gaps.period_s * 1e3),
+        "frame_bytes": str(gaps.frame_bytes),
     }
     return DiagnosticStatus(
         level=level,

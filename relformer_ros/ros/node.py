@@ -397,11 +397,14 @@ class LocalizerNode(Node):
                 f"{s.max_future_s})"
             )
 
-    def _accept_frame(self, what: str, convert: Callable[[], np.ndarray], header: Any) -> None:
+    def _accept_frame(
+        self, what: str, convert: Callable[[], np.ndarray], header: Any, nbytes: int
+    ) -> None:
         now = time.monotonic()
         self.stats.on_received(now)
         try:
             stamp_ns = conversions.time_to_ns(header.stamp)
+            self.stats.on_stamp(stamp_ns, nbytes)  # before any refusal: it arrived
             self._check_image_header(header.frame_id, stamp_ns)
             rgb = check_image(convert())
         except (ConversionError, ImageError) as e:  # never the latest frame, never localized
@@ -415,12 +418,17 @@ class LocalizerNode(Node):
 
     def _on_image(self, msg: Image) -> None:
         budget = self.settings.max_image_pixels
-        self._accept_frame("image", lambda: conversions.image_to_rgb(msg, budget), msg.header)
+        self._accept_frame(
+            "image", lambda: conversions.image_to_rgb(msg, budget), msg.header, len(msg.data)
+        )
 
     def _on_compressed(self, msg: CompressedImage) -> None:
         budget = self.settings.max_image_pixels
         self._accept_frame(
-            "compressed image", lambda: conversions.compressed_to_rgb(msg, budget), msg.header
+            "compressed image",
+            lambda: conversions.compressed_to_rgb(msg, budget),
+            msg.header,
+            len(msg.data),
         )
 
     def _on_camera_info(self, msg: CameraInfo) -> None:

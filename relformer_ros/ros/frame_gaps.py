@@ -1,0 +1,112 @@
+"""Frames lost before the node, estimated from gaps in the image stamps (no rclpy).
+
+A camera stamps its frames at a steady period; when the received stamps jump by several periods,
+the frames in between were lost on the way (best-effort transport, most often large frames
+fragmented over UDP) or overwritten in the subscription's queue. ``FrameGaps`` learns the period
+from the recent stamp intervals and counts the frames each gap stands for.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import threading
+
+import numpy as np
+
+WINDOW = 150
+"""Recent frames over which the period and the recent loss share are taken (5 s at 30 Hz)."""
+MIN_INTERVALS = 10
+"""Intervals needed before the period is trusted and gaps are counted."""
+PERIOD_PERCENTILE = 20
+"""The period is this percentile of the recent intervals, not their median: when half the
+frames are lost, most intervals span two periods or more, and the median would call them one."""
+GAP_FACTOR = 1.5
+"""An interval longer than this many periods is a gap."""
+PAUSE_S = 2.0
+"""An interval longer than this is a paused stream (bag between passes), not lost frames."""
+WARN_SHARE = 0.2
+"""The recent share of missing frames from which the node warns."""
+LARGE_FRAME_BYTES = 256 * 1024
+"""Frames from this size on may be lost to Fast DDS's defaults over best effort (its default
+shared-memory segment is 0.5 MB; measured: 480x360 rgb8, 0.52 MB, lost 3 of 5), so the warning
+names the large-images profile."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GapReport:
+    """Estimated losses: ``missing`` since the start, ``recent_missing`` of ``recent_expected``
+    frames in the window (received + missing), the stream's ``period_s`` (None until known),
+    and the median size of the recent frames."""
+
+    missing: int
+    recent_missing: int
+    recent_expected: int
+    period_s: float | None
+    frame_bytes: int
+
+    @property
+    def recent_share(self) -> float:
+        return self.recent_missing / self.recent_expected if self.recent_expected else 0.0
+
+    @property
+    def warn(self) -> bool:
+        """Losing frames: enough of the window is missing to say so."""
+        return self.recent_expected >= MIN_INTERVALS and self.recent_share >= WARN_SHARE
+
+    @property
+    def large_frames(self) -> bool:
+        return self.frame_bytes >= LARGE_FRAME_BYTES
+
+
+class FrameGaps:
+    """Per received frame, ``add(stamp_ns, nbytes)``; ``report()`` at any time (thread-safe).
+
+    A stamp at or before the previous one (a replay restarted, a repeated frame) starts the
+    period over without counting anything.
+    """
+
+    def __init__(self, window: int = WINDOW) -> None:
+        self._lock = threading.Lock()
+        self._intervals: collections.deque[float] = collections.deque(maxlen=window)
+        self._missing: collections.deque[int] = collections.deque(maxlen=window)
+        self._sizes: collections.deque[int] = collections.deque(maxlen=window)
+        self._last_ns: int | None = None
+        self.missing = 0
+
+    def add(self, stamp_ns: int, nbytes: int) -> None:
+        with self._lock:
+            self._sizes.append(int(nbytes))
+            last, self._last_ns = self._last_ns, stamp_ns
+            if last is None:
+                return
+            interval = (stamp_ns - last) / 1e9
+            if interval <= 0:
+                self._intervals.clear()
+                self._missing.clear()
+                return
+            if interval > PAUSE_S:
+                return
+            self._intervals.append(interval)
+            period = self._period()
+            lost = 0
+            if period is not None and interval > GAP_FACTOR * period:
+                lost = max(0, round(interval / period) - 1)
+            self._missing.append(lost)
+            self.missing += lost
+
+    def _period(self) -> float | None:
+        if len(self._intervals) < MIN_INTERVALS:
+            return None
+        return float(np.percentile(self._intervals, PERIOD_PERCENTILE))
+
+    def report(self) -> GapReport:
+        with self._lock:
+            recent = sum(self._missing)
+            return GapReport(
+                missing=self.missing,
+                recent_missing=recent,
+                recent_expected=len(self._missing) + recent,
+                period_s=self._period(),
+                frame_bytes=int(np.median(self._sizes)) if self._sizes else 0,
+            )

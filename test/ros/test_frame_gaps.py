@@ -1,0 +1,127 @@
+"""Frames missing by their stamps (FrameGaps) and how /diagnostics reports them (no ROS graph)."""
+
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
+from relformer_ros.ros.frame_gaps import LARGE_FRAME_BYTES, PAUSE_S, WINDOW, FrameGaps
+
+PERIOD_NS = 33_333_333  # 30 Hz
+VGA = 640 * 480 * 3
+
+
+def _feed(gaps: FrameGaps, indices, nbytes: int = VGA, jitter_ns: int = 0, seed: int = 0) -> None:
+    rng = np.random.default_rng(seed)
+    for i in indices:
+        gaps.add(int(i) * PERIOD_NS + int(rng.integers(-jitter_ns, jitter_ns + 1)), nbytes)
+
+
+def test_a_steady_stream_with_jitter_misses_nothing():
+    gaps = FrameGaps()
+    _feed(gaps, range(1, 301), jitter_ns=3_000_000)
+    report = gaps.report()
+    assert report.missing == 0 and not report.warn
+    assert abs(report.period_s - PERIOD_NS / 1e9) < 0.004
+    assert report.frame_bytes == VGA and report.large_frames
+
+
+def test_half_the_frames_lost_at_random_is_estimated_within_ten_percent():
+    rng = np.random.default_rng(1)
+    kept = [i for i in range(1, 1001) if i == 1 or rng.random() < 0.45]
+    gaps = FrameGaps()
+    _feed(gaps, kept, jitter_ns=2_000_000)
+    lost = kept[-1] - len(kept)
+    report = gaps.report()
+    # the first intervals only learn the period, so a few early gaps go uncounted
+    assert 0.9 * lost <= report.missing <= 1.05 * lost
+    assert report.warn and 0.45 < report.recent_share < 0.65
+    assert abs(report.period_s - PERIOD_NS / 1e9) < 0.004
+
+
+def test_a_single_gap_counts_the_frames_it_spans():
+    gaps = FrameGaps()
+    _feed(gaps, [*range(1, 21), *range(25, 41)])
+    report = gaps.report()
+    assert report.missing == 4  # frames 21-24
+    assert report.recent_missing == 4 and report.recent_expected == 39
+
+
+def test_restart_pause_and_repeats_are_not_losses():
+    gaps = FrameGaps()
+    _feed(gaps, range(1, 31))
+    _feed(gaps, range(1, 31))  # a bag replayed again: stamps jump back
+    pause = round(PAUSE_S * 1e9 / PERIOD_NS) + 10
+    _feed(gaps, range(30 + pause, 60 + pause))  # paused longer than PAUSE_S
+    _feed(gaps, [59 + pause])  # a repeated / older stamp
+    assert gaps.report().missing == 0
+
+
+def test_regular_losses_look_like_a_slower_camera():
+    """Every third frame kept, for good: from the stamps alone, a 10 Hz camera. Its intervals are
+    counted as gaps only until they fill most of the window and the period follows (the limit of
+    an estimate from stamps; random losses, what transports cause, are counted, above)."""
+    gaps = FrameGaps()
+    _feed(gaps, [*range(1, 31), *range(33, 1000, 3)])
+    report = gaps.report()
+    assert report.missing <= 2 * WINDOW and report.recent_missing == 0
+    assert abs(report.period_s - 3 * PERIOD_NS / 1e9) < 0.001 and not report.warn
+
+
+def test_nothing_is_counted_before_the_period_is_known():
+    gaps = FrameGaps()
+    _feed(gaps, [1, 2, 10, 11, 30])
+    report = gaps.report()
+    assert report.missing == 0 and report.period_s is None and not report.warn
+
+
+def _status(stats: FrameStats, now: float) -> tuple[DiagnosticStatus, dict[str, str]]:
+    status = diagnostic_status(
+        stats.snapshot(now),
+        name="relformer_localizer: localization",
+        hardware_id="/relformer_localizer",
+        num_anchors=3,
+        image_topic="/image",
+        intrinsics="none",
+    )
+    return status, {kv.key: kv.value for kv in status.values}
+
+
+def _stream(stats: FrameStats, indices, nbytes: int) -> None:
+    for i in indices:
+        stats.on_received(i * PERIOD_NS / 1e9)
+        stats.on_stamp(i * PERIOD_NS, nbytes)
+    stats.on_processed(True, "", 10.0, 5.0, now=indices[-1] * PERIOD_NS / 1e9, method="absolute")
+
+
+def test_diagnostics_warn_and_name_the_profile_when_large_frames_go_missing():
+    stats = FrameStats()
+    rng = np.random.default_rng(2)
+    kept = [i for i in range(1, 301) if i < 20 or rng.random() < 0.45]  # as measured at VGA
+    _stream(stats, kept, VGA)
+    status, values = _status(stats, kept[-1] * PERIOD_NS / 1e9 + 0.1)
+    assert status.level == DiagnosticStatus.WARN
+    assert "missing" in status.message and "fastdds_large_images.xml" in status.message
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" in status.message
+    lost = kept[-1] - len(kept)
+    assert 0.9 * lost <= int(values["frames_missing_estimate"]) <= 1.05 * lost
+    assert 0.45 < float(values["frames_missing_share_recent"]) < 0.65
+    assert abs(float(values["frame_period_ms"]) - 33.3) < 0.5
+    assert values["frame_bytes"] == str(VGA)
+
+
+def test_small_frames_missing_warn_without_the_profile_and_a_full_stream_stays_ok():
+    stats = FrameStats()
+    rng = np.random.default_rng(3)
+    kept = [i for i in range(1, 301) if i < 20 or rng.random() < 0.6]
+    _stream(stats, kept, LARGE_FRAME_BYTES - 1)
+    status, _ = _status(stats, kept[-1] * PERIOD_NS / 1e9 + 0.1)
+    assert status.level == DiagnosticStatus.WARN and "missing" in status.message
+    assert "fastdds_large_images" not in status.message
+
+    stats = FrameStats()
+    _stream(stats, list(range(1, 301)), VGA)
+    status, values = _status(stats, 300 * PERIOD_NS / 1e9 + 0.1)
+    assert status.level == DiagnosticStatus.OK and status.message == "localized (absolute)"
+    assert values["frames_missing_estimate"] == "0"
