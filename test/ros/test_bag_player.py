@@ -202,3 +202,39 @@ def test_segment_option_selects_the_recorded_time_range(tmp_path):
         message_type("nope_msgs/msg/Thing")
     with pytest.raises(PlaybackError, match="expected pkg/msg/Type"):
         message_type("Image")
+
+
+def test_play_carries_1280x720_frames_to_a_best_effort_subscriber(ros_env, tmp_path):
+    """The player publishes with the large-images Fast DDS profile (config/), so full-size
+    frames reach a best-effort subscriber that has no profile of its own."""
+    from rclpy.serialization import serialize_message
+
+    from relformer_ros.bags.writer import write_raw_messages
+    from relformer_ros.fastdds_profile import PROFILE_VARS
+
+    frames, period_ns = 30, 50_000_000  # 20 Hz
+    msg = Image(width=1280, height=720, encoding="rgb8", step=1280 * 3)
+    msg.data = np.random.default_rng(0).integers(0, 256, 1280 * 720 * 3, np.uint8).tobytes()
+    records = []
+    for i in range(frames):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod((i + 1) * period_ns, 10**9)
+        records.append(((i + 1) * period_ns, serialize_message(msg)))
+    write_raw_messages(tmp_path / "big", "/camera/image_raw", "sensor_msgs/msg/Image", records)
+    del records
+    env = {k: v for k, v in ros_env.items() if k not in PROFILE_VARS}
+    proc = _start(["play", str(tmp_path / "big")], env)
+    rclpy.init()
+    node = rclpy.create_node("bag_player_large_test")
+    sizes = []
+    try:
+        node.create_subscription(
+            Image, "/camera/image_raw", lambda raw: sizes.append(len(raw)), BEST_EFFORT, raw=True
+        )
+        _spin_until(node, lambda: len(sizes) == frames, proc)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc)
+    assert code == 0, out
+    print(f"{len(sizes)} of {frames} 1280x720 frames arrived")
+    assert len(sizes) >= 0.95 * frames and min(sizes) > 1280 * 720 * 3, out
