@@ -64,6 +64,10 @@ class FrameGaps:
 
     A stamp at or before the previous one (a replay restarted, a repeated frame) starts the
     period over without counting anything.
+
+    Limits: losses that keep a regular pattern (every third frame) look like a slower camera,
+    and when most frames are lost (above ~80 %) the period cannot be learnt from what arrives,
+    so the estimate falls short; ``input_rate_hz`` of /diagnostics still shows the low rate.
     """
 
     def __init__(self, window: int = WINDOW) -> None:
@@ -81,9 +85,11 @@ class FrameGaps:
             if last is None:
                 return
             interval = (stamp_ns - last) / 1e9
-            if interval <= 0:
+            if interval <= 0:  # another stream, as far as we can tell: start over
                 self._intervals.clear()
                 self._missing.clear()
+                self._sizes.clear()
+                self._sizes.append(int(nbytes))
                 return
             if interval > PAUSE_S:
                 return

@@ -1,9 +1,9 @@
 """A synthetic best-effort image stream and a counting subscriber, one per process: the
 transport check behind ``benchmarks/bench_transport.py`` and the transport tests.
 
-``publish_images`` sends ``count`` rgb8 frames of one size at a fixed rate, stamped 1, 2, ...
-seconds of frame index (``header.stamp.sec`` = index); ``count_images`` counts the distinct
-frames that arrive. Whether frames of a given size arrive depends on the publisher's Fast DDS
+``publish_images`` sends ``count`` rgb8 frames of one size at a fixed rate, stamped like a
+camera from time zero (frame i at i / rate s); ``count_images`` counts the distinct stamps that
+arrive. Whether frames of a given size arrive depends on the publisher's Fast DDS
 transports (``relformer_ros.fastdds_profile``), so each role runs in its own process with its
 own environment.
 """
@@ -56,11 +56,12 @@ def publish_images(
     count: int,
     rate_hz: float,
     *,
+    subscribers: int = 1,
     match_timeout_s: float = 10.0,
     linger_s: float = 0.5,
 ) -> Published:
-    """Wait (bounded) for a subscriber, publish ``count`` frames at ``rate_hz``, then announce
-    the total on ``DONE_TOPIC`` (reliable, latched) and linger ``linger_s``."""
+    """Wait (bounded) for ``subscribers`` subscriptions, publish ``count`` frames at
+    ``rate_hz``, then announce the total on ``DONE_TOPIC`` (reliable, latched) and linger."""
     import numpy as np
     import rclpy
     from sensor_msgs.msg import Image
@@ -73,20 +74,23 @@ def publish_images(
         pub = node.create_publisher(Image, TOPIC, STREAM_QOS)
         done = node.create_publisher(UInt32, DONE_TOPIC, DONE_QOS)
         deadline = time.monotonic() + match_timeout_s
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
             time.sleep(0.02)
-        matched = pub.get_subscription_count() > 0
+        matched = pub.get_subscription_count() >= subscribers
         time.sleep(0.3)  # let the subscriber's side of the match settle too
         msg = Image(width=width, height=height, encoding="rgb8", step=width * 3)
         msg.header.frame_id = "camera"
         pixels = np.random.default_rng(0).integers(0, 256, width * height * 3, dtype=np.uint8)
         msg.data = pixels.tobytes()
+        period_ns = 1e9 / rate_hz
         start = time.monotonic()
         for i in range(count):
             delay = start + i / rate_hz - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            msg.header.stamp.sec = i + 1
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(
+                round((i + 1) * period_ns), 10**9
+            )
             pub.publish(msg)
         seconds = time.monotonic() - start
         time.sleep(linger_s)  # best effort: the last frames are still on their way
@@ -118,10 +122,15 @@ def count_images(timeout_s: float) -> Counted:
     context = rclpy.Context()
     rclpy.init(args=[], context=context)
     node = rclpy.create_node("transport_check_counter", context=context)
-    seen: set[int] = set()
+    seen: set[tuple[int, int]] = set()
     announced: list[int] = []
     try:
-        node.create_subscription(Image, TOPIC, lambda m: seen.add(m.header.stamp.sec), COUNT_QOS)
+        node.create_subscription(
+            Image,
+            TOPIC,
+            lambda m: seen.add((m.header.stamp.sec, m.header.stamp.nanosec)),
+            COUNT_QOS,
+        )
         node.create_subscription(UInt32, DONE_TOPIC, lambda m: announced.append(m.data), DONE_QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)

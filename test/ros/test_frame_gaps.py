@@ -58,6 +58,13 @@ def test_restart_pause_and_repeats_are_not_losses():
     assert gaps.report().missing == 0
 
 
+def test_a_new_stream_forgets_the_old_frame_size():
+    gaps = FrameGaps()
+    _feed(gaps, range(1, 101), nbytes=VGA)
+    _feed(gaps, range(1, 4), nbytes=1280 * 720 * 3)  # stamps start over: another stream
+    assert gaps.report().frame_bytes == 1280 * 720 * 3
+
+
 def test_regular_losses_look_like_a_slower_camera():
     """Every third frame kept, for good: from the stamps alone, a 10 Hz camera. Its intervals are
     counted as gaps only until they fill most of the window and the period follows (the limit of
