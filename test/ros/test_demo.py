@@ -119,3 +119,23 @@ def test_the_demo_fails_clearly_when_the_node_cannot_start(ros_env, tmp_path):
     assert code == 1, out
     assert "relformer-demo: error: the node exited with code 1" in err, err
     assert "cannot load the model" in err, err
+
+
+def test_the_demo_process_publishes_with_the_large_images_profile_unless_one_is_set(monkeypatch):
+    """The demo publishes the images from its own process (camera_info, the bag replay): inside
+    ``ros_graph`` it carries the shipped Fast DDS profile, or the user's own, and afterwards
+    the environment is as before."""
+    from relformer_ros.fastdds_profile import PROFILE_VARS, large_images_env, profile_path
+    from relformer_ros.ros.demo import ros_graph
+    from relformer_ros.ros.localizer_process import private_ros_env
+
+    for var in PROFILE_VARS:
+        monkeypatch.delenv(var, raising=False)
+    with ros_graph(large_images_env(private_ros_env(7))):
+        assert {os.environ.get(v) for v in PROFILE_VARS} == {str(profile_path())}
+        assert os.environ["ROS_DOMAIN_ID"] == "7"
+    assert not any(v in os.environ for v in PROFILE_VARS)
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", "/etc/mine.xml")
+    with ros_graph(large_images_env(private_ros_env(7))):
+        assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/mine.xml"
+        assert "FASTDDS_DEFAULT_PROFILES_FILE" not in os.environ
