@@ -88,6 +88,7 @@ class NodeWatch:
         self.node = rclpy.create_node("bench_transport_watch", context=self.context)
         self.lock = threading.Lock()
         self.latest: tuple[float, dict[str, str], int, str] | None = None
+        self.history: list[tuple[float, int, str]] = []  # (received, level, message)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -99,6 +100,7 @@ class NodeWatch:
                 values = {kv.key: kv.value for kv in status.values}
                 with self.lock:
                     self.latest = (time.monotonic(), values, status.level[0], status.message)
+                    self.history.append((self.latest[0], status.level[0], status.message))
 
     def after(self, t: float, timeout_s: float = 5.0) -> tuple[dict[str, str], int, str]:
         """The first diagnostics received after monotonic time ``t`` (bounded wait)."""
@@ -110,6 +112,12 @@ class NodeWatch:
                 return latest[1], latest[2], latest[3]
             time.sleep(0.05)
         raise RuntimeError(f"no /diagnostics from the node within {timeout_s} s")
+
+    def during(self, start: float, end: float) -> tuple[int, str]:
+        """Level and message of the last diagnostics received between ``start`` and ``end``."""
+        with self.lock:
+            inside = [(level, msg) for t, level, msg in self.history if start <= t <= end]
+        return inside[-1] if inside else (-1, "(no diagnostics while streaming)")
 
     def close(self) -> None:
         import rclpy
@@ -150,6 +158,7 @@ def stream(
     )
     before = watch.after(time.monotonic()) if watch is not None else None
     sub = subprocess.Popen([sys.executable, "-c", sub_code], env=env, stdout=subprocess.PIPE)
+    started = time.monotonic()
     try:
         pub = subprocess.run(
             [sys.executable, "-c", pub_code],
@@ -171,7 +180,9 @@ def stream(
     row = Row(width, height, profile, published["frames"], counted["received"])
     if watch is None:
         return row
-    values, level, message = watch.after(time.monotonic() + 0.1)
+    # the status while frames were still coming (after the stream it says "no image")
+    level, message = watch.during(started + 2.0, time.monotonic() - 1.2)
+    values, _, _ = watch.after(time.monotonic() + 0.1)
     return dataclasses.replace(
         row,
         node_received=int(values["frames_received"]) - int(before[0]["frames_received"]),

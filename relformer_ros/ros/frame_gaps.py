@@ -18,9 +18,10 @@ WINDOW = 150
 """Recent frames over which the period and the recent loss share are taken (5 s at 30 Hz)."""
 MIN_INTERVALS = 10
 """Intervals needed before the period is trusted and gaps are counted."""
-PERIOD_PERCENTILE = 20
+PERIOD_PERCENTILE = 10
 """The period is this percentile of the recent intervals, not their median: when half the
-frames are lost, most intervals span two periods or more, and the median would call them one."""
+frames are lost, most intervals span two periods or more, and the median would call them one;
+at 10 % it still finds the period while up to ~85 % of the frames are lost at random."""
 GAP_FACTOR = 1.5
 """An interval longer than this many periods is a gap."""
 PAUSE_S = 2.0
@@ -66,7 +67,7 @@ class FrameGaps:
     period over without counting anything.
 
     Limits: losses that keep a regular pattern (every third frame) look like a slower camera,
-    and when most frames are lost (above ~80 %) the period cannot be learnt from what arrives,
+    and when nearly all frames are lost (above ~85 %) the period cannot be learnt from what arrives,
     so the estimate falls short; ``input_rate_hz`` of /diagnostics still shows the low rate.
     """
 

@@ -40,6 +40,15 @@ def test_half_the_frames_lost_at_random_is_estimated_within_ten_percent():
     assert abs(report.period_s - PERIOD_NS / 1e9) < 0.004
 
 
+def test_four_of_five_frames_lost_at_random_are_still_counted():
+    rng = np.random.default_rng(4)
+    kept = [i for i in range(1, 3001) if i == 1 or rng.random() < 0.2]
+    gaps = FrameGaps()
+    _feed(gaps, kept, jitter_ns=2_000_000)
+    lost = kept[-1] - len(kept)
+    assert 0.85 * lost <= gaps.report().missing <= 1.05 * lost
+
+
 def test_a_single_gap_counts_the_frames_it_spans():
     gaps = FrameGaps()
     _feed(gaps, [*range(1, 21), *range(25, 41)])
