@@ -24,8 +24,9 @@ frames are lost, most intervals span two periods or more, and the median would c
 at 10 % it still finds the period while up to ~85 % of the frames are lost at random."""
 GAP_FACTOR = 1.5
 """An interval longer than this many periods is a gap."""
-PAUSE_S = 2.0
-"""An interval longer than this is a paused stream (bag between passes), not lost frames."""
+PAUSE_S = 10.0
+"""An interval longer than this is a stream stopped and started again, not lost frames. Losses
+over best effort come in outages of seconds (measured: 7 s without a 1080p frame at 30 Hz)."""
 WARN_SHARE = 0.2
 """The recent share of missing frames from which the node warns."""
 LARGE_FRAME_BYTES = 256 * 1024
