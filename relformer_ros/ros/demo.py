@@ -12,7 +12,9 @@
    ground-truth pose through the ``add_anchor`` service, and save the anchors
    (``save_anchors``) for the baseline;
 4. replay the query bag at its recorded rate (``bag_player``) while recording ``/pose`` and the
-   node's ``localization_info`` (which method made each pose, keyed by the image stamp);
+   node's ``localization_info`` (which method made each pose, keyed by the image stamp); the
+   demo's process publishes with the Fast DDS large-images profile (``fastdds_profile``) unless
+   the user named a profiles file;
 5. the depth pass (``DemoConfig.depth_pass``): ``clear_anchors``, the same anchors again with
    their depth images (16UC1), the query bag replayed again. The mapping bag holds no depth
    (the bags are written from colour renders, and the render folder is not kept), so each
