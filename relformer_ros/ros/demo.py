@@ -12,7 +12,9 @@
    ground-truth pose through the ``add_anchor`` service, and save the anchors
    (``save_anchors``) for the baseline;
 4. replay the query bag at its recorded rate (``bag_player``) while recording ``/pose`` and the
-   node's ``localization_info`` (which method made each pose, keyed by the image stamp);
+   node's ``localization_info`` (which method made each pose, keyed by the image stamp); the
+   demo's process publishes with the Fast DDS large-images profile (``fastdds_profile``) unless
+   the user named a profiles file;
 5. the depth pass (``DemoConfig.depth_pass``): ``clear_anchors``, the same anchors again with
    their depth images (16UC1), the query bag replayed again. The mapping bag holds no depth
    (the bags are written from colour renders, and the render folder is not kept), so each
@@ -48,6 +50,7 @@ from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segment
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
 from relformer_ros.data.synthetic.generate import RenderConfig
+from relformer_ros.fastdds_profile import PROFILE_VARS, large_images_env
 from relformer_ros.ros.localizer_process import (
     ROS_GRAPH_KEYS,
     LocalizerProcess,
@@ -156,8 +159,9 @@ class DemoReport:
 
 @contextlib.contextmanager
 def ros_graph(env: dict[str, str]) -> Iterator[None]:
-    """This process joins the same private graph as its children while the block runs."""
-    keys = (*ROS_GRAPH_KEYS, "ROS_LOG_DIR")
+    """This process joins the same private graph as its children while the block runs (and
+    uses the same Fast DDS profile file, when ``env`` names one)."""
+    keys = (*ROS_GRAPH_KEYS, "ROS_LOG_DIR", *PROFILE_VARS)
     saved = {k: os.environ.get(k) for k in keys}
     os.environ.update({k: env[k] for k in keys if k in env})
     try:
@@ -555,7 +559,8 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
     run_dir = pathlib.Path(cfg.out) / "run"
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
-    env = private_ros_env(cfg.domain_id, log_dir=run_dir / "ros_log")
+    # the demo's own process publishes the images: it carries the large-images profile
+    env = large_images_env(private_ros_env(cfg.domain_id, log_dir=run_dir / "ros_log"))
     anchor_file = run_dir / "anchors.pt"
     estimate_bag = run_dir / "estimate_bag"
     node_log = run_dir / "node.log"
