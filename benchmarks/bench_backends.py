@@ -11,6 +11,10 @@ inference, the default) in each geometry ``--modes`` (``relformer``: Relformer o
 ms of the backbone, the relative-pose stage, the geometric stage (local features, matching,
 absolute and relative pose) and the whole frame, and how far each backend's poses are from the
 ``torch`` poses of the same frames (median).
+
+``--accuracy-seeds``: also Relformer-only accuracy per backend on those synthetic test scenes
+(bench_hybrid.py's scenes and split, rendered into its cache when missing; each backend encodes
+its own anchors): localized queries and median errors, and the change against ``torch``.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import tempfile
 
 import numpy as np
 import torch
+from bench_hybrid import pose_errors, synthetic_case
 from bench_localizer import (
     add_anchors,
     add_latency_arguments,
@@ -34,6 +39,7 @@ from bench_localizer import (
 )
 from tqdm import tqdm
 
+from relformer_ros.data.image_io import read_rgb
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.models import default_model_path
@@ -68,12 +74,51 @@ def run(loc: Localizer, label: str, queries, k: int, passes: int, warmup: int):
     return samples, np.stack(poses)
 
 
+def accuracy(backend: str, seeds: list[int], threads: int) -> list[tuple[float, float] | None]:
+    """Relformer-only (position m, rotation deg) errors per query of ``seeds`` (None: refused)."""
+    out = []
+    for seed in seeds:
+        case = synthetic_case(seed, depth=False)
+        cfg = LocalizerConfig(
+            threads=threads, inference_backend=backend, geometry=GeometryConfig(mode="relformer")
+        )
+        loc = Localizer.from_checkpoint(default_model_path(), cfg)
+        for f in tqdm(case.anchors, desc=f"{case.name} anchors ({backend})", leave=False):
+            loc.add_anchor(read_rgb(f.image_path), f.world_from_cam, intrinsics=f.intrinsics)
+        for f in case.queries:
+            r = loc.localize(read_rgb(f.image_path), f.intrinsics)
+            out.append(pose_errors(r.world_from_cam, f.world_from_cam) if r.localized else None)
+    return out
+
+
+def accuracy_table(backends: list[str], seeds: list[int], threads: int) -> list[str]:
+    errors = {b: accuracy(b, seeds, threads) for b in backends}
+    base = backends[0]
+    rows = [
+        "| backbone runs on | localized | median position | median rotation | vs "
+        f"{base}: position / rotation | same decision as {base} |",
+        "|---|---|---|---|---|---|",
+    ]
+    medians = {}
+    for b, errs in errors.items():
+        ok = np.array([e for e in errs if e is not None])
+        medians[b] = np.median(ok, axis=0)
+        dp, dr = 100 * (medians[b] / medians[base] - 1)
+        same = sum((x is None) == (y is None) for x, y in zip(errs, errors[base], strict=True))
+        rows.append(
+            f"| {b} | {len(ok)}/{len(errs)} | {medians[b][0]:.4f} m | {medians[b][1]:.3f}° | "
+            f"{dp:+.2f} % / {dr:+.2f} % | {same}/{len(errs)} |"
+        )
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_latency_arguments(p)
     p.set_defaults(threads=1, ks=[3])
     p.add_argument("--modes", nargs="+", default=["relformer", "hybrid"])
     p.add_argument("--backends", nargs="+", default=["torch", "onnxruntime"])
+    p.add_argument("--accuracy-seeds", type=int, nargs="*", default=[])
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     started = datetime.datetime.now().astimezone()
@@ -115,6 +160,10 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
+    if args.accuracy_seeds:
+        seeds = " ".join(map(str, args.accuracy_seeds))
+        print(f"\nRelformer only (geometry.mode relformer), k = 3, test scenes {seeds}:\n")
+        print("\n".join(accuracy_table(args.backends, args.accuracy_seeds, args.threads)))
 
 
 if __name__ == "__main__":

@@ -13,31 +13,17 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from relformer_ros.ros.qos import LATCHED_QOS, best_effort
 
 TOPIC = "/transport_check/image"
 DONE_TOPIC = "/transport_check/done"
 
 # What camera drivers offer: best effort, volatile. The publisher's depth does not matter for
 # best effort; the counter keeps 50 so that a slow executor never hides transport losses.
-STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=5,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
-COUNT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=50,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
-DONE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+STREAM_QOS = best_effort(5)
+COUNT_QOS = best_effort(50)
+# the publisher's final count: latched, so a subscriber that is late still gets it
+DONE_QOS = LATCHED_QOS
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,14 +4,20 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+
+def best_effort(depth: int) -> QoSProfile:
+    """Best effort, volatile, the last ``depth`` samples: what camera drivers publish."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
 # Images and camera info: only the newest frame matters; a late frame is worth less than none,
 # so never block or retransmit. Best effort also accepts reliable publishers (cameras, bag play).
-SENSOR_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT,
-    durability=DurabilityPolicy.VOLATILE,
-)
+SENSOR_QOS = best_effort(1)
 
 # Pose outputs and anchor_pose inputs: low rate and each one counts (evaluators, fusion), so
 # deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
