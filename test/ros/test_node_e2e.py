@@ -270,8 +270,13 @@ def test_a_30hz_stream_never_queues_and_services_are_not_blocked_by_inference(
     # stall of the whole machine (seen in CI: one frame at 1.007 s while a service call took
     # 0.68 s) delays the frame in flight, not the ones after it, so one late answer is allowed.
     assert np.sum(ages >= AGE_BOUND_S) <= 1, ages
+    # With the one-slot mailbox a frame waits for at most the one in flight, so its age is about
+    # two processing times, three when the machine stalls; a queue would instead grow the age
+    # through the stream, by the backlog of the frames the node cannot keep up with (~90 % of
+    # them here, ~2.7 s over the 3 s stream).
     third = max(1, len(ages) // 3)
-    assert np.median(ages[-third:]) < np.median(ages[:third]) + 0.25, ages
+    margin = max(0.25, 3 * float(diag["inference_ms_median"]) / 1e3)
+    assert np.median(ages[-third:]) < np.median(ages[:third]) + margin, (ages, margin)
     if len(answers) < 0.9 * len(published):
         assert int(diag["frames_dropped"]) > 0, diag
     assert float(diag["latency_ms_median"]) < AGE_BOUND_S * 1e3
