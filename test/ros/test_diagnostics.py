@@ -8,22 +8,11 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostics_status import status_of as _status
 
-from relformer_ros.ros.diagnostics import METHODS, FrameStats, diagnostic_status
+from relformer_ros.ros.diagnostics import METHODS, FrameStats
 from relformer_ros.ros.localizer_process import ros_args
 from relformer_ros.ros.stamped_history import StampedHistory
-
-
-def _status(stats: FrameStats, now: float) -> tuple[DiagnosticStatus, dict[str, str]]:
-    status = diagnostic_status(
-        stats.snapshot(now),
-        name="relformer_localizer: localization",
-        hardware_id="/relformer_localizer",
-        num_anchors=3,
-        image_topic="/image",
-        intrinsics="none",
-    )
-    return status, {kv.key: kv.value for kv in status.values}
 
 
 def test_refused_input_other_than_frames_is_counted_apart_with_the_last_error():

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostics_status import status_of as _status
 
-from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
+from relformer_ros.ros.diagnostics import FrameStats
 from relformer_ros.ros.frame_gaps import LARGE_FRAME_BYTES, PAUSE_S, WINDOW, FrameGaps
 
 PERIOD_NS = 33_333_333  # 30 Hz
@@ -90,18 +91,6 @@ def test_nothing_is_counted_before_the_period_is_known():
     _feed(gaps, [1, 2, 10, 11, 30])
     report = gaps.report()
     assert report.missing == 0 and report.period_s is None and not report.warn
-
-
-def _status(stats: FrameStats, now: float) -> tuple[DiagnosticStatus, dict[str, str]]:
-    status = diagnostic_status(
-        stats.snapshot(now),
-        name="relformer_localizer: localization",
-        hardware_id="/relformer_localizer",
-        num_anchors=3,
-        image_topic="/image",
-        intrinsics="none",
-    )
-    return status, {kv.key: kv.value for kv in status.values}
 
 
 def _stream(stats: FrameStats, indices, nbytes: int) -> None:
