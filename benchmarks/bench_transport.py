@@ -13,6 +13,9 @@ publisher's environment only. Both processes run on a private domain with
 profile of its own, image remapped onto the stream's topic) and reads its ``/diagnostics``: the
 frames its image subscription received, its ``frames_missing_estimate`` and its status message
 (about 2 min more, most of it the node's start).
+
+``--reliable`` runs the alternative instead: reliable publisher and reliable subscriber (the
+node with ``image_reliability: reliable``), on Fast DDS's defaults only (no profile).
 """
 
 from __future__ import annotations
@@ -127,12 +130,13 @@ class NodeWatch:
         rclpy.try_shutdown(context=self.context)
 
 
-def start_node(env: dict[str, str], log: pathlib.Path):
+def start_node(env: dict[str, str], log: pathlib.Path, reliable: bool):
     from relformer_ros.ros.image_stream import TOPIC
     from relformer_ros.ros.localizer_process import LocalizerProcess
 
     # stamps start at zero like a fresh camera clock: no age check
     params = {"threads": 1, "max_image_age_s": 0.0, "max_future_s": 0.0}
+    params["image_reliability"] = "reliable" if reliable else "best_effort"
     return LocalizerProcess(params, {"image": TOPIC}, env, log)
 
 
@@ -144,17 +148,18 @@ def stream(
     rate: float,
     profile: bool,
     watch: NodeWatch | None = None,
+    reliable: bool = False,
 ) -> Row:
     pub_env = fastdds_profile.large_images_env(env) if profile else env
     timeout = frames / rate + 30
     sub_code = (
         "import dataclasses, json; from relformer_ros.ros.image_stream import count_images; "
-        f"print(json.dumps(dataclasses.asdict(count_images({timeout}))))"
+        f"print(json.dumps(dataclasses.asdict(count_images({timeout}, {reliable}))))"
     )
     pub_code = (
         "import dataclasses, json; from relformer_ros.ros.image_stream import publish_images; "
         f"print(json.dumps(dataclasses.asdict(publish_images({width}, {height}, {frames}, "
-        f"{rate}, subscribers={1 if watch is None else 2}))))"
+        f"{rate}, subscribers={1 if watch is None else 2}, reliable_qos={reliable}))))"
     )
     before = watch.after(time.monotonic()) if watch is not None else None
     sub = subprocess.Popen([sys.executable, "-c", sub_code], env=env, stdout=subprocess.PIPE)
@@ -198,6 +203,9 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=300, help="frames per stream")
     parser.add_argument("--rate", type=float, default=30.0, help="publish rate (Hz)")
     parser.add_argument("--node", action="store_true", help="also count at relformer_localizer")
+    parser.add_argument(
+        "--reliable", action="store_true", help="reliable publisher and subscribers, no profile"
+    )
     args = parser.parse_args()
     domain = random.SystemRandom().randint(101, 200)
     env = base_env(domain)
@@ -209,12 +217,14 @@ def main() -> int:
             os.environ.update(
                 {k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")}
             )
-            node = start_node(env, pathlib.Path(tmp.name) / "node.log")
+            node = start_node(env, pathlib.Path(tmp.name) / "node.log", args.reliable)
             watch = NodeWatch()
             node.wait_for(lambda: watch.latest is not None, 180, "waiting for its /diagnostics")
         for width, height in SIZES:
-            for profile in (False, True):
-                row = stream(env, width, height, args.frames, args.rate, profile, watch)
+            for profile in (False,) if args.reliable else (False, True):
+                row = stream(
+                    env, width, height, args.frames, args.rate, profile, watch, args.reliable
+                )
                 print(
                     f"  {width}x{height} {'profile' if profile else 'defaults'}: "
                     f"{row.received}/{row.published} node {row.node_received} "
@@ -230,7 +240,8 @@ def main() -> int:
         tmp.cleanup()
     print(f"command: {' '.join([os.path.relpath(sys.executable), *sys.argv])}")
     print(f"CPU: {cpu_model()} ({os.cpu_count()} logical cores)")
-    print(f"best effort, rgb8, {args.rate:g} Hz, {args.frames} frames per stream, idle subscriber")
+    qos_name = "reliable (both sides)" if args.reliable else "best effort"
+    print(f"{qos_name}, rgb8, {args.rate:g} Hz, {args.frames} frames per stream, idle subscriber")
     print()
     if args.node:
         print(
@@ -245,6 +256,15 @@ def main() -> int:
                 f"{'yes' if r.profile else 'no'} | {r.received}/{r.published} | "
                 f"{r.node_received}/{r.published} | {r.node_missing} | {level}: "
                 f"{r.node_message[:90]} |"
+            )
+        return 0
+    if args.reliable:
+        print("| size | frame MB | reliable, Fast DDS defaults |")
+        print("|---|---:|---:|")
+        for r in rows:
+            print(
+                f"| {r.width}x{r.height} | {r.width * r.height * 3 / 1e6:.2f} | "
+                f"{r.received}/{r.published} ({r.share:.0%}) |"
             )
         return 0
     print("| size | frame MB | Fast DDS defaults | large-images profile (publisher) |")

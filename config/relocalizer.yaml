@@ -88,6 +88,11 @@ relformer_localizer:
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
+    # (read-only) reliability of the image, image/compressed, camera_info and depth
+    # subscriptions: best_effort (matches every publisher) or reliable (only reliable
+    # publishers, which then resend the lost fragments of large frames; a best-effort publisher
+    # sends nothing, reported in the log and /diagnostics).
+    image_reliability: best_effort
     # (read-only) depth image topic aligned with image (16UC1 millimetres or 32FC1 metres, e.g.
     # /camera/aligned_depth_to_color/image_raw): a frame auto_keyframe makes an anchor (or an
     # add_anchor call without depth) takes the depth image of its stamp (within

@@ -221,12 +221,17 @@ def _profile_hint() -> str:
         return PROFILE_FILE
 
 
-def _loss_message(gaps: GapReport, image_topic: str) -> str:
+def _loss_message(gaps: GapReport, image_topic: str, input_qos: str) -> str:
     message = (
         f"~{gaps.recent_missing} of {gaps.recent_expected} recent frames on {image_topic} "
         "missing (gaps in their stamps)"
     )
-    if gaps.large_frames:
+    if input_qos == "reliable":  # nothing is lost on the way: a history dropped them
+        message += (
+            ": over reliable QoS these are frames a history replaced before delivery (the "
+            "publisher or this node too busy for the rate)"
+        )
+    elif gaps.large_frames:
         message += (
             f": {gaps.frame_bytes / 1e6:.1f} MB frames over best effort; give the camera "
             f"driver's process FASTRTPS_DEFAULT_PROFILES_FILE={_profile_hint()} (README: "
@@ -245,6 +250,8 @@ def diagnostic_status(
     intrinsics: str,
     depth: str = "off",
     inference: str = "",
+    input_qos: str = "",
+    qos_problem: str = "",
 ) -> DiagnosticStatus:
     """The node's DiagnosticStatus: level and message say whether it localizes, and why not.
 
@@ -255,7 +262,9 @@ def diagnostic_status(
     ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
     anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
-    ``inference`` what runs the model (backend and precision).
+    ``inference`` what runs the model (backend and precision); ``input_qos`` the sensor inputs'
+    reliability, and ``qos_problem`` (also in the message while no image arrives) a publisher
+    whose QoS the inputs cannot match.
 
     ``frames_missing_estimate`` counts the frames missing between received stamps (the stream's
     period learnt from them); when ``WARN_SHARE`` of the recent ones are missing the level is
@@ -263,9 +272,11 @@ def diagnostic_status(
     """
     if snap.seconds_since_input is None:
         level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
+        message += f"; {qos_problem}" if qos_problem else ""
     elif snap.seconds_since_input > NO_INPUT_S:
         level = DiagnosticStatus.WARN
         message = f"no image on {image_topic} for {snap.seconds_since_input:.1f} s"
+        message += f"; {qos_problem}" if qos_problem else ""
     elif snap.last_localized is None:
         level = DiagnosticStatus.WARN
         message = "no frame processed yet" + (f" ({snap.last_error})" if snap.last_error else "")
@@ -279,7 +290,7 @@ def diagnostic_status(
         and snap.seconds_since_input is not None
         and snap.seconds_since_input <= NO_INPUT_S
     ):
-        loss = _loss_message(gaps, image_topic)
+        loss = _loss_message(gaps, image_topic, input_qos)
         message = loss if level == DiagnosticStatus.OK else f"{message}; {loss}"
         level = DiagnosticStatus.WARN
     values = {
@@ -287,6 +298,8 @@ def diagnostic_status(
         "reason": snap.last_reason,
         "anchors": str(num_anchors),
         "inference": inference,
+        "input_qos": input_qos,
+        "qos_problem": qos_problem,
         "input_rate_hz": _fmt(snap.input_rate_hz, 2),
         "processed_rate_hz": _fmt(snap.processed_rate_hz, 2),
         "output_rate_hz": _fmt(snap.output_rate_hz, 2),

@@ -1,5 +1,7 @@
-"""A synthetic best-effort image stream and a counting subscriber, one per process: the
-transport check behind ``benchmarks/bench_transport.py`` and the transport tests.
+"""A synthetic image stream and a counting subscriber, one per process: the transport check
+behind ``benchmarks/bench_transport.py`` and the transport tests. Both are best effort (what
+camera drivers offer), or with ``reliable_qos=True`` reliable (the node's
+``image_reliability: reliable``).
 
 ``publish_images`` sends ``count`` rgb8 frames of one size at a fixed rate, stamped like a
 camera from time zero (frame i at i / rate s); ``count_images`` counts the distinct stamps that
@@ -13,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
-from relformer_ros.ros.qos import LATCHED_QOS, best_effort
+from relformer_ros.ros.qos import LATCHED_QOS, best_effort, reliable
 
 TOPIC = "/transport_check/image"
 DONE_TOPIC = "/transport_check/done"
@@ -45,6 +47,7 @@ def publish_images(
     subscribers: int = 1,
     match_timeout_s: float = 10.0,
     linger_s: float = 0.5,
+    reliable_qos: bool = False,
 ) -> Published:
     """Wait (bounded) for ``subscribers`` subscriptions, publish ``count`` frames at
     ``rate_hz``, then announce the total on ``DONE_TOPIC`` (reliable, latched) and linger."""
@@ -57,7 +60,9 @@ def publish_images(
     rclpy.init(args=[], context=context)
     node = rclpy.create_node("transport_check_publisher", context=context)
     try:
-        pub = node.create_publisher(Image, TOPIC, STREAM_QOS)
+        pub = node.create_publisher(
+            Image, TOPIC, reliable(STREAM_QOS) if reliable_qos else STREAM_QOS
+        )
         done = node.create_publisher(UInt32, DONE_TOPIC, DONE_QOS)
         deadline = time.monotonic() + match_timeout_s
         while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
@@ -97,7 +102,7 @@ class Counted:
     published: int
 
 
-def count_images(timeout_s: float) -> Counted:
+def count_images(timeout_s: float, reliable_qos: bool = False) -> Counted:
     """Count distinct frames on ``TOPIC`` until the publisher announces its total (then a short
     grace period) or ``timeout_s`` passes."""
     import rclpy
@@ -115,7 +120,7 @@ def count_images(timeout_s: float) -> Counted:
             Image,
             TOPIC,
             lambda m: seen.add((m.header.stamp.sec, m.header.stamp.nanosec)),
-            COUNT_QOS,
+            reliable(COUNT_QOS) if reliable_qos else COUNT_QOS,
         )
         node.create_subscription(UInt32, DONE_TOPIC, lambda m: announced.append(m.data), DONE_QOS)
         executor = SingleThreadedExecutor(context=context)

@@ -33,8 +33,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import qos_policy_name_from_kind
 from rclpy.signals import SignalHandlerOptions
 from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
@@ -180,25 +182,13 @@ class LocalizerNode(Node):
         self._mailbox: Mailbox[Frame] = Mailbox()
         self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
 
-        self.create_subscription(
-            Image, "image", self._on_image, qos.SENSOR_QOS, callback_group=self._input_group
-        )
+        self._sensor_qos = qos.sensor_qos(s.image_reliability)
+        self._qos_problems: dict[str, str] = {}
+        self._subscribe_sensor(Image, "image", self._on_image)
         self._image_topic = self.resolve_topic_name("image")
         if s.use_compressed:
-            self.create_subscription(
-                CompressedImage,
-                "image/compressed",
-                self._on_compressed,
-                qos.SENSOR_QOS,
-                callback_group=self._input_group,
-            )
-        self.create_subscription(
-            CameraInfo,
-            "camera_info",
-            self._on_camera_info,
-            qos.SENSOR_QOS,
-            callback_group=self._input_group,
-        )
+            self._subscribe_sensor(CompressedImage, "image/compressed", self._on_compressed)
+        self._subscribe_sensor(CameraInfo, "camera_info", self._on_camera_info)
         self.create_subscription(
             PoseStamped,
             "anchor_pose",
@@ -208,13 +198,7 @@ class LocalizerNode(Node):
         )
         self._depth_topic = ""
         if s.depth_topic:
-            self.create_subscription(
-                Image,
-                s.depth_topic,
-                self._on_depth,
-                qos.SENSOR_QOS,
-                callback_group=self._input_group,
-            )
+            self._subscribe_sensor(Image, s.depth_topic, self._on_depth)
             self._depth_topic = self.resolve_topic_name(s.depth_topic)
         for srv_type, name, handler in (
             (AddAnchor, "add_anchor", self._srv_add_anchor),
@@ -237,6 +221,31 @@ class LocalizerNode(Node):
             + (" and its /compressed" if s.use_compressed else "")
             + (f", depth on {self._depth_topic}" if self._depth_topic else "")
             + f"; geometry.mode {s.geometry.mode} ({s.geometry.features} features)"
+        )
+
+    def _subscribe_sensor(self, msg_type: Any, topic: str, callback: Callable) -> None:
+        """A sensor input with the image_reliability QoS; a publisher it cannot match (a best
+        effort one when reliable is asked for) is logged and named in /diagnostics."""
+        name = self.resolve_topic_name(topic)
+
+        def incompatible(info: QoSRequestedIncompatibleQoSInfo) -> None:
+            policy = qos_policy_name_from_kind(info.last_policy_kind)
+            problem = (
+                f"a publisher on {name} offers QoS incompatible with image_reliability "
+                f"'{self.settings.image_reliability}' (the {policy} policy; "
+                f"{info.total_count} such offers so far): it sends this node nothing"
+            )
+            with self._frame_lock:
+                self._qos_problems[name] = problem
+            self._warn_input(problem)
+
+        self.create_subscription(
+            msg_type,
+            topic,
+            callback,
+            self._sensor_qos,
+            callback_group=self._input_group,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible),
         )
 
     # -- start-up and shutdown ---------------------------------------------------------------
@@ -598,6 +607,7 @@ class LocalizerNode(Node):
         with self._frame_lock:
             intrinsics = _describe(self._intrinsics)
             counts = dict(self._depth_counts)
+            qos_problem = "; ".join(self._qos_problems.values())
         depth = "off"
         if self._depth_topic:
             depth = (
@@ -613,6 +623,8 @@ class LocalizerNode(Node):
             intrinsics=intrinsics,
             depth=depth,
             inference=self._inference,
+            input_qos=self.settings.image_reliability,
+            qos_problem=qos_problem,
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -36,6 +36,7 @@ from relformer_ros.localizer.geometric.config import Backend, GeometryConfig, Mo
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.model.inference import BACKENDS, PRECISIONS
 from relformer_ros.models import default_model_path
+from relformer_ros.ros.qos import SENSOR_RELIABILITIES
 
 Value = bool | int | float | str | tuple[float, ...]
 
@@ -353,6 +354,17 @@ SPECS: tuple[Spec, ...] = (
         read_only=True,
     ),
     Spec(
+        "image_reliability",
+        "best_effort",
+        "Reliability of the image, image/compressed, camera_info and depth subscriptions. "
+        "best_effort matches every publisher (what camera drivers offer); reliable matches only "
+        "reliable publishers, whose lost fragments of a large frame are then resent (an "
+        "alternative to the Fast DDS large-images profile), and a best-effort publisher then "
+        "sends nothing (reported in the log and /diagnostics).",
+        read_only=True,
+        choices=SENSOR_RELIABILITIES,
+    ),
+    Spec(
         "depth_topic",
         "",
         "Depth image topic aligned with image (16UC1 millimetres or 32FC1 metres, e.g. "
@@ -634,6 +646,7 @@ class NodeSettings:
     anchor_directory: str
     save_on_shutdown: bool
     use_compressed: bool
+    image_reliability: str
     depth_topic: str
     geometry: GeometryConfig
 

@@ -19,6 +19,32 @@ def best_effort(depth: int) -> QoSProfile:
 # so never block or retransmit. Best effort also accepts reliable publishers (cameras, bag play).
 SENSOR_QOS = best_effort(1)
 
+# The sensor inputs' reliabilities (the node's image_reliability parameter).
+SENSOR_RELIABILITIES = ("best_effort", "reliable")
+
+
+def reliable(profile: QoSProfile) -> QoSProfile:
+    """``profile`` with reliable delivery (history, depth and durability kept)."""
+    return QoSProfile(
+        history=profile.history,
+        depth=profile.depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=profile.durability,
+    )
+
+
+def sensor_qos(reliability: str) -> QoSProfile:
+    """The sensor inputs' profile: ``SENSOR_QOS``, or with ``"reliable"`` the same keep-last-1
+    history delivered reliably. Reliable lets a reliable publisher resend the lost fragments of
+    a large frame (no Fast DDS profile needed), but it matches only reliable publishers: a
+    best-effort camera driver is then refused by DDS (incompatible QoS) and sends nothing."""
+    if reliability not in SENSOR_RELIABILITIES:
+        raise ValueError(
+            f"reliability {reliability!r} is not one of {', '.join(SENSOR_RELIABILITIES)}"
+        )
+    return SENSOR_QOS if reliability == "best_effort" else reliable(SENSOR_QOS)
+
+
 # Pose outputs and anchor_pose inputs: low rate and each one counts (evaluators, fusion), so
 # deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
 POSE_QOS = QoSProfile(

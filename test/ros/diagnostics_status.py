@@ -7,8 +7,11 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 
 
-def status_of(stats: FrameStats, now: float) -> tuple[DiagnosticStatus, dict[str, str]]:
-    """(the status, its values by key) of ``stats`` at time ``now``."""
+def status_of(
+    stats: FrameStats, now: float, **extra: str
+) -> tuple[DiagnosticStatus, dict[str, str]]:
+    """(the status, its values by key) of ``stats`` at time ``now`` (``extra``: further
+    keyword arguments of ``diagnostic_status``)."""
     status = diagnostic_status(
         stats.snapshot(now),
         name="relformer_localizer: localization",
@@ -16,5 +19,6 @@ def status_of(stats: FrameStats, now: float) -> tuple[DiagnosticStatus, dict[str
         num_anchors=3,
         image_topic="/image",
         intrinsics="none",
+        **extra,
     )
     return status, {kv.key: kv.value for kv in status.values}

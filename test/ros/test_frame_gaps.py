@@ -130,3 +130,23 @@ def test_small_frames_missing_warn_without_the_profile_and_a_full_stream_stays_o
     status, values = _status(stats, 300 * PERIOD_NS / 1e9 + 0.1)
     assert status.level == DiagnosticStatus.OK and status.message == "localized (absolute)"
     assert values["frames_missing_estimate"] == "0"
+
+
+def test_over_reliable_inputs_missing_frames_are_blamed_on_a_history_not_the_transport():
+    stats = FrameStats()
+    rng = np.random.default_rng(4)
+    kept = [i for i in range(1, 301) if i < 20 or rng.random() < 0.5]
+    _stream(stats, kept, VGA)
+    now = kept[-1] * PERIOD_NS / 1e9 + 0.1
+    status, values = _status(stats, now, input_qos="reliable")
+    assert status.level == DiagnosticStatus.WARN and "missing" in status.message
+    assert "over reliable QoS" in status.message and "fastdds_large_images" not in status.message
+    assert values["input_qos"] == "reliable" and values["qos_problem"] == ""
+
+
+def test_a_publisher_the_inputs_cannot_match_is_named_while_no_image_arrives():
+    problem = "a publisher on /image offers QoS incompatible with image_reliability 'reliable'"
+    status, values = _status(FrameStats(), 1.0, input_qos="reliable", qos_problem=problem)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == f"no image received yet on /image; {problem}"
+    assert values["qos_problem"] == problem

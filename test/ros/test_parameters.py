@@ -47,6 +47,7 @@ READ_ONLY = {
     "anchor_file",
     "anchor_directory",
     "use_compressed",
+    "image_reliability",
     "depth_topic",
     # anchors are extracted with them
     "geometry.features",
