@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# One-command setup: .venv with pinned dependencies, relformer_interfaces built from the ROS
-# wheels into it, and relformer_ros installed in editable mode. Idempotent: with nothing
-# changed, a second run only checks the stamp and returns in seconds.
+# One-command setup: .venv with pinned dependencies, the interface packages (relformer_interfaces,
+# tf2_msgs) built from the ROS wheels into it, and relformer_ros installed in editable mode.
+# Idempotent: with nothing changed, a second run only checks the stamp and returns in seconds.
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -32,7 +32,7 @@ inputs_hash() {
 }
 # The import checks run with -P from / so they see what is installed in the venv, not the
 # relformer_ros folder of the current directory.
-imports_ok() { (cd / && "$venv/bin/python" -P -c 'import rclpy, relformer_interfaces.srv, relformer_ros'); }
+imports_ok() { (cd / && "$venv/bin/python" -P -c 'import rclpy, relformer_interfaces.srv, tf2_msgs.msg, relformer_ros'); }
 want="$(inputs_hash)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/python" ] \
    && imports_ok 2>/dev/null; then
@@ -76,26 +76,32 @@ fi
 log "patching the ROS wheels' CMake exports for this Python"
 "$py" scripts/patch_wheel_cmake.py "$venv"
 
-log "building relformer_interfaces into the venv"
-build="$venv/build/relformer_interfaces"
-rm -rf "$build"
-mkdir -p "$build"
-(
-  export AMENT_PREFIX_PATH="$venv" VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH"
-  cmake -S interfaces/relformer_interfaces -B "$build" \
-    -DCMAKE_BUILD_TYPE=Release \
-    -DCMAKE_PREFIX_PATH="$venv" -DCMAKE_INSTALL_PREFIX="$venv" \
-    -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF >"$build/configure.log" 2>&1 \
-    || { tail -n 40 "$build/configure.log" >&2; exit 1; }
-  cmake --build "$build" -j "$(nproc)" >"$build/build.log" 2>&1 \
-    || { tail -n 40 "$build/build.log" >&2; exit 1; }
-  cmake --install "$build" >"$build/install.log" 2>&1 \
-    || { tail -n 40 "$build/install.log" >&2; exit 1; }
-)
+# The interface packages: our own, and tf2_msgs/TFMessage, which the wheels lack (an exact copy
+# of ROS's: same type hash, so real tf2 peers interoperate).
+build_interfaces() {
+  local pkg="$1" build="$venv/build/$1"
+  log "building $pkg into the venv"
+  rm -rf "$build"
+  mkdir -p "$build"
+  (
+    export AMENT_PREFIX_PATH="$venv" VIRTUAL_ENV="$venv" PATH="$venv/bin:$PATH"
+    cmake -S "interfaces/$pkg" -B "$build" \
+      -DCMAKE_BUILD_TYPE=Release \
+      -DCMAKE_PREFIX_PATH="$venv" -DCMAKE_INSTALL_PREFIX="$venv" \
+      -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF >"$build/configure.log" 2>&1 \
+      || { tail -n 40 "$build/configure.log" >&2; exit 1; }
+    cmake --build "$build" -j "$(nproc)" >"$build/build.log" 2>&1 \
+      || { tail -n 40 "$build/build.log" >&2; exit 1; }
+    cmake --install "$build" >"$build/install.log" 2>&1 \
+      || { tail -n 40 "$build/install.log" >&2; exit 1; }
+  ) || exit 1
+}
+build_interfaces tf2_msgs
+build_interfaces relformer_interfaces
 
 log "installing relformer_ros (editable)"
 pip_install --no-deps --no-build-isolation -e .
-imports_ok || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces and relformer_ros" >&2; exit 1; }
+imports_ok || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces, tf2_msgs and relformer_ros" >&2; exit 1; }
 
 echo "$want" >"$stamp"
 log "done ($venv)"

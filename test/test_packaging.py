@@ -147,7 +147,7 @@ def test_colcon_builds_both_packages(tmp_path):
     ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "2 packages finished" in proc.stdout
+    assert "3 packages finished" in proc.stdout
 
     install = tmp_path / "install"
     share = install / "relformer_ros" / "share"
@@ -163,9 +163,13 @@ def test_colcon_builds_both_packages(tmp_path):
         p.name for p in lib.iterdir()
     }
     srv_dir = install / "relformer_interfaces/share/relformer_interfaces/srv"
-    assert {"AddAnchor.srv", "RemoveAnchor.srv", "SaveAnchors.srv", "LoadAnchors.srv"} <= {
-        p.name for p in srv_dir.iterdir()
-    }
+    assert {
+        "AddAnchor.srv",
+        "RemoveAnchor.srv",
+        "SaveAnchors.srv",
+        "LoadAnchors.srv",
+        "Localize.srv",
+    } <= {p.name for p in srv_dir.iterdir()}
 
     # The colcon-built interface package imports on its own (not the venv's copy).
     site = next((install / "relformer_interfaces" / "lib").glob("python3*/site-packages"))

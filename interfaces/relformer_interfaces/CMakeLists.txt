@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/RemoveAnchor.srv"
   "srv/SaveAnchors.srv"
   "srv/LoadAnchors.srv"
+  "srv/Localize.srv"
   DEPENDENCIES geometry_msgs sensor_msgs std_msgs
 )
 

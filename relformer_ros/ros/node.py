@@ -39,7 +39,7 @@ from rclpy.node import Node
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.signals import SignalHandlerOptions
 from relformer_interfaces.msg import LocalizationInfo
-from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -166,6 +166,8 @@ class LocalizerNode(Node):
         self._repeats: dict[str, tuple[float, int]] = {}
         self._repeats_lock = threading.Lock()
         self._markers_lock = threading.Lock()
+        # one frame at a time through the localizer: the stream's worker or a localize call
+        self._localize_lock = threading.Lock()
 
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
@@ -206,6 +208,7 @@ class LocalizerNode(Node):
             (Trigger, "clear_anchors", self._srv_clear_anchors),
             (SaveAnchors, "save_anchors", self._srv_save_anchors),
             (LoadAnchors, "load_anchors", self._srv_load_anchors),
+            (Localize, "localize", self._srv_localize),
         ):
             self.create_service(
                 srv_type, name, self._guarded(name, handler), callback_group=self._service_group
@@ -505,7 +508,8 @@ class LocalizerNode(Node):
     # -- the worker thread -------------------------------------------------------------------
     def _process(self, frame: Frame) -> None:
         try:
-            result = self.localizer.localize(frame.rgb, frame.intrinsics, frame.stamp_ns)
+            with self._localize_lock:
+                result = self.localizer.localize(frame.rgb, frame.intrinsics, frame.stamp_ns)
         except ImageError as e:
             self._reject("image", str(e))
             return
@@ -782,6 +786,54 @@ class LocalizerNode(Node):
         self._publish_markers()
         res.success, res.message = True, f"loaded {n} anchors from {path}"
         self._log.info(res.message)
+
+    def _request_camera(self, info: CameraInfo, frame: Frame) -> Intrinsics | None:
+        """The intrinsics of a localize request: its camera_info, else the frame's own."""
+        if info.width == 0 or info.height == 0 or not any(info.k):
+            return frame.intrinsics
+        try:
+            intr = conversions.camera_info_to_intrinsics(info)
+        except ConversionError as e:
+            raise ConversionError(f"request camera_info: {e}") from None
+        if (intr.width, intr.height) != (frame.rgb.shape[1], frame.rgb.shape[0]):
+            raise ConversionError(
+                f"request camera_info is {intr.width}x{intr.height}, the image "
+                f"{frame.rgb.shape[1]}x{frame.rgb.shape[0]}"
+            )
+        return intr
+
+    def _srv_localize(self, req: Localize.Request, res: Localize.Response) -> None:
+        res.success = False
+        try:
+            frame, source = self._request_frame(req.image)
+            intr = self._request_camera(req.camera_info, frame)
+            with self._localize_lock:  # waits for the stream's frame in progress, if any
+                result = self.localizer.localize(frame.rgb, intr, frame.stamp_ns)
+        except (ConversionError, ImageError) as e:
+            res.message = str(e)
+            return
+        res.anchor_ids = [int(i) for i in result.anchor_ids]
+        res.similarities = [float(v) for v in result.similarities]
+        if not isinstance(result, Localized):
+            res.message = f"not localized: {result.reason}"
+            return
+        try:
+            res.pose = conversions.matrix_to_pose_with_covariance(
+                result.world_from_cam,
+                result.covariance,
+                result.frame_id,
+                conversions.ns_to_time(result.stamp_ns),
+            )
+        except ConversionError as e:  # a degenerate pose: refused like the stream's
+            res.message = f"not localized: pose not representable: {e}"
+            return
+        res.success, res.method = True, result.method
+        res.num_inliers, res.num_matches = result.num_inliers, result.num_matches
+        res.geometric_reason = result.geometric_reason
+        res.message = (
+            f"localized ({result.method}) the {source} image {frame.rgb.shape[1]}x"
+            f"{frame.rgb.shape[0]}, intrinsics {_describe(intr)}"
+        )
 
 
 def run(args: Sequence[str] | None = None) -> int:

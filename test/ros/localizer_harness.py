@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.executors import MultiThreadedExecutor
 from relformer_interfaces.msg import LocalizationInfo
-from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -40,6 +40,7 @@ SERVICES = {
     "clear_anchors": Trigger,
     "save_anchors": SaveAnchors,
     "load_anchors": LoadAnchors,
+    "localize": Localize,
 }
 
 

@@ -22,7 +22,7 @@ import time
 import numpy as np
 import pytest
 from localizer_harness import Client, NodeProcess, module_ros_env
-from relformer_interfaces.srv import RemoveAnchor, SaveAnchors
+from relformer_interfaces.srv import Localize, RemoveAnchor, SaveAnchors
 
 from relformer_ros.bags import layout, messages
 from relformer_ros.bags.baseline import retrieval_baseline
@@ -204,6 +204,63 @@ def test_query_pass_is_localized_in_the_map_frame_at_the_input_stamps(running, s
     )
     assert np.median(rot_err) < ROTATION_BOUND_DEG
     assert np.median(pos_err) < POSITION_BOUND_M
+
+
+def test_localize_answers_while_the_stream_runs(running, scene, mapped):
+    _, client, _ = running
+    images, poses, intr = scene
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream():
+        k = 0
+        while streaming.is_set():
+            client.publish_frame(images[1 + 2 * (k % (FRAMES // 2))], time.time_ns(), intr)
+            k += 1
+            time.sleep(PERIOD_S)
+
+    before = client.wait_for_diagnostics(lambda d: True)
+    streamer = threading.Thread(target=stream)
+    streamer.start()
+    answers = []
+    try:
+        for i in range(1, FRAMES, 6):
+            req = Localize.Request()
+            req.image = conversions.rgb_to_image(images[i], 1000 + i, "cam")
+            req.camera_info = conversions.intrinsics_to_camera_info(intr, 1000 + i, "cam")
+            answers.append((i, client.call("localize", req)[0]))
+        latest, _ = client.call("localize", Localize.Request())
+        wrong = Localize.Request()
+        wrong.image = conversions.rgb_to_image(images[1], 7, "cam")
+        wrong.camera_info = conversions.intrinsics_to_camera_info(intr.scaled(320, 240), 7, "cam")
+        refused, _ = client.call("localize", wrong)
+    finally:
+        streaming.clear()
+        streamer.join()
+    after = client.wait_for_diagnostics(_idle, newer_than=time.monotonic())
+    ok = [(i, r) for i, r in answers if r.success]
+    print(f"\nlocalize: {len(ok)}/{len(answers)} localized; latest: {latest.message}")
+    assert len(ok) >= 0.8 * len(answers), [r.message for _, r in answers]
+    for i, r in ok:
+        assert r.method in METHODS and r.message.startswith(f"localized ({r.method}) the request")
+        assert (
+            r.pose.header.frame_id == MAP
+            and conversions.time_to_ns(r.pose.header.stamp) == 1000 + i
+        )
+        est = conversions.pose_to_matrix(r.pose.pose.pose)
+        assert np.linalg.norm(est[:3, 3] - poses[i][:3, 3]) < POSITION_BOUND_M
+        assert rotation_error_deg(est[:3, :3], poses[i][:3, :3]) < ROTATION_BOUND_DEG
+        cov = np.asarray(r.pose.pose.covariance).reshape(6, 6)
+        assert np.all(np.diag(cov) > 0) and len(r.anchor_ids) == len(r.similarities) > 0
+    assert latest.success and "the latest image" in latest.message, latest.message
+    assert not refused.success and "request camera_info is 320x240, the image 160x120" in (
+        refused.message
+    )
+    # the stream went on meanwhile, and localize answers were not published as the stream's
+    assert int(after["frames_localized"]) > int(before["frames_localized"])
+    with client._lock:
+        published = {conversions.time_to_ns(m.header.stamp) for _, m in client.poses}
+    assert not published & {1000 + i for i, _ in answers}
 
 
 def test_a_30hz_stream_never_queues_and_services_are_not_blocked_by_inference(
