@@ -88,6 +88,16 @@ relformer_localizer:
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
+    # (read-only) publish map_frame -> odom_frame on /tf after every fix (as AMCL): the fix
+    # composed with odom_frame -> camera at the image stamp (from /tf, /tf_static), republished
+    # at tf_broadcast_rate_hz; without that transform nothing is published (see /diagnostics).
+    publish_tf: true
+    # (read-only) the odometry frame (REP 105).
+    odom_frame: odom
+    # (read-only) rate of map -> odom republishing, Hz (0: only at each fix).
+    tf_broadcast_rate_hz: 20.0
+    # map -> odom is stamped now + this, so listeners use it until the next broadcast, seconds.
+    transform_tolerance_s: 0.1
     # (read-only) reliability of the image, image/compressed, camera_info and depth
     # subscriptions: best_effort (matches every publisher) or reliable (only reliable
     # publishers, which then resend the lost fragments of large frames; a best-effort publisher

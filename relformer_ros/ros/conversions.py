@@ -41,6 +41,8 @@ from geometry_msgs.msg import (
     PoseWithCovariance,
     PoseWithCovarianceStamped,
     Quaternion,
+    TransformStamped,
+    Vector3,
 )
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_msgs.msg import Header
@@ -531,3 +533,27 @@ def matrix_to_pose_with_covariance(
     body = PoseWithCovariance(pose=matrix_to_pose(world_from_cam))
     body.covariance = cov.reshape(36)
     return PoseWithCovarianceStamped(header=_header(stamp, frame_id), pose=body)
+
+
+def transform_to_matrix(msg: TransformStamped) -> np.ndarray:
+    """(4, 4) parent_from_child of a ``geometry_msgs/TransformStamped`` (validated like a
+    pose: finite, a non-zero quaternion)."""
+    t, q = msg.transform.translation, msg.transform.rotation
+    try:
+        return bag_messages.pose_from_xyzw((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+    except ValueError as exc:
+        raise ConversionError(
+            f"transform {msg.header.frame_id!r} -> {msg.child_frame_id!r}: {exc}"
+        ) from exc
+
+
+def matrix_to_transform_stamped(
+    parent_from_child: Any, parent: str, child: str, stamp: Time | int
+) -> TransformStamped:
+    """A ``geometry_msgs/TransformStamped`` of a (4, 4) pose, as TF publishes it."""
+    pose = matrix_to_pose(parent_from_child)
+    msg = TransformStamped(header=_header(stamp, parent), child_frame_id=child)
+    p, o = pose.position, pose.orientation
+    msg.transform.translation = Vector3(x=p.x, y=p.y, z=p.z)
+    msg.transform.rotation = o
+    return msg

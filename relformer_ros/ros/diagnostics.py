@@ -250,6 +250,7 @@ def diagnostic_status(
     intrinsics: str,
     depth: str = "off",
     inference: str = "",
+    tf: str = "off",
     input_qos: str = "",
     qos_problem: str = "",
 ) -> DiagnosticStatus:
@@ -262,9 +263,10 @@ def diagnostic_status(
     ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
     anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
-    ``inference`` what runs the model (backend and precision); ``input_qos`` the sensor inputs'
-    reliability, and ``qos_problem`` (also in the message while no image arrives) a publisher
-    whose QoS the inputs cannot match.
+    ``inference`` what runs the model (backend and precision); ``tf`` the map -> odom
+    correction (its fix and age, or why none; ``off`` without publish_tf); ``input_qos`` the
+    sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
+    arrives) a publisher whose QoS the inputs cannot match.
 
     ``frames_missing_estimate`` counts the frames missing between received stamps (the stream's
     period learnt from them); when ``WARN_SHARE`` of the recent ones are missing the level is
@@ -298,6 +300,7 @@ def diagnostic_status(
         "reason": snap.last_reason,
         "anchors": str(num_anchors),
         "inference": inference,
+        "tf": tf,
         "input_qos": input_qos,
         "qos_problem": qos_problem,
         "input_rate_hz": _fmt(snap.input_rate_hz, 2),

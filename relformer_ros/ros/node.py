@@ -61,6 +61,7 @@ from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.log_bridge import package_logging_to
+from relformer_ros.ros.map_odom import MapOdomBroadcaster
 from relformer_ros.ros.markers import anchor_markers
 from relformer_ros.ros.parameters import (
     SPECS_BY_NAME,
@@ -107,13 +108,15 @@ class Frame:
     """A converted camera frame waiting to be localized.
 
     rgb: (H, W, 3) uint8; stamp_ns: the image header stamp; intrinsics: from the latest
-    camera_info (None before any); received: monotonic arrival time, seconds.
+    camera_info (None before any); received: monotonic arrival time, seconds; frame_id: the
+    image header's (the camera's optical frame).
     """
 
     rgb: np.ndarray
     stamp_ns: int
     intrinsics: Intrinsics | None
     received: float
+    frame_id: str = ""
 
 
 def _describe(intr: Intrinsics | None) -> str:
@@ -202,6 +205,17 @@ class LocalizerNode(Node):
         if s.depth_topic:
             self._subscribe_sensor(Image, s.depth_topic, self._on_depth)
             self._depth_topic = self.resolve_topic_name(s.depth_topic)
+        self._map_odom: MapOdomBroadcaster | None = None
+        if s.publish_tf:
+            self._map_odom = MapOdomBroadcaster(
+                self,
+                s.map_frame,
+                s.odom_frame,
+                s.tf_broadcast_rate_hz,
+                lambda: self.settings.transform_tolerance_s,
+                self._timer_group,
+                self._warn_input,
+            )
         for srv_type, name, handler in (
             (AddAnchor, "add_anchor", self._srv_add_anchor),
             (RemoveAnchor, "remove_anchor", self._srv_remove_anchor),
@@ -423,7 +437,7 @@ class LocalizerNode(Node):
             self._reject(what, str(e))
             return
         with self._frame_lock:
-            frame = Frame(rgb, stamp_ns, self._intrinsics, now)
+            frame = Frame(rgb, stamp_ns, self._intrinsics, now, header.frame_id)
             self._latest = frame
         if self._mailbox.put(frame):
             self.stats.on_dropped()
@@ -514,7 +528,8 @@ class LocalizerNode(Node):
             self._reject("image", str(e))
             return
         if isinstance(result, Localized):
-            self._publish_pose(result)
+            if self._publish_pose(result) and self._map_odom is not None:
+                self._map_odom.on_fix(result.world_from_cam, frame.frame_id, result.stamp_ns)
             latency_ms = (time.monotonic() - frame.received) * 1e3
             inference = result.timings_ms.get("total")
             self.stats.on_processed(
@@ -535,7 +550,8 @@ class LocalizerNode(Node):
         if self.settings.auto_keyframe:
             self._maybe_add_keyframe(frame)
 
-    def _publish_pose(self, result: Localized) -> None:
+    def _publish_pose(self, result: Localized) -> bool:
+        """Publish the pose and its covariance; False when they could not be."""
         frame_id, stamp = result.frame_id, conversions.ns_to_time(result.stamp_ns)
         try:
             pose = conversions.matrix_to_pose_stamped(result.world_from_cam, frame_id, stamp)
@@ -544,9 +560,10 @@ class LocalizerNode(Node):
             )
         except ConversionError as e:  # a degenerate fused pose: better nothing than garbage
             self._warn_input(f"pose not published: {e}")
-            return
+            return False
         self._pose_pub.publish(pose)
         self._pose_cov_pub.publish(cov)
+        return True
 
     def _publish_info(self, result: Localized | NotLocalized, inference_ms: float | None) -> None:
         msg = LocalizationInfo(localized=result.localized)
@@ -627,6 +644,7 @@ class LocalizerNode(Node):
             intrinsics=intrinsics,
             depth=depth,
             inference=self._inference,
+            tf="off" if self._map_odom is None else self._map_odom.describe(),
             input_qos=self.settings.image_reliability,
             qos_problem=qos_problem,
         )
@@ -673,7 +691,7 @@ class LocalizerNode(Node):
             intr = self._intrinsics
         if intr is not None and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
             intr = None  # not from the camera of camera_info
-        return Frame(rgb, stamp_ns, intr, time.monotonic()), "request"
+        return Frame(rgb, stamp_ns, intr, time.monotonic(), image.header.frame_id), "request"
 
     def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
         s = self.settings

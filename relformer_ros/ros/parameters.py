@@ -354,6 +354,36 @@ SPECS: tuple[Spec, ...] = (
         read_only=True,
     ),
     Spec(
+        "publish_tf",
+        True,
+        "Publish map_frame -> odom_frame on /tf after every fix, as AMCL does: the fix composed "
+        "with the odom_frame -> camera transform at the image's stamp (from /tf and /tf_static), "
+        "republished at tf_broadcast_rate_hz. Without that transform nothing is published "
+        "(/diagnostics says why).",
+        read_only=True,
+    ),
+    Spec(
+        "odom_frame",
+        "odom",
+        "The odometry frame of map_frame -> odom_frame (REP 105).",
+        read_only=True,
+        non_empty=True,
+    ),
+    Spec(
+        "tf_broadcast_rate_hz",
+        20.0,
+        "Rate at which the latest map -> odom is republished, Hz (0: only at each fix).",
+        bounds=(0.0, 1000.0),
+        read_only=True,
+    ),
+    Spec(
+        "transform_tolerance_s",
+        0.1,
+        "map -> odom is stamped this far in the future (now + tolerance), so listeners can use "
+        "it until the next broadcast, seconds.",
+        bounds=(0.0, 10.0),
+    ),
+    Spec(
         "image_reliability",
         "best_effort",
         "Reliability of the image, image/compressed, camera_info and depth subscriptions. "
@@ -646,6 +676,10 @@ class NodeSettings:
     anchor_directory: str
     save_on_shutdown: bool
     use_compressed: bool
+    publish_tf: bool
+    odom_frame: str
+    tf_broadcast_rate_hz: float
+    transform_tolerance_s: float
     image_reliability: str
     depth_topic: str
     geometry: GeometryConfig

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from localizer_harness import Client, NodeProcess, module_ros_env
 from relformer_interfaces.srv import Localize, RemoveAnchor, SaveAnchors
+from tf2_msgs.msg import TFMessage
 
 from relformer_ros.bags import layout, messages
 from relformer_ros.bags.baseline import retrieval_baseline
@@ -44,7 +45,7 @@ from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import read_anchor_file
 from relformer_ros.models import default_model_path
-from relformer_ros.ros import conversions
+from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.bag_player import Player, PlayOptions
 from relformer_ros.ros.diagnostics import METHODS
 
@@ -261,6 +262,79 @@ def test_localize_answers_while_the_stream_runs(running, scene, mapped):
     with client._lock:
         published = {conversions.time_to_ns(m.header.stamp) for _, m in client.poses}
     assert not published & {1000 + i for i, _ in answers}
+
+
+def _yaw_pose(yaw_deg: float, t) -> np.ndarray:
+    a = np.deg2rad(yaw_deg)
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    T[:3, 3] = t
+    return T
+
+
+def test_map_to_odom_on_tf_corrects_the_odometry_drift(running, scene, mapped):
+    """Odometry that drifts (odom -> base_link on /tf) and a static base_link -> camera: the
+    node's map -> odom, composed with them, is its camera pose, and undoes the drift."""
+    _, client, _ = running
+    images, poses, intr = scene
+    camera = "camera_optical_frame"  # Client.publish_frame's frame_id
+    base_from_cam = _yaw_pose(-90.0, [0.2, 0.0, 0.5]) @ _yaw_pose(0.0, [0, 0, 0])
+    tf_pub = client.node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
+    static_pub = client.node.create_publisher(TFMessage, "/tf_static", qos.TF_STATIC_QOS)
+    received: list[tuple[float, TFMessage]] = []
+    client.node.create_subscription(
+        TFMessage, "/tf", lambda m: received.append((time.monotonic(), m)), qos.TF_QOS
+    )
+    static_pub.publish(
+        TFMessage(
+            transforms=[
+                conversions.matrix_to_transform_stamped(base_from_cam, "base_link", camera, 0)
+            ]
+        )
+    )
+    time.sleep(0.5)
+    odom_from_base, fixes = {}, {}
+    for k, i in enumerate(range(1, FRAMES, 2)):
+        odom_from_map = _yaw_pose(0.5 * k, [0.05 * k, -0.02 * k, 0.0])  # the drift grows
+        stamp = time.time_ns()
+        odom_from_base[stamp] = odom_from_map @ poses[i] @ np.linalg.inv(base_from_cam)
+        t = conversions.matrix_to_transform_stamped(
+            odom_from_base[stamp], "odom", "base_link", stamp
+        )
+        tf_pub.publish(TFMessage(transforms=[t]))
+        client.publish_frame(images[i], stamp, intr)
+        client.wait_until(lambda stamp=stamp: stamp in client.pose_stamps(), 3.0, "a pose")
+        fixes[stamp] = i
+    time.sleep(0.3)
+    with client._lock:
+        last_pose = max(client.poses, key=lambda p: conversions.time_to_ns(p[1].header.stamp))[1]
+    mine = [
+        (t, tr)
+        for t, m in received
+        for tr in m.transforms
+        if (tr.header.frame_id, tr.child_frame_id) == (MAP, "odom")
+    ]
+    assert mine, "no map -> odom on /tf"
+    last_stamp = conversions.time_to_ns(last_pose.header.stamp)
+    map_from_odom = conversions.transform_to_matrix(mine[-1][1])
+    est, _, _ = conversions.pose_stamped_to_matrix(last_pose, expected_frame=MAP)
+    composed = map_from_odom @ odom_from_base[last_stamp] @ base_from_cam
+    assert np.allclose(composed, est, atol=1e-6), composed - est
+    # the drift undone: odometry alone is off by metres and degrees, corrected it is the truth
+    truth = poses[fixes[last_stamp]]
+    raw = odom_from_base[last_stamp] @ base_from_cam
+    raw_m, fixed_m = (np.linalg.norm(T[:3, 3] - truth[:3, 3]) for T in (raw, composed))
+    print(f"\nmap -> odom: odometry alone {raw_m:.2f} m off, corrected {fixed_m:.3f} m")
+    assert raw_m > 0.5 and fixed_m < min(POSITION_BOUND_M, raw_m / 4)
+    assert rotation_error_deg(composed[:3, :3], truth[:3, :3]) < ROTATION_BOUND_DEG
+    assert rotation_error_deg(raw[:3, :3], truth[:3, :3]) > ROTATION_BOUND_DEG
+    # future-dated by transform_tolerance_s (0.1 s), republished at tf_broadcast_rate_hz (20)
+    ahead_s = (conversions.time_to_ns(mine[-1][1].header.stamp) - time.time_ns()) / 1e9
+    assert -0.3 < ahead_s <= 0.1
+    late = [t for t, _ in mine if t > mine[-1][0] - 1.0]
+    assert len(late) >= 10, len(late)
+    diag = client.wait_for_diagnostics(lambda d: d["tf"].startswith(f"{MAP} -> odom from the fix"))
+    assert str(last_stamp) in diag["tf"], diag["tf"]
 
 
 def test_a_30hz_stream_never_queues_and_services_are_not_blocked_by_inference(

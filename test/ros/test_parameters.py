@@ -48,6 +48,9 @@ READ_ONLY = {
     "anchor_directory",
     "use_compressed",
     "image_reliability",
+    "publish_tf",
+    "odom_frame",
+    "tf_broadcast_rate_hz",
     "depth_topic",
     # anchors are extracted with them
     "geometry.features",

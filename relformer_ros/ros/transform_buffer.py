@@ -1,0 +1,148 @@
+"""A small TF buffer: the frame tree of ``/tf`` and ``/tf_static``, looked up at a stamp.
+
+What the node needs of tf2 (whose Python package the PyPI wheels lack): each frame has one
+parent; static edges hold one transform, dynamic edges the last ``cache_s`` seconds of samples,
+interpolated between the two that bracket a stamp (never extrapolated). ``lookup`` chains the
+edges through the frames' common ancestor. No rclpy here: the node converts the messages.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import threading
+import time
+
+import numpy as np
+
+from relformer_ros.geometry.interpolation import interpolate_pose
+
+MAX_SAMPLES = 10_000  # per dynamic edge, whatever cache_s says
+MAX_DEPTH = 64  # a longer chain of parents is a loop
+
+
+class TransformLookupError(LookupError):
+    """No transform between two frames at a stamp; the message says which edge and why."""
+
+
+@dataclasses.dataclass
+class _Edge:
+    parent: str
+    static: bool
+    stamps: list[int]
+    poses: list[np.ndarray]  # parent_from_child
+
+
+class TransformBuffer:
+    """Thread-safe frame tree; ``set_transform`` per received transform, ``lookup`` per use."""
+
+    def __init__(self, cache_s: float = 10.0) -> None:
+        if cache_s <= 0:
+            raise ValueError(f"cache_s must be positive, got {cache_s}")
+        self.cache_ns = round(cache_s * 1e9)
+        self._edges: dict[str, _Edge] = {}  # child -> its edge to its parent
+        self._lock = threading.Lock()
+        self._added = threading.Condition(self._lock)
+
+    def set_transform(
+        self, parent: str, child: str, stamp_ns: int, parent_from_child: np.ndarray, static: bool
+    ) -> None:
+        """Add one transform; a new parent (or a static/dynamic switch) replaces the edge."""
+        if not parent or not child or parent == child:
+            raise ValueError(f"a transform needs two distinct frames, got {parent!r} -> {child!r}")
+        pose = np.asarray(parent_from_child, np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"{parent} -> {child}: not a finite (4, 4) pose")
+        with self._lock:
+            edge = self._edges.get(child)
+            if edge is None or edge.parent != parent or edge.static != static or static:
+                self._edges[child] = _Edge(parent, static, [stamp_ns], [pose])
+            else:
+                self._insert(edge, stamp_ns, pose)
+            self._added.notify_all()
+
+    def _insert(self, edge: _Edge, stamp_ns: int, pose: np.ndarray) -> None:
+        i = bisect.bisect_left(edge.stamps, stamp_ns)
+        if i < len(edge.stamps) and edge.stamps[i] == stamp_ns:
+            edge.poses[i] = pose
+            return
+        edge.stamps.insert(i, stamp_ns)
+        edge.poses.insert(i, pose)
+        oldest = edge.stamps[-1] - self.cache_ns
+        drop = max(bisect.bisect_left(edge.stamps, oldest), len(edge.stamps) - MAX_SAMPLES)
+        if drop > 0:
+            del edge.stamps[:drop], edge.poses[:drop]
+
+    def lookup(self, target: str, source: str, stamp_ns: int, wait_s: float = 0.0) -> np.ndarray:
+        """target_from_source (4, 4) at ``stamp_ns`` (0: the latest of every edge).
+
+        ``wait_s``: while it fails, wait up to this long for new transforms (odometry of an
+        image's moment often arrives just after the image). Raises TransformLookupError.
+        """
+        deadline = time.monotonic() + wait_s
+        with self._lock:
+            while True:
+                try:
+                    return self._lookup(target, source, stamp_ns)
+                except TransformLookupError:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise
+                    self._added.wait(left)
+
+    def _lookup(self, target: str, source: str, stamp_ns: int) -> np.ndarray:
+        if target == source:
+            return np.eye(4)
+        up_source, up_target = self._chain(source), self._chain(target)
+        common = next((f for f in up_source if f in up_target), None)
+        if common is None:
+            raise TransformLookupError(
+                f"no transform between {source!r} and {target!r}: they are not connected "
+                f"(known frames: {', '.join(sorted(self._frames())) or 'none'})"
+            )
+        root_from_source = self._to(up_source, common, stamp_ns)
+        root_from_target = self._to(up_target, common, stamp_ns)
+        return np.linalg.inv(root_from_target) @ root_from_source
+
+    def _chain(self, frame: str) -> list[str]:
+        """[frame, its parent, ...] up to the root."""
+        chain = [frame]
+        while chain[-1] in self._edges:
+            if len(chain) > MAX_DEPTH:
+                raise TransformLookupError(f"the parents of {frame!r} form a loop")
+            chain.append(self._edges[chain[-1]].parent)
+        return chain
+
+    def _to(self, chain: list[str], ancestor: str, stamp_ns: int) -> np.ndarray:
+        """ancestor_from_frame along ``chain`` (frame first)."""
+        pose = np.eye(4)
+        for frame in chain:
+            if frame == ancestor:
+                return pose
+            pose = self._edge_at(frame, stamp_ns) @ pose
+        raise AssertionError("the ancestor is on the chain")
+
+    def _edge_at(self, child: str, stamp_ns: int) -> np.ndarray:
+        edge = self._edges[child]
+        if edge.static or stamp_ns == 0:
+            return edge.poses[-1]
+        i = bisect.bisect_left(edge.stamps, stamp_ns)
+        if i < len(edge.stamps) and edge.stamps[i] == stamp_ns:
+            return edge.poses[i]
+        if i == 0 or i == len(edge.stamps):
+            side = "before the oldest" if i == 0 else "after the latest"
+            known = edge.stamps[0] if i == 0 else edge.stamps[-1]
+            raise TransformLookupError(
+                f"{edge.parent} -> {child} at {stamp_ns} is {side} sample ({known}, "
+                f"{abs(stamp_ns - known) / 1e9:.3f} s away): no extrapolation"
+            )
+        t0, t1 = edge.stamps[i - 1], edge.stamps[i]
+        return interpolate_pose(edge.poses[i - 1], edge.poses[i], (stamp_ns - t0) / (t1 - t0))
+
+    def _frames(self) -> set[str]:
+        return set(self._edges) | {e.parent for e in self._edges.values()}
+
+    def frames(self) -> set[str]:
+        """Every frame named so far."""
+        with self._lock:
+            return self._frames()

@@ -1,0 +1,101 @@
+"""The node's TF buffer (no ROS graph): chains, interpolation by stamp, no extrapolation."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.geometry.interpolation import interpolate_pose, slerp
+from relformer_ros.ros.transform_buffer import TransformBuffer, TransformLookupError
+
+S = 1_000_000_000
+
+
+def _pose(yaw_deg: float, t) -> np.ndarray:
+    a = np.deg2rad(yaw_deg)
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    T[:3, 3] = t
+    return T
+
+
+def test_slerp_halves_the_angle_and_takes_the_short_way():
+    q0 = np.array([1.0, 0.0, 0.0, 0.0])
+    q1 = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])  # 90 deg about z
+    mid = slerp(q0, -q1, 0.5)  # -q1 is the same rotation
+    assert np.allclose(np.abs(mid), [np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)])
+    mid_pose = interpolate_pose(_pose(0, [0, 0, 0]), _pose(90, [2, 0, 0]), 0.5)
+    assert np.allclose(mid_pose, _pose(45, [1, 0, 0]))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        interpolate_pose(np.eye(4), np.eye(4), 1.5)
+
+
+def test_lookup_chains_static_and_dynamic_edges_through_the_common_ancestor():
+    tf = TransformBuffer()
+    odom_from_base = {1 * S: _pose(0, [0, 0, 0]), 2 * S: _pose(40, [1, 2, 0])}
+    for stamp, pose in odom_from_base.items():
+        tf.set_transform("odom", "base_link", stamp, pose, static=False)
+    base_from_cam = _pose(-90, [0.2, 0, 0.5])
+    tf.set_transform("base_link", "camera", 0, base_from_cam, static=True)
+    tf.set_transform("odom", "wheel", 0, _pose(10, [0, 1, 0]), static=True)
+
+    got = tf.lookup("odom", "camera", int(1.5 * S))
+    want = interpolate_pose(odom_from_base[1 * S], odom_from_base[2 * S], 0.5) @ base_from_cam
+    assert np.allclose(got, want)
+    assert np.allclose(
+        tf.lookup("camera", "odom", 2 * S), np.linalg.inv(odom_from_base[2 * S] @ base_from_cam)
+    )
+    # across branches: wheel <- odom -> base_link -> camera
+    wheel_from_cam = np.linalg.inv(_pose(10, [0, 1, 0])) @ odom_from_base[2 * S] @ base_from_cam
+    assert np.allclose(tf.lookup("wheel", "camera", 2 * S), wheel_from_cam)
+    assert np.allclose(tf.lookup("odom", "camera", 0), odom_from_base[2 * S] @ base_from_cam)
+    assert tf.frames() == {"odom", "base_link", "camera", "wheel"}
+
+
+def test_no_extrapolation_and_unknown_frames_say_why():
+    tf = TransformBuffer()
+    tf.set_transform("odom", "base_link", 1 * S, np.eye(4), static=False)
+    tf.set_transform("odom", "base_link", 2 * S, np.eye(4), static=False)
+    with pytest.raises(TransformLookupError, match=r"after the latest sample .*no extrapolation"):
+        tf.lookup("odom", "base_link", 3 * S)
+    with pytest.raises(TransformLookupError, match="before the oldest"):
+        tf.lookup("odom", "base_link", 0 * S + 1)
+    with pytest.raises(
+        TransformLookupError, match=r"not connected .*known frames: base_link, odom"
+    ):
+        tf.lookup("map", "base_link", 1 * S)
+    with pytest.raises(ValueError, match="two distinct frames"):
+        tf.set_transform("odom", "odom", 1, np.eye(4), static=False)
+    with pytest.raises(ValueError, match="finite"):
+        tf.set_transform("odom", "x", 1, np.full((4, 4), np.nan), static=False)
+
+
+def test_old_samples_leave_the_cache_and_a_reparented_frame_starts_over():
+    tf = TransformBuffer(cache_s=1.0)
+    for k in range(30):
+        tf.set_transform("odom", "base_link", k * S // 10, _pose(k, [k, 0, 0]), static=False)
+    with pytest.raises(TransformLookupError, match="before the oldest"):
+        tf.lookup("odom", "base_link", S)
+    assert np.allclose(tf.lookup("odom", "base_link", 25 * S // 10), _pose(25, [25, 0, 0]))
+    tf.set_transform("map", "base_link", 5 * S, np.eye(4), static=False)
+    with pytest.raises(TransformLookupError, match="not connected"):
+        tf.lookup("odom", "base_link", 5 * S)
+
+
+def test_lookup_waits_a_bounded_time_for_the_transform_of_its_stamp():
+    tf = TransformBuffer()
+    tf.set_transform("odom", "base_link", 1 * S, np.eye(4), static=False)
+
+    def later():
+        time.sleep(0.1)
+        tf.set_transform("odom", "base_link", 3 * S, _pose(30, [2, 0, 0]), static=False)
+
+    threading.Thread(target=later).start()
+    got = tf.lookup("odom", "base_link", 2 * S, wait_s=2.0)
+    assert rotation_error_deg(got[:3, :3], _pose(15, [0, 0, 0])[:3, :3]) < 1e-6
+    start = time.monotonic()
+    with pytest.raises(TransformLookupError):
+        tf.lookup("odom", "base_link", 9 * S, wait_s=0.2)
+    assert time.monotonic() - start < 2.0
