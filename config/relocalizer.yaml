@@ -94,6 +94,10 @@ relformer_localizer:
     publish_tf: true
     # (read-only) the odometry frame (REP 105).
     odom_frame: odom
+    # (read-only) the robot's base frame: each fix is also published as its pose in map_frame
+    # (base_pose, base_pose_with_covariance) when TF connects it to the images' frame_id.
+    # Empty: none.
+    base_frame: base_link
     # (read-only) rate of map -> odom republishing, Hz (0: only at each fix).
     tf_broadcast_rate_hz: 20.0
     # map -> odom is stamped now + this, so listeners use it until the next broadcast, seconds.

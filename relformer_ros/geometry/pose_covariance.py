@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from relformer_ros.geometry.epipolar import skew
+
 _STEP = 1e-6
 
 
@@ -96,3 +98,22 @@ def absolute_pose_covariance(
     if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
         return np.diag(np.full(6, np.inf)), rms
     return 0.5 * (cov + cov.T), rms
+
+
+def attached_body_covariance(
+    covariance: np.ndarray, world_from_cam: np.ndarray, cam_from_body: np.ndarray
+) -> np.ndarray:
+    """The (6, 6) covariance of a body rigidly attached to the camera (the robot's base),
+    from the camera's, both in the convention above (world-frame δp, δr).
+
+    The body turns with the camera (same δr) and its origin swings on the lever arm
+    ``a = p_body − p_cam``: ``δp_body = δp − [a]× δr``, so ``Σ_body = J Σ Jᵀ`` with
+    ``J = [[I, −[a]×], [0, I]]``.
+    """
+    cov = np.asarray(covariance, np.float64)
+    world_from_body = np.asarray(world_from_cam, np.float64) @ np.asarray(cam_from_body)
+    a = world_from_body[:3, 3] - np.asarray(world_from_cam, np.float64)[:3, 3]
+    J = np.eye(6)
+    J[:3, 3:] = -skew(a)
+    out = J @ cov @ J.T
+    return 0.5 * (out + out.T)

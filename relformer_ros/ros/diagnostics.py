@@ -251,6 +251,7 @@ def diagnostic_status(
     depth: str = "off",
     inference: str = "",
     tf: str = "off",
+    base_pose: str = "off",
     input_qos: str = "",
     qos_problem: str = "",
 ) -> DiagnosticStatus:
@@ -264,7 +265,8 @@ def diagnostic_status(
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
     anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
     ``inference`` what runs the model (backend and precision); ``tf`` the map -> odom
-    correction (its fix and age, or why none; ``off`` without publish_tf); ``input_qos`` the
+    correction (its fix and age, or why none; ``off`` without publish_tf), ``base_pose`` the
+    robot base's (``off`` without base_frame); ``input_qos`` the
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
     arrives) a publisher whose QoS the inputs cannot match.
 
@@ -301,6 +303,7 @@ def diagnostic_status(
         "anchors": str(num_anchors),
         "inference": inference,
         "tf": tf,
+        "base_pose": base_pose,
         "input_qos": input_qos,
         "qos_problem": qos_problem,
         "input_rate_hz": _fmt(snap.input_rate_hz, 2),

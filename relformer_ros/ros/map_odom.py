@@ -3,11 +3,11 @@
 Each fix (the camera's pose in the map at an image's stamp) is composed with the odometry at
 that stamp: ``map_from_odom = map_from_cam @ inv(odom_from_cam)``, where ``odom_from_cam``
 comes from /tf and /tf_static (``odom -> base_link`` from odometry, ``base_link -> camera``
-from the robot's description) through ``TransformBuffer``. The latest correction is republished
-at a fixed rate, stamped ``transform_tolerance_s`` ahead of the clock, so that a listener can
-always look up ``map -> base_link`` at the present; between fixes the robot moves on odometry.
-A rejected frame never changes it, and it is kept when the robot is lost (as AMCL keeps it):
-``describe()`` says how old it is.
+from the robot's description) through the node's ``TfListener``. The latest correction is
+republished at a fixed rate, stamped ``transform_tolerance_s`` ahead of the clock, so that a
+listener can always look up ``map -> base_link`` at the present; between fixes the robot moves
+on odometry. A rejected frame never changes it, and it is kept when the robot is lost (as AMCL
+keeps it): ``describe()`` says how old it is.
 """
 
 from __future__ import annotations
@@ -23,23 +23,17 @@ from rclpy.node import Node
 from tf2_msgs.msg import TFMessage
 
 from relformer_ros.ros import conversions, qos
-from relformer_ros.ros.conversions import ConversionError
+from relformer_ros.ros.tf_listener import TF_WAIT_S, tf_frame
 from relformer_ros.ros.transform_buffer import TransformBuffer, TransformLookupError
-
-TF_WAIT_S = 0.05
-"""How long a fix waits for the odometry of its stamp (it often arrives just after the image)."""
-
-
-def _frame(frame_id: str) -> str:
-    return frame_id.lstrip("/")  # tf2 ignores a leading slash
 
 
 class MapOdomBroadcaster:
-    """Listens to /tf and /tf_static, publishes ``map_frame -> odom_frame`` on /tf."""
+    """Publishes ``map_frame -> odom_frame`` on /tf from fixes and the ``TransformBuffer``."""
 
     def __init__(
         self,
         node: Node,
+        buffer: TransformBuffer,
         map_frame: str,
         odom_frame: str,
         rate_hz: float,
@@ -49,38 +43,15 @@ class MapOdomBroadcaster:
     ) -> None:
         self._node, self._map, self._odom = node, map_frame, odom_frame
         self._tolerance_s, self._warn = tolerance_s, warn
-        self.buffer = TransformBuffer()
+        self.buffer = buffer
         self._lock = threading.Lock()
         self._map_from_odom: np.ndarray | None = None
         self._fix: tuple[int, float] | None = None  # (image stamp, monotonic time)
         self._problem = "no fix yet"
         self._logged: set[str] = set()
-        for topic, profile, static in (
-            ("/tf", qos.TF_QOS, False),
-            ("/tf_static", qos.TF_STATIC_QOS, True),
-        ):
-            node.create_subscription(
-                TFMessage,
-                topic,
-                lambda msg, static=static: self._on_tf(msg, static),
-                profile,
-                callback_group=callback_group,
-            )
         self._pub = node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
         if rate_hz > 0:
             node.create_timer(1.0 / rate_hz, self.broadcast, callback_group=callback_group)
-
-    def _on_tf(self, msg: TFMessage, static: bool) -> None:
-        for t in msg.transforms:
-            parent, child = _frame(t.header.frame_id), _frame(t.child_frame_id)
-            if (parent, child) == (self._map, self._odom):
-                continue  # ours (or another localizer's): never an input to itself
-            try:
-                pose = conversions.transform_to_matrix(t)
-                stamp_ns = conversions.time_to_ns(t.header.stamp)
-                self.buffer.set_transform(parent, child, stamp_ns, pose, static)
-            except (ConversionError, ValueError) as e:
-                self._warn(f"{'/tf_static' if static else '/tf'} transform ignored: {e}")
 
     def on_fix(self, map_from_cam: np.ndarray, camera_frame: str, stamp_ns: int) -> None:
         """A published pose of the camera (optical frame ``camera_frame``) at ``stamp_ns``."""
@@ -89,7 +60,7 @@ class MapOdomBroadcaster:
             return
         try:
             odom_from_cam = self.buffer.lookup(
-                self._odom, _frame(camera_frame), stamp_ns, wait_s=TF_WAIT_S
+                self._odom, tf_frame(camera_frame), stamp_ns, wait_s=TF_WAIT_S
             )
         except TransformLookupError as e:
             self._set_problem(f"no {self._odom} -> {camera_frame} transform at the fix's stamp", e)

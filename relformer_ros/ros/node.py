@@ -58,6 +58,7 @@ from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, check_image
 from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.base_pose import BasePosePublisher
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.log_bridge import package_logging_to
@@ -72,6 +73,7 @@ from relformer_ros.ros.parameters import (
     declare_parameters,
 )
 from relformer_ros.ros.stamped_history import StampedHistory
+from relformer_ros.ros.tf_listener import TfListener
 from relformer_ros.ros.worker import Mailbox, Worker
 
 NODE_NAME = "relformer_localizer"
@@ -205,17 +207,7 @@ class LocalizerNode(Node):
         if s.depth_topic:
             self._subscribe_sensor(Image, s.depth_topic, self._on_depth)
             self._depth_topic = self.resolve_topic_name(s.depth_topic)
-        self._map_odom: MapOdomBroadcaster | None = None
-        if s.publish_tf:
-            self._map_odom = MapOdomBroadcaster(
-                self,
-                s.map_frame,
-                s.odom_frame,
-                s.tf_broadcast_rate_hz,
-                lambda: self.settings.transform_tolerance_s,
-                self._timer_group,
-                self._warn_input,
-            )
+        self._setup_tf(s)
         for srv_type, name, handler in (
             (AddAnchor, "add_anchor", self._srv_add_anchor),
             (RemoveAnchor, "remove_anchor", self._srv_remove_anchor),
@@ -239,6 +231,32 @@ class LocalizerNode(Node):
             + (f", depth on {self._depth_topic}" if self._depth_topic else "")
             + f"; geometry.mode {s.geometry.mode} ({s.geometry.features} features)"
         )
+
+    def _setup_tf(self, s: NodeSettings) -> None:
+        """The TF side: a listener when anything needs the tree, the base pose, map -> odom."""
+        self._map_odom: MapOdomBroadcaster | None = None
+        self._base_pose: BasePosePublisher | None = None
+        if not (s.publish_tf or s.base_frame):
+            return
+        tf = TfListener(
+            self,
+            MutuallyExclusiveCallbackGroup(),
+            self._warn_input,
+            ignore=((s.map_frame, s.odom_frame),),
+        )
+        if s.base_frame:
+            self._base_pose = BasePosePublisher(self, tf.buffer, s.base_frame, self._warn_input)
+        if s.publish_tf:
+            self._map_odom = MapOdomBroadcaster(
+                self,
+                tf.buffer,
+                s.map_frame,
+                s.odom_frame,
+                s.tf_broadcast_rate_hz,
+                lambda: self.settings.transform_tolerance_s,
+                self._timer_group,
+                self._warn_input,
+            )
 
     def _subscribe_sensor(self, msg_type: Any, topic: str, callback: Callable) -> None:
         """A sensor input with the image_reliability QoS; a publisher it cannot match (a best
@@ -528,8 +546,8 @@ class LocalizerNode(Node):
             self._reject("image", str(e))
             return
         if isinstance(result, Localized):
-            if self._publish_pose(result) and self._map_odom is not None:
-                self._map_odom.on_fix(result.world_from_cam, frame.frame_id, result.stamp_ns)
+            if self._publish_pose(result):
+                self._publish_tf_outputs(result, frame.frame_id)
             latency_ms = (time.monotonic() - frame.received) * 1e3
             inference = result.timings_ms.get("total")
             self.stats.on_processed(
@@ -564,6 +582,19 @@ class LocalizerNode(Node):
         self._pose_pub.publish(pose)
         self._pose_cov_pub.publish(cov)
         return True
+
+    def _publish_tf_outputs(self, result: Localized, camera_frame: str) -> None:
+        """What the TF tree makes of a published fix: map -> odom and the base's pose."""
+        if self._map_odom is not None:
+            self._map_odom.on_fix(result.world_from_cam, camera_frame, result.stamp_ns)
+        if self._base_pose is not None:
+            self._base_pose.on_fix(
+                result.world_from_cam,
+                result.covariance,
+                camera_frame,
+                result.stamp_ns,
+                result.frame_id,
+            )
 
     def _publish_info(self, result: Localized | NotLocalized, inference_ms: float | None) -> None:
         msg = LocalizationInfo(localized=result.localized)
@@ -645,6 +676,7 @@ class LocalizerNode(Node):
             depth=depth,
             inference=self._inference,
             tf="off" if self._map_odom is None else self._map_odom.describe(),
+            base_pose="off" if self._base_pose is None else self._base_pose.describe(),
             input_qos=self.settings.image_reliability,
             qos_problem=qos_problem,
         )

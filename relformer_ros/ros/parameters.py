@@ -370,6 +370,14 @@ SPECS: tuple[Spec, ...] = (
         non_empty=True,
     ),
     Spec(
+        "base_frame",
+        "base_link",
+        "The robot's base frame: each fix is also published as the pose of this frame in "
+        "map_frame (base_pose, base_pose_with_covariance) when the TF tree connects it to the "
+        "images' frame_id. Empty: no base pose (and no /tf subscription without publish_tf).",
+        read_only=True,
+    ),
+    Spec(
         "tf_broadcast_rate_hz",
         20.0,
         "Rate at which the latest map -> odom is republished, Hz (0: only at each fix).",
@@ -678,6 +686,7 @@ class NodeSettings:
     use_compressed: bool
     publish_tf: bool
     odom_frame: str
+    base_frame: str
     tf_broadcast_rate_hz: float
     transform_tolerance_s: float
     image_reliability: str

@@ -25,6 +25,10 @@ class TransformLookupError(LookupError):
     """No transform between two frames at a stamp; the message says which edge and why."""
 
 
+class NotYetError(TransformLookupError):
+    """The frames are connected but an edge has no sample at or after the stamp yet."""
+
+
 @dataclasses.dataclass
 class _Edge:
     parent: str
@@ -76,15 +80,16 @@ class TransformBuffer:
     def lookup(self, target: str, source: str, stamp_ns: int, wait_s: float = 0.0) -> np.ndarray:
         """target_from_source (4, 4) at ``stamp_ns`` (0: the latest of every edge).
 
-        ``wait_s``: while it fails, wait up to this long for new transforms (odometry of an
-        image's moment often arrives just after the image). Raises TransformLookupError.
+        ``wait_s``: while an edge has no sample at or after the stamp yet, wait up to this long
+        for one (odometry of an image's moment often arrives just after the image); frames that
+        are not connected fail at once. Raises TransformLookupError.
         """
         deadline = time.monotonic() + wait_s
         with self._lock:
             while True:
                 try:
                     return self._lookup(target, source, stamp_ns)
-                except TransformLookupError:
+                except NotYetError:
                     left = deadline - time.monotonic()
                     if left <= 0:
                         raise
@@ -132,7 +137,8 @@ class TransformBuffer:
         if i == 0 or i == len(edge.stamps):
             side = "before the oldest" if i == 0 else "after the latest"
             known = edge.stamps[0] if i == 0 else edge.stamps[-1]
-            raise TransformLookupError(
+            error = TransformLookupError if i == 0 else NotYetError
+            raise error(
                 f"{edge.parent} -> {child} at {stamp_ns} is {side} sample ({known}, "
                 f"{abs(stamp_ns - known) / 1e9:.3f} s away): no extrapolation"
             )

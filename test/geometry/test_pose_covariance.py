@@ -5,7 +5,11 @@ import pytest
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.epipolar import skew
-from relformer_ros.geometry.pose_covariance import absolute_pose_covariance, reprojection_jacobian
+from relformer_ros.geometry.pose_covariance import (
+    absolute_pose_covariance,
+    attached_body_covariance,
+    reprojection_jacobian,
+)
 from relformer_ros.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from relformer_ros.localizer.geometric.solvers import RansacBounds, absolute_pose
 
@@ -123,3 +127,28 @@ def test_degenerate_points_give_an_infinite_covariance():
     cov, rms = absolute_pose_covariance(K, T, same_uv, same_X, min_sigma_px=0.3)
     assert np.isinf(np.diag(cov)).all()
     assert np.isfinite(rms)
+
+
+def test_attached_body_covariance_matches_sampled_perturbations_of_the_camera():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(6, 6)) * np.array([0.05, 0.05, 0.05, 0.02, 0.02, 0.02])[:, None]
+    cov = A @ A.T
+    world_from_cam = np.eye(4)
+    world_from_cam[:3, :3] = axis_angle_to_matrix(np.array([0.3, -1.2, 0.4]))
+    world_from_cam[:3, 3] = [1.0, 2.0, 0.5]
+    cam_from_body = np.eye(4)
+    cam_from_body[:3, :3] = axis_angle_to_matrix(np.array([1.5, 0.0, 0.0]))
+    cam_from_body[:3, 3] = [0.1, 0.6, -0.4]
+    world_from_body = world_from_cam @ cam_from_body
+    deltas = rng.multivariate_normal(np.zeros(6), cov, size=40_000)
+    cams = np.tile(np.eye(4), (len(deltas), 1, 1))
+    cams[:, :3, :3] = axis_angle_to_matrix(deltas[:, 3:]) @ world_from_cam[:3, :3]
+    cams[:, :3, 3] = world_from_cam[:3, 3] + deltas[:, :3]
+    bodies = cams @ cam_from_body
+    dr = matrix_to_axis_angle(bodies[:, :3, :3] @ world_from_body[:3, :3].T)
+    out = np.concatenate([bodies[:, :3, 3] - world_from_body[:3, 3], dr], axis=1)
+    sampled = np.cov(out.T)
+    got = attached_body_covariance(cov, world_from_cam, cam_from_body)
+    assert np.allclose(got, sampled, atol=0.05 * np.abs(got).max())
+    assert np.allclose(got[3:, 3:], cov[3:, 3:])  # the body turns with the camera
+    assert np.allclose(attached_body_covariance(cov, world_from_cam, np.eye(4)), cov)

@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from localizer_harness import Client, NodeProcess, module_ros_env
 from relformer_interfaces.srv import Localize, RemoveAnchor, SaveAnchors
 from tf2_msgs.msg import TFMessage
@@ -42,6 +43,7 @@ from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.data.synthetic.scene import SceneConfig
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
 from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.geometry.pose_covariance import attached_body_covariance
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import read_anchor_file
 from relformer_ros.models import default_model_path
@@ -285,6 +287,13 @@ def test_map_to_odom_on_tf_corrects_the_odometry_drift(running, scene, mapped):
     client.node.create_subscription(
         TFMessage, "/tf", lambda m: received.append((time.monotonic(), m)), qos.TF_QOS
     )
+    base_poses: dict[int, PoseWithCovarianceStamped] = {}
+    client.node.create_subscription(
+        PoseWithCovarianceStamped,
+        "base_pose_with_covariance",
+        lambda m: base_poses.__setitem__(conversions.time_to_ns(m.header.stamp), m),
+        qos.POSE_QOS,
+    )
     static_pub.publish(
         TFMessage(
             transforms=[
@@ -335,6 +344,22 @@ def test_map_to_odom_on_tf_corrects_the_odometry_drift(running, scene, mapped):
     assert len(late) >= 10, len(late)
     diag = client.wait_for_diagnostics(lambda d: d["tf"].startswith(f"{MAP} -> odom from the fix"))
     assert str(last_stamp) in diag["tf"], diag["tf"]
+
+    # the robot's pose: the fix carried to base_link, its covariance along the lever arm
+    client.wait_until(lambda: last_stamp in base_poses, 2.0, "the last base pose")
+    base = base_poses[last_stamp]
+    assert base.header.frame_id == MAP
+    map_from_base = conversions.pose_to_matrix(base.pose.pose)
+    assert np.allclose(map_from_base, map_from_odom @ odom_from_base[last_stamp], atol=1e-6)
+    with client._lock:
+        cam_cov = next(
+            m for m in client.poses_cov if conversions.time_to_ns(m.header.stamp) == last_stamp
+        )
+    want = attached_body_covariance(
+        np.asarray(cam_cov.pose.covariance).reshape(6, 6), est, np.linalg.inv(base_from_cam)
+    )
+    assert np.allclose(np.asarray(base.pose.covariance).reshape(6, 6), want, rtol=1e-6, atol=1e-12)
+    assert diag["base_pose"].startswith("base_link: published for the fix at")
 
 
 def test_a_30hz_stream_never_queues_and_services_are_not_blocked_by_inference(

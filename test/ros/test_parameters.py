@@ -50,6 +50,7 @@ READ_ONLY = {
     "image_reliability",
     "publish_tf",
     "odom_frame",
+    "base_frame",
     "tf_broadcast_rate_hz",
     "depth_topic",
     # anchors are extracted with them

@@ -99,3 +99,14 @@ def test_lookup_waits_a_bounded_time_for_the_transform_of_its_stamp():
     with pytest.raises(TransformLookupError):
         tf.lookup("odom", "base_link", 9 * S, wait_s=0.2)
     assert time.monotonic() - start < 2.0
+
+
+def test_frames_that_are_not_connected_fail_at_once_whatever_the_wait():
+    tf = TransformBuffer()
+    tf.set_transform("odom", "base_link", 1 * S, np.eye(4), static=False)
+    start = time.monotonic()
+    with pytest.raises(TransformLookupError, match="not connected"):
+        tf.lookup("odom", "camera", 1 * S, wait_s=5.0)
+    with pytest.raises(TransformLookupError, match="before the oldest"):
+        tf.lookup("odom", "base_link", 1, wait_s=5.0)
+    assert time.monotonic() - start < 1.0

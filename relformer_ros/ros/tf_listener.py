@@ -1,0 +1,63 @@
+"""The node's view of the TF tree: /tf and /tf_static into a ``TransformBuffer``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.node import Node
+from tf2_msgs.msg import TFMessage
+
+from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.conversions import ConversionError
+from relformer_ros.ros.transform_buffer import TransformBuffer
+
+TF_WAIT_S = 0.05
+"""How long a fix waits for the transforms of its stamp (odometry often arrives just after the
+image); frames that are not connected at all fail at once."""
+
+
+def tf_frame(frame_id: str) -> str:
+    """A frame id as tf2 compares them (a leading slash ignored)."""
+    return frame_id.lstrip("/")
+
+
+class TfListener:
+    """Subscribes /tf and /tf_static (QoS as tf2); ``buffer`` answers lookups.
+
+    ``ignore``: (parent, child) edges never taken in, e.g. the node's own ``map -> odom``, which
+    must not feed back into the transforms it is computed from.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        callback_group: Any,
+        warn: Callable[[str], None],
+        ignore: tuple[tuple[str, str], ...] = (),
+    ) -> None:
+        self.buffer = TransformBuffer()
+        self._warn, self._ignore = warn, set(ignore)
+        for topic, profile, static in (
+            ("/tf", qos.TF_QOS, False),
+            ("/tf_static", qos.TF_STATIC_QOS, True),
+        ):
+            node.create_subscription(
+                TFMessage,
+                topic,
+                lambda msg, static=static: self._on_tf(msg, static),
+                profile,
+                callback_group=callback_group,
+            )
+
+    def _on_tf(self, msg: TFMessage, static: bool) -> None:
+        for t in msg.transforms:
+            parent, child = tf_frame(t.header.frame_id), tf_frame(t.child_frame_id)
+            if (parent, child) in self._ignore:
+                continue
+            try:
+                pose = conversions.transform_to_matrix(t)
+                stamp_ns = conversions.time_to_ns(t.header.stamp)
+                self.buffer.set_transform(parent, child, stamp_ns, pose, static)
+            except (ConversionError, ValueError) as e:
+                self._warn(f"{'/tf_static' if static else '/tf'} transform ignored: {e}")
