@@ -88,6 +88,11 @@ relformer_localizer:
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
+    # an initialpose (RViz's "2D Pose Estimate") restricts retrieval to anchors whose camera lies
+    # within its position uncertainty plus this radius (covering the base-to-camera offset), m
+    prior_radius_m: 3.0
+    # ... and within this many sigmas of it, until a geometric fix releases the prior.
+    prior_gate_sigmas: 3.0
     # (read-only) publish map_frame -> odom_frame on /tf after every fix (as AMCL): the fix
     # composed with odom_frame -> camera at the image stamp (from /tf, /tf_static), republished
     # at tf_broadcast_rate_hz; without that transform nothing is published (see /diagnostics).

@@ -45,6 +45,7 @@ from relformer_ros.localizer.persistence import (
     save_anchors,
 )
 from relformer_ros.localizer.preprocess import Preprocessor
+from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.localizer.retrieval import top_k
 from relformer_ros.model.calibration import Calibration, TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
@@ -54,6 +55,10 @@ from relformer_ros.model.relformer import Features, ProjectedReference, Relforme
 logger = logging.getLogger(__name__)
 
 QUAT_TOL = 1e-3
+
+
+GEOMETRIC_METHODS = ("absolute", "relative")
+"""The methods of ``Localized`` whose pose the geometric stage verified (else ``relformer``)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,6 +204,8 @@ class Localizer:
         self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
         self._lock = threading.RLock()
         self._layout: AnchorLayout | None = None
+        self._prior: PosePrior | None = None
+        self._prior_note = "none"
 
     @property
     def cfg(self) -> LocalizerConfig:
@@ -546,7 +553,41 @@ class Localizer:
             )
         clock.laps.update(laps)
         clock.skip()
-        return self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
+        result = self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
+        if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
+            self._release_prior(result)
+        return result
+
+    # -- the pose prior ----------------------------------------------------------------------
+    def set_prior(self, prior: PosePrior | None) -> None:
+        """Restrict retrieval to anchors consistent with ``prior`` until a geometric fix (None:
+        lift it)."""
+        with self._lock:
+            self._prior = prior
+            self._prior_note = "none (cleared)" if prior is None else "set"
+
+    def prior_state(self) -> str:
+        """For diagnostics: the prior and how many anchors it admits, or what ended it."""
+        with self._lock:
+            prior, note = self._prior, self._prior_note
+            if prior is None or len(self.buffer) == 0:
+                return note
+            inside = int(prior.consistent(self.buffer.poses[:, :3, 3]).sum())
+            return (
+                f"active (stamp {prior.stamp_ns}): {inside} of {len(self.buffer)} anchors within it"
+            )
+
+    def _release_prior(self, result: Localized) -> None:
+        with self._lock:
+            prior = self._prior
+            if prior is None:
+                return
+            gate = float(prior.distances(result.world_from_cam[:3, 3])[0])
+            self._prior = None
+            self._prior_note = (
+                f"released by the {result.method} fix at {result.stamp_ns} "
+                f"({gate:.1f} gate units from it)"
+            )
 
     def _retrieve(self, desc: np.ndarray, cfg: LocalizerConfig):
         """(ids, similarities, (rows, projected, features, poses) of the top_k) or a reason
@@ -558,15 +599,36 @@ class Localizer:
             if cfg.geometry.mode == "relformer"
             else max(cfg.top_k, cfg.geometry.candidate_anchors)
         )
-        rows, sims = top_k(desc, self.buffer.descriptors, n, cfg.min_similarity)
-        if len(rows) == 0:
-            best = float(np.max(self.buffer.descriptors @ desc))
+        searched = self._searched_rows()
+        if isinstance(searched, str):
+            return searched
+        database = self.buffer.descriptors[searched]
+        sub, sims = top_k(desc, database, n, cfg.min_similarity)
+        if len(sub) == 0:
+            best = float(np.max(database @ desc))
             return f"best similarity {best:.3f} is below {cfg.min_similarity}"
+        rows = searched[sub]
         ids = tuple(int(i) for i in self.buffer.stacked_ids[rows])
         k_rows = rows[: cfg.top_k]
         ref = self.buffer.projected_rows(k_rows)
         ref_feats = self.buffer.feature_rows(k_rows) if cfg.symmetric else None
         return ids, tuple(float(s) for s in sims), (ref, ref_feats, self.buffer.poses[k_rows])
+
+    def _searched_rows(self) -> np.ndarray | str:
+        """Rows of the anchors retrieval may pick (those within the prior, if one is set), or
+        why none (lock held)."""
+        every = np.arange(len(self.buffer))
+        if self._prior is None:
+            return every
+        distances = self._prior.distances(self.buffer.poses[:, :3, 3])
+        inside = every[distances <= self._prior.gate_sigmas]
+        if len(inside) == 0:
+            return (
+                f"no anchor within the initial pose prior (of {len(every)}, the nearest is "
+                f"{float(distances.min()):.1f} gate units away, the gate "
+                f"{self._prior.gate_sigmas})"
+            )
+        return inside
 
     def _relformer(self, feats, prior_inputs, sims, shrink, cfg, clock) -> FusedPose | str:
         """Relformer's fused pose of the top_k anchors, or why the candidates do not fuse."""

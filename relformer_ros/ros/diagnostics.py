@@ -250,6 +250,7 @@ def diagnostic_status(
     intrinsics: str,
     depth: str = "off",
     inference: str = "",
+    prior: str = "none",
     tf: str = "off",
     base_pose: str = "off",
     input_qos: str = "",
@@ -264,7 +265,8 @@ def diagnostic_status(
     ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
     anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
-    ``inference`` what runs the model (backend and precision); ``tf`` the map -> odom
+    ``inference`` what runs the model (backend and precision); ``prior`` the initialpose prior
+    (how many anchors it admits, or what released it); ``tf`` the map -> odom
     correction (its fix and age, or why none; ``off`` without publish_tf), ``base_pose`` the
     robot base's (``off`` without base_frame); ``input_qos`` the
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
@@ -302,6 +304,7 @@ def diagnostic_status(
         "reason": snap.last_reason,
         "anchors": str(num_anchors),
         "inference": inference,
+        "prior": prior,
         "tf": tf,
         "base_pose": base_pose,
         "input_qos": input_qos,

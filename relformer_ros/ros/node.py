@@ -57,6 +57,7 @@ from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, check_image
+from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.base_pose import BasePosePublisher
 from relformer_ros.ros.conversions import ConversionError
@@ -200,6 +201,13 @@ class LocalizerNode(Node):
             PoseStamped,
             "anchor_pose",
             self._on_anchor_pose,
+            qos.POSE_QOS,
+            callback_group=self._input_group,
+        )
+        self.create_subscription(
+            PoseWithCovarianceStamped,
+            "initialpose",
+            self._on_initial_pose,
             qos.POSE_QOS,
             callback_group=self._input_group,
         )
@@ -501,6 +509,25 @@ class LocalizerNode(Node):
             return
         self._poses.add(stamp_ns, pose)
 
+    def _on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        """An operator's "the robot is about here": retrieval keeps to the anchors near it until
+        a geometric fix (``localizer.prior``)."""
+        s = self.settings
+        try:
+            stamped = PoseStamped(header=msg.header, pose=msg.pose.pose)
+            pose, _, stamp_ns = conversions.pose_stamped_to_matrix(
+                stamped, s.map_frame, s.max_coordinate_m
+            )
+            cov = np.asarray(msg.pose.covariance, np.float64).reshape(6, 6)[:3, :3]
+            prior = PosePrior(pose[:3, 3], cov, s.prior_radius_m, s.prior_gate_sigmas, stamp_ns)
+        except (ConversionError, ValueError) as e:
+            self._refuse("initialpose", str(e))
+            return
+        self.localizer.set_prior(prior)
+        self._log.info(
+            f"initialpose at {np.round(pose[:3, 3], 3).tolist()}: {self.localizer.prior_state()}"
+        )
+
     def _on_depth(self, msg: Image) -> None:
         # kept as the message: only the few frames that become anchors are ever converted
         s = self.settings
@@ -675,6 +702,7 @@ class LocalizerNode(Node):
             intrinsics=intrinsics,
             depth=depth,
             inference=self._inference,
+            prior=self.localizer.prior_state(),
             tf="off" if self._map_odom is None else self._map_odom.describe(),
             base_pose="off" if self._base_pose is None else self._base_pose.describe(),
             input_qos=self.settings.image_reliability,

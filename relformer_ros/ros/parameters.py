@@ -354,6 +354,21 @@ SPECS: tuple[Spec, ...] = (
         read_only=True,
     ),
     Spec(
+        "prior_radius_m",
+        3.0,
+        "An initialpose restricts retrieval to anchors whose camera lies within its position "
+        "uncertainty plus this radius (the distance from which an anchor still shares the "
+        "camera's view; it covers the base-to-camera offset too), metres.",
+        bounds=(0.01, 1e4),
+    ),
+    Spec(
+        "prior_gate_sigmas",
+        3.0,
+        "The initialpose gate: anchors within this many sigmas of the covariance plus "
+        "prior_radius_m are searched until a geometric fix releases the prior.",
+        bounds=(0.1, 100.0),
+    ),
+    Spec(
         "publish_tf",
         True,
         "Publish map_frame -> odom_frame on /tf after every fix, as AMCL does: the fix composed "
@@ -684,6 +699,8 @@ class NodeSettings:
     anchor_directory: str
     save_on_shutdown: bool
     use_compressed: bool
+    prior_radius_m: float
+    prior_gate_sigmas: float
     publish_tf: bool
     odom_frame: str
     base_frame: str

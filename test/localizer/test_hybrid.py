@@ -30,6 +30,7 @@ from hybrid_room import (
 
 from relformer_ros.data.synthetic.trajectory import look_at
 from relformer_ros.localizer.localizer import Localized, NotLocalized
+from relformer_ros.localizer.prior import PosePrior
 
 ANCHOR_FRAMES = range(0, FRAMES, 5)
 DEPTH_FRAME = 50  # this anchor carries its depth image
@@ -215,3 +216,43 @@ def test_an_anchor_file_round_trips_features_depth_and_map_bit_exactly(room, map
     assert r2.method == r1.method == "absolute" and r2.num_inliers == r1.num_inliers
     assert np.array_equal(r1.world_from_cam, r2.world_from_cam)
     assert np.array_equal(r1.covariance, r2.covariance)
+
+
+def test_a_pose_prior_restricts_the_anchors_until_a_geometric_fix_releases_it(room, mapped):
+    """A prior far from every anchor: nothing is searched, the frame is not localized and says
+    so. A prior at the query's true place: only anchors within it are retrieved, the frame
+    verifies geometrically and the prior is released (the next frame searches all anchors)."""
+    i = QUERY_FRAMES[0]
+    rgb, truth = room.frame(1, i)[0], room.sequences[1][i]
+    anchor_positions = mapped.buffer.poses[:, :3, 3]
+    far = anchor_positions.max(0) + 50.0
+    mapped.set_prior(PosePrior(far, np.eye(3) * 0.25, radius_m=2.0, gate_sigmas=3.0))
+    try:
+        assert mapped.prior_state().endswith(f"0 of {len(mapped.buffer)} anchors within it")
+        refused = _localize(mapped, rgb, room.camera)
+        assert isinstance(refused, NotLocalized)
+        assert "no anchor within the initial pose prior" in refused.reason
+        # admits the nearer half of the anchors (this room is small: all lie within 3 m)
+        half = float(np.median(np.linalg.norm(anchor_positions - truth[:3, 3], axis=1)))
+        near = PosePrior(truth[:3, 3], np.zeros((3, 3)), radius_m=half / 2, gate_sigmas=2.0)
+        mapped.set_prior(near)
+        admitted = set(mapped.buffer.stacked_ids[near.consistent(anchor_positions)].tolist())
+        assert 0 < len(admitted) < len(mapped.buffer)
+        fixed = _localize(mapped, rgb, room.camera)
+        assert isinstance(fixed, Localized) and fixed.method == "absolute"
+        assert set(fixed.anchor_ids) <= admitted
+        assert mapped.prior_state().startswith(f"released by the absolute fix at {fixed.stamp_ns}")
+        assert mapped._prior is None
+    finally:
+        mapped.set_prior(None)
+
+
+def test_a_pose_prior_must_be_finite_and_positive():
+    with pytest.raises(ValueError, match="3 finite numbers"):
+        PosePrior(np.array([0.0, np.nan, 0.0]), np.eye(3), 1.0, 3.0)
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        PosePrior(np.zeros(3), -np.eye(3), 1.0, 3.0)
+    with pytest.raises(ValueError, match="positive"):
+        PosePrior(np.zeros(3), np.eye(3), 0.0, 3.0)
+    prior = PosePrior(np.zeros(3), np.zeros((3, 3)), radius_m=1.0, gate_sigmas=2.0)
+    assert prior.consistent(np.array([[1.9, 0, 0], [2.1, 0, 0]])).tolist() == [True, False]

@@ -362,6 +362,53 @@ def test_map_to_odom_on_tf_corrects_the_odometry_drift(running, scene, mapped):
     assert diag["base_pose"].startswith("base_link: published for the fix at")
 
 
+def _initial_pose(position, variance_m2: float, frame_id: str = MAP):
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = conversions.ns_to_time(time.time_ns())
+    msg.pose.pose = conversions.matrix_to_pose(np.eye(4))
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = map(
+        float, position
+    )
+    msg.pose.covariance = (np.diag([variance_m2] * 3 + [0.07] * 3)).reshape(36)
+    return msg
+
+
+def test_initialpose_restricts_the_anchors_searched_until_a_geometric_fix(running, scene, mapped):
+    _, client, _ = running
+    images, poses, intr = scene
+    pub = client.node.create_publisher(PoseWithCovarianceStamped, "initialpose", qos.POSE_QOS)
+    client.wait_until(lambda: pub.get_subscription_count() > 0, 5.0, "the initialpose sub")
+    n = len(poses[0::2])
+
+    pub.publish(_initial_pose([0, 0, 0], 0.1, frame_id="odom"))  # not the map frame: refused
+    diag = client.wait_for_diagnostics(lambda d: "initialpose" in d["last_input_error"])
+    assert "expected 'test_map'" in diag["last_input_error"] and diag["prior"] == "none"
+
+    far = _initial_pose(np.stack(poses).max(0)[:3, 3] + 100.0, 0.25)
+    pub.publish(far)
+    at = f"(stamp {conversions.time_to_ns(far.header.stamp)}): "
+    diag = client.wait_for_diagnostics(lambda d: at in d["prior"])
+    assert diag["prior"].endswith(f"{at}0 of {n} anchors within it"), diag["prior"]
+    stamp = _publish_and_wait(client, images[5], intr, timeout=1.0)
+    client.wait_until(lambda: stamp in client.infos, 5.0, "the frame's info")
+    info = client.infos[stamp]
+    assert not info.localized and "no anchor within the initial pose prior" in info.reason
+    assert stamp not in client.pose_stamps()
+
+    near = _initial_pose(poses[5][:3, 3], 0.01)
+    pub.publish(near)
+    at = f"(stamp {conversions.time_to_ns(near.header.stamp)}): "
+    diag = client.wait_for_diagnostics(lambda d: at in d["prior"])
+    admitted = int(diag["prior"].split(at)[1].split(" of ")[0])
+    assert 0 < admitted <= n
+    stamp = _publish_and_wait(client, images[5], intr)
+    client.wait_until(lambda: stamp in client.infos, 5.0, "the frame's info")
+    assert client.infos[stamp].method == "absolute", client.infos[stamp].reason
+    diag = client.wait_for_diagnostics(lambda d: d["prior"].startswith("released by the absolute"))
+    assert str(stamp) in diag["prior"]
+
+
 def test_a_30hz_stream_never_queues_and_services_are_not_blocked_by_inference(
     running, scene, mapped
 ):
