@@ -88,6 +88,10 @@ relformer_localizer:
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
+    # /diagnostics turns WARN when frames are processed but none localized for this long, s
+    lost_timeout_s: 5.0
+    # ... and ERROR ("lost") after this long (map -> odom is kept meanwhile, as AMCL), s
+    lost_error_s: 30.0
     # an initialpose (RViz's "2D Pose Estimate") restricts retrieval to anchors whose camera lies
     # within its position uncertainty plus this radius (covering the base-to-camera offset), m
     prior_radius_m: 3.0

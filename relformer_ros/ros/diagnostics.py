@@ -24,6 +24,9 @@ LATENCY_WINDOW = 50
 """Frames over which the latency median and maximum are taken."""
 NO_INPUT_S = 2.0
 """No image for this long: the status says so (WARN)."""
+LOST_TIMEOUT_S = 5.0
+LOST_ERROR_S = 30.0
+"""Defaults of the node's lost_timeout_s / lost_error_s (WARN / ERROR without a fix)."""
 METHODS = ("absolute", "relative", "relformer")
 """What can make a pose (``Localized.method``)."""
 
@@ -79,6 +82,8 @@ class Snapshot:
     last_matches: int
     last_geometric_reason: str  # why its geometry did not verify when relformer made the pose
     gaps: GapReport = GapReport(0, 0, 0, None, 0)  # frames missing by their stamps
+    # since the last localized frame (or the first processed one, before any); None before any
+    seconds_since_fix: float | None = None
 
 
 class FrameStats:
@@ -112,6 +117,7 @@ class FrameStats:
         self.last_inliers = self.last_matches = 0
         self.last_geometric_reason = ""
         self._gaps = FrameGaps()
+        self._last_fix: float | None = None  # monotonic: the last localized (or first) frame
 
     def on_stamp(self, stamp_ns: int, nbytes: int) -> None:
         """The stamp and wire size of a received frame (for the frames missing between them)."""
@@ -159,6 +165,8 @@ class FrameStats:
         with self._lock:
             self.processed += 1
             self._processed.tick(now)
+            if localized or self._last_fix is None:
+                self._last_fix = now
             if localized:
                 self.localized += 1
                 self.methods[method] += 1
@@ -203,6 +211,7 @@ class FrameStats:
                 last_matches=self.last_matches,
                 last_geometric_reason=self.last_geometric_reason,
                 gaps=self._gaps.report(),
+                seconds_since_fix=None if self._last_fix is None else now - self._last_fix,
             )
 
 
@@ -240,6 +249,21 @@ def _loss_message(gaps: GapReport, image_topic: str, input_qos: str) -> str:
     return message
 
 
+def _lost(
+    level: bytes, message: str, snap: Snapshot, warn_s: float, error_s: float
+) -> tuple[bytes, str]:
+    """WARN after ``warn_s`` without a localized frame while frames are processed, ERROR after
+    ``error_s`` (a navigation stack must stop trusting the pose, as after AMCL's particle
+    spread)."""
+    since = snap.seconds_since_fix
+    if since is None or since <= warn_s or snap.last_localized:
+        return level, message
+    lost = f"no fix for {since:.1f} s"
+    if since > max(error_s, warn_s):
+        return DiagnosticStatus.ERROR, f"lost: {lost} (lost_error_s {error_s:g}); {message}"
+    return DiagnosticStatus.WARN, f"{message}; {lost}"
+
+
 def diagnostic_status(
     snap: Snapshot,
     *,
@@ -255,6 +279,8 @@ def diagnostic_status(
     base_pose: str = "off",
     input_qos: str = "",
     qos_problem: str = "",
+    lost_timeout_s: float = LOST_TIMEOUT_S,
+    lost_error_s: float = LOST_ERROR_S,
 ) -> DiagnosticStatus:
     """The node's DiagnosticStatus: level and message say whether it localizes, and why not.
 
@@ -290,6 +316,7 @@ def diagnostic_status(
         level, message = DiagnosticStatus.OK, f"localized ({snap.last_method})"
     else:
         level, message = DiagnosticStatus.WARN, f"not localized: {snap.last_reason}"
+    level, message = _lost(level, message, snap, lost_timeout_s, lost_error_s)
     gaps = snap.gaps
     if (
         gaps.warn
@@ -335,6 +362,7 @@ def diagnostic_status(
         "frames_missing_share_recent": _fmt(gaps.recent_share, 3),
         "frame_period_ms": _fmt(None if gaps.period_s is None else gaps.period_s * 1e3),
         "frame_bytes": str(gaps.frame_bytes),
+        "seconds_since_fix": _fmt(snap.seconds_since_fix),
     }
     return DiagnosticStatus(
         level=level,

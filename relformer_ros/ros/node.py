@@ -705,6 +705,8 @@ class LocalizerNode(Node):
             prior=self.localizer.prior_state(),
             tf="off" if self._map_odom is None else self._map_odom.describe(),
             base_pose="off" if self._base_pose is None else self._base_pose.describe(),
+            lost_timeout_s=self.settings.lost_timeout_s,
+            lost_error_s=self.settings.lost_error_s,
             input_qos=self.settings.image_reliability,
             qos_problem=qos_problem,
         )

@@ -36,6 +36,7 @@ from relformer_ros.localizer.geometric.config import Backend, GeometryConfig, Mo
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.model.inference import BACKENDS, PRECISIONS
 from relformer_ros.models import default_model_path
+from relformer_ros.ros.diagnostics import LOST_ERROR_S, LOST_TIMEOUT_S
 from relformer_ros.ros.qos import SENSOR_RELIABILITIES
 
 Value = bool | int | float | str | tuple[float, ...]
@@ -352,6 +353,20 @@ SPECS: tuple[Spec, ...] = (
         False,
         "Also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg or png).",
         read_only=True,
+    ),
+    Spec(
+        "lost_timeout_s",
+        LOST_TIMEOUT_S,
+        "/diagnostics turns WARN when frames are processed but none localized for this long, "
+        "seconds.",
+        bounds=(0.1, 86400.0),
+    ),
+    Spec(
+        "lost_error_s",
+        LOST_ERROR_S,
+        "... and ERROR ('lost') after this long without a localized frame, seconds (at least "
+        "lost_timeout_s). The map -> odom correction is kept meanwhile, as AMCL keeps it.",
+        bounds=(0.1, 86400.0),
     ),
     Spec(
         "prior_radius_m",
@@ -699,6 +714,8 @@ class NodeSettings:
     anchor_directory: str
     save_on_shutdown: bool
     use_compressed: bool
+    lost_timeout_s: float
+    lost_error_s: float
     prior_radius_m: float
     prior_gate_sigmas: float
     publish_tf: bool

@@ -150,3 +150,27 @@ def test_a_publisher_the_inputs_cannot_match_is_named_while_no_image_arrives():
     assert status.level == DiagnosticStatus.WARN
     assert status.message == f"no image received yet on /image; {problem}"
     assert values["qos_problem"] == problem
+
+
+def test_no_fix_for_long_turns_warn_then_error_and_a_fix_clears_it():
+    stats = FrameStats()
+    stats.on_received(0.0)
+    stats.on_processed(True, "", 10.0, 5.0, now=0.0, method="absolute")
+    levels = {}
+    for t in np.arange(0.5, 40.0, 0.5):  # frames keep coming, none localized
+        stats.on_received(t)
+        stats.on_processed(False, "geometry: 3 inliers", 0.0, 5.0, now=t)
+        if t in (4.0, 10.0, 39.5):
+            levels[t] = _status(stats, t + 0.1, lost_timeout_s=5.0, lost_error_s=30.0)
+    status, _ = levels[4.0]
+    assert status.level == DiagnosticStatus.WARN and "no fix for" not in status.message
+    status, values = levels[10.0]
+    assert status.level == DiagnosticStatus.WARN and status.message.endswith("no fix for 10.1 s")
+    assert values["seconds_since_fix"] == "10.1"
+    status, _ = levels[39.5]
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message.startswith("lost: no fix for 39.6 s (lost_error_s 30); not localized")
+    stats.on_received(40.0)
+    stats.on_processed(True, "", 10.0, 5.0, now=40.0, method="relformer")
+    status, values = _status(stats, 40.1, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.OK and values["seconds_since_fix"] == "0.1"
