@@ -12,7 +12,7 @@ from relformer_ros.bags import layout
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
-from relformer_ros.bags.tum import write_tum
+from relformer_ros.bags.tum import read_tum, write_tum
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +83,7 @@ def evaluate_bag(
     out_dir: str | pathlib.Path,
     *,
     ground_truth_bag: str | pathlib.Path | None = None,
+    ground_truth_tum: str | pathlib.Path | None = None,
     estimate_topic: str = layout.ESTIMATE_TOPIC,
     ground_truth_topic: str = layout.GROUND_TRUTH_TOPIC,
     tolerance_ns: int = 0,
@@ -91,6 +92,9 @@ def evaluate_bag(
 ) -> EvalReport:
     """Read both trajectories from one bag (or two) and ``evaluate`` them.
 
+    ground_truth_tum: take the ground truth from this TUM file instead of a bag topic (a user's
+        own recording with a motion-capture or SLAM trajectory); its poses are not filtered by
+        segments, and ``role="auto"`` scores every pose.
     role: only poses stamped inside the ground-truth bag's segments of this role count, on both
         sides (mapping frames are anchors, not queries); ``"auto"``: the query segments if the
         bag's metadata has any, else every pose; None: every pose.
@@ -98,9 +102,19 @@ def evaluate_bag(
     Raises:
         ValueError: ``role`` names a role the bag has no segment of.
     """
+    if ground_truth_tum is not None and ground_truth_bag is not None:
+        raise ValueError("give the ground truth as a bag or as a TUM file, not both")
+    estimate = read_trajectory(estimate_bag, estimate_topic)
+    if ground_truth_tum is not None:
+        ground_truth = read_tum(ground_truth_tum, estimate.frame_id)
+        if role not in (None, "auto"):
+            raise ValueError(f"role {role!r} needs a bag's segments; a TUM file has none")
+        title = f"{pathlib.Path(estimate_bag).name}: {estimate_topic} vs {ground_truth_tum}"
+        return evaluate(
+            estimate, ground_truth, out_dir, tolerance_ns=tolerance_ns, plane=plane, title=title
+        )
     gt_bag = pathlib.Path(ground_truth_bag or estimate_bag)
     ground_truth = read_trajectory(gt_bag, ground_truth_topic)
-    estimate = read_trajectory(estimate_bag, estimate_topic)
     segments = read_segments(gt_bag) if role is not None else []
     if role == "auto":
         role = "query" if any(s.role == "query" for s in segments) else None

@@ -21,10 +21,12 @@ from typing import Any
 
 from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
+from relformer_ros.ros.conversions import ns_to_time
 
 logger = logging.getLogger(__name__)
 
 SETTLE_S = 0.5
+MAX_CLOCK_HZ = 1000.0
 """Waiting for subscribers ends once no further topic has matched for this long."""
 FLUSH_GRACE_S = 0.2
 """After the last publish, how long the publishers live on before they are destroyed."""
@@ -82,6 +84,9 @@ class PlayOptions:
         delay_s: sleep this long after creating publishers (discovery), before the first message.
         record_topic: also subscribe to this PoseStamped topic and keep what arrives (raw CDR,
             for ``eval --live``).
+        clock_hz: publish the bag's time on ``/clock`` (``rosgraph_msgs/Clock``) at this rate
+            while playing, as ``ros2 bag play --clock`` does, so nodes with ``use_sim_time``
+            run on bag time (0: no /clock).
     """
 
     rate: float = 1.0
@@ -93,10 +98,15 @@ class PlayOptions:
     wait_for_subscribers_s: float = 0.0
     delay_s: float = 0.0
     record_topic: str | None = None
+    clock_hz: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.rate > 0:
             raise PlaybackError(f"rate must be > 0, got {self.rate}")
+        if not 0 <= self.clock_hz <= MAX_CLOCK_HZ:
+            raise PlaybackError(
+                f"clock rate must be in [0, {MAX_CLOCK_HZ}] Hz, got {self.clock_hz}"
+            )
         if self.start_offset_s < 0:
             raise PlaybackError(f"start offset must be >= 0 s, got {self.start_offset_s}")
         if self.duration_s is not None and self.duration_s < 0:
@@ -202,11 +212,7 @@ class Player:
         from geometry_msgs.msg import PoseStamped
 
         def on_pose(raw: bytes) -> None:
-            now = time.monotonic()
-            with self._clock_lock:
-                bag_ns, wall = self._clock
-            receive = bag_ns + round((now - wall) * 1e9 * self.options.rate)
-            self.report.recorded.append((receive, bytes(raw)))
+            self.report.recorded.append((self.bag_now_ns(), bytes(raw)))
 
         self._subscription = self.node.create_subscription(
             PoseStamped, topic, on_pose, qos.POSE_QOS, raw=True
@@ -253,8 +259,45 @@ class Player:
                 return
             self._stop.wait(0.02)
 
+    def bag_now_ns(self) -> int:
+        """The bag time being played now: the pass's first stamp plus the scaled wall time."""
+        with self._clock_lock:
+            bag_ns, wall = self._clock
+        return bag_ns + round((time.monotonic() - wall) * 1e9 * self.options.rate)
+
+    def _publish_clock(self, playing: threading.Event) -> None:
+        """Publish ``/clock`` at ``clock_hz`` until ``playing`` is cleared (its own thread)."""
+        from rosgraph_msgs.msg import Clock
+
+        publisher = self.node.create_publisher(Clock, "/clock", qos.CLOCK_QOS)
+        period = 1.0 / self.options.clock_hz
+        try:
+            while playing.is_set():
+                with self._clock_lock:
+                    started = self._clock[0] != 0
+                if started:  # a pass has begun: the bag time is known
+                    publisher.publish(Clock(clock=ns_to_time(self.bag_now_ns())))
+                if self._stop.wait(period):
+                    break
+        finally:
+            self.node.destroy_publisher(publisher)
+
     def run(self) -> PlayReport:
         """Replay (blocking) until the end of the bag, or forever with ``loop``, or ``stop()``."""
+        playing = threading.Event()
+        playing.set()
+        clock = None
+        if self.options.clock_hz > 0:
+            clock = threading.Thread(target=self._publish_clock, args=(playing,), daemon=True)
+            clock.start()
+        try:
+            return self._run()
+        finally:
+            playing.clear()
+            if clock is not None:
+                clock.join(timeout=2.0)
+
+    def _run(self) -> PlayReport:
         started = time.monotonic()
         try:
             if self.options.wait_for_subscribers_s > 0:

@@ -177,6 +177,7 @@ def _play_options(args: argparse.Namespace, record_topic: str | None = None):
         wait_for_subscribers_s=args.wait_for_subscribers,
         delay_s=args.delay,
         record_topic=record_topic,
+        clock_hz=args.clock,
     )
 
 
@@ -246,7 +247,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     report = evaluate_bag(
         estimate_bag,
         out,
-        ground_truth_bag=args.ground_truth_bag or (args.bag if args.live else None),
+        ground_truth_bag=args.ground_truth_bag
+        or (args.bag if args.live and not args.ground_truth_tum else None),
+        ground_truth_tum=args.ground_truth_tum,
         estimate_topic=args.estimate_topic,
         ground_truth_topic=args.ground_truth_topic,
         tolerance_ns=round(args.tolerance_ms * 1e6),
@@ -316,6 +319,15 @@ def build_parser() -> argparse.ArgumentParser:
             help="wait up to S seconds for a subscriber on every topic",
         )
         p.add_argument("--delay", type=float, default=0.0, help="seconds before the first message")
+        p.add_argument(
+            "--clock",
+            type=float,
+            nargs="?",
+            const=100.0,
+            default=0.0,
+            metavar="HZ",
+            help="publish the bag time on /clock (default 100 Hz) for nodes with use_sim_time",
+        )
 
     p = sub.add_parser("play", help="publish a bag through rclpy (like ros2 bag play)")
     add_play_options(p)
@@ -326,6 +338,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_play_options(p)
     p.add_argument("--live", action="store_true", help="replay BAG and record the estimates")
     p.add_argument("--ground-truth-bag", help="ground truth from this bag (default: BAG)")
+    p.add_argument(
+        "--ground-truth-tum",
+        help="ground truth from this TUM file (timestamp tx ty tz qx qy qz qw)",
+    )
     p.add_argument("--estimate-topic", default=layout.ESTIMATE_TOPIC)
     p.add_argument("--ground-truth-topic", default=layout.GROUND_TRUTH_TOPIC)
     p.add_argument("--tolerance-ms", type=float, default=0.0, help="stamp matching tolerance")

@@ -11,7 +11,7 @@ from relformer_ros.bags.evaluation import evaluate, evaluate_bag
 from relformer_ros.bags.metrics import ErrorStats, evaluate_trajectories, match_by_stamp
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
-from relformer_ros.bags.tum import read_tum
+from relformer_ros.bags.tum import read_tum, write_tum
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry import poses, rotations
@@ -188,6 +188,28 @@ def test_a_role_needs_segments_of_that_role(tmp_path, capsys):
     assert "no query segment" in capsys.readouterr().err
     assert bag_cli.main([*argv, "--out", str(tmp_path / "e5")]) == 0
     assert re.search(r"scored +all poses", capsys.readouterr().out)
+
+
+def test_ground_truth_from_a_tum_file_scores_a_users_own_bag(tmp_path, capsys):
+    """A user's recording: estimates in a bag, the truth from a TUM file (motion capture, or
+    ``evo``'s format), any topic names; the TUM written back is the same trajectory."""
+    _, gt, _ = _gt_bag(tmp_path)
+    est = _estimate_bag(tmp_path / "est", gt, shift=0.25)
+    truth = write_tum(gt, tmp_path / "truth.tum")
+    report = evaluate_bag(est, tmp_path / "e", ground_truth_tum=truth, estimate_topic="/pose")
+    m = report.metrics
+    assert (m.num_ground_truth, m.num_matched) == (12, 12)
+    assert m.position_m.median == pytest.approx(0.25)
+    back = read_tum(report.ground_truth_tum)
+    np.testing.assert_array_equal(back.stamps_ns, gt.stamps_ns)
+    np.testing.assert_allclose(back.world_from_cam, gt.world_from_cam, atol=1e-9)
+    with pytest.raises(ValueError, match="not both"):
+        evaluate_bag(est, tmp_path / "x", ground_truth_tum=truth, ground_truth_bag=est)
+    with pytest.raises(ValueError, match="a TUM file has none"):
+        evaluate_bag(est, tmp_path / "x", ground_truth_tum=truth, role="query")
+    argv = ["eval", str(est), "--ground-truth-tum", str(truth), "--estimate-topic", "/pose"]
+    assert bag_cli.main([*argv, "--out", str(tmp_path / "cli")]) == 0
+    assert "median 0.25 m" in capsys.readouterr().out
 
 
 def test_cli_eval_and_info(tmp_path, capsys):

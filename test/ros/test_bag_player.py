@@ -9,8 +9,10 @@ import time
 import numpy as np
 import pytest
 import rclpy
+import rclpy.parameter
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag
@@ -107,6 +109,36 @@ def test_play_publishes_recorded_stamps_at_recorded_rate_with_remap(bag, ros_env
         f"replayed {recorded:.3f} s in {span:.3f} s"
     )
     assert "/replay/image" in out and f"done: {3 * N} messages" in out
+
+
+def test_play_with_clock_publishes_the_bag_time_for_use_sim_time(bag, ros_env):
+    """``--clock``: /clock runs on the bag's timeline (from its first stamp, at the rate), and a
+    node with use_sim_time reads it as its time."""
+    path, start_ns, _ = bag
+    proc = _start(["play", str(path), "--clock", "200", "--rate", "0.5", "--loop"], ros_env)
+    rclpy.init()
+    node = rclpy.create_node(
+        "clock_test", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)]
+    )
+    clocks, images = [], []
+    try:
+        node.create_subscription(Clock, "/clock", clocks.append, qos.CLOCK_QOS)
+        node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
+        _spin_until(node, lambda: len(clocks) >= 100 and len(images) >= N // 2, proc)
+        sim_now = node.get_clock().now().nanoseconds
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc, interrupt=True)
+    assert code == 0, out
+    stamps = [conversions.time_to_ns(c.clock) for c in clocks]
+    end_ns = start_ns + round((N - 1) * 1e9 / 30)
+    assert all(start_ns <= t <= end_ns + 0.2e9 for t in stamps), (start_ns, stamps[:3], end_ns)
+    first_pass = stamps[
+        : next((i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1]), None)
+    ]
+    assert first_pass == sorted(first_pass) and first_pass[-1] > first_pass[0]
+    assert start_ns <= sim_now <= end_ns + 0.2e9, "the node's clock is not the bag's"
 
 
 def test_play_rate_loop_offset_duration_and_clean_sigint(bag, ros_env):
