@@ -7,7 +7,7 @@ from setuptools import find_packages, setup
 package_name = "relformer_ros"
 
 
-CONFIG_SUFFIXES = (".yaml", ".xml")  # parameters and presets; the Fast DDS profile
+CONFIG_SUFFIXES = (".yaml", ".xml", ".rviz")  # parameters, presets; Fast DDS profile; RViz
 
 
 def config_files() -> list[tuple[str, list[str]]]:

@@ -155,6 +155,7 @@ def test_colcon_builds_both_packages(tmp_path):
     assert (share / "relformer_ros/package.xml").is_file()
     assert list((share / "relformer_ros/config").glob("*.yaml"))
     assert (share / "relformer_ros/config/fastdds_large_images.xml").is_file()
+    assert (share / "relformer_ros/config/relformer.rviz").is_file()
     for sub in ("model", "train", "render"):
         assert list((share / "relformer_ros/config" / sub).glob("*.yaml")), sub
     # ros2 run looks for the executables in lib/<package>/.
