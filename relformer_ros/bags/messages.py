@@ -22,6 +22,7 @@ CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 POSE_TYPES = (POSE_STAMPED, POSE_WITH_COVARIANCE_STAMPED)
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 QUAT_NORM_TOL = 1e-3
 """Largest accepted | ||q|| - 1 | of an incoming quaternion."""
@@ -189,6 +190,26 @@ def pose_message(world_from_cam: Any, stamp_ns: int, frame_id: str) -> Any:
         orientation=types["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
     )
     return types[POSE_STAMPED](header=header(stamp_ns, frame_id), pose=pose)
+
+
+def tf_message(parent: str, child: str, stamp_ns: int, parent_from_child: Any) -> Any:
+    """A ``tf2_msgs/TFMessage`` with one transform (a (4, 4) pose of ``child`` in ``parent``)."""
+    types = typestore().types
+    t, q = pose_to_xyzw(parent_from_child)
+    transform = types["geometry_msgs/msg/Transform"](
+        translation=types["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
+        rotation=types["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+    )
+    stamped = types["geometry_msgs/msg/TransformStamped"](
+        header=header(stamp_ns, parent), child_frame_id=child, transform=transform
+    )
+    return types[TF_MESSAGE](transforms=[stamped])
+
+
+def transform_from_message(stamped: Any) -> np.ndarray:
+    """(4, 4) parent_from_child of a ``geometry_msgs/TransformStamped`` (validated)."""
+    t, q = stamped.transform.translation, stamped.transform.rotation
+    return pose_from_xyzw((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
 
 
 def pose_from_message(msg: Any) -> tuple[np.ndarray, str, int]:

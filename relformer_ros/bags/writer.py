@@ -12,6 +12,7 @@ import numpy as np
 
 from relformer_ros.atomic import staged_directory
 from relformer_ros.bags import layout, messages
+from relformer_ros.bags.odometry import TF_STATIC_TOPIC, TF_TOPIC, OdometryDrift
 from relformer_ros.data.intrinsics import Intrinsics
 
 logger = logging.getLogger(__name__)
@@ -43,8 +44,9 @@ class BagTopics:
     camera_frame: str = layout.CAMERA_FRAME
 
 
-def offered_qos(depth: int = 10) -> list:
-    """Reliable, volatile, keep-last: what a replay should offer (best-effort readers accept it)."""
+def offered_qos(depth: int = 10, latched: bool = False) -> list:
+    """Reliable, keep-last, volatile (or transient local when ``latched``, as /tf_static): what a
+    replay should offer (best-effort readers accept it)."""
     from rosbags.interfaces import (
         Qos,
         QosDurability,
@@ -60,7 +62,7 @@ def offered_qos(depth: int = 10) -> list:
             QosHistory.KEEP_LAST,
             depth,
             QosReliability.RELIABLE,
-            QosDurability.VOLATILE,
+            QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
             forever,
             forever,
             QosLiveliness.AUTOMATIC,
@@ -81,8 +83,13 @@ def write_posed_bag(
     gap_s: float = 1.0,
     topics: BagTopics = BagTopics(),
     progress: bool = False,
+    odometry: OdometryDrift | None = None,
 ) -> list[layout.Segment]:
     """Write ``sequences`` one after another into a new bag at ``path``.
+
+    ``odometry``: also write ``odom -> base_link`` on /tf at each frame's stamp (before its
+    image; the true pose seen through ``odometry``'s drift, from the first frame) and the
+    camera extrinsic ``base_link -> camera`` once on /tf_static (transient local).
 
     Each frame becomes an image, a camera info and a ground-truth pose with the same header stamp
     (also used as the bag's receive time); frames are ``1 / rate_hz`` apart, sequences ``gap_s``
@@ -108,7 +115,7 @@ def write_posed_bag(
     with staged_directory(path) as stage:
         writer = Writer(stage, version=BAG_VERSION, storage_plugin=plugin)
         segments = _write_frames(
-            writer, sequences, intrinsics, topics, rate_hz, start_ns, gap_s, progress
+            writer, sequences, intrinsics, topics, rate_hz, start_ns, gap_s, progress, odometry
         )
     logger.info("wrote %s (%s, %d frames)", path, storage, sum(s.count for s in segments))
     return segments
@@ -123,6 +130,7 @@ def _write_frames(
     start_ns: int,
     gap_s: float,
     progress: bool,
+    odometry: OdometryDrift | None = None,
 ) -> list[layout.Segment]:
     """The frames of ``sequences`` into an open-able rosbags ``writer``; returns the segments."""
     from tqdm import tqdm
@@ -141,6 +149,7 @@ def _write_frames(
         conn_pose = writer.add_connection(
             topics.ground_truth, messages.POSE_STAMPED, typestore=ts, offered_qos_profiles=qos
         )
+        odom = None if odometry is None else _OdometryWriter(writer, odometry, topics, start_ns)
         period_ns = 1e9 / rate_hz
         next_start = int(start_ns)
         for source in sequences:
@@ -159,6 +168,8 @@ def _write_frames(
                 image = messages.image_message(rgb, stamp, topics.camera_frame)
                 info = messages.camera_info_message(intrinsics, stamp, topics.camera_frame)
                 pose = messages.pose_message(world_from_cam, stamp, topics.map_frame)
+                if odom is not None:
+                    odom.write(stamp, world_from_cam)
                 writer.write(conn_image, stamp, messages.serialize(image))
                 writer.write(conn_info, stamp, messages.serialize(info))
                 writer.write(conn_pose, stamp, messages.serialize(pose))
@@ -172,6 +183,35 @@ def _write_frames(
     finally:
         writer.close()  # on an error the staged folder is removed after this
     return segments
+
+
+class _OdometryWriter:
+    """/tf and /tf_static connections of a bag being written, and their messages."""
+
+    def __init__(
+        self, writer: Any, odometry: OdometryDrift, topics: BagTopics, start_ns: int
+    ) -> None:
+        ts = messages.typestore()
+        self._writer, self._odometry, self._start_ns = writer, odometry, int(start_ns)
+        self._tf = writer.add_connection(
+            TF_TOPIC, messages.TF_MESSAGE, typestore=ts, offered_qos_profiles=offered_qos(100)
+        )
+        static = writer.add_connection(
+            TF_STATIC_TOPIC,
+            messages.TF_MESSAGE,
+            typestore=ts,
+            offered_qos_profiles=offered_qos(1, latched=True),
+        )
+        extrinsic = messages.tf_message(
+            odometry.base_frame, topics.camera_frame, start_ns, odometry.base_from_cam
+        )
+        writer.write(static, int(start_ns), messages.serialize(extrinsic))
+
+    def write(self, stamp_ns: int, map_from_cam: np.ndarray) -> None:
+        o = self._odometry
+        odom_from_base = o.odom_from_base(map_from_cam, (stamp_ns - self._start_ns) / 1e9)
+        msg = messages.tf_message(o.odom_frame, o.base_frame, stamp_ns, odom_from_base)
+        self._writer.write(self._tf, stamp_ns, messages.serialize(msg))
 
 
 def _check_size(rgb: np.ndarray, intrinsics: Intrinsics, name: str, index: int) -> None:

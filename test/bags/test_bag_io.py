@@ -8,6 +8,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from relformer_ros.bags import layout, messages
+from relformer_ros.bags.odometry import OdometryDrift
 from relformer_ros.bags.seven_scenes import ConvertOptions, convert_scene, convert_sequence
 from relformer_ros.bags.trajectory import Trajectory, iter_messages, read_segments, read_trajectory
 from relformer_ros.bags.tum import format_stamp, parse_stamp, read_tum, write_tum
@@ -243,3 +244,39 @@ def test_tum_stamps_are_exact_and_bad_lines_named(tmp_path):
     path.write_text("# header\n1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n")
     with pytest.raises(ValueError, match=r"bad.tum:3: expected 8 values, got 7"):
         read_tum(path)
+
+
+def test_odometry_in_a_bag_is_the_truth_through_the_drift_and_a_latched_extrinsic(tmp_path):
+    intr = Intrinsics(4, 3, 3.0, 3.0, 2.0, 1.5)
+    rng = np.random.default_rng(3)
+    frames = []
+    for i in range(5):
+        pose = np.eye(4)
+        a = 0.1 * i
+        pose[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+        pose[:3, 3] = (0.2 * i, 0.1, 1.0)
+        frames.append((rng.integers(0, 256, (3, 4, 3), dtype=np.uint8), pose))
+    drift = OdometryDrift(yaw_deg_per_s=10.0, velocity_m_per_s=(0.5, 0.0, 0.1))
+    bag = tmp_path / "bag"
+    write_posed_bag(bag, [SequenceSource("s", "query", frames)], intr, odometry=drift)
+    start = layout.DEFAULT_START_NS
+    tf = [(stamp, msg) for _, _, stamp, msg in iter_messages(bag, ("/tf",))]
+    static = [msg for _, _, _, msg in iter_messages(bag, ("/tf_static",))]
+    assert len(tf) == 5 and len(static) == 1
+    (ext,) = static[0].transforms
+    assert (ext.header.frame_id, ext.child_frame_id) == ("base_link", "camera_optical_frame")
+    ext_pose = messages.transform_from_message(ext)
+    np.testing.assert_allclose(ext_pose, drift.base_from_cam, atol=1e-12)
+    for (stamp, msg), (_, map_from_cam) in zip(tf, frames, strict=True):
+        (t,) = msg.transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("odom", "base_link")
+        odom_from_base = messages.transform_from_message(t)
+        # composed back: the drift's inverse, the odometry and the extrinsic give the truth
+        map_from_odom = np.linalg.inv(drift.odom_from_map((stamp - start) / 1e9))
+        np.testing.assert_allclose(
+            map_from_odom @ odom_from_base @ drift.base_from_cam, map_from_cam, atol=1e-9
+        )
+    with Reader(bag) as reader:
+        profiles = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    assert profiles["/tf_static"][0].durability.name == "TRANSIENT_LOCAL"
+    assert profiles["/tf"][0].durability.name == "VOLATILE"

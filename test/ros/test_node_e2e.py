@@ -30,6 +30,7 @@ from relformer_ros.bags import layout, messages
 from relformer_ros.bags.baseline import retrieval_baseline
 from relformer_ros.bags.evaluation import evaluate_bag
 from relformer_ros.bags.metrics import evaluate_trajectories
+from relformer_ros.bags.odometry import OdometryDrift
 from relformer_ros.bags.trajectory import iter_messages, read_trajectory
 from relformer_ros.bags.writer import (
     BagTopics,
@@ -266,57 +267,61 @@ def test_localize_answers_while_the_stream_runs(running, scene, mapped):
     assert not published & {1000 + i for i, _ in answers}
 
 
-def _yaw_pose(yaw_deg: float, t) -> np.ndarray:
-    a = np.deg2rad(yaw_deg)
-    T = np.eye(4)
-    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
-    T[:3, 3] = t
-    return T
-
-
-def test_map_to_odom_on_tf_corrects_the_odometry_drift(running, scene, mapped):
-    """Odometry that drifts (odom -> base_link on /tf) and a static base_link -> camera: the
-    node's map -> odom, composed with them, is its camera pose, and undoes the drift."""
+def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
+    running, scene, mapped, tmp_path
+):
+    """A replayed bag with ``odom -> base_link`` on /tf (the truth seen through a known drift)
+    and a static ``base_link -> camera``: the node's map -> odom, composed with the odometry and
+    the extrinsic, is its camera pose to 1e-6 and undoes the drift; the base pose is the fix
+    carried to base_link, with its covariance along the lever arm."""
     _, client, _ = running
     images, poses, intr = scene
-    camera = "camera_optical_frame"  # Client.publish_frame's frame_id
-    base_from_cam = _yaw_pose(-90.0, [0.2, 0.0, 0.5]) @ _yaw_pose(0.0, [0, 0, 0])
-    tf_pub = client.node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
-    static_pub = client.node.create_publisher(TFMessage, "/tf_static", qos.TF_STATIC_QOS)
+    drift = OdometryDrift(yaw_deg_per_s=6.0, velocity_m_per_s=(1.0, -0.5, 0.0))
+    queries = [(images[i], poses[i]) for i in range(1, FRAMES, 2)]
+    bag = tmp_path / "odometry_bag"
+    write_posed_bag(
+        bag,
+        [SequenceSource("query", "query", queries, len(queries))],
+        intr,
+        rate_hz=10.0,
+        topics=BagTopics(map_frame=MAP),
+        odometry=drift,
+    )
+    truth = read_trajectory(bag, layout.GROUND_TRUTH_TOPIC, expected_frame=MAP)
+    start_ns = int(truth.stamps_ns[0])
     received: list[tuple[float, TFMessage]] = []
-    client.node.create_subscription(
-        TFMessage, "/tf", lambda m: received.append((time.monotonic(), m)), qos.TF_QOS
-    )
     base_poses: dict[int, PoseWithCovarianceStamped] = {}
-    client.node.create_subscription(
-        PoseWithCovarianceStamped,
-        "base_pose_with_covariance",
-        lambda m: base_poses.__setitem__(conversions.time_to_ns(m.header.stamp), m),
-        qos.POSE_QOS,
+    subs = [
+        client.node.create_subscription(
+            TFMessage, "/tf", lambda m: received.append((time.monotonic(), m)), qos.TF_QOS
+        ),
+        client.node.create_subscription(
+            PoseWithCovarianceStamped,
+            "base_pose_with_covariance",
+            lambda m: base_poses.__setitem__(conversions.time_to_ns(m.header.stamp), m),
+            qos.POSE_QOS,
+        ),
+    ]
+    options = PlayOptions(
+        topics=(layout.IMAGE_TOPIC, layout.CAMERA_INFO_TOPIC, "/tf", "/tf_static"),
+        remaps={layout.IMAGE_TOPIC: "/image", layout.CAMERA_INFO_TOPIC: "/camera_info"},
+        wait_for_subscribers_s=10.0,
+        delay_s=0.5,
+        record_topic="/pose",
     )
-    static_pub.publish(
-        TFMessage(
-            transforms=[
-                conversions.matrix_to_transform_stamped(base_from_cam, "base_link", camera, 0)
-            ]
-        )
-    )
-    time.sleep(0.5)
-    odom_from_base, fixes = {}, {}
-    for k, i in enumerate(range(1, FRAMES, 2)):
-        odom_from_map = _yaw_pose(0.5 * k, [0.05 * k, -0.02 * k, 0.0])  # the drift grows
-        stamp = time.time_ns()
-        odom_from_base[stamp] = odom_from_map @ poses[i] @ np.linalg.inv(base_from_cam)
-        t = conversions.matrix_to_transform_stamped(
-            odom_from_base[stamp], "odom", "base_link", stamp
-        )
-        tf_pub.publish(TFMessage(transforms=[t]))
-        client.publish_frame(images[i], stamp, intr)
-        client.wait_until(lambda stamp=stamp: stamp in client.pose_stamps(), 3.0, "a pose")
-        fixes[stamp] = i
-    time.sleep(0.3)
-    with client._lock:
-        last_pose = max(client.poses, key=lambda p: conversions.time_to_ns(p[1].header.stamp))[1]
+    player = Player(client.node, bag, options)
+    try:
+        replay = player.run()
+        player.flush()
+        time.sleep(0.5)
+    finally:
+        player.close()
+        for sub in subs:
+            client.node.destroy_subscription(sub)
+    recorded = [messages.deserialize(raw, messages.POSE_STAMPED) for _, raw in replay.recorded]
+    assert recorded, "no pose from the bag"
+    last = max(recorded, key=messages.stamp_ns_of)
+    est, _, last_stamp = messages.pose_from_message(last)
     mine = [
         (t, tr)
         for t, m in received
@@ -324,41 +329,41 @@ def test_map_to_odom_on_tf_corrects_the_odometry_drift(running, scene, mapped):
         if (tr.header.frame_id, tr.child_frame_id) == (MAP, "odom")
     ]
     assert mine, "no map -> odom on /tf"
-    last_stamp = conversions.time_to_ns(last_pose.header.stamp)
+    t_s = (last_stamp - start_ns) / 1e9
+    odom_from_base = drift.odom_from_base(
+        truth.world_from_cam[truth.stamps_ns == last_stamp][0], t_s
+    )
     map_from_odom = conversions.transform_to_matrix(mine[-1][1])
-    est, _, _ = conversions.pose_stamped_to_matrix(last_pose, expected_frame=MAP)
-    composed = map_from_odom @ odom_from_base[last_stamp] @ base_from_cam
+    composed = map_from_odom @ odom_from_base @ drift.base_from_cam
     assert np.allclose(composed, est, atol=1e-6), composed - est
-    # the drift undone: odometry alone is off by metres and degrees, corrected it is the truth
-    truth = poses[fixes[last_stamp]]
-    raw = odom_from_base[last_stamp] @ base_from_cam
-    raw_m, fixed_m = (np.linalg.norm(T[:3, 3] - truth[:3, 3]) for T in (raw, composed))
+    # the drift undone: odometry alone is off by the drift, corrected it is the localizer's fix
+    gt = truth.world_from_cam[truth.stamps_ns == last_stamp][0]
+    raw = odom_from_base @ drift.base_from_cam
+    raw_m, fixed_m = (np.linalg.norm(T[:3, 3] - gt[:3, 3]) for T in (raw, composed))
     print(f"\nmap -> odom: odometry alone {raw_m:.2f} m off, corrected {fixed_m:.3f} m")
     assert raw_m > 0.5 and fixed_m < min(POSITION_BOUND_M, raw_m / 4)
-    assert rotation_error_deg(composed[:3, :3], truth[:3, :3]) < ROTATION_BOUND_DEG
-    assert rotation_error_deg(raw[:3, :3], truth[:3, :3]) > ROTATION_BOUND_DEG
+    assert rotation_error_deg(composed[:3, :3], gt[:3, :3]) < ROTATION_BOUND_DEG
+    assert rotation_error_deg(raw[:3, :3], gt[:3, :3]) > ROTATION_BOUND_DEG
     # future-dated by transform_tolerance_s (0.1 s), republished at tf_broadcast_rate_hz (20)
     ahead_s = (conversions.time_to_ns(mine[-1][1].header.stamp) - time.time_ns()) / 1e9
-    assert -0.3 < ahead_s <= 0.1
-    late = [t for t, _ in mine if t > mine[-1][0] - 1.0]
-    assert len(late) >= 10, len(late)
-    diag = client.wait_for_diagnostics(lambda d: d["tf"].startswith(f"{MAP} -> odom from the fix"))
-    assert str(last_stamp) in diag["tf"], diag["tf"]
+    assert -0.5 < ahead_s <= 0.1
+    assert len([t for t, _ in mine if t > mine[-1][0] - 0.5]) >= 5
+    diag = client.wait_for_diagnostics(lambda d: str(last_stamp) in d["tf"])
+    assert diag["tf"].startswith(f"{MAP} -> odom from the fix at {last_stamp}")
 
-    # the robot's pose: the fix carried to base_link, its covariance along the lever arm
-    client.wait_until(lambda: last_stamp in base_poses, 2.0, "the last base pose")
     base = base_poses[last_stamp]
     assert base.header.frame_id == MAP
     map_from_base = conversions.pose_to_matrix(base.pose.pose)
-    assert np.allclose(map_from_base, map_from_odom @ odom_from_base[last_stamp], atol=1e-6)
+    assert np.allclose(map_from_base, map_from_odom @ odom_from_base, atol=1e-6)
     with client._lock:
         cam_cov = next(
             m for m in client.poses_cov if conversions.time_to_ns(m.header.stamp) == last_stamp
         )
     want = attached_body_covariance(
-        np.asarray(cam_cov.pose.covariance).reshape(6, 6), est, np.linalg.inv(base_from_cam)
+        np.asarray(cam_cov.pose.covariance).reshape(6, 6), est, np.linalg.inv(drift.base_from_cam)
     )
-    assert np.allclose(np.asarray(base.pose.covariance).reshape(6, 6), want, rtol=1e-6, atol=1e-12)
+    got = np.asarray(base.pose.covariance).reshape(6, 6)
+    assert np.allclose(got, want, rtol=1e-6, atol=1e-12)
     assert diag["base_pose"].startswith("base_link: published for the fix at")
 
 
