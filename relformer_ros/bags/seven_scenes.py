@@ -17,6 +17,7 @@ from collections.abc import Iterator, Sequence
 import numpy as np
 
 from relformer_ros.bags import layout
+from relformer_ros.bags.odometry import OdometryDrift
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag
 from relformer_ros.data import image_io, seven_scenes
 from relformer_ros.data.frame import PosedFrame
@@ -37,6 +38,8 @@ class ConvertOptions:
         stride: keep every ``stride``-th frame.
         max_frames: keep at most this many frames per sequence (None: all).
         progress: show a tqdm bar per sequence.
+        odometry: also write drifting odometry on /tf and the camera extrinsic on /tf_static
+            (``bags.odometry.OdometryDrift``'s defaults), for testing map -> odom.
     """
 
     storage: str = "mcap"
@@ -46,6 +49,7 @@ class ConvertOptions:
     stride: int = 1
     max_frames: int | None = None
     progress: bool = False
+    odometry: bool = False
 
 
 def _pick(frames: list[PosedFrame], options: ConvertOptions) -> list[PosedFrame]:
@@ -166,4 +170,5 @@ def _write(
         rate_hz=options.rate_hz,
         gap_s=options.gap_s,
         progress=options.progress,
+        odometry=OdometryDrift() if options.odometry else None,
     )

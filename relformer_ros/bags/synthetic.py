@@ -64,6 +64,8 @@ def record_synthetic(
 def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:
     """The JSON-ready record of everything the cached bags depend on."""
     bag_options = {k: v for k, v in dataclasses.asdict(options).items() if k != "progress"}
+    if not bag_options.get("odometry"):  # bags cached before the option existed stay valid
+        bag_options.pop("odometry", None)
     render = dataclasses.asdict(cfg)
     # Explicit camera overrides left unset are not part of the record (stamps written before
     # RenderConfig had them stay valid).

@@ -59,6 +59,12 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
         "--max-frames", type=_positive_int, default=None, help="at most this many per sequence"
     )
     p.add_argument(
+        "--odometry",
+        action="store_true",
+        help="also write drifting odometry (odom -> base_link on /tf) and the camera extrinsic "
+        "(base_link -> camera on /tf_static)",
+    )
+    p.add_argument(
         "--separate-bags",
         action="store_true",
         help="write OUT/mapping and OUT/query instead of one bag with both time ranges",
@@ -76,6 +82,7 @@ def _convert_options(args: argparse.Namespace):
         stride=args.stride,
         max_frames=args.max_frames,
         progress=True,
+        odometry=args.odometry,
     )
 
 

@@ -10,7 +10,12 @@ from relformer_ros.bags import messages
 from relformer_ros.bags.evaluation import evaluate, evaluate_bag
 from relformer_ros.bags.metrics import ErrorStats, evaluate_trajectories, match_by_stamp
 from relformer_ros.bags.plot import plot_evaluation
-from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.bags.trajectory import (
+    Trajectory,
+    iter_messages,
+    read_segments,
+    read_trajectory,
+)
 from relformer_ros.bags.tum import read_tum, write_tum
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
 from relformer_ros.data.intrinsics import Intrinsics
@@ -255,6 +260,11 @@ def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, ca
     assert (mapping.role, mapping.count, query.role, query.count) == ("mapping", 3, "query", 3)
     trajectory = read_trajectory(out, "/ground_truth/pose")
     assert len(trajectory) == 6 and "query    seq-02" in capsys.readouterr().out
+    with_odometry = tmp_path / "odom"
+    argv[1] = str(with_odometry)
+    assert bag_cli.main([*argv, "--sequences", "2", "--seed", "1", "--odometry"]) == 0
+    topics = {topic for topic, _, _, _ in iter_messages(with_odometry)}
+    assert {"/tf", "/tf_static"} <= topics and "/tf" not in {t for t, *_ in iter_messages(out)}
 
 
 def test_quaternion_helpers_reorder_at_the_bag_edge():
