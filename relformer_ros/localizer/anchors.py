@@ -24,6 +24,7 @@ import torch
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.errors import rotation_error_deg
+from relformer_ros.localizer.feature_rows import FeatureRows
 from relformer_ros.localizer.geometric.features import LocalFeatures
 from relformer_ros.model.relformer import Features, ProjectedReference
 
@@ -85,8 +86,9 @@ class BufferConfig:
 class AnchorBuffer:
     """Anchors of one map frame, in insertion order, with stacked tensors for batched queries.
 
-    ``descriptors`` (N, D) and ``stacked(name)`` (N, ...) are rebuilt lazily after a change, so
-    the per-query hot path only indexes them.
+    The features and projected references live in ``FeatureRows`` (a row per anchor, written
+    once when it is added); ``stacked_ids``, ``descriptors`` and ``poses`` (small) are rebuilt
+    lazily after a change, so the per-query hot path only indexes them.
     """
 
     def __init__(self, frame_id: str, cfg: BufferConfig | None = None) -> None:
@@ -95,7 +97,8 @@ class AnchorBuffer:
         self.frame_id = frame_id
         self.cfg = cfg or BufferConfig()
         self._anchors: OrderedDict[int, Anchor] = OrderedDict()
-        self._projected: dict[int, Features] = {}
+        self._features = FeatureRows()
+        self._projected = FeatureRows()
         self._next_id = 1
         self._cache: dict[str, object] | None = None
 
@@ -127,12 +130,11 @@ class AnchorBuffer:
         """(anchor, distance m, angle deg) of the anchor nearest in position, or None."""
         if not self._anchors:
             return None
-        anchors = list(self._anchors.values())
-        pos = np.stack([a.position for a in anchors])
-        dist = np.linalg.norm(pos - world_from_cam[:3, 3], axis=1)
+        dist = np.linalg.norm(self.poses[:, :3, 3] - world_from_cam[:3, 3], axis=1)
         i = int(np.argmin(dist))
-        angle = float(rotation_error_deg(anchors[i].world_from_cam[:3, :3], world_from_cam[:3, :3]))
-        return anchors[i], float(dist[i]), angle
+        near = self._anchors[int(self.stacked_ids[i])]
+        angle = float(rotation_error_deg(near.world_from_cam[:3, :3], world_from_cam[:3, :3]))
+        return near, float(dist[i]), angle
 
     # -- changes -----------------------------------------------------------------------------
     def new_id(self) -> int:
@@ -153,6 +155,7 @@ class AnchorBuffer:
             )
         if anchor.id in self._anchors:
             raise AnchorError(f"anchor id {anchor.id} already exists")
+        self._check_shapes(anchor, projected)
         removed: list[int] = []
         cfg = self.cfg
         if cfg.dedup != "off":
@@ -171,8 +174,7 @@ class AnchorBuffer:
             removed.append(oldest)
         for anchor_id in removed:
             self._drop(anchor_id)
-        self._anchors[anchor.id] = anchor
-        self._projected[anchor.id] = projected
+        self._insert(anchor, projected)
         self._next_id = max(self._next_id, anchor.id + 1)
         self._cache = None
         if removed:
@@ -189,27 +191,46 @@ class AnchorBuffer:
         """Remove every anchor; returns how many there were. Ids are not reused."""
         n = len(self._anchors)
         self._anchors.clear()
+        self._features.clear()
         self._projected.clear()
         self._cache = None
         return n
 
     def replace_all(self, anchors: list[Anchor], projected: list[Features], next_id: int) -> None:
         """Swap in a complete set (used by loading; validated by the caller)."""
-        self._anchors = OrderedDict((a.id, a) for a in anchors)
-        self._projected = {a.id: p for a, p in zip(anchors, projected, strict=True)}
+        if len(anchors) != len(projected):
+            raise ValueError(f"{len(anchors)} anchors but {len(projected)} projected references")
+        self.clear()
+        for a, p in zip(anchors, projected, strict=True):
+            self._insert(a, p)
         self._next_id = max([next_id, *(a.id + 1 for a in anchors)])
+
+    def _insert(self, anchor: Anchor, projected: Features) -> None:
+        self._features.put(anchor.id, anchor.features)
+        self._projected.put(anchor.id, projected)
+        self._anchors[anchor.id] = anchor
         self._cache = None
+
+    def _check_shapes(self, anchor: Anchor, projected: Features) -> None:
+        """AnchorError unless the anchor's tensors fit the stored ones (checked before any
+        eviction, so a refused anchor changes nothing)."""
+        try:
+            self._features.check(anchor.features)
+            self._projected.check(projected)
+        except ValueError as e:
+            raise AnchorError(f"anchor {anchor.id}: {e}") from None
 
     def _drop(self, anchor_id: int) -> None:
         del self._anchors[anchor_id]
-        del self._projected[anchor_id]
+        self._features.remove(anchor_id)
+        self._projected.remove(anchor_id)
         self._cache = None
 
     # -- stacked views for the hot path ------------------------------------------------------
-    def _stack(self) -> dict[str, object]:
+    def _stack(self) -> dict[str, np.ndarray]:
         if self._cache is None:
             anchors = list(self._anchors.values())
-            cache: dict[str, object] = {
+            self._cache = {
                 "ids": np.array([a.id for a in anchors], dtype=np.int64),
                 "descriptors": np.stack([a.descriptor for a in anchors]).astype(np.float32)
                 if anchors
@@ -217,39 +238,40 @@ class AnchorBuffer:
                 "poses": np.stack([a.world_from_cam for a in anchors])
                 if anchors
                 else np.zeros((0, 4, 4)),
+                "feature_slots": np.array(
+                    [self._features.row(a.id) for a in anchors], dtype=np.int64
+                ),
+                "projected_slots": np.array(
+                    [self._projected.row(a.id) for a in anchors], dtype=np.int64
+                ),
             }
-            projected = [self._projected[a.id] for a in anchors]
-            cache["projected"] = ProjectedReference.cat(projected) if projected else None
-            cache["features"] = Features.cat([a.features for a in anchors]) if anchors else None
-            self._cache = cache
         return self._cache
 
     @property
     def stacked_ids(self) -> np.ndarray:
         """(N,) anchor ids in the row order of the stacked arrays."""
-        return self._stack()["ids"]  # type: ignore[return-value]
+        return self._stack()["ids"]
 
     @property
     def descriptors(self) -> np.ndarray:
         """(N, D) unit descriptors, rows as ``stacked_ids``."""
-        return self._stack()["descriptors"]  # type: ignore[return-value]
+        return self._stack()["descriptors"]
 
     @property
     def poses(self) -> np.ndarray:
         """(N, 4, 4) world_from_cam, rows as ``stacked_ids``."""
-        return self._stack()["poses"]  # type: ignore[return-value]
+        return self._stack()["poses"]
 
     def projected_rows(self, rows: np.ndarray) -> ProjectedReference:
         """Projected reference features (float32) of the given stacked rows."""
-        return self._rows("projected", rows)  # type: ignore[return-value]
+        return self._rows(self._projected, "projected_slots", rows)  # type: ignore[return-value]
 
     def feature_rows(self, rows: np.ndarray) -> Features:
         """Stored backbone features (float32) of the given stacked rows."""
-        return self._rows("features", rows)
+        return self._rows(self._features, "feature_slots", rows)
 
-    def _rows(self, key: str, rows: np.ndarray) -> Features:
-        stacked = self._stack()[key]
-        if stacked is None:
+    def _rows(self, store: FeatureRows, slots_key: str, rows: np.ndarray) -> Features:
+        if not self._anchors:
             raise AnchorError("the anchor buffer is empty")
-        index = torch.as_tensor(rows, dtype=torch.long)
-        return stacked.map(lambda t: t.index_select(0, index).float())  # type: ignore[union-attr]
+        slots = self._stack()[slots_key][np.asarray(rows, dtype=np.int64)]
+        return store.take(torch.as_tensor(slots, dtype=torch.long))
