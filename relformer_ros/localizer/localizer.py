@@ -38,6 +38,7 @@ from relformer_ros.localizer.geometric.verification import Prior
 from relformer_ros.localizer.persistence import (
     FEATURE_NAMES,
     AnchorFileError,
+    AnchorSnapshot,
     anchors_from_payload,
     intrinsics_from_list,
     map_state_from_payload,
@@ -198,6 +199,7 @@ class Localizer:
         self.geometric = GeometricStage(self.cfg.geometry, self.anchor_map)
         self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
         self._lock = threading.RLock()
+        self._save_lock = threading.Lock()
         self._layout: AnchorLayout | None = None
 
     @property
@@ -281,48 +283,75 @@ class Localizer:
                 f"anchor pose is in frame '{frame_id}', the map frame is '{self.cfg.map_frame}'"
             )
         pose = check_pose(world_from_cam)
+        # everything slow runs without the lock (frames keep being localized meanwhile); the
+        # lock is held only to pick the neighbours and, at the end, to commit
+        anchor, projected = self._prepare(image, pose, frame_id, stamp_ns, intrinsics, depth)
+        matched = self._match_neighbours(anchor)
+        with self._lock:
+            anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
+            evicted = self.buffer.add(anchor, projected)
+            for anchor_id in evicted:
+                self.anchor_map.remove(anchor_id)
+            if anchor.local_features is not None:
+                self.anchor_map.add_matched(_view(anchor), matched)
+        return anchor, evicted
+
+    def _prepare(
+        self,
+        image: np.ndarray,
+        pose: np.ndarray,
+        frame_id: str,
+        stamp_ns: int,
+        intrinsics: Intrinsics | None,
+        depth: np.ndarray | None,
+    ) -> tuple[Anchor, ProjectedReference]:
+        """(the anchor, id 0 until committed; its projected reference): the model, the local
+        features, the depth points, the thumbnail and the kept image (no lock)."""
         feats, desc, x = self._encode(image, intrinsics)
         local = self.extractor(image, self._camera(image, intrinsics))
-        geo = self.cfg.geometry
         points = None
         if depth is not None:
+            geo = self.cfg.geometry
             points = depth_points(local, check_depth(depth, image.shape), pose, geo.depth_range_m)
         # the descriptor is kept separately (normalised, for retrieval)
         stored = dataclasses.replace(feats, global_desc=None).map(lambda t: t.to(self._dtype))
+        anchor = Anchor(
+            id=0,
+            world_from_cam=pose,
+            frame_id=frame_id,
+            stamp_ns=int(stamp_ns),
+            features=stored,
+            descriptor=desc,
+            thumbnail=cv2.resize(image, self.cfg.thumbnail_size, interpolation=cv2.INTER_AREA),
+            intrinsics=intrinsics,
+            image_png=self._png(x) if self.cfg.keep_images else b"",
+            local_features=local,
+            depth_points=points,
+        )
+        return anchor, self._project(stored)
+
+    def _match_neighbours(self, anchor: Anchor) -> list[tuple[AnchorView, np.ndarray]]:
+        """(neighbour view, verified matches neighbour -> ``anchor``) of its covisible anchors,
+        chosen under the lock among the anchors then in the map and matched without it (the
+        commit skips the neighbours removed meanwhile)."""
+        if anchor.local_features is None:
+            return []
         with self._lock:
-            anchor = Anchor(
-                id=self.buffer.new_id(),
-                world_from_cam=pose,
-                frame_id=frame_id,
-                stamp_ns=int(stamp_ns),
-                features=stored,
-                descriptor=desc,
-                thumbnail=cv2.resize(image, self.cfg.thumbnail_size, interpolation=cv2.INTER_AREA),
-                intrinsics=intrinsics,
-                image_png=self._png(x) if self.cfg.keep_images else b"",
-                local_features=local,
-                depth_points=points,
-            )
-            evicted = self.buffer.add(anchor, self._project(stored))
-            for anchor_id in evicted:
-                self.anchor_map.remove(anchor_id)
-            self._map_add(anchor)
-        return anchor, evicted
+            similarity = {}
+            if len(self.buffer):
+                sims = self.buffer.descriptors @ anchor.descriptor
+                similarity = dict(zip(self.buffer.stacked_ids.tolist(), sims.tolist(), strict=True))
+            anchor_map = self.anchor_map
+            ids = anchor_map.covisible(anchor.world_from_cam, similarity)
+            views = [anchor_map.view(i) for i in ids]
+        new = _view(anchor)
+        return [(v, anchor_map.verified_matches(v, new)) for v in views]
 
     def _camera(self, image: np.ndarray, intrinsics: Intrinsics | None) -> Intrinsics:
         """The image's camera; without intrinsics, the 7-Scenes camera at its size (what the
         model's fallback preprocessing assumes too)."""
         h, w = image.shape[:2]
         return Intrinsics.seven_scenes(w, h) if intrinsics is None else intrinsics.scaled(w, h)
-
-    def _map_add(self, anchor: Anchor) -> None:
-        """Match ``anchor`` to its covisible neighbours and triangulate (lock held)."""
-        if anchor.local_features is None:
-            return
-        sims = self.buffer.descriptors @ anchor.descriptor
-        similarity = {int(i): float(s) for i, s in zip(self.buffer.stacked_ids, sims, strict=True)}
-        neighbours = self.anchor_map.covisible(anchor.world_from_cam, similarity)
-        self.anchor_map.add(_view(anchor), [n for n in neighbours if n != anchor.id])
 
     @torch.no_grad()
     def _project(self, stored: Features) -> ProjectedReference:
@@ -365,15 +394,25 @@ class Localizer:
 
     # -- persistence -------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> pathlib.Path:
-        """Save the buffer atomically (AnchorFileError if the path is unwritable)."""
-        with self._lock:
-            return save_anchors(
-                path,
-                self.buffer,
-                self.model_fingerprint,
-                self.preprocess.canonical,
-                self.anchor_map,
+        """Save the anchors atomically (``save_snapshot``); the path written."""
+        return self.save_snapshot(path)[0]
+
+    def save_snapshot(self, path: str | os.PathLike) -> tuple[pathlib.Path, int]:
+        """Save the anchors atomically; (the path, how many anchors the file holds).
+
+        The anchors are taken at one instant under the lock (references, no copy) and written
+        without it: frames are localized and anchors added meanwhile, and the file holds the
+        anchors as they were when the save began. Saves run one at a time, in the order they
+        were called (a later save never writes an older snapshot over a newer one).
+        AnchorFileError if the path is unwritable.
+        """
+        with self._save_lock:
+            with self._lock:
+                snapshot = AnchorSnapshot.of(self.buffer, self.anchor_map)
+            written = save_anchors(
+                path, snapshot, self.model_fingerprint, self.preprocess.canonical
             )
+            return written, len(snapshot.anchors)
 
     def load(self, path: str | os.PathLike, reencode: bool = False) -> int:
         """Replace the buffer with the file's anchors; returns how many.
@@ -540,10 +579,10 @@ class Localizer:
             else Prior.from_covariance(fused.world_from_cam, fused.covariance)
         )
         laps: dict[str, float] = {}
-        with self._lock:
-            geometric = self.geometric.estimate(
-                local, list(ids[: geo.candidate_anchors]), prior, laps
-            )
+        candidates = list(ids[: geo.candidate_anchors])
+        with self._lock:  # the candidates' views and points; matching and RANSAC without it
+            stage = GeometricStage(geo, self.anchor_map.subset(candidates))
+        geometric = stage.estimate(local, candidates, prior, laps)
         clock.laps.update(laps)
         clock.skip()
         return self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)

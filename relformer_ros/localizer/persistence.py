@@ -25,6 +25,7 @@ field before the Localizer uses any of it.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import pathlib
@@ -104,20 +105,20 @@ def _local_from_record(r: dict[str, Any] | None) -> LocalFeatures | None:
     )
 
 
-def _map_record(anchor_map: AnchorMap | None) -> dict[str, Any]:
-    if anchor_map is None:
+def _map_record(state: MapState | None) -> dict[str, Any]:
+    if state is None:
         return {"edges": [], "points": []}
+    edges_, points_, sigmas_ = state
     edges = [
-        [a, b, torch.from_numpy(np.ascontiguousarray(m))]
-        for (a, b), m in sorted(anchor_map.edges.items())
+        [a, b, torch.from_numpy(np.ascontiguousarray(m))] for (a, b), m in sorted(edges_.items())
     ]
     points = [
         [
             i,
-            torch.from_numpy(np.ascontiguousarray(anchor_map.points(i))),
-            torch.from_numpy(np.ascontiguousarray(anchor_map.sigmas(i))),
+            torch.from_numpy(np.ascontiguousarray(points_[i])),
+            torch.from_numpy(np.ascontiguousarray(sigmas_[i])),
         ]
-        for i in anchor_map.ids
+        for i in points_
     ]
     return {"edges": edges, "points": points}
 
@@ -164,27 +165,55 @@ def payload_digest(payload: dict[str, Any]) -> str:
     return h.hexdigest()
 
 
+@dataclasses.dataclass(frozen=True)
+class AnchorSnapshot:
+    """What an anchor file holds, taken at one instant: the anchors (immutable), the id counter
+    and the anchor map's state (edges, points, sigmas: arrays that are replaced, never changed
+    in place). Cheap to take under the owner's lock; written without it."""
+
+    frame_id: str
+    next_id: int
+    anchors: tuple[Anchor, ...]
+    map_state: MapState | None = None
+
+    @classmethod
+    def of(cls, buffer: AnchorBuffer, anchor_map: AnchorMap | None = None) -> AnchorSnapshot:
+        """The snapshot of ``buffer`` and ``anchor_map`` now (the caller holds their lock)."""
+        state = None
+        if anchor_map is not None:
+            ids = anchor_map.ids
+            state = (
+                anchor_map.edges,
+                {i: anchor_map.points(i) for i in ids},
+                {i: anchor_map.sigmas(i) for i in ids},
+            )
+        return cls(buffer.frame_id, buffer.next_id, tuple(buffer), state)
+
+
 def save_anchors(
     path: str | os.PathLike,
-    buffer: AnchorBuffer,
+    buffer: AnchorBuffer | AnchorSnapshot,
     model_fingerprint: str,
     image_camera: Intrinsics | None = None,
     anchor_map: AnchorMap | None = None,
 ) -> pathlib.Path:
     """Write every anchor of ``buffer`` (and ``anchor_map``) to ``path`` atomically.
 
+    buffer: the anchors, or an ``AnchorSnapshot`` of them and their map (``anchor_map`` is
+        then ignored).
     image_camera: the camera of the anchors' stored images (the model's canonical input camera),
         needed to re-encode them with another model.
     """
+    snap = buffer if isinstance(buffer, AnchorSnapshot) else AnchorSnapshot.of(buffer, anchor_map)
     payload: dict[str, Any] = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "frame_id": buffer.frame_id,
+        "frame_id": snap.frame_id,
         "model_fingerprint": model_fingerprint,
-        "next_id": buffer.next_id,
+        "next_id": snap.next_id,
         "image_camera": _intrinsics_list(image_camera),
-        "anchors": [_anchor_record(a) for a in buffer],
-        "map": _map_record(anchor_map),
+        "anchors": [_anchor_record(a) for a in snap.anchors],
+        "map": _map_record(snap.map_state),
     }
     payload["checksum"] = payload_digest(payload)
     path = pathlib.Path(path)

@@ -217,3 +217,27 @@ def test_covisible_skips_anchors_facing_away():
     for i in (0, 11):
         wide.add(AnchorView(i, m.view(i).world_from_cam, views[0].features), [])
     assert wide.covisible(query, {11: 1.0}) == [11, 0]
+
+
+def test_matches_made_on_a_snapshot_link_only_the_neighbours_still_there():
+    """add_matched (the Localizer matches without its lock): a neighbour removed meanwhile, or
+    replaced by another view of its id, gets no edge; the result is the map of a serial add to
+    the survivors."""
+    _, views, _ = _scene()
+    m = _build(views[:3], [0, 1, 2])
+    new = dataclasses.replace(views[3], id=10)
+    matched = [(m.view(i), m.verified_matches(m.view(i), new)) for i in (0, 1, 2)]
+    m.remove(1)
+    linked = m.add_matched(new, matched)
+    assert 1 not in linked and all(1 not in key for key in m.edges)
+    serial = _build(views[:3], [0, 1, 2])
+    serial.remove(1)
+    serial.add(new, [0, 2])
+    _assert_same_map(m, serial)
+    replaced = _build(views[:3], [0, 1, 2])
+    other = dataclasses.replace(views[2], world_from_cam=views[2].world_from_cam.copy())
+    replaced.remove(2)
+    replaced.add(other, [])
+    assert 2 not in replaced.add_matched(new, matched)
+    with pytest.raises(ValueError, match="not older"):  # matches are made lower id first
+        m.add_matched(dataclasses.replace(views[3], id=-1), [(m.view(0), matched[0][1])])

@@ -13,6 +13,10 @@ recomputes just that anchor and its neighbours, and removal leaves no edge or po
 removed anchor supported. Neighbours are chosen when an anchor is added, among the anchors then
 in the map: a removal does not re-match the survivors, so after evictions the map can hold
 fewer edges than one built afresh from the same anchors.
+
+The matching of a new anchor (the slow part) needs only the views of its neighbours:
+``verified_matches`` runs on views taken from the map earlier, outside the owner's lock, and
+``add_matched`` then links only the neighbours still in the map as they were.
 """
 
 from __future__ import annotations
@@ -61,6 +65,9 @@ class AnchorMap:
         self.cfg = cfg
         self._views: dict[int, AnchorView] = {}
         self._edges: dict[tuple[int, int], np.ndarray] = {}
+        # the edges' index, id -> neighbour ids in the order the edges were stored (the order
+        # a scan of the edges would give, so the points do not depend on the index)
+        self._adjacent: dict[int, dict[int, None]] = {}
         self._points: dict[int, np.ndarray] = {}
         self._sigmas: dict[int, np.ndarray] = {}
 
@@ -88,7 +95,7 @@ class AnchorMap:
 
     def neighbours(self, anchor_id: int) -> list[int]:
         """Anchors with verified matches to ``anchor_id``."""
-        return sorted(b if a == anchor_id else a for a, b in self._edges if anchor_id in (a, b))
+        return sorted(self._adjacent.get(anchor_id, ()))
 
     @property
     def ids(self) -> list[int]:
@@ -133,33 +140,77 @@ class AnchorMap:
             pool.remove(pick)
         return chosen
 
+    def subset(self, ids: Iterable[int]) -> AnchorMap:
+        """A map of the given anchors' views, points and sigmas only (ids not in the map are
+        left out; no edges), sharing their arrays: what the geometric stage reads of a frame's
+        candidates, taken under the owner's lock and used after it is released."""
+        part = AnchorMap(self.cfg)
+        for i in ids:
+            if i in self._views:
+                part._views[i] = self._views[i]
+                part._points[i], part._sigmas[i] = self._points[i], self._sigmas[i]
+        return part
+
     # -- changes -----------------------------------------------------------------------------
     def add(self, view: AnchorView, neighbours: Iterable[int]) -> None:
         """Insert ``view``, match it to ``neighbours`` and recompute the points involved."""
         if view.id in self._views:
             raise ValueError(f"anchor {view.id} is already in the map")
         self._views[view.id] = view
-        touched = [view.id]
+        edges = {}
         for other in neighbours:
             if other == view.id or other not in self._views:
                 continue
             # matched lower id first: the ratio test is one-sided, so the edge must not depend
             # on which of the two anchors came first
             a, b = sorted((view, self._views[other]), key=lambda v: v.id)
-            pairs = self._verified_matches(a, b)
+            edges[_edge_key(view.id, other)] = self.verified_matches(a, b)
+        self._link(view.id, edges)
+
+    def add_matched(
+        self, view: AnchorView, matched: Iterable[tuple[AnchorView, np.ndarray]]
+    ) -> list[int]:
+        """Insert ``view`` with matches computed earlier: (neighbour view, its
+        ``verified_matches(neighbour, view)``) pairs, every neighbour's id below ``view.id``.
+
+        A neighbour that is no longer in the map, or no longer the same view (the map was
+        replaced meanwhile), is skipped. Returns the neighbours linked (those with matches).
+        """
+        if view.id in self._views:
+            raise ValueError(f"anchor {view.id} is already in the map")
+        edges = {}
+        for other, pairs in matched:
+            if other.id >= view.id:
+                raise ValueError(f"neighbour {other.id} is not older than anchor {view.id}")
+            if self._views.get(other.id) is other:
+                edges[(other.id, view.id)] = np.asarray(pairs, np.int32)
+        self._views[view.id] = view
+        return self._link(view.id, edges)
+
+    def _link(self, anchor_id: int, edges: Mapping[tuple[int, int], np.ndarray]) -> list[int]:
+        """Store the non-empty ``edges`` of a new anchor and recompute the points involved;
+        the neighbours linked."""
+        linked = []
+        for key, pairs in edges.items():
             if len(pairs):
-                self._edges[_edge_key(view.id, other)] = pairs
-                touched.append(other)
-        for anchor_id in touched:
-            self._points[anchor_id], self._sigmas[anchor_id] = self._triangulate(anchor_id)
+                other = key[0] if key[1] == anchor_id else key[1]
+                self._edges[key] = pairs
+                self._adjacent.setdefault(anchor_id, {})[other] = None
+                self._adjacent.setdefault(other, {})[anchor_id] = None
+                linked.append(other)
+        for i in (anchor_id, *linked):
+            self._points[i], self._sigmas[i] = self._triangulate(i)
+        return linked
 
     def remove(self, anchor_id: int) -> None:
         """Drop an anchor, its edges, and recompute its former neighbours (no-op if absent)."""
         if anchor_id not in self._views:
             return
         former = self.neighbours(anchor_id)
-        for key in [k for k in self._edges if anchor_id in k]:
-            del self._edges[key]
+        for other in former:
+            del self._edges[_edge_key(anchor_id, other)]
+            del self._adjacent[other][anchor_id]
+        self._adjacent.pop(anchor_id, None)
         del self._views[anchor_id]
         del self._points[anchor_id]
         del self._sigmas[anchor_id]
@@ -169,6 +220,7 @@ class AnchorMap:
     def clear(self) -> None:
         self._views.clear()
         self._edges.clear()
+        self._adjacent.clear()
         self._points.clear()
         self._sigmas.clear()
 
@@ -198,11 +250,17 @@ class AnchorMap:
                 raise ValueError(f"anchor {i}: point sigmas missing or not ({len(v.features)},)")
         self._views = views
         self._edges = {k: np.asarray(v, np.int32) for k, v in edges.items()}
+        self._adjacent = {}
+        for a, b in self._edges:
+            self._adjacent.setdefault(a, {})[b] = None
+            self._adjacent.setdefault(b, {})[a] = None
         self._points = {i: np.asarray(points[i], np.float64) for i in views}
         self._sigmas = {i: np.asarray(sigmas[i], np.float64) for i in views}
 
     # -- building ----------------------------------------------------------------------------
-    def _verified_matches(self, a: AnchorView, b: AnchorView) -> np.ndarray:
+    def verified_matches(self, a: AnchorView, b: AnchorView) -> np.ndarray:
+        """(M, 2) int32 keypoint rows (in a, in b) of the matches on the two poses' epipolar
+        geometry; reads only ``cfg`` and the views (safe without the owner's lock)."""
         pairs = match_features(a.features, b.features, self.cfg.ratio_test)
         if len(pairs) == 0:
             return np.zeros((0, 2), np.int32)
@@ -218,9 +276,9 @@ class AnchorMap:
         """(keypoint rows (M,), (P (M, 3, 4), pixels (M, 2), centres (M, 3))) of the anchor's
         matches in its neighbours."""
         rows, mats, pix, centres = [], [], [], []
-        for (a, b), m in self._edges.items():
-            if anchor_id not in (a, b):
-                continue
+        for neighbour in self._adjacent.get(anchor_id, ()):
+            a, b = _edge_key(anchor_id, neighbour)
+            m = self._edges[a, b]
             mine, theirs = (m[:, 0], m[:, 1]) if a == anchor_id else (m[:, 1], m[:, 0])
             other = self._views[b if a == anchor_id else a]
             P = projection_matrix(other.features.camera.K, other.world_from_cam)
