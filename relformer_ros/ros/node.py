@@ -59,7 +59,7 @@ from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.log_bridge import package_logging_to
-from relformer_ros.ros.markers import anchor_markers
+from relformer_ros.ros.markers import AnchorMarkers
 from relformer_ros.ros.parameters import (
     SPECS_BY_NAME,
     NodeSettings,
@@ -73,6 +73,10 @@ from relformer_ros.ros.worker import Mailbox, Worker
 
 NODE_NAME = "relformer_localizer"
 DIAGNOSTICS_PERIOD_S = 1.0
+MARKERS_PERIOD_S = 0.5
+"""How often the latched ``anchors`` array is republished when the anchors changed: adds and
+removals only mark it stale (at 1,000 anchors the array holds 2,000 markers), load and clear
+publish at once."""
 EXECUTOR_THREADS = 4
 SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Each stops the node cleanly (save_on_shutdown included): SIGHUP is what a closed terminal
@@ -164,6 +168,7 @@ class LocalizerNode(Node):
         self._repeats: dict[str, tuple[float, int]] = {}
         self._repeats_lock = threading.Lock()
         self._markers_lock = threading.Lock()
+        self._markers = AnchorMarkers()
 
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
@@ -229,8 +234,9 @@ class LocalizerNode(Node):
         self.create_timer(
             DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=self._timer_group
         )
+        self.create_timer(MARKERS_PERIOD_S, self._publish_markers, callback_group=self._timer_group)
         self._worker.start()
-        self._publish_markers()
+        self._publish_markers(force=True)
         self._log.info(
             f"ready: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
             f"{s.resolved_model_path()}, listening on {self._image_topic}"
@@ -318,11 +324,11 @@ class LocalizerNode(Node):
         if not (s.save_on_shutdown and path is not None):
             return True
         try:
-            self.localizer.save(path)
+            _, saved = self.localizer.save_snapshot(path)
         except AnchorFileError as e:
             self._log.error(f"could not save the anchors on shutdown: {e}")
             return False
-        self._log.info(f"saved {len(self.localizer.buffer)} anchors to {path}")
+        self._log.info(f"saved {saved} anchors to {path}")
         return True
 
     # -- parameters --------------------------------------------------------------------------
@@ -581,18 +587,20 @@ class LocalizerNode(Node):
             + (f"; depth {_depth_points(anchor)} from {depth_from}" if depth is not None else "")
             + ")"
         )
-        self._publish_markers()
 
     def _on_worker_error(self, error: BaseException) -> None:
         self.stats.on_rejected(f"internal error: {error}")
         self._log.error(f"localizing a frame failed: {error!r}")
 
     # -- outputs -----------------------------------------------------------------------------
-    def _publish_markers(self) -> None:
+    def _publish_markers(self, force: bool = False) -> None:
+        """Publish the latched array if the anchors changed since the last one (or ``force``);
+        only the markers of new anchors are built."""
         # one at a time: two threads publishing out of order could leave a stale latched array
         with self._markers_lock:
             anchors = [(a.id, a.world_from_cam) for a in self.localizer.anchors()]
-            self._markers_pub.publish(anchor_markers(anchors, self.settings.map_frame))
+            if self._markers.sync(anchors, self.settings.map_frame) or force:
+                self._markers_pub.publish(self._markers.array())
 
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
@@ -707,7 +715,6 @@ class LocalizerNode(Node):
         except (AnchorError, ImageError) as e:
             res.message = str(e)
             return
-        self._publish_markers()
         res.success, res.anchor_id = True, anchor.id
         res.message = (
             f"anchor {anchor.id} added: {source} image {rgb.shape[1]}x{rgb.shape[0]}, "
@@ -723,13 +730,12 @@ class LocalizerNode(Node):
         except AnchorError as e:
             res.success, res.message = False, str(e)
             return
-        self._publish_markers()
         res.success, res.message = True, f"anchor {req.anchor_id} removed"
         self._log.info(res.message)
 
     def _srv_clear_anchors(self, req: Trigger.Request, res: Trigger.Response) -> None:
         n = self.localizer.clear_anchors()
-        self._publish_markers()
+        self._publish_markers(force=True)
         res.success, res.message = True, f"removed {n} anchors"
         self._log.info(res.message)
 
@@ -751,12 +757,13 @@ class LocalizerNode(Node):
         try:
             path = self._anchor_path(req.path, must_exist=False)
             res.path = str(path)
-            self.localizer.save(path)
+            # written without the anchors' lock: frames and the other services carry on
+            _, saved = self.localizer.save_snapshot(path)
         except AnchorFileError as e:
             res.success, res.message = False, str(e)
             return
         res.success = True
-        res.message = f"saved {len(self.localizer.buffer)} anchors to {path}"
+        res.message = f"saved {saved} anchors to {path}"
         self._log.info(res.message)
 
     def _srv_load_anchors(self, req: LoadAnchors.Request, res: LoadAnchors.Response) -> None:
@@ -767,7 +774,7 @@ class LocalizerNode(Node):
         except AnchorFileError as e:
             res.success, res.message = False, f"{e}; the anchors are unchanged"
             return
-        self._publish_markers()
+        self._publish_markers(force=True)
         res.success, res.message = True, f"loaded {n} anchors from {path}"
         self._log.info(res.message)
 
