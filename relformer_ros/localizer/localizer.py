@@ -402,9 +402,9 @@ class Localizer:
 
         The anchors are taken at one instant under the lock (references, no copy) and written
         without it: frames are localized and anchors added meanwhile, and the file holds the
-        anchors as they were when the save began. Saves run one at a time, in the order they
-        were called (a later save never writes an older snapshot over a newer one).
-        AnchorFileError if the path is unwritable.
+        anchors as they were when the save began. Saves run one at a time and each takes its
+        snapshot when its turn comes, so the file written last holds the newest anchors (and
+        no save removes another's temp file). AnchorFileError if the path is unwritable.
         """
         with self._save_lock:
             with self._lock:
