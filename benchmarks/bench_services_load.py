@@ -1,0 +1,347 @@
+"""The node's services under load: a 30 Hz 640x480 stream with and without an anchor-service loop.
+
+Run: ``.venv/bin/python benchmarks/bench_services_load.py [--anchors 1000] [--seconds 60]``
+(about 5 minutes with the defaults, the render cached under ``data_cache/services_load/``).
+
+The demo's room (seed 9001) is rendered at 640x480. ``--distinct`` mapping frames are encoded
+in this process by a ``Localizer`` of the shipped model (their anchor map built as the node
+builds it) and repeated with poses moved by ~2 cm up to ``--anchors`` anchors (a repeat takes
+the map points of the frame it repeats, no edges); they are saved as an anchor file, which
+the node (its own process, default parameters plus ``anchor_file`` and ``anchor_directory``)
+loads at start: filling 1,000 anchors through ``add_anchor`` would take
+longer than the measurement. A publisher in this process (the project's Fast DDS large-image
+profile, ``relformer_ros.fastdds_profile``) then streams the query frames as rgb8 at
+``--rate`` Hz, best effort, with camera_info, for ``--seconds`` (stream only), then as long
+again while a loop calls ``add_anchor`` (a 640x480 mapping frame), ``save_anchors`` and
+``remove_anchor`` (the anchor just added, so the count stays at ``--anchors``) one after the
+other. Per phase: frames published and received by the node (``/diagnostics``
+``frames_received``), the processing rate (``frames_localized`` + ``frames_not_localized``
+per second); per service: latency median / p95 / max; the node's RSS. A plot of the node's
+input and processing rates over time goes to ``--plot`` (default docs/img/services_load.png).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import datetime
+import pathlib
+import tempfile
+import threading
+import time
+
+import numpy as np
+from bench_localizer import ROOT, cpu_model, load_average
+from bench_node_soak import rss_mib
+from tqdm import tqdm
+
+from relformer_ros.bags import layout
+from relformer_ros.config import from_dict, load_yaml
+from relformer_ros.data.image_io import read_rgb
+from relformer_ros.data.seven_scenes import read_seven_scenes
+from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+from relformer_ros.fastdds_profile import large_images_env
+from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
+from relformer_ros.localizer.persistence import AnchorSnapshot, save_anchors
+from relformer_ros.models import default_model_path
+from relformer_ros.ros.demo import DEMO_SEED, DemoClient, ros_graph
+from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
+
+SERVICES = ("add_anchor", "save_anchors", "remove_anchor")
+CACHE = ROOT / "data_cache" / "services_load"
+
+
+@dataclasses.dataclass
+class Phase:
+    """What one phase measured: frames published and received, frames processed, seconds."""
+
+    name: str
+    seconds: float = 0.0
+    published: int = 0
+    received: int = 0
+    processed: int = 0
+    rss_mib: float = float("nan")
+
+
+def render_frames(width: int, height: int) -> tuple[list, list]:
+    """(mapping frames, query frames) of the demo room at ``width`` x ``height`` (cached)."""
+    data = load_yaml(ROOT / "config" / "render" / "benchmark.yaml")
+    data.update(width=width, height=height, test_sequences=1, write_depth=False)
+    scene = CACHE / f"scene-{DEMO_SEED}-{width}x{height}"
+    if not (scene / "done").exists():
+        render_scene(from_dict(RenderConfig, data), scene, DEMO_SEED)
+        (scene / "done").write_text("")
+    frames = read_seven_scenes(scene, "all")
+    return [f for f in frames if f.sequence != "seq-04"], [
+        f for f in frames if f.sequence == "seq-04"
+    ]
+
+
+def build_anchor_file(mapping: list, count: int, distinct: int, path: pathlib.Path) -> None:
+    """Encode ``distinct`` mapping frames through ``add_anchor`` (their anchor map built as the
+    node builds it), repeat them with poses moved by ~2 cm up to ``count`` anchors (a repeat
+    takes the map points of the frame it repeats, and no edges) and save them to ``path``."""
+    loc = Localizer.from_checkpoint(default_model_path(), LocalizerConfig(threads=2))
+    step = max(1, len(mapping) // distinct)
+    for f in tqdm(mapping[::step][:distinct], desc="encode anchors", unit="anchor"):
+        loc.add_anchor(read_rgb(f.image_path), f.world_from_cam, intrinsics=f.intrinsics)
+    base, m = list(loc.buffer), loc.anchor_map
+    rng = np.random.default_rng(0)
+    anchors, points, sigmas = [], {}, {}
+    for i in range(count):
+        a = b = base[i % len(base)]
+        if i >= len(base):
+            pose = b.world_from_cam.copy()
+            pose[:3, 3] += rng.normal(0.0, 0.02, 3)
+            a = dataclasses.replace(b, id=len(base) + i + 1, world_from_cam=pose)
+        anchors.append(a)
+        if b.id in m:
+            points[a.id], sigmas[a.id] = m.points(b.id), m.sigmas(b.id)
+    snapshot = AnchorSnapshot(
+        layout.MAP_FRAME, max(a.id for a in anchors) + 1, tuple(anchors), (m.edges, points, sigmas)
+    )
+    save_anchors(path, snapshot, loc.model_fingerprint, loc.preprocess.canonical)
+
+
+class Stream:
+    """Publishes the query frames (rgb8) and camera_info at a fixed rate, best effort, stamped
+    now; counts what it published."""
+
+    def __init__(self, client: DemoClient, queries: list, rate_hz: float) -> None:
+        from sensor_msgs.msg import Image
+
+        from relformer_ros.ros import conversions, qos
+
+        self._conversions, self.rate_hz = conversions, rate_hz
+        self._pub = client.node.create_publisher(Image, layout.IMAGE_TOPIC, qos.SENSOR_QOS)
+        self._info = client.camera_info
+        self._frames = [read_rgb(f.image_path) for f in queries]
+        self._intr = queries[0].intrinsics
+        self.published = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stream", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        c, frame_id = self._conversions, layout.CAMERA_FRAME
+        start, i = time.monotonic(), 0
+        while not self._stop.is_set():
+            delay = start + i / self.rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            stamp = time.time_ns()
+            self._info.publish(c.intrinsics_to_camera_info(self._intr, stamp, frame_id))
+            self._pub.publish(c.rgb_to_image(self._frames[i % len(self._frames)], stamp, frame_id))
+            self.published += 1
+            i += 1
+
+
+def service_loop(client: DemoClient, mapping: list, stop: threading.Event) -> dict[str, list]:
+    """add_anchor, save_anchors, remove_anchor (the anchor just added) until ``stop``; the
+    latencies in ms of each."""
+    from relformer_interfaces.srv import AddAnchor, RemoveAnchor, SaveAnchors
+
+    from relformer_ros.ros import conversions
+
+    remove = client.node.create_client(RemoveAnchor, "remove_anchor")
+    times: dict[str, list] = {s: [] for s in SERVICES}
+    k = 0
+    while not stop.is_set():
+        f = mapping[(k * 7) % len(mapping)]
+        req = AddAnchor.Request()
+        req.image = conversions.rgb_to_image(read_rgb(f.image_path), 0, layout.CAMERA_FRAME)
+        req.pose = conversions.matrix_to_pose_stamped(f.world_from_cam, layout.MAP_FRAME, 0)
+        added = _timed(client, client.add_anchor, req, times["add_anchor"])
+        _timed(
+            client, client.save_anchors, SaveAnchors.Request(path="load.pt"), times["save_anchors"]
+        )
+        if added.success:
+            _timed(
+                client,
+                remove,
+                RemoveAnchor.Request(anchor_id=added.anchor_id),
+                times["remove_anchor"],
+            )
+        k += 1
+    return times
+
+
+def _timed(client: DemoClient, service, request, into: list):
+    start = time.perf_counter()
+    response = client.call(service, request, timeout_s=60.0)
+    into.append((time.perf_counter() - start) * 1e3)
+    if not response.success:
+        raise RuntimeError(f"{service.srv_name} failed: {response.message}")
+    return response
+
+
+def _counters(client: DemoClient, after: float) -> tuple[float, int, int]:
+    """(arrival time, frames received, frames processed) of the first diagnostics after
+    ``after`` (bounded wait)."""
+    deadline = time.monotonic() + 10.0
+    while (d := client.diagnostics(newer_than=after)) is None:
+        if time.monotonic() > deadline:
+            raise RuntimeError("no /diagnostics from the node within 10 s")
+        time.sleep(0.05)
+    processed = int(d["frames_localized"]) + int(d["frames_not_localized"])
+    return time.monotonic(), int(d["frames_received"]), processed
+
+
+def measure(
+    name: str,
+    client: DemoClient,
+    node: LocalizerProcess,
+    stream: Stream,
+    seconds: float,
+    samples: list,
+    work=None,
+) -> Phase:
+    """One phase of ``seconds``: counters before and after, a sample of the rates each second."""
+    t0, received0, processed0 = _counters(client, time.monotonic())
+    published0, end = stream.published, t0 + seconds
+    for _ in tqdm(range(int(seconds)), desc=name, unit="s"):
+        time.sleep(max(0.0, min(1.0, end - time.monotonic())))
+        node.check_alive(f"the {name} phase ran")
+        d = client.diagnostics() or {}
+        samples.append((time.monotonic(), name, d.get("input_rate_hz"), d.get("processed_rate_hz")))
+    t1, received1, processed1 = _counters(client, time.monotonic())
+    return Phase(
+        name,
+        t1 - t0,
+        stream.published - published0,
+        received1 - received0,
+        processed1 - processed0,
+        rss_mib(node.pid),
+    )
+
+
+def run(args: argparse.Namespace) -> tuple[list[Phase], dict[str, list], list, dict[str, float]]:
+    mapping, queries = render_frames(args.width, args.height)
+    run_dir = pathlib.Path(tempfile.mkdtemp(prefix="relformer_services_load_"))
+    store = run_dir / "store"
+    store.mkdir()
+    built = time.monotonic()
+    build_anchor_file(mapping, args.anchors, args.distinct, store / "anchors.pt")
+    setup = {"anchor_file_s": time.monotonic() - built}
+    # the publisher (this process) carries full-size frames only with the large-image profile
+    env = large_images_env(private_ros_env(None, log_dir=run_dir / "ros_log"))
+    params = {"anchor_file": str(store / "anchors.pt"), "anchor_directory": str(store)}
+    remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
+    samples: list = []
+    with ros_graph(env):
+        started = time.monotonic()
+        node = LocalizerProcess(params, remaps, env, run_dir / "node.log")
+        client = DemoClient(layout.CAMERA_INFO_TOPIC)
+        stream = Stream(client, queries, args.rate)
+        try:
+            node.wait_for(client.services_ready, 300.0, "waiting for the node's services")
+            setup["node_start_s"] = time.monotonic() - started
+            setup["rss_loaded_mib"] = rss_mib(node.pid)
+            stream.start()
+            time.sleep(3.0)  # subscriptions matched, the first frames through
+            phases = [measure("stream only", client, node, stream, args.seconds, samples)]
+            stop = threading.Event()
+            times: dict[str, list] = {}
+            loop = threading.Thread(
+                target=lambda: times.update(service_loop(client, mapping, stop)), daemon=True
+            )
+            loop.start()
+            phases.append(measure("with services", client, node, stream, args.seconds, samples))
+            stop.set()
+            loop.join(timeout=120.0)
+            stream.stop()
+        finally:
+            client.close()
+            with contextlib.suppress(Exception):
+                node.stop()
+    return phases, times, samples, setup
+
+
+def plot(samples: list, times: dict[str, list], path: pathlib.Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = samples[0][0]
+    t = np.array([s[0] - t0 for s in samples])
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6.5))
+    for k, label in ((2, "input (received)"), (3, "processed")):
+        a.plot(t, [float(s[k] or "nan") for s in samples], label=label)
+    switch = next((s[0] - t0 for s in samples if s[1] == "with services"), None)
+    if switch is not None:
+        a.axvline(switch, color="grey", linestyle="--", label="service loop starts")
+    a.set_xlabel("s")
+    a.set_ylabel("node rate [Hz]")
+    a.legend()
+    a.set_title(title)
+    data = [times.get(s) or [np.nan] for s in SERVICES]
+    b.boxplot(data)
+    b.set_xticks(range(1, len(SERVICES) + 1), list(SERVICES))
+    b.set_yscale("log")
+    b.set_ylabel("latency [ms]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _stats(ms: list) -> str:
+    if not ms:
+        return "no calls"
+    v = np.asarray(ms)
+    return f"{np.median(v):.0f} / {np.percentile(v, 95):.0f} / {v.max():.0f} ms (n={len(v)})"
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--anchors", type=int, default=1000, help="anchors in the node's file")
+    p.add_argument("--distinct", type=int, default=60, help="mapping frames encoded for them")
+    p.add_argument("--seconds", type=float, default=60.0, help="length of each phase")
+    p.add_argument("--rate", type=float, default=30.0, help="stream rate [Hz]")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "services_load.png")
+    args = p.parse_args(argv)
+    started = datetime.datetime.now().astimezone()
+    before = load_average()
+    phases, times, samples, setup = run(args)
+    print(
+        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; {args.anchors} anchors (anchor file of "
+        f"{args.distinct} encoded frames, built in {setup['anchor_file_s']:.0f} s); "
+        f"{args.width}x{args.height} rgb8 at {args.rate:g} Hz, best effort, large-image profile; "
+        f"{args.seconds:g} s per phase; load average before {before}, after {load_average()}"
+    )
+    print(
+        f"node: start with the anchor file {setup['node_start_s']:.0f} s, RSS "
+        f"{setup['rss_loaded_mib']:.0f} MiB after loading\n"
+    )
+    print("| phase | published | received by the node | processed [Hz] | node RSS [MiB] |")
+    print("|---|---|---|---|---|")
+    for ph in phases:
+        share = ph.received / ph.published if ph.published else float("nan")
+        print(
+            f"| {ph.name} | {ph.published} | {ph.received} ({share:.0%}) | "
+            f"{ph.processed / ph.seconds:.2f} | {ph.rss_mib:.0f} |"
+        )
+    rate0, rate1 = (ph.processed / ph.seconds for ph in phases)
+    print(f"\nprocessing rate with services / stream only: {rate1 / rate0:.0%}")
+    print(f"\n| service (at ~{args.anchors} anchors) | median / p95 / max |\n|---|---|")
+    for s in SERVICES:
+        print(f"| {s} | {_stats(times.get(s, []))} |")
+    title = (
+        f"relformer_localizer, {args.anchors} anchors, {args.rate:g} Hz {args.width}x{args.height}"
+    )
+    plot(samples, times, args.plot, title)
+    print(f"\nplot: {args.plot}")
+
+
+if __name__ == "__main__":
+    main()
