@@ -198,15 +198,16 @@ class AnchorMap:
                 self._adjacent.setdefault(anchor_id, {})[other] = None
                 self._adjacent.setdefault(other, {})[anchor_id] = None
                 linked.append(other)
-        for i in (anchor_id, *linked):
-            self._points[i], self._sigmas[i] = self._triangulate(i)
+        self._points[anchor_id], self._sigmas[anchor_id] = self._triangulate(anchor_id)
+        for other in linked:  # only the neighbour's keypoints the new edge reaches changed
+            self._retriangulate(other, self._edge_rows(other, anchor_id))
         return linked
 
     def remove(self, anchor_id: int) -> None:
         """Drop an anchor, its edges, and recompute its former neighbours (no-op if absent)."""
         if anchor_id not in self._views:
             return
-        former = self.neighbours(anchor_id)
+        former = {other: self._edge_rows(other, anchor_id) for other in self.neighbours(anchor_id)}
         for other in former:
             del self._edges[_edge_key(anchor_id, other)]
             del self._adjacent[other][anchor_id]
@@ -214,8 +215,8 @@ class AnchorMap:
         del self._views[anchor_id]
         del self._points[anchor_id]
         del self._sigmas[anchor_id]
-        for other in former:
-            self._points[other], self._sigmas[other] = self._triangulate(other)
+        for other, rows in former.items():
+            self._retriangulate(other, rows)
 
     def clear(self) -> None:
         self._views.clear()
@@ -272,13 +273,31 @@ class AnchorMap:
         ok = sampson_error(F, uv_a, uv_b) <= self.cfg.max_epipolar_error_px
         return pairs[ok].astype(np.int32)
 
-    def _observations(self, anchor_id: int):
+    def _edge_rows(self, anchor_id: int, other: int) -> np.ndarray:
+        """(M,) the keypoint rows of ``anchor_id`` in its edge with ``other``."""
+        a, b = _edge_key(anchor_id, other)
+        return self._edges[a, b][:, 0 if a == anchor_id else 1]
+
+    def _retriangulate(self, anchor_id: int, rows: np.ndarray) -> None:
+        """Recompute the points of the keypoint ``rows`` of an anchor whose other tracks did
+        not change (new arrays: a saved snapshot may hold the old ones)."""
+        n = len(self._views[anchor_id].features)
+        only = np.zeros(n, bool)
+        only[rows] = True
+        fresh, fresh_sigmas = self._triangulate(anchor_id, only)
+        points, sigmas = self._points[anchor_id].copy(), self._sigmas[anchor_id].copy()
+        points[only], sigmas[only] = fresh[only], fresh_sigmas[only]
+        self._points[anchor_id], self._sigmas[anchor_id] = points, sigmas
+
+    def _observations(self, anchor_id: int, only: np.ndarray | None = None):
         """(keypoint rows (M,), (P (M, 3, 4), pixels (M, 2), centres (M, 3))) of the anchor's
-        matches in its neighbours."""
+        matches in its neighbours (of the keypoints where the (N,) mask ``only`` is set)."""
         rows, mats, pix, centres = [], [], [], []
         for neighbour in self._adjacent.get(anchor_id, ()):
             a, b = _edge_key(anchor_id, neighbour)
             m = self._edges[a, b]
+            if only is not None:
+                m = m[only[m[:, 0 if a == anchor_id else 1]]]
             mine, theirs = (m[:, 0], m[:, 1]) if a == anchor_id else (m[:, 1], m[:, 0])
             other = self._views[b if a == anchor_id else a]
             P = projection_matrix(other.features.camera.K, other.world_from_cam)
@@ -291,13 +310,16 @@ class AnchorMap:
         obs = (np.concatenate(mats), np.concatenate(pix), np.concatenate(centres))
         return np.concatenate(rows).astype(np.int64), obs
 
-    def _triangulate(self, anchor_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """(points (N, 3), sigmas (N,)) of one anchor's keypoints, NaN where none."""
+    def _triangulate(
+        self, anchor_id: int, only: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(points (N, 3), sigmas (N,)) of one anchor's keypoints, NaN where none (with the
+        (N,) mask ``only``: of those keypoints, NaN elsewhere)."""
         view = self._views[anchor_id]
         n = len(view.features)
         points = np.full((n, 3), np.nan)
         sigmas = np.full(n, np.nan)
-        rows, obs = self._observations(anchor_id)
+        rows, obs = self._observations(anchor_id, only)
         if len(rows):
             P_self = projection_matrix(view.features.camera.K, view.world_from_cam)
             kps = view.features.keypoints.astype(np.float64)
