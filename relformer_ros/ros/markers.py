@@ -10,11 +10,12 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 import numpy as np
-from geometry_msgs.msg import Vector3
+from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from relformer_ros.ros.conversions import matrix_to_pose, pose_to_matrix
+from relformer_ros.geometry.poses import pose_to_quat_translation
+from relformer_ros.ros.conversions import pose_to_matrix
 
 ARROW_NS = "anchors"
 LABEL_NS = "anchor_ids"
@@ -31,26 +32,48 @@ def anchor_markers(anchors: Iterable[tuple[int, np.ndarray]], frame_id: str) -> 
     """MarkerArray of (anchor id, (4, 4) world_from_cam) pairs in ``frame_id``."""
     header = Header(frame_id=frame_id)  # stamp 0: "the latest", markers are not a stream
     markers = [Marker(header=header, action=Marker.DELETEALL)]
-    for anchor_id, world_from_cam in anchors:
-        markers += _pair(int(anchor_id), world_from_cam, header)
+    for pair in _pairs(list(anchors), header):
+        markers += pair
     return MarkerArray(markers=markers)
 
 
-def _pair(anchor_id: int, world_from_cam: np.ndarray, header: Header) -> list[Marker]:
-    """The arrow and the id label of one anchor."""
-    arrow = Marker(header=header, ns=ARROW_NS, id=anchor_id, type=Marker.ARROW)
-    arrow.action = Marker.ADD
-    arrow.pose = matrix_to_pose(np.asarray(world_from_cam) @ _CAM_FROM_ARROW)
-    arrow.scale = Vector3(x=ARROW_LENGTH_M, y=0.03, z=0.03)
-    arrow.color = ColorRGBA(r=0.1, g=0.6, b=1.0, a=0.9)
-    label = Marker(header=header, ns=LABEL_NS, id=anchor_id)
-    label.type, label.action = Marker.TEXT_VIEW_FACING, Marker.ADD
-    label.pose = matrix_to_pose(world_from_cam)
-    label.pose.position.z += 0.1
-    label.scale.z = 0.08
-    label.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=0.9)
-    label.text = str(anchor_id)
-    return [arrow, label]
+def _pairs(anchors: Sequence[tuple[int, np.ndarray]], header: Header) -> list[list[Marker]]:
+    """The arrow and the id label of each anchor (the quaternions of all in one batch: one
+    conversion per marker costs ~1 ms, 2 s for 1,000 anchors)."""
+    if not anchors:
+        return []
+    world_from_cam = np.stack([np.asarray(pose, np.float64) for _, pose in anchors])
+    arrows = _ros_poses(world_from_cam @ _CAM_FROM_ARROW)
+    labels = _ros_poses(world_from_cam)
+    out = []
+    for (anchor_id, _), arrow_pose, label_pose in zip(anchors, arrows, labels, strict=True):
+        arrow = Marker(header=header, ns=ARROW_NS, id=int(anchor_id), type=Marker.ARROW)
+        arrow.action = Marker.ADD
+        arrow.pose = arrow_pose
+        arrow.scale = Vector3(x=ARROW_LENGTH_M, y=0.03, z=0.03)
+        arrow.color = ColorRGBA(r=0.1, g=0.6, b=1.0, a=0.9)
+        label = Marker(header=header, ns=LABEL_NS, id=int(anchor_id))
+        label.type, label.action = Marker.TEXT_VIEW_FACING, Marker.ADD
+        label.pose = label_pose
+        label.pose.position.z += 0.1
+        label.scale.z = 0.08
+        label.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=0.9)
+        label.text = str(anchor_id)
+        out.append([arrow, label])
+    return out
+
+
+def _ros_poses(matrices: np.ndarray) -> list[Pose]:
+    """geometry_msgs Poses of (N, 4, 4) rigid poses (quaternion sign as ``matrix_to_pose``)."""
+    q_wxyz, t = pose_to_quat_translation(matrices)
+    q_wxyz, t = np.asarray(q_wxyz, np.float64).tolist(), np.asarray(t, np.float64).tolist()
+    return [
+        Pose(
+            position=Point(x=p[0], y=p[1], z=p[2]),
+            orientation=Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]),
+        )
+        for q, p in zip(q_wxyz, t, strict=True)
+    ]
 
 
 class AnchorMarkers:
@@ -65,15 +88,19 @@ class AnchorMarkers:
         seen before (or whose pose is another), drop those gone; True when anything changed."""
         if frame_id != self._frame_id:
             self._frame_id, self._by_id = frame_id, {}
-        header = Header(frame_id=frame_id)
         old, self._by_id = self._by_id, {}
-        changed = False
+        new = []
         for anchor_id, pose in anchors:
             kept = old.pop(int(anchor_id), None)
             if kept is None or not (kept[0] is pose or np.array_equal(kept[0], pose)):
-                kept, changed = (pose, _pair(int(anchor_id), pose, header)), True
+                new.append((int(anchor_id), pose))
+                kept = (pose, [])
             self._by_id[int(anchor_id)] = kept
-        return changed or bool(old)
+        for (anchor_id, pose), pair in zip(
+            new, _pairs(new, Header(frame_id=frame_id)), strict=True
+        ):
+            self._by_id[anchor_id] = (pose, pair)
+        return bool(new) or bool(old)
 
     def array(self) -> MarkerArray:
         """The whole latched array: DELETEALL, then each anchor's arrow and label."""

@@ -74,9 +74,12 @@ from relformer_ros.ros.worker import Mailbox, Worker
 NODE_NAME = "relformer_localizer"
 DIAGNOSTICS_PERIOD_S = 1.0
 MARKERS_PERIOD_S = 0.5
-"""How often the latched ``anchors`` array is republished when the anchors changed: adds and
-removals only mark it stale (at 1,000 anchors the array holds 2,000 markers), load and clear
-publish at once."""
+"""How often the latched ``anchors`` array is republished at most when the anchors changed:
+adds and removals only leave it stale until then; load and clear publish at once."""
+MARKERS_DUTY = 0.05
+"""Largest share of the time spent publishing markers: rclpy holds the GIL while it converts
+the array (2,000 markers at 1,000 anchors: ~0.1-0.3 s here), so after a publish that took d
+seconds the next one waits max(MARKERS_PERIOD_S, d / MARKERS_DUTY)."""
 EXECUTOR_THREADS = 4
 SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Each stops the node cleanly (save_on_shutdown included): SIGHUP is what a closed terminal
@@ -169,6 +172,7 @@ class LocalizerNode(Node):
         self._repeats_lock = threading.Lock()
         self._markers_lock = threading.Lock()
         self._markers = AnchorMarkers()
+        self._markers_due = 0.0  # monotonic time the next throttled publish may happen
 
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
@@ -594,13 +598,19 @@ class LocalizerNode(Node):
 
     # -- outputs -----------------------------------------------------------------------------
     def _publish_markers(self, force: bool = False) -> None:
-        """Publish the latched array if the anchors changed since the last one (or ``force``);
-        only the markers of new anchors are built."""
+        """Publish the latched array if the anchors changed since the last one and it is due
+        (``MARKERS_PERIOD_S``, ``MARKERS_DUTY``), or at once with ``force``; only the markers of
+        new anchors are built."""
         # one at a time: two threads publishing out of order could leave a stale latched array
         with self._markers_lock:
+            start = time.monotonic()
+            if not force and start < self._markers_due:
+                return
             anchors = [(a.id, a.world_from_cam) for a in self.localizer.anchors()]
             if self._markers.sync(anchors, self.settings.map_frame) or force:
                 self._markers_pub.publish(self._markers.array())
+                spent = time.monotonic() - start
+                self._markers_due = start + max(MARKERS_PERIOD_S, spent / MARKERS_DUTY)
 
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
