@@ -27,6 +27,7 @@ import contextlib
 import dataclasses
 import datetime
 import pathlib
+import random
 import tempfile
 import threading
 import time
@@ -49,6 +50,7 @@ from relformer_ros.ros.demo import DEMO_SEED, DemoClient, ros_graph
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
 
 SERVICES = ("add_anchor", "save_anchors", "remove_anchor")
+DOMAINS = (101, 232)
 CACHE = ROOT / "data_cache" / "services_load"
 
 
@@ -212,6 +214,8 @@ def measure(
         d = client.diagnostics() or {}
         samples.append((time.monotonic(), name, d.get("input_rate_hz"), d.get("processed_rate_hz")))
     t1, received1, processed1 = _counters(client, time.monotonic())
+    if received1 < received0 or processed1 < processed0:
+        raise RuntimeError("the node's counters went back: another node answers on this domain")
     return Phase(
         name,
         t1 - t0,
@@ -231,7 +235,9 @@ def run(args: argparse.Namespace) -> tuple[list[Phase], dict[str, list], list, d
     build_anchor_file(mapping, args.anchors, args.distinct, store / "anchors.pt")
     setup = {"anchor_file_s": time.monotonic() - built}
     # the publisher (this process) carries full-size frames only with the large-image profile
-    env = large_images_env(private_ros_env(None, log_dir=run_dir / "ros_log"))
+    # a domain above the tests' 1-100: a test's node on the same domain would answer too
+    domain = random.SystemRandom().randint(DOMAINS[0], DOMAINS[1])
+    env = large_images_env(private_ros_env(domain, log_dir=run_dir / "ros_log"))
     params = {"anchor_file": str(store / "anchors.pt"), "anchor_directory": str(store)}
     remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
     samples: list = []
