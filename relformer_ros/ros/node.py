@@ -77,9 +77,11 @@ MARKERS_PERIOD_S = 0.5
 """How often the latched ``anchors`` array is republished at most when the anchors changed:
 adds and removals only leave it stale until then; load and clear publish at once."""
 MARKERS_DUTY = 0.05
+MARKERS_MAX_PERIOD_S = 3.0
 """Largest share of the time spent publishing markers: rclpy holds the GIL while it converts
-the array (2,000 markers at 1,000 anchors: ~0.1-0.3 s here), so after a publish that took d
-seconds the next one waits max(MARKERS_PERIOD_S, d / MARKERS_DUTY)."""
+the array (2,000 markers at 1,000 anchors: ~0.1-0.3 s here), so after a throttled publish that
+took d seconds the next one waits max(MARKERS_PERIOD_S, d / MARKERS_DUTY), at most
+MARKERS_MAX_PERIOD_S (the publishes at start, load and clear do not count)."""
 EXECUTOR_THREADS = 4
 SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 """Each stops the node cleanly (save_on_shutdown included): SIGHUP is what a closed terminal
@@ -609,8 +611,9 @@ class LocalizerNode(Node):
             anchors = [(a.id, a.world_from_cam) for a in self.localizer.anchors()]
             if self._markers.sync(anchors, self.settings.map_frame) or force:
                 self._markers_pub.publish(self._markers.array())
-                spent = time.monotonic() - start
-                self._markers_due = start + max(MARKERS_PERIOD_S, spent / MARKERS_DUTY)
+                if not force:  # the first publish also loads the type support: not counted
+                    wait = max(MARKERS_PERIOD_S, (time.monotonic() - start) / MARKERS_DUTY)
+                    self._markers_due = start + min(wait, MARKERS_MAX_PERIOD_S)
 
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
