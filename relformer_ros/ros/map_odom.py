@@ -18,8 +18,10 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import Transform, TransformStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
+from std_msgs.msg import Header
 from tf2_msgs.msg import TFMessage
 
 from relformer_ros.ros import conversions, qos
@@ -46,6 +48,7 @@ class MapOdomBroadcaster:
         self.buffer = buffer
         self._lock = threading.Lock()
         self._map_from_odom: np.ndarray | None = None
+        self._transform: Transform | None = None
         self._fix: tuple[int, float] | None = None  # (image stamp, monotonic time)
         self._problem = "no fix yet"
         self._logged: set[str] = set()
@@ -65,8 +68,13 @@ class MapOdomBroadcaster:
         except TransformLookupError as e:
             self._set_problem(f"no {self._odom} -> {camera_frame} transform at the fix's stamp", e)
             return
+        map_from_odom = np.asarray(map_from_cam) @ np.linalg.inv(odom_from_cam)
+        # converted once per fix; each broadcast only stamps a copy
+        transform = conversions.matrix_to_transform_stamped(
+            map_from_odom, self._map, self._odom, 0
+        ).transform
         with self._lock:
-            self._map_from_odom = np.asarray(map_from_cam) @ np.linalg.inv(odom_from_cam)
+            self._map_from_odom, self._transform = map_from_odom, transform
             self._fix = (stamp_ns, time.monotonic())
             self._problem = ""
         self.broadcast()
@@ -86,15 +94,14 @@ class MapOdomBroadcaster:
     def broadcast(self) -> None:
         """Publish the latest correction (if any), stamped now + transform_tolerance_s."""
         with self._lock:
-            map_from_odom = self._map_from_odom
-        if map_from_odom is None:
+            transform = self._transform
+        if transform is None:
             return
         stamp = self._node.get_clock().now() + Duration(
             nanoseconds=round(self._tolerance_s() * 1e9)
         )
-        t = conversions.matrix_to_transform_stamped(
-            map_from_odom, self._map, self._odom, stamp.nanoseconds
-        )
+        header = Header(stamp=stamp.to_msg(), frame_id=self._map)
+        t = TransformStamped(header=header, child_frame_id=self._odom, transform=transform)
         self._pub.publish(TFMessage(transforms=[t]))
 
     def describe(self) -> str:

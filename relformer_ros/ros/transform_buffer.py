@@ -19,6 +19,9 @@ from relformer_ros.geometry.interpolation import interpolate_pose
 
 MAX_SAMPLES = 10_000  # per dynamic edge, whatever cache_s says
 MAX_DEPTH = 64  # a longer chain of parents is a loop
+LATE_S = 1.0
+"""A stamp this far past an edge's latest sample may still get one (waited for); further, the
+edge has stopped (odometry not running, a replay restarted) and a lookup fails at once."""
 
 
 class TransformLookupError(LookupError):
@@ -26,7 +29,8 @@ class TransformLookupError(LookupError):
 
 
 class NotYetError(TransformLookupError):
-    """The frames are connected but an edge has no sample at or after the stamp yet."""
+    """The frames are connected but an edge has no sample at or after the stamp yet (and its
+    latest is at most ``LATE_S`` older)."""
 
 
 @dataclasses.dataclass
@@ -137,7 +141,8 @@ class TransformBuffer:
         if i == 0 or i == len(edge.stamps):
             side = "before the oldest" if i == 0 else "after the latest"
             known = edge.stamps[0] if i == 0 else edge.stamps[-1]
-            error = TransformLookupError if i == 0 else NotYetError
+            late = i > 0 and stamp_ns - known <= LATE_S * 1e9
+            error = NotYetError if late else TransformLookupError
             raise error(
                 f"{edge.parent} -> {child} at {stamp_ns} is {side} sample ({known}, "
                 f"{abs(stamp_ns - known) / 1e9:.3f} s away): no extrapolation"

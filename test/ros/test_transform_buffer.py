@@ -110,3 +110,12 @@ def test_frames_that_are_not_connected_fail_at_once_whatever_the_wait():
     with pytest.raises(TransformLookupError, match="before the oldest"):
         tf.lookup("odom", "base_link", 1, wait_s=5.0)
     assert time.monotonic() - start < 1.0
+
+
+def test_an_edge_whose_samples_stopped_long_ago_is_not_waited_for():
+    tf = TransformBuffer()
+    tf.set_transform("odom", "base_link", 1 * S, np.eye(4), static=False)
+    start = time.monotonic()
+    with pytest.raises(TransformLookupError, match="after the latest sample"):
+        tf.lookup("odom", "base_link", 100 * S, wait_s=5.0)
+    assert time.monotonic() - start < 1.0
