@@ -7,12 +7,15 @@ import json
 import logging
 import pathlib
 
+import numpy as np
+
 from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import layout
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
 from relformer_ros.bags.tum import write_tum
+from relformer_ros.bags.uncertainty import UncertaintyMetrics, read_covariances, score_covariances
 
 logger = logging.getLogger(__name__)
 
@@ -27,6 +30,7 @@ class EvalReport:
     metrics_json: pathlib.Path
     plot_png: pathlib.Path
     scored: str = "all poses"  # which poses count: "all poses" or "<role> segments"
+    uncertainty: dict[str, UncertaintyMetrics] | None = None  # with stated covariances
 
 
 def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: str) -> Trajectory:
@@ -36,8 +40,6 @@ def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: 
         ValueError: no segment has that role (scoring every pose instead would silently count
             the mapping frames as queries).
     """
-    import numpy as np
-
     chosen = [s for s in segments if s.role == role]
     if not chosen:
         found = sorted({s.role for s in segments}) or "no segments"
@@ -60,10 +62,14 @@ def evaluate(
     plane: str = "xy",
     title: str = "",
     scored: str = "all poses",
+    covariances: dict[int, np.ndarray] | None = None,
+    methods: dict[int, str] | None = None,
 ) -> EvalReport:
     """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG.
 
     scored: which poses the trajectories hold (recorded in metrics.json).
+    covariances: {stamp ns: (6, 6)} of the estimate's poses: their stated uncertainty is scored
+        too (``bags.uncertainty``; per method with ``methods``, {stamp ns: method}).
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -72,10 +78,18 @@ def evaluate(
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
     metrics_json = out / "metrics.json"
     payload = {"scored": scored, "tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
+    uncertainty = None
+    if covariances:
+        per_pose, uncertainty = score_covariances(
+            estimate, covariances, ground_truth, methods=methods, tolerance_ns=tolerance_ns
+        )
+        payload["uncertainty"] = {k: v.to_dict() for k, v in uncertainty.items()}
+        poses = {f.name: getattr(per_pose, f.name).tolist() for f in dataclasses.fields(per_pose)}
+        atomic_write_text(out / "uncertainty.json", json.dumps(poses) + "\n")
     atomic_write_text(metrics_json, json.dumps(payload, indent=2) + "\n")
     png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)
     logger.info("evaluation written to %s", out)
-    return EvalReport(metrics, est_tum, gt_tum, metrics_json, png, scored)
+    return EvalReport(metrics, est_tum, gt_tum, metrics_json, png, scored, uncertainty)
 
 
 def evaluate_bag(
@@ -88,12 +102,17 @@ def evaluate_bag(
     tolerance_ns: int = 0,
     role: str | None = "auto",
     plane: str = "xy",
+    covariances: dict[int, np.ndarray] | None = None,
+    methods: dict[int, str] | None = None,
 ) -> EvalReport:
-    """Read both trajectories from one bag (or two) and ``evaluate`` them.
+    """Read both trajectories from one bag (or two) and ``evaluate`` them (a
+    PoseWithCovarianceStamped ``estimate_topic``: their stated covariances too).
 
     role: only poses stamped inside the ground-truth bag's segments of this role count, on both
         sides (mapping frames are anchors, not queries); ``"auto"``: the query segments if the
         bag's metadata has any, else every pose; None: every pose.
+    covariances / methods: as for ``evaluate`` (None: the covariances of a
+        PoseWithCovarianceStamped ``estimate_topic``, if it is one).
 
     Raises:
         ValueError: ``role`` names a role the bag has no segment of.
@@ -101,6 +120,8 @@ def evaluate_bag(
     gt_bag = pathlib.Path(ground_truth_bag or estimate_bag)
     ground_truth = read_trajectory(gt_bag, ground_truth_topic)
     estimate = read_trajectory(estimate_bag, estimate_topic)
+    if covariances is None:
+        covariances = read_covariances(estimate_bag, estimate_topic)
     segments = read_segments(gt_bag) if role is not None else []
     if role == "auto":
         role = "query" if any(s.role == "query" for s in segments) else None
@@ -118,4 +139,6 @@ def evaluate_bag(
         plane=plane,
         title=title,
         scored="all poses" if role is None else f"{role} segments",
+        covariances=covariances,
+        methods=methods,
     )

@@ -49,6 +49,7 @@ from relformer_ros.bags import layout
 from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segments
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.bags.uncertainty import UncertaintyMetrics
 from relformer_ros.data.synthetic.generate import RenderConfig
 from relformer_ros.fastdds_profile import PROFILE_VARS, large_images_env
 from relformer_ros.ros.localizer_process import (
@@ -65,6 +66,7 @@ DEMO_SEED = 9001
 SEEN_SEEDS = (range(1000, 1040), range(3000, 3004))
 """Seeds of the shipped model's training and validation scenes."""
 POSE_TOPIC = "/pose"
+COVARIANCE_TOPIC = "/pose_with_covariance"
 INFO_TOPIC = "/localization_info"
 METHOD_ROWS = ("absolute", "relative", "relformer", "not localized", "not processed")
 """How a query frame ended, as counted from localization_info (not processed: no report, the
@@ -126,7 +128,9 @@ class Scored:
     """One row of the demo's table: poses of one method scored against ground truth.
 
     methods: for a node pass, the query frames per ``METHOD_ROWS`` entry; counters: the node's
-    frame counters (``frames_*`` of /diagnostics) during the pass.
+    frame counters (``frames_*`` of /diagnostics) during the pass; uncertainty: its
+    pose_with_covariance covariances scored against the errors (``bags.uncertainty``), all
+    poses and per method.
     """
 
     name: str
@@ -134,6 +138,7 @@ class Scored:
     tum: pathlib.Path | None = None
     methods: dict[str, int] | None = None
     counters: dict[str, int] | None = None
+    uncertainty: dict[str, UncertaintyMetrics] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,6 +185,7 @@ class DemoClient:
     def __init__(self, camera_info_topic: str) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseWithCovarianceStamped
         from rclpy.executors import SingleThreadedExecutor
         from relformer_interfaces.msg import LocalizationInfo
         from relformer_interfaces.srv import AddAnchor, SaveAnchors
@@ -198,8 +204,12 @@ class DemoClient:
         self._lock = threading.Lock()
         self._diagnostics: tuple[float, dict[str, str]] = (-1.0, {})
         self._infos: dict[int, str] = {}
+        self._covariances: dict[int, np.ndarray] = {}
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.node.create_subscription(LocalizationInfo, INFO_TOPIC, self._on_info, qos.POSE_QOS)
+        self.node.create_subscription(
+            PoseWithCovarianceStamped, COVARIANCE_TOPIC, self._on_covariance, qos.POSE_QOS
+        )
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)
         self._spinner = threading.Thread(target=self._executor.spin, name="demo-spin", daemon=True)
@@ -217,6 +227,20 @@ class DemoClient:
 
         with self._lock:
             self._infos[time_to_ns(msg.header.stamp)] = msg.method if msg.localized else ""
+
+    def _on_covariance(self, msg: Any) -> None:
+        from relformer_ros.ros.conversions import time_to_ns
+
+        cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
+        with self._lock:
+            self._covariances.setdefault(time_to_ns(msg.header.stamp), cov)
+
+    def take_covariances(self) -> dict[int, np.ndarray]:
+        """Image stamp -> (6, 6) covariance of the node's pose_with_covariance since the last
+        call."""
+        with self._lock:
+            covariances, self._covariances = self._covariances, {}
+        return covariances
 
     def take_infos(self) -> dict[int, str]:
         """Image stamp -> method ("" when not localized) of the frames reported since the last
@@ -420,6 +444,7 @@ class _Pass:
     infos: dict[int, str]
     diagnostics: dict[str, str]
     counters: dict[str, int]
+    covariances: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
 
 
 COUNTERS = ("received", "dropped", "rejected", "localized", "not_localized")
@@ -451,6 +476,7 @@ def _query_pass(
         INFO_TOPIC,
     )
     client.take_infos()  # a late report of an earlier pass is not this one's
+    client.take_covariances()
     replay, num_poses = _replay_query(cfg, query_bag, estimate_bag, num_query, f"replay ({name})")
     replay_end = time.monotonic()
     diagnostics = None
@@ -463,7 +489,8 @@ def _query_pass(
     )
     node.check_alive(f"the query pass ({name}) was replayed")
     counters = {k: v - before.get(k, 0) for k, v in _counters(diagnostics).items()}
-    return _Pass(name, estimate_bag, num_poses, client.take_infos(), diagnostics, counters)
+    infos, covariances = client.take_infos(), client.take_covariances()
+    return _Pass(name, estimate_bag, num_poses, infos, diagnostics, counters, covariances)
 
 
 def method_counts(infos: dict[int, str], stamps_ns: np.ndarray) -> dict[str, int]:
@@ -479,10 +506,22 @@ def _score_pass(
     p: _Pass, out_dir: pathlib.Path, query_bag: pathlib.Path, query_stamps: np.ndarray
 ) -> tuple[EvalReport, Scored]:
     evaluation = evaluate_bag(
-        p.estimate_bag, out_dir, ground_truth_bag=query_bag, estimate_topic=POSE_TOPIC
+        p.estimate_bag,
+        out_dir,
+        ground_truth_bag=query_bag,
+        estimate_topic=POSE_TOPIC,
+        covariances=p.covariances,
+        methods=p.infos,
     )
     methods = method_counts(p.infos, query_stamps)
-    scored = Scored(p.name, evaluation.metrics, evaluation.estimate_tum, methods, p.counters)
+    scored = Scored(
+        p.name,
+        evaluation.metrics,
+        evaluation.estimate_tum,
+        methods,
+        p.counters,
+        evaluation.uncertainty,
+    )
     return evaluation, scored
 
 

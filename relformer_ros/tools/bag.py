@@ -214,6 +214,8 @@ def _print_metrics(report) -> None:
         rows.append(("output rate", f"{m.rate_hz:.2f} Hz"))
     for key, value in m.within.items():
         rows.append((f"within {key}", f"{value:.1%}"))
+    for name, u in (report.uncertainty or {}).items():
+        rows.append((f"uncertainty ({name})", u.line()))
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         print(f"{key:{width}s}  {value}")

@@ -104,6 +104,19 @@ def _methods_table(report: DemoReport) -> list[str]:
     return lines
 
 
+def _uncertainty_lines(report: DemoReport) -> list[str]:
+    """Per node pass: how the stated σ of pose_with_covariance tracks the error (all poses, then
+    per method)."""
+    lines = [
+        "stated uncertainty (pose_with_covariance; σ = sqrt(trace/3) of the position and "
+        "rotation blocks; beyond 5σ: position or rotation Mahalanobis distance > 5):"
+    ]
+    for row in report.rows:
+        for name, u in (row.uncertainty or {}).items():
+            lines.append(f"  {row.name}, {name}: {u.line()}")
+    return lines if len(lines) > 1 else []
+
+
 def format_report(report: DemoReport) -> str:
     """The demo's summary: the error table, the methods table, then localized share, latency,
     rate and paths."""
@@ -131,6 +144,8 @@ def format_report(report: DemoReport) -> str:
     lines += [
         "",
         "(the baseline is scored on the frames the node localized in its first pass)",
+        "",
+        *_uncertainty_lines(report),
         "",
         *_methods_table(report),
         "",

@@ -241,3 +241,42 @@ def test_quaternion_helpers_reorder_at_the_bag_edge():
     _, q_xyzw = messages.pose_to_xyzw(T)
     np.testing.assert_allclose(q_xyzw, [0.5, -0.5, 0.5, 0.5], atol=1e-12)
     np.testing.assert_allclose(messages.pose_from_xyzw(np.zeros(3), q_xyzw), T, atol=1e-12)
+
+
+def _covariance_bag(path, trajectory, sigma_m: float, shift: float):
+    """PoseWithCovarianceStamped poses shifted by ``shift`` m in x, stated σ ``sigma_m``."""
+    types = messages.typestore().types
+    cov = np.diag([sigma_m**2] * 3 + [1e-4] * 3).reshape(36)
+    records = []
+    for stamp, pose in zip(trajectory.stamps_ns, trajectory.world_from_cam, strict=True):
+        moved = pose.copy()
+        moved[0, 3] += shift
+        plain = messages.pose_message(moved, int(stamp), "map")
+        body = types["geometry_msgs/msg/PoseWithCovariance"](pose=plain.pose, covariance=cov)
+        msg = types[messages.POSE_WITH_COVARIANCE_STAMPED](header=plain.header, pose=body)
+        records.append((int(stamp), messages.serialize(msg)))
+    write_raw_messages(path, "/pose_cov", messages.POSE_WITH_COVARIANCE_STAMPED, records)
+    return path
+
+
+def test_eval_of_a_covariance_topic_scores_the_stated_uncertainty(tmp_path, capsys):
+    bag, gt, _ = _gt_bag(tmp_path)
+    est_bag = _covariance_bag(tmp_path / "est", gt, sigma_m=0.05, shift=0.4)  # 8σ off
+    report = evaluate_bag(
+        est_bag, tmp_path / "eval", ground_truth_bag=bag, estimate_topic="/pose_cov"
+    )
+    u = report.uncertainty["all"]
+    assert u.count == 6 and u.beyond == 6 and u.coverage_position == 0.0
+    assert u.max_position_mahalanobis == pytest.approx(8.0)
+    data = json.loads(report.metrics_json.read_text())
+    assert data["uncertainty"]["all"]["beyond"] == 6
+    per_pose = json.loads((tmp_path / "eval" / "uncertainty.json").read_text())
+    assert per_pose["position_sigma_m"] == pytest.approx([0.05] * 6)
+    # a PoseStamped topic states no covariance: nothing to score
+    plain = evaluate_bag(
+        _estimate_bag(tmp_path / "plain", gt), tmp_path / "e2", ground_truth_bag=bag
+    )
+    assert plain.uncertainty is None
+    argv = ["eval", str(est_bag), "--ground-truth-bag", str(bag), "--estimate-topic", "/pose_cov"]
+    assert bag_cli.main([*argv, "--out", str(tmp_path / "cli")]) == 0
+    assert re.search(r"uncertainty \(all\) +Spearman.*beyond 5σ: 6 of 6", capsys.readouterr().out)

@@ -91,6 +91,8 @@ def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
         assert abs(sum(shares) - 100) <= 3, shares  # each rounded to a percent
         assert sum(shares[:3]) >= 50, shares  # localized, as the table above says
     assert "depth pass:  localized" in out, out
+    # the stated covariances of pose_with_covariance, scored against the errors
+    assert re.search(r"relformer_localizer \(/pose\), all: Spearman.*beyond 5σ: \d+ of \d+", out)
     assert "6 anchors from the mapping pass via add_anchor" in out, out
     for what in ("latency:", "output rate:", "stopped with SIGINT, exit code 0"):
         assert what in out, out
