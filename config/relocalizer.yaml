@@ -178,3 +178,13 @@ relformer_localizer:
       floor_position_m: 0.002
       # smallest reported 1-sigma rotation of a geometric pose, deg. [0.0, 180.0]
       floor_rotation_deg: 0.02
+      # a geometric pose on n inliers above this many reports its covariance times n / cap
+      # (their errors are not independent); 0: off. [0, 1000000]
+      covariance_inlier_cap: 150
+      # factor on the covariance (variance) of Relformer's pose when the hybrid falls back to
+      # it after the geometric stage did not verify; above 0. [0.0, 1e6]
+      fallback_covariance_scale: 4.0
+      # a geometric pose verified on its own evidence but disagreed with Relformer's prior:
+      # refuse (not localized) or inflate (Relformer's pose, its covariance widened by the
+      # disagreement). refuse | inflate
+      conflict: inflate

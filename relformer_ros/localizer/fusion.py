@@ -11,6 +11,10 @@ directions are too far off for rays to help (docs/results.md, "Fusion of k ancho
 Covariance (ROS order x, y, z, rot_x, rot_y, rot_z; rotations as small angles about the map
 axes) = the spread of the inlier candidates + the model's own calibrated error + a floor, so
 it never collapses to the floor when only one anchor is used or when candidates agree by luck.
+The model's error is scaled by the retrieval similarity of the anchors: Relformer's error grows
+steeply as the anchors look less like the frame (on the calibration scenes log error fell by
+~6 per unit of mean cosine similarity, Spearman −0.4…−0.5), while the spread of 2–3 candidates
+says next to nothing about it (docs/results.md, "Uncertainty").
 """
 
 from __future__ import annotations
@@ -43,6 +47,10 @@ class FusionConfig:
     model_position_sigma_m / model_rotation_sigma_deg: 1σ error of one prediction of the model
         (calibrated on held-out scenes), added to the covariance.
     floor_position_m / floor_rotation_deg: smallest reported 1σ.
+    similarity_gain / similarity_reference: the model's σ is multiplied by
+        ``exp(similarity_gain × (similarity_reference − s))``, s the mean retrieval similarity
+        of the fused anchors, clipped to ``SIMILARITY_FACTOR_RANGE`` (gain 0: off). Calibrated
+        on synthetic scenes 2000–2003 (benchmarks/bench_uncertainty.py), not on the demo room.
     """
 
     mode: Literal["auto", "mean", "rays"] = "mean"
@@ -54,15 +62,35 @@ class FusionConfig:
     model_rotation_sigma_deg: float = 8.0
     floor_position_m: float = 0.02
     floor_rotation_deg: float = 0.5
+    similarity_gain: float = 6.0
+    similarity_reference: float = 0.88
 
     def __post_init__(self) -> None:
         if self.mode not in ("auto", "mean", "rays"):
             raise ConfigError(f"fusion.mode must be 'auto', 'mean' or 'rays', got {self.mode!r}")
 
 
+SIMILARITY_FACTOR_RANGE = (0.5, 4.0)
+"""Bounds of the similarity factor on the model's σ (outside the calibration's range of
+similarities, 0.65–0.96, the fit says nothing)."""
+
+
+def similarity_factor(similarities: np.ndarray | None, cfg: FusionConfig) -> float:
+    """The factor on the model's 1σ for candidates of these retrieval similarities."""
+    if similarities is None or len(similarities) == 0 or cfg.similarity_gain == 0.0:
+        return 1.0
+    s = float(np.mean(np.asarray(similarities, dtype=np.float64)))
+    factor = float(np.exp(cfg.similarity_gain * (cfg.similarity_reference - s)))
+    return float(np.clip(factor, *SIMILARITY_FACTOR_RANGE))
+
+
 @dataclasses.dataclass(frozen=True)
 class FusedPose:
-    """world_from_cam (4, 4), covariance (6, 6), which candidates agreed, and how."""
+    """world_from_cam (4, 4), covariance (6, 6), which candidates agreed, and how.
+
+    sigma_factor: the similarity factor on the model's σ in ``covariance``; gate_covariance:
+    the covariance without it (what the geometric stage's prior gates were tuned with).
+    """
 
     world_from_cam: np.ndarray
     covariance: np.ndarray
@@ -72,6 +100,8 @@ class FusedPose:
     ray_condition: float | None
     rotation_spread_deg: float
     position_spread_m: float
+    sigma_factor: float = 1.0
+    gate_covariance: np.ndarray | None = None
 
 
 class FusionError(ValueError):
@@ -99,8 +129,13 @@ def fuse(
     frame: str,
     weights: np.ndarray | None = None,
     cfg: FusionConfig | None = None,
+    similarities: np.ndarray | None = None,
 ) -> FusedPose:
-    """Fuse k >= 1 candidates; raises FusionError when they disagree."""
+    """Fuse k >= 1 candidates; raises FusionError when they disagree.
+
+    similarities: (k,) retrieval similarities of the anchors, for the covariance
+    (``similarity_factor``; None: the model's σ unscaled).
+    """
     cfg = cfg or FusionConfig()
     world_from_anchor = np.asarray(world_from_anchor, dtype=np.float64)
     R_rel = np.asarray(R_rel, dtype=np.float64)
@@ -137,12 +172,16 @@ def fuse(
         raise FusionError(f"ray intersection ill-conditioned (condition {condition})")
 
     pose = make_pose(R, t)
-    cov, rot_spread, pos_spread = _covariance(cands[inliers], pose, w[inliers], cfg)
-    return FusedPose(pose, cov, cands, inliers, method, condition, rot_spread, pos_spread)
+    factor = similarity_factor(similarities, cfg)
+    cov, rot_spread, pos_spread = _covariance(cands[inliers], pose, w[inliers], cfg, factor)
+    gate = _covariance(cands[inliers], pose, w[inliers], cfg)[0] if factor != 1.0 else cov
+    return FusedPose(
+        pose, cov, cands, inliers, method, condition, rot_spread, pos_spread, factor, gate
+    )
 
 
 def _covariance(
-    cands: np.ndarray, pose: np.ndarray, w: np.ndarray, cfg: FusionConfig
+    cands: np.ndarray, pose: np.ndarray, w: np.ndarray, cfg: FusionConfig, factor: float = 1.0
 ) -> tuple[np.ndarray, float, float]:
     n = cands.shape[0]
     w = w / w.sum()
@@ -151,8 +190,9 @@ def _covariance(
     dr = np.asarray(matrix_to_axis_angle(cands[:, :3, :3] @ pose[:3, :3].T), dtype=np.float64)
     cov_p = np.einsum("n,ni,nj->ij", w, dp, dp) * (n / (n - 1) if n > 1 else 1.0)
     cov_r = np.einsum("n,ni,nj->ij", w, dr, dr) * (n / (n - 1) if n > 1 else 1.0)
-    sp = cfg.model_position_sigma_m**2 + cfg.floor_position_m**2
-    sr = np.deg2rad(cfg.model_rotation_sigma_deg) ** 2 + np.deg2rad(cfg.floor_rotation_deg) ** 2
+    sp = (factor * cfg.model_position_sigma_m) ** 2 + cfg.floor_position_m**2
+    sr = np.deg2rad(factor * cfg.model_rotation_sigma_deg) ** 2
+    sr += np.deg2rad(cfg.floor_rotation_deg) ** 2
     cov = np.zeros((6, 6))
     cov[:3, :3] = cov_p + sp * np.eye(3)
     cov[3:, 3:] = cov_r + sr * np.eye(3)

@@ -28,6 +28,7 @@ from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer.anchor_checks import AnchorLayout, check_payload
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
+from relformer_ros.localizer.fallback import fallback_covariance
 from relformer_ros.localizer.fusion import FusedPose, FusionConfig, FusionError, fuse
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
 from relformer_ros.localizer.geometric.config import GeometryConfig
@@ -537,7 +538,7 @@ class Localizer:
         prior = (
             None
             if isinstance(fused, str)
-            else Prior.from_covariance(fused.world_from_cam, fused.covariance)
+            else Prior.from_covariance(fused.world_from_cam, fused.gate_covariance)
         )
         laps: dict[str, float] = {}
         with self._lock:
@@ -581,7 +582,7 @@ class Localizer:
         frame = self.model.cfg.translation_frame
         weights = np.asarray(sims[: len(poses)])
         try:
-            return fuse(poses, R, t, frame, weights=weights, cfg=cfg.fusion)
+            return fuse(poses, R, t, frame, weights=weights, cfg=cfg.fusion, similarities=weights)
         except FusionError as e:
             return str(e)
         finally:
@@ -592,6 +593,11 @@ class Localizer:
         not."""
         geo_ok = geometric is not None and not isinstance(geometric, GeometricFailure)
         reason = geometric.reason if isinstance(geometric, GeometricFailure) else ""
+        covariance = None
+        if not geo_ok and not isinstance(fused, str) and cfg.geometry.mode == "hybrid":
+            covariance = fallback_covariance(fused, geometric, cfg.geometry)
+            if isinstance(covariance, str):  # the gross-error gate
+                return NotLocalized(covariance, stamp_ns, ids, sims, clock.total())
         if not geo_ok and (isinstance(fused, str) or cfg.geometry.mode == "geometric"):
             parts = [] if geometric is None else [f"geometry: {reason}"]
             if cfg.geometry.mode != "geometric":
@@ -627,7 +633,7 @@ class Localizer:
             )
         return Localized(
             world_from_cam=fused.world_from_cam,
-            covariance=fused.covariance,
+            covariance=fused.covariance if covariance is None else covariance,
             timings_ms=clock.total(),
             method="relformer",
             num_inliers=0 if geometric is None else geometric.num_inliers,

@@ -32,7 +32,7 @@ from relformer_ros.config import ConfigError
 from relformer_ros.localizer.anchor_store import anchor_directory
 from relformer_ros.localizer.anchors import BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig
-from relformer_ros.localizer.geometric.config import Backend, GeometryConfig, Mode
+from relformer_ros.localizer.geometric.config import Backend, Conflict, GeometryConfig, Mode
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.model.inference import BACKENDS, PRECISIONS
 from relformer_ros.models import default_model_path
@@ -537,6 +537,25 @@ SPECS: tuple[Spec, ...] = (
         "floor_rotation_deg",
         "Smallest reported 1-sigma rotation uncertainty of a geometric pose, degrees.",
         bounds=(0.0, 180.0),
+    ),
+    _geometry(
+        "covariance_inlier_cap",
+        "A geometric pose on n inliers above this many reports its covariance times n / cap "
+        "(their errors are not independent); 0: off.",
+        bounds=(0, 1_000_000),
+    ),
+    _geometry(
+        "fallback_covariance_scale",
+        "Factor on the covariance (variance) of Relformer's pose when the hybrid falls back to "
+        "it after the geometric stage did not verify (above 0).",
+        bounds=(0.0, 1e6),
+    ),
+    _geometry(
+        "conflict",
+        "When a geometric pose verified on its own evidence but disagreed with Relformer's "
+        "prior: refuse (not localized) or inflate (Relformer's pose, its covariance widened "
+        "by the disagreement).",
+        choices=typing.get_args(Conflict),
     ),
 )
 SPECS_BY_NAME: dict[str, Spec] = {s.name: s for s in SPECS}

@@ -8,7 +8,14 @@ import pytest
 from relformer_ros.config import ConfigError
 from relformer_ros.geometry.poses import invert, make_pose, relative_pose
 from relformer_ros.geometry.rotations import axis_angle_to_matrix
-from relformer_ros.localizer.fusion import FusionConfig, FusionError, candidate_poses, fuse
+from relformer_ros.localizer.fusion import (
+    SIMILARITY_FACTOR_RANGE,
+    FusionConfig,
+    FusionError,
+    candidate_poses,
+    fuse,
+    similarity_factor,
+)
 
 
 def _look_at(eye, target):
@@ -111,3 +118,27 @@ def test_the_default_fusion_is_the_robust_mean_even_when_rays_are_well_condition
     R, t = relative_pose(anchors, np.broadcast_to(query, anchors.shape), frame="reference")
     assert fuse(anchors, R, t, "reference").position_method == "mean"
     assert fuse(anchors, R, t, "reference", cfg=FusionConfig(mode="auto")).position_method == "rays"
+
+
+def test_sigma_grows_as_retrieval_similarity_falls_within_its_bounds():
+    """The model's σ is scaled by exp(gain (reference − mean similarity)), clipped; the
+    prior gates keep the unscaled covariance."""
+    query, anchors = _surrounding(n=3)
+    R, t = relative_pose(anchors, np.broadcast_to(query, anchors.shape), frame="reference")
+    cfg = FusionConfig(mode="mean", similarity_gain=6.0, similarity_reference=0.88)
+    plain = fuse(anchors, R, t, "reference", cfg=cfg)
+    assert plain.sigma_factor == 1.0 and plain.gate_covariance is plain.covariance
+    trace = {}
+    for s in (0.98, 0.88, 0.8, 0.7, 0.3):
+        f = fuse(anchors, R, t, "reference", cfg=cfg, similarities=np.full(3, s))
+        trace[s] = np.trace(f.covariance[:3, :3])
+        expected = np.clip(np.exp(6.0 * (0.88 - s)), *SIMILARITY_FACTOR_RANGE)
+        assert f.sigma_factor == pytest.approx(expected)
+        np.testing.assert_allclose(f.gate_covariance, plain.covariance)
+        sigma_p = np.sqrt(
+            f.covariance[0, 0] - plain.covariance[0, 0] + cfg.model_position_sigma_m**2
+        )
+        assert sigma_p == pytest.approx(expected * cfg.model_position_sigma_m)
+    assert trace[0.98] < trace[0.88] < trace[0.8] < trace[0.7] <= trace[0.3]
+    assert similarity_factor(np.full(3, 0.3), cfg) == SIMILARITY_FACTOR_RANGE[1]
+    assert similarity_factor(np.full(3, 0.5), FusionConfig(similarity_gain=0.0)) == 1.0

@@ -29,6 +29,7 @@ from hybrid_room import (
 )
 
 from relformer_ros.data.synthetic.trajectory import look_at
+from relformer_ros.geometry.rotations import axis_angle_to_matrix
 from relformer_ros.localizer.localizer import Localized, NotLocalized
 
 ANCHOR_FRAMES = range(0, FRAMES, 5)
@@ -215,3 +216,44 @@ def test_an_anchor_file_round_trips_features_depth_and_map_bit_exactly(room, map
     assert r2.method == r1.method == "absolute" and r2.num_inliers == r1.num_inliers
     assert np.array_equal(r1.world_from_cam, r2.world_from_cam)
     assert np.array_equal(r1.covariance, r2.covariance)
+
+
+def test_the_gross_error_gate_catches_a_confident_prior_that_geometry_contradicts(
+    room, mapped, hybrid, monkeypatch
+):
+    """A planted prior turned 60° in yaw with a 2° / 5 cm σ: the absolute pose verifies on its
+    own evidence but not against it, so the frame is refused (``conflict: refuse``) or gets the
+    prior with a covariance that covers the geometric pose (``inflate``), never the planted
+    prior at its own tight σ."""
+    i = QUERY_FRAMES[1]
+    rgb, truth = room.frame(1, i)[0], hybrid[i][1]
+    real = mapped._relformer
+
+    def planted(*args):
+        fused = real(*args)
+        assert not isinstance(fused, str)
+        turn = np.asarray(axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(60.0)])))
+        pose = fused.world_from_cam.copy()
+        pose[:3, :3] = turn @ pose[:3, :3]
+        cov = np.diag([0.05**2] * 3 + [np.radians(2.0) ** 2] * 3)
+        return dataclasses.replace(fused, world_from_cam=pose, covariance=cov, gate_covariance=cov)
+
+    monkeypatch.setattr(mapped, "_relformer", planted)
+    before = mapped.cfg
+    try:
+        for conflict in ("refuse", "inflate"):
+            geo = dataclasses.replace(before.geometry, conflict=conflict)
+            mapped.cfg = dataclasses.replace(before, geometry=geo)
+            r = _localize(mapped, rgb, room.camera)
+            print(f"{conflict}: {getattr(r, 'reason', '')} {getattr(r, 'geometric_reason', '')}")
+            if conflict == "refuse":
+                assert isinstance(r, NotLocalized)
+                assert r.reason.startswith("geometry and Relformer disagree")
+                assert "from the Relformer prior" in r.reason
+            else:
+                assert isinstance(r, Localized) and r.method == "relformer"
+                assert "from the Relformer prior" in r.geometric_reason
+                # the truth (next to the geometric pose) is inside the stated 99.9 % ellipsoid
+                assert mahalanobis(r.world_from_cam, r.covariance, truth) < CHI2_6DOF_999
+    finally:
+        mapped.cfg = before

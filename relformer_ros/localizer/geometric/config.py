@@ -9,6 +9,7 @@ from relformer_ros.config import ConfigError
 
 Mode = Literal["hybrid", "geometric", "relformer"]
 Backend = Literal["orb", "sift"]
+Conflict = Literal["refuse", "inflate"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +59,18 @@ class GeometryConfig:
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
     floor_position_m / floor_rotation_deg: smallest reported 1σ of a geometric pose.
+    covariance_inlier_cap: a geometric pose's covariance is multiplied by ``n / cap`` when it
+        rests on n > cap inliers (0: off): the inliers' errors are not independent (their map
+        points share anchors and keypoints), so the information stops growing with their count.
+    fallback_covariance_scale: factor on the covariance (variance) of Relformer's pose when the
+        hybrid falls back to it after the geometric stage ran and did not verify: those are the
+        hard frames, where Relformer's error is several times its average.
+    conflict: what the hybrid does when a geometric pose verified on its own evidence but
+        disagreed with Relformer's prior (one of the two is grossly wrong): ``refuse`` (not
+        localized, the reason says so) or ``inflate`` (Relformer's pose, its covariance widened
+        by the disagreement).
+    The last three are calibrated on synthetic scenes 2000–2003 (benchmarks/bench_uncertainty.py),
+    not on the demo room (docs/results.md, "Uncertainty").
     """
 
     mode: Mode = "hybrid"
@@ -91,6 +104,9 @@ class GeometryConfig:
     covariance_scale: float = 1.0
     floor_position_m: float = 0.002
     floor_rotation_deg: float = 0.02
+    covariance_inlier_cap: int = 150
+    fallback_covariance_scale: float = 4.0
+    conflict: Conflict = "inflate"
 
     def __post_init__(self) -> None:
         checks = {
@@ -107,6 +123,9 @@ class GeometryConfig:
             "min_inlier_ratio": 0.0 <= self.min_inlier_ratio <= 1.0,
             "depth_range_m": 0.0 <= self.depth_range_m[0] < self.depth_range_m[1],
             "covariance_scale": self.covariance_scale > 0.0,
+            "covariance_inlier_cap": self.covariance_inlier_cap >= 0,
+            "fallback_covariance_scale": self.fallback_covariance_scale > 0.0,
+            "conflict": self.conflict in ("refuse", "inflate"),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -47,11 +47,16 @@ class GeometricPose:
 
 @dataclasses.dataclass(frozen=True)
 class GeometricFailure:
-    """Why no geometric pose verified (and how many matches there were)."""
+    """Why no geometric pose verified (and how many matches there were).
+
+    conflicting_pose: (4, 4) a pose that verified on its own evidence (inliers, residuals,
+    spread, σ) and failed only the agreement with Relformer's prior; None otherwise.
+    """
 
     reason: str
     num_inliers: int = 0
     num_matches: int = 0
+    conflicting_pose: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +120,10 @@ class GeometricStage:
             # enough map points were matched and the pose still did not verify: the relative
             # pose would rest on the same matches
             return GeometricFailure(
-                f"absolute: {absolute.reason}", absolute.num_inliers, absolute.num_matches
+                f"absolute: {absolute.reason}",
+                absolute.num_inliers,
+                absolute.num_matches,
+                absolute.conflicting_pose,
             )
         if prior is None:
             # the generalized relative pose has wrong solutions that fit as many matches as the
@@ -129,10 +137,12 @@ class GeometricStage:
         timings["relative_geometry"] = (time.perf_counter() - start) * 1e3
         if isinstance(relative, GeometricPose):
             return relative
+        conflicting = absolute.conflicting_pose
         return GeometricFailure(
             f"absolute: {absolute.reason}; relative: {relative.reason}",
             max(absolute.num_inliers, relative.num_inliers),
             max(absolute.num_matches, relative.num_matches),
+            relative.conflicting_pose if conflicting is None else conflicting,
         )
 
     def _match(self, query: LocalFeatures, ids: list[int], with_points_only: bool) -> _Matches:
@@ -236,8 +246,13 @@ class GeometricStage:
         )
         why = rejection(ev, prior, self.cfg, strict_prior=method == "relative")
         if why is not None:
-            return GeometricFailure(why, len(fit.uv), num_matches)
+            # verified but for the prior: geometry and Relformer contradict each other
+            alone = prior is not None and rejection(ev, None, self.cfg) is None
+            return GeometricFailure(why, len(fit.uv), num_matches, pose if alone else None)
         cov = cov * self.cfg.covariance_scale
+        cap = self.cfg.covariance_inlier_cap
+        if cap > 0 and len(fit.uv) > cap:
+            cov = cov * (len(fit.uv) / cap)
         floor = [self.cfg.floor_position_m] * 3 + [np.radians(self.cfg.floor_rotation_deg)] * 3
         cov = cov + np.diag(np.square(floor))
         return GeometricPose(pose, cov, method, len(fit.uv), num_matches, rms, ids)
