@@ -474,7 +474,8 @@ def test_auto_keyframe_takes_the_depth_image_of_the_frames_stamp(running):
 def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
     """The node swaps in new localizer settings on every change; the covariance it publishes
     must still use the shipped model's calibrated error, not the parameters' default."""
-    from relformer_ros.localizer.fusion import FusionConfig
+    from relformer_ros.localizer.fusion import FusionConfig, similarity_factor
+    from relformer_ros.localizer.geometric.config import GeometryConfig
     from relformer_ros.model.calibration import read_calibration
     from relformer_ros.model.checkpoint import load_checkpoint
     from relformer_ros.models import default_model_path
@@ -485,7 +486,8 @@ def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
     rgb = np.random.default_rng(11).integers(0, 256, (60, 80, 3), dtype=np.uint8)
     assert client.call("clear_anchors", Trigger.Request())[0].success
     assert client.add_anchor(rgb, np.eye(4), "map").success
-    # one candidate (top_k 1): the covariance is the model's error plus the floor, exactly
+    # one candidate (top_k 1): the covariance is the model's error (times the similarity factor)
+    # plus the floor, exactly, times the fallback scale (the geometric stage cannot verify here)
     assert _set(client, top_k=1, min_similarity=0.5).successful
     try:
         stamp = time.time_ns()
@@ -501,9 +503,18 @@ def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
             DEFAULTS["covariance_floor_position_m"],
             np.deg2rad(DEFAULTS["covariance_floor_rotation_deg"]),
         )
-        np.testing.assert_allclose(np.diag(cov)[:3], cal.position_sigma_m**2 + floor_p**2)
+        client.wait_until(lambda: stamp in client.infos, 2.0, "the frame's info")
+        info = client.infos[stamp]
+        assert info.method == "relformer", info.reason
+        f = similarity_factor(np.asarray(info.similarities, np.float64), FusionConfig())
+        k = GeometryConfig().fallback_covariance_scale
         np.testing.assert_allclose(
-            np.diag(cov)[3:], np.deg2rad(cal.rotation_sigma_deg) ** 2 + floor_r**2
+            np.diag(cov)[:3], k * ((f * cal.position_sigma_m) ** 2 + floor_p**2), rtol=1e-5
+        )
+        np.testing.assert_allclose(
+            np.diag(cov)[3:],
+            k * (np.deg2rad(f * cal.rotation_sigma_deg) ** 2 + floor_r**2),
+            rtol=1e-5,
         )
         assert node.alive()
     finally:
