@@ -47,6 +47,7 @@ setup(
             "relformer-render = relformer_ros.tools.render:main",
             "relformer-train = relformer_ros.tools.train:main",
             "relformer_localizer = relformer_ros.tools.localizer_node:main",
+            "relformer_localizer_managed = relformer_ros.tools.localizer_node:main_managed",
         ],
     },
 )

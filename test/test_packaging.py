@@ -160,9 +160,12 @@ def test_colcon_builds_both_packages(tmp_path):
         assert list((share / "relformer_ros/config" / sub).glob("*.yaml")), sub
     # ros2 run looks for the executables in lib/<package>/.
     lib = install / "relformer_ros" / "lib" / "relformer_ros"
-    assert {"relformer_localizer", "relformer-demo", "relformer-bag"} <= {
-        p.name for p in lib.iterdir()
-    }
+    assert {
+        "relformer_localizer",
+        "relformer_localizer_managed",
+        "relformer-demo",
+        "relformer-bag",
+    } <= {p.name for p in lib.iterdir()}
     srv_dir = install / "relformer_interfaces/share/relformer_interfaces/srv"
     assert {
         "AddAnchor.srv",

@@ -34,6 +34,7 @@ class BasePosePublisher:
         self._cov_pub = node.create_publisher(
             PoseWithCovarianceStamped, "base_pose_with_covariance", qos.POSE_QOS
         )
+        self.entities = [self._pose_pub, self._cov_pub]  # what it created on the node
         self._lock = threading.Lock()
         self._state = f"no {base_frame} pose yet"
         self._logged: set[str] = set()

@@ -97,9 +97,11 @@ class LocalizerProcess:
         env: Mapping[str, str],
         log_path: str | pathlib.Path,
         params_file: str | pathlib.Path | None = None,
+        managed: bool = False,
     ) -> None:
         self.log_path = pathlib.Path(log_path)
-        self.command = [*NODE_COMMAND, *ros_args(params, remaps, params_file)]
+        flags = ["--managed"] if managed else []
+        self.command = [*NODE_COMMAND, *flags, *ros_args(params, remaps, params_file)]
         self._log = self.log_path.open("w")
         try:
             self.proc = subprocess.Popen(

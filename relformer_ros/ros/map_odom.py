@@ -53,8 +53,11 @@ class MapOdomBroadcaster:
         self._problem = "no fix yet"
         self._logged: set[str] = set()
         self._pub = node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
+        self.entities: list[Any] = [self._pub]  # what it created on the node
         if rate_hz > 0:
-            node.create_timer(1.0 / rate_hz, self.broadcast, callback_group=callback_group)
+            self.entities.append(
+                node.create_timer(1.0 / rate_hz, self.broadcast, callback_group=callback_group)
+            )
 
     def on_fix(self, map_from_cam: np.ndarray, camera_frame: str, stamp_ns: int) -> None:
         """A published pose of the camera (optical frame ``camera_frame``) at ``stamp_ns``."""

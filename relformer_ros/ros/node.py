@@ -35,7 +35,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.executors import MultiThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.signals import SignalHandlerOptions
 from relformer_interfaces.msg import LocalizationInfo
@@ -62,6 +62,7 @@ from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.base_pose import BasePosePublisher
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
+from relformer_ros.ros.entities import destroy_entity
 from relformer_ros.ros.log_bridge import package_logging_to
 from relformer_ros.ros.map_odom import MapOdomBroadcaster
 from relformer_ros.ros.markers import AnchorMarkers
@@ -149,83 +150,109 @@ def _depth_points(anchor: Anchor) -> str:
     return f"{n}/{total} keypoints with a depth point"
 
 
-class LocalizerNode(Node):
-    """The relocalization node (see the module docstring); ``close()`` before destroying it."""
+class LocalizerNode(LifecycleNode):
+    """The relocalization node (see the module docstring), a managed (lifecycle) node.
+
+    configure: load the model and ``anchor_file``, create the publishers; activate: the
+    subscriptions, services, timers and the localize thread go live; deactivate: they stop and
+    nothing more is published; cleanup: the model and anchors are released (saved first with
+    ``save_on_shutdown``); shutdown: deactivate and save. ``run(managed=False)`` configures and
+    activates it at start, as a plain node. ``close()`` before destroying it.
+    """
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         try:
-            self._setup()
+            self._declare()
         except BaseException:
             self.destroy_node()
             raise
 
-    def _setup(self) -> None:
+    def _declare(self) -> None:
+        """Parameters and what lives as long as the node (locks, callback groups)."""
         self._log = self.get_logger()
         self._settings: NodeSettings | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._settings = declare_parameters(self)
         self.add_post_set_parameters_callback(self._on_parameters_set)
-        s = self._settings
-
-        self.localizer = self._load_model(s)
-        self._load_anchor_file_at_start(s)
-
-        self.stats = FrameStats()
-        self._poses: StampedHistory[np.ndarray] = StampedHistory(POSE_HISTORY)
-        self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
-        self._depth_counts = {"received": 0, "keyframes": 0}
+        self.localizer: Localizer | None = None
+        self.startup_error: StartupError | None = None
+        self._outputs: list[Any] = []  # publishers: configure -> cleanup
+        self._live: list[Any] = []  # subscriptions, services, timers: activate -> deactivate
+        self._worker: Worker[Frame] | None = None
         self._frame_lock = threading.Lock()
-        self._latest: Frame | None = None
-        self._intrinsics: Intrinsics | None = None
         self._repeats: dict[str, tuple[float, int]] = {}
         self._repeats_lock = threading.Lock()
         self._markers_lock = threading.Lock()
         # one frame at a time through the localizer: the stream's worker or a localize call
         self._localize_lock = threading.Lock()
-        self._markers = AnchorMarkers()
-        self._markers_due = 0.0  # monotonic time the next throttled publish may happen
-
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
         self._timer_group = MutuallyExclusiveCallbackGroup()
 
-        self._pose_pub = self.create_publisher(PoseStamped, "pose", qos.POSE_QOS)
-        self._pose_cov_pub = self.create_publisher(
+    # -- lifecycle ---------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._configure(self.settings)
+        except StartupError as e:
+            self.startup_error = e
+            self._log.error(str(e))
+            self._release()
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._activate(self.settings)
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if not self._save_on_shutdown():
+            return TransitionCallbackReturn.FAILURE  # the anchors stay, for another try
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._saved = self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    @property
+    def lifecycle_state(self) -> str:
+        """``unconfigured``, ``inactive``, ``active`` or ``finalized`` (or a transition)."""
+        return self._state_machine.current_state[1]
+
+    def _configure(self, s: NodeSettings) -> None:
+        self.startup_error = None
+        self.localizer = self._load_model(s)
+        self._load_anchor_file_at_start(s)
+        self.stats = FrameStats()
+        self._poses: StampedHistory[np.ndarray] = StampedHistory(POSE_HISTORY)
+        self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
+        self._depth_counts = {"received": 0, "keyframes": 0}
+        self._latest: Frame | None = None
+        self._intrinsics: Intrinsics | None = None
+        self._markers = AnchorMarkers()
+        self._markers_due = 0.0  # monotonic time the next throttled publish may happen
+        self._pose_pub = self._output(PoseStamped, "pose", qos.POSE_QOS)
+        self._pose_cov_pub = self._output(
             PoseWithCovarianceStamped, "pose_with_covariance", qos.POSE_QOS
         )
-        self._markers_pub = self.create_publisher(MarkerArray, "anchors", qos.LATCHED_QOS)
-        self._info_pub = self.create_publisher(LocalizationInfo, "localization_info", qos.POSE_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._markers_pub = self._output(MarkerArray, "anchors", qos.LATCHED_QOS)
+        self._info_pub = self._output(LocalizationInfo, "localization_info", qos.POSE_QOS)
+        self._diag_pub = self._output(DiagnosticArray, "/diagnostics", 10)
 
+    def _output(self, msg_type: Any, topic: str, profile: Any) -> Any:
+        publisher = self.create_publisher(msg_type, topic, profile)
+        self._outputs.append(publisher)
+        return publisher
+
+    def _activate(self, s: NodeSettings) -> None:
         self._mailbox: Mailbox[Frame] = Mailbox()
         self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
-
-        self._sensor_qos = qos.sensor_qos(s.image_reliability)
-        self._qos_problems: dict[str, str] = {}
-        self._subscribe_sensor(Image, "image", self._on_image)
-        self._image_topic = self.resolve_topic_name("image")
-        if s.use_compressed:
-            self._subscribe_sensor(CompressedImage, "image/compressed", self._on_compressed)
-        self._subscribe_sensor(CameraInfo, "camera_info", self._on_camera_info)
-        self.create_subscription(
-            PoseStamped,
-            "anchor_pose",
-            self._on_anchor_pose,
-            qos.POSE_QOS,
-            callback_group=self._input_group,
-        )
-        self.create_subscription(
-            PoseWithCovarianceStamped,
-            "initialpose",
-            self._on_initial_pose,
-            qos.POSE_QOS,
-            callback_group=self._input_group,
-        )
-        self._depth_topic = ""
-        if s.depth_topic:
-            self._subscribe_sensor(Image, s.depth_topic, self._on_depth)
-            self._depth_topic = self.resolve_topic_name(s.depth_topic)
+        self._subscribe_inputs(s)
         self._setup_tf(s)
         for srv_type, name, handler in (
             (AddAnchor, "add_anchor", self._srv_add_anchor),
@@ -235,22 +262,62 @@ class LocalizerNode(Node):
             (LoadAnchors, "load_anchors", self._srv_load_anchors),
             (Localize, "localize", self._srv_localize),
         ):
-            self.create_service(
-                srv_type, name, self._guarded(name, handler), callback_group=self._service_group
+            guarded = self._guarded(name, handler)
+            self._live.append(
+                self.create_service(srv_type, name, guarded, callback_group=self._service_group)
             )
-        self.create_timer(
-            DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, callback_group=self._timer_group
-        )
-        self.create_timer(MARKERS_PERIOD_S, self._publish_markers, callback_group=self._timer_group)
+        for period, callback in (
+            (DIAGNOSTICS_PERIOD_S, self._publish_diagnostics),
+            (MARKERS_PERIOD_S, self._publish_markers),
+        ):
+            self._live.append(self.create_timer(period, callback, callback_group=self._timer_group))
         self._worker.start()
         self._publish_markers(force=True)
         self._log.info(
-            f"ready: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
+            f"active: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
             f"{s.resolved_model_path()}, listening on {self._image_topic}"
             + (" and its /compressed" if s.use_compressed else "")
             + (f", depth on {self._depth_topic}" if self._depth_topic else "")
             + f"; geometry.mode {s.geometry.mode} ({s.geometry.features} features)"
         )
+
+    def _subscribe_inputs(self, s: NodeSettings) -> None:
+        self._sensor_qos = qos.sensor_qos(s.image_reliability)
+        self._qos_problems: dict[str, str] = {}
+        self._subscribe_sensor(Image, "image", self._on_image)
+        self._image_topic = self.resolve_topic_name("image")
+        if s.use_compressed:
+            self._subscribe_sensor(CompressedImage, "image/compressed", self._on_compressed)
+        self._subscribe_sensor(CameraInfo, "camera_info", self._on_camera_info)
+        for msg_type, topic, callback in (
+            (PoseStamped, "anchor_pose", self._on_anchor_pose),
+            (PoseWithCovarianceStamped, "initialpose", self._on_initial_pose),
+        ):
+            self._live.append(
+                self.create_subscription(
+                    msg_type, topic, callback, qos.POSE_QOS, callback_group=self._input_group
+                )
+            )
+        self._depth_topic = ""
+        if s.depth_topic:
+            self._subscribe_sensor(Image, s.depth_topic, self._on_depth)
+            self._depth_topic = self.resolve_topic_name(s.depth_topic)
+
+    def _deactivate(self) -> None:
+        """Inputs, services and timers gone, the localize thread stopped: nothing published."""
+        for entity in reversed(self._live):
+            destroy_entity(self, entity)
+        self._live.clear()
+        self._map_odom = self._base_pose = None
+        if self._worker is not None and not self._worker.stop(timeout=10.0):
+            self._log.warning("the localize thread did not stop within 10 s")
+        self._worker = None
+
+    def _release(self) -> None:
+        for publisher in self._outputs:
+            self.destroy_publisher(publisher)
+        self._outputs.clear()
+        self.localizer = None
 
     def _setup_tf(self, s: NodeSettings) -> None:
         """The TF side: a listener when anything needs the tree, the base pose, map -> odom."""
@@ -264,8 +331,10 @@ class LocalizerNode(Node):
             self._warn_input,
             ignore=((s.map_frame, s.odom_frame),),
         )
+        self._live += tf.entities
         if s.base_frame:
             self._base_pose = BasePosePublisher(self, tf.buffer, s.base_frame, self._warn_input)
+            self._live += self._base_pose.entities
         if s.publish_tf:
             self._map_odom = MapOdomBroadcaster(
                 self,
@@ -277,6 +346,7 @@ class LocalizerNode(Node):
                 self._timer_group,
                 self._warn_input,
             )
+            self._live += self._map_odom.entities
 
     def _subscribe_sensor(self, msg_type: Any, topic: str, callback: Callable) -> None:
         """A sensor input with the image_reliability QoS; a publisher it cannot match (a best
@@ -294,7 +364,7 @@ class LocalizerNode(Node):
                 self._qos_problems[name] = problem
             self._warn_input(problem)
 
-        self.create_subscription(
+        subscription = self.create_subscription(
             msg_type,
             topic,
             callback,
@@ -302,6 +372,7 @@ class LocalizerNode(Node):
             callback_group=self._input_group,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=incompatible),
         )
+        self._live.append(subscription)
 
     # -- start-up and shutdown ---------------------------------------------------------------
     @property
@@ -373,13 +444,18 @@ class LocalizerNode(Node):
             )
 
     def close(self) -> bool:
-        """Stop the worker and, when configured, save the anchors (clean shutdown); False when
-        that save failed."""
-        if not self._worker.stop(timeout=10.0):
-            self._log.warning("the localize thread did not stop within 10 s")
+        """Deactivate (if active) and, when configured with save_on_shutdown, save the anchors;
+        False when that save failed. Safe to call more than once."""
+        if self._worker is not None or self._live:
+            self._deactivate()
+        return self._save_on_shutdown()
+
+    def _save_on_shutdown(self) -> bool:
+        """Save to anchor_file when save_on_shutdown is set (and the node is configured); False
+        when that save failed."""
         s = self.settings
         path = s.anchor_file_path()
-        if not (s.save_on_shutdown and path is not None):
+        if self.localizer is None or not (s.save_on_shutdown and path is not None):
             return True
         try:
             _, saved = self.localizer.save_snapshot(path)
@@ -411,7 +487,8 @@ class LocalizerNode(Node):
         values = {**self.settings.values(), **{p.name: p.value for p in params}}
         self._settings = NodeSettings.from_values(values)
         # the Localizer reads its config once per call, so swapping it is atomic for a frame
-        self.localizer.cfg = self._settings.localizer_config()
+        if self.localizer is not None:
+            self.localizer.cfg = self._settings.localizer_config()
         self._log.info("parameters changed: " + ", ".join(f"{p.name}={p.value!r}" for p in params))
 
     # -- logging -----------------------------------------------------------------------------
@@ -936,14 +1013,16 @@ class LocalizerNode(Node):
         )
 
 
-def run(args: Sequence[str] | None = None) -> int:
-    """Start rclpy and the node, spin until SIGINT/SIGTERM/SIGHUP, shut down cleanly; the exit
-    code.
+def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
+    """Start rclpy and the node, spin until SIGINT/SIGTERM/SIGHUP (or, managed, until its
+    shutdown transition), shut down cleanly; the exit code.
 
     ``args``: the command line (``--ros-args ...`` is read from it; default ``sys.argv``).
-    Returns 0 after a signal, 2 for invalid parameters or an unusable anchor file (one that
-    cannot be loaded, or with save_on_shutdown one that cannot be written), 1 when the model
-    cannot be loaded or the shutdown save failed.
+    ``managed``: leave the lifecycle to a manager (launch, nav2's lifecycle manager, the
+    ``change_state`` service); otherwise configure and activate at once.
+    Returns 0 after a signal, 2 for invalid parameters or (unmanaged) an unusable anchor file
+    (one that cannot be loaded, or with save_on_shutdown one that cannot be written), 1 when
+    (unmanaged) the model cannot be loaded or the shutdown save failed.
     """
     context = rclpy.Context()
     # our own handlers (not rclpy's): a signal only sets an event, and the spin loop below
@@ -957,23 +1036,35 @@ def run(args: Sequence[str] | None = None) -> int:
         with package_logging_to(log):
             try:
                 node = LocalizerNode(context=context)
-            except (ParameterError, StartupError) as e:
+            except ParameterError as e:
                 log.error(str(e))
-                return 2 if isinstance(e, ParameterError) else e.exit_code
-            executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=context)
-            executor.add_node(node)
-            saved = False
-            try:
-                while not stop.is_set() and context.ok():
-                    executor.spin_once(timeout_sec=0.1)
-            finally:
-                log.info("shutting down")
-                saved = node.close()
-                executor.shutdown(timeout_sec=2.0)
-            return 0 if saved else 1
+                return 2
+            if not managed:
+                if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                    error = node.startup_error
+                    return error.exit_code if error is not None else 1
+                node.trigger_activate()
+            else:
+                log.info("managed: waiting for the configure transition")
+            return _spin(node, context, stop, log)
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) -> int:
+    """Spin until a signal or the shutdown transition; close and return the exit code."""
+    executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=context)
+    executor.add_node(node)
+    saved = False
+    try:
+        while not stop.is_set() and context.ok() and node.lifecycle_state != "finalized":
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        log.info("shutting down")
+        saved = node.close() and getattr(node, "_saved", True)
+        executor.shutdown(timeout_sec=2.0)
+    return 0 if saved else 1

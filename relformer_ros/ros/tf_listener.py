@@ -38,17 +38,19 @@ class TfListener:
     ) -> None:
         self.buffer = TransformBuffer()
         self._warn, self._ignore = warn, set(ignore)
+        self.entities: list[Any] = []  # what it created on the node (the node destroys them)
         for topic, profile, static in (
             ("/tf", qos.TF_QOS, False),
             ("/tf_static", qos.TF_STATIC_QOS, True),
         ):
-            node.create_subscription(
+            subscription = node.create_subscription(
                 TFMessage,
                 topic,
                 lambda msg, static=static: self._on_tf(msg, static),
                 profile,
                 callback_group=callback_group,
             )
+            self.entities.append(subscription)
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
         for t in msg.transforms:

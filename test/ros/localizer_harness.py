@@ -66,8 +66,9 @@ class NodeProcess(LocalizerProcess):
         log_path: pathlib.Path,
         remaps: dict[str, str] | None = None,
         params_file: pathlib.Path | None = None,
+        managed: bool = False,
     ):
-        super().__init__(params, remaps or {}, env, log_path, params_file)
+        super().__init__(params, remaps or {}, env, log_path, params_file, managed)
 
     def wait_for_log(self, text: str, timeout: float = 5.0, start: int = 0) -> str:
         """The log from ``start`` once ``text`` appears in it (AssertionError on timeout)."""

@@ -1,0 +1,125 @@
+"""The node as a managed (lifecycle) process: configure, activate, deactivate, cleanup and
+shutdown through its ``change_state`` service, as launch or nav2's lifecycle manager drive it.
+
+A deactivated node publishes nothing and offers no services; a failed configure (an unusable
+anchor file) leaves it unconfigured and running, and configuring again works once the file is
+fixed; shutdown ends the process with exit code 0.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from localizer_harness import Client, NodeProcess, module_ros_env
+
+from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.ros.node import NODE_NAME
+
+INTR = Intrinsics(64, 48, 60.0, 60.0, 32.0, 24.0)
+QUIET_S = 2.5  # > 2 diagnostics periods
+
+
+class Lifecycle:
+    """Clients of the node's lifecycle services."""
+
+    def __init__(self, client: Client) -> None:
+        self.client = client
+        self.change = client.node.create_client(ChangeState, f"/{NODE_NAME}/change_state")
+        self.get = client.node.create_client(GetState, f"/{NODE_NAME}/get_state")
+        assert self.change.wait_for_service(timeout_sec=60.0), "no change_state service"
+
+    def _call(self, cli, req, timeout: float = 60.0):
+        future = cli.call_async(req)
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            assert time.monotonic() < deadline, "the lifecycle service did not answer"
+            time.sleep(0.02)
+        return future.result()
+
+    def state(self) -> str:
+        return self._call(self.get, GetState.Request()).current_state.label
+
+    def transition(self, transition_id: int) -> bool:
+        req = ChangeState.Request()
+        req.transition.id = transition_id
+        return self._call(self.change, req).success
+
+
+def _frames_answered(client: Client, n: int = 5) -> int:
+    """Publish ``n`` frames; how many got a localization_info back."""
+    rgb = np.random.default_rng(0).integers(0, 256, (INTR.height, INTR.width, 3), np.uint8)
+    stamps = []
+    for _ in range(n):
+        stamps.append(time.time_ns())
+        client.publish_frame(rgb, stamps[-1], INTR)
+        time.sleep(0.1)
+    time.sleep(1.0)
+    with client._lock:
+        return sum(s in client.infos for s in stamps)
+
+
+def _services_up(client: Client) -> bool:
+    return client.clients["add_anchor"].wait_for_service(timeout_sec=0.5)
+
+
+def test_lifecycle_transitions_drive_what_the_node_does(tmp_path):
+    bad = tmp_path / "anchors.pt"
+    bad.write_bytes(b"not an anchor file")
+    params = {
+        "threads": 1,
+        "anchor_file": str(bad),
+        "anchor_directory": str(tmp_path),
+        "max_image_age_s": 0.0,
+    }
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess(params, env, tmp_path / "node.log", managed=True)
+        client = Client()
+        try:
+            life = Lifecycle(client)
+            assert life.state() == "unconfigured"
+            assert not _services_up(client) and not client.diagnostics
+
+            # an unusable anchor file: configure fails, the node stays up and unconfigured
+            assert not life.transition(Transition.TRANSITION_CONFIGURE)
+            assert life.state() == "unconfigured" and node.alive()
+            assert "anchor_file cannot be loaded" in node.wait_for_log("anchor_file cannot")
+            bad.unlink()  # the operator moves it away; configuring again works
+            assert life.transition(Transition.TRANSITION_CONFIGURE)
+            assert life.state() == "inactive"
+            time.sleep(QUIET_S)
+            assert not _services_up(client) and not client.diagnostics
+            assert _frames_answered(client) == 0, "an inactive node processed frames"
+
+            assert life.transition(Transition.TRANSITION_ACTIVATE)
+            assert life.state() == "active"
+            client.wait_for_services(node)
+            client.wait_for_diagnostics(lambda d: True, timeout=5.0)
+            assert _frames_answered(client) >= 3  # "not localized: no anchors", each answered
+
+            assert life.transition(Transition.TRANSITION_DEACTIVATE)
+            assert life.state() == "inactive"
+            quiet_from = time.monotonic() + 0.5
+            assert _frames_answered(client) == 0, "a deactivated node processed frames"
+            time.sleep(QUIET_S)
+            assert not client.diagnostics_between(quiet_from, time.monotonic())
+            assert not _services_up(client)
+
+            # activate again, then the way down: deactivate, cleanup, configure, shutdown
+            assert life.transition(Transition.TRANSITION_ACTIVATE)
+            client.wait_for_services(node)
+            assert _frames_answered(client) >= 3
+            assert life.transition(Transition.TRANSITION_DEACTIVATE)
+            assert life.transition(Transition.TRANSITION_CLEANUP)
+            assert life.state() == "unconfigured"
+            assert life.transition(Transition.TRANSITION_CONFIGURE)
+            assert life.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+            assert node.wait(timeout=30.0) == 0
+        finally:
+            client.close()
+            node.stop()
+    log = node.log()
+    assert log.count("] [relformer_localizer]: model ") == 3  # loaded at each configure
+    assert "Traceback" not in log
