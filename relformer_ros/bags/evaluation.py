@@ -127,22 +127,34 @@ def evaluate_bag(
     if covariances is None:
         covariances = read_covariances(estimate_bag, estimate_topic)
     if ground_truth_tum is not None:
-        ground_truth = read_tum(ground_truth_tum, estimate.frame_id)
         if role not in (None, "auto"):
             raise ValueError(f"role {role!r} needs a bag's segments; a TUM file has none")
-        title = f"{pathlib.Path(estimate_bag).name}: {estimate_topic} vs {ground_truth_tum}"
-        return evaluate(
-            estimate,
-            ground_truth,
-            out_dir,
-            tolerance_ns=tolerance_ns,
-            plane=plane,
-            title=title,
-            covariances=covariances,
-            methods=methods,
+        ground_truth, role = read_tum(ground_truth_tum, estimate.frame_id), None
+        truth_name = str(ground_truth_tum)
+    else:
+        ground_truth, estimate, role = _bag_ground_truth(
+            estimate, pathlib.Path(ground_truth_bag or estimate_bag), ground_truth_topic, role
         )
-    gt_bag = pathlib.Path(ground_truth_bag or estimate_bag)
-    ground_truth = read_trajectory(gt_bag, ground_truth_topic)
+        truth_name = ground_truth_topic
+    return evaluate(
+        estimate,
+        ground_truth,
+        out_dir,
+        tolerance_ns=tolerance_ns,
+        plane=plane,
+        title=f"{pathlib.Path(estimate_bag).name}: {estimate_topic} vs {truth_name}",
+        scored="all poses" if role is None else f"{role} segments",
+        covariances=covariances,
+        methods=methods,
+    )
+
+
+def _bag_ground_truth(
+    estimate: Trajectory, gt_bag: pathlib.Path, topic: str, role: str | None
+) -> tuple[Trajectory, Trajectory, str | None]:
+    """(ground truth, estimate, role) with both kept to ``role``'s segments of ``gt_bag``
+    (``"auto"``: the query segments if it has any, else every pose, role None)."""
+    ground_truth = read_trajectory(gt_bag, topic)
     segments = read_segments(gt_bag) if role is not None else []
     if role == "auto":
         role = "query" if any(s.role == "query" for s in segments) else None
@@ -151,15 +163,4 @@ def evaluate_bag(
     if role is not None:
         ground_truth = only_segments(ground_truth, segments, role)
         estimate = only_segments(estimate, segments, role)
-    title = f"{pathlib.Path(estimate_bag).name}: {estimate_topic} vs {ground_truth_topic}"
-    return evaluate(
-        estimate,
-        ground_truth,
-        out_dir,
-        tolerance_ns=tolerance_ns,
-        plane=plane,
-        title=title,
-        scored="all poses" if role is None else f"{role} segments",
-        covariances=covariances,
-        methods=methods,
-    )
+    return ground_truth, estimate, role

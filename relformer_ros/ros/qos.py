@@ -5,14 +5,20 @@ from __future__ import annotations
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
-def best_effort(depth: int) -> QoSProfile:
-    """Best effort, volatile, the last ``depth`` samples: what camera drivers publish."""
+def keep_last(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile:
+    """The last ``depth`` samples, reliable or best effort, transient local (``latched``) or
+    volatile: every profile below is one of these."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
-        reliability=ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
+
+
+def best_effort(depth: int) -> QoSProfile:
+    """Best effort, volatile, the last ``depth`` samples: what camera drivers publish."""
+    return keep_last(depth, reliable=False)
 
 
 # Images and camera info: only the newest frame matters; a late frame is worth less than none,
@@ -24,13 +30,8 @@ SENSOR_RELIABILITIES = ("best_effort", "reliable")
 
 
 def reliable(profile: QoSProfile) -> QoSProfile:
-    """``profile`` with reliable delivery (history, depth and durability kept)."""
-    return QoSProfile(
-        history=profile.history,
-        depth=profile.depth,
-        reliability=ReliabilityPolicy.RELIABLE,
-        durability=profile.durability,
-    )
+    """``profile`` (keep last) with reliable delivery (depth and durability kept)."""
+    return keep_last(profile.depth, latched=profile.durability == DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def sensor_qos(reliability: str) -> QoSProfile:
@@ -47,57 +48,22 @@ def sensor_qos(reliability: str) -> QoSProfile:
 
 # Pose outputs and anchor_pose inputs: low rate and each one counts (evaluators, fusion), so
 # deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
-POSE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+POSE_QOS = keep_last(10)
 
 # Anchor markers: state, not a stream. Transient local hands the latest MarkerArray to an RViz
 # that starts later (a latched topic), depth 1 because only the current set is meaningful.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LATCHED_QOS = keep_last(1, latched=True)
 
 # Bag replay: reliable, so every subscriber (best effort or reliable) matches, and a queue deep
 # enough for bursts at high rate factors; transient local only where the bag recorded it.
-PLAYBACK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-PLAYBACK_LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+PLAYBACK_QOS = keep_last(100)
+PLAYBACK_LATCHED_QOS = keep_last(1, latched=True)
 
 # TF, as tf2 uses it: /tf reliable and volatile with a deep queue (bursts of transforms from
 # several broadcasters); /tf_static transient local, so a late listener gets every static edge.
-TF_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-TF_STATIC_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=100,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+TF_QOS = keep_last(100)
+TF_STATIC_QOS = keep_last(100, latched=True)
 
 # /clock from the bag player: reliable keep-last-1 matches rclpy's best-effort time source and
 # reliable listeners alike; only the newest time matters.
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+CLOCK_QOS = keep_last(1)
