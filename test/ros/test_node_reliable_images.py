@@ -1,6 +1,11 @@
 """``image_reliability: reliable``, the alternative to the Fast DDS large-images profile: the node
-as a process receives 1280x720 frames from a reliable publisher on Fast DDS's defaults, and
-names a best-effort publisher it cannot match in /diagnostics."""
+as a process receives 640x480 frames (0.9 MB: over the default shared-memory segment, so best
+effort loses about half of them, docs/performance.md) from a reliable publisher on Fast DDS's
+defaults, and names a best-effort publisher it cannot match in /diagnostics.
+
+At 10 Hz the node converts each frame before the next arrives; faster, its keep-last-1 history
+would replace frames that did arrive (measured: 1280x720 at 30 Hz, 213 of 300), which is the
+newest-frame policy, not a transport loss."""
 
 import json
 import subprocess
@@ -14,7 +19,7 @@ from relformer_ros import fastdds_profile
 from relformer_ros.ros import qos
 from relformer_ros.ros.image_stream import TOPIC
 
-WIDTH, HEIGHT, FRAMES, RATE_HZ = 1280, 720, 60, 20.0
+WIDTH, HEIGHT, FRAMES, RATE_HZ = 640, 480, 40, 10.0
 
 
 def _publish(env: dict[str, str], reliable: bool, frames: int, match_timeout_s: float) -> dict:
@@ -43,7 +48,7 @@ def test_sensor_qos_is_best_effort_or_reliable_keep_last_1():
         qos.sensor_qos("sometimes")
 
 
-def test_reliable_inputs_take_large_frames_without_the_profile_and_name_a_best_effort_one(
+def test_reliable_inputs_take_full_frames_without_the_profile_and_name_a_best_effort_one(
     tmp_path,
 ):
     params = {
