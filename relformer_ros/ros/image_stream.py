@@ -48,6 +48,7 @@ def publish_images(
     match_timeout_s: float = 10.0,
     linger_s: float = 0.5,
     reliable_qos: bool = False,
+    settle_s: float = 0.3,
 ) -> Published:
     """Wait (bounded) for ``subscribers`` subscriptions, publish ``count`` frames at
     ``rate_hz``, then announce the total on ``DONE_TOPIC`` (reliable, latched) and linger."""
@@ -68,7 +69,7 @@ def publish_images(
         while pub.get_subscription_count() < subscribers and time.monotonic() < deadline:
             time.sleep(0.02)
         matched = pub.get_subscription_count() >= subscribers
-        time.sleep(0.3)  # let the subscriber's side of the match settle too
+        time.sleep(settle_s)  # let the subscriber's side of the match settle too
         msg = Image(width=width, height=height, encoding="rgb8", step=width * 3)
         msg.header.frame_id = "camera"
         pixels = np.random.default_rng(0).integers(0, 256, width * height * 3, dtype=np.uint8)

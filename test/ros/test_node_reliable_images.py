@@ -26,7 +26,7 @@ def _publish(env: dict[str, str], reliable: bool, frames: int, match_timeout_s: 
     code = (
         "import dataclasses, json; from relformer_ros.ros.image_stream import publish_images; "
         f"print(json.dumps(dataclasses.asdict(publish_images({WIDTH}, {HEIGHT}, {frames}, "
-        f"{RATE_HZ}, match_timeout_s={match_timeout_s}, reliable_qos={reliable}))))"
+        f"{RATE_HZ}, match_timeout_s={match_timeout_s}, reliable_qos={reliable}, settle_s=1.0))))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60
@@ -73,8 +73,12 @@ def test_reliable_inputs_take_full_frames_without_the_profile_and_name_a_best_ef
                 lambda d: True, timeout=5.0, newer_than=time.monotonic() + 0.1
             )
             received = int(after["frames_received"]) - int(before["frames_received"])
-            print(f"reliable, Fast DDS defaults: the node received {received} of {FRAMES}")
-            assert received >= 0.95 * FRAMES
+            gaps = int(after["frames_missing_estimate"]) - int(before["frames_missing_estimate"])
+            print(f"reliable, defaults: the node received {received} of {FRAMES} ({gaps} gaps)")
+            # best effort on these defaults delivers about half (docs/performance.md); a loaded
+            # machine may still lose the very first frames to a match not yet complete on the
+            # node's side, never any in the stream (no gaps between the frames received)
+            assert received >= 0.9 * FRAMES and gaps <= 1
 
             # a camera driver's best-effort publisher: DDS refuses the match (it waits for one in
             # vain, time enough for discovery), and the node says so
