@@ -19,12 +19,14 @@ the pair projection, aggregator and heads of both branches (90 % of the paper-si
 Outputs are float32 whatever the precision; test/model/test_inference.py checks each against
 fp32 with the shipped model, within stated tolerances.
 
-The backbone can run under ONNX Runtime instead of PyTorch (``backend``; ``model.onnx_backbone``):
+The network can run under ONNX Runtime instead of PyTorch (``backend``; ``model.onnx_graph``):
 
 - ``torch``: eager PyTorch, the reference.
-- ``onnxruntime``: the backbone exported and run by ONNX Runtime (fp32; about 3x faster on
-  CPUs without native bf16); an error when it cannot (not installed, export failed, outputs
-  that disagree with PyTorch).
+- ``onnxruntime``: the backbone exported and run by ONNX Runtime (fp32; about 2-3x faster on
+  CPUs without native bf16), and with ``fp32`` the branches' pair stage too
+  (``model.onnx_branches``; the variants it supports); an error when the backbone cannot (not
+  installed, export failed, outputs that disagree with PyTorch); branches it cannot export stay
+  in PyTorch, with a warning.
 - ``auto``: ``onnxruntime`` unless the precision is ``bf16_full`` (PyTorch's native-bf16
   backbone) or ONNX Runtime cannot run it (then ``torch``, with a warning).
 """
@@ -42,8 +44,11 @@ import torch
 from torch import Tensor, nn
 
 from relformer_ros.model.calibration import TranslationShrink
-from relformer_ros.model.onnx_backbone import OnnxBackbone, OnnxBackboneError
+from relformer_ros.model.onnx_backbone import OnnxBackbone
+from relformer_ros.model.onnx_branches import OnnxBranches, supported
+from relformer_ros.model.onnx_graph import OnnxGraphError
 from relformer_ros.model.relformer import Features, ProjectedReference, Relformer
+from relformer_ros.model.rotation_params import params_to_matrix
 from relformer_ros.model.symmetric import combine_directions
 
 logger = logging.getLogger(__name__)
@@ -130,6 +135,32 @@ class InferenceModel:
         self._onnx_args = (threads, cache_dir)
         self._onnx: dict[tuple[str, ...], OnnxBackbone] = {}
         self.backend = self._resolve_backend(backend)
+        self._branches = self._onnx_branches() if self.backend == "onnxruntime" else None
+
+    @property
+    def branches_backend(self) -> str:
+        """What runs the branches' pair stage: ``onnxruntime`` or ``torch``."""
+        return "torch" if self._branches is None else "onnxruntime"
+
+    def describe(self) -> str:
+        """One line for logs and diagnostics: what runs each stage, at which precision."""
+        return f"backbone {self.backend}, branches {self.branches_backend}, {self.precision}" + (
+            "" if self.requested == self.precision else f" (requested {self.requested})"
+        )
+
+    def _onnx_branches(self) -> OnnxBranches | None:
+        """The pair stage under ONNX Runtime where it exports and runs fp32, else None."""
+        why = supported(self.net) or (
+            None if self.precision == "fp32" else f"{self.precision} branches run in PyTorch"
+        )
+        if why is None:
+            try:
+                return OnnxBranches(self.net, *self._onnx_args)
+            except OnnxGraphError as e:
+                why = str(e)
+                logger.warning("ONNX Runtime cannot run the branches (%s): using PyTorch", e)
+        logger.info("branches in PyTorch: %s", why)
+        return None
 
     def _resolve_backend(self, backend: str) -> str:
         """The backend that runs the backbone (``torch`` or ``onnxruntime``), built now."""
@@ -139,7 +170,7 @@ class InferenceModel:
             return "torch"
         try:
             self._onnx_backbone(self.net.needed_endpoints(True))
-        except OnnxBackboneError as e:
+        except OnnxGraphError as e:
             if backend == "onnxruntime":
                 raise
             logger.warning("ONNX Runtime cannot run the backbone (%s): using PyTorch", e)
@@ -192,6 +223,10 @@ class InferenceModel:
         self, query: Features, ref: Features | ProjectedReference
     ) -> dict[str, Tensor]:
         """As ``Relformer.relative_pose``; 't', 'rot_params' and 'R' in float32."""
+        if self._branches is not None:
+            t, params = self._branches(*self.net.pair_inputs(query, ref))
+            R = params_to_matrix(params, self.cfg.rotation_repr)
+            return {"t": t, "rot_params": params, "R": R}
         out = self.net.relative_pose(self._cast(query), self._cast(ref))
         return {k: v.float() for k, v in out.items()}
 
@@ -202,14 +237,17 @@ class InferenceModel:
         ref: Features,
         ref_projected: ProjectedReference | None = None,
         shrink: TranslationShrink | None = None,
+        forward: dict[str, Tensor] | None = None,
     ) -> dict[str, Tensor]:
         """``ref_from_query`` averaged over both pair orders (``model.symmetric``), float32.
 
         ref: the references' backbone features (the query side of the swapped pass);
         ref_projected: their ``project_reference`` output if cached (else computed here);
-        shrink: the model's calibrated translation shrink (``combine_directions``).
+        shrink: the model's calibrated translation shrink (``combine_directions``);
+        forward: ``relative_pose(query, ref)`` if it already ran (only the swapped pass runs).
         """
-        forward = self.relative_pose(query, ref if ref_projected is None else ref_projected)
+        if forward is None:
+            forward = self.relative_pose(query, ref if ref_projected is None else ref_projected)
         backward = self.relative_pose(ref, query)
         return combine_directions(forward, backward, self.cfg.translation_frame, shrink)
 

@@ -211,10 +211,7 @@ class Relformer(nn.Module):
         Batch sizes must match, or one side has batch 1 and is broadcast (1 query vs k anchors).
         Returns 't' (B, 3), 'rot_params' (B, d) and 'R' (B, 3, 3).
         """
-        bq, br = len(query), len(ref)
-        if bq != br and 1 not in (bq, br):
-            raise ValueError(f"query batch {bq} and reference batch {br} do not broadcast")
-        n = max(bq, br)
+        n = _pair_batch(query, ref)
         out: dict[str, Tensor] = {}
         if self.cfg.variant == "baseline":
             gq, gr = query.global_desc, ref.global_desc
@@ -251,6 +248,17 @@ class Relformer(nn.Module):
             out["R"] = params_to_matrix(params.float(), rep)
         return out
 
+    def pair_inputs(
+        self, query: Features, ref: Features | ProjectedReference
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The checked maps of a pair batch as the exported pair stage takes them
+        (``model.onnx_branches``): query trans, query rot, projected reference trans, rot."""
+        _pair_batch(query, ref)
+        if not isinstance(ref, ProjectedReference):
+            ref = self.project_reference(ref)
+        q = tuple(self._check_map(query, name, "query") for name in _BRANCHES)
+        return (*q, ref.trans, ref.rot)
+
     def forward(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """Training forward. batch: 'query' and 'reference' images (B, 3, H, W), normalised.
 
@@ -272,6 +280,14 @@ class Relformer(nn.Module):
             got = None if x is None else tuple(x.shape)
             raise ValueError(f"{side} features.{name} must be (B, {c}, {h}, {w}), got {got}")
         return x
+
+
+def _pair_batch(query: Features, ref: Features) -> int:
+    """The batch of a pair: equal sizes, or one side of 1 broadcast against the other."""
+    bq, br = len(query), len(ref)
+    if bq != br and 1 not in (bq, br):
+        raise ValueError(f"query batch {bq} and reference batch {br} do not broadcast")
+    return max(bq, br)
 
 
 def _reduce(x: Tensor, b: BranchConfig) -> Tensor:

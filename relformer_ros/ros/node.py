@@ -388,11 +388,10 @@ class LocalizerNode(LifecycleNode):
             raise StartupError(f"cannot load the model {path}: {e}", 1) from e
         fusion = loc.cfg.fusion
         source = "calibrated" if loc.calibration is not None else "not calibrated, configured"
-        self._inference = f"backbone {loc.engine.backend}, {loc.engine.precision}"
+        self._inference = loc.engine.describe()
         self._log.info(
             f"model {path} (fingerprint {loc.model_fingerprint[:12]}), inference "
-            f"{loc.engine.precision} (requested {s.inference_precision}; backbone "
-            f"{loc.engine.backend}, requested {s.inference_backend}"
+            f"{self._inference} (requested backend {s.inference_backend}"
             f"{', symmetric' if loc.cfg.symmetric else ''}); model error "
             f"{fusion.model_position_sigma_m:.2f} m / {fusion.model_rotation_sigma_deg:.1f} deg "
             f"per axis ({source})"

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from relformer_ros.geometry.errors import rotation_error_deg
-from relformer_ros.model import onnx_backbone
+from relformer_ros.model import onnx_graph
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.inference import InferenceModel
-from relformer_ros.model.onnx_backbone import OnnxBackbone, OnnxBackboneError, cache_key
+from relformer_ros.model.onnx_backbone import OnnxBackbone, cache_key
+from relformer_ros.model.onnx_graph import OnnxGraphError
 from relformer_ros.models import default_model_path
 
 # Stated tolerances against PyTorch fp32, per pair: the same fp32 arithmetic in another order.
@@ -29,7 +30,7 @@ def shipped():
 @pytest.fixture()
 def fresh(monkeypatch):
     """No session reused from an earlier test of this process."""
-    monkeypatch.setattr(onnx_backbone, "_CHECKED", {})
+    monkeypatch.setattr(onnx_graph, "_CHECKED", {})
 
 
 def _images(model, n: int, seed: int) -> torch.Tensor:
@@ -65,7 +66,7 @@ def test_cache_is_reused_and_keyed(shipped, tmp_path, fresh):
     first = OnnxBackbone(shipped.backbone, ("reduction_3",), shipped.cfg.input_size, 1, tmp_path)
     assert first.path.is_file()
     mtime = first.path.stat().st_mtime_ns
-    onnx_backbone._CHECKED.clear()
+    onnx_graph._CHECKED.clear()
     again = OnnxBackbone(shipped.backbone, ("reduction_3",), shipped.cfg.input_size, 1, tmp_path)
     assert (
         again.path == first.path and again.path.stat().st_mtime_ns == mtime
@@ -94,8 +95,8 @@ def test_a_damaged_or_foreign_cache_is_rebuilt(shipped, tmp_path, fresh, damage,
         foreign_dir = tmp_path / "foreign"
         other = type(shipped.backbone)(pretrained=False, input_size=size)
         path.write_bytes(OnnxBackbone(other, eps, size, 1, foreign_dir).path.read_bytes())
-    onnx_backbone._CHECKED.clear()
-    with caplog.at_level(logging.WARNING, logger="relformer_ros.model.onnx_backbone"):
+    onnx_graph._CHECKED.clear()
+    with caplog.at_level(logging.WARNING, logger="relformer_ros.model.onnx_graph"):
         rebuilt = OnnxBackbone(shipped.backbone, eps, size, 1, tmp_path)
     assert "unusable" in caplog.text and "rebuilding" in caplog.text
     x = _images(shipped, 1, 2)
@@ -108,7 +109,7 @@ def test_a_damaged_or_foreign_cache_is_rebuilt(shipped, tmp_path, fresh, damage,
 def test_an_unwritable_cache_still_runs(shipped, tmp_path, fresh, caplog):
     blocker = tmp_path / "file"
     blocker.write_text("a file where the cache folder should be")
-    with caplog.at_level(logging.WARNING, logger="relformer_ros.model.onnx_backbone"):
+    with caplog.at_level(logging.WARNING, logger="relformer_ros.model.onnx_graph"):
         engine = InferenceModel(shipped, "fp32", backend="onnxruntime", cache_dir=blocker / "x")
     assert engine.backend == "onnxruntime" and "cannot cache" in caplog.text
 
@@ -123,12 +124,12 @@ def test_backend_selection(shipped, tmp_path, fresh, monkeypatch, caplog):
     )
 
     def refuse(*args, **kwargs):
-        raise OnnxBackboneError("export refused for this test")
+        raise OnnxGraphError("export refused for this test")
 
-    monkeypatch.setattr(onnx_backbone, "_export", refuse)
-    onnx_backbone._CHECKED.clear()
+    monkeypatch.setattr(onnx_graph, "export_graph", refuse)
+    onnx_graph._CHECKED.clear()
     with caplog.at_level(logging.WARNING):
         fallback = InferenceModel(shipped, "fp32", backend="auto", cache_dir=tmp_path / "empty")
     assert fallback.backend == "torch" and "using PyTorch" in caplog.text
-    with pytest.raises(OnnxBackboneError, match="export refused"):
+    with pytest.raises(OnnxGraphError, match="export refused"):
         InferenceModel(shipped, "fp32", backend="onnxruntime", cache_dir=tmp_path / "empty2")
