@@ -18,15 +18,16 @@ relformer_localizer:
     # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU
     # has native bf16 (AVX512-BF16 / AMX), else fp32), fp32, bf16 or int8.
     inference_precision: auto
-    # (read-only) what runs the backbone: auto (ONNX Runtime, exported from the model at start
-    # and checked against PyTorch, unless the precision is bf16_full or it cannot run; then
-    # PyTorch), torch or onnxruntime.
+    # (read-only) what runs the network: auto (ONNX Runtime for the backbone and, at fp32, the
+    # relative-pose branches, exported from the model at start and checked against PyTorch,
+    # unless the precision is bf16_full or it cannot run; then PyTorch), torch or onnxruntime.
     inference_backend: auto
-    # (read-only) folder of the cached ONNX backbone; empty: $XDG_CACHE_HOME/relformer_ros/onnx
+    # (read-only) folder of the cached ONNX graphs; empty: $XDG_CACHE_HOME/relformer_ros/onnx
     # (~/.cache/relformer_ros/onnx).
     model_cache_dir: ""
     # (read-only) run each frame/anchor pair in both orders and average the two relative poses
-    # (twice the branch cost, the backbone once; more accurate, docs/results.md).
+    # where Relformer's pose is the answer (geometry off, or a frame the geometric stage did
+    # not verify): twice the branch cost on those frames (more accurate, docs/results.md).
     symmetric_inference: true
     # anchors retrieved per frame by global-descriptor similarity, then fused. [1, 64]
     top_k: 3

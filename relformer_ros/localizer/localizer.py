@@ -4,9 +4,11 @@ The data path of one frame: preprocess -> backbone once -> retrieve top-k anchor
 -> one batched relative-pose pass against their stored, pre-projected features -> candidates
 -> fusion with covariance (the Relformer prior) -> local features -> matches to the retrieved
 anchors -> absolute / relative pose RANSAC + refinement -> verification: the geometric pose
-when it verifies, else the prior (``GeometryConfig.mode``). Everything per anchor (features,
-the reference half of the pair projection, descriptor, local features, its map points) is
-computed when the anchor is added.
+when it verifies, else the prior (``GeometryConfig.mode``), with both pair orders where
+symmetric inference is on. The local features and their matching run on a worker thread
+beside the network (OpenCV, NumPy and ONNX Runtime release the GIL), so a frame uses two
+cores. Everything per anchor (features, the reference half of the pair projection,
+descriptor, local features, its map points) is computed when the anchor is added.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import pathlib
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Literal
 
 import cv2
@@ -77,7 +80,9 @@ class LocalizerConfig:
     model_cache_dir: where the exported ONNX backbone is cached ("": the user cache,
         ``$XDG_CACHE_HOME/relformer_ros/onnx``).
     symmetric: run each (frame, anchor) pair in both orders and average the two estimates
-        (``relformer_ros.model.symmetric``): twice the branch cost, the backbone once.
+        (``relformer_ros.model.symmetric``) where Relformer's pose is the answer: always with
+        ``geometry.mode: relformer``, else only for frames the geometric stage did not verify
+        (twice the branch cost on those, the backbone once).
     feature_dtype: storage precision of anchor features.
     keep_images: store each anchor's model-input image (PNG) so that anchors can be re-encoded
         by another model.
@@ -209,6 +214,8 @@ class Localizer:
         self._layout: AnchorLayout | None = None
         self._prior: PosePrior | None = None
         self._prior_note = "none"
+        # local features and matching of a frame run here, beside the network
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="relformer-geometric")
 
     @property
     def cfg(self) -> LocalizerConfig:
@@ -558,45 +565,76 @@ class Localizer:
     def localize(
         self, image: np.ndarray, intrinsics: Intrinsics | None = None, stamp_ns: int = 0
     ) -> Localized | NotLocalized:
-        """Localize one frame (ImageError for unusable images)."""
+        """Localize one frame (ImageError for unusable images).
+
+        Two threads share a frame: this one runs the network (backbone, retrieval, Relformer's
+        relative poses and their fusion) and the pose solvers; the localizer's worker extracts
+        the local features and matches them to the retrieved anchors meanwhile. With symmetric
+        inference the swapped pass runs only where Relformer's pose is the answer (geometry
+        off, or the geometric stage did not verify); the geometric stage's prior is the forward
+        pass's fused pose.
+        """
         clock = _Laps()
         if len(self.buffer) == 0:
             return NotLocalized("no anchors", stamp_ns)
         cfg, shrink = self._settings
-        geo = cfg.geometry
         x = self.preprocess(image, intrinsics)
         clock.lap("preprocess")
+        local = None
+        if cfg.geometry.mode != "relformer":
+            local = self._worker.submit(self._local_features, image, intrinsics)
+        try:
+            return self._localize(x, local, stamp_ns, cfg, shrink, clock)
+        finally:
+            if local is not None:
+                local.cancel()  # a frame that ended early does not hold the next one up
+
+    def _localize(self, x, local, stamp_ns, cfg, shrink, clock) -> Localized | NotLocalized:
+        geo = cfg.geometry
         feats, desc = self._query_features(x)
         clock.lap("backbone")
         with self._lock:
             retrieved = self._retrieve(desc, cfg)
+            if not isinstance(retrieved, str) and local is not None:
+                candidates = list(retrieved[0][: geo.candidate_anchors])
+                # the candidates' views and points; matching and RANSAC run without the lock
+                stage = GeometricStage(geo, self.anchor_map.subset(candidates))
         clock.lap("retrieval")
         if isinstance(retrieved, str):
             return NotLocalized(retrieved, stamp_ns, timings_ms=clock.laps)
         ids, sims, prior_inputs = retrieved
+        matched = None if local is None else self._worker.submit(_matched, stage, local, candidates)
         fused: FusedPose | str = "not run (geometry.mode: geometric)"
+        forward = None
         if geo.mode != "geometric":
-            fused = self._relformer(feats, prior_inputs, sims, shrink, cfg, clock)
-        if geo.mode == "relformer":
+            both = cfg.symmetric and geo.mode == "relformer"
+            fused, forward = self._relformer(feats, prior_inputs, sims, shrink, cfg, clock, both)
+        if matched is None:
             return self._result(fused, None, ids, sims, stamp_ns, clock, cfg)
-        local = self.extractor(image, self._camera(image, intrinsics))
-        clock.lap("local_features")
+        query, matches, worker_laps = matched.result()
+        clock.lap("geometric_wait")
         prior = (
             None
             if isinstance(fused, str)
             else Prior.from_covariance(fused.world_from_cam, fused.gate_covariance)
         )
         laps: dict[str, float] = {}
-        candidates = list(ids[: geo.candidate_anchors])
-        with self._lock:  # the candidates' views and points; matching and RANSAC without it
-            stage = GeometricStage(geo, self.anchor_map.subset(candidates))
-        geometric = stage.estimate(local, candidates, prior, laps)
-        clock.laps.update(laps)
+        geometric = stage.solve(query, matches, prior, laps)
+        clock.laps.update(worker_laps | laps)
         clock.skip()
+        verified = not isinstance(geometric, GeometricFailure)
+        if not verified and forward is not None and cfg.symmetric:
+            fused, _ = self._relformer(feats, prior_inputs, sims, shrink, cfg, clock, True, forward)
         result = self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
         if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
             self._release_prior(result)
         return result
+
+    def _local_features(self, image: np.ndarray, intrinsics: Intrinsics | None):
+        """(local features of ``image``, milliseconds) on the worker."""
+        start = time.perf_counter()
+        features = self.extractor(image, self._camera(image, intrinsics))
+        return features, (time.perf_counter() - start) * 1e3
 
     # -- the pose prior ----------------------------------------------------------------------
     def set_prior(self, prior: PosePrior | None) -> None:
@@ -670,24 +708,26 @@ class Localizer:
             )
         return inside
 
-    def _relformer(self, feats, prior_inputs, sims, shrink, cfg, clock) -> FusedPose | str:
-        """Relformer's fused pose of the top_k anchors, or why the candidates do not fuse."""
+    def _relformer(self, feats, prior_inputs, sims, shrink, cfg, clock, symmetric, forward=None):
+        """(Relformer's fused pose of the top_k anchors or why they do not fuse, the forward
+        pass's outputs). symmetric: average both pair orders (``forward``: reuse that pass)."""
         ref, ref_feats, poses = prior_inputs
         query = dataclasses.replace(feats, global_desc=None)
-        if ref_feats is None:
-            out = self.engine.relative_pose(query, ref)
-        else:
-            out = self.engine.symmetric_relative_pose(query, ref_feats, ref, shrink)
+        if forward is None:
+            forward = self.engine.relative_pose(query, ref)
+        out = forward
+        if symmetric:
+            out = self.engine.symmetric_relative_pose(query, ref_feats, ref, shrink, forward)
         R, t = out["R"].double().numpy(), out["t"].double().numpy()
         clock.lap("relative_pose")
         frame = self.model.cfg.translation_frame
         weights = np.asarray(sims[: len(poses)])
         try:
-            return fuse(poses, R, t, frame, weights=weights, cfg=cfg.fusion, similarities=weights)
+            fused = fuse(poses, R, t, frame, weights=weights, cfg=cfg.fusion, similarities=weights)
         except FusionError as e:
-            return str(e)
-        finally:
-            clock.lap("fusion")
+            fused = str(e)
+        clock.lap("fusion")
+        return fused, forward
 
     def _result(self, fused, geometric, ids, sims, stamp_ns, clock, cfg):
         """The published answer: a verified geometric pose, else the prior (hybrid), else why
@@ -745,6 +785,16 @@ class Localizer:
         )
 
 
+def _matched(stage: GeometricStage, local: Future, candidates: list[int]):
+    """(the frame's local features, their matches to the candidates, milliseconds per step):
+    the worker's part of a frame."""
+    query, extraction_ms = local.result()
+    start = time.perf_counter()
+    matches = stage.match(query, candidates)
+    laps = {"local_features": extraction_ms, "matching": (time.perf_counter() - start) * 1e3}
+    return query, matches, laps
+
+
 def _view(anchor: Anchor) -> AnchorView:
     return AnchorView(anchor.id, anchor.world_from_cam, anchor.local_features, anchor.depth_points)
 
@@ -757,8 +807,9 @@ class _Laps:
         self._start = self._last = time.perf_counter()
 
     def lap(self, name: str) -> None:
+        """Book the time since the last lap to ``name`` (added to what it already has)."""
         now = time.perf_counter()
-        self.laps[name] = (now - self._last) * 1e3
+        self.laps[name] = self.laps.get(name, 0.0) + (now - self._last) * 1e3
         self._last = now
 
     def skip(self) -> None:

@@ -196,24 +196,26 @@ SPECS: tuple[Spec, ...] = (
     Spec(
         "inference_backend",
         _LOC.inference_backend,
-        "What runs the backbone: auto (ONNX Runtime, exported from the model at start and "
-        "checked against PyTorch, unless the precision is bf16_full or it cannot run; then "
-        "PyTorch), torch or onnxruntime (docs/performance.md).",
+        "What runs the network: auto (ONNX Runtime for the backbone and, at fp32, the "
+        "relative-pose branches, exported from the model at start and checked against "
+        "PyTorch, unless the precision is bf16_full or it cannot run; then PyTorch), torch or "
+        "onnxruntime (docs/performance.md).",
         read_only=True,
         choices=BACKENDS,
     ),
     Spec(
         "model_cache_dir",
         _LOC.model_cache_dir,
-        "Folder of the cached ONNX backbone (empty: $XDG_CACHE_HOME/relformer_ros/onnx); a "
+        "Folder of the cached ONNX graphs (empty: $XDG_CACHE_HOME/relformer_ros/onnx); a "
         "cached graph is checked against PyTorch at each start and rebuilt when it disagrees.",
         read_only=True,
     ),
     Spec(
         "symmetric_inference",
         _LOC.symmetric,
-        "Run each frame/anchor pair in both orders and average the two relative poses (twice "
-        "the branch cost, the backbone once; more accurate, docs/results.md).",
+        "Run each frame/anchor pair in both orders and average the two relative poses where "
+        "Relformer's pose is the answer (geometry off, or a frame the geometric stage did not "
+        "verify): twice the branch cost on those frames (more accurate, docs/results.md).",
         read_only=True,
     ),
     Spec(

@@ -66,9 +66,12 @@ def mapped(room):
 
 
 @contextlib.contextmanager
-def _mode(loc, mode: str):
+def _mode(loc, mode: str, **settings):
+    """The localizer in geometry ``mode`` with these ``LocalizerConfig`` settings, restored on
+    exit."""
     before = loc.cfg
-    loc.cfg = dataclasses.replace(before, geometry=dataclasses.replace(before.geometry, mode=mode))
+    geometry = dataclasses.replace(before.geometry, mode=mode)
+    loc.cfg = dataclasses.replace(before, geometry=geometry, **settings)
     try:
         yield loc
     finally:
@@ -156,11 +159,12 @@ def test_geometric_mode_gives_the_verified_poses_and_refuses_with_a_reason(room,
 
 
 def test_relformer_mode_gives_the_fused_pose_and_runs_no_geometry(room, mapped, hybrid):
-    """Relformer mode is the fusion the hybrid ran as its prior: the same candidates, or the
-    same refusal (measured: query 5's candidates disagree, which the hybrid's absolute pose
-    did not need)."""
+    """Relformer mode without the swapped pass is the fusion the hybrid ran as its prior for a
+    frame that verified: the same candidates, or the same refusal (measured: query 5's
+    candidates disagree, which the hybrid's absolute pose did not need)."""
     localized = 0
-    with _mode(mapped, "relformer"):
+    assert all(hybrid[i][0].method == "absolute" for i in QUERY_FRAMES[:3])
+    with _mode(mapped, "relformer", symmetric=False):
         for i in QUERY_FRAMES[:3]:
             r = _localize(mapped, room.frame(1, i)[0], room.camera)
             prior = hybrid[i][0]
@@ -178,6 +182,35 @@ def test_relformer_mode_gives_the_fused_pose_and_runs_no_geometry(room, mapped, 
             np.testing.assert_array_equal(r.candidates, prior.candidates)
             assert r.position_method == prior.position_method
     assert localized >= 2
+
+
+def test_a_frame_that_does_not_verify_falls_back_to_both_pair_orders(room, mapped, hybrid):
+    """The hybrid runs the swapped pass of symmetric inference only where Relformer's pose is
+    the answer: with verification out of reach (min_inliers above any match count) a query
+    gets relformer mode's symmetric fusion, while the same query's verified pose rested on the
+    forward pass alone (its candidates are not the symmetric ones)."""
+    with _mode(mapped, "relformer"):
+        for i in QUERY_FRAMES:  # the first query whose symmetric candidates agree
+            image = room.frame(1, i)[0]
+            both = _localize(mapped, image, room.camera)
+            if isinstance(both, Localized):
+                break
+    print(f"query {i}")
+    before = mapped.cfg
+    geometry = dataclasses.replace(before.geometry, min_inliers=10**6)
+    mapped.cfg = dataclasses.replace(before, geometry=geometry)
+    try:
+        fallback = _localize(mapped, image, room.camera)
+    finally:
+        mapped.cfg = before
+    verified = hybrid[i][0]
+    assert isinstance(both, Localized) and isinstance(fallback, Localized)
+    assert fallback.method == "relformer" and "< 1000000" in fallback.geometric_reason
+    assert fallback.anchor_ids == both.anchor_ids == verified.anchor_ids
+    np.testing.assert_allclose(fallback.candidates, both.candidates, atol=1e-9)
+    np.testing.assert_allclose(fallback.world_from_cam, both.world_from_cam, atol=1e-9)
+    assert verified.method == "absolute"
+    assert np.abs(verified.candidates - both.candidates).max() > 1e-4
 
 
 def test_an_anchor_file_round_trips_features_depth_and_map_bit_exactly(room, mapped, tmp_path):
@@ -271,13 +304,16 @@ def test_the_gross_error_gate_catches_a_confident_prior_that_geometry_contradict
     real = mapped._relformer
 
     def planted(*args):
-        fused = real(*args)
+        fused, forward = real(*args)
         assert not isinstance(fused, str)
         turn = np.asarray(axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(60.0)])))
         pose = fused.world_from_cam.copy()
         pose[:3, :3] = turn @ pose[:3, :3]
         cov = np.diag([0.05**2] * 3 + [np.radians(2.0) ** 2] * 3)
-        return dataclasses.replace(fused, world_from_cam=pose, covariance=cov, gate_covariance=cov)
+        planted = dataclasses.replace(
+            fused, world_from_cam=pose, covariance=cov, gate_covariance=cov
+        )
+        return planted, forward
 
     monkeypatch.setattr(mapped, "_relformer", planted)
     before = mapped.cfg

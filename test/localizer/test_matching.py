@@ -90,3 +90,28 @@ def test_empty_and_mixed_inputs():
     assert match_features(q, empty, 0.85).shape == (0, 2)
     with pytest.raises(ValueError, match="cannot match orb features with sift"):
         match_features(q, _features("sift", _random("sift", 10, rng)), 0.85)
+
+
+def test_hamming_neighbours_are_exact_and_match_as_the_float_path(monkeypatch):
+    """faiss's two nearest neighbours are the exact Hamming ones (checked by XOR and popcount
+    here), and matching on them gives the float32 product's matches (its fallback)."""
+    from relformer_ros.localizer.geometric import hamming
+
+    rng = np.random.default_rng(11)
+    q, db = _random("orb", 257, rng), _random("orb", 300, rng)
+    db[:100] = q[:100] ^ (rng.random((100, 32)) < 0.03).astype(np.uint8)  # near copies
+    best, d1, d2 = hamming.top_two(q, db)
+    xor = np.unpackbits(q[:, None, :] ^ db[None, :, :], axis=2).sum(axis=2, dtype=np.int64)
+    ranked = np.sort(xor, axis=1)
+    np.testing.assert_array_equal(d1, ranked[:, 0])
+    np.testing.assert_array_equal(d2, ranked[:, 1])
+    np.testing.assert_array_equal(xor[np.arange(len(q)), best], ranked[:, 0])
+    with pytest.raises(ValueError, match=">= 2 database rows"):
+        hamming.top_two(q, db[:1])
+    anchors = [_features("orb", db[:150]), _features("orb", db[150:])]
+    exact = match_many(_features("orb", q), anchors, 0.85)
+    monkeypatch.setattr(hamming, "available", lambda: False)
+    floats = match_many(_features("orb", q), anchors, 0.85)
+    assert len(exact[0]) >= 90
+    for a, b in zip(exact, floats, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -77,9 +77,12 @@ class _Fit:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Matches:
+class Matches:
+    """A query's matches to the candidate anchors, the anchors with most map points first."""
+
     anchor_ids: list[int]
     pairs: list[np.ndarray]  # per anchor (M, 2): query row, anchor row
+    searched: tuple[int, ...] = ()  # the candidates with local features, in retrieval order
 
 
 class GeometricStage:
@@ -102,12 +105,30 @@ class GeometricStage:
     ) -> GeometricPose | GeometricFailure:
         """The verified pose of ``query`` against the ``candidates`` (anchor ids, best first)."""
         timings = {} if timings is None else timings
-        ids = [i for i in candidates if i in self.map]
-        if not ids:
-            return GeometricFailure("no retrieved anchor has local features")
         start = time.perf_counter()
-        matches = self._match(query, ids, with_points_only=True)
+        matches = self.match(query, candidates)
         timings["matching"] = (time.perf_counter() - start) * 1e3
+        return self.solve(query, matches, prior, timings)
+
+    def match(self, query: LocalFeatures, candidates: list[int]) -> Matches:
+        """Matches of ``query`` to the map points of the candidates that have local features
+        (the part of the stage that needs no prior: it may run beside the network)."""
+        ids = [i for i in candidates if i in self.map]
+        return dataclasses.replace(
+            self._match(query, ids, with_points_only=True), searched=tuple(ids)
+        )
+
+    def solve(
+        self,
+        query: LocalFeatures,
+        matches: Matches,
+        prior: Prior | None,
+        timings: dict[str, float] | None = None,
+    ) -> GeometricPose | GeometricFailure:
+        """The verified pose from ``match``'s matches: absolute pose, else relative pose."""
+        timings = {} if timings is None else timings
+        if not matches.anchor_ids:
+            return GeometricFailure("no retrieved anchor has local features")
         start = time.perf_counter()
         c = self._correspondences(matches)
         absolute = GeometricFailure(f"{len(c.rows)} 2D-3D matches < {self.cfg.min_inliers}")
@@ -133,7 +154,8 @@ class GeometricStage:
                 f"absolute: {absolute.reason}; {reason}", absolute.num_inliers, absolute.num_matches
             )
         start = time.perf_counter()
-        relative = self._relative(query, self._match(query, ids, with_points_only=False), prior)
+        all_matches = self._match(query, list(matches.searched), with_points_only=False)
+        relative = self._relative(query, all_matches, prior)
         timings["relative_geometry"] = (time.perf_counter() - start) * 1e3
         if isinstance(relative, GeometricPose):
             return relative
@@ -145,7 +167,7 @@ class GeometricStage:
             relative.conflicting_pose if conflicting is None else conflicting,
         )
 
-    def _match(self, query: LocalFeatures, ids: list[int], with_points_only: bool) -> _Matches:
+    def _match(self, query: LocalFeatures, ids: list[int], with_points_only: bool) -> Matches:
         """Matches to each anchor (only to keypoints with a map point when asked), re-ranked:
         the anchors with the most matches to map points first."""
         feats = [self.map.view(i).features for i in ids]
@@ -154,9 +176,9 @@ class GeometricStage:
         pairs = match_many(query, feats, self.cfg.ratio_test, rows)
         n3d = [int(h[p[:, 1]].sum()) for h, p in zip(has_point, pairs, strict=True)]
         order = np.argsort(-np.asarray(n3d), kind="stable")
-        return _Matches([ids[k] for k in order], [pairs[k] for k in order])
+        return Matches([ids[k] for k in order], [pairs[k] for k in order])
 
-    def _correspondences(self, m: _Matches) -> _Correspondences:
+    def _correspondences(self, m: Matches) -> _Correspondences:
         """One world point per matched query keypoint (from the best-ranked anchor that has
         one)."""
         parts = []
@@ -182,7 +204,7 @@ class GeometricStage:
         fit = _Fit(uv[inl], c.X[inl], c.sigma[inl])
         return self._verified(query, est.world_from_cam, fit, len(c.rows), prior, "absolute", ids)
 
-    def _relative(self, query, m: _Matches, prior) -> GeometricPose | GeometricFailure:
+    def _relative(self, query, m: Matches, prior) -> GeometricPose | GeometricFailure:
         sets = [(i, p) for i, p in zip(m.anchor_ids, m.pairs, strict=True) if len(p) >= 5]
         total = sum(len(p) for _, p in sets)
         if len(sets) < 2:
