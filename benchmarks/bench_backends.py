@@ -1,20 +1,27 @@
-"""What runs the backbone, side by side: PyTorch eager against ONNX Runtime, per frame stage.
+"""#22's report: the whole frame per stage and per backend, beside this CPU's measured peak.
 
 Run: ``.venv/bin/python benchmarks/bench_backends.py [--frames 40] [--passes 3] [--threads 1]
-[--ks 3] [--modes relformer hybrid] [--backends torch onnxruntime]``
+[--ks 1 3 5] [--modes hybrid relformer] [--backends torch onnxruntime]``
 
-The scene and timing loop are bench_localizer.py's (a freshly rendered benchmark-camera scene,
-first sequence as anchors, second as queries, every frame fused). The shipped default model
-runs with ``LocalizerConfig.inference_backend`` = each ``--backends`` (fp32, symmetric
-inference, the default) in each geometry ``--modes`` (``relformer``: Relformer only;
-``hybrid``: the default, the geometric stage included) at k = ``--ks``. Printed: median / p95
-ms of the backbone, the relative-pose stage, the geometric stage (local features, matching,
-absolute and relative pose) and the whole frame, and how far each backend's poses are from the
-``torch`` poses of the same frames (median).
+Printed first: the CPU model and its SIMD flags, and this machine's peak in the same run (the
+best fp32 ``torch.mm`` of large matrices and a 3×3 depthwise convolution, the two kinds of work
+the network does) at ``--threads``. The scene and timing loop are bench_localizer.py's (a
+freshly rendered benchmark-camera scene, first sequence as anchors, second as queries, every
+frame fused). The shipped default model runs with ``LocalizerConfig.inference_backend`` = each
+``--backends`` (``torch``: eager PyTorch fp32, the reference; ``onnxruntime``: backbone and
+branches under ONNX Runtime) in each geometry ``--modes`` (``hybrid``: the default, the
+geometric stage included; ``relformer``: Relformer only) at each k. Printed per row: median /
+p95 ms of every stage of ``Localizer.localize`` (local features and matching run on the
+localizer's worker thread beside the network, so the stages add up to more than the frame;
+``wait`` is the time the network waited for them) and the whole frame, and how far the poses
+are from the first backend's on the same frames. Then achieved GFLOP/s of the backbone and of
+the relative-pose pass (FLOPs counted by ``torch.utils.flop_counter``, the attention products
+analytically) against the peak.
 
-``--accuracy-seeds``: also Relformer-only accuracy per backend on those synthetic test scenes
-(bench_hybrid.py's scenes and split, rendered into its cache when missing; each backend encodes
-its own anchors): localized queries and median errors, and the change against ``torch``.
+``--accuracy-seeds``: also accuracy per backend on those synthetic test scenes (bench_hybrid.py's
+scenes and split, rendered into its cache when missing; each backend encodes its own anchors) in
+``--accuracy-mode`` (default ``hybrid``): localized queries and median errors, and the change
+against the first backend.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import datetime
 import os
 import pathlib
 import tempfile
+import time
 
 import numpy as np
 import torch
@@ -37,6 +45,8 @@ from bench_localizer import (
     pose_delta,
     render_frames,
 )
+from bench_realtime import relative_pose_gflop
+from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
 from relformer_ros.data.image_io import read_rgb
@@ -44,43 +54,120 @@ from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.models import default_model_path
 
-GEOMETRIC = ("local_features", "matching", "geometric_pose", "relative_geometry")
-COLUMNS = ("backbone", "relative_pose", "geometric", "total")
+STAGES = (
+    ("preprocess", "preprocess"),
+    ("backbone", "backbone"),
+    ("retrieval", "retrieval"),
+    ("relative_pose", "relative pose"),
+    ("fusion", "fusion"),
+    ("local_features", "local features*"),
+    ("matching", "matching*"),
+    ("geometric_wait", "wait"),
+    ("geometric_pose", "geometric pose"),
+    ("relative_geometry", "relative geometry"),
+    ("total", "frame"),
+)
+SIMD_FLAGS = (
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512bw",
+    "avx512_vnni",
+    "avx_vnni",
+    "avx512_bf16",
+    "amx_bf16",
+    "amx_int8",
+    "amx_tile",
+)
+
+
+def simd_flags() -> str:
+    """The SIMD flags of ``SIMD_FLAGS`` this CPU advertises (/proc/cpuinfo), in that order."""
+    try:
+        text = pathlib.Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    line = next((x for x in text.splitlines() if x.startswith("flags")), "flags:")
+    have = set(line.split(":", 1)[1].split())
+    return " ".join(f for f in SIMD_FLAGS if f in have) or "none of " + " ".join(SIMD_FLAGS)
+
+
+def _best_gflops(fn, flop: float, repeats: int) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return flop / best / 1e9
+
+
+def peak_gflops(threads: int, repeats: int = 10) -> dict[str, float]:
+    """This machine's best fp32 GFLOP/s at ``threads``: a 2048³ matmul and a 3×3 depthwise
+    convolution of 192 channels at 56×56 (an EfficientNet stage's shape)."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    x, w = torch.randn(1, 192, 56, 56), torch.randn(192, 1, 3, 3)
+    with torch.no_grad():
+        return {
+            "matmul": _best_gflops(lambda: torch.mm(a, b), 2 * 2048**3, repeats),
+            "depthwise": _best_gflops(
+                lambda: torch.nn.functional.conv2d(x, w, padding=1, groups=192),
+                2 * 192 * 56 * 56 * 9,
+                repeats * 10,
+            ),
+        }
+
+
+def backbone_gflop(loc: Localizer) -> float:
+    """GFLOP of the backbone for one frame, with the endpoints the localizer takes."""
+    net = loc.engine.net
+    x = torch.zeros(1, 3, *net.cfg.input_size)
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        net.backbone(x, net.needed_endpoints(True))
+    return counter.get_total_flops() / 1e9
 
 
 def _ms(samples: list[float]) -> str:
+    if not samples:
+        return "–"
     return f"{np.median(samples):.1f} / {np.percentile(samples, 95):.1f}"
 
 
 def run(loc: Localizer, label: str, queries, k: int, passes: int, warmup: int):
-    """(per-column samples in ms, the first pass's poses) of ``passes`` over the queries."""
+    """(per-stage samples in ms, the first pass's poses, methods) of ``passes`` over the
+    queries."""
     fusion = dataclasses.replace(loc.cfg.fusion, min_inlier_fraction=0.0)
     loc.cfg = dataclasses.replace(loc.cfg, top_k=k, min_similarity=-1.0, fusion=fusion)
     n = len(queries.images)
     for i in range(warmup):
         loc.localize(queries.images[i % n], queries.intrinsics)
-    samples: dict[str, list[float]] = {c: [] for c in COLUMNS}
-    poses = []
+    samples: dict[str, list[float]] = {key: [] for key, _ in STAGES}
+    poses, methods = [], []
     for p in tqdm(range(passes * n), desc=f"{label} k={k}", unit="frame", leave=False):
         r = loc.localize(queries.images[p % n], queries.intrinsics)
         if not r.localized:
             raise RuntimeError(f"query {p % n} not localized: {r.reason}")
-        t = r.timings_ms
-        samples["geometric"].append(sum(t.get(s, 0.0) for s in GEOMETRIC))
-        for c in ("backbone", "relative_pose", "total"):
-            samples[c].append(t.get(c, 0.0))
+        for key, _ in STAGES:
+            if key in r.timings_ms:
+                samples[key].append(r.timings_ms[key])
+        methods.append(r.method)
         if p < n:
             poses.append(r.world_from_cam)
-    return samples, np.stack(poses)
+    return samples, np.stack(poses), methods
 
 
-def accuracy(backend: str, seeds: list[int], threads: int) -> list[tuple[float, float] | None]:
-    """Relformer-only (position m, rotation deg) errors per query of ``seeds`` (None: refused)."""
+def accuracy(backend: str, seeds: list[int], threads: int, mode: str):
+    """(position m, rotation deg) errors per query of ``seeds`` (None: refused) in ``mode``."""
     out = []
     for seed in seeds:
         case = synthetic_case(seed, depth=False)
         cfg = LocalizerConfig(
-            threads=threads, inference_backend=backend, geometry=GeometryConfig(mode="relformer")
+            threads=threads, inference_backend=backend, geometry=GeometryConfig(mode=mode)
         )
         loc = Localizer.from_checkpoint(default_model_path(), cfg)
         for f in tqdm(case.anchors, desc=f"{case.name} anchors ({backend})", leave=False):
@@ -91,11 +178,11 @@ def accuracy(backend: str, seeds: list[int], threads: int) -> list[tuple[float, 
     return out
 
 
-def accuracy_table(backends: list[str], seeds: list[int], threads: int) -> list[str]:
-    errors = {b: accuracy(b, seeds, threads) for b in backends}
+def accuracy_table(backends: list[str], seeds: list[int], threads: int, mode: str) -> list[str]:
+    errors = {b: accuracy(b, seeds, threads, mode) for b in backends}
     base = backends[0]
     rows = [
-        "| backbone runs on | localized | median position | median rotation | vs "
+        "| network runs on | localized | median position | median rotation | vs "
         f"{base}: position / rotation | same decision as {base} |",
         "|---|---|---|---|---|---|",
     ]
@@ -112,18 +199,36 @@ def accuracy_table(backends: list[str], seeds: list[int], threads: int) -> list[
     return rows
 
 
+def _flops_rows(flops: list[tuple], peak: dict[str, float]) -> list[str]:
+    rows = [
+        "| mode | network runs on | k | backbone GFLOP | backbone GFLOP/s | relative pose "
+        "GFLOP (forward) | relative pose GFLOP/s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms in flops:
+        rows.append(
+            f"| {mode} | {backend} | {k} | {bb_gflop:.3f} | {bb_gflop / bb_ms * 1e3:.1f} "
+            f"({100 * bb_gflop / bb_ms * 1e3 / peak['matmul']:.0f} % of matmul peak) | "
+            f"{rp_gflop:.3f} | {rp_gflop / rp_ms * 1e3:.1f} "
+            f"({100 * rp_gflop / rp_ms * 1e3 / peak['matmul']:.0f} %) |"
+        )
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_latency_arguments(p)
-    p.set_defaults(threads=1, ks=[3])
-    p.add_argument("--modes", nargs="+", default=["relformer", "hybrid"])
+    p.set_defaults(threads=1, ks=[1, 3, 5])
+    p.add_argument("--modes", nargs="+", default=["hybrid", "relformer"])
     p.add_argument("--backends", nargs="+", default=["torch", "onnxruntime"])
     p.add_argument("--accuracy-seeds", type=int, nargs="*", default=[])
+    p.add_argument("--accuracy-mode", default="hybrid", choices=["hybrid", "relformer"])
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     started = datetime.datetime.now().astimezone()
     load_before = load_average()
-    rows = []
+    peak = peak_gflops(args.threads)
+    rows, flops = [], []
     with tempfile.TemporaryDirectory() as tmp:
         mapping, queries = render_frames(pathlib.Path(tmp), args.seed, args.frames)
         for mode in args.modes:
@@ -137,33 +242,49 @@ def main() -> None:
                 )
                 loc = Localizer.from_checkpoint(default_model_path(), cfg)
                 add_anchors(loc, mapping)
+                bb_gflop = backbone_gflop(loc)
                 for k in args.ks:
                     label = f"{mode} {loc.engine.backend}"
-                    samples, poses = run(loc, label, queries, k, args.passes, args.warmup)
+                    samples, poses, methods = run(loc, label, queries, k, args.passes, args.warmup)
                     reference.setdefault(k, poses)
                     dp, dr = pose_delta(poses, reference[k])
-                    cells = " | ".join(_ms(samples[c]) for c in COLUMNS)
-                    delta = f"{dp:.4f} m / {dr:.3f}°"
-                    rows.append(f"| {mode} | {loc.engine.backend} | {k} | {cells} | {delta} |")
+                    cells = " | ".join(_ms(samples[key]) for key, _ in STAGES)
+                    share = methods.count("relformer") / len(methods)
+                    rows.append(
+                        f"| {mode} | {loc.engine.describe()} | {k} | {cells} | "
+                        f"{100 * share:.0f} % | {dp:.4f} m / {dr:.3f}° |"
+                    )
+                    bb_ms = float(np.median(samples["backbone"]))
+                    rp_ms = float(np.median(samples["relative_pose"]))
+                    rp_gflop = relative_pose_gflop(loc.model, k)
+                    flops.append((mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms))
     print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs; torch "
-        f"{torch.__version__}, {args.threads} thread(s); load average before {load_before}, "
-        f"after {load_average()}"
+        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs, SIMD: "
+        f"{simd_flags()}; torch {torch.__version__}, {args.threads} thread(s); load average "
+        f"before {load_before}, after {load_average()}"
+    )
+    print(
+        f"peak fp32 at {args.threads} thread(s), same run: matmul {peak['matmul']:.1f} GFLOP/s, "
+        f"3x3 depthwise convolution {peak['depthwise']:.1f} GFLOP/s"
     )
     print(
         f"scene seed {args.seed}: {len(mapping.images)} anchors, {len(queries.images)} queries x "
-        f"{args.passes} passes (+{args.warmup} warm-up); fp32, symmetric; ms, median / p95\n"
+        f"{args.passes} passes (+{args.warmup} warm-up); fp32, symmetric inference; ms, "
+        "median / p95; * on the worker thread, beside the network\n"
     )
+    names = " | ".join(name for _, name in STAGES)
     print(
-        "| mode | backbone runs on | k | backbone | relative pose | geometric stage | frame "
-        f"| poses vs {args.backends[0]} (median) |"
+        f"| mode | inference | k | {names} | Relformer's pose | poses vs {args.backends[0]} "
+        "(median) |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|" + "---|" * (len(STAGES) + 5))
     print("\n".join(rows))
+    print("\n" + "\n".join(_flops_rows(flops, peak)))
     if args.accuracy_seeds:
         seeds = " ".join(map(str, args.accuracy_seeds))
-        print(f"\nRelformer only (geometry.mode relformer), k = 3, test scenes {seeds}:\n")
-        print("\n".join(accuracy_table(args.backends, args.accuracy_seeds, args.threads)))
+        print(f"\ngeometry.mode {args.accuracy_mode}, k = 3, test scenes {seeds}:\n")
+        table = accuracy_table(args.backends, args.accuracy_seeds, args.threads, args.accuracy_mode)
+        print("\n".join(table))
 
 
 if __name__ == "__main__":
