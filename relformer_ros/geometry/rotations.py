@@ -5,11 +5,10 @@ from __future__ import annotations
 import torch
 from torch.autograd.function import once_differentiable
 
+from relformer_ros.geometry import _rotations_np as _on_numpy
 from relformer_ros.geometry._dispatch import Array, broadcast_batch, check_shape, numpy_or_torch
-
-# Below these squared magnitudes the closed forms lose accuracy and Taylor series take over.
-_SMALL_ANGLE_SQ = 1e-6  # |rotation vector|^2, i.e. angles below 1e-3 rad
-_SMALL_SIN_SQ = 1e-8  # |quaternion vector part|^2, i.e. angles below 2e-4 rad
+from relformer_ros.geometry._rotations_np import SMALL_ANGLE_SQ as _SMALL_ANGLE_SQ
+from relformer_ros.geometry._rotations_np import SMALL_SIN_SQ as _SMALL_SIN_SQ
 
 
 def _normalize(x: torch.Tensor) -> torch.Tensor:
@@ -67,7 +66,7 @@ def _project_to_so3(M: torch.Tensor) -> torch.Tensor:
         return _NearestRotation.apply(M.to(dtype))
 
 
-@numpy_or_torch("d6")
+@numpy_or_torch("d6", numpy_impl=_on_numpy.rot6d_to_matrix)
 def rot6d_to_matrix(d6: Array) -> Array:
     """6D representation (Zhou et al.) to rotation matrix by Gram-Schmidt.
 
@@ -93,7 +92,7 @@ def matrix_to_rot6d(R: Array) -> Array:
     return torch.cat((R[..., :, 0], R[..., :, 1]), dim=-1)
 
 
-@numpy_or_torch("d9")
+@numpy_or_torch("d9", numpy_impl=_on_numpy.rot9d_to_matrix)
 def rot9d_to_matrix(d9: Array) -> Array:
     """9D representation (Levinson et al.) to the nearest rotation by SVD.
 
@@ -114,14 +113,14 @@ def matrix_to_rot9d(R: Array) -> Array:
     return R.reshape(*R.shape[:-2], 9)
 
 
-@numpy_or_torch("M")
+@numpy_or_torch("M", numpy_impl=_on_numpy.project_to_so3)
 def project_to_so3(M: Array) -> Array:
     """Nearest rotation (Frobenius norm) to each (..., 3, 3) matrix, by SVD."""
     check_shape(M, "M", (3, 3))
     return _project_to_so3(M)
 
 
-@numpy_or_torch("q")
+@numpy_or_torch("q", numpy_impl=_on_numpy.quat_normalize)
 def quat_normalize(q: Array) -> Array:
     """Unit quaternion (..., 4) from any non-zero quaternion; a zero quaternion raises."""
     check_shape(q, "q", (4,))
@@ -131,7 +130,7 @@ def quat_normalize(q: Array) -> Array:
     return q / norm
 
 
-@numpy_or_torch("q")
+@numpy_or_torch("q", numpy_impl=_on_numpy.quat_to_matrix)
 def quat_to_matrix(q: Array) -> Array:
     """Quaternion (..., 4) in (w, x, y, z) order, normalised here, to rotation (..., 3, 3).
 
@@ -154,7 +153,7 @@ def _canonical_sign(q: torch.Tensor) -> torch.Tensor:
     return torch.where(lead < 0, -q, q)
 
 
-@numpy_or_torch("R")
+@numpy_or_torch("R", numpy_impl=_on_numpy.matrix_to_quat)
 def matrix_to_quat(R: Array) -> Array:
     """Rotation (..., 3, 3) to unit quaternion (..., 4) in (w, x, y, z) order.
 
@@ -190,7 +189,7 @@ def matrix_to_quat(R: Array) -> Array:
     return _canonical_sign(_normalize(q))
 
 
-@numpy_or_torch("v")
+@numpy_or_torch("v", numpy_impl=_on_numpy.axis_angle_to_matrix)
 def axis_angle_to_matrix(v: Array) -> Array:
     """Rotation vector (..., 3) (unit axis times angle in radians) to rotation (..., 3, 3).
 
@@ -212,7 +211,7 @@ def axis_angle_to_matrix(v: Array) -> Array:
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
-@numpy_or_torch("R")
+@numpy_or_torch("R", numpy_impl=_on_numpy.matrix_to_axis_angle)
 def matrix_to_axis_angle(R: Array) -> Array:
     """Rotation (..., 3, 3) to rotation vector (..., 3) with angle in [0, π].
 
@@ -244,7 +243,7 @@ def is_rotation_matrix(R: Array, atol: float = 1e-5) -> Array:
     return orthogonal & ((torch.linalg.det(R) - 1).abs() <= atol)
 
 
-@numpy_or_torch("R_a", "R_b")
+@numpy_or_torch("R_a", "R_b", numpy_impl=_on_numpy.interpolate_rotation)
 def interpolate_rotation(R_a: Array, R_b: Array, w: float = 0.5) -> Array:
     """Geodesic interpolation ``R_a exp(w log(R_aᵀ R_b))`` of (..., 3, 3) rotations.
 
