@@ -6,12 +6,12 @@ import math
 
 import torch
 
+from relformer_ros.geometry import _errors_np as _on_numpy
 from relformer_ros.geometry._dispatch import Array, broadcast_batch, check_shape, numpy_or_torch
+from relformer_ros.geometry._errors_np import DEG_PER_RAD as _DEG_PER_RAD
 
-_DEG_PER_RAD = 180.0 / math.pi
 
-
-@numpy_or_torch("t_est", "t_gt")
+@numpy_or_torch("t_est", "t_gt", numpy_impl=_on_numpy.position_error)
 def position_error(t_est: Array, t_gt: Array) -> Array:
     """Euclidean distance (...,) between positions (..., 3), in their unit (metres)."""
     check_shape(t_est, "t_est", (3,))
@@ -20,7 +20,7 @@ def position_error(t_est: Array, t_gt: Array) -> Array:
     return torch.linalg.vector_norm(t_est - t_gt, dim=-1)
 
 
-@numpy_or_torch("R_est", "R_gt")
+@numpy_or_torch("R_est", "R_gt", numpy_impl=_on_numpy.rotation_error_deg)
 def rotation_error_deg(R_est: Array, R_gt: Array) -> Array:
     """Geodesic angle (...,) in degrees, in [0, 180], of ``R_estᵀ R_gt`` for rotations (..., 3, 3).
 
@@ -38,7 +38,7 @@ def rotation_error_deg(R_est: Array, R_gt: Array) -> Array:
     return torch.atan2(torch.linalg.vector_norm(skew, dim=-1), trace - 1) * _DEG_PER_RAD
 
 
-@numpy_or_torch("t_est", "t_gt")
+@numpy_or_torch("t_est", "t_gt", numpy_impl=_on_numpy.translation_direction_error_deg)
 def translation_direction_error_deg(t_est: Array, t_gt: Array) -> Array:
     """Angle (...,) in degrees, in [0, 180], between vectors (..., 3).
 

@@ -9,18 +9,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from relformer_ros.geometry import _poses_np as _on_numpy
 from relformer_ros.geometry._dispatch import Array, broadcast_batch, check_shape, numpy_or_torch
+from relformer_ros.geometry._poses_np import FRAMES as FRAMES
+from relformer_ros.geometry._poses_np import check_frame as _check_frame
 from relformer_ros.geometry.rotations import matrix_to_quat, quat_to_matrix
 
-FRAMES = ("reference", "world")
 
-
-def _check_frame(frame: str) -> None:
-    if frame not in FRAMES:
-        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
-
-
-@numpy_or_torch("R", "t")
+@numpy_or_torch("R", "t", numpy_impl=_on_numpy.make_pose)
 def make_pose(R: Array, t: Array) -> Array:
     """Pose (..., 4, 4) from rotation (..., 3, 3) and translation (..., 3); batch dims broadcast."""
     check_shape(R, "R", (3, 3))
@@ -46,7 +42,7 @@ def pose_translation(T: Array) -> Array:
     return T[..., :3, 3]
 
 
-@numpy_or_torch("a_from_b", "b_from_c")
+@numpy_or_torch("a_from_b", "b_from_c", numpy_impl=_on_numpy.compose)
 def compose(a_from_b: Array, b_from_c: Array) -> Array:
     """``a_from_c = a_from_b @ b_from_c`` for poses (..., 4, 4); batch dims broadcast."""
     check_shape(a_from_b, "a_from_b", (4, 4))
@@ -55,7 +51,7 @@ def compose(a_from_b: Array, b_from_c: Array) -> Array:
     return a_from_b @ b_from_c
 
 
-@numpy_or_torch("a_from_b")
+@numpy_or_torch("a_from_b", numpy_impl=_on_numpy.invert)
 def invert(a_from_b: Array) -> Array:
     """Rigid inverse ``b_from_a = [Rᵀ, -Rᵀ t]`` of a pose (..., 4, 4)."""
     check_shape(a_from_b, "a_from_b", (4, 4))
@@ -63,7 +59,7 @@ def invert(a_from_b: Array) -> Array:
     return make_pose(R_inv, -(R_inv @ a_from_b[..., :3, 3:4])[..., 0])
 
 
-@numpy_or_torch("world_from_ref", "world_from_query")
+@numpy_or_torch("world_from_ref", "world_from_query", numpy_impl=_on_numpy.relative_pose)
 def relative_pose(
     world_from_ref: Array, world_from_query: Array, frame: str = "reference"
 ) -> tuple[Array, Array]:
@@ -91,7 +87,7 @@ def relative_pose(
     return R_rel, t_rel
 
 
-@numpy_or_torch("world_from_ref", "R_rel", "t_rel")
+@numpy_or_torch("world_from_ref", "R_rel", "t_rel", numpy_impl=_on_numpy.apply_relative_pose)
 def apply_relative_pose(
     world_from_ref: Array, R_rel: Array, t_rel: Array, frame: str = "reference"
 ) -> Array:
@@ -118,13 +114,13 @@ def apply_relative_pose(
     return make_pose(R_ref @ R_rel, world_from_ref[..., :3, 3] + t_rel)
 
 
-@numpy_or_torch("q", "t")
+@numpy_or_torch("q", "t", numpy_impl=_on_numpy.pose_from_quat_translation)
 def pose_from_quat_translation(q: Array, t: Array) -> Array:
     """Pose (..., 4, 4) from a (w, x, y, z) quaternion (..., 4) and translation (..., 3)."""
     return make_pose(quat_to_matrix(q), t)
 
 
-@numpy_or_torch("T")
+@numpy_or_torch("T", numpy_impl=_on_numpy.pose_to_quat_translation)
 def pose_to_quat_translation(T: Array) -> tuple[Array, Array]:
     """Sign-canonical (w, x, y, z) quaternion (..., 4) and translation (..., 3) of a pose."""
     check_shape(T, "T", (4, 4))
