@@ -9,25 +9,35 @@ frame (usually the world or map frame); results are expressed in that same frame
 ``chordal_mean_rotation`` and ``intersect_rays`` are closed forms and differentiable in torch.
 The robust means select inliers iteratively, which is discrete: they run in numpy on the CPU, one
 batch element at a time, and in torch their estimate carries the gradient of the plain weighted
-mean of the inliers they selected (the selection itself has none).
+mean of the inliers they selected (the selection itself has none). With numpy inputs the chordal
+and robust means run in numpy throughout (see `numpy_or_torch`'s ``numpy_impl``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from relformer_ros.geometry._dispatch import Array, broadcast_batch, numpy_or_torch
+from relformer_ros.geometry._rotations_np import nearest_rotation
 from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.geometry.rotations import _project_to_so3, project_to_so3
+
+# A solver of one batch element: (x (N, *tail), weights (N,)) -> (estimate (*tail), inliers (N,))
+SolveOne = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 # -- validation -----------------------------------------------------------------------------------
 
 
-def _check_stack(x: torch.Tensor, name: str, tail: tuple[int, ...]) -> int:
+def _all_finite(x: Array) -> bool:
+    return bool(np.isfinite(x).all() if isinstance(x, np.ndarray) else torch.isfinite(x).all())
+
+
+def _check_stack(x: Array, name: str, tail: tuple[int, ...]) -> int:
     """Validate ``x`` of shape (..., N, *tail) with N >= 1 and finite values; returns N."""
     k = len(tail)
     if x.ndim < k + 1 or tuple(x.shape[x.ndim - k :]) != tail or x.shape[-k - 1] == 0:
@@ -35,28 +45,29 @@ def _check_stack(x: torch.Tensor, name: str, tail: tuple[int, ...]) -> int:
         raise ValueError(
             f"{name} must have shape (..., N, {dims}) with N >= 1, got {tuple(x.shape)}"
         )
-    if not bool(torch.isfinite(x).all()):
+    if not _all_finite(x):
         raise ValueError(f"{name} contains non-finite values")
     return x.shape[-k - 1]
 
 
-def _check_weights(
-    weights: torch.Tensor | None, like: torch.Tensor, name: str, k: int
-) -> torch.Tensor:
+def _check_weights(weights: Array | None, like: Array, name: str, k: int) -> Array:
     """Weights (..., N) for the candidates ``like`` (..., N, *tail) (``k = len(tail)``).
 
     Uniform (float64) when None. Checks the shape, finiteness, signs, a positive sum
     per batch element, and that the batch dimensions broadcast with those of ``like``.
+    Numpy or torch like ``like``.
     """
     n = like.shape[-k - 1]
     if weights is None:
+        if isinstance(like, np.ndarray):
+            return np.ones(n)
         return torch.ones(n, dtype=torch.float64, device=like.device)
     if weights.ndim < 1 or weights.shape[-1] != n:
         raise ValueError(
             f"weights must have shape (..., {n}) to match {name} {tuple(like.shape)}, "
             f"got {tuple(weights.shape)}"
         )
-    if not bool(torch.isfinite(weights).all()):
+    if not _all_finite(weights):
         raise ValueError("weights contains non-finite values")
     if bool((weights < 0).any()) or bool((weights.sum(-1) <= 0).any()):
         raise ValueError("weights must be non-negative with a positive sum")
@@ -71,7 +82,13 @@ def _chordal_mean(Rs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return _project_to_so3((w.to(Rs.dtype)[..., None, None] * Rs).sum(-3)).to(Rs.dtype)
 
 
-@numpy_or_torch("Rs", "weights", keep_dtype=("weights",))
+def _chordal_mean_rotation_np(Rs: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    _check_stack(Rs, "Rs", (3, 3))
+    w = _check_weights(weights, Rs, "Rs", 2)
+    return nearest_rotation((w.astype(Rs.dtype)[..., None, None] * Rs).sum(-3))
+
+
+@numpy_or_torch("Rs", "weights", keep_dtype=("weights",), numpy_impl=_chordal_mean_rotation_np)
 def chordal_mean_rotation(Rs: Array, weights: Array | None = None) -> Array:
     """L2 chordal mean of rotations: the rotation nearest (Frobenius) to ``sum_i w_i R_i``.
 
@@ -130,18 +147,54 @@ def _robust_rotation_one(
     return estimate, inliers
 
 
+# Up to this many points the Weiszfeld steps run on Python floats (~1.7 µs a step for 3 points,
+# against ~12 µs for the dozen numpy calls on tiny arrays); beyond it, in numpy.
+_SCALAR_MEDIAN_MAX_POINTS = 16
+
+
 def _geometric_median(ts: np.ndarray, w: np.ndarray, iters: int = 100) -> np.ndarray:
     # Weiszfeld; the geometric median tolerates up to half the (weighted) points being outliers.
+    # It often takes all 100 steps (a median at or near a candidate converges slowly).
     point = np.average(ts, axis=0, weights=w)
     scale = max(float(np.abs(ts).max()), 1.0)
+    floor, tolerance = 1e-12 * scale, 1e-10 * scale
+    steps = _weiszfeld_scalar if len(ts) <= _SCALAR_MEDIAN_MAX_POINTS else _weiszfeld_numpy
+    return steps(ts, w, point, floor, tolerance, iters)
+
+
+def _weiszfeld_numpy(
+    ts: np.ndarray, w: np.ndarray, point: np.ndarray, floor: float, tolerance: float, iters: int
+) -> np.ndarray:
     for _ in range(iters):
-        distances = np.maximum(np.linalg.norm(ts - point, axis=1), 1e-12 * scale)
+        distances = np.maximum(np.linalg.norm(ts - point, axis=1), floor)
         coeff = w / distances
         new = coeff @ ts / coeff.sum()
-        if np.linalg.norm(new - point) <= 1e-10 * scale:
+        if np.linalg.norm(new - point) <= tolerance:
             return new
         point = new
     return point
+
+
+def _weiszfeld_scalar(
+    ts: np.ndarray, w: np.ndarray, point: np.ndarray, floor: float, tolerance: float, iters: int
+) -> np.ndarray:
+    """`_weiszfeld_numpy`'s steps on Python floats (double precision whatever the dtypes)."""
+    points = list(zip(ts.tolist(), w.tolist(), strict=True))
+    px, py, pz = point.tolist()
+    for _ in range(iters):
+        total = sx = sy = sz = 0.0
+        for (x, y, z), w_i in points:
+            dx, dy, dz = x - px, y - py, z - pz
+            c = w_i / max(math.sqrt(dx * dx + dy * dy + dz * dz), floor)
+            total, sx, sy, sz = total + c, sx + c * x, sy + c * y, sz + c * z
+        if total == 0.0:  # all weights underflowed: numpy's 0 / 0
+            return np.full(3, np.nan, dtype=point.dtype)
+        nx, ny, nz = sx / total, sy / total, sz / total
+        dx, dy, dz = nx - px, ny - py, nz - pz
+        px, py, pz = nx, ny, nz
+        if math.sqrt(dx * dx + dy * dy + dz * dz) <= tolerance:
+            break
+    return np.array((px, py, pz), dtype=point.dtype)
 
 
 def _robust_position_one(
@@ -159,8 +212,31 @@ def _robust_position_one(
     return estimate.astype(ts.dtype), inliers
 
 
+def _solve_each(
+    x: np.ndarray, w: np.ndarray, k: int, solve_one: SolveOne
+) -> tuple[np.ndarray, np.ndarray]:
+    """``solve_one`` on every batch element of ``x`` (*batch, N, *tail) and ``w`` (*batch, N)."""
+    batch, n, tail = x.shape[: x.ndim - k - 1], x.shape[-k - 1], x.shape[x.ndim - k :]
+    x_flat, w_flat = x.reshape(-1, n, *tail), w.reshape(-1, n)
+    estimates = np.empty((len(x_flat), *tail), dtype=x.dtype)
+    inliers = np.empty((len(x_flat), n), dtype=bool)
+    for i, (x_i, w_i) in enumerate(zip(x_flat, w_flat, strict=True)):
+        estimates[i], inliers[i] = solve_one(x_i, w_i)
+    return estimates.reshape(*batch, *tail), inliers.reshape(*batch, n)
+
+
+def _robust_batched_np(
+    x: np.ndarray, w: np.ndarray, k: int, solve_one: SolveOne
+) -> tuple[np.ndarray, np.ndarray]:
+    """`_robust_batched` for numpy inputs: the numpy estimates themselves."""
+    n, tail = x.shape[-k - 1], x.shape[x.ndim - k :]
+    batch = broadcast_batch(x=(x, k + 1), weights=(w, 1))
+    x_b, w_b = np.broadcast_to(x, (*batch, n, *tail)), np.broadcast_to(w, (*batch, n))
+    return _solve_each(x_b, w_b, k, solve_one)
+
+
 def _robust_batched(
-    x: torch.Tensor, w: torch.Tensor, k: int, solve_one, differentiable_mean
+    x: torch.Tensor, w: torch.Tensor, k: int, solve_one: SolveOne, differentiable_mean
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run ``solve_one(x_b, w_b) -> (estimate, inliers)`` in numpy for every batch element.
 
@@ -172,14 +248,10 @@ def _robust_batched(
     n, tail = x.shape[-k - 1], tuple(x.shape[x.ndim - k :])
     batch = broadcast_batch(x=(x, k + 1), weights=(w, 1))
     x_b, w_b = x.expand(*batch, n, *tail), w.expand(*batch, n)
-    x_np = x_b.detach().cpu().numpy().reshape(-1, n, *tail)
-    w_np = w_b.detach().cpu().numpy().reshape(-1, n)
-    estimates = np.empty((len(x_np), *tail), dtype=x_np.dtype)
-    inliers = np.empty((len(x_np), n), dtype=bool)
-    for i, (x_i, w_i) in enumerate(zip(x_np, w_np, strict=True)):
-        estimates[i], inliers[i] = solve_one(x_i, w_i)
-    estimate = torch.from_numpy(estimates.reshape(*batch, *tail)).to(x.device)
-    mask = torch.from_numpy(inliers.reshape(*batch, n)).to(x.device)
+    x_np, w_np = x_b.detach().cpu().numpy(), w_b.detach().cpu().numpy()
+    estimates, inliers = _solve_each(x_np, w_np, k, solve_one)
+    estimate = torch.from_numpy(estimates).to(x.device)
+    mask = torch.from_numpy(inliers).to(x.device)
     if torch.is_grad_enabled() and (x.requires_grad or w.requires_grad):
         w_in = torch.where(mask, w_b, torch.zeros_like(w_b))
         none = (w_in.sum(-1, keepdim=True) <= 0).expand_as(w_in)
@@ -195,7 +267,34 @@ def _weighted_mean_position(ts: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return (w[..., None] * ts).sum(-2) / w.sum(-1, keepdim=True)
 
 
-@numpy_or_torch("Rs", "weights", keep_dtype=("weights",))
+def _rotation_solver(threshold_deg: float, max_iter: int) -> SolveOne:
+    return lambda R, w_i: _robust_rotation_one(R, w_i, threshold_deg, max_iter)
+
+
+def _position_solver(threshold_m: float, max_iter: int) -> SolveOne:
+    return lambda t, w_i: _robust_position_one(t, w_i, threshold_m, max_iter)
+
+
+def _robust_mean_rotation_np(
+    Rs: np.ndarray,
+    weights: np.ndarray | None = None,
+    threshold_deg: float = 15.0,
+    max_iter: int = 10,
+) -> tuple[np.ndarray, np.ndarray]:
+    _check_stack(Rs, "Rs", (3, 3))
+    w = _check_weights(weights, Rs, "Rs", 2)
+    return _robust_batched_np(Rs, w, 2, _rotation_solver(threshold_deg, max_iter))
+
+
+def _robust_mean_position_np(
+    ts: np.ndarray, weights: np.ndarray | None = None, threshold_m: float = 0.5, max_iter: int = 10
+) -> tuple[np.ndarray, np.ndarray]:
+    _check_stack(ts, "ts", (3,))
+    w = _check_weights(weights, ts, "ts", 1)
+    return _robust_batched_np(ts, w, 1, _position_solver(threshold_m, max_iter))
+
+
+@numpy_or_torch("Rs", "weights", keep_dtype=("weights",), numpy_impl=_robust_mean_rotation_np)
 def robust_mean_rotation(
     Rs: Array, weights: Array | None = None, threshold_deg: float = 15.0, max_iter: int = 10
 ) -> tuple[Array, Array]:
@@ -220,16 +319,10 @@ def robust_mean_rotation(
     """
     _check_stack(Rs, "Rs", (3, 3))
     w = _check_weights(weights, Rs, "Rs", 2)
-    return _robust_batched(
-        Rs,
-        w,
-        2,
-        lambda R, w_i: _robust_rotation_one(R, w_i, threshold_deg, max_iter),
-        _chordal_mean,
-    )
+    return _robust_batched(Rs, w, 2, _rotation_solver(threshold_deg, max_iter), _chordal_mean)
 
 
-@numpy_or_torch("ts", "weights", keep_dtype=("weights",))
+@numpy_or_torch("ts", "weights", keep_dtype=("weights",), numpy_impl=_robust_mean_position_np)
 def robust_mean_position(
     ts: Array, weights: Array | None = None, threshold_m: float = 0.5, max_iter: int = 10
 ) -> tuple[Array, Array]:
@@ -253,11 +346,7 @@ def robust_mean_position(
     _check_stack(ts, "ts", (3,))
     w = _check_weights(weights, ts, "ts", 1)
     return _robust_batched(
-        ts,
-        w,
-        1,
-        lambda t, w_i: _robust_position_one(t, w_i, threshold_m, max_iter),
-        _weighted_mean_position,
+        ts, w, 1, _position_solver(threshold_m, max_iter), _weighted_mean_position
     )
 
 
