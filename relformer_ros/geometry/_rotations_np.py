@@ -33,10 +33,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), -1)
 
 
-def _det3(M: np.ndarray) -> np.ndarray:
-    return (M[..., 0, :] * cross(M[..., 1, :], M[..., 2, :])).sum(-1)
-
-
 def transpose(M: np.ndarray) -> np.ndarray:
     return np.swapaxes(M, -1, -2)
 
@@ -72,7 +68,7 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
     U, _, Vh = np.linalg.svd(M)
     # The sign of the last column does not depend on the SVD's sign choices: flipping u_i and
     # v_i together leaves both U Vᵀ and its determinant unchanged.
-    U[..., :, 2] *= _det3(U @ Vh)[..., None]
+    U[..., :, 2] *= np.linalg.det(U @ Vh)[..., None]
     return U @ Vh
 
 

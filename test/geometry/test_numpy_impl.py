@@ -152,7 +152,7 @@ def test_the_per_frame_functions_have_numpy_implementations():
 
 @pytest.mark.parametrize("name", CASES)
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@pytest.mark.parametrize("shape", [(), (1,), (5,), (2, 3)], ids=str)
+@pytest.mark.parametrize("shape", [(), (0,), (1,), (5,), (2, 3)], ids=str)
 def test_numpy_path_matches_torch_path(name, dtype, shape):
     fn, makers = CASES[name]
     rng = np.random.default_rng(sum(map(ord, name)) + len(shape))
