@@ -8,6 +8,7 @@ float64 arrays, already converted by `numpy_or_torch`; constants take the input'
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from relformer_ros.geometry._dispatch import broadcast_batch, check_shape
 
@@ -63,9 +64,21 @@ def rot9d_to_matrix(d9: np.ndarray) -> np.ndarray:
     return nearest_rotation(d9.reshape(*d9.shape[:-1], 3, 3))
 
 
+_SVD_FAILED = (
+    "linalg.svd: The algorithm failed to converge because the input matrix contained non-finite "
+    "values."
+)
+
+
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
     """``U diag(1, 1, det(U Vᵀ)) Vᵀ`` for ``M = U S Vᵀ`` (the forward of `_NearestRotation`)."""
-    U, _, Vh = np.linalg.svd(M)
+    try:
+        U, _, Vh = np.linalg.svd(M)
+    except np.linalg.LinAlgError as exc:
+        # LAPACK gives up (e.g. on an all-NaN matrix) in both paths; torch raises this error
+        raise torch.linalg.LinAlgError(
+            _SVD_FAILED if not np.isfinite(M).all() else str(exc)
+        ) from None
     # The sign of the last column does not depend on the SVD's sign choices: flipping u_i and
     # v_i together leaves both U Vᵀ and its determinant unchanged.
     U[..., :, 2] *= np.linalg.det(U @ Vh)[..., None]

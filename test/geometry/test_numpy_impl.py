@@ -261,7 +261,7 @@ def test_unbatched_results_are_zero_dimensional_arrays():
 def _error(fn, *args, **kwargs) -> Exception:
     try:
         fn(*args, **kwargs)
-    except (ValueError, TypeError) as exc:
+    except Exception as exc:
         return exc
     raise AssertionError(f"{fn} accepted its arguments")
 
@@ -344,6 +344,17 @@ def test_bad_inputs_raise_the_same_error_on_both_paths(name):
     fn, args = BAD_CALLS[name]
     error = _same_error(fn, *args)
     assert isinstance(error, ValueError)
+
+
+def test_svd_of_non_finite_input_fails_alike_on_both_paths():
+    # LAPACK gives up on an all-NaN matrix and returns NaN for a single inf; torch raises its
+    # LinAlgError where numpy raises its own (a ValueError): the numpy path raises torch's
+    nan, one_inf = np.full((3, 3), np.nan), np.eye(3)
+    one_inf[1, 2] = np.inf
+    for fn, shape in ((g.project_to_so3, (3, 3)), (g.rot9d_to_matrix, (9,))):
+        assert isinstance(_same_error(fn, nan.reshape(shape)), torch.linalg.LinAlgError)
+        with np.errstate(invalid="ignore"):
+            assert np.isnan(_assert_paths_agree(fn, one_inf.reshape(shape))[0]).all()
 
 
 def test_bad_calls_raise_the_same_type_error():
