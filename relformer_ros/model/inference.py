@@ -225,8 +225,7 @@ class InferenceModel:
         """As ``Relformer.relative_pose``; 't', 'rot_params' and 'R' in float32."""
         if self._branches is not None:
             t, params = self._branches(*self.net.pair_inputs(query, ref))
-            R = params_to_matrix(params, self.cfg.rotation_repr)
-            return {"t": t, "rot_params": params, "R": R}
+            return {"t": t, "rot_params": params, "R": _matrices(params, self.cfg.rotation_repr)}
         out = self.net.relative_pose(self._cast(query), self._cast(ref))
         return {k: v.float() for k, v in out.items()}
 
@@ -250,6 +249,14 @@ class InferenceModel:
             forward = self.relative_pose(query, ref if ref_projected is None else ref_projected)
         backward = self.relative_pose(ref, query)
         return combine_directions(forward, backward, self.cfg.translation_frame, shrink)
+
+
+def _matrices(params: Tensor, rotation_repr: str) -> Tensor:
+    """Rotation matrices of a pass's parameters (float32), decoded on numpy arrays where the
+    geometry has a numpy path (the torch dispatch of a few 3×3 matrices costs ~1 ms)."""
+    if rotation_repr == "quat":
+        return params_to_matrix(params, rotation_repr)
+    return torch.from_numpy(params_to_matrix(params.numpy(), rotation_repr))
 
 
 def _prepare_branch(branch: nn.Module, precision: str) -> nn.Module:

@@ -64,7 +64,8 @@ def test_match_exact_tolerance_one_to_one_and_empty():
 def test_known_errors_share_latency_and_rate():
     gt = _ground_truth(20)
     keep = np.arange(0, 20, 2)  # every other frame localized
-    est_poses = _perturbed(gt, 0.1, 10.0)[keep]
+    # 1e-9° inside the 10° bound: on it, the last bit of the computed angle would decide
+    est_poses = _perturbed(gt, 0.1, 10.0 - 1e-9)[keep]
     est_poses[-1] = _perturbed(gt, 0.5, 30.0)[keep[-1]]  # one outlier
     receive = gt.stamps_ns[keep] + 25_000_000  # 25 ms late
     est = Trajectory(gt.stamps_ns[keep], est_poses, receive_ns=receive)
