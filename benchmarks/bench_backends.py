@@ -18,6 +18,9 @@ are from the first backend's on the same frames. Then achieved GFLOP/s of the ba
 the relative-pose pass (FLOPs counted by ``torch.utils.flop_counter``, the attention products
 analytically) against the peak.
 
+``--model paper``: the paper preset (EfficientNet-Lite0 weights, seeded random branches) instead
+of the shipped model; its poses mean nothing and the geometric stage does not use them.
+
 ``--accuracy-seeds``: also accuracy per backend on those synthetic test scenes (bench_hybrid.py's
 scenes and split, rendered into its cache when missing; each backend encodes its own anchors) in
 ``--accuracy-mode`` (default ``hybrid``): localized queries and median errors, and the change
@@ -52,6 +55,8 @@ from tqdm import tqdm
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
+from relformer_ros.model.config import preset
+from relformer_ros.model.relformer import build_model
 from relformer_ros.models import default_model_path
 
 STAGES = (
@@ -215,6 +220,16 @@ def _flops_rows(flops: list[tuple], peak: dict[str, float]) -> list[str]:
     return rows
 
 
+def localizer(model: str, cfg: LocalizerConfig) -> Localizer:
+    """The shipped default model, or the ``paper`` preset with the bundled Lite0 backbone and
+    seeded random branches (its latency does not depend on the weights; its poses mean
+    nothing)."""
+    if model == "default":
+        return Localizer.from_checkpoint(default_model_path(), cfg)
+    torch.manual_seed(0)
+    return Localizer(build_model(preset("paper")), cfg, model_fingerprint="paper-random")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_latency_arguments(p)
@@ -223,6 +238,7 @@ def main() -> None:
     p.add_argument("--backends", nargs="+", default=["torch", "onnxruntime"])
     p.add_argument("--accuracy-seeds", type=int, nargs="*", default=[])
     p.add_argument("--accuracy-mode", default="hybrid", choices=["hybrid", "relformer"])
+    p.add_argument("--model", default="default", choices=["default", "paper"])
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     started = datetime.datetime.now().astimezone()
@@ -240,7 +256,7 @@ def main() -> None:
                     inference_backend=backend,
                     geometry=GeometryConfig(mode=mode),
                 )
-                loc = Localizer.from_checkpoint(default_model_path(), cfg)
+                loc = localizer(args.model, cfg)
                 add_anchors(loc, mapping)
                 bb_gflop = backbone_gflop(loc)
                 for k in args.ks:
@@ -268,7 +284,8 @@ def main() -> None:
         f"3x3 depthwise convolution {peak['depthwise']:.1f} GFLOP/s"
     )
     print(
-        f"scene seed {args.seed}: {len(mapping.images)} anchors, {len(queries.images)} queries x "
+        f"model {args.model}; scene seed {args.seed}: {len(mapping.images)} anchors, "
+        f"{len(queries.images)} queries x "
         f"{args.passes} passes (+{args.warmup} warm-up); fp32, symmetric inference; ms, "
         "median / p95; * on the worker thread, beside the network\n"
     )
