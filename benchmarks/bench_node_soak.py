@@ -42,7 +42,7 @@ from relformer_ros.ros.demo import (
     send_camera_info,
 )
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
-from relformer_ros.ros.parameters import NODE_THREADS
+from relformer_ros.ros.parameters import NODE_PARALLEL_GEOMETRY, NODE_THREADS
 
 FIELDS = (
     "input_rate_hz",
@@ -85,6 +85,7 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
         "model_path": str(default_model_path()),
         "threads": args.threads,
         "inference_precision": args.inference_precision,
+        "parallel_geometry": args.parallel_geometry,
         "map_frame": layout.MAP_FRAME,
         "camera_frame": layout.CAMERA_FRAME,
         "max_image_age_s": 0.0,  # replayed frames carry their recording's stamps
@@ -170,6 +171,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rate", type=float, default=3.0, help="x the 10 Hz bag (3: 30 Hz)")
     p.add_argument("--threads", type=int, default=NODE_THREADS, help="the node's default: 1")
     p.add_argument("--inference-precision", default="auto")
+    p.add_argument(
+        "--parallel-geometry",
+        type=lambda v: v.lower() in ("1", "true", "yes"),
+        default=NODE_PARALLEL_GEOMETRY,
+        help="the node's parallel_geometry (true / false; default: the node's, false)",
+    )
     p.add_argument("--sample-s", type=float, default=10.0)
     p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "node_soak.png")
     args = p.parse_args(argv)
@@ -178,7 +185,8 @@ def main(argv: list[str] | None = None) -> None:
     samples, final = soak(args)
     print(
         f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; node threads {args.threads}, inference "
-        f"{args.inference_precision}; query bag looped at {args.rate:g} x 10 Hz for "
+        f"{args.inference_precision}, parallel_geometry {args.parallel_geometry}; query bag "
+        f"looped at {args.rate:g} x 10 Hz for "
         f"{args.minutes:g} min; load average before {before}, after {load_average()}\n"
     )
     print("| t [s] | RSS [MiB] | " + " | ".join(FIELDS) + " |")

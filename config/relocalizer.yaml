@@ -29,6 +29,10 @@ relformer_localizer:
     # where Relformer's pose is the answer (geometry off, or a frame the geometric stage did
     # not verify): twice the branch cost on those frames (more accurate, docs/results.md).
     symmetric_inference: true
+    # (read-only) extract and match the frame's local features on a second thread beside the
+    # network (a frame uses both cores, faster alone); false: one thread in turn, leaving a
+    # core to the camera driver and image transport (steadier under a 30 Hz stream on 2 cores).
+    parallel_geometry: false
     # anchors retrieved per frame by global-descriptor similarity, then fused. [1, 64]
     top_k: 3
     # smallest cosine similarity of a retrieved anchor; a frame with none above it is not

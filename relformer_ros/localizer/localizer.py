@@ -83,6 +83,9 @@ class LocalizerConfig:
         (``relformer_ros.model.symmetric``) where Relformer's pose is the answer: always with
         ``geometry.mode: relformer``, else only for frames the geometric stage did not verify
         (twice the branch cost on those, the backbone once).
+    parallel_geometry: extract and match the local features on the localizer's worker thread
+        beside the network (a frame uses two cores); false: the calling thread does it all, in
+        turn (one core per frame, the other left to whatever else runs, e.g. image transport).
     feature_dtype: storage precision of anchor features.
     keep_images: store each anchor's model-input image (PNG) so that anchors can be re-encoded
         by another model.
@@ -103,6 +106,7 @@ class LocalizerConfig:
     inference_backend: InferenceBackend = "auto"
     model_cache_dir: str = ""
     symmetric: bool = True
+    parallel_geometry: bool = True
     feature_dtype: Literal["float16", "float32"] = "float16"
     keep_images: bool = True
     thumbnail_size: tuple[int, int] = (64, 48)
@@ -582,7 +586,7 @@ class Localizer:
         clock.lap("preprocess")
         local = None
         if cfg.geometry.mode != "relformer":
-            local = self._worker.submit(self._local_features, image, intrinsics)
+            local = self._submit(cfg, self._local_features, image, intrinsics)
         try:
             return self._localize(x, local, stamp_ns, cfg, shrink, clock)
         finally:
@@ -603,7 +607,7 @@ class Localizer:
         if isinstance(retrieved, str):
             return NotLocalized(retrieved, stamp_ns, timings_ms=clock.laps)
         ids, sims, prior_inputs = retrieved
-        matched = None if local is None else self._worker.submit(_matched, stage, local, candidates)
+        matched = None if local is None else self._submit(cfg, _matched, stage, local, candidates)
         fused: FusedPose | str = "not run (geometry.mode: geometric)"
         forward = None
         if geo.mode != "geometric":
@@ -629,6 +633,17 @@ class Localizer:
         if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
             self._release_prior(result)
         return result
+
+    def _submit(self, cfg: LocalizerConfig, fn, *args) -> Future:
+        """``fn(*args)`` on the worker (``parallel_geometry``) or now, on this thread."""
+        if cfg.parallel_geometry:
+            return self._worker.submit(fn, *args)
+        done: Future = Future()
+        try:
+            done.set_result(fn(*args))
+        except Exception as e:  # raised where the result is taken, as from the worker
+            done.set_exception(e)
+        return done
 
     def _local_features(self, image: np.ndarray, intrinsics: Intrinsics | None):
         """(local features of ``image``, milliseconds) on the worker."""

@@ -158,6 +158,10 @@ def _geometry(field: str, description: str, **kwargs: Any) -> Spec:
 # at 65 ms inference, threads 1 processed 22-26 Hz at 35-44 ms (OpenMP threads wait for a core
 # that the image transport holds).
 NODE_THREADS = 1
+# Measured with the same benchmark on a 2-core AMD EPYC (2-min runs, docs/performance.md): with
+# the local features on a second thread the node and the stream's publisher both starved
+# (input 9-30 Hz, stamp -> pose up to 1.4 s); on one thread input held 30 Hz, at most 121 ms.
+NODE_PARALLEL_GEOMETRY = False
 MAX_IMAGE_PIXELS = 9_123_840
 """4K UHD (3840 x 2160 = 8,294,400 px) plus 10 %: every common camera fits, a decompression bomb
 does not (20000 x 20000 px would take 1.2 GB as RGB)."""
@@ -216,6 +220,14 @@ SPECS: tuple[Spec, ...] = (
         "Run each frame/anchor pair in both orders and average the two relative poses where "
         "Relformer's pose is the answer (geometry off, or a frame the geometric stage did not "
         "verify): twice the branch cost on those frames (more accurate, docs/results.md).",
+        read_only=True,
+    ),
+    Spec(
+        "parallel_geometry",
+        NODE_PARALLEL_GEOMETRY,
+        "Extract and match the frame's local features on a second thread beside the network "
+        "(a frame uses both cores, faster alone); false by default: one thread in turn, "
+        "leaving a core to the camera driver and image transport (docs/performance.md).",
         read_only=True,
     ),
     Spec(
@@ -715,6 +727,7 @@ class NodeSettings:
     inference_backend: str
     model_cache_dir: str
     symmetric_inference: bool
+    parallel_geometry: bool
     top_k: int
     min_similarity: float
     fusion_mode: str
@@ -787,6 +800,7 @@ class NodeSettings:
             inference_backend=self.inference_backend,
             model_cache_dir=self.model_cache_dir,
             symmetric=self.symmetric_inference,
+            parallel_geometry=self.parallel_geometry,
             keyframe_distance_m=self.keyframe_distance_m,
             keyframe_angle_deg=self.keyframe_angle_deg,
             buffer=dataclasses.replace(_BUFFER, capacity=self.max_anchors),

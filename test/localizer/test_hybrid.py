@@ -213,6 +213,19 @@ def test_a_frame_that_does_not_verify_falls_back_to_both_pair_orders(room, mappe
     assert np.abs(verified.candidates - both.candidates).max() > 1e-4
 
 
+def test_one_thread_gives_the_two_threads_answer(room, mapped, hybrid):
+    """``parallel_geometry: false`` runs the worker's part on the calling thread, in turn: the
+    same arithmetic, so the same pose, covariance and method."""
+    for i in QUERY_FRAMES[:2]:
+        with _mode(mapped, "hybrid", parallel_geometry=False):
+            r = _localize(mapped, room.frame(1, i)[0], room.camera)
+        two = hybrid[i][0]
+        assert r.method == two.method and r.num_inliers == two.num_inliers
+        np.testing.assert_array_equal(r.world_from_cam, two.world_from_cam)
+        np.testing.assert_array_equal(r.covariance, two.covariance)
+        assert {"local_features", "matching", "geometric_wait"} <= set(r.timings_ms)
+
+
 def test_an_anchor_file_round_trips_features_depth_and_map_bit_exactly(room, mapped, tmp_path):
     path = mapped.save(tmp_path / "anchors.pt")
     loaded = shipped()

@@ -23,6 +23,7 @@ from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.parameters import (
     DEFAULTS,
     GEOMETRY_PREFIX,
+    NODE_PARALLEL_GEOMETRY,
     NODE_THREADS,
     SPECS,
     SPECS_BY_NAME,
@@ -41,6 +42,7 @@ READ_ONLY = {
     "inference_backend",
     "model_cache_dir",
     "symmetric_inference",
+    "parallel_geometry",
     "max_anchors",
     "map_frame",
     # set by the operator: a service caller must not redirect the trusted anchor file
@@ -156,10 +158,12 @@ def test_save_on_shutdown_needs_an_anchor_file():
 
 
 def test_settings_map_onto_the_localizer_config():
-    # the node's defaults are the localizer's, except its thread count (measured under a stream)
-    expected = dataclasses.replace(LocalizerConfig(), threads=NODE_THREADS)
+    # the node's defaults are the localizer's, except its threads (measured under a stream)
+    expected = dataclasses.replace(
+        LocalizerConfig(), threads=NODE_THREADS, parallel_geometry=NODE_PARALLEL_GEOMETRY
+    )
     assert NodeSettings.from_values(DEFAULTS).localizer_config() == expected
-    assert NODE_THREADS == 1
+    assert NODE_THREADS == 1 and NODE_PARALLEL_GEOMETRY is False
     values = {
         **DEFAULTS,
         "top_k": 5,
@@ -172,6 +176,7 @@ def test_settings_map_onto_the_localizer_config():
         "threads": 3,
         "inference_precision": "int8",
         "symmetric_inference": False,
+        "parallel_geometry": True,
         "map_frame": "world",
         "keyframe_distance_m": 1.0,
         "keyframe_angle_deg": 30.0,
@@ -186,6 +191,7 @@ def test_settings_map_onto_the_localizer_config():
     cfg = NodeSettings.from_values(values).localizer_config()
     assert (cfg.top_k, cfg.min_similarity, cfg.threads, cfg.map_frame) == (5, 0.25, 3, "world")
     assert cfg.inference_precision == "int8" and cfg.symmetric is False
+    assert cfg.parallel_geometry is True
     assert (cfg.feature_dtype, cfg.buffer.capacity) == ("float32", 50)
     assert (cfg.keyframe_distance_m, cfg.keyframe_angle_deg) == (1.0, 30.0)
     assert (cfg.fusion.mode, cfg.fusion.floor_position_m, cfg.fusion.floor_rotation_deg) == (
