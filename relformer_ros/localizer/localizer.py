@@ -573,7 +573,8 @@ class Localizer:
 
         Two threads share a frame: this one runs the network (backbone, retrieval, Relformer's
         relative poses and their fusion) and the pose solvers; the localizer's worker extracts
-        the local features and matches them to the retrieved anchors meanwhile. With symmetric
+        the local features and matches them to the retrieved anchors meanwhile
+        (``parallel_geometry``; off, this thread does it in turn). With symmetric
         inference the swapped pass runs only where Relformer's pose is the answer (geometry
         off, or the geometric stage did not verify); the geometric stage's prior is the forward
         pass's fused pose.
@@ -587,6 +588,7 @@ class Localizer:
         local = None
         if cfg.geometry.mode != "relformer":
             local = self._submit(cfg, self._local_features, image, intrinsics)
+            clock.skip()  # on this thread (parallel_geometry off) it is booked as local_features
         try:
             return self._localize(x, local, stamp_ns, cfg, shrink, clock)
         finally:
@@ -608,6 +610,7 @@ class Localizer:
             return NotLocalized(retrieved, stamp_ns, timings_ms=clock.laps)
         ids, sims, prior_inputs = retrieved
         matched = None if local is None else self._submit(cfg, _matched, stage, local, candidates)
+        clock.skip()  # booked as matching
         fused: FusedPose | str = "not run (geometry.mode: geometric)"
         forward = None
         if geo.mode != "geometric":

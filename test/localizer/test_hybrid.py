@@ -224,6 +224,10 @@ def test_one_thread_gives_the_two_threads_answer(room, mapped, hybrid):
         np.testing.assert_array_equal(r.world_from_cam, two.world_from_cam)
         np.testing.assert_array_equal(r.covariance, two.covariance)
         assert {"local_features", "matching", "geometric_wait"} <= set(r.timings_ms)
+        # on one thread the stages are disjoint: each millisecond is booked once
+        stages = sum(v for k, v in r.timings_ms.items() if k != "total")
+        assert stages <= r.timings_ms["total"] + 1e-6
+        assert r.timings_ms["backbone"] < r.timings_ms["total"] - r.timings_ms["local_features"]
 
 
 def test_an_anchor_file_round_trips_features_depth_and_map_bit_exactly(room, mapped, tmp_path):
