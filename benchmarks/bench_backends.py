@@ -207,7 +207,7 @@ def accuracy_table(backends: list[str], seeds: list[int], threads: int, mode: st
 def _flops_rows(flops: list[tuple], peak: dict[str, float]) -> list[str]:
     rows = [
         "| mode | network runs on | k | backbone GFLOP | backbone GFLOP/s | relative pose "
-        "GFLOP (forward) | relative pose GFLOP/s |",
+        "GFLOP (per frame, both orders where they ran) | relative pose GFLOP/s |",
         "|---|---|---|---|---|---|---|",
     ]
     for mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms in flops:
@@ -272,7 +272,8 @@ def main() -> None:
                     )
                     bb_ms = float(np.median(samples["backbone"]))
                     rp_ms = float(np.median(samples["relative_pose"]))
-                    rp_gflop = relative_pose_gflop(loc.model, k)
+                    # the lap holds the swapped pass too on the frames Relformer answered
+                    rp_gflop = relative_pose_gflop(loc.model, k) * (1.0 + share)
                     flops.append((mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms))
     print(
         f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs, SIMD: "
