@@ -252,10 +252,8 @@ class InferenceModel:
 
 
 def _matrices(params: Tensor, rotation_repr: str) -> Tensor:
-    """Rotation matrices of a pass's parameters (float32), decoded on numpy arrays where the
-    geometry has a numpy path (the torch dispatch of a few 3×3 matrices costs ~1 ms)."""
-    if rotation_repr == "quat":
-        return params_to_matrix(params, rotation_repr)
+    """Rotation matrices of a pass's parameters (float32), decoded on numpy arrays (the torch
+    dispatch of a few 3×3 matrices costs ~1 ms)."""
     return torch.from_numpy(params_to_matrix(params.numpy(), rotation_repr))
 
 

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch.nn.functional as F  # noqa: N812 (the torch idiom)
 from torch import Tensor
 
@@ -32,14 +33,22 @@ def finalize_params(raw: Tensor, repr: str) -> Tensor:
     return raw
 
 
-def params_to_matrix(params: Tensor, repr: str) -> Tensor:
-    """(..., d) parameters -> (..., 3, 3) rotation matrices (orthonormal, det +1)."""
+def _unit(q: Tensor | np.ndarray) -> Tensor | np.ndarray:
+    """``q`` / max(|q|, 1e-12) along the last axis (``F.normalize``), tensors or arrays."""
+    if isinstance(q, Tensor):
+        return F.normalize(q, dim=-1)
+    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+
+
+def params_to_matrix(params: Tensor | np.ndarray, repr: str) -> Tensor | np.ndarray:
+    """(..., d) parameters -> (..., 3, 3) rotation matrices (orthonormal, det +1); numpy
+    arrays in, numpy arrays out (the geometry's numpy path, no tensor round trip)."""
     if repr == "6d":
         return rot6d_to_matrix(params)
     if repr == "9d":
         return rot9d_to_matrix(params)
     if repr == "quat":
-        return quat_to_matrix(F.normalize(params, dim=-1))
+        return quat_to_matrix(_unit(params))
     raise ValueError(f"unknown rotation representation {repr!r}")
 
 

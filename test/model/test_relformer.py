@@ -3,6 +3,7 @@
 import dataclasses
 import pathlib
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -86,6 +87,16 @@ def test_rotation_params_round_trip(repr):
 
     R = axis_angle_to_matrix(torch.randn(16, 3, generator=torch.Generator().manual_seed(0)))
     torch.testing.assert_close(params_to_matrix(matrix_to_params(R, repr), repr), R)
+
+
+@pytest.mark.parametrize("repr", REPRS)
+def test_rotation_params_decode_the_same_from_numpy_arrays(repr):
+    """Raw head outputs (not yet unit or orthonormal) decode to the same matrices from arrays
+    as from tensors (the inference path decodes ONNX Runtime's outputs on arrays)."""
+    raw = torch.randn(8, PARAM_DIMS[repr], generator=torch.Generator().manual_seed(3))
+    from_array = params_to_matrix(raw.numpy(), repr)
+    assert isinstance(from_array, np.ndarray) and from_array.dtype == np.float32
+    np.testing.assert_allclose(from_array, params_to_matrix(raw, repr).numpy(), atol=1e-5)
 
 
 def test_rotation_head_starts_at_identity():
