@@ -1,10 +1,8 @@
 """The bag edge: rosbags (CDR) messages <-> numpy images, intrinsics and ``world_from_cam`` poses.
 
 This is the ROS-free twin of ``relformer_ros.ros.conversions`` (rosbags' own message classes,
-no rclpy). geometry_msgs quaternions are (x, y, z, w); inside the package they are (w, x, y, z):
-the reordering happens in ``pose_from_xyzw`` / ``pose_to_xyzw`` here and nowhere else on the bag
-side. A quaternion whose norm is within ``QUAT_NORM_TOL`` of 1 is normalised (float32 and printed
-values are never exactly unit); anything further off is rejected, never silently repaired.
+no rclpy). The conventions both share (stamps, (x, y, z, w) quaternions, the CameraInfo K) are
+in ``relformer_ros.data.message_edge``.
 """
 
 from __future__ import annotations
@@ -14,8 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from relformer_ros.bags.camera import intrinsics_from_k, intrinsics_to_k
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.message_edge import (
+    intrinsics_from_k,
+    intrinsics_to_k,
+    join_ns,
+    pose_from_xyzw,
+    pose_to_xyzw,
+    split_ns,
+)
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -23,14 +28,6 @@ POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 POSE_WITH_COVARIANCE_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 POSE_TYPES = (POSE_STAMPED, POSE_WITH_COVARIANCE_STAMPED)
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
-
-QUAT_NORM_TOL = 1e-3
-"""Largest accepted | ||q|| - 1 | of an incoming quaternion."""
-
-ROTATION_TOL = 1e-4
-"""Largest accepted entry of |R^T R - I| of an outgoing pose (float32 model outputs pass)."""
-
-NS_PER_S = 1_000_000_000
 
 
 @functools.lru_cache(maxsize=1)
@@ -49,24 +46,6 @@ def serialize(msg: Any) -> bytes:
 def deserialize(raw: bytes | memoryview, msgtype: str) -> Any:
     """A rosbags message of type ``msgtype`` (e.g. ``sensor_msgs/msg/Image``) from CDR bytes."""
     return typestore().deserialize_cdr(raw, msgtype)
-
-
-def split_ns(stamp_ns: int) -> tuple[int, int]:
-    """(sec, nanosec) of an int nanosecond stamp, as ``builtin_interfaces/Time`` stores it."""
-    stamp_ns = int(stamp_ns)
-    if stamp_ns < 0:
-        raise ValueError(f"stamp must be non-negative, got {stamp_ns} ns")
-    sec, nanosec = divmod(stamp_ns, NS_PER_S)
-    if sec >= 2**31:
-        raise ValueError(f"stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 sec)")
-    return sec, nanosec
-
-
-def join_ns(sec: int, nanosec: int) -> int:
-    """Int nanoseconds of a ``builtin_interfaces/Time`` (sec, nanosec)."""
-    if not 0 <= nanosec < NS_PER_S:
-        raise ValueError(f"nanosec must be in [0, 1e9), got {nanosec}")
-    return int(sec) * NS_PER_S + int(nanosec)
 
 
 def header(stamp_ns: int, frame_id: str) -> Any:
@@ -141,44 +120,6 @@ def camera_info_message(intrinsics: Intrinsics, stamp_ns: int, frame_id: str) ->
 def intrinsics_from_camera_info_message(msg: Any) -> Intrinsics:
     """The ``Intrinsics`` of a rosbags ``CameraInfo`` (distortion is not checked here)."""
     return intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
-
-
-def pose_from_xyzw(position: Any, quat_xyzw: Any) -> np.ndarray:
-    """(4, 4) ``world_from_cam`` from a position and a geometry_msgs (x, y, z, w) quaternion.
-
-    Raises:
-        ValueError: non-finite values or a quaternion norm further than ``QUAT_NORM_TOL`` from 1.
-    """
-    from relformer_ros.geometry import poses
-
-    t = np.asarray(position, dtype=np.float64).reshape(3)
-    q = np.asarray(quat_xyzw, dtype=np.float64).reshape(4)
-    if not np.all(np.isfinite(t)):
-        raise ValueError(f"position is not finite: {t.tolist()}")
-    if not np.all(np.isfinite(q)):
-        raise ValueError(f"orientation is not finite: (x, y, z, w) = {q.tolist()}")
-    norm = float(np.linalg.norm(q))
-    if abs(norm - 1.0) > QUAT_NORM_TOL:
-        raise ValueError(
-            f"orientation is not a unit quaternion: (x, y, z, w) = {q.tolist()} has norm "
-            f"{norm:.6g} (tolerance {QUAT_NORM_TOL})"
-        )
-    q_wxyz = np.array([q[3], q[0], q[1], q[2]]) / norm
-    return np.asarray(poses.pose_from_quat_translation(q_wxyz, t), dtype=np.float64)
-
-
-def pose_to_xyzw(world_from_cam: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(position (3,), geometry_msgs quaternion (x, y, z, w) with w >= 0) of a (4, 4) pose.
-
-    Raises:
-        ValueError: not (4, 4), not finite, or a rotation block that is not a rotation.
-    """
-    from relformer_ros.geometry import poses
-
-    pose = poses.check_rigid(world_from_cam, "world_from_cam", atol=ROTATION_TOL)
-    q_wxyz, t = poses.pose_to_quat_translation(pose)
-    q_wxyz = np.asarray(q_wxyz, dtype=np.float64)
-    return np.asarray(t, dtype=np.float64), np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])
 
 
 def pose_message(world_from_cam: Any, stamp_ns: int, frame_id: str) -> Any:

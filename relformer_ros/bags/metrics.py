@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 
 from relformer_ros.bags.trajectory import Trajectory
-from relformer_ros.evaluation.metrics import pose_errors, threshold_key
+from relformer_ros.evaluation.metrics import threshold_key
+from relformer_ros.geometry.errors import pose_errors
 
 DEFAULT_THRESHOLDS = ((0.05, 5.0), (0.25, 10.0), (0.5, 15.0))
 """(metres, degrees) pairs reported as the share of ground-truth frames localized within both."""

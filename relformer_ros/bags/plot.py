@@ -8,7 +8,7 @@ import numpy as np
 
 from relformer_ros.bags.metrics import Matches
 from relformer_ros.bags.trajectory import Trajectory
-from relformer_ros.evaluation.metrics import pose_errors
+from relformer_ros.geometry.errors import pose_errors
 
 PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 """Horizontal plane per world convention: ``xy`` for a z-up ``map`` (REP 103, the default),

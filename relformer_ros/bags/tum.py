@@ -12,15 +12,15 @@ import pathlib
 import numpy as np
 
 from relformer_ros.atomic import atomic_write_text
-from relformer_ros.bags import messages
 from relformer_ros.bags.trajectory import Trajectory
+from relformer_ros.data import message_edge
 
 HEADER = "# timestamp tx ty tz qx qy qz qw"
 
 
 def format_stamp(stamp_ns: int) -> str:
     """``sec.nnnnnnnnn`` of an int nanosecond stamp."""
-    sec, nanosec = divmod(int(stamp_ns), messages.NS_PER_S)
+    sec, nanosec = divmod(int(stamp_ns), message_edge.NS_PER_S)
     return f"{sec}.{nanosec:09d}"
 
 
@@ -31,7 +31,7 @@ def parse_stamp(text: str) -> int:
     whole, _, frac = text.removeprefix("-").partition(".")
     if not whole.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
         return round(float(text) * 1e9)
-    ns = int(whole) * messages.NS_PER_S + int(frac.ljust(9, "0") or 0)
+    ns = int(whole) * message_edge.NS_PER_S + int(frac.ljust(9, "0") or 0)
     return -ns if negative else ns
 
 
@@ -41,7 +41,7 @@ def write_tum(trajectory: Trajectory, path: str | pathlib.Path) -> pathlib.Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = [HEADER]
     for stamp, pose in zip(trajectory.stamps_ns, trajectory.world_from_cam, strict=True):
-        t, q = messages.pose_to_xyzw(pose)
+        t, q = message_edge.pose_to_xyzw(pose)
         values = " ".join(f"{v:.9f}" for v in (*t, *q))
         lines.append(f"{format_stamp(int(stamp))} {values}")
     atomic_write_text(path, "\n".join(lines) + "\n")
@@ -66,7 +66,7 @@ def read_tum(path: str | pathlib.Path, frame_id: str = "map") -> Trajectory:
                 raise ValueError(f"expected 8 values, got {len(fields)}")
             stamp = parse_stamp(fields[0])
             values = np.array([float(v) for v in fields[1:]])
-            poses.append(messages.pose_from_xyzw(values[:3], values[3:]))
+            poses.append(message_edge.pose_from_xyzw(values[:3], values[3:]))
         except ValueError as exc:
             raise ValueError(f"{path}:{number}: {exc}") from exc
         stamps.append(stamp)

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs, scene_bank
-from relformer_ros.evaluation.metrics import pose_errors
+from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.calibration import (
     CALIBRATION_KEY,

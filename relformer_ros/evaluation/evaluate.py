@@ -22,9 +22,10 @@ from relformer_ros.atomic import atomic_write_text
 from relformer_ros.config import to_dict
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
-from relformer_ros.evaluation.metrics import ErrorSummary, pose_errors, summarize
+from relformer_ros.evaluation.metrics import ErrorSummary, summarize
 from relformer_ros.evaluation.plots import plot_error_cdfs, plot_trajectories
 from relformer_ros.evaluation.report import median_table, results_to_json, threshold_table
+from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose
 from relformer_ros.model.calibration import TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint

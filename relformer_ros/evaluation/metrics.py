@@ -7,8 +7,6 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from relformer_ros.geometry.errors import position_error, rotation_error_deg
-
 PAPER_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 """(metres, degrees) pairs: the share of queries within both is reported for each."""
 
@@ -16,24 +14,6 @@ PAPER_THRESHOLDS: tuple[tuple[float, float], ...] = ((0.25, 2.0), (0.5, 5.0), (5
 def threshold_key(metres: float, degrees: float) -> str:
     """Stable name of a threshold pair, e.g. ``0.25m_2deg``."""
     return f"{metres:g}m_{degrees:g}deg"
-
-
-def pose_errors(world_from_est: np.ndarray, world_from_gt: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Position (m) and rotation (deg) errors of estimated camera poses.
-
-    Args:
-        world_from_est: (N, 4, 4) estimated camera-to-world poses.
-        world_from_gt: (N, 4, 4) ground-truth camera-to-world poses.
-    Returns:
-        (position_error (N,), rotation_error (N,)).
-    """
-    est = np.asarray(world_from_est, dtype=np.float64)
-    gt = np.asarray(world_from_gt, dtype=np.float64)
-    if est.shape != gt.shape or est.shape[-2:] != (4, 4):
-        raise ValueError(f"expected two (N, 4, 4) pose arrays, got {est.shape} and {gt.shape}")
-    pos = position_error(est[..., :3, 3], gt[..., :3, 3])
-    rot = rotation_error_deg(est[..., :3, :3], gt[..., :3, :3])
-    return np.asarray(pos), np.asarray(rot)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from relformer_ros.geometry import _errors_np as _on_numpy
@@ -52,3 +53,21 @@ def translation_direction_error_deg(t_est: Array, t_gt: Array) -> Array:
     angle = torch.atan2(cross, (t_est * t_gt).sum(-1)) * _DEG_PER_RAD
     degenerate = (t_est == 0).all(-1) | (t_gt == 0).all(-1)
     return torch.where(degenerate, torch.full_like(angle, math.nan), angle)
+
+
+def pose_errors(world_from_est: np.ndarray, world_from_gt: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Position (m) and rotation (deg) errors of estimated camera poses.
+
+    Args:
+        world_from_est: (N, 4, 4) estimated camera-to-world poses.
+        world_from_gt: (N, 4, 4) ground-truth camera-to-world poses.
+    Returns:
+        (position_error (N,), rotation_error (N,)).
+    """
+    est = np.asarray(world_from_est, dtype=np.float64)
+    gt = np.asarray(world_from_gt, dtype=np.float64)
+    if est.shape != gt.shape or est.shape[-2:] != (4, 4):
+        raise ValueError(f"expected two (N, 4, 4) pose arrays, got {est.shape} and {gt.shape}")
+    pos = position_error(est[..., :3, 3], gt[..., :3, 3])
+    rot = rotation_error_deg(est[..., :3, :3], gt[..., :3, :3])
+    return np.asarray(pos), np.asarray(rot)

@@ -17,7 +17,7 @@ import torch
 from relformer_ros.data.intrinsics import SEVEN_SCENES_FOCAL, Intrinsics
 from relformer_ros.data.transforms import build_transform
 from relformer_ros.model.config import ModelConfig
-from relformer_ros.training.feature_bank import transform_config
+from relformer_ros.model.input_transform import transform_config
 
 MIN_SIDE = 16
 MAX_SIDE = 8192

@@ -10,14 +10,14 @@ No node logic and no rclpy here, only message types. Conventions:
   bgra8, ``16UC1`` = mono16.
 * Poses are ``world_from_cam`` (camera-to-world, REP 103 optical camera frame). geometry_msgs
   quaternions are (x, y, z, w); the package's are (w, x, y, z). The reorder happens in
-  ``relformer_ros.bags.messages.pose_from_xyzw`` / ``pose_to_xyzw``, shared with the bag tools.
+  ``relformer_ros.data.message_edge.pose_from_xyzw`` / ``pose_to_xyzw``, shared with the bag tools.
   A quaternion within ``QUAT_NORM_TOL`` (1e-3) of unit norm is normalised; beyond, rejected.
 * Depth images (REP 118) come out as (H, W) float32 metres, 0 where there is no reading:
   ``16UC1`` in millimetres (0 = no reading), ``32FC1`` in metres (0, NaN, inf, negative = no
   reading).
 * ``CameraInfo`` K has pixel centres on integers; ``Intrinsics`` measures from the pixel corner:
-  the half-pixel shift is in ``relformer_ros.bags.camera``. A camera_info is refused unless its
-  principal point lies in the image and both fields of view are within ``FOV_RANGE_DEG``.
+  the half-pixel shift is in ``relformer_ros.data.message_edge``. A camera_info is refused unless
+  its principal point lies in the image and both fields of view are within ``FOV_RANGE_DEG``.
 * A pixel budget (``max_pixels``, the node's ``max_image_pixels``) is checked before any copy:
   from ``width`` x ``height`` of an ``Image``, from the PNG/JPEG header of a
   ``CompressedImage`` (``relformer_ros.data.compressed_header``) before it is decoded.
@@ -47,13 +47,17 @@ from geometry_msgs.msg import (
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_msgs.msg import Header
 
-from relformer_ros.bags import messages as bag_messages
-from relformer_ros.bags.camera import intrinsics_from_k, intrinsics_to_k
 from relformer_ros.data.compressed_header import ImageHeaderError, read_compressed_header
 from relformer_ros.data.image_io import depth_to_uint16_mm
 from relformer_ros.data.intrinsics import Intrinsics
-
-QUAT_NORM_TOL = bag_messages.QUAT_NORM_TOL
+from relformer_ros.data.message_edge import (
+    intrinsics_from_k,
+    intrinsics_to_k,
+    join_ns,
+    pose_from_xyzw,
+    pose_to_xyzw,
+    split_ns,
+)
 
 ALIASES = {"8UC1": "mono8", "8UC3": "bgr8", "8UC4": "bgra8", "16UC1": "mono16"}
 """OpenCV-style encodings accepted as their sensor_msgs equivalents."""
@@ -81,7 +85,7 @@ class ConversionError(ValueError):
 def time_to_ns(stamp: Time) -> int:
     """Int nanoseconds of a ``builtin_interfaces/Time`` (before the epoch is refused)."""
     try:
-        ns = bag_messages.join_ns(stamp.sec, stamp.nanosec)
+        ns = join_ns(stamp.sec, stamp.nanosec)
     except ValueError as exc:
         raise ConversionError(f"bad stamp: {exc}") from exc
     if ns < 0:
@@ -92,7 +96,7 @@ def time_to_ns(stamp: Time) -> int:
 def ns_to_time(stamp_ns: int) -> Time:
     """A ``builtin_interfaces/Time`` of int nanoseconds."""
     try:
-        sec, nanosec = bag_messages.split_ns(stamp_ns)
+        sec, nanosec = split_ns(stamp_ns)
     except ValueError as exc:
         raise ConversionError(f"bad stamp: {exc}") from exc
     return Time(sec=sec, nanosec=nanosec)
@@ -456,7 +460,7 @@ def pose_to_matrix(pose: Pose, max_coordinate_m: float | None = None) -> np.ndar
     a position coordinate beyond ``max_coordinate_m`` (absolute, metres) is refused."""
     p, o = pose.position, pose.orientation
     try:
-        matrix = bag_messages.pose_from_xyzw((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
+        matrix = pose_from_xyzw((p.x, p.y, p.z), (o.x, o.y, o.z, o.w))
     except ValueError as exc:
         raise ConversionError(str(exc)) from exc
     if max_coordinate_m is not None:
@@ -494,7 +498,7 @@ def pose_stamped_to_matrix(
 def matrix_to_pose(world_from_cam: Any) -> Pose:
     """A ``geometry_msgs/Pose`` of a (4, 4) pose (quaternion with w >= 0)."""
     try:
-        t, q = bag_messages.pose_to_xyzw(world_from_cam)
+        t, q = pose_to_xyzw(world_from_cam)
     except ValueError as exc:
         raise ConversionError(str(exc)) from exc
     return Pose(
@@ -540,7 +544,7 @@ def transform_to_matrix(msg: TransformStamped) -> np.ndarray:
     pose: finite, a non-zero quaternion)."""
     t, q = msg.transform.translation, msg.transform.rotation
     try:
-        return bag_messages.pose_from_xyzw((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+        return pose_from_xyzw((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
     except ValueError as exc:
         raise ConversionError(
             f"transform {msg.header.frame_id!r} -> {msg.child_frame_id!r}: {exc}"

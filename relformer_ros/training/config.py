@@ -118,7 +118,7 @@ class TrainConfig:
     precompute_features: bool = True
     feature_copies: int = 2
     view_rotation: ViewRotationConfig = ViewRotationConfig()
-    crop_shift: int | None = 0  # = feature_bank.DEFAULT_CROP_SHIFT (not in the cache key)
+    crop_shift: int | None = 0  # = input_transform.DEFAULT_CROP_SHIFT (not in the cache key)
     feature_dtype: Literal["float16", "float32"] = "float16"
     feature_cache_dir: str | None = None
     num_workers: int = 0

@@ -28,10 +28,11 @@ from relformer_ros.config import to_dict
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.data.transforms import TransformConfig, build_transform
+from relformer_ros.data.transforms import build_transform
 from relformer_ros.data.view_rotation import ViewRotationConfig, rotate_view, sample_view_rotation
 from relformer_ros.model.calibration import TranslationShrink
 from relformer_ros.model.config import BranchConfig, ModelConfig
+from relformer_ros.model.input_transform import DEFAULT_CROP_SHIFT, transform_config
 from relformer_ros.model.relformer import Features, Relformer
 from relformer_ros.model.symmetric import combine_directions
 
@@ -41,30 +42,6 @@ logger = logging.getLogger(__name__)
 # and pose too (a dataset re-rendered in place must not reuse the old features)
 BANK_VERSION = 4
 _BANK_TENSORS = ("trans", "rot", "global_desc", "match", "view_rotations")
-DEFAULT_CROP_SHIFT = 0
-"""Train-time crop offset of the bank's copies, px: centred (``TrainConfig.crop_shift``)."""
-
-
-def transform_config(
-    cfg: ModelConfig, jitter: float = 0.5, max_shift: int | None = DEFAULT_CROP_SHIFT
-) -> TransformConfig:
-    """The paper's transform scaled to the model's input: resize to 256/224 of the crop.
-
-    Train-time views keep the centred crop by default (``max_shift`` 0): an independent random
-    crop of each pair image is a rotation the target does not contain (see data/transforms.py).
-    ``max_shift=None`` is the paper's random crop (anywhere in the resized image).
-    """
-    crop = cfg.input_size[0]
-    return TransformConfig(
-        resize=round(crop * 256 / 224),
-        crop=crop,
-        brightness=jitter,
-        contrast=jitter,
-        saturation=jitter,
-        max_shift=max_shift,
-        mean=cfg.normalization_mean,
-        std=cfg.normalization_std,
-    )
 
 
 @dataclasses.dataclass

@@ -37,7 +37,7 @@ from relformer_ros.atomic import atomic_torch_save, atomic_write_text
 from relformer_ros.config import to_dict
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
-from relformer_ros.evaluation.metrics import pose_errors
+from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from relformer_ros.model.config import ModelConfig

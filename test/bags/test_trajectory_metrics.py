@@ -18,6 +18,7 @@ from relformer_ros.bags.trajectory import (
 )
 from relformer_ros.bags.tum import read_tum, write_tum
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
+from relformer_ros.data import message_edge
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry import poses, rotations
 from relformer_ros.tools import bag as bag_cli
@@ -271,9 +272,9 @@ def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, ca
 def test_quaternion_helpers_reorder_at_the_bag_edge():
     q_wxyz = np.array([0.5, 0.5, -0.5, 0.5])
     T = poses.make_pose(rotations.quat_to_matrix(q_wxyz), np.zeros(3))
-    _, q_xyzw = messages.pose_to_xyzw(T)
+    _, q_xyzw = message_edge.pose_to_xyzw(T)
     np.testing.assert_allclose(q_xyzw, [0.5, -0.5, 0.5, 0.5], atol=1e-12)
-    np.testing.assert_allclose(messages.pose_from_xyzw(np.zeros(3), q_xyzw), T, atol=1e-12)
+    np.testing.assert_allclose(message_edge.pose_from_xyzw(np.zeros(3), q_xyzw), T, atol=1e-12)
 
 
 def _covariance_bag(path, trajectory, sigma_m: float, shift: float):

@@ -8,12 +8,12 @@ import pytest
 from relformer_ros.evaluation.metrics import (
     PAPER_THRESHOLDS,
     average_of_medians,
-    pose_errors,
     summarize,
     threshold_key,
 )
 from relformer_ros.evaluation.plots import horizontal_axes, plot_error_cdfs, plot_trajectories
 from relformer_ros.evaluation.report import median_table, results_to_json, threshold_table
+from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.geometry.poses import make_pose
 from relformer_ros.geometry.rotations import axis_angle_to_matrix
 

@@ -18,7 +18,7 @@ from relformer_ros.evaluation.evaluate import (
     report_rows,
     trajectory_methods,
 )
-from relformer_ros.evaluation.metrics import pose_errors
+from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.tools.evaluate import main as eval_main
 from relformer_ros.training.config import DatasetConfig, train_config_from_dict
 from relformer_ros.training.trainer import train

@@ -11,6 +11,7 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.message_edge import QUAT_NORM_TOL
 from relformer_ros.geometry import poses, rotations
 from relformer_ros.ros import conversions as cv
 
@@ -283,7 +284,7 @@ def _pose_msg(x=0.0, qw=1.0, qx=0.0, frame="map"):
 
 
 def test_near_unit_quaternion_is_normalised_within_tolerance():
-    T, _, _ = cv.pose_stamped_to_matrix(_pose_msg(qw=1.0 + 0.5 * cv.QUAT_NORM_TOL))
+    T, _, _ = cv.pose_stamped_to_matrix(_pose_msg(qw=1.0 + 0.5 * QUAT_NORM_TOL))
     np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-12)
 
 
@@ -292,7 +293,7 @@ def test_near_unit_quaternion_is_normalised_within_tolerance():
     [
         ({"qw": 2.0}, r"not a unit quaternion.*norm 2 \(tolerance 0.001\)"),
         ({"qw": 0.0}, "not a unit quaternion"),
-        ({"qw": 1.0 + 2 * cv.QUAT_NORM_TOL}, "not a unit quaternion"),
+        ({"qw": 1.0 + 2 * QUAT_NORM_TOL}, "not a unit quaternion"),
         ({"qw": float("nan")}, "orientation is not finite"),
         ({"x": float("inf")}, "position is not finite"),
         ({"frame": "odom"}, "PoseStamped is in frame 'odom', expected 'map'"),

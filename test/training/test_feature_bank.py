@@ -164,7 +164,7 @@ def test_the_default_crop_keeps_the_keys_of_existing_caches(name):
 
 
 def test_a_crop_shift_other_than_the_default_gets_its_own_cache():
-    from relformer_ros.training.feature_bank import DEFAULT_CROP_SHIFT
+    from relformer_ros.model.input_transform import DEFAULT_CROP_SHIFT
 
     default = {f.name: f.default for f in dataclasses.fields(TrainConfig)}["crop_shift"]
     assert DEFAULT_CROP_SHIFT == 0 and default == DEFAULT_CROP_SHIFT
@@ -178,8 +178,9 @@ def test_a_crop_shift_other_than_the_default_gets_its_own_cache():
 
 
 def test_crop_shift_reaches_the_train_time_views(tiny_scenes_root):
+    from relformer_ros.model.input_transform import transform_config
     from relformer_ros.model.relformer import build_model
-    from relformer_ros.training.feature_bank import compute_bank, transform_config
+    from relformer_ros.training.feature_bank import compute_bank
 
     assert transform_config(preset("tiny")).max_shift == 0
     assert transform_config(preset("tiny"), max_shift=None).max_shift is None
