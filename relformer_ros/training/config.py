@@ -68,9 +68,11 @@ class OptimConfig:
 class TrainConfig:
     """One training run.
 
-    precompute_features: run the frozen backbone once per image (``feature_copies`` augmented
-        views each, the first the plain test-time view) and train the branches on the stored
-        maps; requires ``model.backbone.freeze``. Makes CPU training practical.
+    The frozen backbone runs once per image (``feature_copies`` augmented views each, the first
+    the plain test-time view) and the branches train on the stored maps, which makes CPU
+    training practical; so ``model.backbone.freeze`` must be true (end-to-end training of the
+    backbone is not implemented).
+
     extra_train_data: more training datasets after ``train_data``, each mined with its own
         ``mining`` (pairs never join two datasets); an epoch draws its queries from all of them
         alike. Each has its own feature cache file, so a mix reuses the caches of its parts.
@@ -115,7 +117,6 @@ class TrainConfig:
     val_every_epochs: int = 1
     seed: int = 0
     output_dir: str = "runs/train"
-    precompute_features: bool = True
     feature_copies: int = 2
     view_rotation: ViewRotationConfig = ViewRotationConfig()
     crop_shift: int | None = 0  # = input_transform.DEFAULT_CROP_SHIFT (not in the cache key)
@@ -130,8 +131,11 @@ class TrainConfig:
     threads: int = 0  # torch intra-op threads on CPU; 0 keeps torch's default
 
     def __post_init__(self) -> None:
-        if self.precompute_features and not self.model.backbone.freeze:
-            raise ConfigError("precompute_features needs model.backbone.freeze: true")
+        if not self.model.backbone.freeze:
+            raise ConfigError(
+                "model.backbone.freeze must be true: the branches train on precomputed backbone "
+                "features (end-to-end training is not implemented)"
+            )
         if self.feature_copies < 1:
             raise ConfigError(f"feature_copies must be >= 1, got {self.feature_copies}")
         if self.crop_shift is not None and self.crop_shift < 0:

@@ -20,7 +20,6 @@ import csv
 import dataclasses
 import json
 import logging
-import math
 import os
 import pathlib
 import time
@@ -33,20 +32,20 @@ import yaml
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from relformer_ros.atomic import atomic_torch_save, atomic_write_text
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.config import to_dict
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
 from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.checkpoint import load_checkpoint, save_checkpoint
-from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.inference import BF16_FLAGS, cpu_bf16_flags
 from relformer_ros.model.losses import build_loss
 from relformer_ros.model.relformer import Features, Relformer, build_model
 from relformer_ros.training.config import TrainConfig
 from relformer_ros.training.feature_bank import FeatureBank, cached_bank, predict_on_bank
 from relformer_ros.training.frames import load_frames
+from relformer_ros.training.train_state import RunPaths, TrainState, finished_run
 
 logger = logging.getLogger(__name__)
 
@@ -225,13 +224,72 @@ def bf16_autocast(precision: str, device: torch.device) -> bool:
     return True
 
 
+@dataclasses.dataclass(frozen=True)
+class TrainingData:
+    """The training bank and its pair pools: ``neighbours[i]`` are the bank images query ``i``
+    pairs with; ``queries`` those with a pool; ``view_poses`` every (image, copy) pose."""
+
+    bank: FeatureBank
+    neighbours: list[np.ndarray]
+    queries: np.ndarray
+    view_poses: Tensor
+
+
+@dataclasses.dataclass(frozen=True)
+class ValidationData:
+    bank: FeatureBank
+    pairs: PairSet
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> TrainResult:
     """Run (or resume) the training job ``cfg``; see the module docstring for its outputs."""
-    if not cfg.precompute_features:
-        raise NotImplementedError(
-            "end-to-end training (precompute_features: false) is not implemented yet; "
-            "set model.backbone.freeze and precompute_features"
-        )
+    rank, world, device = _setup(cfg)
+    paths, is_main = RunPaths(pathlib.Path(cfg.output_dir)), rank == 0
+    if is_main:
+        paths.out.mkdir(parents=True, exist_ok=True)
+    if resume:  # nothing left to train: no features to compute either
+        done = finished_run(paths, cfg.model, cfg.epochs)
+        if done is not None:
+            logger.info("%s already trained %d epochs (step %d): nothing to do",
+                        paths.out, cfg.epochs, done[0])  # fmt: skip
+            return TrainResult(paths.out, paths.last, paths.best, done[0], len(done[1]), done[1])
+
+    torch.manual_seed(cfg.seed)
+    model = _initial_model(cfg, resume).to(device)
+    loss_fn = build_loss(cfg.loss, cfg.model.rotation_repr).to(device)
+    cache = pathlib.Path(cfg.feature_cache_dir) if cfg.feature_cache_dir else paths.out / "cache"
+    data = training_data(cfg, model, cache, device, progress)
+    val = validation_data(cfg, model, cache, device, progress) if is_main else None
+    state = TrainState.new(model, loss_fn, cfg.optim)
+    if resume:
+        state.restore(paths)
+    if is_main:  # after the resume checks: a refused resume leaves the run's config as it was
+        atomic_write_text(paths.out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    pair_module: nn.Module = _PairModule(model)
+    if world > 1:
+        ids = [device.index] if device.type == "cuda" else None
+        pair_module = nn.parallel.DistributedDataParallel(pair_module, device_ids=ids)
+    # a fresh run in a used folder must not report the previous run's best.pt as its own
+    best_written = resume and paths.best.is_file()
+    step_fn = _Step(state, pair_module, cfg, device)
+    with _TrainLog(paths.out / "train_log.csv", resume, enabled=is_main) as log:
+        for epoch in range(state.epoch, cfg.epochs):
+            bar = progress and is_main
+            record, stop = train_one_epoch(step_fn, data, epoch, (rank, world), log, bar)
+            state.epoch = epoch + 1
+            if is_main:
+                last = state.epoch == cfg.epochs or stop
+                best_written = end_epoch(state, record, cfg, val, device, paths, best_written, last)
+                log.flush()
+            if stop:
+                break
+    return TrainResult(
+        paths.out, paths.last, paths.best, state.step, len(state.history), state.history
+    )
+
+
+def _setup(cfg: TrainConfig) -> tuple[int, int, torch.device]:
+    """(rank, world size, device) of this process; torch's threads as configured."""
     rank, world = _dist()
     device = _device(cfg.device)
     if world > 1 and device.type == "cuda":
@@ -239,17 +297,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         torch.cuda.set_device(device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    out = pathlib.Path(cfg.output_dir)
-    is_main = rank == 0
-    if is_main:
-        out.mkdir(parents=True, exist_ok=True)
+    return rank, world, device
 
-    if resume:
-        finished = _finished_run(cfg, out)
-        if finished is not None:  # nothing left to train: no features to compute either
-            return finished
 
-    torch.manual_seed(cfg.seed)
+def _initial_model(cfg: TrainConfig, resume: bool) -> Relformer:
+    """The model to train: fresh, or with ``init_checkpoint``'s weights (not on resume, which
+    restores its own)."""
     model = build_model(cfg.model)
     if cfg.init_checkpoint and not resume:
         start, _, meta = load_checkpoint(cfg.init_checkpoint, expected=cfg.model)
@@ -257,252 +310,211 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
         logger.info(
             "weights from %s (fingerprint %s)", cfg.init_checkpoint, meta["fingerprint"][:12]
         )
-    model = model.to(device)
-    bf16 = bf16_autocast(cfg.precision, device)
-    loss_fn = build_loss(cfg.loss, cfg.model.rotation_repr).to(device)
-    frame = cfg.model.translation_frame
-    dtype = torch.float16 if cfg.feature_dtype == "float16" else torch.float32
+    return model
 
-    # Features: every rank needs the whole bank (concurrent cache saves are atomic renames).
-    cache = pathlib.Path(cfg.feature_cache_dir) if cfg.feature_cache_dir else out / "cache"
-    train_frames: list[PosedFrame] = []
+
+def _dtype(cfg: TrainConfig) -> torch.dtype:
+    return torch.float16 if cfg.feature_dtype == "float16" else torch.float32
+
+
+def training_data(
+    cfg: TrainConfig, model: Relformer, cache: pathlib.Path, device: torch.device, progress: bool
+) -> TrainingData:
+    """The features of every training dataset (cached) and their mined pair pools. Every rank
+    needs the whole bank (concurrent cache saves are atomic renames)."""
+    frames_all: list[PosedFrame] = []
     parts: list[FeatureBank] = []
     neighbours: list[np.ndarray] = []
     for i, data in enumerate((cfg.train_data, *cfg.extra_train_data)):
         where = "train_data" if i == 0 else f"extra_train_data[{i - 1}]"
         frames = load_frames(data)
-        bank = cached_bank(
-            cache,
-            model,
-            frames,
-            cfg.feature_copies,
-            cfg.seed,
-            dtype,
-            device,
-            "train features" if i == 0 else f"train features {i + 1}",
-            progress,
-            cfg.view_rotation,
-            crop_shift=cfg.crop_shift,
-        )
+        desc = "train features" if i == 0 else f"train features {i + 1}"
+        bank = cached_bank(cache, model, frames, cfg.feature_copies, cfg.seed, _dtype(cfg),
+                           device, desc, progress, cfg.view_rotation,
+                           crop_shift=cfg.crop_shift)  # fmt: skip
         pool = mine_pairs(frames, bank.descriptors(), cfg=data.mining)
         if len(pool.query_indices) == 0:
             raise ValueError(f"pair mining found no training pairs: loosen {where}.mining bounds")
-        offset = len(train_frames)  # this part's images follow the previous parts' in the bank
+        offset = len(frames_all)  # this part's images follow the previous parts' in the bank
         neighbours += [n + offset for n in pool.neighbours]
-        train_frames += frames
+        frames_all += frames
         parts.append(bank)
     bank = FeatureBank.cat(parts) if len(parts) > 1 else parts[0]
     queries = np.array([i for i, n in enumerate(neighbours) if len(n)], dtype=np.int64)
     logger.info("%d training queries with a pool (mean pool %.1f)", len(queries),
                 np.mean([len(neighbours[q]) for q in queries]))  # fmt: skip
-
-    val_bank: FeatureBank | None = None
-    val_pairs: PairSet | None = None
-    if cfg.val_data is not None and is_main:
-        val_frames = load_frames(cfg.val_data)
-        val_bank = cached_bank(
-            cache, model, val_frames, 1, cfg.seed, dtype, device, "val features", progress
-        )
-        val_pairs = validation_pairs(
-            val_frames, val_bank, cfg.val_pairs, cfg.seed, frame, cfg.val_overlap
-        )
-
-    params = [p for p in model.parameters() if p.requires_grad]
-    params += [p for p in loss_fn.parameters() if p.requires_grad]
-    o = cfg.optim
-    opt = torch.optim.Adam(params, lr=o.lr, betas=o.betas, eps=o.eps, weight_decay=o.weight_decay)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=o.step_epochs, gamma=o.gamma)
-    pair_module: nn.Module = _PairModule(model)
-    if world > 1:
-        ids = [device.index] if device.type == "cuda" else None
-        pair_module = nn.parallel.DistributedDataParallel(pair_module, device_ids=ids)
-
-    start_epoch, step, best = 0, 0, math.inf
-    history: list[dict[str, Any]] = []
-    last_path, best_path, state_path = out / "last.pt", out / "best.pt", out / "last.state.pt"
-    if resume:
-        start_epoch, step, best, history = _resume(
-            model, loss_fn, opt, sched, last_path, state_path
-        )
-        logger.info("resumed from %s at epoch %d, step %d", last_path, start_epoch, step)
-    if is_main:  # after the resume checks: a refused resume leaves the run's config as it was
-        atomic_write_text(out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    # a fresh run in a used folder must not report the previous run's best.pt as its own
-    best_written = resume and best_path.is_file()
-
-    log_file = None
-    writer = None
-    if is_main:
-        new_log = not (resume and (out / "train_log.csv").is_file())
-        log_file = (out / "train_log.csv").open("w" if new_log else "a", newline="")
-        writer = csv.writer(log_file)
-        if new_log:
-            writer.writerow(["step", "epoch", "lr", "loss", "loss_t", "loss_rot", "s_x", "s_q"])
-
     # every view's pose: a turned copy (cfg.view_rotation) is a camera turned about its centre
-    view_poses = bank.view_poses(
-        torch.as_tensor(np.stack([f.world_from_cam for f in train_frames]))
+    poses = torch.as_tensor(np.stack([f.world_from_cam for f in frames_all]))
+    return TrainingData(bank, neighbours, queries, bank.view_poses(poses))
+
+
+def validation_data(
+    cfg: TrainConfig, model: Relformer, cache: pathlib.Path, device: torch.device, progress: bool
+) -> ValidationData | None:
+    """The validation features and fixed pairs (None without ``val_data``)."""
+    if cfg.val_data is None:
+        return None
+    frames = load_frames(cfg.val_data)
+    bank = cached_bank(
+        cache, model, frames, 1, cfg.seed, _dtype(cfg), device, "val features", progress
     )
-    stop = False
-    try:
-        for epoch in range(start_epoch, cfg.epochs):
-            rng = np.random.default_rng([cfg.seed, epoch])
-            q, r, cq, cr = _epoch_pairs(neighbours, queries, cfg.pairs_per_epoch, bank.copies, rng)
-            q, r, cq, cr = (a[rank::world] for a in (q, r, cq, cr))
-            R_rel, t_rel = relative_pose(view_poses[r, cr], view_poses[q, cq], frame=frame)
-            R_rel, t_rel = R_rel.float(), t_rel.float()
-            model.train()
-            bs = o.batch_size
-            n_batches = len(q) // bs
-            sums, done, dir_sum = np.zeros(3), 0, 0.0
-            bar = tqdm(
-                range(n_batches),
-                desc=f"epoch {epoch + 1}/{cfg.epochs}",
-                disable=not (progress and is_main),
-                leave=False,
-            )
-            for b in bar:
-                sl = slice(b * bs, (b + 1) * bs)
-                qi, ri = torch.as_tensor(q[sl]), torch.as_tensor(r[sl])
-                qf = bank.gather(qi, torch.as_tensor(cq[sl]), device)
-                rf = bank.gather(ri, torch.as_tensor(cr[sl]), device)
-                with torch.autocast(device.type, torch.bfloat16, enabled=bf16):
-                    pred = pair_module(qf, rf)
-                pred = {k: v.float() for k, v in pred.items()}
-                losses = loss_fn(pred, t_rel[sl].to(device), R_rel[sl].to(device))
-                opt.zero_grad(set_to_none=True)
-                losses["loss"].backward()
-                if o.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(params, o.grad_clip)
-                bases = sched.get_last_lr()
-                warm = warmup_factor(step, o.warmup_steps)
-                for group, base in zip(opt.param_groups, bases, strict=True):
-                    group["lr"] = base * warm
-                opt.step()
-                for group, base in zip(opt.param_groups, bases, strict=True):
-                    group["lr"] = base  # the epoch schedule never sees the warm-up factor
-                step += 1
-                vals = [float(losses[k].detach()) for k in ("loss", "loss_t", "loss_rot")]
-                sums += vals
-                dir_sum += float(losses["loss_dir"])
-                done += 1
-                if writer is not None and step % LOG_EVERY == 0:
-                    lr = bases[0] * warm
-                    s_x, s_q = float(losses["s_x"]), float(losses["s_q"])
-                    row = [step, epoch, lr, *(f"{v:.6g}" for v in vals), f"{s_x:.4f}", f"{s_q:.4f}"]
-                    writer.writerow(row)
-                    bar.set_postfix(loss=f"{vals[0]:.3f}", t=f"{vals[1]:.3f}", rot=f"{vals[2]:.3f}")
-                if cfg.max_steps and step >= cfg.max_steps:
-                    stop = True
-                    break
-            sched.step()
-            record: dict[str, Any] = {
-                "epoch": epoch + 1,
-                "step": step,
-                "lr": opt.param_groups[0]["lr"],
-                "train_loss": float(sums[0] / max(done, 1)),
-                "train_loss_t": float(sums[1] / max(done, 1)),
-                "train_loss_rot": float(sums[2] / max(done, 1)),
-                "train_loss_dir": dir_sum / max(done, 1),  # 1 - cos of the Δx directions
-                "s_x": float(loss_fn.s_x.detach()),
-                "s_q": float(loss_fn.s_q.detach()),
-                "time": time.time(),
-            }
-            last_epoch = epoch + 1 == cfg.epochs or stop
-            if is_main:
-                if val_pairs is not None and (
-                    (epoch + 1) % cfg.val_every_epochs == 0 or last_epoch
-                ):
-                    record.update(
-                        evaluate_pairs(model, val_bank, val_pairs, device, cfg.val_symmetric)
-                    )
-                    score = _score(record)
-                    record["val_score"] = score
-                    if score < best:
-                        best = score
-                        save_checkpoint(best_path, model, extra=_extra(cfg, record))
-                        best_written = True
-                history.append(record)
-                logger.info(
-                    "epoch %d: %s",
-                    epoch + 1,
-                    {k: round(v, 4) if isinstance(v, float) else v for k, v in record.items()},
-                )
-                fp = save_checkpoint(last_path, model, extra=_extra(cfg, record))
-                every = cfg.checkpoint_every_epochs
-                if every > 0 and (epoch + 1) % every == 0:
-                    save_checkpoint(
-                        out / f"epoch-{epoch + 1:03d}.pt", model, extra=_extra(cfg, record)
-                    )
-                # the state carries its own weights: a crash between the two writes leaves a
-                # last.pt one epoch ahead of it, and the run resumes from the state's epoch
-                state = {
-                    "epoch": epoch + 1, "step": step, "best": best, "fingerprint": fp,
-                    "model": model.state_dict(), "optimizer": opt.state_dict(),
-                    "scheduler": sched.state_dict(),
-                    "loss": loss_fn.state_dict(), "torch_rng": torch.get_rng_state(),
-                    "history": json.dumps(history),
-                }  # fmt: skip
-                atomic_torch_save(state, state_path)
-                atomic_write_text(out / "history.json", json.dumps(history, indent=2))
-                if not best_written:
-                    save_checkpoint(best_path, model, extra=_extra(cfg, record))
-                    best_written = True
-                log_file.flush()
-            if stop:
-                break
-    finally:
-        if log_file is not None:
-            log_file.close()
-    return TrainResult(out, last_path, best_path, step, len(history), history)
+    frame = cfg.model.translation_frame
+    return ValidationData(
+        bank, validation_pairs(frames, bank, cfg.val_pairs, cfg.seed, frame, cfg.val_overlap)
+    )
+
+
+class _Step:
+    """One optimiser step on a batch of pairs (warm-up scaled learning rate, gradient clip)."""
+
+    def __init__(self, state: TrainState, pair_module: nn.Module, cfg: TrainConfig, device):
+        self.state, self.pair_module, self.cfg, self.device = state, pair_module, cfg, device
+        self.bf16 = bf16_autocast(cfg.precision, device)
+
+    def __call__(self, qf: Features, rf: Features, t_rel: Tensor, R_rel: Tensor):
+        """(losses, learning rate of this step)."""
+        s, o = self.state, self.cfg.optim
+        with torch.autocast(self.device.type, torch.bfloat16, enabled=self.bf16):
+            pred = self.pair_module(qf, rf)
+        pred = {k: v.float() for k, v in pred.items()}
+        losses = s.loss_fn(pred, t_rel.to(self.device), R_rel.to(self.device))
+        s.opt.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        if o.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(s.params, o.grad_clip)
+        bases = s.sched.get_last_lr()
+        warm = warmup_factor(s.step, o.warmup_steps)
+        for group, base in zip(s.opt.param_groups, bases, strict=True):
+            group["lr"] = base * warm
+        s.opt.step()
+        for group, base in zip(s.opt.param_groups, bases, strict=True):
+            group["lr"] = base  # the epoch schedule never sees the warm-up factor
+        s.step += 1
+        return losses, bases[0] * warm
+
+
+def train_one_epoch(
+    step: _Step,
+    data: TrainingData,
+    epoch: int,
+    rank_world: tuple[int, int],
+    log: _TrainLog,
+    progress: bool,
+) -> tuple[dict[str, Any], bool]:
+    """One epoch of pairs (this rank's share), then the schedule's step: (the epoch's record,
+    whether ``max_steps`` stopped it)."""
+    cfg, s, bank = step.cfg, step.state, data.bank
+    rank, world = rank_world
+    rng = np.random.default_rng([cfg.seed, epoch])
+    q, r, cq, cr = _epoch_pairs(data.neighbours, data.queries, cfg.pairs_per_epoch, bank.copies,
+                                rng)  # fmt: skip
+    q, r, cq, cr = (a[rank::world] for a in (q, r, cq, cr))
+    frame = cfg.model.translation_frame
+    R_rel, t_rel = relative_pose(data.view_poses[r, cr], data.view_poses[q, cq], frame=frame)
+    R_rel, t_rel = R_rel.float(), t_rel.float()
+    s.model.train()
+    bs = cfg.optim.batch_size
+    sums, done, dir_sum, stop = np.zeros(3), 0, 0.0, False
+    bar = tqdm(range(len(q) // bs), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
+               leave=False)  # fmt: skip
+    for b in bar:
+        sl = slice(b * bs, (b + 1) * bs)
+        qf = bank.gather(torch.as_tensor(q[sl]), torch.as_tensor(cq[sl]), step.device)
+        rf = bank.gather(torch.as_tensor(r[sl]), torch.as_tensor(cr[sl]), step.device)
+        losses, lr = step(qf, rf, t_rel[sl], R_rel[sl])
+        vals = [float(losses[k].detach()) for k in ("loss", "loss_t", "loss_rot")]
+        sums += vals
+        dir_sum += float(losses["loss_dir"])
+        done += 1
+        if s.step % LOG_EVERY == 0:
+            log.row(s.step, epoch, lr, vals, float(losses["s_x"]), float(losses["s_q"]))
+            bar.set_postfix(loss=f"{vals[0]:.3f}", t=f"{vals[1]:.3f}", rot=f"{vals[2]:.3f}")
+        if cfg.max_steps and s.step >= cfg.max_steps:
+            stop = True
+            break
+    s.sched.step()
+    n = max(done, 1)
+    record: dict[str, Any] = {
+        "epoch": epoch + 1,
+        "step": s.step,
+        "lr": s.opt.param_groups[0]["lr"],
+        "train_loss": float(sums[0] / n),
+        "train_loss_t": float(sums[1] / n),
+        "train_loss_rot": float(sums[2] / n),
+        "train_loss_dir": dir_sum / n,  # 1 - cos of the Δx directions
+        "s_x": float(s.loss_fn.s_x.detach()),
+        "s_q": float(s.loss_fn.s_q.detach()),
+        "time": time.time(),
+    }
+    return record, stop
+
+
+def end_epoch(
+    state: TrainState,
+    record: dict[str, Any],
+    cfg: TrainConfig,
+    val: ValidationData | None,
+    device: torch.device,
+    paths: RunPaths,
+    best_written: bool,
+    last: bool,
+) -> bool:
+    """Validate (when due), then write the epoch's checkpoints, state and history (rank 0);
+    returns whether ``best.pt`` is this run's."""
+    epoch, model = state.epoch, state.model
+    if val is not None and (epoch % cfg.val_every_epochs == 0 or last):
+        record.update(evaluate_pairs(model, val.bank, val.pairs, device, cfg.val_symmetric))
+        record["val_score"] = _score(record)
+        if record["val_score"] < state.best:
+            state.best = record["val_score"]
+            save_checkpoint(paths.best, model, extra=_extra(cfg, record))
+            best_written = True
+    state.history.append(record)
+    rounded = {k: round(v, 4) if isinstance(v, float) else v for k, v in record.items()}
+    logger.info("epoch %d: %s", epoch, rounded)
+    fingerprint = save_checkpoint(paths.last, model, extra=_extra(cfg, record))
+    every = cfg.checkpoint_every_epochs
+    if every > 0 and epoch % every == 0:
+        save_checkpoint(paths.epoch(epoch), model, extra=_extra(cfg, record))
+    # the state carries its own weights: a crash between the two writes leaves a last.pt one
+    # epoch ahead of it, and the run resumes from the state's epoch
+    state.save(paths.state, fingerprint)
+    atomic_write_text(paths.out / "history.json", json.dumps(state.history, indent=2))
+    if not best_written:
+        save_checkpoint(paths.best, model, extra=_extra(cfg, record))
+    return True
+
+
+class _TrainLog:
+    """``train_log.csv``: one row per logged step (appended to on resume; off on ranks > 0)."""
+
+    HEADER = ("step", "epoch", "lr", "loss", "loss_t", "loss_rot", "s_x", "s_q")
+
+    def __init__(self, path: pathlib.Path, resume: bool, enabled: bool) -> None:
+        self._file = None
+        if enabled:
+            new = not (resume and path.is_file())
+            self._file = path.open("w" if new else "a", newline="")
+            self._writer = csv.writer(self._file)
+            if new:
+                self._writer.writerow(self.HEADER)
+
+    def __enter__(self) -> _TrainLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._file is not None:
+            self._file.close()
+
+    def row(self, step: int, epoch: int, lr: float, vals, s_x: float, s_q: float) -> None:
+        if self._file is not None:
+            values = (f"{v:.6g}" for v in vals)
+            self._writer.writerow([step, epoch, lr, *values, f"{s_x:.4f}", f"{s_q:.4f}"])
+
+    def flush(self) -> None:
+        if self._file is not None:
+            self._file.flush()
 
 
 def _extra(cfg: TrainConfig, record: dict[str, Any]) -> dict[str, Any]:
     return {"train_config": json.dumps(to_dict(cfg)), "metrics": json.dumps(record)}
-
-
-def _finished_run(cfg: TrainConfig, out: pathlib.Path) -> TrainResult | None:
-    """The result of a run in ``out`` that already trained ``cfg.epochs`` epochs, else None."""
-    last_path, state_path = out / "last.pt", out / "last.state.pt"
-    if not (last_path.is_file() and state_path.is_file()):
-        return None  # _resume reports what is missing
-    state = torch.load(state_path, map_location="cpu", weights_only=True)
-    if int(state["epoch"]) < cfg.epochs:
-        return None
-    _checked_last(cfg.model, last_path, state_path, state)
-    history = json.loads(state["history"])
-    logger.info(
-        "%s already trained %d of %d epochs (step %d): nothing to do",
-        out, int(state["epoch"]), cfg.epochs, int(state["step"]),
-    )  # fmt: skip
-    return TrainResult(out, last_path, out / "best.pt", int(state["step"]), len(history), history)
-
-
-def _checked_last(
-    model_cfg: ModelConfig, last_path: pathlib.Path, state_path: pathlib.Path, state: dict
-) -> Relformer:
-    """``last.pt`` as a model, after checking that ``state`` (last.state.pt) belongs to it."""
-    saved, _, meta = load_checkpoint(last_path, expected=model_cfg)
-    if meta["fingerprint"] != state["fingerprint"]:
-        raise RuntimeError(
-            f"cannot resume: {state_path} belongs to another checkpoint than {last_path}"
-        )
-    return saved
-
-
-def _resume(model, loss_fn, opt, sched, last_path, state_path):
-    if not (last_path.is_file() and state_path.is_file()):
-        raise FileNotFoundError(f"cannot resume: {last_path} or {state_path} is missing")
-    state = torch.load(state_path, map_location="cpu", weights_only=True)
-    if "model" in state:
-        # its own weights (since 2026-12-17); last.pt only has to hold the same model config
-        load_checkpoint(last_path, expected=model.cfg)
-        model.load_state_dict(state["model"])
-    else:
-        saved = _checked_last(model.cfg, last_path, state_path, state)
-        model.load_state_dict(saved.state_dict())
-    opt.load_state_dict(state["optimizer"])
-    sched.load_state_dict(state["scheduler"])
-    loss_fn.load_state_dict(state["loss"])
-    torch.set_rng_state(state["torch_rng"])
-    return state["epoch"], state["step"], float(state["best"]), json.loads(state["history"])

@@ -126,6 +126,18 @@ def test_resuming_a_finished_run_does_nothing_not_even_features(tiny_scenes_root
     assert (out / "config.yaml").read_text() == config  # the refused resume kept the run's
 
 
+def test_a_state_without_its_own_weights_is_refused_and_left_as_it_was(tiny_scenes_root, tmp_path):
+    out = tmp_path / "old"
+    train(_cfg(tiny_scenes_root, out, epochs=1), progress=False)
+    state = torch.load(out / "last.state.pt", weights_only=True)
+    del state["model"]  # what versions before the state carried its weights wrote
+    torch.save(state, out / "last.state.pt")
+    before = {p.name: p.read_bytes() for p in out.glob("*.pt")}
+    with pytest.raises(RuntimeError, match="no weights of its own"):
+        train(_cfg(tiny_scenes_root, out, epochs=2), resume=True, progress=False)
+    assert {p.name: p.read_bytes() for p in out.glob("*.pt")} == before
+
+
 def test_resume_without_a_run_fails_clearly(tiny_scenes_root, tmp_path):
     with pytest.raises(FileNotFoundError, match="cannot resume"):
         train(_cfg(tiny_scenes_root, tmp_path / "none"), resume=True, progress=False)
