@@ -44,14 +44,18 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from relformer_ros.bags import layout
 from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segments
 from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
+from relformer_ros.bags.seven_scenes import ConvertOptions
+from relformer_ros.bags.synthetic import SyntheticBags, cached_synthetic_bags
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
 from relformer_ros.bags.uncertainty import UncertaintyMetrics
 from relformer_ros.data.synthetic.generate import RenderConfig
 from relformer_ros.fastdds_profile import PROFILE_VARS, large_images_env
+from relformer_ros.models import default_model_path
 from relformer_ros.ros.localizer_process import (
     ROS_GRAPH_KEYS,
     LocalizerProcess,
@@ -346,8 +350,6 @@ def send_camera_info(client: DemoClient, node: LocalizerProcess, mapping: Mappin
 def render_depth(render: RenderConfig, seed: int, mapping: MappingPass) -> list[Any]:
     """16UC1 depth images (rclpy) of the mapping frames: room ``seed`` rendered again at each
     frame's ground-truth pose with the bag's camera, stamped and framed like the image."""
-    from tqdm import tqdm
-
     from relformer_ros.data.synthetic.raycast import Renderer
     from relformer_ros.data.synthetic.scene import generate_scene
     from relformer_ros.ros import conversions
@@ -379,7 +381,6 @@ def add_anchors(
     """Send the mapping frames (with their ``depths``, if given) through add_anchor; the ids of
     the anchors added."""
     from relformer_interfaces.srv import AddAnchor
-    from tqdm import tqdm
 
     ids = []
     desc = "add_anchor" if depths is None else "add_anchor with depth"
@@ -414,7 +415,6 @@ def _save_anchors(client: DemoClient, path: pathlib.Path) -> None:
 def _replay_query(
     cfg: DemoConfig, query_bag: pathlib.Path, estimate_bag: pathlib.Path, frames: int, desc: str
 ):
-    from tqdm import tqdm
 
     from relformer_ros.ros.bag_player import PlayOptions, play_and_record
 
@@ -549,20 +549,58 @@ def _score_baseline(
 
 
 def run_demo(cfg: DemoConfig) -> DemoReport:
-    """Run the whole demo (module docstring); raises ``DemoError`` or ``NodeProcessError``."""
-    from tqdm import tqdm
+    """Run the whole demo (module docstring); raises ``DemoError`` or ``NodeProcessError``.
 
-    from relformer_ros.bags.seven_scenes import ConvertOptions
-    from relformer_ros.bags.synthetic import cached_synthetic_bags
-    from relformer_ros.models import default_model_path
-
+    The stages: render the room as bags -> start the node -> add the mapping pass's anchors ->
+    replay the query pass (and, with depth, again) -> stop the node with SIGINT -> score.
+    """
     seconds: dict[str, float] = {}
     t0 = time.monotonic()
     model_path = pathlib.Path(cfg.model_path or default_model_path()).resolve()
     if not model_path.is_file():
         raise DemoError(f"no model at {model_path} (the shipped one or --model)")
+    scene = render_scene_bags(cfg)
+    seconds["scene"] = time.monotonic() - t0
+    run = _RunFiles.fresh(pathlib.Path(cfg.out) / "run")
+    # the demo's own process publishes the images: it carries the large-images profile
+    env = large_images_env(private_ros_env(cfg.domain_id, log_dir=run.dir / "ros_log"))
+    with ros_graph(env):
+        node = _start_node(cfg, model_path, run, env)
+        anchor_ids, passes, exit_code = _drive_node(cfg, scene, run, node, seconds)
+    _check_node_result(node, exit_code, passes, scene.num_query, run.node_log)
+    t = time.monotonic()
+    evaluation, rows = _score_passes(cfg, model_path, scene, run, passes)
+    seconds["scoring"] = time.monotonic() - t
+    seconds["total"] = time.monotonic() - t0
+    return DemoReport(
+        config=cfg,
+        model_path=model_path,
+        mapping_bag=scene.bags.mapping,
+        query_bag=scene.bags.query,
+        reused_bags=scene.bags.reused,
+        num_anchors=len(anchor_ids),
+        num_query_frames=scene.num_query,
+        evaluation=evaluation,
+        rows=tuple(rows),
+        diagnostics=passes[0].diagnostics,
+        node_exit_code=exit_code,
+        node_log=run.node_log,
+        anchor_file=run.anchor_file,
+        seconds=seconds,
+    )
 
-    # 1. the room, as bags
+
+@dataclasses.dataclass(frozen=True)
+class _Scene:
+    """The room's bags and its query pass."""
+
+    bags: SyntheticBags
+    query_segments: list
+    num_query: int
+
+
+def render_scene_bags(cfg: DemoConfig) -> _Scene:
+    """1. The room as a mapping and a query bag (rendered once, then reused from the cache)."""
     if any(cfg.seed in seen for seen in SEEN_SEEDS):
         logger.warning("seed %d is a training/validation scene: the room is not unseen", cfg.seed)
     r = cfg.render
@@ -570,14 +608,9 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
     scene_dir = pathlib.Path(cfg.out) / f"scene-{cfg.seed}"
     logger.info(
         "scene: synthetic room %d, %dx%d, %d mapping + %d query sequence(s) of %d frames, in %s",
-        cfg.seed,
-        r.width,
-        r.height,
-        r.num_sequences - r.test_sequences,
-        r.test_sequences,
-        r.frames_per_sequence,
-        scene_dir,
-    )
+        cfg.seed, r.width, r.height, r.num_sequences - r.test_sequences, r.test_sequences,
+        r.frames_per_sequence, scene_dir,
+    )  # fmt: skip
     # stamps at the rate the trajectory was sampled, so the replay moves the camera at its speed
     options = ConvertOptions(rate_hz=r.trajectory.fps, progress=True)
     bar = tqdm(total=total, desc="render", unit="frame", delay=0.5)
@@ -591,112 +624,132 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
         bags = cached_synthetic_bags(r, cfg.seed, scene_dir, options, on_frame=rendered)
     finally:
         bar.close()
-    query_segments = [s for s in read_segments(bags.query) if s.role == "query"]
-    num_query = sum(s.count for s in query_segments)
-    seconds["scene"] = time.monotonic() - t0
+    segments = [s for s in read_segments(bags.query) if s.role == "query"]
+    return _Scene(bags, segments, sum(s.count for s in segments))
 
-    run_dir = pathlib.Path(cfg.out) / "run"
-    shutil.rmtree(run_dir, ignore_errors=True)
-    run_dir.mkdir(parents=True)
-    # the demo's own process publishes the images: it carries the large-images profile
-    env = large_images_env(private_ros_env(cfg.domain_id, log_dir=run_dir / "ros_log"))
-    anchor_file = run_dir / "anchors.pt"
-    estimate_bag = run_dir / "estimate_bag"
-    node_log = run_dir / "node.log"
 
-    with ros_graph(env):
-        # 2. the node
+@dataclasses.dataclass(frozen=True)
+class _RunFiles:
+    """What one run writes, under ``data_cache/demo/run/``."""
+
+    dir: pathlib.Path
+
+    @classmethod
+    def fresh(cls, path: pathlib.Path) -> _RunFiles:
+        shutil.rmtree(path, ignore_errors=True)
+        path.mkdir(parents=True)
+        return cls(path)
+
+    @property
+    def anchor_file(self) -> pathlib.Path:
+        return self.dir / "anchors.pt"
+
+    @property
+    def estimate_bag(self) -> pathlib.Path:
+        return self.dir / "estimate_bag"
+
+    @property
+    def node_log(self) -> pathlib.Path:
+        return self.dir / "node.log"
+
+
+def _start_node(cfg: DemoConfig, model_path: pathlib.Path, run: _RunFiles, env) -> LocalizerProcess:
+    """2. ``relformer_localizer`` as a process of its own, with the demo's parameters."""
+    params = {
+        "model_path": str(model_path),
+        "threads": cfg.threads,
+        "top_k": cfg.top_k,
+        "map_frame": layout.MAP_FRAME,
+        "camera_frame": layout.CAMERA_FRAME,
+        # replayed frames carry their recording's stamps, not the node clock's time
+        "max_image_age_s": 0.0,
+        "max_future_s": 0.0,
+        # save_anchors requests may name files of this folder only
+        "anchor_directory": str(run.dir),
+    }
+    remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
+    logger.info(
+        "starting relformer_localizer (ROS_DOMAIN_ID=%s, localhost only; log %s)",
+        env["ROS_DOMAIN_ID"],
+        run.node_log,
+    )
+    return LocalizerProcess(params, remaps, env, run.node_log)
+
+
+def _drive_node(cfg: DemoConfig, scene: _Scene, run: _RunFiles, node, seconds):
+    """Wait for the node, 3. add the anchors, 4. replay the query pass (5. with depth anchors
+    too), 6. stop the node with SIGINT: (anchor ids, passes, its exit code). The node is stopped
+    whatever fails."""
+    client = None
+    try:
         t = time.monotonic()
-        params = {
-            "model_path": str(model_path),
-            "threads": cfg.threads,
-            "top_k": cfg.top_k,
-            "map_frame": layout.MAP_FRAME,
-            "camera_frame": layout.CAMERA_FRAME,
-            # replayed frames carry their recording's stamps, not the node clock's time
-            "max_image_age_s": 0.0,
-            "max_future_s": 0.0,
-            # save_anchors requests may name files of this folder only
-            "anchor_directory": str(run_dir),
-        }
-        remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
-        logger.info(
-            "starting relformer_localizer (ROS_DOMAIN_ID=%s, localhost only; log %s)",
-            env["ROS_DOMAIN_ID"],
-            node_log,
+        client = DemoClient(layout.CAMERA_INFO_TOPIC)
+        node.wait_for(client.services_ready, cfg.start_timeout_s, "waiting for the node's services")
+        seconds["node start"] = time.monotonic() - t
+        logger.info("the node is up after %.1f s (pid %d)", seconds["node start"], node.pid)
+        t = time.monotonic()
+        mapping, anchor_ids = _mapping_anchors(cfg, scene, client, node, run)
+        seconds["anchors"] = time.monotonic() - t
+        t = time.monotonic()
+        first = _query_pass(
+            cfg, client, node, NODE_ROW, scene.bags.query, run.estimate_bag, scene.num_query, {}
         )
-        node = LocalizerProcess(params, remaps, env, node_log)
-        client = None
-        try:
-            client = DemoClient(layout.CAMERA_INFO_TOPIC)
-            node.wait_for(
-                client.services_ready, cfg.start_timeout_s, "waiting for the node's services"
-            )
-            seconds["node start"] = time.monotonic() - t
-            logger.info("the node is up after %.1f s (pid %d)", seconds["node start"], node.pid)
+        passes = [first]
+        seconds["replay"] = time.monotonic() - t
+        if cfg.depth_pass:
+            passes.append(_depth_pass(cfg, scene, client, node, run, mapping, first, seconds))
+    except BaseException:
+        if client is not None:
+            client.close()
+        with contextlib.suppress(NodeProcessError):
+            node.stop()
+        raise
+    client.close()
+    logger.info("stopping the node with SIGINT")
+    return anchor_ids, passes, node.stop()
 
-            # 3. anchors from the mapping pass
-            t = time.monotonic()
-            mapping = read_mapping_pass(bags.mapping, cfg.anchor_every)
-            if not mapping.frames:
-                raise DemoError(f"{bags.mapping}: no mapping frame with a ground-truth pose")
-            send_camera_info(client, node, mapping)
-            logger.info(
-                "adding %d anchors (1 in %d mapping frames) through add_anchor",
-                len(mapping.frames),
-                cfg.anchor_every,
-            )
-            anchor_ids = add_anchors(client, node, mapping)
-            _save_anchors(client, anchor_file)
-            seconds["anchors"] = time.monotonic() - t
 
-            # 4. the query pass
-            t = time.monotonic()
-            passes = [
-                _query_pass(
-                    cfg, client, node, NODE_ROW, bags.query, estimate_bag, num_query, before={}
-                )
-            ]
-            seconds["replay"] = time.monotonic() - t
+def _mapping_anchors(cfg, scene: _Scene, client, node, run: _RunFiles):
+    """3. Every ``anchor_every``-th mapping frame through ``add_anchor``, then saved: (the
+    mapping pass, the anchor ids)."""
+    mapping = read_mapping_pass(scene.bags.mapping, cfg.anchor_every)
+    if not mapping.frames:
+        raise DemoError(f"{scene.bags.mapping}: no mapping frame with a ground-truth pose")
+    send_camera_info(client, node, mapping)
+    logger.info(
+        "adding %d anchors (1 in %d mapping frames) through add_anchor",
+        len(mapping.frames),
+        cfg.anchor_every,
+    )
+    anchor_ids = add_anchors(client, node, mapping)
+    _save_anchors(client, run.anchor_file)
+    return mapping, anchor_ids
 
-            # 5. the same anchors with depth, the query pass again
-            if cfg.depth_pass:
-                t = time.monotonic()
-                logger.info(
-                    "depth pass: clear_anchors, then the %d anchors again with depth images "
-                    "(%s, rendered at their ground-truth poses)",
-                    len(mapping.frames),
-                    DEPTH_ENCODING,
-                )
-                depths = render_depth(r, cfg.seed, mapping)
-                _clear_anchors(client)
-                add_anchors(client, node, mapping, depths)
-                seconds["depth anchors"] = time.monotonic() - t
-                t = time.monotonic()
-                before = _counters(passes[0].diagnostics)
-                passes.append(
-                    _query_pass(
-                        cfg,
-                        client,
-                        node,
-                        DEPTH_ROW,
-                        bags.query,
-                        run_dir / "estimate_depth_bag",
-                        num_query,
-                        before,
-                    )
-                )
-                seconds["depth replay"] = time.monotonic() - t
-        except BaseException:
-            if client is not None:
-                client.close()
-            with contextlib.suppress(NodeProcessError):
-                node.stop()
-            raise
-        client.close()
-        # 6. SIGINT, as a user would stop it
-        logger.info("stopping the node with SIGINT")
-        exit_code = node.stop()
+
+def _depth_pass(cfg, scene: _Scene, client, node, run: _RunFiles, mapping, first, seconds):
+    """5. ``clear_anchors``, the same anchors with depth images, the query pass again."""
+    t = time.monotonic()
+    logger.info(
+        "depth pass: clear_anchors, then the %d anchors again with depth images "
+        "(%s, rendered at their ground-truth poses)",
+        len(mapping.frames),
+        DEPTH_ENCODING,
+    )
+    depths = render_depth(cfg.render, cfg.seed, mapping)
+    _clear_anchors(client)
+    add_anchors(client, node, mapping, depths)
+    seconds["depth anchors"] = time.monotonic() - t
+    t = time.monotonic()
+    bag = run.dir / "estimate_depth_bag"
+    before = _counters(first.diagnostics)
+    depth = _query_pass(cfg, client, node, DEPTH_ROW, scene.bags.query, bag, scene.num_query,
+                        before)  # fmt: skip
+    seconds["depth replay"] = time.monotonic() - t
+    return depth
+
+
+def _check_node_result(node, exit_code: int, passes, num_query: int, node_log) -> None:
+    """The node must have exited 0 after SIGINT and published poses in every pass."""
     if exit_code != 0:
         raise NodeProcessError(
             f"the node exited with code {exit_code} after SIGINT (expected 0); the end of its "
@@ -710,37 +763,23 @@ def run_demo(cfg: DemoConfig) -> DemoReport:
                 f"({node_log}):\n{node.log_tail()}"
             )
 
-    # 7. scores
-    t = time.monotonic()
+
+def _score_passes(cfg, model_path, scene: _Scene, run: _RunFiles, passes):
+    """7. Each pass's poses and the nearest-anchor baseline against ground truth: (the first
+    pass's evaluation, the table rows)."""
     logger.info("scoring the node's poses against ground truth")
-    ground_truth = only_segments(
-        read_trajectory(bags.query, layout.GROUND_TRUTH_TOPIC), query_segments, "query"
-    )
-    query_stamps = ground_truth.stamps_ns
-    evaluation, node_row = _score_pass(passes[0], run_dir, bags.query, query_stamps)
+    query = scene.bags.query
+    truth = read_trajectory(query, layout.GROUND_TRUTH_TOPIC)
+    ground_truth = only_segments(truth, scene.query_segments, "query")
+    stamps = ground_truth.stamps_ns
+    evaluation, node_row = _score_pass(passes[0], run.dir, query, stamps)
     rows = [node_row]
     if len(passes) > 1:
-        rows.append(_score_pass(passes[1], run_dir / "depth", bags.query, query_stamps)[1])
-    estimate = only_segments(read_trajectory(estimate_bag, POSE_TOPIC), query_segments, "query")
+        rows.append(_score_pass(passes[1], run.dir / "depth", query, stamps)[1])
+    estimate = read_trajectory(run.estimate_bag, POSE_TOPIC)
+    estimate = only_segments(estimate, scene.query_segments, "query")
     logger.info("nearest-anchor baseline: retrieval with the same model and the node's anchors")
     rows.append(
-        _score_baseline(cfg, model_path, anchor_file, bags.query, estimate, ground_truth, run_dir)
+        _score_baseline(cfg, model_path, run.anchor_file, query, estimate, ground_truth, run.dir)
     )
-    seconds["scoring"] = time.monotonic() - t
-    seconds["total"] = time.monotonic() - t0
-    return DemoReport(
-        config=cfg,
-        model_path=model_path,
-        mapping_bag=bags.mapping,
-        query_bag=bags.query,
-        reused_bags=bags.reused,
-        num_anchors=len(anchor_ids),
-        num_query_frames=num_query,
-        evaluation=evaluation,
-        rows=tuple(rows),
-        diagnostics=passes[0].diagnostics,
-        node_exit_code=exit_code,
-        node_log=node_log,
-        anchor_file=anchor_file,
-        seconds=seconds,
-    )
+    return evaluation, rows
