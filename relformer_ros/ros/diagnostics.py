@@ -302,6 +302,37 @@ def diagnostic_status(
     period learnt from them); when ``WARN_SHARE`` of the recent ones are missing the level is
     WARN and the message says so, naming the Fast DDS large-images profile for large frames.
     """
+    level, message = _level_and_message(
+        snap, image_topic, input_qos, qos_problem, lost_timeout_s, lost_error_s
+    )
+    node = {
+        "anchors": str(num_anchors),
+        "inference": inference,
+        "prior": prior,
+        "tf": tf,
+        "base_pose": base_pose,
+        "input_qos": input_qos,
+        "qos_problem": qos_problem,
+    }
+    values = _values(snap, node, intrinsics, depth)
+    return DiagnosticStatus(
+        level=level,
+        name=name,
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=k, value=v) for k, v in values.items()],
+    )
+
+
+def _level_and_message(
+    snap: Snapshot,
+    image_topic: str,
+    input_qos: str,
+    qos_problem: str,
+    lost_timeout_s: float,
+    lost_error_s: float,
+) -> tuple[int, str]:
+    """The status level and its message: input, the last frame, lost, missing frames."""
     if snap.seconds_since_input is None:
         level, message = DiagnosticStatus.WARN, f"no image received yet on {image_topic}"
         message += f"; {qos_problem}" if qos_problem else ""
@@ -326,16 +357,16 @@ def diagnostic_status(
         loss = _loss_message(gaps, image_topic, input_qos)
         message = loss if level == DiagnosticStatus.OK else f"{message}; {loss}"
         level = DiagnosticStatus.WARN
+    return level, message
+
+
+def _values(snap: Snapshot, node: dict[str, str], intrinsics: str, depth: str) -> dict[str, str]:
+    """Every key of the status: the last frame, the node's state (``node``), rates, counters."""
+    gaps = snap.gaps
     values = {
         "localized": "" if snap.last_localized is None else str(snap.last_localized).lower(),
         "reason": snap.last_reason,
-        "anchors": str(num_anchors),
-        "inference": inference,
-        "prior": prior,
-        "tf": tf,
-        "base_pose": base_pose,
-        "input_qos": input_qos,
-        "qos_problem": qos_problem,
+        **node,
         "input_rate_hz": _fmt(snap.input_rate_hz, 2),
         "processed_rate_hz": _fmt(snap.processed_rate_hz, 2),
         "output_rate_hz": _fmt(snap.output_rate_hz, 2),
@@ -364,10 +395,4 @@ def diagnostic_status(
         "frame_bytes": str(gaps.frame_bytes),
         "seconds_since_fix": _fmt(snap.seconds_since_fix),
     }
-    return DiagnosticStatus(
-        level=level,
-        name=name,
-        message=message,
-        hardware_id=hardware_id,
-        values=[KeyValue(key=k, value=v) for k, v in values.items()],
-    )
+    return values

@@ -288,7 +288,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="relformer-bag", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_record_synthetic(sub)
+    _add_from_7scenes(sub)
+    _add_play(sub)
+    _add_eval(sub)
+    _add_info(sub)
+    return parser
 
+
+def _add_record_synthetic(sub) -> None:
+    """``record-synthetic``: render a synthetic scene into a bag."""
     p = sub.add_parser("record-synthetic", help="render a synthetic scene into a bag")
     p.add_argument("out", help="bag to create (a folder with --separate-bags)")
     p.add_argument("--seed", type=int, default=0)
@@ -301,6 +310,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stamp_options(p)
     p.set_defaults(func=cmd_record_synthetic)
 
+
+def _add_from_7scenes(sub) -> None:
+    """``from-7scenes``: convert a 7-Scenes-format scene or sequence."""
     p = sub.add_parser("from-7scenes", help="convert a 7-Scenes-format scene or sequence")
     p.add_argument("src", help="scene folder (with TrainSplit.txt) or one seq-XX folder")
     p.add_argument("out", help="bag to create (a folder with --separate-bags)")
@@ -308,43 +320,50 @@ def build_parser() -> argparse.ArgumentParser:
     _add_stamp_options(p)
     p.set_defaults(func=cmd_from_7scenes)
 
-    def add_play_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("bag")
-        p.add_argument("--rate", type=_positive_float, default=1.0, help="speed factor")
-        p.add_argument("--start-offset", type=float, default=0.0, help="seconds into the bag")
-        p.add_argument("--duration", type=float, default=None, help="bag seconds to play")
-        p.add_argument(
-            "--segment",
-            choices=layout.ROLES,
-            help="play only the mapping or query time range recorded in the bag metadata",
-        )
-        p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO")
-        p.add_argument("--topics", nargs="+", default=[], help="only these bag topics")
-        p.add_argument(
-            "--wait-for-subscribers",
-            type=float,
-            default=0.0,
-            metavar="S",
-            help="wait up to S seconds for a subscriber on every topic",
-        )
-        p.add_argument("--delay", type=float, default=0.0, help="seconds before the first message")
-        p.add_argument(
-            "--clock",
-            type=float,
-            nargs="?",
-            const=100.0,
-            default=0.0,
-            metavar="HZ",
-            help="publish the bag time on /clock (default 100 Hz) for nodes with use_sim_time",
-        )
 
+def _add_play_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("bag")
+    p.add_argument("--rate", type=_positive_float, default=1.0, help="speed factor")
+    p.add_argument("--start-offset", type=float, default=0.0, help="seconds into the bag")
+    p.add_argument("--duration", type=float, default=None, help="bag seconds to play")
+    p.add_argument(
+        "--segment",
+        choices=layout.ROLES,
+        help="play only the mapping or query time range recorded in the bag metadata",
+    )
+    p.add_argument("--remap", action="append", default=[], metavar="FROM:=TO")
+    p.add_argument("--topics", nargs="+", default=[], help="only these bag topics")
+    p.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber on every topic",
+    )
+    p.add_argument("--delay", type=float, default=0.0, help="seconds before the first message")
+    p.add_argument(
+        "--clock",
+        type=float,
+        nargs="?",
+        const=100.0,
+        default=0.0,
+        metavar="HZ",
+        help="publish the bag time on /clock (default 100 Hz) for nodes with use_sim_time",
+    )
+
+
+def _add_play(sub) -> None:
+    """``play``: publish a bag through rclpy."""
     p = sub.add_parser("play", help="publish a bag through rclpy (like ros2 bag play)")
-    add_play_options(p)
+    _add_play_options(p)
     p.add_argument("--loop", action="store_true")
     p.set_defaults(func=cmd_play)
 
+
+def _add_eval(sub) -> None:
+    """``eval``: estimated poses against ground truth."""
     p = sub.add_parser("eval", help="estimated poses vs ground truth: TUM, JSON, PNG")
-    add_play_options(p)
+    _add_play_options(p)
     p.add_argument("--live", action="store_true", help="replay BAG and record the estimates")
     p.add_argument("--ground-truth-bag", help="ground truth from this bag (default: BAG)")
     p.add_argument(
@@ -365,10 +384,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="eval", help="output folder")
     p.set_defaults(func=cmd_eval)
 
+
+def _add_info(sub) -> None:
+    """``info``: topics, counts and segments of a bag."""
     p = sub.add_parser("info", help="topics, counts and segments of a bag")
     p.add_argument("bag")
     p.set_defaults(func=cmd_info)
-    return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
