@@ -7,11 +7,11 @@ import pathlib
 
 import numpy as np
 import pytest
+from scene_overlap import depth_overlap
+from thumbnails import thumbnail_descriptor
 
-from relformer_ros.data.descriptors import thumbnail_descriptor
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.data.overlap import depth_overlap
 from relformer_ros.data.pairs import (
     PairMiningConfig,
     leave_one_scene_out,

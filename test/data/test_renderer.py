@@ -7,11 +7,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scene_overlap import depth_overlap, reproject_depth
 
 from relformer_ros.data import image_io
 from relformer_ros.data.format_error import DataFormatError
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.data.overlap import depth_overlap, reproject_depth
 from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene, sequence_poses
 from relformer_ros.data.synthetic.raycast import Renderer

@@ -20,9 +20,9 @@ import pathlib
 
 import numpy as np
 import pytest
+from scene_overlap import depth_overlap
 
 from relformer_ros.config import from_dict, load_yaml
-from relformer_ros.data.overlap import depth_overlap
 from relformer_ros.data.synthetic.generate import RenderConfig, sequence_poses
 from relformer_ros.data.synthetic.raycast import Renderer
 from relformer_ros.data.synthetic.scene import Scene, generate_scene

@@ -1,4 +1,5 @@
-"""Model-free global image descriptors, a stand-in for backbone-pooled ones in pair mining."""
+"""Test helper: model-free global image descriptors, a stand-in for backbone-pooled ones in pair
+mining."""
 
 from __future__ import annotations
 

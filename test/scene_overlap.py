@@ -1,4 +1,5 @@
-"""Ground-truth view overlap from depth maps, poses and intrinsics (back-project and reproject)."""
+"""Test helper: ground-truth view overlap from depth maps, poses and intrinsics (back-project
+and reproject), to check mined pairs and rendered scenes against."""
 
 from __future__ import annotations
 
