@@ -2,7 +2,7 @@
 
 Run: ``.venv/bin/python benchmarks/bench_model.py [--repeats 10] [--threads 2]``
 (``--sweep`` also times candidate sizes for the ``cpu`` preset's branches; their accuracy comes
-from training them with the shipped recipe: ``scripts/experiments/cpu_preset_sweep.sh``,
+from training them with the shipped recipe: ``experiments/scripts/cpu_preset_sweep.sh``,
 docs/model.md "How the cpu preset was chosen").
 
 Per pair, fp32, batch 1, ``torch.inference_mode``, median of ``--repeats`` runs after warm-up:

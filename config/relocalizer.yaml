@@ -14,7 +14,7 @@ relformer_localizer:
     # 1: on a 2-core CPU that also receives the image stream, 2 threads were slower.
     threads: 1
     # (read-only) storage precision of the anchors' features: float16 or float32.
-    precision: float16
+    feature_dtype: float16
     # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU
     # has native bf16 (AVX512-BF16 / AMX), else fp32), fp32, bf16 or int8.
     inference_precision: auto
@@ -28,7 +28,7 @@ relformer_localizer:
     # (read-only) run each frame/anchor pair in both orders and average the two relative poses
     # where Relformer's pose is the answer (geometry off, or a frame the geometric stage did
     # not verify): twice the branch cost on those frames (more accurate, docs/results.md).
-    symmetric_inference: true
+    symmetric: true
     # (read-only) extract and match the frame's local features on a second thread beside the
     # network (a frame uses both cores, faster alone); false: one thread in turn, leaving a
     # core to the camera driver and image transport (steadier under a 30 Hz stream on 2 cores).
@@ -38,16 +38,19 @@ relformer_localizer:
     # smallest cosine similarity of a retrieved anchor; a frame with none above it is not
     # localized. [-1.0, 1.0]
     min_similarity: 0.0
-    # fusion of the per-anchor candidates: mean (robust mean), rays (ray intersection; not
-    # localized when ill-conditioned), or auto (rays when well conditioned, else mean).
-    fusion_mode: mean
-    # smallest reported 1-sigma position uncertainty of pose_with_covariance, m. [0.0, 100.0]
-    covariance_floor_position_m: 0.02
-    # smallest reported 1-sigma rotation uncertainty of pose_with_covariance, deg. [0.0, 180.0]
-    covariance_floor_rotation_deg: 0.5
-    # (read-only) capacity of the anchor buffer; when full the oldest anchor is dropped.
-    # [1, 1000000]
-    max_anchors: 1000
+    # fusion of the per-anchor Relformer candidates (LocalizerConfig.fusion)
+    fusion:
+      # mean (robust mean), rays (ray intersection; not localized when ill-conditioned), or
+      # auto (rays when well conditioned, else mean).
+      mode: mean
+      # smallest reported 1-sigma position uncertainty of a Relformer pose, m. [0.0, 100.0]
+      floor_position_m: 0.02
+      # smallest reported 1-sigma rotation uncertainty of a Relformer pose, deg. [0.0, 180.0]
+      floor_rotation_deg: 0.5
+    # the anchor buffer (LocalizerConfig.buffer)
+    buffer:
+      # (read-only) its capacity; when full the oldest anchor is dropped. [1, 1000000]
+      capacity: 1000
     # add frames as anchors automatically: when anchor_pose gives a frame's pose (matched by
     # stamp within time_tolerance_s) and it is keyframe_distance_m or keyframe_angle_deg away
     # from the nearest anchor.

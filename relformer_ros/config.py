@@ -53,6 +53,51 @@ def load_yaml(path: str | pathlib.Path) -> dict[str, Any]:
     return dict(data)
 
 
+BASE_KEY = "base"
+MAX_BASES = 8
+
+
+def load_recipe(path: str | pathlib.Path) -> dict[str, Any]:
+    """A YAML mapping that may build on another: ``base: default.yaml`` (a path relative to the
+    file that names it) loads that file first, and this file's keys are merged into it (a
+    mapping key by key, recursively; any other value, a list too, replaces the base's). The base
+    may name a base of its own, up to ``MAX_BASES`` deep; a cycle is an error.
+    """
+    chain: list[pathlib.Path] = []
+
+    def load_one(file: pathlib.Path) -> dict[str, Any]:
+        file = file.resolve()
+        if file in chain:
+            names = " -> ".join(str(f) for f in [*chain, file])
+            raise ConfigError(f"{chain[0]}: its bases form a cycle: {names}")
+        if len(chain) > MAX_BASES:
+            raise ConfigError(f"{chain[0]}: more than {MAX_BASES} bases deep")
+        chain.append(file)
+        data = load_yaml(file)
+        base = data.pop(BASE_KEY, None)
+        if base is None:
+            return data
+        if not isinstance(base, str) or not base.strip():
+            raise ConfigError(f"{file}: base must name a YAML file, got {base!r}")
+        if not (file.parent / base).is_file():
+            raise ConfigError(f"{file}: its base {base!r} is not a file ({file.parent / base})")
+        return merge_config(load_one(file.parent / base), data)
+
+    return load_one(pathlib.Path(path))
+
+
+def merge_config(base: Mapping[str, Any], changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``changes`` merged in: mappings key by key (recursively), anything else
+    replaced."""
+    out = dict(base)
+    for key, value in changes.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merge_config(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def from_dict(cls: type[T], data: Mapping[str, Any] | None, where: str = "") -> T:
     """Build the frozen dataclass ``cls`` from ``data``, recursing into nested dataclasses.
 

@@ -76,7 +76,7 @@ if [ "${REPRODUCE_EXPERIMENTS:-0}" = 1 ]; then
   for exp in revisit_pairs revisit80 revisit_turned; do
     resume=()
     if [ -f "runs/$exp/last.state.pt" ]; then resume=(--resume); fi
-    relformer-train "config/train/$exp.yaml" "${resume[@]}"
+    relformer-train "experiments/train/$exp.yaml" "${resume[@]}"
   done
   models+=(
     --model "experiment: revisit pairs=runs/revisit_pairs/best.pt"

@@ -6,7 +6,17 @@ from typing import Literal
 
 import pytest
 
-from relformer_ros.config import ConfigError, from_dict, load, load_yaml, replace, to_dict
+from relformer_ros.config import (
+    ConfigError,
+    from_dict,
+    load,
+    load_recipe,
+    load_yaml,
+    replace,
+    to_dict,
+)
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,3 +113,49 @@ def test_round_trip_and_replace_copy_never_mutate():
     assert changed.name == "tiny" and base.name == "cpu"
     with pytest.raises(ConfigError):
         replace(base, nope=1)
+
+
+def test_a_recipe_merges_its_chain_of_bases_key_by_key(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "base.yaml").write_text("a: 1\nm: {x: 1, y: [1, 2]}\nlist: [1, 2]\n")
+    (tmp_path / "sub" / "mid.yaml").write_text("base: ../base.yaml\nm: {y: [3]}\nb: 2\n")
+    (tmp_path / "top.yaml").write_text("base: sub/mid.yaml\nm: {z: 3}\nlist: [9]\na: 5\n")
+    assert load_recipe(tmp_path / "top.yaml") == {
+        "a": 5,
+        "b": 2,
+        "m": {"x": 1, "y": [3], "z": 3},  # mappings merge; a list replaces the base's
+        "list": [9],
+    }
+    assert load_recipe(tmp_path / "base.yaml") == load_yaml(tmp_path / "base.yaml")
+
+
+@pytest.mark.parametrize(
+    ("files", "expected"),
+    [
+        ({"top.yaml": "base: top.yaml\n"}, "its bases form a cycle"),
+        ({"top.yaml": "base: b.yaml\n", "b.yaml": "base: top.yaml\n"}, "its bases form a cycle"),
+        ({"top.yaml": "base: nowhere.yaml\n"}, "its base 'nowhere.yaml' is not a file"),
+        ({"top.yaml": "base: [a.yaml]\n"}, "base must name a YAML file"),
+        ({"top.yaml": "base: b.yaml\n", "b.yaml": "a: [1\n"}, "b.yaml: not valid YAML"),
+    ],
+)
+def test_a_bad_base_is_refused_naming_the_file(tmp_path, files, expected):
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    with pytest.raises(ConfigError, match=expected) as err:
+        load_recipe(tmp_path / "top.yaml")
+    assert "top.yaml" in str(err.value) or "b.yaml" in str(err.value)
+
+
+def test_every_training_recipe_loads_and_holds_only_what_it_changes():
+    from relformer_ros.training.config import load_train_config
+
+    recipes = sorted(ROOT.glob("config/train/*.yaml")) + sorted(
+        ROOT.glob("experiments/train/*.yaml")
+    )
+    assert {p.name for p in recipes} >= {"default.yaml", "turned.yaml", "revisit_pairs.yaml"}
+    for path in recipes:
+        load_train_config(path)  # raises on an unknown key or a bad base
+        if path.name != "default.yaml":
+            assert "base" in load_yaml(path), f"{path} repeats its base instead of naming it"
+    assert {p.name for p in ROOT.glob("config/train/*.yaml")} == {"default.yaml", "turned.yaml"}

@@ -458,7 +458,7 @@ class Localizer:
         if len(anchors) > self.buffer.cfg.capacity:
             raise AnchorFileError(
                 f"{path}: holds {len(anchors)} anchors, more than the buffer's capacity "
-                f"{self.buffer.cfg.capacity}; raise the capacity (the node's max_anchors)"
+                f"{self.buffer.cfg.capacity}; raise the capacity (the node's buffer.capacity)"
             )
         if payload["model_fingerprint"] != self.model_fingerprint:
             if not reencode:

@@ -1,13 +1,15 @@
 """The node's parameters: declared in one place with descriptors, validated, mapped to settings.
 
 ``SPECS`` is the single list: name, default (which fixes the ROS type), range or choices,
-read-only, description. The geometric stage's settings are ``geometry.<field>`` of
-``GeometryConfig`` (nested ``geometry:`` in a params file), with its defaults.
+read-only, description. A parameter that sets a ``LocalizerConfig`` field has that field's name:
+``top_k`` sets ``LocalizerConfig.top_k``, and the nested configs' fields are ``geometry.<field>``,
+``fusion.<field>`` and ``buffer.<field>`` (nested ``geometry:`` etc. in a params file), with the
+config's defaults; the node's own parameters (files, frames, inputs, TF) have no config field.
 ``declare_parameters`` declares them all on a node and collects every problem (wrong type, out
 of range, not a choice, unknown name, inconsistent combination) into one ``ParameterError``;
 ``check_change`` validates run-time changes with the same rules (rclpy itself refuses changes to
-read-only parameters). ``NodeSettings`` holds the values, typed, and maps them onto
-``LocalizerConfig``.
+read-only parameters). ``NodeSettings``, a dataclass generated from ``SPECS``, holds the values,
+typed, and maps them onto ``LocalizerConfig``.
 """
 
 from __future__ import annotations
@@ -142,16 +144,33 @@ class Spec:
         return None
 
 
-_FUSION = FusionConfig()
-_BUFFER = BufferConfig()
 _LOC = LocalizerConfig()
-_GEO = _LOC.geometry
 GEOMETRY_PREFIX = "geometry."
+SECTIONS: dict[str, type] = {
+    "geometry": GeometryConfig,
+    "fusion": FusionConfig,
+    "buffer": BufferConfig,
+}
+"""The nested configs of ``LocalizerConfig`` whose fields are ``<section>.<field>`` parameters."""
+RENAMED = {
+    "precision": "feature_dtype",
+    "symmetric_inference": "symmetric",
+    "max_anchors": "buffer.capacity",
+    "fusion_mode": "fusion.mode",
+    "covariance_floor_position_m": "fusion.floor_position_m",
+    "covariance_floor_rotation_deg": "fusion.floor_rotation_deg",
+}
+"""Parameters renamed to the config field they set: the old name is refused with the new one."""
+
+
+def _nested(section: str, field: str, description: str, **kwargs: Any) -> Spec:
+    """The spec of ``LocalizerConfig.<section>.<field>``, with the config's default."""
+    default = getattr(getattr(_LOC, section), field)
+    return Spec(f"{section}.{field}", default, description, **kwargs)
 
 
 def _geometry(field: str, description: str, **kwargs: Any) -> Spec:
-    """The spec of ``GeometryConfig.<field>``, with the config's default."""
-    return Spec(GEOMETRY_PREFIX + field, getattr(_GEO, field), description, **kwargs)
+    return _nested("geometry", field, description, **kwargs)
 
 
 # Measured with benchmarks/bench_node_soak.py (30 Hz stream, 2 cores): threads 2 processed 14 Hz
@@ -183,7 +202,7 @@ SPECS: tuple[Spec, ...] = (
         bounds=(0, 256),
     ),
     Spec(
-        "precision",
+        "feature_dtype",
         _LOC.feature_dtype,
         "Storage precision of the anchors' features (float16 halves their memory).",
         read_only=True,
@@ -215,7 +234,7 @@ SPECS: tuple[Spec, ...] = (
         read_only=True,
     ),
     Spec(
-        "symmetric_inference",
+        "symmetric",
         _LOC.symmetric,
         "Run each frame/anchor pair in both orders and average the two relative poses where "
         "Relformer's pose is the answer (geometry off, or a frame the geometric stage did not "
@@ -243,29 +262,29 @@ SPECS: tuple[Spec, ...] = (
         "localized.",
         bounds=(-1.0, 1.0),
     ),
-    Spec(
-        "fusion_mode",
-        _FUSION.mode,
+    _nested(
+        "fusion",
+        "mode",
         "How candidates are fused: mean (robust mean of the candidates), rays (ray "
         "intersection; not localized when ill-conditioned) or auto (rays when well "
         "conditioned, else mean).",
         choices=("auto", "mean", "rays"),
     ),
-    Spec(
-        "covariance_floor_position_m",
-        _FUSION.floor_position_m,
+    _nested(
+        "fusion",
+        "floor_position_m",
         "Smallest reported 1-sigma position uncertainty, metres.",
         bounds=(0.0, 100.0),
     ),
-    Spec(
-        "covariance_floor_rotation_deg",
-        _FUSION.floor_rotation_deg,
+    _nested(
+        "fusion",
+        "floor_rotation_deg",
         "Smallest reported 1-sigma rotation uncertainty, degrees.",
         bounds=(0.0, 180.0),
     ),
-    Spec(
-        "max_anchors",
-        _BUFFER.capacity,
+    _nested(
+        "buffer",
+        "capacity",
         "Capacity of the anchor buffer; when full the oldest anchor is dropped.",
         read_only=True,
         bounds=(1, 1_000_000),
@@ -660,7 +679,7 @@ def check_value(name: str, value: Any) -> str | None:
     """Why ``value`` is not acceptable for parameter ``name``, or None."""
     spec = SPECS_BY_NAME.get(name)
     if spec is None:
-        return f"unknown parameter '{name}'; known: {', '.join(SPECS_BY_NAME)}"
+        return unknown_parameter(name)
     problem = spec.check(value)
     if problem is None and name == "model_path" and value:
         path = pathlib.Path(value).expanduser()
@@ -682,28 +701,36 @@ def check_combination(values: Mapping[str, Any]) -> list[str]:
     save, path = values.get("save_on_shutdown"), values.get("anchor_file")
     if save is True and path is not None and not path.strip():
         problems.append("save_on_shutdown is true but anchor_file is empty")
-    geometry = _geometry_values(values)
-    if geometry is not None:
+    for section in SECTIONS:
+        fields = section_values(values, section)
+        if fields is None:
+            continue
         # the config's own rules (near < far, min <= max iterations, working_size 0 or >= 64,
         # ratio_test above 0, ...): whatever it refuses, the node refuses before applying it
         try:
-            GeometryConfig(**geometry)
+            dataclasses.replace(getattr(_LOC, section), **fields)
         except (ConfigError, TypeError, ValueError) as e:
             problems.append(str(e))
     return problems
 
 
-def _geometry_values(values: Mapping[str, Any]) -> dict[str, Any] | None:
-    """``GeometryConfig`` keyword arguments of ``values``, or None when one is missing (a field
-    without a parameter keeps its default; test_parameters asks for one per field)."""
+def unknown_parameter(name: str) -> str:
+    """The refusal of an unknown parameter name (naming the new name of a renamed one)."""
+    if name in RENAMED:
+        return f"parameter '{name}' is now '{RENAMED[name]}' (the name of the config field it sets)"
+    return f"unknown parameter '{name}' (a typo?); known: {', '.join(SPECS_BY_NAME)}"
+
+
+def section_values(values: Mapping[str, Any], section: str) -> dict[str, Any] | None:
+    """The ``<section>.<field>`` values of ``values`` by field, normalised, or None when one is
+    missing (a field without a parameter keeps its default; test_parameters asks for one per
+    geometry field)."""
     out = {}
-    for field in dataclasses.fields(GeometryConfig):
-        name = GEOMETRY_PREFIX + field.name
-        if name not in SPECS_BY_NAME:
-            continue
-        if name not in values:
-            return None
-        out[field.name] = SPECS_BY_NAME[name].normalize(values[name])
+    for name, spec in SPECS_BY_NAME.items():
+        if name.startswith(section + "."):
+            if name not in values:
+                return None
+            out[name.removeprefix(section + ".")] = spec.normalize(values[name])
     return out
 
 
@@ -715,98 +742,39 @@ def check_change(changes: Mapping[str, Any], current: Mapping[str, Any]) -> str 
     return "; ".join(problems) or None
 
 
-@dataclasses.dataclass(frozen=True)
-class NodeSettings:
-    """Every parameter value, typed (see ``SPECS`` for their meaning); the ``geometry.*``
-    parameters as one ``GeometryConfig``."""
-
-    model_path: str
-    threads: int
-    precision: str
-    inference_precision: str
-    inference_backend: str
-    model_cache_dir: str
-    symmetric_inference: bool
-    parallel_geometry: bool
-    top_k: int
-    min_similarity: float
-    fusion_mode: str
-    covariance_floor_position_m: float
-    covariance_floor_rotation_deg: float
-    max_anchors: int
-    auto_keyframe: bool
-    keyframe_distance_m: float
-    keyframe_angle_deg: float
-    time_tolerance_s: float
-    max_image_age_s: float
-    max_future_s: float
-    max_image_pixels: int
-    max_coordinate_m: float
-    map_frame: str
-    camera_frame: str
-    anchor_file: str
-    anchor_directory: str
-    save_on_shutdown: bool
-    use_compressed: bool
-    lost_timeout_s: float
-    lost_error_s: float
-    prior_radius_m: float
-    prior_gate_sigmas: float
-    publish_tf: bool
-    odom_frame: str
-    base_frame: str
-    tf_broadcast_rate_hz: float
-    transform_tolerance_s: float
-    image_reliability: str
-    depth_topic: str
-    geometry: GeometryConfig
+class _Settings:
+    """The methods of ``NodeSettings`` (its fields come from ``SPECS``)."""
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> NodeSettings:
         """The settings of parameter values by ROS name (validated: see ``check_change``)."""
-        geometry = _geometry_values(values)
-        if geometry is None:
-            missing = [n for n in SPECS_BY_NAME if n not in values]
+        missing = [n for n in SPECS_BY_NAME if n not in values]
+        if missing:
             raise KeyError(f"no value for {', '.join(missing)}")
-        plain = {n: values[n] for n in SPECS_BY_NAME if not n.startswith(GEOMETRY_PREFIX)}
-        return cls(**plain, geometry=GeometryConfig(**geometry))
+        plain = {n: values[n] for n in SPECS_BY_NAME if "." not in n}
+        nested = {
+            section: dataclasses.replace(getattr(_LOC, section), **section_values(values, section))
+            for section in SECTIONS
+        }
+        return cls(**plain, **nested)
 
     def values(self) -> dict[str, Value]:
-        """Parameter values by ROS name (``geometry.<field>``, double arrays as tuples)."""
-        out: dict[str, Value] = {
-            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "geometry"
-        }
-        for field in dataclasses.fields(GeometryConfig):
-            if GEOMETRY_PREFIX + field.name in SPECS_BY_NAME:
-                out[GEOMETRY_PREFIX + field.name] = getattr(self.geometry, field.name)
+        """Parameter values by ROS name (``<section>.<field>``, double arrays as tuples)."""
+        out: dict[str, Value] = {}
+        for name in SPECS_BY_NAME:
+            section, _, field = name.rpartition(".")
+            out[name] = getattr(getattr(self, section) if section else self, field)
         return out
 
     def localizer_config(self) -> LocalizerConfig:
-        """The ``LocalizerConfig`` these settings describe (other fields at their defaults)."""
-        fusion = dataclasses.replace(
-            _FUSION,
-            mode=self.fusion_mode,
-            floor_position_m=self.covariance_floor_position_m,
-            floor_rotation_deg=self.covariance_floor_rotation_deg,
-        )
-        return dataclasses.replace(
-            _LOC,
-            map_frame=self.map_frame,
-            top_k=self.top_k,
-            min_similarity=self.min_similarity,
-            threads=self.threads,
-            feature_dtype=self.precision,
-            inference_precision=self.inference_precision,
-            inference_backend=self.inference_backend,
-            model_cache_dir=self.model_cache_dir,
-            symmetric=self.symmetric_inference,
-            parallel_geometry=self.parallel_geometry,
-            keyframe_distance_m=self.keyframe_distance_m,
-            keyframe_angle_deg=self.keyframe_angle_deg,
-            buffer=dataclasses.replace(_BUFFER, capacity=self.max_anchors),
-            fusion=fusion,
-            geometry=self.geometry,
-        )
+        """The ``LocalizerConfig`` these settings describe: every parameter named for one of its
+        fields, the nested configs whole (fields without a parameter at their defaults)."""
+        top = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(LocalizerConfig)
+            if f.name in SPECS_BY_NAME
+        }
+        return dataclasses.replace(_LOC, **top, **{s: getattr(self, s) for s in SECTIONS})
 
     def anchor_store(self) -> pathlib.Path:
         """The resolved ``anchor_directory`` (its per-user default when empty)."""
@@ -823,6 +791,26 @@ class NodeSettings:
         if not self.model_path:
             return default_model_path()
         return pathlib.Path(self.model_path).expanduser()
+
+
+def _field_type(default: Value) -> type:
+    return tuple if isinstance(default, tuple) else type(default)
+
+
+NodeSettings = dataclasses.make_dataclass(
+    "NodeSettings",
+    [(n, _field_type(v.default)) for n, v in SPECS_BY_NAME.items() if "." not in n]
+    + list(SECTIONS.items()),
+    bases=(_Settings,),
+    frozen=True,
+    namespace={
+        "__doc__": "Every parameter value, typed (fields generated from ``SPECS``: see there "
+        "for their meaning); the ``<section>.*`` parameters as that section's config "
+        "(``geometry``: ``GeometryConfig``, ``fusion``: ``FusionConfig``, ``buffer``: "
+        "``BufferConfig``)."
+    },
+)
+NodeSettings.__module__ = __name__
 
 
 def declare_parameters(node: Any) -> NodeSettings:
@@ -845,7 +833,7 @@ def declare_parameters(node: Any) -> NodeSettings:
         except InvalidParameterValueException as e:
             problems.append(_reason(e, spec, _override_value(node, spec.name)))
     for name in _unknown_overrides(node):
-        problems.append(f"unknown parameter '{name}' (a typo?); known: {', '.join(SPECS_BY_NAME)}")
+        problems.append(unknown_parameter(name))
     problems += check_combination(values)
     if problems:
         raise ParameterError(problems)

@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 import yaml
 
-from relformer_ros.config import ConfigError, from_dict, load_yaml, to_dict
+from relformer_ros.config import ConfigError, from_dict, load_recipe, to_dict
 from relformer_ros.data.pairs import PairMiningConfig
 from relformer_ros.data.view_rotation import ViewRotationConfig
 from relformer_ros.model.config import ModelConfig, preset
@@ -214,9 +214,10 @@ def _parse_value(raw: str) -> Any:
 def load_train_config(
     path: str | pathlib.Path, sets: Sequence[str] = (), **overrides: Any
 ) -> TrainConfig:
-    """Load a training YAML; ``overrides`` replace top-level keys (e.g. ``output_dir``), then
-    each ``sets`` item (``"model.variant=conv"``) replaces one nested key."""
-    data = load_yaml(path)
+    """Load a training recipe (YAML, which may build on a ``base:`` file: ``load_recipe``);
+    ``overrides`` replace top-level keys (e.g. ``output_dir``), then each ``sets`` item
+    (``"model.variant=conv"``) replaces one nested key."""
+    data = load_recipe(path)
     data.update({k: v for k, v in overrides.items() if v is not None})
     for assignment in sets:
         set_dotted(data, assignment)

@@ -37,13 +37,13 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 READ_ONLY = {
     "model_path",
     "threads",
-    "precision",
+    "feature_dtype",
     "inference_precision",
     "inference_backend",
     "model_cache_dir",
-    "symmetric_inference",
+    "symmetric",
     "parallel_geometry",
-    "max_anchors",
+    "buffer.capacity",
     "map_frame",
     # set by the operator: a service caller must not redirect the trusted anchor file
     "anchor_file",
@@ -85,8 +85,10 @@ def test_every_parameter_has_a_description_a_valid_default_and_the_right_descrip
         ("top_k", "3", "top_k: expected type integer, got '3' (str)"),
         ("min_similarity", 1, "write doubles with a decimal point"),
         ("min_similarity", 1.5, "out of range [-1.0, 1.0]"),
-        ("fusion_mode", "median", "'median' is not one of auto, mean, rays"),
-        ("precision", "bfloat16", "is not one of float16, float32"),
+        ("fusion.mode", "median", "'median' is not one of auto, mean, rays"),
+        ("feature_dtype", "bfloat16", "is not one of float16, float32"),
+        ("precision", "float32", "parameter 'precision' is now 'feature_dtype'"),
+        ("max_anchors", 10, "parameter 'max_anchors' is now 'buffer.capacity'"),
         ("map_frame", " ", "map_frame: must not be empty"),
         ("model_path", "/no/such/model.pt", "model_path: no such file /no/such/model.pt"),
         ("keyframe_angle_deg", 200.0, "out of range [0.0, 180.0]"),
@@ -168,14 +170,14 @@ def test_settings_map_onto_the_localizer_config():
         **DEFAULTS,
         "top_k": 5,
         "min_similarity": 0.25,
-        "fusion_mode": "rays",
-        "covariance_floor_position_m": 0.1,
-        "covariance_floor_rotation_deg": 2.0,
-        "max_anchors": 50,
-        "precision": "float32",
+        "fusion.mode": "rays",
+        "fusion.floor_position_m": 0.1,
+        "fusion.floor_rotation_deg": 2.0,
+        "buffer.capacity": 50,
+        "feature_dtype": "float32",
         "threads": 3,
         "inference_precision": "int8",
-        "symmetric_inference": False,
+        "symmetric": False,
         "parallel_geometry": True,
         "map_frame": "world",
         "keyframe_distance_m": 1.0,
@@ -230,7 +232,7 @@ def test_the_params_file_and_the_readme_document_every_parameter():
     assert _flatten(params) == DEFAULTS
     lines = text.splitlines()
     for spec in SPECS:  # a comment right above each parameter
-        key = spec.name.removeprefix(GEOMETRY_PREFIX)
+        key = spec.name.rpartition(".")[2]
         i = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{key}:"))
         assert lines[i - 1].strip().startswith("#"), spec.name
     readme = (ROOT / "README.md").read_text()
@@ -249,21 +251,23 @@ def test_invalid_values_at_start_up_stop_the_node_with_every_problem_listed(env_
     env, tmp = env_dir
     params = {
         "top_k": 0,
-        "fusion_mode": "median",
+        "fusion.mode": "median",
         "min_similarity": 1,
         "model_path": "/no/such/model.pt",
         "keyframe_distance": 1.0,
         "save_on_shutdown": True,
         "geometry.mode": "pnp",
+        "symmetric_inference": False,  # renamed: the refusal names the new name
     }
     node = NodeProcess(params, env, tmp / "invalid.log")
     assert node.wait(timeout=60) == 2
     log = node.log()
     for expected in (
-        "invalid parameters (7)",
+        "invalid parameters (8)",
+        "parameter 'symmetric_inference' is now 'symmetric'",
         "geometry.mode: 'pnp' is not one of hybrid, geometric, relformer",
         "top_k: 0 is out of range [1, 64]",
-        "fusion_mode: 'median' is not one of auto, mean, rays",
+        "fusion.mode: 'median' is not one of auto, mean, rays",
         "min_similarity: expected type double, got 1",
         "model_path: no such file /no/such/model.pt",
         "unknown parameter 'keyframe_distance'",
@@ -340,7 +344,7 @@ def test_every_parameter_is_declared_with_the_params_files_value(running):
     ("values", "expected"),
     [
         ({"top_k": 0}, "out of range"),
-        ({"fusion_mode": "median"}, "'median' is not one of auto, mean, rays"),
+        ({"fusion.mode": "median"}, "'median' is not one of auto, mean, rays"),
         ({"map_frame": "odom"}, "read-only"),
         ({"use_compressed": True}, "read-only"),
         ({"save_on_shutdown": True}, "save_on_shutdown is true but anchor_file is empty"),
@@ -364,11 +368,11 @@ def test_run_time_changes_are_validated(running, values, expected):
 def test_a_valid_run_time_change_is_applied(running):
     node, client = running
     start = len(node.log())
-    assert _set(client, top_k=5, fusion_mode="mean").successful
+    assert _set(client, **{"top_k": 5, "fusion.mode": "mean"}).successful
     assert _get(client, "top_k") == 5
     node.wait_for_log("parameters changed: top_k=5", start=start)
-    node.wait_for_log("parameters changed: fusion_mode='mean'", start=start)
-    assert _set(client, top_k=3, fusion_mode="auto").successful
+    node.wait_for_log("parameters changed: fusion.mode='mean'", start=start)
+    assert _set(client, **{"top_k": 3, "fusion.mode": "mean"}).successful
 
 
 def test_valid_geometry_changes_are_applied(running):
@@ -511,8 +515,8 @@ def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
         client.wait_until(lambda: bool(published()), 10.0, "the frame's pose with covariance")
         cov = np.asarray(published()[0].pose.covariance).reshape(6, 6)
         floor_p, floor_r = (
-            DEFAULTS["covariance_floor_position_m"],
-            np.deg2rad(DEFAULTS["covariance_floor_rotation_deg"]),
+            DEFAULTS["fusion.floor_position_m"],
+            np.deg2rad(DEFAULTS["fusion.floor_rotation_deg"]),
         )
         client.wait_until(lambda: stamp in client.infos, 2.0, "the frame's info")
         info = client.infos[stamp]

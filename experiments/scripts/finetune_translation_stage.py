@@ -10,7 +10,7 @@ model's. Validation: the recipe's 256 validation pairs, forward and symmetric, b
 and after every epoch. The recipe's own cached features (``runs/turned*/cache``) are reused for
 pair mining and the rotation maps when present, else computed into OUT_DIR.
 
-    python scripts/experiments/finetune_translation_stage.py runs/finetune_stage5 --epochs 1
+    python experiments/scripts/finetune_translation_stage.py runs/finetune_stage5 --epochs 1
 
 Not a product path: it uses the trainer's internals, and a fine-tuned stage also changes the
 global descriptor the localizer retrieves with (``reduction_6`` lies after it).

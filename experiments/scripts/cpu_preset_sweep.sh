@@ -3,7 +3,7 @@
 # chosen"): one epoch (750 steps of 32 pairs) of the shipped recipe, config/train/turned.yaml,
 # for each branch width, same data, pairs, schedule and seed; the validation errors are in each
 # run's history.json. The latency half is `benchmarks/bench_model.py --sweep`.
-#   bash scripts/experiments/cpu_preset_sweep.sh [FEATURE_CACHE_DIR]
+#   bash experiments/scripts/cpu_preset_sweep.sh [FEATURE_CACHE_DIR]
 # Needs data_cache/benchmark (scripts/reproduce_results.sh renders it); the feature bank is
 # computed once (~30 min) into FEATURE_CACHE_DIR (default runs/turned/cache) and reused.
 set -euo pipefail

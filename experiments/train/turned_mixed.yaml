@@ -1,11 +1,11 @@
 # Experiment (2026-12-15): the shipped recipe (config/train/turned.yaml) trained on both pair
 # sets at once: its own pairs (independently exploring sequences of the 40 training rooms, mined
-# up to 2 m / 45 degrees) and the revisit-pairs recipe's (config/train/revisit_turned.yaml: the
+# up to 2 m / 45 degrees) and the revisit-pairs recipe's (experiments/train/revisit_turned.yaml: the
 # same 40 room seeds rendered with sequences that revisit each other, pairs across passes within
 # 1 m / 30 degrees), turned views on both. Same model, schedule, pairs per epoch and seed.
 # Question: on validation, the average of the two models' predictions is 0.03 m better in
 # position than either (docs/results.md item 13); does one model trained on both pair sets get it?
-#   relformer-train config/train/turned_mixed.yaml
+#   relformer-train experiments/train/turned_mixed.yaml
 # Result (docs/results.md item 15): epoch 12 is the best unseen model so far, symmetric 0.383 m /
 # 6.89 deg on the v2 test scenes (nearest anchor 0.369 m / 10.27; shipped 0.41 m / 7.56), but
 # its validation on this config's val_data chose epoch 7 (score 1.419 vs the shipped run's
@@ -14,20 +14,7 @@
 # --set precision=fp32 to get the same run on a CPU that has it): epoch 12 with its own
 # translation shrink 0.382 m / 7.14 deg on the test scenes (shipped 0.380 m / 7.56 deg), worse
 # than the shipped model in position on the seen sequences and in the fresh room: not shipped.
-model:
-  preset: cpu
-  backbone: {freeze: true}
-  # 14x14 -> 7x7 translation map, 28x28 -> 7x7 rotation map: 4x shorter sequences, and a
-  # rotation of ~6 degrees moves the content by one cell, within the 3x3 pair projection's reach.
-  trans: {pool: 2, pair_kernel: 3}
-  rot: {pool: 4, pair_kernel: 3}
-train_data:
-  root: data_cache/benchmark/train
-  split: train
-  # 120 descriptor neighbours within the pose bounds: with the paper's 40, 92% of the pool were
-  # frames of the same sequence (median 0.35 m / 6°), far smaller motions than between a
-  # mapping and a query pass.
-  mining: {num_neighbors: 120, max_distance: 2.0, min_distance: 0.1, max_angle_deg: 45.0}
+base: ../../config/train/turned.yaml
 extra_train_data:
   - root: data_cache/benchmark_revisit/train
     # the first 40 rooms (seeds 1000-1039): the folder also holds revisit80.yaml's 80
@@ -47,20 +34,4 @@ extra_train_data:
       min_distance: 0.05
       max_angle_deg: 30.0
       exclude_same_sequence: true
-val_data:
-  root: data_cache/benchmark/val
-  split: all
-optim: {lr: 1.0e-3, batch_size: 32, warmup_steps: 200, step_epochs: 4, gamma: 0.5}
-epochs: 12
-pairs_per_epoch: 24000
-val_pairs: 256
-# copy 0: the test-time view; copies 1-2 turned (yaw <= 10 deg, pitch and roll <= 2.5 deg, kept
-# inside the image where the model's crop looks)
-feature_copies: 3
-view_rotation: {max_yaw_deg: 10.0, max_pitch_deg: 2.5, max_roll_deg: 2.5}
-feature_dtype: float16
-precision: bf16
-threads: 2
-seed: 0
 output_dir: runs/turned_mixed
-checkpoint_every_epochs: 4
