@@ -14,7 +14,7 @@ import pathlib
 import random
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -212,8 +212,19 @@ class Client:
             return {}
         return {m.id: arrow_to_world_from_cam(m) for m in markers.markers if m.ns == ARROW_NS}
 
-    def wait_for_markers(self, count: int, timeout: float = 5.0) -> dict[int, np.ndarray]:
-        self.wait_until(lambda: len(self.anchor_poses()) == count, timeout, f"{count} markers")
+    def wait_for_markers(
+        self, count: int, timeout: float = 5.0, including: Iterable[int] = ()
+    ) -> dict[int, np.ndarray]:
+        """The latched anchor markers once there are ``count`` of them, ``including`` these ids
+        (a count alone can match an older set: the markers are republished at most every
+        0.5 s, so a set from before an add and a remove has the same size)."""
+        want = set(including)
+
+        def ready() -> bool:
+            shown = self.anchor_poses()
+            return len(shown) == count and want <= shown.keys()
+
+        self.wait_until(ready, timeout, f"{count} markers including {sorted(want)}")
         return self.anchor_poses()
 
     def wait_for_diagnostics(
