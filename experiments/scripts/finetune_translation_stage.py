@@ -1,4 +1,4 @@
-"""Experiment (docs/results.md item 19): fine-tune the backbone stage under the translation map.
+"""Experiment (docs/lab/notebook.md item 19): fine-tune the backbone stage under the translation map.
 
 Starts from the shipped ``relformer_ros/models/default.pt`` (trained on
 ``config/train/turned.yaml``, frozen backbone). The backbone stays frozen up to MBConv block 7;

@@ -4,9 +4,9 @@
 # same 40 room seeds rendered with sequences that revisit each other, pairs across passes within
 # 1 m / 30 degrees), turned views on both. Same model, schedule, pairs per epoch and seed.
 # Question: on validation, the average of the two models' predictions is 0.03 m better in
-# position than either (docs/results.md item 13); does one model trained on both pair sets get it?
+# position than either (docs/lab/notebook.md item 13); does one model trained on both pair sets get it?
 #   relformer-train experiments/train/turned_mixed.yaml
-# Result (docs/results.md item 15): epoch 12 is the best unseen model so far, symmetric 0.383 m /
+# Result (docs/lab/notebook.md item 15): epoch 12 is the best unseen model so far, symmetric 0.383 m /
 # 6.89 deg on the v2 test scenes (nearest anchor 0.369 m / 10.27; shipped 0.41 m / 7.56), but
 # its validation on this config's val_data chose epoch 7 (score 1.419 vs the shipped run's
 # 1.357) and epoch 12 misses the fusion test's covariance bar (79 % vs 80 %): not shipped.

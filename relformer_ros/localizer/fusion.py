@@ -6,7 +6,8 @@ centres, or the least-squares intersection of the rays from each anchor centre a
 predicted translation direction, which uses only the directions the model predicts and takes
 the scale from the anchors' known spacing (as Reloc3r does); ``auto`` intersects whenever the
 ray geometry is well conditioned. The default is the mean: the shipped models' translation
-directions are too far off for rays to help (docs/results.md, "Fusion of k anchors").
+directions are too far off for rays to help (test/localizer/test_fusion_quality.py measures it:
+rays lose to the mean with the shipped model).
 
 Covariance (ROS order x, y, z, rot_x, rot_y, rot_z; rotations as small angles about the map
 axes) = the spread of the inlier candidates + the model's own calibrated error + a floor, so
