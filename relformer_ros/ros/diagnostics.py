@@ -243,7 +243,7 @@ def _loss_message(gaps: GapReport, image_topic: str, input_qos: str) -> str:
     elif gaps.large_frames:
         message += (
             f": {gaps.frame_bytes / 1e6:.1f} MB frames over best effort; give the camera "
-            f"driver's process FASTRTPS_DEFAULT_PROFILES_FILE={_profile_hint()} (README: "
+            f"driver's process FASTRTPS_DEFAULT_PROFILES_FILE={_profile_hint()} (docs/node.md: "
             "Large images over best effort)"
         )
     return message

@@ -4,7 +4,7 @@
 ``relformer_localizer_managed`` (or ``--managed`` before ``--ros-args``) leaves its lifecycle to
 a manager: launch's ``LifecycleNode``, nav2's lifecycle manager or the ``change_state`` service.
 The node and its rclpy set-up live in ``relformer_ros.ros.node`` (the only rclpy code); this is
-the console-script entry point. Parameters, topics and services: the README and
+the console-script entry point. Parameters, topics and services: docs/node.md and
 ``config/relocalizer.yaml``.
 """
 

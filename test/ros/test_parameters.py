@@ -1,5 +1,5 @@
 """relformer_localizer parameters: one declared list, validated at start-up and at run time,
-documented in config/relocalizer.yaml and the README; auto-keyframing follows its parameter."""
+documented in config/relocalizer.yaml and docs/node.md; auto-keyframing follows its parameter."""
 
 from __future__ import annotations
 
@@ -235,7 +235,7 @@ def test_the_params_file_and_the_readme_document_every_parameter():
         key = spec.name.rpartition(".")[2]
         i = next(i for i, line in enumerate(lines) if line.strip().startswith(f"{key}:"))
         assert lines[i - 1].strip().startswith("#"), spec.name
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "node.md").read_text()
     for spec in SPECS:
         assert f"| `{spec.name}` |" in readme, spec.name
 
