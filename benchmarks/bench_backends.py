@@ -57,7 +57,7 @@ from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.config import preset
 from relformer_ros.model.relformer import build_model
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 STAGES = (
     ("preprocess", "preprocess"),

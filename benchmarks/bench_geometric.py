@@ -28,7 +28,7 @@ from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 STAGES = ("local_features", "matching", "geometric_pose")

@@ -145,7 +145,7 @@ def profile_localize(frames: int, seed: int) -> list[str]:
     from bench_localizer import add_anchors, render_frames
 
     from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-    from relformer_ros.models import default_model_path
+    from relformer_ros.weights import default_model_path
 
     with tempfile.TemporaryDirectory() as tmp:
         mapping, queries = render_frames(pathlib.Path(tmp), seed, frames)

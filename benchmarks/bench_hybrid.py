@@ -64,7 +64,7 @@ from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.inference import cpu_flags
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 STAGES = (
     "preprocess",

@@ -51,7 +51,7 @@ from relformer_ros.localizer.retrieval import top_k
 from relformer_ros.model.config import preset
 from relformer_ros.model.inference import cpu_flags
 from relformer_ros.model.relformer import build_model
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 STAGES = ("preprocess", "backbone", "retrieval", "relative_pose", "fusion", "total")

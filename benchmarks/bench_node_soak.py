@@ -27,11 +27,10 @@ import numpy as np
 from bench_localizer import ROOT, cpu_model, load_average
 
 from relformer_ros.bags import layout
-from relformer_ros.bags.seven_scenes import ConvertOptions
+from relformer_ros.bags.from_seven_scenes import ConvertOptions
 from relformer_ros.bags.synthetic import cached_synthetic_bags
 from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.data.synthetic.generate import RenderConfig
-from relformer_ros.models import default_model_path
 from relformer_ros.ros.bag_player import Player, PlayOptions
 from relformer_ros.ros.demo import (
     DEMO_SEED,
@@ -43,6 +42,7 @@ from relformer_ros.ros.demo import (
 )
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
 from relformer_ros.ros.parameters import NODE_PARALLEL_GEOMETRY, NODE_THREADS
+from relformer_ros.weights import default_model_path
 
 FIELDS = (
     "input_rate_hz",

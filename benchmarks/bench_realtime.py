@@ -65,7 +65,7 @@ from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.config import preset
 from relformer_ros.model.inference import InferenceModel, cpu_flags, resolve_precision
 from relformer_ros.model.relformer import Relformer, build_model
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 TEST_ROOT = ROOT / "data_cache" / "benchmark" / "test"
 RENDER_TEST = [  # relformer-render, with this interpreter (the venv need not be activated)

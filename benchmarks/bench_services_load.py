@@ -45,9 +45,9 @@ from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.fastdds_profile import large_images_env
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import AnchorSnapshot, save_anchors
-from relformer_ros.models import default_model_path
 from relformer_ros.ros.demo import DEMO_SEED, DemoClient, ros_graph
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
+from relformer_ros.weights import default_model_path
 
 SERVICES = ("add_anchor", "save_anchors", "remove_anchor")
 DOMAINS = (101, 232)

@@ -33,7 +33,7 @@ from bench_localizer import (
 
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.inference import cpu_flags, resolve_precision
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 
 def _ms(samples: list[float]) -> str:

@@ -8,7 +8,7 @@
 relformer_localizer:
   ros__parameters:
     # (read-only) Relformer checkpoint file; empty: the model shipped in the package
-    # (relformer_ros/models/default.pt).
+    # (relformer_ros/weights/default.pt).
     model_path: ""
     # (read-only) torch intra-op CPU threads; 0 leaves torch's default. [0, 256]
     # 1: on a 2-core CPU that also receives the image stream, 2 threads were slower.

@@ -37,7 +37,7 @@ train() {  # train OUTPUT_DIR [relformer-train args...]; a finished run resumes 
 # below share their cached features and schedule with.
 train runs/default
 relformer-calibrate runs/default/best.pt --root data_cache/benchmark/val --threads 2
-# The shipped model (relformer_ros/models/default.pt is runs/turned/best.pt): the base recipe
+# The shipped model (relformer_ros/weights/default.pt is runs/turned/best.pt): the base recipe
 # with turned views (data/view_rotation.py; its features of 3 views per image take ~20 min).
 # Its calibration (since 2026-12-17) fits the translation shrink on both kinds of validation
 # pairs and measures the covariance's error on the base validation pairs, the shrink applied.

@@ -2,7 +2,7 @@
 
 geometry -> data -> model -> training | localizer -> evaluation -> bags -> ros -> tools. The
 top-level modules (``config``, ``atomic``, ``resources``, ``fastdds_profile``) and the shipped
-weights (``models``) form the ground floor. A module imports only from its own subpackage and from
+weights (``weights``) form the ground floor. A module imports only from its own subpackage and from
 floors below it; ``training`` and ``localizer`` share a floor and import neither each other.
 Imports inside functions count too (a lazy import that runs back up is still a cycle).
 """
@@ -25,7 +25,7 @@ FLOORS = {
     "ros": 7,
     "tools": 8,
 }
-GROUND = {"config", "atomic", "resources", "fastdds_profile", "models"}
+GROUND = {"config", "atomic", "resources", "fastdds_profile", "weights"}
 
 
 def subpackage(module: str) -> str:

@@ -1,4 +1,4 @@
-# The shipped default model (relformer_ros/models/default.pt, since 2026-12-15): the base recipe
+# The shipped default model (relformer_ros/weights/default.pt, since 2026-12-15): the base recipe
 # config/train/default.yaml with turned views (data/view_rotation.py), as
 # experiments/train/revisit_turned.yaml does for the revisit-pairs recipe: two extra train-time
 # copies of each image seen by the camera turned about its centre, labels from the turned

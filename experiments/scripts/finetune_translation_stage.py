@@ -1,6 +1,7 @@
-"""Experiment (docs/lab/notebook.md item 19): fine-tune the backbone stage under the translation map.
+"""Experiment (docs/lab/notebook.md item 19): fine-tune the backbone stage under the
+translation map.
 
-Starts from the shipped ``relformer_ros/models/default.pt`` (trained on
+Starts from the shipped ``relformer_ros/weights/default.pt`` (trained on
 ``config/train/turned.yaml``, frozen backbone). The backbone stays frozen up to MBConv block 7;
 its 14×14×80 output is computed once for the recipe's 3 views of every training image (the same
 turned views as the recipe's feature bank) and for the validation images. Blocks 8-10 (the stage
@@ -76,7 +77,7 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=1)
     p.add_argument("--max-steps", type=int, default=0, help="stop each epoch early (smoke test)")
     p.add_argument("--config", default="config/train/turned.yaml")
-    p.add_argument("--model", default="relformer_ros/models/default.pt")
+    p.add_argument("--model", default="relformer_ros/weights/default.pt")
     args = p.parse_args()
     torch.set_num_threads(2)
     out = args.out

@@ -11,9 +11,9 @@ import numpy as np
 
 from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import layout
-from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.bags.trajectory_metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.tum import read_tum, write_tum
 from relformer_ros.bags.uncertainty import UncertaintyMetrics, read_covariances, score_covariances
 

@@ -6,8 +6,8 @@ import pathlib
 
 import numpy as np
 
-from relformer_ros.bags.metrics import Matches
 from relformer_ros.bags.trajectory import Trajectory
+from relformer_ros.bags.trajectory_metrics import Matches
 from relformer_ros.geometry.errors import pose_errors
 
 PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}

@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import layout
-from relformer_ros.bags.seven_scenes import ConvertOptions, convert_scene
+from relformer_ros.bags.from_seven_scenes import ConvertOptions, convert_scene
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 
 logger = logging.getLogger(__name__)

@@ -261,7 +261,7 @@ def score_covariances(
         covariances: {stamp ns: (6, 6)} of the estimate's poses (``read_covariances``).
         methods: {stamp ns: method} (the node's ``localization_info``), for the per-method rows.
     """
-    from relformer_ros.bags.metrics import match_by_stamp
+    from relformer_ros.bags.trajectory_metrics import match_by_stamp
 
     matches = match_by_stamp(estimate.stamps_ns, ground_truth.stamps_ns, tolerance_ns)
     stamps = estimate.stamps_ns[matches.estimate]

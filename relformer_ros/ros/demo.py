@@ -48,20 +48,20 @@ from tqdm import tqdm
 
 from relformer_ros.bags import layout
 from relformer_ros.bags.evaluation import EvalReport, evaluate_bag, only_segments
-from relformer_ros.bags.metrics import TrajectoryMetrics, evaluate_trajectories
-from relformer_ros.bags.seven_scenes import ConvertOptions
+from relformer_ros.bags.from_seven_scenes import ConvertOptions
 from relformer_ros.bags.synthetic import SyntheticBags, cached_synthetic_bags
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
+from relformer_ros.bags.trajectory_metrics import TrajectoryMetrics, evaluate_trajectories
 from relformer_ros.bags.uncertainty import UncertaintyMetrics
 from relformer_ros.data.synthetic.generate import RenderConfig
 from relformer_ros.fastdds_profile import PROFILE_VARS, large_images_env
-from relformer_ros.models import default_model_path
 from relformer_ros.ros.localizer_process import (
     ROS_GRAPH_KEYS,
     LocalizerProcess,
     NodeProcessError,
     private_ros_env,
 )
+from relformer_ros.weights import default_model_path
 
 logger = logging.getLogger(__name__)
 

@@ -37,9 +37,9 @@ from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.geometric.config import Backend, Conflict, GeometryConfig, Mode
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.model.inference import BACKENDS, PRECISIONS
-from relformer_ros.models import default_model_path
 from relformer_ros.ros.diagnostics import LOST_ERROR_S, LOST_TIMEOUT_S
 from relformer_ros.ros.qos import SENSOR_RELIABILITIES
+from relformer_ros.weights import default_model_path
 
 Value = bool | int | float | str | tuple[float, ...]
 

@@ -72,7 +72,7 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
 
 
 def _convert_options(args: argparse.Namespace):
-    from relformer_ros.bags.seven_scenes import ConvertOptions
+    from relformer_ros.bags.from_seven_scenes import ConvertOptions
 
     return ConvertOptions(
         storage=args.storage,
@@ -132,7 +132,7 @@ def cmd_record_synthetic(args: argparse.Namespace) -> int:
 
 
 def cmd_from_7scenes(args: argparse.Namespace) -> int:
-    from relformer_ros.bags.seven_scenes import convert_scene, convert_sequence
+    from relformer_ros.bags.from_seven_scenes import convert_scene, convert_sequence
     from relformer_ros.data.seven_scenes import SPLIT_FILES
 
     src = pathlib.Path(args.src)

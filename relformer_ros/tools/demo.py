@@ -20,7 +20,7 @@ import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from relformer_ros.bags.metrics import ErrorStats
+    from relformer_ros.bags.trajectory_metrics import ErrorStats
     from relformer_ros.ros.demo import DemoReport
 
 from relformer_ros.resources import config_path, default_cache_dir

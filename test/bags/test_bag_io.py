@@ -8,8 +8,8 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from relformer_ros.bags import layout, messages
+from relformer_ros.bags.from_seven_scenes import ConvertOptions, convert_scene, convert_sequence
 from relformer_ros.bags.odometry import OdometryDrift
-from relformer_ros.bags.seven_scenes import ConvertOptions, convert_scene, convert_sequence
 from relformer_ros.bags.trajectory import Trajectory, iter_messages, read_segments, read_trajectory
 from relformer_ros.bags.tum import format_stamp, parse_stamp, read_tum, write_tum
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from relformer_ros.bags.seven_scenes import ConvertOptions
+from relformer_ros.bags.from_seven_scenes import ConvertOptions
 from relformer_ros.bags.synthetic import STAMP_FILE, bags_stamp, cached_synthetic_bags
 from relformer_ros.bags.trajectory import read_segments, read_trajectory
 from relformer_ros.data.synthetic.generate import RenderConfig

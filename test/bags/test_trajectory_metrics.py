@@ -8,7 +8,6 @@ import pytest
 
 from relformer_ros.bags import messages
 from relformer_ros.bags.evaluation import evaluate, evaluate_bag
-from relformer_ros.bags.metrics import ErrorStats, evaluate_trajectories, match_by_stamp
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import (
     Trajectory,
@@ -16,6 +15,7 @@ from relformer_ros.bags.trajectory import (
     read_segments,
     read_trajectory,
 )
+from relformer_ros.bags.trajectory_metrics import ErrorStats, evaluate_trajectories, match_by_stamp
 from relformer_ros.bags.tum import read_tum, write_tum
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
 from relformer_ros.data import message_edge

@@ -25,7 +25,7 @@ from relformer_ros.data.synthetic.scene import Scene, generate_scene
 from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 

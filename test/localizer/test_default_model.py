@@ -16,8 +16,8 @@ from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig, evaluate
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.config import preset
-from relformer_ros.models import default_model_path
 from relformer_ros.training.config import DatasetConfig
+from relformer_ros.weights import default_model_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 

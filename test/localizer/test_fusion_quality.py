@@ -32,7 +32,7 @@ from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 

@@ -24,7 +24,7 @@ from relformer_ros.model.inference import (
     cpu_bf16_flags,
     resolve_precision,
 )
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 # Stated tolerances against fp32, per pair (docs/performance.md): bf16 rounds activations to 8
 # mantissa bits, int8 quantises the linear layers' weights and activations. bf16_full also

@@ -15,7 +15,7 @@ from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.inference import InferenceModel
 from relformer_ros.model.onnx_backbone import OnnxBackbone, cache_key
 from relformer_ros.model.onnx_graph import OnnxGraphError
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 # Stated tolerances against PyTorch fp32, per pair: the same fp32 arithmetic in another order.
 MAX_ROT_DEG, MAX_T_M, MAX_FEATURE = 0.01, 1e-3, 1e-3

@@ -18,7 +18,7 @@ from relformer_ros.model.inference import InferenceModel
 from relformer_ros.model.onnx_branches import OnnxBranches, supported
 from relformer_ros.model.onnx_graph import OnnxGraphError
 from relformer_ros.model.relformer import build_model
-from relformer_ros.models import default_model_path
+from relformer_ros.weights import default_model_path
 
 # Stated tolerances against PyTorch fp32, per pair: the same fp32 arithmetic in another order
 # (measured on the shipped model: ~5e-7 on t and the rotation parameters).

@@ -9,7 +9,7 @@ replays through the node while recording its poses, as a user replays a recordin
 
 Here the nearest anchor is already within about 1 degree and 4 cm of each query, closer than
 the shipped model's relative pose gets (about 3 degrees and 0.1 m on this scene; its gain is in
-rotation when anchors are farther away, relformer_ros/models/README.md), so the errors are held
+rotation when anchors are farther away, relformer_ros/weights/README.md), so the errors are held
 to absolute bounds and printed next to the nearest-anchor baselines.
 """
 
@@ -29,9 +29,9 @@ from tf2_msgs.msg import TFMessage
 from relformer_ros.bags import layout, messages
 from relformer_ros.bags.baseline import retrieval_baseline
 from relformer_ros.bags.evaluation import evaluate_bag
-from relformer_ros.bags.metrics import evaluate_trajectories
 from relformer_ros.bags.odometry import OdometryDrift
 from relformer_ros.bags.trajectory import iter_messages, read_trajectory
+from relformer_ros.bags.trajectory_metrics import evaluate_trajectories
 from relformer_ros.bags.writer import (
     BagTopics,
     SequenceSource,
@@ -47,10 +47,10 @@ from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.geometry.pose_covariance import attached_body_covariance
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import read_anchor_file
-from relformer_ros.models import default_model_path
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.bag_player import Player, PlayOptions
 from relformer_ros.ros.diagnostics import METHODS
+from relformer_ros.weights import default_model_path
 
 MAP = "test_map"
 FRAMES = 48

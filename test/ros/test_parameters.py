@@ -493,7 +493,7 @@ def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
     from relformer_ros.localizer.geometric.config import GeometryConfig
     from relformer_ros.model.calibration import read_calibration
     from relformer_ros.model.checkpoint import load_checkpoint
-    from relformer_ros.models import default_model_path
+    from relformer_ros.weights import default_model_path
 
     node, client = running
     cal = read_calibration(load_checkpoint(default_model_path())[2]["extra"])

@@ -8,5 +8,5 @@ DEFAULT_MODEL = "default.pt"
 
 
 def default_model_path() -> pathlib.Path:
-    """Path of the shipped default checkpoint (``relformer_ros/models/default.pt``)."""
+    """Path of the shipped default checkpoint (``relformer_ros/weights/default.pt``)."""
     return pathlib.Path(__file__).with_name(DEFAULT_MODEL)
