@@ -128,8 +128,6 @@ class ImageTransform:
             raise ValueError(f"crop {cfg.crop} exceeds resize {cfg.resize}")
         self.cfg = cfg
         self.train = train
-        self._mean = np.array(cfg.mean, dtype=np.float32)
-        self._std = np.array(cfg.std, dtype=np.float32)
 
     def __call__(self, image: np.ndarray, rng: np.random.Generator | None = None) -> torch.Tensor:
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -143,8 +141,27 @@ class ImageTransform:
             image = color_jitter(image, cfg.brightness, cfg.contrast, cfg.saturation, rng)
         else:
             image = center_crop(image, cfg.crop).astype(np.float32) / 255.0
-        image = (image - self._mean) / self._std
-        return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+        return normalize_image(image, cfg.mean, cfg.std)
+
+
+def normalize_image(
+    image: np.ndarray, mean: tuple[float, ...], std: tuple[float, ...]
+) -> torch.Tensor:
+    """(3, H, W) float32 model input of an (H, W, 3) RGB image, uint8 or float in [0, 1]:
+    ``(image - mean) / std`` per channel. The one normalisation of the package
+    (``denormalize_image`` inverts it)."""
+    if image.dtype == np.uint8:
+        image = image.astype(np.float32) / 255.0
+    out = (image - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
+    return torch.from_numpy(np.ascontiguousarray(out.transpose(2, 0, 1), dtype=np.float32))
+
+
+def denormalize_image(
+    x: torch.Tensor, mean: tuple[float, ...], std: tuple[float, ...]
+) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a (3, H, W) ``normalize_image`` output (rounded, clipped)."""
+    rgb = x.numpy().transpose(1, 2, 0) * np.asarray(std, np.float32) + np.asarray(mean, np.float32)
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 def build_transform(cfg: TransformConfig, train: bool) -> ImageTransform:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.transforms import denormalize_image
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer.anchor_checks import AnchorLayout, check_payload
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
@@ -380,10 +381,9 @@ class Localizer:
         return proj if dtype is None else proj.map(lambda t: t.to(dtype))
 
     def _png(self, x: torch.Tensor) -> bytes:
-        mean = np.array(self.model.cfg.normalization_mean, dtype=np.float32)
-        std = np.array(self.model.cfg.normalization_std, dtype=np.float32)
-        rgb = np.clip((x.numpy().transpose(1, 2, 0) * std + mean) * 255.0 + 0.5, 0, 255)
-        ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb.astype(np.uint8), cv2.COLOR_RGB2BGR))
+        cfg = self.model.cfg
+        rgb = denormalize_image(x, cfg.normalization_mean, cfg.normalization_std)
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         return buf.tobytes() if ok else b""
 
     def remove_anchor(self, anchor_id: int) -> Anchor:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from relformer_ros.data.intrinsics import SEVEN_SCENES_FOCAL, Intrinsics
-from relformer_ros.data.transforms import build_transform
+from relformer_ros.data.transforms import build_transform, normalize_image
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.input_transform import transform_config
 
@@ -67,8 +67,6 @@ class Preprocessor:
         self.cfg = cfg
         self.canonical = canonical_camera(cfg)
         self._fallback = build_transform(transform_config(cfg), train=False)
-        self._mean = np.array(cfg.normalization_mean, dtype=np.float32)
-        self._std = np.array(cfg.normalization_std, dtype=np.float32)
 
     def warp(self, image: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """(S, S, 3) uint8: ``image`` resampled to the canonical camera."""
@@ -95,6 +93,5 @@ class Preprocessor:
         image = check_image(image)
         if intrinsics is None:
             return self._fallback(image)
-        warped = self.warp(image, intrinsics).astype(np.float32) / 255.0
-        warped = (warped - self._mean) / self._std
-        return torch.from_numpy(np.ascontiguousarray(warped.transpose(2, 0, 1)))
+        warped = self.warp(image, intrinsics)
+        return normalize_image(warped, self.cfg.normalization_mean, self.cfg.normalization_std)
