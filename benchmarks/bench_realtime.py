@@ -202,10 +202,10 @@ def _with_average(
 
 def accuracy(threads: int, max_queries: int) -> dict[str, dict[str, tuple[float, float]]]:
     """precision -> scene -> (median position m, median rotation deg), plus 'Avg.'."""
+    from relformer_ros.data.datasets import DatasetConfig
     from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs
     from relformer_ros.geometry.errors import pose_errors
     from relformer_ros.geometry.poses import apply_relative_pose
-    from relformer_ros.training.config import DatasetConfig
     from relformer_ros.training.feature_bank import compute_bank
 
     torch.set_num_threads(threads)
@@ -256,8 +256,8 @@ def localizer_accuracy(
     """End to end, retrieval included: per precision and test scene, the median errors of the
     localizer's fused poses (k = 3; anchors: every ``anchor_step``-th mapping frame; queries:
     ``queries`` evenly spaced test-split frames), plus 'Avg.'."""
+    from relformer_ros.data.datasets import subsample
     from relformer_ros.geometry.errors import pose_errors
-    from relformer_ros.training.frames import subsample
 
     torch.set_num_threads(threads)
     model, fingerprint = _model("default")

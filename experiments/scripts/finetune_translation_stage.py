@@ -29,13 +29,13 @@ import torch.nn.functional as F  # noqa: N812 (the torch idiom)
 from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_torch_save, atomic_write_text
+from relformer_ros.data.datasets import load_frames
 from relformer_ros.data.pairs import mine_pairs
 from relformer_ros.geometry.poses import relative_pose
 from relformer_ros.model.checkpoint import load_checkpoint, save_checkpoint
 from relformer_ros.model.relformer import Features
 from relformer_ros.training.config import load_train_config
 from relformer_ros.training.feature_bank import FeatureBank, bank_key, cached_bank, compute_bank
-from relformer_ros.training.frames import load_frames
 from relformer_ros.training.trainer import (
     _epoch_pairs,
     evaluate_pairs,

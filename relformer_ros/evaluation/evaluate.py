@@ -20,6 +20,7 @@ import torch
 
 from relformer_ros.atomic import atomic_write_text
 from relformer_ros.config import to_dict
+from relformer_ros.data.datasets import DatasetConfig, load_frames, load_pair_file_frames, subsample
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
 from relformer_ros.evaluation.metrics import ErrorSummary, summarize
@@ -31,9 +32,7 @@ from relformer_ros.model.calibration import TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.config import preset
 from relformer_ros.model.relformer import Relformer, build_model
-from relformer_ros.training.config import DatasetConfig
 from relformer_ros.training.feature_bank import FeatureBank, compute_bank, predict_on_bank
-from relformer_ros.training.frames import load_frames, load_pair_file_frames, subsample
 
 logger = logging.getLogger(__name__)
 

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_write, atomic_write_text
 from relformer_ros.config import to_dict
+from relformer_ros.data.datasets import scene_dirs
 from relformer_ros.evaluation.evaluate import NEAREST, SYMMETRIC_SUFFIX, EvalConfig, evaluate
 from relformer_ros.evaluation.metrics import ErrorSummary
 from relformer_ros.evaluation.plots import plot_error_cdfs
@@ -40,7 +41,6 @@ from relformer_ros.evaluation.report import (
     threshold_table,
 )
 from relformer_ros.training.config import TrainConfig
-from relformer_ros.training.frames import scene_dirs
 from relformer_ros.training.trainer import train
 
 logger = logging.getLogger(__name__)

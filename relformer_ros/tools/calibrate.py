@@ -48,10 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     import torch
 
+    from relformer_ros.data.datasets import DatasetConfig
     from relformer_ros.evaluation.calibrate import calibrate, write_calibration
     from relformer_ros.evaluation.evaluate import EvalConfig
     from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint
-    from relformer_ros.training.config import DatasetConfig
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)

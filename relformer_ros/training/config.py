@@ -19,33 +19,10 @@ from typing import Any, Literal
 import yaml
 
 from relformer_ros.config import ConfigError, from_dict, load_recipe, to_dict
-from relformer_ros.data.pairs import PairMiningConfig
+from relformer_ros.data.datasets import DatasetConfig
 from relformer_ros.data.view_rotation import ViewRotationConfig
 from relformer_ros.model.config import ModelConfig, preset
 from relformer_ros.model.losses import LossConfig
-
-
-@dataclasses.dataclass(frozen=True)
-class DatasetConfig:
-    """Where posed images come from.
-
-    format: ``seven_scenes`` (also the synthetic renderer's output) or ``cambridge``.
-    root: a folder of scene folders, or one scene folder.
-    scenes / exclude_scenes: scene names to keep / drop (empty ``scenes``: all found).
-    split: which frames of each scene (``train``/``test`` split files, or ``all``).
-    pair_file: a Relformer pair CSV (paths relative to ``root``/scene); else pairs are mined.
-    mining: pair mining by backbone descriptor, filtered by pose bounds.
-    max_frames_per_scene: keep every n-th frame so that at most this many remain (0: all).
-    """
-
-    format: Literal["seven_scenes", "cambridge"] = "seven_scenes"
-    root: str = ""
-    scenes: tuple[str, ...] = ()
-    exclude_scenes: tuple[str, ...] = ()
-    split: Literal["train", "test", "all"] = "train"
-    pair_file: str | None = None
-    mining: PairMiningConfig = PairMiningConfig()
-    max_frames_per_scene: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_write_text
 from relformer_ros.config import to_dict
+from relformer_ros.data.datasets import load_frames
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
 from relformer_ros.geometry.errors import pose_errors
@@ -44,7 +45,6 @@ from relformer_ros.model.losses import build_loss
 from relformer_ros.model.relformer import Features, Relformer, build_model
 from relformer_ros.training.config import TrainConfig
 from relformer_ros.training.feature_bank import FeatureBank, cached_bank, predict_on_bank
-from relformer_ros.training.frames import load_frames
 from relformer_ros.training.train_state import RunPaths, TrainState, finished_run
 
 logger = logging.getLogger(__name__)

@@ -145,8 +145,7 @@ def test_bad_header_and_missing_file(published, tmp_path):
 def test_a_cambridge_pair_list_is_read_with_world_to_camera_rotations(published, tmp_path):
     # Cambridge lists copy the dataset's world-to-camera quaternion; 7-Scenes lists hold the
     # camera-to-world one: the dataset format picks the convention for training and evaluation
-    from relformer_ros.training.config import DatasetConfig
-    from relformer_ros.training.frames import load_pair_file_frames
+    from relformer_ros.data.datasets import DatasetConfig, load_pair_file_frames
 
     row = read_pair_file(published)[1]
     _touch_images(tmp_path)
@@ -180,8 +179,7 @@ def test_a_missing_image_names_the_pair_file_and_line(published, tmp_path):
     assert str(err.value) == f"{published}:3: image {missing} not found"
     assert (err.value.path, err.value.line) == (published, 3)
     # the training/evaluation loader checks when it resolves the rows against the root
-    from relformer_ros.training.config import DatasetConfig
-    from relformer_ros.training.frames import load_pair_file_frames
+    from relformer_ros.data.datasets import DatasetConfig, load_pair_file_frames
 
     with pytest.raises(DataFormatError, match=f"{published}:3: image"):
         load_pair_file_frames(DatasetConfig(root=str(root), pair_file=str(published)))

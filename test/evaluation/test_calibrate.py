@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from relformer_ros.data.datasets import DatasetConfig
 from relformer_ros.evaluation.calibrate import calibrate, write_calibration
 from relformer_ros.evaluation.evaluate import EvalConfig, evaluate
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
@@ -18,7 +19,6 @@ from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint, sav
 from relformer_ros.model.config import preset
 from relformer_ros.model.relformer import build_model
 from relformer_ros.tools.calibrate import main as calibrate_main
-from relformer_ros.training.config import DatasetConfig
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from relformer_ros.data.datasets import DatasetConfig
 from relformer_ros.data.pair_file import record_from_frames, write_pair_file
 from relformer_ros.evaluation.evaluate import (
     NEAREST,
@@ -20,7 +21,7 @@ from relformer_ros.evaluation.evaluate import (
 )
 from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.tools.evaluate import main as eval_main
-from relformer_ros.training.config import DatasetConfig, train_config_from_dict
+from relformer_ros.training.config import train_config_from_dict
 from relformer_ros.training.trainer import train
 
 

@@ -9,12 +9,13 @@ import shutil
 import pytest
 import yaml
 
+from relformer_ros.data.datasets import DatasetConfig
 from relformer_ros.evaluation.evaluate import NEAREST, SYMMETRIC_SUFFIX, EvalConfig
 from relformer_ros.evaluation.metrics import ErrorSummary, average_of_medians
 from relformer_ros.evaluation.protocols import leave_one_scene_out, training_scenes
 from relformer_ros.evaluation.report import results_from_json
 from relformer_ros.tools.protocol import main as protocol_main
-from relformer_ros.training.config import DatasetConfig, train_config_from_dict
+from relformer_ros.training.config import train_config_from_dict
 
 
 def _train_dict(root, **kw):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from relformer_ros.config import from_dict, load_yaml, replace, to_dict
+from relformer_ros.data.datasets import DatasetConfig
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
@@ -16,7 +17,6 @@ from relformer_ros.evaluation.evaluate import NEAREST, EvalConfig, evaluate
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.config import preset
-from relformer_ros.training.config import DatasetConfig
 from relformer_ros.weights import default_model_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]

@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from relformer_ros.config import replace
+from relformer_ros.data.datasets import DatasetConfig, load_frames
 from relformer_ros.model.config import preset
-from relformer_ros.training.config import DatasetConfig, TrainConfig
+from relformer_ros.training.config import TrainConfig
 from relformer_ros.training.feature_bank import FeatureBank, bank_key
-from relformer_ros.training.frames import load_frames
 
 
 def test_key_follows_the_stored_maps_not_the_heads(tiny_scenes_root):

@@ -1,20 +1,46 @@
-"""Posed frames and pairs for training and evaluation, from a DatasetConfig."""
+"""A dataset of posed images: where it is (``DatasetConfig``) and its frames and pairs, for
+training and evaluation."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import pathlib
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 
 from relformer_ros.data.cambridge import read_cambridge
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pair_file import frames_from_record, read_pair_file
+from relformer_ros.data.pairs import PairMiningConfig
 from relformer_ros.data.seven_scenes import find_scenes, read_seven_scenes
-from relformer_ros.training.config import DatasetConfig
 
 logger = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetConfig:
+    """Where posed images come from.
+
+    format: ``seven_scenes`` (also the synthetic renderer's output) or ``cambridge``.
+    root: a folder of scene folders, or one scene folder.
+    scenes / exclude_scenes: scene names to keep / drop (empty ``scenes``: all found).
+    split: which frames of each scene (``train``/``test`` split files, or ``all``).
+    pair_file: a Relformer pair CSV (paths relative to ``root``/scene); else pairs are mined.
+    mining: pair mining by backbone descriptor, filtered by pose bounds.
+    max_frames_per_scene: keep every n-th frame so that at most this many remain (0: all).
+    """
+
+    format: Literal["seven_scenes", "cambridge"] = "seven_scenes"
+    root: str = ""
+    scenes: tuple[str, ...] = ()
+    exclude_scenes: tuple[str, ...] = ()
+    split: Literal["train", "test", "all"] = "train"
+    pair_file: str | None = None
+    mining: PairMiningConfig = PairMiningConfig()
+    max_frames_per_scene: int = 0
 
 
 def scene_dirs(cfg: DatasetConfig) -> list[pathlib.Path]:
