@@ -171,9 +171,10 @@ relformer_localizer:
       # (near, far) depth accepted from an anchor's depth image, m; near < far. Each in
       # [0.0, 1000.0]
       depth_range_m: [0.1, 20.0]
-      # 1-sigma of a keypoint's position, px; with the triangulation angle it gives each anchor
-      # point's sigma, which a geometric pose's covariance carries. [0.01, 100.0]
-      keypoint_sigma_px: 0.8
+      # 1-sigma of a keypoint's position, px (0: the feature backend's, ORB 0.8, SIFT 0.25); with
+      # the triangulation angle it gives each anchor point's sigma, which a geometric pose's
+      # covariance carries. [0.0, 100.0]
+      keypoint_sigma_px: 0.0
       # 1-sigma of a depth reading as a share of the depth. [0.0, 1.0]
       depth_sigma_ratio: 0.01
       # retrieved anchors a frame's local features are matched to. [1, 64]
@@ -199,6 +200,9 @@ relformer_localizer:
       # a geometric pose further from Relformer's fused pose than this many of its sigma is not
       # verified (position: plus the inliers' median depth). [0.0, 1000.0]
       prior_gate_sigmas: 6.0
+      # where the absolute pose has too few inliers, try the generalized relative pose over the
+      # anchors' 2D-2D matches (off: it verified almost nothing, and those few were often wrong).
+      relative_pose: false
       # the same gate for a generalized relative pose, which needs the Relformer prior.
       # [0.0, 1000.0]
       relative_prior_gate_sigmas: 2.0

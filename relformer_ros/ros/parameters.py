@@ -555,10 +555,10 @@ SPECS: tuple[Spec, ...] = (
     ),
     _geometry(
         "keypoint_sigma_px",
-        "1-sigma of a keypoint's position, pixels; with the triangulation angle it gives each "
-        "anchor point's sigma, which a geometric pose's covariance carries (applies to anchors "
-        "added after a change).",
-        bounds=(0.01, 100.0),
+        "1-sigma of a keypoint's position, pixels (0: the feature backend's, ORB 0.8, SIFT "
+        "0.25); with the triangulation angle it gives each anchor point's sigma, which a "
+        "geometric pose's covariance carries (applies to anchors added after a change).",
+        bounds=(0.0, 100.0),
     ),
     _geometry(
         "depth_sigma_ratio",
@@ -618,6 +618,12 @@ SPECS: tuple[Spec, ...] = (
         "A geometric pose further from Relformer's fused pose than this many of its sigma is "
         "not verified (position: plus the inliers' median depth).",
         bounds=(0.0, 1000.0),
+    ),
+    _geometry(
+        "relative_pose",
+        "Where the absolute pose has too few inliers, try the generalized relative pose over "
+        "the anchors' 2D-2D matches (off: measured, it verified almost nothing and those few "
+        "were often wrong; docs/results.md).",
     ),
     _geometry(
         "relative_prior_gate_sigmas",

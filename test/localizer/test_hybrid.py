@@ -351,3 +351,31 @@ def test_the_gross_error_gate_catches_a_confident_prior_that_geometry_contradict
                 assert mahalanobis(r.world_from_cam, r.covariance, truth) < CHI2_6DOF_999
     finally:
         mapped.cfg = before
+
+
+def test_the_generalized_relative_pose_runs_only_when_asked(room, mapped):
+    """A view turned away from the anchors has too few 2D-3D inliers: by default (off) the
+    relative pose is not tried and the reason says so; with ``relative_pose`` the stage goes on
+    to it (here it stops there: Relformer's candidates disagree, so there is no prior to check
+    a relative pose against) and verifies no wrong pose."""
+    gt = room.sequences[1][QUERY_FRAMES[3]]
+    image = room.view(look_at(gt[:3, 3], -gt[:3, 2]), 0)[0]
+
+    def why(r) -> str:
+        return r.reason if isinstance(r, NotLocalized) else r.geometric_reason
+
+    assert mapped.cfg.geometry.relative_pose is False
+    off = _localize(mapped, image, room.camera)
+    assert "relative: off (geometry.relative_pose)" in why(off), why(off)
+    assert "relative_geometry" not in off.timings_ms
+    before = mapped.cfg
+    mapped.cfg = dataclasses.replace(
+        before, geometry=dataclasses.replace(before.geometry, relative_pose=True)
+    )
+    try:
+        on = _localize(mapped, image, room.camera)
+    finally:
+        mapped.cfg = before
+    print(f"relative off: {why(off)}\nrelative on: {why(on)}")
+    assert "relative: off" not in why(on) and "; relative: no Relformer prior" in why(on)
+    assert not (isinstance(on, Localized) and on.method == "relative")

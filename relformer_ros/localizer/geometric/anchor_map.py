@@ -343,7 +343,7 @@ class AnchorMap:
         """(n,) lateral 1σ of points at X seen from the anchor with the keypoint σ."""
         cam = view.features.camera
         dist = np.linalg.norm(X - view.world_from_cam[:3, 3], axis=1)
-        return dist * self.cfg.keypoint_sigma_px / (0.5 * (cam.fx + cam.fy))
+        return dist * self.cfg.keypoint_sigma / (0.5 * (cam.fx + cam.fy))
 
 
 def _pad_tracks(rows, obs, own):

@@ -11,6 +11,9 @@ Mode = Literal["hybrid", "geometric", "relformer"]
 Backend = Literal["orb", "sift"]
 Conflict = Literal["refuse", "inflate"]
 
+KEYPOINT_SIGMA_PX = {"orb": 0.8, "sift": 0.25}
+"""1σ of a keypoint's position per backend, pixels (measured on the renderer's images)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class GeometryConfig:
@@ -36,9 +39,10 @@ class GeometryConfig:
     min_track_views: views (the anchor and its neighbours) a triangulated point must reproject
         well in; 2 cannot catch a wrong match that slides along its epipolar line.
     depth_range_m: (near, far) depth accepted from an anchor's depth image.
-    keypoint_sigma_px: 1σ of a keypoint's position (ORB's FAST corners measured ~0.8 px on the
-        renderer's images, SIFT's ~0.25 px); with the triangulation angle it gives each map
-        point's σ (``AnchorMap.sigmas``), which the covariance of a pose carries.
+    keypoint_sigma_px: 1σ of a keypoint's position; with the triangulation angle it gives each
+        map point's σ (``AnchorMap.sigmas``), which the covariance of a pose carries. 0: the
+        backend's measured σ (``KEYPOINT_SIGMA_PX``: ORB's FAST corners ~0.8 px on the
+        renderer's images, SIFT's ~0.25 px).
     depth_sigma_ratio: 1σ of a depth reading as a share of the depth.
     candidate_anchors: retrieved anchors the query is matched to (re-ranked by 3D matches).
     ransac_max_error_px: RANSAC inlier threshold (reprojection, working-size pixels).
@@ -51,6 +55,10 @@ class GeometryConfig:
     prior_gate_sigmas: a geometric pose that disagrees with Relformer's fused pose by more than
         this many of the prior's σ is not verified (position: plus the inliers' median depth,
         which keeps the gate free of a fixed scale).
+    relative_pose: where the absolute pose has too few inliers, try the generalized relative
+        pose over the candidates' 2D–2D matches (off by default: on the 8 synthetic test scenes
+        it verified 0 poses with ORB, and 3 with SIFT of which 2 were more than 0.5 m / 5° off,
+        at ~30 ms a try; docs/results.md, "Hybrid localizer").
     relative_prior_gate_sigmas: the same gate for a relative pose, which needs a prior (its
         RANSAC has wrong solutions that fit as many matches as the right one).
     max_sigma_depth_ratio: a pose whose position σ exceeds this share of the inliers' median
@@ -86,7 +94,7 @@ class GeometryConfig:
     min_triangulation_angle_deg: float = 1.5
     min_track_views: int = 2
     depth_range_m: tuple[float, float] = (0.1, 20.0)
-    keypoint_sigma_px: float = 0.8
+    keypoint_sigma_px: float = 0.0
     depth_sigma_ratio: float = 0.01
     candidate_anchors: int = 3
     ransac_max_error_px: float = 4.0
@@ -98,6 +106,7 @@ class GeometryConfig:
     max_rms_px: float = 2.5
     min_inlier_spread: float = 0.15
     prior_gate_sigmas: float = 6.0
+    relative_pose: bool = False
     relative_prior_gate_sigmas: float = 2.0
     max_sigma_depth_ratio: float = 0.05
     min_pixel_sigma_px: float = 0.3
@@ -108,6 +117,11 @@ class GeometryConfig:
     fallback_covariance_scale: float = 4.0
     conflict: Conflict = "inflate"
 
+    @property
+    def keypoint_sigma(self) -> float:
+        """The keypoint σ in pixels: ``keypoint_sigma_px``, or the backend's when it is 0."""
+        return self.keypoint_sigma_px or KEYPOINT_SIGMA_PX[self.features]
+
     def __post_init__(self) -> None:
         checks = {
             "max_keypoints": self.max_keypoints >= 8,
@@ -115,6 +129,7 @@ class GeometryConfig:
             "ratio_test": 0.0 < self.ratio_test <= 1.0,
             "covisible_anchors": self.covisible_anchors >= 0,
             "covisible_pool": self.covisible_pool >= 1,
+            "keypoint_sigma_px": self.keypoint_sigma_px >= 0.0,
             "min_track_views": self.min_track_views >= 2,
             "candidate_anchors": self.candidate_anchors >= 1,
             "ransac_min_iterations": self.ransac_min_iterations >= 1,

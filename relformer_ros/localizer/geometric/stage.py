@@ -146,6 +146,13 @@ class GeometricStage:
                 absolute.num_matches,
                 absolute.conflicting_pose,
             )
+        if not self.cfg.relative_pose:
+            return GeometricFailure(
+                f"absolute: {absolute.reason}; relative: off (geometry.relative_pose)",
+                absolute.num_inliers,
+                absolute.num_matches,
+                absolute.conflicting_pose,
+            )
         if prior is None:
             # the generalized relative pose has wrong solutions that fit as many matches as the
             # right one (two anchors seeing the same points); only the prior tells them apart
