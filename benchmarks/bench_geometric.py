@@ -1,7 +1,7 @@
 """Cost of the geometric stage for one frame at 640x480 (query features, matching, RANSAC and
 refinement against the top-k retrieved anchors), per feature backend, on this CPU.
 
-Run: ``.venv/bin/python benchmarks/bench_geometric.py [--k 1 3 5] [--features orb sift]``
+Run: ``.venv/bin/python benchmarks/bench_geometric.py [--k 1 3 5] [--features orb sift] [--serial]``
 
 A synthetic room (seed 6101, the benchmark camera at 640x480) is rendered now: every 3rd frame
 of three mapping sequences becomes an anchor, every 4th frame of the query sequence a query.
@@ -57,9 +57,12 @@ def render(root: pathlib.Path) -> tuple[list, list]:
     return anchors, queries
 
 
-def run(features: str, k: int, anchors: list, queries: list) -> dict[str, np.ndarray]:
+def run(
+    features: str, k: int, anchors: list, queries: list, parallel: bool
+) -> dict[str, np.ndarray]:
     geo = GeometryConfig(features=features, mode="geometric", candidate_anchors=k)
-    loc = Localizer.from_checkpoint(default_model_path(), LocalizerConfig(threads=1, geometry=geo))
+    cfg = LocalizerConfig(threads=1, geometry=geo, parallel_geometry=parallel)
+    loc = Localizer.from_checkpoint(default_model_path(), cfg)
     for f in tqdm(anchors, desc=f"{features} anchors", leave=False):
         loc.add_anchor(read_rgb(f.image_path), f.world_from_cam, intrinsics=f.intrinsics)
     loc.cfg = dataclasses.replace(loc.cfg, top_k=max(k, 1))
@@ -77,12 +80,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--k", type=int, nargs="+", default=[1, 3, 5])
     ap.add_argument("--features", nargs="+", default=["orb", "sift"], choices=["orb", "sift"])
+    ap.add_argument(
+        "--serial",
+        action="store_true",
+        help="local features and matching on the frame's own thread (parallel_geometry off, "
+        "the node's default), not on the worker beside the backbone",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         anchors, queries = render(pathlib.Path(tmp))
         print(f"CPU: {cpu_line()}")
-        print(f"{len(anchors)} anchors, {len(queries)} queries, 640x480")
+        where = "one thread" if args.serial else "features and matching on the worker thread"
+        print(f"{len(anchors)} anchors, {len(queries)} queries, 640x480, {where}")
         print(
             "| features | k | "
             + " | ".join(f"{s} ms (median / p95)" for s in (*STAGES,))
@@ -91,7 +101,7 @@ def main() -> None:
         print("|---|---|" + "---|" * (len(STAGES) + 1))
         for features in args.features:
             for k in args.k:
-                t = run(features, k, anchors, queries)
+                t = run(features, k, anchors, queries, not args.serial)
                 cells = [
                     f"{np.median(t[s]):.1f} / {np.percentile(t[s], 95):.1f}"
                     for s in (*STAGES, "stage")
