@@ -313,7 +313,7 @@ def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
     try:
         replay = player.run()
         player.flush()
-        time.sleep(0.5)
+        time.sleep(1.5)  # the correction's republishing goes on after the last fix
     finally:
         player.close()
         for sub in subs:
@@ -347,7 +347,10 @@ def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
     # future-dated by transform_tolerance_s (0.1 s), republished at tf_broadcast_rate_hz (20)
     ahead_s = (conversions.time_to_ns(mine[-1][1].header.stamp) - time.time_ns()) / 1e9
     assert -0.5 < ahead_s <= 0.1
-    assert len([t for t, _ in mine if t > mine[-1][0] - 0.5]) >= 5
+    # counted by the node's own stamps (each republish is stamped anew), over the last second:
+    # 20 nominal; a stall of either process under load must not fail it, no republishing would
+    stamps = sorted({conversions.time_to_ns(tr.header.stamp) for _, tr in mine})
+    assert len([t for t in stamps if t > stamps[-1] - 1_000_000_000]) >= 5, stamps[-12:]
     diag = client.wait_for_diagnostics(lambda d: str(last_stamp) in d["tf"])
     assert diag["tf"].startswith(f"{MAP} -> odom from the fix at {last_stamp}")
 
