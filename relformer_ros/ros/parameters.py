@@ -145,7 +145,6 @@ class Spec:
 
 
 _LOC = LocalizerConfig()
-GEOMETRY_PREFIX = "geometry."
 SECTIONS: dict[str, type] = {
     "geometry": GeometryConfig,
     "fusion": FusionConfig,

@@ -279,7 +279,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
             state.epoch = epoch + 1
             if is_main:
                 last = state.epoch == cfg.epochs or stop
-                best_written = end_epoch(state, record, cfg, val, device, paths, best_written, last)
+                end_epoch(state, record, cfg, val, device, paths, best_written, last)
+                best_written = True  # end_epoch writes best.pt if no epoch of this run has
                 log.flush()
             if stop:
                 break
@@ -458,9 +459,10 @@ def end_epoch(
     paths: RunPaths,
     best_written: bool,
     last: bool,
-) -> bool:
-    """Validate (when due), then write the epoch's checkpoints, state and history (rank 0);
-    returns whether ``best.pt`` is this run's."""
+) -> None:
+    """Validate (when due), then write the epoch's checkpoints, state and history (rank 0).
+    ``best_written``: ``best.pt`` already holds this run's best; if not, and this epoch is not
+    a new best, the epoch's model becomes ``best.pt``, so it is never a previous run's."""
     epoch, model = state.epoch, state.model
     if val is not None and (epoch % cfg.val_every_epochs == 0 or last):
         record.update(evaluate_pairs(model, val.bank, val.pairs, device, cfg.val_symmetric))
@@ -482,7 +484,6 @@ def end_epoch(
     atomic_write_text(paths.out / "history.json", json.dumps(state.history, indent=2))
     if not best_written:
         save_checkpoint(paths.best, model, extra=_extra(cfg, record))
-    return True
 
 
 class _TrainLog:

@@ -22,7 +22,6 @@ from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.parameters import (
     DEFAULTS,
-    GEOMETRY_PREFIX,
     NODE_PARALLEL_GEOMETRY,
     NODE_THREADS,
     SPECS,
@@ -34,6 +33,7 @@ from relformer_ros.ros.parameters import (
 )
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
+GEOMETRY_PREFIX = "geometry."
 READ_ONLY = {
     "model_path",
     "threads",
