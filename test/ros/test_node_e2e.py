@@ -289,11 +289,11 @@ def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
     )
     truth = read_trajectory(bag, layout.GROUND_TRUTH_TOPIC, expected_frame=MAP)
     start_ns = int(truth.stamps_ns[0])
-    received: list[tuple[float, TFMessage]] = []
+    received: list[tuple[int, TFMessage]] = []  # (wall-clock ns at arrival, message)
     base_poses: dict[int, PoseWithCovarianceStamped] = {}
     subs = [
         client.node.create_subscription(
-            TFMessage, "/tf", lambda m: received.append((time.monotonic(), m)), qos.TF_QOS
+            TFMessage, "/tf", lambda m: received.append((time.time_ns(), m)), qos.TF_QOS
         ),
         client.node.create_subscription(
             PoseWithCovarianceStamped,
@@ -345,8 +345,10 @@ def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
     assert rotation_error_deg(composed[:3, :3], gt[:3, :3]) < ROTATION_BOUND_DEG
     assert rotation_error_deg(raw[:3, :3], gt[:3, :3]) > ROTATION_BOUND_DEG
     # future-dated by transform_tolerance_s (0.1 s), republished at tf_broadcast_rate_hz (20)
-    ahead_s = (conversions.time_to_ns(mine[-1][1].header.stamp) - time.time_ns()) / 1e9
-    assert -0.5 < ahead_s <= 0.1
+    # each message's stamp against the wall time it arrived (not the time of this check, which a
+    # stall of the test process moves): ahead by at most the tolerance, and not stale
+    ahead_s = np.array([conversions.time_to_ns(tr.header.stamp) - t for t, tr in mine]) / 1e9
+    assert np.all(ahead_s <= 0.1 + 1e-3) and float(np.median(ahead_s)) > -0.5, ahead_s[-10:]
     # counted by the node's own stamps (each republish is stamped anew), over the last second:
     # 20 nominal; a stall of either process under load must not fail it, no republishing would
     stamps = sorted({conversions.time_to_ns(tr.header.stamp) for _, tr in mine})
