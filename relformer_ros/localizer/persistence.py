@@ -27,9 +27,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import os
 import pathlib
+import pickle
 import stat
+import zipfile
 from typing import Any
 
 import numpy as np
@@ -46,6 +49,8 @@ FORMAT = "relformer_ros.anchors"
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 FEATURE_NAMES = ("trans", "rot", "global_desc", "match")
+# largest record pickle ``is_anchor_file`` reads (~0.85 MB per 1,000 anchors)
+MAX_RECORD_PICKLE_BYTES = 1 << 30
 
 
 class AnchorFileError(RuntimeError):
@@ -149,7 +154,7 @@ def payload_digest(payload: dict[str, Any]) -> str:
             # bf16 has no numpy dtype: its bits go through int16 (an empty tensor has no
             # viewable storage, hence no view(torch.uint8))
             bits = t.view(torch.int16) if t.dtype == torch.bfloat16 else t
-            h.update(bits.numpy().tobytes())
+            h.update(bits.numpy().reshape(-1).view(np.uint8))  # the bytes, not a copy
         elif isinstance(value, dict):
             for k in sorted(value):
                 h.update(f"K{k}".encode())
@@ -236,12 +241,55 @@ def check_replaceable(path: pathlib.Path) -> None:
         raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e
     if not stat.S_ISREG(st.st_mode):
         raise AnchorFileError(f"{path} is not a regular file; refusing to replace it")
+    if not is_anchor_file(path):
+        raise AnchorFileError(f"{path} exists and is not a {FORMAT} file; refusing to replace it")
+
+
+class _InertUnpickler(pickle.Unpickler):
+    """Unpickles the record structure of a ``torch.save`` pickle and nothing else: every class
+    it names is a stand-in that does nothing (no import, no code run), every tensor None."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        return _Inert
+
+    def persistent_load(self, pid: Any) -> None:
+        return None
+
+
+class _Inert:
+    """Whatever a pickle builds from a class: takes any arguments, state and items, keeps none."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def __setstate__(self, state: Any) -> None:
+        pass
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        pass
+
+    def append(self, value: Any) -> None:
+        pass
+
+    def extend(self, values: Any) -> None:
+        pass
+
+
+def is_anchor_file(path: pathlib.Path) -> bool:
+    """Whether ``path`` is a ``torch.save`` archive whose top-level record is a dict tagged
+    with this FORMAT. Reads the archive's pickle only, not the tensors (a tenth of a second
+    for a 200 MB file of 1,000 anchors, where ``torch.load`` takes 1.6 s and the file's size in
+    memory); checksum and fields are not checked (``read_anchor_file`` does that)."""
     try:
-        _read_payload(path)
-    except AnchorFileError:
-        raise AnchorFileError(
-            f"{path} exists and is not a {FORMAT} file; refusing to replace it"
-        ) from None
+        with zipfile.ZipFile(path) as archive:
+            records = [i for i in archive.infolist() if i.filename.count("/") == 1]
+            pickles = [i for i in records if i.filename.endswith("/data.pkl")]
+            if len(pickles) != 1 or pickles[0].file_size > MAX_RECORD_PICKLE_BYTES:
+                return False
+            payload = _InertUnpickler(io.BytesIO(archive.read(pickles[0]))).load()
+    except Exception:  # not a zip, a damaged one, or a pickle that does not parse
+        return False
+    return isinstance(payload, dict) and payload.get("format") == FORMAT
 
 
 def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:

@@ -5,10 +5,13 @@ and no message quotes a file's content."""
 from __future__ import annotations
 
 import os
+import pickle
 import stat
+import zipfile
 
 import numpy as np
 import pytest
+import torch
 
 from relformer_ros.localizer.anchor_store import (
     AnchorPathError,
@@ -18,7 +21,14 @@ from relformer_ros.localizer.anchor_store import (
     unwritable_reason,
 )
 from relformer_ros.localizer.anchors import AnchorBuffer
-from relformer_ros.localizer.persistence import AnchorFileError, read_anchor_file, save_anchors
+from relformer_ros.localizer.persistence import (
+    FORMAT,
+    AnchorFileError,
+    is_anchor_file,
+    read_anchor_file,
+    save_anchors,
+)
+from relformer_ros.weights import default_model_path
 
 
 @pytest.fixture
@@ -130,6 +140,44 @@ def test_saving_over_an_anchor_file_keeps_its_mode_and_removes_stale_temps(tmp_p
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
     assert sorted(tmp_path.iterdir()) == [path]
     assert read_anchor_file(path)["anchors"] == []
+
+
+def _torch_file(path, payload):
+    torch.save(payload, path)
+    return path
+
+
+def test_only_anchor_files_are_recognised_without_loading_their_tensors(tmp_path):
+    good = save_anchors(tmp_path / "a.pt", _buffer(), "fp")
+    assert is_anchor_file(good)
+    data = good.read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])
+    foreign = [
+        _torch_file(tmp_path / "other.pt", {"format": "other", "anchors": [torch.zeros(3)]}),
+        _torch_file(tmp_path / "list.pt", [FORMAT]),
+        _torch_file(tmp_path / "tensor.pt", torch.zeros(2)),
+        tmp_path / "cut.pt",
+        default_model_path(),
+    ]
+    assert [is_anchor_file(p) for p in foreign] == [False] * len(foreign)
+
+
+def test_recognising_a_file_runs_nothing_it_names(tmp_path):
+    """A pickle that would call os.system when loaded: the check builds inert stand-ins."""
+    marker = tmp_path / "ran"
+
+    class Exploit:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    path = tmp_path / "evil.pt"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("archive/data.pkl", pickle.dumps({"format": FORMAT, "x": Exploit()}))
+    assert is_anchor_file(path)  # tagged as one: the checksum check of a load refuses it later
+    assert not marker.exists()
+    with pytest.raises(AnchorFileError):
+        read_anchor_file(path)
+    assert not marker.exists()
 
 
 @pytest.mark.parametrize(
