@@ -1,12 +1,19 @@
 """Saving and loading the anchor buffer: one versioned file, checksummed, written atomically.
 
-Layout (plain tensors, numbers and strings, read with ``torch.load(weights_only=True)``)::
+Version 3 (written) is a ``record_file``: a JSON header holding the record's structure and a
+table of its tensors, the tensors' raw bytes, a SHA-256 of the whole. The record::
 
-    {"format": "relformer_ros.anchors", "format_version": 2, "frame_id": str,
-     "model_fingerprint": str, "next_id": int, "anchors": [ {...}, ... ],
+    {"format": "relformer_ros.anchors", "format_version": 3, "frame_id": str,
+     "model_fingerprint": str, "next_id": int, "image_camera": [w, h, fx, fy, cx, cy] | None,
+     "anchors": [ {...}, ... ],
      "map": {"edges": [[a, b, (M, 2) int32], ...],
-             "points": [[id, (N, 3) float64 points, (N,) float64 sigmas], ...]},
-     "checksum": sha256}
+             "points": [[id, (N, 3) float64 points, (N,) float64 sigmas], ...]}}
+
+Versions 1 and 2 (read) are ``torch.save`` files of the same record (``torch.load(weights_only=
+True)``) with a ``checksum`` field, the SHA-256 of the rest (``payload_digest``). Version 3
+spends a save of 1,000 anchors (~220 MB) mostly in hashing, writing and fsync, which release
+the GIL (pickling version 2's ~10,000 tensors held it for about a second), so frames go on
+being localized while it is written.
 
 Each anchor record holds its local features (``local_features``: backend, keypoints,
 descriptors, camera) and depth points; ``map`` holds the anchor map's verified anchor–anchor
@@ -38,16 +45,25 @@ from typing import Any
 import numpy as np
 import torch
 
-from relformer_ros.atomic import atomic_torch_save, remove_stale_temp_files
+from relformer_ros.atomic import atomic_write, remove_stale_temp_files
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap
 from relformer_ros.localizer.geometric.features import LocalFeatures
+from relformer_ros.localizer.record_file import (
+    RecordFileError,
+    is_record_file,
+    read_header,
+    read_record,
+    write_record,
+)
 from relformer_ros.model.relformer import Features
 
 FORMAT = "relformer_ros.anchors"
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
+TORCH_VERSIONS = (1, 2)
+"""Versions written by ``torch.save`` (with a ``checksum`` field); later ones: record files."""
 FEATURE_NAMES = ("trans", "rot", "global_desc", "match")
 # largest record pickle ``is_anchor_file`` reads (~0.85 MB per 1,000 anchors)
 MAX_RECORD_PICKLE_BYTES = 1 << 30
@@ -220,12 +236,17 @@ def save_anchors(
         "anchors": [_anchor_record(a) for a in snap.anchors],
         "map": _map_record(snap.map_state),
     }
-    payload["checksum"] = payload_digest(payload)
+    return write_payload(payload, path)
+
+
+def write_payload(payload: dict[str, Any], path: str | os.PathLike) -> pathlib.Path:
+    """Write an anchor-file record to ``path`` as a version-3 file, atomically, replacing only
+    an anchor file (``save_anchors`` builds the record; tests write crafted ones)."""
     path = pathlib.Path(path)
     check_replaceable(path)
     remove_stale_temp_files(path)
     try:
-        atomic_torch_save(payload, path)
+        atomic_write(path, lambda f: write_record(f, payload))
     except OSError as e:
         raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e
     return path
@@ -276,10 +297,19 @@ class _Inert:
 
 
 def is_anchor_file(path: pathlib.Path) -> bool:
-    """Whether ``path`` is a ``torch.save`` archive whose top-level record is a dict tagged
-    with this FORMAT. Reads the archive's pickle only, not the tensors (a tenth of a second
-    for a 200 MB file of 1,000 anchors, where ``torch.load`` takes 1.6 s and the file's size in
-    memory); checksum and fields are not checked (``read_anchor_file`` does that)."""
+    """Whether ``path`` holds a record tagged with this FORMAT: a record file whose header
+    says so, or a ``torch.save`` archive (versions 1–2) whose pickle does. Reads the header or
+    the pickle only, not the tensors (a tenth of a second for a version-2 file of 1,000
+    anchors, where ``torch.load`` takes 1.6 s and the file's size in memory); checksum and
+    fields are not checked (``read_anchor_file`` does that)."""
+    try:
+        with open(path, "rb") as f:
+            if is_record_file(f):
+                f.seek(0)
+                record = read_header(f, os.fstat(f.fileno()).st_size)["record"]
+                return isinstance(record, dict) and record.get("format") == FORMAT
+    except (OSError, RecordFileError):
+        return False
     try:
         with zipfile.ZipFile(path) as archive:
             records = [i for i in archive.infolist() if i.filename.count("/") == 1]
@@ -298,12 +328,17 @@ def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:
     The messages never quote the file's content (it may not be an anchor file at all).
     """
     path = pathlib.Path(path)
-    payload = _read_payload(path)
-    if payload.get("format_version") not in READABLE_VERSIONS:
+    payload, in_record_file = _read_payload(path)
+    version = payload.get("format_version")
+    if type(version) is not int or version not in READABLE_VERSIONS:
         raise AnchorFileError(
-            f"{path}: format version {payload.get('format_version')!r}, this code reads "
-            f"{' and '.join(map(str, READABLE_VERSIONS))}"
+            f"{path}: format version {version!r}, this code reads "
+            f"{', '.join(map(str, READABLE_VERSIONS))}"
         )
+    if in_record_file != (version not in TORCH_VERSIONS):
+        raise AnchorFileError(f"{path}: format version {version} in the wrong container")
+    if in_record_file:
+        return payload  # its checksum covered every byte
     try:
         digest = payload_digest(payload)
     except Exception:  # a field the writer never produces (an unhashable key, a quantized tensor)
@@ -313,8 +348,9 @@ def read_anchor_file(path: str | os.PathLike) -> dict[str, Any]:
     return payload
 
 
-def _read_payload(path: pathlib.Path) -> dict[str, Any]:
-    """The unpickled payload of a regular file tagged with this FORMAT (nothing verified)."""
+def _read_payload(path: pathlib.Path) -> tuple[dict[str, Any], bool]:
+    """(the payload of a regular file tagged with this FORMAT, whether it came from a record
+    file: then its bytes are verified; a torch file's checksum field is not checked here)."""
     try:
         # O_NONBLOCK: a FIFO must not hang the reader; fstat then tells what was opened
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
@@ -325,14 +361,25 @@ def _read_payload(path: pathlib.Path) -> dict[str, Any]:
     with os.fdopen(fd, "rb") as f:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             raise AnchorFileError(f"{path}: not a regular file")
+        in_record_file = is_record_file(f)
+        f.seek(0)
         try:
-            payload = torch.load(f, map_location="cpu", weights_only=True)
+            if in_record_file:
+                payload = read_record(f, os.fstat(fd).st_size)
+            else:
+                payload = torch.load(f, map_location="cpu", weights_only=True)
+        except RecordFileError as e:
+            if str(e) == "checksum mismatch":
+                raise AnchorFileError(
+                    f"{path}: checksum mismatch: the file is corrupt or was edited"
+                ) from None
+            raise AnchorFileError(f"{path}: unreadable ({e})") from None
         except Exception:
             # torch's message quotes the bytes it choked on: not repeated here
             raise AnchorFileError(f"{path}: unreadable (truncated or not an anchor file)") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise AnchorFileError(f"{path}: not a {FORMAT} file")
-    return payload
+    return payload, in_record_file
 
 
 def anchors_from_payload(payload: dict[str, Any]) -> list[Anchor]:

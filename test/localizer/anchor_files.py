@@ -15,14 +15,13 @@ from relformer_ros.localizer.localizer import Localizer
 
 
 def read_payload(path: pathlib.Path) -> dict[str, Any]:
-    return torch.load(path, map_location="cpu", weights_only=True)
+    return persistence.read_anchor_file(path)
 
 
 def write_payload(payload: dict[str, Any], out: pathlib.Path) -> pathlib.Path:
-    """Write ``payload`` with its checksum recomputed: a file only the field checks can refuse."""
-    payload["checksum"] = persistence.payload_digest(payload)
-    torch.save(payload, out)
-    return out
+    """Write ``payload`` as an anchor file whose checksum holds: a file only the field checks
+    can refuse."""
+    return persistence.write_payload(payload, out)
 
 
 def craft(good: pathlib.Path, out: pathlib.Path, edit: Callable[[dict], None]) -> pathlib.Path:

@@ -36,14 +36,14 @@ def test_frames_adds_and_removals_go_on_while_a_save_writes(
     for i in range(4):
         localizer.add_anchor(images[i], poses[i], intrinsics=intr)
     writing, release = threading.Event(), threading.Event()
-    write = persistence.atomic_torch_save
+    write = persistence.write_record
 
-    def held_write(payload, path):  # the real write, once the test has done its part
+    def held_write(f, payload):  # the real write, once the test has done its part
         writing.set()
         assert release.wait(WAIT_S)
-        write(payload, path)
+        write(f, payload)
 
-    monkeypatch.setattr(persistence, "atomic_torch_save", held_write)
+    monkeypatch.setattr(persistence, "write_record", held_write)
     result: list = []
     saver = threading.Thread(target=lambda: result.append(localizer.save_snapshot(tmp_path / "a")))
     saver.start()

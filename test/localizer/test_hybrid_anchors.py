@@ -133,10 +133,10 @@ def test_removal_leaves_the_map_of_the_remaining_anchors(room, frames, removed):
 
 
 def _as_version_1(path, out):
-    """Rewrite a version-2 anchor file in the version-1 layout: no map, no local features or
-    depth points per anchor (the checksum recomputed)."""
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    assert payload["format_version"] == 2
+    """Rewrite an anchor file of today's version as a version-1 file (``torch.save``, with a
+    checksum field): no map, no local features or depth points per anchor."""
+    payload = persistence.read_anchor_file(path)
+    assert payload["format_version"] == persistence.FORMAT_VERSION
     del payload["map"]
     for record in payload["anchors"]:
         del record["local_features"], record["depth_points"]
@@ -170,7 +170,7 @@ def test_a_version_1_file_gets_features_from_its_kept_images_and_a_map(room, old
     """Measured: 299–488 points per anchor (611–772 from the 320×240 originals: the kept
     image is the 224×224 model input), 6 edges; the query verifies an absolute pose 11.9 cm /
     4.2° off (5.5 cm / 2.0° with the original features)."""
-    v1 = _as_version_1(old_anchors.save(tmp_path / "v2.pt"), tmp_path / "v1.pt")
+    v1 = _as_version_1(old_anchors.save(tmp_path / "v3.pt"), tmp_path / "v1.pt")
     loc = shipped()
     with time_limit(LOAD_S):
         assert loc.load(v1) == len(OLD_FILE_FRAMES)
@@ -192,11 +192,33 @@ def test_a_version_1_file_gets_features_from_its_kept_images_and_a_map(room, old
     assert r.localized, r.reason
     print(f"query after loading it: {r.method} {pose_errors(r.world_from_cam, gt)}")
     assert r.method == "absolute"
-    # saved again it is a version-2 file that loads the same map back exactly
+    # saved again it is a file of today's version that loads the same map back exactly
     again = shipped()
     with time_limit(LOAD_S):
         again.load(loc.save(tmp_path / "upgraded.pt"))
     assert _state(again)[:5] == _state(loc)[:5]
+
+
+def test_a_version_2_file_loads_the_same_anchors_and_map(old_anchors, tmp_path):
+    """Version 2 (``torch.save`` with a checksum field) is read as it was written."""
+    payload = persistence.read_anchor_file(old_anchors.save(tmp_path / "v3.pt"))
+    payload["format_version"] = 2
+    payload["checksum"] = persistence.payload_digest(payload)
+    torch.save(payload, tmp_path / "v2.pt")
+    loc = shipped()
+    with time_limit(LOAD_S):
+        assert loc.load(tmp_path / "v2.pt") == len(OLD_FILE_FRAMES)
+    assert _state(loc)[:5] == _state(old_anchors)[:5]
+    payload["checksum"] = "0" * 64
+    torch.save(payload, tmp_path / "edited.pt")
+    with pytest.raises(AnchorFileError, match="checksum mismatch"):
+        loc.load(tmp_path / "edited.pt")
+    # a version number that does not belong to its container
+    payload["format_version"] = persistence.FORMAT_VERSION
+    payload["checksum"] = persistence.payload_digest(payload)
+    torch.save(payload, tmp_path / "mislabelled.pt")
+    with pytest.raises(AnchorFileError, match="wrong container"):
+        loc.load(tmp_path / "mislabelled.pt")
 
 
 def test_a_version_1_file_without_images_is_refused_and_the_buffer_kept(
@@ -204,7 +226,7 @@ def test_a_version_1_file_without_images_is_refused_and_the_buffer_kept(
 ):
     bare = shipped(LocalizerConfig(threads=2, keep_images=False))
     _add(bare, room, OLD_FILE_FRAMES[:2])
-    v1 = _as_version_1(bare.save(tmp_path / "v2.pt"), tmp_path / "v1.pt")
+    v1 = _as_version_1(bare.save(tmp_path / "v3.pt"), tmp_path / "v1.pt")
     before = _state(old_anchors)
     with time_limit(LOAD_S), pytest.raises(AnchorFileError, match="kept no image"):
         old_anchors.load(v1)

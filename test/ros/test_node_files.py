@@ -19,7 +19,6 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 from localizer_harness import Client, NodeProcess, module_ros_env
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -223,9 +222,7 @@ def _crafted(good, out, edit):
     """A copy of ``good`` with ``edit(payload)`` applied and its checksum recomputed."""
     payload = read_anchor_file(good)
     edit(payload)
-    payload["checksum"] = persistence.payload_digest(payload)
-    torch.save(payload, out)
-    return out
+    return persistence.write_payload(payload, out)
 
 
 def _nan_pose(payload):
