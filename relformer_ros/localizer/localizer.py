@@ -32,6 +32,7 @@ from relformer_ros.data.transforms import denormalize_image
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer.anchor_checks import AnchorLayout, check_payload
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
+from relformer_ros.localizer.background import background_executor
 from relformer_ros.localizer.fallback import fallback_covariance
 from relformer_ros.localizer.fusion import FusedPose, FusionConfig, FusionError, fuse
 from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
@@ -221,6 +222,8 @@ class Localizer:
         self._prior_note = "none"
         # local features and matching of a frame run here, beside the network
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="relformer-geometric")
+        # anchor files are written here, at a lower CPU priority than the frames
+        self._saver = background_executor("relformer-save")
 
     @property
     def cfg(self) -> LocalizerConfig:
@@ -428,9 +431,9 @@ class Localizer:
         with self._save_lock:
             with self._lock:
                 snapshot = AnchorSnapshot.of(self.buffer, self.anchor_map)
-            written = save_anchors(
-                path, snapshot, self.model_fingerprint, self.preprocess.canonical
-            )
+            written = self._saver.submit(
+                save_anchors, path, snapshot, self.model_fingerprint, self.preprocess.canonical
+            ).result()
             return written, len(snapshot.anchors)
 
     def load(self, path: str | os.PathLike, reencode: bool = False) -> int:

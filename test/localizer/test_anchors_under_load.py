@@ -4,12 +4,15 @@ to one path leave one complete file, and incremental stacks localize like a fres
 
 from __future__ import annotations
 
+import os
+import sys
 import threading
 
 import numpy as np
 import pytest
 
 from relformer_ros.localizer import persistence
+from relformer_ros.localizer.background import BACKGROUND_NICE
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import read_anchor_file
 
@@ -141,3 +144,23 @@ def test_after_random_adds_and_removals_frames_localize_as_after_a_fresh_load(
         assert r1.localized == r2.localized and r1.anchor_ids == r2.anchor_ids
         if r1.localized:
             np.testing.assert_array_equal(r1.world_from_cam, r2.world_from_cam)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_a_save_writes_on_a_thread_of_lower_priority(localizer, tmp_path, monkeypatch):
+    """The file is written by a background thread whose nice value is above the caller's, so
+    on a busy CPU the frames keep their share (docs/performance.md, services under load)."""
+    seen = []
+    write = persistence.write_record
+
+    def recorded(f, payload):
+        seen.append((threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0)))
+        write(f, payload)
+
+    monkeypatch.setattr(persistence, "write_record", recorded)
+    caller = os.getpriority(os.PRIO_PROCESS, 0)
+    localizer.save_snapshot(tmp_path / "a.pt")
+    ((tid, nice),) = seen
+    assert tid != threading.get_native_id()
+    assert nice == min(caller + BACKGROUND_NICE, 19)
+    assert os.getpriority(os.PRIO_PROCESS, 0) == caller  # the caller's own is untouched
