@@ -114,18 +114,18 @@ class AnchorMap:
         most similar is taken, then repeatedly the one farthest from all taken so far and from
         the new anchor: near-duplicates add little parallax, wide baselines triangulate well.
         """
-        axis = optical_axis(world_from_cam)
+        if not self._views:
+            return []
         cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
         here = world_from_cam[:3, 3]
-
-        def rank(i: int) -> tuple[float, float]:
-            dist = float(np.linalg.norm(self._views[i].world_from_cam[:3, 3] - here))
-            return (-similarity.get(i, -np.inf), dist)
-
-        facing = [
-            i for i, v in self._views.items() if optical_axis(v.world_from_cam) @ axis >= cos_max
-        ]
-        pool = sorted(facing, key=rank)[: self.cfg.covisible_anchors * self.cfg.covisible_pool]
+        ids = np.fromiter(self._views, np.int64, len(self._views))
+        poses = np.stack([v.world_from_cam for v in self._views.values()])
+        facing = poses[:, :3, 2] @ optical_axis(world_from_cam) >= cos_max
+        ids, poses = ids[facing], poses[facing]
+        sim = np.array([similarity.get(int(i), -np.inf) for i in ids], np.float64)
+        dist = np.linalg.norm(poses[:, :3, 3] - here, axis=1)
+        order = np.lexsort((dist, -sim))  # most similar first, then nearest
+        pool = ids[order][: self.cfg.covisible_anchors * self.cfg.covisible_pool].tolist()
         chosen: list[int] = []
         taken = [here]
         while pool and len(chosen) < self.cfg.covisible_anchors:
@@ -367,25 +367,22 @@ def _pad_tracks(rows, obs, own):
     return kp_rows, P, uv, centres, valid
 
 
-def _check(P, uv, centres, views, X, cfg: GeometryConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(views within the reprojection bound (T, L), rays wide enough (T,))."""
+def _reprojecting(P, uv, X, views, cfg: GeometryConfig) -> np.ndarray:
+    """(T, L) the ``views`` in which X reprojects within the bound."""
     with np.errstate(invalid="ignore"):
-        good = views & (reprojection_errors(P, uv, X) <= cfg.max_triangulation_error_px)
-    wide = triangulation_angle_deg(centres, X, good) >= cfg.min_triangulation_angle_deg
-    return good, wide
+        return views & (reprojection_errors(P, uv, X) <= cfg.max_triangulation_error_px)
 
 
 def _triangulate_tracks(kp_rows, P, uv, centres, valid, cfg: GeometryConfig):
     """Triangulate, drop the views that reproject badly, triangulate again; keep the tracks
     whose own view and at least one other pass both times and whose rays are wide enough."""
-    X = _finite(triangulate_dlt(P, uv, valid))
-    good, _ = _check(P, uv, centres, valid, X, cfg)
+    good = _reprojecting(P, uv, _finite(triangulate_dlt(P, uv, valid)), valid, cfg)
     X2 = triangulate_dlt(P, uv, good)
     finite = np.all(np.isfinite(X2), axis=1)
-    good2, wide = _check(P, uv, centres, good, _finite(X2), cfg)
+    good2 = _reprojecting(P, uv, _finite(X2), good, cfg)
     angle = triangulation_angle_deg(centres, _finite(X2), good2)
     keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= cfg.min_track_views)
-    keep &= (good2 == good).all(1) & wide
+    keep &= (good2 == good).all(1) & (angle >= cfg.min_triangulation_angle_deg)
     return kp_rows[keep], X2[keep], angle[keep]
 
 
