@@ -7,16 +7,18 @@ Printed first: the CPU model and its SIMD flags, and this machine's peak in the 
 best fp32 ``torch.mm`` of large matrices and a 3×3 depthwise convolution, the two kinds of work
 the network does) at ``--threads``. The scene and timing loop are bench_localizer.py's (a
 freshly rendered benchmark-camera scene, first sequence as anchors, second as queries, every
-frame fused). The shipped default model runs with ``LocalizerConfig.inference_backend`` = each
-``--backends`` (``torch``: eager PyTorch fp32, the reference; ``onnxruntime``: backbone and
-branches under ONNX Runtime) in each geometry ``--modes`` (``hybrid``: the default, the
-geometric stage included; ``relformer``: Relformer only) at each k. Printed per row: median /
-p95 ms of every stage of ``Localizer.localize`` (local features and matching run on the
-localizer's worker thread beside the network, so the stages add up to more than the frame;
-``wait`` is the time the network waited for them) and the whole frame, and how far the poses
-are from the first backend's on the same frames. Then achieved GFLOP/s of the backbone and of
-the relative-pose pass (FLOPs counted by ``torch.utils.flop_counter``, the attention products
-analytically) against the peak.
+frame fused), the queries stamped at the scene's 10 Hz as a camera stamps them, so the default
+tracking applies (``--tracking-max-age 0``: off; the "tracked" column is the share of frames
+that ran no relative-pose branches). The shipped default model runs with
+``LocalizerConfig.inference_backend`` = each ``--backends`` (``torch``: eager PyTorch fp32, the
+reference; ``onnxruntime``: backbone and branches under ONNX Runtime) in each geometry
+``--modes`` (``hybrid``: the default, the geometric stage included; ``relformer``: Relformer
+only) at each k. Printed per row: median / p95 ms of every stage of ``Localizer.localize``
+(local features and matching run on the localizer's worker thread beside the network, so the
+stages add up to more than the frame; ``wait`` is the time the network waited for them) and the
+whole frame, and how far the poses are from the first backend's on the same frames. Then
+achieved GFLOP/s of the backbone and of the relative-pose pass (FLOPs counted by
+``torch.utils.flop_counter``, the attention products analytically) against the peak.
 
 ``--model paper``: the paper preset (EfficientNet-Lite0 weights, seeded random branches) instead
 of the shipped model; its poses mean nothing and the geometric stage does not use them.
@@ -55,6 +57,7 @@ from tqdm import tqdm
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
+from relformer_ros.localizer.tracking import TrackingConfig
 from relformer_ros.model.config import preset
 from relformer_ros.model.relformer import build_model
 from relformer_ros.weights import default_model_path
@@ -127,6 +130,9 @@ def peak_gflops(threads: int, repeats: int = 10) -> dict[str, float]:
         }
 
 
+STAMP_STEP_NS = 100_000_000  # the benchmark scene's 10 Hz
+
+
 def backbone_gflop(loc: Localizer) -> float:
     """GFLOP of the backbone for one frame, with the endpoints the localizer takes."""
     net = loc.engine.net
@@ -149,18 +155,19 @@ def run(loc: Localizer, label: str, queries, k: int, passes: int, warmup: int):
     fusion = dataclasses.replace(loc.cfg.fusion, min_inlier_fraction=0.0)
     loc.cfg = dataclasses.replace(loc.cfg, top_k=k, min_similarity=-1.0, fusion=fusion)
     n = len(queries.images)
+    stamps = iter(range(STAMP_STEP_NS, 10**19, STAMP_STEP_NS))  # a camera at the scene's rate
     for i in range(warmup):
-        loc.localize(queries.images[i % n], queries.intrinsics)
+        loc.localize(queries.images[i % n], queries.intrinsics, next(stamps))
     samples: dict[str, list[float]] = {key: [] for key, _ in STAGES}
     poses, methods = [], []
     for p in tqdm(range(passes * n), desc=f"{label} k={k}", unit="frame", leave=False):
-        r = loc.localize(queries.images[p % n], queries.intrinsics)
+        r = loc.localize(queries.images[p % n], queries.intrinsics, next(stamps))
         if not r.localized:
             raise RuntimeError(f"query {p % n} not localized: {r.reason}")
         for key, _ in STAGES:
             if key in r.timings_ms:
                 samples[key].append(r.timings_ms[key])
-        methods.append(r.method)
+        methods.append(r.method if "relative_pose" in r.timings_ms else "tracked")
         if p < n:
             poses.append(r.world_from_cam)
     return samples, np.stack(poses), methods
@@ -211,11 +218,13 @@ def _flops_rows(flops: list[tuple], peak: dict[str, float]) -> list[str]:
         "|---|---|---|---|---|---|---|",
     ]
     for mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms in flops:
+        rp = "– | –"  # no frame ran the branches (all tracked)
+        if np.isfinite(rp_ms):
+            rate = rp_gflop / rp_ms * 1e3
+            rp = f"{rp_gflop:.3f} | {rate:.1f} ({100 * rate / peak['matmul']:.0f} %)"
         rows.append(
             f"| {mode} | {backend} | {k} | {bb_gflop:.3f} | {bb_gflop / bb_ms * 1e3:.1f} "
-            f"({100 * bb_gflop / bb_ms * 1e3 / peak['matmul']:.0f} % of matmul peak) | "
-            f"{rp_gflop:.3f} | {rp_gflop / rp_ms * 1e3:.1f} "
-            f"({100 * rp_gflop / rp_ms * 1e3 / peak['matmul']:.0f} %) |"
+            f"({100 * bb_gflop / bb_ms * 1e3 / peak['matmul']:.0f} % of matmul peak) | {rp} |"
         )
     return rows
 
@@ -239,6 +248,12 @@ def main() -> None:
     p.add_argument("--accuracy-seeds", type=int, nargs="*", default=[])
     p.add_argument("--accuracy-mode", default="hybrid", choices=["hybrid", "relformer"])
     p.add_argument("--model", default="default", choices=["default", "paper"])
+    p.add_argument(
+        "--tracking-max-age",
+        type=float,
+        default=TrackingConfig().max_age_s,
+        help="tracking.max_age_s (0: every frame runs Relformer's relative poses)",
+    )
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     started = datetime.datetime.now().astimezone()
@@ -255,6 +270,7 @@ def main() -> None:
                     inference_precision="fp32",
                     inference_backend=backend,
                     geometry=GeometryConfig(mode=mode),
+                    tracking=TrackingConfig(max_age_s=args.tracking_max_age),
                 )
                 loc = localizer(args.model, cfg)
                 add_anchors(loc, mapping)
@@ -266,14 +282,19 @@ def main() -> None:
                     dp, dr = pose_delta(poses, reference[k])
                     cells = " | ".join(_ms(samples[key]) for key, _ in STAGES)
                     share = methods.count("relformer") / len(methods)
+                    tracked = methods.count("tracked") / len(methods)
                     rows.append(
                         f"| {mode} | {loc.engine.describe()} | {k} | {cells} | "
-                        f"{100 * share:.0f} % | {dp:.4f} m / {dr:.3f}° |"
+                        f"{100 * tracked:.0f} % | {100 * share:.0f} % | {dp:.4f} m / {dr:.3f}° |"
                     )
                     bb_ms = float(np.median(samples["backbone"]))
-                    rp_ms = float(np.median(samples["relative_pose"]))
-                    # the lap holds the swapped pass too on the frames Relformer answered
-                    rp_gflop = relative_pose_gflop(loc.model, k) * (1.0 + share)
+                    ran = samples["relative_pose"]  # empty when every frame was tracked
+                    rp_ms = float(np.median(ran)) if ran else float("nan")
+                    # the lap holds the swapped pass too on the frames Relformer answered (its
+                    # median is over the frames that ran the branches: the untracked ones)
+                    rp_gflop = relative_pose_gflop(loc.model, k) * (
+                        1.0 + share / max(1 - tracked, 1e-9)
+                    )
                     flops.append((mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms))
     print(
         f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs, SIMD: "
@@ -287,15 +308,16 @@ def main() -> None:
     print(
         f"model {args.model}; scene seed {args.seed}: {len(mapping.images)} anchors, "
         f"{len(queries.images)} queries x "
-        f"{args.passes} passes (+{args.warmup} warm-up); fp32, symmetric inference; ms, "
+        f"{args.passes} passes (+{args.warmup} warm-up), stamped at 10 Hz (the scene's "
+        f"rate), tracking.max_age_s {args.tracking_max_age}; fp32, symmetric inference; ms, "
         "median / p95; * on the worker thread, beside the network\n"
     )
     names = " | ".join(name for _, name in STAGES)
     print(
-        f"| mode | inference | k | {names} | Relformer's pose | poses vs {args.backends[0]} "
-        "(median) |"
+        f"| mode | inference | k | {names} | tracked (no relative pose) | Relformer's pose | "
+        f"poses vs {args.backends[0]} (median) |"
     )
-    print("|" + "---|" * (len(STAGES) + 5))
+    print("|" + "---|" * (len(STAGES) + 6))
     print("\n".join(rows))
     print("\n" + "\n".join(_flops_rows(flops, peak)))
     if args.accuracy_seeds:

@@ -51,6 +51,18 @@ relformer_localizer:
     buffer:
       # (read-only) its capacity; when full the oldest anchor is dropped. [1, 1000000]
       capacity: 1000
+    # tracking (LocalizerConfig.tracking): a verified geometric pose is the next frames' prior
+    # instead of Relformer's fused pose, so a tracked frame runs no relative-pose branches (one
+    # whose geometric pose does not verify against it runs them as usual)
+    tracking:
+      # longest time (by image stamps) a fix serves as the prior, s; 0: never. [0.0, 60.0]
+      max_age_s: 0.5
+      # how fast the camera may move: the prior's position sigma grows by this times its
+      # age, m/s. [0.0, 1000.0]
+      speed_m_s: 1.0
+      # how fast the camera may turn: the prior's rotation sigma grows by this times its
+      # age, deg/s. [0.0, 100000.0]
+      turn_rate_deg_s: 60.0
     # add frames as anchors automatically: when anchor_pose gives a frame's pose (matched by
     # stamp within time_tolerance_s) and it is keyframe_distance_m or keyframe_angle_deg away
     # from the nearest anchor.

@@ -39,7 +39,11 @@ from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.geometric.depth import check_depth, depth_points
 from relformer_ros.localizer.geometric.features import FeatureExtractor
-from relformer_ros.localizer.geometric.stage import GeometricFailure, GeometricStage
+from relformer_ros.localizer.geometric.stage import (
+    GeometricFailure,
+    GeometricPose,
+    GeometricStage,
+)
 from relformer_ros.localizer.geometric.verification import Prior
 from relformer_ros.localizer.persistence import (
     FEATURE_NAMES,
@@ -54,6 +58,7 @@ from relformer_ros.localizer.persistence import (
 from relformer_ros.localizer.preprocess import Preprocessor
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.localizer.retrieval import top_k
+from relformer_ros.localizer.tracking import Fix, TrackingConfig, tracked_prior
 from relformer_ros.model.calibration import Calibration, TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.inference import InferenceBackend, InferenceModel, InferencePrecision
@@ -98,6 +103,8 @@ class LocalizerConfig:
         and with symmetric inference its translation shrink, if it has one
         (``model.calibration.TranslationShrink``).
     geometry: the geometric stage (``localizer.geometric.config.GeometryConfig``).
+    tracking: when the previous frame's geometric fix is the prior and Relformer's relative
+        poses are skipped (``localizer.tracking.TrackingConfig``; hybrid mode, stamped frames).
     """
 
     map_frame: str = "map"
@@ -118,6 +125,7 @@ class LocalizerConfig:
     buffer: BufferConfig = BufferConfig()
     fusion: FusionConfig = FusionConfig()
     geometry: GeometryConfig = GeometryConfig()
+    tracking: TrackingConfig = TrackingConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,6 +227,7 @@ class Localizer:
         self._save_lock = threading.Lock()
         self._layout: AnchorLayout | None = None
         self._prior: PosePrior | None = None
+        self._fix: Fix | None = None  # the last verified geometric pose (tracking)
         self._prior_note = "none"
         # local features and matching of a frame run here, beside the network
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="relformer-geometric")
@@ -479,6 +488,7 @@ class Localizer:
         with self._lock:
             self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
             self.anchor_map = self.geometric.map = new_map
+            self._fix = None  # a fix in the old map says nothing about the new one
         return len(anchors)
 
     @torch.no_grad()
@@ -614,31 +624,62 @@ class Localizer:
         ids, sims, prior_inputs = retrieved
         matched = None if local is None else self._submit(cfg, _matched, stage, local, candidates)
         clock.skip()  # booked as matching
+        relformer = (feats, prior_inputs, sims, shrink, cfg, clock)
+        track = self._tracked(stamp_ns, cfg) if matched is not None else None
         fused: FusedPose | str = "not run (geometry.mode: geometric)"
         forward = None
-        if geo.mode != "geometric":
+        if track is not None:
+            fused = "not run (tracking: the previous fix is the prior)"
+        elif geo.mode != "geometric":
             both = cfg.symmetric and geo.mode == "relformer"
-            fused, forward = self._relformer(feats, prior_inputs, sims, shrink, cfg, clock, both)
+            fused, forward = self._relformer(*relformer, both)
         if matched is None:
             return self._result(fused, None, ids, sims, stamp_ns, clock, cfg)
         query, matches, worker_laps = matched.result()
         clock.lap("geometric_wait")
-        prior = (
-            None
-            if isinstance(fused, str)
-            else Prior.from_covariance(fused.world_from_cam, fused.gate_covariance)
-        )
-        laps: dict[str, float] = {}
-        geometric = stage.solve(query, matches, prior, laps)
-        clock.laps.update(worker_laps | laps)
-        clock.skip()
+        clock.laps.update(worker_laps)
+        geometric = self._solve(stage, query, matches, track or _prior_of(fused), clock)
+        if track is not None and isinstance(geometric, GeometricFailure):
+            # the previous fix did not carry this frame: Relformer's prior, as untracked
+            fused, forward = self._relformer(*relformer, False)
+            geometric = self._solve(stage, query, matches, _prior_of(fused), clock)
         verified = not isinstance(geometric, GeometricFailure)
         if not verified and forward is not None and cfg.symmetric:
-            fused, _ = self._relformer(feats, prior_inputs, sims, shrink, cfg, clock, True, forward)
+            fused, _ = self._relformer(*relformer, True, forward)
         result = self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
+        self._track(result, stamp_ns)
         if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
             self._release_prior(result)
         return result
+
+    def _solve(self, stage, query, matches, prior, clock) -> GeometricPose | GeometricFailure:
+        """The geometric stage's pose against ``prior`` (its laps added to the frame's)."""
+        laps: dict[str, float] = {}
+        geometric = stage.solve(query, matches, prior, laps)
+        for name, ms in laps.items():
+            clock.laps[name] = clock.laps.get(name, 0.0) + ms
+        clock.skip()
+        return geometric
+
+    def _tracked(self, stamp_ns: int, cfg: LocalizerConfig) -> Prior | None:
+        """The previous fix as this frame's prior (hybrid mode), or None."""
+        if cfg.geometry.mode != "hybrid":
+            return None
+        with self._lock:
+            return tracked_prior(self._fix, stamp_ns, cfg.tracking)
+
+    def _track(self, result: Localized | NotLocalized, stamp_ns: int) -> None:
+        """Keep a verified geometric pose as the next frames' prior; any other answer ends
+        the track (a frame stamped before the fix leaves it alone)."""
+        with self._lock:
+            if self._fix is not None and stamp_ns < self._fix.stamp_ns:
+                return
+            geometric = isinstance(result, Localized) and result.method in GEOMETRIC_METHODS
+            self._fix = (
+                Fix.of(result.world_from_cam, result.covariance, stamp_ns)
+                if geometric and stamp_ns > 0
+                else None
+            )
 
     def _submit(self, cfg: LocalizerConfig, fn, *args) -> Future:
         """``fn(*args)`` on the worker (``parallel_geometry``) or now, on this thread."""
@@ -664,6 +705,8 @@ class Localizer:
         with self._lock:
             self._prior = prior
             self._prior_note = "none (cleared)" if prior is None else "set"
+            if prior is not None:
+                self._fix = None  # the robot is where the prior says: no longer tracked
 
     def prior_state(self) -> str:
         """For diagnostics: the prior and how many anchors it admits, or what ended it."""
@@ -804,6 +847,13 @@ class Localizer:
             **common,
             **relformer,
         )
+
+
+def _prior_of(fused: FusedPose | str) -> Prior | None:
+    """Relformer's fused pose as the geometric stage's prior (None when it did not fuse)."""
+    if isinstance(fused, str):
+        return None
+    return Prior.from_covariance(fused.world_from_cam, fused.gate_covariance)
 
 
 def _matched(stage: GeometricStage, local: Future, candidates: list[int]):

@@ -3,8 +3,9 @@
 ``SPECS`` is the single list: name, default (which fixes the ROS type), range or choices,
 read-only, description. A parameter that sets a ``LocalizerConfig`` field has that field's name:
 ``top_k`` sets ``LocalizerConfig.top_k``, and the nested configs' fields are ``geometry.<field>``,
-``fusion.<field>`` and ``buffer.<field>`` (nested ``geometry:`` etc. in a params file), with the
-config's defaults; the node's own parameters (files, frames, inputs, TF) have no config field.
+``fusion.<field>``, ``buffer.<field>`` and ``tracking.<field>`` (nested ``geometry:`` etc. in a
+params file), with the config's defaults; the node's own parameters (files, frames, inputs, TF)
+have no config field.
 ``declare_parameters`` declares them all on a node and collects every problem (wrong type, out
 of range, not a choice, unknown name, inconsistent combination) into one ``ParameterError``;
 ``check_change`` validates run-time changes with the same rules (rclpy itself refuses changes to
@@ -36,6 +37,7 @@ from relformer_ros.localizer.anchors import BufferConfig
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.geometric.config import Backend, Conflict, GeometryConfig, Mode
 from relformer_ros.localizer.localizer import LocalizerConfig
+from relformer_ros.localizer.tracking import TrackingConfig
 from relformer_ros.model.inference import BACKENDS, PRECISIONS
 from relformer_ros.ros.diagnostics import LOST_ERROR_S, LOST_TIMEOUT_S
 from relformer_ros.ros.qos import SENSOR_RELIABILITIES
@@ -149,6 +151,7 @@ SECTIONS: dict[str, type] = {
     "geometry": GeometryConfig,
     "fusion": FusionConfig,
     "buffer": BufferConfig,
+    "tracking": TrackingConfig,
 }
 """The nested configs of ``LocalizerConfig`` whose fields are ``<section>.<field>`` parameters."""
 RENAMED = {
@@ -287,6 +290,29 @@ SPECS: tuple[Spec, ...] = (
         "Capacity of the anchor buffer; when full the oldest anchor is dropped.",
         read_only=True,
         bounds=(1, 1_000_000),
+    ),
+    _nested(
+        "tracking",
+        "max_age_s",
+        "Longest time (by image stamps) a verified geometric pose serves as the next frames' "
+        "prior instead of Relformer's fused pose (a tracked frame runs no relative-pose "
+        "branches; one whose geometric pose does not verify against it runs them as usual); "
+        "0: never.",
+        bounds=(0.0, 60.0),
+    ),
+    _nested(
+        "tracking",
+        "speed_m_s",
+        "Tracking: how fast the camera may move; the tracked prior's position sigma grows by "
+        "this times its age, m/s.",
+        bounds=(0.0, 1000.0),
+    ),
+    _nested(
+        "tracking",
+        "turn_rate_deg_s",
+        "Tracking: how fast the camera may turn; the tracked prior's rotation sigma grows by "
+        "this times its age, deg/s.",
+        bounds=(0.0, 100000.0),
     ),
     Spec(
         "auto_keyframe",
