@@ -647,7 +647,7 @@ class Localizer:
         if not verified and forward is not None and cfg.symmetric:
             fused, _ = self._relformer(*relformer, True, forward)
         result = self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
-        self._track(result, stamp_ns)
+        self._track(result, stamp_ns, cfg)
         if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
             self._release_prior(result)
         return result
@@ -668,11 +668,13 @@ class Localizer:
         with self._lock:
             return tracked_prior(self._fix, stamp_ns, cfg.tracking)
 
-    def _track(self, result: Localized | NotLocalized, stamp_ns: int) -> None:
+    def _track(self, result: Localized | NotLocalized, stamp_ns: int, cfg: LocalizerConfig):
         """Keep a verified geometric pose as the next frames' prior; any other answer ends
-        the track (a frame stamped before the fix leaves it alone)."""
+        the track. A frame stamped shortly before the fix (a late one) leaves it alone; one
+        stamped long before it (a replay that loops, a clock reset) starts over."""
+        late_ns = round(cfg.tracking.max_age_s * 1e9)
         with self._lock:
-            if self._fix is not None and stamp_ns < self._fix.stamp_ns:
+            if self._fix is not None and 0 < self._fix.stamp_ns - stamp_ns <= late_ns:
                 return
             geometric = isinstance(result, Localized) and result.method in GEOMETRIC_METHODS
             self._fix = (

@@ -117,3 +117,21 @@ def test_an_initial_pose_or_a_loaded_file_ends_the_track(loc, room, tmp_path):
         loc.load(loc.save(tmp_path / "same.pt"))
     done += _run(loc, room, TRACK[4:5], after=done)
     assert RELFORMER in done[-1].timings_ms
+
+
+def test_a_replay_that_starts_over_tracks_again(loc, room):
+    """Stamps that jump back by more than max_age_s (a looping bag, a clock reset) start a new
+    track; a frame stamped just before the fix (a late one) leaves the fix alone."""
+    done = _run(loc, room, TRACK[:2])
+    assert RELFORMER not in done[1].timings_ms
+    loc.cfg = dataclasses.replace(loc.cfg, tracking=DEFAULT)
+    with time_limit(LOCALIZE_S):
+        late = loc.localize(room.frame(1, 80)[0], room.camera, done[1].stamp_ns - STEP_NS // 2)
+    assert RELFORMER in late.timings_ms  # not after the fix: untracked
+    again = _run(loc, room, TRACK[2:3], after=done)
+    assert RELFORMER not in again[0].timings_ms  # the fix stood
+    start = STEP_NS  # seconds before the fix: the replay starts over
+    with time_limit(LOCALIZE_S):
+        first = loc.localize(room.frame(1, TRACK[0])[0], room.camera, start)
+        second = loc.localize(room.frame(1, TRACK[1])[0], room.camera, start + STEP_NS)
+    assert RELFORMER in first.timings_ms and RELFORMER not in second.timings_ms
