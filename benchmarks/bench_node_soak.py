@@ -24,6 +24,7 @@ import threading
 import time
 
 import numpy as np
+import yaml
 from bench_localizer import ROOT, cpu_model, load_average
 
 from relformer_ros.bags import layout
@@ -55,6 +56,14 @@ FIELDS = (
     "frames_dropped",
     "frames_localized",
 )
+
+
+def _param(assignment: str) -> tuple[str, object]:
+    """``NAME=VALUE`` as (name, the YAML value)."""
+    name, sep, value = assignment.partition("=")
+    if not sep or not name:
+        raise SystemExit(f"--param {assignment!r}: expected NAME=VALUE")
+    return name, yaml.safe_load(value)
 
 
 def rss_mib(pid: int) -> float:
@@ -90,6 +99,7 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
         "camera_frame": layout.CAMERA_FRAME,
         "max_image_age_s": 0.0,  # replayed frames carry their recording's stamps
         "max_future_s": 0.0,
+        **dict(_param(kv) for kv in args.param),
     }
     remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
     samples: list[dict[str, float]] = []
@@ -178,6 +188,13 @@ def main(argv: list[str] | None = None) -> None:
         help="the node's parallel_geometry (true / false; default: the node's, false)",
     )
     p.add_argument("--sample-s", type=float, default=10.0)
+    p.add_argument(
+        "--param",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="further node parameters, YAML values (e.g. tracking.max_age_s=0.0)",
+    )
     p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "node_soak.png")
     args = p.parse_args(argv)
     started = datetime.datetime.now().astimezone()
@@ -187,7 +204,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; node threads {args.threads}, inference "
         f"{args.inference_precision}, parallel_geometry {args.parallel_geometry}; query bag "
         f"looped at {args.rate:g} x 10 Hz for "
-        f"{args.minutes:g} min; load average before {before}, after {load_average()}\n"
+        f"{args.minutes:g} min{''.join(f'; {kv}' for kv in args.param)}; load average before "
+        f"{before}, after {load_average()}\n"
     )
     print("| t [s] | RSS [MiB] | " + " | ".join(FIELDS) + " |")
     print("|" + "---|" * (len(FIELDS) + 2))

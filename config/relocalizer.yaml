@@ -55,8 +55,10 @@ relformer_localizer:
     # instead of Relformer's fused pose, so a tracked frame runs no relative-pose branches (one
     # whose geometric pose does not verify against it runs them as usual)
     tracking:
-      # longest time (by image stamps) a fix serves as the prior, s; 0: never. [0.0, 60.0]
-      max_age_s: 0.5
+      # longest time (by image stamps) a fix serves as the prior, s; 0: never. 0 in the node
+      # (the library's default is 0.5): with it the node received only 74-78 % of a 30 Hz
+      # stream on 2 cores (docs/performance.md). [0.0, 60.0]
+      max_age_s: 0.0
       # how fast the camera may move: the prior's position sigma grows by this times its
       # age, m/s. [0.0, 1000.0]
       speed_m_s: 1.0

@@ -183,6 +183,11 @@ NODE_THREADS = 1
 # the local features on a second thread the node and the stream's publisher both starved
 # (input 9-30 Hz, stamp -> pose up to 1.4 s); on one thread input held 30 Hz, at most 121 ms.
 NODE_PARALLEL_GEOMETRY = False
+# Measured with the same benchmark (AMD EPYC, 2026-12-18, docs/performance.md): with tracking
+# (max_age_s 0.5) the frame took 31 ms instead of 41 ms, but the node received only 74-78 % of
+# the 30 Hz stream (windows of 5-15 Hz, frames up to 3.7 s late) and processed 14-24 Hz; off,
+# it received 99 % and processed 24 Hz. Off in the node until that is understood.
+NODE_TRACKING_MAX_AGE_S = 0.0
 MAX_IMAGE_PIXELS = 9_123_840
 """4K UHD (3840 x 2160 = 8,294,400 px) plus 10 %: every common camera fits, a decompression bomb
 does not (20000 x 20000 px would take 1.2 GB as RGB)."""
@@ -291,13 +296,13 @@ SPECS: tuple[Spec, ...] = (
         read_only=True,
         bounds=(1, 1_000_000),
     ),
-    _nested(
-        "tracking",
-        "max_age_s",
+    Spec(
+        "tracking.max_age_s",
+        NODE_TRACKING_MAX_AGE_S,
         "Longest time (by image stamps) a verified geometric pose serves as the next frames' "
         "prior instead of Relformer's fused pose (a tracked frame runs no relative-pose "
         "branches; one whose geometric pose does not verify against it runs them as usual); "
-        "0: never.",
+        "0 (the node's default; the library's is 0.5): never (docs/performance.md).",
         bounds=(0.0, 60.0),
     ),
     _nested(
