@@ -1,14 +1,16 @@
 """The Localizer facade: anchors in, camera frames in, poses (or a reason) out. No rclpy.
 
 The data path of one frame: preprocess -> backbone once -> retrieve top-k anchors by descriptor
--> one batched relative-pose pass against their stored, pre-projected features -> candidates
--> fusion with covariance (the Relformer prior) -> local features -> matches to the retrieved
-anchors -> absolute / relative pose RANSAC + refinement -> verification: the geometric pose
-when it verifies, else the prior (``GeometryConfig.mode``), with both pair orders where
-symmetric inference is on. The local features and their matching run on a worker thread
-beside the network (OpenCV, NumPy and ONNX Runtime release the GIL), so a frame uses two
-cores. Everything per anchor (features, the reference half of the pair projection,
-descriptor, local features, its map points) is computed when the anchor is added.
+-> one batched relative-pose pass against their stored, pre-projected features -> candidates ->
+fusion with covariance (the Relformer prior) -> local features -> matches to the retrieved
+anchors -> absolute / relative pose RANSAC + refinement -> verification: the geometric pose when
+it verifies, else the prior (``GeometryConfig.mode``), with both pair orders where symmetric
+inference is on. A frame stamped shortly after a verified geometric pose takes that pose as its
+prior instead of Relformer's (``tracking``) and runs the relative-pose pass only if its
+geometric pose does not verify against it. The local features and their matching run on a worker
+thread beside the network (OpenCV, NumPy and ONNX Runtime release the GIL), so a frame uses two
+cores. Everything per anchor (features, the reference half of the pair projection, descriptor,
+local features, its map points) is computed when the anchor is added.
 """
 
 from __future__ import annotations
