@@ -61,32 +61,17 @@ def triangulate_dlt(P: np.ndarray, uv: np.ndarray, valid: np.ndarray | None = No
         A = A * np.concatenate([valid, valid], axis=1)[..., None]  # zero rows leave AᵀA as is
     if A.shape[0] == 0:
         return np.zeros((0, 3))
-    # rows are unit-norm, so squaring the condition number in AᵀA costs nothing in float64
-    X = _affine_least_squares(np.swapaxes(A, 1, 2) @ A)
+    # the null vector of A is the eigenvector of the 4x4 AᵀA with the smallest eigenvalue
+    # (rows are unit-norm, so squaring the condition number costs nothing in float64). Not the
+    # affine least squares (X with w = 1; 8x faster): on the castle set it put the anchors'
+    # points far enough off to move the SIFT pose from 0.029 to 0.036 m (docs/results.md)
+    _, vecs = np.linalg.eigh(np.swapaxes(A, 1, 2) @ A)
+    Xh = vecs[:, :, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = Xh[:, :3] / Xh[:, 3:4]
+    X[np.abs(Xh[:, 3]) < 1e-12] = np.nan
     if valid is not None:
         X[valid.sum(axis=1) < 2] = np.nan
-    return X
-
-
-def _affine_least_squares(M: np.ndarray) -> np.ndarray:
-    """(T, 3) X minimising ``[X, 1] M [X, 1]ᵀ`` for (T, 4, 4) symmetric M = AᵀA: the normal
-    equations ``N X = −c`` (N = M[:3, :3], c = M[:3, 3]) solved by the adjugate, NaN where N
-    is singular to working precision (parallel rays: a point at infinity). On exact data this
-    is A's null vector; it is 8× faster than a batched 4×4 eigendecomposition."""
-    a, b, c = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
-    d, e, f = M[:, 1, 1], M[:, 1, 2], M[:, 2, 2]
-    adj = np.empty((len(M), 3, 3))
-    adj[:, 0, 0] = d * f - e * e
-    adj[:, 0, 1] = adj[:, 1, 0] = c * e - b * f
-    adj[:, 0, 2] = adj[:, 2, 0] = b * e - c * d
-    adj[:, 1, 1] = a * f - c * c
-    adj[:, 1, 2] = adj[:, 2, 1] = b * c - a * e
-    adj[:, 2, 2] = a * d - b * b
-    det = a * adj[:, 0, 0] + b * adj[:, 0, 1] + c * adj[:, 0, 2]
-    scale = ((a + d + f) / 3.0) ** 3
-    with np.errstate(divide="ignore", invalid="ignore"):
-        X = -(adj @ M[:, :3, 3:4])[:, :, 0] / det[:, None]
-    X[~(np.abs(det) > 1e-15 * scale)] = np.nan
     return X
 
 
