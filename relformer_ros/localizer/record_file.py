@@ -13,7 +13,8 @@ from the start of the data (the first byte after the header's padding). Reading 
 layout against the file's size before it allocates anything (a file cannot make the reader
 allocate more than its own size), every byte against the SHA-256, and runs no code the file
 names. Writing and reading pass the tensors' memory straight to the file and the hash, which
-release the GIL: a 200 MB record takes a few hundredths of a second of Python.
+release the GIL; of a 220 MB record of 1,000 anchors, about a quarter of a second is Python
+(walking the record and its ~1 MB JSON header).
 """
 
 from __future__ import annotations
