@@ -142,6 +142,8 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
             final = client.diagnostics() or {}
             final["published_images"] = str(report.counts.get(layout.IMAGE_TOPIC, 0))
             final["loops"] = str(report.loops)
+            final["late_published"] = str(report.late)
+            final["max_late_s"] = f"{report.max_late_s:.3f}"
         finally:
             client.close()
             with contextlib.suppress(Exception):
@@ -218,7 +220,8 @@ def main(argv: list[str] | None = None) -> None:
         f"\nRSS: first sample {rss[0]:.0f} MiB, max {rss.max():.0f} MiB, last {rss[-1]:.0f} MiB; "
         f"mean of the second half minus the first: {rss[half:].mean() - rss[:half].mean():+.1f} MiB"
     )
-    print("final diagnostics:", {k: final.get(k) for k in (*FIELDS, "published_images", "loops")})
+    shown = (*FIELDS, "published_images", "loops", "late_published", "max_late_s")
+    print("final diagnostics:", {k: final.get(k) for k in shown})
     title = f"relformer_localizer, {args.rate * 10:g} Hz stream, {args.minutes:g} min"
     plot(samples, args.plot, title)
     print(f"plot: {args.plot}")

@@ -113,6 +113,10 @@ class PlayOptions:
             raise PlaybackError(f"duration must be >= 0 s, got {self.duration_s}")
 
 
+LATE_S = 0.05
+"""A message published more than this behind its schedule counts as late (``PlayReport``)."""
+
+
 @dataclasses.dataclass
 class PlayReport:
     """What a replay did.
@@ -124,6 +128,9 @@ class PlayReport:
         stopped: True when stopped early (``stop()`` or a signal).
         recorded: (receive_bag_ns, raw CDR) of ``record_topic``; the receive time is on the bag
             clock, ``first bag time + wall time since start * rate``.
+        late: messages published more than ``LATE_S`` after their scheduled wall time (the
+            player did not get the CPU in time; it never skips, so it then publishes in bursts).
+        max_late_s: the largest delay behind schedule of any message.
     """
 
     counts: dict[str, int]
@@ -131,6 +138,8 @@ class PlayReport:
     wall_s: float = 0.0
     stopped: bool = False
     recorded: list[tuple[int, bytes]] = dataclasses.field(default_factory=list)
+    late: int = 0
+    max_late_s: float = 0.0
 
     @property
     def total(self) -> int:
@@ -333,6 +342,9 @@ class Player:
             delay = wall0 + (stamp_ns - first_ns) / 1e9 / self.options.rate - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 break
+            if -delay > LATE_S:
+                self.report.late += 1
+                self.report.max_late_s = max(self.report.max_late_s, -delay)
             if self._stop.is_set():
                 break
             topic = self._conn_topic[conn.id]
