@@ -9,7 +9,8 @@ the network does) at ``--threads``. The scene and timing loop are bench_localize
 freshly rendered benchmark-camera scene, first sequence as anchors, second as queries, every
 frame fused), the queries stamped at the scene's 10 Hz as a camera stamps them, so the default
 tracking applies (``--tracking-max-age 0``: off; the "tracked" column is the share of frames
-that ran no relative-pose branches). The shipped default model runs with
+that ran no network: their local features, matched to the anchors the previous fix saw, on this
+thread). The shipped default model runs with
 ``LocalizerConfig.inference_backend`` = each ``--backends`` (``torch``: eager PyTorch fp32, the
 reference; ``onnxruntime``: backbone and branches under ONNX Runtime) in each geometry
 ``--modes`` (``hybrid``: the default, the geometric stage included; ``relformer``: Relformer
@@ -167,7 +168,7 @@ def run(loc: Localizer, label: str, queries, k: int, passes: int, warmup: int):
         for key, _ in STAGES:
             if key in r.timings_ms:
                 samples[key].append(r.timings_ms[key])
-        methods.append(r.method if "relative_pose" in r.timings_ms else "tracked")
+        methods.append(r.method if "backbone" in r.timings_ms else "tracked")
         if p < n:
             poses.append(r.world_from_cam)
     return samples, np.stack(poses), methods
@@ -222,10 +223,11 @@ def _flops_rows(flops: list[tuple], peak: dict[str, float]) -> list[str]:
         if np.isfinite(rp_ms):
             rate = rp_gflop / rp_ms * 1e3
             rp = f"{rp_gflop:.3f} | {rate:.1f} ({100 * rate / peak['matmul']:.0f} %)"
-        rows.append(
-            f"| {mode} | {backend} | {k} | {bb_gflop:.3f} | {bb_gflop / bb_ms * 1e3:.1f} "
-            f"({100 * bb_gflop / bb_ms * 1e3 / peak['matmul']:.0f} % of matmul peak) | {rp} |"
-        )
+        bb = "–"  # no frame ran the backbone (all tracked)
+        if np.isfinite(bb_ms):
+            rate = bb_gflop / bb_ms * 1e3
+            bb = f"{rate:.1f} ({100 * rate / peak['matmul']:.0f} % of matmul peak)"
+        rows.append(f"| {mode} | {backend} | {k} | {bb_gflop:.3f} | {bb} | {rp} |")
     return rows
 
 
@@ -287,7 +289,8 @@ def main() -> None:
                         f"| {mode} | {loc.engine.describe()} | {k} | {cells} | "
                         f"{100 * tracked:.0f} % | {100 * share:.0f} % | {dp:.4f} m / {dr:.3f}° |"
                     )
-                    bb_ms = float(np.median(samples["backbone"]))
+                    ran = samples["backbone"]  # empty when every frame was tracked
+                    bb_ms = float(np.median(ran)) if ran else float("nan")
                     ran = samples["relative_pose"]  # empty when every frame was tracked
                     rp_ms = float(np.median(ran)) if ran else float("nan")
                     # the lap holds the swapped pass too on the frames Relformer answered (its
@@ -314,7 +317,7 @@ def main() -> None:
     )
     names = " | ".join(name for _, name in STAGES)
     print(
-        f"| mode | inference | k | {names} | tracked (no relative pose) | Relformer's pose | "
+        f"| mode | inference | k | {names} | tracked (no network) | Relformer's pose | "
         f"poses vs {args.backends[0]} (median) |"
     )
     print("|" + "---|" * (len(STAGES) + 6))

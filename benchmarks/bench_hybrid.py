@@ -86,6 +86,7 @@ RELFORMER, NEAREST, SIFT = "Relformer only", "nearest anchor", "SIFT 5-point"
 SYNTHETIC_CONFIG = ROOT / "config" / "render" / "benchmark.yaml"
 CACHE = ROOT / "data_cache" / "bench_hybrid"
 TEST_SEEDS = list(range(2000, 2008))
+QUERY_STEP = 4  # every 4th frame of the test sequence is a query
 
 
 # -- scenes ------------------------------------------------------------------------------------
@@ -98,6 +99,7 @@ class Case:
     anchors: list[PosedFrame]
     queries: list[PosedFrame]
     depth: bool
+    stamps_ns: tuple[int, ...] = ()  # the queries' capture times (synthetic scenes), 0: none
 
 
 def synthetic_scene(seed: int, cache: pathlib.Path = CACHE) -> pathlib.Path:
@@ -121,7 +123,10 @@ def synthetic_case(seed: int, depth: bool) -> Case:
     for f in frames:
         by_seq.setdefault(f.sequence, []).append(f)
     anchors = [f for s in ("seq-01", "seq-02", "seq-03") for f in by_seq[s][::3]]
-    return Case(f"synth-{seed}", "synthetic", anchors, by_seq["seq-04"][::4], depth)
+    queries = by_seq["seq-04"][::QUERY_STEP]
+    fps = from_dict(RenderConfig, load_yaml(SYNTHETIC_CONFIG)).trajectory.fps
+    stamps = tuple(round((1 + QUERY_STEP * j) * 1e9 / fps) for j in range(len(queries)))
+    return Case(f"synth-{seed}", "synthetic", anchors, queries, depth, stamps)
 
 
 def realdata_cases(root: pathlib.Path) -> list[Case]:
@@ -207,13 +212,20 @@ def set_mode(loc: Localizer, mode: str) -> None:
     )
 
 
+# --stamped: the synthetic queries carry their capture times, so tracking applies
+STAMPED = False
+
+
 def run_mode(loc: Localizer, mode: str, case: Case, images: list[np.ndarray], label: str):
     set_mode(loc, mode)
+    stamps = case.stamps_ns if STAMPED and case.stamps_ns else (0,) * len(images)
     out = []
-    for f, image in tqdm(
-        list(zip(case.queries, images, strict=True)), desc=f"{case.name} {label}", leave=False
+    for f, image, stamp in tqdm(
+        list(zip(case.queries, images, stamps, strict=True)),
+        desc=f"{case.name} {label}",
+        leave=False,
     ):
-        out.append(outcome(loc.localize(image, f.intrinsics), f.world_from_cam))
+        out.append(outcome(loc.localize(image, f.intrinsics, stamp), f.world_from_cam))
     return out
 
 
@@ -297,6 +309,7 @@ class Summary:
     wrong_geometric: dict[str, int]  # absolute / relative -> poses > WRONG off
     geometric: int
     stage_ms: dict[str, float]
+    tracked: int = 0  # localized without the network (tracking)
 
 
 def summarize(outcomes: list[Outcome]) -> Summary:
@@ -330,6 +343,7 @@ def summarize(outcomes: list[Outcome]) -> Summary:
         wrong_geometric=wrong,
         geometric=len(geo),
         stage_ms=stage_ms,
+        tracked=sum("backbone" not in o.timings_ms for o in done if o.method),
     )
 
 
@@ -369,6 +383,8 @@ def accuracy_table(rows: dict[str, list[Outcome]]) -> str:
             methods = coverage = wrong = "–"
         else:
             methods = " / ".join(_pct(s.methods[m], s.localized) for m in METHODS)
+            if s.tracked:
+                methods += f" ({_pct(s.tracked, s.localized)} tracked)"
             coverage = " / ".join(
                 f"{_pct(*s.covered[m])} of {s.covered[m][1]}"
                 if m in s.covered and s.covered[m][1]
@@ -585,6 +601,11 @@ def main(argv: list[str] | None = None) -> None:
         metavar="KEY=VALUE",
         help="GeometryConfig overrides, e.g. working_size=1024 max_keypoints=4000",
     )
+    p.add_argument(
+        "--stamped",
+        action="store_true",
+        help="stamp the synthetic queries with their capture times (tracking applies)",
+    )
     p.add_argument("--out", type=pathlib.Path, default=None, help="write JSON + PNG here")
     p.add_argument(
         "--replay", type=pathlib.Path, default=None, help="print the tables of a saved JSON"
@@ -596,6 +617,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.replay is not None:
         replay(args.replay)
         return
+    global STAMPED
+    STAMPED = args.stamped
 
     started = time.perf_counter()
     version = code_version()  # the code the run imported, before any edits during it

@@ -57,10 +57,15 @@ from relformer_ros.localizer.persistence import (
     read_anchor_file,
     save_anchors,
 )
-from relformer_ros.localizer.preprocess import Preprocessor
+from relformer_ros.localizer.preprocess import Preprocessor, check_image
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.localizer.retrieval import top_k
-from relformer_ros.localizer.tracking import Fix, TrackingConfig, tracked_prior
+from relformer_ros.localizer.tracking import (
+    Fix,
+    TrackingConfig,
+    tracked_candidates,
+    tracked_prior,
+)
 from relformer_ros.model.calibration import Calibration, TranslationShrink, read_calibration
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.inference import InferenceBackend, InferenceModel, InferencePrecision
@@ -598,10 +603,17 @@ class Localizer:
         if len(self.buffer) == 0:
             return NotLocalized("no anchors", stamp_ns)
         cfg, shrink = self._settings
+        local = None
+        track = self._tracked(stamp_ns, cfg)
+        if track is not None:
+            result, query = self._localize_tracked(image, intrinsics, track, stamp_ns, cfg, clock)
+            if result is not None:
+                return result
+            local = Future()
+            local.set_result((query, 0.0))  # extracted once, booked by the tracked try
         x = self.preprocess(image, intrinsics)
         clock.lap("preprocess")
-        local = None
-        if cfg.geometry.mode != "relformer":
+        if cfg.geometry.mode != "relformer" and local is None:
             local = self._submit(cfg, self._local_features, image, intrinsics)
             clock.skip()  # on this thread (parallel_geometry off) it is booked as local_features
         try:
@@ -627,32 +639,49 @@ class Localizer:
         matched = None if local is None else self._submit(cfg, _matched, stage, local, candidates)
         clock.skip()  # booked as matching
         relformer = (feats, prior_inputs, sims, shrink, cfg, clock)
-        track = self._tracked(stamp_ns, cfg) if matched is not None else None
         fused: FusedPose | str = "not run (geometry.mode: geometric)"
         forward = None
-        if track is not None:
-            fused = "not run (tracking: the previous fix is the prior)"
-        elif geo.mode != "geometric":
+        if geo.mode != "geometric":
             both = cfg.symmetric and geo.mode == "relformer"
             fused, forward = self._relformer(*relformer, both)
         if matched is None:
             return self._result(fused, None, ids, sims, stamp_ns, clock, cfg)
         query, matches, worker_laps = matched.result()
         clock.lap("geometric_wait")
-        clock.laps.update(worker_laps)
-        geometric = self._solve(stage, query, matches, track or _prior_of(fused), clock)
-        if track is not None and isinstance(geometric, GeometricFailure):
-            # the previous fix did not carry this frame: Relformer's prior, as untracked
-            fused, forward = self._relformer(*relformer, False)
-            geometric = self._solve(stage, query, matches, _prior_of(fused), clock)
+        for name, ms in worker_laps.items():  # added to a tracked try's
+            clock.laps[name] = clock.laps.get(name, 0.0) + ms
+        geometric = self._solve(stage, query, matches, _prior_of(fused), clock)
         verified = not isinstance(geometric, GeometricFailure)
         if not verified and forward is not None and cfg.symmetric:
             fused, _ = self._relformer(*relformer, True, forward)
         result = self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
-        self._track(result, stamp_ns, cfg)
+        self._track(result, geometric, query, stamp_ns, cfg)
         if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
             self._release_prior(result)
         return result
+
+    def _localize_tracked(self, image, intrinsics, track, stamp_ns, cfg, clock):
+        """(the pose of a tracked frame, or None when it does not verify; its local features).
+
+        No network runs: the frame's local features are matched to the anchors the previous
+        fix saw and solved against the fix's prior."""
+        prior, fix = track
+        query = self.extractor(check_image(image), self._camera(image, intrinsics))
+        clock.lap("local_features")
+        with self._lock:
+            candidates = tracked_candidates(fix, self.anchor_map, cfg.geometry.candidate_anchors)
+            stage = GeometricStage(cfg.geometry, self.anchor_map.subset(candidates))
+        matches = stage.match(query, candidates)
+        clock.lap("matching")
+        geometric = self._solve(stage, query, matches, prior, clock)
+        if isinstance(geometric, GeometricFailure):
+            return None, query
+        ids = tuple(candidates)
+        no_retrieval = (float("nan"),) * len(ids)  # the candidates come from the track
+        fused = "not run (tracking: the previous fix is the prior)"
+        result = self._result(fused, geometric, ids, no_retrieval, stamp_ns, clock, cfg)
+        self._track(result, geometric, query, stamp_ns, cfg)
+        return result, query
 
     def _solve(self, stage, query, matches, prior, clock) -> GeometricPose | GeometricFailure:
         """The geometric stage's pose against ``prior`` (its laps added to the frame's)."""
@@ -663,25 +692,34 @@ class Localizer:
         clock.skip()
         return geometric
 
-    def _tracked(self, stamp_ns: int, cfg: LocalizerConfig) -> Prior | None:
-        """The previous fix as this frame's prior (hybrid mode), or None."""
+    def _tracked(self, stamp_ns: int, cfg: LocalizerConfig) -> tuple[Prior, Fix] | None:
+        """(the previous fix as this frame's prior, the fix) in hybrid mode, or None."""
         if cfg.geometry.mode != "hybrid":
             return None
         with self._lock:
-            return tracked_prior(self._fix, stamp_ns, cfg.tracking)
+            fix = self._fix
+        prior = tracked_prior(fix, stamp_ns, cfg.tracking)
+        return None if prior is None else (prior, fix)
 
-    def _track(self, result: Localized | NotLocalized, stamp_ns: int, cfg: LocalizerConfig):
-        """Keep a verified geometric pose as the next frames' prior; any other answer ends
-        the track. A frame stamped shortly before the fix (a late one) leaves it alone; one
-        stamped long before it (a replay that loops, a clock reset) starts over."""
+    def _track(self, result, geometric, query, stamp_ns: int, cfg: LocalizerConfig) -> None:
+        """Keep a verified geometric pose (with its anchors and ``query``'s camera) as the next
+        frames' prior; any other answer ends the track. A frame stamped shortly before the fix
+        (a late one) leaves it alone; one stamped long before it (a replay that loops, a clock
+        reset) starts over."""
         late_ns = round(cfg.tracking.max_age_s * 1e9)
         with self._lock:
             if self._fix is not None and 0 < self._fix.stamp_ns - stamp_ns <= late_ns:
                 return
-            geometric = isinstance(result, Localized) and result.method in GEOMETRIC_METHODS
+            verified = isinstance(result, Localized) and result.method in GEOMETRIC_METHODS
             self._fix = (
-                Fix.of(result.world_from_cam, result.covariance, stamp_ns)
-                if geometric and stamp_ns > 0
+                Fix.of(
+                    result.world_from_cam,
+                    result.covariance,
+                    stamp_ns,
+                    geometric.anchor_ids,
+                    query.camera,
+                )
+                if verified and stamp_ns > 0
                 else None
             )
 

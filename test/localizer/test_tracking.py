@@ -1,7 +1,7 @@
 """Tracking: a verified geometric pose is the prior of the next stamped frames, which then run
-no relative-pose branches and give the pose an untracked frame gives; a frame the track does not
-carry, an initial pose and a new anchor file go the untracked way (shipped model, rendered
-room of ``hybrid_room``)."""
+no network (their local features matched to the anchors the fix saw) and are as accurate as
+untracked frames; a frame the track does not carry, an initial pose and a new anchor file go
+the untracked way (shipped model, rendered room of ``hybrid_room``)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,12 @@ from hybrid_room import ADD_S, LOCALIZE_S, pose_errors, render_room, shipped, ti
 from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.localizer.prior import PosePrior
-from relformer_ros.localizer.tracking import Fix, TrackingConfig, tracked_prior
+from relformer_ros.localizer.tracking import (
+    Fix,
+    TrackingConfig,
+    tracked_candidates,
+    tracked_prior,
+)
 
 ANCHOR_FRAMES = range(0, 100, 5)
 TRACK = (40, 41, 42, 43, 44)  # consecutive frames of the query pass (10 Hz)
@@ -66,20 +71,49 @@ def test_the_prior_of_a_fix_grows_with_its_age_and_holds_only_after_it():
     assert tracked_prior(fix, 10**9 + 1, TrackingConfig(max_age_s=0.0)) is None
 
 
-def test_tracked_frames_skip_relformer_and_give_the_untracked_poses(loc, room):
-    """Measured: the first frame runs Relformer, the next four do not; their poses equal the
-    untracked ones to the printed precision (0.000 mm / 0.0000°; bounds 2 mm / 0.05°)."""
+def test_the_candidates_of_a_tracked_frame_are_the_fixs_anchors_that_see_most(loc, room):
+    anchor_map = loc.anchor_map
+    first = anchor_map.ids[len(anchor_map) // 2]
+    pose = anchor_map.view(first).world_from_cam
+    named = (first, *anchor_map.neighbours(first)[:4], -5)  # -5: removed since the fix
+    assert len(named) == 6
+    fix = Fix(pose, 1, 0.01, 0.1, named, room.camera)
+    everything = tracked_candidates(fix, anchor_map, 10)
+    assert first in everything and set(everything) <= set(named[:-1])
+    assert tracked_candidates(fix, anchor_map, 3) == everything[:3]
+    away = pose @ np.diag([-1.0, 1.0, -1.0, 1.0])  # turned 180° about the camera's y axis
+    assert tracked_candidates(Fix(away, 1, 0.01, 0.1, named, room.camera), anchor_map, 3) == []
+    assert tracked_candidates(Fix(pose, 1, 0.01, 0.1, named), anchor_map, 3) == []  # no camera
+    assert tracked_candidates(Fix(pose, 1, 0.01, 0.1, (-5,), room.camera), anchor_map, 3) == []
+
+
+def test_tracked_frames_skip_the_network_and_are_as_accurate_as_untracked_ones(loc, room):
+    """The first frame runs the network, the next four run only the geometric stage against
+    the anchors the previous fix saw. Their poses are as close to the truth as the untracked
+    ones (measured: errors 1.0–5.2 mm / 0.13–0.31 deg against the untracked 1.1–9.8 mm /
+    0.06–0.57 deg; bounds: at most 5 mm / 0.3 deg worse)."""
     untracked = _run(loc, room, TRACK, stamped=False)  # no stamps: never tracked
     tracked = _run(loc, room, TRACK)
     assert all(RELFORMER in r.timings_ms for r in untracked)
     assert all(r.method == "absolute" for r in untracked + tracked), [r.method for r in tracked]
-    assert RELFORMER in tracked[0].timings_ms
-    assert all(RELFORMER not in r.timings_ms for r in tracked[1:])
-    for a, b in zip(untracked, tracked, strict=True):
-        dp, dr = pose_errors(b.world_from_cam, a.world_from_cam)
-        print(f"tracked vs untracked: {dp * 1e3:.3f} mm, {dr:.4f} deg")
-        assert dp < 0.002 and dr < 0.05
-        np.testing.assert_allclose(b.covariance, a.covariance, rtol=0.05, atol=1e-9)
+    assert RELFORMER in tracked[0].timings_ms and "backbone" in tracked[0].timings_ms
+    for r in tracked[1:]:
+        assert RELFORMER not in r.timings_ms and "backbone" not in r.timings_ms, r.timings_ms
+        assert np.isnan(r.similarities).all() and r.anchor_ids  # no retrieval ran
+    for i, a, b in zip(TRACK, untracked, tracked, strict=True):
+        true = room.sequences[1][i]
+        (pa, ra), (pb, rb) = (
+            pose_errors(a.world_from_cam, true),
+            pose_errors(b.world_from_cam, true),
+        )
+        print(
+            f"frame {i}: untracked {pa * 1e3:.1f} mm {ra:.3f} deg, "
+            f"tracked {pb * 1e3:.1f} mm {rb:.3f} deg"
+        )
+        assert pb < pa + 0.005 and rb < ra + 0.3
+        # the stated σ holds the difference to the untracked pose
+        dp, _ = pose_errors(b.world_from_cam, a.world_from_cam)
+        assert dp < 3 * np.sqrt(np.trace(b.covariance[:3, :3]))
 
 
 def test_a_frame_the_track_does_not_carry_runs_relformer(loc, room):

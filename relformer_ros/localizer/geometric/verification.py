@@ -12,11 +12,17 @@ from relformer_ros.localizer.geometric.config import GeometryConfig
 
 @dataclasses.dataclass(frozen=True)
 class Prior:
-    """Relformer's fused pose and its 1σ (the largest axis of its covariance)."""
+    """Relformer's fused pose and its 1σ (the largest axis of its covariance).
+
+    metric: the σ is a geometric fix's own plus a motion bound (tracking), so the position
+    gate is ``prior_gate_sigmas`` σ alone; Relformer's (False) also allows the inliers' median
+    depth, since its position error scales with the scene.
+    """
 
     world_from_cam: np.ndarray
     position_sigma_m: float
     rotation_sigma_deg: float
+    metric: bool = False
 
     @classmethod
     def from_covariance(cls, world_from_cam: np.ndarray, covariance: np.ndarray) -> Prior:
@@ -77,7 +83,7 @@ def rejection(
             f"{rot:.1f}° from the Relformer prior (> {n} σ = {n * prior.rotation_sigma_deg:.1f}°)"
         )
     dist = float(np.linalg.norm(ev.world_from_cam[:3, 3] - prior.world_from_cam[:3, 3]))
-    gate = n * prior.position_sigma_m + ev.median_depth_m
+    gate = n * prior.position_sigma_m + (0.0 if prior.metric else ev.median_depth_m)
     if dist > gate:
         return f"{dist:.2f} m from the Relformer prior (> {gate:.2f} m)"
     return None
