@@ -13,6 +13,10 @@ relformer_localizer:
     # (read-only) torch intra-op CPU threads; 0 leaves torch's default. [0, 256]
     # 1: on a 2-core CPU that also receives the image stream, 2 threads were slower.
     threads: 1
+    # (read-only) Python's GIL switch interval in the node's process, ms (sys.setswitchinterval);
+    # 0: Python's default (5 ms). Short, the executor takes each image while the localize
+    # thread works: 97 % of a 30 Hz stream received at 0.5 ms, 82 % at 5 ms. [0.0, 100.0]
+    gil_switch_interval_ms: 0.5
     # (read-only) storage precision of the anchors' features: float16 or float32.
     feature_dtype: float16
     # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU
@@ -51,14 +55,12 @@ relformer_localizer:
     buffer:
       # (read-only) its capacity; when full the oldest anchor is dropped. [1, 1000000]
       capacity: 1000
-    # tracking (LocalizerConfig.tracking): a verified geometric pose is the next frames' prior
-    # instead of Relformer's fused pose, so a tracked frame runs no relative-pose branches (one
-    # whose geometric pose does not verify against it runs them as usual)
+    # tracking (LocalizerConfig.tracking): a verified geometric pose is the next frames' prior,
+    # so a tracked frame runs no network: its local features are matched to the anchors the
+    # fix rests on (one whose pose does not verify goes the untracked way)
     tracking:
-      # longest time (by image stamps) a fix serves as the prior, s; 0: never. 0 in the node
-      # (the library's default is 0.5): with it the node received only 74-78 % of a 30 Hz
-      # stream on 2 cores (docs/performance.md). [0.0, 60.0]
-      max_age_s: 0.0
+      # longest time (by image stamps) a fix serves as the prior, s; 0: never. [0.0, 60.0]
+      max_age_s: 0.5
       # how fast the camera may move: the prior's position sigma grows by this times its
       # age, m/s. [0.0, 1000.0]
       speed_m_s: 1.0

@@ -22,6 +22,7 @@ import dataclasses
 import functools
 import pathlib
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -34,6 +35,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
@@ -1058,10 +1060,19 @@ def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) ->
     """Spin until a signal or the shutdown transition; close and return the exit code."""
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=context)
     executor.add_node(node)
+    switch_ms = node.settings.gil_switch_interval_ms
+    if switch_ms > 0:  # this process is the node's own: the interpreter setting is ours to set
+        sys.setswitchinterval(switch_ms * 1e-3)
     saved = False
     try:
         while not stop.is_set() and context.ok() and node.lifecycle_state != "finalized":
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except InvalidHandle:
+                # a transition (a service callback on another executor thread) destroyed a
+                # subscription while this thread was adding it to the wait set; the next
+                # spin builds the wait set again from the entities that remain
+                continue
     finally:
         log.info("shutting down")
         saved = node.close() and getattr(node, "_saved", True)

@@ -183,11 +183,11 @@ NODE_THREADS = 1
 # the local features on a second thread the node and the stream's publisher both starved
 # (input 9-30 Hz, stamp -> pose up to 1.4 s); on one thread input held 30 Hz, at most 121 ms.
 NODE_PARALLEL_GEOMETRY = False
-# Measured with the same benchmark (AMD EPYC, 2026-12-18, docs/performance.md): with tracking
-# (max_age_s 0.5) the frame took 31 ms instead of 41 ms, but the node received only 74-78 % of
-# the 30 Hz stream (windows of 5-15 Hz, frames up to 3.7 s late) and processed 14-24 Hz; off,
-# it received 99 % and processed 24 Hz. Off in the node until that is understood.
-NODE_TRACKING_MAX_AGE_S = 0.0
+# Measured with the same benchmark (AMD EPYC, 2026-12-18, docs/performance.md): at Python's
+# default 5 ms GIL switch interval, a localize thread busy with short Python steps (tracked
+# frames: features, matching, pose solvers) kept the executor from taking images: 82 % of a
+# 30 Hz stream received, 21 Hz processed. At 0.5 ms: 97 % received, 26 Hz processed.
+NODE_GIL_SWITCH_INTERVAL_MS = 0.5
 MAX_IMAGE_PIXELS = 9_123_840
 """4K UHD (3840 x 2160 = 8,294,400 px) plus 10 %: every common camera fits, a decompression bomb
 does not (20000 x 20000 px would take 1.2 GB as RGB)."""
@@ -207,6 +207,15 @@ SPECS: tuple[Spec, ...] = (
         "that also receives a 30 Hz stream, 2 threads made inference slower (docs/performance.md).",
         read_only=True,
         bounds=(0, 256),
+    ),
+    Spec(
+        "gil_switch_interval_ms",
+        NODE_GIL_SWITCH_INTERVAL_MS,
+        "How long a thread holding the Python GIL runs before one waiting for it gets a turn "
+        "(sys.setswitchinterval, in the node's own process; 0: Python's default, 5 ms). Short, "
+        "the executor takes each image while the localize thread works (docs/performance.md).",
+        read_only=True,
+        bounds=(0.0, 100.0),
     ),
     Spec(
         "feature_dtype",
@@ -296,13 +305,12 @@ SPECS: tuple[Spec, ...] = (
         read_only=True,
         bounds=(1, 1_000_000),
     ),
-    Spec(
-        "tracking.max_age_s",
-        NODE_TRACKING_MAX_AGE_S,
+    _nested(
+        "tracking",
+        "max_age_s",
         "Longest time (by image stamps) a verified geometric pose serves as the next frames' "
-        "prior instead of Relformer's fused pose (a tracked frame runs no relative-pose "
-        "branches; one whose geometric pose does not verify against it runs them as usual); "
-        "0 (the node's default; the library's is 0.5): never (docs/performance.md).",
+        "prior: a tracked frame runs no network (its local features matched to the anchors "
+        "the fix rests on); one whose pose does not verify goes the untracked way; 0: never.",
         bounds=(0.0, 60.0),
     ),
     _nested(

@@ -19,13 +19,11 @@ from std_srvs.srv import Trigger
 
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import LocalizerConfig
-from relformer_ros.localizer.tracking import TrackingConfig
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.parameters import (
     DEFAULTS,
     NODE_PARALLEL_GEOMETRY,
     NODE_THREADS,
-    NODE_TRACKING_MAX_AGE_S,
     SPECS,
     SPECS_BY_NAME,
     NodeSettings,
@@ -39,6 +37,7 @@ GEOMETRY_PREFIX = "geometry."
 READ_ONLY = {
     "model_path",
     "threads",
+    "gil_switch_interval_ms",
     "feature_dtype",
     "inference_precision",
     "inference_backend",
@@ -162,17 +161,12 @@ def test_save_on_shutdown_needs_an_anchor_file():
 
 
 def test_settings_map_onto_the_localizer_config():
-    # the node's defaults are the localizer's, except its threads and tracking (measured under
-    # a stream)
+    # the node's defaults are the localizer's, except its threads (measured under a stream)
     expected = dataclasses.replace(
-        LocalizerConfig(),
-        threads=NODE_THREADS,
-        parallel_geometry=NODE_PARALLEL_GEOMETRY,
-        tracking=TrackingConfig(max_age_s=NODE_TRACKING_MAX_AGE_S),
+        LocalizerConfig(), threads=NODE_THREADS, parallel_geometry=NODE_PARALLEL_GEOMETRY
     )
     assert NodeSettings.from_values(DEFAULTS).localizer_config() == expected
     assert NODE_THREADS == 1 and NODE_PARALLEL_GEOMETRY is False
-    assert NODE_TRACKING_MAX_AGE_S == 0.0
     values = {
         **DEFAULTS,
         "top_k": 5,
