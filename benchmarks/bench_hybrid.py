@@ -2,7 +2,10 @@
 
 Run: ``.venv/bin/python benchmarks/bench_hybrid.py [--seeds 2000 ... 2007] [--features orb sift]
 [--depth-anchors] [--realdata ../shared/realdata-dev [--realdata-features orb sift]] [--threads N]
-[--out DIR]``; ``--replay DIR/bench_hybrid.json`` prints the tables of a saved run again.
+[--stamped] [--out DIR]``; ``--replay DIR/bench_hybrid.json`` prints the tables of a saved run
+again. ``--stamped``: the synthetic queries carry their capture times (0.4 s apart), so the
+localizer's tracking applies (the method column then says how many frames were tracked);
+without it every frame is localized on its own.
 
 Per scene, side by side, every query localized by:
 
