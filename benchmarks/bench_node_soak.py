@@ -9,8 +9,11 @@ its own process with its default parameters (plus the demo's frames and replay s
 in a loop at ``--rate`` × (3: 30 Hz) for ``--minutes``. Every ``--sample-s`` seconds the script
 records the node's resident memory (``/proc/<pid>/status`` VmRSS) and its ``/diagnostics``
 (input / processed / output rates over the node's window, latency and inference medians,
-frames dropped by the newest-frame policy). It prints the samples and a summary, and writes a
-plot (``--plot``, default docs/img/node_soak.png).
+frames dropped by the newest-frame policy) beside the median image stamp → ``localization_info``
+received over the window, measured in this process on the player's clock
+(``stamp_to_info_ms``: the whole path, DDS both ways included; the node's own ``latency_ms``
+starts at its image callback). It prints the samples and a summary, and writes a plot
+(``--plot``, default docs/img/node_soak.png).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from relformer_ros.bags.from_seven_scenes import ConvertOptions
 from relformer_ros.bags.synthetic import cached_synthetic_bags
 from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.data.synthetic.generate import RenderConfig
+from relformer_ros.ros import qos
 from relformer_ros.ros.bag_player import Player, PlayOptions
 from relformer_ros.ros.demo import (
     DEMO_SEED,
@@ -41,11 +45,13 @@ from relformer_ros.ros.demo import (
     ros_graph,
     send_camera_info,
 )
+from relformer_ros.ros.demo.config import INFO_TOPIC
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
 from relformer_ros.ros.parameters import NODE_PARALLEL_GEOMETRY, NODE_THREADS
 from relformer_ros.weights import default_model_path
 
 FIELDS = (
+    "stamp_to_info_ms",
     "input_rate_hz",
     "processed_rate_hz",
     "output_rate_hz",
@@ -78,6 +84,33 @@ def _number(text: str | None) -> float:
         return float(text) if text not in (None, "") else float("nan")
     except ValueError:
         return float("nan")
+
+
+class StampLatency:
+    """Image stamp → ``localization_info`` received, ms of wall time: the replayed stamps are
+    bag times, and the player's clock says which bag time is being played now (it runs at
+    ``rate`` × the wall clock)."""
+
+    def __init__(self, player: Player, rate: float) -> None:
+        self.player, self.rate = player, rate
+        self._lock = threading.Lock()
+        self._ms: list[float] = []
+        self.all_ms: list[float] = []
+
+    def on_info(self, msg) -> None:
+        from relformer_ros.ros.conversions import time_to_ns
+
+        ms = (self.player.bag_now_ns() - time_to_ns(msg.header.stamp)) / self.rate / 1e6
+        if 0.0 <= ms < 5000.0:  # a frame of the pass before a loop is not timed
+            with self._lock:
+                self._ms.append(ms)
+                self.all_ms.append(ms)
+
+    def take_median(self) -> float:
+        """The median since the last call (NaN when none)."""
+        with self._lock:
+            ms, self._ms = self._ms, []
+        return float(np.median(ms)) if ms else float("nan")
 
 
 def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, str]]:
@@ -120,6 +153,12 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
             )
             player = Player(client.node, bags.query, options)
             done = threading.Event()
+            from relformer_interfaces.msg import LocalizationInfo
+
+            waits = StampLatency(player, args.rate)
+            client.node.create_subscription(
+                LocalizationInfo, INFO_TOPIC, waits.on_info, qos.POSE_QOS
+            )
 
             def sample() -> None:
                 start = time.monotonic()
@@ -128,6 +167,7 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
                     d = client.diagnostics() or {}
                     row = {"t_s": time.monotonic() - start, "rss_mib": rss_mib(node.pid)}
                     row.update({f: _number(d.get(f)) for f in FIELDS})
+                    row["stamp_to_info_ms"] = waits.take_median()
                     samples.append(row)
                     if row["t_s"] >= args.minutes * 60:
                         player.stop()
@@ -144,6 +184,11 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
             final["loops"] = str(report.loops)
             final["late_published"] = str(report.late)
             final["max_late_s"] = f"{report.max_late_s:.3f}"
+            timed = np.asarray(waits.all_ms)
+            if len(timed):
+                p50, p95, top = np.percentile(timed, [50, 95, 100])
+                final["stamp_to_info_ms"] = f"median {p50:.1f}, p95 {p95:.1f}, max {top:.1f}"
+                final["stamp_to_info_n"] = str(len(timed))
         finally:
             client.close()
             with contextlib.suppress(Exception):
@@ -165,8 +210,9 @@ def plot(samples: list[dict[str, float]], path: pathlib.Path, title: str) -> Non
         b.plot(t, [s[f] for s in samples], label=f.replace("_rate_hz", ""))
     b.set_ylabel("rate [Hz]")
     b.legend()
-    for f in ("latency_ms_median", "inference_ms_median"):
-        c.plot(t, [s[f] for s in samples], label=f.replace("_ms_median", " median"))
+    for f in ("stamp_to_info_ms", "latency_ms_median", "inference_ms_median"):
+        label = "image stamp -> info received" if f == "stamp_to_info_ms" else f
+        c.plot(t, [s[f] for s in samples], label=label.replace("_ms_median", " median"))
     c.set_ylabel("ms")
     c.set_xlabel("minutes")
     c.legend()
@@ -220,7 +266,14 @@ def main(argv: list[str] | None = None) -> None:
         f"\nRSS: first sample {rss[0]:.0f} MiB, max {rss.max():.0f} MiB, last {rss[-1]:.0f} MiB; "
         f"mean of the second half minus the first: {rss[half:].mean() - rss[:half].mean():+.1f} MiB"
     )
-    shown = (*FIELDS, "published_images", "loops", "late_published", "max_late_s")
+    shown = (
+        *FIELDS,
+        "stamp_to_info_n",
+        "published_images",
+        "loops",
+        "late_published",
+        "max_late_s",
+    )
     print("final diagnostics:", {k: final.get(k) for k in shown})
     title = f"relformer_localizer, {args.rate * 10:g} Hz stream, {args.minutes:g} min"
     plot(samples, args.plot, title)
