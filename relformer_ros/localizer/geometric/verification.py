@@ -12,7 +12,8 @@ from relformer_ros.localizer.geometric.config import GeometryConfig
 
 @dataclasses.dataclass(frozen=True)
 class Prior:
-    """Relformer's fused pose and its 1σ (the largest axis of its covariance).
+    """A prior pose and its 1σ (the largest axis of its covariance): Relformer's fused pose, or
+    the previous geometric fix widened by the motion since (tracking).
 
     metric: the σ is a geometric fix's own plus a motion bound (tracking), so the position
     gate is ``prior_gate_sigmas`` σ alone; Relformer's (False) also allows the inliers' median
