@@ -167,7 +167,7 @@ relformer_localizer:
       # [0.0, 1.0]
       ratio_test: 0.85
       # existing anchors an added anchor is matched and triangulated with. [0, 64]
-      covisible_anchors: 4
+      covisible_anchors: 5
       # the covisible anchors are chosen among the covisible_pool x covisible_anchors most
       # similar ones, spread out for parallax. [1, 64]
       covisible_pool: 3

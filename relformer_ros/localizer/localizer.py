@@ -37,7 +37,12 @@ from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, B
 from relformer_ros.localizer.background import background_executor
 from relformer_ros.localizer.fallback import fallback_covariance
 from relformer_ros.localizer.fusion import FusedPose, FusionConfig, FusionError, fuse
-from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
+from relformer_ros.localizer.geometric.anchor_map import (
+    AnchorMap,
+    AnchorView,
+    Pending,
+    merge_pending,
+)
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.geometric.depth import check_depth, depth_points
 from relformer_ros.localizer.geometric.features import FeatureExtractor
@@ -231,6 +236,9 @@ class Localizer:
         self.geometric = GeometricStage(self.cfg.geometry, self.anchor_map)
         self._dtype = torch.float16 if self.cfg.feature_dtype == "float16" else torch.float32
         self._lock = threading.RLock()
+        # changes to the anchors run one at a time: each commits under ``_lock`` and then
+        # recomputes the map points it left pending without it (taken before ``_lock``)
+        self._map_writer = threading.Lock()
         self._save_lock = threading.Lock()
         self._layout: AnchorLayout | None = None
         self._prior: PosePrior | None = None
@@ -326,13 +334,19 @@ class Localizer:
         # lock is held only to pick the neighbours and, at the end, to commit
         anchor, projected = self._prepare(image, pose, frame_id, stamp_ns, intrinsics, depth)
         matched = self._match_neighbours(anchor)
-        with self._lock:
-            anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
-            evicted = self.buffer.add(anchor, projected)
-            for anchor_id in evicted:
-                self.anchor_map.remove(anchor_id)
-            if anchor.local_features is not None:
-                self.anchor_map.add_matched(_view(anchor), matched)
+        with self._map_writer:
+            with self._lock:
+                anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
+                evicted = self.buffer.add(anchor, projected)
+                pending: Pending = {}
+                for anchor_id in evicted:
+                    pending = merge_pending(pending, self.anchor_map.unlink(anchor_id))
+                if anchor.local_features is not None:
+                    _, after = self.anchor_map.link_matched(_view(anchor), matched)
+                    pending = merge_pending(pending, after)
+                anchor_map = self.anchor_map
+            # the triangulation of the new tracks (tens of ms) runs without the frames' lock
+            anchor_map.recompute(pending)
         return anchor, evicted
 
     def _prepare(
@@ -406,13 +420,16 @@ class Localizer:
         return buf.tobytes() if ok else b""
 
     def remove_anchor(self, anchor_id: int) -> Anchor:
-        with self._lock:
-            anchor = self.buffer.remove(anchor_id)
-            self.anchor_map.remove(anchor_id)
+        with self._map_writer:
+            with self._lock:
+                anchor = self.buffer.remove(anchor_id)
+                pending = self.anchor_map.unlink(anchor_id)
+                anchor_map = self.anchor_map
+            anchor_map.recompute(pending)
             return anchor
 
     def clear_anchors(self) -> int:
-        with self._lock:
+        with self._map_writer, self._lock:
             self.anchor_map.clear()
             return self.buffer.clear()
 
@@ -445,7 +462,7 @@ class Localizer:
         no save removes another's temp file). AnchorFileError if the path is unwritable.
         """
         with self._save_lock:
-            with self._lock:
+            with self._map_writer, self._lock:  # no change half done
                 snapshot = AnchorSnapshot.of(self.buffer, self.anchor_map)
             written = self._saver.submit(
                 save_anchors, path, snapshot, self.model_fingerprint, self.preprocess.canonical
@@ -492,7 +509,7 @@ class Localizer:
         anchors = [a for a, _ in fresh]
         new_map = self._loaded_map(anchors, payload, any(f for _, f in fresh), path)
         projected = [self._project(a.features) for a in anchors]
-        with self._lock:
+        with self._map_writer, self._lock:
             self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
             self.anchor_map = self.geometric.map = new_map
             self._fix = None  # a fix in the old map says nothing about the new one

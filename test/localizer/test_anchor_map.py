@@ -210,7 +210,7 @@ def test_covisible_skips_anchors_facing_away():
     chosen = m.covisible(query, {0: 0.1, 1: 0.9, 10: 1.0, 11: 1.0})
     assert 10 not in chosen and 11 not in chosen
     # the facing ones only, the most similar first (without similarities: the nearest), at most
-    # covisible_anchors (4) of them
+    # covisible_anchors (5) of them
     assert chosen[0] == 1 and sorted(chosen) == [0, 1, 2, 3]
     assert m.covisible(query, {})[0] == 1
     wide = AnchorMap(dataclasses.replace(CFG, covisible_max_angle_deg=80.0, covisible_anchors=2))
@@ -241,3 +241,71 @@ def test_matches_made_on_a_snapshot_link_only_the_neighbours_still_there():
     assert 2 not in replaced.add_matched(new, matched)
     with pytest.raises(ValueError, match="not older"):  # matches are made lower id first
         m.add_matched(dataclasses.replace(views[3], id=-1), [(m.view(0), matched[0][1])])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_covisible_after_adds_and_removals_equals_a_fresh_map(seed):
+    """The stacked anchor poses that ``covisible`` ranks are kept up to date by each change;
+    after any sequence of them it chooses what a map built afresh from the same views does."""
+    rng = np.random.default_rng(seed)
+    _, views, _ = _scene(seed)
+    features = views[0].features
+    m, next_id = AnchorMap(CFG), 0
+    for step in range(40):
+        if len(m) and rng.random() < 0.35:
+            m.remove(int(rng.choice(m.ids)))
+        elif rng.random() < 0.05:
+            m.clear()
+        else:
+            centre = rng.uniform(-1.5, 1.5, 3) * [1.0, 0.3, 1.0]
+            target = TARGET + rng.normal(0.0, 1.5, 3)
+            m.add(AnchorView(next_id, _look_at(centre, target), features), [])
+            next_id += 1
+        fresh = AnchorMap(CFG)
+        for i in m.ids:
+            fresh.add(m.view(i), [])
+        query = _look_at(rng.uniform(-1.0, 1.0, 3), TARGET)
+        similarity = {i: float(rng.random()) for i in m.ids if rng.random() < 0.7}
+        assert m.covisible(query, similarity) == fresh.covisible(query, similarity), step
+
+
+def _chain(views, links):
+    """The map of ``views`` added in order, view i matched only to the ids in ``links[i]``."""
+    m = AnchorMap(CFG)
+    for v in views:
+        m.add(v, [i for i in links[v.id] if i in m])
+    return m
+
+
+def test_a_neighbour_too_close_lends_its_own_neighbours_views():
+    # anchor 1 stands 3 cm from anchor 0 (too close to triangulate alone, as above); anchor 2,
+    # 0.9 m away, is matched to anchor 1 only. Through anchor 1's edge, anchor 0's keypoints
+    # still get points, the true ones: the second hop of the tracks
+    X, views, ids = _scene(6, [[0.0, 0.0, 0.0], [0.03, 0.0, 0.0], [0.9, 0.0, 0.0]])
+    m = _chain(views, {0: [], 1: [0], 2: [1]})
+    assert sorted(m.edges) == [(0, 1), (1, 2)]
+    finite = np.isfinite(m.points(0)[:, 0])
+    assert finite.mean() > 0.8
+    np.testing.assert_allclose(m.points(0)[finite], X[ids[0][finite]], atol=1e-6)
+    # the points came with anchor 2 (added after anchor 0) and go with it
+    m.remove(2)
+    assert m.num_points(0) == 0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_two_hop_points_after_adds_and_removals_equal_a_map_built_afresh(seed):
+    """Each change recomputes only the keypoints whose tracks it touches, two hops away
+    included; the result is the map built afresh from the surviving anchors and edges."""
+    rng = np.random.default_rng(seed)
+    centres = [[x, 0.1 * rng.normal(), 0.1 * rng.normal()] for x in np.linspace(-1.2, 1.2, 7)]
+    _, views, _ = _scene(seed, centres)
+    links = {i: [i - 1, i - 2] if rng.random() < 0.3 else [i - 1] for i in range(7)}
+    m = _chain(views, links)
+    alive = list(range(7))
+    for gone in rng.permutation(7)[:3]:
+        m.remove(int(gone))
+        alive.remove(int(gone))
+        fresh = _chain([views[i] for i in alive], links)
+        _assert_same_map(m, fresh)
+        for i in alive:
+            assert np.array_equal(np.isnan(m.sigmas(i)), np.isnan(fresh.sigmas(i)))

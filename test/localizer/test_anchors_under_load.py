@@ -164,3 +164,33 @@ def test_a_save_writes_on_a_thread_of_lower_priority(localizer, tmp_path, monkey
     assert tid != threading.get_native_id()
     assert nice == min(caller + BACKGROUND_NICE, 19)
     assert os.getpriority(os.PRIO_PROCESS, 0) == caller  # the caller's own is untouched
+
+
+def test_an_added_or_removed_anchor_triangulates_without_the_frames_lock(localizer, tiny_frames):
+    """The map points an add or a removal changes (tens of ms with two-hop tracks) are
+    recomputed after the commit, with the lock that frames take free, and before the call
+    returns."""
+    images, poses, intr = tiny_frames
+    for i in range(3):
+        localizer.add_anchor(images[i], poses[i], intrinsics=intr)
+    recompute = localizer.anchor_map.recompute
+    free: list[bool] = []
+
+    def probe(pending):
+        def take():  # what a frame does first
+            got = localizer._lock.acquire(timeout=WAIT_S / 10)
+            free.append(got)
+            if got:
+                localizer._lock.release()
+
+        t = threading.Thread(target=take)
+        t.start()
+        t.join()
+        recompute(pending)
+
+    localizer.anchor_map.recompute = probe
+    added, _ = localizer.add_anchor(images[4], poses[4], intrinsics=intr)
+    localizer.remove_anchor(2)
+    assert free == [True, True]
+    _map_is_consistent(localizer)
+    assert localizer.anchor_map.points(added.id).shape == (len(added.local_features), 3)

@@ -93,7 +93,7 @@ _NOT_REMATCHED = pytest.mark.xfail(
 )
 def test_eviction_leaves_the_map_of_the_surviving_anchors(room, capacity, frames):
     """evict: oldest. Capacity 3 keeps every anchor a neighbour of every other
-    (covisible_anchors 4); capacity 6 does not.
+    (covisible_anchors 5); capacity 6 does not.
 
     Fails on 32e0a32 with capacity 6: an anchor's neighbours are chosen once, when it is
     added, among the anchors then in the buffer; eviction drops the edges to the evicted ones

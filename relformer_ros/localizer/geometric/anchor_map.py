@@ -3,16 +3,22 @@
 Every anchor's keypoints may carry a world point. An anchor added is matched to its covisible
 neighbours (optical axes within ``covisible_max_angle_deg``, most similar global descriptors
 first); a match survives when it lies on the epipolar lines of the two known poses (Sampson
-distance). Each keypoint of an anchor and its matches in the neighbours form a small track,
-triangulated by DLT and kept when it reprojects within ``max_triangulation_error_px`` in
-every view and its rays meet at ``min_triangulation_angle_deg`` or more. A keypoint with a
-valid depth reading takes its point from the depth image instead.
+distance). Each keypoint of an anchor, its matches in the neighbours and, through the
+neighbours' own edges, their matches in the neighbours' neighbours (two hops; a view reached
+both ways keeps its direct match) form a track, triangulated by DLT and kept when it reprojects
+within ``max_triangulation_error_px`` in every view and its rays meet at
+``min_triangulation_angle_deg`` or more. A keypoint with a valid depth reading takes its point
+from the depth image instead. The second hop lengthens the tracks without matching more
+anchors: on the demo room it took the `/pose` median from 0.051 m / 1.59° to 0.037 m / 1.02°,
+and on the synthetic test scenes ORB's anchor points from 2.1 % to 1.5 % off in depth
+(docs/results.md).
 
-The points of an anchor depend only on its own edges, so adding or removing an anchor
-recomputes just that anchor and its neighbours, and removal leaves no edge or point that a
-removed anchor supported. Neighbours are chosen when an anchor is added, among the anchors then
-in the map: a removal does not re-match the survivors, so after evictions the map can hold
-fewer edges than one built afresh from the same anchors.
+The points of an anchor depend only on its edges and its neighbours' edges, so adding or
+removing an anchor recomputes just the keypoints whose tracks that edge changes: the anchor's,
+its neighbours' matched to it, and their neighbours' matched to those (``_dependents``); a
+removal leaves no edge or point that a removed anchor supported. Neighbours are chosen when an
+anchor is added, among the anchors then in the map: a removal does not re-match the survivors,
+so after evictions the map can hold fewer edges than one built afresh from the same anchors.
 
 The matching of a new anchor (the slow part) needs only the views of its neighbours:
 ``verified_matches`` runs on views taken from the map earlier, outside the owner's lock, and
@@ -53,13 +59,21 @@ def optical_axis(world_from_cam: np.ndarray) -> np.ndarray:
     return world_from_cam[:3, 2]
 
 
+Pending = dict[int, "np.ndarray | None"]
+"""Points to recompute after a change: anchor id -> keypoint rows (None: all of them)."""
+
+MAX_TRACK_VIEWS = 8
+"""Views in one track at most (the anchor, then its direct matches, then two-hop ones)."""
+
+
 def _edge_key(a: int, b: int) -> tuple[int, int]:
     return (a, b) if a < b else (b, a)
 
 
 class AnchorMap:
-    """Edges (verified anchor–anchor matches) and per-anchor world points; not thread-safe
-    (the Localizer's lock guards it)."""
+    """Edges (verified anchor–anchor matches) and per-anchor world points; not thread-safe:
+    the Localizer's lock guards every change but ``recompute``, which its writers run one at a
+    time outside it."""
 
     def __init__(self, cfg: GeometryConfig) -> None:
         self.cfg = cfg
@@ -70,6 +84,10 @@ class AnchorMap:
         self._adjacent: dict[int, dict[int, None]] = {}
         self._points: dict[int, np.ndarray] = {}
         self._sigmas: dict[int, np.ndarray] = {}
+        # (ids (N,), world_from_cam (N, 4, 4)) of the views in order, kept up to date by each
+        # change once built (restacking 1,000 poses for every new anchor took ~2 ms)
+        self._pose_table: tuple[np.ndarray, np.ndarray] | None = None
+        self._projections: dict[int, np.ndarray] = {}  # id -> (3, 4) K [R | t], filled lazily
 
     # -- queries -----------------------------------------------------------------------------
     def __contains__(self, anchor_id: int) -> bool:
@@ -118,8 +136,7 @@ class AnchorMap:
             return []
         cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
         here = world_from_cam[:3, 3]
-        ids = np.fromiter(self._views, np.int64, len(self._views))
-        poses = np.stack([v.world_from_cam for v in self._views.values()])
+        ids, poses = self._poses()
         facing = poses[:, :3, 2] @ optical_axis(world_from_cam) >= cos_max
         ids, poses = ids[facing], poses[facing]
         sim = np.array([similarity.get(int(i), -np.inf) for i in ids], np.float64)
@@ -140,6 +157,32 @@ class AnchorMap:
             pool.remove(pick)
         return chosen
 
+    def _projection(self, anchor_id: int) -> np.ndarray:
+        """(3, 4) projection matrix of an anchor's local-feature camera (cached)."""
+        P = self._projections.get(anchor_id)
+        if P is None:
+            view = self._views[anchor_id]
+            P = projection_matrix(view.features.camera.K, view.world_from_cam)
+            self._projections[anchor_id] = P
+        return P
+
+    def _poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ids (N,), world_from_cam (N, 4, 4)) of every view, in the map's order."""
+        if self._pose_table is None:
+            ids = np.fromiter(self._views, np.int64, len(self._views))
+            poses = np.stack([v.world_from_cam for v in self._views.values()])
+            self._pose_table = ids, poses
+        return self._pose_table
+
+    def _insert_view(self, view: AnchorView) -> None:
+        self._views[view.id] = view
+        if self._pose_table is not None:  # new arrays: a caller may hold the old ones
+            ids, poses = self._pose_table
+            self._pose_table = (
+                np.append(ids, view.id),
+                np.concatenate([poses, view.world_from_cam[None]]),
+            )
+
     def subset(self, ids: Iterable[int]) -> AnchorMap:
         """A map of the given anchors' views, points and sigmas only (ids not in the map are
         left out; no edges), sharing their arrays: what the geometric stage reads of a frame's
@@ -156,7 +199,7 @@ class AnchorMap:
         """Insert ``view``, match it to ``neighbours`` and recompute the points involved."""
         if view.id in self._views:
             raise ValueError(f"anchor {view.id} is already in the map")
-        self._views[view.id] = view
+        self._insert_view(view)
         edges = {}
         for other in neighbours:
             if other == view.id or other not in self._views:
@@ -165,7 +208,7 @@ class AnchorMap:
             # on which of the two anchors came first
             a, b = sorted((view, self._views[other]), key=lambda v: v.id)
             edges[_edge_key(view.id, other)] = self.verified_matches(a, b)
-        self._link(view.id, edges)
+        self.recompute(self._link(view.id, edges)[1])
 
     def add_matched(
         self, view: AnchorView, matched: Iterable[tuple[AnchorView, np.ndarray]]
@@ -176,6 +219,16 @@ class AnchorMap:
         A neighbour that is no longer in the map, or no longer the same view (the map was
         replaced meanwhile), is skipped. Returns the neighbours linked (those with matches).
         """
+        linked, pending = self.link_matched(view, matched)
+        self.recompute(pending)
+        return linked
+
+    def link_matched(
+        self, view: AnchorView, matched: Iterable[tuple[AnchorView, np.ndarray]]
+    ) -> tuple[list[int], Pending]:
+        """``add_matched`` but for its points: (the neighbours linked, the points to
+        ``recompute``). The view and its edges are in the map; its points are NaN and those of
+        the anchors around it as before until ``recompute(pending)``."""
         if view.id in self._views:
             raise ValueError(f"anchor {view.id} is already in the map")
         edges = {}
@@ -184,12 +237,14 @@ class AnchorMap:
                 raise ValueError(f"neighbour {other.id} is not older than anchor {view.id}")
             if self._views.get(other.id) is other:
                 edges[(other.id, view.id)] = np.asarray(pairs, np.int32)
-        self._views[view.id] = view
+        self._insert_view(view)
         return self._link(view.id, edges)
 
-    def _link(self, anchor_id: int, edges: Mapping[tuple[int, int], np.ndarray]) -> list[int]:
-        """Store the non-empty ``edges`` of a new anchor and recompute the points involved;
-        the neighbours linked."""
+    def _link(
+        self, anchor_id: int, edges: Mapping[tuple[int, int], np.ndarray]
+    ) -> tuple[list[int], Pending]:
+        """Store the non-empty ``edges`` of a new anchor (its points NaN for now); (the
+        neighbours linked, the points to recompute)."""
         linked = []
         for key, pairs in edges.items():
             if len(pairs):
@@ -198,25 +253,43 @@ class AnchorMap:
                 self._adjacent.setdefault(anchor_id, {})[other] = None
                 self._adjacent.setdefault(other, {})[anchor_id] = None
                 linked.append(other)
-        self._points[anchor_id], self._sigmas[anchor_id] = self._triangulate(anchor_id)
-        for other in linked:  # only the neighbour's keypoints the new edge reaches changed
-            self._retriangulate(other, self._edge_rows(other, anchor_id))
-        return linked
+        n = len(self._views[anchor_id].features)
+        self._points[anchor_id], self._sigmas[anchor_id] = (
+            np.full((n, 3), np.nan),
+            np.full(n, np.nan),
+        )
+        return linked, {anchor_id: None, **self._dependents(anchor_id, linked)}
 
     def remove(self, anchor_id: int) -> None:
         """Drop an anchor, its edges, and recompute its former neighbours (no-op if absent)."""
+        self.recompute(self.unlink(anchor_id))
+
+    def unlink(self, anchor_id: int) -> Pending:
+        """``remove`` but for the points: the points to ``recompute`` (the former neighbours'
+        keep the removed anchor's observations until then)."""
         if anchor_id not in self._views:
-            return
-        former = {other: self._edge_rows(other, anchor_id) for other in self.neighbours(anchor_id)}
+            return {}
+        former = self.neighbours(anchor_id)
+        dirty = self._dependents(anchor_id, former)
         for other in former:
             del self._edges[_edge_key(anchor_id, other)]
             del self._adjacent[other][anchor_id]
         self._adjacent.pop(anchor_id, None)
         del self._views[anchor_id]
+        self._projections.pop(anchor_id, None)
+        if self._pose_table is not None:
+            ids, poses = self._pose_table
+            keep = ids != anchor_id
+            self._pose_table = (ids[keep], poses[keep]) if self._views else None
         del self._points[anchor_id]
         del self._sigmas[anchor_id]
-        for other, rows in former.items():
-            self._retriangulate(other, rows)
+        return dirty
+
+    def recompute(self, pending: Pending) -> None:
+        """Recompute the points ``link_matched`` / ``unlink`` left pending (anchors no longer
+        in the map are skipped). It only replaces point arrays, so it may run outside the
+        owner's lock while frames read the map, one writer at a time (``Localizer``)."""
+        self._retriangulate({a: rows for a, rows in pending.items() if a in self._views})
 
     def clear(self) -> None:
         self._views.clear()
@@ -224,6 +297,8 @@ class AnchorMap:
         self._adjacent.clear()
         self._points.clear()
         self._sigmas.clear()
+        self._pose_table = None
+        self._projections.clear()
 
     def restore(
         self,
@@ -250,6 +325,8 @@ class AnchorMap:
             if i not in sigmas or sigmas[i].shape != (len(v.features),):
                 raise ValueError(f"anchor {i}: point sigmas missing or not ({len(v.features)},)")
         self._views = views
+        self._pose_table = None
+        self._projections = {}
         self._edges = {k: np.asarray(v, np.int32) for k, v in edges.items()}
         self._adjacent = {}
         for a, b in self._edges:
@@ -273,71 +350,144 @@ class AnchorMap:
         ok = sampson_error(F, uv_a, uv_b) <= self.cfg.max_epipolar_error_px
         return pairs[ok].astype(np.int32)
 
-    def _edge_rows(self, anchor_id: int, other: int) -> np.ndarray:
-        """(M,) the keypoint rows of ``anchor_id`` in its edge with ``other``."""
+    def _edge_pairs(self, anchor_id: int, other: int) -> np.ndarray:
+        """(M, 2) keypoint rows (in ``anchor_id``, in ``other``) of their edge."""
         a, b = _edge_key(anchor_id, other)
-        return self._edges[a, b][:, 0 if a == anchor_id else 1]
+        pairs = self._edges[a, b]
+        return pairs if a == anchor_id else pairs[:, ::-1]
 
-    def _retriangulate(self, anchor_id: int, rows: np.ndarray) -> None:
-        """Recompute the points of the keypoint ``rows`` of an anchor whose other tracks did
-        not change (new arrays: a saved snapshot may hold the old ones)."""
-        n = len(self._views[anchor_id].features)
-        only = np.zeros(n, bool)
-        only[rows] = True
-        fresh, fresh_sigmas = self._triangulate(anchor_id, only)
-        points, sigmas = self._points[anchor_id].copy(), self._sigmas[anchor_id].copy()
-        points[only], sigmas[only] = fresh[only], fresh_sigmas[only]
-        self._points[anchor_id], self._sigmas[anchor_id] = points, sigmas
+    def _dependents(self, anchor_id: int, linked: Iterable[int]) -> dict[int, np.ndarray]:
+        """{anchor: keypoint rows} whose tracks change when the edges between ``anchor_id``
+        and ``linked`` appear or go (``anchor_id`` itself left out): each linked anchor's
+        keypoints in its edge, and its other neighbours' keypoints matched to those."""
+        linked = list(linked)
+        dirty: dict[int, list[np.ndarray]] = {}
+        for b in linked:
+            rows_b = self._edge_pairs(b, anchor_id)[:, 0]
+            dirty.setdefault(b, []).append(rows_b)
+            reached = np.zeros(len(self._views[b].features), bool)
+            reached[rows_b] = True
+            for a in self._adjacent.get(b, ()):
+                # an anchor linked to ``anchor_id`` itself never reaches it through b
+                if a != anchor_id and a not in linked:
+                    pairs = self._edge_pairs(a, b)
+                    dirty.setdefault(a, []).append(pairs[reached[pairs[:, 1]], 0])
+        rows = {a: np.unique(np.concatenate(r)) for a, r in dirty.items()}
+        return {a: r for a, r in rows.items() if len(r)}
+
+    def _retriangulate(self, dirty: Mapping[int, np.ndarray | None]) -> None:
+        """Recompute the points of the keypoint rows of each anchor in ``dirty`` (None: all of
+        them; the other tracks did not change), the tracks of all in one batch. New arrays: a
+        saved snapshot may hold the old ones."""
+        fresh = self._triangulate(dirty)
+        for anchor_id, rows in dirty.items():
+            points, sigmas = fresh[anchor_id]
+            if rows is not None:
+                keep_old = np.ones(len(points), bool)
+                keep_old[rows] = False
+                points[keep_old] = self._points[anchor_id][keep_old]
+                sigmas[keep_old] = self._sigmas[anchor_id][keep_old]
+            self._points[anchor_id], self._sigmas[anchor_id] = points, sigmas
+
+    def _matches_two_hops(self, anchor_id: int, only: np.ndarray | None):
+        """[(keypoint rows in the anchor, other view id, its keypoint rows)]: the anchor's
+        matches in its neighbours, then, through their edges, in the neighbours' neighbours
+        that are not its own (of the keypoints where the (N,) mask ``only`` is set).
+
+        A view matched directly is not reached again through a neighbour: a keypoint its direct
+        matching left out failed the ratio test or the epipolar check there (adding those took
+        the demo room's /pose from 0.037 m / 1.02° to 0.050 m / 1.35°)."""
+        adjacent = self._adjacent.get(anchor_id, {})
+        direct = []
+        for neighbour in adjacent:
+            pairs = self._edge_pairs(anchor_id, neighbour)
+            if only is not None:
+                pairs = pairs[only[pairs[:, 0]]]
+            if len(pairs):
+                direct.append((pairs[:, 0], neighbour, pairs[:, 1]))
+        second = []
+        for mine, neighbour, theirs in direct:
+            mine_of = np.full(len(self._views[neighbour].features), -1, np.int64)
+            mine_of[theirs] = mine
+            for far in self._adjacent.get(neighbour, ()):
+                if far != anchor_id and far not in adjacent:
+                    pairs = self._edge_pairs(neighbour, far)
+                    rows = mine_of[pairs[:, 0]]
+                    ok = rows >= 0
+                    if ok.any():
+                        second.append((rows[ok], far, pairs[ok, 1]))
+        return direct + second
 
     def _observations(self, anchor_id: int, only: np.ndarray | None = None):
         """(keypoint rows (M,), (P (M, 3, 4), pixels (M, 2), centres (M, 3))) of the anchor's
-        matches in its neighbours (of the keypoints where the (N,) mask ``only`` is set)."""
-        rows, mats, pix, centres = [], [], [], []
-        for neighbour in self._adjacent.get(anchor_id, ()):
-            a, b = _edge_key(anchor_id, neighbour)
-            m = self._edges[a, b]
-            if only is not None:
-                m = m[only[m[:, 0 if a == anchor_id else 1]]]
-            mine, theirs = (m[:, 0], m[:, 1]) if a == anchor_id else (m[:, 1], m[:, 0])
-            other = self._views[b if a == anchor_id else a]
-            P = projection_matrix(other.features.camera.K, other.world_from_cam)
-            rows.append(mine)
-            mats.append(np.broadcast_to(P, (len(m), 3, 4)))
-            pix.append(other.features.keypoints[theirs].astype(np.float64))
-            centres.append(np.broadcast_to(other.world_from_cam[:3, 3], (len(m), 3)))
-        if not rows:
+        matches over two hops, at most one per keypoint and other view: a view reached
+        through two neighbours at different keypoints is left out of that track (which one
+        is right cannot be told, and choosing would make the points depend on the order the
+        anchors came in)."""
+        found = self._matches_two_hops(anchor_id, only)
+        if not found:
             return np.zeros(0, np.int64), None
-        obs = (np.concatenate(mats), np.concatenate(pix), np.concatenate(centres))
-        return np.concatenate(rows).astype(np.int64), obs
+        rows = np.concatenate([r for r, _, _ in found]).astype(np.int64)
+        view_ids = np.concatenate([np.full(len(r), v, np.int64) for r, v, _ in found])
+        theirs = np.concatenate([t for _, _, t in found]).astype(np.int64)
+        keep = _unambiguous(rows, view_ids, theirs, len(self._views[anchor_id].features))
+        pix = np.concatenate([self._views[v].features.keypoints[t] for _, v, t in found])
+        views, at = np.unique(view_ids[keep], return_inverse=True)
+        P = np.stack([self._projection(int(v)) for v in views])[at]
+        centres = np.stack([self._views[int(v)].world_from_cam[:3, 3] for v in views])[at]
+        return rows[keep], (P, pix[keep].astype(np.float64), centres)
 
     def _triangulate(
-        self, anchor_id: int, only: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(points (N, 3), sigmas (N,)) of one anchor's keypoints, NaN where none (with the
-        (N,) mask ``only``: of those keypoints, NaN elsewhere)."""
-        view = self._views[anchor_id]
-        n = len(view.features)
-        points = np.full((n, 3), np.nan)
-        sigmas = np.full(n, np.nan)
-        rows, obs = self._observations(anchor_id, only)
-        if len(rows):
-            P_self = projection_matrix(view.features.camera.K, view.world_from_cam)
-            kps = view.features.keypoints.astype(np.float64)
-            tracks = _pad_tracks(rows, obs, (P_self, kps, view.world_from_cam[:3, 3]))
-            kp_rows, X, angle = _triangulate_tracks(*tracks, self.cfg)
-            points[kp_rows] = X
-            sigmas[kp_rows] = self.ray_sigma(view, X) / np.sin(np.radians(angle))
-        if view.depth_points is not None:
-            has_depth = np.isfinite(view.depth_points[:, 0])
-            D = view.depth_points[has_depth]
-            points[has_depth] = D
-            depth_sigma = (
-                self.cfg.depth_sigma_ratio
-                * (D - view.world_from_cam[:3, 3])
-                @ (view.world_from_cam[:3, 2])
-            )
-            sigmas[has_depth] = np.maximum(depth_sigma, self.ray_sigma(view, D))
-        return points, sigmas
+        self, requests: Mapping[int, np.ndarray | None]
+    ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """{anchor: (points (N, 3), sigmas (N,))} of the keypoint rows asked for each anchor
+        (None: all), NaN elsewhere and where none; one batched triangulation for all."""
+        out, batch = {}, []
+        for anchor_id, rows in requests.items():
+            view = self._views[anchor_id]
+            n = len(view.features)
+            out[anchor_id] = (np.full((n, 3), np.nan), np.full(n, np.nan))
+            only = None
+            if rows is not None:
+                only = np.zeros(n, bool)
+                only[rows] = True
+            kp_rows, obs = self._observations(anchor_id, only)
+            if len(kp_rows):
+                own = (
+                    self._projection(anchor_id),
+                    view.features.keypoints,
+                    view.world_from_cam[:3, 3],
+                )
+                batch.append((anchor_id, _pad_tracks(kp_rows, obs, own)))
+        if batch:
+            tracks = _concat_tracks([t for _, t in batch])
+            keep, X, angle = _triangulate_tracks(*tracks[1:], self.cfg)
+            owner = np.repeat(np.arange(len(batch)), [len(t[0]) for _, t in batch])[keep]
+            kp_rows = tracks[0][keep]
+            for k, (anchor_id, _) in enumerate(batch):
+                mine = owner == k
+                points, sigmas = out[anchor_id]
+                points[kp_rows[mine]] = X[mine]
+                ray = self.ray_sigma(self._views[anchor_id], X[mine])
+                sigmas[kp_rows[mine]] = ray / np.sin(np.radians(angle[mine]))
+        for anchor_id in requests:
+            self._depth_points(self._views[anchor_id], *out[anchor_id])
+        return out
+
+    def _depth_points(self, view: AnchorView, points: np.ndarray, sigmas: np.ndarray) -> None:
+        """Overwrite ``points`` / ``sigmas`` (N,) with the anchor's depth points where it has
+        them."""
+        if view.depth_points is None:
+            return
+        has_depth = np.isfinite(view.depth_points[:, 0])
+        D = view.depth_points[has_depth]
+        points[has_depth] = D
+        depth_sigma = (
+            self.cfg.depth_sigma_ratio
+            * (D - view.world_from_cam[:3, 3])
+            @ view.world_from_cam[:3, 2]
+        )
+        sigmas[has_depth] = np.maximum(depth_sigma, self.ray_sigma(view, D))
 
     def ray_sigma(self, view: AnchorView, X: np.ndarray) -> np.ndarray:
         """(n,) lateral 1σ of points at X seen from the anchor with the keypoint σ."""
@@ -348,7 +498,8 @@ class AnchorMap:
 
 def _pad_tracks(rows, obs, own):
     """Tracks padded to the longest: (kp rows (T,), P (T, L, 3, 4), uv (T, L, 2),
-    centres (T, L, 3), valid (T, L)); view 0 of every track is the anchor itself.
+    centres (T, L, 3), valid (T, L)); view 0 of every track is the anchor itself, and a track
+    keeps its first ``MAX_TRACK_VIEWS`` - 1 matches (the cost grows with L²).
 
     ``obs`` = (P (M, 3, 4), uv (M, 2), centres (M, 3)) of the matches, ``rows`` their (M,)
     keypoint rows in the anchor; ``own`` = (P (3, 4), keypoints (N, 2), centre (3,)).
@@ -356,15 +507,33 @@ def _pad_tracks(rows, obs, own):
     order = np.argsort(rows, kind="stable")
     rows = rows[order]
     kp_rows, start, counts = np.unique(rows, return_index=True, return_counts=True)
+    slot = np.arange(len(rows)) - np.repeat(start, counts) + 1
+    if len(slot) and slot.max() >= MAX_TRACK_VIEWS:  # the first ones (direct matches) stay
+        order, rows, slot = (
+            order[slot < MAX_TRACK_VIEWS],
+            rows[slot < MAX_TRACK_VIEWS],
+            slot[slot < MAX_TRACK_VIEWS],
+        )
+        counts = np.minimum(counts, MAX_TRACK_VIEWS - 1)
     T, L = len(kp_rows), int(counts.max()) + 1
     P, uv, centres = np.zeros((T, L, 3, 4)), np.zeros((T, L, 2)), np.zeros((T, L, 3))
     valid = np.zeros((T, L), bool)
     P[:, 0], uv[:, 0], centres[:, 0], valid[:, 0] = own[0], own[1][kp_rows], own[2], True
-    slot = np.arange(len(rows)) - np.repeat(start, counts) + 1
     track = np.repeat(np.arange(T), counts)
     P[track, slot], uv[track, slot] = obs[0][order], obs[1][order]
     centres[track, slot], valid[track, slot] = obs[2][order], True
     return kp_rows, P, uv, centres, valid
+
+
+def _concat_tracks(parts):
+    """The padded tracks of several anchors as one batch, padded to the longest."""
+    L = max(p[1].shape[1] for p in parts)
+
+    def pad(a):
+        return np.concatenate([a, np.zeros((a.shape[0], L - a.shape[1], *a.shape[2:]), a.dtype)], 1)
+
+    kp_rows = np.concatenate([p[0] for p in parts])
+    return (kp_rows, *(np.concatenate([pad(p[i]) for p in parts]) for i in range(1, 5)))
 
 
 def _reprojecting(P, uv, X, views, cfg: GeometryConfig) -> np.ndarray:
@@ -373,17 +542,47 @@ def _reprojecting(P, uv, X, views, cfg: GeometryConfig) -> np.ndarray:
         return views & (reprojection_errors(P, uv, X) <= cfg.max_triangulation_error_px)
 
 
-def _triangulate_tracks(kp_rows, P, uv, centres, valid, cfg: GeometryConfig):
+def _triangulate_tracks(P, uv, centres, valid, cfg: GeometryConfig):
     """Triangulate, drop the views that reproject badly, triangulate again; keep the tracks
-    whose own view and at least one other pass both times and whose rays are wide enough."""
-    good = _reprojecting(P, uv, _finite(triangulate_dlt(P, uv, valid)), valid, cfg)
-    X2 = triangulate_dlt(P, uv, good)
+    whose own view and at least one other pass both times and whose rays are wide enough.
+    Returns (indices of the tracks kept, their points, their ray angles)."""
+    X1 = triangulate_dlt(P, uv, valid)
+    good = _reprojecting(P, uv, _finite(X1), valid, cfg)
+    # only the tracks that lost a view change: the others' second system is the first one
+    X2, redo = X1.copy(), np.nonzero((good != valid).any(axis=1))[0]
+    if len(redo):
+        X2[redo] = triangulate_dlt(P[redo], uv[redo], good[redo])
     finite = np.all(np.isfinite(X2), axis=1)
     good2 = _reprojecting(P, uv, _finite(X2), good, cfg)
     angle = triangulation_angle_deg(centres, _finite(X2), good2)
     keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= cfg.min_track_views)
     keep &= (good2 == good).all(1) & (angle >= cfg.min_triangulation_angle_deg)
-    return kp_rows[keep], X2[keep], angle[keep]
+    return np.nonzero(keep)[0], X2[keep], angle[keep]
+
+
+def _unambiguous(rows: np.ndarray, views: np.ndarray, theirs: np.ndarray, n: int) -> np.ndarray:
+    """(M,) indices, in order, of the first of each (row, view) whose every occurrence names
+    the same keypoint ``theirs`` of that view (rows < ``n``)."""
+    _, first, inverse = np.unique(views * n + rows, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    lowest = np.full(len(first), np.iinfo(np.int64).max)
+    highest = np.full(len(first), -1)
+    np.minimum.at(lowest, inverse, theirs)
+    np.maximum.at(highest, inverse, theirs)
+    return np.sort(first[lowest == highest])
+
+
+def merge_pending(first: Pending, then: Pending) -> Pending:
+    """The points two changes left pending, together."""
+    out = dict(first)
+    for a, rows in then.items():
+        if a not in out:
+            out[a] = rows
+        elif out[a] is None or rows is None:
+            out[a] = None
+        else:
+            out[a] = np.union1d(out[a], rows)
+    return out
 
 
 def _finite(X: np.ndarray) -> np.ndarray:

@@ -86,7 +86,7 @@ class GeometryConfig:
     max_keypoints: int = 1500
     working_size: int = 640
     ratio_test: float = 0.85
-    covisible_anchors: int = 4
+    covisible_anchors: int = 5
     covisible_pool: int = 3
     covisible_max_angle_deg: float = 60.0
     max_epipolar_error_px: float = 2.0
