@@ -4,14 +4,15 @@ Every anchor's keypoints may carry a world point. An anchor added is matched to 
 neighbours (optical axes within ``covisible_max_angle_deg``, most similar global descriptors
 first); a match survives when it lies on the epipolar lines of the two known poses (Sampson
 distance). Each keypoint of an anchor, its matches in the neighbours and, through the
-neighbours' own edges, their matches in the neighbours' neighbours (two hops; a view reached
-both ways keeps its direct match) form a track, triangulated by DLT and kept when it reprojects
-within ``max_triangulation_error_px`` in every view and its rays meet at
+neighbours' own edges, its matches in the neighbours' neighbours that are not its own (two
+hops; a view reached at two different keypoints is left out) form a track of at most
+``MAX_TRACK_VIEWS`` views, triangulated by DLT and kept when it reprojects within
+``max_triangulation_error_px`` in every view and its rays meet at
 ``min_triangulation_angle_deg`` or more. A keypoint with a valid depth reading takes its point
 from the depth image instead. The second hop lengthens the tracks without matching more
-anchors: on the demo room it took the `/pose` median from 0.051 m / 1.59° to 0.037 m / 1.02°,
-and on the synthetic test scenes ORB's anchor points from 2.1 % to 1.5 % off in depth
-(docs/results.md).
+anchors: in a replica of ``make demo`` (4 covisible anchors) it took the median pose error from
+0.051 m / 1.59° to 0.037 m / 1.01°, and on the synthetic test scenes ORB's anchor points from
+2.1 % to 1.5 % off in depth (docs/results.md).
 
 The points of an anchor depend only on its edges and its neighbours' edges, so adding or
 removing an anchor recomputes just the keypoints whose tracks that edge changes: the anchor's,
@@ -22,7 +23,9 @@ so after evictions the map can hold fewer edges than one built afresh from the s
 
 The matching of a new anchor (the slow part) needs only the views of its neighbours:
 ``verified_matches`` runs on views taken from the map earlier, outside the owner's lock, and
-``add_matched`` then links only the neighbours still in the map as they were.
+``add_matched`` then links only the neighbours still in the map as they were. A change is
+``link_matched`` / ``unlink`` (the structure, under the owner's lock) and ``recompute`` (the
+points it touched, which the Localizer runs after releasing that lock).
 """
 
 from __future__ import annotations
