@@ -248,6 +248,9 @@ class Localizer:
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="relformer-geometric")
         # anchor files are written here, at a lower CPU priority than the frames
         self._saver = background_executor("relformer-save")
+        # map points of a change made with wait=False are recomputed here, at the frames'
+        # priority (the next change waits for them)
+        self._mapper = ThreadPoolExecutor(1, thread_name_prefix="relformer-map")
 
     @property
     def cfg(self) -> LocalizerConfig:
@@ -316,11 +319,15 @@ class Localizer:
         stamp_ns: int = 0,
         intrinsics: Intrinsics | None = None,
         depth: np.ndarray | None = None,
+        wait: bool = True,
     ) -> tuple[Anchor, list[int]]:
         """Encode ``image`` and store it as an anchor; returns (anchor, ids evicted/replaced).
 
         ``depth``: an optional (H, W) float z-depth in metres aligned with ``image`` (0 or NaN:
         no reading); its keypoints then take their map points from it.
+        ``wait``: return once the map points the change touches are recomputed; False returns
+        after the commit (the anchor is retrieved and matched at once, its map points follow on
+        the map thread, and the next change, save or ``wait_for_map`` waits for them).
         Raises AnchorError / ImageError / DepthError (buffer unchanged) for bad poses, frames,
         images or depth.
         """
@@ -334,7 +341,8 @@ class Localizer:
         # lock is held only to pick the neighbours and, at the end, to commit
         anchor, projected = self._prepare(image, pose, frame_id, stamp_ns, intrinsics, depth)
         matched = self._match_neighbours(anchor)
-        with self._map_writer:
+        self._map_writer.acquire()
+        try:
             with self._lock:
                 anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
                 evicted = self.buffer.add(anchor, projected)
@@ -345,9 +353,34 @@ class Localizer:
                     _, after = self.anchor_map.link_matched(_view(anchor), matched)
                     pending = merge_pending(pending, after)
                 anchor_map = self.anchor_map
-            # the triangulation of the new tracks (tens of ms) runs without the frames' lock
-            anchor_map.recompute(pending)
+        except BaseException:
+            self._map_writer.release()
+            raise
+        # the triangulation of the new tracks (tens of ms) runs without the frames' lock
+        self._recompute(anchor_map, pending, wait)
         return anchor, evicted
+
+    def _recompute(self, anchor_map: AnchorMap, pending: Pending, wait: bool) -> None:
+        """Recompute ``pending``'s map points and release ``_map_writer``, which the caller
+        took for the change: here (``wait``) or on the map thread."""
+
+        def run() -> None:
+            try:
+                anchor_map.recompute(pending)
+            finally:
+                self._map_writer.release()
+
+        if wait:
+            run()
+            return
+        self._mapper.submit(run).add_done_callback(_log_failure)
+
+    def wait_for_map(self, timeout_s: float = 60.0) -> bool:
+        """Wait until no change is recomputing map points; False if ``timeout_s`` passed."""
+        if not self._map_writer.acquire(timeout=timeout_s):
+            return False
+        self._map_writer.release()
+        return True
 
     def _prepare(
         self,
@@ -419,14 +452,19 @@ class Localizer:
         ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         return buf.tobytes() if ok else b""
 
-    def remove_anchor(self, anchor_id: int) -> Anchor:
-        with self._map_writer:
+    def remove_anchor(self, anchor_id: int, wait: bool = True) -> Anchor:
+        """Remove an anchor (AnchorError if there is none); ``wait`` as in ``add_anchor``."""
+        self._map_writer.acquire()
+        try:
             with self._lock:
                 anchor = self.buffer.remove(anchor_id)
                 pending = self.anchor_map.unlink(anchor_id)
                 anchor_map = self.anchor_map
-            anchor_map.recompute(pending)
-            return anchor
+        except BaseException:
+            self._map_writer.release()
+            raise
+        self._recompute(anchor_map, pending, wait)
+        return anchor
 
     def clear_anchors(self) -> int:
         with self._map_writer, self._lock:
@@ -948,3 +986,10 @@ class _Laps:
 
     def total(self) -> dict[str, float]:
         return {**self.laps, "total": (self._last - self._start) * 1e3}
+
+
+def _log_failure(done: Future) -> None:
+    """Log a map recompute that raised on the map thread (nobody waits for its result)."""
+    error = done.exception()
+    if error is not None:
+        logger.error("map points not recomputed: %s", error, exc_info=error)

@@ -746,6 +746,7 @@ class LocalizerNode(LifecycleNode):
                 stamp_ns=frame.stamp_ns,
                 intrinsics=frame.intrinsics,
                 depth=depth,
+                wait=False,
             )
         except (AnchorError, ImageError, DepthError) as e:
             self._warn_input(f"keyframe not added: {e}")
@@ -893,8 +894,9 @@ class LocalizerNode(LifecycleNode):
             res.message = f"request depth: {e}" if not conversions.is_empty(req.depth) else str(e)
             return
         try:
+            # the response comes after the commit; the map points follow on the map thread
             anchor, evicted = self.localizer.add_anchor(
-                rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr, depth=depth
+                rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr, depth=depth, wait=False
             )
         except DepthError as e:
             res.message = f"depth: {e}"
@@ -913,7 +915,7 @@ class LocalizerNode(LifecycleNode):
 
     def _srv_remove_anchor(self, req: RemoveAnchor.Request, res: RemoveAnchor.Response) -> None:
         try:
-            self.localizer.remove_anchor(int(req.anchor_id))
+            self.localizer.remove_anchor(int(req.anchor_id), wait=False)
         except AnchorError as e:
             res.success, res.message = False, str(e)
             return

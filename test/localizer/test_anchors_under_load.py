@@ -147,6 +147,50 @@ def test_after_random_adds_and_removals_frames_localize_as_after_a_fresh_load(
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_without_wait_a_change_returns_before_its_map_points_and_the_next_waits(
+    tiny_model, tiny_frames, tmp_path
+):
+    """``wait=False`` (the node's services) returns after the commit: the anchor is in the
+    buffer while its points are still being triangulated on the map thread; the next change
+    and a save wait for them, and the map ends as with ``wait=True``."""
+    images, poses, intr = tiny_frames
+    loc, ref = _fresh(tiny_model), _fresh(tiny_model)
+    for i in range(3):
+        loc.add_anchor(images[i], poses[i], intrinsics=intr)
+        ref.add_anchor(images[i], poses[i], intrinsics=intr)
+    recompute = loc.anchor_map.recompute
+    started, release, threads = threading.Event(), threading.Event(), []
+
+    def held(pending):
+        threads.append(threading.current_thread().name)
+        started.set()
+        assert release.wait(WAIT_S)
+        recompute(pending)
+
+    loc.anchor_map.recompute = held
+    added, _ = loc.add_anchor(images[4], poses[4], intrinsics=intr, wait=False)
+    assert started.wait(WAIT_S)
+    assert added.id in loc.buffer.ids  # returned while the points are held
+    assert not loc.wait_for_map(timeout_s=0.1)
+    done: list[int] = []
+    remover = threading.Thread(target=lambda: done.append(loc.remove_anchor(2, wait=False).id))
+    remover.start()
+    remover.join(0.2)
+    assert done == []  # the removal waits for the add's points
+    release.set()
+    remover.join(WAIT_S)
+    assert done == [2]
+    assert loc.wait_for_map(WAIT_S)
+    assert threads and all(name.startswith("relformer-map") for name in threads)
+    ref.add_anchor(images[4], poses[4], intrinsics=intr)
+    ref.remove_anchor(2)
+    assert loc.buffer.ids == ref.buffer.ids
+    for i in ref.anchor_map.ids:
+        np.testing.assert_array_equal(loc.anchor_map.points(i), ref.anchor_map.points(i))
+    path, count = loc.save_snapshot(tmp_path / "a.pt")
+    assert count == 3
+
+
 def test_a_save_writes_on_a_thread_of_lower_priority(localizer, tmp_path, monkeypatch):
     """The file is written by a background thread whose nice value is above the caller's, so
     on a busy CPU the frames keep their share (docs/performance.md, services under load)."""
