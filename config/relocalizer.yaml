@@ -222,8 +222,8 @@ relformer_localizer:
       # the same gate for a generalized relative pose, which needs the Relformer prior.
       # [0.0, 1000.0]
       relative_prior_gate_sigmas: 2.0
-      # a geometric pose whose position sigma exceeds this share of the inliers' median depth
-      # is not verified. [0.0, 100.0]
+      # a geometric pose whose stated position sigma exceeds this share of the inliers'
+      # median depth is not verified. [0.0, 100.0]
       max_sigma_depth_ratio: 0.05
       # smallest pixel sigma in the covariance of a geometric pose, px. [0.0, 100.0]
       min_pixel_sigma_px: 0.3

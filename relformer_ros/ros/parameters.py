@@ -671,8 +671,8 @@ SPECS: tuple[Spec, ...] = (
     ),
     _geometry(
         "max_sigma_depth_ratio",
-        "A geometric pose whose position sigma exceeds this share of the inliers' median depth "
-        "is not verified (a far, flat or poorly triangulated scene).",
+        "A geometric pose whose stated position sigma exceeds this share of the inliers' median "
+        "depth is not verified (a far, flat or poorly triangulated scene).",
         bounds=(0.0, 100.0),
     ),
     _geometry(

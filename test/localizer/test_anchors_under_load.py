@@ -187,8 +187,7 @@ def test_without_wait_a_change_returns_before_its_map_points_and_the_next_waits(
     assert loc.buffer.ids == ref.buffer.ids
     for i in ref.anchor_map.ids:
         np.testing.assert_array_equal(loc.anchor_map.points(i), ref.anchor_map.points(i))
-    path, count = loc.save_snapshot(tmp_path / "a.pt")
-    assert count == 3
+    assert loc.save_snapshot(tmp_path / "a.pt")[1] == 3
 
 
 def test_a_save_writes_on_a_thread_of_lower_priority(localizer, tmp_path, monkeypatch):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -156,6 +157,31 @@ def test_geometric_mode_gives_the_verified_poses_and_refuses_with_a_reason(room,
     assert r.reason.startswith("geometry: absolute: ") and "; relative: " in r.reason
     assert "relformer" not in r.reason
     assert r.anchor_ids and r.timings_ms["total"] > 0
+
+
+def test_the_sigma_gate_judges_the_covariance_the_pose_states(room, mapped, hybrid):
+    """The position σ the gate compares with the scene depth is the one the pose reports
+    (scaled, widened past ``covariance_inlier_cap`` inliers, floored), not the narrower
+    Gauss–Newton σ before those: a gate set below it refuses the same frame and names that σ."""
+    cap = mapped.cfg.geometry.covariance_inlier_cap
+    many = [i for i, (r, _) in hybrid.items() if r.method == "absolute" and r.num_inliers > cap]
+    assert many, "no query verified on more inliers than the cap"
+    i = many[0]
+    stated = float(np.sqrt(np.max(np.linalg.eigvalsh(hybrid[i][0].covariance[:3, :3]))))
+    before = mapped.cfg
+    strict = dataclasses.replace(before.geometry, max_sigma_depth_ratio=1e-6)
+    mapped.cfg = dataclasses.replace(before, geometry=strict)
+    try:
+        r = _localize(mapped, room.frame(1, i)[0], room.camera)
+    finally:
+        mapped.cfg = before
+    # refused by geometry: Relformer's pose, or not localized when its fallback fails too
+    reason = r.geometric_reason if isinstance(r, Localized) else r.reason
+    print(f"query {i}: {hybrid[i][0].num_inliers} inliers, stated σ {stated:.4f} m; {reason}")
+    assert getattr(r, "method", "relformer") == "relformer"
+    gated = re.search(r"position σ ([0-9.]+) m", reason)
+    assert gated is not None
+    assert float(gated.group(1)) == pytest.approx(stated, abs=6e-4)
 
 
 def test_relformer_mode_gives_the_fused_pose_and_runs_no_geometry(room, mapped, hybrid):

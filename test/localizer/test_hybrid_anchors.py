@@ -21,7 +21,7 @@ from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.localizer.persistence import AnchorFileError
 
 OLD_FILE_FRAMES = (20, 25, 30, 35)
-OLD_FILE_QUERY = 29  # of the second sequence; sees what those anchors see
+OLD_FILE_QUERY = 54  # of the second sequence; sees what those anchors see, from near
 
 
 @pytest.fixture(scope="module")
@@ -168,8 +168,10 @@ def _state(loc):
 
 def test_a_version_1_file_gets_features_from_its_kept_images_and_a_map(room, old_anchors, tmp_path):
     """Measured: 299–488 points per anchor (611–772 from the 320×240 originals: the kept
-    image is the 224×224 model input), 6 edges; the query verifies an absolute pose 11.9 cm /
-    4.2° off (5.5 cm / 2.0° with the original features)."""
+    image is the 224×224 model input), 6 edges; the query verifies an absolute pose 2.1 cm /
+    1.5° off. (Frame 29, 1.6 m from what it sees, verified 11.9 cm / 4.2° off until the σ gate
+    judged the covariance a pose states; its stated σ, 8.2 cm, is now above the gate's 5 % of
+    the scene depth.)"""
     v1 = _as_version_1(old_anchors.save(tmp_path / "v3.pt"), tmp_path / "v1.pt")
     loc = shipped()
     with time_limit(LOAD_S):

@@ -233,11 +233,6 @@ def test_anchors_that_share_nothing_with_the_query(loc, room, query):
     assert not r.localized or r.method == "relformer"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap: a pose 0.24-0.28 m / 7 deg off on a fronto-parallel wall verifies (it "
-    "fits the matches better than the truth; its stated covariance still holds the truth)",
-)
 def test_few_anchors_that_see_one_wall_verify_no_wrong_pose(loc, room):
     """Four anchors 1.5 s apart, all facing one wall ~2.2 m away (a fronto-parallel plane: a
     small turn and a sideways shift look alike in a narrow field of view): a query of that
@@ -246,7 +241,8 @@ def test_few_anchors_that_see_one_wall_verify_no_wrong_pose(loc, room):
     Fails on 32e0a32: both queries verify an absolute pose (319 and 431 inliers) 28 cm / 7.3°
     and 24 cm / 6.9° off, which fits the matches better than the truth does (RMS 1.20 px vs
     1.37 px): the inliers span 2.1–2.3 m of depth. Their covariance says 2.2° / 1.9° (1σ,
-    d² 18.2 and 16.5); Relformer's prior was 7.2° / 8.2° off.
+    d² 18.2 and 16.5); Relformer's prior was 7.2° / 8.2° off. Passes since the σ gate judges
+    the covariance a pose states (widened past ``covariance_inlier_cap`` inliers).
     """
     _anchors(loc, room, [(room.frame(0, i)[0], room.sequences[0][i]) for i in (20, 25, 30, 35)])
     wrong = []

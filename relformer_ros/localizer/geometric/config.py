@@ -62,7 +62,10 @@ class GeometryConfig:
     relative_prior_gate_sigmas: the same gate for a relative pose, which needs a prior (its
         RANSAC has wrong solutions that fit as many matches as the right one).
     max_sigma_depth_ratio: a pose whose position σ exceeds this share of the inliers' median
-        depth is not verified (ill-conditioned: a far, flat or poorly triangulated scene).
+        depth is not verified (ill-conditioned: a far, flat or poorly triangulated scene). The
+        σ is the one the pose would state (``covariance_scale``, ``covariance_inlier_cap``, the
+        floor): judged on the narrower Gauss–Newton σ, a pose 0.76 m / 8° off on 300 inliers
+        passed on synth-2000.
     min_pixel_sigma_px: smallest pixel σ in the covariance of a geometric pose.
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.

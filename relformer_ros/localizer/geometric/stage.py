@@ -268,6 +268,7 @@ class GeometricStage:
         cov, rms = absolute_pose_covariance(
             query.camera.K, pose, fit.uv, fit.X, self.cfg.min_pixel_sigma_px, fit.sigma
         )
+        cov = self._stated(cov, len(fit.uv))
         depth = (fit.X - pose[:3, 3]) @ pose[:3, 2]
         diagonal = float(np.hypot(query.camera.width, query.camera.height))
         ev = Evidence(
@@ -278,10 +279,14 @@ class GeometricStage:
             # verified but for the prior: geometry and Relformer contradict each other
             alone = prior is not None and rejection(ev, None, self.cfg) is None
             return GeometricFailure(why, len(fit.uv), num_matches, pose if alone else None)
+        return GeometricPose(pose, cov, method, len(fit.uv), num_matches, rms, ids)
+
+    def _stated(self, cov: np.ndarray, num_inliers: int) -> np.ndarray:
+        """The covariance a pose states (and is verified on): the Gauss–Newton one scaled,
+        widened past ``covariance_inlier_cap`` inliers, plus the floor."""
         cov = cov * self.cfg.covariance_scale
         cap = self.cfg.covariance_inlier_cap
-        if cap > 0 and len(fit.uv) > cap:
-            cov = cov * (len(fit.uv) / cap)
+        if cap > 0 and num_inliers > cap:
+            cov = cov * (num_inliers / cap)
         floor = [self.cfg.floor_position_m] * 3 + [np.radians(self.cfg.floor_rotation_deg)] * 3
-        cov = cov + np.diag(np.square(floor))
-        return GeometricPose(pose, cov, method, len(fit.uv), num_matches, rms, ids)
+        return cov + np.diag(np.square(floor))

@@ -43,7 +43,7 @@ class Evidence:
     inlier_uv: np.ndarray  # (n, 2) query pixels of the inliers
     image_diagonal_px: float
     median_depth_m: float  # of the inlier points in the query camera
-    covariance: np.ndarray  # (6, 6) of the pose
+    covariance: np.ndarray  # (6, 6) the pose would state
 
 
 def spread(uv: np.ndarray, diagonal: float) -> float:
