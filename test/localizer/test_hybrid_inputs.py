@@ -30,7 +30,7 @@ from hybrid_room import (
 
 from relformer_ros.data.synthetic.trajectory import look_at
 from relformer_ros.geometry.triangulation import project, projection_matrix
-from relformer_ros.localizer.geometric.depth import EDGE_RADIUS_PX, EDGE_RATIO, DepthError
+from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, NotLocalized
 
 QUERY = 41  # frame of the second sequence
@@ -295,21 +295,9 @@ def test_a_bad_depth_image_is_refused_and_changes_nothing(loc, room):
         print(f"{name}: refused")
 
 
-def _on_a_depth_edge(depth, u, v, z):
-    """Whether a reading within EDGE_RADIUS_PX of (u, v) is missing or off z by EDGE_RATIO."""
-    h, w = depth.shape
-    edge = np.zeros(len(u), bool)
-    for du in range(-EDGE_RADIUS_PX, EDGE_RADIUS_PX + 1):
-        for dv in range(-EDGE_RADIUS_PX, EDGE_RADIUS_PX + 1):
-            r = depth[np.clip(v + dv, 0, h - 1), np.clip(u + du, 0, w - 1)].astype(np.float64)
-            edge |= (r <= 0) | (np.abs(r - z) > EDGE_RATIO * z)
-    return edge
-
-
 def test_a_depth_anchor_takes_its_keypoints_points_from_its_depth(loc, room, query):
-    """A lone anchor with depth: each keypoint whose depth pixel reads within range, with no
-    depth edge or missing reading around it, gets that point (on its ray, at that z), exactly
-    where the reading is valid; a half-resolution
+    """A lone anchor with depth: each keypoint whose depth pixel reads within range gets that
+    point (on its ray, at that z), exactly where the reading is valid; a half-resolution
     depth image of the same aspect is read at the scaled pixel; the query then localizes
     from the 2D–3D matches of one anchor."""
     rgb, gt = query
@@ -325,9 +313,8 @@ def test_a_depth_anchor_takes_its_keypoints_points_from_its_depth(loc, room, que
         (anchor_id,) = _anchors(loc, room, [(image, pose, d)])
         anchor = loc.buffer.get(anchor_id)
         kp = anchor.local_features.keypoints.astype(np.float64)
-        u, v = (kp[:, 0] // scale).astype(int), (kp[:, 1] // scale).astype(int)
-        z = d[v, u].astype(np.float64)
-        valid = (z >= near) & (z <= far) & ~_on_a_depth_edge(d, u, v, z)
+        z = d[(kp[:, 1] // scale).astype(int), (kp[:, 0] // scale).astype(int)].astype(np.float64)
+        valid = (z >= near) & (z <= far)
         points = loc.anchor_map.points(anchor_id)
         assert 0 < valid.sum() < len(kp)
         assert loc.anchor_map.num_points(anchor_id) == valid.sum()

@@ -6,14 +6,6 @@ import numpy as np
 
 from relformer_ros.localizer.geometric.features import LocalFeatures
 
-EDGE_RADIUS_PX = 2
-"""Half-size of the depth window around a keypoint that must be free of a depth edge."""
-
-EDGE_RATIO = 0.1
-"""A keypoint whose depth window holds an invalid reading or one more than this share of its
-depth away sits on a depth edge (an object's silhouette): which surface its corner belongs to
-depends on the viewpoint, so its depth reading is no point of the scene."""
-
 
 class DepthError(ValueError):
     """A depth image that cannot belong to the colour image (shape, type, values)."""
@@ -50,7 +42,6 @@ def depth_points(
     v = np.clip(np.floor(kp[:, 1] * h / cam.height), 0, h - 1).astype(np.int64)
     z = depth[v, u].astype(np.float64)
     ok = (z >= depth_range_m[0]) & (z <= depth_range_m[1]) & (z > 0)
-    ok &= ~_on_depth_edge(depth, u, v, z)
     rays = np.stack(
         [(kp[:, 0] - cam.cx) / cam.fx, (kp[:, 1] - cam.cy) / cam.fy, np.ones(len(kp))], 1
     )
@@ -58,16 +49,3 @@ def depth_points(
     X = X_cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
     X[~ok] = np.nan
     return X
-
-
-def _on_depth_edge(depth: np.ndarray, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """(N,) whether the window of ``EDGE_RADIUS_PX`` around depth pixel (u, v), depth z, holds
-    an invalid reading (0) or one off z by more than ``EDGE_RATIO`` of z."""
-    h, w = depth.shape
-    r = np.arange(-EDGE_RADIUS_PX, EDGE_RADIUS_PX + 1)
-    du, dv = (a.ravel() for a in np.meshgrid(r, r))
-    uu = np.clip(u[:, None] + du[None, :], 0, w - 1)
-    vv = np.clip(v[:, None] + dv[None, :], 0, h - 1)
-    window = depth[vv, uu].astype(np.float64)  # (N, (2r + 1)²)
-    off = np.abs(window - z[:, None]) > EDGE_RATIO * z[:, None]
-    return np.any((window <= 0) | off, axis=1)
