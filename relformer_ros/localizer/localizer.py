@@ -15,6 +15,7 @@ local features, its map points) is computed when the anchor is added.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
@@ -341,24 +342,31 @@ class Localizer:
         # lock is held only to pick the neighbours and, at the end, to commit
         anchor, projected = self._prepare(image, pose, frame_id, stamp_ns, intrinsics, depth)
         matched = self._match_neighbours(anchor)
-        self._map_writer.acquire()
-        try:
-            with self._lock:
-                anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
-                evicted = self.buffer.add(anchor, projected)
-                pending: Pending = {}
-                for anchor_id in evicted:
-                    pending = merge_pending(pending, self.anchor_map.unlink(anchor_id))
-                if anchor.local_features is not None:
-                    _, after = self.anchor_map.link_matched(_view(anchor), matched)
-                    pending = merge_pending(pending, after)
-                anchor_map = self.anchor_map
-        except BaseException:
-            self._map_writer.release()
-            raise
+        with self._committing():
+            anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
+            evicted = self.buffer.add(anchor, projected)
+            pending: Pending = {}
+            for anchor_id in evicted:
+                pending = merge_pending(pending, self.anchor_map.unlink(anchor_id))
+            if anchor.local_features is not None:
+                _, after = self.anchor_map.link_matched(_view(anchor), matched)
+                pending = merge_pending(pending, after)
+            anchor_map = self.anchor_map
         # the triangulation of the new tracks (tens of ms) runs without the frames' lock
         self._recompute(anchor_map, pending, wait)
         return anchor, evicted
+
+    @contextlib.contextmanager
+    def _committing(self) -> Iterator[None]:
+        """Takes ``_map_writer`` for a change and ``_lock`` for its commit; ``_map_writer``
+        stays held for ``_recompute`` to release, unless the commit raises."""
+        self._map_writer.acquire()
+        try:
+            with self._lock:
+                yield
+        except BaseException:
+            self._map_writer.release()
+            raise
 
     def _recompute(self, anchor_map: AnchorMap, pending: Pending, wait: bool) -> None:
         """Recompute ``pending``'s map points and release ``_map_writer``, which the caller
@@ -454,15 +462,10 @@ class Localizer:
 
     def remove_anchor(self, anchor_id: int, wait: bool = True) -> Anchor:
         """Remove an anchor (AnchorError if there is none); ``wait`` as in ``add_anchor``."""
-        self._map_writer.acquire()
-        try:
-            with self._lock:
-                anchor = self.buffer.remove(anchor_id)
-                pending = self.anchor_map.unlink(anchor_id)
-                anchor_map = self.anchor_map
-        except BaseException:
-            self._map_writer.release()
-            raise
+        with self._committing():
+            anchor = self.buffer.remove(anchor_id)
+            pending = self.anchor_map.unlink(anchor_id)
+            anchor_map = self.anchor_map
         self._recompute(anchor_map, pending, wait)
         return anchor
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from relformer_ros.localizer import persistence
+from relformer_ros.localizer.anchors import AnchorError
 from relformer_ros.localizer.background import BACKGROUND_NICE
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import read_anchor_file
@@ -188,6 +189,20 @@ def test_without_wait_a_change_returns_before_its_map_points_and_the_next_waits(
     for i in ref.anchor_map.ids:
         np.testing.assert_array_equal(loc.anchor_map.points(i), ref.anchor_map.points(i))
     assert loc.save_snapshot(tmp_path / "a.pt")[1] == 3
+
+
+def test_a_refused_change_leaves_the_next_one_free(localizer, tiny_frames):
+    """A removal of an unknown id raises inside the commit: the change lock is released, so
+    the next add, a wait and a save do not block."""
+    images, poses, intr = tiny_frames
+    localizer.add_anchor(images[0], poses[0], intrinsics=intr)
+    for wait in (True, False):
+        with pytest.raises(AnchorError):
+            localizer.remove_anchor(999, wait=wait)
+        assert localizer.wait_for_map(timeout_s=WAIT_S / 10)
+    added, _ = localizer.add_anchor(images[1], poses[1], intrinsics=intr, wait=False)
+    assert localizer.wait_for_map(WAIT_S)
+    assert localizer.buffer.ids == [1, added.id]
 
 
 def test_a_save_writes_on_a_thread_of_lower_priority(localizer, tmp_path, monkeypatch):
