@@ -4,8 +4,9 @@ and the recompute of the map points after it.
 Adds every anchor of a synthetic benchmark scene (``bench_hybrid``'s anchors: every 3rd frame
 of seq-01..03) to a localizer with the shipped model, in order, and prints the median / p90 /
 max thread CPU milliseconds over the adds after the first ``--skip`` (the map is small before
-them). The commit and the recompute are timed by wrapping ``AnchorMap.link_matched`` and
-``AnchorMap.recompute`` (the real methods run).
+them). The map's two steps under the frames' lock (``AnchorMap.insert`` at the commit,
+``AnchorMap.link`` after the matching) and the recompute are timed by wrapping those methods
+(the real methods run).
 
     .venv/bin/python benchmarks/bench_add_anchor.py --seed 2000
 """
@@ -48,8 +49,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     case = bench_hybrid.synthetic_case(args.seed, False)
     loc = bench_hybrid.make_localizer(args.features, 1)
-    commit, recompute, total = [], [], []
-    _timed("link_matched", commit)
+    insert, link, recompute, total = [], [], [], []
+    _timed("insert", insert)
+    _timed("link", link)
     _timed("recompute", recompute)
     for f in case.anchors:
         image = read_rgb(f.image_path)
@@ -62,7 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{case.name}: {n} anchors, {degree:.1f} neighbours each on average")
     print("thread CPU ms, median / p90 / max over the adds after the first", args.skip)
     print(f"  add_anchor             {_stats(total[args.skip :])}")
-    print(f"  map commit (lock held) {_stats(commit[args.skip :])}")
+    print(f"  map insert (lock held) {_stats(insert[args.skip :])}")
+    print(f"  map link (lock held)   {_stats(link[args.skip :])}")
     print(f"  points recompute       {_stats(recompute[args.skip :])}")
 
 

@@ -326,9 +326,10 @@ class Localizer:
 
         ``depth``: an optional (H, W) float z-depth in metres aligned with ``image`` (0 or NaN:
         no reading); its keypoints then take their map points from it.
-        ``wait``: return once the map points the change touches are recomputed; False returns
-        after the commit (the anchor is retrieved and matched at once, its map points follow on
-        the map thread, and the next change, save or ``wait_for_map`` waits for them).
+        ``wait``: return once the anchor is matched to its neighbours and the map points the
+        change touches are recomputed; False returns after the commit (the anchor is retrieved
+        at once; its matches and map points follow on the map thread, and the next change, a
+        save or ``wait_for_map`` waits for them).
         Raises AnchorError / ImageError / DepthError (buffer unchanged) for bad poses, frames,
         images or depth.
         """
@@ -338,10 +339,10 @@ class Localizer:
                 f"anchor pose is in frame '{frame_id}', the map frame is '{self.cfg.map_frame}'"
             )
         pose = check_pose(world_from_cam)
-        # everything slow runs without the lock (frames keep being localized meanwhile); the
-        # lock is held only to pick the neighbours and, at the end, to commit
+        # everything slow runs without the lock (frames keep being localized meanwhile): the
+        # model and the features before the commit, the matching and triangulation after it
         anchor, projected = self._prepare(image, pose, frame_id, stamp_ns, intrinsics, depth)
-        matched = self._match_neighbours(anchor)
+        link = None
         with self._committing():
             anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
             evicted = self.buffer.add(anchor, projected)
@@ -349,17 +350,16 @@ class Localizer:
             for anchor_id in evicted:
                 pending = merge_pending(pending, self.anchor_map.unlink(anchor_id))
             if anchor.local_features is not None:
-                _, after = self.anchor_map.link_matched(_view(anchor), matched)
-                pending = merge_pending(pending, after)
+                link = _view(anchor), self._covisible_views(anchor)
+                pending = merge_pending(pending, self.anchor_map.insert(link[0]))
             anchor_map = self.anchor_map
-        # the triangulation of the new tracks (tens of ms) runs without the frames' lock
-        self._recompute(anchor_map, pending, wait)
+        self._finish(anchor_map, pending, wait, link)
         return anchor, evicted
 
     @contextlib.contextmanager
     def _committing(self) -> Iterator[None]:
         """Takes ``_map_writer`` for a change and ``_lock`` for its commit; ``_map_writer``
-        stays held for ``_recompute`` to release, unless the commit raises."""
+        stays held for ``_finish`` to release, unless the commit raises."""
         self._map_writer.acquire()
         try:
             with self._lock:
@@ -368,13 +368,27 @@ class Localizer:
             self._map_writer.release()
             raise
 
-    def _recompute(self, anchor_map: AnchorMap, pending: Pending, wait: bool) -> None:
-        """Recompute ``pending``'s map points and release ``_map_writer``, which the caller
-        took for the change: here (``wait``) or on the map thread."""
+    def _finish(
+        self,
+        anchor_map: AnchorMap,
+        pending: Pending,
+        wait: bool,
+        link: tuple[AnchorView, list[AnchorView]] | None = None,
+    ) -> None:
+        """The rest of a change after its commit: match ``link``'s new view to its chosen
+        neighbours and link them (under the lock), recompute ``pending``'s map points, and
+        release ``_map_writer``, which the caller took for the change; here (``wait``) or on
+        the map thread."""
 
         def run() -> None:
             try:
-                anchor_map.recompute(pending)
+                todo = pending
+                if link is not None:
+                    new, views = link
+                    matched = [(v, anchor_map.verified_matches(v, new)) for v in views]
+                    with self._lock:
+                        todo = merge_pending(todo, anchor_map.link(new.id, matched)[1])
+                anchor_map.recompute(todo)
             finally:
                 self._map_writer.release()
 
@@ -424,22 +438,13 @@ class Localizer:
         )
         return anchor, self._project(stored)
 
-    def _match_neighbours(self, anchor: Anchor) -> list[tuple[AnchorView, np.ndarray]]:
-        """(neighbour view, verified matches neighbour -> ``anchor``) of its covisible anchors,
-        chosen under the lock among the anchors then in the map and matched without it (the
-        commit skips the neighbours removed meanwhile)."""
-        if anchor.local_features is None:
-            return []
-        with self._lock:
-            similarity = {}
-            if len(self.buffer):
-                sims = self.buffer.descriptors @ anchor.descriptor
-                similarity = dict(zip(self.buffer.stacked_ids.tolist(), sims.tolist(), strict=True))
-            anchor_map = self.anchor_map
-            ids = anchor_map.covisible(anchor.world_from_cam, similarity)
-            views = [anchor_map.view(i) for i in ids]
-        new = _view(anchor)
-        return [(v, anchor_map.verified_matches(v, new)) for v in views]
+    def _covisible_views(self, anchor: Anchor) -> list[AnchorView]:
+        """The views of the anchors to match a new one with (``AnchorMap.covisible`` by pose
+        and global descriptor), chosen under the lock at its commit, before it is in the map."""
+        sims = self.buffer.descriptors @ anchor.descriptor
+        similarity = dict(zip(self.buffer.stacked_ids.tolist(), sims.tolist(), strict=True))
+        ids = self.anchor_map.covisible(anchor.world_from_cam, similarity)
+        return [self.anchor_map.view(i) for i in ids if i != anchor.id]
 
     def _camera(self, image: np.ndarray, intrinsics: Intrinsics | None) -> Intrinsics:
         """The image's camera; without intrinsics, the 7-Scenes camera at its size (what the
@@ -466,7 +471,7 @@ class Localizer:
             anchor = self.buffer.remove(anchor_id)
             pending = self.anchor_map.unlink(anchor_id)
             anchor_map = self.anchor_map
-        self._recompute(anchor_map, pending, wait)
+        self._finish(anchor_map, pending, wait)
         return anchor
 
     def clear_anchors(self) -> int:

@@ -894,7 +894,8 @@ class LocalizerNode(LifecycleNode):
             res.message = f"request depth: {e}" if not conversions.is_empty(req.depth) else str(e)
             return
         try:
-            # the response comes after the commit; the map points follow on the map thread
+            # the response comes after the commit; its matches and map points follow on the
+            # map thread
             anchor, evicted = self.localizer.add_anchor(
                 rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr, depth=depth, wait=False
             )

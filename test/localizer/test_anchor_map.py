@@ -8,7 +8,7 @@ import pytest
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.geometry.rotations import axis_angle_to_matrix
 from relformer_ros.geometry.triangulation import project, projection_matrix
-from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView
+from relformer_ros.localizer.geometric.anchor_map import AnchorMap, AnchorView, merge_pending
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.geometric.features import LocalFeatures
 
@@ -241,6 +241,33 @@ def test_matches_made_on_a_snapshot_link_only_the_neighbours_still_there():
     assert 2 not in replaced.add_matched(new, matched)
     with pytest.raises(ValueError, match="not older"):  # matches are made lower id first
         m.add_matched(dataclasses.replace(views[3], id=-1), [(m.view(0), matched[0][1])])
+
+
+def test_insert_then_link_gives_the_map_of_an_add():
+    """The Localizer's change without its lock: ``insert`` puts the view in the map with no
+    edges and NaN points (retrievable, nothing triangulated), ``link`` adds the matches made
+    after it; with ``recompute`` the map is that of ``add``. A second link, an unknown id or
+    a neighbour not older is refused."""
+    _, views, _ = _scene()
+    m = _build(views[:3], [0, 1, 2])
+    new = views[3]
+    pending = m.insert(new)
+    assert new.id in m and m.neighbours(new.id) == [] and m.num_points(new.id) == 0
+    matched = [(m.view(i), m.verified_matches(m.view(i), new)) for i in (0, 1, 2)]
+    linked, more = m.link(new.id, matched)
+    assert linked == [0, 1, 2]
+    m.recompute(merge_pending(pending, more))
+    _assert_same_map(m, _build(views, range(4)))
+    with pytest.raises(ValueError, match="already linked"):
+        m.link(new.id, matched)
+    with pytest.raises(ValueError, match="not in the map"):
+        m.link(99, matched)
+    with pytest.raises(ValueError, match="already in the map"):
+        m.insert(new)
+    bare = _build(views[:2], [0, 1])
+    bare.insert(dataclasses.replace(views[2], id=-1))
+    with pytest.raises(ValueError, match="not older"):
+        bare.link(-1, [(bare.view(0), matched[0][1])])
 
 
 @pytest.mark.parametrize("seed", range(4))

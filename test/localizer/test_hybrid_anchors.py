@@ -10,6 +10,8 @@ it kept no images.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -88,18 +90,21 @@ _NOT_REMATCHED = pytest.mark.xfail(
     ("capacity", "frames"),
     [
         pytest.param(3, range(20, 45, 5), id="all-neighbours"),
-        pytest.param(6, range(0, 50, 5), id="more-than-covisible-anchors", marks=_NOT_REMATCHED),
+        pytest.param(6, range(0, 50, 5), id="evicted-before-the-neighbours-are-chosen"),
+        pytest.param(8, range(0, 70, 5), id="more-than-covisible-anchors", marks=_NOT_REMATCHED),
     ],
 )
 def test_eviction_leaves_the_map_of_the_surviving_anchors(room, capacity, frames):
     """evict: oldest. Capacity 3 keeps every anchor a neighbour of every other
-    (covisible_anchors 5); capacity 6 does not.
+    (covisible_anchors 5); so does capacity 6, since the anchor evicted by an add is gone
+    before the add chooses its neighbours; capacity 8 does not.
 
-    Fails on 32e0a32 with capacity 6: an anchor's neighbours are chosen once, when it is
-    added, among the anchors then in the buffer; eviction drops the edges to the evicted ones
-    and never matches the survivors with each other instead. The survivors (frames 20–45)
-    miss 3 of the fresh map's edges (20–30, 25–35, 30–40) and 5 of 6 anchors have fewer
-    points (613, 768, 710, 787, 761 vs 644, 790, 773, 809, 794).
+    Failed on 9930ab7 with capacity 6, when the neighbours were chosen before the eviction:
+    an add picked the anchor it then evicted and one survivor fewer. With capacity 8 (known
+    limitation): an anchor's neighbours are chosen once, when it is added, and an eviction
+    drops the edges to the evicted ones without matching the survivors with each other
+    instead: the survivors (frames 35–70) miss the fresh map's edges 35–45 and 35–50, and
+    frames 35, 45 and 50 have fewer points (474, 709, 580 vs 627, 767, 618).
     """
     loc = shipped(LocalizerConfig(threads=2, buffer=BufferConfig(capacity=capacity)))
     ids = _add(loc, room, frames)
@@ -130,6 +135,41 @@ def test_removal_leaves_the_map_of_the_remaining_anchors(room, frames, removed):
     fresh = shipped()
     _add(fresh, room, [f for f in frames if f != removed])
     _assert_same_map(loc, fresh)
+
+
+def test_without_wait_an_add_is_matched_to_its_neighbours_on_the_map_thread(room):
+    """``wait=False`` (the node's ``add_anchor``) returns after the commit: the anchor is in
+    the buffer and the map, with no edges yet, while its matching to the neighbours chosen at
+    the commit runs on the map thread with the frames' lock free; the edges and points then
+    equal those of ``wait=True``."""
+    loc, ref = shipped(), shipped()
+    _add(loc, room, (20, 25, 30))
+    _add(ref, room, (20, 25, 30))
+    match = loc.anchor_map.verified_matches
+    started, release, seen = threading.Event(), threading.Event(), []
+
+    def held(a, b):
+        got = loc._lock.acquire(timeout=ADD_S)  # what a frame takes first
+        if got:
+            loc._lock.release()
+        seen.append((threading.current_thread().name, got))
+        started.set()
+        assert release.wait(ADD_S)
+        return match(a, b)
+
+    loc.anchor_map.verified_matches = held
+    rgb, pose = room.frame(0, 35)[0], room.sequences[0][35]
+    with time_limit(ADD_S):
+        added, _ = loc.add_anchor(rgb, pose, intrinsics=room.camera, wait=False)
+    assert started.wait(ADD_S)
+    assert added.id in loc.buffer.ids and added.id in loc.anchor_map
+    assert loc.anchor_map.neighbours(added.id) == []  # returned before its matches
+    release.set()
+    assert loc.wait_for_map(ADD_S)
+    assert len(seen) == 3 and all(name.startswith("relformer-map") and got for name, got in seen)
+    _add(ref, room, (35,))
+    assert loc.anchor_map.neighbours(added.id) == [1, 2, 3]
+    _assert_same_map(loc, ref)
 
 
 def _as_version_1(path, out):

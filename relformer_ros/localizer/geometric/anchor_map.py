@@ -23,9 +23,10 @@ so after evictions the map can hold fewer edges than one built afresh from the s
 
 The matching of a new anchor (the slow part) needs only the views of its neighbours:
 ``verified_matches`` runs on views taken from the map earlier, outside the owner's lock, and
-``add_matched`` then links only the neighbours still in the map as they were. A change is
-``link_matched`` / ``unlink`` (the structure, under the owner's lock) and ``recompute`` (the
-points it touched, which the Localizer runs after releasing that lock).
+``add_matched`` / ``link`` then link only the neighbours still in the map as they were. The
+Localizer's change is ``insert`` / ``unlink`` (the structure, under its lock, with the
+neighbours chosen), then the matching, ``link`` (under the lock again) and ``recompute`` (the
+points it touched), one change at a time, the lock free while it matches and triangulates.
 """
 
 from __future__ import annotations
@@ -234,14 +235,42 @@ class AnchorMap:
         the anchors around it as before until ``recompute(pending)``."""
         if view.id in self._views:
             raise ValueError(f"anchor {view.id} is already in the map")
-        edges = {}
-        for other, pairs in matched:
-            if other.id >= view.id:
-                raise ValueError(f"neighbour {other.id} is not older than anchor {view.id}")
-            if self._views.get(other.id) is other:
-                edges[(other.id, view.id)] = np.asarray(pairs, np.int32)
+        edges = self._edges_to(view.id, matched)
         self._insert_view(view)
         return self._link(view.id, edges)
+
+    def insert(self, view: AnchorView) -> Pending:
+        """Put ``view`` in the map without edges, its points NaN; the points to
+        ``recompute``. Its matches follow with ``link``."""
+        if view.id in self._views:
+            raise ValueError(f"anchor {view.id} is already in the map")
+        self._insert_view(view)
+        return self._link(view.id, {})[1]
+
+    def link(
+        self, anchor_id: int, matched: Iterable[tuple[AnchorView, np.ndarray]]
+    ) -> tuple[list[int], Pending]:
+        """Give an anchor ``insert`` put in the map (no edges yet) its matches, computed
+        after the insert: (neighbour view, ``verified_matches(neighbour, view)``) pairs, as in
+        ``add_matched``. Returns (the neighbours linked, the points to ``recompute``)."""
+        if anchor_id not in self._views:
+            raise ValueError(f"anchor {anchor_id} is not in the map")
+        if self._adjacent.get(anchor_id):
+            raise ValueError(f"anchor {anchor_id} is already linked")
+        return self._link(anchor_id, self._edges_to(anchor_id, matched))
+
+    def _edges_to(
+        self, anchor_id: int, matched: Iterable[tuple[AnchorView, np.ndarray]]
+    ) -> dict[tuple[int, int], np.ndarray]:
+        """The edges of ``anchor_id`` to the neighbours still in the map as they were matched
+        (ValueError for a neighbour not older than it)."""
+        edges = {}
+        for other, pairs in matched:
+            if other.id >= anchor_id:
+                raise ValueError(f"neighbour {other.id} is not older than anchor {anchor_id}")
+            if self._views.get(other.id) is other:
+                edges[(other.id, anchor_id)] = np.asarray(pairs, np.int32)
+        return edges
 
     def _link(
         self, anchor_id: int, edges: Mapping[tuple[int, int], np.ndarray]
