@@ -3,21 +3,24 @@
 Run: ``.venv/bin/python benchmarks/bench_services_load.py [--anchors 1000] [--seconds 60]``
 (about 5 minutes with the defaults, the render cached under ``data_cache/services_load/``).
 
-The demo's room (seed 9001) is rendered at 640x480. ``--distinct`` mapping frames are encoded
-in this process by a ``Localizer`` of the shipped model (their anchor map built as the node
-builds it) and repeated with poses moved by ~2 cm up to ``--anchors`` anchors (a repeat takes
-the map points of the frame it repeats, no edges); they are saved as an anchor file, which
-the node (its own process, default parameters plus ``anchor_file`` and ``anchor_directory``)
-loads at start: filling 1,000 anchors through ``add_anchor`` would take
-longer than the measurement. A publisher in this process (the project's Fast DDS large-image
-profile, ``relformer_ros.fastdds_profile``) then streams the query frames as rgb8 at
-``--rate`` Hz, best effort, with camera_info, for ``--seconds`` (stream only), then as long
-again while a loop calls ``add_anchor`` (a 640x480 mapping frame), ``save_anchors`` and
-``remove_anchor`` (the anchor just added, so the count stays at ``--anchors``) one after the
-other. Per phase: frames published and received by the node (``/diagnostics``
-``frames_received``), the processing rate (``frames_localized`` + ``frames_not_localized``
-per second); per service: latency median / p95 / max; the node's RSS. A plot of the node's
-input and processing rates over time goes to ``--plot`` (default docs/img/services_load.png).
+The demo's room (seed 9001) is rendered at 640x480. ``--distinct`` mapping frames are encoded in
+this process by a ``Localizer`` of the shipped model (their anchor map built as the node builds
+it) and repeated with poses moved by ~2 cm up to ``--anchors`` anchors (a repeat takes the map
+points of the frame it repeats, no edges); they are saved as an anchor file, which the node (its
+own process, default parameters plus ``anchor_file`` and ``anchor_directory``) loads at start:
+filling 1,000 anchors through ``add_anchor`` would take longer than the measurement; the run's
+directory (the file and the node's saves, ~0.5 GB) is removed at the end, kept with the node's
+log when the run fails. A publisher in this process (the project's Fast DDS large-image profile,
+``relformer_ros.fastdds_profile``) then streams the query frames as rgb8 at ``--rate`` Hz, best
+effort, with camera_info, for ``--seconds`` (stream only), then as long again while a loop calls
+``add_anchor`` (a 640x480 mapping frame), ``save_anchors`` and ``remove_anchor`` (the anchor
+just added, so the count stays at ``--anchors``) one after the other, then ``remove_anchor`` of
+that id again (refused at once: the round trip of a service call under the same load, the floor
+under the others' latencies). Per phase: frames published and received by the node
+(``/diagnostics`` ``frames_received``), the processing rate (``frames_localized`` +
+``frames_not_localized`` per second); per service: latency median / p95 / max; the node's RSS. A
+plot of the node's input and processing rates over time goes to ``--plot`` (default
+docs/img/services_load.png).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import dataclasses
 import datetime
 import pathlib
 import random
+import shutil
 import tempfile
 import threading
 import time
@@ -49,7 +53,8 @@ from relformer_ros.ros.demo import DEMO_SEED, DemoClient, ros_graph
 from relformer_ros.ros.localizer_process import LocalizerProcess, private_ros_env
 from relformer_ros.weights import default_model_path
 
-SERVICES = ("add_anchor", "save_anchors", "remove_anchor")
+# the last: the same removal of the id just removed, refused at once: the round trip's floor
+SERVICES = ("add_anchor", "save_anchors", "remove_anchor", "remove_anchor (unknown id)")
 DOMAINS = (101, 232)
 CACHE = ROOT / "data_cache" / "services_load"
 
@@ -165,22 +170,21 @@ def service_loop(client: DemoClient, mapping: list, stop: threading.Event) -> di
             client, client.save_anchors, SaveAnchors.Request(path="load.pt"), times["save_anchors"]
         )
         if added.success:
-            _timed(
-                client,
-                remove,
-                RemoveAnchor.Request(anchor_id=added.anchor_id),
-                times["remove_anchor"],
-            )
+            gone = RemoveAnchor.Request(anchor_id=added.anchor_id)
+            _timed(client, remove, gone, times["remove_anchor"])
+            _timed(client, remove, gone, times["remove_anchor (unknown id)"], succeeds=False)
         k += 1
     return times
 
 
-def _timed(client: DemoClient, service, request, into: list):
+def _timed(client: DemoClient, service, request, into: list, succeeds: bool = True):
     start = time.perf_counter()
     response = client.call(service, request, timeout_s=60.0)
     into.append((time.perf_counter() - start) * 1e3)
-    if not response.success:
-        raise RuntimeError(f"{service.srv_name} failed: {response.message}")
+    if response.success != succeeds:
+        raise RuntimeError(
+            f"{service.srv_name} {'failed' if succeeds else 'succeeded'}: {response.message}"
+        )
     return response
 
 
@@ -234,6 +238,20 @@ def run(args: argparse.Namespace) -> tuple[list[Phase], dict[str, list], list, d
     built = time.monotonic()
     build_anchor_file(mapping, args.anchors, args.distinct, store / "anchors.pt")
     setup = {"anchor_file_s": time.monotonic() - built}
+    try:
+        result = _measure_node(args, mapping, queries, run_dir, setup)
+    except BaseException:
+        shutil.rmtree(store, ignore_errors=True)
+        print(f"the node's log: {run_dir / 'node.log'}")
+        raise
+    shutil.rmtree(run_dir, ignore_errors=True)
+    return result
+
+
+def _measure_node(args, mapping, queries, run_dir, setup):
+    """``run``'s node on ``run_dir``'s anchor file and its phases: (phases, service latencies,
+    rate samples, ``setup`` with the node's start)."""
+    store = run_dir / "store"
     # the publisher (this process) carries full-size frames only with the large-image profile
     # a domain above the tests' 1-100: a test's node on the same domain would answer too
     domain = random.SystemRandom().randint(DOMAINS[0], DOMAINS[1])

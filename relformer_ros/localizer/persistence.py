@@ -247,13 +247,25 @@ def write_payload(payload: dict[str, Any], path: str | os.PathLike) -> pathlib.P
     remove_stale_temp_files(path)
     try:
         atomic_write(path, lambda f: write_record(f, payload))
+        _WRITTEN[os.path.abspath(path)] = _identity(os.stat(path))
     except OSError as e:
         raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e
     return path
 
 
+# path -> identity of the anchor file this process wrote there last: a save over it needs no
+# look at its header (a tenth of a second of Python at 1,000 anchors, beside the frames)
+_WRITTEN: dict[str, tuple[int, ...]] = {}
+
+
+def _identity(st: os.stat_result) -> tuple[int, ...]:
+    """A file's device, inode, size and change times: what replacing or editing it changes."""
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
+
 def check_replaceable(path: pathlib.Path) -> None:
-    """Refuse to save over anything but an anchor file of this format (or nothing)."""
+    """Refuse to save over anything but an anchor file of this format (or nothing): one whose
+    header says so, or the file this process wrote there last, unchanged since."""
     try:
         st = os.stat(path)
     except FileNotFoundError:
@@ -262,6 +274,8 @@ def check_replaceable(path: pathlib.Path) -> None:
         raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e
     if not stat.S_ISREG(st.st_mode):
         raise AnchorFileError(f"{path} is not a regular file; refusing to replace it")
+    if _WRITTEN.get(os.path.abspath(path)) == _identity(st):
+        return  # the file this process wrote, untouched since
     if not is_anchor_file(path):
         raise AnchorFileError(f"{path} exists and is not a {FORMAT} file; refusing to replace it")
 

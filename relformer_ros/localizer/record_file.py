@@ -47,6 +47,10 @@ DTYPES = {
     )
 }
 
+_DTYPE_SET = frozenset(DTYPES.values())
+_SCALARS = frozenset((bool, int, float, str))
+_ZEROS = bytes(ALIGN)
+
 
 class RecordFileError(ValueError):
     """Not a record file, or a damaged one (the message never quotes the file's bytes)."""
@@ -63,20 +67,53 @@ def _bytes_of(t: torch.Tensor) -> np.ndarray:
 
 
 def _encode(value: Any, tensors: list[torch.Tensor]) -> Any:
-    if isinstance(value, torch.Tensor):
-        if value.dtype not in DTYPES.values():
-            raise TypeError(f"a record file cannot hold a {value.dtype} tensor")
-        tensors.append(value.detach().cpu().contiguous())
-        return {TENSOR_KEY: len(tensors) - 1}
-    if isinstance(value, dict):
+    kind = type(value)  # exact types first (an anchor file's record is ~40,000 values)
+    if value is None or kind in _SCALARS:
+        return value
+    if kind is dict or (kind is not list and isinstance(value, dict)):
         if TENSOR_KEY in value or not all(isinstance(k, str) for k in value):
             raise TypeError(f"record dict keys must be strings other than {TENSOR_KEY!r}")
         return {k: _encode(v, tensors) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_encode(v, tensors) for v in value]
-    if value is None or isinstance(value, bool | int | float | str):
+    if isinstance(value, torch.Tensor):
+        if value.dtype not in _DTYPE_SET:
+            raise TypeError(f"a record file cannot hold a {value.dtype} tensor")
+        tensors.append(value.detach().cpu().contiguous())
+        return {TENSOR_KEY: len(tensors) - 1}
+    if isinstance(value, bool | int | float | str):
         return value
     raise TypeError(f"a record file cannot hold a {type(value).__name__}")
+
+
+class _HashedWriter:
+    """Writes to ``f`` and feeds the SHA-256; pieces under ``SMALL`` bytes (padding, small
+    tensors) are gathered and written together, so a record of ~10,000 tensors takes a few
+    hundred calls into the file and the hash instead of ~20,000."""
+
+    SMALL = 1 << 16
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f, self.digest, self._small = f, hashlib.sha256(), bytearray()
+
+    def put(self, data: Any) -> None:
+        if len(data) < self.SMALL:
+            self._small += memoryview(data)
+            if len(self._small) >= self.SMALL:
+                self.flush()
+            return
+        self.flush()
+        self.digest.update(data)
+        self._f.write(data)
+
+    def zeros(self, n: int) -> None:
+        self.put(_ZEROS[:n] if n <= len(_ZEROS) else bytes(n))
+
+    def flush(self) -> None:
+        if self._small:
+            self.digest.update(self._small)
+            self._f.write(self._small)
+            self._small = bytearray()
 
 
 def write_record(f: IO[bytes], record: Any) -> None:
@@ -89,23 +126,19 @@ def write_record(f: IO[bytes], record: Any) -> None:
         table.append([str(t.dtype).removeprefix("torch."), list(t.shape), offset])
         offset += t.numel() * t.element_size()
     header = json.dumps({"record": encoded, "tensors": table}, separators=(",", ":")).encode()
-    digest = hashlib.sha256()
-
-    def put(data: Any) -> None:
-        digest.update(data)
-        f.write(data)
-
-    put(MAGIC)
-    put(len(header).to_bytes(8, "little"))
-    put(header)
-    put(bytes(_pad(len(MAGIC) + 8 + len(header))))
+    out = _HashedWriter(f)
+    out.put(MAGIC)
+    out.put(len(header).to_bytes(8, "little"))
+    out.put(header)
+    out.zeros(_pad(len(MAGIC) + 8 + len(header)))
     position = 0
     for t, (_, _, start) in zip(tensors, table, strict=True):
-        put(bytes(start - position))
+        out.zeros(start - position)
         data = _bytes_of(t)
-        put(data)
+        out.put(data)
         position = start + len(data)
-    f.write(digest.digest())
+    out.flush()
+    f.write(out.digest.digest())
 
 
 def is_record_file(f: IO[bytes]) -> bool:

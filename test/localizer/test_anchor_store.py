@@ -130,6 +130,28 @@ def test_save_never_replaces_a_file_that_is_not_an_anchor_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
 
 
+def test_a_file_put_over_a_saved_one_is_checked_again(tmp_path):
+    """A save over the file this process saved skips reading its header only while it is
+    the same file, unchanged: one moved over it, or rewritten in place, is refused."""
+    path = save_anchors(tmp_path / "a.pt", _buffer(), "fp")
+    save_anchors(path, _buffer(), "fp")  # its own file: replaced
+    other = tmp_path / "other.bin"
+    other.write_bytes(b"SECRET " * 100)
+    os.replace(other, path)
+    with pytest.raises(AnchorFileError, match="refusing"):
+        save_anchors(path, _buffer(), "fp")
+    assert path.read_bytes() == b"SECRET " * 100
+    path.unlink()
+    path = save_anchors(path, _buffer(), "fp")
+    size = path.stat().st_size
+    with open(path, "r+b") as f:  # the same inode and size, other bytes
+        f.write(b"X" * size)
+    os.utime(path, ns=(0, path.stat().st_mtime_ns + 1))  # a later edit, whatever the clock
+    with pytest.raises(AnchorFileError, match="refusing"):
+        save_anchors(path, _buffer(), "fp")
+    assert path.read_bytes() == b"X" * size
+
+
 def test_saving_over_an_anchor_file_keeps_its_mode_and_removes_stale_temps(tmp_path):
     path = save_anchors(tmp_path / "a.pt", _buffer(), "fp")
     path.chmod(0o644)
