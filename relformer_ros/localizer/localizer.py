@@ -249,9 +249,9 @@ class Localizer:
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="relformer-geometric")
         # anchor files are written here, at a lower CPU priority than the frames
         self._saver = background_executor("relformer-save")
-        # map points of a change made with wait=False are recomputed here, at the frames'
-        # priority (the next change waits for them)
-        self._mapper = ThreadPoolExecutor(1, thread_name_prefix="relformer-map")
+        # a change made with wait=False is matched and its map points recomputed here, at a
+        # lower CPU priority than the frames too (the next change waits for them)
+        self._mapper = background_executor("relformer-map")
 
     @property
     def cfg(self) -> LocalizerConfig:

@@ -10,6 +10,7 @@ it kept no images.
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -19,6 +20,7 @@ from hybrid_room import ADD_S, LOAD_S, LOCALIZE_S, pose_errors, render_room, shi
 
 from relformer_ros.localizer import persistence
 from relformer_ros.localizer.anchors import BufferConfig
+from relformer_ros.localizer.background import BACKGROUND_NICE
 from relformer_ros.localizer.localizer import LocalizerConfig
 from relformer_ros.localizer.persistence import AnchorFileError
 
@@ -140,8 +142,8 @@ def test_removal_leaves_the_map_of_the_remaining_anchors(room, frames, removed):
 def test_without_wait_an_add_is_matched_to_its_neighbours_on_the_map_thread(room):
     """``wait=False`` (the node's ``add_anchor``) returns after the commit: the anchor is in
     the buffer and the map, with no edges yet, while its matching to the neighbours chosen at
-    the commit runs on the map thread with the frames' lock free; the edges and points then
-    equal those of ``wait=True``."""
+    the commit runs on the map thread (at a lower CPU priority) with the frames' lock free;
+    the edges and points then equal those of ``wait=True``."""
     loc, ref = shipped(), shipped()
     _add(loc, room, (20, 25, 30))
     _add(ref, room, (20, 25, 30))
@@ -152,7 +154,8 @@ def test_without_wait_an_add_is_matched_to_its_neighbours_on_the_map_thread(room
         got = loc._lock.acquire(timeout=ADD_S)  # what a frame takes first
         if got:
             loc._lock.release()
-        seen.append((threading.current_thread().name, got))
+        nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        seen.append((threading.current_thread().name, got, nice))
         started.set()
         assert release.wait(ADD_S)
         return match(a, b)
@@ -166,7 +169,10 @@ def test_without_wait_an_add_is_matched_to_its_neighbours_on_the_map_thread(room
     assert loc.anchor_map.neighbours(added.id) == []  # returned before its matches
     release.set()
     assert loc.wait_for_map(ADD_S)
-    assert len(seen) == 3 and all(name.startswith("relformer-map") and got for name, got in seen)
+    assert len(seen) == 3
+    nice = min(os.getpriority(os.PRIO_PROCESS, 0) + BACKGROUND_NICE, 19)  # frames come first
+    assert all(name.startswith("relformer-map") and got for name, got, _ in seen)
+    assert [n for _, _, n in seen] == [nice] * 3
     _add(ref, room, (35,))
     assert loc.anchor_map.neighbours(added.id) == [1, 2, 3]
     _assert_same_map(loc, ref)
