@@ -225,6 +225,10 @@ relformer_localizer:
       # a geometric pose whose stated position sigma exceeds this share of the inliers'
       # median depth is not verified. [0.0, 100.0]
       max_sigma_depth_ratio: 0.05
+      # an absolute pose is not verified when a second pose, searched among the matches it
+      # does not explain, fits at least this share of its inliers (a repeated pattern; 0: off).
+      # [0.0, 1.0]
+      max_rival_share: 0.5
       # smallest pixel sigma in the covariance of a geometric pose, px. [0.0, 100.0]
       min_pixel_sigma_px: 0.3
       # factor on the Gauss-Newton covariance (variance) of a geometric pose; above 0.

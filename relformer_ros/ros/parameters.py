@@ -676,6 +676,12 @@ SPECS: tuple[Spec, ...] = (
         bounds=(0.0, 100.0),
     ),
     _geometry(
+        "max_rival_share",
+        "An absolute pose is not verified when a second pose, searched among the matches it "
+        "does not explain, fits at least this share of its inliers (a repeated pattern; 0: off).",
+        bounds=(0.0, 1.0),
+    ),
+    _geometry(
         "min_pixel_sigma_px",
         "Smallest pixel sigma in the covariance of a geometric pose, pixels.",
         bounds=(0.0, 100.0),

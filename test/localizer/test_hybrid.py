@@ -184,6 +184,32 @@ def test_the_sigma_gate_judges_the_covariance_the_pose_states(room, mapped, hybr
     assert float(gated.group(1)) == pytest.approx(stated, abs=6e-4)
 
 
+def test_a_second_pose_among_the_outliers_refuses_a_pose_it_rivals(room, mapped, hybrid):
+    """The stage searches a second pose among the matches a verified absolute pose leaves:
+    with ``max_rival_share`` at the default 0.5 the room's frames verify (no repeated
+    pattern); set so low that any second pose rivals, the same frame is refused as ambiguous,
+    naming the rival's inliers; 0 turns the search off."""
+    i = next(i for i, (r, _) in hybrid.items() if r.method == "absolute")
+    before = mapped.cfg
+    seen = {}
+    for share in (0.01, 0.0):
+        geometry = dataclasses.replace(before.geometry, max_rival_share=share)
+        mapped.cfg = dataclasses.replace(before, geometry=geometry)
+        try:
+            seen[share] = _localize(mapped, room.frame(1, i)[0], room.camera)
+        finally:
+            mapped.cfg = before
+    low = seen[0.01]
+    reason = low.geometric_reason if isinstance(low, Localized) else low.reason
+    print(f"query {i}: {hybrid[i][0].num_inliers} inliers; share 0.01: {reason}")
+    assert getattr(low, "method", "relformer") == "relformer"
+    rival = re.search(r"ambiguous: a second pose fits (\d+) of the other matches", reason)
+    assert rival is not None and int(rival.group(1)) >= 4
+    off = seen[0.0]
+    assert off.method == "absolute" and off.num_inliers == hybrid[i][0].num_inliers
+    np.testing.assert_allclose(off.world_from_cam, hybrid[i][0].world_from_cam, atol=1e-9)
+
+
 def test_relformer_mode_gives_the_fused_pose_and_runs_no_geometry(room, mapped, hybrid):
     """Relformer mode without the swapped pass is the fusion the hybrid ran as its prior for a
     frame that verified: the same candidates, or the same refusal (measured: query 5's

@@ -181,3 +181,42 @@ def test_generalized_relative_pose_drops_small_sets(monkeypatch):
     one_big = [query_uv[0], query_uv[1], query_uv[2][:4]]  # set 1 is already < 5
     assert generalized_relative_pose(anchors, cams, anchor_uv, one_big, CAMERA, RELATIVE) is None
     assert generalized_relative_pose([], [], [], [], CAMERA, RELATIVE) is None
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_rival_inliers_finds_a_second_pose_of_the_needed_share_and_not_a_weaker_one(
+    seed, monkeypatch
+):
+    """Matches made by two poses 10° apart (a repeated pattern's two readings): among the
+    outliers of the stronger pose (120 inliers) RANSAC finds the other (70 of them); pure
+    noise gives no rival of half the inliers; too few matches to reach ``needed`` give 0, and
+    the bounded RANSAC runs no more iterations than it needs."""
+    rng = np.random.default_rng(seed)
+    T = _pose(rng.normal(scale=0.3, size=3), rng.normal(size=3))
+    other = T @ _pose([0.0, np.radians(10.0), 0.0], [0.3, 0.0, 0.0])
+    uv_a, X_a = _seen(rng, T, 120)
+    uv_b, X_b = _seen(rng, other, 70)
+    uv = np.concatenate([uv_a, uv_b]) + rng.normal(scale=0.5, size=(190, 2))
+    X = np.concatenate([X_a, X_b])
+    first = absolute_pose(uv, X, CAMERA, ABSOLUTE)
+    assert first is not None and first.inliers[:120].all() and first.inliers.sum() < 125
+    rest = ~first.inliers
+    needed = 60  # half the first pose's inliers
+    assert solvers.rival_inliers(uv[rest], X[rest], CAMERA, ABSOLUTE, needed) >= 65
+    noise = rng.uniform([0.0, 0.0], [640.0, 480.0], size=(int(rest.sum()), 2))
+    assert solvers.rival_inliers(noise, X[rest], CAMERA, ABSOLUTE, needed) < needed
+    few = np.flatnonzero(rest)[: needed - 1]
+    assert solvers.rival_inliers(uv[few], X[few], CAMERA, ABSOLUTE, needed) == 0
+    seen = []
+    absolute = solvers.absolute_pose
+
+    def counted(*args):
+        est = absolute(*args)
+        seen.append(args[3].max_iterations)
+        return est
+
+    monkeypatch.setattr(solvers, "absolute_pose", counted)  # the real one, its bounds seen
+    solvers.rival_inliers(noise, X[rest], CAMERA, ABSOLUTE, needed)
+    # 60 of ~70 matches: a handful of P3P samples find such a pose with 99 % probability
+    assert seen == [int(np.ceil(np.log(0.01) / np.log1p(-((needed / rest.sum()) ** 3))))]
+    assert seen[0] < 10

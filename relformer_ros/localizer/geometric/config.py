@@ -66,6 +66,13 @@ class GeometryConfig:
         σ is the one the pose would state (``covariance_scale``, ``covariance_inlier_cap``, the
         floor): judged on the narrower Gauss–Newton σ, a pose 0.76 m / 8° off on 300 inliers
         passed on synth-2000.
+    max_rival_share: an absolute pose is not verified when a second pose, searched among the
+        matches it does not explain, fits at least this share of its inlier count (0: off): a
+        repeated pattern or a symmetric scene, where two poses explain the matches about as
+        well. On the 8 synthetic test scenes at 0.5 it refused SIFT's one wrong verified pose
+        (0.36 m / 5.9° off on 34 inliers, a rival of 22) and one of the two of ORB with depth
+        anchors, an ORB pose 0.39 m / 4.7° off, and three right poses, all of one scene's
+        repeated pattern (rivals of 43 of 69, 83 of 157 and 40 of 51 inliers).
     min_pixel_sigma_px: smallest pixel σ in the covariance of a geometric pose.
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
@@ -112,6 +119,7 @@ class GeometryConfig:
     relative_pose: bool = False
     relative_prior_gate_sigmas: float = 2.0
     max_sigma_depth_ratio: float = 0.05
+    max_rival_share: float = 0.5
     min_pixel_sigma_px: float = 0.3
     covariance_scale: float = 1.0
     floor_position_m: float = 0.002
@@ -139,6 +147,7 @@ class GeometryConfig:
             "ransac_max_iterations": self.ransac_min_iterations <= self.ransac_max_iterations,
             "min_inliers": self.min_inliers >= 6,
             "min_inlier_ratio": 0.0 <= self.min_inlier_ratio <= 1.0,
+            "max_rival_share": 0.0 <= self.max_rival_share <= 1.0,
             "depth_range_m": 0.0 <= self.depth_range_m[0] < self.depth_range_m[1],
             "covariance_scale": self.covariance_scale > 0.0,
             "covariance_inlier_cap": self.covariance_inlier_cap >= 0,

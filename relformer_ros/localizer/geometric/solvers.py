@@ -97,6 +97,30 @@ def absolute_pose(
     return PoseEstimate(_world_from_cam(pose), inliers, int(info["iterations"]))
 
 
+RIVAL_CONFIDENCE = 0.99  # of finding a second pose of the share a rival check asks for
+
+
+def rival_inliers(
+    uv: np.ndarray, X: np.ndarray, camera: Intrinsics, bounds: RansacBounds, needed: int
+) -> int:
+    """Inliers of the best pose among the matches ``uv`` (N, 2) – ``X`` (N, 3) that a pose
+    did not explain (its outliers), when such a pose could reach ``needed`` inliers; 0 when it
+    could not (fewer matches than that). Its RANSAC runs only the iterations that find a pose
+    with ``needed`` of the N matches with probability ``RIVAL_CONFIDENCE`` (within
+    ``bounds``): a rival that strong, if there is one, is found; a weaker one does not matter."""
+    n, needed = len(uv), max(int(needed), MIN_ABSOLUTE)
+    if n < needed:
+        return 0
+    share = needed / n  # the rival's least inlier share among these matches (P3P samples 3)
+    iterations = int(np.ceil(np.log(1.0 - RIVAL_CONFIDENCE) / np.log1p(-(share**3))))
+    iterations = int(np.clip(iterations, 1, bounds.max_iterations))
+    capped = dataclasses.replace(
+        bounds, min_iterations=min(bounds.min_iterations, iterations), max_iterations=iterations
+    )
+    est = absolute_pose(uv, X, camera, capped)
+    return 0 if est is None else int(est.inliers.sum())
+
+
 def generalized_relative_pose(
     anchors_world_from_cam: Sequence[np.ndarray],
     anchor_cameras: Sequence[Intrinsics],

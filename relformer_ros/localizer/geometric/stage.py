@@ -28,6 +28,7 @@ from relformer_ros.localizer.geometric.solvers import (
     RansacBounds,
     absolute_pose,
     generalized_relative_pose,
+    rival_inliers,
 )
 from relformer_ros.localizer.geometric.verification import Evidence, Prior, rejection
 
@@ -209,7 +210,12 @@ class GeometricStage:
         inl = est.inliers
         ids = tuple(int(i) for i in dict.fromkeys(c.anchor_ids[inl].tolist()))
         fit = _Fit(uv[inl], c.X[inl], c.sigma[inl])
-        return self._verified(query, est.world_from_cam, fit, len(c.rows), prior, "absolute", ids)
+        rival = 0
+        if self.cfg.max_rival_share > 0:  # a second pose among the matches this one leaves
+            needed = int(np.ceil(self.cfg.max_rival_share * inl.sum()))
+            rival = rival_inliers(uv[~inl], c.X[~inl], query.camera, bounds, needed)
+        pose = est.world_from_cam
+        return self._verified(query, pose, fit, len(c.rows), prior, "absolute", ids, rival)
 
     def _relative(self, query, m: Matches, prior) -> GeometricPose | GeometricFailure:
         sets = [(i, p) for i, p in zip(m.anchor_ids, m.pairs, strict=True) if len(p) >= 5]
@@ -264,7 +270,7 @@ class GeometricStage:
         fit = _Fit(np.concatenate(uv_all), np.concatenate(X_all), np.concatenate(sigma_all))
         return fit, tuple(ids)
 
-    def _verified(self, query, pose, fit: _Fit, num_matches, prior, method, ids):
+    def _verified(self, query, pose, fit: _Fit, num_matches, prior, method, ids, rival=0):
         cov, rms = absolute_pose_covariance(
             query.camera.K, pose, fit.uv, fit.X, self.cfg.min_pixel_sigma_px, fit.sigma
         )
@@ -272,7 +278,15 @@ class GeometricStage:
         depth = (fit.X - pose[:3, 3]) @ pose[:3, 2]
         diagonal = float(np.hypot(query.camera.width, query.camera.height))
         ev = Evidence(
-            pose, len(fit.uv), num_matches, rms, fit.uv, diagonal, float(np.median(depth)), cov
+            pose,
+            len(fit.uv),
+            num_matches,
+            rms,
+            fit.uv,
+            diagonal,
+            float(np.median(depth)),
+            cov,
+            rival,
         )
         why = rejection(ev, prior, self.cfg, strict_prior=method == "relative")
         if why is not None:

@@ -1,4 +1,5 @@
-"""Is a geometric pose to be trusted? Inliers, their share and spread, residuals, the prior."""
+"""Is a geometric pose to be trusted? Inliers, their share and spread, residuals, σ, rivals,
+the prior."""
 
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ class Evidence:
     image_diagonal_px: float
     median_depth_m: float  # of the inlier points in the query camera
     covariance: np.ndarray  # (6, 6) the pose would state
+    rival_inliers: int = 0  # of the best second pose among the other matches (0: not searched)
 
 
 def spread(uv: np.ndarray, diagonal: float) -> float:
@@ -74,6 +76,11 @@ def rejection(
         return (
             f"position σ {sigma_p:.3f} m > {cfg.max_sigma_depth_ratio} of the scene depth "
             f"{ev.median_depth_m:.2f} m"
+        )
+    if cfg.max_rival_share > 0 and ev.rival_inliers >= cfg.max_rival_share * ev.num_inliers:
+        return (
+            f"ambiguous: a second pose fits {ev.rival_inliers} of the other matches, "
+            f"≥ {cfg.max_rival_share} of this one's {ev.num_inliers} inliers"
         )
     if prior is None:
         return None
