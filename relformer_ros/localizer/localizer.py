@@ -444,7 +444,7 @@ class Localizer:
         sims = self.buffer.descriptors @ anchor.descriptor
         similarity = dict(zip(self.buffer.stacked_ids.tolist(), sims.tolist(), strict=True))
         ids = self.anchor_map.covisible(anchor.world_from_cam, similarity)
-        return [self.anchor_map.view(i) for i in ids if i != anchor.id]
+        return [self.anchor_map.view(i) for i in ids]
 
     def _camera(self, image: np.ndarray, intrinsics: Intrinsics | None) -> Intrinsics:
         """The image's camera; without intrinsics, the 7-Scenes camera at its size (what the

@@ -220,15 +220,17 @@ def test_covisible_skips_anchors_facing_away():
 
 
 def test_matches_made_on_a_snapshot_link_only_the_neighbours_still_there():
-    """add_matched (the Localizer matches without its lock): a neighbour removed meanwhile, or
-    replaced by another view of its id, gets no edge; the result is the map of a serial add to
-    the survivors."""
+    """``link`` with matches made before a change: a neighbour removed meanwhile, or replaced
+    by another view of its id, gets no edge; the result is the map of a serial add to the
+    survivors."""
     _, views, _ = _scene()
     m = _build(views[:3], [0, 1, 2])
     new = dataclasses.replace(views[3], id=10)
     matched = [(m.view(i), m.verified_matches(m.view(i), new)) for i in (0, 1, 2)]
     m.remove(1)
-    linked = m.add_matched(new, matched)
+    pending = m.insert(new)
+    linked, more = m.link(new.id, matched)
+    m.recompute(merge_pending(pending, more))
     assert 1 not in linked and all(1 not in key for key in m.edges)
     serial = _build(views[:3], [0, 1, 2])
     serial.remove(1)
@@ -238,9 +240,8 @@ def test_matches_made_on_a_snapshot_link_only_the_neighbours_still_there():
     other = dataclasses.replace(views[2], world_from_cam=views[2].world_from_cam.copy())
     replaced.remove(2)
     replaced.add(other, [])
-    assert 2 not in replaced.add_matched(new, matched)
-    with pytest.raises(ValueError, match="not older"):  # matches are made lower id first
-        m.add_matched(dataclasses.replace(views[3], id=-1), [(m.view(0), matched[0][1])])
+    replaced.insert(new)
+    assert 2 not in replaced.link(new.id, matched)[0]
 
 
 def test_insert_then_link_gives_the_map_of_an_add():

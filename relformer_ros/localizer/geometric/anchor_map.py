@@ -23,7 +23,7 @@ so after evictions the map can hold fewer edges than one built afresh from the s
 
 The matching of a new anchor (the slow part) needs only the views of its neighbours:
 ``verified_matches`` runs on views taken from the map earlier, outside the owner's lock, and
-``add_matched`` / ``link`` then link only the neighbours still in the map as they were. The
+``link`` then links only the neighbours still in the map as they were. The
 Localizer's change is ``insert`` / ``unlink`` (the structure, under its lock, with the
 neighbours chosen), then the matching, ``link`` (under the lock again) and ``recompute`` (the
 points it touched), one change at a time, the lock free while it matches and triangulates.
@@ -214,31 +214,6 @@ class AnchorMap:
             edges[_edge_key(view.id, other)] = self.verified_matches(a, b)
         self.recompute(self._link(view.id, edges)[1])
 
-    def add_matched(
-        self, view: AnchorView, matched: Iterable[tuple[AnchorView, np.ndarray]]
-    ) -> list[int]:
-        """Insert ``view`` with matches computed earlier: (neighbour view, its
-        ``verified_matches(neighbour, view)``) pairs, every neighbour's id below ``view.id``.
-
-        A neighbour that is no longer in the map, or no longer the same view (the map was
-        replaced meanwhile), is skipped. Returns the neighbours linked (those with matches).
-        """
-        linked, pending = self.link_matched(view, matched)
-        self.recompute(pending)
-        return linked
-
-    def link_matched(
-        self, view: AnchorView, matched: Iterable[tuple[AnchorView, np.ndarray]]
-    ) -> tuple[list[int], Pending]:
-        """``add_matched`` but for its points: (the neighbours linked, the points to
-        ``recompute``). The view and its edges are in the map; its points are NaN and those of
-        the anchors around it as before until ``recompute(pending)``."""
-        if view.id in self._views:
-            raise ValueError(f"anchor {view.id} is already in the map")
-        edges = self._edges_to(view.id, matched)
-        self._insert_view(view)
-        return self._link(view.id, edges)
-
     def insert(self, view: AnchorView) -> Pending:
         """Put ``view`` in the map without edges, its points NaN; the points to
         ``recompute``. Its matches follow with ``link``."""
@@ -251,8 +226,10 @@ class AnchorMap:
         self, anchor_id: int, matched: Iterable[tuple[AnchorView, np.ndarray]]
     ) -> tuple[list[int], Pending]:
         """Give an anchor ``insert`` put in the map (no edges yet) its matches, computed
-        after the insert: (neighbour view, ``verified_matches(neighbour, view)``) pairs, as in
-        ``add_matched``. Returns (the neighbours linked, the points to ``recompute``)."""
+        after the insert: (neighbour view, ``verified_matches(neighbour, view)``) pairs, every
+        neighbour's id below ``anchor_id``. A neighbour no longer in the map, or no longer the
+        same view (the map was replaced meanwhile), is skipped. Returns (the neighbours linked,
+        the points to ``recompute``)."""
         if anchor_id not in self._views:
             raise ValueError(f"anchor {anchor_id} is not in the map")
         if self._adjacent.get(anchor_id):
@@ -318,7 +295,7 @@ class AnchorMap:
         return dirty
 
     def recompute(self, pending: Pending) -> None:
-        """Recompute the points ``link_matched`` / ``unlink`` left pending (anchors no longer
+        """Recompute the points ``insert`` / ``link`` / ``unlink`` left pending (anchors no longer
         in the map are skipped). It only replaces point arrays, so it may run outside the
         owner's lock while frames read the map, one writer at a time (``Localizer``)."""
         self._retriangulate({a: rows for a, rows in pending.items() if a in self._views})
