@@ -8,8 +8,9 @@ Thin glue over ``relformer_ros.localizer.Localizer``: messages are converted at 
 * a ``Worker`` thread takes frames, localizes them and publishes ``pose`` and
   ``pose_with_covariance`` stamped with the image's own stamp (nothing when not localized), and
   ``localization_info`` (which method made the pose, or why there is none) for every frame;
-* services run in a reentrant callback group on a ``MultiThreadedExecutor``, separate from the
-  input callbacks and the diagnostics timer, so a busy model never delays a service call.
+* services run in a reentrant callback group on a multi-threaded executor (``executor``: rclpy's,
+  without its busy loop), separate from the input callbacks and the diagnostics timer, so a busy
+  model never delays a service call.
 
 Bad input never stops the node: it is logged (identical messages at most every few seconds),
 counted on /diagnostics and, for services, explained in the response; the anchor buffer is
@@ -36,7 +37,6 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.signals import SignalHandlerOptions
@@ -65,6 +65,7 @@ from relformer_ros.ros.base_pose import BasePosePublisher
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.entities import destroy_entity
+from relformer_ros.ros.executor import QueueAwareExecutor
 from relformer_ros.ros.log_bridge import package_logging_to
 from relformer_ros.ros.map_odom import MapOdomBroadcaster
 from relformer_ros.ros.markers import AnchorMarkers
@@ -1061,7 +1062,7 @@ def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
 
 def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) -> int:
     """Spin until a signal or the shutdown transition; close and return the exit code."""
-    executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS, context=context)
+    executor = QueueAwareExecutor(EXECUTOR_THREADS, context=context)
     executor.add_node(node)
     switch_ms = node.settings.gil_switch_interval_ms
     if switch_ms > 0:  # this process is the node's own: the interpreter setting is ours to set
