@@ -22,7 +22,6 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rclpy.executors import MultiThreadedExecutor
 from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -31,6 +30,7 @@ from visualization_msgs.msg import MarkerArray
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.executor import QueueAwareExecutor
 from relformer_ros.ros.localizer_process import ROS_GRAPH_KEYS, LocalizerProcess, private_ros_env
 from relformer_ros.ros.markers import ARROW_NS, arrow_to_world_from_cam
 
@@ -118,7 +118,9 @@ class Client:
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         n.create_subscription(LocalizationInfo, "localization_info", self._on_info, qos.POSE_QOS)
         self.clients = {name: n.create_client(t, name) for name, t in SERVICES.items()}
-        self._executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        # the node's executor: rclpy's loops while a callback waits for a pool thread, taking
+        # the CPU the node under test needs
+        self._executor = QueueAwareExecutor(2, context=self.context)
         self._executor.add_node(n)
         self._spinner = threading.Thread(target=self._executor.spin, daemon=True)
         self._spinner.start()

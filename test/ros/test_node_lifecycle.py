@@ -61,6 +61,19 @@ def _frames_answered(client: Client, n: int = 5) -> int:
         return sum(s in client.infos for s in stamps)
 
 
+def _wait_for_image_subscription(client: Client) -> None:
+    """Until the active node's image and camera_info subscriptions have matched the client's
+    publishers: frames published before that are lost on the way (best effort)."""
+    client.wait_until(
+        lambda: (
+            client.image_pub.get_subscription_count() > 0
+            and client.info_pub.get_subscription_count() > 0
+        ),
+        10.0,
+        "the node's image subscription",
+    )
+
+
 def _services_up(client: Client) -> bool:
     return client.clients["add_anchor"].wait_for_service(timeout_sec=0.5)
 
@@ -97,6 +110,7 @@ def test_lifecycle_transitions_drive_what_the_node_does(tmp_path):
             assert life.state() == "active"
             client.wait_for_services(node)
             client.wait_for_diagnostics(lambda d: True, timeout=5.0)
+            _wait_for_image_subscription(client)
             assert _frames_answered(client) >= 3  # "not localized: no anchors", each answered
 
             assert life.transition(Transition.TRANSITION_DEACTIVATE)
@@ -110,6 +124,7 @@ def test_lifecycle_transitions_drive_what_the_node_does(tmp_path):
             # activate again, then the way down: deactivate, cleanup, configure, shutdown
             assert life.transition(Transition.TRANSITION_ACTIVATE)
             client.wait_for_services(node)
+            _wait_for_image_subscription(client)
             assert _frames_answered(client) >= 3
             assert life.transition(Transition.TRANSITION_DEACTIVATE)
             assert life.transition(Transition.TRANSITION_CLEANUP)
