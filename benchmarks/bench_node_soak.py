@@ -64,7 +64,7 @@ FIELDS = (
 )
 
 
-def _param(assignment: str) -> tuple[str, object]:
+def parse_param(assignment: str) -> tuple[str, object]:
     """``NAME=VALUE`` as (name, the YAML value)."""
     name, sep, value = assignment.partition("=")
     if not sep or not name:
@@ -132,7 +132,7 @@ def soak(args: argparse.Namespace) -> tuple[list[dict[str, float]], dict[str, st
         "camera_frame": layout.CAMERA_FRAME,
         "max_image_age_s": 0.0,  # replayed frames carry their recording's stamps
         "max_future_s": 0.0,
-        **dict(_param(kv) for kv in args.param),
+        **dict(parse_param(kv) for kv in args.param),
     }
     remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
     samples: list[dict[str, float]] = []

@@ -1,26 +1,26 @@
 """The node's services under load: a 30 Hz 640x480 stream with and without an anchor-service loop.
 
-Run: ``.venv/bin/python benchmarks/bench_services_load.py [--anchors 1000] [--seconds 60]``
+Run: ``.venv/bin/python benchmarks/bench_services_load.py [--anchors 1000] [--seconds 60]
+[--param NAME=VALUE ...]``
 (about 5 minutes with the defaults, the render cached under ``data_cache/services_load/``).
 
 The demo's room (seed 9001) is rendered at 640x480. ``--distinct`` mapping frames are encoded in
-this process by a ``Localizer`` of the shipped model (their anchor map built as the node builds
-it) and repeated with poses moved by ~2 cm up to ``--anchors`` anchors (a repeat takes the map
-points of the frame it repeats, no edges); they are saved as an anchor file, which the node (its
-own process, default parameters plus ``anchor_file`` and ``anchor_directory``) loads at start:
+this process by a ``Localizer`` of the shipped model (their anchor map built as the node builds it)
+and repeated with poses moved by ~2 cm up to ``--anchors`` anchors (a repeat takes the map points of
+the frame it repeats, no edges); they are saved as an anchor file, which the node (its own process,
+default parameters plus ``anchor_file``, ``anchor_directory`` and ``--param``) loads at start:
 filling 1,000 anchors through ``add_anchor`` would take longer than the measurement; the run's
-directory (the file and the node's saves, ~0.5 GB) is removed at the end, kept with the node's
-log when the run fails. A publisher in this process (the project's Fast DDS large-image profile,
+directory (the file and the node's saves, ~0.5 GB) is removed at the end, kept with the node's log
+when the run fails. A publisher in this process (the project's Fast DDS large-image profile,
 ``relformer_ros.fastdds_profile``) then streams the query frames as rgb8 at ``--rate`` Hz, best
 effort, with camera_info, for ``--seconds`` (stream only), then as long again while a loop calls
-``add_anchor`` (a 640x480 mapping frame), ``save_anchors`` and ``remove_anchor`` (the anchor
-just added, so the count stays at ``--anchors``) one after the other, then ``remove_anchor`` of
-that id again (refused at once: the round trip of a service call under the same load, the floor
-under the others' latencies). Per phase: frames published and received by the node
-(``/diagnostics`` ``frames_received``), the processing rate (``frames_localized`` +
-``frames_not_localized`` per second); per service: latency median / p95 / max; the node's RSS. A
-plot of the node's input and processing rates over time goes to ``--plot`` (default
-docs/img/services_load.png).
+``add_anchor`` (a 640x480 mapping frame), ``save_anchors`` and ``remove_anchor`` (the anchor just
+added, so the count stays at ``--anchors``) one after the other, then ``remove_anchor`` of that id
+again (refused at once: the round trip of a service call under the same load, the floor under the
+others' latencies). Per phase: frames published and received by the node (``/diagnostics``
+``frames_received``), the processing rate (``frames_localized`` + ``frames_not_localized`` per
+second); per service: latency median / p95 / max; the node's RSS. A plot of the node's input and
+processing rates over time goes to ``--plot`` (default docs/img/services_load.png).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ import time
 
 import numpy as np
 from bench_localizer import ROOT, cpu_model, load_average
-from bench_node_soak import rss_mib
+from bench_node_soak import parse_param, rss_mib
 from tqdm import tqdm
 
 from relformer_ros.bags import layout
@@ -256,7 +256,11 @@ def _measure_node(args, mapping, queries, run_dir, setup):
     # a domain above the tests' 1-100: a test's node on the same domain would answer too
     domain = random.SystemRandom().randint(DOMAINS[0], DOMAINS[1])
     env = large_images_env(private_ros_env(domain, log_dir=run_dir / "ros_log"))
-    params = {"anchor_file": str(store / "anchors.pt"), "anchor_directory": str(store)}
+    params = {
+        "anchor_file": str(store / "anchors.pt"),
+        "anchor_directory": str(store),
+        **dict(parse_param(kv) for kv in args.param),
+    }
     remaps = {"image": layout.IMAGE_TOPIC, "camera_info": layout.CAMERA_INFO_TOPIC}
     samples: list = []
     with ros_graph(env):
@@ -332,6 +336,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rate", type=float, default=30.0, help="stream rate [Hz]")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
+    p.add_argument(
+        "--param",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help="further node parameters, YAML values (e.g. inference_precision=fp32)",
+    )
     p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "services_load.png")
     args = p.parse_args(argv)
     started = datetime.datetime.now().astimezone()
@@ -341,7 +352,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; {args.anchors} anchors (anchor file of "
         f"{args.distinct} encoded frames, built in {setup['anchor_file_s']:.0f} s); "
         f"{args.width}x{args.height} rgb8 at {args.rate:g} Hz, best effort, large-image profile; "
-        f"{args.seconds:g} s per phase; load average before {before}, after {load_average()}"
+        f"{args.seconds:g} s per phase{''.join(f'; {kv}' for kv in args.param)}; load average "
+        f"before {before}, after {load_average()}"
     )
     print(
         f"node: start with the anchor file {setup['node_start_s']:.0f} s, RSS "
