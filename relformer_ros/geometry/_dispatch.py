@@ -38,12 +38,15 @@ def broadcast_batch(**inputs: tuple[Array, int]) -> tuple[int, ...]:
     """
     batches = {name: tuple(x.shape[: x.ndim - n]) for name, (x, n) in inputs.items()}
     try:
-        if any(isinstance(x, torch.Tensor) for x, _ in inputs.values()):
-            return torch.broadcast_shapes(*batches.values())
-        return np.broadcast_shapes(*batches.values())
-    except (RuntimeError, ValueError):
+        # numpy's rule for both: torch.broadcast_shapes imports sympy on its first call
+        # (torch.fx's symbolic shapes), ~16,000 functions more for the garbage collector to visit
+        batch = np.broadcast_shapes(*batches.values())
+    except ValueError:
         shapes = ", ".join(f"{name} {shape}" for name, shape in batches.items())
         raise ValueError(f"batch dimensions do not broadcast: {shapes}") from None
+    if any(isinstance(x, torch.Tensor) for x, _ in inputs.values()):
+        return torch.Size(batch)
+    return batch
 
 
 def _common_float_dtype(values: list[torch.Tensor], numpy_mode: bool) -> torch.dtype:

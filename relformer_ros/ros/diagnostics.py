@@ -279,6 +279,7 @@ def diagnostic_status(
     base_pose: str = "off",
     input_qos: str = "",
     qos_problem: str = "",
+    gc: str = "",
     lost_timeout_s: float = LOST_TIMEOUT_S,
     lost_error_s: float = LOST_ERROR_S,
 ) -> DiagnosticStatus:
@@ -296,7 +297,9 @@ def diagnostic_status(
     correction (its fix and age, or why none; ``off`` without publish_tf), ``base_pose`` the
     robot base's (``off`` without base_frame); ``input_qos`` the
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
-    arrives) a publisher whose QoS the inputs cannot match.
+    arrives) a publisher whose QoS the inputs cannot match; ``gc`` Python's garbage collector in
+    the node's process (objects frozen, full collections and the longest recent one: every
+    thread waits while one runs, ``relformer_ros/ros/heap.py``).
 
     ``frames_missing_estimate`` counts the frames missing between received stamps (the stream's
     period learnt from them); when ``WARN_SHARE`` of the recent ones are missing the level is
@@ -313,6 +316,7 @@ def diagnostic_status(
         "base_pose": base_pose,
         "input_qos": input_qos,
         "qos_problem": qos_problem,
+        "gc": gc,
     }
     values = _values(snap, node, intrinsics, depth)
     return DiagnosticStatus(

@@ -66,6 +66,7 @@ from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.entities import destroy_entity
 from relformer_ros.ros.executor import QueueAwareExecutor
+from relformer_ros.ros.heap import FullCollections, settle
 from relformer_ros.ros.log_bridge import package_logging_to
 from relformer_ros.ros.map_odom import MapOdomBroadcaster
 from relformer_ros.ros.markers import AnchorMarkers
@@ -192,6 +193,7 @@ class LocalizerNode(LifecycleNode):
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
         self._timer_group = MutuallyExclusiveCallbackGroup()
+        self._collections = FullCollections()
 
     # -- lifecycle ---------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -274,8 +276,11 @@ class LocalizerNode(LifecycleNode):
             (MARKERS_PERIOD_S, self._publish_markers),
         ):
             self._live.append(self.create_timer(period, callback, callback_group=self._timer_group))
-        self._worker.start()
+        self._collections.install()
         self._publish_markers(force=True)
+        self._settle_heap("activated")
+        self._settled_after_fix = False
+        self._worker.start()
         self._log.info(
             f"active: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
             f"{s.resolved_model_path()}, listening on {self._image_topic}"
@@ -283,6 +288,13 @@ class LocalizerNode(LifecycleNode):
             + (f", depth on {self._depth_topic}" if self._depth_topic else "")
             + f"; geometry.mode {s.geometry.mode} ({s.geometry.features} features)"
         )
+
+    def _settle_heap(self, after: str) -> None:
+        """Collect and freeze the long-lived objects (``heap.settle``): full collections then
+        visit only what changed since, not the model, the ROS types and every anchor."""
+        frozen, seconds = settle()
+        ms = seconds * 1e3
+        self._log.debug(f"heap settled ({after}): {frozen} objects frozen in {ms:.0f} ms")
 
     def _subscribe_inputs(self, s: NodeSettings) -> None:
         self._sensor_qos = qos.sensor_qos(s.image_reliability)
@@ -311,6 +323,7 @@ class LocalizerNode(LifecycleNode):
         for entity in reversed(self._live):
             destroy_entity(self, entity)
         self._live.clear()
+        self._collections.close()
         self._map_odom = self._base_pose = None
         if self._worker is not None and not self._worker.stop(timeout=10.0):
             self._log.warning("the localize thread did not stop within 10 s")
@@ -685,6 +698,10 @@ class LocalizerNode(LifecycleNode):
         self._publish_info(result, inference)
         if self.settings.auto_keyframe:
             self._maybe_add_keyframe(frame)
+        if isinstance(result, Localized) and not self._settled_after_fix:
+            # what the first localized frame loaded on first use stays too
+            self._settled_after_fix = True
+            self._settle_heap("first localized frame")
 
     def _publish_pose(self, result: Localized) -> bool:
         """Publish the pose and its covariance; False when they could not be."""
@@ -810,6 +827,7 @@ class LocalizerNode(LifecycleNode):
             lost_error_s=self.settings.lost_error_s,
             input_qos=self.settings.image_reliability,
             qos_problem=qos_problem,
+            gc=self._collections.describe(),
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -927,6 +945,7 @@ class LocalizerNode(LifecycleNode):
     def _srv_clear_anchors(self, req: Trigger.Request, res: Trigger.Response) -> None:
         n = self.localizer.clear_anchors()
         self._publish_markers(force=True)
+        self._settle_heap("anchors cleared")
         res.success, res.message = True, f"removed {n} anchors"
         self._log.info(res.message)
 
@@ -966,6 +985,7 @@ class LocalizerNode(LifecycleNode):
             res.success, res.message = False, f"{e}; the anchors are unchanged"
             return
         self._publish_markers(force=True)
+        self._settle_heap("anchors loaded")
         res.success, res.message = True, f"loaded {n} anchors from {path}"
         self._log.info(res.message)
 

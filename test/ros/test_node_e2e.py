@@ -15,6 +15,7 @@ to absolute bounds and printed next to the nearest-anchor baselines.
 
 from __future__ import annotations
 
+import re
 import signal
 import threading
 import time
@@ -638,6 +639,10 @@ def test_diagnostics_report_the_state(running, mapped):
     messages = {m for _, m in client.status_log if m.startswith("localized")}
     assert messages and messages <= {f"localized ({m})" for m in METHODS}, messages
     assert diag["depth"] == "off"
+    # Python's collector: the model, the ROS types and the anchors frozen (heap.settle), so a
+    # full collection no longer stalls every thread for as long as it takes to visit them
+    gc_state = re.match(r"(\d+) objects frozen; (\d+) full collections", diag["gc"])
+    assert gc_state and int(gc_state[1]) > 10_000, diag["gc"]
 
 
 def test_sigterm_shuts_down_cleanly_and_saves_the_anchors(running, mapped):
