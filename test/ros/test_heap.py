@@ -1,6 +1,7 @@
 """heap.settle: a reference cycle that is garbage is collected, not frozen; what is alive is
-frozen (the collector no longer visits it) and still freed by reference counting. And
-FullCollections counts full collections and their recent pauses."""
+frozen (the collector no longer visits it) and still freed by reference counting (anchors:
+test/localizer/test_settled_heap.py). And FullCollections counts full collections and their
+recent pauses."""
 
 from __future__ import annotations
 
