@@ -33,7 +33,7 @@ def test_settle_collects_cycles_then_freezes_what_lives(unfrozen):
     before = gc.get_freeze_count()
     frozen, seconds = settle()
     assert gone() is None  # collected before the freeze, not kept forever
-    assert frozen == gc.get_freeze_count() > before and seconds >= 0.0
+    assert frozen > before and seconds >= 0.0  # (a frozen object freed since is no longer counted)
     assert not any(o is kept for o in gc.get_objects())  # frozen: never visited
     # a frozen object without a cycle is still freed when nothing refers to it
     plain = Thing()
@@ -47,6 +47,7 @@ def test_full_collections_are_counted_with_their_pauses():
     collections = FullCollections()
     collections.install()
     collections.install()  # once only
+    gc.disable()  # only the collections the test asks for
     try:
         assert gc.callbacks.count(collections._callback) == 1
         gc.collect(0)  # a young collection is not a full one
@@ -60,6 +61,7 @@ def test_full_collections_are_counted_with_their_pauses():
         assert f"2 full collections, longest {longest * 1e3:.0f} ms" in collections.describe()
         assert f"in the last {RECENT_S:.0f} s" in collections.describe()
     finally:
+        gc.enable()
         collections.close()
     gc.collect()
     assert collections.count == 2 and collections._callback not in gc.callbacks
