@@ -11,7 +11,7 @@ time. ``settle`` collects once and then freezes what is left (``gc.freeze``): a 
 is never visited again. It is still freed by reference counting when nothing uses it any more
 (an anchor removed, a model replaced); only a reference cycle among frozen objects would
 outlive its use, which is why ``settle`` collects first and is called where the heap has just
-taken its long-lived shape (the node configured, anchors loaded, the first frame localized).
+taken its long-lived shape (the node activated, its first frame localized, anchors loaded).
 """
 
 from __future__ import annotations

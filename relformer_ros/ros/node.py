@@ -945,7 +945,6 @@ class LocalizerNode(LifecycleNode):
     def _srv_clear_anchors(self, req: Trigger.Request, res: Trigger.Response) -> None:
         n = self.localizer.clear_anchors()
         self._publish_markers(force=True)
-        self._settle_heap("anchors cleared")
         res.success, res.message = True, f"removed {n} anchors"
         self._log.info(res.message)
 
