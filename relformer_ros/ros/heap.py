@@ -33,6 +33,13 @@ def settle() -> tuple[int, float]:
     return gc.get_freeze_count(), time.perf_counter() - start
 
 
+def release() -> None:
+    """Hand every frozen object back to the collector (``gc.unfreeze``): where the long-lived
+    objects are dropped wholesale (the node's cleanup releases its model and anchors), a
+    reference cycle among them is then collected; the next ``settle`` freezes what lives."""
+    gc.unfreeze()
+
+
 class FullCollections:
     """Counts the process's full collections and keeps their pauses of the last ``RECENT_S``
     (a ``gc.callbacks`` entry from ``install`` to ``close``). Takes no lock: the callback runs

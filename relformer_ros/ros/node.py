@@ -66,7 +66,7 @@ from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.entities import destroy_entity
 from relformer_ros.ros.executor import QueueAwareExecutor
-from relformer_ros.ros.heap import FullCollections, settle
+from relformer_ros.ros.heap import FullCollections, release, settle
 from relformer_ros.ros.log_bridge import package_logging_to
 from relformer_ros.ros.map_odom import MapOdomBroadcaster
 from relformer_ros.ros.markers import AnchorMarkers
@@ -334,6 +334,7 @@ class LocalizerNode(LifecycleNode):
             self.destroy_publisher(publisher)
         self._outputs.clear()
         self.localizer = None
+        release()  # the model and the anchors go: nothing of theirs stays frozen
 
     def _setup_tf(self, s: NodeSettings) -> None:
         """The TF side: a listener when anything needs the tree, the base pose, map -> odom."""

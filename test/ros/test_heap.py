@@ -10,7 +10,7 @@ import weakref
 
 import pytest
 
-from relformer_ros.ros.heap import RECENT_S, FullCollections, settle
+from relformer_ros.ros.heap import RECENT_S, FullCollections, release, settle
 
 
 class Thing:
@@ -41,6 +41,20 @@ def test_settle_collects_cycles_then_freezes_what_lives(unfrozen):
     freed = weakref.ref(plain)
     del plain
     assert freed() is None
+
+
+def test_release_hands_frozen_cycles_back_to_the_collector(unfrozen):
+    held = Thing()
+    held.me = held
+    gone = weakref.ref(held)
+    settle()
+    del held  # a frozen cycle: no collection reaches it
+    gc.collect()
+    assert gone() is not None
+    release()
+    assert gc.get_freeze_count() == 0
+    gc.collect()
+    assert gone() is None
 
 
 def test_full_collections_are_counted_with_their_pauses():
