@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import os
 import pathlib
 import tempfile
 import time
@@ -76,32 +75,6 @@ STAGES = (
     ("relative_geometry", "relative geometry"),
     ("total", "frame"),
 )
-SIMD_FLAGS = (
-    "sse4_2",
-    "avx",
-    "avx2",
-    "fma",
-    "f16c",
-    "avx512f",
-    "avx512bw",
-    "avx512_vnni",
-    "avx_vnni",
-    "avx512_bf16",
-    "amx_bf16",
-    "amx_int8",
-    "amx_tile",
-)
-
-
-def simd_flags() -> str:
-    """The SIMD flags of ``SIMD_FLAGS`` this CPU advertises (/proc/cpuinfo), in that order."""
-    try:
-        text = pathlib.Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return "unknown"
-    line = next((x for x in text.splitlines() if x.startswith("flags")), "flags:")
-    have = set(line.split(":", 1)[1].split())
-    return " ".join(f for f in SIMD_FLAGS if f in have) or "none of " + " ".join(SIMD_FLAGS)
 
 
 def _best_gflops(fn, flop: float, repeats: int) -> float:
@@ -300,8 +273,8 @@ def main() -> None:
                     )
                     flops.append((mode, backend, k, bb_gflop, bb_ms, rp_gflop, rp_ms))
     print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs, SIMD: "
-        f"{simd_flags()}; torch {torch.__version__}, {args.threads} thread(s); load average "
+        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; "
+        f"torch {torch.__version__}, {args.threads} thread(s); load average "
         f"before {load_before}, after {load_average()}"
     )
     print(

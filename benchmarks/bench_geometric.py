@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import pathlib
-import platform
 import tempfile
 
 import numpy as np
@@ -23,6 +22,7 @@ import torch
 from tqdm import tqdm
 
 from relformer_ros.config import from_dict, load_yaml
+from relformer_ros.cpu import this_cpu
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
@@ -36,15 +36,8 @@ SEED = 6101
 
 
 def cpu_line() -> str:
-    """The CPU model and its vector extensions (from /proc/cpuinfo)."""
-    model, flags = platform.processor() or "unknown", set()
-    for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            model = line.split(":", 1)[1].strip()
-        elif line.startswith("flags"):
-            flags = set(line.split(":", 1)[1].split())
-    isa = [f for f in ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile") if f in flags]
-    return f"{model}, {torch.get_num_threads()} torch thread(s), ISA: {' '.join(isa)}"
+    """This CPU (family, model, ISA class) and the torch threads."""
+    return f"{this_cpu().describe()}; {torch.get_num_threads()} torch thread(s)"
 
 
 def render(root: pathlib.Path) -> tuple[list, list]:

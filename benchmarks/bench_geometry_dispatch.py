@@ -39,15 +39,9 @@ import numpy as np
 import torch
 
 from relformer_ros import geometry as g
+from relformer_ros.cpu import this_cpu
 from relformer_ros.geometry._dispatch import torch_reference
 from relformer_ros.localizer.fusion import fuse
-
-
-def cpu_model() -> str:
-    for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return "unknown CPU"
 
 
 def _rotations(rng: np.random.Generator, k: int) -> np.ndarray:
@@ -204,7 +198,7 @@ def main() -> None:
     print(f"`{' '.join(['python', *sys.argv])}`")
     print()
     print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs, running on "
+        f"{started:%Y-%m-%d %H:%M %Z}; {this_cpu().describe()}, running on "
         f"CPU(s) {affinity}; numpy {np.__version__}, torch {torch.__version__} (1 thread); "
         f"load average before {load_before}, after {_load_average()}; median of "
         f"{args.repeats} blocks of ~{args.block_ms:g} ms per way"

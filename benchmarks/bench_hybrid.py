@@ -41,7 +41,6 @@ import dataclasses
 import datetime
 import hashlib
 import json
-import os
 import pathlib
 import shutil
 import subprocess
@@ -66,7 +65,6 @@ from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-from relformer_ros.model.inference import cpu_flags
 from relformer_ros.weights import default_model_path
 
 STAGES = (
@@ -83,7 +81,6 @@ STAGES = (
 BOUNDS = ((0.05, 1.0), (0.25, 2.0), (0.5, 5.0))
 WRONG = (0.5, 5.0)  # a geometric pose further off than this (either) is counted as wrong
 METHODS = ("absolute", "relative", "relformer")
-ISA_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_tile", "amx_bf16")
 CHI2_95_6DOF = float(chi2.ppf(0.95, 6))
 RELFORMER, NEAREST, SIFT = "Relformer only", "nearest anchor", "SIFT 5-point"
 SYNTHETIC_CONFIG = ROOT / "config" / "render" / "benchmark.yaml"
@@ -431,11 +428,9 @@ def medians_table(results: dict[str, dict[str, list[Outcome]]], names: list[str]
 
 
 def machine_header(threads: int) -> str:
-    have = set(cpu_flags(ISA_FLAGS))
-    isa = ", ".join(f if f in have else f"no {f}" for f in ISA_FLAGS)
     return (
-        f"{datetime.datetime.now().astimezone():%Y-%m-%d %H:%M %Z}; {cpu_model()}, "
-        f"{os.cpu_count()} logical CPUs ({isa}); torch {torch.__version__} with {threads} "
+        f"{datetime.datetime.now().astimezone():%Y-%m-%d %H:%M %Z}; {cpu_model()}; "
+        f"torch {torch.__version__} with {threads} "
         f"threads, OpenCV {cv2.__version__}; load average {load_average()}"
     )
 

@@ -30,8 +30,6 @@ import dataclasses
 import datetime
 import os
 import pathlib
-import platform
-import subprocess
 import tempfile
 from collections.abc import Callable, Iterator
 
@@ -41,6 +39,7 @@ from timing import time_calls
 from tqdm import tqdm
 
 from relformer_ros.config import from_dict, load_yaml
+from relformer_ros.cpu import this_cpu
 from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.seven_scenes import read_seven_scenes
@@ -49,7 +48,6 @@ from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.retrieval import top_k
 from relformer_ros.model.config import preset
-from relformer_ros.model.inference import cpu_flags
 from relformer_ros.model.relformer import build_model
 from relformer_ros.weights import default_model_path
 
@@ -61,17 +59,8 @@ DEFAULT_SEED = 6100
 
 # -- the machine -------------------------------------------------------------------------------
 def cpu_model() -> str:
-    """``lscpu``'s model name (or /proc/cpuinfo's, or the platform's)."""
-    with contextlib.suppress(OSError, subprocess.SubprocessError):
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                return line.split(":", 1)[1].strip()
-    with contextlib.suppress(OSError):
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown"
+    """This CPU told apart from others of its model name (family, model, ISA class, SIMD flags)."""
+    return this_cpu().describe()
 
 
 def load_average() -> str:
@@ -327,10 +316,9 @@ def main(argv: list[str] | None = None) -> None:
     retrieval_k = LocalizerConfig().top_k
     retrieval = bench_retrieval(dim, args.retrieval_sizes, retrieval_k, args.retrieval_repeats)
 
-    flags = ", ".join(cpu_flags()) or "none"
     print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs "
-        f"(bf16 flags: {flags}); torch {torch.__version__}, {torch.get_num_threads()} threads; "
+        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads; "
         f"load average before {load_before}, after {load_average()}"
     )
     print(

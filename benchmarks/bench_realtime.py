@@ -33,7 +33,6 @@ import argparse
 import dataclasses
 import datetime
 import multiprocessing
-import os
 import pathlib
 import statistics
 import subprocess
@@ -63,7 +62,7 @@ from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.localizer.fusion import FusionConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.config import preset
-from relformer_ros.model.inference import InferenceModel, cpu_flags, resolve_precision
+from relformer_ros.model.inference import InferenceModel, resolve_precision
 from relformer_ros.model.relformer import Relformer, build_model
 from relformer_ros.weights import default_model_path
 
@@ -390,10 +389,9 @@ def main(argv: list[str] | None = None) -> None:
                     "delta": delta,
                 }
             )
-    flags = ", ".join(cpu_flags()) or "none"
     print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs "
-        f"(bf16 flags: {flags}); torch {torch.__version__}, {args.threads} threads; "
+        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; "
+        f"torch {torch.__version__}, {args.threads} threads; "
         f"'auto' resolves to {resolve_precision('auto')}; load average before {load_before}, "
         f"after {load_average()}"
     )

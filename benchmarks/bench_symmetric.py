@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
 import pathlib
 import tempfile
 
@@ -32,7 +31,7 @@ from bench_localizer import (
 )
 
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
-from relformer_ros.model.inference import cpu_flags, resolve_precision
+from relformer_ros.model.inference import resolve_precision
 from relformer_ros.weights import default_model_path
 
 
@@ -72,10 +71,9 @@ def main() -> None:
                     f"{_ms(sym.stages['relative_pose'])} | {_ms(fwd.stages['total'])} | "
                     f"{_ms(sym.stages['total'])} | {dp:.3f} m / {dr:.2f}° |"
                 )
-    flags = ", ".join(cpu_flags()) or "none"
     print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}, {os.cpu_count()} logical CPUs "
-        f"(bf16 flags: {flags}); torch {torch.__version__}, {args.threads} threads; "
+        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; "
+        f"torch {torch.__version__}, {args.threads} threads; "
         f"load average before {load_before}, after {load_average()}"
     )
     print(

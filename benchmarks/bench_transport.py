@@ -25,7 +25,6 @@ import dataclasses
 import json
 import os
 import pathlib
-import platform
 import random
 import subprocess
 import sys
@@ -34,19 +33,9 @@ import threading
 import time
 
 from relformer_ros import fastdds_profile
+from relformer_ros.cpu import this_cpu
 
 SIZES = ((640, 480), (1280, 720), (1920, 1080))
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -239,7 +228,7 @@ def main() -> int:
             node.stop()
         tmp.cleanup()
     print(f"command: {' '.join([os.path.relpath(sys.executable), *sys.argv])}")
-    print(f"CPU: {cpu_model()} ({os.cpu_count()} logical cores)")
+    print(f"CPU: {this_cpu().describe()}")
     qos_name = "reliable (both sides)" if args.reliable else "best effort"
     print(f"{qos_name}, rgb8, {args.rate:g} Hz, {args.frames} frames per stream, idle subscriber")
     print()

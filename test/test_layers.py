@@ -1,10 +1,10 @@
 """Imports inside the package run one way, floor by floor; none runs back up.
 
 geometry -> data -> model -> training | localizer -> evaluation -> bags -> ros -> tools. The
-top-level modules (``config``, ``atomic``, ``resources``, ``fastdds_profile``) and the shipped
-weights (``weights``) form the ground floor. A module imports only from its own subpackage and from
-floors below it; ``training`` and ``localizer`` share a floor and import neither each other.
-Imports inside functions count too (a lazy import that runs back up is still a cycle).
+top-level modules (``config``, ``atomic``, ``cpu``, ``resources``, ``fastdds_profile``) and the
+shipped weights (``weights``) form the ground floor. A module imports only from its own subpackage
+and from floors below it; ``training`` and ``localizer`` share a floor and import neither each
+other. Imports inside functions count too (a lazy import that runs back up is still a cycle).
 """
 
 import ast
@@ -25,7 +25,7 @@ FLOORS = {
     "ros": 7,
     "tools": 8,
 }
-GROUND = {"config", "atomic", "resources", "fastdds_profile", "weights"}
+GROUND = {"config", "atomic", "cpu", "resources", "fastdds_profile", "weights"}
 
 
 def subpackage(module: str) -> str:

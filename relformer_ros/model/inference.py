@@ -34,15 +34,14 @@ The network can run under ONNX Runtime instead of PyTorch (``backend``; ``model.
 from __future__ import annotations
 
 import copy
-import functools
 import logging
-import pathlib
 import warnings
 from typing import Literal
 
 import torch
 from torch import Tensor, nn
 
+from relformer_ros.cpu import this_cpu
 from relformer_ros.model.calibration import TranslationShrink
 from relformer_ros.model.onnx_backbone import OnnxBackbone
 from relformer_ros.model.onnx_branches import OnnxBranches, supported
@@ -61,18 +60,9 @@ BACKENDS: tuple[str, ...] = ("auto", "torch", "onnxruntime")
 BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
-@functools.cache
 def cpu_flags(wanted: tuple[str, ...] = (*BF16_FLAGS, "amx_tile")) -> tuple[str, ...]:
-    """Which of ``wanted`` this CPU advertises (Linux /proc/cpuinfo; empty elsewhere)."""
-    try:
-        text = pathlib.Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return ()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags = set(line.split(":", 1)[1].split())
-            return tuple(f for f in wanted if f in flags)
-    return ()
+    """Which of ``wanted`` this CPU advertises (``relformer_ros.cpu``; empty off Linux)."""
+    return this_cpu().has(*wanted)
 
 
 def cpu_bf16_flags() -> tuple[str, ...]:

@@ -47,6 +47,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from relformer_ros.atomic import remove_stale_temp_files, remove_stale_temp_files_in
+from relformer_ros.cpu import this_cpu
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.localizer.anchor_store import (
     AnchorPathError,
@@ -417,6 +418,7 @@ class LocalizerNode(LifecycleNode):
                 if (shrink := loc.translation_shrink) is not None
                 else ""
             )
+            + f"; CPU {this_cpu().describe()}"
         )
         return loc
 

@@ -17,6 +17,8 @@ import sys
 
 import pytest
 
+from relformer_ros.cpu import this_cpu
+
 TIMEOUT_S = 120
 FRAMES = 12
 
@@ -109,6 +111,7 @@ def test_demo_runs_the_node_end_to_end_on_a_tiny_room(ros_env, tmp_path):
     node_log = (run / "node.log").read_text()
     assert "saved 6 anchors" in node_log
     assert node_log.count("depth request (80x60 16UC1)") == 6, node_log
+    assert f"; CPU {this_cpu().describe()}" in node_log  # a report names the CPU it ran on
 
 
 def test_the_demo_fails_clearly_when_the_node_cannot_start(ros_env, tmp_path):
