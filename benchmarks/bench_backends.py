@@ -37,7 +37,6 @@ import dataclasses
 import datetime
 import pathlib
 import tempfile
-import time
 
 import numpy as np
 import torch
@@ -51,6 +50,7 @@ from bench_localizer import (
     render_frames,
 )
 from bench_realtime import relative_pose_gflop
+from timing import peak_gflops
 from torch.utils.flop_counter import FlopCounterMode
 from tqdm import tqdm
 
@@ -75,33 +75,6 @@ STAGES = (
     ("relative_geometry", "relative geometry"),
     ("total", "frame"),
 )
-
-
-def _best_gflops(fn, flop: float, repeats: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return flop / best / 1e9
-
-
-def peak_gflops(threads: int, repeats: int = 10) -> dict[str, float]:
-    """This machine's best fp32 GFLOP/s at ``threads``: a 2048³ matmul and a 3×3 depthwise
-    convolution of 192 channels at 56×56 (an EfficientNet stage's shape)."""
-    torch.set_num_threads(threads)
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    x, w = torch.randn(1, 192, 56, 56), torch.randn(192, 1, 3, 3)
-    with torch.no_grad():
-        return {
-            "matmul": _best_gflops(lambda: torch.mm(a, b), 2 * 2048**3, repeats),
-            "depthwise": _best_gflops(
-                lambda: torch.nn.functional.conv2d(x, w, padding=1, groups=192),
-                2 * 192 * 56 * 56 * 9,
-                repeats * 10,
-            ),
-        }
 
 
 STAMP_STEP_NS = 100_000_000  # the benchmark scene's 10 Hz

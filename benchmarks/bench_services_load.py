@@ -1,8 +1,9 @@
 """The node's services under load: a 30 Hz 640x480 stream with and without an anchor-service loop.
 
 Run: ``.venv/bin/python benchmarks/bench_services_load.py [--anchors 1000] [--seconds 60]
-[--param NAME=VALUE ...]``
-(about 5 minutes with the defaults, the render cached under ``data_cache/services_load/``).
+[--runs 1] [--param NAME=VALUE ...]``
+(about 5 minutes with the defaults, 2.5 more for each further run; the render cached under
+``data_cache/services_load/``).
 
 The demo's room (seed 9001) is rendered at 640x480. ``--distinct`` mapping frames are encoded in
 this process by a ``Localizer`` of the shipped model (their anchor map built as the node builds it)
@@ -19,8 +20,11 @@ added, so the count stays at ``--anchors``) one after the other, then ``remove_a
 again (refused at once: the round trip of a service call under the same load, the floor under the
 others' latencies). Per phase: frames published and received by the node (``/diagnostics``
 ``frames_received``), the processing rate (``frames_localized`` + ``frames_not_localized`` per
-second); per service: latency median / p95 / max; the node's RSS. A plot of the node's input and
-processing rates over time goes to ``--plot`` (default docs/img/services_load.png).
+second); per service: latency median / p95 / max; the node's RSS. ``--runs N`` measures N times,
+each with a fresh node on the same anchor file, after a reading of this machine's speed (a
+one-thread fp32 matmul: a VM's speed can move within minutes), and ends with a row per run and,
+for each of the robustness issue's targets, in how many runs it held. A plot of the last run's
+input and processing rates over time goes to ``--plot`` (default docs/img/services_load.png).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import time
 import numpy as np
 from bench_localizer import ROOT, cpu_model, load_average
 from bench_node_soak import parse_param, rss_mib
+from timing import peak_gflops
 from tqdm import tqdm
 
 from relformer_ros.bags import layout
@@ -230,22 +235,52 @@ def measure(
     )
 
 
-def run(args: argparse.Namespace) -> tuple[list[Phase], dict[str, list], list, dict[str, float]]:
+@dataclasses.dataclass
+class Run:
+    """One measurement: its start, the machine's speed just before, phases, latencies, samples."""
+
+    started: datetime.datetime
+    matmul_gflops: float
+    phases: list[Phase]
+    times: dict[str, list]
+    samples: list
+    setup: dict[str, float]
+    load: tuple[str, str]  # load average before, after
+
+    @property
+    def share(self) -> float:
+        """Processing rate with the services over the stream-only rate."""
+        rate0, rate1 = (ph.processed / ph.seconds for ph in self.phases)
+        return rate1 / rate0
+
+    def received(self, phase: int) -> float:
+        ph = self.phases[phase]
+        return ph.received / ph.published if ph.published else float("nan")
+
+
+def run(args: argparse.Namespace) -> list[Run]:
+    """The anchor file built once, then ``args.runs`` measurements of a fresh node on it."""
     mapping, queries = render_frames(args.width, args.height)
     run_dir = pathlib.Path(tempfile.mkdtemp(prefix="relformer_services_load_"))
     store = run_dir / "store"
     store.mkdir()
     built = time.monotonic()
     build_anchor_file(mapping, args.anchors, args.distinct, store / "anchors.pt")
-    setup = {"anchor_file_s": time.monotonic() - built}
+    anchor_file_s = time.monotonic() - built
+    runs = []
     try:
-        result = _measure_node(args, mapping, queries, run_dir, setup)
+        for _ in range(args.runs):
+            started, before = datetime.datetime.now().astimezone(), load_average()
+            matmul = peak_gflops(1, repeats=5)["matmul"]  # nothing else running yet
+            setup = {"anchor_file_s": anchor_file_s}
+            result = _measure_node(args, mapping, queries, run_dir, setup)
+            runs.append(Run(started, matmul, *result, (before, load_average())))
     except BaseException:
         shutil.rmtree(store, ignore_errors=True)
         print(f"the node's log: {run_dir / 'node.log'}")
         raise
     shutil.rmtree(run_dir, ignore_errors=True)
-    return result
+    return runs
 
 
 def _measure_node(args, mapping, queries, run_dir, setup):
@@ -328,6 +363,79 @@ def _stats(ms: list) -> str:
     return f"{np.median(v):.0f} / {np.percentile(v, 95):.0f} / {v.max():.0f} ms (n={len(v)})"
 
 
+def print_run(r: Run, args: argparse.Namespace) -> None:
+    """One run's header and tables."""
+    print(
+        f"{r.started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; 1-thread fp32 2048² matmul just before: "
+        f"{r.matmul_gflops:.0f} GFLOP/s; {args.anchors} anchors (anchor file of "
+        f"{args.distinct} encoded frames, built in {r.setup['anchor_file_s']:.0f} s); "
+        f"{args.width}x{args.height} rgb8 at {args.rate:g} Hz, best effort, large-image profile; "
+        f"{args.seconds:g} s per phase{''.join(f'; {kv}' for kv in args.param)}; load average "
+        f"before {r.load[0]}, after {r.load[1]}"
+    )
+    print(
+        f"node: start with the anchor file {r.setup['node_start_s']:.0f} s, RSS "
+        f"{r.setup['rss_loaded_mib']:.0f} MiB after loading\n"
+    )
+    print("| phase | published | received by the node | processed [Hz] | node RSS [MiB] |")
+    print("|---|---|---|---|---|")
+    for i, ph in enumerate(r.phases):
+        print(
+            f"| {ph.name} | {ph.published} | {ph.received} ({r.received(i):.0%}) | "
+            f"{ph.processed / ph.seconds:.2f} | {ph.rss_mib:.0f} |"
+        )
+    print(f"\nprocessing rate with services / stream only: {r.share:.0%}")
+    print(f"\n| service (at ~{args.anchors} anchors) | median / p95 / max |\n|---|---|")
+    for s in SERVICES:
+        print(f"| {s} | {_stats(r.times.get(s, []))} |")
+    print()
+
+
+def _median(r: Run, service: str) -> float:
+    return float(np.median(r.times[service])) if r.times.get(service) else float("nan")
+
+
+def _p95(r: Run, service: str) -> float:
+    return float(np.percentile(r.times[service], 95)) if r.times.get(service) else float("nan")
+
+
+def print_summary(runs: list[Run]) -> None:
+    """A row per run (the layout of docs/performance.md), then each target: met in how many."""
+    print(
+        "| UTC | matmul [GFLOP/s] | stream only: received, processed [Hz] | with services: "
+        "received, processed [Hz] (share) | `add_anchor` median / p95 [ms] | `remove_anchor` "
+        "median / p95 [ms] | refused removal median / p95 [ms] | `save_anchors` median [ms] | n |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in runs:
+        cells = [
+            f"{p.received}/{p.published} ({r.received(i):.0%}), {p.processed / p.seconds:.2f}"
+            for i, p in enumerate(r.phases)
+        ]
+        ms = [f"{_median(r, s):.0f} / {_p95(r, s):.0f}" for s in SERVICES if s != "save_anchors"]
+        print(
+            f"| {r.started.astimezone(datetime.UTC):%H:%M} | {r.matmul_gflops:.0f} | "
+            f"{cells[0]} | {cells[1]} ({r.share:.0%}) | {' | '.join(ms)} | "
+            f"{_median(r, 'save_anchors'):.0f} | {len(r.times.get('add_anchor', []))} |"
+        )
+    print()
+    for name, value, ok in TARGETS:
+        met = sum(bool(ok(value(r))) for r in runs)
+        shown = ", ".join(f"{value(r):.3g}" for r in runs)
+        print(f"target {name}: met in {met} of {len(runs)} runs ({shown})")
+
+
+# the robustness issue's targets for this benchmark: (name, value of a run, holds), set at
+# (anchors, stream rate, width, height)
+TARGETS_AT = (1000, 30.0, 640, 480)
+TARGETS = (
+    ("frames received with services >= 90 %", lambda r: 100 * r.received(1), lambda v: v >= 90),
+    ("processing rate >= 80 % of stream only", lambda r: 100 * r.share, lambda v: v >= 80),
+    ("add_anchor median <= 150 ms", lambda r: _median(r, "add_anchor"), lambda v: v <= 150),
+    ("remove_anchor median <= 20 ms", lambda r: _median(r, "remove_anchor"), lambda v: v <= 20),
+)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--anchors", type=int, default=1000, help="anchors in the node's file")
@@ -336,6 +444,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rate", type=float, default=30.0, help="stream rate [Hz]")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
+    p.add_argument("--runs", type=int, default=1, help="measurements, each with a fresh node")
     p.add_argument(
         "--param",
         nargs="*",
@@ -345,38 +454,19 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "services_load.png")
     args = p.parse_args(argv)
-    started = datetime.datetime.now().astimezone()
-    before = load_average()
-    phases, times, samples, setup = run(args)
-    print(
-        f"{started:%Y-%m-%d %H:%M %Z}; {cpu_model()}; {args.anchors} anchors (anchor file of "
-        f"{args.distinct} encoded frames, built in {setup['anchor_file_s']:.0f} s); "
-        f"{args.width}x{args.height} rgb8 at {args.rate:g} Hz, best effort, large-image profile; "
-        f"{args.seconds:g} s per phase{''.join(f'; {kv}' for kv in args.param)}; load average "
-        f"before {before}, after {load_average()}"
-    )
-    print(
-        f"node: start with the anchor file {setup['node_start_s']:.0f} s, RSS "
-        f"{setup['rss_loaded_mib']:.0f} MiB after loading\n"
-    )
-    print("| phase | published | received by the node | processed [Hz] | node RSS [MiB] |")
-    print("|---|---|---|---|---|")
-    for ph in phases:
-        share = ph.received / ph.published if ph.published else float("nan")
-        print(
-            f"| {ph.name} | {ph.published} | {ph.received} ({share:.0%}) | "
-            f"{ph.processed / ph.seconds:.2f} | {ph.rss_mib:.0f} |"
-        )
-    rate0, rate1 = (ph.processed / ph.seconds for ph in phases)
-    print(f"\nprocessing rate with services / stream only: {rate1 / rate0:.0%}")
-    print(f"\n| service (at ~{args.anchors} anchors) | median / p95 / max |\n|---|---|")
-    for s in SERVICES:
-        print(f"| {s} | {_stats(times.get(s, []))} |")
+    if args.runs < 1:
+        p.error("--runs must be at least 1")
+    runs = run(args)
+    for r in runs:
+        print_run(r, args)
+    print_summary(runs)
     title = (
         f"relformer_localizer, {args.anchors} anchors, {args.rate:g} Hz {args.width}x{args.height}"
     )
-    plot(samples, times, args.plot, title)
-    print(f"\nplot: {args.plot}")
+    if (args.anchors, args.rate, args.width, args.height) != TARGETS_AT:
+        print("(the targets are set for 1000 anchors and a 30 Hz 640x480 stream; this run differs)")
+    plot(runs[-1].samples, runs[-1].times, args.plot, title)
+    print(f"\nplot (the last run): {args.plot}")
 
 
 if __name__ == "__main__":
