@@ -32,6 +32,8 @@ SIMD_FLAGS = (
     "amx_bf16",
     "amx_int8",
     "amx_tile",
+    "asimd",  # Arm: NEON
+    "sve",
 )
 
 
@@ -52,12 +54,17 @@ class Cpu:
 
     @property
     def isa(self) -> str:
-        """The vector ISA class: ``AVX-512 + AMX``, ``AVX-512``, ``AVX2 only`` or ``no AVX2``."""
+        """The vector ISA class: ``AVX-512 + AMX``, ``AVX-512``, ``AVX2 only``, ``no AVX2``;
+        on Arm ``SVE`` or ``NEON``."""
         if not self.flags:
             return "ISA unknown"
         if "avx512f" in self.flags:
             return "AVX-512 + AMX" if "amx_tile" in self.flags else "AVX-512"
-        return "AVX2 only" if "avx2" in self.flags else "no AVX2"
+        if "avx2" in self.flags:
+            return "AVX2 only"
+        if "asimd" in self.flags:
+            return "SVE" if "sve" in self.flags else "NEON"
+        return "no AVX2"
 
     def describe(self) -> str:
         """One line naming this CPU apart from others of the same model name, e.g.
@@ -84,12 +91,15 @@ def parse_cpuinfo(text: str) -> Cpu:
             processors += 1
         fields.setdefault(key, value.strip())
     return Cpu(
-        model_name=fields.get("model name") or platform.processor() or "unknown CPU",
+        model_name=fields.get("model name")
+        or platform.processor()
+        or platform.machine()
+        or "unknown CPU",
         vendor=fields.get("vendor_id", ""),
         family=fields.get("cpu family", ""),
         model=fields.get("model", ""),
         logical_cpus=processors,
-        flags=frozenset(fields.get("flags", "").split()),
+        flags=frozenset((fields.get("flags") or fields.get("Features", "")).split()),  # x86, Arm
     )
 
 

@@ -47,6 +47,15 @@ def test_isa_class(flags: str, isa: str) -> None:
     assert parse_cpuinfo(cpuinfo(25, 1, flags, processors=4)).isa == isa
 
 
+def test_arm() -> None:
+    """An Arm cpuinfo: ``Features`` for flags, no model name (the machine's name instead)."""
+    text = "processor\t: 0\nFeatures\t: fp asimd evtstrm sve\nCPU part\t: 0xd40\n\n" * 2
+    cpu = parse_cpuinfo(text)
+    assert cpu.isa == "SVE" and cpu.logical_cpus == 2
+    assert cpu.describe().endswith("2 logical CPUs, SVE: asimd sve")
+    assert parse_cpuinfo(text.replace(" sve", "")).isa == "NEON"
+
+
 def test_fields_missing() -> None:
     """An ARM or emulated cpuinfo (no family, model or flags line) still names something."""
     cpu = parse_cpuinfo("processor\t: 0\nBogoMIPS\t: 50.00\n")
