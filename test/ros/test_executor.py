@@ -78,6 +78,8 @@ def _blocked_pool(context, make_executor):
         node.destroy_node()
 
 
+# a one-thread pool on purpose: the queued task must wait behind the blocking one
+@pytest.mark.filterwarnings("ignore:MultiThreadedExecutor is used with a single thread")
 def test_a_queued_task_is_handed_to_the_pool_once(context):
     ours, calls, executor = _blocked_pool(context, lambda c: QueueAwareExecutor(1, context=c))
     theirs, rclpy_calls, _ = _blocked_pool(
