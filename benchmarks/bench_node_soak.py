@@ -72,6 +72,17 @@ def parse_param(assignment: str) -> tuple[str, object]:
     return name, yaml.safe_load(value)
 
 
+def add_param_argument(p: argparse.ArgumentParser, example: str) -> None:
+    """``--param NAME=VALUE ...``: further node parameters (read with ``parse_param``)."""
+    p.add_argument(
+        "--param",
+        nargs="*",
+        default=[],
+        metavar="NAME=VALUE",
+        help=f"further node parameters, YAML values (e.g. {example})",
+    )
+
+
 def rss_mib(pid: int) -> float:
     for line in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -236,13 +247,7 @@ def main(argv: list[str] | None = None) -> None:
         help="the node's parallel_geometry (true / false; default: the node's, false)",
     )
     p.add_argument("--sample-s", type=float, default=10.0)
-    p.add_argument(
-        "--param",
-        nargs="*",
-        default=[],
-        metavar="NAME=VALUE",
-        help="further node parameters, YAML values (e.g. tracking.max_age_s=0.0)",
-    )
+    add_param_argument(p, "tracking.max_age_s=0.0")
     p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "node_soak.png")
     args = p.parse_args(argv)
     started = datetime.datetime.now().astimezone()

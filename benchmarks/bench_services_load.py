@@ -42,7 +42,7 @@ import time
 
 import numpy as np
 from bench_localizer import ROOT, cpu_model, load_average
-from bench_node_soak import parse_param, rss_mib
+from bench_node_soak import add_param_argument, parse_param, rss_mib
 from timing import peak_gflops
 from tqdm import tqdm
 
@@ -445,13 +445,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--runs", type=int, default=1, help="measurements, each with a fresh node")
-    p.add_argument(
-        "--param",
-        nargs="*",
-        default=[],
-        metavar="NAME=VALUE",
-        help="further node parameters, YAML values (e.g. inference_precision=fp32)",
-    )
+    add_param_argument(p, "inference_precision=fp32")
     p.add_argument("--plot", type=pathlib.Path, default=ROOT / "docs" / "img" / "services_load.png")
     args = p.parse_args(argv)
     if args.runs < 1:
