@@ -9,8 +9,8 @@ Room ``SEED``: 30 of its 50 query frames have >= 3 mapping frames within 1 m and
 query frames 1.2 s apart leave room for a ring of anchors around them (the ring test). The
 fusion comparison also runs in ``MORE_SEEDS``, added on 2026-12-15 because 30 queries of one
 room gave opposite verdicts for two models whose verdicts over 213 queries in 16 other rooms
-agreed (docs/lab/notebook.md, item 10); they are the first four seeds from 7000 with
->= 20 such queries, picked by that rule before any model ran on them.
+agreed; they are the first four seeds from 7000 with >= 20 such queries, picked by that rule
+before any model ran on them.
 """
 
 from __future__ import annotations
@@ -247,7 +247,7 @@ def _surrounding_anchors(room: Room, i: int) -> tuple[np.ndarray, list] | None:
     "position error with ray intersection 0.338 m vs composition 0.127 m over 8 surrounded "
     "queries (rays better in 1/8; without the shrink 0.346 vs 0.125 m; the previous model "
     "a4f0646e4bef: 0.353 vs 0.133 m); rays need the predicted translation "
-    "directions, which are far off (docs/lab/notebook.md, item 10)",
+    "directions, which are far off (a median 65° on unseen pairs, docs/results.md)",
 )
 def test_ray_intersection_beats_composition_when_anchors_surround_the_query(room, shipped):
     """Both position methods fuse the same four predictions (the robust rotation is shared);
