@@ -39,6 +39,7 @@ from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEve
 from rclpy.exceptions import InvalidHandle
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
+from rclpy.service import Service
 from rclpy.signals import SignalHandlerOptions
 from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, Localize, RemoveAnchor, SaveAnchors
@@ -79,6 +80,7 @@ from relformer_ros.ros.parameters import (
     check_value,
     declare_parameters,
 )
+from relformer_ros.ros.service_calls import ServiceCalls
 from relformer_ros.ros.stamped_history import StampedHistory
 from relformer_ros.ros.tf_listener import TfListener
 from relformer_ros.ros.worker import Mailbox, Worker
@@ -96,6 +98,9 @@ took d seconds the next one waits max(MARKERS_PERIOD_S, d / MARKERS_DUTY), at mo
 MARKERS_MAX_PERIOD_S (the publishes at start, load and clear do not count)."""
 EXECUTOR_THREADS = 4
 SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+# how long a deactivation waits for the service calls running to respond (launch escalates
+# SIGINT to SIGTERM after 5 s and to SIGKILL after 5 s more; the shutdown save follows)
+SERVICE_DRAIN_S = 5.0
 """Each stops the node cleanly (save_on_shutdown included): SIGHUP is what a closed terminal
 or an ssh session's end sends."""
 LOG_REPEAT_S = 5.0
@@ -185,6 +190,7 @@ class LocalizerNode(LifecycleNode):
         self._outputs: list[Any] = []  # publishers: configure -> cleanup
         self._live: list[Any] = []  # subscriptions, services, timers: activate -> deactivate
         self._worker: Worker[Frame] | None = None
+        self._calls = ServiceCalls()  # running service calls, drained on deactivate
         self._frame_lock = threading.Lock()
         self._repeats: dict[str, tuple[float, int]] = {}
         self._repeats_lock = threading.Lock()
@@ -260,6 +266,7 @@ class LocalizerNode(LifecycleNode):
         self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
         self._subscribe_inputs(s)
         self._setup_tf(s)
+        self._calls.open()
         for srv_type, name, handler in (
             (AddAnchor, "add_anchor", self._srv_add_anchor),
             (RemoveAnchor, "remove_anchor", self._srv_remove_anchor),
@@ -320,15 +327,30 @@ class LocalizerNode(LifecycleNode):
             self._depth_topic = self.resolve_topic_name(s.depth_topic)
 
     def _deactivate(self) -> None:
-        """Inputs, services and timers gone, the localize thread stopped: nothing published."""
+        """The running service calls answered, then inputs, services and timers gone and the
+        localize thread stopped: nothing more is published or changed."""
+        running = self._calls.close(SERVICE_DRAIN_S)
+        if running:
+            self._log.warning(
+                f"deactivating with {', '.join(running)} still running after "
+                f"{SERVICE_DRAIN_S:.0f} s: a change it makes after now may miss the shutdown save"
+            )
+        # the services go last: a call that just returned may still be sending its response
+        services = [e for e in self._live if isinstance(e, Service)]
         for entity in reversed(self._live):
-            destroy_entity(self, entity)
-        self._live.clear()
+            if not isinstance(entity, Service):
+                destroy_entity(self, entity)
         self._collections.close()
         self._map_odom = self._base_pose = None
         if self._worker is not None and not self._worker.stop(timeout=10.0):
-            self._log.warning("the localize thread did not stop within 10 s")
+            self._log.warning(
+                "the localize thread did not stop within 10 s: a keyframe it adds after now "
+                "may miss the shutdown save"
+            )
         self._worker = None
+        for service in services:
+            destroy_entity(self, service)
+        self._live.clear()
 
     def _release(self) -> None:
         for publisher in self._outputs:
@@ -842,18 +864,28 @@ class LocalizerNode(LifecycleNode):
 
         @functools.wraps(handler)
         def call(request: Any, response: Any) -> Any:
-            try:
-                handler(request, response)
-            except Exception as e:  # a bug must not take the executor thread down
-                self._log.error(f"{name}: internal error: {e!r}")
-                response.success, response.message = False, f"internal error: {e!r}"
-            if hasattr(response, "num_anchors"):
-                response.num_anchors = len(self.localizer.buffer)
+            with self._calls.run(name) as accepted:
+                if accepted:
+                    self._run_handler(name, handler, request, response)
+                else:  # a deactivation began: its save must not miss this call's change
+                    response.success = False
+                    response.message = "the node is deactivating or shutting down"
+                if hasattr(response, "num_anchors") and self.localizer is not None:
+                    response.num_anchors = len(self.localizer.buffer)
             if not response.success:
                 self._log.warning(f"{name} refused: {response.message}")
             return response
 
         return call
+
+    def _run_handler(
+        self, name: str, handler: Callable[[Any, Any], Any], request: Any, response: Any
+    ) -> None:
+        try:
+            handler(request, response)
+        except Exception as e:  # a bug must not take the executor thread down
+            self._log.error(f"{name}: internal error: {e!r}")
+            response.success, response.message = False, f"internal error: {e!r}"
 
     def _request_frame(self, image: Image) -> tuple[Frame, str]:
         """The frame add_anchor encodes and where it is from: the request's image, or the latest

@@ -2,8 +2,9 @@
 files inside anchor_directory (every escape refused, nothing outside touched); a crafted anchor
 file changes nothing; stale temp files of killed saves are removed at start and before a save;
 save_on_shutdown checks that anchor_file is writable at start (exit 2) and when set at run time
-(refused), a failed shutdown save exits 1, and SIGHUP saves like SIGTERM. A bad anchor_file at
-start is one error line, exit 2.
+(refused), a failed shutdown save exits 1, SIGHUP saves like SIGTERM, and a service call running
+at the signal is answered and its change saved. A bad anchor_file at start is one error line,
+exit 2.
 
 One node serves most of the module; the start-up cases start their own.
 """
@@ -16,16 +17,19 @@ import signal
 import stat
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
 from localizer_harness import Client, NodeProcess, module_ros_env
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from relformer_interfaces.srv import LoadAnchors, RemoveAnchor, SaveAnchors
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
 
 from relformer_ros.localizer import persistence
 from relformer_ros.localizer.persistence import read_anchor_file
+from relformer_ros.ros import conversions
 
 RNG = np.random.default_rng(11)
 IMAGES = [RNG.integers(0, 256, (60, 80, 3), dtype=np.uint8) for _ in range(3)]
@@ -343,3 +347,40 @@ def test_save_on_shutdown_checks_at_run_time_and_a_failed_shutdown_save_exits_1(
         node.stop()
     assert "could not save the anchors on shutdown" in node.log()
     assert path.read_bytes() == b"someone else's file, written after the change"
+
+
+def test_an_add_anchor_running_at_sigterm_is_answered_and_in_the_shutdown_save(env_dir, dirs):
+    """With depth_topic set, an add_anchor without depth waits up to 0.2 s for the depth image
+    of its stamp (none comes here), so the call is still running when SIGTERM arrives 0.1 s
+    after it was sent: the deactivation lets it finish and respond before the services go and
+    the shutdown save takes its snapshot."""
+    env, tmp = env_dir
+    store, _ = dirs
+    path = store / "in-flight.pt"
+    node = NodeProcess(
+        _params(store, anchor_file=str(path), depth_topic="depth"), env, tmp / "in-flight.log"
+    )
+    client = Client("files_in_flight_client")
+    try:
+        client.wait_for_services(node)
+        assert client.add_anchor(IMAGES[0], _pose(0.0), "map").success
+        req = AddAnchor.Request(
+            image=conversions.rgb_to_image(IMAGES[1], 0, "camera_optical_frame"),
+            pose=conversions.matrix_to_pose_stamped(_pose(1.0), "map", 0),
+        )
+        answered = threading.Event()
+        future = client.clients["add_anchor"].call_async(req)
+        future.add_done_callback(lambda _: answered.set())
+        time.sleep(0.1)
+        node.proc.send_signal(signal.SIGTERM)
+        answered.wait(15.0)
+        assert node.wait(timeout=30) == 0, node.log()
+    finally:
+        client.close()
+        node.stop()
+    assert answered.is_set(), f"the add_anchor running at SIGTERM was never answered:\n{node.log()}"
+    res = future.result()
+    assert res.success, res.message
+    saved = [a["id"] for a in read_anchor_file(path)["anchors"]]
+    assert res.anchor_id in saved and len(saved) == 2, (saved, node.log())
+    assert "saved 2 anchors to" in node.log()
