@@ -6,12 +6,16 @@ file keeps its permission bits (a new one is created 0600, like ``mkstemp``).
 
 The temp file of ``path`` is named ``.<name>.<pid>.<8 random characters>.tmp`` (before pid
 naming: ``.<name>.<8 random characters>.tmp``); a process killed mid-write leaves it behind, and
-``remove_stale_temp_files`` removes those whose writer is no longer running.
+``remove_stale_temp_files`` removes those whose writer is no longer running. The writer holds an
+exclusive ``flock`` on its temp file until the rename, and the cleaners never remove a locked
+one: a write of this process, or of a process whose pid this one cannot see (another PID
+namespace sharing the folder), is never taken for a stale one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import pathlib
 import re
@@ -42,16 +46,30 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = _make_temp(path)
     try:
-        _keep_mode(fd, path)
-        with os.fdopen(fd, mode) as f:
+        f = os.fdopen(fd, mode)
+    except BaseException:
+        os.close(fd)
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+    with f:  # open, and so locked, until after the rename
+        try:
+            _lock(f.fileno())
+            _keep_mode(f.fileno(), path)
             yield f
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+            os.replace(tmp, path)
+        except BaseException:
+            pathlib.Path(tmp).unlink(missing_ok=True)
+            raise
     fsync_dir(path.parent)
+
+
+def _lock(fd: int) -> None:
+    """Hold the writer's lock on the new temp file ``fd`` (nothing else holds it yet); where the
+    file system has no ``flock``, the write goes on without it (the pid in the name remains)."""
+    with contextlib.suppress(OSError):
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
 def _keep_mode(fd: int, path: pathlib.Path) -> None:
@@ -106,8 +124,8 @@ def remove_stale_temp_files(path: str | os.PathLike) -> list[pathlib.Path]:
     """Remove the temp files of ``path`` that a killed writer left beside it; the removed paths.
 
     Only regular files whose name is this module's temp name for ``path`` are touched, and of
-    those only ones whose writer (the pid in the name) is not running or is this process (the
-    caller then has no write of ``path`` under way); unreadable folders are skipped.
+    those only ones whose writer (the pid in the name) is not running or is this process, and
+    that no write holds locked (a write under way); unreadable folders are skipped.
     """
     path = pathlib.Path(path)
     return _remove_stale(path.parent, _temp_pattern(path.name))
@@ -132,14 +150,27 @@ def _remove_stale(folder: pathlib.Path, pattern: re.Pattern[str]) -> list[pathli
         found = pattern.fullmatch(entry.name)
         if found is None or (found.group(1) and _pid_running(int(found.group(1)))):
             continue
-        try:
-            if not entry.is_file(follow_symlinks=False):
-                continue
-            os.unlink(entry.path)
-        except OSError:
-            continue
-        removed.append(pathlib.Path(entry.path))
+        if _remove_unlocked(entry):
+            removed.append(pathlib.Path(entry.path))
     return removed
+
+
+def _remove_unlocked(entry: os.DirEntry[str]) -> bool:
+    """Remove the regular file ``entry`` unless a write holds its lock; whether it was removed."""
+    try:
+        if not entry.is_file(follow_symlinks=False):
+            return False
+        fd = os.open(entry.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.unlink(entry.path)  # under the lock: no writer can take it meanwhile
+    except OSError:  # locked by a write under way (or gone already)
+        return False
+    finally:
+        os.close(fd)
+    return True
 
 
 def fsync_dir(folder: str | os.PathLike) -> None:

@@ -1,5 +1,6 @@
 """Atomic writes: a replaced file keeps its mode; the temp files a killed writer left are removed
-(only this module's, next to the target, and only when their writer is gone)."""
+(only this module's, next to the target, and only when their writer is gone: never one a write
+under way holds locked, this process's or another's); a failed write leaves no file or fd."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import sys
 import pytest
 
 from relformer_ros.atomic import (
+    atomic_open,
     atomic_write_text,
     check_writable,
     remove_stale_temp_files,
@@ -131,3 +133,62 @@ def test_a_folder_sweep_removes_dead_writers_temp_files_of_every_target(tmp_path
     finally:
         live.kill()
         live.wait(timeout=10)
+
+
+def test_a_write_under_way_in_this_process_survives_a_sweep(tmp_path):
+    """A managed node's configure sweeps its store while one of its own saves may be writing."""
+    target = tmp_path / "anchors.pt"
+    with atomic_open(target) as f:
+        f.write(b"partial")
+        (temp,) = [p for p in tmp_path.iterdir()]
+        assert str(os.getpid()) in temp.name
+        assert remove_stale_temp_files_in(tmp_path) == []
+        assert remove_stale_temp_files(target) == []
+        f.write(b" and the rest")
+    assert target.read_bytes() == b"partial and the rest"
+    assert sorted(tmp_path.iterdir()) == [target]
+
+
+# a writer whose pid this process cannot see (another PID namespace sharing the folder): a child
+# that locks a temp file named after a dead pid, as atomic_open does, and holds it
+_LOCKED = """
+import fcntl, sys, time
+f = open(sys.argv[1], "wb")
+fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+print("locked", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_locked_temp_file_of_an_unknown_pid_is_kept(tmp_path):
+    temp = tmp_path / f".anchors.pt.{_dead_pid()}.abcd1234.tmp"
+    child = subprocess.Popen([sys.executable, "-c", _LOCKED, str(temp)], stdout=subprocess.PIPE)
+    try:
+        assert child.stdout.readline() == b"locked\n"
+        assert remove_stale_temp_files_in(tmp_path) == []
+        assert temp.exists()
+    finally:
+        child.kill()
+        child.wait(timeout=10)
+    assert remove_stale_temp_files_in(tmp_path) == [temp]  # its writer gone: stale
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_a_write_that_cannot_keep_the_mode_fails_without_leaking(tmp_path, monkeypatch):
+    """Some mounts (CIFS, FAT) refuse fchmod: the write fails, leaving no temp file or fd."""
+    target = tmp_path / "shared.txt"
+    target.write_text("old")
+
+    def refuse(fd, mode):
+        raise PermissionError("fchmod not permitted on this mount")
+
+    monkeypatch.setattr(os, "fchmod", refuse)
+    before = _open_fds()
+    for _ in range(3):
+        with pytest.raises(PermissionError):
+            atomic_write_text(target, "new")
+    assert _open_fds() == before
+    assert sorted(tmp_path.iterdir()) == [target] and target.read_text() == "old"
