@@ -274,35 +274,36 @@ class Player:
             bag_ns, wall = self._clock
         return bag_ns + round((time.monotonic() - wall) * 1e9 * self.options.rate)
 
-    def _publish_clock(self, playing: threading.Event) -> None:
-        """Publish ``/clock`` at ``clock_hz`` until ``playing`` is cleared (its own thread)."""
+    def _publish_clock(self, done: threading.Event) -> None:
+        """Publish ``/clock`` at ``clock_hz`` until ``done`` is set (its own thread; it wakes at
+        once then, whatever the period)."""
         from rosgraph_msgs.msg import Clock
 
         publisher = self.node.create_publisher(Clock, "/clock", qos.CLOCK_QOS)
         period = 1.0 / self.options.clock_hz
         try:
-            while playing.is_set():
+            while not done.is_set():
                 with self._clock_lock:
                     started = self._clock[0] != 0
                 if started:  # a pass has begun: the bag time is known
                     publisher.publish(Clock(clock=ns_to_time(self.bag_now_ns())))
-                if self._stop.wait(period):
-                    break
+                done.wait(period)
         finally:
             self.node.destroy_publisher(publisher)
 
     def run(self) -> PlayReport:
         """Replay (blocking) until the end of the bag, or forever with ``loop``, or ``stop()``."""
-        playing = threading.Event()
-        playing.set()
+        done = threading.Event()  # playback over: the /clock thread ends
         clock = None
         if self.options.clock_hz > 0:
-            clock = threading.Thread(target=self._publish_clock, args=(playing,), daemon=True)
+            clock = threading.Thread(
+                target=self._publish_clock, args=(done,), name="player-clock", daemon=True
+            )
             clock.start()
         try:
             return self._run()
         finally:
-            playing.clear()
+            done.set()
             if clock is not None:
                 clock.join(timeout=2.0)
 

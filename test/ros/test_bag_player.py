@@ -4,6 +4,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -18,6 +19,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.ros import conversions, qos
+from relformer_ros.ros.bag_player import PlayOptions, play_bag
 
 N = 15
 PERIOD_S = 1 / 30
@@ -270,3 +272,16 @@ def test_play_carries_1280x720_frames_to_a_best_effort_subscriber(ros_env, tmp_p
     assert code == 0, out
     print(f"{len(sizes)} of {frames} 1280x720 frames arrived")
     assert len(sizes) >= 0.95 * frames and min(sizes) > 1280 * 720 * 3, out
+
+
+def test_the_clock_thread_ends_with_the_playback_at_any_clock_rate(bag, ros_env):
+    """At 0.2 Hz the /clock thread sleeps 5 s between messages; it still ends when the bag does
+    (rather than outliving the node it publishes from)."""
+    path, _, _ = bag
+    report = play_bag(
+        path, PlayOptions(clock_hz=0.2, wait_for_subscribers_s=0.0), handle_signals=False
+    )
+    assert sum(report.counts.values()) > 0
+    clock_threads = ("player-clock", "(_publish_clock)")  # its name, or the default one
+    alive = [t.name for t in threading.enumerate() if t.name.endswith(clock_threads)]
+    assert alive == []
