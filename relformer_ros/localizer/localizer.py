@@ -252,6 +252,9 @@ class Localizer:
         # a change made with wait=False is matched and its map points recomputed here, at a
         # lower CPU priority than the frames too (the next change waits for them)
         self._mapper = background_executor("relformer-map")
+        # what a failed recompute left undone (its map, the points), for the next change to do
+        self._owed: tuple[AnchorMap, Pending] | None = None
+        self.map_failures = 0  # recomputes that raised (the node's /diagnostics)
 
     @property
     def cfg(self) -> LocalizerConfig:
@@ -381,21 +384,42 @@ class Localizer:
         the map thread."""
 
         def run() -> None:
+            todo = pending
             try:
-                todo = pending
+                todo = merge_pending(self._take_owed(anchor_map), todo)
                 if link is not None:
                     new, views = link
                     matched = [(v, anchor_map.verified_matches(v, new)) for v in views]
                     with self._lock:
                         todo = merge_pending(todo, anchor_map.link(new.id, matched)[1])
                 anchor_map.recompute(todo)
+            except BaseException:
+                self._owe(anchor_map, todo)
+                raise
             finally:
                 self._map_writer.release()
 
         if wait:
             run()
             return
-        self._mapper.submit(run).add_done_callback(_log_failure)
+        try:
+            future = self._mapper.submit(run)
+        except RuntimeError:  # the map thread is shut down (closing): finish the change here
+            run()
+            return
+        future.add_done_callback(_log_failure)
+
+    def _take_owed(self, anchor_map: AnchorMap) -> Pending:
+        """The points a failed recompute of ``anchor_map`` left undone (then none are owed)."""
+        with self._lock:
+            owed, self._owed = self._owed, None
+        return owed[1] if owed is not None and owed[0] is anchor_map else {}
+
+    def _owe(self, anchor_map: AnchorMap, todo: Pending) -> None:
+        """Keep ``todo`` for the next change of ``anchor_map`` to recompute (this one raised)."""
+        with self._lock:
+            self.map_failures += 1
+            self._owed = (anchor_map, todo)
 
     def wait_for_map(self, timeout_s: float = 60.0) -> bool:
         """Wait until no change is recomputing map points; False if ``timeout_s`` passed."""

@@ -280,6 +280,7 @@ def diagnostic_status(
     input_qos: str = "",
     qos_problem: str = "",
     gc: str = "",
+    map_failures: int = 0,
     lost_timeout_s: float = LOST_TIMEOUT_S,
     lost_error_s: float = LOST_ERROR_S,
 ) -> DiagnosticStatus:
@@ -299,7 +300,8 @@ def diagnostic_status(
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
     arrives) a publisher whose QoS the inputs cannot match; ``gc`` Python's garbage collector in
     the node's process (objects frozen, full collections and the longest recent one: every
-    thread waits while one runs, ``relformer_ros/ros/heap.py``).
+    thread waits while one runs, ``relformer_ros/ros/heap.py``); ``map_recompute_failures`` the
+    anchor-map recomputes that raised (logged as errors; the next change redoes their points).
 
     ``frames_missing_estimate`` counts the frames missing between received stamps (the stream's
     period learnt from them); when ``WARN_SHARE`` of the recent ones are missing the level is
@@ -317,6 +319,7 @@ def diagnostic_status(
         "input_qos": input_qos,
         "qos_problem": qos_problem,
         "gc": gc,
+        "map_recompute_failures": str(map_failures),
     }
     values = _values(snap, node, intrinsics, depth)
     return DiagnosticStatus(

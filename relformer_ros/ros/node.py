@@ -853,6 +853,7 @@ class LocalizerNode(LifecycleNode):
             input_qos=self.settings.image_reliability,
             qos_problem=qos_problem,
             gc=self._collections.describe(),
+            map_failures=self.localizer.map_failures,
         )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -178,6 +178,37 @@ def test_without_wait_an_add_is_matched_to_its_neighbours_on_the_map_thread(room
     _assert_same_map(loc, ref)
 
 
+def test_a_failed_recompute_is_counted_and_redone_by_the_next_change(room):
+    """The map thread's recompute after an add raises (injected once, as an out-of-memory
+    would): the failure is counted, the change lock released, and the next change recomputes
+    the points the failed one left undone, so the map ends as without the failure."""
+    loc, ref = shipped(), shipped()
+    ids = _add(loc, room, (20, 25, 30))
+    _add(ref, room, (20, 25, 30))
+    recompute = loc.anchor_map.recompute
+    failures = [MemoryError("injected")]
+
+    def fails_once(pending):
+        if failures:
+            raise failures.pop()
+        recompute(pending)
+
+    loc.anchor_map.recompute = fails_once
+    rgb, pose = room.frame(0, 35)[0], room.sequences[0][35]
+    with time_limit(ADD_S):
+        added, _ = loc.add_anchor(rgb, pose, intrinsics=room.camera, wait=False)
+    assert loc.wait_for_map(ADD_S)  # released although the recompute raised
+    assert loc.map_failures == 1
+    assert loc.anchor_map.num_points(added.id) == 0  # its points were never triangulated
+    _add(ref, room, (35,))
+    assert ref.anchor_map.num_points(ref.buffer.ids[-1]) > 0
+    with time_limit(ADD_S):
+        loc.remove_anchor(ids[0], wait=False)
+    assert loc.wait_for_map(ADD_S) and loc.map_failures == 1
+    ref.remove_anchor(ref.buffer.ids[0])
+    _assert_same_map(loc, ref)
+
+
 def _as_version_1(path, out):
     """Rewrite an anchor file of today's version as a version-1 file (``torch.save``, with a
     checksum field): no map, no local features or depth points per anchor."""
