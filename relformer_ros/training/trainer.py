@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import logging
 import os
@@ -272,16 +273,17 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     # a fresh run in a used folder must not report the previous run's best.pt as its own
     best_written = resume and paths.best.is_file()
     step_fn = _Step(state, pair_module, cfg, device)
-    with _TrainLog(paths.out / "train_log.csv", resume, enabled=is_main) as log:
+    resumed_at = state.step if resume else None
+    with _TrainLog(paths.out / "train_log.csv", resumed_at, enabled=is_main) as log:
         for epoch in range(state.epoch, cfg.epochs):
             bar = progress and is_main
             record, stop = train_one_epoch(step_fn, data, epoch, (rank, world), log, bar)
             state.epoch = epoch + 1
             if is_main:
+                log.flush()  # the epoch's rows are out before the state that counts them
                 last = state.epoch == cfg.epochs or stop
                 end_epoch(state, record, cfg, val, device, paths, best_written, last)
                 best_written = True  # end_epoch writes best.pt if no epoch of this run has
-                log.flush()
             if stop:
                 break
     return TrainResult(
@@ -487,18 +489,36 @@ def end_epoch(
 
 
 class _TrainLog:
-    """``train_log.csv``: one row per logged step (appended to on resume; off on ranks > 0)."""
+    """``train_log.csv``: one row per logged step (off on ranks > 0). A resume from the state
+    of step ``resumed_at`` keeps the rows up to it (a run killed later wrote rows the resume
+    logs again, the last perhaps torn) and appends."""
 
     HEADER = ("step", "epoch", "lr", "loss", "loss_t", "loss_rot", "s_x", "s_q")
 
-    def __init__(self, path: pathlib.Path, resume: bool, enabled: bool) -> None:
+    def __init__(self, path: pathlib.Path, resumed_at: int | None, enabled: bool) -> None:
         self._file = None
         if enabled:
-            new = not (resume and path.is_file())
+            new = resumed_at is None or not path.is_file()
+            if not new:
+                self._keep_rows_up_to(path, resumed_at)
             self._file = path.open("w" if new else "a", newline="")
             self._writer = csv.writer(self._file)
             if new:
                 self._writer.writerow(self.HEADER)
+
+    @classmethod
+    def _keep_rows_up_to(cls, path: pathlib.Path, step: int) -> None:
+        """Rewrite ``path`` (atomically) with its header and its complete rows of steps up to
+        ``step``."""
+        rows = list(csv.reader(path.read_text(errors="replace").splitlines()))
+        kept = [
+            r
+            for r in rows[1:]
+            if len(r) == len(cls.HEADER) and r[0].isdigit() and int(r[0]) <= step
+        ]
+        out = io.StringIO()
+        csv.writer(out).writerows([cls.HEADER, *kept])
+        atomic_write_text(path, out.getvalue())
 
     def __enter__(self) -> _TrainLog:
         return self

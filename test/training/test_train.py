@@ -11,6 +11,7 @@ import torch
 
 from relformer_ros.config import ConfigError
 from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint
+from relformer_ros.training import trainer
 from relformer_ros.training.config import load_train_config, train_config_from_dict
 from relformer_ros.training.trainer import train, warmup_factor
 
@@ -98,6 +99,28 @@ def test_a_crash_between_last_pt_and_its_state_still_resumes_exactly(tiny_scenes
     assert [h["epoch"] for h in resumed.history] == [1, 2, 3]
     fingerprint = load_checkpoint(resumed.last_checkpoint)[2]["fingerprint"]
     assert fingerprint == load_checkpoint(full.last_checkpoint)[2]["fingerprint"]
+
+
+def test_a_resume_after_a_kill_logs_each_step_once(tiny_scenes_root, tmp_path, monkeypatch):
+    """A run killed after logging steps its state does not hold (here: the state of epoch 1
+    put back after epoch 2, and a torn last row): the resumed log equals the uninterrupted
+    run's, each step once (every step logged: these runs have 2 steps an epoch)."""
+    monkeypatch.setattr(trainer, "LOG_EVERY", 1)
+    full = tmp_path / "full"
+    train(_cfg(tiny_scenes_root, full, epochs=3), progress=False)
+    out = tmp_path / "killed"
+    train(_cfg(tiny_scenes_root, out, epochs=1), progress=False)
+    state_epoch_1 = (out / "last.state.pt").read_bytes()
+    train(_cfg(tiny_scenes_root, out, epochs=2), resume=True, progress=False)
+    (out / "last.state.pt").write_bytes(state_epoch_1)
+    with (out / "train_log.csv").open("a") as f:
+        f.write("5,2,0.00")  # a row cut by the kill
+    train(_cfg(tiny_scenes_root, out, epochs=3), resume=True, progress=False)
+    rows = list(csv.reader((out / "train_log.csv").open()))
+    expected = list(csv.reader((full / "train_log.csv").open()))
+    assert [r[0] for r in expected] == ["step", "1", "2", "3", "4", "5", "6"]
+    assert [r[0] for r in rows] == [r[0] for r in expected]  # each step once, in order
+    assert rows == expected
 
 
 def test_a_fresh_run_in_a_used_folder_does_not_keep_the_old_best(tiny_scenes_root, tmp_path):
