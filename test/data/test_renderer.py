@@ -4,6 +4,7 @@ the 7-Scenes-format output read back by the reader."""
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -299,6 +300,30 @@ def test_an_interrupted_render_over_a_scene_never_reads_as_complete(tmp_path):
     assert sorted(p.name for p in (out / "seq-01").iterdir()) == [
         f"frame-{i:06d}.{kind}" for i in range(3) for kind in ("color.png", "pose.txt")
     ]
+
+
+def test_every_frame_is_fsynced_before_the_split_files_mark_the_scene(tmp_path, monkeypatch):
+    """Against a power loss: the split files (the completion marker, written atomically) come
+    after an fsync of every frame file and folder; fsync is the real one, watched."""
+    synced: list[str] = []
+    real_fsync = os.fsync
+
+    def watched(fd):
+        real_fsync(fd)
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+
+    monkeypatch.setattr(os, "fsync", watched)
+    cfg = RenderConfig(
+        width=32, height=24, num_sequences=2, frames_per_sequence=3, test_sequences=1,
+        scene=SceneConfig(texture_size=32),
+    )  # fmt: skip
+    out = render_scene(cfg, tmp_path / "synth-004", 4).resolve()
+    marker = min(i for i, p in enumerate(synced) if "Split.txt" in p)  # the first split file
+    before = set(synced[:marker])
+    frames = [str(p) for p in sorted(out.glob("seq-*/frame-*"))]
+    assert len(frames) == 2 * 3 * 3  # colour, depth and pose of each frame
+    assert [f for f in frames if f not in before] == []
+    assert {str(out / "seq-01"), str(out / "seq-02"), str(out)} <= before
 
 
 def test_cli_renders_with_overrides(tmp_path):

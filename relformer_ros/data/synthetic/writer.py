@@ -2,19 +2,22 @@
 
 The split files are what makes a folder a scene for the reader, so they are the completion
 marker: the writer removes old ones when it opens a folder, and writes the new ones (atomically)
-only after every queued image is on disk. A render interrupted at any point, even over an older
-scene in the same folder, leaves a folder the reader refuses, never a mix of two renders.
+only after every queued image is written and every frame file and folder fsynced. A render
+interrupted at any point (a killed process or a power loss), even over an older scene in the
+same folder, leaves a folder the reader refuses, never a mix of two renders or a marked scene
+with missing frames.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import os
 import pathlib
 from collections.abc import Iterable
 
 import numpy as np
 
-from relformer_ros.atomic import atomic_write_text
+from relformer_ros.atomic import atomic_write_text, fsync_dir
 from relformer_ros.data import image_io
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.seven_scenes import (
@@ -101,8 +104,24 @@ class SevenScenesWriter:
         Written once every queued image is on disk (the split files mark the scene complete).
         """
         self._wait()
+        self._sync_frames()
         write_split_file(self.scene_dir / SPLIT_FILES["train"], train)
         write_split_file(self.scene_dir / SPLIT_FILES["test"], test)
+
+    def _sync_frames(self) -> None:
+        """fsync every file of the sequences written and their folders, so that the split files
+        never reach the disk before a frame they count."""
+        for sequence in sorted(self._sequences):
+            seq_dir = self.scene_dir / self.sequence_dir_name(sequence)
+            for entry in os.scandir(seq_dir):
+                if entry.is_file(follow_symlinks=False):
+                    fd = os.open(entry.path, os.O_RDONLY)
+                    try:
+                        os.fsync(fd)
+                    finally:
+                        os.close(fd)
+            fsync_dir(seq_dir)
+        fsync_dir(self.scene_dir)
 
     def close(self) -> None:
         """Wait for all queued images; re-raises the first write error."""
