@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -37,6 +38,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.service import Service
@@ -98,6 +100,7 @@ took d seconds the next one waits max(MARKERS_PERIOD_S, d / MARKERS_DUTY), at mo
 MARKERS_MAX_PERIOD_S (the publishes at start, load and clear do not count)."""
 EXECUTOR_THREADS = 4
 SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+RCLError = _rclpy.RCLError  # what rcl's failures raise (rclpy has no public name for it)
 # how long a deactivation waits for the service calls running to respond (launch escalates
 # SIGINT to SIGTERM after 5 s and to SIGKILL after 5 s more; the shutdown save follows)
 SERVICE_DRAIN_S = 5.0
@@ -181,6 +184,7 @@ class LocalizerNode(LifecycleNode):
     def _declare(self) -> None:
         """Parameters and what lives as long as the node (locks, callback groups)."""
         self._log = self.get_logger()
+        self._answer_invalid_transitions()
         self._settings: NodeSettings | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._settings = declare_parameters(self)
@@ -230,6 +234,27 @@ class LocalizerNode(LifecycleNode):
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._saved = self.close()
         return TransitionCallbackReturn.SUCCESS
+
+    def _answer_invalid_transitions(self) -> None:
+        """rclpy's ``change_state`` service raises on a transition id the current state does
+        not have (configure twice, two managers at once): the caller got no answer and the
+        exception ended the process. Such a request is answered ``success=False``."""
+        service = self._service_change_state
+        change_state = service.callback
+
+        def guarded(request: Any, response: Any) -> Any:
+            try:
+                return change_state(request, response)
+            except RCLError as e:
+                t = request.transition
+                self._log.warning(
+                    f"change_state refused: transition {t.id} '{t.label}' is not valid in "
+                    f"state {self.lifecycle_state} ({e})"
+                )
+                response.success = False
+                return response
+
+        service.callback = guarded
 
     @property
     def lifecycle_state(self) -> str:
@@ -1132,6 +1157,8 @@ def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) ->
                 # subscription while this thread was adding it to the wait set; the next
                 # spin builds the wait set again from the entities that remain
                 continue
+            except Exception as e:  # a callback's bug (surfaced here) must not end the node
+                log.error(f"a callback raised {e!r}; the node goes on:\n{traceback.format_exc()}")
     finally:
         log.info("shutting down")
         saved = node.close() and getattr(node, "_saved", True)

@@ -14,8 +14,10 @@ import numpy as np
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from localizer_harness import Client, NodeProcess, module_ros_env
+from relformer_interfaces.srv import AddAnchor
 
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.ros import conversions
 from relformer_ros.ros.node import NODE_NAME
 
 INTR = Intrinsics(64, 48, 60.0, 60.0, 32.0, 24.0)
@@ -138,3 +140,61 @@ def test_lifecycle_transitions_drive_what_the_node_does(tmp_path):
     log = node.log()
     assert log.count("] [relformer_localizer]: model ") == 3  # loaded at each configure
     assert "Traceback" not in log
+
+
+def test_an_invalid_transition_is_refused_and_the_node_goes_on(tmp_path):
+    """A transition the state does not have (configure twice, deactivate while inactive: a
+    retrying or a second manager) is answered success=False; the node keeps running."""
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess({"threads": 1}, env, tmp_path / "node.log", managed=True)
+        client = Client("lifecycle_invalid_client")
+        try:
+            life = Lifecycle(client)
+            assert life.transition(Transition.TRANSITION_CONFIGURE)
+            assert not life.transition(Transition.TRANSITION_CONFIGURE)
+            assert not life.transition(Transition.TRANSITION_DEACTIVATE)
+            assert life.state() == "inactive" and node.alive()
+            assert life.transition(Transition.TRANSITION_ACTIVATE)
+            client.wait_for_services(node)
+            assert life.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+            assert node.wait(timeout=30.0) == 0
+        finally:
+            client.close()
+            node.stop()
+    log = node.log()
+    assert log.count("change_state refused: transition 1 ") == 1, log
+    assert "is not valid in state inactive" in log
+    assert "Traceback" not in log
+
+
+def test_deactivate_and_cleanup_while_an_add_anchor_runs(tmp_path):
+    """The add (kept running 0.2 s: with depth_topic set it waits for its depth image, which
+    never comes) is answered before the deactivation takes the services away; the cleanup
+    after it finds nothing running; the node stays up, unconfigured."""
+    rgb = np.random.default_rng(1).integers(0, 256, (INTR.height, INTR.width, 3), np.uint8)
+    params = {"threads": 1, "depth_topic": "depth"}
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess(params, env, tmp_path / "node.log", managed=True)
+        client = Client("lifecycle_busy_client")
+        try:
+            life = Lifecycle(client)
+            assert life.transition(Transition.TRANSITION_CONFIGURE)
+            assert life.transition(Transition.TRANSITION_ACTIVATE)
+            client.wait_for_services(node)
+            req = AddAnchor.Request(
+                image=conversions.rgb_to_image(rgb, 0, "camera_optical_frame"),
+                pose=conversions.matrix_to_pose_stamped(np.eye(4), "map", 0),
+            )
+            future = client.clients["add_anchor"].call_async(req)
+            time.sleep(0.1)
+            assert life.transition(Transition.TRANSITION_DEACTIVATE)
+            assert future.done(), "deactivated before answering the running add_anchor"
+            assert future.result().success, future.result().message
+            assert life.transition(Transition.TRANSITION_CLEANUP)
+            assert life.state() == "unconfigured" and node.alive()
+            time.sleep(0.5)
+            assert node.alive()
+        finally:
+            client.close()
+            node.stop()
+    assert "Traceback" not in node.log()
