@@ -674,9 +674,19 @@ class Localizer:
 
     @torch.no_grad()
     def localize(
-        self, image: np.ndarray, intrinsics: Intrinsics | None = None, stamp_ns: int = 0
+        self,
+        image: np.ndarray,
+        intrinsics: Intrinsics | None = None,
+        stamp_ns: int = 0,
+        *,
+        stream: bool = True,
     ) -> Localized | NotLocalized:
         """Localize one frame (ImageError for unusable images).
+
+        ``stream``: the frame is the camera stream's next; its verified geometric pose is the
+        next frames' tracking prior and releases a pose prior (``set_prior``). False: a query
+        on the side (the node's ``localize`` service) that neither uses nor changes that state
+        (a pose prior still restricts its retrieval).
 
         Two threads share a frame: this one runs the network (backbone, retrieval, Relformer's
         relative poses and their fusion) and the pose solvers; the localizer's worker extracts
@@ -691,7 +701,7 @@ class Localizer:
             return NotLocalized("no anchors", stamp_ns)
         cfg, shrink = self._settings
         local = None
-        track = self._tracked(stamp_ns, cfg)
+        track = self._tracked(stamp_ns, cfg) if stream else None
         if track is not None:
             result, query = self._localize_tracked(image, intrinsics, track, stamp_ns, cfg, clock)
             if result is not None:
@@ -704,12 +714,13 @@ class Localizer:
             local = self._submit(cfg, self._local_features, image, intrinsics)
             clock.skip()  # on this thread (parallel_geometry off) it is booked as local_features
         try:
-            return self._localize(x, local, stamp_ns, cfg, shrink, clock)
+            return self._localize(x, local, stamp_ns, (cfg, shrink, stream), clock)
         finally:
             if local is not None:
                 local.cancel()  # a frame that ended early does not hold the next one up
 
-    def _localize(self, x, local, stamp_ns, cfg, shrink, clock) -> Localized | NotLocalized:
+    def _localize(self, x, local, stamp_ns, settings, clock) -> Localized | NotLocalized:
+        cfg, shrink, stream = settings
         geo = cfg.geometry
         feats, desc = self._query_features(x)
         clock.lap("backbone")
@@ -742,6 +753,8 @@ class Localizer:
         if not verified and forward is not None and cfg.symmetric:
             fused, _ = self._relformer(*relformer, True, forward)
         result = self._result(fused, geometric, ids, sims, stamp_ns, clock, cfg)
+        if not stream:
+            return result
         self._track(result, geometric, query, stamp_ns, cfg)
         if isinstance(result, Localized) and result.method in GEOMETRIC_METHODS:
             self._release_prior(result)

@@ -1070,7 +1070,7 @@ class LocalizerNode(LifecycleNode):
             frame, source = self._request_frame(req.image)
             intr = self._request_camera(req.camera_info, frame)
             with self._localize_lock:  # waits for the stream's frame in progress, if any
-                result = self.localizer.localize(frame.rgb, intr, frame.stamp_ns)
+                result = self.localizer.localize(frame.rgb, intr, frame.stamp_ns, stream=False)
         except (ConversionError, ImageError) as e:
             res.message = str(e)
             return

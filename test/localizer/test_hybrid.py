@@ -350,6 +350,29 @@ def test_a_pose_prior_restricts_the_anchors_until_a_geometric_fix_releases_it(ro
         mapped.set_prior(None)
 
 
+def test_a_query_off_the_stream_neither_releases_the_prior_nor_starts_a_track(room, mapped):
+    """``stream=False`` (the node's localize service): the same verified pose, but the prior
+    stays and no tracking prior is kept; the stream's next frame then releases it."""
+    i = QUERY_FRAMES[0]
+    rgb, truth = room.frame(1, i)[0], room.sequences[1][i]
+    prior = PosePrior(truth[:3, 3], np.eye(3) * 0.25, radius_m=3.0, gate_sigmas=3.0)
+    mapped.set_prior(prior)
+    try:
+        before = mapped.prior_state()
+        with time_limit(LOCALIZE_S):
+            side = mapped.localize(rgb, room.camera, 10**9, stream=False)
+        assert isinstance(side, Localized) and side.method == "absolute"
+        assert mapped.prior_state() == before and mapped._fix is None
+        with time_limit(LOCALIZE_S):
+            fixed = mapped.localize(rgb, room.camera, 10**9)
+        np.testing.assert_array_equal(fixed.world_from_cam, side.world_from_cam)
+        assert mapped.prior_state().startswith("released by the absolute fix")
+        assert mapped._fix is not None  # a stamped stream frame starts a track
+    finally:
+        mapped.set_prior(None)
+        mapped._fix = None  # the module's other tests localize untracked
+
+
 def test_a_pose_prior_must_be_finite_and_positive():
     with pytest.raises(ValueError, match="3 finite numbers"):
         PosePrior(np.array([0.0, np.nan, 0.0]), np.eye(3), 1.0, 3.0)
