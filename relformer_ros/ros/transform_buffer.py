@@ -2,8 +2,10 @@
 
 What the node needs of tf2 (whose Python package the PyPI wheels lack): each frame has one
 parent; static edges hold one transform, dynamic edges the last ``cache_s`` seconds of samples,
-interpolated between the two that bracket a stamp (never extrapolated). ``lookup`` chains the
-edges through the frames' common ancestor. No rclpy here: the node converts the messages.
+interpolated between the two that bracket a stamp (never extrapolated). A sample older than an
+edge's window is time jumping back (a bag replayed in a loop, a simulation reset): the edge
+starts over from it, as tf2 clears its buffer on a jump back. ``lookup`` chains the edges
+through the frames' common ancestor. No rclpy here: the node converts the messages.
 """
 
 from __future__ import annotations
@@ -70,6 +72,9 @@ class TransformBuffer:
             self._added.notify_all()
 
     def _insert(self, edge: _Edge, stamp_ns: int, pose: np.ndarray) -> None:
+        if stamp_ns < edge.stamps[-1] - self.cache_ns:  # time jumped back: start over
+            edge.stamps[:], edge.poses[:] = [stamp_ns], [pose]
+            return
         i = bisect.bisect_left(edge.stamps, stamp_ns)
         if i < len(edge.stamps) and edge.stamps[i] == stamp_ns:
             edge.poses[i] = pose

@@ -119,3 +119,22 @@ def test_an_edge_whose_samples_stopped_long_ago_is_not_waited_for():
     with pytest.raises(TransformLookupError, match="after the latest sample"):
         tf.lookup("odom", "base_link", 100 * S, wait_s=5.0)
     assert time.monotonic() - start < 1.0
+
+
+def test_a_jump_back_in_time_starts_the_edge_over():
+    """A bag replayed in a loop: odometry's stamps jump back by the bag's length. Without
+    starting over, every sample of the new pass fell out of the old pass's 10 s window and
+    no lookup of it ever succeeded again (the map -> odom correction froze)."""
+    buf = TransformBuffer(cache_s=10.0)
+    s = 1_000_000_000
+    for k in range(30):  # the first pass, 1000-1029 s
+        buf.set_transform("odom", "base", (1000 + k) * s, _pose(k, [k, 0, 0]), static=False)
+    assert buf.lookup("odom", "base", 1025 * s + s // 2)[0, 3] == pytest.approx(25.5)
+    for k in range(3):  # the second pass, from 100 s
+        buf.set_transform("odom", "base", (100 + k) * s, _pose(k, [k, 0, 0]), static=False)
+    assert buf.lookup("odom", "base", 101 * s + s // 2)[0, 3] == pytest.approx(1.5)
+    with pytest.raises(TransformLookupError, match="after the latest"):
+        buf.lookup("odom", "base", 1025 * s)  # the old pass is gone
+    # a late sample inside the window is still a late sample, not a jump
+    buf.set_transform("odom", "base", 95 * s, _pose(0, [-5, 0, 0]), static=False)
+    assert buf.lookup("odom", "base", 97 * s + s // 2)[0, 3] == pytest.approx(-5 + 5 * 2.5 / 5)
