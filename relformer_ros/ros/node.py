@@ -302,7 +302,13 @@ class LocalizerNode(LifecycleNode):
         ):
             guarded = self._guarded(name, handler)
             self._live.append(
-                self.create_service(srv_type, name, guarded, callback_group=self._service_group)
+                self.create_service(
+                    srv_type,
+                    name,
+                    guarded,
+                    qos_profile=qos.SERVICE_QOS,
+                    callback_group=self._service_group,
+                )
             )
         for period, callback in (
             (DIAGNOSTICS_PERIOD_S, self._publish_diagnostics),

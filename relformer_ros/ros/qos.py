@@ -50,6 +50,13 @@ def sensor_qos(reliability: str) -> QoSProfile:
 # deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
 POSE_QOS = keep_last(10)
 
+# The node's services: reliable, volatile, as ROS 2's services default, but a deeper request
+# queue than its 10 (requests past the queue are dropped by DDS unanswered: operators' scripts
+# and several clients at once send more). The queue holds requests, images included, so it is
+# bounded too.
+SERVICE_QUEUE = 32
+SERVICE_QOS = keep_last(SERVICE_QUEUE)
+
 # Anchor markers: state, not a stream. Transient local hands the latest MarkerArray to an RViz
 # that starts later (a latched topic), depth 1 because only the current set is meaningful.
 LATCHED_QOS = keep_last(1, latched=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import re
 import signal
+import threading
 import time
 import zlib
 
@@ -19,7 +20,7 @@ import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from localizer_harness import Client, NodeProcess, module_ros_env
-from relformer_interfaces.srv import AddAnchor, LoadAnchors, RemoveAnchor, SaveAnchors
+from relformer_interfaces.srv import AddAnchor, LoadAnchors, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
 
@@ -469,3 +470,22 @@ def test_sigint_exits_cleanly(running):
     assert node.alive()
     assert node.stop(signal.SIGINT) == 0, node.log()
     assert "shutting down" in node.log()
+
+
+def test_thirty_localize_calls_at_once_are_all_answered(running, two_anchors):
+    """Operators' scripts and several clients send bursts: ROS 2's default service queue (10)
+    dropped the requests past it unanswered (11 of 30 answered); the node's holds 32."""
+    client = running["client"]
+    req = Localize.Request(
+        image=_valid(), camera_info=conversions.intrinsics_to_camera_info(INTR, 0, CAMERA)
+    )
+    answered = threading.Semaphore(0)
+    futures = [client.clients["localize"].call_async(req) for _ in range(30)]
+    for future in futures:
+        future.add_done_callback(lambda _: answered.release())
+    deadline = time.monotonic() + 60.0
+    for _ in futures:
+        left = max(deadline - time.monotonic(), 0.0)
+        assert answered.acquire(timeout=left), f"{sum(f.done() for f in futures)} of 30 answered"
+    assert all(f.result().message for f in futures)
+    assert running["node"].alive()
