@@ -465,13 +465,6 @@ def test_an_unreadable_anchor_file_at_start_up_stops_the_node(env_dir):
     assert bad.stat().st_size == 100  # left as it was, never saved over
 
 
-def test_sigint_exits_cleanly(running):
-    node = running["node"]
-    assert node.alive()
-    assert node.stop(signal.SIGINT) == 0, node.log()
-    assert "shutting down" in node.log()
-
-
 def test_thirty_localize_calls_at_once_are_all_answered(running, two_anchors):
     """Operators' scripts and several clients send bursts: ROS 2's default service queue (10)
     dropped the requests past it unanswered (11 of 30 answered); the node's holds 32."""
@@ -489,3 +482,10 @@ def test_thirty_localize_calls_at_once_are_all_answered(running, two_anchors):
         assert answered.acquire(timeout=left), f"{sum(f.done() for f in futures)} of 30 answered"
     assert all(f.result().message for f in futures)
     assert running["node"].alive()
+
+
+def test_sigint_exits_cleanly(running):
+    node = running["node"]
+    assert node.alive()
+    assert node.stop(signal.SIGINT) == 0, node.log()
+    assert "shutting down" in node.log()
