@@ -8,6 +8,7 @@ fixed; shutdown ends the process with exit code 0.
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -50,6 +51,20 @@ class Lifecycle:
         return self._call(self.change, req).success
 
 
+@contextlib.contextmanager
+def _managed(tmp_path, params, client_name: str = "localizer_test_client"):
+    """A managed node process on a private domain and a client with its lifecycle services:
+    (node, client, Lifecycle); the node is stopped at the end."""
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess(params, env, tmp_path / "node.log", managed=True)
+        client = Client(client_name)
+        try:
+            yield node, client, Lifecycle(client)
+        finally:
+            client.close()
+            node.stop()
+
+
 def _frames_answered(client: Client, n: int = 5) -> int:
     """Publish ``n`` frames; how many got a localization_info back."""
     rgb = np.random.default_rng(0).integers(0, 256, (INTR.height, INTR.width, 3), np.uint8)
@@ -89,54 +104,47 @@ def test_lifecycle_transitions_drive_what_the_node_does(tmp_path):
         "anchor_directory": str(tmp_path),
         "max_image_age_s": 0.0,
     }
-    with module_ros_env(tmp_path) as env:
-        node = NodeProcess(params, env, tmp_path / "node.log", managed=True)
-        client = Client()
-        try:
-            life = Lifecycle(client)
-            assert life.state() == "unconfigured"
-            assert not _services_up(client) and not client.diagnostics
+    with _managed(tmp_path, params) as (node, client, life):
+        assert life.state() == "unconfigured"
+        assert not _services_up(client) and not client.diagnostics
 
-            # an unusable anchor file: configure fails, the node stays up and unconfigured
-            assert not life.transition(Transition.TRANSITION_CONFIGURE)
-            assert life.state() == "unconfigured" and node.alive()
-            assert "anchor_file cannot be loaded" in node.wait_for_log("anchor_file cannot")
-            bad.unlink()  # the operator moves it away; configuring again works
-            assert life.transition(Transition.TRANSITION_CONFIGURE)
-            assert life.state() == "inactive"
-            time.sleep(QUIET_S)
-            assert not _services_up(client) and not client.diagnostics
-            assert _frames_answered(client) == 0, "an inactive node processed frames"
+        # an unusable anchor file: configure fails, the node stays up and unconfigured
+        assert not life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.state() == "unconfigured" and node.alive()
+        assert "anchor_file cannot be loaded" in node.wait_for_log("anchor_file cannot")
+        bad.unlink()  # the operator moves it away; configuring again works
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.state() == "inactive"
+        time.sleep(QUIET_S)
+        assert not _services_up(client) and not client.diagnostics
+        assert _frames_answered(client) == 0, "an inactive node processed frames"
 
-            assert life.transition(Transition.TRANSITION_ACTIVATE)
-            assert life.state() == "active"
-            client.wait_for_services(node)
-            client.wait_for_diagnostics(lambda d: True, timeout=5.0)
-            _wait_for_image_subscription(client)
-            assert _frames_answered(client) >= 3  # "not localized: no anchors", each answered
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        assert life.state() == "active"
+        client.wait_for_services(node)
+        client.wait_for_diagnostics(lambda d: True, timeout=5.0)
+        _wait_for_image_subscription(client)
+        assert _frames_answered(client) >= 3  # "not localized: no anchors", each answered
 
-            assert life.transition(Transition.TRANSITION_DEACTIVATE)
-            assert life.state() == "inactive"
-            quiet_from = time.monotonic() + 0.5
-            assert _frames_answered(client) == 0, "a deactivated node processed frames"
-            time.sleep(QUIET_S)
-            assert not client.diagnostics_between(quiet_from, time.monotonic())
-            assert not _services_up(client)
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        assert life.state() == "inactive"
+        quiet_from = time.monotonic() + 0.5
+        assert _frames_answered(client) == 0, "a deactivated node processed frames"
+        time.sleep(QUIET_S)
+        assert not client.diagnostics_between(quiet_from, time.monotonic())
+        assert not _services_up(client)
 
-            # activate again, then the way down: deactivate, cleanup, configure, shutdown
-            assert life.transition(Transition.TRANSITION_ACTIVATE)
-            client.wait_for_services(node)
-            _wait_for_image_subscription(client)
-            assert _frames_answered(client) >= 3
-            assert life.transition(Transition.TRANSITION_DEACTIVATE)
-            assert life.transition(Transition.TRANSITION_CLEANUP)
-            assert life.state() == "unconfigured"
-            assert life.transition(Transition.TRANSITION_CONFIGURE)
-            assert life.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
-            assert node.wait(timeout=30.0) == 0
-        finally:
-            client.close()
-            node.stop()
+        # activate again, then the way down: deactivate, cleanup, configure, shutdown
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        client.wait_for_services(node)
+        _wait_for_image_subscription(client)
+        assert _frames_answered(client) >= 3
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        assert life.state() == "unconfigured"
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+        assert node.wait(timeout=30.0) == 0
     log = node.log()
     assert log.count("] [relformer_localizer]: model ") == 3  # loaded at each configure
     assert "Traceback" not in log
@@ -145,22 +153,15 @@ def test_lifecycle_transitions_drive_what_the_node_does(tmp_path):
 def test_an_invalid_transition_is_refused_and_the_node_goes_on(tmp_path):
     """A transition the state does not have (configure twice, deactivate while inactive: a
     retrying or a second manager) is answered success=False; the node keeps running."""
-    with module_ros_env(tmp_path) as env:
-        node = NodeProcess({"threads": 1}, env, tmp_path / "node.log", managed=True)
-        client = Client("lifecycle_invalid_client")
-        try:
-            life = Lifecycle(client)
-            assert life.transition(Transition.TRANSITION_CONFIGURE)
-            assert not life.transition(Transition.TRANSITION_CONFIGURE)
-            assert not life.transition(Transition.TRANSITION_DEACTIVATE)
-            assert life.state() == "inactive" and node.alive()
-            assert life.transition(Transition.TRANSITION_ACTIVATE)
-            client.wait_for_services(node)
-            assert life.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
-            assert node.wait(timeout=30.0) == 0
-        finally:
-            client.close()
-            node.stop()
+    with _managed(tmp_path, {"threads": 1}, "lifecycle_invalid_client") as (node, client, life):
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert not life.transition(Transition.TRANSITION_CONFIGURE)
+        assert not life.transition(Transition.TRANSITION_DEACTIVATE)
+        assert life.state() == "inactive" and node.alive()
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        client.wait_for_services(node)
+        assert life.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+        assert node.wait(timeout=30.0) == 0
     log = node.log()
     assert log.count("change_state refused: transition 1 ") == 1, log
     assert "is not valid in state inactive" in log
@@ -173,28 +174,21 @@ def test_deactivate_and_cleanup_while_an_add_anchor_runs(tmp_path):
     after it finds nothing running; the node stays up, unconfigured."""
     rgb = np.random.default_rng(1).integers(0, 256, (INTR.height, INTR.width, 3), np.uint8)
     params = {"threads": 1, "depth_topic": "depth"}
-    with module_ros_env(tmp_path) as env:
-        node = NodeProcess(params, env, tmp_path / "node.log", managed=True)
-        client = Client("lifecycle_busy_client")
-        try:
-            life = Lifecycle(client)
-            assert life.transition(Transition.TRANSITION_CONFIGURE)
-            assert life.transition(Transition.TRANSITION_ACTIVATE)
-            client.wait_for_services(node)
-            req = AddAnchor.Request(
-                image=conversions.rgb_to_image(rgb, 0, "camera_optical_frame"),
-                pose=conversions.matrix_to_pose_stamped(np.eye(4), "map", 0),
-            )
-            future = client.clients["add_anchor"].call_async(req)
-            time.sleep(0.1)
-            assert life.transition(Transition.TRANSITION_DEACTIVATE)
-            assert future.done(), "deactivated before answering the running add_anchor"
-            assert future.result().success, future.result().message
-            assert life.transition(Transition.TRANSITION_CLEANUP)
-            assert life.state() == "unconfigured" and node.alive()
-            time.sleep(0.5)
-            assert node.alive()
-        finally:
-            client.close()
-            node.stop()
+    with _managed(tmp_path, params, "lifecycle_busy_client") as (node, client, life):
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        client.wait_for_services(node)
+        req = AddAnchor.Request(
+            image=conversions.rgb_to_image(rgb, 0, "camera_optical_frame"),
+            pose=conversions.matrix_to_pose_stamped(np.eye(4), "map", 0),
+        )
+        future = client.clients["add_anchor"].call_async(req)
+        time.sleep(0.1)
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        assert future.done(), "deactivated before answering the running add_anchor"
+        assert future.result().success, future.result().message
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        assert life.state() == "unconfigured" and node.alive()
+        time.sleep(0.5)
+        assert node.alive()
     assert "Traceback" not in node.log()
