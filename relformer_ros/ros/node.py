@@ -195,6 +195,9 @@ class LocalizerNode(LifecycleNode):
         self._live: list[Any] = []  # subscriptions, services, timers: activate -> deactivate
         self._worker: Worker[Frame] | None = None
         self._calls = ServiceCalls()  # running service calls, drained on deactivate
+        self._deactivating = threading.Lock()
+        self._closing = threading.Lock()
+        self._closed: bool | None = None  # close()'s result, once it ran
         self._frame_lock = threading.Lock()
         self._repeats: dict[str, tuple[float, int]] = {}
         self._repeats_lock = threading.Lock()
@@ -232,7 +235,7 @@ class LocalizerNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._saved = self.close()
+        self.close()  # the process's exit code is its result (close() again)
         return TransitionCallbackReturn.SUCCESS
 
     def _answer_invalid_transitions(self) -> None:
@@ -300,16 +303,15 @@ class LocalizerNode(LifecycleNode):
             (LoadAnchors, "load_anchors", self._srv_load_anchors),
             (Localize, "localize", self._srv_localize),
         ):
-            guarded = self._guarded(name, handler)
-            self._live.append(
-                self.create_service(
-                    srv_type,
-                    name,
-                    guarded,
-                    qos_profile=qos.SERVICE_QOS,
-                    callback_group=self._service_group,
-                )
+            service = self.create_service(
+                srv_type,
+                name,
+                self._guarded(name, handler),
+                qos_profile=qos.SERVICE_QOS,
+                callback_group=self._service_group,
             )
+            self._calls.watch(service, name)
+            self._live.append(service)
         for period, callback in (
             (DIAGNOSTICS_PERIOD_S, self._publish_diagnostics),
             (MARKERS_PERIOD_S, self._publish_markers),
@@ -359,7 +361,13 @@ class LocalizerNode(LifecycleNode):
 
     def _deactivate(self) -> None:
         """The running service calls answered, then inputs, services and timers gone and the
-        localize thread stopped: nothing more is published or changed."""
+        localize thread stopped: nothing more is published or changed. One at a time (a signal
+        during a manager's deactivation); nothing to do when inactive."""
+        with self._deactivating:
+            if self._worker is not None or self._live:
+                self._stop_everything()
+
+    def _stop_everything(self) -> None:
         running = self._calls.close(SERVICE_DRAIN_S)
         if running:
             self._log.warning(
@@ -516,10 +524,12 @@ class LocalizerNode(LifecycleNode):
 
     def close(self) -> bool:
         """Deactivate (if active) and, when configured with save_on_shutdown, save the anchors;
-        False when that save failed. Safe to call more than once."""
-        if self._worker is not None or self._live:
-            self._deactivate()
-        return self._save_on_shutdown()
+        False when that save failed. Safe to call more than once (the first call's result)."""
+        with self._closing:
+            if self._closed is None:
+                self._deactivate()
+                self._closed = self._save_on_shutdown()
+            return self._closed
 
     def _save_on_shutdown(self) -> bool:
         """Save to anchor_file when save_on_shutdown is set (and the node is configured); False
@@ -896,7 +906,8 @@ class LocalizerNode(LifecycleNode):
 
         @functools.wraps(handler)
         def call(request: Any, response: Any) -> Any:
-            with self._calls.run(name) as accepted:
+            accepted = self._calls.begin(name)  # counted until rclpy has sent the response
+            try:
                 if accepted:
                     self._run_handler(name, handler, request, response)
                 else:  # a deactivation began: its save must not miss this call's change
@@ -904,8 +915,11 @@ class LocalizerNode(LifecycleNode):
                     response.message = "the node is deactivating or shutting down"
                 if hasattr(response, "num_anchors") and self.localizer is not None:
                     response.num_anchors = len(self.localizer.buffer)
-            if not response.success:
-                self._log.warning(f"{name} refused: {response.message}")
+                if not response.success:
+                    self._log.warning(f"{name} refused: {response.message}")
+            except BaseException:
+                self._calls.answered(name)  # rclpy sends no response after a raise
+                raise
             return response
 
         return call
@@ -1155,18 +1169,46 @@ def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) ->
         sys.setswitchinterval(switch_ms * 1e-3)
     saved = False
     try:
-        while not stop.is_set() and context.ok() and node.lifecycle_state != "finalized":
-            try:
-                executor.spin_once(timeout_sec=0.1)
-            except InvalidHandle:
-                # a transition (a service callback on another executor thread) destroyed a
-                # subscription while this thread was adding it to the wait set; the next
-                # spin builds the wait set again from the entities that remain
-                continue
-            except Exception as e:  # a callback's bug (surfaced here) must not end the node
-                log.error(f"a callback raised {e!r}; the node goes on:\n{traceback.format_exc()}")
+
+        def running() -> bool:
+            return not stop.is_set() and node.lifecycle_state != "finalized"
+
+        _spin_while(executor, context, running, log)
     finally:
         log.info("shutting down")
-        saved = node.close() and getattr(node, "_saved", True)
+        saved = _close_spinning(node, executor, context, log)
         executor.shutdown(timeout_sec=2.0)
     return 0 if saved else 1
+
+
+def _spin_while(executor: Any, context: Any, running: Callable[[], bool], log: Any) -> None:
+    """Spin ``executor`` while ``running()`` and the context are ok."""
+    while running() and context.ok():
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except InvalidHandle:
+            # a transition (a service callback on another executor thread) destroyed a
+            # subscription while this thread was adding it to the wait set; the next
+            # spin builds the wait set again from the entities that remain
+            continue
+        except Exception as e:  # a callback's bug (surfaced here) must not end the node
+            log.error(f"a callback raised {e!r}; the node goes on:\n{traceback.format_exc()}")
+
+
+def _close_spinning(node: LocalizerNode, executor: Any, context: Any, log: Any) -> bool:
+    """``node.close()`` on a thread of its own while this one goes on spinning: the calls it
+    waits for are answered, their depth images arrive, and calls that come meanwhile are
+    refused with a message rather than left unanswered. Whether the close (its save) worked."""
+    result: list[bool] = []
+
+    def close() -> None:
+        try:
+            result.append(node.close())
+        except Exception as e:
+            log.error(f"closing the node failed: {e!r}\n{traceback.format_exc()}")
+
+    closing = threading.Thread(target=close, name="close")
+    closing.start()
+    _spin_while(executor, context, closing.is_alive, log)
+    closing.join()
+    return bool(result and result[0])

@@ -3,21 +3,23 @@
 A deactivation (and so a shutdown) destroys the services and then, with ``save_on_shutdown``,
 saves the anchors. A call already running at that moment (an ``add_anchor`` encoding its image,
 a ``remove_anchor``) would commit after the save's snapshot and lose its change, and its
-response would find the service gone. ``ServiceCalls`` counts the calls that run; ``close``
-refuses new ones and waits, for a bounded time, for those running to respond.
+response would find the service gone. ``ServiceCalls`` counts each call from its start until
+its response is sent (rclpy sends it after the callback returns: ``watch`` wraps the service's
+``send_response``); ``close`` refuses new calls and waits, for a bounded time, for the running
+ones to be answered.
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
 import threading
 import time
-from collections.abc import Iterator
+from typing import Any
 
 
 class ServiceCalls:
-    """Counts the service calls running; refuses new ones between ``close`` and ``open``."""
+    """Counts the service calls not yet answered; refuses new ones between ``close`` and
+    ``open``."""
 
     def __init__(self) -> None:
         self._changed = threading.Condition()
@@ -29,25 +31,35 @@ class ServiceCalls:
         with self._changed:
             self._open = True
 
-    @contextlib.contextmanager
-    def run(self, name: str) -> Iterator[bool]:
-        """Around one call of service ``name``: yields False (the call must be refused) once
-        ``close`` has begun, True otherwise, counting the call as running until it returns."""
+    def watch(self, service: Any, name: str) -> None:
+        """Count ``service``'s calls (named ``name``) as answered once rclpy has sent their
+        response, whether the send succeeds or not."""
+        send = service.send_response
+
+        def send_then_count(response: Any, header: Any) -> None:
+            try:
+                send(response, header)
+            finally:
+                self.answered(name)
+
+        service.send_response = send_then_count
+
+    def begin(self, name: str) -> bool:
+        """A call of ``name`` starts: counted until ``answered``; False when it must be refused
+        (``close`` has begun)."""
         with self._changed:
-            accepted = self._open
-            if accepted:
-                self._running[name] += 1
-        try:
-            yield accepted
-        finally:
-            if accepted:
-                with self._changed:
-                    self._running[name] -= 1
-                    self._changed.notify_all()
+            self._running[name] += 1
+            return self._open
+
+    def answered(self, name: str) -> None:
+        """The response of a call of ``name`` was sent (or the call ended without one)."""
+        with self._changed:
+            self._running[name] -= 1
+            self._changed.notify_all()
 
     def close(self, timeout_s: float) -> list[str]:
-        """Refuse new calls and wait up to ``timeout_s`` for the running ones to return; the
-        names of those still running after it (empty when all returned)."""
+        """Refuse new calls and wait up to ``timeout_s`` for the running ones to be answered;
+        the names of those still unanswered after it (empty when all were)."""
         deadline = time.monotonic() + timeout_s
         with self._changed:
             self._open = False

@@ -1,4 +1,5 @@
-"""ServiceCalls: a deactivation waits for the calls running, bounded, and refuses later ones."""
+"""ServiceCalls: a deactivation waits, bounded, until the running calls' responses are sent,
+and refuses the calls that start meanwhile."""
 
 from __future__ import annotations
 
@@ -8,57 +9,55 @@ import time
 from relformer_ros.ros.service_calls import ServiceCalls
 
 
-def _hold(calls: ServiceCalls, name: str, release: threading.Event, started: threading.Event):
-    def body() -> None:
-        with calls.run(name) as accepted:
-            assert accepted
-            started.set()
-            release.wait(10.0)
+class _Service:
+    """What ServiceCalls.watch needs of an rclpy Service: the send_response rclpy calls after
+    the callback returned (here it records, optionally after a delay)."""
 
-    thread = threading.Thread(target=body)
-    thread.start()
-    assert started.wait(5.0)
-    return thread
+    def __init__(self, delay_s: float = 0.0) -> None:
+        self.sent: list[str] = []
+        self.delay_s = delay_s
+
+    def send_response(self, response, header) -> None:
+        time.sleep(self.delay_s)
+        self.sent.append(response)
 
 
 def test_calls_are_refused_until_opened_and_after_close():
     calls = ServiceCalls()
-    with calls.run("add_anchor") as accepted:
-        assert not accepted  # not yet activated
+    assert not calls.begin("add_anchor")  # not yet activated
+    calls.answered("add_anchor")
     calls.open()
-    with calls.run("add_anchor") as accepted:
-        assert accepted
+    assert calls.begin("add_anchor")
+    calls.answered("add_anchor")
     assert calls.close(1.0) == []
-    with calls.run("add_anchor") as accepted:
-        assert not accepted
+    assert not calls.begin("add_anchor")
+    calls.answered("add_anchor")
     calls.open()  # activated again
-    with calls.run("add_anchor") as accepted:
-        assert accepted
+    assert calls.begin("add_anchor")
 
 
-def test_close_waits_for_a_running_call_to_return():
-    calls = ServiceCalls()
+def test_a_call_counts_until_its_response_is_sent_not_until_its_callback_returns():
+    """rclpy sends the response after the callback returned: close waits for the send."""
+    calls, service = ServiceCalls(), _Service(delay_s=0.3)
     calls.open()
-    release, started = threading.Event(), threading.Event()
-    thread = _hold(calls, "save_anchors", release, started)
-    threading.Timer(0.2, release.set).start()
-    t0 = time.monotonic()
+    calls.watch(service, "save_anchors")
+    assert calls.begin("save_anchors")  # the callback ran and returned
+    sender = threading.Thread(target=service.send_response, args=("done", None))
+    sender.start()
     assert calls.close(5.0) == []
-    waited = time.monotonic() - t0
-    assert 0.15 < waited < 5.0, waited
-    thread.join(5.0)
+    assert service.sent == ["done"]  # close returned after the send, not before
+    sender.join(5.0)
 
 
 def test_close_gives_up_after_its_timeout_and_names_the_calls_still_running():
-    calls = ServiceCalls()
+    calls, load, add = ServiceCalls(), _Service(), _Service()
     calls.open()
-    release, started = threading.Event(), threading.Event()
-    thread = _hold(calls, "load_anchors", release, started)
-    try:
-        assert calls.close(0.1) == ["load_anchors"]
-        with calls.run("add_anchor") as accepted:
-            assert not accepted  # refused while the load still runs
-    finally:
-        release.set()
-        thread.join(5.0)
+    calls.watch(load, "load_anchors")
+    calls.watch(add, "add_anchor")
+    assert calls.begin("load_anchors")
+    assert calls.close(0.1) == ["load_anchors"]
+    assert not calls.begin("add_anchor")  # refused while the load still runs
+    add.send_response("refused", None)
+    assert calls.close(0.1) == ["load_anchors"]
+    load.send_response("loaded", None)
     assert calls.close(0.1) == []
