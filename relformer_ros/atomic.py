@@ -9,7 +9,8 @@ naming: ``.<name>.<8 random characters>.tmp``); a process killed mid-write leave
 ``remove_stale_temp_files`` removes those whose writer is no longer running. The writer holds an
 exclusive ``flock`` on its temp file until the rename, and the cleaners never remove a locked
 one: a write of this process, or of a process whose pid this one cannot see (another PID
-namespace sharing the folder), is never taken for a stale one.
+namespace sharing the folder), is never taken for a stale one. Where the file system has no
+``flock``, or a temp file cannot be opened to try its lock, the pid rule alone decides.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
         raise ValueError(f"atomic_open writes only ('wb' or 'w'), got {mode!r}")
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = _make_temp(path)
+    fd, tmp = _locked_temp(path)
     try:
         f = os.fdopen(fd, mode)
     except BaseException:
@@ -53,7 +54,6 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
         raise
     with f:  # open, and so locked, until after the rename
         try:
-            _lock(f.fileno())
             _keep_mode(f.fileno(), path)
             yield f
             f.flush()
@@ -65,11 +65,23 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
     fsync_dir(path.parent)
 
 
-def _lock(fd: int) -> None:
-    """Hold the writer's lock on the new temp file ``fd`` (nothing else holds it yet); where the
-    file system has no ``flock``, the write goes on without it (the pid in the name remains)."""
-    with contextlib.suppress(OSError):
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+def _locked_temp(path: pathlib.Path, tries: int = 3) -> tuple[int, str]:
+    """A new temp file for ``path`` holding the writer's lock. A cleaner may take the file in
+    the instant between its creation and the lock: then a new one is made (``tries`` at most).
+    Where the file system has no ``flock`` the write goes on unlocked (the pid rule remains)."""
+    for _ in range(tries):
+        fd, tmp = _make_temp(path)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # a cleaner holds it, about to remove it
+            os.close(fd)
+            continue
+        except OSError:
+            return fd, tmp
+        if os.fstat(fd).st_nlink > 0:  # still ours, not removed before the lock
+            return fd, tmp
+        os.close(fd)
+    raise OSError(f"could not create a temp file for {path}: removed as soon as made {tries} times")
 
 
 def _keep_mode(fd: int, path: pathlib.Path) -> None:
@@ -156,20 +168,46 @@ def _remove_stale(folder: pathlib.Path, pattern: re.Pattern[str]) -> list[pathli
 
 
 def _remove_unlocked(entry: os.DirEntry[str]) -> bool:
-    """Remove the regular file ``entry`` unless a write holds its lock; whether it was removed."""
+    """Remove the regular file ``entry`` unless a write holds its lock; whether it was removed.
+    Where the lock cannot be tried (no ``flock`` on the file system, a file this process may
+    not open), the caller's pid rule alone decides."""
     try:
         if not entry.is_file(follow_symlinks=False):
             return False
-        fd = os.open(entry.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:
         return False
+    fd = _open_to_lock(entry.path)
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        os.unlink(entry.path)  # under the lock: no writer can take it meanwhile
-    except OSError:  # locked by a write under way (or gone already)
+        if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.unlink(entry.path)  # under the lock, if any: no writer can take it meanwhile
+    except BlockingIOError:  # a write under way holds it
         return False
+    except OSError:  # no flock here: the pid rule stands (or the file is gone already)
+        return _unlink(entry.path)
     finally:
-        os.close(fd)
+        if fd is not None:
+            os.close(fd)
+    return True
+
+
+def _open_to_lock(path: str) -> int | None:
+    """A descriptor of ``path`` to try its lock on (NFS's emulated flock wants one open for
+    writing), or None when it cannot be opened."""
+    flags = os.O_NOFOLLOW | os.O_NONBLOCK
+    for mode in (os.O_RDWR, os.O_WRONLY, os.O_RDONLY):
+        try:
+            return os.open(path, mode | flags)
+        except OSError:
+            continue
+    return None
+
+
+def _unlink(path: str) -> bool:
+    try:
+        os.unlink(path)
+    except OSError:
+        return False
     return True
 
 

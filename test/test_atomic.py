@@ -192,3 +192,29 @@ def test_a_write_that_cannot_keep_the_mode_fails_without_leaking(tmp_path, monke
             atomic_write_text(target, "new")
     assert _open_fds() == before
     assert sorted(tmp_path.iterdir()) == [target] and target.read_text() == "old"
+
+
+def test_without_flock_the_pid_rule_alone_decides(tmp_path, monkeypatch):
+    """A file system without flock (ENOLCK, as some network mounts answer): writes go on
+    unlocked and a dead writer's temp file is still removed, a live writer's kept."""
+    import errno
+    import fcntl
+
+    def no_flock(fd, operation):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    target = tmp_path / "anchors.pt"
+    atomic_write_text(target, "written without a lock")
+    assert target.read_text() == "written without a lock"
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        dead = tmp_path / f".anchors.pt.{_dead_pid()}.abcd1234.tmp"
+        alive = tmp_path / f".anchors.pt.{live.pid}.abcd1234.tmp"
+        for p in (dead, alive):
+            p.write_text("partial")
+        assert remove_stale_temp_files_in(tmp_path) == [dead]
+        assert alive.exists()
+    finally:
+        live.kill()
+        live.wait(timeout=10)
