@@ -386,7 +386,6 @@ class Localizer:
         def run() -> None:
             todo = pending
             try:
-                todo = merge_pending(self._take_owed(anchor_map), todo)
                 if link is not None:
                     new, views = link
                     matched = [(v, anchor_map.verified_matches(v, new)) for v in views]
@@ -396,6 +395,8 @@ class Localizer:
             except BaseException:
                 self._owe(anchor_map, todo)
                 raise
+            else:
+                self._repay(anchor_map)
             finally:
                 self._map_writer.release()
 
@@ -409,17 +410,28 @@ class Localizer:
             return
         future.add_done_callback(_log_failure)
 
-    def _take_owed(self, anchor_map: AnchorMap) -> Pending:
-        """The points a failed recompute of ``anchor_map`` left undone (then none are owed)."""
+    def _repay(self, anchor_map: AnchorMap) -> None:
+        """Recompute the points a failed recompute of ``anchor_map`` left undone, once: if that
+        raises too they are given up (logged), so a failure that repeats on those rows does not
+        take every later change's points with it."""
         with self._lock:
             owed, self._owed = self._owed, None
-        return owed[1] if owed is not None and owed[0] is anchor_map else {}
+        if owed is None or owed[0] is not anchor_map:
+            return
+        try:
+            anchor_map.recompute(owed[1])
+        except Exception as e:
+            with self._lock:
+                self.map_failures += 1
+            logger.error("map points of %d anchors not recomputed, given up: %s", len(owed[1]), e)
 
     def _owe(self, anchor_map: AnchorMap, todo: Pending) -> None:
-        """Keep ``todo`` for the next change of ``anchor_map`` to recompute (this one raised)."""
+        """Keep ``todo`` (with what was owed before) for the next change of ``anchor_map`` to
+        recompute: this one raised."""
         with self._lock:
             self.map_failures += 1
-            self._owed = (anchor_map, todo)
+            before = self._owed[1] if self._owed and self._owed[0] is anchor_map else {}
+            self._owed = (anchor_map, merge_pending(before, todo))
 
     def wait_for_map(self, timeout_s: float = 60.0) -> bool:
         """Wait until no change is recomputing map points; False if ``timeout_s`` passed."""
