@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from rclpy.clock import JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.node import Node
 from tf2_msgs.msg import TFMessage
 
@@ -51,6 +53,16 @@ class TfListener:
                 callback_group=callback_group,
             )
             self.entities.append(subscription)
+        # a backward jump of the ROS clock (use_sim_time: a bag replayed in a loop, a reset)
+        threshold = JumpThreshold(
+            min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=False
+        )
+        clock = node.get_clock()
+        self.entities.append(clock.create_jump_callback(threshold, post_callback=self._on_jump))
+
+    def _on_jump(self, jump: TimeJump) -> None:
+        self.buffer.clear_dynamic()
+        self._warn("the clock jumped back: the TF buffer's odometry was cleared")
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
         for t in msg.transforms:

@@ -3,9 +3,11 @@
 What the node needs of tf2 (whose Python package the PyPI wheels lack): each frame has one
 parent; static edges hold one transform, dynamic edges the last ``cache_s`` seconds of samples,
 interpolated between the two that bracket a stamp (never extrapolated). A sample older than an
-edge's window is time jumping back (a bag replayed in a loop, a simulation reset): the edge
-starts over from it, as tf2 clears its buffer on a jump back. ``lookup`` chains the edges
-through the frames' common ancestor. No rclpy here: the node converts the messages.
+edge's window is dropped, unless ``JUMP_SAMPLES`` such samples come in a row, each newer than
+the one before: time jumped back (a bag replayed in a loop without ``/clock``), and the edge
+starts over from them. ``clear_dynamic`` forgets every dynamic edge (the node calls it when its
+ROS clock jumps back, as tf2 does). ``lookup`` chains the edges through the frames' common
+ancestor. No rclpy here: the node converts the messages.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from relformer_ros.geometry.interpolation import interpolate_pose
 
 MAX_SAMPLES = 10_000  # per dynamic edge, whatever cache_s says
 MAX_DEPTH = 64  # a longer chain of parents is a loop
+JUMP_SAMPLES = 3  # samples older than the window, in a row and in order: time jumped back
 LATE_S = 1.0
 """A stamp this far past an edge's latest sample may still get one (waited for); further, the
 edge has stopped (odometry not running, a replay restarted) and a lookup fails at once."""
@@ -41,6 +44,8 @@ class _Edge:
     static: bool
     stamps: list[int]
     poses: list[np.ndarray]  # parent_from_child
+    # samples older than the window, in a row: a history that starts over if it goes on
+    restart: list[tuple[int, np.ndarray]] = dataclasses.field(default_factory=list)
 
 
 class TransformBuffer:
@@ -72,9 +77,10 @@ class TransformBuffer:
             self._added.notify_all()
 
     def _insert(self, edge: _Edge, stamp_ns: int, pose: np.ndarray) -> None:
-        if stamp_ns < edge.stamps[-1] - self.cache_ns:  # time jumped back: start over
-            edge.stamps[:], edge.poses[:] = [stamp_ns], [pose]
+        if stamp_ns < edge.stamps[-1] - self.cache_ns:
+            self._maybe_restart(edge, stamp_ns, pose)
             return
+        edge.restart.clear()  # the old samples before were strays
         i = bisect.bisect_left(edge.stamps, stamp_ns)
         if i < len(edge.stamps) and edge.stamps[i] == stamp_ns:
             edge.poses[i] = pose
@@ -85,6 +91,23 @@ class TransformBuffer:
         drop = max(bisect.bisect_left(edge.stamps, oldest), len(edge.stamps) - MAX_SAMPLES)
         if drop > 0:
             del edge.stamps[:drop], edge.poses[:drop]
+
+    @staticmethod
+    def _maybe_restart(edge: _Edge, stamp_ns: int, pose: np.ndarray) -> None:
+        """A sample older than ``edge``'s window: kept aside; ``JUMP_SAMPLES`` of them in a row,
+        each newer than the last, replace the edge's history (time jumped back)."""
+        if edge.restart and stamp_ns <= edge.restart[-1][0]:
+            edge.restart.clear()
+        edge.restart.append((stamp_ns, pose))
+        if len(edge.restart) >= JUMP_SAMPLES:
+            edge.stamps[:] = [s for s, _ in edge.restart]
+            edge.poses[:] = [p for _, p in edge.restart]
+            edge.restart.clear()
+
+    def clear_dynamic(self) -> None:
+        """Forget every dynamic edge's samples (static ones stay): the clock jumped back."""
+        with self._lock:
+            self._edges = {c: e for c, e in self._edges.items() if e.static}
 
     def lookup(self, target: str, source: str, stamp_ns: int, wait_s: float = 0.0) -> np.ndarray:
         """target_from_source (4, 4) at ``stamp_ns`` (0: the latest of every edge).

@@ -8,7 +8,11 @@ import pytest
 
 from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.geometry.interpolation import interpolate_pose, slerp
-from relformer_ros.ros.transform_buffer import TransformBuffer, TransformLookupError
+from relformer_ros.ros.transform_buffer import (
+    JUMP_SAMPLES,
+    TransformBuffer,
+    TransformLookupError,
+)
 
 S = 1_000_000_000
 
@@ -121,20 +125,35 @@ def test_an_edge_whose_samples_stopped_long_ago_is_not_waited_for():
     assert time.monotonic() - start < 1.0
 
 
-def test_a_jump_back_in_time_starts_the_edge_over():
-    """A bag replayed in a loop: odometry's stamps jump back by the bag's length. Without
-    starting over, every sample of the new pass fell out of the old pass's 10 s window and
-    no lookup of it ever succeeded again (the map -> odom correction froze)."""
+def test_a_jump_back_in_time_starts_the_edge_over_and_a_stray_old_sample_does_not():
+    """A bag replayed in a loop without /clock: odometry's stamps jump back by the bag's
+    length. Without starting over, every sample of the new pass fell out of the old pass's
+    10 s window and no lookup of it ever succeeded again (the map -> odom correction froze).
+    A single sample older than the window (stamp 0, another clock) is dropped, as before."""
     buf = TransformBuffer(cache_s=10.0)
     s = 1_000_000_000
     for k in range(30):  # the first pass, 1000-1029 s
         buf.set_transform("odom", "base", (1000 + k) * s, _pose(k, [k, 0, 0]), static=False)
+    buf.set_transform("odom", "base", 0, np.eye(4), static=False)  # a stray: dropped
+    buf.set_transform("odom", "base", 1030 * s, _pose(30, [30, 0, 0]), static=False)
     assert buf.lookup("odom", "base", 1025 * s + s // 2)[0, 3] == pytest.approx(25.5)
-    for k in range(3):  # the second pass, from 100 s
+    for k in range(JUMP_SAMPLES):  # the second pass, from 100 s
         buf.set_transform("odom", "base", (100 + k) * s, _pose(k, [k, 0, 0]), static=False)
     assert buf.lookup("odom", "base", 101 * s + s // 2)[0, 3] == pytest.approx(1.5)
     with pytest.raises(TransformLookupError, match="after the latest"):
         buf.lookup("odom", "base", 1025 * s)  # the old pass is gone
-    # a late sample inside the window is still a late sample, not a jump
-    buf.set_transform("odom", "base", 95 * s, _pose(0, [-5, 0, 0]), static=False)
-    assert buf.lookup("odom", "base", 97 * s + s // 2)[0, 3] == pytest.approx(-5 + 5 * 2.5 / 5)
+
+
+def test_clear_dynamic_forgets_odometry_and_keeps_static_edges():
+    """What the node does when its ROS clock jumps back (a jump shorter than the window)."""
+    buf = TransformBuffer(cache_s=10.0)
+    s = 1_000_000_000
+    buf.set_transform("base", "camera", 0, _pose(0, [0, 0, 0.5]), static=True)
+    for k in range(5):
+        buf.set_transform("odom", "base", (100 + k) * s, _pose(0, [k, 0, 0]), static=False)
+    buf.clear_dynamic()
+    assert buf.lookup("base", "camera", 0)[2, 3] == pytest.approx(0.5)
+    with pytest.raises(TransformLookupError, match="not connected"):
+        buf.lookup("odom", "base", 102 * s)
+    buf.set_transform("odom", "base", 101 * s, _pose(0, [7, 0, 0]), static=False)  # pass 2
+    assert buf.lookup("odom", "base", 101 * s)[0, 3] == pytest.approx(7.0)

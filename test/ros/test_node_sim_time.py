@@ -1,0 +1,118 @@
+"""relformer_localizer with ``use_sim_time`` when the clock jumps back: the TF buffer forgets
+the old pass's odometry (as tf2 does), so ``map -> odom`` follows the new pass's fixes.
+
+A rendered room (160x120, anchors at the even frames, queries at the odd ones), odometry on
+/tf as odom -> the camera 50 ms before and after each image (never at its stamp, so the
+node's lookups interpolate), the ROS clock on /clock. Pass 1: 7.2 s from 1000 s, odom = map.
+Pass 2: 4.8 s from 1000.025 s (the clock jumps back about 7 s, less than the buffer's 10 s
+window), odom shifted 1 m in x. Had the buffer kept pass 1, pass 2's lookups would
+interpolate between the two passes' samples.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+from localizer_harness import Client, NodeProcess, module_ros_env
+from rosgraph_msgs.msg import Clock
+from tf2_msgs.msg import TFMessage
+
+from relformer_ros.data.image_io import read_rgb
+from relformer_ros.data.seven_scenes import read_seven_scenes
+from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+from relformer_ros.data.synthetic.scene import SceneConfig
+from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
+from relformer_ros.ros import conversions, qos
+
+CAMERA = "camera_optical_frame"
+MS = 1_000_000
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    cfg = RenderConfig(
+        width=160, height=120, num_sequences=1, frames_per_sequence=24, test_sequences=0,
+        write_depth=False, scene=SceneConfig(texture_size=128),
+        trajectory=TrajectoryConfig(fps=10.0),
+    )  # fmt: skip
+    out = render_scene(cfg, tmp_path_factory.mktemp("sim_time") / "synth", seed=2101)
+    frames = read_seven_scenes(out, "all")
+    images = [read_rgb(f.image_path) for f in frames]
+    return images, [f.world_from_cam for f in frames], frames[0].intrinsics
+
+
+class _SimTime:
+    """The client's /clock and /tf publishers and the node's map -> odom as it arrives."""
+
+    def __init__(self, client: Client) -> None:
+        n = client.node
+        self.client = client
+        self.clock = n.create_publisher(Clock, "/clock", 10)
+        self.tf = n.create_publisher(TFMessage, "/tf", qos.TF_QOS)
+        self.map_from_odom: list[tuple[float, np.ndarray]] = []  # (arrival, correction)
+        self._lock = threading.Lock()
+        n.create_subscription(TFMessage, "/tf", self._on_tf, qos.TF_QOS)
+
+    def _on_tf(self, msg: TFMessage) -> None:
+        for t in msg.transforms:
+            if t.header.frame_id == "map" and t.child_frame_id == "odom":
+                with self._lock:
+                    arrival = time.monotonic()
+                    self.map_from_odom.append((arrival, conversions.transform_to_matrix(t)))
+
+    def run_pass(self, room, start_s: float, odom_shift_m: float, rounds: int) -> np.ndarray:
+        """Play ``rounds`` rounds of the queries from ``start_s``; the x of the corrections the node
+        broadcast from its second second on (the first fixes of a pass may be the last's)."""
+        images, poses, intr = room
+        odom_from_map = np.eye(4)
+        odom_from_map[0, 3] = odom_shift_m
+        for rep in range(rounds):
+            for k in range(1, len(images), 2):
+                stamp = round((start_s + 0.1 * (k + len(images) * rep)) * 1e9)
+                self.clock.publish(Clock(clock=conversions.ns_to_time(stamp)))
+                odom_from_cam = odom_from_map @ poses[k]
+                self.tf.publish(
+                    TFMessage(
+                        transforms=[
+                            conversions.matrix_to_transform_stamped(
+                                odom_from_cam, "odom", CAMERA, s
+                            )
+                            for s in (stamp - 50 * MS, stamp + 50 * MS)
+                        ]
+                    )
+                )
+                self.client.publish_frame(images[k], stamp, intr)
+                time.sleep(0.1)
+                self.clock.publish(Clock(clock=conversions.ns_to_time(stamp + 60 * MS)))
+                if rep == 0 and k == 1:
+                    settled = time.monotonic() + 1.0
+        time.sleep(1.0)
+        with self._lock:
+            return np.array([m[0, 3] for at, m in self.map_from_odom if at > settled])
+
+
+def test_map_to_odom_follows_the_new_pass_after_the_clock_jumps_back(room, tmp_path):
+    images, poses, _ = room
+    params = {"threads": 1, "use_sim_time": True}
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess(params, env, tmp_path / "node.log")
+        client = Client("sim_time_client")
+        try:
+            sim = _SimTime(client)
+            client.wait_for_services(node)
+            for k in range(0, len(images), 2):
+                assert client.add_anchor(images[k], poses[k], "map").success
+            first = sim.run_pass(room, 1000.0, odom_shift_m=0.0, rounds=3)
+            second = sim.run_pass(room, 1000.025, odom_shift_m=1.0, rounds=2)
+            tf_state = client.wait_for_diagnostics(lambda d: True)["tf"]
+        finally:
+            client.close()
+            node.stop()
+    assert len(first) > 10 and len(second) > 10
+    assert abs(np.median(first)) < 0.1, first
+    # map_from_odom = map_from_cam @ inv(odom_from_cam) = inv(odom_from_map): x = -1 m
+    assert np.median(second) == pytest.approx(-1.0, abs=0.1), (second, tf_state)
+    assert "the clock jumped back: the TF buffer's odometry was cleared" in node.log()
