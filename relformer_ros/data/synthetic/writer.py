@@ -46,6 +46,7 @@ class SevenScenesWriter:
         self.scene_dir.mkdir(parents=True, exist_ok=True)
         for name in SPLIT_FILES.values():  # an older scene here is no longer complete
             (self.scene_dir / name).unlink(missing_ok=True)
+        fsync_dir(self.scene_dir)  # on disk before any of the new frames
         atomic_write_text(self.scene_dir / CAMERA_FILE, intrinsics.to_line() + "\n")
         self.png_compression = png_compression
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
