@@ -414,6 +414,8 @@ class Localizer:
         """Recompute the points a failed recompute of ``anchor_map`` left undone, once: if that
         raises too they are given up (logged), so a failure that repeats on those rows does not
         take every later change's points with it."""
+        if self._owed is None:  # the common case, read without the lock: this thread runs at
+            return  # nice +10, and preempted while holding the lock it would stall the frames
         with self._lock:
             owed, self._owed = self._owed, None
         if owed is None or owed[0] is not anchor_map:
