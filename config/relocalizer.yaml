@@ -231,6 +231,10 @@ relformer_localizer:
       max_rival_share: 0.5
       # smallest pixel sigma in the covariance of a geometric pose, px. [0.0, 100.0]
       min_pixel_sigma_px: 0.3
+      # the covariance of a geometric pose leaves out an inlier whose leverage (the share of
+      # the six degrees of freedom it determines by itself) exceeds this: the others cannot
+      # check it (0: off). [0.0, 2.0]
+      max_point_leverage: 1.5
       # factor on the Gauss-Newton covariance (variance) of a geometric pose; above 0.
       # [0.0, 1e6]
       covariance_scale: 1.0

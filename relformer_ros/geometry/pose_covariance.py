@@ -5,6 +5,11 @@ The pose is perturbed as the localizer reports it (ROS order): the camera centre
 ``R = exp([δr]) R₀``. The covariance is ``σ² (JᵀJ)⁻¹`` with J the (2N, 6) Jacobian of the
 reprojection residuals and σ² their variance (sum of squares over 2N − 6 degrees of freedom),
 so a fit whose residuals are larger reports a larger uncertainty.
+
+A point that pins the pose by itself (its leverage, the share of the six degrees of freedom its
+two residuals determine, near its maximum of 2) cannot be checked by the others: the fit bends
+until it reprojects well, right or wrong. ``max_leverage`` leaves such points' information out,
+so that one wrong map point near the camera cannot make the stated σ arbitrarily small.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ def absolute_pose_covariance(
     X: np.ndarray,
     min_sigma_px: float = 0.0,
     point_sigma_m: np.ndarray | None = None,
+    max_leverage: float = 0.0,
 ) -> tuple[np.ndarray, float]:
     """(6, 6) covariance (x, y, z, rot_x, rot_y, rot_z about the world axes) and the residual
     RMS in pixels.
@@ -69,6 +75,8 @@ def absolute_pose_covariance(
         point_sigma_m: (N,) 1σ of each world point (metres, isotropic). Each residual then has
             variance ``σ_px² + (f / z)² σ_X²`` (z its depth in the camera) and the covariance is
             the weighted information's inverse, scaled up (never down) by χ² / dof.
+        max_leverage: the information of points whose leverage exceeds this (0–2) is left out,
+            again after each removal (0: off); see the module's docstring.
     Returns:
         inf on the diagonal when the information matrix is singular (a degenerate fit).
     """
@@ -90,14 +98,43 @@ def absolute_pose_covariance(
         per_point = min_sigma_px**2 + (f * np.asarray(point_sigma_m, np.float64) / depth) ** 2
         var = np.repeat(per_point, 2)
         scale = max(1.0, float(np.sum(r**2 / var)) / dof)
-    info = J.T @ (J / var[:, None])
+    Jw = J / np.sqrt(var)[:, None]  # whitened: each row's residual has unit variance
     try:
+        if max_leverage > 0:
+            info = unpinned_information(Jw, max_leverage)
+        else:
+            info = J.T @ (J / var[:, None])
         cov = scale * np.linalg.inv(info)
     except np.linalg.LinAlgError:
         return np.diag(np.full(6, np.inf)), rms
     if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
         return np.diag(np.full(6, np.inf)), rms
     return 0.5 * (cov + cov.T), rms
+
+
+def point_leverage(Jw: np.ndarray, info: np.ndarray) -> np.ndarray:
+    """(N,) leverage of each point: the trace of its 2×2 block of the hat matrix
+    ``Jw info⁻¹ Jwᵀ`` (whitened Jacobian ``Jw`` (2N, 6)); the leverages sum to 6 when ``info``
+    is ``JwᵀJw``. LinAlgError when ``info`` is singular."""
+    rows = np.einsum("ij,ij->i", Jw, np.linalg.solve(info, Jw.T).T)
+    return rows.reshape(-1, 2).sum(axis=1)
+
+
+def unpinned_information(Jw: np.ndarray, max_leverage: float) -> np.ndarray:
+    """The (6, 6) information ``JwᵀJw`` without the points whose leverage exceeds
+    ``max_leverage``, recomputed after each removal of the highest one (at most N passes).
+    LinAlgError when what is left is singular."""
+    keep = np.ones(len(Jw) // 2, dtype=bool)
+    for _ in range(len(keep)):
+        rows = np.repeat(keep, 2)
+        info = Jw[rows].T @ Jw[rows]
+        leverage = np.where(keep, 0.0, -np.inf)
+        leverage[keep] = point_leverage(Jw[rows], info)
+        worst = int(np.argmax(leverage))
+        if leverage[worst] <= max_leverage:
+            return info
+        keep[worst] = False
+    raise np.linalg.LinAlgError("every point pins the pose")
 
 
 def attached_body_covariance(

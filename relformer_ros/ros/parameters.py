@@ -687,6 +687,13 @@ SPECS: tuple[Spec, ...] = (
         bounds=(0.0, 100.0),
     ),
     _geometry(
+        "max_point_leverage",
+        "The covariance of a geometric pose leaves out an inlier whose leverage (the share of "
+        "the six degrees of freedom it determines by itself, 0-2) exceeds this: the others "
+        "cannot check it (0: off).",
+        bounds=(0.0, 2.0),
+    ),
+    _geometry(
         "covariance_scale",
         "Factor on the Gauss-Newton covariance (variance) of a geometric pose (above 0).",
         bounds=(0.0, 1e6),

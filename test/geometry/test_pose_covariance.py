@@ -8,6 +8,7 @@ from relformer_ros.geometry.epipolar import skew
 from relformer_ros.geometry.pose_covariance import (
     absolute_pose_covariance,
     attached_body_covariance,
+    point_leverage,
     reprojection_jacobian,
 )
 from relformer_ros.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
@@ -127,6 +128,70 @@ def test_degenerate_points_give_an_infinite_covariance():
     cov, rms = absolute_pose_covariance(K, T, same_uv, same_X, min_sigma_px=0.3)
     assert np.isinf(np.diag(cov)).all()
     assert np.isfinite(rms)
+
+
+def _wall_and_a_near_point(rng, offset_m: float):
+    """60 points on a wall 8 m in front of the camera (pixels with 0.5 px noise, σ 5 cm) and
+    one 0.4 m away (σ 2 mm, exact pixel), its world point moved ``offset_m`` sideways (a wrong
+    map point): (world_from_cam, pixels, world points, point σ)."""
+    T, uv, X = _scene(rng, 60)
+    c = T[:3, 3]
+    X = c + (X - c) * (8.0 / ((X - c) @ T[:3, 2]))[:, None]
+    near = c + T[:3, :3] @ np.array([0.05, 0.03, 0.4])
+    p = (near - c) @ T[:3, :3]
+    uv = np.vstack([uv + rng.normal(scale=0.5, size=uv.shape), (K @ p)[:2] / p[2]])
+    X = np.vstack([X, near + T[:3, :3] @ np.array([offset_m, 0.0, 0.0])])
+    return T, uv, X, np.append(np.full(60, 0.05), 0.002)
+
+
+def test_a_wrong_point_that_pins_the_pose_does_not_shrink_its_covariance():
+    # the wall alone leaves sideways translation and rotation nearly interchangeable; the near
+    # point settles them, so RANSAC keeps it and the pose follows it (the 160x120 probe's frame
+    # 7: 0.15 m / 3.7 deg off at 9 sigma). Measured (seed 8): squared Mahalanobis 222 with the
+    # near point's information, 0.5 without.
+    rng = np.random.default_rng(8)
+    T, uv, X, sigma = _wall_and_a_near_point(rng, 0.03)
+    est = absolute_pose(uv, X, CAMERA, RansacBounds(4.0, 100, 1000))
+    assert est is not None and est.inliers.all()
+    e = _pose_error(est.world_from_cam, T)
+    assert abs(e[0]) > 0.02  # bent towards the wrong point
+
+    def mahalanobis(max_leverage):
+        cov, _ = absolute_pose_covariance(
+            K, est.world_from_cam, uv, X, 0.3, sigma, max_leverage=max_leverage
+        )
+        return float(e @ np.linalg.solve(cov, e))
+
+    assert mahalanobis(0.0) > 50.0
+    assert mahalanobis(1.5) < 12.6  # inside the 95 % ellipsoid (6 dof)
+
+
+def test_a_pinning_point_is_left_out_and_nothing_else_changes():
+    rng = np.random.default_rng(9)
+    T, uv, X, sigma = _wall_and_a_near_point(rng, 0.0)
+    _, J = reprojection_jacobian(K, T, uv, X)
+    depth = (X - T[:3, 3]) @ T[:3, 2]
+    Jw = J / np.repeat(np.sqrt(0.3**2 + (500.0 * sigma / depth) ** 2), 2)[:, None]
+    leverage = point_leverage(Jw, Jw.T @ Jw)
+    assert leverage.sum() == pytest.approx(6.0)
+    assert leverage[-1] > 1.9 and leverage[:-1].max() < 0.5
+    # at the true pose (χ²/dof below 1, so no scaling): exactly the wall's covariance
+    pinned, _ = absolute_pose_covariance(K, T, uv, X, 0.3, sigma, max_leverage=1.5)
+    wall, _ = absolute_pose_covariance(K, T, uv[:-1], X[:-1], 0.3, sigma[:-1])
+    np.testing.assert_allclose(pinned, wall, rtol=1e-9)
+    # where no point pins the pose the option changes nothing
+    T, uv, X = _scene(rng, 40)
+    spread = np.full(40, 0.05)
+    plain, _ = absolute_pose_covariance(K, T, uv, X, 0.3, spread)
+    same, _ = absolute_pose_covariance(K, T, uv, X, 0.3, spread, max_leverage=1.5)
+    np.testing.assert_allclose(same, plain, rtol=1e-12)
+
+
+def test_a_pose_whose_every_point_pins_it_is_degenerate():
+    rng = np.random.default_rng(10)
+    T, uv, X = _scene(rng, 4)  # 4 points share 6 dof: a leverage of 1.5 each on average
+    cov, _ = absolute_pose_covariance(K, T, uv, X, 0.3, np.full(4, 0.01), max_leverage=1.2)
+    assert np.isinf(np.diag(cov)).all()
 
 
 def test_attached_body_covariance_matches_sampled_perturbations_of_the_camera():

@@ -22,13 +22,18 @@ from hybrid_room import (
     OTHER_SEED,
     TimeLimitError,
     assert_answer,
+    mahalanobis,
     pose_errors,
     render_room,
     shipped,
     time_limit,
 )
 
-from relformer_ros.data.synthetic.trajectory import look_at
+from relformer_ros.data.image_io import read_rgb
+from relformer_ros.data.seven_scenes import read_seven_scenes
+from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+from relformer_ros.data.synthetic.scene import SceneConfig
+from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, look_at
 from relformer_ros.geometry.triangulation import project, projection_matrix
 from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, NotLocalized
@@ -255,6 +260,47 @@ def test_few_anchors_that_see_one_wall_verify_no_wrong_pose(loc, room):
         except AssertionError as e:
             wrong.append((q, str(e)))
     assert not wrong
+
+
+def test_a_low_resolution_scene_publishes_no_pose_far_beyond_its_sigma(loc, tmp_path):
+    """160×120 (seed 2101, 24 frames at 10 Hz): anchors the even frames, queries the odd ones
+    off the stream. No published pose lies more than 5σ (6-D) from the truth.
+
+    Fails on 34074ef: frame 7 verifies an absolute pose 0.153 m / 3.74° off with σ 1.6–2.8 cm
+    / 0.5° (d² 86): one wrong map point 0.48 m from the camera (the others ~2.3 m) pinned it
+    (leverage 1.96 of 2) and the fit bent to it. Passes since the covariance leaves out such a
+    point (``geometry.max_point_leverage``): σ 0.10 m / 3.4°, too wide to verify at that
+    depth, and the frame falls back to Relformer (0.19 m / 4.0° off, σ 0.7 m).
+    """
+    cfg = RenderConfig(
+        width=160,
+        height=120,
+        num_sequences=1,
+        frames_per_sequence=24,
+        test_sequences=0,
+        write_depth=True,
+        scene=SceneConfig(texture_size=128),
+        trajectory=TrajectoryConfig(fps=10.0),
+    )
+    render_scene(cfg, tmp_path, seed=2101)
+    frames = read_seven_scenes(tmp_path, "all")
+    camera = frames[0].intrinsics
+    loc.clear_anchors()
+    for f in frames[0::2]:
+        with time_limit(ADD_S):
+            loc.add_anchor(read_rgb(f.image_path), f.world_from_cam, intrinsics=camera)
+    assert loc.wait_for_map(LOAD_S)
+    far = []
+    for k, f in enumerate(frames[1::2]):
+        with time_limit(LOCALIZE_S):
+            r = loc.localize(read_rgb(f.image_path), camera, stream=False)
+        if not r.localized:
+            continue
+        d2 = mahalanobis(r.world_from_cam, r.covariance, f.world_from_cam)
+        print(f"frame {2 * k + 1}: {_describe(r, f.world_from_cam)} d² {d2:.1f}")
+        if d2 > 25.0:
+            far.append((2 * k + 1, r.method, round(d2, 1)))
+    assert not far
 
 
 def _map_state(loc):

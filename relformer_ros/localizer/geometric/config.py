@@ -74,6 +74,12 @@ class GeometryConfig:
         anchors, an ORB pose 0.39 m / 4.7° off, and three right poses, all of one scene's
         repeated pattern (rivals of 43 of 69, 83 of 157 and 40 of 51 inliers).
     min_pixel_sigma_px: smallest pixel σ in the covariance of a geometric pose.
+    max_point_leverage: the covariance of a geometric pose leaves out the information of an
+        inlier whose leverage (the share of the pose's six degrees of freedom its residual
+        determines, 0–2) exceeds this, again after each removal (0: off). The other inliers
+        cannot check such a point: the fit bends until it reprojects well. At 160×120 one wrong
+        map point 0.5 m from the camera (the others 2.3 m) with a leverage of 1.96 made a pose
+        0.15 m / 3.7° off state σ 2 cm / 0.5° (9σ); without it the σ is 0.10 m / 3.4°.
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
     floor_position_m / floor_rotation_deg: smallest reported 1σ of a geometric pose.
@@ -121,6 +127,7 @@ class GeometryConfig:
     max_sigma_depth_ratio: float = 0.05
     max_rival_share: float = 0.5
     min_pixel_sigma_px: float = 0.3
+    max_point_leverage: float = 1.5
     covariance_scale: float = 1.0
     floor_position_m: float = 0.002
     floor_rotation_deg: float = 0.02
@@ -148,6 +155,7 @@ class GeometryConfig:
             "min_inliers": self.min_inliers >= 6,
             "min_inlier_ratio": 0.0 <= self.min_inlier_ratio <= 1.0,
             "max_rival_share": 0.0 <= self.max_rival_share <= 1.0,
+            "max_point_leverage": 0.0 <= self.max_point_leverage <= 2.0,
             "depth_range_m": 0.0 <= self.depth_range_m[0] < self.depth_range_m[1],
             "covariance_scale": self.covariance_scale > 0.0,
             "covariance_inlier_cap": self.covariance_inlier_cap >= 0,

@@ -272,7 +272,13 @@ class GeometricStage:
 
     def _verified(self, query, pose, fit: _Fit, num_matches, prior, method, ids, rival=0):
         cov, rms = absolute_pose_covariance(
-            query.camera.K, pose, fit.uv, fit.X, self.cfg.min_pixel_sigma_px, fit.sigma
+            query.camera.K,
+            pose,
+            fit.uv,
+            fit.X,
+            self.cfg.min_pixel_sigma_px,
+            fit.sigma,
+            self.cfg.max_point_leverage,
         )
         cov = self._stated(cov, len(fit.uv))
         depth = (fit.X - pose[:3, 3]) @ pose[:3, 2]
