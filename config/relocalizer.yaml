@@ -145,6 +145,9 @@ relformer_localizer:
     # add_anchor call without depth) takes the depth image of its stamp (within
     # time_tolerance_s). Empty: no depth subscription.
     depth_topic: ""
+    # how long a new anchor waits for the depth image of its stamp on depth_topic (colour and
+    # depth arrive in either order), s. [0.0, 10.0]
+    depth_wait_s: 0.2
     # The geometric stage: local features matched to the retrieved anchors, absolute /
     # generalized relative pose RANSAC, verified against inliers, residuals and the Relformer
     # prior (relformer_ros/localizer/geometric/config.py, GeometryConfig). Parameter names are

@@ -112,9 +112,6 @@ POSE_HISTORY = 512
 """anchor_pose messages kept for matching by stamp."""
 DEPTH_HISTORY = 30
 """Depth images kept for matching by stamp (1 s at 30 Hz; about 18 MB of 640x480 16UC1)."""
-DEPTH_WAIT_S = 0.2
-"""How long a new anchor waits for the depth image of its stamp: colour and depth arrive in
-either order, and a frame is taken at once when there is nothing to localize against."""
 
 
 class StartupError(RuntimeError):
@@ -722,7 +719,8 @@ class LocalizerNode(LifecycleNode):
         if not self._depth_topic:
             return None, "none"
         tolerance_s = self.settings.time_tolerance_s
-        match = self._depths.match(stamp_ns, round(tolerance_s * 1e9), wait_s=DEPTH_WAIT_S)
+        wait_s = self.settings.depth_wait_s
+        match = self._depths.match(stamp_ns, round(tolerance_s * 1e9), wait_s=wait_s)
         if match is None:
             return None, f"none (no depth image within {tolerance_s} s on {self._depth_topic})"
         msg, depth_stamp = match

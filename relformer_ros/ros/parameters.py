@@ -512,6 +512,13 @@ SPECS: tuple[Spec, ...] = (
         "time_tolerance_s). Empty: no depth subscription.",
         read_only=True,
     ),
+    Spec(
+        "depth_wait_s",
+        0.2,
+        "How long a new anchor waits for the depth image of its stamp on depth_topic (colour "
+        "and depth arrive in either order), seconds.",
+        bounds=(0.0, 10.0),
+    ),
     _geometry(
         "mode",
         "hybrid: the geometric pose when it verifies, else Relformer's fused pose; geometric: "

@@ -350,16 +350,15 @@ def test_save_on_shutdown_checks_at_run_time_and_a_failed_shutdown_save_exits_1(
 
 
 def test_an_add_anchor_running_at_sigterm_is_answered_and_in_the_shutdown_save(env_dir, dirs):
-    """With depth_topic set, an add_anchor without depth waits up to 0.2 s for the depth image
-    of its stamp (none comes here), so the call is still running when SIGTERM arrives 0.1 s
-    after it was sent: the deactivation lets it finish and respond before the services go and
-    the shutdown save takes its snapshot."""
+    """With depth_topic set, an add_anchor without depth waits depth_wait_s (2 s here) for the
+    depth image of its stamp (none comes), so the call is still running when SIGTERM arrives
+    0.5 s after it was sent: the deactivation lets it finish and respond before the services
+    go and the shutdown save takes its snapshot."""
     env, tmp = env_dir
     store, _ = dirs
     path = store / "in-flight.pt"
-    node = NodeProcess(
-        _params(store, anchor_file=str(path), depth_topic="depth"), env, tmp / "in-flight.log"
-    )
+    params = _params(store, anchor_file=str(path), depth_topic="depth", depth_wait_s=2.0)
+    node = NodeProcess(params, env, tmp / "in-flight.log")
     client = Client("files_in_flight_client")
     try:
         client.wait_for_services(node)
@@ -371,7 +370,8 @@ def test_an_add_anchor_running_at_sigterm_is_answered_and_in_the_shutdown_save(e
         answered = threading.Event()
         future = client.clients["add_anchor"].call_async(req)
         future.add_done_callback(lambda _: answered.set())
-        time.sleep(0.1)
+        time.sleep(0.5)
+        assert not answered.is_set(), "answered before the signal: the test proves nothing"
         node.proc.send_signal(signal.SIGTERM)
         answered.wait(15.0)
         assert node.wait(timeout=30) == 0, node.log()

@@ -169,11 +169,11 @@ def test_an_invalid_transition_is_refused_and_the_node_goes_on(tmp_path):
 
 
 def test_deactivate_and_cleanup_while_an_add_anchor_runs(tmp_path):
-    """The add (kept running 0.2 s: with depth_topic set it waits for its depth image, which
-    never comes) is answered before the deactivation takes the services away; the cleanup
-    after it finds nothing running; the node stays up, unconfigured."""
+    """The add (kept running 2 s: with depth_topic set it waits depth_wait_s for its depth
+    image, which never comes) is answered before the deactivation takes the services away; the
+    cleanup after it finds nothing running; the node stays up, unconfigured."""
     rgb = np.random.default_rng(1).integers(0, 256, (INTR.height, INTR.width, 3), np.uint8)
-    params = {"threads": 1, "depth_topic": "depth"}
+    params = {"threads": 1, "depth_topic": "depth", "depth_wait_s": 2.0}
     with _managed(tmp_path, params, "lifecycle_busy_client") as (node, client, life):
         assert life.transition(Transition.TRANSITION_CONFIGURE)
         assert life.transition(Transition.TRANSITION_ACTIVATE)
@@ -183,7 +183,8 @@ def test_deactivate_and_cleanup_while_an_add_anchor_runs(tmp_path):
             pose=conversions.matrix_to_pose_stamped(np.eye(4), "map", 0),
         )
         future = client.clients["add_anchor"].call_async(req)
-        time.sleep(0.1)
+        time.sleep(0.5)
+        assert not future.done(), "answered before the deactivation: the test proves nothing"
         assert life.transition(Transition.TRANSITION_DEACTIVATE)
         assert future.done(), "deactivated before answering the running add_anchor"
         assert future.result().success, future.result().message
