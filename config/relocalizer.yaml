@@ -146,7 +146,7 @@ relformer_localizer:
     # time_tolerance_s). Empty: no depth subscription.
     depth_topic: ""
     # how long a new anchor waits for the depth image of its stamp on depth_topic (colour and
-    # depth arrive in either order), s. [0.0, 10.0]
+    # depth arrive in either order), s; an auto_keyframe waits on the frames' thread. [0.0, 2.0]
     depth_wait_s: 0.2
     # The geometric stage: local features matched to the retrieved anchors, absolute /
     # generalized relative pose RANSAC, verified against inliers, residuals and the Relformer

@@ -98,10 +98,9 @@ def absolute_pose_covariance(
         per_point = min_sigma_px**2 + (f * np.asarray(point_sigma_m, np.float64) / depth) ** 2
         var = np.repeat(per_point, 2)
         scale = max(1.0, float(np.sum(r**2 / var)) / dof)
-    Jw = J / np.sqrt(var)[:, None]  # whitened: each row's residual has unit variance
     try:
-        if max_leverage > 0:
-            info = unpinned_information(Jw, max_leverage)
+        if max_leverage > 0:  # whitened: each row's residual has unit variance
+            info = unpinned_information(J / np.sqrt(var)[:, None], max_leverage)
         else:
             info = J.T @ (J / var[:, None])
         cov = scale * np.linalg.inv(info)

@@ -516,8 +516,9 @@ SPECS: tuple[Spec, ...] = (
         "depth_wait_s",
         0.2,
         "How long a new anchor waits for the depth image of its stamp on depth_topic (colour "
-        "and depth arrive in either order), seconds.",
-        bounds=(0.0, 10.0),
+        "and depth arrive in either order), seconds; an auto_keyframe waits on the frames' "
+        "thread.",
+        bounds=(0.0, 2.0),
     ),
     _geometry(
         "mode",
