@@ -241,9 +241,11 @@ relformer_localizer:
       # factor on the Gauss-Newton covariance (variance) of a geometric pose; above 0.
       # [0.0, 1e6]
       covariance_scale: 1.0
-      # smallest reported 1-sigma position of a geometric pose, m. [0.0, 100.0]
+      # 1-sigma position added to every geometric pose's covariance, m: the accuracy of the
+      # anchors' poses (the default suits exact ones). [0.0, 100.0]
       floor_position_m: 0.002
-      # smallest reported 1-sigma rotation of a geometric pose, deg. [0.0, 180.0]
+      # 1-sigma rotation added to every geometric pose's covariance, deg: the anchors'
+      # rotation accuracy. [0.0, 180.0]
       floor_rotation_deg: 0.02
       # a geometric pose on n inliers above this many reports its covariance times n / cap
       # (their errors are not independent); 0: off. [0, 1000000]

@@ -708,12 +708,14 @@ SPECS: tuple[Spec, ...] = (
     ),
     _geometry(
         "floor_position_m",
-        "Smallest reported 1-sigma position uncertainty of a geometric pose, metres.",
+        "1-sigma position added to every geometric pose's covariance, metres: the accuracy of "
+        "the anchors' poses (the default suits exact ones).",
         bounds=(0.0, 100.0),
     ),
     _geometry(
         "floor_rotation_deg",
-        "Smallest reported 1-sigma rotation uncertainty of a geometric pose, degrees.",
+        "1-sigma rotation added to every geometric pose's covariance, degrees: the anchors' "
+        "rotation accuracy.",
         bounds=(0.0, 180.0),
     ),
     _geometry(

@@ -82,7 +82,9 @@ class GeometryConfig:
         0.15 m / 3.7° off state σ 2 cm / 0.5° (9σ); without it the σ is 0.10 m / 3.4°.
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
-    floor_position_m / floor_rotation_deg: smallest reported 1σ of a geometric pose.
+    floor_position_m / floor_rotation_deg: 1σ added (in quadrature) to every geometric pose's
+        covariance: the accuracy of the anchors' poses, which a pose solved against them cannot
+        beat in the map (the defaults suit exact anchor poses, as in the synthetic scenes).
     covariance_inlier_cap: a geometric pose's covariance is multiplied by ``n / cap`` when it
         rests on n > cap inliers (0: off): the inliers' errors are not independent (their map
         points share anchors and keypoints), so the information stops growing with their count.
