@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from relformer_ros.bags.messages import POSE_TYPES
 from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
 from relformer_ros.ros.conversions import ns_to_time
@@ -82,8 +83,12 @@ class PlayOptions:
             every published topic has one, or some have and no more matched for ``SETTLE_S``
             (0: do not wait).
         delay_s: sleep this long after creating publishers (discovery), before the first message.
-        record_topic: also subscribe to this PoseStamped topic and keep what arrives (raw CDR,
-            for ``eval --live``).
+        record_topic: also subscribe to this pose topic and keep what arrives (raw CDR, for
+            ``eval --live``).
+        record_type: the record topic's type, ``geometry_msgs/msg/PoseStamped`` or
+            ``PoseWithCovarianceStamped``; empty: the type its publisher offers, looked up on
+            the graph for up to ``RECORD_DISCOVERY_S`` (PoseStamped, with a warning, when none
+            shows up by then).
         clock_hz: publish the bag's time on ``/clock`` (``rosgraph_msgs/Clock``) at this rate
             while playing, as ``ros2 bag play --clock`` does, so nodes with ``use_sim_time``
             run on bag time (0: no /clock).
@@ -98,6 +103,7 @@ class PlayOptions:
     wait_for_subscribers_s: float = 0.0
     delay_s: float = 0.0
     record_topic: str | None = None
+    record_type: str = ""
     clock_hz: float = 0.0
 
     def __post_init__(self) -> None:
@@ -111,7 +117,16 @@ class PlayOptions:
             raise PlaybackError(f"start offset must be >= 0 s, got {self.start_offset_s}")
         if self.duration_s is not None and self.duration_s < 0:
             raise PlaybackError(f"duration must be >= 0 s, got {self.duration_s}")
+        if self.record_type and self.record_type not in RECORD_TYPES:
+            raise PlaybackError(
+                f"record type must be one of {RECORD_TYPES}, got {self.record_type!r}"
+            )
 
+
+RECORD_TYPES = POSE_TYPES
+"""The pose types ``eval --live`` records (PoseStamped first)."""
+RECORD_DISCOVERY_S = 5.0
+"""How long the recorder looks for its topic's publisher to learn the topic's type."""
 
 LATE_S = 0.05
 """A message published more than this behind its schedule counts as late (``PlayReport``)."""
@@ -128,6 +143,7 @@ class PlayReport:
         stopped: True when stopped early (``stop()`` or a signal).
         recorded: (receive_bag_ns, raw CDR) of ``record_topic``; the receive time is on the bag
             clock, ``first bag time + wall time since start * rate``.
+        record_type: the type ``record_topic`` was recorded as (empty without one).
         late: messages published more than ``LATE_S`` after their scheduled wall time (the
             player did not get the CPU in time; it never skips, so it then publishes in bursts).
         max_late_s: the largest delay behind schedule of any message.
@@ -138,6 +154,7 @@ class PlayReport:
     wall_s: float = 0.0
     stopped: bool = False
     recorded: list[tuple[int, bytes]] = dataclasses.field(default_factory=list)
+    record_type: str = ""
     late: int = 0
     max_late_s: float = 0.0
 
@@ -180,7 +197,9 @@ class Player:
         self.report = PlayReport(counts={topic: 0 for topic in self._publishers})
         self._subscription = None
         if options.record_topic:
-            self._subscribe(options.record_topic)
+            record_type = options.record_type or self._discover_type(options.record_topic)
+            self._subscribe(options.record_topic, record_type)
+            self.report.record_type = record_type
 
     def _select_connections(self) -> list:
         conns = self._reader.connections
@@ -199,10 +218,16 @@ class Player:
 
     def _create_publishers(self) -> dict[str, Any]:
         publishers: dict[str, Any] = {}
+        types: dict[str, str] = {}
         self._conn_publisher: dict[int, Any] = {}
         self._conn_topic: dict[int, str] = {}
         for conn in self._connections:
             topic = self.options.remaps.get(conn.topic, conn.topic)
+            if types.setdefault(topic, conn.msgtype) != conn.msgtype:
+                raise PlaybackError(
+                    f"{conn.topic} ({conn.msgtype}) would be published on {topic}, which "
+                    f"carries {types[topic]}: one topic, one type"
+                )
             if topic not in publishers:
                 latched = any(
                     getattr(p.durability, "name", "") == "TRANSIENT_LOCAL"
@@ -217,15 +242,37 @@ class Player:
             self._conn_topic[conn.id] = topic
         return publishers
 
-    def _subscribe(self, topic: str) -> None:
-        from geometry_msgs.msg import PoseStamped
+    def _discover_type(self, topic: str) -> str:
+        """The type ``topic``'s publishers offer (one of RECORD_TYPES), looked up on the graph
+        for up to RECORD_DISCOVERY_S (or the subscriber wait, if longer); PlaybackError for
+        another type; PoseStamped, with a warning, when no publisher shows up."""
+        name = self.node.resolve_topic_name(topic)
+        deadline = time.monotonic() + max(RECORD_DISCOVERY_S, self.options.wait_for_subscribers_s)
+        while not self._stop.is_set():
+            offered = dict(self.node.get_topic_names_and_types()).get(name, [])
+            if offered:
+                known = [t for t in offered if t in RECORD_TYPES]
+                if not known:
+                    raise PlaybackError(f"{topic} is published as {offered}, not a pose type")
+                return known[0]
+            if time.monotonic() >= deadline:
+                break
+            self._stop.wait(0.05)
+        logger.warning(
+            "no publisher of %s yet: recording it as %s (give its type if it is not)",
+            topic,
+            RECORD_TYPES[0],
+        )
+        return RECORD_TYPES[0]
 
+    def _subscribe(self, topic: str, msgtype: str) -> None:
         def on_pose(raw: bytes) -> None:
             self.report.recorded.append((self.bag_now_ns(), bytes(raw)))
 
         self._subscription = self.node.create_subscription(
-            PoseStamped, topic, on_pose, qos.POSE_QOS, raw=True
+            message_type(msgtype), topic, on_pose, qos.POSE_QOS, raw=True
         )
+        logger.info("recording %s (%s)", topic, msgtype)
 
     def stop(self) -> None:
         """Ask ``run()`` to return after the message it is waiting for (safe from signals)."""
@@ -442,7 +489,6 @@ def play_and_record(
     Returns:
         (the replay's report, the number of poses written to ``estimate_bag``).
     """
-    from relformer_ros.bags import messages
     from relformer_ros.bags.writer import write_raw_messages
 
     if not options.record_topic:
@@ -452,6 +498,6 @@ def play_and_record(
         raise PlaybackError(f"{estimate_bag} exists; choose another output path")
     report = play_bag(bag, options, on_publish=on_publish)
     count = write_raw_messages(
-        estimate_bag, options.record_topic, messages.POSE_STAMPED, report.recorded
+        estimate_bag, options.record_topic, report.record_type, report.recorded
     )
     return report, count

@@ -20,6 +20,9 @@ from collections.abc import Sequence
 
 from relformer_ros.bags import layout
 
+STOPPED_EXIT = 130
+"""Exit status of an ``eval --live`` stopped by a signal before the end of the bag."""
+
 logger = logging.getLogger("relformer_ros.tools.bag")
 
 
@@ -166,7 +169,7 @@ def _segment_range(bag: str, role: str) -> tuple[float, float]:
     return (first - bag_start) / 1e9, (last - first) / 1e9
 
 
-def _play_options(args: argparse.Namespace, record_topic: str | None = None):
+def _play_options(args: argparse.Namespace, record_topic: str | None = None, record_type: str = ""):
     from relformer_ros.ros.bag_player import PlayOptions, parse_remaps
 
     offset, duration = args.start_offset, args.duration
@@ -184,6 +187,7 @@ def _play_options(args: argparse.Namespace, record_topic: str | None = None):
         wait_for_subscribers_s=args.wait_for_subscribers,
         delay_s=args.delay,
         record_topic=record_topic,
+        record_type=record_type,
         clock_hz=args.clock,
     )
 
@@ -250,9 +254,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if estimate_bag.exists():
             print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
             return 2
-        options = _play_options(args, record_topic=args.estimate_topic)
+        record_type = (
+            "" if args.estimate_type == "auto" else f"geometry_msgs/msg/{args.estimate_type}"
+        )
+        options = _play_options(args, args.estimate_topic, record_type)
         report, n = play_and_record(args.bag, options, estimate_bag)
         print(f"replayed {report.total} messages, recorded {n} poses into {estimate_bag}")
+        if report.stopped:
+            print(
+                f"stopped before the end of {args.bag}: not scored; the poses recorded so far "
+                f"are in {estimate_bag}",
+                file=sys.stderr,
+            )
+            return STOPPED_EXIT
     report = evaluate_bag(
         estimate_bag,
         out,
@@ -371,6 +385,12 @@ def _add_eval(sub) -> None:
         help="ground truth from this TUM file (timestamp tx ty tz qx qy qz qw)",
     )
     p.add_argument("--estimate-topic", default=layout.ESTIMATE_TOPIC)
+    p.add_argument(
+        "--estimate-type",
+        choices=("auto", "PoseStamped", "PoseWithCovarianceStamped"),
+        default="auto",
+        help="--live: the estimate topic's type (auto: the one its publisher offers)",
+    )
     p.add_argument("--ground-truth-topic", default=layout.GROUND_TRUTH_TOPIC)
     p.add_argument("--tolerance-ms", type=float, default=0.0, help="stamp matching tolerance")
     p.add_argument(

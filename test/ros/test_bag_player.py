@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import rclpy
 import rclpy.parameter
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
@@ -208,6 +208,74 @@ def test_eval_live_records_the_node_outputs(bag, ros_env, tmp_path):
     assert metrics["position_m"]["median"] == pytest.approx(0.05)
     assert 0 <= metrics["latency_ms"]["median"] < 1000
     assert (out_dir / "trajectory.png").is_file() and (out_dir / "estimate_bag").is_dir()
+
+
+def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tmp_path):
+    """The node's pose_with_covariance is PoseWithCovarianceStamped: the recorder takes the
+    type its publisher offers. Before, it subscribed as PoseStamped, matched nothing and
+    scored 0 of N with exit 0."""
+    from rosbags.rosbag2 import Reader
+
+    path, _, _ = bag
+    out_dir = tmp_path / "eval"
+    rclpy.init()
+    node = rclpy.create_node("fake_relocalizer_cov")
+    try:
+        pub = node.create_publisher(PoseWithCovarianceStamped, "/pose_with_covariance", 10)
+
+        def relocalize(msg):
+            matrix, frame_id, stamp = conversions.pose_stamped_to_matrix(msg)
+            out = conversions.matrix_to_pose_with_covariance(
+                matrix, np.eye(6) * 1e-4, frame_id, stamp
+            )
+            pub.publish(out)
+
+        node.create_subscription(PoseStamped, "/ground_truth/pose", relocalize, 50)
+        args = ["eval", str(path), "--live", "--estimate-topic", "/pose_with_covariance"]
+        proc = _start([*args, "--out", str(out_dir)], ros_env)
+        _spin_until(node, lambda: False, proc)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc)
+    assert code == 0, out
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    assert metrics["num_matched"] >= N - 2, out
+    with Reader(out_dir / "estimate_bag") as reader:
+        (conn,) = reader.connections
+    assert conn.msgtype == "geometry_msgs/msg/PoseWithCovarianceStamped"
+
+
+def test_eval_live_stopped_by_a_signal_scores_nothing_and_keeps_the_poses(bag, ros_env, tmp_path):
+    """SIGINT mid-replay: exit 130, no metrics of a partial replay, the recorded bag kept.
+    Before, it scored the half it had played and exited 0."""
+    path, _, _ = bag
+    out_dir = tmp_path / "eval"
+    args = ["eval", str(path), "--live", "--rate", "0.05", "--estimate-type", "PoseStamped"]
+    proc = _start([*args, "--out", str(out_dir)], ros_env)
+    rclpy.init()
+    node = rclpy.create_node("eval_live_listener")
+    poses = []
+    try:
+        node.create_subscription(PoseStamped, "/ground_truth/pose", poses.append, 50)
+        _spin_until(node, lambda: len(poses) >= 2, proc)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        code, out = _finish(proc, interrupt=True)
+    assert 2 <= len(poses) < N, out
+    assert code == 130, out
+    assert "not scored" in out
+    assert not (out_dir / "metrics.json").exists()
+    assert (out_dir / "estimate_bag" / "metadata.yaml").is_file()
+
+
+def test_play_refuses_to_remap_a_topic_onto_one_of_another_type(bag, ros_env):
+    path, _, _ = bag
+    proc = _start(["play", str(path), "--remap", "/ground_truth/pose:=/camera/image_raw"], ros_env)
+    code, out = _finish(proc)
+    assert code == 1, out
+    assert "one topic, one type" in out and "Traceback" not in out
 
 
 def test_segment_option_selects_the_recorded_time_range(tmp_path):
