@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import math
 import pathlib
 
 import numpy as np
@@ -67,16 +68,22 @@ def evaluate(
 ) -> EvalReport:
     """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG.
 
+    Each file is written atomically and ``metrics.json`` last, after removing an earlier run's
+    ``metrics.json`` and ``uncertainty.json`` first: a ``metrics.json`` is always beside the
+    files of its own run (a run that fails on the way leaves none).
+
     scored: which poses the trajectories hold (recorded in metrics.json).
     covariances: {stamp ns: (6, 6)} of the estimate's poses: their stated uncertainty is scored
         too (``bags.uncertainty``; per method with ``methods``, {stamp ns: method}).
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    metrics_json = out / "metrics.json"
+    for stale in (metrics_json, out / "uncertainty.json"):
+        stale.unlink(missing_ok=True)
     matches, metrics = evaluate_trajectories(estimate, ground_truth, tolerance_ns)
     est_tum = write_tum(estimate, out / "estimate.tum")
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
-    metrics_json = out / "metrics.json"
     payload = {"scored": scored, "tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
     uncertainty = None
     if covariances:
@@ -84,12 +91,19 @@ def evaluate(
             estimate, covariances, ground_truth, methods=methods, tolerance_ns=tolerance_ns
         )
         payload["uncertainty"] = {k: v.to_dict() for k, v in uncertainty.items()}
-        poses = {f.name: getattr(per_pose, f.name).tolist() for f in dataclasses.fields(per_pose)}
-        atomic_write_text(out / "uncertainty.json", json.dumps(poses) + "\n")
-    atomic_write_text(metrics_json, json.dumps(payload, indent=2) + "\n")
+        poses = {
+            f.name: _json_values(getattr(per_pose, f.name)) for f in dataclasses.fields(per_pose)
+        }
+        atomic_write_text(out / "uncertainty.json", json.dumps(poses, allow_nan=False) + "\n")
     png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)
+    atomic_write_text(metrics_json, json.dumps(payload, indent=2, allow_nan=False) + "\n")
     logger.info("evaluation written to %s", out)
     return EvalReport(metrics, est_tum, gt_tum, metrics_json, png, scored, uncertainty)
+
+
+def _json_values(values: np.ndarray) -> list:
+    """``values`` as strict-JSON values: inf as the string "inf" (as ``to_dict`` writes it)."""
+    return ["inf" if math.isinf(v) else v for v in np.asarray(values, dtype=np.float64).tolist()]
 
 
 def evaluate_bag(

@@ -44,8 +44,14 @@ def serialize(msg: Any) -> bytes:
 
 
 def deserialize(raw: bytes | memoryview, msgtype: str) -> Any:
-    """A rosbags message of type ``msgtype`` (e.g. ``sensor_msgs/msg/Image``) from CDR bytes."""
-    return typestore().deserialize_cdr(raw, msgtype)
+    """A rosbags message of type ``msgtype`` (e.g. ``sensor_msgs/msg/Image``) from CDR bytes
+    (ValueError for a type this package does not know)."""
+    store = typestore()
+    if msgtype not in store.types:
+        raise ValueError(
+            f"unknown message type {msgtype!r}: not a ROS 2 Jazzy type this tool reads"
+        )
+    return store.deserialize_cdr(raw, msgtype)
 
 
 def header(stamp_ns: int, frame_id: str) -> Any:

@@ -6,6 +6,7 @@ import pathlib
 
 import numpy as np
 
+from relformer_ros.atomic import atomic_write
 from relformer_ros.bags.trajectory import Trajectory
 from relformer_ros.bags.trajectory_metrics import Matches
 from relformer_ros.geometry.errors import pose_errors
@@ -69,5 +70,5 @@ def plot_evaluation(
         fig.suptitle(title)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
     return path

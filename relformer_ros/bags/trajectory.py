@@ -4,11 +4,28 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import sqlite3
+import struct
 from collections.abc import Iterator
 
 import numpy as np
 
 from relformer_ros.bags import layout, messages
+
+try:  # rosbags reads sqlite3 storage through apsw where it is installed
+    from apsw import Error as _ApswError
+except ImportError:  # pragma: no cover
+    _ApswError = sqlite3.DatabaseError
+
+STORAGE_ERRORS = (
+    OverflowError,
+    MemoryError,
+    struct.error,
+    UnicodeDecodeError,
+    sqlite3.DatabaseError,
+    _ApswError,
+)
+"""What the storage plugins raise on damaged data (beside rosbags' ReaderError)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -71,7 +88,12 @@ class Trajectory:
 def iter_messages(
     bag: str | pathlib.Path, topics: tuple[str, ...] = ()
 ) -> Iterator[tuple[str, str, int, object]]:
-    """(topic, msgtype, receive_ns, rosbags message) of a bag's ``topics`` (all if empty)."""
+    """(topic, msgtype, receive_ns, rosbags message) of a bag's ``topics`` (all if empty).
+
+    Raises:
+        ValueError: a topic is missing; the storage cannot be read (``damaged``), or it held
+            fewer messages of a topic than the bag's metadata lists (after yielding those).
+    """
     from rosbags.rosbag2 import Reader
 
     with Reader(pathlib.Path(bag)) as reader:
@@ -82,8 +104,27 @@ def iter_messages(
             raise ValueError(f"{bag}: no topic {sorted(missing)}; the bag has {known}")
         if not conns:
             return
-        for conn, receive_ns, raw in reader.messages(connections=conns):
-            yield conn.topic, conn.msgtype, receive_ns, messages.deserialize(raw, conn.msgtype)
+        unknown = sorted({c.msgtype for c in conns} - set(messages.typestore().types))
+        if unknown:
+            raise ValueError(f"{bag}: message types {unknown} are not ROS 2 Jazzy types it reads")
+        read = dict.fromkeys((c.id for c in conns), 0)
+        try:
+            for conn, receive_ns, raw in reader.messages(connections=conns):
+                read[conn.id] += 1
+                yield conn.topic, conn.msgtype, receive_ns, messages.deserialize(raw, conn.msgtype)
+        except STORAGE_ERRORS as exc:
+            raise damaged(bag, exc) from exc
+        for conn in conns:
+            if read[conn.id] < conn.msgcount:
+                raise ValueError(
+                    f"{bag}: read {read[conn.id]} of the {conn.msgcount} messages its metadata "
+                    f"lists on {conn.topic}: the storage file is damaged or truncated"
+                )
+
+
+def damaged(bag: str | pathlib.Path, exc: BaseException) -> ValueError:
+    """The error to raise for a bag whose storage failed to read with ``exc``."""
+    return ValueError(f"{bag}: its storage cannot be read ({type(exc).__name__}: {exc})")
 
 
 def read_trajectory(

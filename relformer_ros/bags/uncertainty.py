@@ -24,6 +24,7 @@ that happens to about 3 poses in 100,000).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections.abc import Sequence
 
@@ -31,6 +32,8 @@ import numpy as np
 from scipy.stats import chi2, spearmanr
 
 from relformer_ros.geometry.rotations import matrix_to_axis_angle
+
+logger = logging.getLogger(__name__)
 
 GROSS_SIGMAS = 5.0
 COVERAGE = 0.95
@@ -228,19 +231,45 @@ def metrics_by_method(
     return out
 
 
+def states_uncertainty(cov: np.ndarray) -> bool:
+    """True for a (6, 6) covariance that claims something: finite, symmetric, positive
+    semi-definite with a positive diagonal (not ROS's "unknown", -1 first, nor all zeros)."""
+    cov = np.asarray(cov, dtype=np.float64)
+    if cov.shape != (6, 6) or not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+        return False
+    scale = float(np.max(np.abs(cov)))
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12 * scale):
+        return False
+    return float(np.linalg.eigvalsh(0.5 * (cov + cov.T)).min()) >= -1e-9 * scale
+
+
 def read_covariances(bag, topic: str) -> dict[int, np.ndarray]:
     """{header stamp ns: (6, 6) covariance} of the PoseWithCovarianceStamped messages on
-    ``topic`` (empty when the topic holds another pose type; the first of a repeated stamp)."""
+    ``topic`` (empty when the topic holds another pose type; the first of a repeated stamp).
+    Covariances that claim nothing (``states_uncertainty``) are left out, with a warning: their
+    poses are scored for their error but not for their stated uncertainty."""
     from relformer_ros.bags import messages
     from relformer_ros.bags.trajectory import iter_messages
 
     out: dict[int, np.ndarray] = {}
+    unusable = 0
     for _, msgtype, _, msg in iter_messages(bag, (topic,)):
         if msgtype != messages.POSE_WITH_COVARIANCE_STAMPED:
             return {}
         stamp = messages.stamp_ns_of(msg)
-        if stamp not in out:
-            out[stamp] = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
+        cov = np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6)
+        if not states_uncertainty(cov):
+            unusable += 1
+        elif stamp not in out:
+            out[stamp] = cov
+    if unusable:
+        logger.warning(
+            "%s: %d covariances on %s claim nothing (non-finite, not positive semi-definite, "
+            "or unknown): their poses are not scored for uncertainty",
+            bag,
+            unusable,
+            topic,
+        )
     return out
 
 

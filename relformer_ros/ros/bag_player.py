@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from relformer_ros.bags.messages import POSE_TYPES
+from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged
 from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
 from relformer_ros.ros.conversions import ns_to_time
@@ -367,7 +368,10 @@ class Player:
                 stop_ns = start_ns + round(self.options.duration_s * 1e9) + 1  # inclusive end
             while not self._stop.is_set():
                 self.report.loops += 1
-                published = self._play_once(start_ns, stop_ns)
+                try:
+                    published = self._play_once(start_ns, stop_ns)
+                except STORAGE_ERRORS as exc:
+                    raise PlaybackError(str(damaged(self.bag, exc))) from exc
                 if not self.options.loop or published == 0:
                     break
         finally:

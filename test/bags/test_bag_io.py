@@ -280,3 +280,44 @@ def test_odometry_in_a_bag_is_the_truth_through_the_drift_and_a_latched_extrinsi
         profiles = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
     assert profiles["/tf_static"][0].durability.name == "TRANSIENT_LOCAL"
     assert profiles["/tf"][0].durability.name == "VOLATILE"
+
+
+def test_a_storage_file_that_lost_messages_is_an_error_not_a_shorter_trajectory(tmp_path):
+    """A sqlite3 bag whose storage holds fewer messages than its metadata lists (a row lost,
+    as a damaged file can): reading its poses is refused, naming the bag and the counts.
+    Before, eval scored the 4 poses left as if they were all."""
+    import sqlite3
+
+    images, ps = _sequence(5, 6)
+    bag = tmp_path / "bag"
+    source = SequenceSource("s", "query", zip(images, ps, strict=True))
+    write_posed_bag(bag, [source], INTR, storage="sqlite3")
+    (db,) = bag.glob("*.db3")
+    with sqlite3.connect(db) as con:
+        (topic_id,) = con.execute(
+            "SELECT id FROM topics WHERE name = ?", (layout.GROUND_TRUTH_TOPIC,)
+        ).fetchone()
+        con.execute(
+            "DELETE FROM messages WHERE id = (SELECT MAX(id) FROM messages WHERE topic_id = ?)",
+            (topic_id,),
+        )
+    with pytest.raises(
+        ValueError, match=r"read 4 of the 5 messages its metadata lists on /ground_truth/pose"
+    ):
+        read_trajectory(bag, layout.GROUND_TRUTH_TOPIC)
+
+
+def test_an_unknown_message_type_is_named(tmp_path):
+    """A topic of a type this package has no definition of: a ValueError naming the type, not
+    the typestore's KeyError."""
+    from rosbags.rosbag2 import Writer
+
+    with Writer(tmp_path / "odd", version=9) as writer:
+        conn = writer.add_connection(
+            "/odd", "my_pkg/msg/Foo", msgdef="int32 a", rihs01="RIHS01_" + "0" * 64
+        )
+        writer.write(conn, 10, b"\x00\x01\x00\x00\x07\x00\x00\x00")
+    with pytest.raises(ValueError, match=r"\['my_pkg/msg/Foo'\] are not ROS 2 Jazzy types"):
+        read_trajectory(tmp_path / "odd", "/odd")
+    with pytest.raises(ValueError, match="unknown message type 'my_pkg/msg/Foo'"):
+        messages.deserialize(b"\x00\x01\x00\x00", "my_pkg/msg/Foo")

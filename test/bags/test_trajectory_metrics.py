@@ -277,12 +277,16 @@ def test_quaternion_helpers_reorder_at_the_bag_edge():
     np.testing.assert_allclose(message_edge.pose_from_xyzw(np.zeros(3), q_xyzw), T, atol=1e-12)
 
 
-def _covariance_bag(path, trajectory, sigma_m: float, shift: float):
-    """PoseWithCovarianceStamped poses shifted by ``shift`` m in x, stated σ ``sigma_m``."""
+def _covariance_bag(path, trajectory, sigma_m: float, shift: float, replaced=None):
+    """PoseWithCovarianceStamped poses shifted by ``shift`` m in x, stated σ ``sigma_m`` (the
+    covariances of ``replaced``, {index: (36,)}, instead where it says)."""
     types = messages.typestore().types
-    cov = np.diag([sigma_m**2] * 3 + [1e-4] * 3).reshape(36)
+    plain_cov = np.diag([sigma_m**2] * 3 + [1e-4] * 3).reshape(36)
     records = []
-    for stamp, pose in zip(trajectory.stamps_ns, trajectory.world_from_cam, strict=True):
+    for i, (stamp, pose) in enumerate(
+        zip(trajectory.stamps_ns, trajectory.world_from_cam, strict=True)
+    ):
+        cov = (replaced or {}).get(i, plain_cov)
         moved = pose.copy()
         moved[0, 3] += shift
         plain = messages.pose_message(moved, int(stamp), "map")
@@ -314,3 +318,46 @@ def test_eval_of_a_covariance_topic_scores_the_stated_uncertainty(tmp_path, caps
     argv = ["eval", str(est_bag), "--ground-truth-bag", str(bag), "--estimate-topic", "/pose_cov"]
     assert bag_cli.main([*argv, "--out", str(tmp_path / "cli")]) == 0
     assert re.search(r"uncertainty \(all\) +Spearman.*beyond 5σ: 6 of 6", capsys.readouterr().out)
+
+
+def _strict_json(path):
+    def refuse(name):
+        raise ValueError(f"{path} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_covariances_that_claim_nothing_are_not_scored_for_uncertainty(tmp_path):
+    """NaN, ROS's "unknown" (-1 first), all zeros and a negative variance: those poses keep
+    their error but leave the uncertainty scores, and the JSON files stay strict JSON. Before,
+    a NaN covariance counted as inside the 95 % ellipsoid and NaN went into metrics.json."""
+    bag, gt, _ = _gt_bag(tmp_path)
+    unknown = np.zeros(36)
+    unknown[0] = -1.0
+    negative = np.diag([-0.01] + [0.01] * 5).reshape(36)
+    replaced = {6: np.full(36, np.nan), 7: unknown, 8: np.zeros(36), 9: negative}
+    est_bag = _covariance_bag(tmp_path / "est", gt, 0.05, 0.4, replaced)
+    report = evaluate_bag(
+        est_bag, tmp_path / "eval", ground_truth_bag=bag, estimate_topic="/pose_cov"
+    )
+    assert report.metrics.num_matched == 6
+    u = report.uncertainty["all"]
+    assert u.count == 2 and u.beyond == 2 and u.coverage == 0.0
+    assert _strict_json(report.metrics_json)["uncertainty"]["all"]["count"] == 2
+    assert len(_strict_json(tmp_path / "eval" / "uncertainty.json")["mahalanobis"]) == 2
+
+
+def test_a_folder_of_an_earlier_run_keeps_only_the_files_of_the_latest(tmp_path):
+    """A run without covariances removes the earlier uncertainty.json; a run that fails leaves
+    no metrics.json (which would describe the earlier run beside its files)."""
+    bag, gt, _ = _gt_bag(tmp_path)
+    out = tmp_path / "eval"
+    cov_bag = _covariance_bag(tmp_path / "est", gt, 0.05, 0.0)
+    evaluate_bag(cov_bag, out, ground_truth_bag=bag, estimate_topic="/pose_cov")
+    assert (out / "uncertainty.json").is_file()
+    evaluate_bag(_estimate_bag(tmp_path / "plain", gt), out, ground_truth_bag=bag)
+    assert not (out / "uncertainty.json").exists() and (out / "metrics.json").is_file()
+    odom = Trajectory(gt.stamps_ns, gt.world_from_cam, frame_id="odom")
+    with pytest.raises(ValueError, match="not comparable"):
+        evaluate(odom, gt, out)
+    assert not (out / "metrics.json").exists()
