@@ -16,7 +16,7 @@ import shutil
 import tempfile
 from collections.abc import Callable
 
-from relformer_ros.atomic import atomic_write_text
+from relformer_ros.atomic import atomic_write_text, check_writable
 from relformer_ros.bags import layout
 from relformer_ros.bags.from_seven_scenes import ConvertOptions, convert_scene
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
@@ -55,10 +55,25 @@ def record_synthetic(
         render_dir: render the 7-Scenes folder here and keep it (default: a temporary folder).
         on_frame: called after each rendered frame (progress).
     """
+    out = pathlib.Path(out)
+    check_can_create(out / "mapping" if separate_bags else out)  # before minutes of rendering
+    if separate_bags:
+        check_can_create(out / "query")
     with tempfile.TemporaryDirectory(prefix="relformer-render-") as tmp:
         scene_dir = pathlib.Path(render_dir) if render_dir else pathlib.Path(tmp)
         render_scene(cfg, scene_dir, seed, on_frame=on_frame)
         return convert_scene(scene_dir, out, separate_bags=separate_bags, options=options)
+
+
+def check_can_create(bag: pathlib.Path) -> None:
+    """FileExistsError when ``bag`` exists; OSError unless its nearest existing folder takes a
+    new entry (the bag's own folders are made when it is written)."""
+    if bag.exists():
+        raise FileExistsError(f"{bag} exists already")
+    folder = bag.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    check_writable(folder / bag.name)
 
 
 def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:

@@ -14,12 +14,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import pathlib
 import sys
 from collections.abc import Sequence
 
 from relformer_ros.bags import layout
 
+MAX_RATE_HZ = 1e6
+"""Highest stamp rate of a written bag: above it nanosecond stamps would collapse."""
 STOPPED_EXIT = 130
 """Exit status of an ``eval --live`` stopped by a signal before the end of the bag."""
 
@@ -28,15 +31,24 @@ logger = logging.getLogger("relformer_ros.tools.bag")
 
 def _positive_float(text: str) -> float:
     value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    if not 0 < value < math.inf:  # also NaN
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
 
 
 def _non_negative_float(text: str) -> float:
     value = float(text)
-    if not value >= 0:  # also NaN
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    if not 0 <= value < math.inf:  # also NaN
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _stamp_rate(text: str) -> float:
+    value = _positive_float(text)
+    if value > MAX_RATE_HZ:
+        raise argparse.ArgumentTypeError(
+            f"must be at most {MAX_RATE_HZ:g} Hz (frames 1 µs apart), got {text}"
+        )
     return value
 
 
@@ -49,7 +61,7 @@ def _positive_int(text: str) -> int:
 
 def _add_stamp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
-    p.add_argument("--rate-hz", type=_positive_float, default=layout.RATE_HZ, help="stamp rate")
+    p.add_argument("--rate-hz", type=_stamp_rate, default=layout.RATE_HZ, help="stamp rate")
     p.add_argument(
         "--start-ns",
         type=int,
@@ -315,11 +327,11 @@ def _add_record_synthetic(sub) -> None:
     p = sub.add_parser("record-synthetic", help="render a synthetic scene into a bag")
     p.add_argument("out", help="bag to create (a folder with --separate-bags)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=300, help="frames per sequence")
-    p.add_argument("--sequences", type=int, default=2)
+    p.add_argument("--frames", type=_positive_int, default=300, help="frames per sequence")
+    p.add_argument("--sequences", type=_positive_int, default=2)
     p.add_argument("--test-sequences", type=int, default=1, help="the last n are query")
-    p.add_argument("--width", type=int, default=320)
-    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--width", type=_positive_int, default=320)
+    p.add_argument("--height", type=_positive_int, default=240)
     p.add_argument("--keep-render", help="render into this folder and keep it")
     _add_stamp_options(p)
     p.set_defaults(func=cmd_record_synthetic)
@@ -338,8 +350,10 @@ def _add_from_7scenes(sub) -> None:
 def _add_play_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag")
     p.add_argument("--rate", type=_positive_float, default=1.0, help="speed factor")
-    p.add_argument("--start-offset", type=float, default=0.0, help="seconds into the bag")
-    p.add_argument("--duration", type=float, default=None, help="bag seconds to play")
+    p.add_argument(
+        "--start-offset", type=_non_negative_float, default=0.0, help="seconds into the bag"
+    )
+    p.add_argument("--duration", type=_non_negative_float, default=None, help="bag seconds to play")
     p.add_argument(
         "--segment",
         choices=layout.ROLES,
@@ -349,15 +363,17 @@ def _add_play_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--topics", nargs="+", default=[], help="only these bag topics")
     p.add_argument(
         "--wait-for-subscribers",
-        type=float,
+        type=_non_negative_float,
         default=0.0,
         metavar="S",
         help="wait up to S seconds for a subscriber on every topic",
     )
-    p.add_argument("--delay", type=float, default=0.0, help="seconds before the first message")
+    p.add_argument(
+        "--delay", type=_non_negative_float, default=0.0, help="seconds before the first message"
+    )
     p.add_argument(
         "--clock",
-        type=float,
+        type=_non_negative_float,
         nargs="?",
         const=100.0,
         default=0.0,
@@ -392,7 +408,9 @@ def _add_eval(sub) -> None:
         help="--live: the estimate topic's type (auto: the one its publisher offers)",
     )
     p.add_argument("--ground-truth-topic", default=layout.GROUND_TRUTH_TOPIC)
-    p.add_argument("--tolerance-ms", type=float, default=0.0, help="stamp matching tolerance")
+    p.add_argument(
+        "--tolerance-ms", type=_non_negative_float, default=0.0, help="stamp matching tolerance"
+    )
     p.add_argument(
         "--role",
         choices=(*layout.ROLES, "all", "auto"),

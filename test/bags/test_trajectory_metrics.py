@@ -245,13 +245,39 @@ def test_cli_eval_and_info(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "bad", [["--gap-s", "-1"], ["--gap-s", "nan"], ["--max-frames", "0"], ["--stride", "0"]]
+    "bad",
+    [
+        ["--gap-s", "-1"],
+        ["--gap-s", "nan"],
+        ["--gap-s", "inf"],
+        ["--max-frames", "0"],
+        ["--stride", "0"],
+        ["--rate-hz", "inf"],
+        ["--rate-hz", "1e12"],  # frames 1 ps apart: every stamp the same nanosecond
+    ],
 )
-def test_cli_refuses_negative_gaps_and_frame_counts(tmp_path, capsys, bad):
+def test_cli_refuses_bad_gaps_rates_and_frame_counts(tmp_path, capsys, bad):
     with pytest.raises(SystemExit) as exit_:
         bag_cli.main(["from-7scenes", str(tmp_path), str(tmp_path / "out"), *bad])
-    assert exit_.value.code == 2 and "must be >=" in capsys.readouterr().err
+    assert exit_.value.code == 2 and "must be" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("bad", [["--tolerance-ms", "inf"], ["--tolerance-ms", "nan"]])
+def test_cli_eval_refuses_non_finite_tolerances(tmp_path, capsys, bad):
+    with pytest.raises(SystemExit) as exit_:
+        bag_cli.main(["eval", str(tmp_path / "bag"), *bad])
+    assert exit_.value.code == 2 and "must be a finite number" in capsys.readouterr().err
+
+
+def test_cli_record_synthetic_refuses_an_existing_bag_before_rendering(tmp_path, capsys):
+    out = tmp_path / "synth"
+    out.mkdir()
+    render = tmp_path / "render"
+    argv = ["record-synthetic", str(out), "--frames", "2", "--keep-render", str(render)]
+    assert bag_cli.main(argv) == 1
+    assert "exists already" in capsys.readouterr().err
+    assert not render.exists()  # nothing was rendered
 
 
 def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, capsys):
