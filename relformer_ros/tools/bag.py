@@ -16,6 +16,7 @@ import argparse
 import logging
 import math
 import pathlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -24,7 +25,8 @@ from relformer_ros.bags import layout
 MAX_RATE_HZ = 1e6
 """Highest stamp rate of a written bag: above it nanosecond stamps would collapse."""
 STOPPED_EXIT = 130
-"""Exit status of an ``eval --live`` stopped by a signal before the end of the bag."""
+"""Exit status of a command stopped by SIGINT or SIGTERM before its end (``eval --live``: before
+the end of the bag)."""
 
 logger = logging.getLogger("relformer_ros.tools.bag")
 
@@ -440,11 +442,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     from rosbags.rosbag2 import ReaderError, WriterError  # plain Exception subclasses
 
+    # SIGTERM unwinds like Ctrl-C: a render's temporary folder and a half-written bag are
+    # removed on the way out (play and eval --live stop their replay cleanly instead)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         return int(args.func(args) or 0)
     except (ValueError, RuntimeError, OSError, ReaderError, WriterError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("interrupted: stopped before the end; no bag was left half-written", file=sys.stderr)
+        return STOPPED_EXIT
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum: int, frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 if __name__ == "__main__":

@@ -387,3 +387,32 @@ def test_a_folder_of_an_earlier_run_keeps_only_the_files_of_the_latest(tmp_path)
     with pytest.raises(ValueError, match="not comparable"):
         evaluate(odom, gt, out)
     assert not (out / "metrics.json").exists()
+
+
+def test_sigterm_during_record_synthetic_leaves_neither_a_render_nor_a_partial_bag(tmp_path):
+    """SIGTERM while it renders: exit 130 and its temporary render folder removed. Before, the
+    process died at once and left the render (218 MB at 640×480) behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = tmp_path / "out" / "synth"
+    cmd = [sys.executable, "-m", "relformer_ros.tools.bag", "record-synthetic", str(out)]
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp.glob("relformer-render-*/*/*.png")) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()[0]
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, output
+    assert list(tmp.iterdir()) == []
+    assert not out.parent.exists() or not any(out.parent.iterdir())
