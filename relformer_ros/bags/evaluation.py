@@ -150,6 +150,9 @@ def evaluate_bag(
             estimate, pathlib.Path(ground_truth_bag or estimate_bag), ground_truth_topic, role
         )
         truth_name = ground_truth_topic
+    if len(ground_truth) == 0:
+        where = "" if role is None else f" in the {role} segments"
+        raise ValueError(f"{truth_name}: no ground-truth poses{where} to score against")
     return evaluate(
         estimate,
         ground_truth,

@@ -65,7 +65,26 @@ def segments_to_json(segments: Sequence[Segment]) -> str:
 
 
 def segments_from_json(text: str | None) -> list[Segment]:
-    """The segments stored by ``segments_to_json`` (empty for bags written by other tools)."""
+    """The segments stored by ``segments_to_json`` (empty for bags written by other tools).
+    ValueError naming what is wrong for anything else."""
     if not text:
         return []
-    return [Segment(**item) for item in json.loads(text)]
+    try:
+        items = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{SEGMENTS_KEY} is not JSON: {exc}") from None
+    if not isinstance(items, list):
+        raise ValueError(f"{SEGMENTS_KEY} must be a JSON list of segments, got {text[:80]!r}")
+    return [_segment(item) for item in items]
+
+
+def _segment(item) -> Segment:
+    fields = {"name": str, "role": str, "start_ns": int, "end_ns": int, "count": int}
+    if not isinstance(item, dict) or set(item) != set(fields):
+        raise ValueError(f"{SEGMENTS_KEY}: a segment has the keys {sorted(fields)}, got {item!r}")
+    for key, kind in fields.items():
+        if not isinstance(item[key], kind) or isinstance(item[key], bool):
+            raise ValueError(f"{SEGMENTS_KEY}: {key} must be {kind.__name__}, got {item[key]!r}")
+    if item["role"] not in ROLES or item["end_ns"] < item["start_ns"] or item["count"] < 1:
+        raise ValueError(f"{SEGMENTS_KEY}: not a valid segment: {item!r}")
+    return Segment(**item)

@@ -169,4 +169,7 @@ def read_segments(bag: str | pathlib.Path) -> list[layout.Segment]:
 
     with Reader(pathlib.Path(bag)) as reader:
         custom = getattr(reader.storage.metadata, "custom", None) or {}
-    return layout.segments_from_json(custom.get(layout.SEGMENTS_KEY))
+    try:
+        return layout.segments_from_json(custom.get(layout.SEGMENTS_KEY))
+    except ValueError as exc:
+        raise ValueError(f"{bag}: its metadata.yaml: {exc}") from None

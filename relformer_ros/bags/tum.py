@@ -24,14 +24,24 @@ def format_stamp(stamp_ns: int) -> str:
     return f"{sec}.{nanosec:09d}"
 
 
+MAX_STAMP_S = 9e9
+"""Largest |time stamp| read, seconds: int64 nanoseconds hold ±9.2e9 s (to the year 2262)."""
+
+
 def parse_stamp(text: str) -> int:
-    """Int nanoseconds of a decimal seconds string (exact for up to 9 decimals)."""
+    """Int nanoseconds of a decimal seconds string (exact for up to 9 decimals); ValueError
+    for what is no number or no time within ±``MAX_STAMP_S``."""
     text = text.strip()
     negative = text.startswith("-")
     whole, _, frac = text.removeprefix("-").partition(".")
     if not whole.isdigit() or (frac and not frac.isdigit()) or len(frac) > 9:
-        return round(float(text) * 1e9)
+        seconds = float(text)
+        if not abs(seconds) < MAX_STAMP_S:  # also inf and NaN
+            raise ValueError(f"time stamp {text!r} is out of range (±{MAX_STAMP_S:g} s)")
+        return round(seconds * 1e9)
     ns = int(whole) * message_edge.NS_PER_S + int(frac.ljust(9, "0") or 0)
+    if ns >= MAX_STAMP_S * message_edge.NS_PER_S:
+        raise ValueError(f"time stamp {text!r} is out of range (±{MAX_STAMP_S:g} s)")
     return -ns if negative else ns
 
 
@@ -55,8 +65,12 @@ def read_tum(path: str | pathlib.Path, frame_id: str = "map") -> Trajectory:
         ValueError: a line without 8 numbers or with an invalid pose; the message names the line.
     """
     path = pathlib.Path(path)
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not a text file (byte {exc.start}: {exc.reason})") from None
     stamps, poses = [], []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue

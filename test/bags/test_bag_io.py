@@ -246,6 +246,44 @@ def test_tum_stamps_are_exact_and_bad_lines_named(tmp_path):
         read_tum(path)
 
 
+@pytest.mark.parametrize("stamp", ["inf", "nan", "1e30", "99999999999999999999"])
+def test_a_tum_stamp_out_of_range_is_named_with_its_line(tmp_path, stamp):
+    """Before: OverflowError (or a stamp past int64) out of the reader."""
+    path = tmp_path / "far.tum"
+    path.write_text(f"1.0 0 0 0 0 0 0 1\n{stamp} 0 0 0 0 0 0 1\n")
+    with pytest.raises(ValueError, match=r"far.tum:2: .*(out of range|not a time|NaN)"):
+        read_tum(path)
+
+
+def test_a_tum_file_that_is_no_text_is_named(tmp_path):
+    path = tmp_path / "binary.tum"
+    path.write_bytes(b"1.0 0 0 0 0 0 0 1\n\xff\xfe\x00")
+    with pytest.raises(ValueError, match=r"binary.tum: not a text file"):
+        read_tum(path)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("not json", "is not JSON"),
+        ('{"name": "x"}', "must be a JSON list"),
+        ("[1, 2]", "a segment has the keys"),
+        (
+            '[{"name": "s", "role": "query", "start_ns": "zz", "end_ns": 2, "count": 1}]',
+            "start_ns must be int",
+        ),
+        (
+            '[{"name": "s", "role": "other", "start_ns": 1, "end_ns": 2, "count": 1}]',
+            "not a valid segment",
+        ),
+    ],
+)
+def test_malformed_segments_in_a_bags_metadata_are_named(text, match):
+    """Before: TypeError or numpy's loop error out of read_segments (and `info` printed them)."""
+    with pytest.raises(ValueError, match=match):
+        layout.segments_from_json(text)
+
+
 def test_odometry_in_a_bag_is_the_truth_through_the_drift_and_a_latched_extrinsic(tmp_path):
     intr = Intrinsics(4, 3, 3.0, 3.0, 2.0, 1.5)
     rng = np.random.default_rng(3)

@@ -416,3 +416,12 @@ def test_sigterm_during_record_synthetic_leaves_neither_a_render_nor_a_partial_b
     assert proc.returncode == 130, output
     assert list(tmp.iterdir()) == []
     assert not out.parent.exists() or not any(out.parent.iterdir())
+
+
+def test_an_empty_ground_truth_is_an_error_not_zero_of_zero(tmp_path):
+    bag, gt, _ = _gt_bag(tmp_path)
+    empty = tmp_path / "empty.tum"
+    empty.write_text("# timestamp tx ty tz qx qy qz qw\n")
+    est = _estimate_bag(tmp_path / "est", gt)
+    with pytest.raises(ValueError, match="empty.tum: no ground-truth poses to score against"):
+        evaluate_bag(est, tmp_path / "eval", ground_truth_tum=empty)
