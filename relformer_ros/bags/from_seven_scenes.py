@@ -150,8 +150,9 @@ def convert_scene(
         opts = dataclasses.replace(options, start_ns=start_ns)
         segments = _write(out / role, [s for s, _ in group], intrinsics, opts)
         written[out / role] = segments
-        # keep the two bags on one time line, as if recorded one after the other
-        start_ns = segments[-1].end_ns + round(options.gap_s * 1e9)
+        # keep the two bags on one time line, as if recorded one after the other: the stamps
+        # one bag of both would have (a frame period, then the gap)
+        start_ns = segments[-1].end_ns + round(1e9 / options.rate_hz) + round(options.gap_s * 1e9)
     return written
 
 

@@ -190,6 +190,7 @@ class Player:
         self._reader = Reader(self.bag)
         self._reader.open()
         try:
+            self._check_offset()
             self._connections = self._select_connections()
             self._publishers = self._create_publishers()
         except BaseException:
@@ -201,6 +202,14 @@ class Player:
             record_type = options.record_type or self._discover_type(options.record_topic)
             self._subscribe(options.record_topic, record_type)
             self.report.record_type = record_type
+
+    def _check_offset(self) -> None:
+        start_ns = self._reader.start_time + round(self.options.start_offset_s * 1e9)
+        if self._reader.message_count and start_ns > self._reader.end_time:
+            raise PlaybackError(
+                f"start offset {self.options.start_offset_s:g} s is past the end of "
+                f"{self.bag} ({self._reader.duration / 1e9:.3f} s)"
+            )
 
     def _select_connections(self) -> list:
         conns = self._reader.connections
@@ -235,9 +244,7 @@ class Player:
                     for p in getattr(conn.ext, "offered_qos_profiles", [])
                 )
                 profile = qos.PLAYBACK_LATCHED_QOS if latched else qos.PLAYBACK_QOS
-                publishers[topic] = self.node.create_publisher(
-                    message_type(conn.msgtype), topic, profile
-                )
+                publishers[topic] = self._publisher(conn.msgtype, topic, profile)
                 logger.info("publishing %s (%s) on %s", conn.topic, conn.msgtype, topic)
             self._conn_publisher[conn.id] = publishers[topic]
             self._conn_topic[conn.id] = topic
@@ -265,6 +272,14 @@ class Player:
             RECORD_TYPES[0],
         )
         return RECORD_TYPES[0]
+
+    def _publisher(self, msgtype: str, topic: str, profile) -> Any:
+        from rclpy.exceptions import InvalidTopicNameException
+
+        try:
+            return self.node.create_publisher(message_type(msgtype), topic, profile)
+        except InvalidTopicNameException as exc:
+            raise PlaybackError(f"{topic!r} is not a valid ROS topic name: {exc}") from None
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         def on_pose(raw: bytes) -> None:

@@ -157,6 +157,9 @@ def cmd_from_7scenes(args: argparse.Namespace) -> int:
     if (src / SPLIT_FILES["train"]).is_file():
         written = convert_scene(src, args.out, separate_bags=args.separate_bags, options=options)
     elif src.is_dir() and any(src.glob("frame-*.color.png")):
+        if args.separate_bags:
+            print(f"error: {src} is one sequence: --separate-bags needs a scene", file=sys.stderr)
+            return 2
         written = {pathlib.Path(args.out): convert_sequence(src, args.out, args.role, options)}
     else:
         print(
@@ -258,6 +261,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from relformer_ros.bags.evaluation import evaluate_bag
 
     out = pathlib.Path(args.out)
+    if (out / "metadata.yaml").exists():
+        print(f"error: --out {out} is a bag; choose a folder of its own", file=sys.stderr)
+        return 2
     role = None if args.role == "all" else args.role
     estimate_bag = args.bag
     if args.live:
@@ -294,6 +300,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         plane=args.plane,
     )
     _print_metrics(report)
+    if report.metrics.num_matched == 0 and report.metrics.num_estimates and not args.tolerance_ms:
+        print(
+            "no estimate's stamp equals a ground-truth stamp: if the estimates carry their own "
+            "stamps, match them within a tolerance (--tolerance-ms)",
+            file=sys.stderr,
+        )
     return 0
 
 

@@ -188,6 +188,9 @@ def test_convert_scene_separate_bags_share_a_time_line(tmp_path):
     assert [s.role for s in mapping] == ["mapping"] and [s.role for s in query] == ["query"]
     assert query[0].start_ns > mapping[-1].end_ns
     assert read_segments(tmp_path / "out" / "query") == query
+    # the stamps of one bag of both (before: a frame period earlier)
+    single = convert_scene(scene, tmp_path / "one")[tmp_path / "one"]
+    assert [*mapping, *query] == single
 
 
 def test_convert_one_sequence_with_stride(tmp_path):

@@ -419,9 +419,35 @@ def test_sigterm_during_record_synthetic_leaves_neither_a_render_nor_a_partial_b
 
 
 def test_an_empty_ground_truth_is_an_error_not_zero_of_zero(tmp_path):
-    bag, gt, _ = _gt_bag(tmp_path)
+    _, gt, _ = _gt_bag(tmp_path)
     empty = tmp_path / "empty.tum"
     empty.write_text("# timestamp tx ty tz qx qy qz qw\n")
     est = _estimate_bag(tmp_path / "est", gt)
-    with pytest.raises(ValueError, match="empty.tum: no ground-truth poses to score against"):
+    with pytest.raises(ValueError, match=r"empty\.tum: no ground-truth poses to score against"):
         evaluate_bag(est, tmp_path / "eval", ground_truth_tum=empty)
+
+
+def test_cli_eval_hints_at_the_tolerance_and_refuses_to_write_into_a_bag(tmp_path, capsys):
+    bag, gt, _ = _gt_bag(tmp_path)
+    est = _estimate_bag(tmp_path / "est", gt, latency_ns=0)
+    shifted = Trajectory(gt.stamps_ns + 7_000_000, gt.world_from_cam)  # stamps 7 ms later
+    late = _estimate_bag(tmp_path / "late", shifted)
+    argv = ["eval", str(late), "--ground-truth-bag", str(bag), "--out", str(tmp_path / "e")]
+    assert bag_cli.main(argv) == 0
+    assert "--tolerance-ms" in capsys.readouterr().err
+    assert bag_cli.main(["eval", str(est), "--ground-truth-bag", str(bag), "--out", str(bag)]) == 2
+    assert "is a bag" in capsys.readouterr().err
+    assert not (bag / "metrics.json").exists()
+
+
+def test_cli_from_7scenes_refuses_separate_bags_of_one_sequence(tmp_path, capsys):
+    from relformer_ros.data.synthetic.writer import SevenScenesWriter
+
+    seq = tmp_path / "scene" / "seq-01"
+    intr = Intrinsics(4, 3, 3.0, 3.0, 2.0, 1.5)
+    with SevenScenesWriter(tmp_path / "scene", intr) as writer:
+        writer.write_frame(1, 0, np.zeros((3, 4, 3), np.uint8), None, np.eye(4))
+        writer.write_splits((1,), ())
+    argv = ["from-7scenes", str(seq), str(tmp_path / "out"), "--separate-bags"]
+    assert bag_cli.main(argv) == 2
+    assert "--separate-bags needs a scene" in capsys.readouterr().err

@@ -278,6 +278,21 @@ def test_play_refuses_to_remap_a_topic_onto_one_of_another_type(bag, ros_env):
     assert "one topic, one type" in out and "Traceback" not in out
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--start-offset", "100"], "past the end of"),
+        (["--remap", "/camera/image_raw:=bad name!"], "is not a valid ROS topic name"),
+    ],
+)
+def test_play_refuses_an_offset_past_the_end_and_a_bad_topic_name(bag, ros_env, args, message):
+    """Before: 0 messages and exit 0; rclpy's InvalidTopicNameException traceback."""
+    path, _, _ = bag
+    code, out = _finish(_start(["play", str(path), *args], ros_env))
+    assert code == 1, out
+    assert message in out and "Traceback" not in out
+
+
 def test_segment_option_selects_the_recorded_time_range(tmp_path):
     from relformer_ros.ros.bag_player import PlaybackError, PlayOptions, message_type, parse_remaps
     from relformer_ros.tools import bag as bag_cli
