@@ -25,8 +25,9 @@ logger = logging.getLogger(__name__)
 
 DEFAULT_OPTIONS = ConvertOptions()
 STAMP_FILE = "bags_stamp.json"
-STAMP_VERSION = 1
-"""Bumped whenever what a cache folder holds changes meaning (new topics, a new layout...)."""
+STAMP_VERSION = 2
+"""Bumped whenever what a cache folder holds changes meaning (new topics, a new layout, the
+stamps of separate bags in version 2...)."""
 
 
 @dataclasses.dataclass(frozen=True)
