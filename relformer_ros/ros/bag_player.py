@@ -189,19 +189,19 @@ class Player:
         self._clock = (0, time.monotonic())  # (bag ns, monotonic s) of the current pass start
         self._reader = Reader(self.bag)
         self._reader.open()
+        self._subscription = None
         try:
             self._check_offset()
             self._connections = self._select_connections()
             self._publishers = self._create_publishers()
+            self.report = PlayReport(counts={topic: 0 for topic in self._publishers})
+            if options.record_topic:
+                record_type = options.record_type or self._discover_type(options.record_topic)
+                self._subscribe(options.record_topic, record_type)
+                self.report.record_type = record_type
         except BaseException:
             self._reader.close()
             raise
-        self.report = PlayReport(counts={topic: 0 for topic in self._publishers})
-        self._subscription = None
-        if options.record_topic:
-            record_type = options.record_type or self._discover_type(options.record_topic)
-            self._subscribe(options.record_topic, record_type)
-            self.report.record_type = record_type
 
     def _check_offset(self) -> None:
         start_ns = self._reader.start_time + round(self.options.start_offset_s * 1e9)
