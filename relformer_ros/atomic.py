@@ -2,7 +2,8 @@
 
 A crash at any point leaves either the previous file or the complete new one, never a torn
 file; a failed write removes its temp file and leaves the previous file untouched. A replaced
-file keeps its permission bits (a new one is created 0600, like ``mkstemp``).
+file keeps its permission bits; a new one gets what ``open()`` would give it (0666 less the
+umask), or 0600 with ``private=True`` (anchor files).
 
 The temp file of ``path`` is named ``.<name>.<pid>.<8 random characters>.tmp`` (before pid
 naming: ``.<name>.<8 random characters>.tmp``); a process killed mid-write leaves it behind, and
@@ -20,12 +21,13 @@ import fcntl
 import os
 import pathlib
 import re
+import secrets
+import shutil
 import stat
-import tempfile
 from collections.abc import Callable, Iterator
 from typing import IO, Any
 
-# tempfile's names: 8 characters of its alphabet (tempfile._RandomNameSequence)
+# 8 characters of _ALPHABET (tempfile's alphabet too: files of versions that used mkstemp)
 _RANDOM = "[a-z0-9_]{8}"
 
 
@@ -34,18 +36,39 @@ def _temp_pattern(name: str) -> re.Pattern[str]:
     return re.compile(rf"\.{re.escape(name)}\.(?:([0-9]+)\.)?{_RANDOM}\.tmp")
 
 
-def _make_temp(path: pathlib.Path) -> tuple[int, str]:
-    return tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
+_ALPHABET = "abcdefghijklmnopqrstuvwxyz0123456789_"
+_NAME_TRIES = 100
+
+
+def _random_token() -> str:
+    return "".join(secrets.choice(_ALPHABET) for _ in range(8))
+
+
+def _make_temp(path: pathlib.Path, private: bool = False) -> tuple[int, str]:
+    """Create the temp file of ``path`` (exclusively, never through a link): its fd and name.
+    Its mode is 0600 if ``private``, else 0666 less the umask (the kernel applies it)."""
+    flags = os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+    mode = 0o600 if private else 0o666
+    for _ in range(_NAME_TRIES):
+        tmp = str(path.parent / f".{path.name}.{os.getpid()}.{_random_token()}.tmp")
+        try:
+            return os.open(tmp, flags, mode), tmp
+        except FileExistsError:  # taken (by a file or a link, never followed): another name
+            continue
+    raise FileExistsError(f"no free temp file name for {path} in {_NAME_TRIES} tries")
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
-    """Open a temp file for writing that replaces ``path`` when the block exits cleanly."""
+def atomic_open(
+    path: str | os.PathLike, mode: str = "wb", private: bool = False
+) -> Iterator[IO[Any]]:
+    """Open a temp file for writing that replaces ``path`` when the block exits cleanly; a new
+    ``path`` is created 0600 if ``private`` (else as ``open()`` would)."""
     if mode not in ("wb", "w"):
         raise ValueError(f"atomic_open writes only ('wb' or 'w'), got {mode!r}")
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = _locked_temp(path)
+    fd, tmp = _locked_temp(path, private)
     try:
         f = os.fdopen(fd, mode)
     except BaseException:
@@ -65,12 +88,12 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]:
     fsync_dir(path.parent)
 
 
-def _locked_temp(path: pathlib.Path, tries: int = 3) -> tuple[int, str]:
+def _locked_temp(path: pathlib.Path, private: bool, tries: int = 3) -> tuple[int, str]:
     """A new temp file for ``path`` holding the writer's lock. A cleaner may take the file in
     the instant between its creation and the lock: then a new one is made (``tries`` at most).
     Where the file system has no ``flock`` the write goes on unlocked (the pid rule remains)."""
     for _ in range(tries):
-        fd, tmp = _make_temp(path)
+        fd, tmp = _make_temp(path, private)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:  # a cleaner holds it, about to remove it
@@ -93,9 +116,12 @@ def _keep_mode(fd: int, path: pathlib.Path) -> None:
     os.fchmod(fd, mode)
 
 
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> None:
-    """Call ``write(f)`` on a binary temp file, then atomically move it to ``path``."""
-    with atomic_open(path, "wb") as f:
+def atomic_write(
+    path: str | os.PathLike, write: Callable[[IO[bytes]], None], private: bool = False
+) -> None:
+    """Call ``write(f)`` on a binary temp file, then atomically move it to ``path`` (a new
+    file 0600 if ``private``)."""
+    with atomic_open(path, "wb", private) as f:
         write(f)
 
 
@@ -232,20 +258,21 @@ def staged_directory(path: str | os.PathLike) -> Iterator[pathlib.Path]:
     ``path`` when the block exits cleanly; on an error it is removed, so ``path`` never holds a
     partial result.
 
+    The sibling is ``.<name>.<pid>.<12 hex digits>.partial``, locked (``flock``) while the block
+    runs. A process killed inside the block leaves it behind: the next staged write in the same
+    folder removes those (``remove_stale_partial_directories``).
+
     Raises:
         FileExistsError: ``path`` exists already (nothing is replaced).
     """
-    import shutil
-    import uuid
-
     path = pathlib.Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists already")
     path.parent.mkdir(parents=True, exist_ok=True)
-    holder = path.parent / f".{path.name}.{uuid.uuid4().hex[:12]}.partial"
-    holder.mkdir()
-    stage = holder / path.name
+    remove_stale_partial_directories(path.parent)
+    holder, lock = _locked_holder(path)
     try:
+        stage = holder / path.name
         yield stage
         for f in stage.rglob("*"):
             if f.is_file():
@@ -255,4 +282,85 @@ def staged_directory(path: str | os.PathLike) -> Iterator[pathlib.Path]:
         os.rename(stage, path)
     finally:
         shutil.rmtree(holder, ignore_errors=True)
+        if lock is not None:
+            os.close(lock)
     fsync_dir(path.parent)
+
+
+# pid-named staging folders; before pids: .<name>.<12 hex digits>.partial
+_PARTIAL = re.compile(r"\..+?\.(?:([0-9]+)\.)?[0-9a-f]{12}\.partial")
+
+
+def remove_stale_partial_directories(folder: str | os.PathLike) -> list[pathlib.Path]:
+    """Remove the staging folders of ``staged_directory`` in ``folder`` whose writer was killed;
+    the removed paths. Only real folders (not links) with its name are touched, and of those
+    only ones whose writer (the pid in the name) is not running or is this process, and that no
+    write holds locked; an unreadable ``folder`` is skipped."""
+    removed: list[pathlib.Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        found = _PARTIAL.fullmatch(entry.name)
+        if found is None or (found.group(1) and _pid_running(int(found.group(1)))):
+            continue
+        if _remove_unlocked_dir(entry):
+            removed.append(pathlib.Path(entry.path))
+    return removed
+
+
+def _remove_unlocked_dir(entry: os.DirEntry[str]) -> bool:
+    """Remove the folder ``entry`` and what it holds unless a write holds its lock."""
+    try:
+        if not entry.is_dir(follow_symlinks=False):
+            return False
+    except OSError:
+        return False
+    fd = _open_to_lock_dir(entry.path)
+    try:
+        if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:  # a write under way holds it
+        os.close(fd)
+        return False
+    except OSError:  # no flock here: the pid rule stands
+        pass
+    try:
+        shutil.rmtree(entry.path)
+    except OSError:
+        return False
+    finally:
+        if fd is not None:
+            os.close(fd)
+    return True
+
+
+def _open_to_lock_dir(path: str) -> int | None:
+    try:
+        return os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return None
+
+
+def _locked_holder(path: pathlib.Path, tries: int = 3) -> tuple[pathlib.Path, int | None]:
+    """A new staging folder for ``path`` and the fd holding its lock (None where the file
+    system has no flock). A cleaner may take the folder between its creation and the lock:
+    then a new one is made (``tries`` at most)."""
+    for _ in range(tries):
+        holder = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.partial"
+        holder.mkdir()
+        fd = _open_to_lock_dir(str(holder))
+        if fd is None:
+            return holder, None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # a cleaner holds it, about to remove it
+            os.close(fd)
+            continue
+        except OSError:
+            return holder, fd
+        if os.fstat(fd).st_nlink > 0:  # still ours, not removed before the lock
+            return holder, fd
+        os.close(fd)
+    raise OSError(f"could not create a staging folder for {path}: removed as soon as made")

@@ -14,10 +14,13 @@ import pytest
 
 from relformer_ros.atomic import (
     atomic_open,
+    atomic_write,
     atomic_write_text,
     check_writable,
+    remove_stale_partial_directories,
     remove_stale_temp_files,
     remove_stale_temp_files_in,
+    staged_directory,
 )
 
 # a child that starts an atomic write of the target and hangs in it until killed
@@ -44,15 +47,44 @@ def _killed_writer(target) -> int:
     return child.pid
 
 
-def test_a_replaced_file_keeps_its_mode_and_a_new_one_is_private(tmp_path):
+def _mode(path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+@pytest.fixture
+def umask_027():
+    old = os.umask(0o027)
+    yield
+    os.umask(old)
+
+
+def test_a_replaced_file_keeps_its_mode_and_a_new_one_follows_the_umask(tmp_path, umask_027):
+    """Results (TUM, JSON, PNG) are created as ``open()`` would; anchor files are private."""
     shared = tmp_path / "shared.txt"
     shared.write_text("old")
-    shared.chmod(0o644)
+    shared.chmod(0o604)
     atomic_write_text(shared, "new")
-    assert shared.read_text() == "new" and stat.S_IMODE(shared.stat().st_mode) == 0o644
+    assert shared.read_text() == "new" and _mode(shared) == 0o604
     fresh = tmp_path / "fresh.txt"
     atomic_write_text(fresh, "x")
-    assert stat.S_IMODE(fresh.stat().st_mode) == 0o600
+    assert _mode(fresh) == 0o640
+    secret = tmp_path / "anchors.pt"
+    atomic_write(secret, lambda f: f.write(b"x"), private=True)
+    assert _mode(secret) == 0o600
+    shared.chmod(0o644)
+    atomic_write(shared, lambda f: f.write(b"y"), private=True)  # private only when new
+    assert _mode(shared) == 0o644
+
+
+def test_a_temp_file_is_never_created_through_a_link(tmp_path, monkeypatch):
+    """A link planted at the temp name (another user guessing it) is refused, not followed."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep")
+    names = iter(["abcd1234", "efgh5678"])
+    monkeypatch.setattr("relformer_ros.atomic._random_token", lambda: next(names))
+    (tmp_path / f".out.txt.{os.getpid()}.abcd1234.tmp").symlink_to(victim)
+    atomic_write_text(tmp_path / "out.txt", "new")
+    assert victim.read_text() == "keep" and (tmp_path / "out.txt").read_text() == "new"
 
 
 def test_a_killed_writer_leaves_a_temp_file_that_is_removed_after(tmp_path):
@@ -218,3 +250,95 @@ def test_without_flock_the_pid_rule_alone_decides(tmp_path, monkeypatch):
     finally:
         live.kill()
         live.wait(timeout=10)
+
+
+# a child that fills a staged folder and hangs in it until killed
+_HANG_STAGED = """
+import sys, time
+from relformer_ros.atomic import staged_directory
+with staged_directory(sys.argv[1]) as stage:
+    stage.mkdir()
+    (stage / "part.db3").write_bytes(b"x" * 1000)
+    print("writing", flush=True)
+    time.sleep(60)
+"""
+
+
+def _staged_writer(target) -> subprocess.Popen:
+    child = subprocess.Popen(
+        [sys.executable, "-c", _HANG_STAGED, str(target)], stdout=subprocess.PIPE
+    )
+    assert child.stdout.readline() == b"writing\n"
+    return child
+
+
+def _partials(folder) -> list:
+    return sorted(p for p in folder.iterdir() if p.name.endswith(".partial"))
+
+
+def test_a_killed_staged_write_is_swept_by_the_next_one_in_the_folder(tmp_path):
+    """A bag write SIGKILLed mid-way leaves its hidden folder; the next write there removes it
+    (of another name too), never one whose writer runs, and leaves no bag at the killed path."""
+    live = _staged_writer(tmp_path / "running_bag")
+    try:
+        killed = _staged_writer(tmp_path / "first_bag")
+        killed.send_signal(signal.SIGKILL)
+        killed.wait(timeout=10)
+        (left, running) = sorted(_partials(tmp_path), key=lambda p: "running" in p.name)
+        assert left.name.startswith(f".first_bag.{killed.pid}.")
+        with staged_directory(tmp_path / "second_bag") as stage:
+            stage.mkdir()
+            (stage / "data").write_text("complete")
+            assert not left.exists() and running.exists()
+        assert (tmp_path / "second_bag" / "data").read_text() == "complete"
+        assert not (tmp_path / "first_bag").exists()
+        assert _partials(tmp_path) == [running]
+    finally:
+        live.kill()
+        live.wait(timeout=10)
+    assert remove_stale_partial_directories(tmp_path) == [running]
+
+
+def test_a_sweep_keeps_staged_folders_under_way_and_what_is_not_one(tmp_path):
+    """This process's own write under way (locked), a locked folder of an unknown pid, a link
+    or a file with the name, and look-alike names are all kept."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "precious").write_text("keep")
+    dead = _dead_pid()
+    keep = [
+        tmp_path / f".bag.{dead}.0123456789ab.partial.bak",
+        tmp_path / f".bag.{dead}.0123456789a.partial",  # 11 digits
+        tmp_path / f"bag.{dead}.0123456789ab.partial",  # not hidden
+    ]
+    for p in keep:
+        p.mkdir()
+    link = tmp_path / f".link.{dead}.0123456789ab.partial"
+    link.symlink_to(outside)
+    plain = tmp_path / f".file.{dead}.0123456789ab.partial"
+    plain.write_text("x")
+    locked = tmp_path / f".other.{dead}.ba9876543210.partial"
+    locked.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _LOCKED_DIR, str(locked)], stdout=subprocess.PIPE
+    )
+    try:
+        assert holder.stdout.readline() == b"locked\n"
+        with staged_directory(tmp_path / "mine") as stage:
+            stage.mkdir()
+            assert remove_stale_partial_directories(tmp_path) == []
+        assert locked.exists() and link.is_symlink() and plain.exists()
+        assert all(p.is_dir() for p in keep) and (outside / "precious").exists()
+    finally:
+        holder.kill()
+        holder.wait(timeout=10)
+    assert remove_stale_partial_directories(tmp_path) == [locked]
+
+
+_LOCKED_DIR = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDONLY | os.O_DIRECTORY)
+fcntl.flock(fd, fcntl.LOCK_EX)
+print("locked", flush=True)
+time.sleep(60)
+"""

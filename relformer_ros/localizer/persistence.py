@@ -246,7 +246,7 @@ def write_payload(payload: dict[str, Any], path: str | os.PathLike) -> pathlib.P
     check_replaceable(path)
     remove_stale_temp_files(path)
     try:
-        atomic_write(path, lambda f: write_record(f, payload))
+        atomic_write(path, lambda f: write_record(f, payload), private=True)
         _WRITTEN[os.path.abspath(path)] = _identity(os.stat(path))
     except OSError as e:
         raise AnchorFileError(f"cannot write anchor file {path}: {e.strerror or e}") from e

@@ -153,7 +153,12 @@ def test_a_file_put_over_a_saved_one_is_checked_again(tmp_path):
 
 
 def test_saving_over_an_anchor_file_keeps_its_mode_and_removes_stale_temps(tmp_path):
-    path = save_anchors(tmp_path / "a.pt", _buffer(), "fp")
+    old_umask = os.umask(0o022)
+    try:
+        path = save_anchors(tmp_path / "a.pt", _buffer(), "fp")
+    finally:
+        os.umask(old_umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600  # a new anchor file is private
     path.chmod(0o644)
     stale = tmp_path / ".a.pt.zz99zz99.tmp"  # a killed save's, named before pids were
     stale.write_bytes(b"partial")
