@@ -32,6 +32,13 @@ class EvalReport:
     plot_png: pathlib.Path
     scored: str = "all poses"  # which poses count: "all poses" or "<role> segments"
     uncertainty: dict[str, UncertaintyMetrics] | None = None  # with stated covariances
+    uncertainty_json: pathlib.Path | None = None  # per-pose errors and σ, with covariances
+
+    @property
+    def files(self) -> tuple[pathlib.Path, ...]:
+        """Every file written, ``metrics.json`` (written last) last."""
+        extra = () if self.uncertainty_json is None else (self.uncertainty_json,)
+        return (self.estimate_tum, self.ground_truth_tum, self.plot_png, *extra, self.metrics_json)
 
 
 def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: str) -> Trajectory:
@@ -85,7 +92,7 @@ def evaluate(
     est_tum = write_tum(estimate, out / "estimate.tum")
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
     payload = {"scored": scored, "tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
-    uncertainty = None
+    uncertainty = uncertainty_json = None
     if covariances:
         per_pose, uncertainty = score_covariances(
             estimate, covariances, ground_truth, methods=methods, tolerance_ns=tolerance_ns
@@ -94,11 +101,14 @@ def evaluate(
         poses = {
             f.name: _json_values(getattr(per_pose, f.name)) for f in dataclasses.fields(per_pose)
         }
-        atomic_write_text(out / "uncertainty.json", json.dumps(poses, allow_nan=False) + "\n")
+        uncertainty_json = out / "uncertainty.json"
+        atomic_write_text(uncertainty_json, json.dumps(poses, allow_nan=False) + "\n")
     png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)
     atomic_write_text(metrics_json, json.dumps(payload, indent=2, allow_nan=False) + "\n")
     logger.info("evaluation written to %s", out)
-    return EvalReport(metrics, est_tum, gt_tum, metrics_json, png, scored, uncertainty)
+    return EvalReport(
+        metrics, est_tum, gt_tum, metrics_json, png, scored, uncertainty, uncertainty_json
+    )
 
 
 def _json_values(values: np.ndarray) -> list:

@@ -248,12 +248,7 @@ def _print_metrics(report) -> None:
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         print(f"{key:{width}s}  {value}")
-    for path in (
-        report.estimate_tum,
-        report.ground_truth_tum,
-        report.metrics_json,
-        report.plot_png,
-    ):
+    for path in report.files:
         print(f"wrote {path}")
 
 

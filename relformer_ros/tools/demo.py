@@ -186,6 +186,11 @@ def format_report(report: DemoReport) -> str:
         *(f"                    {row.tum}" for row in report.rows[1:] if row.tum),
         f"plot:        {report.evaluation.plot_png}",
         f"metrics:     {report.evaluation.metrics_json}",
+        *(
+            [f"per pose σ:  {report.evaluation.uncertainty_json}"]
+            if report.evaluation.uncertainty_json
+            else []
+        ),
         f"bags:        {report.mapping_bag}, {report.query_bag}"
         + (" (reused)" if report.reused_bags else ""),
         "time:        " + ", ".join(f"{k} {v:.1f} s" for k, v in report.seconds.items()),

@@ -340,10 +340,15 @@ def test_eval_of_a_covariance_topic_scores_the_stated_uncertainty(tmp_path, caps
     plain = evaluate_bag(
         _estimate_bag(tmp_path / "plain", gt), tmp_path / "e2", ground_truth_bag=bag
     )
-    assert plain.uncertainty is None
+    assert plain.uncertainty is None and plain.uncertainty_json is None
+    assert sorted(plain.files) == sorted((tmp_path / "e2").iterdir())
     argv = ["eval", str(est_bag), "--ground-truth-bag", str(bag), "--estimate-topic", "/pose_cov"]
     assert bag_cli.main([*argv, "--out", str(tmp_path / "cli")]) == 0
-    assert re.search(r"uncertainty \(all\) +Spearman.*beyond 5σ: 6 of 6", capsys.readouterr().out)
+    printed = capsys.readouterr().out
+    assert re.search(r"uncertainty \(all\) +Spearman.*beyond 5σ: 6 of 6", printed)
+    listed = re.findall(r"^wrote (.+)$", printed, flags=re.M)  # every file it wrote, once
+    assert sorted(listed) == sorted(str(p) for p in (tmp_path / "cli").iterdir())
+    assert listed[-1].endswith("metrics.json") and len(listed) == 5
 
 
 def _strict_json(path):
