@@ -1,5 +1,7 @@
 """relformer-bag play / eval --live over a real ROS graph: a player process, subscribers here."""
 
+import contextlib
+import dataclasses
 import json
 import signal
 import subprocess
@@ -50,6 +52,40 @@ def _start(args, env):
     )
 
 
+@dataclasses.dataclass
+class _Run:
+    """A ``relformer-bag`` process; its exit code and output once the block has ended."""
+
+    proc: subprocess.Popen
+    code: int | None = None
+    out: str = ""
+
+
+@contextlib.contextmanager
+def _running(args, env, interrupt=False):
+    """Run ``relformer-bag ARGS`` for the block; at its end (SIGINT first if ``interrupt``)
+    wait for the process, killing it after 20 s."""
+    run = _Run(_start(args, env))
+    try:
+        yield run
+    finally:
+        run.code, run.out = _finish(run.proc, interrupt)
+
+
+@contextlib.contextmanager
+def _listener(name, **kwargs):
+    """An rclpy node of this process (its own init and shutdown) for the block."""
+    rclpy.init()
+    try:
+        node = rclpy.create_node(name, **kwargs)
+        try:
+            yield node
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def _finish(proc, interrupt=False):
     if interrupt and proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -77,22 +113,17 @@ def _stamp(msg):
 
 def test_play_publishes_recorded_stamps_at_recorded_rate_with_remap(bag, ros_env):
     path, start_ns, frames = bag
-    proc = _start(["play", str(path), "--remap", "/camera/image_raw:=/replay/image"], ros_env)
-    rclpy.init()
-    node = rclpy.create_node("bag_player_test")
     images, poses, infos, unmapped = [], [], [], []
-    try:
+    args = ["play", str(path), "--remap", "/camera/image_raw:=/replay/image"]
+    with _running(args, ros_env) as run, _listener("bag_player_test") as node:
         node.create_subscription(Image, "/replay/image", images.append, BEST_EFFORT)
         node.create_subscription(Image, "/camera/image_raw", unmapped.append, BEST_EFFORT)
         node.create_subscription(CameraInfo, "/camera/camera_info", infos.append, BEST_EFFORT)
         node.create_subscription(
             PoseStamped, "/ground_truth/pose", lambda m: poses.append((time.monotonic(), m)), 50
         )
-        _spin_until(node, lambda: len(poses) == N and len(images) == N, proc)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc)
+        _spin_until(node, lambda: len(poses) == N and len(images) == N, run.proc)
+    code, out = run.code, run.out
     assert code == 0, out
     expected = [start_ns + round(i * 1e9 / 30) for i in range(N)]
     assert [_stamp(m) for _, m in poses] == expected, out
@@ -117,22 +148,18 @@ def test_play_with_clock_publishes_the_bag_time_for_use_sim_time(bag, ros_env):
     """``--clock``: /clock runs on the bag's timeline (from its first stamp, at the rate), and a
     node with use_sim_time reads it as its time."""
     path, start_ns, _ = bag
-    proc = _start(["play", str(path), "--clock", "200", "--rate", "0.5", "--loop"], ros_env)
-    rclpy.init()
-    node = rclpy.create_node(
-        "clock_test", parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)]
-    )
     clocks, images = [], []
-    try:
+    args = ["play", str(path), "--clock", "200", "--rate", "0.5", "--loop"]
+    sim_time = [rclpy.parameter.Parameter("use_sim_time", value=True)]
+    with (
+        _running(args, ros_env, interrupt=True) as run,
+        _listener("clock_test", parameter_overrides=sim_time) as node,
+    ):
         node.create_subscription(Clock, "/clock", clocks.append, qos.CLOCK_QOS)
         node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
-        _spin_until(node, lambda: len(clocks) >= 100 and len(images) >= N // 2, proc)
+        _spin_until(node, lambda: len(clocks) >= 100 and len(images) >= N // 2, run.proc)
         sim_now = node.get_clock().now().nanoseconds
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc, interrupt=True)
-    assert code == 0, out
+    assert run.code == 0, run.out
     stamps = [conversions.time_to_ns(c.clock) for c in clocks]
     end_ns = start_ns + round((N - 1) * 1e9 / 30)
     assert all(start_ns <= t <= end_ns + 0.2e9 for t in stamps), (start_ns, stamps[:3], end_ns)
@@ -156,22 +183,18 @@ def test_play_rate_loop_offset_duration_and_clean_sigint(bag, ros_env):
         "--duration",
         "0.2",
     ]
-    proc = _start([*args, "--topics", "/ground_truth/pose"], ros_env)
-    rclpy.init()
-    node = rclpy.create_node("bag_player_loop_test")
     poses, images = [], []
-    try:
+    with (
+        _running([*args, "--topics", "/ground_truth/pose"], ros_env, interrupt=True) as run,
+        _listener("bag_player_loop_test") as node,
+    ):
         node.create_subscription(
             PoseStamped, "/ground_truth/pose", lambda m: poses.append((time.monotonic(), m)), 50
         )
         node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
-        _spin_until(node, lambda: len(poses) >= 20, proc)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc, interrupt=True)
-    assert code == 0, out
-    assert "stopped:" in out and not images  # only the selected topic
+        _spin_until(node, lambda: len(poses) >= 20, run.proc)
+    assert run.code == 0, run.out
+    assert "stopped:" in run.out and not images  # only the selected topic
     per_pass = [start_ns + round(i * 1e9 / 30) for i in range(7, 13)]  # 0.21 s to 0.41 s
     stamps = [_stamp(m) for _, m in poses]
     assert stamps[: 2 * len(per_pass)] == per_pass * 2, stamps
@@ -182,11 +205,9 @@ def test_play_rate_loop_offset_duration_and_clean_sigint(bag, ros_env):
 def test_eval_live_records_the_node_outputs(bag, ros_env, tmp_path):
     path, _, _ = bag
     out_dir = tmp_path / "eval"
-    proc = _start(["eval", str(path), "--live", "--out", str(out_dir)], ros_env)
-    rclpy.init()
-    node = rclpy.create_node("fake_relocalizer")
     answered = []
-    try:
+    args = ["eval", str(path), "--live", "--out", str(out_dir)]
+    with _running(args, ros_env) as run, _listener("fake_relocalizer") as node:
         pub = node.create_publisher(PoseStamped, "/pose", qos.POSE_QOS)
 
         def relocalize(msg):  # a "node" that is 5 cm off in x and answers every image
@@ -196,11 +217,8 @@ def test_eval_live_records_the_node_outputs(bag, ros_env, tmp_path):
             answered.append(stamp)
 
         node.create_subscription(PoseStamped, "/ground_truth/pose", relocalize, 50)
-        _spin_until(node, lambda: False, proc)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc)
+        _spin_until(node, lambda: False, run.proc)
+    code, out = run.code, run.out
     assert code == 0, out
     metrics = json.loads((out_dir / "metrics.json").read_text())
     assert metrics["num_ground_truth"] == N
@@ -218,9 +236,7 @@ def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tm
 
     path, _, _ = bag
     out_dir = tmp_path / "eval"
-    rclpy.init()
-    node = rclpy.create_node("fake_relocalizer_cov")
-    try:
+    with _listener("fake_relocalizer_cov") as node:
         pub = node.create_publisher(PoseWithCovarianceStamped, "/pose_with_covariance", 10)
 
         def relocalize(msg):
@@ -232,12 +248,9 @@ def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tm
 
         node.create_subscription(PoseStamped, "/ground_truth/pose", relocalize, 50)
         args = ["eval", str(path), "--live", "--estimate-topic", "/pose_with_covariance"]
-        proc = _start([*args, "--out", str(out_dir)], ros_env)
-        _spin_until(node, lambda: False, proc)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc)
+        with _running([*args, "--out", str(out_dir)], ros_env) as run:
+            _spin_until(node, lambda: False, run.proc)
+    code, out = run.code, run.out
     assert code == 0, out
     metrics = json.loads((out_dir / "metrics.json").read_text())
     assert metrics["num_matched"] >= N - 2, out
@@ -252,17 +265,14 @@ def test_eval_live_stopped_by_a_signal_scores_nothing_and_keeps_the_poses(bag, r
     path, _, _ = bag
     out_dir = tmp_path / "eval"
     args = ["eval", str(path), "--live", "--rate", "0.05", "--estimate-type", "PoseStamped"]
-    proc = _start([*args, "--out", str(out_dir)], ros_env)
-    rclpy.init()
-    node = rclpy.create_node("eval_live_listener")
     poses = []
-    try:
+    with (
+        _running([*args, "--out", str(out_dir)], ros_env, interrupt=True) as run,
+        _listener("eval_live_listener") as node,
+    ):
         node.create_subscription(PoseStamped, "/ground_truth/pose", poses.append, 50)
-        _spin_until(node, lambda: len(poses) >= 2, proc)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc, interrupt=True)
+        _spin_until(node, lambda: len(poses) >= 2, run.proc)
+    code, out = run.code, run.out
     assert 2 <= len(poses) < N, out
     assert code == 130, out
     assert "not scored" in out
@@ -339,19 +349,16 @@ def test_play_carries_1280x720_frames_to_a_best_effort_subscriber(ros_env, tmp_p
     write_raw_messages(tmp_path / "big", "/camera/image_raw", "sensor_msgs/msg/Image", records)
     del records
     env = {k: v for k, v in ros_env.items() if k not in PROFILE_VARS}
-    proc = _start(["play", str(tmp_path / "big")], env)
-    rclpy.init()
-    node = rclpy.create_node("bag_player_large_test")
     sizes = []
-    try:
+    with (
+        _running(["play", str(tmp_path / "big")], env) as run,
+        _listener("bag_player_large_test") as node,
+    ):
         node.create_subscription(
             Image, "/camera/image_raw", lambda raw: sizes.append(len(raw)), BEST_EFFORT, raw=True
         )
-        _spin_until(node, lambda: len(sizes) == frames, proc)
-    finally:
-        node.destroy_node()
-        rclpy.shutdown()
-        code, out = _finish(proc)
+        _spin_until(node, lambda: len(sizes) == frames, run.proc)
+    code, out = run.code, run.out
     assert code == 0, out
     print(f"{len(sizes)} of {frames} 1280x720 frames arrived")
     assert len(sizes) >= 0.95 * frames and min(sizes) > 1280 * 720 * 3, out
