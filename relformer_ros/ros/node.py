@@ -900,19 +900,23 @@ class LocalizerNode(LifecycleNode):
 
     # -- services ----------------------------------------------------------------------------
     def _guarded(self, name: str, handler: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
-        """Wrap a service handler: an unexpected exception becomes a failed response."""
+        """Wrap a service handler: an unexpected exception becomes a failed response. A
+        response's ``num_anchors`` is the count the handler returns (a save's or a load's file),
+        else the node's count as the response is sent."""
 
         @functools.wraps(handler)
         def call(request: Any, response: Any) -> Any:
             accepted = self._calls.begin(name)  # counted until rclpy has sent the response
             try:
+                count = None
                 if accepted:
-                    self._run_handler(name, handler, request, response)
+                    count = self._run_handler(name, handler, request, response)
                 else:  # a deactivation began: its save must not miss this call's change
                     response.success = False
                     response.message = "the node is deactivating or shutting down"
                 if hasattr(response, "num_anchors") and self.localizer is not None:
-                    response.num_anchors = len(self.localizer.buffer)
+                    live = count is None or not response.success
+                    response.num_anchors = len(self.localizer.buffer) if live else count
                 if not response.success:
                     self._log.warning(f"{name} refused: {response.message}")
             except BaseException:
@@ -924,12 +928,13 @@ class LocalizerNode(LifecycleNode):
 
     def _run_handler(
         self, name: str, handler: Callable[[Any, Any], Any], request: Any, response: Any
-    ) -> None:
+    ) -> int | None:
         try:
-            handler(request, response)
+            return handler(request, response)
         except Exception as e:  # a bug must not take the executor thread down
             self._log.error(f"{name}: internal error: {e!r}")
             response.success, response.message = False, f"internal error: {e!r}"
+            return None
 
     def _request_frame(self, image: Image) -> tuple[Frame, str]:
         """The frame add_anchor encodes and where it is from: the request's image, or the latest
@@ -1041,7 +1046,8 @@ class LocalizerNode(LifecycleNode):
             ensure_directory(store)
         return resolve_in_store(store, requested, must_exist)
 
-    def _srv_save_anchors(self, req: SaveAnchors.Request, res: SaveAnchors.Response) -> None:
+    def _srv_save_anchors(self, req: SaveAnchors.Request, res: SaveAnchors.Response) -> int | None:
+        """Save; the anchors in the file (changes during the save are not in it)."""
         try:
             path = self._anchor_path(req.path, must_exist=False)
             res.path = str(path)
@@ -1049,23 +1055,26 @@ class LocalizerNode(LifecycleNode):
             _, saved = self.localizer.save_snapshot(path)
         except AnchorFileError as e:
             res.success, res.message = False, str(e)
-            return
+            return None
         res.success = True
         res.message = f"saved {saved} anchors to {path}"
         self._log.info(res.message)
+        return saved
 
-    def _srv_load_anchors(self, req: LoadAnchors.Request, res: LoadAnchors.Response) -> None:
+    def _srv_load_anchors(self, req: LoadAnchors.Request, res: LoadAnchors.Response) -> int | None:
+        """Load; the anchors the file held."""
         try:
             path = self._anchor_path(req.path, must_exist=True)
             res.path = str(path)
             n = self.localizer.load(path)
         except AnchorFileError as e:
             res.success, res.message = False, f"{e}; the anchors are unchanged"
-            return
+            return None
         self._publish_markers(force=True)
         self._settle_heap("anchors loaded")
         res.success, res.message = True, f"loaded {n} anchors from {path}"
         self._log.info(res.message)
+        return n
 
     def _request_camera(self, info: CameraInfo, frame: Frame) -> Intrinsics | None:
         """The intrinsics of a localize request: its camera_info, else the frame's own."""

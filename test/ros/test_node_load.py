@@ -1,5 +1,6 @@
 """relformer_localizer's services at once, as a process: concurrent save_anchors to one path
-leave one complete anchor file (each response tells how many anchors its file holds), and the
+leave one complete anchor file (each response's num_anchors is how many anchors its file
+holds, whatever changed meanwhile), and the
 throttled, latched ``anchors`` markers end up equal to the anchors after a burst of adds and
 removals, for a subscriber that joins late too.
 """
@@ -71,8 +72,12 @@ def test_concurrent_saves_to_one_path_leave_one_complete_file(running):
     save = ("save_anchors", SaveAnchors.Request(path="burst.pt"))
     responses = _call_all(client, [save, save, ("add_anchor", _add_request(3)), save, save])
     assert all(r.success for r in responses), [r.message for r in responses]
-    counts = {r.message.split()[1] for i, r in enumerate(responses) if i != 2}
+    saves = [r for i, r in enumerate(responses) if i != 2]
+    counts = {r.message.split()[1] for r in saves}
     assert counts <= {str(n + 3), str(n + 4)}, counts
+    # num_anchors is the file's count, not the node's when it answers (before, a save that
+    # began before the add answered the count after it)
+    assert [r.num_anchors for r in saves] == [int(r.message.split()[1]) for r in saves]
     res, _ = client.call("save_anchors", SaveAnchors.Request(path="burst.pt"))
     assert res.success and res.message.startswith(f"saved {n + 4} anchors"), res.message
     payload = read_anchor_file(store / "burst.pt")  # complete: format and checksum verified
