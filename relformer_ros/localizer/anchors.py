@@ -197,13 +197,14 @@ class AnchorBuffer:
         return n
 
     def replace_all(self, anchors: list[Anchor], projected: list[Features], next_id: int) -> None:
-        """Swap in a complete set (used by loading; validated by the caller)."""
+        """Swap in a complete set (used by loading; validated by the caller). Ids go on from
+        the highest of ``next_id``, the set's and this buffer's own: none is handed out again."""
         if len(anchors) != len(projected):
             raise ValueError(f"{len(anchors)} anchors but {len(projected)} projected references")
         self.clear()
         for a, p in zip(anchors, projected, strict=True):
             self._insert(a, p)
-        self._next_id = max([next_id, *(a.id + 1 for a in anchors)])
+        self._next_id = max([self._next_id, next_id, *(a.id + 1 for a in anchors)])
 
     def _insert(self, anchor: Anchor, projected: Features) -> None:
         self._features.put(anchor.id, anchor.features)

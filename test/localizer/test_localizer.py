@@ -134,6 +134,17 @@ def test_save_kill_load_restores_the_buffer_bit_for_bit(
     assert fresh.add_anchor(images[7], poses[7])[0].id == 7
 
 
+def test_reloading_an_older_file_never_hands_out_an_id_again(localizer, tiny_frames, tmp_path):
+    """Ids issued after a save stay issued when that file is loaded back: a client holding
+    one never sees it name another anchor. Before, the ids went back to the file's."""
+    images, poses, intr = tiny_frames
+    _add(localizer, images, poses, range(3), intr)
+    path = localizer.save(tmp_path / "anchors.pt")
+    later = localizer.add_anchor(images[4], poses[4])[0].id
+    assert localizer.load(path) == 3 and later not in localizer.buffer
+    assert localizer.add_anchor(images[5], poses[5])[0].id == later + 1
+
+
 def test_bad_anchor_files_are_refused_and_the_buffer_is_kept(
     localizer, tiny_frames, tmp_path, tiny_model
 ):
