@@ -123,6 +123,13 @@ class FrameStats:
         """The stamp and wire size of a received frame (for the frames missing between them)."""
         self._gaps.add(stamp_ns, nbytes)
 
+    def resume(self) -> None:
+        """The node is active again after a deactivation: the time it was inactive is neither
+        frames lost nor time without an image or a fix (each counts from the next frame)."""
+        self._gaps.resume()
+        with self._lock:
+            self._last_input = self._last_fix = None
+
     def on_received(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         with self._lock:

@@ -103,6 +103,13 @@ class FrameGaps:
             self._missing.append(lost)
             self.missing += lost
 
+    def resume(self) -> None:
+        """The subscription is back after a pause of its own (the node deactivated): the next
+        stamp starts over, so the frames sent meanwhile are not counted as lost. The period
+        learnt and the losses counted before stay."""
+        with self._lock:
+            self._last_ns = None
+
     def _period(self) -> float | None:
         if len(self._intervals) < MIN_INTERVALS:
             return None

@@ -287,6 +287,7 @@ class LocalizerNode(LifecycleNode):
         return publisher
 
     def _activate(self, s: NodeSettings) -> None:
+        self.stats.resume()  # after a deactivation: what it missed meanwhile is not a loss
         self._mailbox: Mailbox[Frame] = Mailbox()
         self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
         self._subscribe_inputs(s)

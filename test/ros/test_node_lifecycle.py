@@ -9,6 +9,7 @@ fixed; shutdown ends the process with exit code 0.
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 
 import numpy as np
@@ -193,3 +194,50 @@ def test_deactivate_and_cleanup_while_an_add_anchor_runs(tmp_path):
         time.sleep(0.5)
         assert node.alive()
     assert "Traceback" not in node.log()
+
+
+def _stream(client: Client, stop: threading.Event, period_s: float = 0.1) -> None:
+    """A 10 Hz camera stamping its frames by its own clock, until ``stop``."""
+    rgb = np.zeros((INTR.height, INTR.width, 3), np.uint8)
+    while not stop.wait(period_s):
+        client.publish_frame(rgb, time.time_ns(), INTR)
+
+
+def test_the_frames_a_deactivated_node_missed_are_not_reported_lost(tmp_path):
+    """Deactivated for 3 s while the camera streams on: back active, /diagnostics counts none
+    of those 30 frames as missing and does not report the inactive time as time without a fix.
+    Before, ~30 frames were "missing (gaps in their stamps)", a warning meant for transport
+    losses, and "no fix for" counted the inactive time."""
+    # no anchors: no frame localizes, so "no fix" would be due 4 s after the first frame
+    params = {"threads": 1, "max_image_age_s": 0.0, "lost_timeout_s": 4.0}
+    with _managed(tmp_path, params, "lifecycle_gap_client") as (node, client, life):
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        client.wait_for_services(node)
+        _wait_for_image_subscription(client)
+        stop = threading.Event()
+        camera = threading.Thread(target=_stream, args=(client, stop), daemon=True)
+        camera.start()
+        try:
+            first = client.wait_for_diagnostics(
+                lambda d: int(d["frames_received"]) >= 15 and d["frame_period_ms"] != "",
+                timeout=20.0,
+            )
+            assert life.transition(Transition.TRANSITION_DEACTIVATE)
+            time.sleep(3.0)
+            assert life.transition(Transition.TRANSITION_ACTIVATE)
+            back = time.monotonic()
+            after = client.wait_for_diagnostics(
+                lambda d: int(d["frames_received"]) >= int(first["frames_received"]) + 10,
+                timeout=20.0,
+                newer_than=back,
+            )
+            with client._lock:
+                messages = [m for t, m in client.status_log if t > back]
+        finally:
+            stop.set()
+            camera.join(timeout=5.0)
+    print(f"before {first}\nafter {after}\n{messages}")
+    assert first["frames_missing_estimate"] == "0", first
+    assert int(after["frames_missing_estimate"]) <= 2, after  # not the ~30 sent while inactive
+    assert messages and not [m for m in messages if "missing" in m or "no fix" in m], messages
