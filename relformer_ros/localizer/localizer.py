@@ -868,9 +868,10 @@ class Localizer:
         """For diagnostics: the prior and how many anchors it admits, or what ended it."""
         with self._lock:
             prior, note = self._prior, self._prior_note
-            if prior is None or len(self.buffer) == 0:
+            if prior is None:
                 return note
-            inside = int(prior.consistent(self.buffer.poses[:, :3, 3]).sum())
+            n = len(self.buffer)
+            inside = int(prior.consistent(self.buffer.poses[:, :3, 3]).sum()) if n else 0
             return (
                 f"active (stamp {prior.stamp_ns}): {inside} of {len(self.buffer)} anchors within it"
             )

@@ -366,3 +366,17 @@ def test_a_correlating_model_localizes_and_its_anchors_round_trip(tiny_frames, t
     np.testing.assert_array_equal(
         fresh.localize(images[11], intr).world_from_cam, result.world_from_cam
     )
+
+
+def test_a_prior_with_no_anchors_states_itself_as_the_docs_do(localizer, tiny_frames):
+    """/diagnostics' ``prior`` is "none", "active (stamp …): n of N anchors within it" or what
+    released it. Before, a prior set with no anchors (or after clear_anchors) read "set"."""
+    from relformer_ros.localizer.prior import PosePrior
+
+    images, poses, intr = tiny_frames
+    prior = PosePrior(np.zeros(3), np.eye(3), radius_m=1.0, gate_sigmas=3.0, stamp_ns=42)
+    localizer.set_prior(prior)
+    assert localizer.prior_state() == "active (stamp 42): 0 of 0 anchors within it"
+    _add(localizer, images, poses, [0], intr)
+    localizer.clear_anchors()
+    assert localizer.prior_state() == "active (stamp 42): 0 of 0 anchors within it"
