@@ -54,12 +54,27 @@ def private_ros_env(
 
 
 def _yaml_value(value: Any) -> str:
-    """``value`` as ROS reads a ``-p`` value (YAML): bools lower case, sequences in brackets."""
+    """``value`` as ROS reads a ``-p`` value (YAML): bools lower case, sequences in brackets, a
+    string quoted where YAML would read it as something else (``''``, ``'true'``, ``'1.5'``)."""
     if isinstance(value, bool):
         return str(value).lower()
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_yaml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return value if _reads_as_itself(value) else "'" + value.replace("'", "''") + "'"
     return str(value)
+
+
+def _reads_as_itself(text: str) -> bool:
+    """Whether YAML reads ``text`` unquoted as that very string."""
+    import yaml
+
+    if not text or text != text.strip() or any(c in text for c in ",[]{}#"):
+        return False
+    try:
+        return yaml.safe_load(text) == text
+    except yaml.YAMLError:
+        return False
 
 
 def ros_args(

@@ -100,6 +100,22 @@ def test_a_match_can_wait_for_the_item_of_its_stamp():
         later.join()
 
 
+@pytest.mark.parametrize(
+    "value", ["", "true", "1.5", "null", "~", "a: b", "it's", " padded", "[x]", "x, y", "#c"]
+)
+def test_ros_args_quote_a_string_yaml_would_read_as_something_else(value):
+    """Before, ``-p base_frame:=`` (the documented "empty: none") was written unquoted and rcl
+    refused to parse the override: the node exited with a traceback."""
+    import yaml
+
+    (arg,) = ros_args({"camera_frame": value})[2:]
+    assert arg.startswith("camera_frame:=")
+    assert yaml.safe_load(arg.removeprefix("camera_frame:=")) == value
+    assert ros_args({"camera_frame": "camera_optical_frame"})[2] == (
+        "camera_frame:=camera_optical_frame"
+    )
+
+
 def test_ros_args_write_values_as_yaml_and_put_the_params_file_first():
     args = ros_args(
         {"auto_keyframe": True, "geometry.depth_range_m": (0.1, 20.0), "top_k": 3},

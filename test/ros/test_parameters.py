@@ -294,7 +294,8 @@ def test_an_unloadable_model_stops_the_node(env_dir):
 
 
 PARAMS_FILE = ROOT / "config" / "relocalizer.yaml"
-OVERRIDES = {"threads": 1, "depth_topic": "depth"}
+# an empty string too: rcl must read it as one (the command line quotes it)
+OVERRIDES = {"threads": 1, "depth_topic": "depth", "camera_frame": ""}
 
 
 @pytest.fixture(scope="module")
