@@ -231,16 +231,16 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
         torch.set_num_threads(cfg.threads)
     if cfg.trajectory_methods:  # fail before the long run, not after it
         trajectory_methods(cfg, report_rows(cfg))
-    scene_pairs = build_pairs(cfg)
     methods: dict[str, Relformer | None] = {NEAREST: None}
     shrinks: dict[str, TranslationShrink | None] = {}
-    for name, path in cfg.models.items():
+    for name, path in cfg.models.items():  # a bad checkpoint fails before the retrieval
         model, _, meta = load_checkpoint(path, map_location=cfg.device)
         methods[name] = model
         cal = read_calibration(meta["extra"])
         shrinks[name] = cal.translation_shrink if cal is not None else None
         if shrinks[name] is not None:
             logger.info("%s: symmetric rows with its calibrated %s", name, shrinks[name])
+    scene_pairs = build_pairs(cfg)
     report = EvalReport({}, {}, {})
     orders = {"forward": False, "symmetric": True, "both": None}[cfg.pair_orders]
     for sp in scene_pairs:

@@ -41,6 +41,7 @@ from relformer_ros.evaluation.report import (
     threshold_table,
 )
 from relformer_ros.training.config import TrainConfig
+from relformer_ros.training.train_state import RESUMABLE_KEYS
 from relformer_ros.training.trainer import train
 
 logger = logging.getLogger(__name__)
@@ -50,7 +51,6 @@ ERRORS_FILE = "errors.npz"
 
 # Settings that may change between runs of a fold without changing what it computes (the
 # protocol folder may move, and more epochs or steps is what resuming is for).
-_RUNTIME_KEYS = frozenset({"threads", "device", "num_workers", "epochs", "max_steps", "output_dir"})
 
 Errors = dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]
 """method -> scene -> (position errors (N,), rotation errors (N,))."""
@@ -170,14 +170,14 @@ def fold_eval_config(
 
 
 def _config_drift(saved: pathlib.Path, cfg: TrainConfig) -> list[str]:
-    """Top-level keys in which the run saved at ``saved`` differs from ``cfg`` (run-time keys
-    such as threads and epochs excluded: extending a run is what resume is for)."""
+    """Top-level keys in which the run saved at ``saved`` differs from ``cfg`` (those a resume
+    may change, such as threads and epochs, excluded: extending a run is what resume is for)."""
     if not saved.is_file():
         return []
     old = yaml.safe_load(saved.read_text()) or {}
     new = to_dict(cfg)
     return sorted(
-        k for k in new.keys() | old.keys() if k not in _RUNTIME_KEYS and old.get(k) != new.get(k)
+        k for k in new.keys() | old.keys() if k not in RESUMABLE_KEYS and old.get(k) != new.get(k)
     )
 
 

@@ -91,6 +91,14 @@ def save_checkpoint(
     return fp
 
 
+def _load_failure(e: Exception) -> str:
+    """torch.load's reason in a line (its safe loader's advice to load unsafely left out)."""
+    text = str(e).strip()
+    if text.startswith("Weights only load failed"):
+        return "not a file of tensors"
+    return text.splitlines()[0] if text else type(e).__name__
+
+
 def _read_payload(path: pathlib.Path) -> dict[str, Any]:
     """The raw checkpoint dict, checked for format, version, fields and fingerprint."""
     if not path.is_file():
@@ -98,7 +106,9 @@ def _read_payload(path: pathlib.Path) -> dict[str, Any]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, random bytes, pickled objects...
-        raise CheckpointError(f"{path}: unreadable (truncated or not a checkpoint): {e}") from e
+        raise CheckpointError(
+            f"{path}: unreadable (truncated or not a checkpoint): {_load_failure(e)}"
+        ) from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
     version = payload.get("format_version")

@@ -7,7 +7,13 @@ import sys
 
 from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.evaluation.evaluate import EvalConfig, evaluate
+from relformer_ros.model.checkpoint import CheckpointError
 from relformer_ros.tools.logging_setup import setup_logging
+from relformer_ros.tools.user_errors import run_reporting
+
+# a config, dataset or checkpoint that cannot be used (ConfigError and DataFormatError are
+# ValueErrors; a missing file an OSError)
+USER_ERRORS = (ValueError, OSError, CheckpointError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
+    return run_reporting("relformer-eval", lambda: _run(args), USER_ERRORS)
+
+
+def _run(args: argparse.Namespace) -> int:
     data = load_yaml(args.config) if args.config else {}
     section = dict(data.get("data", {}))
     for key, value in (("root", args.root), ("format", args.format), ("pair_file", args.pair_file)):
@@ -51,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     for item in args.model:
         name, sep, path = item.partition("=")
         if not sep:
-            raise SystemExit(f"--model expects NAME=PATH, got {item!r}")
+            raise ValueError(f"--model expects NAME=PATH, got {item!r}")
         models[name] = path
     data["models"] = models
     for key, value in (

@@ -8,9 +8,15 @@ import sys
 
 import torch
 
+from relformer_ros.model.checkpoint import CheckpointError
 from relformer_ros.tools.logging_setup import setup_logging
+from relformer_ros.tools.user_errors import run_reporting
 from relformer_ros.training.config import load_train_config
 from relformer_ros.training.trainer import train
+
+# a recipe, its data or the output folder as given cannot be used (ConfigError, DataFormatError,
+# ResumeError are ValueErrors; RunExistsError an OSError)
+USER_ERRORS = (ValueError, OSError, CheckpointError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="override seed")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="override device")
     p.add_argument("--resume", action="store_true", help="continue from output_dir/last.pt")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh in an output_dir that holds a run, removing its checkpoints first",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--log-level", default="INFO")
     return p
@@ -37,6 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
+    return run_reporting(
+        "relformer-train",
+        lambda: _run(args),
+        USER_ERRORS,
+        "interrupted: the last finished epoch is in last.pt; --resume continues from it",
+    )
+
+
+def _run(args: argparse.Namespace) -> int:
     cfg = load_train_config(
         args.config,
         args.set,
@@ -47,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         device=args.device,
     )
     try:
-        result = train(cfg, resume=args.resume, progress=not args.no_progress)
+        result = train(
+            cfg, resume=args.resume, progress=not args.no_progress, overwrite=args.overwrite
+        )
     finally:
         if torch.distributed.is_available() and torch.distributed.is_initialized():
             torch.distributed.destroy_process_group()

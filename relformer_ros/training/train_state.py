@@ -20,12 +20,64 @@ import torch
 from torch import nn
 
 from relformer_ros.atomic import atomic_torch_save
+from relformer_ros.config import to_dict
 from relformer_ros.model.checkpoint import load_checkpoint
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.relformer import Relformer
-from relformer_ros.training.config import OptimConfig
+from relformer_ros.training.config import OptimConfig, TrainConfig
 
 logger = logging.getLogger(__name__)
+
+RESUMABLE_KEYS = frozenset(
+    {
+        "epochs",
+        "max_steps",
+        "output_dir",
+        "feature_cache_dir",
+        "checkpoint_every_epochs",
+        "threads",
+        "device",
+        "num_workers",
+    }
+)
+"""Recipe keys a resume may change: how long and where it runs, not how it trains."""
+
+
+class ResumeError(ValueError):
+    """The run cannot be resumed as asked; nothing was changed."""
+
+
+def recipe_changes(stored: dict[str, Any], recipe: dict[str, Any], prefix: str = "") -> list[str]:
+    """``key: stored -> new`` for every setting (dotted, nested) in which ``recipe`` differs
+    from the ``stored`` one, leaving out ``RESUMABLE_KEYS`` and keys only one of them has (a
+    setting of another version)."""
+    changes = []
+    for key in sorted(stored.keys() & recipe.keys()):
+        old, new = stored[key], recipe[key]
+        if (not prefix and key in RESUMABLE_KEYS) or old == new:
+            continue
+        if isinstance(old, dict) and isinstance(new, dict):
+            changes += recipe_changes(old, new, f"{prefix}{key}.")
+        else:
+            changes.append(f"{prefix}{key}: {old!r} -> {new!r}")
+    return changes
+
+
+def check_resumable(paths: RunPaths, cfg: TrainConfig) -> None:
+    """Refuse, before any work, to resume the run in ``paths`` with ``cfg`` when a file is
+    missing (FileNotFoundError), ``last.pt`` holds another model (CheckpointError) or the
+    recipe changes how the run trains (ResumeError: a resumed run goes on with its own)."""
+    if not (paths.last.is_file() and paths.state.is_file()):
+        raise FileNotFoundError(f"cannot resume: {paths.last} or {paths.state} is missing")
+    _, _, meta = load_checkpoint(paths.last, expected=cfg.model)
+    stored = meta["extra"].get("train_config")
+    changes = recipe_changes(json.loads(stored), to_dict(cfg)) if stored else []
+    if changes:
+        raise ResumeError(
+            f"cannot resume {paths.out} with another recipe ({'; '.join(changes)}): a resumed "
+            f"run trains on as it began; only {', '.join(sorted(RESUMABLE_KEYS))} may change. "
+            "Start a new run in another output_dir to train differently"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,7 +149,7 @@ class TrainState:
             raise FileNotFoundError(f"cannot resume: {paths.last} or {paths.state} is missing")
         state = torch.load(paths.state, map_location="cpu", weights_only=True)
         if "model" not in state:
-            raise RuntimeError(
+            raise ResumeError(
                 f"cannot resume: {paths.state} holds no weights of its own (written by an older "
                 "version); start the run afresh or fine-tune from last.pt with init_checkpoint"
             )
@@ -124,7 +176,7 @@ def finished_run(
         return None
     _, _, meta = load_checkpoint(paths.last, expected=model_cfg)
     if meta["fingerprint"] != state["fingerprint"]:
-        raise RuntimeError(
+        raise ResumeError(
             f"cannot resume: {paths.state} belongs to another checkpoint than {paths.last}"
         )
     return int(state["step"]), json.loads(state["history"])

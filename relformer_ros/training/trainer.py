@@ -33,7 +33,7 @@ import yaml
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from relformer_ros.atomic import atomic_write_text
+from relformer_ros.atomic import atomic_write_text, remove_stale_temp_files_in
 from relformer_ros.config import to_dict
 from relformer_ros.data.datasets import load_frames
 from relformer_ros.data.frame import PosedFrame
@@ -46,7 +46,12 @@ from relformer_ros.model.losses import build_loss
 from relformer_ros.model.relformer import Features, Relformer, build_model
 from relformer_ros.training.config import TrainConfig
 from relformer_ros.training.feature_bank import FeatureBank, cached_bank, predict_on_bank
-from relformer_ros.training.train_state import RunPaths, TrainState, finished_run
+from relformer_ros.training.train_state import (
+    RunPaths,
+    TrainState,
+    check_resumable,
+    finished_run,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -106,7 +111,7 @@ def _device(name: str) -> torch.device:
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("device 'cuda' requested but CUDA is not available")
+        raise ValueError("device 'cuda' requested but CUDA is not available")
     return torch.device(name)
 
 
@@ -242,18 +247,60 @@ class ValidationData:
     pairs: PairSet
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> TrainResult:
-    """Run (or resume) the training job ``cfg``; see the module docstring for its outputs."""
+class RunExistsError(FileExistsError):
+    """A fresh run was asked for in a folder that holds another run's checkpoints."""
+
+
+def run_files(out: pathlib.Path) -> list[pathlib.Path]:
+    """The files a run leaves in ``out`` (its checkpoints, state and logs; not the cache)."""
+    names = ("last.pt", "best.pt", "last.state.pt", "history.json", "train_log.csv")
+    found = [out / n for n in names if (out / n).is_file()]
+    return found + sorted(out.glob("epoch-[0-9][0-9][0-9]*.pt"))
+
+
+def _start_fresh(paths: RunPaths, overwrite: bool, is_main: bool) -> None:
+    """Refuse a fresh run over another one's checkpoints, or with ``overwrite`` remove them
+    first (rank 0), so that no file of the old run is left beside the new run's."""
+    old = run_files(paths.out)
+    if not old:
+        return
+    if not overwrite:
+        raise RunExistsError(
+            f"{paths.out} holds a run ({', '.join(p.name for p in old[:4])}"
+            f"{', …' if len(old) > 4 else ''}): --resume continues it, --overwrite replaces it, "
+            "or give another output_dir"
+        )
+    if is_main:
+        logger.warning("overwrite: removing the previous run's %s", [p.name for p in old])
+        for f in old:
+            f.unlink(missing_ok=True)
+
+
+def train(
+    cfg: TrainConfig, resume: bool = False, progress: bool = True, overwrite: bool = False
+) -> TrainResult:
+    """Run (or resume) the training job ``cfg``; see the module docstring for its outputs.
+
+    Raises (before any feature is computed or file written):
+        RunExistsError: a fresh run in a folder holding a run, without ``overwrite``.
+        FileNotFoundError, CheckpointError, ResumeError: a resume that cannot continue the
+            run in ``output_dir`` as it began (``train_state.check_resumable``).
+    """
     rank, world, device = _setup(cfg)
     paths, is_main = RunPaths(pathlib.Path(cfg.output_dir)), rank == 0
-    if is_main:
-        paths.out.mkdir(parents=True, exist_ok=True)
-    if resume:  # nothing left to train: no features to compute either
+    if is_main and paths.out.is_dir():
+        remove_stale_temp_files_in(paths.out)  # a killed run's half-written checkpoint
+    if resume:
+        check_resumable(paths, cfg)
         done = finished_run(paths, cfg.model, cfg.epochs)
-        if done is not None:
+        if done is not None:  # nothing left to train: no features to compute either
             logger.info("%s already trained %d epochs (step %d): nothing to do",
                         paths.out, cfg.epochs, done[0])  # fmt: skip
             return TrainResult(paths.out, paths.last, paths.best, done[0], len(done[1]), done[1])
+    else:
+        _start_fresh(paths, overwrite, is_main)
+    if is_main:
+        paths.out.mkdir(parents=True, exist_ok=True)
 
     torch.manual_seed(cfg.seed)
     model = _initial_model(cfg, resume).to(device)
@@ -264,13 +311,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     state = TrainState.new(model, loss_fn, cfg.optim)
     if resume:
         state.restore(paths)
+        _warn_if_cut_short(state)
     if is_main:  # after the resume checks: a refused resume leaves the run's config as it was
         atomic_write_text(paths.out / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     pair_module: nn.Module = _PairModule(model)
     if world > 1:
         ids = [device.index] if device.type == "cuda" else None
         pair_module = nn.parallel.DistributedDataParallel(pair_module, device_ids=ids)
-    # a fresh run in a used folder must not report the previous run's best.pt as its own
     best_written = resume and paths.best.is_file()
     step_fn = _Step(state, pair_module, cfg, device)
     resumed_at = state.step if resume else None
@@ -289,6 +336,16 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Trai
     return TrainResult(
         paths.out, paths.last, paths.best, state.step, len(state.history), state.history
     )
+
+
+def _warn_if_cut_short(state: TrainState) -> None:
+    last = state.history[-1] if state.history else {}
+    if last.get("cut_short"):
+        logger.warning(
+            "epoch %d of this run was cut short by max_steps at step %d: the resume goes on "
+            "with epoch %d, so the run is not the one an uninterrupted run would have given",
+            last["epoch"], last["step"], last["epoch"] + 1,
+        )  # fmt: skip
 
 
 def _setup(cfg: TrainConfig) -> tuple[int, int, torch.device]:
@@ -417,8 +474,9 @@ def train_one_epoch(
     R_rel, t_rel = R_rel.float(), t_rel.float()
     s.model.train()
     bs = cfg.optim.batch_size
-    sums, done, dir_sum, stop = np.zeros(3), 0, 0.0, False
-    bar = tqdm(range(len(q) // bs), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
+    sums, done, dir_sum, stop, cut_short = np.zeros(3), 0, 0.0, False, False
+    batches = len(q) // bs
+    bar = tqdm(range(batches), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress,
                leave=False)  # fmt: skip
     for b in bar:
         sl = slice(b * bs, (b + 1) * bs)
@@ -430,10 +488,10 @@ def train_one_epoch(
         dir_sum += float(losses["loss_dir"])
         done += 1
         if s.step % LOG_EVERY == 0:
-            log.row(s.step, epoch, lr, vals, float(losses["s_x"]), float(losses["s_q"]))
+            log.row(s.step, epoch + 1, lr, vals, float(losses["s_x"]), float(losses["s_q"]))
             bar.set_postfix(loss=f"{vals[0]:.3f}", t=f"{vals[1]:.3f}", rot=f"{vals[2]:.3f}")
         if cfg.max_steps and s.step >= cfg.max_steps:
-            stop = True
+            stop, cut_short = True, b + 1 < batches  # the rest of it is never trained
             break
     s.sched.step()
     n = max(done, 1)
@@ -449,6 +507,8 @@ def train_one_epoch(
         "s_q": float(s.loss_fn.s_q.detach()),
         "time": time.time(),
     }
+    if cut_short:
+        record["cut_short"] = True
     return record, stop
 
 

@@ -106,6 +106,23 @@ def test_pair_file_replaces_retrieval_and_cli_prints_the_table(
     assert sum(s["count"] for s in got["scenes"].values()) == len(records)
 
 
+def test_the_cli_names_a_bad_checkpoint_or_dataset_in_one_line(tiny_scenes_root, tmp_path, capsys):
+    """Before: a traceback, and a bad checkpoint only after every descriptor was computed."""
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    base = ["--output-dir", str(tmp_path / "out"), "--threads", "1", "--log-level", "WARNING"]
+    for args, message in [
+        (["--root", str(tiny_scenes_root), "--model", f"x={junk}"], "junk.pt: unreadable"),
+        (["--root", str(tmp_path / "none")], "none"),
+        (["--root", str(tiny_scenes_root), "--model", "no-equals-sign"], "NAME=PATH"),
+    ]:
+        assert eval_main([*args, *base]) == 1, args
+        err = capsys.readouterr().err
+        assert err.startswith("relformer-eval: error: ") and message in err, err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_overlap_references_stay_within_the_pose_bounds(tiny_scenes_root):
     from relformer_ros.data.pairs import rotation_angle_deg
 

@@ -11,9 +11,11 @@ import torch
 
 from relformer_ros.config import ConfigError
 from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint
+from relformer_ros.tools.train import main as train_main
 from relformer_ros.training import trainer
 from relformer_ros.training.config import load_train_config, train_config_from_dict
-from relformer_ros.training.trainer import train, warmup_factor
+from relformer_ros.training.train_state import ResumeError
+from relformer_ros.training.trainer import RunExistsError, train, warmup_factor
 
 
 def _cfg(root, out, **kw):
@@ -123,12 +125,86 @@ def test_a_resume_after_a_kill_logs_each_step_once(tiny_scenes_root, tmp_path, m
     assert rows == expected
 
 
-def test_a_fresh_run_in_a_used_folder_does_not_keep_the_old_best(tiny_scenes_root, tmp_path):
+def test_a_fresh_run_in_a_used_folder_is_refused_unless_it_overwrites(tiny_scenes_root, tmp_path):
+    """Before, a run without --resume in a used folder replaced its last.pt and best.pt without
+    a word and left the old run's epoch checkpoints beside the new ones."""
     out = tmp_path / "used"
-    (out).mkdir()
-    (out / "best.pt").write_bytes(b"a previous run's best")
-    result = train(_cfg(tiny_scenes_root, out, epochs=1, val_data=None), progress=False)
+    out.mkdir()
+    old = {"best.pt": b"a previous run's best", "epoch-003.pt": b"a previous run's epoch 3"}
+    for name, data in old.items():
+        (out / name).write_bytes(data)
+    cfg = _cfg(tiny_scenes_root, out, epochs=1, val_data=None)
+    with pytest.raises(RunExistsError, match=r"holds a run \(best\.pt, epoch-003\.pt\)"):
+        train(cfg, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == old  # nothing computed or written
+    result = train(cfg, progress=False, overwrite=True)
     assert load_checkpoint(result.best_checkpoint)[2]["fingerprint"]
+    assert not (out / "epoch-003.pt").exists()
+
+
+def test_a_resume_that_would_train_differently_is_refused_before_any_work(
+    tiny_scenes_root, tmp_path
+):
+    """Before, --resume with another learning rate trained on at the stored one while
+    config.yaml and last.pt recorded the new one; a refused resume computed the features first."""
+    out = tmp_path / "run"
+    train(_cfg(tiny_scenes_root, out, epochs=1), progress=False)
+    shutil.rmtree(out / "cache")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    changed = _cfg(tiny_scenes_root, out, epochs=2, optim={"lr": 0.5}, pairs_per_epoch=4)
+    with pytest.raises(ResumeError, match=r"optim\.lr: 0\.0001 -> 0\.5; pairs_per_epoch: 0 -> 4"):
+        train(changed, resume=True, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # no cache, no config
+    # what a resume may change: how long, where and on what it runs
+    longer = _cfg(tiny_scenes_root, out, epochs=2, threads=2, checkpoint_every_epochs=1)
+    assert [h["epoch"] for h in train(longer, resume=True, progress=False).history] == [1, 2]
+
+
+def test_a_resume_after_max_steps_cut_an_epoch_short_says_so(tiny_scenes_root, tmp_path, caplog):
+    out = tmp_path / "short"
+    first = train(_cfg(tiny_scenes_root, out, epochs=2, max_steps=1), progress=False)
+    assert first.history[-1]["cut_short"] and first.steps == 1
+    train(_cfg(tiny_scenes_root, out, epochs=2), resume=True, progress=False)
+    assert "epoch 1 of this run was cut short by max_steps at step 1" in caplog.text
+
+
+def test_the_cli_names_a_users_mistake_in_one_line_and_cleans_a_killed_writes_temp_file(
+    tiny_scenes_root, tmp_path, capsys
+):
+    """relformer-train printed a traceback for a wrong recipe key, a missing dataset or a
+    refused resume; a temp file a killed checkpoint write left stayed for good."""
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(f"model: {{preset: tiny, backbone: {{freeze: true}}}}\nepochs: 1\n"
+                      f"train_data: {{root: {tiny_scenes_root}}}\nthreads: 1\n")  # fmt: skip
+    out = tmp_path / "cli"
+    out.mkdir()
+    stale = out / f".last.state.pt.{_dead_pid()}.abcd1234.tmp"
+    stale.write_bytes(b"half a state")
+    args = [str(recipe), "--output-dir", str(out), "--no-progress", "--log-level", "WARNING"]
+    assert train_main(args) == 0 and not stale.exists()
+    capsys.readouterr()
+    for extra, message in [
+        (["--set", "optim.lrr=1"], "unknown key(s) ['lrr']"),
+        (
+            ["--set", "train_data.root=/nonexistent", "--output-dir", str(tmp_path / "b")],
+            "/nonexistent",
+        ),  # fmt: skip
+        ([], "holds a run"),
+        (["--resume", "--set", "optim.lr=0.5"], "cannot resume"),
+    ]:
+        assert train_main([*args, *extra]) == 1, extra
+        err = capsys.readouterr().err
+        assert err.startswith("relformer-train: error: ") and message in err, err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait(timeout=30)
+    return child.pid
 
 
 def test_resuming_a_finished_run_does_nothing_not_even_features(tiny_scenes_root, tmp_path):
@@ -156,7 +232,7 @@ def test_a_state_without_its_own_weights_is_refused_and_left_as_it_was(tiny_scen
     del state["model"]  # what versions before the state carried its weights wrote
     torch.save(state, out / "last.state.pt")
     before = {p.name: p.read_bytes() for p in out.glob("*.pt")}
-    with pytest.raises(RuntimeError, match="no weights of its own"):
+    with pytest.raises(ResumeError, match="no weights of its own"):
         train(_cfg(tiny_scenes_root, out, epochs=2), resume=True, progress=False)
     assert {p.name: p.read_bytes() for p in out.glob("*.pt")} == before
 

@@ -1,0 +1,30 @@
+"""How the command-line tools end on a user's mistake or Ctrl-C: one line naming the problem and
+exit 1, or exit 130 on an interrupt, instead of a traceback (``--log-level DEBUG`` logs it)."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Callable
+
+INTERRUPTED_EXIT = 130
+"""The shell's code for a process ended by SIGINT."""
+
+
+def run_reporting(
+    prog: str,
+    body: Callable[[], int | None],
+    errors: tuple[type[BaseException], ...],
+    interrupted: str = "interrupted",
+) -> int:
+    """``body()``'s exit status; ``errors`` it raises become ``prog: error: ...`` and 1, Ctrl-C
+    becomes ``prog: interrupted`` and 130."""
+    try:
+        return int(body() or 0)
+    except errors as e:
+        logging.getLogger(prog).debug("%s failed", prog, exc_info=True)
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return INTERRUPTED_EXIT
