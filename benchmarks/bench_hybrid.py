@@ -2,8 +2,10 @@
 
 Run: ``.venv/bin/python benchmarks/bench_hybrid.py [--seeds 2000 ... 2007] [--features orb sift]
 [--depth-anchors] [--realdata ../shared/realdata-dev [--realdata-features orb sift]] [--threads N]
-[--stamped] [--out DIR]``; ``--replay DIR/bench_hybrid.json`` prints the tables of a saved run
-again. ``--stamped``: the synthetic queries carry their capture times (0.4 s apart), so the
+[--stamped] [--inference-precision fp32] [--out DIR]``; ``--replay DIR/bench_hybrid.json``
+prints the tables of a saved run again. ``--inference-precision`` (default ``auto``: bf16_full
+on a CPU with native bf16, fp32 on an AVX2-only one) fixes the network's precision, so fp32's
+figures can be had on any CPU; the header line says which ran. ``--stamped``: the synthetic queries carry their capture times (0.4 s apart), so the
 localizer's tracking applies (the method column then says how many frames were tracked);
 without it every frame is localized on its own.
 
@@ -65,6 +67,7 @@ from relformer_ros.geometry.errors import position_error, rotation_error_deg
 from relformer_ros.geometry.rotations import matrix_to_axis_angle
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
+from relformer_ros.model.inference import PRECISIONS, resolve_precision
 from relformer_ros.weights import default_model_path
 
 STAGES = (
@@ -186,11 +189,13 @@ def outcome(result, true: np.ndarray) -> Outcome:
 # -- one scene ---------------------------------------------------------------------------------
 # GeometryConfig fields set by --geometry KEY=VALUE (the same for every scene and backend)
 GEOMETRY_OVERRIDES: dict[str, object] = {}
+# --inference-precision: auto runs bf16_full on a CPU with native bf16, fp32 elsewhere
+PRECISION = "auto"
 
 
 def make_localizer(backend: str, threads: int) -> Localizer:
     geometry = from_dict(GeometryConfig, {**GEOMETRY_OVERRIDES, "features": backend})
-    cfg = LocalizerConfig(threads=threads, geometry=geometry)
+    cfg = LocalizerConfig(threads=threads, geometry=geometry, inference_precision=PRECISION)
     return Localizer.from_checkpoint(default_model_path(), cfg)
 
 
@@ -430,6 +435,7 @@ def medians_table(results: dict[str, dict[str, list[Outcome]]], names: list[str]
 def machine_header(threads: int) -> str:
     return (
         f"{datetime.datetime.now().astimezone():%Y-%m-%d %H:%M %Z}; {cpu_model()}; "
+        f"inference {PRECISION} -> {resolve_precision(PRECISION)}; "
         f"torch {torch.__version__} with {threads} "
         f"threads, OpenCV {cv2.__version__}; load average {load_average()}"
     )
@@ -593,6 +599,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--threads", type=int, default=LocalizerConfig().threads)
     p.add_argument(
+        "--inference-precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="the network's precision (auto: bf16_full where the CPU has native bf16, else fp32;"
+        " fp32 gives an AVX2-only CPU's figures on any CPU)",
+    )
+    p.add_argument(
         "--geometry",
         nargs="*",
         default=[],
@@ -615,8 +628,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.replay is not None:
         replay(args.replay)
         return
-    global STAMPED
-    STAMPED = args.stamped
+    global STAMPED, PRECISION
+    STAMPED, PRECISION = args.stamped, args.inference_precision
 
     started = time.perf_counter()
     version = code_version()  # the code the run imported, before any edits during it

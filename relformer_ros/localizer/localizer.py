@@ -93,8 +93,9 @@ class LocalizerConfig:
     map_frame: the frame of every anchor pose and every output pose.
     top_k / min_similarity: retrieval (cosine similarity of unit global descriptors).
     threads: torch intra-op threads (0: leave torch's setting).
-    inference_precision: compute precision of the relative-pose branches (``auto``: bf16 where
-        the CPU has native bf16, else fp32; see ``relformer_ros.model.inference``).
+    inference_precision: compute precision of the network (``auto``: ``bf16_full``, backbone
+        and branches in bf16, where the CPU has native bf16, else fp32; ``bf16``: the branches
+        only; see ``relformer_ros.model.inference``).
     inference_backend: what runs the backbone: ``auto`` (ONNX Runtime unless the precision is
         ``bf16_full`` or it cannot), ``torch`` or ``onnxruntime`` (``model.inference``).
     model_cache_dir: where the exported ONNX backbone is cached ("": the user cache,

@@ -768,6 +768,12 @@ def check_combination(values: Mapping[str, Any]) -> list[str]:
     save, path = values.get("save_on_shutdown"), values.get("anchor_file")
     if save is True and path is not None and not path.strip():
         problems.append("save_on_shutdown is true but anchor_file is empty")
+    warn_s, error_s = values.get("lost_timeout_s"), values.get("lost_error_s")
+    if warn_s is not None and error_s is not None and error_s < warn_s:
+        problems.append(
+            f"lost_error_s ({error_s}) is below lost_timeout_s ({warn_s}): /diagnostics would "
+            "go from OK to ERROR without its WARN"
+        )
     for section in SECTIONS:
         fields = section_values(values, section)
         if fields is None:

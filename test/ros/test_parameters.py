@@ -282,7 +282,9 @@ def test_a_geometry_combination_the_config_refuses_stops_the_node(env_dir):
     params = {"geometry.depth_range_m": [5.0, 1.0]}  # a double array on the command line
     node = NodeProcess(params, env, tmp / "depth_range.log")
     assert node.wait(timeout=60) == 2
-    assert "geometry: invalid value(s) {'depth_range_m': (5.0, 1.0)}" in node.log(), node.log()
+    assert "geometry: depth_range_m = (5.0, 1.0) must be [near, far] with 0 <= near < far" in (
+        node.log()
+    ), node.log()
 
 
 def test_an_unloadable_model_stops_the_node(env_dir):
@@ -350,14 +352,19 @@ def test_every_parameter_is_declared_with_the_params_files_value(running):
         ({"map_frame": "odom"}, "read-only"),
         ({"use_compressed": True}, "read-only"),
         ({"save_on_shutdown": True}, "save_on_shutdown is true but anchor_file is empty"),
+        ({"lost_error_s": 2.0}, "lost_error_s (2.0) is below lost_timeout_s (5.0)"),
         ({"min_similarity": 1}, "Wrong parameter type"),
         ({"geometry.mode": "pnp"}, "geometry.mode: 'pnp' is not one of hybrid, geometric"),
         ({"geometry.features": "sift"}, "read-only"),
         ({"geometry.working_size": 320}, "read-only"),
         ({"depth_topic": "other"}, "read-only"),
         ({"geometry.min_inliers": 2}, "out of range"),  # rclpy checks the range first
-        ({"geometry.depth_range_m": [5.0, 1.0]}, "{'depth_range_m': (5.0, 1.0)}"),
-        ({"geometry.ransac_min_iterations": 5000}, "ransac_max_iterations"),
+        ({"geometry.depth_range_m": [5.0, 1.0]}, "(5.0, 1.0) must be [near, far] with 0 <= near"),
+        # the field changed is named, with the rule it breaks (before: the other one, no rule)
+        (
+            {"geometry.ransac_min_iterations": 5000},
+            "ransac_min_iterations = 5000 must be >= 1 and <= ransac_max_iterations (2000)",
+        ),
     ],
 )
 def test_run_time_changes_are_validated(running, values, expected):

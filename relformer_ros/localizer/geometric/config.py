@@ -143,28 +143,33 @@ class GeometryConfig:
         return self.keypoint_sigma_px or KEYPOINT_SIGMA_PX[self.features]
 
     def __post_init__(self) -> None:
-        checks = {
-            "max_keypoints": self.max_keypoints >= 8,
-            "working_size": self.working_size == 0 or self.working_size >= 64,
-            "ratio_test": 0.0 < self.ratio_test <= 1.0,
-            "covisible_anchors": self.covisible_anchors >= 0,
-            "covisible_pool": self.covisible_pool >= 1,
-            "keypoint_sigma_px": self.keypoint_sigma_px >= 0.0,
-            "min_track_views": self.min_track_views >= 2,
-            "candidate_anchors": self.candidate_anchors >= 1,
-            "ransac_min_iterations": self.ransac_min_iterations >= 1,
-            "ransac_max_iterations": self.ransac_min_iterations <= self.ransac_max_iterations,
-            "min_inliers": self.min_inliers >= 6,
-            "min_inlier_ratio": 0.0 <= self.min_inlier_ratio <= 1.0,
-            "max_rival_share": 0.0 <= self.max_rival_share <= 1.0,
-            "max_point_leverage": 0.0 <= self.max_point_leverage <= 2.0,
-            "depth_range_m": 0.0 <= self.depth_range_m[0] < self.depth_range_m[1],
-            "covariance_scale": self.covariance_scale > 0.0,
-            "covariance_inlier_cap": self.covariance_inlier_cap >= 0,
-            "fallback_covariance_scale": self.fallback_covariance_scale > 0.0,
-            "conflict": self.conflict in ("refuse", "inflate"),
+        rules = {  # field: (holds, what it must be)
+            "max_keypoints": (self.max_keypoints >= 8, ">= 8"),
+            "working_size": (self.working_size == 0 or self.working_size >= 64, "0 or >= 64"),
+            "ratio_test": (0.0 < self.ratio_test <= 1.0, "in (0, 1]"),
+            "covisible_anchors": (self.covisible_anchors >= 0, ">= 0"),
+            "covisible_pool": (self.covisible_pool >= 1, ">= 1"),
+            "keypoint_sigma_px": (self.keypoint_sigma_px >= 0.0, ">= 0"),
+            "min_track_views": (self.min_track_views >= 2, ">= 2"),
+            "candidate_anchors": (self.candidate_anchors >= 1, ">= 1"),
+            "ransac_min_iterations": (
+                1 <= self.ransac_min_iterations <= self.ransac_max_iterations,
+                f">= 1 and <= ransac_max_iterations ({self.ransac_max_iterations})",
+            ),
+            "min_inliers": (self.min_inliers >= 6, ">= 6"),
+            "min_inlier_ratio": (0.0 <= self.min_inlier_ratio <= 1.0, "in [0, 1]"),
+            "max_rival_share": (0.0 <= self.max_rival_share <= 1.0, "in [0, 1]"),
+            "max_point_leverage": (0.0 <= self.max_point_leverage <= 2.0, "in [0, 2]"),
+            "depth_range_m": (
+                0.0 <= self.depth_range_m[0] < self.depth_range_m[1],
+                "[near, far] with 0 <= near < far",
+            ),
+            "covariance_scale": (self.covariance_scale > 0.0, "> 0"),
+            "covariance_inlier_cap": (self.covariance_inlier_cap >= 0, ">= 0"),
+            "fallback_covariance_scale": (self.fallback_covariance_scale > 0.0, "> 0"),
+            "conflict": (self.conflict in ("refuse", "inflate"), "refuse or inflate"),
         }
-        bad = [k for k, ok in checks.items() if not ok]
+        bad = [f"{k} = {getattr(self, k)!r} must be {rule}" for k, (ok, rule) in rules.items()
+               if not ok]  # fmt: skip
         if bad:
-            values = {k: getattr(self, k) for k in bad}
-            raise ConfigError(f"geometry: invalid value(s) {values}")
+            raise ConfigError("geometry: " + "; ".join(bad))
