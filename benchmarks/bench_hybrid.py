@@ -5,9 +5,10 @@ Run: ``.venv/bin/python benchmarks/bench_hybrid.py [--seeds 2000 ... 2007] [--fe
 [--stamped] [--inference-precision fp32] [--out DIR]``; ``--replay DIR/bench_hybrid.json``
 prints the tables of a saved run again. ``--inference-precision`` (default ``auto``: bf16_full
 on a CPU with native bf16, fp32 on an AVX2-only one) fixes the network's precision, so fp32's
-figures can be had on any CPU; the header line says which ran. ``--stamped``: the synthetic queries carry their capture times (0.4 s apart), so the
-localizer's tracking applies (the method column then says how many frames were tracked);
-without it every frame is localized on its own.
+figures can be had on any CPU; the header line says which ran. ``--stamped``: the synthetic
+queries carry their capture times (0.4 s apart), so the localizer's tracking applies (the
+method column then says how many frames were tracked); without it every frame is localized on
+its own.
 
 Per scene, side by side, every query localized by:
 

@@ -88,23 +88,31 @@ def atomic_open(
     fsync_dir(path.parent)
 
 
-def _locked_temp(path: pathlib.Path, private: bool, tries: int = 3) -> tuple[int, str]:
-    """A new temp file for ``path`` holding the writer's lock. A cleaner may take the file in
+def _locked_temp(path: pathlib.Path, private: bool) -> tuple[int, str]:
+    """A new temp file for ``path`` holding the writer's lock (unlocked where the file system
+    has no ``flock``: the pid rule remains)."""
+    return _locked_new(lambda: _make_temp(path, private), f"a temp file for {path}")
+
+
+def _locked_new(make: Callable[[], tuple[Any, Any]], what: str, tries: int = 3) -> tuple[Any, Any]:
+    """``make()``'s new (fd or None, name), its lock taken on the fd. A cleaner may take it in
     the instant between its creation and the lock: then a new one is made (``tries`` at most).
-    Where the file system has no ``flock`` the write goes on unlocked (the pid rule remains)."""
+    Where there is no fd or no ``flock`` it is returned unlocked."""
     for _ in range(tries):
-        fd, tmp = _make_temp(path, private)
+        fd, name = make()
+        if fd is None:
+            return fd, name
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:  # a cleaner holds it, about to remove it
             os.close(fd)
             continue
         except OSError:
-            return fd, tmp
+            return fd, name
         if os.fstat(fd).st_nlink > 0:  # still ours, not removed before the lock
-            return fd, tmp
+            return fd, name
         os.close(fd)
-    raise OSError(f"could not create a temp file for {path}: removed as soon as made {tries} times")
+    raise OSError(f"could not create {what}: removed as soon as made {tries} times")
 
 
 def _keep_mode(fd: int, path: pathlib.Path) -> None:
@@ -178,7 +186,14 @@ def remove_stale_temp_files_in(folder: str | os.PathLike) -> list[pathlib.Path]:
     return _remove_stale(pathlib.Path(folder), _ANY_TARGET)
 
 
-def _remove_stale(folder: pathlib.Path, pattern: re.Pattern[str]) -> list[pathlib.Path]:
+def _remove_stale(
+    folder: pathlib.Path,
+    pattern: re.Pattern[str],
+    remove: Callable[[os.DirEntry[str]], bool] | None = None,
+) -> list[pathlib.Path]:
+    """The entries of ``folder`` named by ``pattern`` (group 1: the writer's pid, if any) whose
+    writer is gone, removed by ``remove`` (default: ``_remove_unlocked``); the removed paths."""
+    remove = _remove_unlocked if remove is None else remove
     removed: list[pathlib.Path] = []
     try:
         entries = list(os.scandir(folder))
@@ -188,7 +203,7 @@ def _remove_stale(folder: pathlib.Path, pattern: re.Pattern[str]) -> list[pathli
         found = pattern.fullmatch(entry.name)
         if found is None or (found.group(1) and _pid_running(int(found.group(1)))):
             continue
-        if _remove_unlocked(entry):
+        if remove(entry):
             removed.append(pathlib.Path(entry.path))
     return removed
 
@@ -296,18 +311,7 @@ def remove_stale_partial_directories(folder: str | os.PathLike) -> list[pathlib.
     the removed paths. Only real folders (not links) with its name are touched, and of those
     only ones whose writer (the pid in the name) is not running or is this process, and that no
     write holds locked; an unreadable ``folder`` is skipped."""
-    removed: list[pathlib.Path] = []
-    try:
-        entries = list(os.scandir(folder))
-    except OSError:
-        return removed
-    for entry in entries:
-        found = _PARTIAL.fullmatch(entry.name)
-        if found is None or (found.group(1) and _pid_running(int(found.group(1)))):
-            continue
-        if _remove_unlocked_dir(entry):
-            removed.append(pathlib.Path(entry.path))
-    return removed
+    return _remove_stale(pathlib.Path(folder), _PARTIAL, _remove_unlocked_dir)
 
 
 def _remove_unlocked_dir(entry: os.DirEntry[str]) -> bool:
@@ -343,24 +347,14 @@ def _open_to_lock_dir(path: str) -> int | None:
         return None
 
 
-def _locked_holder(path: pathlib.Path, tries: int = 3) -> tuple[pathlib.Path, int | None]:
-    """A new staging folder for ``path`` and the fd holding its lock (None where the file
-    system has no flock). A cleaner may take the folder between its creation and the lock:
-    then a new one is made (``tries`` at most)."""
-    for _ in range(tries):
+def _locked_holder(path: pathlib.Path) -> tuple[pathlib.Path, int | None]:
+    """A new staging folder for ``path`` and the fd holding its lock (None where it cannot be
+    opened to lock)."""
+
+    def make() -> tuple[int | None, pathlib.Path]:
         holder = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.partial"
         holder.mkdir()
-        fd = _open_to_lock_dir(str(holder))
-        if fd is None:
-            return holder, None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:  # a cleaner holds it, about to remove it
-            os.close(fd)
-            continue
-        except OSError:
-            return holder, fd
-        if os.fstat(fd).st_nlink > 0:  # still ours, not removed before the lock
-            return holder, fd
-        os.close(fd)
-    raise OSError(f"could not create a staging folder for {path}: removed as soon as made")
+        return _open_to_lock_dir(str(holder)), holder
+
+    fd, holder = _locked_new(make, f"a staging folder for {path}")
+    return holder, fd

@@ -188,7 +188,7 @@ def test_the_cli_names_a_users_mistake_in_one_line_and_cleans_a_killed_writes_te
         (
             ["--set", "train_data.root=/nonexistent", "--output-dir", str(tmp_path / "b")],
             "/nonexistent",
-        ),  # fmt: skip
+        ),
         ([], "holds a run"),
         (["--resume", "--set", "optim.lr=0.5"], "cannot resume"),
     ]:
