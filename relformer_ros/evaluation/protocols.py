@@ -203,7 +203,7 @@ def _train_fold(cfg: TrainConfig, resume: bool, progress: bool) -> pathlib.Path:
         again = resume and (out / "last.pt").is_file() and (out / "last.state.pt").is_file()
         if again:
             logger.info("resuming the interrupted training in %s", out)
-        train(cfg, resume=again, progress=progress)
+        train(cfg, resume=again, progress=progress, overwrite=True)  # the fold's own folder
     best = out / "best.pt"
     return best if best.is_file() else out / "last.pt"
 

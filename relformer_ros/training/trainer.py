@@ -251,17 +251,17 @@ class RunExistsError(FileExistsError):
     """A fresh run was asked for in a folder that holds another run's checkpoints."""
 
 
-def run_files(out: pathlib.Path) -> list[pathlib.Path]:
-    """The files a run leaves in ``out`` (its checkpoints, state and logs; not the cache)."""
-    names = ("last.pt", "best.pt", "last.state.pt", "history.json", "train_log.csv")
-    found = [out / n for n in names if (out / n).is_file()]
+def run_checkpoints(out: pathlib.Path) -> list[pathlib.Path]:
+    """The checkpoints and state a run left in ``out`` (its logs a new run rewrites; the
+    feature cache is shared)."""
+    found = [out / n for n in ("last.pt", "best.pt", "last.state.pt") if (out / n).is_file()]
     return found + sorted(out.glob("epoch-[0-9][0-9][0-9]*.pt"))
 
 
 def _start_fresh(paths: RunPaths, overwrite: bool, is_main: bool) -> None:
     """Refuse a fresh run over another one's checkpoints, or with ``overwrite`` remove them
     first (rank 0), so that no file of the old run is left beside the new run's."""
-    old = run_files(paths.out)
+    old = run_checkpoints(paths.out)
     if not old:
         return
     if not overwrite:
