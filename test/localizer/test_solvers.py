@@ -220,3 +220,15 @@ def test_rival_inliers_finds_a_second_pose_of_the_needed_share_and_not_a_weaker_
     # 60 of ~70 matches: a handful of P3P samples find such a pose with 99 % probability
     assert seen == [int(np.ceil(np.log(0.01) / np.log1p(-((needed / rest.sum()) ** 3))))]
     assert seen[0] < 10
+
+
+def test_a_rival_that_needs_every_match_runs_one_sample_without_a_warning():
+    """needed == N: log1p(-1) divided by zero (a RuntimeWarning in every node's log) before
+    the clip made it one iteration."""
+    import warnings
+
+    rng = np.random.default_rng(5)
+    uv, X = _seen(rng, _pose(rng.normal(scale=0.3, size=3), rng.normal(size=3)), 12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert solvers.rival_inliers(uv, X, CAMERA, ABSOLUTE, 12) >= 0

@@ -112,7 +112,10 @@ def rival_inliers(
     if n < needed:
         return 0
     share = needed / n  # the rival's least inlier share among these matches (P3P samples 3)
-    iterations = int(np.ceil(np.log(1.0 - RIVAL_CONFIDENCE) / np.log1p(-(share**3))))
+    if share >= 1.0:  # every match must be an inlier: any sample finds it
+        iterations = 1
+    else:
+        iterations = int(np.ceil(np.log(1.0 - RIVAL_CONFIDENCE) / np.log1p(-(share**3))))
     iterations = int(np.clip(iterations, 1, bounds.max_iterations))
     capped = dataclasses.replace(
         bounds, min_iterations=min(bounds.min_iterations, iterations), max_iterations=iterations
