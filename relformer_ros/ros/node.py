@@ -323,7 +323,7 @@ class LocalizerNode(LifecycleNode):
         self._log.info(
             f"active: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
             f"{s.resolved_model_path()}, listening on {self._image_topic}"
-            + (" and its /compressed" if s.use_compressed else "")
+            + (f" and {self._compressed_topic()}" if s.use_compressed else "")
             + (f", depth on {self._depth_topic}" if self._depth_topic else "")
             + f"; geometry.mode {s.geometry.mode} ({s.geometry.features} features)"
         )
@@ -341,7 +341,7 @@ class LocalizerNode(LifecycleNode):
         self._subscribe_sensor(Image, "image", self._on_image)
         self._image_topic = self.resolve_topic_name("image")
         if s.use_compressed:
-            self._subscribe_sensor(CompressedImage, "image/compressed", self._on_compressed)
+            self._subscribe_sensor(CompressedImage, self._compressed_topic(), self._on_compressed)
         self._subscribe_sensor(CameraInfo, "camera_info", self._on_camera_info)
         for msg_type, topic, callback in (
             (PoseStamped, "anchor_pose", self._on_anchor_pose),
@@ -356,6 +356,15 @@ class LocalizerNode(LifecycleNode):
         if s.depth_topic:
             self._subscribe_sensor(Image, s.depth_topic, self._on_depth)
             self._depth_topic = self.resolve_topic_name(s.depth_topic)
+
+    def _compressed_topic(self) -> str:
+        """Where compressed frames come from: ``image/compressed`` when it is remapped itself,
+        else the image topic's ``/compressed``, as image_transport names it (so that
+        ``-r image:=/camera/image_raw`` takes ``/camera/image_raw/compressed``)."""
+        remapped = self.resolve_topic_name("image/compressed")
+        if remapped != self.resolve_topic_name("image/compressed", only_expand=True):
+            return remapped
+        return f"{self._image_topic}/compressed"
 
     def _deactivate(self) -> None:
         """The running service calls answered, then inputs, services and timers gone and the
