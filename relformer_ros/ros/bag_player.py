@@ -32,6 +32,8 @@ MAX_CLOCK_HZ = 1000.0
 """Waiting for subscribers ends once no further topic has matched for this long."""
 FLUSH_GRACE_S = 0.2
 """After the last publish, how long the publishers live on before they are destroyed."""
+ACK_POLL_S = 0.005
+"""The longest one wait for acknowledgements may hold the GIL in ``flush``."""
 
 
 class PlaybackError(RuntimeError):
@@ -308,8 +310,16 @@ class Player:
         """
         from rclpy.duration import Duration
 
+        # in short waits: rclpy's wait holds the GIL, and one long wait on a subscriber that
+        # never acknowledges (a /tf listener) held the recorder's callback up to ``timeout_s``,
+        # so the last pose recorded was stamped that late (its "latency" ~1 s)
+        deadline = time.monotonic() + timeout_s
+        step = Duration(nanoseconds=round(ACK_POLL_S * 1e9))
         for publisher in self._publishers.values():
-            publisher.wait_for_all_acked(Duration(nanoseconds=round(timeout_s * 1e9)))
+            while not publisher.wait_for_all_acked(step):
+                if self._stop.is_set() or time.monotonic() >= deadline:
+                    break
+                time.sleep(ACK_POLL_S)  # the GIL free for the recorder meanwhile
         self._stop.wait(FLUSH_GRACE_S)
 
     def _wait_for_subscribers(self) -> None:
