@@ -123,6 +123,7 @@ def cmd_record_synthetic(args: argparse.Namespace) -> int:
         num_sequences=args.sequences,
         frames_per_sequence=args.frames,
         test_sequences=args.test_sequences,
+        revisit=args.revisit,
         write_depth=False,
     )
     bar = tqdm(total=cfg.num_sequences * cfg.frames_per_sequence, desc="render", unit="frame")
@@ -339,6 +340,14 @@ def _add_record_synthetic(sub) -> None:
     p.add_argument("--frames", type=_positive_int, default=300, help="frames per sequence")
     p.add_argument("--sequences", type=_positive_int, default=2)
     p.add_argument("--test-sequences", type=int, default=1, help="the last n are query")
+    p.add_argument(
+        "--revisit",
+        choices=("test", "all", "none"),
+        default="test",
+        help="which sequences walk an earlier one's path again (default test: each query "
+        "sequence revisits a mapping one, so it sees what the anchors saw; none: each explores "
+        "on its own, and a query pass may never see a mapped place)",
+    )
     p.add_argument("--width", type=_positive_int, default=320)
     p.add_argument("--height", type=_positive_int, default=240)
     p.add_argument("--keep-render", help="render into this folder and keep it")

@@ -295,6 +295,25 @@ def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, ca
     assert {"/tf", "/tf_static"} <= topics and "/tf" not in {t for t, *_ in iter_messages(out)}
 
 
+def test_cli_record_synthetic_queries_revisit_the_mapped_path_by_default(tmp_path):
+    """Before, the query sequence explored on its own (revisit none), so a relocalization test
+    on the bag could see none of the mapped places (a probe: 0 of 81 poses within 0.5 m)."""
+    centres = {}
+    for revisit in ("test", "none"):
+        out = tmp_path / revisit
+        argv = ["record-synthetic", str(out), "--frames", "40", "--width", "16", "--height", "12"]
+        extra = [] if revisit == "test" else ["--revisit", "none"]
+        assert bag_cli.main([*argv, "--seed", "5", *extra]) == 0
+        _, query = read_segments(out)
+        trajectory = read_trajectory(out, "/ground_truth/pose")
+        c = trajectory.world_from_cam[:, :3, 3]
+        in_query = trajectory.stamps_ns >= query.start_ns
+        gaps = np.linalg.norm(c[in_query][:, None] - c[~in_query][None], axis=2).min(axis=1)
+        centres[revisit] = float(np.median(gaps))
+    print(centres)
+    assert centres["test"] < 0.5 < centres["none"], centres
+
+
 def test_quaternion_helpers_reorder_at_the_bag_edge():
     q_wxyz = np.array([0.5, 0.5, -0.5, 0.5])
     T = poses.make_pose(rotations.quat_to_matrix(q_wxyz), np.zeros(3))
