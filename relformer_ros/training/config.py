@@ -11,6 +11,7 @@ merge key by key. The paper's optimiser settings are the defaults (Adam, β 0.9/
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import pathlib
 from collections.abc import Mapping, Sequence
@@ -196,6 +197,21 @@ def load_train_config(
     (``"model.variant=conv"``) replaces one nested key."""
     data = load_recipe(path)
     data.update({k: v for k, v in overrides.items() if v is not None})
+    recipe = copy.deepcopy(data)
     for assignment in sets:
         set_dotted(data, assignment)
-    return train_config_from_dict(data, where=str(path))
+    try:
+        return train_config_from_dict(data, where=str(path))
+    except ConfigError:
+        if not sets or not _builds(recipe):
+            raise
+    # the recipe alone is fine: the mistake is an override's, named as the command line's
+    return train_config_from_dict(data, where="--set")
+
+
+def _builds(data: dict[str, Any]) -> bool:
+    try:
+        train_config_from_dict(data)
+    except ConfigError:
+        return False
+    return True
