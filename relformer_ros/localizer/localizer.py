@@ -22,7 +22,7 @@ import os
 import pathlib
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Literal
 
@@ -33,6 +33,7 @@ import torch
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.transforms import denormalize_image
 from relformer_ros.geometry.poses import check_rigid
+from relformer_ros.localizer import rematch
 from relformer_ros.localizer.anchor_checks import AnchorLayout, check_payload
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
 from relformer_ros.localizer.background import background_executor
@@ -349,15 +350,18 @@ class Localizer:
         link = None
         with self._committing():
             anchor = dataclasses.replace(anchor, id=self.buffer.new_id())
+            before = self.buffer.stacked_ids, self.buffer.descriptors  # with the evicted ones
             evicted = self.buffer.add(anchor, projected)
             pending: Pending = {}
+            rematches = []
             for anchor_id in evicted:
+                rematches.append(rematch.plan(self.anchor_map, anchor_id, *before))
                 pending = merge_pending(pending, self.anchor_map.unlink(anchor_id))
             if anchor.local_features is not None:
                 link = _view(anchor), self._covisible_views(anchor)
                 pending = merge_pending(pending, self.anchor_map.insert(link[0]))
             anchor_map = self.anchor_map
-        self._finish(anchor_map, pending, wait, link)
+        self._finish(anchor_map, pending, wait, link, rematches)
         return anchor, evicted
 
     @contextlib.contextmanager
@@ -378,8 +382,10 @@ class Localizer:
         pending: Pending,
         wait: bool,
         link: tuple[AnchorView, list[AnchorView]] | None = None,
+        rematches: Sequence[rematch.Rematch | None] = (),
     ) -> None:
-        """The rest of a change after its commit: match ``link``'s new view to its chosen
+        """The rest of a change after its commit: re-choose the neighbours of the anchors
+        added after those it removed (``rematches``), match ``link``'s new view to its chosen
         neighbours and link them (under the lock), recompute ``pending``'s map points, and
         release ``_map_writer``, which the caller took for the change; here (``wait``) or on
         the map thread."""
@@ -387,6 +393,9 @@ class Localizer:
         def run() -> None:
             todo = pending
             try:
+                for job in rematches:
+                    if job is not None:
+                        todo = merge_pending(todo, rematch.run(anchor_map, job, self._lock))
                 if link is not None:
                     new, views = link
                     matched = [(v, anchor_map.verified_matches(v, new)) for v in views]
@@ -507,10 +516,12 @@ class Localizer:
     def remove_anchor(self, anchor_id: int, wait: bool = True) -> Anchor:
         """Remove an anchor (AnchorError if there is none); ``wait`` as in ``add_anchor``."""
         with self._committing():
+            before = self.buffer.stacked_ids, self.buffer.descriptors
             anchor = self.buffer.remove(anchor_id)
+            job = rematch.plan(self.anchor_map, anchor_id, *before)
             pending = self.anchor_map.unlink(anchor_id)
             anchor_map = self.anchor_map
-        self._finish(anchor_map, pending, wait)
+        self._finish(anchor_map, pending, wait, rematches=[job])
         return anchor
 
     def clear_anchors(self) -> int:

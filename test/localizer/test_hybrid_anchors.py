@@ -81,19 +81,12 @@ def _assert_same_map(a, b) -> None:
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
 
 
-_NOT_REMATCHED = pytest.mark.xfail(
-    strict=True,
-    reason="known limitation: an anchor's neighbours are chosen once, when it is added; "
-    "eviction and removal drop edges and re-triangulate but never re-match the survivors",
-)
-
-
 @pytest.mark.parametrize(
     ("capacity", "frames"),
     [
         pytest.param(3, range(20, 45, 5), id="all-neighbours"),
         pytest.param(6, range(0, 50, 5), id="evicted-before-the-neighbours-are-chosen"),
-        pytest.param(8, range(0, 70, 5), id="more-than-covisible-anchors", marks=_NOT_REMATCHED),
+        pytest.param(8, range(0, 70, 5), id="more-than-covisible-anchors"),
     ],
 )
 def test_eviction_leaves_the_map_of_the_surviving_anchors(room, capacity, frames):
@@ -102,11 +95,10 @@ def test_eviction_leaves_the_map_of_the_surviving_anchors(room, capacity, frames
     before the add chooses its neighbours; capacity 8 does not.
 
     Failed on 9930ab7 with capacity 6, when the neighbours were chosen before the eviction:
-    an add picked the anchor it then evicted and one survivor fewer. With capacity 8 (known
-    limitation): an anchor's neighbours are chosen once, when it is added, and an eviction
-    drops the edges to the evicted ones without matching the survivors with each other
-    instead: the survivors (frames 35–70) miss the fresh map's edges 35–45 and 35–50, and
-    frames 35, 45 and 50 have fewer points (474, 709, 580 vs 627, 767, 618).
+    an add picked the anchor it then evicted and one survivor fewer. With capacity 8 it failed
+    until the survivors' neighbours were chosen again after each eviction
+    (``localizer.rematch``): the survivors (frames 35–70) missed the fresh map's edges 35–45
+    and 35–50, and frames 35, 45 and 50 had fewer points (474, 709, 580 vs 627, 767, 618).
     """
     loc = shipped(LocalizerConfig(threads=2, buffer=BufferConfig(capacity=capacity)))
     ids = _add(loc, room, frames)
@@ -120,15 +112,13 @@ def test_eviction_leaves_the_map_of_the_surviving_anchors(room, capacity, frames
     ("frames", "removed"),
     [
         pytest.param((20, 25, 30, 35, 40), 30, id="all-neighbours"),
-        pytest.param(
-            (0, 5, 10, 15, 20, 25, 30), 15, id="more-than-covisible-anchors", marks=_NOT_REMATCHED
-        ),
+        pytest.param((0, 5, 10, 15, 20, 25, 30), 15, id="more-than-covisible-anchors"),
     ],
 )
 def test_removal_leaves_the_map_of_the_remaining_anchors(room, frames, removed):
-    """Fails on 32e0a32 with 7 anchors (removing frame 15), as eviction does: the edge 5–30,
-    which frame 30's anchor did not pick while frame 15's was there, is never made (points
-    816 and 480 vs 815 and 486 of a fresh build)."""
+    """Failed on 32e0a32 with 7 anchors (removing frame 15), as eviction did: the edge 5–30,
+    which frame 30's anchor did not pick while frame 15's was there, was never made (points
+    816 and 480 vs 815 and 486 of a fresh build); the later anchors now choose again."""
     loc = shipped()
     ids = dict(zip(frames, _add(loc, room, frames), strict=True))
     with time_limit(ADD_S):

@@ -18,8 +18,9 @@ The points of an anchor depend only on its edges and its neighbours' edges, so a
 removing an anchor recomputes just the keypoints whose tracks that edge changes: the anchor's,
 its neighbours' matched to it, and their neighbours' matched to those (``_dependents``); a
 removal leaves no edge or point that a removed anchor supported. Neighbours are chosen when an
-anchor is added, among the anchors then in the map: a removal does not re-match the survivors,
-so after evictions the map can hold fewer edges than one built afresh from the same anchors.
+anchor is added, among the anchors then in the map; when one leaves, the later anchors that
+could have chosen it choose again (``rechoices``, ``relink``; ``localizer.rematch``), so the map
+stays the one a build of the anchors left, in their order, would give.
 
 The matching of a new anchor (the slow part) needs only the views of its neighbours:
 ``verified_matches`` runs on views taken from the map earlier, outside the owner's lock, and
@@ -138,28 +139,88 @@ class AnchorMap:
         """
         if not self._views:
             return []
+        ids, poses = self._poses()
+        sim = np.array([similarity.get(int(i), -np.inf) for i in ids], np.float64)
+        return self._choose(world_from_cam, ids, poses, sim)
+
+    def _choose(
+        self, world_from_cam: np.ndarray, ids: np.ndarray, poses: np.ndarray, sim: np.ndarray
+    ) -> list[int]:
+        """``covisible`` among the candidates ``ids`` (their poses, their similarities)."""
         cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
         here = world_from_cam[:3, 3]
-        ids, poses = self._poses()
         facing = poses[:, :3, 2] @ optical_axis(world_from_cam) >= cos_max
-        ids, poses = ids[facing], poses[facing]
-        sim = np.array([similarity.get(int(i), -np.inf) for i in ids], np.float64)
+        ids, poses, sim = ids[facing], poses[facing], sim[facing]
         dist = np.linalg.norm(poses[:, :3, 3] - here, axis=1)
-        order = np.lexsort((dist, -sim))  # most similar first, then nearest
-        pool = ids[order][: self.cfg.covisible_anchors * self.cfg.covisible_pool].tolist()
+        order = np.lexsort((dist, -sim))[: self.cfg.covisible_anchors * self.cfg.covisible_pool]
+        pool, centres = ids[order].tolist(), poses[order, :3, 3]
         chosen: list[int] = []
         taken = [here]
         while pool and len(chosen) < self.cfg.covisible_anchors:
-            if not chosen:
-                pick = pool[0]
-            else:
-                centres = np.stack([self._views[i].world_from_cam[:3, 3] for i in pool])
+            k = 0
+            if chosen:
                 gaps = np.linalg.norm(centres[:, None] - np.stack(taken)[None], axis=2).min(1)
-                pick = pool[int(np.argmax(gaps))]
-            chosen.append(pick)
-            taken.append(self._views[pick].world_from_cam[:3, 3])
-            pool.remove(pick)
+                k = int(np.argmax(gaps))
+            chosen.append(pool.pop(k))
+            taken.append(centres[k])
+            centres = np.delete(centres, k, axis=0)
         return chosen
+
+    def order(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ids (N,), world_from_cam (N, 4, 4)) of the views in the order they were added."""
+        return self._poses()
+
+    def later_facing(self, anchor_id: int) -> list[int]:
+        """The anchors added after ``anchor_id`` that could have chosen it as a neighbour (it
+        faces them within ``covisible_max_angle_deg``), in the map's order."""
+        ids, poses = self._poses()
+        k = int(np.flatnonzero(ids == anchor_id)[0])
+        cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
+        axis = optical_axis(self._views[anchor_id].world_from_cam)
+        later = ids[k + 1 :]
+        return later[poses[k + 1 :, :3, 2] @ axis >= cos_max].tolist()
+
+    def rechoices(
+        self, removed: AnchorView, position: int, later: list[int], sims: np.ndarray
+    ) -> list[tuple[int, list[int], list[int], list[int]]]:
+        """After ``removed`` (once at ``position`` in the map's order) left the map: for each
+        anchor of ``later`` (added after it; ``sims`` (len(later), N + 1) its similarity to the
+        N anchors in the map's order, then to ``removed``) whose neighbours would have been
+        others without it, (its id, the neighbours to drop, those to match, its new choice in
+        order): what a map built afresh from the anchors left would have. Each chooses among
+        the anchors before it, as when it was added; only those that had ``removed`` among
+        their most similar candidates (its pool) can choose otherwise."""
+        ids, poses = self._poses()
+        index = {int(i): k for k, i in enumerate(ids)}
+        out = []
+        for row in self._had_in_pool(later, sims, index):
+            anchor_id, k = later[row], index[later[row]]
+            here = self._views[anchor_id].world_from_cam
+            without = self._choose(here, ids[:k], poses[:k], sims[row, :k])
+            chose = self._choose(
+                here,
+                np.insert(ids[:k], position, removed.id),
+                np.insert(poses[:k], position, removed.world_from_cam, axis=0),
+                np.insert(sims[row, :k], position, sims[row, -1]),
+            )
+            drop = [i for i in chose if i not in without and i != removed.id]
+            add = [i for i in without if i not in chose]
+            if drop or add:
+                out.append((anchor_id, drop, add, without))
+        return out
+
+    def _had_in_pool(self, later: list[int], sims: np.ndarray, index: dict[int, int]) -> list[int]:
+        """Rows of ``later`` whose pool (the most similar facing candidates before them) may
+        have held the removed anchor (``sims``' last column): fewer candidates beat it."""
+        _, poses = self._poses()
+        cos_max = np.cos(np.radians(self.cfg.covisible_max_angle_deg))
+        rows = np.array([index[a] for a in later])
+        axes = poses[:, :3, 2]
+        facing = axes[rows] @ axes.T >= cos_max
+        before = np.arange(len(axes))[None, :] < rows[:, None]
+        beaten = (sims[:, :-1] > sims[:, -1:]) & facing & before
+        pool = self.cfg.covisible_anchors * self.cfg.covisible_pool
+        return np.flatnonzero(beaten.sum(axis=1) < pool).tolist()
 
     def _projection(self, anchor_id: int) -> np.ndarray:
         """(3, 4) projection matrix of an anchor's local-feature camera (cached)."""
@@ -235,6 +296,64 @@ class AnchorMap:
         if self._adjacent.get(anchor_id):
             raise ValueError(f"anchor {anchor_id} is already linked")
         return self._link(anchor_id, self._edges_to(anchor_id, matched))
+
+    def relink(
+        self,
+        anchor_id: int,
+        drop: Iterable[int],
+        matched: Iterable[tuple[AnchorView, np.ndarray]],
+        chosen: list[int],
+    ) -> Pending:
+        """Change a linked anchor's own neighbours (``rechoices``): drop its edges to ``drop``
+        and add the ``matched`` ones (as ``link`` takes them), its edges then stored in the
+        order of its new choice ``chosen``, as a fresh build stores them; the points to
+        ``recompute``. An anchor no longer in the map is left alone."""
+        if anchor_id not in self._views:
+            return {}
+        pending: Pending = {anchor_id: None}
+        for other in drop:
+            if other in self._adjacent.get(anchor_id, {}):
+                pending = merge_pending(pending, self._both_sides(anchor_id, other))
+                del self._edges[_edge_key(anchor_id, other)]
+                del self._adjacent[anchor_id][other]
+                del self._adjacent[other][anchor_id]
+        linked = []
+        for key, pairs in self._edges_to(anchor_id, matched).items():
+            if len(pairs):
+                self._edges[key] = pairs
+                self._adjacent.setdefault(anchor_id, {})[key[0]] = None
+                self._adjacent.setdefault(key[0], {})[anchor_id] = None
+                linked.append(key[0])
+        self._store_in_build_order(anchor_id, chosen)
+        for other in linked:
+            pending = merge_pending(pending, self._both_sides(anchor_id, other))
+        return pending
+
+    def _both_sides(self, a: int, b: int) -> Pending:
+        """The points whose tracks the edge a–b changes (it exists): all of ``b``'s (its
+        neighbours' order, which its tracks follow, changes too) and those reached through the
+        edge from either side."""
+        both = merge_pending(self._dependents(a, [b]), self._dependents(b, [a]))
+        return merge_pending(both, {b: None})
+
+    def _store_in_build_order(self, anchor_id: int, chosen: list[int]) -> None:
+        """Reorder the edges (and so each anchor's neighbours, which the tracks follow) as a
+        build adding the anchors in the map's order stores them: by the later anchor of each
+        edge, its own edges in the order it chose them (``chosen`` for ``anchor_id``)."""
+        index = {a: k for k, a in enumerate(self._views)}
+        groups: dict[int, list[tuple[int, int]]] = {}
+        for key in self._edges:
+            later = max(key, key=index.__getitem__)
+            groups.setdefault(later, []).append(key)
+        rank = {a: r for r, a in enumerate(chosen)}
+        mine = groups.get(anchor_id, [])
+        mine.sort(key=lambda k: rank.get(min(k, key=index.__getitem__), len(rank)))
+        ordered = [k for later in sorted(groups, key=index.__getitem__) for k in groups[later]]
+        self._edges = {k: self._edges[k] for k in ordered}
+        self._adjacent = {}
+        for a, b in self._edges:
+            self._adjacent.setdefault(a, {})[b] = None
+            self._adjacent.setdefault(b, {})[a] = None
 
     def _edges_to(
         self, anchor_id: int, matched: Iterable[tuple[AnchorView, np.ndarray]]
