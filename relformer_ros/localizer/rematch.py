@@ -25,11 +25,11 @@ from relformer_ros.localizer.geometric.anchor_map import (
 
 @dataclasses.dataclass(frozen=True)
 class Rematch:
-    """An anchor leaving the map: its view and place in the map's order, the anchors after it
-    that face it, and the global descriptors (rows as ``stacked_ids``) of all of them."""
+    """An anchor leaving the map: its view, the anchors before it in the map's order and those
+    after it that face it, and the global descriptors (rows as ``stacked_ids``) of all of them."""
 
     removed: AnchorView
-    position: int
+    earlier: frozenset[int]
     later: tuple[int, ...]
     stacked_ids: np.ndarray
     descriptors: np.ndarray
@@ -48,8 +48,8 @@ def plan(
     if not later:
         return None
     ids, _ = anchor_map.order()
-    position = int(np.flatnonzero(ids == anchor_id)[0])
-    return Rematch(anchor_map.view(anchor_id), position, tuple(later), stacked_ids, descriptors)
+    earlier = frozenset(ids[: int(np.flatnonzero(ids == anchor_id)[0])].tolist())
+    return Rematch(anchor_map.view(anchor_id), earlier, tuple(later), stacked_ids, descriptors)
 
 
 def run(anchor_map: AnchorMap, job: Rematch, lock: threading.Lock) -> Pending:
@@ -67,8 +67,10 @@ def run(anchor_map: AnchorMap, job: Rematch, lock: threading.Lock) -> Pending:
     sims = (job.descriptors[[row[a] for a in later]] @ candidates.T).astype(np.float64)
     sims = np.concatenate([sims[:, :-1], np.full((len(later), len(ids) - len(known)), -np.inf),
                            sims[:, -1:]], axis=1)  # fmt: skip
+    # its place among the anchors left (another one the same change removed may have gone)
+    position = sum(int(i) in job.earlier for i in ids)
     pending: Pending = {}
-    plans = anchor_map.rechoices(job.removed, job.position, later, sims)
+    plans = anchor_map.rechoices(job.removed, position, later, sims)
     for anchor_id, drop, add, chosen in plans:
         view = anchor_map.view(anchor_id)
         matched = [(anchor_map.view(a), anchor_map.verified_matches(anchor_map.view(a), view))
