@@ -41,7 +41,7 @@ from relformer_ros.evaluation.report import (
     threshold_table,
 )
 from relformer_ros.training.config import TrainConfig
-from relformer_ros.training.train_state import RESUMABLE_KEYS
+from relformer_ros.training.train_state import recipe_changes
 from relformer_ros.training.trainer import train
 
 logger = logging.getLogger(__name__)
@@ -170,15 +170,11 @@ def fold_eval_config(
 
 
 def _config_drift(saved: pathlib.Path, cfg: TrainConfig) -> list[str]:
-    """Top-level keys in which the run saved at ``saved`` differs from ``cfg`` (those a resume
-    may change, such as threads and epochs, excluded: extending a run is what resume is for)."""
+    """The settings (``key: saved -> new``) in which the run saved at ``saved`` differs from
+    ``cfg``, those a resume may change left out (``train_state.recipe_changes``)."""
     if not saved.is_file():
         return []
-    old = yaml.safe_load(saved.read_text()) or {}
-    new = to_dict(cfg)
-    return sorted(
-        k for k in new.keys() | old.keys() if k not in RESUMABLE_KEYS and old.get(k) != new.get(k)
-    )
+    return recipe_changes(yaml.safe_load(saved.read_text()) or {}, to_dict(cfg))
 
 
 def _training_finished(train_dir: pathlib.Path, cfg: TrainConfig) -> bool:
