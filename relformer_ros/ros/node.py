@@ -611,6 +611,8 @@ class LocalizerNode(LifecycleNode):
             raise ConversionError(
                 f"frame_id {frame_id!r} is not the camera frame {s.camera_frame!r}"
             )
+        if stamp_ns == 0:  # a pose, its TF and odometry lookups need the time of the image
+            raise ConversionError("no stamp: header.stamp is 0 (the driver did not stamp it)")
         now_ns = self.get_clock().now().nanoseconds
         if now_ns <= 0:  # sim time before the first /clock: nothing to compare with
             return

@@ -66,7 +66,7 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-hz", type=_stamp_rate, default=layout.RATE_HZ, help="stamp rate")
     p.add_argument(
         "--start-ns",
-        type=int,
+        type=_positive_int,  # the node refuses frames stamped 0
         default=layout.DEFAULT_START_NS,
         help="header stamp of the first frame (default 2026-01-01T00:00:00Z)",
     )

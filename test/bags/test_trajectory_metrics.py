@@ -254,6 +254,8 @@ def test_cli_eval_and_info(tmp_path, capsys):
         ["--stride", "0"],
         ["--rate-hz", "inf"],
         ["--rate-hz", "1e12"],  # frames 1 ps apart: every stamp the same nanosecond
+        ["--start-ns", "0"],  # the node refuses frames stamped 0
+        ["--start-ns", "-5"],
     ],
 )
 def test_cli_refuses_bad_gaps_rates_and_frame_counts(tmp_path, capsys, bad):

@@ -200,6 +200,7 @@ TOPIC_FAULTS = [
         id="huge compressed header",
     ),
     pytest.param("image_pub", _before_the_epoch, "before the epoch", id="stamp before 1970"),
+    pytest.param("image_pub", lambda: _valid(stamp=0), "no stamp", id="zero stamp"),
     pytest.param(
         "compressed_pub",
         lambda: _compressed(b"x", "16UC1; compressedDepth"),
