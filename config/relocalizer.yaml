@@ -135,6 +135,13 @@ relformer_localizer:
     tf_broadcast_rate_hz: 20.0
     # map -> odom is stamped now + this, so listeners use it until the next broadcast, seconds.
     transform_tolerance_s: 0.1
+    # map -> odom follows only the fixes whose stated position sigma (RMS of the per-axis
+    # sigmas) is at most this, m; the others are still published on pose and base_pose with
+    # their covariance. 0: every fix. [0.0, 100.0]
+    tf_max_sigma_m: 0.2
+    # map -> odom keeps only x, y and yaw (z, roll and pitch 0), for a robot on the floor
+    # (robot_localization's two_d_mode).
+    tf_two_d: false
     # (read-only) reliability of the image, image/compressed, camera_info and depth
     # subscriptions: best_effort (matches every publisher) or reliable (only reliable
     # publishers, which then resend the lost fragments of large frames; a best-effort publisher
@@ -166,35 +173,37 @@ relformer_localizer:
       # (read-only) long side in pixels an image is shrunk to before feature extraction; 0:
       # native (never enlarged), else at least 64. [0, 16384]
       working_size: 640
-      # Lowe's ratio test: largest best / second-best descriptor distance of a match; above 0.
-      # [0.0, 1.0]
+      # (read-only) Lowe's ratio test: largest best / second-best descriptor distance of a
+      # match; above 0. The anchor map's matches are made with it too. [0.0, 1.0]
       ratio_test: 0.85
-      # existing anchors an added anchor is matched and triangulated with. [0, 64]
+      # (read-only) existing anchors an added anchor is matched and triangulated with. [0, 64]
       covisible_anchors: 5
-      # the covisible anchors are chosen among the covisible_pool x covisible_anchors most
-      # similar ones, spread out for parallax. [1, 64]
+      # (read-only) the covisible anchors are chosen among the covisible_pool x
+      # covisible_anchors most similar ones, spread out for parallax. [1, 64]
       covisible_pool: 3
-      # largest angle between two anchors' optical axes for them to be matched, deg.
+      # (read-only) largest angle between two anchors' optical axes for them to be matched, deg.
       # [0.0, 180.0]
       covisible_max_angle_deg: 60.0
-      # largest Sampson distance of an anchor-anchor match under their known poses, px.
-      # [0.0, 100.0]
+      # (read-only) largest Sampson distance of an anchor-anchor match under their known poses,
+      # px. [0.0, 100.0]
       max_epipolar_error_px: 2.0
-      # largest reprojection error of a triangulated anchor point in any view, px. [0.0, 100.0]
+      # (read-only) largest reprojection error of a triangulated anchor point in any view, px.
+      # [0.0, 100.0]
       max_triangulation_error_px: 3.0
-      # views (the anchor and its covisible neighbours) a triangulated anchor point must
-      # reproject well in; 2 cannot catch a wrong match along its epipolar line. [2, 64]
+      # (read-only) views (the anchor and its covisible neighbours) a triangulated anchor point
+      # must reproject well in; 2 cannot catch a wrong match along its epipolar line. [2, 64]
       min_track_views: 2
-      # smallest angle between the rays of a triangulated anchor point, deg. [0.0, 90.0]
+      # (read-only) smallest angle between the rays of a triangulated anchor point, deg.
+      # [0.0, 90.0]
       min_triangulation_angle_deg: 1.5
-      # (near, far) depth accepted from an anchor's depth image, m; near < far. Each in
-      # [0.0, 1000.0]
+      # (read-only) (near, far) depth accepted from an anchor's depth image, m; near < far. Each
+      # in [0.0, 1000.0]
       depth_range_m: [0.1, 20.0]
-      # 1-sigma of a keypoint's position, px (0: the feature backend's, ORB 0.8, SIFT 0.25); with
-      # the triangulation angle it gives each anchor point's sigma, which a geometric pose's
-      # covariance carries. [0.0, 100.0]
+      # (read-only) 1-sigma of a keypoint's position, px (0: the feature backend's, ORB 0.8,
+      # SIFT 0.25); with the triangulation angle it gives each anchor point's sigma, which a
+      # geometric pose's covariance carries. [0.0, 100.0]
       keypoint_sigma_px: 0.0
-      # 1-sigma of a depth reading as a share of the depth. [0.0, 1.0]
+      # (read-only) 1-sigma of a depth reading as a share of the depth. [0.0, 1.0]
       depth_sigma_ratio: 0.01
       # retrieved anchors a frame's local features are matched to. [1, 64]
       candidate_anchors: 3

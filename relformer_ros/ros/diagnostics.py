@@ -284,6 +284,7 @@ def diagnostic_status(
     prior: str = "none",
     tf: str = "off",
     base_pose: str = "off",
+    tf_missing: str = "",
     input_qos: str = "",
     qos_problem: str = "",
     gc: str = "",
@@ -302,7 +303,9 @@ def diagnostic_status(
     anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
     ``inference`` what runs the model (backend and precision); ``prior`` the initialpose prior
     (how many anchors it admits, or what released it); ``tf`` the map -> odom
-    correction (its fix and age, or why none; ``off`` without publish_tf), ``base_pose`` the
+    correction (its fix and age, or why none; ``off`` without publish_tf) and ``tf_missing``
+    why none is published (a localized node with publish_tf but no map -> odom is WARN: a
+    navigation stack needs it), ``base_pose`` the
     robot base's (``off`` without base_frame); ``input_qos`` the
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
     arrives) a publisher whose QoS the inputs cannot match; ``gc`` Python's garbage collector in
@@ -317,6 +320,8 @@ def diagnostic_status(
     level, message = _level_and_message(
         snap, image_topic, input_qos, qos_problem, lost_timeout_s, lost_error_s
     )
+    if tf_missing and snap.last_localized:
+        level, message = max(level, DiagnosticStatus.WARN), f"{message}; {tf_missing}"
     node = {
         "anchors": str(num_anchors),
         "inference": inference,

@@ -8,6 +8,12 @@ republished at a fixed rate, stamped ``transform_tolerance_s`` ahead of the cloc
 listener can always look up ``map -> base_link`` at the present; between fixes the robot moves
 on odometry. A rejected frame never changes it, and it is kept when the robot is lost (as AMCL
 keeps it): ``describe()`` says how old it is.
+
+Only a fix whose stated position σ (the RMS per-axis σ of its covariance) is at most
+``max_sigma_m()`` moves it: a navigation stack takes ``map -> odom`` as it is, so a Relformer fix
+σ ≈ 1 m off would make the robot jump. ``two_d()`` keeps x, y and yaw only (z, roll and pitch 0),
+the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give. An
+``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix.
 """
 
 from __future__ import annotations
@@ -40,16 +46,19 @@ class MapOdomBroadcaster:
         odom_frame: str,
         rate_hz: float,
         tolerance_s: Callable[[], float],
+        max_sigma_m: Callable[[], float],
+        two_d: Callable[[], bool],
         callback_group: Any,
         warn: Callable[[str], None],
     ) -> None:
         self._node, self._map, self._odom = node, map_frame, odom_frame
-        self._tolerance_s, self._warn = tolerance_s, warn
+        self._tolerance_s, self._max_sigma_m, self._two_d = tolerance_s, max_sigma_m, two_d
+        self._warn = warn
         self.buffer = buffer
         self._lock = threading.Lock()
         self._map_from_odom: np.ndarray | None = None
         self._transform: Transform | None = None
-        self._fix: tuple[int, float] | None = None  # (image stamp, monotonic time)
+        self._fix: tuple[str, int, float] | None = None  # (fix/initialpose, stamp, monotonic)
         self._problem = "no fix yet"
         self._logged: set[str] = set()
         self._pub = node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
@@ -59,26 +68,48 @@ class MapOdomBroadcaster:
                 node.create_timer(1.0 / rate_hz, self.broadcast, callback_group=callback_group)
             )
 
-    def on_fix(self, map_from_cam: np.ndarray, camera_frame: str, stamp_ns: int) -> None:
-        """A published pose of the camera (optical frame ``camera_frame``) at ``stamp_ns``."""
-        if not camera_frame:
+    def on_fix(
+        self, map_from_cam: np.ndarray, covariance: np.ndarray, camera_frame: str, stamp_ns: int
+    ) -> None:
+        """A published pose of the camera (optical frame ``camera_frame``) at ``stamp_ns``, with
+        its (6, 6) covariance (position first)."""
+        sigma_m = float(np.sqrt(max(np.trace(np.asarray(covariance)[:3, :3]), 0.0) / 3.0))
+        limit = self._max_sigma_m()
+        if limit > 0 and sigma_m > limit:
+            self._set_problem(
+                "the fix's position σ is above tf_max_sigma_m", f"{sigma_m:.3f} m > {limit:g} m"
+            )
+            return
+        self._follow(map_from_cam, camera_frame, stamp_ns, "fix")
+
+    def on_initial_pose(self, map_from_base: np.ndarray, base_frame: str, stamp_ns: int) -> None:
+        """An ``initialpose`` (the pose of ``base_frame``): the correction that puts the base
+        there, until the next fix."""
+        self._follow(map_from_base, base_frame, stamp_ns, "initialpose")
+
+    def _follow(self, map_from_frame: np.ndarray, frame: str, stamp_ns: int, source: str) -> None:
+        """Set the correction from the pose of ``frame`` in the map at ``stamp_ns`` (``source``:
+        a fix or an initialpose)."""
+        if not frame:
             self._set_problem("the image has no frame_id, so the camera is not in the TF tree")
             return
         try:
-            odom_from_cam = self.buffer.lookup(
-                self._odom, tf_frame(camera_frame), stamp_ns, wait_s=TF_WAIT_S
+            odom_from_frame = self.buffer.lookup(
+                self._odom, tf_frame(frame), stamp_ns, wait_s=TF_WAIT_S
             )
         except TransformLookupError as e:
-            self._set_problem(f"no {self._odom} -> {camera_frame} transform at the fix's stamp", e)
+            self._set_problem(f"no {self._odom} -> {frame} transform at the {source}'s stamp", e)
             return
-        map_from_odom = np.asarray(map_from_cam) @ np.linalg.inv(odom_from_cam)
+        map_from_odom = np.asarray(map_from_frame) @ np.linalg.inv(odom_from_frame)
+        if self._two_d():
+            map_from_odom = planar(map_from_odom)
         # converted once per fix; each broadcast only stamps a copy
         transform = conversions.matrix_to_transform_stamped(
             map_from_odom, self._map, self._odom, 0
         ).transform
         with self._lock:
             self._map_from_odom, self._transform = map_from_odom, transform
-            self._fix = (stamp_ns, time.monotonic())
+            self._fix = (source, stamp_ns, time.monotonic())
             self._problem = ""
         self.broadcast()
 
@@ -98,23 +129,39 @@ class MapOdomBroadcaster:
         """Publish the latest correction (if any), stamped now + transform_tolerance_s."""
         with self._lock:
             transform = self._transform
-        if transform is None:
+        now = self._node.get_clock().now()
+        if transform is None or now.nanoseconds == 0:  # sim time before the first /clock
             return
-        stamp = self._node.get_clock().now() + Duration(
-            nanoseconds=round(self._tolerance_s() * 1e9)
-        )
+        stamp = now + Duration(nanoseconds=round(self._tolerance_s() * 1e9))
         header = Header(stamp=stamp.to_msg(), frame_id=self._map)
         t = TransformStamped(header=header, child_frame_id=self._odom, transform=transform)
         self._pub.publish(TFMessage(transforms=[t]))
 
-    def describe(self) -> str:
-        """For /diagnostics: where the correction is from and how old it is, or why none."""
+    def missing(self) -> str:
+        """Why nothing is published ("" once a correction is)."""
         with self._lock:
             fix, problem = self._fix, self._problem
-        if fix is None:
-            return f"{self._map} -> {self._odom} not published: {problem}"
+        return "" if fix is not None else f"{self._map} -> {self._odom} not published: {problem}"
+
+    def describe(self) -> str:
+        """For /diagnostics: where the correction is from and how old it is, or why none."""
+        missing = self.missing()
+        if missing:
+            return missing
+        with self._lock:  # a correction, once set, stays
+            (source, stamp_ns, since), problem = self._fix, self._problem
         text = (
-            f"{self._map} -> {self._odom} from the fix at {fix[0]}, "
-            f"{time.monotonic() - fix[1]:.1f} s ago"
+            f"{self._map} -> {self._odom} from the {source} at {stamp_ns}, "
+            f"{time.monotonic() - since:.1f} s ago"
         )
         return text + (f"; last fix not used: {problem}" if problem else "")
+
+
+def planar(map_from_odom: np.ndarray) -> np.ndarray:
+    """The x, y and yaw of a (4, 4) transform (yaw of its x axis seen from above; z, roll and
+    pitch 0)."""
+    yaw = np.arctan2(map_from_odom[1, 0], map_from_odom[0, 0])
+    out = np.eye(4)
+    out[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    out[:2, 3] = map_from_odom[:2, 3]
+    return out

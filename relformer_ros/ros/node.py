@@ -429,6 +429,8 @@ class LocalizerNode(LifecycleNode):
                 s.odom_frame,
                 s.tf_broadcast_rate_hz,
                 lambda: self.settings.transform_tolerance_s,
+                lambda: self.settings.tf_max_sigma_m,
+                lambda: self.settings.tf_two_d,
                 self._timer_group,
                 self._warn_input,
             )
@@ -697,12 +699,20 @@ class LocalizerNode(LifecycleNode):
             pose, _, stamp_ns = conversions.pose_stamped_to_matrix(
                 stamped, s.map_frame, s.max_coordinate_m
             )
-            cov = np.asarray(msg.pose.covariance, np.float64).reshape(6, 6)[:3, :3]
-            prior = PosePrior(pose[:3, 3], cov, s.prior_radius_m, s.prior_gate_sigmas, stamp_ns)
+            cov = np.asarray(msg.pose.covariance, np.float64).reshape(6, 6)
+            if not np.all(np.isfinite(cov)):
+                raise ConversionError("the covariance is not finite")
+            if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12):
+                raise ConversionError("the covariance is not symmetric")
+            prior = PosePrior(
+                pose[:3, 3], cov[:3, :3], s.prior_radius_m, s.prior_gate_sigmas, stamp_ns
+            )
         except (ConversionError, ValueError) as e:
             self._refuse("initialpose", str(e))
             return
         self.localizer.set_prior(prior)
+        if self._map_odom is not None and s.base_frame:  # RViz's pose is of the robot base
+            self._map_odom.on_initial_pose(pose, s.base_frame, stamp_ns)
         self._log.info(
             f"initialpose at {np.round(pose[:3, 3], 3).tolist()}: {self.localizer.prior_state()}"
         )
@@ -797,7 +807,9 @@ class LocalizerNode(LifecycleNode):
     def _publish_tf_outputs(self, result: Localized, camera_frame: str) -> None:
         """What the TF tree makes of a published fix: map -> odom and the base's pose."""
         if self._map_odom is not None:
-            self._map_odom.on_fix(result.world_from_cam, camera_frame, result.stamp_ns)
+            self._map_odom.on_fix(
+                result.world_from_cam, result.covariance, camera_frame, result.stamp_ns
+            )
         if self._base_pose is not None:
             self._base_pose.on_fix(
                 result.world_from_cam,
@@ -899,6 +911,7 @@ class LocalizerNode(LifecycleNode):
             prior=self.localizer.prior_state(),
             tf="off" if self._map_odom is None else self._map_odom.describe(),
             base_pose="off" if self._base_pose is None else self._base_pose.describe(),
+            tf_missing="" if self._map_odom is None else self._map_odom.missing(),
             lost_timeout_s=self.settings.lost_timeout_s,
             lost_error_s=self.settings.lost_error_s,
             input_qos=self.settings.image_reliability,

@@ -493,6 +493,20 @@ SPECS: tuple[Spec, ...] = (
         bounds=(0.0, 10.0),
     ),
     Spec(
+        "tf_max_sigma_m",
+        0.2,
+        "map -> odom follows only the fixes whose stated position sigma (the RMS of the "
+        "per-axis sigmas) is at most this, metres; a fix above it is still published on pose "
+        "and base_pose with its covariance (0: every fix).",
+        bounds=(0.0, 100.0),
+    ),
+    Spec(
+        "tf_two_d",
+        False,
+        "map -> odom keeps only x, y and yaw (z, roll and pitch 0), as for a robot on the "
+        "floor (robot_localization's two_d_mode).",
+    ),
+    Spec(
         "image_reliability",
         "best_effort",
         "Reliability of the image, image/compressed, camera_info and depth subscriptions. "
@@ -551,51 +565,60 @@ SPECS: tuple[Spec, ...] = (
         "ratio_test",
         "Lowe's ratio test: largest ratio of the best to the second-best descriptor distance "
         "of a match (above 0).",
+        read_only=True,
         bounds=(0.0, 1.0),
     ),
     _geometry(
         "covisible_anchors",
         "Existing anchors an added anchor is matched and triangulated with (0: no "
         "triangulation; depth anchors still carry points).",
+        read_only=True,
         bounds=(0, 64),
     ),
     _geometry(
         "covisible_pool",
         "The covisible anchors of an added anchor are chosen among the covisible_pool x "
         "covisible_anchors most similar ones, spread out for parallax.",
+        read_only=True,
         bounds=(1, 64),
     ),
     _geometry(
         "covisible_max_angle_deg",
         "Largest angle between two anchors' optical axes for them to be matched, degrees.",
+        read_only=True,
         bounds=(0.0, 180.0),
     ),
     _geometry(
         "max_epipolar_error_px",
         "Largest Sampson distance of an anchor-anchor match under the epipolar geometry of "
         "their known poses, pixels.",
+        read_only=True,
         bounds=(0.0, 100.0),
     ),
     _geometry(
         "max_triangulation_error_px",
         "Largest reprojection error of a triangulated anchor point in any of its views, pixels.",
+        read_only=True,
         bounds=(0.0, 100.0),
     ),
     _geometry(
         "min_track_views",
         "Views (the anchor and its covisible neighbours) a triangulated anchor point must "
         "reproject well in; 2 cannot catch a wrong match that slides along its epipolar line.",
+        read_only=True,
         bounds=(2, 64),
     ),
     _geometry(
         "min_triangulation_angle_deg",
         "Smallest angle between the rays of a triangulated anchor point, degrees.",
+        read_only=True,
         bounds=(0.0, 90.0),
     ),
     _geometry(
         "depth_range_m",
         "(near, far) depth accepted from an anchor's depth image, metres; other readings are "
         "ignored.",
+        read_only=True,
         bounds=(0.0, 1000.0),
         array_rule="near < far",
     ),
@@ -603,13 +626,14 @@ SPECS: tuple[Spec, ...] = (
         "keypoint_sigma_px",
         "1-sigma of a keypoint's position, pixels (0: the feature backend's, ORB 0.8, SIFT "
         "0.25); with the triangulation angle it gives each anchor point's sigma, which a "
-        "geometric pose's covariance carries (applies to anchors added after a change).",
+        "geometric pose's covariance carries.",
+        read_only=True,
         bounds=(0.0, 100.0),
     ),
     _geometry(
         "depth_sigma_ratio",
-        "1-sigma of a depth reading as a share of the depth (applies to anchors added after a "
-        "change).",
+        "1-sigma of a depth reading as a share of the depth.",
+        read_only=True,
         bounds=(0.0, 1.0),
     ),
     _geometry(

@@ -65,6 +65,22 @@ def test_method_counts_shares_and_the_last_frame():
     )
 
 
+def test_a_localized_node_whose_map_to_odom_is_not_published_warns():
+    """Nav2 cannot run without map -> odom: with publish_tf on and none published, a localized
+    node is WARN and says why; not yet localized, the other warnings stand alone."""
+    missing = "map -> odom not published: no odom -> camera transform at the fix's stamp"
+    stats = FrameStats()
+    stats.on_received(0.0)
+    status, _ = _status(stats, 0.1, tf_missing=missing)
+    assert status.message == "no frame processed yet"
+    stats.on_processed(True, "", 10.0, 5.0, now=0.2, method="absolute", inliers=80)
+    status, _ = _status(stats, 0.3, tf_missing=missing)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == f"localized (absolute); {missing}"
+    status, _ = _status(stats, 0.3)
+    assert status.level == DiagnosticStatus.OK and status.message == "localized (absolute)"
+
+
 def test_no_frame_processed_has_empty_shares_and_an_unknown_method_is_a_bug():
     _, values = _status(FrameStats(), 0.0)
     assert all(values[f"share_{m}"] == "" for m in METHODS) and values["method"] == ""

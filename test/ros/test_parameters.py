@@ -60,6 +60,19 @@ READ_ONLY = {
     "geometry.features",
     "geometry.max_keypoints",
     "geometry.working_size",
+    # the anchor map is built with them: a change would apply only to the points recomputed
+    # later, a map neither setting builds
+    "geometry.ratio_test",
+    "geometry.covisible_anchors",
+    "geometry.covisible_pool",
+    "geometry.covisible_max_angle_deg",
+    "geometry.max_epipolar_error_px",
+    "geometry.max_triangulation_error_px",
+    "geometry.min_track_views",
+    "geometry.min_triangulation_angle_deg",
+    "geometry.depth_range_m",
+    "geometry.keypoint_sigma_px",
+    "geometry.depth_sigma_ratio",
 }
 
 
@@ -359,7 +372,8 @@ def test_every_parameter_is_declared_with_the_params_files_value(running):
         ({"geometry.working_size": 320}, "read-only"),
         ({"depth_topic": "other"}, "read-only"),
         ({"geometry.min_inliers": 2}, "out of range"),  # rclpy checks the range first
-        ({"geometry.depth_range_m": [5.0, 1.0]}, "(5.0, 1.0) must be [near, far] with 0 <= near"),
+        ({"geometry.depth_range_m": [0.2, 8.0]}, "read-only"),  # the map is built with it
+        ({"geometry.min_track_views": 3}, "read-only"),
         # the field changed is named, with the rule it breaks (before: the other one, no rule)
         (
             {"geometry.ransac_min_iterations": 5000},
@@ -388,13 +402,13 @@ def test_valid_geometry_changes_are_applied(running):
     node, client = running
     start = len(node.log())
     assert _get(client, "geometry.mode") == "hybrid"
-    changes = {"geometry.mode": "relformer", "geometry.depth_range_m": [0.2, 8.0]}
+    changes = {"geometry.mode": "relformer", "geometry.min_inliers": 25}
     try:
         for name, value in changes.items():
             assert _set(client, **{name: value}).successful, name
             assert _get(client, name) == value
         node.wait_for_log("parameters changed: geometry.mode='relformer'", start=start)
-        node.wait_for_log("parameters changed: geometry.depth_range_m=", start=start)
+        node.wait_for_log("parameters changed: geometry.min_inliers=25", start=start)
         assert node.alive()
     finally:
         defaults = {n: DEFAULTS[n] for n in changes}
