@@ -166,7 +166,7 @@ relformer_localizer:
       mode: hybrid
       # (read-only) local feature backend: orb (fast) or sift (slower, more accurate). Anchors
       # are extracted with it (an anchor file made with another is re-extracted from its
-      # kept images).
+      # kept images; one with depth anchors is refused, their depth would be lost).
       features: orb
       # (read-only) local features kept per image, strongest first. [8, 100000]
       max_keypoints: 1500

@@ -571,8 +571,10 @@ class Localizer:
         A file from another model is refused unless ``reencode`` and it kept images. The anchor
         map is restored as saved; anchors without local features of this localizer's backend
         (a version-1 file, or another ``geometry.features``) get them from their kept images
-        and the map is rebuilt (refused when an image was not kept). Every field of the file is
-        checked first (``anchor_checks``: poses, ids, shapes for this model); on any error
+        and the map is rebuilt (refused when an image was not kept, or when an anchor has depth
+        points: the depth of the old keypoints only, which the new ones would lose). Every
+        field of the file is checked first (``anchor_checks``: poses, ids, shapes for this
+        model); on any error
         (AnchorFileError, one line) the buffer, the map and the id counter are unchanged.
         """
         payload = read_anchor_file(path)
@@ -603,6 +605,14 @@ class Localizer:
         image_camera = intrinsics_from_list(payload["image_camera"])
         fresh = [self._local_of(a, image_camera, path) for a in anchors]
         anchors = [a for a, _ in fresh]
+        if any(f for _, f in fresh):
+            logger.info(
+                "%s: %s features re-extracted from the kept images of %d of %d anchors",
+                path,
+                self.cfg.geometry.features,
+                sum(f for _, f in fresh),
+                len(fresh),
+            )
         new_map = self._loaded_map(anchors, payload, any(f for _, f in fresh), path)
         projected = [self._project(a.features) for a in anchors]
         with self._map_writer, self._lock:
@@ -640,10 +650,16 @@ class Localizer:
                 f"{path}: anchor {a.id} has no {backend} local features and kept no image to "
                 "extract them from"
             )
+        if a.depth_points is not None:  # the depth of the old keypoints only: it would be lost
+            made = "no" if a.local_features is None else a.local_features.backend
+            raise AnchorFileError(
+                f"{path}: anchor {a.id} has depth for its {made} keypoints, which re-extracting "
+                f"{backend} features would lose (the depth image is not kept); load it with "
+                f"geometry.features: {made}"
+            )
         bgr = cv2.imdecode(np.frombuffer(a.image_png, np.uint8), cv2.IMREAD_COLOR)
         local = self.extractor(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), image_camera)
-        logger.info("anchor %d: %s features re-extracted from its kept image", a.id, backend)
-        return dataclasses.replace(a, local_features=local, depth_points=None), True
+        return dataclasses.replace(a, local_features=local), True
 
     def _loaded_map(self, anchors: list[Anchor], payload, rebuild: bool, path) -> AnchorMap:
         new_map = AnchorMap(self.cfg.geometry)

@@ -544,7 +544,8 @@ SPECS: tuple[Spec, ...] = (
     _geometry(
         "features",
         "Local feature backend: orb (fast) or sift (slower, more accurate). Anchors are "
-        "extracted with it (a file made with another is re-extracted from its kept images).",
+        "extracted with it (a file made with another is re-extracted from its kept images; "
+        "one with depth anchors is refused, their depth would be lost).",
         read_only=True,
         choices=typing.get_args(Backend),
     ),

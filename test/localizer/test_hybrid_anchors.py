@@ -10,6 +10,7 @@ it kept no images.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 
@@ -302,3 +303,33 @@ def test_a_version_1_file_without_images_is_refused_and_the_buffer_kept(
     after = _state(old_anchors)
     assert after[:5] == before[:5]
     assert all(x is y for x, y in zip(after[5], before[5], strict=True))
+
+
+def test_a_depth_map_loaded_under_another_feature_backend_is_refused_and_the_buffer_kept(
+    room, old_anchors, tmp_path
+):
+    """Depth anchors carry the depth of their keypoints only (the depth image is not kept):
+    re-extracting another backend's features would drop it, and a save would make that
+    permanent. A SIFT localizer refuses such an ORB file, naming the backend to load it with."""
+    orb = shipped()
+    for i in OLD_FILE_FRAMES[:2]:
+        rgb, depth = room.frame(0, i)
+        orb.add_anchor(rgb, room.sequences[0][i], intrinsics=room.camera, depth=depth)
+    assert all(a.depth_points is not None for a in orb.anchors())
+    path = orb.save(tmp_path / "depth.pt")
+    cfg = LocalizerConfig(threads=2)
+    sift = shipped(
+        dataclasses.replace(cfg, geometry=dataclasses.replace(cfg.geometry, features="sift"))
+    )
+    _add(sift, room, OLD_FILE_FRAMES[2:])
+    before = _state(sift)
+    with pytest.raises(AnchorFileError, match="depth for its orb keypoints") as refused:
+        sift.load(path)
+    assert "load it with geometry.features: orb" in str(refused.value)
+    after = _state(sift)
+    assert after[:5] == before[:5]
+    assert all(x is y for x, y in zip(after[5], before[5], strict=True))
+    # without depth, the same anchors are re-extracted with SIFT
+    bare = old_anchors.save(tmp_path / "orb.pt")
+    assert sift.load(bare) == len(OLD_FILE_FRAMES)
+    assert {a.local_features.backend for a in sift.anchors()} == {"sift"}
