@@ -574,8 +574,8 @@ class Localizer:
         and the map is rebuilt (refused when an image was not kept, or when an anchor has depth
         points: the depth of the old keypoints only, which the new ones would lose). Every
         field of the file is checked first (``anchor_checks``: poses, ids, shapes for this
-        model); on any error
-        (AnchorFileError, one line) the buffer, the map and the id counter are unchanged.
+        model); on any error (AnchorFileError, one line) the buffer, the map and the id
+        counter are unchanged.
         """
         payload = read_anchor_file(path)
         same_model = payload.get("model_fingerprint") == self.model_fingerprint
