@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 from relformer_ros.geometry.poses import check_rigid
+from relformer_ros.localizer.anchors import MAX_ANCHOR_ID
 from relformer_ros.localizer.geometric.features import DESCRIPTOR_SIZE
 from relformer_ros.localizer.persistence import FEATURE_NAMES, AnchorFileError
 
@@ -84,7 +85,7 @@ def _check_header(payload: Mapping[str, Any]) -> None:
     for key, kind in (("frame_id", str), ("model_fingerprint", str)):
         if not isinstance(payload.get(key), kind):
             raise _RefusedError(f"{key} is missing or not a {kind.__name__}")
-    _integer(payload.get("next_id"), "next_id", 1)
+    _integer(payload.get("next_id"), "next_id", 1, MAX_ANCHOR_ID + 1)
     if "image_camera" not in payload:
         raise _RefusedError("image_camera is missing")
     if payload["image_camera"] is not None:
@@ -97,7 +98,7 @@ def _check_record(i: int, r: Any, frame_id: str, layout: AnchorLayout | None) ->
     if not isinstance(r, dict):
         raise _RefusedError(f"anchor record {i} is not a record")
     try:
-        anchor_id = _integer(r.get("id"), "id", 1)
+        anchor_id = _integer(r.get("id"), "id", 1, MAX_ANCHOR_ID)
     except _RefusedError as e:
         raise _RefusedError(f"anchor record {i}: {e}") from None
     try:
@@ -186,22 +187,22 @@ def _check_map(anchor_map: Any) -> None:
     for e in edges:
         if not isinstance(e, list | tuple) or len(e) != 3:
             raise _RefusedError("an edge is not [a, b, matches]")
-        _integer(e[0], "edge anchor", 1)
-        _integer(e[1], "edge anchor", 1)
+        _integer(e[0], "edge anchor", 1, MAX_ANCHOR_ID)
+        _integer(e[1], "edge anchor", 1, MAX_ANCHOR_ID)
         m = _tensor({"matches": e[2]}, "matches", (torch.int32,), 2, what="edge matches")
         if m.shape[1] != 2:
             raise _RefusedError(f"edge matches must be (M, 2), got {tuple(m.shape)}")
     for p in points:
         if not isinstance(p, list | tuple) or len(p) != 3:
             raise _RefusedError("a points entry is not [id, points, sigmas]")
-        _integer(p[0], "points anchor", 1)
+        _integer(p[0], "points anchor", 1, MAX_ANCHOR_ID)
         _tensor({"points": p[1]}, "points", (torch.float64,), 2, what="map points")
         _tensor({"sigmas": p[2]}, "sigmas", (torch.float64,), 1, what="map point sigmas")
 
 
-def _integer(value: Any, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= MAX_ID:
-        raise _RefusedError(f"{name} is not an integer in [{low}, 2^63)")
+def _integer(value: Any, name: str, low: int, high: int = MAX_ID) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise _RefusedError(f"{name} is not an integer in [{low}, {high}]")
     return value
 
 

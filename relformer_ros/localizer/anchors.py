@@ -30,6 +30,9 @@ from relformer_ros.model.relformer import Features, ProjectedReference
 
 logger = logging.getLogger(__name__)
 
+MAX_ANCHOR_ID = 2**31 - 1
+"""The largest anchor id: ids fit the ROS interfaces (uint32 ``anchor_id``, int32 marker ids)."""
+
 
 class AnchorError(ValueError):
     """An anchor cannot be added, found or removed (the buffer is left unchanged)."""
@@ -139,7 +142,9 @@ class AnchorBuffer:
 
     # -- changes -----------------------------------------------------------------------------
     def new_id(self) -> int:
-        """Reserve the next anchor id."""
+        """Reserve the next anchor id (AnchorError once they are used up)."""
+        if self._next_id > MAX_ANCHOR_ID:
+            raise AnchorError(f"anchor ids are used up: the next would be above {MAX_ANCHOR_ID}")
         anchor_id = self._next_id
         self._next_id += 1
         return anchor_id

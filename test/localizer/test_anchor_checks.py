@@ -11,6 +11,7 @@ import pytest
 import torch
 from anchor_files import anchor_state, craft
 
+from relformer_ros.localizer.anchors import MAX_ANCHOR_ID, AnchorError
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.localizer.persistence import AnchorFileError
 
@@ -107,6 +108,14 @@ def _zero_id(p):
     _anchor(p)["id"] = 0
 
 
+def _id_past_the_interfaces(p):
+    _anchor(p)["id"] = MAX_ANCHOR_ID + 1  # uint32 anchor_id / int32 marker ids cannot hold it
+
+
+def _next_id_past_the_interfaces(p):
+    p["next_id"] = MAX_ANCHOR_ID + 2
+
+
 def _bad_camera(p):
     _anchor(p)["intrinsics"] = [640, 480, -1.0, 500.0, 320.0, 240.0]
 
@@ -134,6 +143,10 @@ CRAFTED = [
     pytest.param(_map_edge_rows, "anchor map: edge .*out of range", id="map edge rows"),
     pytest.param(_id_not_int, "anchor record 1: id is not an integer", id="id not an int"),
     pytest.param(_zero_id, "anchor record 1: id is not an integer", id="id 0"),
+    pytest.param(
+        _id_past_the_interfaces, r"id is not an integer in \[1, 2147483647\]", id="id 2^31"
+    ),
+    pytest.param(_next_id_past_the_interfaces, "next_id is not an integer", id="next_id 2^31+1"),
     pytest.param(_bad_camera, "intrinsics: focal lengths must be positive", id="bad camera"),
     pytest.param(_record_not_a_dict, "anchor record 1 is not a record", id="record not a dict"),
 ]
@@ -175,3 +188,25 @@ def test_a_file_of_another_model_skips_the_model_shapes_when_reencoding(
     with pytest.raises(AnchorFileError, match="pose contains NaN"):
         other.load(craft(good, tmp_path / "nan.pt", _set_pose(math.nan)), reencode=True)
     assert len(other.buffer) == 4
+
+
+def test_when_the_ids_are_used_up_an_add_is_refused_and_changes_nothing(saved, loaded, tmp_path):
+    """A file may hold the last id the ROS interfaces can carry; then no add gets an id above it."""
+    good, _ = saved
+
+    def last_ids(p):
+        old = _anchor(p, 3)["id"]
+        _anchor(p, 3)["id"] = MAX_ANCHOR_ID
+        p["next_id"] = MAX_ANCHOR_ID + 1
+        renamed = {old: MAX_ANCHOR_ID}  # the map names the anchor too
+        for e in p["map"]["edges"]:
+            e[0], e[1] = renamed.get(e[0], e[0]), renamed.get(e[1], e[1])
+        for entry in p["map"]["points"]:
+            entry[0] = renamed.get(entry[0], entry[0])
+
+    loaded.load(craft(good, tmp_path / "last.pt", last_ids))
+    assert MAX_ANCHOR_ID in loaded.buffer.ids
+    before = anchor_state(loaded)
+    with pytest.raises(AnchorError, match="anchor ids are used up"):
+        loaded.add_anchor(np.zeros((60, 80, 3), np.uint8), np.eye(4))
+    assert anchor_state(loaded) == before
