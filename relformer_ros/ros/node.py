@@ -215,6 +215,11 @@ class LocalizerNode(LifecycleNode):
             self._log.error(str(e))
             self._release()
             return TransitionCallbackReturn.FAILURE
+        except Exception as e:  # a bug: rclpy's transition would end it silently with exit 1
+            self.startup_error = StartupError(f"configure failed: {e!r}", 1)
+            self._log.error(f"configure failed:\n{traceback.format_exc()}")
+            self._release()
+            return TransitionCallbackReturn.FAILURE
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -1091,7 +1096,7 @@ class LocalizerNode(LifecycleNode):
         try:
             path = self._anchor_path(req.path, must_exist=True)
             res.path = str(path)
-            n = self.localizer.load(path)
+            n = self.localizer.load(path, reencode=req.reencode)
         except AnchorFileError as e:
             res.success, res.message = False, f"{e}; the anchors are unchanged"
             return None

@@ -277,6 +277,23 @@ def test_a_crafted_anchor_file_changes_nothing(running, dirs, good, edit, expect
     assert removed.success and removed.num_anchors == 2
 
 
+def test_a_file_of_another_model_is_refused_unless_reencode_is_asked(running, dirs, good):
+    """After a model change (another model_path) an anchor file is re-encoded from the images
+    its anchors kept when the request says reencode; the refusal says how."""
+    store, _ = dirs
+    client = running["client"]
+    before = client.wait_for_markers(2)
+    _crafted(good, store / "old_model.pt", lambda p: p.update(model_fingerprint="0ld-model-42"))
+    res, _ = client.call("load_anchors", LoadAnchors.Request(path="old_model.pt"))
+    assert not res.success and "made by model 0ld-model-42" in res.message, res.message
+    assert "load with reencode" in res.message and client.ping() == 2
+    res, _ = client.call("load_anchors", LoadAnchors.Request(path="old_model.pt", reencode=True))
+    assert res.success and res.num_anchors == 2, res.message
+    after = client.wait_for_markers(2, including=before)
+    for i in before:  # the same anchors, where they were
+        np.testing.assert_allclose(after[i], before[i], atol=1e-6)
+
+
 def test_sighup_saves_like_sigterm(running, dirs):
     """Last in the module: it stops the module's node."""
     store, _ = dirs
