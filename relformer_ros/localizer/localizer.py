@@ -605,6 +605,15 @@ class Localizer:
         image_camera = intrinsics_from_list(payload["image_camera"])
         fresh = [self._local_of(a, image_camera, path) for a in anchors]
         anchors = [a for a, _ in fresh]
+        kept = [len(a.local_features) for a, f in fresh if not f and a.local_features]
+        if kept and max(kept) > self.cfg.geometry.max_keypoints:
+            logger.info(
+                "%s: anchors keep the local features they were saved with (up to %d keypoints; "
+                "max_keypoints %d applies to new ones)",
+                path,
+                max(kept),
+                self.cfg.geometry.max_keypoints,
+            )
         if any(f for _, f in fresh):
             logger.info(
                 "%s: %s features re-extracted from the kept images of %d of %d anchors",

@@ -947,7 +947,9 @@ class LocalizerNode(LifecycleNode):
                 if hasattr(response, "num_anchors") and self.localizer is not None:
                     live = count is None or not response.success
                     response.num_anchors = len(self.localizer.buffer) if live else count
-                if not response.success:
+                if not response.success and not response.message.startswith("not localized"):
+                    # (a frame that does not localize is an answer, not a refusal: a client
+                    # polling while the robot is lost would fill the log)
                     self._log.warning(f"{name} refused: {response.message}")
             except BaseException:
                 self._calls.answered(name)  # rclpy sends no response after a raise
