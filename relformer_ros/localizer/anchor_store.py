@@ -97,10 +97,12 @@ def _check_entry(real: pathlib.Path, requested: str, must_exist: bool) -> None:
 
 
 def unwritable_reason(path: pathlib.Path) -> str:
-    """Why saving anchors to the operator's ``path`` would fail now ('' if it would not); its
-    folder is created when missing, as the save would."""
+    """Why saving anchors to the operator's ``path`` would fail now ('' if it would not).
+    Nothing is created: a missing folder is fine when the nearest one that exists above it
+    takes new entries (the save creates the rest)."""
+    if not path.parent.is_dir():
+        return _uncreatable_reason(path.parent)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         check_writable(path)
         check_replaceable(path)
     except OSError as e:
@@ -108,3 +110,15 @@ def unwritable_reason(path: pathlib.Path) -> str:
     except AnchorFileError as e:
         return str(e)
     return ""
+
+
+def _uncreatable_reason(folder: pathlib.Path) -> str:
+    for above in (folder, *folder.parents):
+        if not os.path.lexists(above):
+            continue
+        if not above.is_dir():
+            return f"{above} is not a folder"
+        if not os.access(above, os.W_OK | os.X_OK):
+            return f"the folder {above} cannot be written (permission denied)"
+        return ""
+    return f"no folder above {folder} exists"

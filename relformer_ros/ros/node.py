@@ -553,6 +553,7 @@ class LocalizerNode(LifecycleNode):
         if self.localizer is None or not (s.save_on_shutdown and path is not None):
             return True
         try:
+            self._ensure_store_for(path)
             _, saved = self.localizer.save_snapshot(path)
         except AnchorFileError as e:
             self._log.error(f"could not save the anchors on shutdown: {e}")
@@ -1072,11 +1073,20 @@ class LocalizerNode(LifecycleNode):
             path = s.anchor_file_path()
             if path is None:
                 raise AnchorPathError("no path in the request and anchor_file is empty")
+            if not must_exist:
+                self._ensure_store_for(path)
             return path
         store = s.anchor_store()
         if not must_exist:
             ensure_directory(store)
         return resolve_in_store(store, requested, must_exist)
+
+    def _ensure_store_for(self, path: pathlib.Path) -> None:
+        """Before a save to ``path``: the anchor store, created private, when ``path`` is in it
+        (the write itself would create it as any folder)."""
+        store = self.settings.anchor_store()
+        if path.is_relative_to(store):
+            ensure_directory(store)
 
     def _srv_save_anchors(self, req: SaveAnchors.Request, res: SaveAnchors.Response) -> int | None:
         """Save; the anchors in the file (changes during the save are not in it)."""

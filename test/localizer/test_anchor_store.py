@@ -228,3 +228,15 @@ def test_read_refuses_special_files_without_blocking(tmp_path):
         read_anchor_file(fifo)
     with pytest.raises(AnchorFileError, match="not a regular file"):
         read_anchor_file("/dev/null")
+
+
+def test_the_writability_check_creates_nothing(tmp_path):
+    """A save_on_shutdown check at start-up must not leave folders behind (they would not be
+    the store's private ones): a missing folder is fine below one that takes new entries."""
+    path = tmp_path / "not" / "yet" / "anchors.pt"
+    assert unwritable_reason(path) == ""
+    assert list(tmp_path.iterdir()) == []
+    blocker = tmp_path / "blocker"
+    blocker.write_text("a file where a folder should be")
+    assert unwritable_reason(blocker / "sub" / "a.pt") == f"{blocker} is not a folder"
+    assert unwritable_reason(blocker / "a.pt") == f"{blocker} is not a folder"

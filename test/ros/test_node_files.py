@@ -317,6 +317,27 @@ def test_a_crafted_anchor_file_at_start_is_one_error_line_and_exit_2(env_dir, di
     assert "pose contains NaN or inf" in errors[0]
 
 
+def test_the_store_is_made_private_by_the_first_save_not_by_the_start_up_check(env_dir):
+    """save_on_shutdown checks at start that anchor_file could be written, creating nothing; the
+    shutdown save then creates the missing store 0700, as a save_anchors call does."""
+    env, tmp = env_dir
+    store = tmp / "later" / "store"
+    params = {**_params(store), "anchor_file": "office.pt"}
+    node = NodeProcess(params, env, tmp / "fresh-store.log")
+    client = Client("files_fresh_store_client")
+    try:
+        client.wait_for_services(node)
+        assert not (tmp / "later").exists()
+        assert client.add_anchor(IMAGES[0], _pose(0.0), "map").success
+        assert node.stop(signal.SIGTERM) == 0, node.log()
+    finally:
+        client.close()
+        node.stop()
+    assert stat.S_IMODE(store.stat().st_mode) == 0o700
+    assert stat.S_IMODE((store / "office.pt").stat().st_mode) == 0o600
+    assert len(read_anchor_file(store / "office.pt")["anchors"]) == 1
+
+
 def test_save_on_shutdown_to_an_unwritable_anchor_file_stops_the_start(env_dir, dirs):
     env, tmp = env_dir
     store, _ = dirs
