@@ -19,8 +19,9 @@ relformer_localizer:
     gil_switch_interval_ms: 0.5
     # (read-only) storage precision of the anchors' features: float16 or float32.
     feature_dtype: float16
-    # (read-only) compute precision of the relative-pose branches: auto (bf16 where the CPU
-    # has native bf16 (AVX512-BF16 / AMX), else fp32), fp32, bf16 or int8.
+    # (read-only) compute precision of the network: auto (bf16_full, the whole network in bf16,
+    # where the CPU has native bf16 (AVX512-BF16 / AMX), else fp32), fp32, bf16 (the
+    # relative-pose branches only), bf16_full or int8.
     inference_precision: auto
     # (read-only) what runs the network: auto (ONNX Runtime for the backbone and, at fp32, the
     # relative-pose branches, exported from the model at start and checked against PyTorch,
@@ -112,14 +113,18 @@ relformer_localizer:
     save_on_shutdown: false
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
-    # /diagnostics turns WARN when frames are processed but none localized for this long, s
+    # /diagnostics turns WARN when frames are processed but none localized for this long, s.
+    # [0.1, 86400.0]
     lost_timeout_s: 5.0
-    # ... and ERROR ("lost") after this long (map -> odom is kept meanwhile, as AMCL), s
+    # ... and ERROR ("lost") after this long (map -> odom is kept meanwhile, as AMCL), s; at
+    # least lost_timeout_s. [0.1, 86400.0]
     lost_error_s: 30.0
     # an initialpose (RViz's "2D Pose Estimate") restricts retrieval to anchors whose camera lies
-    # within its position uncertainty plus this radius (covering the base-to-camera offset), m
+    # within its position uncertainty plus this radius (covering the base-to-camera offset), m.
+    # [0.01, 10000.0]
     prior_radius_m: 3.0
     # ... and within this many sigmas of it, until a geometric fix releases the prior.
+    # [0.1, 100.0]
     prior_gate_sigmas: 3.0
     # (read-only) publish map_frame -> odom_frame on /tf after every fix (as AMCL): the fix
     # composed with odom_frame -> camera at the image stamp (from /tf, /tf_static), republished
@@ -131,9 +136,10 @@ relformer_localizer:
     # (base_pose, base_pose_with_covariance) when TF connects it to the images' frame_id.
     # Empty: none.
     base_frame: base_link
-    # (read-only) rate of map -> odom republishing, Hz (0: only at each fix).
+    # (read-only) rate of map -> odom republishing, Hz (0: only at each fix). [0.0, 1000.0]
     tf_broadcast_rate_hz: 20.0
     # map -> odom is stamped now + this, so listeners use it until the next broadcast, seconds.
+    # [0.0, 10.0]
     transform_tolerance_s: 0.1
     # map -> odom follows only the fixes whose stated position sigma (RMS of the per-axis
     # sigmas) is at most this, m; the others are still published on pose and base_pose with

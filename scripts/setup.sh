@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One-command setup: .venv with pinned dependencies, the interface packages (relformer_interfaces,
 # tf2_msgs) built from the ROS wheels into it, and relformer_ros installed in editable mode.
-# Idempotent: with nothing changed, a second run only checks the stamp and returns in seconds.
+# Idempotent: with nothing changed, a second run only checks the stamp and returns in under a second.
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -227,8 +227,9 @@ SPECS: tuple[Spec, ...] = (
     Spec(
         "inference_precision",
         _LOC.inference_precision,
-        "Compute precision of the relative-pose branches: auto (bf16 where the CPU has native "
-        "bf16, else fp32), fp32, bf16 or int8 (docs/performance.md).",
+        "Compute precision of the network: auto (bf16_full, the whole network in bf16, where "
+        "the CPU has native bf16, else fp32), fp32, bf16 (the relative-pose branches only), "
+        "bf16_full or int8 (docs/performance.md).",
         read_only=True,
         choices=PRECISIONS,
     ),
