@@ -16,9 +16,11 @@ Per pose:
   of δ under the rotation block (3 dof each) and of both under the full 6×6 (6 dof).
 
 Summaries: Spearman's rank correlation of stated σ with the error (position, rotation), the
-share inside the 95 % ellipsoid (χ², 3 or 6 dof) and the poses "beyond 5σ": position or
-rotation Mahalanobis distance above ``gross_sigmas`` (5 by default: under an honest Gaussian
-that happens to about 3 poses in 100,000).
+share inside the 95 % ellipsoid (χ², 3 or 6 dof), the median squared 6-dof Mahalanobis
+distance (``CALIBRATED_MEDIAN_D2``, 5.35, for an honest Gaussian; smaller: the covariance is
+wider than the errors, by that ratio in variance for the typical pose) and the poses "beyond
+5σ": position or rotation Mahalanobis distance above ``gross_sigmas`` (5 by default: under an
+honest Gaussian that happens to about 3 poses in 100,000).
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ logger = logging.getLogger(__name__)
 
 GROSS_SIGMAS = 5.0
 COVERAGE = 0.95
+CALIBRATED_MEDIAN_D2 = float(chi2.median(6))
+"""The median squared 6-dof Mahalanobis distance of poses drawn from their stated Gaussian."""
 GEOMETRIC_METHODS = ("absolute", "relative")
 
 
@@ -137,6 +141,8 @@ class UncertaintyMetrics:
         gross_sigmas: that bound.
         coverage / coverage_position / coverage_rotation: share of poses whose truth lies
             inside the stated 95 % ellipsoid (6, 3 and 3 dof).
+        median_d2: the median squared 6-dof Mahalanobis distance (``CALIBRATED_MEDIAN_D2``
+            when honest).
         median_position_sigma_m / median_rotation_sigma_deg: of the stated σ.
         median_position_error_m / median_rotation_error_deg: of the errors.
         max_position_mahalanobis / max_rotation_mahalanobis: the worst pose's distances.
@@ -150,6 +156,7 @@ class UncertaintyMetrics:
     coverage: float | None
     coverage_position: float | None
     coverage_rotation: float | None
+    median_d2: float | None
     median_position_sigma_m: float | None
     median_rotation_sigma_deg: float | None
     median_position_error_m: float | None
@@ -165,7 +172,7 @@ class UncertaintyMetrics:
         }
 
     def line(self) -> str:
-        """One human-readable line: Spearman, beyond 5σ, coverage."""
+        """One human-readable line: Spearman, beyond 5σ, coverage, median d²."""
 
         def f(v: float | None, fmt: str) -> str:
             return "-" if v is None else format(v, fmt)
@@ -174,7 +181,8 @@ class UncertaintyMetrics:
             f"Spearman(σ, error) position {f(self.spearman_position, '.2f')}, rotation "
             f"{f(self.spearman_rotation, '.2f')}; beyond {self.gross_sigmas:g}σ: {self.beyond} "
             f"of {self.count}; in 95 % ellipsoid {f(self.coverage, '.0%')} (position "
-            f"{f(self.coverage_position, '.0%')}, rotation {f(self.coverage_rotation, '.0%')})"
+            f"{f(self.coverage_position, '.0%')}, rotation {f(self.coverage_rotation, '.0%')}); "
+            f"median d² {f(self.median_d2, '.2f')} ({CALIBRATED_MEDIAN_D2:.2f} if calibrated)"
         )
 
 
@@ -200,6 +208,7 @@ def uncertainty_metrics(
         coverage=share(u.mahalanobis, 6),
         coverage_position=share(u.position_mahalanobis, 3),
         coverage_rotation=share(u.rotation_mahalanobis, 3),
+        median_d2=med(u.mahalanobis**2),
         median_position_sigma_m=med(u.position_sigma_m),
         median_rotation_sigma_deg=med(u.rotation_sigma_deg),
         median_position_error_m=med(u.position_error_m),

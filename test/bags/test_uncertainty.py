@@ -7,6 +7,7 @@ import pytest
 
 from relformer_ros.bags.trajectory import Trajectory
 from relformer_ros.bags.uncertainty import (
+    CALIBRATED_MEDIAN_D2,
     metrics_by_method,
     pose_uncertainty,
     score_covariances,
@@ -148,3 +149,19 @@ def test_score_covariances_matches_by_stamp_and_skips_poses_without_one():
     assert u.position_mahalanobis[1] == pytest.approx(10.0)
     assert by["all"].beyond == 1 and by["relformer"].beyond == 1
     assert by["unknown"].count == 1  # stamp 400 has no method
+
+
+def test_the_median_d2_tells_a_calibrated_covariance_from_one_four_times_too_wide():
+    rng = np.random.default_rng(5)
+    n = 4000
+    truth = _poses(rng, n)
+    cov = np.diag([0.01] * 3 + [1e-4] * 3)
+    e = rng.normal(size=(n, 6)) * np.sqrt(np.diag(cov))
+    est = _perturbed(truth, e)
+    honest = uncertainty_metrics(pose_uncertainty(est, np.stack([cov] * n), truth))
+    wide = uncertainty_metrics(pose_uncertainty(est, np.stack([4 * cov] * n), truth))
+    assert honest.median_d2 == pytest.approx(CALIBRATED_MEDIAN_D2, rel=0.05)
+    assert wide.median_d2 == pytest.approx(CALIBRATED_MEDIAN_D2 / 4, rel=0.05)
+    assert f"median d² {wide.median_d2:.2f} (5.35 if calibrated)" in wide.line()
+    # both hold the truth in the 95 % ellipsoid: coverage alone cannot tell them apart
+    assert honest.coverage == pytest.approx(0.95, abs=0.02) and wide.coverage > 0.99
