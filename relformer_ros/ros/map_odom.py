@@ -13,7 +13,9 @@ Only a fix whose stated position σ (the RMS per-axis σ of its covariance) is a
 ``max_sigma_m()`` moves it: a navigation stack takes ``map -> odom`` as it is, so a Relformer fix
 σ ≈ 1 m off would make the robot jump. ``two_d()`` keeps x, y and yaw only (z, roll and pitch 0),
 the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give. An
-``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix.
+``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix. A fix
+whose odometry sample has not arrived within ``TF_WAIT_S`` is tried again at each broadcast for
+``RETRY_S``, so a slow odometry does not lose it and the frames' thread waits no longer.
 """
 
 from __future__ import annotations
@@ -32,7 +34,11 @@ from tf2_msgs.msg import TFMessage
 
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.tf_listener import TF_WAIT_S, tf_frame
-from relformer_ros.ros.transform_buffer import TransformBuffer, TransformLookupError
+from relformer_ros.ros.transform_buffer import NotYetError, TransformBuffer, TransformLookupError
+
+RETRY_S = 0.5
+"""How long a fix whose odometry sample has not arrived yet (beyond ``TF_WAIT_S``; a 10 Hz
+odometry is up to 100 ms behind the image) is tried again at each broadcast."""
 
 
 class MapOdomBroadcaster:
@@ -59,6 +65,10 @@ class MapOdomBroadcaster:
         self._map_from_odom: np.ndarray | None = None
         self._transform: Transform | None = None
         self._fix: tuple[str, int, float] | None = None  # (fix/initialpose, stamp, monotonic)
+        self._pending: tuple | None = None  # a fix waiting for its odometry: _follow's arguments
+        self._generation = 0  # of the latest fix or initialpose: an older retry must not win
+        self._retries = rate_hz > 0  # the broadcast timer retries pending fixes
+        self._pending_until = 0.0
         self._problem = "no fix yet"
         self._logged: set[str] = set()
         self._pub = node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
@@ -80,27 +90,53 @@ class MapOdomBroadcaster:
                 "the fix's position σ is above tf_max_sigma_m", f"{sigma_m:.3f} m > {limit:g} m"
             )
             return
-        self._follow(map_from_cam, camera_frame, stamp_ns, "fix")
+        self._follow(map_from_cam, camera_frame, stamp_ns, "fix", self._next_generation())
 
     def on_initial_pose(self, map_from_base: np.ndarray, base_frame: str, stamp_ns: int) -> None:
         """An ``initialpose`` (the pose of ``base_frame``): the correction that puts the base
         there, until the next fix."""
-        self._follow(map_from_base, base_frame, stamp_ns, "initialpose")
+        self._follow(map_from_base, base_frame, stamp_ns, "initialpose", self._next_generation())
 
-    def _follow(self, map_from_frame: np.ndarray, frame: str, stamp_ns: int, source: str) -> None:
+    def _next_generation(self) -> int:
+        with self._lock:
+            self._generation += 1
+            self._pending = None  # the newest pose wins
+            return self._generation
+
+    def _follow(
+        self,
+        map_from_frame: np.ndarray,
+        frame: str,
+        stamp_ns: int,
+        source: str,
+        generation: int,
+        retry_until: float | None = None,
+    ) -> None:
         """Set the correction from the pose of ``frame`` in the map at ``stamp_ns`` (``source``:
-        a fix or an initialpose)."""
+        a fix or an initialpose); odometry not there yet is waited for (``TF_WAIT_S``), then
+        looked up again at each broadcast until ``retry_until`` (``RETRY_S`` from the first)."""
         if not frame:
             self._set_problem("the image has no frame_id, so the camera is not in the TF tree")
             return
+        wait_s = TF_WAIT_S if retry_until is None else 0.0
         try:
-            odom_from_frame = self.buffer.lookup(
-                self._odom, tf_frame(frame), stamp_ns, wait_s=TF_WAIT_S
-            )
+            odom_from_frame = self.buffer.lookup(self._odom, tf_frame(frame), stamp_ns, wait_s)
         except TransformLookupError as e:
+            deadline = time.monotonic() + RETRY_S if retry_until is None else retry_until
+            if isinstance(e, NotYetError) and self._retries and time.monotonic() < deadline:
+                with self._lock:
+                    if generation == self._generation:
+                        self._pending = (map_from_frame, frame, stamp_ns, source, generation)
+                        self._pending_until = deadline
+                return
             self._set_problem(f"no {self._odom} -> {frame} transform at the {source}'s stamp", e)
             return
         map_from_odom = np.asarray(map_from_frame) @ np.linalg.inv(odom_from_frame)
+        if self._set(map_from_odom, source, stamp_ns, generation) and retry_until is None:
+            self.broadcast()  # (a retry runs in a broadcast)
+
+    def _set(self, map_from_odom: np.ndarray, source: str, stamp_ns: int, generation: int) -> bool:
+        """Make ``map_from_odom`` the correction, unless a newer pose came meanwhile."""
         if self._two_d():
             map_from_odom = planar(map_from_odom)
         # converted once per fix; each broadcast only stamps a copy
@@ -108,10 +144,12 @@ class MapOdomBroadcaster:
             map_from_odom, self._map, self._odom, 0
         ).transform
         with self._lock:
+            if generation != self._generation:  # it waited for its odometry meanwhile
+                return False
             self._map_from_odom, self._transform = map_from_odom, transform
             self._fix = (source, stamp_ns, time.monotonic())
             self._problem = ""
-        self.broadcast()
+        return True
 
     def _set_problem(self, problem: str, detail: Exception | None = None) -> None:
         """Record why a fix was not used (in full for /diagnostics); log each kind once."""
@@ -126,7 +164,13 @@ class MapOdomBroadcaster:
             )
 
     def broadcast(self) -> None:
-        """Publish the latest correction (if any), stamped now + transform_tolerance_s."""
+        """Publish the latest correction (if any), stamped now + transform_tolerance_s; first
+        try a fix that waits for its odometry again."""
+        with self._lock:
+            pending, self._pending = self._pending, None
+            until = self._pending_until
+        if pending is not None:
+            self._follow(*pending, retry_until=until)
         with self._lock:
             transform = self._transform
         now = self._node.get_clock().now()

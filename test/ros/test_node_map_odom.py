@@ -211,6 +211,29 @@ def test_with_the_gate_off_fixes_move_map_to_odom_and_tf_two_d_keeps_it_planar(r
     assert rotation_error_deg(got[:3, :3], MAP_FROM_ODOM[:3, :3]) < 5.0
 
 
+def test_a_fix_whose_odometry_comes_after_the_wait_still_moves_map_to_odom(running, scene):
+    """A 10 Hz odometry is up to 100 ms behind the image, past the 50 ms a fix waits: the fix is
+    tried again at the next broadcasts (``RETRY_S``)."""
+    _, client, robot = running
+    images, poses, intr = scene
+    published = []
+    for k in (15, 21, 27, 17, 23):
+        stamp = time.time_ns()
+        client.publish_frame(images[k], stamp, intr)
+        time.sleep(0.2)  # the image is processed meanwhile; its odometry comes only now
+        robot.odometry(poses[k], stamp)
+        time.sleep(0.3)
+        if stamp in client.pose_stamps():
+            published.append(stamp)
+    assert published, "no pose published"
+    last = published[-1]
+    diag = client.wait_for_diagnostics(lambda d: f"from the fix at {last}" in d["tf"])
+    assert "last fix not used" not in diag["tf"], diag["tf"]
+    got = robot.latest()
+    assert np.linalg.norm(got[:2, 3] - MAP_FROM_ODOM[:2, 3]) < 0.3
+    assert rotation_error_deg(got[:3, :3], MAP_FROM_ODOM[:3, :3]) < 5.0
+
+
 @pytest.mark.parametrize(
     ("where", "value", "problem"),
     [
