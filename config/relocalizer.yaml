@@ -111,6 +111,12 @@ relformer_localizer:
     # anchor_file, which must be writable (checked at start: exit code 2); a failed shutdown
     # save makes the exit code 1.
     save_on_shutdown: false
+    # (read-only) how the images relate to camera_info's distortion D: undistort (raw images,
+    # e.g. image_raw: a non-zero D is undistorted with K, the view cropped to what the lens
+    # sees), rectified (e.g. image_proc's image_rect: the camera is camera_info's P, D
+    # ignored) or auto (rectified when the image topic's name starts with image_rect, else
+    # undistort). auto | undistort | rectified
+    image_distortion: auto
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
     # /diagnostics turns WARN when frames are processed but none localized for this long, s.

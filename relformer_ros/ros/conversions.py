@@ -58,6 +58,7 @@ from relformer_ros.data.message_edge import (
     pose_to_xyzw,
     split_ns,
 )
+from relformer_ros.data.undistortion import DistortionError, Undistortion, undistortion_of
 
 ALIASES = {"8UC1": "mono8", "8UC3": "bgr8", "8UC4": "bgra8", "16UC1": "mono16"}
 """OpenCV-style encodings accepted as their sensor_msgs equivalents."""
@@ -405,6 +406,47 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
         raise ConversionError(f"camera_info: {exc}") from exc
     check_plausible(intrinsics)
     return intrinsics
+
+
+def camera_info_to_camera(
+    msg: CameraInfo, images: str, max_pixels: int | None = None
+) -> tuple[Intrinsics, Undistortion | None]:
+    """The pinhole camera a frame of ``msg``'s camera is localized with, and the undistortion
+    its images need first (None: they are pinhole images already).
+
+    Args:
+        msg: the camera info (checked as ``camera_info_to_intrinsics`` does).
+        images: ``undistort``: raw images (``image_raw``): a non-zero D is undistorted with K
+            (``relformer_ros.data.undistortion``); ``rectified``: rectified images (image_proc's
+            ``image_rect``): the camera is P's, and D, which describes the raw lens, is ignored.
+        max_pixels: the pixel budget of the undistortion's maps (None: none), so that a
+            camera_info claiming a huge camera cannot make the node allocate them.
+
+    Raises:
+        ConversionError: as ``camera_info_to_intrinsics``, or a distortion model or D that
+            cannot be undistorted, or a distorted camera above ``max_pixels``.
+    """
+    intrinsics = camera_info_to_intrinsics(msg, allow_distortion=True)
+    if images == "rectified":
+        p = np.asarray(msg.p, dtype=np.float64).reshape(3, 4)
+        if not np.any(p):  # no rectified projection (an uncalibrated driver): K's camera
+            return intrinsics, None
+        try:
+            rectified = intrinsics_from_k(int(msg.width), int(msg.height), p[:, :3])
+        except ValueError as exc:
+            raise ConversionError(f"camera_info P: {exc}") from exc
+        check_plausible(rectified)
+        return rectified, None
+    d = np.asarray(msg.d, dtype=np.float64)
+    if not np.any(d):
+        return intrinsics, None
+    check_pixels(intrinsics.width, intrinsics.height, max_pixels, "distorted camera_info")
+    try:
+        undistortion = undistortion_of(intrinsics, msg.distortion_model, tuple(d.tolist()))
+    except DistortionError as exc:
+        raise ConversionError(f"camera_info: {exc}") from exc
+    check_plausible(undistortion.target)
+    return undistortion.target, undistortion
 
 
 def check_plausible(intrinsics: Intrinsics) -> None:

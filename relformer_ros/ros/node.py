@@ -52,6 +52,7 @@ from visualization_msgs.msg import MarkerArray
 from relformer_ros.atomic import remove_stale_temp_files, remove_stale_temp_files_in
 from relformer_ros.cpu import this_cpu
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.undistortion import Undistortion
 from relformer_ros.localizer.anchor_store import (
     AnchorPathError,
     ensure_directory,
@@ -130,9 +131,10 @@ class StartupError(RuntimeError):
 class Frame:
     """A converted camera frame waiting to be localized.
 
-    rgb: (H, W, 3) uint8; stamp_ns: the image header stamp; intrinsics: from the latest
-    camera_info (None before any); received: monotonic arrival time, seconds; frame_id: the
-    image header's (the camera's optical frame).
+    rgb: (H, W, 3) uint8 as received; stamp_ns: the image header stamp; intrinsics: the
+    pinhole camera of ``pinhole()`` (from the latest camera_info; None before any); received:
+    monotonic arrival time, seconds; frame_id: the image header's (the camera's optical
+    frame); undistortion: what makes ``rgb`` a pinhole image (None: it is one).
     """
 
     rgb: np.ndarray
@@ -140,12 +142,27 @@ class Frame:
     intrinsics: Intrinsics | None
     received: float
     frame_id: str = ""
+    undistortion: Undistortion | None = None
+
+    def pinhole(self) -> np.ndarray:
+        """The image as ``intrinsics`` sees it (undistorted here, on the thread that uses it)."""
+        return self.rgb if self.undistortion is None else self.undistortion.apply(self.rgb)
+
+    def pinhole_depth(self, depth: np.ndarray | None) -> np.ndarray | None:
+        """A depth image aligned with ``rgb``, as ``intrinsics`` sees it (never blended)."""
+        if depth is None or self.undistortion is None:
+            return depth
+        return self.undistortion.apply(depth, nearest=True)
 
 
-def _describe(intr: Intrinsics | None) -> str:
+def _describe(intr: Intrinsics | None, undistortion: Undistortion | None = None) -> str:
     if intr is None:
         return "none (resize + centre crop)"
-    return f"{intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f}"
+    text = f"{intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f}"
+    if undistortion is not None:
+        raw = undistortion.raw
+        text += f" (undistorted from {undistortion.model}, fx={raw.fx:.1f} fy={raw.fy:.1f})"
+    return text
 
 
 def _describe_depth(msg: Image) -> str:
@@ -276,6 +293,7 @@ class LocalizerNode(LifecycleNode):
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
         self._intrinsics: Intrinsics | None = None
+        self._undistortion: Undistortion | None = None  # of the latest camera_info
         self._markers = AnchorMarkers()
         self._markers_due = 0.0  # monotonic time the next throttled publish may happen
         self._pose_pub = self._output(PoseStamped, "pose", qos.POSE_QOS)
@@ -343,8 +361,12 @@ class LocalizerNode(LifecycleNode):
     def _subscribe_inputs(self, s: NodeSettings) -> None:
         self._sensor_qos = qos.sensor_qos(s.image_reliability)
         self._qos_problems: dict[str, str] = {}
-        self._subscribe_sensor(Image, "image", self._on_image)
         self._image_topic = self.resolve_topic_name("image")
+        rectified = self._image_topic.rsplit("/", 1)[-1].startswith("image_rect")
+        auto = "rectified" if rectified else "undistort"
+        # before any subscription: camera_info and the services read it
+        self._images = auto if s.image_distortion == "auto" else s.image_distortion
+        self._subscribe_sensor(Image, "image", self._on_image)
         if s.use_compressed:
             self._subscribe_sensor(CompressedImage, self._compressed_topic(), self._on_compressed)
         self._subscribe_sensor(CameraInfo, "camera_info", self._on_camera_info)
@@ -650,7 +672,16 @@ class LocalizerNode(LifecycleNode):
             self._reject(what, str(e))
             return
         with self._frame_lock:
-            frame = Frame(rgb, stamp_ns, self._intrinsics, now, header.frame_id)
+            intr, undistortion = self._intrinsics, self._undistortion
+        if undistortion is not None and rgb.shape[:2] != (intr.height, intr.width):
+            self._reject(
+                what,
+                f"image {rgb.shape[1]}x{rgb.shape[0]} is not of the calibrated "
+                f"camera {intr.width}x{intr.height} (camera_info)",
+            )
+            return
+        frame = Frame(rgb, stamp_ns, intr, now, header.frame_id, undistortion)
+        with self._frame_lock:
             self._latest = frame
         if self._mailbox.put(frame):
             self.stats.on_dropped()
@@ -677,14 +708,16 @@ class LocalizerNode(LifecycleNode):
                 raise ConversionError(
                     f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
                 )
-            intr = conversions.camera_info_to_intrinsics(msg)
+            intr, undistortion = conversions.camera_info_to_camera(
+                msg, self._images, self.settings.max_image_pixels
+            )
         except ConversionError as e:  # the previous good camera_info stays in force
             self._refuse("camera_info", str(e))
             return
         with self._frame_lock:
-            if intr != self._intrinsics:
-                self._log.info(f"camera intrinsics: {_describe(intr)}")
-            self._intrinsics = intr
+            if intr != self._intrinsics or undistortion is not self._undistortion:
+                self._log.info(f"camera intrinsics: {_describe(intr, undistortion)}")
+            self._intrinsics, self._undistortion = intr, undistortion
 
     def _on_anchor_pose(self, msg: PoseStamped) -> None:
         try:
@@ -764,7 +797,8 @@ class LocalizerNode(LifecycleNode):
     def _process(self, frame: Frame) -> None:
         try:
             with self._localize_lock:
-                result = self.localizer.localize(frame.rgb, frame.intrinsics, frame.stamp_ns)
+                rgb = frame.pinhole()
+                result = self.localizer.localize(rgb, frame.intrinsics, frame.stamp_ns)
         except ImageError as e:
             self._reject("image", str(e))
             return
@@ -846,6 +880,7 @@ class LocalizerNode(LifecycleNode):
             return
         try:
             depth, depth_from = self._matched_depth(frame.stamp_ns, frame.rgb)
+            depth = frame.pinhole_depth(depth)
         except ConversionError as e:  # the keyframe is still worth having, without depth
             self._warn_input(f"keyframe added without depth: {e}")
             depth, depth_from = None, "none (unusable)"
@@ -853,7 +888,7 @@ class LocalizerNode(LifecycleNode):
             self._warn_input(f"keyframe depth: {depth_from}")
         try:
             anchor, evicted = self.localizer.add_anchor(
-                frame.rgb,
+                frame.pinhole(),
                 match[0],
                 stamp_ns=frame.stamp_ns,
                 intrinsics=frame.intrinsics,
@@ -896,7 +931,7 @@ class LocalizerNode(LifecycleNode):
 
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
-            intrinsics = _describe(self._intrinsics)
+            intrinsics = _describe(self._intrinsics, self._undistortion)
             counts = dict(self._depth_counts)
             qos_problem = "; ".join(self._qos_problems.values())
         depth = "off"
@@ -986,10 +1021,11 @@ class LocalizerNode(LifecycleNode):
         except ConversionError as e:
             raise ConversionError(f"request image: {e}") from None
         with self._frame_lock:
-            intr = self._intrinsics
+            intr, undistortion = self._intrinsics, self._undistortion
         if intr is not None and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
-            intr = None  # not from the camera of camera_info
-        return Frame(rgb, stamp_ns, intr, time.monotonic(), image.header.frame_id), "request"
+            intr, undistortion = None, None  # not from the camera of camera_info
+        frame = Frame(rgb, stamp_ns, intr, time.monotonic(), image.header.frame_id, undistortion)
+        return frame, "request"
 
     def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
         s = self.settings
@@ -999,7 +1035,7 @@ class LocalizerNode(LifecycleNode):
         except ConversionError as e:
             res.message = str(e)
             return
-        rgb, stamp_ns, intr = frame.rgb, frame.stamp_ns, frame.intrinsics
+        rgb, stamp_ns, intr = frame.rgb, frame.stamp_ns, frame.intrinsics  # rgb: as received
 
         if not req.pose.header.frame_id:  # no pose given: the anchor_pose matched by stamp
             match = self._poses.match(stamp_ns, round(s.time_tolerance_s * 1e9))
@@ -1026,6 +1062,7 @@ class LocalizerNode(LifecycleNode):
                 size = (rgb.shape[1], rgb.shape[0])
                 depth = conversions.depth_to_metres(req.depth, size, s.max_image_pixels)
                 depth_from = f"request ({_describe_depth(req.depth)})"
+            depth = frame.pinhole_depth(depth)
         except ConversionError as e:
             res.message = f"request depth: {e}" if not conversions.is_empty(req.depth) else str(e)
             return
@@ -1033,7 +1070,13 @@ class LocalizerNode(LifecycleNode):
             # the response comes after the commit; its matches and map points follow on the
             # map thread
             anchor, evicted = self.localizer.add_anchor(
-                rgb, pose, s.map_frame, stamp_ns=stamp_ns, intrinsics=intr, depth=depth, wait=False
+                frame.pinhole(),
+                pose,
+                s.map_frame,
+                stamp_ns=stamp_ns,
+                intrinsics=intr,
+                depth=depth,
+                wait=False,
             )
         except DepthError as e:
             res.message = f"depth: {e}"
@@ -1118,12 +1161,15 @@ class LocalizerNode(LifecycleNode):
         self._log.info(res.message)
         return n
 
-    def _request_camera(self, info: CameraInfo, frame: Frame) -> Intrinsics | None:
-        """The intrinsics of a localize request: its camera_info, else the frame's own."""
+    def _request_camera(self, info: CameraInfo, frame: Frame) -> Frame:
+        """The frame of a localize request with its camera: the request's camera_info, else
+        the frame's own."""
         if info.width == 0 or info.height == 0 or not any(info.k):
-            return frame.intrinsics
+            return frame
         try:
-            intr = conversions.camera_info_to_intrinsics(info)
+            intr, undistortion = conversions.camera_info_to_camera(
+                info, self._images, self.settings.max_image_pixels
+            )
         except ConversionError as e:
             raise ConversionError(f"request camera_info: {e}") from None
         if (intr.width, intr.height) != (frame.rgb.shape[1], frame.rgb.shape[0]):
@@ -1131,15 +1177,18 @@ class LocalizerNode(LifecycleNode):
                 f"request camera_info is {intr.width}x{intr.height}, the image "
                 f"{frame.rgb.shape[1]}x{frame.rgb.shape[0]}"
             )
-        return intr
+        return dataclasses.replace(frame, intrinsics=intr, undistortion=undistortion)
 
     def _srv_localize(self, req: Localize.Request, res: Localize.Response) -> None:
         res.success = False
         try:
             frame, source = self._request_frame(req.image)
-            intr = self._request_camera(req.camera_info, frame)
+            frame = self._request_camera(req.camera_info, frame)
+            intr = frame.intrinsics
             with self._localize_lock:  # waits for the stream's frame in progress, if any
-                result = self.localizer.localize(frame.rgb, intr, frame.stamp_ns, stream=False)
+                result = self.localizer.localize(
+                    frame.pinhole(), intr, frame.stamp_ns, stream=False
+                )
         except (ConversionError, ImageError) as e:
             res.message = str(e)
             return

@@ -421,6 +421,17 @@ SPECS: tuple[Spec, ...] = (
         "the exit code 1.",
     ),
     Spec(
+        "image_distortion",
+        "auto",
+        "How the images relate to camera_info's distortion D: undistort (raw images, e.g. "
+        "image_raw: a non-zero D is undistorted with K, the view cropped to what the lens "
+        "sees), rectified (e.g. image_proc's image_rect: the camera is camera_info's P, D is "
+        "ignored) or auto (rectified when the image topic's name starts with image_rect, else "
+        "undistort).",
+        read_only=True,
+        choices=("auto", "undistort", "rectified"),
+    ),
+    Spec(
         "use_compressed",
         False,
         "Also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg or png).",

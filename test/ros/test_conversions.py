@@ -222,6 +222,48 @@ def test_camera_info_distortion_rejected_unless_allowed():
     assert cv.camera_info_to_intrinsics(msg, allow_distortion=True) == INTR
 
 
+def test_camera_of_raw_images_is_the_undistorted_one():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    assert cv.camera_info_to_camera(msg, "undistort") == (INTR, None)  # D = 0: nothing to do
+    msg.d = [-0.3, 0.1, 0.0, 0.0, 0.0]
+    camera, undistortion = cv.camera_info_to_camera(msg, "undistort")
+    assert undistortion is not None and undistortion.raw == INTR
+    assert camera == undistortion.target and camera.fx < INTR.fx  # cropped: no black border
+    _, same = cv.camera_info_to_camera(msg, "undistort")
+    assert same is undistortion  # computed once per calibration (camera_info comes each frame)
+
+
+def test_camera_of_rectified_images_is_p():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.d = [-0.3, 0.1, 0.0, 0.0, 0.0]  # the raw lens, which rectified images no longer have
+    p = np.asarray(msg.p).reshape(3, 4)
+    p[0, 0], p[1, 1], p[0, 2] = 500.0, 501.0, 300.0
+    msg.p = p.reshape(-1)
+    camera, undistortion = cv.camera_info_to_camera(msg, "rectified")
+    assert undistortion is None
+    assert (camera.fx, camera.fy, camera.cx, camera.cy) == (500.0, 501.0, 300.5, INTR.cy)
+    msg.p = [0.0] * 12  # an uncalibrated driver: K's camera
+    assert cv.camera_info_to_camera(msg, "rectified") == (INTR, None)
+    msg.p = [1e9, 0, 320, 0, 0, 1e9, 240, 0, 0, 0, 1, 0]
+    with pytest.raises(cv.ConversionError, match="horizontal field of view"):
+        cv.camera_info_to_camera(msg, "rectified")
+
+
+@pytest.mark.parametrize(
+    ("model", "d", "match"),
+    [
+        ("fov", [0.1], "distortion model 'fov' is not supported"),
+        ("plumb_bob", [0.1, 0.0], r"plumb_bob needs 5 finite coefficients, got \[0.1, 0.0\]"),
+        ("equidistant", [0.1, 0.0, 0.0, 0.0, 0.0], "equidistant needs 4"),
+    ],
+)
+def test_raw_images_of_a_lens_that_cannot_be_undistorted_are_refused(model, d, match):
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.distortion_model, msg.d = model, d
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.camera_info_to_camera(msg, "undistort")
+
+
 def test_camera_info_errors():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
     bad_k = CameraInfo(width=640, height=480)

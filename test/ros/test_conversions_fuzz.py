@@ -216,3 +216,51 @@ def test_camera_info_gives_plausible_intrinsics_or_conversion_error(msg, allow_d
     lo, hi = cv.FOV_RANGE_DEG
     for f, size in ((intr.fx, intr.width), (intr.fy, intr.height)):
         assert lo <= math.degrees(2 * math.atan(size / (2 * f))) <= hi
+
+
+COEFFICIENTS = st.one_of(
+    st.floats(-1.0, 1.0), st.floats(-1e6, 1e6), st.sampled_from([0.0, 1e-9, -0.3, 1e300])
+)
+
+
+@st.composite
+def distorted_infos(draw):
+    """A camera of a plausible K (within BUDGET), any distortion model, any D."""
+    width, height = draw(st.integers(1, 64)), draw(st.integers(1, 64))
+    f = draw(st.floats(0.3, 3.0)) * width
+    cx, cy = draw(st.floats(0.0, width - 1.0)), draw(st.floats(0.0, height - 1.0))
+    msg = CameraInfo(width=width, height=height, k=[f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0])
+    model = draw(st.sampled_from(["plumb_bob", "rational_polynomial", "equidistant", "fov", ""]))
+    right = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}.get(model, 1)
+    n = draw(st.sampled_from([right, right, right, 0, 1, 14]))
+    msg.distortion_model = model
+    msg.d = draw(st.lists(COEFFICIENTS, min_size=n, max_size=n))
+    return msg
+
+
+@FUZZ
+@given(st.one_of(camera_infos(), distorted_infos()), st.sampled_from(["undistort", "rectified"]))
+def test_camera_info_gives_a_plausible_camera_or_conversion_error(msg, images):
+    """Any K, D and distortion model, raw or rectified: a pinhole camera of the message's size
+    and an undistortion of that size, or ConversionError (never OpenCV's own error)."""
+    _check_camera(msg, images)
+
+
+@FUZZ
+@given(distorted_infos())
+def test_any_lens_is_undistorted_or_refused(msg):
+    _check_camera(msg, "undistort")
+
+
+def _check_camera(msg, images):
+    try:
+        intr, undistortion = cv.camera_info_to_camera(msg, images, BUDGET)
+    except cv.ConversionError:
+        return
+    assert (intr.width, intr.height) == (msg.width, msg.height)
+    assert math.isfinite(intr.fx) and math.isfinite(intr.fy) and intr.fx > 0 and intr.fy > 0
+    assert 0 <= intr.cx <= intr.width and 0 <= intr.cy <= intr.height
+    if undistortion is not None:
+        assert images == "undistort" and undistortion.target == intr
+        out = undistortion.apply(np.zeros((intr.height, intr.width, 3), np.uint8))
+        assert out.shape == (intr.height, intr.width, 3)

@@ -20,6 +20,7 @@ import signal
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -266,6 +267,86 @@ def test_localize_answers_while_the_stream_runs(running, scene, mapped):
     with client._lock:
         published = {conversions.time_to_ns(m.header.stamp) for _, m in client.poses}
     assert not published & {1000 + i for i, _ in answers}
+
+
+LENS = "plumb_bob", [-0.25, 0.06, 0.0, 0.0, 0.0]
+"""A barrel-distorting lens (k1, k2) whose raw images the node gets with camera_info's D."""
+
+
+def _raw_image(rgb: np.ndarray, intr) -> np.ndarray:
+    """``rgb`` (a pinhole image of ``intr``) as the distorted ``LENS`` with K = ``intr`` sees it."""
+    k = intr.K.copy()
+    k[:2, 2] -= 0.5  # OpenCV's pixel centres
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float64)
+    raw_uv = np.stack([u.ravel(), v.ravel()], axis=1)[:, None]
+    pinhole_uv = cv2.undistortPoints(raw_uv, k, np.asarray(LENS[1]), P=k).reshape((*u.shape, 2))
+    maps = pinhole_uv.astype(np.float32)
+    return cv2.remap(rgb, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR)
+
+
+def _raw_info(intr, stamp_ns: int):
+    msg = conversions.intrinsics_to_camera_info(intr, stamp_ns, "camera_optical_frame")
+    msg.distortion_model, msg.d = LENS[0], list(LENS[1])
+    return msg
+
+
+def _error(pose_msg, truth) -> tuple[float, float]:
+    est = conversions.pose_to_matrix(pose_msg)
+    position = float(np.linalg.norm(est[:3, 3] - truth[:3, 3]))
+    return position, float(rotation_error_deg(est[:3, :3], truth[:3, :3]))
+
+
+def test_raw_images_of_a_distorted_lens_are_undistorted_with_camera_info(running, scene, mapped):
+    """Raw frames of a lens with distortion D (what image_raw carries) localize as well as the
+    pinhole frames of the same views: through the localize service with the request's
+    camera_info, and on the image topic with D in camera_info; a pinhole camera_info restores
+    the plain camera."""
+    _, client, _ = running
+    images, poses, intr = scene
+    queries = list(range(1, FRAMES, 4))
+    errors = {"pinhole": [], "raw": []}
+    for i in queries:
+        for kind, rgb, info in (
+            ("pinhole", images[i], conversions.intrinsics_to_camera_info(intr, 1, "cam")),
+            ("raw", _raw_image(images[i], intr), _raw_info(intr, 1)),
+        ):
+            req = Localize.Request(image=conversions.rgb_to_image(rgb, 5000 + i, "cam"))
+            req.camera_info = info
+            res, _ = client.call("localize", req)
+            assert res.success or kind == "pinhole" or "not localized" in res.message, res.message
+            if res.success:
+                errors[kind].append(_error(res.pose.pose.pose, poses[i]))
+    pinhole, raw = (np.median(np.array(errors[k]), axis=0) for k in ("pinhole", "raw"))
+    print(
+        f"\nlocalize, {len(queries)} views: pinhole {len(errors['pinhole'])} localized, median "
+        f"{pinhole[0]:.3f} m {pinhole[1]:.2f} deg; raw {LENS[0]} {len(errors['raw'])}, "
+        f"{raw[0]:.3f} m {raw[1]:.2f} deg"
+    )
+    assert len(errors["raw"]) >= len(errors["pinhole"]) - 1
+    # raw frames taken as pinhole ones (D ignored) come out about 3.5x the pinhole error here
+    assert raw[0] < 2 * pinhole[0] + 0.01 and raw[1] < 2 * pinhole[1] + 0.2
+
+    # the stream: camera_info with D, then raw frames
+    client.info_pub.publish(_raw_info(intr, 1))
+    diag = client.wait_for_diagnostics(lambda d: "undistorted from plumb_bob" in d["intrinsics"])
+    sent = {}
+    for i in queries:
+        stamp = time.time_ns()
+        client.info_pub.publish(_raw_info(intr, stamp))
+        client.image_pub.publish(
+            conversions.rgb_to_image(_raw_image(images[i], intr), stamp, "cam")
+        )
+        sent[stamp] = i
+        client.wait_until(lambda s=stamp: s in client.infos, 3.0, "the frame's info")
+    with client._lock:
+        got = {conversions.time_to_ns(m.header.stamp): m for _, m in client.poses}
+    stream = [_error(got[s].pose, poses[i]) for s, i in sent.items() if s in got]
+    assert len(stream) >= len(errors["pinhole"]) - 1, diag
+    assert np.median(np.array(stream)[:, 0]) < 2 * pinhole[0] + 0.01
+    client.info_pub.publish(conversions.intrinsics_to_camera_info(intr, 1, "cam"))
+    client.wait_for_diagnostics(
+        lambda d: d["intrinsics"] == f"160x120 fx={intr.fx:.1f} fy={intr.fy:.1f}"
+    )
 
 
 def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(

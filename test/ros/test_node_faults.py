@@ -138,7 +138,16 @@ def _anchor_pose(frame="map", w=1.0, x=0.0):
 
 def _distorted_info():
     msg = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
-    msg.d = [0.1, 0.0, 0.0, 0.0, 0.0]
+    msg.distortion_model = "fov"  # not a model ROS names, nor one the node can undistort
+    msg.d = [0.1]
+    return msg
+
+
+def _huge_distorted_info():
+    """A plausible camera of 100000 x 100000 px with a lens: its maps would take 80 GB."""
+    huge = Intrinsics(100_000, 100_000, 50_000.0, 50_000.0, 50_000.0, 50_000.0)
+    msg = conversions.intrinsics_to_camera_info(huge, time.time_ns(), CAMERA)
+    msg.d = [-0.1, 0.0, 0.0, 0.0, 0.0]
     return msg
 
 
@@ -219,7 +228,19 @@ TOPIC_FAULTS = [
         "anchor_pose ignored: PoseStamped is in frame 'odom'",
         id="anchor_pose in another frame",
     ),
-    pytest.param("info_pub", _distorted_info, "camera_info ignored", id="distorted camera_info"),
+    pytest.param(
+        "info_pub",
+        _distorted_info,
+        "camera_info ignored: camera_info: distortion model 'fov' is not supported",
+        id="unsupported distortion",
+    ),
+    pytest.param(
+        "info_pub",
+        _huge_distorted_info,
+        "camera_info ignored: distorted camera_info 100000x100000 = 10000000000 px is above the "
+        "pixel budget",
+        id="distorted camera_info above the pixel budget",
+    ),
 ]
 
 

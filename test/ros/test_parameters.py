@@ -50,6 +50,7 @@ READ_ONLY = {
     "anchor_file",
     "anchor_directory",
     "use_compressed",
+    "image_distortion",
     "image_reliability",
     "publish_tf",
     "odom_frame",
