@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from relformer_ros.data.image_encodings import ALIASES, FORMATS, pixel_format
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.message_edge import (
     intrinsics_from_k,
@@ -86,18 +87,23 @@ def image_message(rgb: np.ndarray, stamp_ns: int, frame_id: str) -> Any:
 
 
 def rgb_from_image_message(msg: Any) -> np.ndarray:
-    """The (H, W, 3) uint8 pixels of an ``rgb8`` or ``bgr8`` image (row padding honoured)."""
-    if msg.encoding not in ("rgb8", "bgr8"):
-        raise ValueError(f"bag images must be rgb8 or bgr8, got encoding {msg.encoding!r}")
+    """The (H, W, 3) uint8 RGB pixels of an image in any encoding the node reads
+    (``relformer_ros.data.image_encodings``; row padding honoured)."""
+    fmt = pixel_format(msg.encoding)
+    if fmt is None:
+        supported = ", ".join([*FORMATS, *ALIASES])
+        raise ValueError(f"bag image encoding {msg.encoding!r} is not supported ({supported})")
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    if h == 0 or w == 0 or step < 3 * w or len(msg.data) != step * h:
+    row = fmt.bytes_per_pixel * w
+    if h == 0 or w == 0 or step < row or len(msg.data) != step * h:
         raise ValueError(
-            f"image {w}x{h} {msg.encoding}: step {step} (need >= {3 * w}) and "
+            f"image {w}x{h} {msg.encoding}: step {step} (need >= {row}) and "
             f"{len(msg.data)} data bytes (need step*height = {step * h}) do not fit"
         )
-    rows = np.asarray(msg.data, dtype=np.uint8).reshape(h, step)[:, : 3 * w]
-    rgb = rows.reshape(h, w, 3)
-    return (rgb[..., ::-1] if msg.encoding == "bgr8" else rgb).copy()
+    if fmt.even_width and w % 2:
+        raise ValueError(f"image {w}x{h} {msg.encoding}: YUV 4:2:2 needs an even width")
+    rows = np.asarray(msg.data, dtype=np.uint8).reshape(h, step)[:, :row]
+    return fmt.to_rgb(rows, w, bool(msg.is_bigendian))
 
 
 def camera_info_message(intrinsics: Intrinsics, stamp_ns: int, frame_id: str) -> Any:

@@ -48,6 +48,13 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_msgs.msg import Header
 
 from relformer_ros.data.compressed_header import ImageHeaderError, read_compressed_header
+from relformer_ros.data.image_encodings import (
+    ALIASES,
+    FORMATS,
+    gray_to_rgb,
+    mono16_to_mono8,
+    pixel_format,
+)
 from relformer_ros.data.image_io import depth_to_uint16_mm
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.message_edge import (
@@ -60,13 +67,8 @@ from relformer_ros.data.message_edge import (
 )
 from relformer_ros.data.undistortion import DistortionError, Undistortion, undistortion_of
 
-ALIASES = {"8UC1": "mono8", "8UC3": "bgr8", "8UC4": "bgra8", "16UC1": "mono16"}
-"""OpenCV-style encodings accepted as their sensor_msgs equivalents."""
-
-CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "mono16": 1}
-BYTES_PER_CHANNEL = {"mono16": 2}
-ENCODINGS = tuple(CHANNELS) + tuple(ALIASES)
-"""Every encoding ``image_to_rgb`` reads."""
+ENCODINGS = tuple(FORMATS) + tuple(ALIASES)
+"""Every encoding ``image_to_rgb`` reads (``relformer_ros.data.image_encodings``)."""
 
 DEPTH_ENCODINGS = {"16UC1": ("u2", 1000.0), "32FC1": ("f4", 1.0)}
 """Depth encodings ``depth_to_metres`` reads: (numpy type, units per metre)."""
@@ -109,15 +111,6 @@ def _as_time(stamp: Time | int) -> Time:
 
 def _header(stamp: Time | int, frame_id: str) -> Header:
     return Header(stamp=_as_time(stamp), frame_id=frame_id)
-
-
-def _gray_to_rgb(gray: np.ndarray) -> np.ndarray:
-    return np.repeat(gray[:, :, None], 3, axis=2)
-
-
-def mono16_to_mono8(values: np.ndarray) -> np.ndarray:
-    """Full-range 16 -> 8 bit: ``round(v / 257)`` (exact inverse of ``v8 * 257``)."""
-    return ((values.astype(np.uint32) + 128) // 257).astype(np.uint8)
 
 
 def check_pixels(width: int, height: int, max_pixels: int | None, what: str) -> None:
@@ -166,32 +159,25 @@ def _rows(
 
 
 def image_to_rgb(msg: Image, max_pixels: int | None = None) -> np.ndarray:
-    """(H, W, 3) uint8 RGB copy of a ``sensor_msgs/Image`` (row padding in ``step`` honoured).
+    """(H, W, 3) uint8 RGB copy of a ``sensor_msgs/Image`` (row padding in ``step`` honoured)
+    in any encoding of ``ENCODINGS``: colour and grey in 8 and 16 bits, YUV 4:2:2, Bayer.
 
     Raises:
         ConversionError: unsupported encoding, zero width or height, more than ``max_pixels``
             pixels (checked before any copy), step smaller than a row, data size not
-            ``step * height``.
+            ``step * height``, an odd width of YUV 4:2:2.
     """
-    encoding = ALIASES.get(msg.encoding, msg.encoding)
-    if encoding not in CHANNELS:
+    fmt = pixel_format(msg.encoding)
+    if fmt is None:
         raise ConversionError(
             f"unsupported image encoding {msg.encoding!r}; supported: {', '.join(ENCODINGS)}"
         )
-    height, width = int(msg.height), int(msg.width)
-    channels = CHANNELS[encoding]
-    itemsize = BYTES_PER_CHANNEL.get(encoding, 1)
-    rows = _rows(msg, "image", itemsize, channels, max_pixels)
-    if itemsize == 2:
-        dtype = np.dtype(">u2" if msg.is_bigendian else "<u2")
-        values = np.ascontiguousarray(rows).view(dtype).reshape(height, width)
-        return _gray_to_rgb(mono16_to_mono8(values))
-    pixels = rows.reshape(height, width, channels)
-    if encoding == "mono8":
-        return _gray_to_rgb(pixels[:, :, 0])
-    if encoding.startswith("bgr"):
-        return np.ascontiguousarray(pixels[:, :, 2::-1])
-    return pixels[:, :, :3].copy()  # never a view into the message's buffer
+    if fmt.even_width and int(msg.width) % 2:
+        raise ConversionError(
+            f"image {msg.width}x{msg.height} {msg.encoding}: YUV 4:2:2 needs an even width"
+        )
+    rows = _rows(msg, "image", fmt.itemsize, fmt.channels, max_pixels)
+    return fmt.to_rgb(rows, int(msg.width), bool(msg.is_bigendian))
 
 
 def rgb_to_image(
@@ -345,7 +331,7 @@ def compressed_to_rgb(msg: CompressedImage, max_pixels: int | None = None) -> np
     elif decoded.dtype != np.uint8:
         raise ConversionError(f"compressed image decodes to unsupported dtype {decoded.dtype}")
     if decoded.ndim == 2:
-        return _gray_to_rgb(decoded)
+        return gray_to_rgb(decoded)
     rgb_order = bool(_COMPRESSED_RGB_ORDER.search(fmt))
     pixels = decoded[:, :, :3]
     return np.ascontiguousarray(pixels if rgb_order else pixels[:, :, ::-1])

@@ -362,3 +362,27 @@ def test_an_unknown_message_type_is_named(tmp_path):
         read_trajectory(tmp_path / "odd", "/odd")
     with pytest.raises(ValueError, match="unknown message type 'my_pkg/msg/Foo'"):
         messages.deserialize(b"\x00\x01\x00\x00", "my_pkg/msg/Foo")
+
+
+def test_bag_images_of_camera_encodings_are_read_as_rgb():
+    """A bag from a Bayer camera or a YUV 4:2:2 USB camera is read as the node reads it."""
+    images, _ = _sequence(1, 3)
+    rgb = images[0]
+    msg = messages.image_message(rgb, 5, "cam")
+    mosaic = rgb[:, :, 1].copy()  # bayer_rggb8: R G over G B
+    mosaic[0::2, 0::2], mosaic[1::2, 1::2] = rgb[0::2, 0::2, 0], rgb[1::2, 1::2, 2]
+    msg.encoding, msg.step, msg.data = "bayer_rggb8", INTR.width, mosaic.reshape(-1)
+    out = messages.rgb_from_image_message(msg)
+    assert out.shape == rgb.shape and out.dtype == np.uint8
+    # away from the border (copied from the next row or column) each sensor pixel keeps its own
+    # colour
+    inner = slice(2, -2, 2), slice(2, -2, 2)
+    np.testing.assert_array_equal(out[(*inner, 0)], rgb[(*inner, 0)])
+    inner = slice(3, -2, 2), slice(3, -2, 2)
+    np.testing.assert_array_equal(out[(*inner, 2)], rgb[(*inner, 2)])
+    msg.encoding = "nv21"
+    with pytest.raises(ValueError, match=r"bag image encoding 'nv21' is not supported \(rgb8, "):
+        messages.rgb_from_image_message(msg)
+    msg.encoding, msg.step = "yuyv", 2 * INTR.width
+    msg.data = np.zeros(2 * INTR.width * INTR.height, np.uint8)
+    assert messages.rgb_from_image_message(msg).shape == rgb.shape

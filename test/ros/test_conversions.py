@@ -73,6 +73,10 @@ def test_mono16_both_endiannesses_scaled_full_range(encoding, bigendian, pad):
 def test_mono16_scaling_known_values():
     v = np.array([0, 128, 129, 257, 32896, 65535], dtype=np.uint16)
     np.testing.assert_array_equal(cv.mono16_to_mono8(v), [0, 0, 1, 1, 128, 255])
+    every = np.arange(65536, dtype=np.uint16)
+    np.testing.assert_array_equal(
+        cv.mono16_to_mono8(every), ((every.astype(np.int64) + 128) // 257).astype(np.uint8)
+    )
 
 
 def test_big_endian_flag_matters_for_mono16():
@@ -100,8 +104,8 @@ def test_rgb_to_image_round_trip_grey(encoding):
 
 
 def test_unsupported_encoding_is_named():
-    with pytest.raises(cv.ConversionError, match="unsupported image encoding 'yuv422'"):
-        cv.image_to_rgb(_image("yuv422", RGB))
+    with pytest.raises(cv.ConversionError, match="unsupported image encoding 'nv21'"):
+        cv.image_to_rgb(_image("nv21", RGB))
     with pytest.raises(cv.ConversionError, match="cannot write image encoding 'rgb16'"):
         cv.rgb_to_image(RGB, 0, "cam", "rgb16")
 

@@ -36,7 +36,7 @@ FUZZ = settings(
     suppress_health_check=[HealthCheck.too_slow],
 )
 
-ENCODINGS = st.sampled_from([*cv.ENCODINGS, "yuv422", "32FC1", "rgb16", "", "RGB8"])
+ENCODINGS = st.sampled_from([*cv.ENCODINGS, "nv21", "32FC1", "bayer_rggb32", "", "RGB8"])
 SIZES = st.one_of(st.integers(0, 120), st.sampled_from([2**31 - 1, 2**32 - 1, 65536, 100_000]))
 
 
@@ -67,8 +67,7 @@ def consistent_raw_images(draw):
     """Well-formed images of a known encoding, some above the budget (up to 120 x 120)."""
     width, height = draw(st.integers(1, 120)), draw(st.integers(1, 120))
     encoding = draw(st.sampled_from(cv.ENCODINGS))
-    known = cv.ALIASES.get(encoding, encoding)
-    step = width * cv.CHANNELS[known] * cv.BYTES_PER_CHANNEL.get(known, 1) + draw(st.integers(0, 3))
+    step = width * cv.pixel_format(encoding).bytes_per_pixel + draw(st.integers(0, 3))
     msg = Image(width=width, height=height, encoding=encoding, step=step)
     msg.is_bigendian = draw(st.integers(0, 1))
     msg.data = bytes(step * height)
@@ -79,8 +78,8 @@ def consistent_raw_images(draw):
 def arbitrary_raw_images(draw):
     width, height = draw(SIZES), draw(SIZES)
     encoding = draw(ENCODINGS)
-    known = cv.ALIASES.get(encoding, encoding)
-    row = width * cv.CHANNELS.get(known, 3) * cv.BYTES_PER_CHANNEL.get(known, 1)
+    fmt = cv.pixel_format(encoding)
+    row = width * (3 if fmt is None else fmt.bytes_per_pixel)
     step = draw(
         st.one_of(
             st.integers(0, 8).map(lambda pad: row + pad),  # a whole row and some padding
@@ -101,12 +100,12 @@ def raw_images():
 
 
 def _should_convert(msg: Image) -> bool:
-    encoding = cv.ALIASES.get(msg.encoding, msg.encoding)
-    if encoding not in cv.CHANNELS or msg.width == 0 or msg.height == 0:
+    fmt = cv.pixel_format(msg.encoding)
+    if fmt is None or msg.width == 0 or msg.height == 0:
         return False
-    if msg.width * msg.height > BUDGET:
+    if msg.width * msg.height > BUDGET or (fmt.even_width and msg.width % 2):
         return False
-    row = msg.width * cv.CHANNELS[encoding] * cv.BYTES_PER_CHANNEL.get(encoding, 1)
+    row = msg.width * fmt.bytes_per_pixel
     return msg.step >= row and len(msg.data) == msg.step * msg.height
 
 

@@ -26,6 +26,7 @@ import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from localizer_harness import Client, NodeProcess, module_ros_env
 from relformer_interfaces.srv import Localize, RemoveAnchor, SaveAnchors
+from sensor_msgs.msg import Image
 from tf2_msgs.msg import TFMessage
 
 from relformer_ros.bags import layout, messages
@@ -347,6 +348,57 @@ def test_raw_images_of_a_distorted_lens_are_undistorted_with_camera_info(running
     client.wait_for_diagnostics(
         lambda d: d["intrinsics"] == f"160x120 fx={intr.fx:.1f} fy={intr.fy:.1f}"
     )
+
+
+def _camera_message(rgb: np.ndarray, encoding: str, stamp_ns: int):
+    """``rgb`` as a Bayer (RG over GB) or a YUV 4:2:2 (Y0 U Y1 V) camera sends it."""
+    if encoding == "rgb8":
+        samples = rgb
+    elif encoding == "bayer_rggb8":
+        samples = rgb[:, :, 1].copy()
+        samples[0::2, 0::2], samples[1::2, 1::2] = rgb[0::2, 0::2, 0], rgb[1::2, 1::2, 2]
+    else:  # yuv422_yuy2: BT.601 limited range, chroma of each pixel pair from its first pixel
+        ycrcb = cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb).astype(np.float64)
+        y = 16 + ycrcb[:, :, 0] * 219 / 255
+        cb, cr = (128 + (ycrcb[:, 0::2, c] - 128) * 224 / 255 for c in (2, 1))
+        chroma = np.empty_like(y)
+        chroma[:, 0::2], chroma[:, 1::2] = cb, cr
+        samples = np.round(np.stack([y, chroma], axis=2)).astype(np.uint8)
+    msg = Image(height=rgb.shape[0], width=rgb.shape[1], encoding=encoding)
+    msg.header = conversions.rgb_to_image(rgb, stamp_ns, "camera_optical_frame").header
+    msg.step, msg.data = samples[0].size, samples.tobytes()
+    return msg
+
+
+def _stream_errors(client, scene, encoding: str) -> np.ndarray:
+    """(position m, rotation deg) of the localized query views published in ``encoding``."""
+    images, poses, intr = scene
+    sent = {}
+    for i in range(1, FRAMES, 4):
+        stamp = time.time_ns()
+        client.info_pub.publish(conversions.intrinsics_to_camera_info(intr, stamp, "cam"))
+        client.image_pub.publish(_camera_message(images[i], encoding, stamp))
+        sent[stamp] = i
+        client.wait_until(lambda s=stamp: s in client.infos, 3.0, f"the {encoding} frame's info")
+    with client._lock:
+        got = {conversions.time_to_ns(m.header.stamp): m for _, m in client.poses}
+    errors = np.array([_error(got[s].pose, poses[i]) for s, i in sent.items() if s in got])
+    assert len(errors) >= len(sent) - 1, f"{encoding}: {len(errors)}/{len(sent)} localized"
+    return errors
+
+
+@pytest.mark.parametrize("encoding", ["bayer_rggb8", "yuv422_yuy2"])
+def test_frames_of_bayer_and_yuv_cameras_are_localized(running, scene, mapped, encoding):
+    """What machine-vision (Bayer) and USB (YUV 4:2:2) camera drivers publish is localized
+    as the rgb8 frames of the same views are."""
+    _, client, _ = running
+    rgb = np.median(_stream_errors(client, scene, "rgb8"), axis=0)
+    camera = np.median(_stream_errors(client, scene, encoding), axis=0)
+    print(
+        f"\nmedian rgb8 {rgb[0]:.3f} m {rgb[1]:.2f} deg, {encoding} {camera[0]:.3f} m "
+        f"{camera[1]:.2f} deg"
+    )
+    assert camera[0] < 1.5 * rgb[0] + 0.01 and camera[1] < 1.5 * rgb[1] + 0.2
 
 
 def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(

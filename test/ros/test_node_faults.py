@@ -155,8 +155,8 @@ def _huge_distorted_info():
 TOPIC_FAULTS = [
     pytest.param(
         "image_pub",
-        lambda: _image(encoding="yuv422", step=40),
-        "unsupported image encoding 'yuv422'",
+        lambda: _image(encoding="nv21", step=40),
+        "unsupported image encoding 'nv21'",
         id="unsupported encoding",
     ),
     pytest.param(
