@@ -1,5 +1,6 @@
-"""relformer_localizer with ``use_sim_time`` when the clock jumps back: the TF buffer forgets
-the old pass's odometry (as tf2 does), so ``map -> odom`` follows the new pass's fixes.
+"""relformer_localizer with ``use_sim_time``: before the first /clock no ``map -> odom``; when
+the clock jumps back the TF buffer forgets the old pass's odometry (as tf2 does), so
+``map -> odom`` follows the new pass's fixes.
 
 A rendered room (160x120, anchors at the even frames, queries at the odd ones), odometry on
 /tf as odom -> the camera 50 ms before and after each image (never at its stamp, so the
@@ -53,6 +54,7 @@ class _SimTime:
         self.clock = n.create_publisher(Clock, "/clock", 10)
         self.tf = n.create_publisher(TFMessage, "/tf", qos.TF_QOS)
         self.map_from_odom: list[tuple[float, np.ndarray]] = []  # (arrival, correction)
+        self.stamps_ns: list[int] = []  # of each map -> odom broadcast
         self._lock = threading.Lock()
         n.create_subscription(TFMessage, "/tf", self._on_tf, qos.TF_QOS)
 
@@ -62,6 +64,7 @@ class _SimTime:
                 with self._lock:
                     arrival = time.monotonic()
                     self.map_from_odom.append((arrival, conversions.transform_to_matrix(t)))
+                    self.stamps_ns.append(conversions.time_to_ns(t.header.stamp))
 
     def run_pass(self, room, start_s: float, odom_shift_m: float, rounds: int) -> np.ndarray:
         """Play ``rounds`` rounds of the queries from ``start_s``; the x of the corrections the node
@@ -116,3 +119,52 @@ def test_map_to_odom_follows_the_new_pass_after_the_clock_jumps_back(room, tmp_p
     # map_from_odom = map_from_cam @ inv(odom_from_cam) = inv(odom_from_map): x = -1 m
     assert np.median(second) == pytest.approx(-1.0, abs=0.1), (second, tf_state)
     assert "the clock jumped back: the TF buffer's odometry was cleared" in node.log()
+
+
+def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path):
+    """With use_sim_time and no /clock yet (a bag player not started), frames are localized but
+    map -> odom is not broadcast: it would be stamped 0 + transform_tolerance_s, which TF
+    listeners take for no time at all. The first /clock starts it, stamped from that clock."""
+    images, poses, intr = room
+    params = {"threads": 1, "use_sim_time": True}
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess(params, env, tmp_path / "node.log")
+        client = Client("no_clock_client")
+        try:
+            sim = _SimTime(client)
+            client.wait_for_services(node)
+            for k in range(0, len(images), 2):
+                assert client.add_anchor(images[k], poses[k], "map").success
+            stamps = []
+            for k in range(1, len(images), 2):
+                stamp = round((1000.0 + 0.1 * k) * 1e9)
+                sim.tf.publish(
+                    TFMessage(
+                        transforms=[
+                            conversions.matrix_to_transform_stamped(poses[k], "odom", CAMERA, s)
+                            for s in (stamp - 50 * MS, stamp + 50 * MS)
+                        ]
+                    )
+                )
+                client.publish_frame(images[k], stamp, intr)
+                stamps.append(stamp)
+                time.sleep(0.1)
+            client.wait_until(
+                lambda: len(set(client.pose_stamps()) & set(stamps)) >= 6, 5.0, "poses"
+            )
+            time.sleep(0.5)  # five broadcast periods
+            with sim._lock:
+                before_clock = list(sim.stamps_ns)
+            clock_ns = stamps[-1] + 100 * MS
+            deadline = time.monotonic() + 5.0
+            while not sim.stamps_ns and time.monotonic() < deadline:
+                sim.clock.publish(Clock(clock=conversions.ns_to_time(clock_ns)))
+                time.sleep(0.1)
+            with sim._lock:
+                after_clock = list(sim.stamps_ns)
+        finally:
+            client.close()
+            node.stop()
+    assert before_clock == []
+    assert after_clock, "no map -> odom after the first /clock"
+    assert all(s >= clock_ns for s in after_clock), (after_clock, clock_ns)
