@@ -28,7 +28,12 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from relformer_ros.data.image_io import read_rgb
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.seven_scenes import read_seven_scenes
+from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
+from relformer_ros.data.synthetic.scene import SceneConfig
+from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.executor import QueueAwareExecutor
 from relformer_ros.ros.localizer_process import ROS_GRAPH_KEYS, LocalizerProcess, private_ros_env
@@ -42,6 +47,29 @@ SERVICES = {
     "load_anchors": LoadAnchors,
     "localize": Localize,
 }
+
+
+def render_room(
+    out: pathlib.Path, frames: int
+) -> tuple[list[np.ndarray], list[np.ndarray], Intrinsics]:
+    """(images, map_from_cam poses, intrinsics) of one hand-held 160x120 sequence of ``frames``
+    at 10 Hz in the rendered room of seed 2101 (never seen in training)."""
+    cfg = RenderConfig(
+        width=160,
+        height=120,
+        num_sequences=1,
+        frames_per_sequence=frames,
+        test_sequences=0,
+        write_depth=False,
+        scene=SceneConfig(texture_size=128),
+        trajectory=TrajectoryConfig(fps=10.0),
+    )
+    read = read_seven_scenes(render_scene(cfg, out / "synth", seed=2101), "all")
+    return (
+        [read_rgb(f.image_path) for f in read],
+        [f.world_from_cam for f in read],
+        read[0].intrinsics,
+    )
 
 
 @contextlib.contextmanager

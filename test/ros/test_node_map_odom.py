@@ -13,16 +13,11 @@ import time
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from localizer_harness import Client, NodeProcess, module_ros_env
+from localizer_harness import Client, NodeProcess, module_ros_env, render_room
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from tf2_msgs.msg import TFMessage
 
-from relformer_ros.data.image_io import read_rgb
-from relformer_ros.data.seven_scenes import read_seven_scenes
-from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
-from relformer_ros.data.synthetic.scene import SceneConfig
-from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
 from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.map_odom import planar
@@ -60,23 +55,7 @@ def test_planar_keeps_x_y_and_the_yaw_of_the_x_axis():
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """(images, map_from_cam poses, intrinsics) of one 160x120 sequence at 10 Hz."""
-    cfg = RenderConfig(
-        width=160,
-        height=120,
-        num_sequences=1,
-        frames_per_sequence=FRAMES,
-        test_sequences=0,
-        write_depth=False,
-        scene=SceneConfig(texture_size=128),
-        trajectory=TrajectoryConfig(fps=10.0),
-    )
-    out = render_scene(cfg, tmp_path_factory.mktemp("scene") / "synth", seed=2101)
-    frames = read_seven_scenes(out, "all")
-    return (
-        [read_rgb(f.image_path) for f in frames],
-        [f.world_from_cam for f in frames],
-        (frames[0].intrinsics),
-    )
+    return render_room(tmp_path_factory.mktemp("scene"), FRAMES)
 
 
 class Robot:

@@ -12,20 +12,16 @@ interpolate between the two passes' samples.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
 import numpy as np
 import pytest
-from localizer_harness import Client, NodeProcess, module_ros_env
+from localizer_harness import Client, NodeProcess, module_ros_env, render_room
 from rosgraph_msgs.msg import Clock
 from tf2_msgs.msg import TFMessage
 
-from relformer_ros.data.image_io import read_rgb
-from relformer_ros.data.seven_scenes import read_seven_scenes
-from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
-from relformer_ros.data.synthetic.scene import SceneConfig
-from relformer_ros.data.synthetic.trajectory import TrajectoryConfig
 from relformer_ros.ros import conversions, qos
 
 CAMERA = "camera_optical_frame"
@@ -34,15 +30,7 @@ MS = 1_000_000
 
 @pytest.fixture(scope="module")
 def room(tmp_path_factory):
-    cfg = RenderConfig(
-        width=160, height=120, num_sequences=1, frames_per_sequence=24, test_sequences=0,
-        write_depth=False, scene=SceneConfig(texture_size=128),
-        trajectory=TrajectoryConfig(fps=10.0),
-    )  # fmt: skip
-    out = render_scene(cfg, tmp_path_factory.mktemp("sim_time") / "synth", seed=2101)
-    frames = read_seven_scenes(out, "all")
-    images = [read_rgb(f.image_path) for f in frames]
-    return images, [f.world_from_cam for f in frames], frames[0].intrinsics
+    return render_room(tmp_path_factory.mktemp("sim_time"), 24)
 
 
 class _SimTime:
@@ -66,6 +54,15 @@ class _SimTime:
                     self.map_from_odom.append((arrival, conversions.transform_to_matrix(t)))
                     self.stamps_ns.append(conversions.time_to_ns(t.header.stamp))
 
+    def publish_odometry(self, odom_from_cam: np.ndarray, stamp: int) -> None:
+        """odom -> the camera 50 ms before and after ``stamp`` (never at it: lookups
+        interpolate)."""
+        transforms = [
+            conversions.matrix_to_transform_stamped(odom_from_cam, "odom", CAMERA, s)
+            for s in (stamp - 50 * MS, stamp + 50 * MS)
+        ]
+        self.tf.publish(TFMessage(transforms=transforms))
+
     def run_pass(self, room, start_s: float, odom_shift_m: float, rounds: int) -> np.ndarray:
         """Play ``rounds`` rounds of the queries from ``start_s``; the x of the corrections the node
         broadcast from its second second on (the first fixes of a pass may be the last's)."""
@@ -76,17 +73,7 @@ class _SimTime:
             for k in range(1, len(images), 2):
                 stamp = round((start_s + 0.1 * (k + len(images) * rep)) * 1e9)
                 self.clock.publish(Clock(clock=conversions.ns_to_time(stamp)))
-                odom_from_cam = odom_from_map @ poses[k]
-                self.tf.publish(
-                    TFMessage(
-                        transforms=[
-                            conversions.matrix_to_transform_stamped(
-                                odom_from_cam, "odom", CAMERA, s
-                            )
-                            for s in (stamp - 50 * MS, stamp + 50 * MS)
-                        ]
-                    )
-                )
+                self.publish_odometry(odom_from_map @ poses[k], stamp)
                 self.client.publish_frame(images[k], stamp, intr)
                 time.sleep(0.1)
                 self.clock.publish(Clock(clock=conversions.ns_to_time(stamp + 60 * MS)))
@@ -97,23 +84,29 @@ class _SimTime:
             return np.array([m[0, 3] for at, m in self.map_from_odom if at > settled])
 
 
-def test_map_to_odom_follows_the_new_pass_after_the_clock_jumps_back(room, tmp_path):
+@contextlib.contextmanager
+def _mapped_node(room, tmp_path):
+    """(node, client, _SimTime) of a node on sim time whose anchors are the even frames."""
     images, poses, _ = room
-    params = {"threads": 1, "use_sim_time": True}
     with module_ros_env(tmp_path) as env:
-        node = NodeProcess(params, env, tmp_path / "node.log")
+        node = NodeProcess({"threads": 1, "use_sim_time": True}, env, tmp_path / "node.log")
         client = Client("sim_time_client")
         try:
             sim = _SimTime(client)
             client.wait_for_services(node)
             for k in range(0, len(images), 2):
                 assert client.add_anchor(images[k], poses[k], "map").success
-            first = sim.run_pass(room, 1000.0, odom_shift_m=0.0, rounds=3)
-            second = sim.run_pass(room, 1000.025, odom_shift_m=1.0, rounds=2)
-            tf_state = client.wait_for_diagnostics(lambda d: True)["tf"]
+            yield node, client, sim
         finally:
             client.close()
             node.stop()
+
+
+def test_map_to_odom_follows_the_new_pass_after_the_clock_jumps_back(room, tmp_path):
+    with _mapped_node(room, tmp_path) as (node, client, sim):
+        first = sim.run_pass(room, 1000.0, odom_shift_m=0.0, rounds=3)
+        second = sim.run_pass(room, 1000.025, odom_shift_m=1.0, rounds=2)
+        tf_state = client.wait_for_diagnostics(lambda d: True)["tf"]
     assert len(first) > 10 and len(second) > 10
     assert abs(np.median(first)) < 0.1, first
     # map_from_odom = map_from_cam @ inv(odom_from_cam) = inv(odom_from_map): x = -1 m
@@ -126,45 +119,25 @@ def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path
     map -> odom is not broadcast: it would be stamped 0 + transform_tolerance_s, which TF
     listeners take for no time at all. The first /clock starts it, stamped from that clock."""
     images, poses, intr = room
-    params = {"threads": 1, "use_sim_time": True}
-    with module_ros_env(tmp_path) as env:
-        node = NodeProcess(params, env, tmp_path / "node.log")
-        client = Client("no_clock_client")
-        try:
-            sim = _SimTime(client)
-            client.wait_for_services(node)
-            for k in range(0, len(images), 2):
-                assert client.add_anchor(images[k], poses[k], "map").success
-            stamps = []
-            for k in range(1, len(images), 2):
-                stamp = round((1000.0 + 0.1 * k) * 1e9)
-                sim.tf.publish(
-                    TFMessage(
-                        transforms=[
-                            conversions.matrix_to_transform_stamped(poses[k], "odom", CAMERA, s)
-                            for s in (stamp - 50 * MS, stamp + 50 * MS)
-                        ]
-                    )
-                )
-                client.publish_frame(images[k], stamp, intr)
-                stamps.append(stamp)
-                time.sleep(0.1)
-            client.wait_until(
-                lambda: len(set(client.pose_stamps()) & set(stamps)) >= 6, 5.0, "poses"
-            )
-            time.sleep(0.5)  # five broadcast periods
-            with sim._lock:
-                before_clock = list(sim.stamps_ns)
-            clock_ns = stamps[-1] + 100 * MS
-            deadline = time.monotonic() + 5.0
-            while not sim.stamps_ns and time.monotonic() < deadline:
-                sim.clock.publish(Clock(clock=conversions.ns_to_time(clock_ns)))
-                time.sleep(0.1)
-            with sim._lock:
-                after_clock = list(sim.stamps_ns)
-        finally:
-            client.close()
-            node.stop()
+    with _mapped_node(room, tmp_path) as (_, client, sim):
+        stamps = []
+        for k in range(1, len(images), 2):
+            stamp = round((1000.0 + 0.1 * k) * 1e9)
+            sim.publish_odometry(poses[k], stamp)
+            client.publish_frame(images[k], stamp, intr)
+            stamps.append(stamp)
+            time.sleep(0.1)
+        client.wait_until(lambda: len(set(client.pose_stamps()) & set(stamps)) >= 6, 5.0, "poses")
+        time.sleep(0.5)  # five broadcast periods
+        with sim._lock:
+            before_clock = list(sim.stamps_ns)
+        clock_ns = stamps[-1] + 100 * MS
+        deadline = time.monotonic() + 5.0
+        while not sim.stamps_ns and time.monotonic() < deadline:
+            sim.clock.publish(Clock(clock=conversions.ns_to_time(clock_ns)))
+            time.sleep(0.1)
+        with sim._lock:
+            after_clock = list(sim.stamps_ns)
     assert before_clock == []
     assert after_clock, "no map -> odom after the first /clock"
     assert all(s >= clock_ns for s in after_clock), (after_clock, clock_ns)
