@@ -3,33 +3,65 @@
 A camera driver publishes ``image_raw`` with the calibration of its lens in ``camera_info``:
 K and the distortion coefficients D of a ``distortion_model``. ``Undistortion`` remaps such an
 image, once per frame, onto a pinhole camera of the same size whose view is cropped to pixels
-the raw image sees (OpenCV's optimal new camera matrix at alpha 0): no black border, whose
-curved edge would give the local features keypoints that belong to no scene point. The maps
-are computed once per calibration.
+the raw image sees (OpenCV's optimal new camera matrix at alpha 0, the fisheye estimate at
+balance 0): no black border, whose curved edge would give the local features keypoints that
+belong to no scene point. A pinhole view wider than ``MAX_FOV_DEG`` (a wide fisheye) is
+narrowed to it, since a pinhole image stretches the edge of such a view without bound. A
+calibration whose undistorted view lies partly outside the raw image (nonsense coefficients,
+or another camera's) is refused. The maps are computed once per calibration.
 
-Supported models: ``plumb_bob`` and ``rational_polynomial`` (OpenCV's radial-tangential model,
-5 and 8 coefficients) and ``equidistant`` (fisheye, 4). Intrinsics here follow ``Intrinsics``
-(pixel centres at +0.5); OpenCV's matrices put them on integers.
+Supported models: ``plumb_bob`` (4 or 5 coefficients, or more when those after the fifth are
+zero) and ``rational_polynomial`` (8, 12 or 14: OpenCV's radial-tangential model with thin
+prism and tilt terms, as some drivers publish) and ``equidistant`` (fisheye, 4). A fisheye is
+never a pinhole, even with D = 0; the others are. Intrinsics here follow ``Intrinsics`` (pixel
+centres at +0.5); OpenCV's matrices put them on integers.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import cv2
 import numpy as np
 
 from relformer_ros.data.intrinsics import Intrinsics
 
-RADIAL_TANGENTIAL = {"plumb_bob": 5, "rational_polynomial": 8}
-"""Models OpenCV's ``initUndistortRectifyMap`` takes, with their coefficient counts."""
-FISHEYE = {"equidistant": 4}
+RADIAL_TANGENTIAL = {"plumb_bob": (4, 5), "rational_polynomial": (8, 12, 14)}
+"""Models OpenCV's ``initUndistortRectifyMap`` takes, with the coefficient counts it reads."""
+FISHEYE = {"equidistant": (4,)}
 SUPPORTED_MODELS = (*RADIAL_TANGENTIAL, *FISHEYE)
+MAX_FOV_DEG = 120.0
+"""Widest field of view (either axis) of the pinhole camera a lens is undistorted onto."""
+MIN_INSIDE = 0.98
+"""Least share of the undistorted view that must come from inside the raw image."""
 
 
 class DistortionError(ValueError):
     """A calibration that cannot be undistorted; the message says why."""
+
+
+def needs_undistortion(model: str, coefficients) -> bool:
+    """Whether images of this lens are not pinhole images already (a fisheye never is)."""
+    return model in FISHEYE or bool(np.any(np.asarray(coefficients, np.float64)))
+
+
+def _coefficients(model: str, coefficients) -> np.ndarray:
+    """D as OpenCV reads it for ``model`` (trailing zeros dropped or padded)."""
+    counts = {**RADIAL_TANGENTIAL, **FISHEYE}.get(model)
+    if counts is None:
+        raise DistortionError(
+            f"distortion model {model!r} is not supported ({', '.join(SUPPORTED_MODELS)})"
+        )
+    d = np.asarray(coefficients, np.float64).reshape(-1)
+    used = next((n for n in counts if n >= d.size), counts[-1])
+    if not np.all(np.isfinite(d)) or d.size < counts[0] or np.any(d[used:]):
+        takes = " or ".join(map(str, counts))
+        raise DistortionError(
+            f"{model} takes {takes} finite coefficients (zeros after them), got {d.tolist()}"
+        )
+    return np.concatenate([d[:used], np.zeros(used - min(used, d.size))])
 
 
 def _opencv_k(i: Intrinsics) -> np.ndarray:
@@ -40,6 +72,41 @@ def _opencv_k(i: Intrinsics) -> np.ndarray:
 
 def _intrinsics(width: int, height: int, k: np.ndarray) -> Intrinsics:
     return Intrinsics(width, height, float(k[0, 0]), float(k[1, 1]), k[0, 2] + 0.5, k[1, 2] + 0.5)
+
+
+def _narrowed(k: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``k`` with its focal lengths raised until neither field of view exceeds MAX_FOV_DEG."""
+    limit = math.tan(math.radians(MAX_FOV_DEG) / 2.0)
+    scale = max(1.0, size[0] / (2.0 * limit * k[0, 0]), size[1] / (2.0 * limit * k[1, 1]))
+    out = k.copy()
+    out[0, 0] *= scale
+    out[1, 1] *= scale
+    return out
+
+
+def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
+    size, k = (raw.width, raw.height), _opencv_k(raw)
+    if model in FISHEYE:
+        new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
+            k, d, size, np.eye(3), balance=0.0
+        )
+    else:
+        new_k, _ = cv2.getOptimalNewCameraMatrix(k, d, size, 0.0, size)
+    if not (np.all(np.isfinite(new_k)) and new_k[0, 0] > 0 and new_k[1, 1] > 0):
+        raise DistortionError(f"{model} {d.tolist()}: no undistorted view of this lens")
+    return _narrowed(new_k, size)
+
+
+def _maps(raw: Intrinsics, model: str, d: np.ndarray, target: Intrinsics) -> tuple:
+    """Fixed-point remap tables, and the share of the target's pixels inside the raw image."""
+    size, k, new_k = (target.width, target.height), _opencv_k(raw), _opencv_k(target)
+    if model in FISHEYE:
+        mx, my = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_32FC1)
+    else:
+        mx, my = cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_32FC1)
+    w, h = raw.width, raw.height
+    inside = (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
+    return cv2.convertMaps(mx, my, cv2.CV_16SC2), float(np.mean(inside))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -55,28 +122,25 @@ class Undistortion:
     @classmethod
     def of(cls, raw: Intrinsics, model: str, coefficients) -> Undistortion:
         """The undistortion of a calibrated camera (DistortionError for an unsupported model,
-        a wrong number of coefficients or a lens whose undistorted view is degenerate)."""
-        d = np.asarray(coefficients, np.float64).reshape(-1)
-        n = {**RADIAL_TANGENTIAL, **FISHEYE}.get(model)
-        if n is None:
+        a wrong number of coefficients, or a lens whose undistorted view is degenerate or
+        lies partly outside the raw image)."""
+        d = _coefficients(model, coefficients)
+        target = _intrinsics(raw.width, raw.height, _target_k(raw, model, d))
+        maps, inside = _maps(raw, model, d, target)
+        if inside < MIN_INSIDE:
             raise DistortionError(
-                f"distortion model {model!r} is not supported ({', '.join(SUPPORTED_MODELS)})"
+                f"{model} {d.tolist()}: {100 * (1 - inside):.0f} % of the undistorted view lies "
+                "outside the raw image (the calibration of another camera, or wrong "
+                "coefficients)"
             )
-        if d.size != n or not np.all(np.isfinite(d)):
-            raise DistortionError(f"{model} needs {n} finite coefficients, got {d.tolist()}")
-        size, k = (raw.width, raw.height), _opencv_k(raw)
-        if model in FISHEYE:
-            new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
-                k, d, size, np.eye(3), balance=0.0
-            )
-            maps = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_16SC2)
-        else:
-            new_k, _ = cv2.getOptimalNewCameraMatrix(k, d, size, 0.0, size)
-            maps = cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_16SC2)
-        if not (np.all(np.isfinite(new_k)) and new_k[0, 0] > 0 and new_k[1, 1] > 0):
-            raise DistortionError(f"{model} {d.tolist()}: no undistorted view of this lens")
-        target = _intrinsics(raw.width, raw.height, new_k)
         return cls(raw, model, tuple(d.tolist()), target, maps)
+
+    def resized(self, width: int, height: int) -> Undistortion:
+        """The same lens seen at ``width`` x ``height`` (a depth image of another size aligned
+        with the raw one): raw and target cameras scaled."""
+        if (width, height) == (self.raw.width, self.raw.height):
+            return self
+        return _resized(self, width, height)
 
     def apply(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
         """``image`` (H, W[, C]) of the raw camera seen by the target camera; ``nearest`` for
@@ -90,8 +154,27 @@ class Undistortion:
         return cv2.remap(image, *self._maps, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
 
+@functools.lru_cache(maxsize=4)
+def _resized(u: Undistortion, width: int, height: int) -> Undistortion:
+    raw, target = u.raw.scaled(width, height), u.target.scaled(width, height)
+    maps, _ = _maps(raw, u.model, np.asarray(u.coefficients), target)
+    return Undistortion(raw, u.model, u.coefficients, target, maps)
+
+
 @functools.lru_cache(maxsize=8)
+def _undistortion_or_error(
+    raw: Intrinsics, model: str, coefficients: tuple[float, ...]
+) -> Undistortion | str:
+    try:
+        return Undistortion.of(raw, model, coefficients)
+    except DistortionError as e:
+        return str(e)
+
+
 def undistortion_of(raw: Intrinsics, model: str, coefficients: tuple[float, ...]) -> Undistortion:
-    """``Undistortion.of``, computed once per calibration (a camera_info comes with every
-    frame)."""
-    return Undistortion.of(raw, model, coefficients)
+    """``Undistortion.of``, computed once per calibration, refusals too (a camera_info comes
+    with every frame)."""
+    result = _undistortion_or_error(raw, model, tuple(coefficients))
+    if isinstance(result, str):
+        raise DistortionError(result)
+    return result

@@ -65,7 +65,12 @@ from relformer_ros.data.message_edge import (
     pose_to_xyzw,
     split_ns,
 )
-from relformer_ros.data.undistortion import DistortionError, Undistortion, undistortion_of
+from relformer_ros.data.undistortion import (
+    DistortionError,
+    Undistortion,
+    needs_undistortion,
+    undistortion_of,
+)
 
 ENCODINGS = tuple(FORMATS) + tuple(ALIASES)
 """Every encoding ``image_to_rgb`` reads (``relformer_ros.data.image_encodings``)."""
@@ -421,28 +426,28 @@ def camera_info_to_camera(
             rectified = intrinsics_from_k(int(msg.width), int(msg.height), p[:, :3])
         except ValueError as exc:
             raise ConversionError(f"camera_info P: {exc}") from exc
-        check_plausible(rectified)
+        check_plausible(rectified, "P")
         return rectified, None
     d = np.asarray(msg.d, dtype=np.float64)
-    if not np.any(d):
+    if not needs_undistortion(msg.distortion_model, d):
         return intrinsics, None
     check_pixels(intrinsics.width, intrinsics.height, max_pixels, "distorted camera_info")
     try:
         undistortion = undistortion_of(intrinsics, msg.distortion_model, tuple(d.tolist()))
     except DistortionError as exc:
         raise ConversionError(f"camera_info: {exc}") from exc
-    check_plausible(undistortion.target)
+    check_plausible(undistortion.target, f"the {msg.distortion_model} lens undistorted")
     return undistortion.target, undistortion
 
 
-def check_plausible(intrinsics: Intrinsics) -> None:
+def check_plausible(intrinsics: Intrinsics, source: str = "K") -> None:
     """ConversionError unless the principal point lies in the image and both fields of view are
-    within ``FOV_RANGE_DEG``."""
+    within ``FOV_RANGE_DEG``; ``source`` names the camera in the message."""
     i = intrinsics
     for name, c, size in (("cx", i.cx, i.width), ("cy", i.cy, i.height)):
         if not 0.0 <= c <= size:  # Intrinsics measure from the pixel corner
             raise ConversionError(
-                f"camera_info principal point {name} = {c - 0.5:g} (K) lies outside the "
+                f"camera_info principal point {name} = {c - 0.5:g} ({source}) lies outside the "
                 f"{i.width}x{i.height} image"
             )
     lo, hi = FOV_RANGE_DEG
@@ -453,8 +458,8 @@ def check_plausible(intrinsics: Intrinsics) -> None:
         fov = math.degrees(2.0 * math.atan(size / (2.0 * f)))
         if not lo <= fov <= hi:
             raise ConversionError(
-                f"camera_info {axis} field of view {fov:.4g} deg ({name} = {f:g} px over "
-                f"{size} px) is outside [{lo:g}, {hi:g}] deg"
+                f"camera_info {axis} field of view {fov:.4g} deg ({source}: {name} = {f:g} px "
+                f"over {size} px) is outside [{lo:g}, {hi:g}] deg"
             )
 
 

@@ -149,19 +149,25 @@ class Frame:
         return self.rgb if self.undistortion is None else self.undistortion.apply(self.rgb)
 
     def pinhole_depth(self, depth: np.ndarray | None) -> np.ndarray | None:
-        """A depth image aligned with ``rgb``, as ``intrinsics`` sees it (never blended)."""
+        """A depth image aligned with ``rgb`` (of its size or another of the same aspect), as
+        ``intrinsics`` sees it at the depth's size (never blended)."""
         if depth is None or self.undistortion is None:
             return depth
-        return self.undistortion.apply(depth, nearest=True)
+        lens = self.undistortion.resized(depth.shape[1], depth.shape[0])
+        return lens.apply(depth, nearest=True)
 
 
-def _describe(intr: Intrinsics | None, undistortion: Undistortion | None = None) -> str:
+def _describe(
+    intr: Intrinsics | None, undistortion: Undistortion | None = None, images: str = ""
+) -> str:
     if intr is None:
         return "none (resize + centre crop)"
     text = f"{intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f}"
     if undistortion is not None:
         raw = undistortion.raw
         text += f" (undistorted from {undistortion.model}, fx={raw.fx:.1f} fy={raw.fy:.1f})"
+    elif images == "rectified":
+        text += " (rectified images: camera_info's P)"
     return text
 
 
@@ -366,6 +372,10 @@ class LocalizerNode(LifecycleNode):
         auto = "rectified" if rectified else "undistort"
         # before any subscription: camera_info and the services read it
         self._images = auto if s.image_distortion == "auto" else s.image_distortion
+        how = (
+            f"auto, from the topic name {self._image_topic}" if s.image_distortion == "auto" else ""
+        )
+        self._log.info(f"images: {self._images}" + (f" ({how})" if how else ""))
         self._subscribe_sensor(Image, "image", self._on_image)
         if s.use_compressed:
             self._subscribe_sensor(CompressedImage, self._compressed_topic(), self._on_compressed)
@@ -716,7 +726,7 @@ class LocalizerNode(LifecycleNode):
             return
         with self._frame_lock:
             if intr != self._intrinsics or undistortion is not self._undistortion:
-                self._log.info(f"camera intrinsics: {_describe(intr, undistortion)}")
+                self._log.info(f"camera intrinsics: {_describe(intr, undistortion, self._images)}")
             self._intrinsics, self._undistortion = intr, undistortion
 
     def _on_anchor_pose(self, msg: PoseStamped) -> None:
@@ -931,7 +941,7 @@ class LocalizerNode(LifecycleNode):
 
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
-            intrinsics = _describe(self._intrinsics, self._undistortion)
+            intrinsics = _describe(self._intrinsics, self._undistortion, self._images)
             counts = dict(self._depth_counts)
             qos_problem = "; ".join(self._qos_problems.values())
         depth = "off"
@@ -1087,7 +1097,8 @@ class LocalizerNode(LifecycleNode):
         res.success, res.anchor_id = True, anchor.id
         res.message = (
             f"anchor {anchor.id} added: {source} image {rgb.shape[1]}x{rgb.shape[0]}, "
-            f"intrinsics {_describe(intr)}, pose from {pose_from}, depth "
+            f"intrinsics {_describe(intr, frame.undistortion, self._images)}, pose from "
+            f"{pose_from}, depth "
             + (f"{depth_from}: {_depth_points(anchor)}" if depth is not None else depth_from)
             + (f"; removed {evicted}" if evicted else "")
         )
@@ -1212,7 +1223,7 @@ class LocalizerNode(LifecycleNode):
         res.geometric_reason = result.geometric_reason
         res.message = (
             f"localized ({result.method}) the {source} image {frame.rgb.shape[1]}x"
-            f"{frame.rgb.shape[0]}, intrinsics {_describe(intr)}"
+            f"{frame.rgb.shape[0]}, intrinsics {_describe(intr, frame.undistortion, self._images)}"
         )
 
 

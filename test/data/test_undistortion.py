@@ -4,12 +4,21 @@ calibrations are refused by name."""
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
 
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.data.undistortion import DistortionError, Undistortion, undistortion_of
+from relformer_ros.data.undistortion import (
+    MAX_FOV_DEG,
+    DistortionError,
+    Undistortion,
+    _undistortion_or_error,
+    needs_undistortion,
+    undistortion_of,
+)
 
 RAW = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
 CASES = [
@@ -26,8 +35,8 @@ def _points(rng: np.random.Generator, n: int = 60) -> np.ndarray:
     return np.column_stack([xy * z[:, None], z])
 
 
-def _raw_pixels(model: str, d: np.ndarray, points: np.ndarray) -> np.ndarray:
-    k = RAW.K.copy()
+def _raw_pixels(model: str, d: np.ndarray, points: np.ndarray, raw: Intrinsics = RAW) -> np.ndarray:
+    k = raw.K.copy()
     k[:2, 2] -= 0.5  # OpenCV's pixel centres
     zero = np.zeros(3)
     if model == "equidistant":
@@ -37,30 +46,91 @@ def _raw_pixels(model: str, d: np.ndarray, points: np.ndarray) -> np.ndarray:
     return uv.reshape(-1, 2) + 0.5  # back to Intrinsics' convention
 
 
-@pytest.mark.parametrize(("model", "d"), CASES, ids=[c[0] for c in CASES])
-def test_dots_land_where_the_target_camera_projects_their_points(model, d):
-    d = np.array(d)
-    und = Undistortion.of(RAW, model, d)
-    t = und.target
-    points = _points(np.random.default_rng(0))
-    raw_uv = _raw_pixels(model, d, points)
+def _dot_errors(und: Undistortion, points: np.ndarray) -> np.ndarray:
+    """Pixel distances between each point's dot, drawn where the raw lens sees it and
+    undistorted, and the point's projection by the target camera."""
+    raw, t = und.raw, und.target
+    raw_uv = _raw_pixels(und.model, np.array(und.coefficients), points, raw)
     want = np.column_stack(
         [t.fx * points[:, 0] / points[:, 2] + t.cx, t.fy * points[:, 1] / points[:, 2] + t.cy]
     )
     inside = np.all((want > 8) & (want < [t.width - 8, t.height - 8]), axis=1)
-    inside &= np.all((raw_uv > 2) & (raw_uv < [RAW.width - 2, RAW.height - 2]), axis=1)
+    inside &= np.all((raw_uv > 2) & (raw_uv < [raw.width - 2, raw.height - 2]), axis=1)
     assert inside.sum() > 20
     errors = []
     for uv, target_uv in zip(raw_uv[inside], want[inside], strict=True):
-        raw = np.zeros((RAW.height, RAW.width), np.float32)
-        cv2.circle(raw, (round(uv[0] - 0.5), round(uv[1] - 0.5)), 2, 1.0, -1)
-        out = und.apply(raw)
+        image = np.zeros((raw.height, raw.width), np.float32)
+        cv2.circle(image, (round(uv[0] - 0.5), round(uv[1] - 0.5)), 2, 1.0, -1)
+        out = und.apply(image)
         ys, xs = np.nonzero(out > 0.2)
         w = out[ys, xs]
         centre = np.array([np.sum(xs * w), np.sum(ys * w)]) / np.sum(w) + 0.5
         errors.append(np.linalg.norm(centre - target_uv))
+    return np.array(errors)
+
+
+@pytest.mark.parametrize(("model", "d"), CASES, ids=[c[0] for c in CASES])
+def test_dots_land_where_the_target_camera_projects_their_points(model, d):
+    errors = _dot_errors(Undistortion.of(RAW, model, d), _points(np.random.default_rng(0)))
     # the dot is drawn at the rounded pixel: up to 0.7 px off before the remap
     assert np.max(errors) < 1.5, np.max(errors)
+
+
+@pytest.mark.parametrize(("model", "d"), CASES, ids=[c[0] for c in CASES])
+def test_a_depth_image_of_another_size_is_undistorted_at_its_size(model, d):
+    """A 320x240 depth image aligned with the 640x480 raw frames: the lens at half size."""
+    half = Undistortion.of(RAW, model, d).resized(320, 240)
+    assert half.raw == RAW.scaled(320, 240)
+    assert half.target == Undistortion.of(RAW, model, d).target.scaled(320, 240)
+    errors = _dot_errors(half, _points(np.random.default_rng(1)))
+    assert np.max(errors) < 1.5, np.max(errors)
+
+
+def test_a_fisheye_is_never_a_pinhole():
+    assert needs_undistortion("equidistant", (0.0,) * 4)
+    assert not needs_undistortion("plumb_bob", (0.0,) * 5)
+    assert not needs_undistortion("", ())
+    # r = f * theta even with D = 0: dots off the axis move inwards, and are put back
+    errors = _dot_errors(
+        Undistortion.of(RAW, "equidistant", (0.0,) * 4), _points(np.random.default_rng(2))
+    )
+    assert np.max(errors) < 1.5, np.max(errors)
+
+
+def test_a_wide_fisheye_is_narrowed_to_a_usable_pinhole_view():
+    """A tracking camera's lens (848x800, fx 286, about 160 degrees): balance 0 alone gives a
+    pinhole of fx ~32 px; the view is narrowed to MAX_FOV_DEG."""
+    raw = Intrinsics(848, 800, 286.0, 286.0, 424.0, 400.0)
+    und = Undistortion.of(raw, "equidistant", (-0.0078, 0.044, -0.041, 0.0077))
+    t = und.target
+    fov = [math.degrees(2 * math.atan(size / (2 * f))) for size, f in ((848, t.fx), (800, t.fy))]
+    assert max(fov) == pytest.approx(MAX_FOV_DEG, abs=0.01)
+    white = und.apply(np.full((800, 848), 255, np.uint8))
+    assert np.mean(white[2:-2, 2:-2] == 255) > 0.999  # still no black border
+    errors = _dot_errors(und, _points(np.random.default_rng(3)))
+    assert np.max(errors) < 1.5, np.max(errors)
+
+
+@pytest.mark.parametrize("k1", [-5.0, -1e6])
+def test_a_calibration_whose_view_lies_outside_the_raw_image_is_refused(k1):
+    with pytest.raises(DistortionError, match=r"% of the undistorted view lies outside the raw"):
+        Undistortion.of(RAW, "plumb_bob", (k1, 0.0, 0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    ("model", "d", "used"),
+    [
+        ("plumb_bob", (-0.28, 0.08, 0.0, 0.0), 4),
+        ("plumb_bob", (-0.28, 0.08, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 5),  # 8 with zeros after 5
+        ("rational_polynomial", (-0.2, 0.05, 0.0, 0.0, 0.0, 0.01) + (0.0,) * 8, 14),
+        ("rational_polynomial", (-0.2, 0.05, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0), 12),
+        ("equidistant", (-0.02, 0.003, 0.0, 0.0, 0.0), 4),
+    ],
+)
+def test_coefficient_counts_drivers_publish_are_taken(model, d, used):
+    und = Undistortion.of(RAW, model, d)
+    assert len(und.coefficients) == used
+    assert und.coefficients[: min(used, len(d))] == tuple(d[: min(used, len(d))])
 
 
 @pytest.mark.parametrize(("model", "d"), CASES, ids=[c[0] for c in CASES])
@@ -81,18 +151,31 @@ def test_depth_is_remapped_without_blending():
     assert set(np.unique(out).tolist()) <= {0.0, 4.0}
 
 
-def test_the_maps_are_made_once_per_calibration():
+def test_the_maps_are_made_once_per_calibration_and_refusals_too():
     a = undistortion_of(RAW, "plumb_bob", CASES[0][1])
     assert undistortion_of(RAW, "plumb_bob", CASES[0][1]) is a
     assert undistortion_of(RAW, "plumb_bob", (0.0,) * 5) is not a
+    nonsense = (-1e6, 0.0, 0.0, 0.0, 0.0)
+    messages = []
+    for _ in range(2):
+        with pytest.raises(DistortionError) as refused:
+            undistortion_of(RAW, "plumb_bob", nonsense)
+        messages.append(str(refused.value))
+    before = _undistortion_or_error.cache_info()
+    with pytest.raises(DistortionError):
+        undistortion_of(RAW, "plumb_bob", nonsense)
+    assert _undistortion_or_error.cache_info().hits == before.hits + 1  # not computed again
+    assert messages[0] == messages[1]
 
 
 @pytest.mark.parametrize(
     ("model", "d", "expected"),
     [
         ("kannala_brandt", (0.0,) * 4, "'kannala_brandt' is not supported"),
-        ("plumb_bob", (0.1, 0.0, 0.0), "plumb_bob needs 5 finite coefficients"),
-        ("equidistant", (np.nan, 0.0, 0.0, 0.0), "equidistant needs 4 finite coefficients"),
+        ("plumb_bob", (0.1, 0.0, 0.0), r"plumb_bob takes 4 or 5 finite coefficients"),
+        ("plumb_bob", (-0.2, 0.0, 0.0, 0.0, 0.0, 0.1), r"\(zeros after them\), got \[-0.2, "),
+        ("rational_polynomial", (0.1,) * 5, "rational_polynomial takes 8 or 12 or 14"),
+        ("equidistant", (np.nan, 0.0, 0.0, 0.0), "equidistant takes 4 finite coefficients"),
     ],
 )
 def test_a_calibration_it_cannot_use_is_refused_by_name(model, d, expected):

@@ -237,6 +237,21 @@ def test_camera_of_raw_images_is_the_undistorted_one():
     assert same is undistortion  # computed once per calibration (camera_info comes each frame)
 
 
+def test_a_fisheye_with_zero_coefficients_is_undistorted():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.distortion_model, msg.d = "equidistant", [0.0] * 4  # r = f * theta: no pinhole
+    camera, undistortion = cv.camera_info_to_camera(msg, "undistort")
+    assert undistortion is not None and camera == undistortion.target != INTR
+
+
+def test_a_lens_whose_view_leaves_the_raw_image_is_refused_by_its_share():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.distortion_model, msg.d = "equidistant", [-0.5, 0.0, 0.0, 0.0]
+    match = r"equidistant \[-0.5, 0.0, 0.0, 0.0\]: 13 % of the undistorted view lies outside"
+    with pytest.raises(cv.ConversionError, match=match):
+        cv.camera_info_to_camera(msg, "undistort")
+
+
 def test_camera_of_rectified_images_is_p():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
     msg.d = [-0.3, 0.1, 0.0, 0.0, 0.0]  # the raw lens, which rectified images no longer have
@@ -257,8 +272,9 @@ def test_camera_of_rectified_images_is_p():
     ("model", "d", "match"),
     [
         ("fov", [0.1], "distortion model 'fov' is not supported"),
-        ("plumb_bob", [0.1, 0.0], r"plumb_bob needs 5 finite coefficients, got \[0.1, 0.0\]"),
-        ("equidistant", [0.1, 0.0, 0.0, 0.0, 0.0], "equidistant needs 4"),
+        ("plumb_bob", [0.1, 0.0], r"plumb_bob takes 4 or 5 finite coefficients .*got \[0.1, 0.0\]"),
+        ("equidistant", [0.1, 0.0, 0.0, 0.0, 0.1], "equidistant takes 4"),
+        ("plumb_bob", [-1e6, 0, 0, 0, 0], "% of the undistorted view lies outside the raw image"),
     ],
 )
 def test_raw_images_of_a_lens_that_cannot_be_undistorted_are_refused(model, d, match):
@@ -559,8 +575,14 @@ def _info(fx=585.0, fy=586.0, cx=319.5, cy=239.5, width=640, height=480):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"fx": 1e9}, r"horizontal field of view 3.667e-05 deg \(fx = 1e\+09 px over 640 px\) is "),
-        ({"fy": 1e-6}, r"vertical field of view 180 deg \(fy = 1e-06 px over 480 px\) is outside"),
+        (
+            {"fx": 1e9},
+            r"horizontal field of view 3.667e-05 deg \(K: fx = 1e\+09 px over 640 px\) is ",
+        ),
+        (
+            {"fy": 1e-6},
+            r"vertical field of view 180 deg \(K: fy = 1e-06 px over 480 px\) is outside",
+        ),
         ({"fx": 1.0}, r"horizontal field of view 179.6 deg .* is outside \[1, 179\] deg"),
         ({"cx": -5000.0}, r"principal point cx = -5000 \(K\) lies outside the 640x480 image"),
         ({"cy": 480.0}, r"principal point cy = 480 \(K\) lies outside"),

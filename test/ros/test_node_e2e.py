@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from localizer_harness import Client, NodeProcess, module_ros_env, render_room
-from relformer_interfaces.srv import Localize, RemoveAnchor, SaveAnchors
+from relformer_interfaces.srv import AddAnchor, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import Image
 from tf2_msgs.msg import TFMessage
 
@@ -323,6 +323,18 @@ def test_raw_images_of_a_distorted_lens_are_undistorted_with_camera_info(running
     stream = [_error(got[s].pose, poses[i]) for s, i in sent.items() if s in got]
     assert len(stream) >= len(errors["pinhole"]) - 1, diag
     assert np.median(np.array(stream)[:, 0]) < 2 * pinhole[0] + 0.01
+
+    # an anchor of a raw frame with a depth image at half its size (same aspect, as RGB-D
+    # cameras give): the depth is undistorted at its own size
+    req = AddAnchor.Request(image=conversions.rgb_to_image(_raw_image(images[3], intr), 7, "cam"))
+    req.pose = conversions.matrix_to_pose_stamped(poses[3], MAP, 7)
+    half = np.full((intr.height // 2, intr.width // 2), 2.5, np.float32)
+    req.depth = conversions.metres_to_depth(half, 7, "cam")
+    added, _ = client.call("add_anchor", req)
+    assert added.success and "undistorted from plumb_bob" in added.message, added.message
+    assert "depth request (80x60 16UC1)" in added.message, added.message
+    removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=added.anchor_id))
+    assert removed.success, removed.message
     client.info_pub.publish(conversions.intrinsics_to_camera_info(intr, 1, "cam"))
     client.wait_for_diagnostics(
         lambda d: d["intrinsics"] == f"160x120 fx={intr.fx:.1f} fy={intr.fy:.1f}"

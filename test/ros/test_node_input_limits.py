@@ -260,10 +260,10 @@ GOOD_INTRINSICS = "80x60 fx=70.0 fy=70.0"
     [
         (
             lambda: _info(fx=1e9),
-            "camera_info horizontal field of view 4.584e-06 deg (fx = 1e+09 px over 80 px) is "
+            "camera_info horizontal field of view 4.584e-06 deg (K: fx = 1e+09 px over 80 px) is "
             "outside [1, 179] deg",
         ),
-        (lambda: _info(fy=1e-6), "camera_info vertical field of view 180 deg (fy = 1e-06 px"),
+        (lambda: _info(fy=1e-6), "camera_info vertical field of view 180 deg (K: fy = 1e-06 px"),
         (
             lambda: _info(cx=-5000.0),
             "camera_info principal point cx = -5000 (K) lies outside the 80x60 image",
