@@ -36,6 +36,11 @@ MAX_FOV_DEG = 120.0
 """Widest field of view (either axis) of the pinhole camera a lens is undistorted onto."""
 MIN_INSIDE = 0.98
 """Least share of the undistorted view that must come from inside the raw image."""
+MIN_EXTENT = 0.25
+"""Least share of the raw image's width and height the undistorted view must span (a lens
+whose rays all meet near one pixel makes a view of one colour)."""
+MAX_COEFFICIENTS = 14
+"""The most coefficients any model takes (OpenCV's rational model with prism and tilt)."""
 
 
 class DistortionError(ValueError):
@@ -71,7 +76,8 @@ def _opencv_k(i: Intrinsics) -> np.ndarray:
 
 
 def _intrinsics(width: int, height: int, k: np.ndarray) -> Intrinsics:
-    return Intrinsics(width, height, float(k[0, 0]), float(k[1, 1]), k[0, 2] + 0.5, k[1, 2] + 0.5)
+    fx, fy, cx, cy = (float(v) for v in (k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5))
+    return Intrinsics(width, height, fx, fy, cx, cy)
 
 
 def _narrowed(k: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -106,7 +112,11 @@ def _maps(raw: Intrinsics, model: str, d: np.ndarray, target: Intrinsics) -> tup
         mx, my = cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_32FC1)
     w, h = raw.width, raw.height
     inside = (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
-    return cv2.convertMaps(mx, my, cv2.CV_16SC2), float(np.mean(inside))
+    extent = 0.0
+    if np.any(inside):
+        spans = (np.ptp(mx[inside]) + 1) / w, (np.ptp(my[inside]) + 1) / h
+        extent = float(min(spans))
+    return cv2.convertMaps(mx, my, cv2.CV_16SC2), float(np.mean(inside)), extent
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -126,12 +136,17 @@ class Undistortion:
         lies partly outside the raw image)."""
         d = _coefficients(model, coefficients)
         target = _intrinsics(raw.width, raw.height, _target_k(raw, model, d))
-        maps, inside = _maps(raw, model, d, target)
+        maps, inside, extent = _maps(raw, model, d, target)
         if inside < MIN_INSIDE:
             raise DistortionError(
                 f"{model} {d.tolist()}: {100 * (1 - inside):.0f} % of the undistorted view lies "
                 "outside the raw image (the calibration of another camera, or wrong "
                 "coefficients)"
+            )
+        if extent < MIN_EXTENT:
+            raise DistortionError(
+                f"{model} {d.tolist()}: the undistorted view spans {100 * extent:.0f} % of the "
+                "raw image (wrong coefficients)"
             )
         return cls(raw, model, tuple(d.tolist()), target, maps)
 
@@ -154,14 +169,14 @@ class Undistortion:
         return cv2.remap(image, *self._maps, interpolation, borderMode=cv2.BORDER_CONSTANT)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=2)
 def _resized(u: Undistortion, width: int, height: int) -> Undistortion:
     raw, target = u.raw.scaled(width, height), u.target.scaled(width, height)
-    maps, _ = _maps(raw, u.model, np.asarray(u.coefficients), target)
+    maps, _, _ = _maps(raw, u.model, np.asarray(u.coefficients), target)
     return Undistortion(raw, u.model, u.coefficients, target, maps)
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=4)
 def _undistortion_or_error(
     raw: Intrinsics, model: str, coefficients: tuple[float, ...]
 ) -> Undistortion | str:

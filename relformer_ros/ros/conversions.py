@@ -66,11 +66,13 @@ from relformer_ros.data.message_edge import (
     split_ns,
 )
 from relformer_ros.data.undistortion import (
+    MAX_COEFFICIENTS,
     DistortionError,
     Undistortion,
     needs_undistortion,
     undistortion_of,
 )
+from relformer_ros.localizer.preprocess import MAX_SIDE
 
 ENCODINGS = tuple(FORMATS) + tuple(ALIASES)
 """Every encoding ``image_to_rgb`` reads (``relformer_ros.data.image_encodings``)."""
@@ -369,8 +371,12 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
     Raises:
         ConversionError: zero size, invalid K (non-finite, non-positive focal lengths, skew),
             a principal point outside the image, a field of view outside ``FOV_RANGE_DEG``,
-            non-zero D (unless allowed), binning or ROI.
+            non-zero D (unless allowed), more than ``MAX_COEFFICIENTS`` in D, binning or ROI.
     """
+    if len(msg.d) > MAX_COEFFICIENTS:  # before any copy of a hostile list
+        raise ConversionError(
+            f"camera_info distortion D has {len(msg.d)} coefficients (at most {MAX_COEFFICIENTS})"
+        )
     d = np.asarray(msg.d, dtype=np.float64)
     if d.size and not np.all(np.isfinite(d)):
         raise ConversionError(f"camera_info distortion D has non-finite values: {d.tolist()}")
@@ -397,6 +403,15 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
         raise ConversionError(f"camera_info: {exc}") from exc
     check_plausible(intrinsics)
     return intrinsics
+
+
+def distortion_mode(setting: str, image_topic: str) -> str:
+    """``undistort`` or ``rectified``: the ``image_distortion`` setting, with ``auto`` read
+    from the image topic's name (rectified for image_proc's ``image_rect``, ``image_rect_color``
+    and the like, else raw)."""
+    if setting != "auto":
+        return setting
+    return "rectified" if image_topic.rsplit("/", 1)[-1].startswith("image_rect") else "undistort"
 
 
 def camera_info_to_camera(
@@ -432,6 +447,11 @@ def camera_info_to_camera(
     if not needs_undistortion(msg.distortion_model, d):
         return intrinsics, None
     check_pixels(intrinsics.width, intrinsics.height, max_pixels, "distorted camera_info")
+    if max(intrinsics.width, intrinsics.height) > MAX_SIDE:  # OpenCV's remap takes < 32767
+        raise ConversionError(
+            f"distorted camera_info {intrinsics.width}x{intrinsics.height}: sides must be <= "
+            f"{MAX_SIDE} px"
+        )
     try:
         undistortion = undistortion_of(intrinsics, msg.distortion_model, tuple(d.tolist()))
     except DistortionError as exc:

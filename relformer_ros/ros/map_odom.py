@@ -85,7 +85,7 @@ class MapOdomBroadcaster:
         its (6, 6) covariance (position first)."""
         sigma_m = float(np.sqrt(max(np.trace(np.asarray(covariance)[:3, :3]), 0.0) / 3.0))
         limit = self._max_sigma_m()
-        if limit > 0 and sigma_m > limit:
+        if limit > 0 and not sigma_m <= limit:  # a NaN σ is above any limit
             self._set_problem(
                 "the fix's position σ is above tf_max_sigma_m", f"{sigma_m:.3f} m > {limit:g} m"
             )

@@ -132,7 +132,7 @@ class Frame:
     """A converted camera frame waiting to be localized.
 
     rgb: (H, W, 3) uint8 as received; stamp_ns: the image header stamp; intrinsics: the
-    pinhole camera of ``pinhole()`` (from the latest camera_info; None before any); received:
+    pinhole camera of ``pinhole_rgb`` (from the latest camera_info; None before any); received:
     monotonic arrival time, seconds; frame_id: the image header's (the camera's optical
     frame); undistortion: what makes ``rgb`` a pinhole image (None: it is one).
     """
@@ -144,8 +144,10 @@ class Frame:
     frame_id: str = ""
     undistortion: Undistortion | None = None
 
-    def pinhole(self) -> np.ndarray:
-        """The image as ``intrinsics`` sees it (undistorted here, on the thread that uses it)."""
+    @functools.cached_property
+    def pinhole_rgb(self) -> np.ndarray:
+        """The image as ``intrinsics`` sees it: undistorted once, on the first thread that asks
+        (outside the localize lock)."""
         return self.rgb if self.undistortion is None else self.undistortion.apply(self.rgb)
 
     def pinhole_depth(self, depth: np.ndarray | None) -> np.ndarray | None:
@@ -167,7 +169,7 @@ def _describe(
         raw = undistortion.raw
         text += f" (undistorted from {undistortion.model}, fx={raw.fx:.1f} fy={raw.fy:.1f})"
     elif images == "rectified":
-        text += " (rectified images: camera_info's P)"
+        text += " (rectified images: D ignored)"
     return text
 
 
@@ -368,10 +370,8 @@ class LocalizerNode(LifecycleNode):
         self._sensor_qos = qos.sensor_qos(s.image_reliability)
         self._qos_problems: dict[str, str] = {}
         self._image_topic = self.resolve_topic_name("image")
-        rectified = self._image_topic.rsplit("/", 1)[-1].startswith("image_rect")
-        auto = "rectified" if rectified else "undistort"
         # before any subscription: camera_info and the services read it
-        self._images = auto if s.image_distortion == "auto" else s.image_distortion
+        self._images = conversions.distortion_mode(s.image_distortion, self._image_topic)
         how = (
             f"auto, from the topic name {self._image_topic}" if s.image_distortion == "auto" else ""
         )
@@ -806,8 +806,8 @@ class LocalizerNode(LifecycleNode):
     # -- the worker thread -------------------------------------------------------------------
     def _process(self, frame: Frame) -> None:
         try:
+            rgb = frame.pinhole_rgb
             with self._localize_lock:
-                rgb = frame.pinhole()
                 result = self.localizer.localize(rgb, frame.intrinsics, frame.stamp_ns)
         except ImageError as e:
             self._reject("image", str(e))
@@ -898,7 +898,7 @@ class LocalizerNode(LifecycleNode):
             self._warn_input(f"keyframe depth: {depth_from}")
         try:
             anchor, evicted = self.localizer.add_anchor(
-                frame.pinhole(),
+                frame.pinhole_rgb,
                 match[0],
                 stamp_ns=frame.stamp_ns,
                 intrinsics=frame.intrinsics,
@@ -1080,7 +1080,7 @@ class LocalizerNode(LifecycleNode):
             # the response comes after the commit; its matches and map points follow on the
             # map thread
             anchor, evicted = self.localizer.add_anchor(
-                frame.pinhole(),
+                frame.pinhole_rgb,
                 pose,
                 s.map_frame,
                 stamp_ns=stamp_ns,
@@ -1195,11 +1195,9 @@ class LocalizerNode(LifecycleNode):
         try:
             frame, source = self._request_frame(req.image)
             frame = self._request_camera(req.camera_info, frame)
-            intr = frame.intrinsics
+            intr, rgb = frame.intrinsics, frame.pinhole_rgb
             with self._localize_lock:  # waits for the stream's frame in progress, if any
-                result = self.localizer.localize(
-                    frame.pinhole(), intr, frame.stamp_ns, stream=False
-                )
+                result = self.localizer.localize(rgb, intr, frame.stamp_ns, stream=False)
         except (ConversionError, ImageError) as e:
             res.message = str(e)
             return

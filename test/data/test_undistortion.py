@@ -77,6 +77,26 @@ def test_dots_land_where_the_target_camera_projects_their_points(model, d):
 
 
 @pytest.mark.parametrize(("model", "d"), CASES, ids=[c[0] for c in CASES])
+def test_each_target_pixel_samples_the_raw_pixel_its_ray_hits_to_a_twentieth_of_a_pixel(model, d):
+    """A raw image whose values are their own x and y coordinates (OpenCV's, centres on
+    integers), undistorted: each target pixel holds where the lens sees that pixel's ray."""
+    und = Undistortion.of(RAW, model, d)
+    t = und.target
+    v, u = np.mgrid[0 : RAW.height, 0 : RAW.width].astype(np.float32)
+    got = np.stack([und.apply(u), und.apply(v)], axis=-1)
+    rng = np.random.default_rng(4)
+    pixels = np.column_stack(
+        [rng.integers(20, t.width - 20, 200), rng.integers(20, t.height - 20, 200)]
+    )
+    centres = pixels + 0.5  # Intrinsics' convention
+    rays = np.column_stack(
+        [(centres[:, 0] - t.cx) / t.fx, (centres[:, 1] - t.cy) / t.fy, np.ones(200)]
+    )
+    want = _raw_pixels(model, np.array(d), rays) - 0.5  # OpenCV's pixel coordinates
+    np.testing.assert_allclose(got[pixels[:, 1], pixels[:, 0]], want, atol=0.05)
+
+
+@pytest.mark.parametrize(("model", "d"), CASES, ids=[c[0] for c in CASES])
 def test_a_depth_image_of_another_size_is_undistorted_at_its_size(model, d):
     """A 320x240 depth image aligned with the 640x480 raw frames: the lens at half size."""
     half = Undistortion.of(RAW, model, d).resized(320, 240)
@@ -115,6 +135,13 @@ def test_a_wide_fisheye_is_narrowed_to_a_usable_pinhole_view():
 def test_a_calibration_whose_view_lies_outside_the_raw_image_is_refused(k1):
     with pytest.raises(DistortionError, match=r"% of the undistorted view lies outside the raw"):
         Undistortion.of(RAW, "plumb_bob", (k1, 0.0, 0.0, 0.0, 0.0))
+
+
+def test_a_lens_whose_rays_meet_near_one_pixel_is_refused():
+    """k4 = 1e300 sends every ray to the principal point: a view of one colour."""
+    d = (0.0, 0.0, 0.0, 0.0, 0.0, 1e300, 0.0, 0.0)
+    with pytest.raises(DistortionError, match=r"the undistorted view spans \d+ % of the raw"):
+        Undistortion.of(RAW, "rational_polynomial", d)
 
 
 @pytest.mark.parametrize(

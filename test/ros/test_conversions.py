@@ -252,6 +252,34 @@ def test_a_lens_whose_view_leaves_the_raw_image_is_refused_by_its_share():
         cv.camera_info_to_camera(msg, "undistort")
 
 
+@pytest.mark.parametrize(
+    ("setting", "topic", "mode"),
+    [
+        ("auto", "/camera/image_raw", "undistort"),
+        ("auto", "/camera/image_rect", "rectified"),
+        ("auto", "/camera/image_rect_color", "rectified"),
+        ("auto", "/image_rect/image", "undistort"),  # only the last name counts
+        ("auto", "/image", "undistort"),
+        ("undistort", "/camera/image_rect", "undistort"),
+        ("rectified", "/camera/image_raw", "rectified"),
+    ],
+)
+def test_the_distortion_mode_is_the_setting_or_read_from_the_topic_name(setting, topic, mode):
+    assert cv.distortion_mode(setting, topic) == mode
+
+
+def test_hostile_calibrations_are_refused_before_any_work():
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.d = [0.0] * 15
+    with pytest.raises(cv.ConversionError, match=r"D has 15 coefficients \(at most 14\)"):
+        cv.camera_info_to_camera(msg, "undistort")
+    wide = Intrinsics(33_000, 64, 16_000.0, 64.0, 16_500.0, 32.0)  # within 2.1 M px
+    msg = cv.intrinsics_to_camera_info(wide, 0, "cam")
+    msg.d = [-0.1, 0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(cv.ConversionError, match=r"33000x64: sides must be <= 8192 px"):
+        cv.camera_info_to_camera(msg, "undistort", 4_000_000)
+
+
 def test_camera_of_rectified_images_is_p():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
     msg.d = [-0.3, 0.1, 0.0, 0.0, 0.0]  # the raw lens, which rectified images no longer have

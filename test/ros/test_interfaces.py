@@ -22,8 +22,11 @@ def test_service_definitions_have_the_documented_fields():
         res.get_fields_and_field_types()
     )
     assert "anchor_id" in RemoveAnchor.Request.get_fields_and_field_types()
+    assert SaveAnchors.Request.get_fields_and_field_types() == {"path": "string"}
+    # reencode: a file of another model is re-encoded from the images its anchors kept
+    want = {"path": "string", "reencode": "boolean"}
+    assert LoadAnchors.Request.get_fields_and_field_types() == want
     for srv in (SaveAnchors, LoadAnchors):
-        assert srv.Request.get_fields_and_field_types() == {"path": "string"}
         assert {"success", "message", "path", "num_anchors"} <= set(
             srv.Response.get_fields_and_field_types()
         )

@@ -506,6 +506,41 @@ def test_thirty_localize_calls_at_once_are_all_answered(running, two_anchors):
     assert running["node"].alive()
 
 
+def test_a_frame_of_another_size_than_the_distorted_camera_is_rejected(running):
+    """With a lens in camera_info, a frame of another size cannot be undistorted: rejected by
+    name (not localized through the wrong maps, no internal error); D = 0 restores the camera."""
+    node, client = running["node"], running["client"]
+    lens = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
+    lens.d = [-0.2, 0.05, 0.0, 0.0, 0.0]
+    client.wait_until(
+        lambda: (
+            client.info_pub.publish(lens)
+            or "undistorted" in client.diagnostics.get("intrinsics", "")
+        ),
+        5.0,
+        "the lens in /diagnostics",
+    )
+    start = len(node.log())
+    expected = "image dropped: image 40x30 is not of the calibrated camera 80x60 (camera_info)"
+    deadline = time.monotonic() + 5.0
+    while expected not in node.log()[start:]:  # best effort: republish until it arrives
+        assert time.monotonic() < deadline, node.log()[start:]
+        client.image_pub.publish(
+            conversions.rgb_to_image(GOOD[2][:30, :40], time.time_ns(), CAMERA)
+        )
+        time.sleep(0.1)
+    assert node.alive() and "internal error" not in node.log()[start:]
+    plain = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
+    client.wait_until(
+        lambda: (
+            client.info_pub.publish(plain)
+            or client.diagnostics.get("intrinsics", "").endswith("fy=70.0")
+        ),
+        5.0,
+        "the pinhole camera in /diagnostics",
+    )
+
+
 def test_sigint_exits_cleanly(running):
     node = running["node"]
     assert node.alive()

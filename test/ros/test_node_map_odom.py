@@ -2,7 +2,8 @@
 AMCL's), moved only by fixes whose stated σ is at most ``tf_max_sigma_m`` (a run-time setting),
 and planar with ``tf_two_d``. The node runs as a process on a small rendered scene; the test
 plays the robot: its odometry on /tf (the truth seen through a fixed ``map -> odom``), its
-camera mount on /tf_static.
+camera mount on /tf_static. One node serves the module and its tests are one story, run in
+order: the initialpose seeds map -> odom, a gated fix leaves it, then the gate is opened.
 """
 
 from __future__ import annotations
@@ -170,13 +171,17 @@ def test_a_fix_above_tf_max_sigma_m_leaves_map_to_odom_as_it_was(running, scene)
     node.wait_for_log("not updated: the fix's position σ is above tf_max_sigma_m", start=start)
 
 
-def test_with_the_gate_off_fixes_move_map_to_odom_and_tf_two_d_keeps_it_planar(running, scene):
-    _, client, robot = running
+def _open_the_gate(client: Client) -> None:
     req = SetParameters.Request(
         parameters=[Parameter("tf_max_sigma_m", value=0.0).to_parameter_msg()]
     )
     res, _ = client.call("set_parameters", req)
     assert res.results[0].successful, res.results[0].reason
+
+
+def test_with_the_gate_off_fixes_move_map_to_odom_and_tf_two_d_keeps_it_planar(running, scene):
+    _, client, robot = running
+    _open_the_gate(client)
     published = _play(client, robot, scene, range(13, FRAMES, 2))
     assert published, "no pose published"
     last = published[-1]
@@ -195,15 +200,22 @@ def test_a_fix_whose_odometry_comes_after_the_wait_still_moves_map_to_odom(runni
     tried again at the next broadcasts (``RETRY_S``)."""
     _, client, robot = running
     images, poses, intr = scene
+    _open_the_gate(client)
     published = []
     for k in (15, 21, 27, 17, 23):
         stamp = time.time_ns()
         client.publish_frame(images[k], stamp, intr)
-        time.sleep(0.2)  # the image is processed meanwhile; its odometry comes only now
+        deadline = time.monotonic() + 3.0
+        while stamp not in client.pose_stamps() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        if stamp not in client.pose_stamps():
+            continue  # not localized: no fix to follow
+        # the pose is published before its TF update waits 50 ms for the odometry: this one
+        # comes later, within the RETRY_S the fix is tried again for
+        time.sleep(0.15)
         robot.odometry(poses[k], stamp)
+        published.append(stamp)
         time.sleep(0.3)
-        if stamp in client.pose_stamps():
-            published.append(stamp)
     assert published, "no pose published"
     last = published[-1]
     diag = client.wait_for_diagnostics(lambda d: f"from the fix at {last}" in d["tf"])
