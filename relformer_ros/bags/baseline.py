@@ -15,12 +15,15 @@ import numpy as np
 from relformer_ros.bags import layout, messages
 from relformer_ros.bags.trajectory import Trajectory, iter_messages
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.undistortion import Undistortion, distortion_mode
 from relformer_ros.localizer.localizer import Localizer
 
 
-def _camera_infos(bag: pathlib.Path, topic: str) -> dict[int, Intrinsics]:
+def _cameras(
+    bag: pathlib.Path, topic: str, images: str
+) -> dict[int, tuple[Intrinsics, Undistortion | None]]:
     return {
-        messages.stamp_ns_of(msg): messages.intrinsics_from_camera_info_message(msg)
+        messages.stamp_ns_of(msg): messages.camera_from_camera_info_message(msg, images)
         for _, _, _, msg in iter_messages(bag, (topic,))
     }
 
@@ -48,7 +51,7 @@ def retrieval_baseline(
     from tqdm import tqdm
 
     bag = pathlib.Path(query_bag)
-    infos = _camera_infos(bag, camera_info_topic)
+    cameras = _cameras(bag, camera_info_topic, distortion_mode("auto", image_topic))
     wanted = None if stamps_ns is None else {int(s) for s in stamps_ns}
     stamps, poses = [], []
     total = None if wanted is None else len(wanted)
@@ -59,7 +62,10 @@ def retrieval_baseline(
             if wanted is not None and stamp not in wanted:
                 continue
             rgb = messages.rgb_from_image_message(msg)
-            ids, _ = localizer.retrieve(rgb, infos.get(stamp))
+            intrinsics, undistortion = cameras.get(stamp, (None, None))
+            if undistortion is not None:  # raw frames of a lens, undistorted as the node does
+                rgb = undistortion.apply(rgb)
+            ids, _ = localizer.retrieve(rgb, intrinsics)
             bar.update(1)
             if ids:
                 stamps.append(stamp)

@@ -22,6 +22,7 @@ from relformer_ros.bags.writer import SequenceSource, write_posed_bag
 from relformer_ros.data import image_io, seven_scenes
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.synthetic.lens import Lens
 
 logger = logging.getLogger(__name__)
 
@@ -40,6 +41,8 @@ class ConvertOptions:
         progress: show a tqdm bar per sequence.
         odometry: also write drifting odometry on /tf and the camera extrinsic on /tf_static
             (``bags.odometry.OdometryDrift``'s defaults), for testing map -> odom.
+        lens: write the raw images of a camera with this lens instead (``write_posed_bag``),
+            for testing the node's undistortion.
     """
 
     storage: str = "mcap"
@@ -50,6 +53,7 @@ class ConvertOptions:
     max_frames: int | None = None
     progress: bool = False
     odometry: bool = False
+    lens: Lens | None = None
 
 
 def _pick(frames: list[PosedFrame], options: ConvertOptions) -> list[PosedFrame]:
@@ -172,4 +176,5 @@ def _write(
         gap_s=options.gap_s,
         progress=options.progress,
         odometry=OdometryDrift() if options.odometry else None,
+        lens=options.lens,
     )

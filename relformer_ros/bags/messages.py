@@ -22,6 +22,8 @@ from relformer_ros.data.message_edge import (
     pose_to_xyzw,
     split_ns,
 )
+from relformer_ros.data.synthetic.lens import Lens
+from relformer_ros.data.undistortion import Undistortion, needs_undistortion, undistortion_of
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -106,8 +108,11 @@ def rgb_from_image_message(msg: Any) -> np.ndarray:
     return fmt.to_rgb(rows, w, bool(msg.is_bigendian))
 
 
-def camera_info_message(intrinsics: Intrinsics, stamp_ns: int, frame_id: str) -> Any:
-    """A ``sensor_msgs/CameraInfo`` of a distortion-free pinhole camera (``plumb_bob``, D = 0)."""
+def camera_info_message(
+    intrinsics: Intrinsics, stamp_ns: int, frame_id: str, lens: Lens | None = None
+) -> Any:
+    """A ``sensor_msgs/CameraInfo`` of a pinhole camera (``plumb_bob``, D = 0), or with ``lens``
+    of a raw camera: K, its ``distortion_model`` and D (P = [K | 0])."""
     types = typestore().types
     k = intrinsics_to_k(intrinsics)
     p = np.zeros((3, 4))
@@ -116,8 +121,8 @@ def camera_info_message(intrinsics: Intrinsics, stamp_ns: int, frame_id: str) ->
         header=header(stamp_ns, frame_id),
         height=intrinsics.height,
         width=intrinsics.width,
-        distortion_model="plumb_bob",
-        d=np.zeros(5),
+        distortion_model="plumb_bob" if lens is None else lens.model,
+        d=np.zeros(5) if lens is None else np.asarray(lens.coefficients, np.float64),
         k=k.reshape(-1),
         r=np.eye(3).reshape(-1),
         p=p.reshape(-1),
@@ -132,6 +137,23 @@ def camera_info_message(intrinsics: Intrinsics, stamp_ns: int, frame_id: str) ->
 def intrinsics_from_camera_info_message(msg: Any) -> Intrinsics:
     """The ``Intrinsics`` of a rosbags ``CameraInfo`` (distortion is not checked here)."""
     return intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
+
+
+def camera_from_camera_info_message(
+    msg: Any, images: str
+) -> tuple[Intrinsics, Undistortion | None]:
+    """The pinhole camera of a bag's frames and the undistortion they need first, as the node
+    takes them (``images``: ``undistort`` or ``rectified``, ``data.undistortion``'s
+    ``distortion_mode``). ValueError for a calibration the node would refuse."""
+    k = intrinsics_from_camera_info_message(msg)
+    if images == "rectified":
+        p = np.asarray(msg.p, np.float64).reshape(3, 4)
+        return (k if not np.any(p) else intrinsics_from_k(k.width, k.height, p[:, :3])), None
+    d = np.asarray(msg.d, np.float64)
+    if not needs_undistortion(msg.distortion_model, d):
+        return k, None
+    undistortion = undistortion_of(k, msg.distortion_model, tuple(d.tolist()))
+    return undistortion.target, undistortion
 
 
 def pose_message(world_from_cam: Any, stamp_ns: int, frame_id: str) -> Any:

@@ -80,8 +80,9 @@ def check_can_create(bag: pathlib.Path) -> None:
 def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:
     """The JSON-ready record of everything the cached bags depend on."""
     bag_options = {k: v for k, v in dataclasses.asdict(options).items() if k != "progress"}
-    if not bag_options.get("odometry"):  # bags cached before the option existed stay valid
-        bag_options.pop("odometry", None)
+    for key in ("odometry", "lens"):  # bags cached before the option existed stay valid
+        if not bag_options.get(key):
+            bag_options.pop(key, None)
     render = dataclasses.asdict(cfg)
     # Explicit camera overrides left unset are not part of the record (stamps written before
     # RenderConfig had them stay valid).

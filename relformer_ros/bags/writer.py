@@ -14,6 +14,7 @@ from relformer_ros.atomic import staged_directory
 from relformer_ros.bags import layout, messages
 from relformer_ros.bags.odometry import TF_STATIC_TOPIC, TF_TOPIC, OdometryDrift
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.synthetic.lens import Lens, distorted, raw_camera
 
 logger = logging.getLogger(__name__)
 
@@ -84,8 +85,13 @@ def write_posed_bag(
     topics: BagTopics = BagTopics(),
     progress: bool = False,
     odometry: OdometryDrift | None = None,
+    lens: Lens | None = None,
 ) -> list[layout.Segment]:
     """Write ``sequences`` one after another into a new bag at ``path``.
+
+    ``lens``: the frames are renders of ``intrinsics``; write instead the raw images a camera
+    with this lens takes of the same views (``data.synthetic.lens``: the raw camera whose view
+    the renders cover) and its calibration (K, model, D) in camera_info.
 
     ``odometry``: also write ``odom -> base_link`` on /tf at each frame's stamp (before its
     image; the true pose seen through ``odometry``'s drift, from the first frame) and the
@@ -115,7 +121,16 @@ def write_posed_bag(
     with staged_directory(path) as stage:
         writer = Writer(stage, version=BAG_VERSION, storage_plugin=plugin)
         segments = _write_frames(
-            writer, sequences, intrinsics, topics, rate_hz, start_ns, gap_s, progress, odometry
+            writer,
+            sequences,
+            intrinsics,
+            topics,
+            rate_hz,
+            start_ns,
+            gap_s,
+            progress,
+            odometry,
+            lens,
         )
     logger.info("wrote %s (%s, %d frames)", path, storage, sum(s.count for s in segments))
     return segments
@@ -131,9 +146,12 @@ def _write_frames(
     gap_s: float,
     progress: bool,
     odometry: OdometryDrift | None = None,
+    lens: Lens | None = None,
 ) -> list[layout.Segment]:
     """The frames of ``sequences`` into an open-able rosbags ``writer``; returns the segments."""
     from tqdm import tqdm
+
+    camera = intrinsics if lens is None else raw_camera(intrinsics, lens)
 
     segments: list[layout.Segment] = []
     writer.open()
@@ -165,8 +183,10 @@ def _write_frames(
             for count, (rgb, world_from_cam) in enumerate(frames, start=1):
                 stamp = int(next_start + round((count - 1) * period_ns))
                 _check_size(rgb, intrinsics, source.name, count - 1)
+                if lens is not None:
+                    rgb = distorted(rgb, intrinsics, camera, lens)
                 image = messages.image_message(rgb, stamp, topics.camera_frame)
-                info = messages.camera_info_message(intrinsics, stamp, topics.camera_frame)
+                info = messages.camera_info_message(camera, stamp, topics.camera_frame, lens)
                 pose = messages.pose_message(world_from_cam, stamp, topics.map_frame)
                 if odom is not None:
                     odom.write(stamp, world_from_cam)

@@ -47,12 +47,21 @@ class DistortionError(ValueError):
     """A calibration that cannot be undistorted; the message says why."""
 
 
+def distortion_mode(setting: str, image_topic: str) -> str:
+    """``undistort`` or ``rectified``: the ``image_distortion`` setting, with ``auto`` read
+    from the image topic's name (rectified for image_proc's ``image_rect``, ``image_rect_color``
+    and the like, else raw)."""
+    if setting != "auto":
+        return setting
+    return "rectified" if image_topic.rsplit("/", 1)[-1].startswith("image_rect") else "undistort"
+
+
 def needs_undistortion(model: str, coefficients) -> bool:
     """Whether images of this lens are not pinhole images already (a fisheye never is)."""
     return model in FISHEYE or bool(np.any(np.asarray(coefficients, np.float64)))
 
 
-def _coefficients(model: str, coefficients) -> np.ndarray:
+def opencv_coefficients(model: str, coefficients) -> np.ndarray:
     """D as OpenCV reads it for ``model`` (trailing zeros dropped or padded)."""
     counts = {**RADIAL_TANGENTIAL, **FISHEYE}.get(model)
     if counts is None:
@@ -134,7 +143,7 @@ class Undistortion:
         """The undistortion of a calibrated camera (DistortionError for an unsupported model,
         a wrong number of coefficients, or a lens whose undistorted view is degenerate or
         lies partly outside the raw image)."""
-        d = _coefficients(model, coefficients)
+        d = opencv_coefficients(model, coefficients)
         target = _intrinsics(raw.width, raw.height, _target_k(raw, model, d))
         maps, inside, extent = _maps(raw, model, d, target)
         if inside < MIN_INSIDE:

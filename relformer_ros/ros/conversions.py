@@ -405,15 +405,6 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
     return intrinsics
 
 
-def distortion_mode(setting: str, image_topic: str) -> str:
-    """``undistort`` or ``rectified``: the ``image_distortion`` setting, with ``auto`` read
-    from the image topic's name (rectified for image_proc's ``image_rect``, ``image_rect_color``
-    and the like, else raw)."""
-    if setting != "auto":
-        return setting
-    return "rectified" if image_topic.rsplit("/", 1)[-1].startswith("image_rect") else "undistort"
-
-
 def camera_info_to_camera(
     msg: CameraInfo, images: str, max_pixels: int | None = None
 ) -> tuple[Intrinsics, Undistortion | None]:

@@ -52,7 +52,7 @@ from visualization_msgs.msg import MarkerArray
 from relformer_ros.atomic import remove_stale_temp_files, remove_stale_temp_files_in
 from relformer_ros.cpu import this_cpu
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.data.undistortion import Undistortion
+from relformer_ros.data.undistortion import Undistortion, distortion_mode
 from relformer_ros.localizer.anchor_store import (
     AnchorPathError,
     ensure_directory,
@@ -371,7 +371,7 @@ class LocalizerNode(LifecycleNode):
         self._qos_problems: dict[str, str] = {}
         self._image_topic = self.resolve_topic_name("image")
         # before any subscription: camera_info and the services read it
-        self._images = conversions.distortion_mode(s.image_distortion, self._image_topic)
+        self._images = distortion_mode(s.image_distortion, self._image_topic)
         how = (
             f"auto, from the topic name {self._image_topic}" if s.image_distortion == "auto" else ""
         )

@@ -61,6 +61,15 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _lens(text: str):
+    from relformer_ros.data.synthetic.lens import Lens
+
+    try:
+        return Lens.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _add_stamp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     p.add_argument("--rate-hz", type=_stamp_rate, default=layout.RATE_HZ, help="stamp rate")
@@ -86,6 +95,15 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="write OUT/mapping and OUT/query instead of one bag with both time ranges",
     )
+    p.add_argument(
+        "--lens",
+        type=_lens,
+        default=None,
+        metavar="MODEL:D",
+        help="write the raw images of a camera with this lens and its calibration in "
+        "camera_info, e.g. plumb_bob:-0.25,0.06,0,0,0 (models plumb_bob, rational_polynomial, "
+        "equidistant), for testing the node's undistortion",
+    )
 
 
 def _convert_options(args: argparse.Namespace):
@@ -100,6 +118,7 @@ def _convert_options(args: argparse.Namespace):
         max_frames=args.max_frames,
         progress=True,
         odometry=args.odometry,
+        lens=args.lens,
     )
 
 

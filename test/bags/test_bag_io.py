@@ -14,6 +14,7 @@ from relformer_ros.bags.trajectory import Trajectory, iter_messages, read_segmen
 from relformer_ros.bags.tum import format_stamp, parse_stamp, read_tum, write_tum
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag, write_raw_messages
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.synthetic.lens import Lens, distorted, raw_camera
 from relformer_ros.data.synthetic.writer import SevenScenesWriter
 from relformer_ros.geometry import poses
 
@@ -386,3 +387,28 @@ def test_bag_images_of_camera_encodings_are_read_as_rgb():
     msg.encoding, msg.step = "yuyv", 2 * INTR.width
     msg.data = np.zeros(2 * INTR.width * INTR.height, np.uint8)
     assert messages.rgb_from_image_message(msg).shape == rgb.shape
+
+
+def test_a_bag_with_a_lens_holds_raw_frames_and_their_calibration(tmp_path):
+    """``lens``: the renders become the raw frames of a camera with that lens, camera_info its
+    K, model and D; read back as the node reads them, they undistort to that camera."""
+    intr = Intrinsics(64, 48, 58.5, 58.5, 32.0, 24.0)
+    rng = np.random.default_rng(5)
+    renders = rng.integers(0, 256, size=(2, 48, 64, 3), dtype=np.uint8)
+    lens = Lens.parse("plumb_bob:-0.25,0.06,0,0,0")
+    bag = tmp_path / "bag"
+    source = SequenceSource("seq-01", "query", zip(renders, _poses(2, 5), strict=True), 2)
+    write_posed_bag(bag, [source], intr, lens=lens)
+    raw = raw_camera(intr, lens)
+    infos = [m for _, _, _, m in iter_messages(bag, (layout.CAMERA_INFO_TOPIC,))]
+    images = [m for _, _, _, m in iter_messages(bag, (layout.IMAGE_TOPIC,))]
+    assert infos[0].distortion_model == "plumb_bob"
+    assert list(infos[0].d) == [-0.25, 0.06, 0.0, 0.0, 0.0]
+    assert messages.intrinsics_from_camera_info_message(infos[0]) == raw
+    for msg, render in zip(images, renders, strict=True):
+        np.testing.assert_array_equal(
+            messages.rgb_from_image_message(msg), distorted(render, intr, raw, lens)
+        )
+    camera, undistortion = messages.camera_from_camera_info_message(infos[0], "undistort")
+    assert undistortion is not None and undistortion.raw == raw and camera == undistortion.target
+    assert messages.camera_from_camera_info_message(infos[0], "rectified") == (raw, None)  # P

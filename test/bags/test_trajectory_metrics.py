@@ -297,6 +297,20 @@ def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, ca
     assert {"/tf", "/tf_static"} <= topics and "/tf" not in {t for t, *_ in iter_messages(out)}
 
 
+def test_cli_record_synthetic_with_a_lens_writes_its_calibration(tmp_path, capsys):
+    out = tmp_path / "lens"
+    argv = ["record-synthetic", str(out), "--frames", "2", "--width", "16", "--height", "12"]
+    assert bag_cli.main([*argv, "--lens", "equidistant:-0.02,0.003,0,0"]) == 0
+    infos = [m for _, _, _, m in iter_messages(out, ("/camera/camera_info",))]
+    assert {(m.distortion_model, tuple(m.d)) for m in infos} == {
+        ("equidistant", (-0.02, 0.003, 0.0, 0.0))
+    }
+    with pytest.raises(SystemExit) as exit_:
+        bag_cli.main([*argv, "--lens", "plumb_bob:0.1,0.2"])
+    assert exit_.value.code == 2
+    assert "plumb_bob takes 4 or 5 finite coefficients" in capsys.readouterr().err
+
+
 def test_cli_record_synthetic_queries_revisit_the_mapped_path_by_default(tmp_path):
     """Before, the query sequence explored on its own (revisit none), so a relocalization test
     on the bag could see none of the mapped places (a probe: 0 of 81 poses within 0.5 m)."""

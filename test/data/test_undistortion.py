@@ -16,6 +16,7 @@ from relformer_ros.data.undistortion import (
     DistortionError,
     Undistortion,
     _undistortion_or_error,
+    distortion_mode,
     needs_undistortion,
     undistortion_of,
 )
@@ -214,3 +215,19 @@ def test_an_image_of_another_size_is_refused():
     und = Undistortion.of(RAW, *CASES[0])
     with pytest.raises(DistortionError, match="is not of the calibrated camera 640x480"):
         und.apply(np.zeros((240, 320, 3), np.uint8))
+
+
+@pytest.mark.parametrize(
+    ("setting", "topic", "mode"),
+    [
+        ("auto", "/camera/image_raw", "undistort"),
+        ("auto", "/camera/image_rect", "rectified"),
+        ("auto", "/camera/image_rect_color", "rectified"),
+        ("auto", "/image_rect/image", "undistort"),  # only the last name counts
+        ("auto", "/image", "undistort"),
+        ("undistort", "/camera/image_rect", "undistort"),
+        ("rectified", "/camera/image_raw", "rectified"),
+    ],
+)
+def test_the_distortion_mode_is_the_setting_or_read_from_the_topic_name(setting, topic, mode):
+    assert distortion_mode(setting, topic) == mode

@@ -252,22 +252,6 @@ def test_a_lens_whose_view_leaves_the_raw_image_is_refused_by_its_share():
         cv.camera_info_to_camera(msg, "undistort")
 
 
-@pytest.mark.parametrize(
-    ("setting", "topic", "mode"),
-    [
-        ("auto", "/camera/image_raw", "undistort"),
-        ("auto", "/camera/image_rect", "rectified"),
-        ("auto", "/camera/image_rect_color", "rectified"),
-        ("auto", "/image_rect/image", "undistort"),  # only the last name counts
-        ("auto", "/image", "undistort"),
-        ("undistort", "/camera/image_rect", "undistort"),
-        ("rectified", "/camera/image_raw", "rectified"),
-    ],
-)
-def test_the_distortion_mode_is_the_setting_or_read_from_the_topic_name(setting, topic, mode):
-    assert cv.distortion_mode(setting, topic) == mode
-
-
 def test_hostile_calibrations_are_refused_before_any_work():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
     msg.d = [0.0] * 15
