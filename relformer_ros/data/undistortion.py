@@ -6,9 +6,11 @@ image, once per frame, onto a pinhole camera of the same size whose view is crop
 the raw image sees (OpenCV's optimal new camera matrix at alpha 0, the fisheye estimate at
 balance 0): no black border, whose curved edge would give the local features keypoints that
 belong to no scene point. A pinhole view wider than ``MAX_FOV_DEG`` (a wide fisheye) is
-narrowed to it, since a pinhole image stretches the edge of such a view without bound. A
-calibration whose undistorted view lies partly outside the raw image (nonsense coefficients,
-or another camera's) is refused. The maps are computed once per calibration.
+narrowed to it, since a pinhole image stretches the edge of such a view without bound; where
+OpenCV's crop degenerates (a lens of 180 degrees or more) the raw K is the start instead. A
+calibration whose undistorted view lies partly outside the raw image, spans little of it or
+folds back on itself (nonsense coefficients, or another camera's) is refused. The maps are
+computed once per calibration.
 
 Supported models: ``plumb_bob`` (4 or 5 coefficients, or more when those after the fifth are
 zero) and ``rational_polynomial`` (8, 12 or 14: OpenCV's radial-tangential model with thin
@@ -99,7 +101,19 @@ def _narrowed(k: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return out
 
 
+def _usable(new_k: np.ndarray, k: np.ndarray, size: tuple[int, int]) -> bool:
+    """Whether OpenCV's estimate of the target camera is one (it can degenerate for a lens it
+    cannot crop: focal lengths near 0, a principal point in a corner)."""
+    if not np.all(np.isfinite(new_k)):
+        return False
+    ratio = np.diag(new_k)[:2] / np.diag(k)[:2]
+    shift = np.abs(new_k[:2, 2] - k[:2, 2]) / np.asarray(size, np.float64)
+    return bool(np.all((ratio > 0.1) & (ratio < 10.0)) and np.all(shift < 0.1))
+
+
 def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
+    """The target camera: OpenCV's crop to what the lens sees where it is usable, else the raw
+    camera's K (the centre of the view at its own resolution); narrowed to MAX_FOV_DEG."""
     size, k = (raw.width, raw.height), _opencv_k(raw)
     if model in FISHEYE:
         new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
@@ -107,25 +121,41 @@ def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
         )
     else:
         new_k, _ = cv2.getOptimalNewCameraMatrix(k, d, size, 0.0, size)
-    if not (np.all(np.isfinite(new_k)) and new_k[0, 0] > 0 and new_k[1, 1] > 0):
-        raise DistortionError(f"{model} {d.tolist()}: no undistorted view of this lens")
-    return _narrowed(new_k, size)
+    return _narrowed(new_k if _usable(new_k, k, size) else k, size)
 
 
-def _maps(raw: Intrinsics, model: str, d: np.ndarray, target: Intrinsics) -> tuple:
-    """Fixed-point remap tables, and the share of the target's pixels inside the raw image."""
+def _float_maps(
+    raw: Intrinsics, model: str, d: np.ndarray, target: Intrinsics
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each target pixel, the raw pixel (x, y maps, OpenCV's coordinates) its ray hits."""
     size, k, new_k = (target.width, target.height), _opencv_k(raw), _opencv_k(target)
     if model in FISHEYE:
-        mx, my = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_32FC1)
-    else:
-        mx, my = cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_32FC1)
+        return cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_32FC1)
+    return cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_32FC1)
+
+
+def _check_view(raw: Intrinsics, what: str, mx: np.ndarray, my: np.ndarray) -> None:
+    """DistortionError unless the target's view lies in the raw image, spans enough of it and
+    keeps its order (no fold: a lens model past the radius where it turns back)."""
     w, h = raw.width, raw.height
     inside = (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
-    extent = 0.0
-    if np.any(inside):
-        spans = (np.ptp(mx[inside]) + 1) / w, (np.ptp(my[inside]) + 1) / h
-        extent = float(min(spans))
-    return cv2.convertMaps(mx, my, cv2.CV_16SC2), float(np.mean(inside)), extent
+    share = float(np.mean(inside))
+    if share < MIN_INSIDE:
+        raise DistortionError(
+            f"{what}: {100 * (1 - share):.0f} % of the undistorted view lies outside the raw "
+            "image (the calibration of another camera, or wrong coefficients)"
+        )
+    extent = min((np.ptp(mx[inside]) + 1) / w, (np.ptp(my[inside]) + 1) / h)
+    if extent < MIN_EXTENT:
+        raise DistortionError(
+            f"{what}: the undistorted view spans {100 * extent:.0f} % of the raw image (wrong "
+            "coefficients)"
+        )
+    rows, cols = mx[[0, mx.shape[0] // 2, -1]], my[:, [0, my.shape[1] // 2, -1]]
+    if not (np.all(np.diff(rows, axis=1) > 0) and np.all(np.diff(cols, axis=0) > 0)):
+        raise DistortionError(
+            f"{what}: the lens model folds back within the view (wrong coefficients)"
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -145,19 +175,9 @@ class Undistortion:
         lies partly outside the raw image)."""
         d = opencv_coefficients(model, coefficients)
         target = _intrinsics(raw.width, raw.height, _target_k(raw, model, d))
-        maps, inside, extent = _maps(raw, model, d, target)
-        if inside < MIN_INSIDE:
-            raise DistortionError(
-                f"{model} {d.tolist()}: {100 * (1 - inside):.0f} % of the undistorted view lies "
-                "outside the raw image (the calibration of another camera, or wrong "
-                "coefficients)"
-            )
-        if extent < MIN_EXTENT:
-            raise DistortionError(
-                f"{model} {d.tolist()}: the undistorted view spans {100 * extent:.0f} % of the "
-                "raw image (wrong coefficients)"
-            )
-        return cls(raw, model, tuple(d.tolist()), target, maps)
+        mx, my = _float_maps(raw, model, d, target)
+        _check_view(raw, f"{model} {d.tolist()}", mx, my)
+        return cls(raw, model, tuple(d.tolist()), target, cv2.convertMaps(mx, my, cv2.CV_16SC2))
 
     def resized(self, width: int, height: int) -> Undistortion:
         """The same lens seen at ``width`` x ``height`` (a depth image of another size aligned
@@ -181,8 +201,8 @@ class Undistortion:
 @functools.lru_cache(maxsize=2)
 def _resized(u: Undistortion, width: int, height: int) -> Undistortion:
     raw, target = u.raw.scaled(width, height), u.target.scaled(width, height)
-    maps, _, _ = _maps(raw, u.model, np.asarray(u.coefficients), target)
-    return Undistortion(raw, u.model, u.coefficients, target, maps)
+    mx, my = _float_maps(raw, u.model, np.asarray(u.coefficients), target)
+    return Undistortion(raw, u.model, u.coefficients, target, cv2.convertMaps(mx, my, cv2.CV_16SC2))
 
 
 @functools.lru_cache(maxsize=4)

@@ -138,6 +138,23 @@ def test_a_calibration_whose_view_lies_outside_the_raw_image_is_refused(k1):
         Undistortion.of(RAW, "plumb_bob", (k1, 0.0, 0.0, 0.0, 0.0))
 
 
+def test_a_lens_model_that_folds_back_within_the_view_is_refused():
+    """k1 = -3: the radial polynomial turns back inside the image, mirroring its corners."""
+    with pytest.raises(DistortionError, match="folds back within the view"):
+        Undistortion.of(RAW, "plumb_bob", (-3.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def test_a_fisheye_opencv_cannot_crop_keeps_the_centre_of_its_view():
+    """A 183-degree equidistant lens: OpenCV's balance-0 estimate degenerates (focal ~1e-11,
+    principal point in a corner); the target is then the raw K, centred, narrowed to
+    MAX_FOV_DEG."""
+    raw = Intrinsics(640, 480, 200.0, 200.0, 320.0, 240.0)
+    t = Undistortion.of(raw, "equidistant", (0.0,) * 4).target
+    assert (t.cx, t.cy) == (320.0, 240.0)
+    fov = math.degrees(2 * math.atan(640 / (2 * t.fx)))
+    assert fov <= MAX_FOV_DEG + 1e-9 and t.fx == pytest.approx(200.0)
+
+
 def test_a_lens_whose_rays_meet_near_one_pixel_is_refused():
     """k4 = 1e300 sends every ray to the principal point: a view of one colour."""
     d = (0.0, 0.0, 0.0, 0.0, 0.0, 1e300, 0.0, 0.0)

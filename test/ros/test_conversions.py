@@ -246,8 +246,8 @@ def test_a_fisheye_with_zero_coefficients_is_undistorted():
 
 def test_a_lens_whose_view_leaves_the_raw_image_is_refused_by_its_share():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
-    msg.distortion_model, msg.d = "equidistant", [-0.5, 0.0, 0.0, 0.0]
-    match = r"equidistant \[-0.5, 0.0, 0.0, 0.0\]: 13 % of the undistorted view lies outside"
+    msg.d = [0.0, 0.0, 0.5, 0.5, 0.0]  # tangential terms of another camera
+    match = r"plumb_bob \[0.0, 0.0, 0.5, 0.5, 0.0\]: 30 % of the undistorted view lies outside"
     with pytest.raises(cv.ConversionError, match=match):
         cv.camera_info_to_camera(msg, "undistort")
 
