@@ -361,7 +361,8 @@ def _decode(data: np.ndarray, fmt: str) -> np.ndarray:
 
 
 def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -> Intrinsics:
-    """The pinhole ``Intrinsics`` of a ``sensor_msgs/CameraInfo``.
+    """The pinhole ``Intrinsics`` of the images a ``sensor_msgs/CameraInfo`` describes: K's
+    camera, cut to the ROI and binned as the camera_info says.
 
     Args:
         msg: the camera info; K gives fx, fy, cx, cy (pixel centres on integers).
@@ -371,7 +372,8 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
     Raises:
         ConversionError: zero size, invalid K (non-finite, non-positive focal lengths, skew),
             a principal point outside the image, a field of view outside ``FOV_RANGE_DEG``,
-            non-zero D (unless allowed), more than ``MAX_COEFFICIENTS`` in D, binning or ROI.
+            non-zero D (unless allowed), more than ``MAX_COEFFICIENTS`` in D, a ROI or binning
+            that leaves no image (``sensor_window``).
     """
     if len(msg.d) > MAX_COEFFICIENTS:  # before any copy of a hostile list
         raise ConversionError(
@@ -385,24 +387,55 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
             f"camera_info has distortion ({msg.distortion_model}, D={d.tolist()}); publish "
             "rectified images with D = 0 or allow distortion explicitly"
         )
-    if msg.binning_x > 1 or msg.binning_y > 1:
-        raise ConversionError(
-            f"camera_info binning {msg.binning_x}x{msg.binning_y} is not supported"
-        )
-    roi = msg.roi
-    if roi.width or roi.height or roi.x_offset or roi.y_offset:
-        full = (roi.x_offset, roi.y_offset, roi.width, roi.height) == (0, 0, msg.width, msg.height)
-        if not full:
-            raise ConversionError(
-                f"camera_info ROI {roi.width}x{roi.height}+{roi.x_offset}+{roi.y_offset} is not "
-                "supported"
-            )
     try:
-        intrinsics = intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
+        full = intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
     except ValueError as exc:
         raise ConversionError(f"camera_info: {exc}") from exc
-    check_plausible(intrinsics)
+    check_plausible(full)
+    window = sensor_window(msg)
+    if window is None:
+        return full
+    intrinsics = windowed(full, window)
+    check_plausible(intrinsics, f"K with {_describe_window(window)}")
     return intrinsics
+
+
+def sensor_window(msg: CameraInfo) -> tuple[int, int, int, int, int, int] | None:
+    """(x, y, width, height, binning x, binning y) of the images on the calibrated sensor (K, D
+    and P are of the full ``width`` x ``height``; ROI in full-resolution pixels; the images
+    are the ROI, or the whole sensor, binned); None for the whole sensor unbinned.
+
+    Raises:
+        ConversionError: a ROI outside the sensor or of zero size, a binning that leaves no
+            pixel.
+    """
+    width, height = int(msg.width), int(msg.height)
+    bx, by = max(int(msg.binning_x), 1), max(int(msg.binning_y), 1)
+    roi = msg.roi
+    x, y, w, h = int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height)
+    if (x, y, w, h) == (0, 0, 0, 0):
+        w, h = width, height
+    text = f"ROI {w}x{h}+{x}+{y} of the {width}x{height} sensor"
+    if w == 0 or h == 0 or x + w > width or y + h > height:
+        raise ConversionError(f"camera_info {text} is empty or outside it")
+    if w // bx == 0 or h // by == 0:
+        raise ConversionError(f"camera_info binning {bx}x{by} leaves no pixel of the {text}")
+    window = (x, y, w, h, bx, by)
+    return None if window == (0, 0, width, height, 1, 1) else window
+
+
+def windowed(full: Intrinsics, window: tuple[int, int, int, int, int, int]) -> Intrinsics:
+    """The camera of the images a sensor window gives (``sensor_window``): the principal point
+    moved by the ROI's offset, all of it divided by the binning (pixel corners at 0)."""
+    x, y, w, h, bx, by = window
+    return Intrinsics(
+        w // bx, h // by, full.fx / bx, full.fy / by, (full.cx - x) / bx, (full.cy - y) / by
+    )
+
+
+def _describe_window(window: tuple[int, int, int, int, int, int]) -> str:
+    x, y, w, h, bx, by = window
+    return f"ROI {w}x{h}+{x}+{y}, binning {bx}x{by}"
 
 
 def camera_info_to_camera(
@@ -432,6 +465,9 @@ def camera_info_to_camera(
             rectified = intrinsics_from_k(int(msg.width), int(msg.height), p[:, :3])
         except ValueError as exc:
             raise ConversionError(f"camera_info P: {exc}") from exc
+        window = sensor_window(msg)
+        if window is not None:
+            rectified = windowed(rectified, window)
         check_plausible(rectified, "P")
         return rectified, None
     d = np.asarray(msg.d, dtype=np.float64)

@@ -296,6 +296,27 @@ def test_raw_images_of_a_lens_that_cannot_be_undistorted_are_refused(model, d, m
         cv.camera_info_to_camera(msg, "undistort")
 
 
+def test_binned_and_windowed_images_get_their_own_camera():
+    """K is of the full sensor; the images are its ROI, binned (REP 104, image_geometry)."""
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.binning_x = msg.binning_y = 2
+    assert cv.camera_info_to_intrinsics(msg) == INTR.scaled(320, 240)
+    msg.binning_x = msg.binning_y = 0
+    msg.roi.x_offset, msg.roi.y_offset, msg.roi.width, msg.roi.height = 160, 120, 320, 240
+    centre = cv.camera_info_to_intrinsics(msg)
+    assert (centre.width, centre.height, centre.fx, centre.fy) == (320, 240, INTR.fx, INTR.fy)
+    assert (centre.cx, centre.cy) == (INTR.cx - 160, INTR.cy - 120)
+    msg.binning_x = msg.binning_y = 2  # the ROI, binned: pixel corners stay aligned
+    binned = cv.camera_info_to_intrinsics(msg)
+    assert binned == Intrinsics(160, 120, INTR.fx / 2, INTR.fy / 2, centre.cx / 2, centre.cy / 2)
+    msg.d = [-0.2, 0.05, 0.0, 0.0, 0.0]  # D is of normalized coordinates: the same lens
+    camera, undistortion = cv.camera_info_to_camera(msg, "undistort")
+    assert undistortion.raw == binned and camera.width == 160
+    full = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    full.roi.width, full.roi.height = 640, 480  # the whole sensor spelled out
+    assert cv.camera_info_to_intrinsics(full) == INTR
+
+
 def test_camera_info_errors():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
     bad_k = CameraInfo(width=640, height=480)
@@ -304,14 +325,18 @@ def test_camera_info_errors():
     msg.width = 0
     with pytest.raises(cv.ConversionError, match="size must be positive"):
         cv.camera_info_to_intrinsics(msg)
-    msg.width, msg.binning_x = 640, 2
-    with pytest.raises(cv.ConversionError, match="binning 2x0"):
+    msg.width = 640
+    msg.roi.width, msg.roi.height = 100, 100  # a corner of the sensor: K's centre is not in it
+    with pytest.raises(cv.ConversionError, match=r"cx = 319.5 \(K with ROI 100x100\+0\+0, binn"):
+        cv.camera_info_to_intrinsics(msg)
+    msg.roi.x_offset = 600
+    with pytest.raises(cv.ConversionError, match=r"ROI 100x100\+600\+0 of the 640x480 sensor is"):
+        cv.camera_info_to_intrinsics(msg)
+    msg.roi.width, msg.roi.height, msg.roi.x_offset = 0, 0, 0
+    msg.binning_x = 1000
+    with pytest.raises(cv.ConversionError, match="binning 1000x1 leaves no pixel"):
         cv.camera_info_to_intrinsics(msg)
     msg.binning_x = 0
-    msg.roi.width, msg.roi.height = 100, 100
-    with pytest.raises(cv.ConversionError, match="ROI 100x100"):
-        cv.camera_info_to_intrinsics(msg)
-    msg.roi.width, msg.roi.height = 0, 0
     k = np.asarray(msg.k).copy()
     k[1] = 2.0  # skew
     msg.k = k

@@ -202,6 +202,16 @@ def camera_infos(draw):
     return msg
 
 
+def _image_size(msg: CameraInfo) -> tuple[int, int]:
+    """The size of the images a camera_info describes: its ROI (or sensor), binned."""
+    window = cv.sensor_window(msg)
+    return (
+        (msg.width, msg.height)
+        if window is None
+        else (window[2] // window[4], window[3] // window[5])
+    )
+
+
 @FUZZ
 @given(camera_infos(), st.booleans())
 def test_camera_info_gives_plausible_intrinsics_or_conversion_error(msg, allow_distortion):
@@ -209,7 +219,7 @@ def test_camera_info_gives_plausible_intrinsics_or_conversion_error(msg, allow_d
         intr = cv.camera_info_to_intrinsics(msg, allow_distortion=allow_distortion)
     except cv.ConversionError:
         return
-    assert (intr.width, intr.height) == (msg.width, msg.height) and intr.width > 0
+    assert (intr.width, intr.height) == _image_size(msg) and intr.width > 0
     assert math.isfinite(intr.fx) and math.isfinite(intr.fy) and intr.fx > 0 and intr.fy > 0
     assert 0 <= intr.cx <= intr.width and 0 <= intr.cy <= intr.height
     lo, hi = cv.FOV_RANGE_DEG
@@ -256,7 +266,7 @@ def _check_camera(msg, images):
         intr, undistortion = cv.camera_info_to_camera(msg, images, BUDGET)
     except cv.ConversionError:
         return
-    assert (intr.width, intr.height) == (msg.width, msg.height)
+    assert (intr.width, intr.height) == _image_size(msg)
     assert math.isfinite(intr.fx) and math.isfinite(intr.fy) and intr.fx > 0 and intr.fy > 0
     assert 0 <= intr.cx <= intr.width and 0 <= intr.cy <= intr.height
     if undistortion is not None:

@@ -361,6 +361,26 @@ def _camera_message(rgb: np.ndarray, encoding: str, stamp_ns: int):
     return msg
 
 
+def test_a_binned_camera_info_of_the_full_sensor_gives_the_frames_camera(running, scene, mapped):
+    """A driver binning 2x2 publishes the full sensor's K with binning 2: the node takes the
+    camera of the 160x120 images it sends (it used to refuse any binning)."""
+    _, client, _ = running
+    _, _, intr = scene
+    sensor = conversions.intrinsics_to_camera_info(intr.scaled(320, 240), 1, "cam")
+    sensor.binning_x = sensor.binning_y = 2
+    plain = f"160x120 fx={intr.fx:.1f} fy={intr.fy:.1f}"
+    client.info_pub.publish(conversions.intrinsics_to_camera_info(intr.scaled(80, 60), 1, "cam"))
+    client.wait_for_diagnostics(lambda d: d["intrinsics"].startswith("80x60"))
+    client.wait_until(
+        lambda: client.info_pub.publish(sensor) or client.diagnostics["intrinsics"] == plain,
+        5.0,
+        "the binned camera in /diagnostics",
+    )
+    diag = client.wait_for_diagnostics(lambda d: True)
+    assert "binning" not in diag["last_input_error"], diag["last_input_error"]
+    client.info_pub.publish(conversions.intrinsics_to_camera_info(intr, 1, "cam"))
+
+
 def _stream_errors(client, scene, encoding: str) -> np.ndarray:
     """(position m, rotation deg) of the localized query views published in ``encoding``."""
     images, poses, intr = scene
