@@ -781,7 +781,10 @@ def test_diagnostics_report_the_state(running, mapped):
     else:
         assert diag["method"] == "" and diag["reason"], diag
     messages = {m for _, m in client.status_log if m.startswith("localized")}
-    assert messages and messages <= {f"localized ({m})" for m in METHODS}, messages
+    heads = {m.split("; ", 1)[0] for m in messages}
+    assert messages and heads <= {f"localized ({m})" for m in METHODS}, messages
+    # the one addition: map -> odom not published yet (no odometry before the drifting bag)
+    assert all("; " not in m or f"{MAP} -> odom not published" in m for m in messages), messages
     assert diag["depth"] == "off"
     # Python's collector: the model, the ROS types and the anchors frozen (heap.settle), so a
     # full collection no longer stalls every thread for as long as it takes to visit them
