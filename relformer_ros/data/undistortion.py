@@ -16,7 +16,7 @@ Supported models: ``plumb_bob`` (4 or 5 coefficients, or more when those after t
 zero) and ``rational_polynomial`` (8, 12 or 14: OpenCV's radial-tangential model with thin
 prism and tilt terms, as some drivers publish) and ``equidistant`` (fisheye, 4). A fisheye is
 never a pinhole, even with D = 0; the others are. Intrinsics here follow ``Intrinsics`` (pixel
-centres at +0.5); OpenCV's matrices put them on integers.
+centres at +0.5); OpenCV's matrices put them on integers (``message_edge.intrinsics_to_k``).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.message_edge import intrinsics_from_k, intrinsics_to_k
 
 RADIAL_TANGENTIAL = {"plumb_bob": (4, 5), "rational_polynomial": (8, 12, 14)}
 """Models OpenCV's ``initUndistortRectifyMap`` takes, with the coefficient counts it reads."""
@@ -80,17 +81,6 @@ def opencv_coefficients(model: str, coefficients) -> np.ndarray:
     return np.concatenate([d[:used], np.zeros(used - min(used, d.size))])
 
 
-def _opencv_k(i: Intrinsics) -> np.ndarray:
-    k = i.K.copy()
-    k[:2, 2] -= 0.5
-    return k
-
-
-def _intrinsics(width: int, height: int, k: np.ndarray) -> Intrinsics:
-    fx, fy, cx, cy = (float(v) for v in (k[0, 0], k[1, 1], k[0, 2] + 0.5, k[1, 2] + 0.5))
-    return Intrinsics(width, height, fx, fy, cx, cy)
-
-
 def _narrowed(k: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """``k`` with its focal lengths raised until neither field of view exceeds MAX_FOV_DEG."""
     limit = math.tan(math.radians(MAX_FOV_DEG) / 2.0)
@@ -114,7 +104,7 @@ def _usable(new_k: np.ndarray, k: np.ndarray, size: tuple[int, int]) -> bool:
 def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
     """The target camera: OpenCV's crop to what the lens sees where it is usable, else the raw
     camera's K (the centre of the view at its own resolution); narrowed to MAX_FOV_DEG."""
-    size, k = (raw.width, raw.height), _opencv_k(raw)
+    size, k = (raw.width, raw.height), intrinsics_to_k(raw)
     if model in FISHEYE:
         new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
             k, d, size, np.eye(3), balance=0.0
@@ -128,7 +118,7 @@ def _float_maps(
     raw: Intrinsics, model: str, d: np.ndarray, target: Intrinsics
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each target pixel, the raw pixel (x, y maps, OpenCV's coordinates) its ray hits."""
-    size, k, new_k = (target.width, target.height), _opencv_k(raw), _opencv_k(target)
+    size, k, new_k = (target.width, target.height), intrinsics_to_k(raw), intrinsics_to_k(target)
     if model in FISHEYE:
         return cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_32FC1)
     return cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_32FC1)
@@ -174,7 +164,7 @@ class Undistortion:
         a wrong number of coefficients, or a lens whose undistorted view is degenerate or
         lies partly outside the raw image)."""
         d = opencv_coefficients(model, coefficients)
-        target = _intrinsics(raw.width, raw.height, _target_k(raw, model, d))
+        target = intrinsics_from_k(raw.width, raw.height, _target_k(raw, model, d))
         mx, my = _float_maps(raw, model, d, target)
         _check_view(raw, f"{model} {d.tolist()}", mx, my)
         return cls(raw, model, tuple(d.tolist()), target, cv2.convertMaps(mx, my, cv2.CV_16SC2))

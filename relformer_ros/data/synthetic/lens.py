@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.message_edge import intrinsics_to_k
 from relformer_ros.data.undistortion import FISHEYE, DistortionError, opencv_coefficients
 
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
@@ -55,16 +56,10 @@ class Lens:
         return cls(model, coefficients)
 
 
-def _opencv_k(i: Intrinsics) -> np.ndarray:
-    k = i.K.copy()
-    k[:2, 2] -= 0.5
-    return k
-
-
 def _rays(raw: Intrinsics, lens: Lens, pixels: np.ndarray) -> np.ndarray:
     """(N, 2) normalized pinhole coordinates of raw ``pixels`` (N, 2; OpenCV's coordinates)."""
     pts = np.ascontiguousarray(pixels, np.float64).reshape(-1, 1, 2)
-    k, d = _opencv_k(raw), np.asarray(lens.coefficients)
+    k, d = intrinsics_to_k(raw), np.asarray(lens.coefficients)
     if lens.model in FISHEYE:
         rays = cv2.fisheye.undistortPoints(pts, k, d, criteria=_CRITERIA)
     else:
