@@ -33,18 +33,25 @@ class Lifecycle:
         self.client = client
         self.change = client.node.create_client(ChangeState, f"/{NODE_NAME}/change_state")
         self.get = client.node.create_client(GetState, f"/{NODE_NAME}/get_state")
+        # both: a request to a service not matched yet is lost, and its future never completes
         assert self.change.wait_for_service(timeout_sec=60.0), "no change_state service"
+        assert self.get.wait_for_service(timeout_sec=60.0), "no get_state service"
 
-    def _call(self, cli, req, timeout: float = 60.0):
-        future = cli.call_async(req)
+    def _call(self, cli, req, timeout: float = 60.0, resend_s: float | None = None):
+        """The response; ``resend_s``: send an idempotent request again when unanswered that
+        long (a response the client's reader was not matched for yet is lost)."""
         deadline = time.monotonic() + timeout
-        while not future.done():
+        while True:
+            future = cli.call_async(req)
+            until = deadline if resend_s is None else min(deadline, time.monotonic() + resend_s)
+            while not future.done() and time.monotonic() < until:
+                time.sleep(0.02)
+            if future.done():
+                return future.result()
             assert time.monotonic() < deadline, "the lifecycle service did not answer"
-            time.sleep(0.02)
-        return future.result()
 
     def state(self) -> str:
-        return self._call(self.get, GetState.Request()).current_state.label
+        return self._call(self.get, GetState.Request(), resend_s=5.0).current_state.label
 
     def transition(self, transition_id: int) -> bool:
         req = ChangeState.Request()
