@@ -173,6 +173,15 @@ def _describe(
     return text
 
 
+def _without_subject(what: str, error: str) -> str:
+    """``error`` with a leading ``what`` dropped: conversion errors often name their input
+    ("camera_info: K ...", "depth image 400x300 ..."), and the node says it first."""
+    for separator in (": ", " "):
+        if error.startswith(what + separator):
+            return error[len(what) + len(separator) :]
+    return error
+
+
 def _describe_depth(msg: Image) -> str:
     return f"{msg.width}x{msg.height} {msg.encoding}"
 
@@ -636,11 +645,13 @@ class LocalizerNode(LifecycleNode):
         self._log.warning(message)
 
     def _reject(self, what: str, error: str) -> None:
+        error = _without_subject(what, error)
         self.stats.on_rejected(f"{what}: {error}")
         self._warn_input(f"{what} dropped: {error}")
 
     def _refuse(self, what: str, error: str) -> None:
         """Input other than a frame not used (the previous good one stays): log and count."""
+        error = _without_subject(what, error)
         self.stats.on_refused(f"{what}: {error}")
         self._warn_input(f"{what} ignored: {error}")
 

@@ -19,10 +19,10 @@ def test_refused_input_other_than_frames_is_counted_apart_with_the_last_error():
     stats = FrameStats()
     stats.on_received(0.0)
     stats.on_rejected("image: image 250x200 = 50000 px is above the pixel budget")
-    stats.on_refused("camera_info: camera_info principal point cx = -5000 (K) lies outside")
+    stats.on_refused("camera_info: principal point cx = -5000 (K) lies outside")
     _, values = _status(stats, 0.5)
     assert values["frames_rejected"] == "1" and values["inputs_refused"] == "1"
-    assert values["last_input_error"].startswith("camera_info: camera_info principal point")
+    assert values["last_input_error"].startswith("camera_info: principal point")
     stats.on_refused("anchor_pose: PoseStamped: position x = 1e+12 m is beyond max_coordinate_m")
     _, values = _status(stats, 0.6)
     assert values["inputs_refused"] == "2" and values["frames_rejected"] == "1"

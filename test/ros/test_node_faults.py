@@ -162,13 +162,13 @@ TOPIC_FAULTS = [
     pytest.param(
         "image_pub",
         lambda: _image(step=30),
-        "image step 30 is smaller than one row",
+        "image dropped: step 30 is smaller than one row",
         id="step smaller than a row",
     ),
     pytest.param(
         "image_pub",
         lambda: _image(data=bytes(100)),
-        "image data has 100 bytes, expected step*height",
+        "image dropped: data has 100 bytes, expected step*height",
         id="data size not step*height",
     ),
     pytest.param(
@@ -231,7 +231,7 @@ TOPIC_FAULTS = [
     pytest.param(
         "info_pub",
         _distorted_info,
-        "camera_info ignored: camera_info: distortion model 'fov' is not supported",
+        "camera_info ignored: distortion model 'fov' is not supported",
         id="unsupported distortion",
     ),
     pytest.param(
@@ -521,7 +521,7 @@ def test_a_frame_of_another_size_than_the_distorted_camera_is_rejected(running):
         "the lens in /diagnostics",
     )
     start = len(node.log())
-    expected = "image dropped: image 40x30 is not of the calibrated camera 80x60 (camera_info)"
+    expected = "image dropped: 40x30 is not of the calibrated camera 80x60 (camera_info)"
     deadline = time.monotonic() + 5.0
     while expected not in node.log()[start:]:  # best effort: republish until it arrives
         assert time.monotonic() < deadline, node.log()[start:]

@@ -179,13 +179,13 @@ def _raw(width: int, height: int, encoding: str = "rgb8", data: bytes | None = N
     [
         (
             lambda: _raw(250, 200),
-            "image dropped: image 250x200 = 50000 px is above the pixel budget of 40000 px",
+            "image dropped: 250x200 = 50000 px is above the pixel budget of 40000 px",
         ),
         (
             lambda: _raw(0, 240, data=bytes(230_400)),
             "image dropped: zero-size image: 0x240 (rgb8): width is 0 but data has 230400 bytes",
         ),
-        (lambda: _raw(8, 8), "image dropped: image 8x8 is too small"),
+        (lambda: _raw(8, 8), "image dropped: 8x8 is too small"),
     ],
     ids=["above the pixel budget", "zero width with data", "too small for the model"],
 )
@@ -260,16 +260,19 @@ GOOD_INTRINSICS = "80x60 fx=70.0 fy=70.0"
     [
         (
             lambda: _info(fx=1e9),
-            "camera_info horizontal field of view 4.584e-06 deg (K: fx = 1e+09 px over 80 px) is "
-            "outside [1, 179] deg",
+            "camera_info ignored: horizontal field of view 4.584e-06 deg (K: fx = 1e+09 px over "
+            "80 px) is outside [1, 179] deg",
         ),
-        (lambda: _info(fy=1e-6), "camera_info vertical field of view 180 deg (K: fy = 1e-06 px"),
+        (
+            lambda: _info(fy=1e-6),
+            "camera_info ignored: vertical field of view 180 deg (K: fy = 1e-06 px",
+        ),
         (
             lambda: _info(cx=-5000.0),
-            "camera_info principal point cx = -5000 (K) lies outside the 80x60 image",
+            "camera_info ignored: principal point cx = -5000 (K) lies outside the 80x60 image",
         ),
-        (lambda: _info(fx=math.nan), "camera_info: K has non-finite values"),
-        (lambda: _info(fy=0.0), "camera_info: K focal lengths must be positive"),
+        (lambda: _info(fx=math.nan), "camera_info ignored: K has non-finite values"),
+        (lambda: _info(fy=0.0), "camera_info ignored: K focal lengths must be positive"),
     ],
     ids=["fx 1e9", "fy 1e-6", "cx -5000", "fx NaN", "fy 0"],
 )
@@ -291,8 +294,8 @@ def test_an_implausible_camera_info_is_refused_and_the_good_one_kept(running, ma
     diag = client.wait_for_diagnostics(
         lambda d: int(d["inputs_refused"]) > refused, newer_than=since
     )
-    assert expected.split(": ", 1)[-1] in diag["last_input_error"], diag["last_input_error"]
-    assert diag["last_input_error"].startswith("camera_info: ")
+    said = expected.removeprefix("camera_info ignored: ")  # not "camera_info: camera_info ..."
+    assert diag["last_input_error"].startswith(f"camera_info: {said}"), diag["last_input_error"]
     assert diag["intrinsics"] == GOOD_INTRINSICS
     assert node.alive()
 
@@ -311,10 +314,7 @@ def test_an_anchor_pose_beyond_max_coordinate_is_refused(running):
 def test_a_depth_image_above_the_budget_is_refused_on_arrival(running):
     node, client = running
     publisher = client.node.create_publisher(Image, "depth", qos.SENSOR_QOS)
-    expected = (
-        "depth image ignored: depth image 400x300 = 120000 px is above the pixel budget of "
-        f"{BUDGET} px"
-    )
+    expected = f"depth image ignored: 400x300 = 120000 px is above the pixel budget of {BUDGET} px"
     _publish_until_logged(node, lambda: publisher.publish(_depth(400, 300)), expected)
     diag = client.wait_for_diagnostics(lambda d: d["last_input_error"].startswith("depth image"))
     assert diag["depth"].startswith("/depth: 0 images received"), diag["depth"]
