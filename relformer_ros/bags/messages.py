@@ -22,6 +22,7 @@ from relformer_ros.data.message_edge import (
     pose_to_xyzw,
     split_ns,
 )
+from relformer_ros.data.sensor_window import SensorWindow
 from relformer_ros.data.synthetic.lens import Lens
 from relformer_ros.data.undistortion import Undistortion, needs_undistortion, undistortion_of
 
@@ -135,8 +136,9 @@ def camera_info_message(
 
 
 def intrinsics_from_camera_info_message(msg: Any) -> Intrinsics:
-    """The ``Intrinsics`` of a rosbags ``CameraInfo`` (distortion is not checked here)."""
-    return intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k))
+    """The ``Intrinsics`` of the images a rosbags ``CameraInfo`` describes: K's camera cut to
+    the ROI and binned (``data.sensor_window``; distortion is not checked here)."""
+    return _windowed(msg, intrinsics_from_k(int(msg.width), int(msg.height), np.asarray(msg.k)))
 
 
 def camera_from_camera_info_message(
@@ -144,16 +146,24 @@ def camera_from_camera_info_message(
 ) -> tuple[Intrinsics, Undistortion | None]:
     """The pinhole camera of a bag's frames and the undistortion they need first, as the node
     takes them (``images``: ``undistort`` or ``rectified``, ``data.undistortion``'s
-    ``distortion_mode``). ValueError for a calibration the node would refuse."""
+    ``distortion_mode``; ROI and binning applied). ValueError for a calibration the node
+    would refuse."""
     k = intrinsics_from_camera_info_message(msg)
     if images == "rectified":
         p = np.asarray(msg.p, np.float64).reshape(3, 4)
-        return (k if not np.any(p) else intrinsics_from_k(k.width, k.height, p[:, :3])), None
+        if not np.any(p):
+            return k, None
+        return _windowed(msg, intrinsics_from_k(int(msg.width), int(msg.height), p[:, :3])), None
     d = np.asarray(msg.d, np.float64)
     if not needs_undistortion(msg.distortion_model, d):
         return k, None
     undistortion = undistortion_of(k, msg.distortion_model, tuple(d.tolist()))
     return undistortion.target, undistortion
+
+
+def _windowed(msg: Any, full: Intrinsics) -> Intrinsics:
+    window = SensorWindow.of(msg)
+    return full if window is None else window.apply(full)
 
 
 def pose_message(world_from_cam: Any, stamp_ns: int, frame_id: str) -> Any:

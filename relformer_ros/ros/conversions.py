@@ -65,6 +65,7 @@ from relformer_ros.data.message_edge import (
     pose_to_xyzw,
     split_ns,
 )
+from relformer_ros.data.sensor_window import SensorWindow
 from relformer_ros.data.undistortion import (
     MAX_COEFFICIENTS,
     DistortionError,
@@ -395,47 +396,18 @@ def camera_info_to_intrinsics(msg: CameraInfo, allow_distortion: bool = False) -
     window = sensor_window(msg)
     if window is None:
         return full
-    intrinsics = windowed(full, window)
-    check_plausible(intrinsics, f"K with {_describe_window(window)}")
+    intrinsics = window.apply(full)
+    check_plausible(intrinsics, f"K with {window.describe()}")
     return intrinsics
 
 
-def sensor_window(msg: CameraInfo) -> tuple[int, int, int, int, int, int] | None:
-    """(x, y, width, height, binning x, binning y) of the images on the calibrated sensor (K, D
-    and P are of the full ``width`` x ``height``; ROI in full-resolution pixels; the images
-    are the ROI, or the whole sensor, binned); None for the whole sensor unbinned.
-
-    Raises:
-        ConversionError: a ROI outside the sensor or of zero size, a binning that leaves no
-            pixel.
-    """
-    width, height = int(msg.width), int(msg.height)
-    bx, by = max(int(msg.binning_x), 1), max(int(msg.binning_y), 1)
-    roi = msg.roi
-    x, y, w, h = int(roi.x_offset), int(roi.y_offset), int(roi.width), int(roi.height)
-    if (x, y, w, h) == (0, 0, 0, 0):
-        w, h = width, height
-    text = f"ROI {w}x{h}+{x}+{y} of the {width}x{height} sensor"
-    if w == 0 or h == 0 or x + w > width or y + h > height:
-        raise ConversionError(f"camera_info {text} is empty or outside it")
-    if w // bx == 0 or h // by == 0:
-        raise ConversionError(f"camera_info binning {bx}x{by} leaves no pixel of the {text}")
-    window = (x, y, w, h, bx, by)
-    return None if window == (0, 0, width, height, 1, 1) else window
-
-
-def windowed(full: Intrinsics, window: tuple[int, int, int, int, int, int]) -> Intrinsics:
-    """The camera of the images a sensor window gives (``sensor_window``): the principal point
-    moved by the ROI's offset, all of it divided by the binning (pixel corners at 0)."""
-    x, y, w, h, bx, by = window
-    return Intrinsics(
-        w // bx, h // by, full.fx / bx, full.fy / by, (full.cx - x) / bx, (full.cy - y) / by
-    )
-
-
-def _describe_window(window: tuple[int, int, int, int, int, int]) -> str:
-    x, y, w, h, bx, by = window
-    return f"ROI {w}x{h}+{x}+{y}, binning {bx}x{by}"
+def sensor_window(msg: CameraInfo) -> SensorWindow | None:
+    """The images' window on the calibrated sensor (``data.sensor_window``); None for the whole
+    sensor unbinned. ConversionError for a ROI outside the sensor or a binning leaving no pixel."""
+    try:
+        return SensorWindow.of(msg)
+    except ValueError as exc:
+        raise ConversionError(f"camera_info {exc}") from exc
 
 
 def camera_info_to_camera(
@@ -467,7 +439,7 @@ def camera_info_to_camera(
             raise ConversionError(f"camera_info P: {exc}") from exc
         window = sensor_window(msg)
         if window is not None:
-            rectified = windowed(rectified, window)
+            rectified = window.apply(rectified)
         check_plausible(rectified, "P")
         return rectified, None
     d = np.asarray(msg.d, dtype=np.float64)

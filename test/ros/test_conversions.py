@@ -317,6 +317,28 @@ def test_binned_and_windowed_images_get_their_own_camera():
     assert cv.camera_info_to_intrinsics(full) == INTR
 
 
+@pytest.mark.parametrize("images", ["undistort", "rectified"])
+def test_the_bag_tools_read_a_windowed_camera_info_as_the_node_does(images):
+    """The same CameraInfo bytes, read by rosbags (bag baseline, eval) and by the node."""
+    from rclpy.serialization import serialize_message
+
+    from relformer_ros.bags import messages
+
+    msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
+    msg.roi.x_offset, msg.roi.y_offset, msg.roi.width, msg.roi.height = 100, 60, 480, 360
+    msg.binning_x = msg.binning_y = 2
+    msg.d = [-0.2, 0.05, 0.0, 0.0, 0.0]
+    msg.p[0] = msg.p[5] = 0.8 * INTR.fx  # a rectified camera of its own
+    node_camera, node_lens = cv.camera_info_to_camera(msg, images)
+    bag_msg = messages.deserialize(serialize_message(msg), messages.CAMERA_INFO)
+    bag_camera, bag_lens = messages.camera_from_camera_info_message(bag_msg, images)
+    assert (bag_camera.width, bag_camera.height) == (240, 180)
+    assert bag_camera == node_camera
+    assert (bag_lens is None) == (node_lens is None) == (images == "rectified")
+    if bag_lens is not None:
+        assert bag_lens.raw == node_lens.raw
+
+
 def test_camera_info_errors():
     msg = cv.intrinsics_to_camera_info(INTR, 0, "cam")
     bad_k = CameraInfo(width=640, height=480)

@@ -205,11 +205,7 @@ def camera_infos(draw):
 def _image_size(msg: CameraInfo) -> tuple[int, int]:
     """The size of the images a camera_info describes: its ROI (or sensor), binned."""
     window = cv.sensor_window(msg)
-    return (
-        (msg.width, msg.height)
-        if window is None
-        else (window[2] // window[4], window[3] // window[5])
-    )
+    return (msg.width, msg.height) if window is None else window.image_size
 
 
 @FUZZ
