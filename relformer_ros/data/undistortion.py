@@ -2,15 +2,16 @@
 
 A camera driver publishes ``image_raw`` with the calibration of its lens in ``camera_info``:
 K and the distortion coefficients D of a ``distortion_model``. ``Undistortion`` remaps such an
-image, once per frame, onto a pinhole camera of the same size whose view is cropped to pixels
-the raw image sees (OpenCV's optimal new camera matrix at alpha 0, the fisheye estimate at
-balance 0): no black border, whose curved edge would give the local features keypoints that
-belong to no scene point. A pinhole view wider than ``MAX_FOV_DEG`` (a wide fisheye) is
-narrowed to it, since a pinhole image stretches the edge of such a view without bound; where
-OpenCV's crop degenerates (a lens of 180 degrees or more) the raw K is the start instead. A
-calibration whose undistorted view lies partly outside the raw image, spans little of it or
-folds back on itself (nonsense coefficients, or another camera's) is refused. The maps are
-computed once per calibration.
+image, once per frame, onto a pinhole camera of the same size and principal point whose view
+is the widest the raw image fills: the raw focal lengths scaled down (a barrel lens sees more
+than its K) or up until every border pixel's ray lands in the raw image, then each axis on its
+own as far as it still does. No black border, whose curved edge would give the local features
+keypoints that belong to no scene point; found by projecting rays through the lens model,
+which, unlike OpenCV's crop (it inverts the model iteratively), stays right for wide-angle
+lenses. A pinhole view wider than ``MAX_FOV_DEG`` (a wide fisheye) is narrowed to it, since a
+pinhole image stretches the edge of such a view without bound. A calibration whose undistorted
+view lies partly outside the raw image, spans little of it or folds back on itself (nonsense
+coefficients, or another camera's) is refused. The maps are computed once per calibration.
 
 Supported models: ``plumb_bob`` (4 or 5 coefficients, or more when those after the fifth are
 zero) and ``rational_polynomial`` (8, 12 or 14: OpenCV's radial-tangential model with thin
@@ -24,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -44,6 +46,20 @@ MIN_EXTENT = 0.25
 whose rays all meet near one pixel makes a view of one colour)."""
 MAX_COEFFICIENTS = 14
 """The most coefficients any model takes (OpenCV's rational model with prism and tilt)."""
+MAX_ZOOM = 2.0
+"""Narrowest target searched, as a factor on the raw focal lengths (a quarter of the raw
+camera's view): a lens that fills no wider view is refused."""
+BORDER_STEP = 4
+"""Spacing in pixels of the border pixels at which a target view is checked (``_fits``)."""
+BORDER_MARGIN_PX = 0.25
+"""How far inside the raw image's edge the checked border pixels' rays must land (the rays
+between them bulge out by up to ~0.2 px on a wide-angle lens)."""
+SAMPLES = 33
+"""Points per spoke at which a target view's order is checked (``_fits``)."""
+BISECTIONS = 20
+"""Halvings (in log scale) of the search for the widest view the lens fills."""
+MAX_PIXEL_ASPECT = 1.25
+"""Most the target's pixel shape (fx / fy) may differ from the raw one's, either way."""
 
 
 class DistortionError(ValueError):
@@ -81,37 +97,104 @@ def opencv_coefficients(model: str, coefficients) -> np.ndarray:
     return np.concatenate([d[:used], np.zeros(used - min(used, d.size))])
 
 
-def _narrowed(k: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``k`` with its focal lengths raised until neither field of view exceeds MAX_FOV_DEG."""
-    limit = math.tan(math.radians(MAX_FOV_DEG) / 2.0)
-    scale = max(1.0, size[0] / (2.0 * limit * k[0, 0]), size[1] / (2.0 * limit * k[1, 1]))
+def _scaled(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """``k`` with its focal lengths multiplied by ``sx`` and ``sy`` (principal point kept)."""
     out = k.copy()
-    out[0, 0] *= scale
-    out[1, 1] *= scale
+    out[0, 0] *= sx
+    out[1, 1] *= sy
     return out
 
 
-def _usable(new_k: np.ndarray, k: np.ndarray, size: tuple[int, int]) -> bool:
-    """Whether OpenCV's estimate of the target camera is one (it can degenerate for a lens it
-    cannot crop: focal lengths near 0, a principal point in a corner)."""
-    if not np.all(np.isfinite(new_k)):
+def _project(k: np.ndarray, model: str, d: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """(N, 2) raw pixels (OpenCV's coordinates) the lens images the (N, 3) rays at."""
+    zero = np.zeros(3)
+    if model in FISHEYE:
+        uv, _ = cv2.fisheye.projectPoints(rays[:, None], zero, zero, k, d)
+    else:
+        uv, _ = cv2.projectPoints(rays, zero, zero, k, d)
+    return uv.reshape(-1, 2)
+
+
+def _outline(size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel centres (OpenCV's) of a ``size`` image: its border (every BORDER_STEP px), and
+    the ends of the spokes from its centre (the corners and the edge midpoints)."""
+    w, h = size[0] - 1.0, size[1] - 1.0
+    xs = np.append(np.arange(0, size[0] - 1, BORDER_STEP, dtype=np.float64), w)
+    ys = np.append(np.arange(0, size[1] - 1, BORDER_STEP, dtype=np.float64), h)
+    border = np.concatenate(
+        [
+            np.column_stack([xs, np.zeros_like(xs)]),
+            np.column_stack([xs, np.full_like(xs, h)]),
+            np.column_stack([np.zeros_like(ys), ys]),
+            np.column_stack([np.full_like(ys, w), ys]),
+        ]
+    )
+    ends = [[x, y] for x in (0.0, w / 2, w) for y in (0.0, h / 2, h) if (x, y) != (w / 2, h / 2)]
+    return border, np.array(ends)
+
+
+def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size) -> bool:
+    """Whether the pinhole camera ``target_k`` sees only what the raw image does: every border
+    pixel's ray lands in it, and along spokes from the principal point to the border the lens
+    keeps its order (a model past the radius where it turns back would mirror the edge in)."""
+    border, ends = _outline(size)
+    centre = target_k[:2, 2]
+    t = np.linspace(0.0, 1.0, SAMPLES)[1:, None, None]
+    spokes = (centre + t * (ends - centre)).reshape(-1, 2)
+    pixels = np.concatenate([border, spokes])
+    rays = np.column_stack(
+        [
+            (pixels[:, 0] - target_k[0, 2]) / target_k[0, 0],
+            (pixels[:, 1] - target_k[1, 2]) / target_k[1, 1],
+            np.ones(len(pixels)),
+        ]
+    )
+    uv = _project(k, model, d, rays)
+    if not np.all(np.isfinite(uv)):
         return False
-    ratio = np.diag(new_k)[:2] / np.diag(k)[:2]
-    shift = np.abs(new_k[:2, 2] - k[:2, 2]) / np.asarray(size, np.float64)
-    return bool(np.all((ratio > 0.1) & (ratio < 10.0)) and np.all(shift < 0.1))
+    edge = uv[: len(border)]
+    w, h = size
+    margin = BORDER_MARGIN_PX - 0.5  # from the image's edge (OpenCV's centres on integers)
+    inside = (edge >= margin) & (edge <= [w - 1 - margin, h - 1 - margin])
+    radii = np.linalg.norm(uv[len(border) :] - k[:2, 2], axis=1).reshape(SAMPLES - 1, -1)
+    return bool(np.all(inside) and np.all(np.diff(radii, axis=0) > 0))
+
+
+def _least_fit(fits: Callable[[float], bool], lo: float, hi: float) -> float:
+    """The least scale in [lo, hi] that ``fits`` (``hi`` does), by bisection in log scale."""
+    if fits(lo):
+        return lo
+    for _ in range(BISECTIONS):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    return hi
 
 
 def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
-    """The target camera: OpenCV's crop to what the lens sees where it is usable, else the raw
-    camera's K (the centre of the view at its own resolution); narrowed to MAX_FOV_DEG."""
+    """The widest pinhole view the lens fills: the raw K with its focal lengths scaled
+    (principal point kept) to the least scale that ``_fits``, then each axis on its own as far
+    as it still fits (pixels at most MAX_PIXEL_ASPECT from the raw ones' shape); neither field
+    of view wider than MAX_FOV_DEG. The raw K where no scale up to MAX_ZOOM fits (a calibration
+    ``_check_view`` then refuses)."""
     size, k = (raw.width, raw.height), intrinsics_to_k(raw)
-    if model in FISHEYE:
-        new_k = cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(
-            k, d, size, np.eye(3), balance=0.0
-        )
-    else:
-        new_k, _ = cv2.getOptimalNewCameraMatrix(k, d, size, 0.0, size)
-    return _narrowed(new_k if _usable(new_k, k, size) else k, size)
+    limit = math.tan(math.radians(MAX_FOV_DEG) / 2.0)
+    wide_x, wide_y = size[0] / (2.0 * limit * k[0, 0]), size[1] / (2.0 * limit * k[1, 1])
+    widest = max(wide_x, wide_y)
+
+    def fits(sx: float, sy: float) -> bool:
+        return _fits(_scaled(k, sx, sy), k, model, d, size)
+
+    zooms = np.geomspace(widest, max(MAX_ZOOM, widest), 16)
+    start = next((float(z) for z in zooms if fits(z, z)), None)
+    if start is None:
+        return k
+    both = _least_fit(lambda v: fits(v, v), widest, start)
+    # the axes are coupled (a wider view across moves the bottom edge a little): y is held a
+    # hair narrower while x widens, then found again
+    held = min(start, both * 1.001)
+    sx = _least_fit(lambda v: fits(v, held), max(wide_x, both / MAX_PIXEL_ASPECT), held)
+    sy = _least_fit(lambda v: fits(sx, v), max(wide_y, both / MAX_PIXEL_ASPECT), both)
+    return _scaled(k, sx, sy)
 
 
 def _float_maps(

@@ -13,6 +13,7 @@ import pytest
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.undistortion import (
     MAX_FOV_DEG,
+    MAX_PIXEL_ASPECT,
     DistortionError,
     Undistortion,
     _undistortion_or_error,
@@ -144,15 +145,16 @@ def test_a_lens_model_that_folds_back_within_the_view_is_refused():
         Undistortion.of(RAW, "plumb_bob", (-3.0, 0.0, 0.0, 0.0, 0.0))
 
 
-def test_a_fisheye_opencv_cannot_crop_keeps_the_centre_of_its_view():
-    """A 183-degree equidistant lens: OpenCV's balance-0 estimate degenerates (focal ~1e-11,
-    principal point in a corner); the target is then the raw K, centred, narrowed to
-    MAX_FOV_DEG."""
+def test_a_183_degree_fisheye_gives_the_widest_view_kept_around_its_principal_point():
+    """A 183-degree equidistant lens fills any pinhole view (OpenCV's balance-0 estimate
+    degenerates here: focal ~1e-11, principal point in a corner): the target is MAX_FOV_DEG
+    wide across, at the raw principal point, its pixels at most MAX_PIXEL_ASPECT from square."""
     raw = Intrinsics(640, 480, 200.0, 200.0, 320.0, 240.0)
     t = Undistortion.of(raw, "equidistant", (0.0,) * 4).target
     assert (t.cx, t.cy) == (320.0, 240.0)
-    fov = math.degrees(2 * math.atan(640 / (2 * t.fx)))
-    assert fov <= MAX_FOV_DEG + 1e-9 and t.fx == pytest.approx(200.0)
+    assert math.degrees(2 * math.atan(640 / (2 * t.fx))) == pytest.approx(MAX_FOV_DEG)
+    assert math.degrees(2 * math.atan(480 / (2 * t.fy))) <= MAX_FOV_DEG
+    assert t.fx / MAX_PIXEL_ASPECT - 1e-6 <= t.fy <= t.fx
 
 
 def test_a_lens_whose_rays_meet_near_one_pixel_is_refused():
@@ -186,6 +188,65 @@ def test_the_view_is_cropped_to_what_the_lens_sees(model, d):
     assert out.shape == white.shape and out.dtype == np.uint8
     assert np.mean(out[2:-2, 2:-2] == 255) > 0.999  # no black border
     assert und.target.width == RAW.width and und.target.height == RAW.height
+
+
+# Wide-angle lenses (640x480, 90-104 degrees across at the raw K) whose radial polynomial
+# stays monotone out to the image's corners: OpenCV's alpha-0 crop put 4-9 % of the view
+# outside the raw image for the first three (refused), and the last spanned 18 % of it.
+WIDE = [
+    (300.0, (-0.35, 0.12, 0.0, 0.0, 0.0)),
+    (280.0, (-0.4, 0.16, 0.0, 0.0, 0.0)),
+    (320.0, (-0.45, 0.2025, 0.0, 0.0, 0.0)),
+    (250.0, (-0.45, 0.10125, 0.0, 0.0, 0.0)),
+]
+
+
+@pytest.mark.parametrize(("f", "d"), WIDE, ids=[f"f{f:.0f} k1 {d[0]}" for f, d in WIDE])
+def test_a_wide_angle_lens_gives_a_wider_pinhole_view_than_its_raw_camera(f, d):
+    raw = Intrinsics(640, 480, f, f, 320.0, 240.0)
+    und = Undistortion.of(raw, "plumb_bob", d)
+    assert und.target.fx < f and und.target.fy < f  # barrel: the lens sees more than K
+    white = und.apply(np.full((480, 640), 255, np.uint8))
+    assert np.mean(white[2:-2, 2:-2] == 255) > 0.999  # no black border
+    points = _points(np.random.default_rng(6))
+    assert np.max(_dot_errors(und, points)) < 1.5
+
+
+def _overshoot(raw: Intrinsics, model: str, d, target: Intrinsics) -> float:
+    """How far (px) the ray of ``target``'s pixel that misses the raw image most misses it."""
+    k, new_k = raw.K.copy(), target.K.copy()
+    k[:2, 2] -= 0.5
+    new_k[:2, 2] -= 0.5
+    size = (target.width, target.height)
+    if model == "equidistant":
+        mx, my = cv2.fisheye.initUndistortRectifyMap(k, d, np.eye(3), new_k, size, cv2.CV_32FC1)
+    else:
+        mx, my = cv2.initUndistortRectifyMap(k, d, None, new_k, size, cv2.CV_32FC1)
+    w, h = raw.width, raw.height
+    out = [-0.5 - mx, mx - (w - 0.5), -0.5 - my, my - (h - 0.5)]
+    return max(0.0, float(np.max(np.maximum.reduce(out))))
+
+
+LENSES = [(RAW, model, d) for model, d in CASES] + [
+    (Intrinsics(640, 480, f, f, 320.0, 240.0), "plumb_bob", d) for f, d in WIDE[:2]
+]
+
+
+@pytest.mark.parametrize(("raw", "model", "d"), LENSES, ids=[c[0] for c in CASES] + ["wide"] * 2)
+def test_the_view_is_the_widest_the_lens_fills(raw, model, d):
+    """Every ray of the view lands in the raw image; 1 % wider across or up and down, some
+    would miss it by half a pixel or more (each field of view is below MAX_FOV_DEG: that limit
+    does not bind for these lenses)."""
+    und = Undistortion.of(raw, model, d)
+    t, coefficients = und.target, np.asarray(und.coefficients)
+    assert _overshoot(raw, model, coefficients, t) < 0.05
+    for wider in (
+        Intrinsics(t.width, t.height, 0.99 * t.fx, t.fy, t.cx, t.cy),
+        Intrinsics(t.width, t.height, t.fx, 0.99 * t.fy, t.cx, t.cy),
+    ):
+        if max(wider.fx, wider.fy) / min(wider.fx, wider.fy) > MAX_PIXEL_ASPECT:
+            continue  # the pixel-shape limit binds on that axis
+        assert _overshoot(raw, model, coefficients, wider) > 0.5
 
 
 def test_depth_is_remapped_without_blending():
