@@ -13,7 +13,9 @@ Only a fix whose stated position σ (the RMS per-axis σ of its covariance) is a
 ``max_sigma_m()`` moves it: a navigation stack takes ``map -> odom`` as it is, so a Relformer fix
 σ ≈ 1 m off would make the robot jump. ``two_d()`` keeps x, y and yaw only (z, roll and pitch 0),
 the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give. An
-``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix. A fix
+``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix (with
+the latest odometry where none covers its stamp, as AMCL's too); a deactivation and activation
+keeps it (``correction()`` / ``resume()``). A fix
 whose odometry sample has not arrived within ``TF_WAIT_S`` is tried again at each broadcast for
 ``RETRY_S``, so a slow odometry does not lose it and the frames' thread waits no longer.
 """
@@ -129,13 +131,55 @@ class MapOdomBroadcaster:
                         self._pending = (map_from_frame, frame, stamp_ns, source, generation)
                         self._pending_until = deadline
                 return
-            self._set_problem(f"no {self._odom} -> {frame} transform at the {source}'s stamp", e)
-            return
+            if source != "initialpose":
+                self._set_problem(f"no {self._odom} -> {frame} transform at the fix's stamp", e)
+                return
+            odom_from_frame = self._latest_odometry(frame, e)
+            if odom_from_frame is None:
+                return
         map_from_odom = np.asarray(map_from_frame) @ np.linalg.inv(odom_from_frame)
         if self._set(map_from_odom, source, stamp_ns, generation) and retry_until is None:
             self.broadcast()  # (a retry runs in a broadcast)
 
-    def _set(self, map_from_odom: np.ndarray, source: str, stamp_ns: int, generation: int) -> bool:
+    def _latest_odometry(self, frame: str, error: Exception) -> np.ndarray | None:
+        """For an initialpose whose stamp the odometry does not cover (stamped before the
+        buffer, or by a clock ahead of the robot's): the latest odometry, the robot taken not
+        to have moved since, as AMCL does; None (and the problem recorded) without any."""
+        try:
+            odom_from_frame = self.buffer.lookup(self._odom, tf_frame(frame), 0)
+        except TransformLookupError as e:
+            self._set_problem(f"no {self._odom} -> {frame} transform for the initialpose", e)
+            return None
+        self._warn(
+            f"initialpose: no {self._odom} -> {frame} transform at its stamp ({error}); "
+            "set with the latest odometry"
+        )
+        return odom_from_frame
+
+    def correction(self) -> tuple[np.ndarray, tuple[str, int, float]] | None:
+        """The correction and where it is from, to carry over to the next activation."""
+        with self._lock:
+            if self._map_from_odom is None or self._fix is None:
+                return None
+            return self._map_from_odom, self._fix
+
+    def resume(self, kept: tuple[np.ndarray, tuple[str, int, float]]) -> None:
+        """Publish the correction of an earlier activation (``correction()``) until a fix,
+        as AMCL keeps its correction over a pause."""
+        map_from_odom, fix = kept
+        with self._lock:
+            generation = self._generation
+        if self._set(map_from_odom, fix[0], fix[1], generation, since=fix[2]):
+            self.broadcast()
+
+    def _set(
+        self,
+        map_from_odom: np.ndarray,
+        source: str,
+        stamp_ns: int,
+        generation: int,
+        since: float | None = None,
+    ) -> bool:
         """Make ``map_from_odom`` the correction, unless a newer pose came meanwhile."""
         if self._two_d():
             map_from_odom = planar(map_from_odom)
@@ -147,7 +191,7 @@ class MapOdomBroadcaster:
             if generation != self._generation:  # it waited for its odometry meanwhile
                 return False
             self._map_from_odom, self._transform = map_from_odom, transform
-            self._fix = (source, stamp_ns, time.monotonic())
+            self._fix = (source, stamp_ns, time.monotonic() if since is None else since)
             self._problem = ""
         return True
 

@@ -225,6 +225,7 @@ class LocalizerNode(LifecycleNode):
         self._outputs: list[Any] = []  # publishers: configure -> cleanup
         self._live: list[Any] = []  # subscriptions, services, timers: activate -> deactivate
         self._worker: Worker[Frame] | None = None
+        self._kept_correction: Any = None  # map -> odom over a deactivation (MapOdomBroadcaster)
         self._calls = ServiceCalls()  # running service calls, drained on deactivate
         self._deactivating = threading.Lock()
         self._closing = threading.Lock()
@@ -433,6 +434,8 @@ class LocalizerNode(LifecycleNode):
             if not isinstance(entity, Service):
                 destroy_entity(self, entity)
         self._collections.close()
+        if self._map_odom is not None:  # kept for the next activation, as AMCL keeps it
+            self._kept_correction = self._map_odom.correction()
         self._map_odom = self._base_pose = None
         if self._worker is not None and not self._worker.stop(timeout=10.0):
             self._log.warning(
@@ -449,6 +452,7 @@ class LocalizerNode(LifecycleNode):
             self.destroy_publisher(publisher)
         self._outputs.clear()
         self.localizer = None
+        self._kept_correction = None  # cleanup: the next configure starts without map -> odom
         release()  # the model and the anchors go: nothing of theirs stays frozen
 
     def _setup_tf(self, s: NodeSettings) -> None:
@@ -481,6 +485,8 @@ class LocalizerNode(LifecycleNode):
                 self._warn_input,
             )
             self._live += self._map_odom.entities
+            if self._kept_correction is not None:
+                self._map_odom.resume(self._kept_correction)
 
     def _subscribe_sensor(self, msg_type: Any, topic: str, callback: Callable) -> None:
         """A sensor input with the image_reliability QoS; a publisher it cannot match (a best

@@ -13,13 +13,15 @@ import threading
 import time
 
 import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from localizer_harness import Client, NodeProcess, module_ros_env
 from relformer_interfaces.srv import AddAnchor
+from tf2_msgs.msg import TFMessage
 
 from relformer_ros.data.intrinsics import Intrinsics
-from relformer_ros.ros import conversions
+from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.node import NODE_NAME
 
 INTR = Intrinsics(64, 48, 60.0, 60.0, 32.0, 24.0)
@@ -248,3 +250,72 @@ def test_the_frames_a_deactivated_node_missed_are_not_reported_lost(tmp_path):
     assert first["frames_missing_estimate"] == "0", first
     assert int(after["frames_missing_estimate"]) <= 2, after  # not the ~30 sent while inactive
     assert messages and not [m for m in messages if "missing" in m or "no fix" in m], messages
+
+
+def test_map_to_odom_is_kept_over_a_deactivation_and_dropped_by_cleanup(tmp_path):
+    """A lifecycle manager's pause and resume: the correction an initialpose set is published
+    again at activation, before any fix, as AMCL keeps its own; a cleanup forgets it."""
+    params = {"threads": 1, "anchor_directory": str(tmp_path)}
+    with _managed(tmp_path, params) as (node, client, life):
+        n = client.node
+        tf_pub = n.create_publisher(TFMessage, "/tf", qos.TF_QOS)
+        initial_pub = n.create_publisher(PoseWithCovarianceStamped, "initialpose", qos.POSE_QOS)
+        seen: list[tuple[float, np.ndarray]] = []
+        lock = threading.Lock()
+
+        def on_tf(msg: TFMessage) -> None:
+            for t in msg.transforms:
+                if (t.header.frame_id, t.child_frame_id) == ("map", "odom"):
+                    with lock:
+                        seen.append((time.monotonic(), conversions.transform_to_matrix(t)))
+
+        def map_odom_since(since: float) -> list[np.ndarray]:
+            with lock:
+                return [m for at, m in seen if at > since]
+
+        n.create_subscription(TFMessage, "/tf", on_tf, qos.TF_QOS)
+        odom_from_base = np.eye(4)
+        odom_from_base[:3, 3] = 0.4, -0.1, 0.0
+
+        def odometry() -> None:
+            edge = conversions.matrix_to_transform_stamped(
+                odom_from_base, "odom", "base_link", time.time_ns()
+            )
+            tf_pub.publish(TFMessage(transforms=[edge]))
+
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        client.wait_for_services(node)
+        client.wait_until(lambda: initial_pub.get_subscription_count() > 0, 10.0, "initialpose")
+        map_from_base = np.eye(4)
+        map_from_base[:3, 3] = 2.0, 1.0, 0.0
+        msg = conversions.matrix_to_pose_with_covariance(
+            map_from_base, np.diag([0.1] * 6), "map", 0
+        )
+        odometry()
+        time.sleep(0.3)
+        initial_pub.publish(msg)
+        expected = map_from_base @ np.linalg.inv(odom_from_base)
+        client.wait_until(
+            lambda: any(np.allclose(m, expected) for m in map_odom_since(0.0)), 10.0, "map->odom"
+        )
+
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        time.sleep(0.5)
+        paused = time.monotonic()
+        time.sleep(1.0)
+        assert not map_odom_since(paused), "a deactivated node published map -> odom"
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        resumed = time.monotonic()
+        client.wait_until(lambda: len(map_odom_since(resumed)) >= 3, 10.0, "map -> odom again")
+        assert all(np.allclose(m, expected) for m in map_odom_since(resumed))
+
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        fresh = time.monotonic()
+        client.wait_for_diagnostics(lambda d: "no fix yet" in d["tf"], timeout=10.0)
+        odometry()
+        time.sleep(1.0)
+        assert not map_odom_since(fresh), "map -> odom survived a cleanup"

@@ -246,3 +246,30 @@ def test_an_initialpose_with_a_bad_covariance_is_refused_whole(
     diag = client.wait_for_diagnostics(lambda d: problem in d["last_input_error"])
     assert diag["last_input_error"] == f"initialpose: {problem}"
     assert diag["tf"].split(",")[0] == before.split(",")[0]  # the correction is the same
+
+
+@pytest.mark.parametrize(
+    "ahead_s", [-60.0, 2.0], ids=["older than the odometry kept", "from a clock 2 s ahead"]
+)
+def test_an_initialpose_the_odometry_does_not_cover_is_set_with_the_latest_odometry(
+    running, scene, ahead_s
+):
+    """As AMCL's: the robot taken not to have moved since the latest odometry (the node kept
+    the initialpose as retrieval's prior but left map -> odom where it was)."""
+    _, client, robot = running
+    _, poses, _ = scene
+    robot.odometry(poses[5], time.time_ns())
+    time.sleep(0.5)
+    shift = _yaw_shift(-10.0 if ahead_s < 0 else 15.0, 0.5, 0.3)
+    map_from_base = shift @ poses[5] @ np.linalg.inv(BASE_FROM_CAM)
+    stamp = time.time_ns() + int(ahead_s * 1e9)
+    cov = np.diag([0.25, 0.25, 0.0, 0.0, 0.0, 0.07])
+    robot.initial_pub.publish(
+        conversions.matrix_to_pose_with_covariance(map_from_base, cov, "map", stamp)
+    )
+    diag = client.wait_for_diagnostics(lambda d: f"from the initialpose at {stamp}" in d["tf"])
+    assert "last fix not used" not in diag["tf"], diag["tf"]
+    expected = shift @ MAP_FROM_ODOM
+    client.wait_until(
+        lambda: np.allclose(robot.latest(), expected, atol=1e-6), 5.0, "the new map -> odom"
+    )
