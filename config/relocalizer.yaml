@@ -119,8 +119,8 @@ relformer_localizer:
     image_distortion: auto
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
-    # /diagnostics turns WARN when frames are processed but none localized for this long, s.
-    # [0.1, 86400.0]
+    # /diagnostics turns WARN when no frame was localized for this long (frames processed but
+    # not localized, or no image arriving), s. [0.1, 86400.0]
     lost_timeout_s: 5.0
     # ... and ERROR ("lost") after this long (map -> odom is kept meanwhile, as AMCL), s; at
     # least lost_timeout_s. [0.1, 86400.0]

@@ -259,11 +259,12 @@ def _loss_message(gaps: GapReport, image_topic: str, input_qos: str) -> str:
 def _lost(
     level: bytes, message: str, snap: Snapshot, warn_s: float, error_s: float
 ) -> tuple[bytes, str]:
-    """WARN after ``warn_s`` without a localized frame while frames are processed, ERROR after
-    ``error_s`` (a navigation stack must stop trusting the pose, as after AMCL's particle
-    spread)."""
+    """WARN after ``warn_s`` without a localized frame while frames are processed or none
+    arrive (a camera gone quiet after a fix), ERROR after ``error_s`` (a navigation stack must
+    stop trusting the pose, as after AMCL's particle spread)."""
     since = snap.seconds_since_fix
-    if since is None or since <= warn_s or snap.last_localized:
+    no_input = snap.seconds_since_input is not None and snap.seconds_since_input > NO_INPUT_S
+    if since is None or since <= warn_s or (snap.last_localized and not no_input):
         return level, message
     lost = f"no fix for {since:.1f} s"
     if since > max(error_s, warn_s):

@@ -440,8 +440,8 @@ SPECS: tuple[Spec, ...] = (
     Spec(
         "lost_timeout_s",
         LOST_TIMEOUT_S,
-        "/diagnostics turns WARN when frames are processed but none localized for this long, "
-        "seconds.",
+        "/diagnostics turns WARN when no frame was localized for this long (frames processed "
+        "but not localized, or no image arriving), seconds.",
         bounds=(0.1, 86400.0),
     ),
     Spec(

@@ -174,3 +174,21 @@ def test_no_fix_for_long_turns_warn_then_error_and_a_fix_clears_it():
     stats.on_processed(True, "", 10.0, 5.0, now=40.0, method="relformer")
     status, values = _status(stats, 40.1, lost_timeout_s=5.0, lost_error_s=30.0)
     assert status.level == DiagnosticStatus.OK and values["seconds_since_fix"] == "0.1"
+
+
+def test_a_camera_gone_quiet_after_a_fix_turns_warn_then_error():
+    """The last frame was localized, then no image comes: map -> odom goes on from odometry
+    alone, so the status must not stay a mere "no image" WARN."""
+    stats = FrameStats()
+    stats.on_received(0.0)
+    stats.on_processed(True, "", 10.0, 5.0, now=0.0, method="absolute")
+    status, _ = _status(stats, 3.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == "no image on /image for 3.0 s"
+    status, _ = _status(stats, 10.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.WARN and status.message.endswith("no fix for 10.0 s")
+    status, _ = _status(stats, 31.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message == (
+        "lost: no fix for 31.0 s (lost_error_s 30); no image on /image for 31.0 s"
+    )
