@@ -20,6 +20,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>relformer_interfaces</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>bond</exec_depend>
   <!-- Python libraries with rosdep keys. torch (exactly 2.13.0, CPU build), rosbags, poselib
        and the EfficientNet packages have none: install them with pip from requirements.txt
        (make setup does, with every version pinned by constraints.txt). -->

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One-command setup: .venv with pinned dependencies, the interface packages (relformer_interfaces,
-# tf2_msgs) built from the ROS wheels into it, and relformer_ros installed in editable mode.
+# tf2_msgs, bond) built from the ROS wheels into it, and relformer_ros installed in editable mode.
 # Idempotent: with nothing changed, a second run only checks the stamp and returns in under a second.
 set -euo pipefail
 
@@ -32,7 +32,7 @@ inputs_hash() {
 }
 # The import checks run with -P from / so they see what is installed in the venv, not the
 # relformer_ros folder of the current directory.
-imports_ok() { (cd / && "$venv/bin/python" -P -c 'import rclpy, relformer_interfaces.srv, tf2_msgs.msg, relformer_ros'); }
+imports_ok() { (cd / && "$venv/bin/python" -P -c 'import rclpy, relformer_interfaces.srv, tf2_msgs.msg, bond.msg, relformer_ros'); }
 want="$(inputs_hash)"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/python" ] \
    && imports_ok 2>/dev/null; then
@@ -76,8 +76,8 @@ fi
 log "patching the ROS wheels' CMake exports for this Python"
 "$py" scripts/patch_wheel_cmake.py "$venv"
 
-# The interface packages: our own, and tf2_msgs/TFMessage, which the wheels lack (an exact copy
-# of ROS's: same type hash, so real tf2 peers interoperate).
+# The interface packages: our own, and tf2_msgs/TFMessage and bond/Status, which the wheels lack
+# (exact copies of ROS's, so real tf2 peers and nav2's lifecycle manager interoperate).
 build_interfaces() {
   local pkg="$1" build="$venv/build/$1"
   log "building $pkg into the venv"
@@ -97,11 +97,12 @@ build_interfaces() {
   ) || exit 1
 }
 build_interfaces tf2_msgs
+build_interfaces bond
 build_interfaces relformer_interfaces
 
 log "installing relformer_ros (editable)"
 pip_install --no-deps --no-build-isolation -e .
-imports_ok || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces, tf2_msgs and relformer_ros" >&2; exit 1; }
+imports_ok || { echo "[setup] error: the venv cannot import rclpy, relformer_interfaces, tf2_msgs, bond and relformer_ros" >&2; exit 1; }
 
 echo "$want" >"$stamp"
 log "done ($venv)"

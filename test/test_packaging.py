@@ -28,6 +28,8 @@ def test_package_xml_is_format3_ament_python_with_declared_dependencies():
         "visualization_msgs",
         "diagnostic_msgs",
         "relformer_interfaces",
+        "tf2_msgs",
+        "bond",
         # the libraries the package imports that have rosdep keys
         "python3-numpy",
         "python3-opencv",
@@ -147,7 +149,7 @@ def test_colcon_builds_both_packages(tmp_path):
     ]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "3 packages finished" in proc.stdout
+    assert "4 packages finished" in proc.stdout  # relformer_ros, its interfaces, tf2_msgs, bond
 
     install = tmp_path / "install"
     share = install / "relformer_ros" / "share"

@@ -285,6 +285,7 @@ def diagnostic_status(
     prior: str = "none",
     tf: str = "off",
     base_pose: str = "off",
+    bond: str = "",
     tf_missing: str = "",
     input_qos: str = "",
     qos_problem: str = "",
@@ -307,7 +308,8 @@ def diagnostic_status(
     correction (its fix and age, or why none; ``off`` without publish_tf) and ``tf_missing``
     why none is published (a localized node with publish_tf but no map -> odom is WARN: a
     navigation stack needs it), ``base_pose`` the
-    robot base's (``off`` without base_frame); ``input_qos`` the
+    robot base's (``off`` without base_frame); ``bond`` the lifecycle manager's bond (nav2's:
+    heartbeats, and whether a manager's side is heard); ``input_qos`` the
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
     arrives) a publisher whose QoS the inputs cannot match; ``gc`` Python's garbage collector in
     the node's process (objects frozen, full collections and the longest recent one: every
@@ -329,6 +331,7 @@ def diagnostic_status(
         "prior": prior,
         "tf": tf,
         "base_pose": base_pose,
+        "bond": bond,
         "input_qos": input_qos,
         "qos_problem": qos_problem,
         "gc": gc,

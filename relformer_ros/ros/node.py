@@ -67,6 +67,7 @@ from relformer_ros.localizer.preprocess import ImageError, check_image
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.base_pose import BasePosePublisher
+from relformer_ros.ros.bond import BondHeartbeat
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.entities import destroy_entity
@@ -226,6 +227,7 @@ class LocalizerNode(LifecycleNode):
         self._live: list[Any] = []  # subscriptions, services, timers: activate -> deactivate
         self._worker: Worker[Frame] | None = None
         self._kept_correction: Any = None  # map -> odom over a deactivation (MapOdomBroadcaster)
+        self._bond: BondHeartbeat | None = None  # while active
         self._calls = ServiceCalls()  # running service calls, drained on deactivate
         self._deactivating = threading.Lock()
         self._closing = threading.Lock()
@@ -361,6 +363,9 @@ class LocalizerNode(LifecycleNode):
         self._settle_heap("activated")
         self._settled_after_fix = False
         self._worker.start()
+        # last: a lifecycle manager takes the bond for "activated and running"
+        self._bond = BondHeartbeat(self, MutuallyExclusiveCallbackGroup())
+        self._live += self._bond.entities
         self._log.info(
             f"active: {len(self.localizer.buffer)} anchors in '{s.map_frame}', model "
             f"{s.resolved_model_path()}, listening on {self._image_topic}"
@@ -422,6 +427,9 @@ class LocalizerNode(LifecycleNode):
                 self._stop_everything()
 
     def _stop_everything(self) -> None:
+        if self._bond is not None:  # first: the manager must not take the pause for a crash
+            self._bond.break_bond()
+            self._bond = None
         running = self._calls.close(SERVICE_DRAIN_S)
         if running:
             self._log.warning(
@@ -979,6 +987,7 @@ class LocalizerNode(LifecycleNode):
             prior=self.localizer.prior_state(),
             tf="off" if self._map_odom is None else self._map_odom.describe(),
             base_pose="off" if self._base_pose is None else self._base_pose.describe(),
+            bond="" if self._bond is None else self._bond.describe(),
             tf_missing="" if self._map_odom is None else self._map_odom.missing(),
             lost_timeout_s=self.settings.lost_timeout_s,
             lost_error_s=self.settings.lost_error_s,

@@ -13,6 +13,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
@@ -319,3 +320,54 @@ def test_map_to_odom_is_kept_over_a_deactivation_and_dropped_by_cleanup(tmp_path
         odometry()
         time.sleep(1.0)
         assert not map_odom_since(fresh), "map -> odom survived a cleanup"
+
+
+def test_an_active_node_keeps_a_bond_with_its_lifecycle_manager(tmp_path):
+    """nav2's lifecycle manager, after activating a node, waits half its bond_timeout (2 s by
+    default) for an active bond/Status of that node's name from another instance on ``bond``
+    and takes heartbeats silent for bond_timeout for a crash; the test plays the manager's
+    side as bondcpp does (its own instance, active statuses every 0.1 s)."""
+    from bond.msg import Status
+    from rclpy.qos import QoSProfile
+
+    params = {"threads": 1, "anchor_directory": str(tmp_path)}
+    with _managed(tmp_path, params) as (node, client, life):
+        n = client.node
+        heard: list[tuple[float, Status]] = []
+        lock = threading.Lock()
+
+        def on_status(msg: Status) -> None:
+            if msg.id == NODE_NAME and msg.instance_id != "the-manager":
+                with lock:
+                    heard.append((time.monotonic(), msg))
+
+        def since(t: float) -> list[Status]:
+            with lock:
+                return [m for at, m in heard if at > t]
+
+        n.create_subscription(Status, "/bond", on_status, QoSProfile(depth=100))
+        manager = n.create_publisher(Status, "/bond", QoSProfile(depth=5))
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        time.sleep(1.0)
+        assert not since(0.0), "an inactive node sent bond heartbeats"
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        activated = time.monotonic()
+        client.wait_until(lambda: since(activated), 2.0, "an active bond status within 2 s")
+        for _ in range(20):  # the manager's side, for 2 s
+            manager.publish(Status(id=NODE_NAME, instance_id="the-manager", active=True))
+            time.sleep(0.1)
+        beats = since(activated + 1.0)
+        assert len(beats) >= 5, f"{len(beats)} heartbeats in a second"  # 0.1 s period
+        assert all(m.active and m.heartbeat_period == pytest.approx(0.1) for m in beats)
+        assert len({m.instance_id for m in beats}) == 1
+        diag = client.wait_for_diagnostics(lambda d: "the-manager" in d.get("bond", ""))
+        assert diag["bond"] == "formed on /bond with the-manager"
+        assert "bond formed with the-manager" in node.log()
+
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        paused = time.monotonic()
+        client.wait_until(
+            lambda: any(not m.active for m in since(activated)), 2.0, "the bond broken"
+        )
+        time.sleep(1.0)
+        assert all(not m.active for m in since(paused + 0.5)), "heartbeats after deactivation"
