@@ -30,9 +30,9 @@ class BasePosePublisher:
         self, node: Node, buffer: TransformBuffer, base_frame: str, warn: Callable[[str], None]
     ) -> None:
         self.buffer, self._base, self._warn = buffer, base_frame, warn
-        self._pose_pub = node.create_publisher(PoseStamped, "base_pose", qos.POSE_QOS)
+        self._pose_pub = node.create_publisher(PoseStamped, "base_pose", qos.BASE_POSE_QOS)
         self._cov_pub = node.create_publisher(
-            PoseWithCovarianceStamped, "base_pose_with_covariance", qos.POSE_QOS
+            PoseWithCovarianceStamped, "base_pose_with_covariance", qos.BASE_POSE_QOS
         )
         self.entities = [self._pose_pub, self._cov_pub]  # what it created on the node
         self._lock = threading.Lock()

@@ -50,6 +50,11 @@ def sensor_qos(reliability: str) -> QoSProfile:
 # deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
 POSE_QOS = keep_last(10)
 
+# The robot base's pose, as AMCL's amcl_pose: transient local, depth 1, so that a subscriber that
+# starts later (nav2_simple_commander's waitUntilNav2Active, a transient-local subscription,
+# matches no volatile publisher) gets the latest; volatile subscribers match it too.
+BASE_POSE_QOS = keep_last(1, latched=True)
+
 # The node's services: reliable, volatile, as ROS 2's services default, but a deeper request
 # queue than its 10 (requests past the queue are dropped by DDS unanswered: operators' scripts
 # and several clients at once send more). The queue holds requests, images included, so it is

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from localizer_harness import Client, NodeProcess, module_ros_env, render_room
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from relformer_interfaces.srv import AddAnchor, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import Image
 from tf2_msgs.msg import TFMessage
@@ -515,6 +516,20 @@ def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
     got = np.asarray(base.pose.covariance).reshape(6, 6)
     assert np.allclose(got, want, rtol=1e-6, atol=1e-12)
     assert diag["base_pose"].startswith("base_link: published for the fix at")
+    # a subscriber that starts late with amcl_pose's QoS (nav2_simple_commander's: transient
+    # local, reliable, depth 1) gets the latest base pose
+    late: list[PoseWithCovarianceStamped] = []
+    amcl_pose_qos = QoSProfile(
+        depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE
+    )
+    sub = client.node.create_subscription(
+        PoseWithCovarianceStamped, "base_pose_with_covariance", late.append, amcl_pose_qos
+    )
+    try:
+        client.wait_until(lambda: late, 5.0, "the latest base pose for a late subscriber")
+    finally:
+        client.node.destroy_subscription(sub)
+    assert conversions.time_to_ns(late[0].header.stamp) == max(base_poses)
 
 
 def _initial_pose(position, variance_m2: float, frame_id: str = MAP):

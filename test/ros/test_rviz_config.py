@@ -33,7 +33,7 @@ def test_rviz_layout_shows_the_node_topics_in_the_map_frame_with_matching_qos():
     expected = {
         "/anchors": qos.LATCHED_QOS,
         "/pose_with_covariance": qos.POSE_QOS,
-        "/base_pose_with_covariance": qos.POSE_QOS,
+        "/base_pose_with_covariance": qos.BASE_POSE_QOS,
         "/image": qos.SENSOR_QOS,
     }
     for name, profile in expected.items():
