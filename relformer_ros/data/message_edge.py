@@ -60,19 +60,35 @@ def pose_from_xyzw(position: Any, quat_xyzw: Any) -> np.ndarray:
     Raises:
         ValueError: non-finite values or a quaternion norm further than ``QUAT_NORM_TOL`` from 1.
     """
-    t = np.asarray(position, dtype=np.float64).reshape(3)
-    q = np.asarray(quat_xyzw, dtype=np.float64).reshape(4)
-    if not np.all(np.isfinite(t)):
-        raise ValueError(f"position is not finite: {t.tolist()}")
-    if not np.all(np.isfinite(q)):
-        raise ValueError(f"orientation is not finite: (x, y, z, w) = {q.tolist()}")
-    norm = float(np.linalg.norm(q))
+    t, q = checked_xyzw(position, quat_xyzw)
+    return pose_from_checked_xyzw(t, q)
+
+
+def checked_xyzw(position: Any, quat_xyzw: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(position, quaternion) as floats, checked as ``pose_from_xyzw`` checks them (plain
+    Python: cheap for every transform on /tf, converted only when looked up)."""
+    t = tuple(float(v) for v in position)
+    q = tuple(float(v) for v in quat_xyzw)
+    if len(t) != 3 or len(q) != 4:
+        raise ValueError(f"a position needs 3 values and a quaternion 4, got {len(t)} and {len(q)}")
+    if not all(math.isfinite(v) for v in t):
+        raise ValueError(f"position is not finite: {list(t)}")
+    if not all(math.isfinite(v) for v in q):
+        raise ValueError(f"orientation is not finite: (x, y, z, w) = {list(q)}")
+    norm = math.sqrt(sum(v * v for v in q))
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise ValueError(
-            f"orientation is not a unit quaternion: (x, y, z, w) = {q.tolist()} has norm "
+            f"orientation is not a unit quaternion: (x, y, z, w) = {list(q)} has norm "
             f"{norm:.6g} (tolerance {QUAT_NORM_TOL})"
         )
-    q_wxyz = np.array([q[3], q[0], q[1], q[2]]) / norm
+    return t, q
+
+
+def pose_from_checked_xyzw(position: Any, quat_xyzw: Any) -> np.ndarray:
+    """``pose_from_xyzw`` of values ``checked_xyzw`` passed (the quaternion normalised)."""
+    t = np.asarray(position, dtype=np.float64)
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    q_wxyz = np.array([q[3], q[0], q[1], q[2]]) / np.linalg.norm(q)
     return np.asarray(poses.pose_from_quat_translation(q_wxyz, t), dtype=np.float64)
 
 

@@ -69,9 +69,16 @@ class TfListener:
             parent, child = tf_frame(t.header.frame_id), tf_frame(t.child_frame_id)
             if (parent, child) in self._ignore:
                 continue
-            try:
-                pose = conversions.transform_to_matrix(t)
+            tr, rot = t.transform.translation, t.transform.rotation
+            try:  # checked now, a matrix only if looked up (most /tf samples never are)
                 stamp_ns = conversions.time_to_ns(t.header.stamp)
-                self.buffer.set_transform(parent, child, stamp_ns, pose, static)
+                self.buffer.set_xyzw(
+                    parent,
+                    child,
+                    stamp_ns,
+                    (tr.x, tr.y, tr.z),
+                    (rot.x, rot.y, rot.z, rot.w),
+                    static,
+                )
             except (ConversionError, ValueError) as e:
                 self._warn(f"{'/tf_static' if static else '/tf'} transform ignored: {e}")

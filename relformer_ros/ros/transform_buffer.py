@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from relformer_ros.data.message_edge import checked_xyzw, pose_from_checked_xyzw
 from relformer_ros.geometry.interpolation import interpolate_pose
 
 MAX_SAMPLES = 10_000  # per dynamic edge, whatever cache_s says
@@ -38,14 +39,19 @@ class NotYetError(TransformLookupError):
     latest is at most ``LATE_S`` older)."""
 
 
+Sample = np.ndarray | tuple[tuple[float, ...], tuple[float, ...]]
+"""parent_from_child: a (4, 4) pose, or (position, (x, y, z, w)) checked by ``checked_xyzw``
+and made a pose when first looked up (most /tf samples never are)."""
+
+
 @dataclasses.dataclass
 class _Edge:
     parent: str
     static: bool
     stamps: list[int]
-    poses: list[np.ndarray]  # parent_from_child
+    poses: list[Sample]  # parent_from_child
     # samples older than the window, in a row: a history that starts over if it goes on
-    restart: list[tuple[int, np.ndarray]] = dataclasses.field(default_factory=list)
+    restart: list[tuple[int, Sample]] = dataclasses.field(default_factory=list)
 
 
 class TransformBuffer:
@@ -63,11 +69,25 @@ class TransformBuffer:
         self, parent: str, child: str, stamp_ns: int, parent_from_child: np.ndarray, static: bool
     ) -> None:
         """Add one transform; a new parent (or a static/dynamic switch) replaces the edge."""
-        if not parent or not child or parent == child:
-            raise ValueError(f"a transform needs two distinct frames, got {parent!r} -> {child!r}")
         pose = np.asarray(parent_from_child, np.float64)
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
             raise ValueError(f"{parent} -> {child}: not a finite (4, 4) pose")
+        self._add(parent, child, stamp_ns, pose, static)
+
+    def set_xyzw(
+        self, parent: str, child: str, stamp_ns: int, position, quat_xyzw, static: bool
+    ) -> None:
+        """``set_transform`` of a position and geometry_msgs (x, y, z, w) quaternion, checked
+        now (ValueError, as ``pose_from_xyzw``) and made a pose only when looked up."""
+        try:
+            sample = checked_xyzw(position, quat_xyzw)
+        except ValueError as e:
+            raise ValueError(f"{parent} -> {child}: {e}") from e
+        self._add(parent, child, stamp_ns, sample, static)
+
+    def _add(self, parent: str, child: str, stamp_ns: int, pose: Sample, static: bool) -> None:
+        if not parent or not child or parent == child:
+            raise ValueError(f"a transform needs two distinct frames, got {parent!r} -> {child!r}")
         with self._lock:
             edge = self._edges.get(child)
             if edge is None or edge.parent != parent or edge.static != static or static:
@@ -76,7 +96,7 @@ class TransformBuffer:
                 self._insert(edge, stamp_ns, pose)
             self._added.notify_all()
 
-    def _insert(self, edge: _Edge, stamp_ns: int, pose: np.ndarray) -> None:
+    def _insert(self, edge: _Edge, stamp_ns: int, pose: Sample) -> None:
         if stamp_ns < edge.stamps[-1] - self.cache_ns:
             self._maybe_restart(edge, stamp_ns, pose)
             return
@@ -93,7 +113,7 @@ class TransformBuffer:
             del edge.stamps[:drop], edge.poses[:drop]
 
     @staticmethod
-    def _maybe_restart(edge: _Edge, stamp_ns: int, pose: np.ndarray) -> None:
+    def _maybe_restart(edge: _Edge, stamp_ns: int, pose: Sample) -> None:
         """A sample older than ``edge``'s window: kept aside; ``JUMP_SAMPLES`` of them in a row,
         each newer than the last, replace the edge's history (time jumped back)."""
         if edge.restart and stamp_ns <= edge.restart[-1][0]:
@@ -162,10 +182,10 @@ class TransformBuffer:
     def _edge_at(self, child: str, stamp_ns: int) -> np.ndarray:
         edge = self._edges[child]
         if edge.static or stamp_ns == 0:
-            return edge.poses[-1]
+            return _pose(edge, -1)
         i = bisect.bisect_left(edge.stamps, stamp_ns)
         if i < len(edge.stamps) and edge.stamps[i] == stamp_ns:
-            return edge.poses[i]
+            return _pose(edge, i)
         if i == 0 or i == len(edge.stamps):
             side = "before the oldest" if i == 0 else "after the latest"
             known = edge.stamps[0] if i == 0 else edge.stamps[-1]
@@ -176,7 +196,7 @@ class TransformBuffer:
                 f"{abs(stamp_ns - known) / 1e9:.3f} s away): no extrapolation"
             )
         t0, t1 = edge.stamps[i - 1], edge.stamps[i]
-        return interpolate_pose(edge.poses[i - 1], edge.poses[i], (stamp_ns - t0) / (t1 - t0))
+        return interpolate_pose(_pose(edge, i - 1), _pose(edge, i), (stamp_ns - t0) / (t1 - t0))
 
     def _frames(self) -> set[str]:
         return set(self._edges) | {e.parent for e in self._edges.values()}
@@ -185,3 +205,11 @@ class TransformBuffer:
         """Every frame named so far."""
         with self._lock:
             return self._frames()
+
+
+def _pose(edge: _Edge, i: int) -> np.ndarray:
+    """The edge's ``i``-th sample as a (4, 4) pose (converted once, in place)."""
+    sample = edge.poses[i]
+    if isinstance(sample, tuple):
+        sample = edge.poses[i] = pose_from_checked_xyzw(*sample)
+    return sample

@@ -157,3 +157,27 @@ def test_clear_dynamic_forgets_odometry_and_keeps_static_edges():
         buf.lookup("odom", "base", 102 * s)
     buf.set_transform("odom", "base", 101 * s, _pose(0, [7, 0, 0]), static=False)  # pass 2
     assert buf.lookup("odom", "base", 101 * s)[0, 3] == pytest.approx(7.0)
+
+
+def test_samples_given_as_position_and_quaternion_look_up_as_the_same_poses():
+    """/tf samples are stored as their numbers, checked on arrival, made poses when looked up."""
+    from relformer_ros.data.message_edge import pose_to_xyzw
+
+    matrices, numbers = TransformBuffer(), TransformBuffer()
+    for k in range(5):
+        pose = _pose(10.0 * k, [0.1 * k, -0.2, 0.05 * k])
+        t, q = pose_to_xyzw(pose)
+        matrices.set_transform("odom", "base_link", k * S, pose, static=False)
+        numbers.set_xyzw("odom", "base_link", k * S, t, q, static=False)
+    numbers.set_xyzw("base_link", "cam", 0, (0.2, 0.0, 0.5), (0.5, -0.5, 0.5, -0.5), static=True)
+    matrices.set_transform("base_link", "cam", 0, numbers.lookup("base_link", "cam", 0), True)
+    for stamp in (0, 2 * S, int(2.5 * S), 4 * S):
+        np.testing.assert_allclose(
+            numbers.lookup("odom", "cam", stamp), matrices.lookup("odom", "cam", stamp), atol=1e-12
+        )
+    with pytest.raises(ValueError, match=r"odom -> base_link: orientation is not a unit quat"):
+        numbers.set_xyzw("odom", "base_link", 6 * S, (0, 0, 0), (0, 0, 0, 2.0), static=False)
+    with pytest.raises(ValueError, match=r"odom -> base_link: position is not finite"):
+        numbers.set_xyzw("odom", "base_link", 6 * S, (np.nan, 0, 0), (0, 0, 0, 1), static=False)
+    with pytest.raises(TransformLookupError):  # the refused samples left nothing behind
+        numbers.lookup("odom", "base_link", 6 * S)
