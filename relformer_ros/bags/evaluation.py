@@ -61,6 +61,28 @@ def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: 
     )
 
 
+RESULT_FILES = (
+    "metrics.json",
+    "uncertainty.json",
+    "estimate.tum",
+    "ground_truth.tum",
+    "trajectory.png",
+)
+"""What ``evaluate`` writes into its folder."""
+
+
+def remove_results(out_dir: str | pathlib.Path) -> list[pathlib.Path]:
+    """Remove an earlier run's ``RESULT_FILES`` from ``out_dir`` (e.g. before a live run
+    records into it, so that a run stopped on the way leaves none of another's); the removed."""
+    removed = []
+    for name in RESULT_FILES:
+        path = pathlib.Path(out_dir) / name
+        if path.is_file():
+            path.unlink()
+            removed.append(path)
+    return removed
+
+
 def evaluate(
     estimate: Trajectory,
     ground_truth: Trajectory,

@@ -15,6 +15,7 @@ import numpy as np
 from relformer_ros.data.image_encodings import ALIASES, FORMATS, pixel_format
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.message_edge import (
+    NS_PER_S,
     intrinsics_from_k,
     intrinsics_to_k,
     join_ns,
@@ -164,6 +165,27 @@ def camera_from_camera_info_message(
 def _windowed(msg: Any, full: Intrinsics) -> Intrinsics:
     window = SensorWindow.of(msg)
     return full if window is None else window.apply(full)
+
+
+def starts_with_header(msgtype: str) -> bool:
+    """Whether messages of ``msgtype`` begin with a ``std_msgs/Header`` (images, camera_info,
+    stamped poses), so that ``header_stamp_ns_of_cdr`` reads their stamp."""
+    fields = typestore().fielddefs.get(msgtype)
+    return bool(fields and fields[1] and fields[1][0][1][1] == "std_msgs/msg/Header")
+
+
+def header_stamp_ns_of_cdr(raw: bytes | memoryview) -> int | None:
+    """The header stamp (ns) of a CDR message that begins with a ``std_msgs/Header``, read
+    from its bytes without deserialising it (None for a buffer too short or of another
+    encapsulation than plain CDR)."""
+    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
+        return None
+    order = "little" if raw[1] == 1 else "big"
+    sec = int.from_bytes(raw[4:8], order, signed=True)
+    nanosec = int.from_bytes(raw[8:12], order)
+    if sec < 0 or nanosec >= NS_PER_S:
+        return None
+    return sec * NS_PER_S + nanosec
 
 
 def pose_message(world_from_cam: Any, stamp_ns: int, frame_id: str) -> Any:

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from relformer_ros.bags.messages import POSE_TYPES
+from relformer_ros.bags.messages import POSE_TYPES, header_stamp_ns_of_cdr, starts_with_header
 from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged
 from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
@@ -34,6 +34,11 @@ FLUSH_GRACE_S = 0.2
 """After the last publish, how long the publishers live on before they are destroyed."""
 ACK_POLL_S = 0.005
 """The longest one wait for acknowledgements may hold the GIL in ``flush``."""
+MIN_PASS_S = 0.1
+"""With ``loop``, the shortest wall time a pass takes (a pass over one stamp would otherwise
+republish it as fast as the CPU allows)."""
+PUBLISHED_STAMPS = 100_000
+"""How many header stamps of replayed messages the recorder remembers (their publish times)."""
 
 
 class PlaybackError(RuntimeError):
@@ -120,6 +125,8 @@ class PlayOptions:
             raise PlaybackError(f"start offset must be >= 0 s, got {self.start_offset_s}")
         if self.duration_s is not None and self.duration_s < 0:
             raise PlaybackError(f"duration must be >= 0 s, got {self.duration_s}")
+        if self.loop and self.duration_s == 0:
+            raise PlaybackError("a loop needs a duration > 0 s (0 replays one stamp forever)")
         if self.record_type and self.record_type not in RECORD_TYPES:
             raise PlaybackError(
                 f"record type must be one of {RECORD_TYPES}, got {self.record_type!r}"
@@ -144,8 +151,11 @@ class PlayReport:
         loops: passes through the bag started.
         wall_s: wall-clock seconds of the replay.
         stopped: True when stopped early (``stop()`` or a signal).
-        recorded: (receive_bag_ns, raw CDR) of ``record_topic``; the receive time is on the bag
-            clock, ``first bag time + wall time since start * rate``.
+        recorded: (receive_ns, raw CDR) of ``record_topic``: a pose stamped like a replayed
+            message is received at that stamp plus the wall time since the first message of
+            that stamp was published (its latency, whatever the rate and the bag's log times);
+            any other at the bag clock's time, ``first bag time + wall time since start * rate``.
+        unpaired: recorded poses whose stamp no replayed message had.
         record_type: the type ``record_topic`` was recorded as (empty without one).
         late: messages published more than ``LATE_S`` after their scheduled wall time (the
             player did not get the CPU in time; it never skips, so it then publishes in bursts).
@@ -158,6 +168,7 @@ class PlayReport:
     stopped: bool = False
     recorded: list[tuple[int, bytes]] = dataclasses.field(default_factory=list)
     record_type: str = ""
+    unpaired: int = 0
     late: int = 0
     max_late_s: float = 0.0
 
@@ -192,6 +203,8 @@ class Player:
         self._reader = Reader(self.bag)
         self._reader.open()
         self._subscription = None
+        self._published: dict[int, float] = {}  # header stamp -> monotonic time first published
+        self._published_lock = threading.Lock()
         try:
             self._check_offset()
             self._connections = self._select_connections()
@@ -226,13 +239,29 @@ class Player:
             raise PlaybackError(
                 f"remapping of {sorted(unknown)}: no such topic in {self.bag} ({sorted(known)})"
             )
-        return [c for c in conns if not wanted or c.topic in wanted]
+        chosen = [c for c in conns if not wanted or c.topic in wanted]
+        if not self.options.record_topic:
+            return chosen
+        # the bag's own poses on the recorded topic (an earlier live run's) would be scored as
+        # the node's: not replayed
+        recorded = self.node.resolve_topic_name(self.options.record_topic)
+        ours = [
+            c
+            for c in chosen
+            if self.node.resolve_topic_name(self.options.remaps.get(c.topic, c.topic)) == recorded
+        ]
+        if ours:
+            logger.warning(
+                "not replaying %s of %s: it is the topic recorded", ours[0].topic, self.bag
+            )
+        return [c for c in chosen if c not in ours]
 
     def _create_publishers(self) -> dict[str, Any]:
         publishers: dict[str, Any] = {}
         types: dict[str, str] = {}
         self._conn_publisher: dict[int, Any] = {}
         self._conn_topic: dict[int, str] = {}
+        self._conn_stamped: dict[int, bool] = {}
         for conn in self._connections:
             topic = self.options.remaps.get(conn.topic, conn.topic)
             if types.setdefault(topic, conn.msgtype) != conn.msgtype:
@@ -250,6 +279,7 @@ class Player:
                 logger.info("publishing %s (%s) on %s", conn.topic, conn.msgtype, topic)
             self._conn_publisher[conn.id] = publishers[topic]
             self._conn_topic[conn.id] = topic
+            self._conn_stamped[conn.id] = starts_with_header(conn.msgtype)
         return publishers
 
     def _discover_type(self, topic: str) -> str:
@@ -285,12 +315,35 @@ class Player:
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         def on_pose(raw: bytes) -> None:
-            self.report.recorded.append((self.bag_now_ns(), bytes(raw)))
+            self.report.recorded.append((self._receive_ns(raw), bytes(raw)))
 
         self._subscription = self.node.create_subscription(
             message_type(msgtype), topic, on_pose, qos.POSE_QOS, raw=True
         )
         logger.info("recording %s (%s)", topic, msgtype)
+
+    def _receive_ns(self, raw: bytes) -> int:
+        """A recorded pose's receive time (``PlayReport.recorded``)."""
+        now = time.monotonic()
+        stamp = header_stamp_ns_of_cdr(raw)
+        with self._published_lock:
+            published = self._published.get(stamp) if stamp is not None else None
+        if published is None:
+            self.report.unpaired += 1
+            return self.bag_now_ns()
+        return stamp + round((now - published) * 1e9)
+
+    def _note_published(self, conn_id: int, raw: bytes) -> None:
+        if not (self.options.record_topic and self._conn_stamped[conn_id]):
+            return
+        stamp = header_stamp_ns_of_cdr(raw)
+        if stamp is None:
+            return
+        with self._published_lock:
+            if stamp not in self._published:
+                self._published[stamp] = time.monotonic()
+                if len(self._published) > PUBLISHED_STAMPS:  # the oldest goes (insertion order)
+                    del self._published[next(iter(self._published))]
 
     def stop(self) -> None:
         """Ask ``run()`` to return after the message it is waiting for (safe from signals)."""
@@ -393,12 +446,14 @@ class Player:
                 stop_ns = start_ns + round(self.options.duration_s * 1e9) + 1  # inclusive end
             while not self._stop.is_set():
                 self.report.loops += 1
+                began = time.monotonic()
                 try:
                     published = self._play_once(start_ns, stop_ns)
                 except STORAGE_ERRORS as exc:
                     raise PlaybackError(str(damaged(self.bag, exc))) from exc
                 if not self.options.loop or published == 0:
                     break
+                self._stop.wait(MIN_PASS_S - (time.monotonic() - began))
         finally:
             self.report.wall_s = time.monotonic() - started
             self.report.stopped = self._stop.is_set()
@@ -426,6 +481,7 @@ class Player:
                 break
             topic = self._conn_topic[conn.id]
             self._conn_publisher[conn.id].publish(bytes(raw))
+            self._note_published(conn.id, raw)
             self.report.counts[topic] += 1
             published += 1
             if self._on_publish is not None:
@@ -512,8 +568,9 @@ def play_and_record(
 ) -> tuple[PlayReport, int]:
     """``play_bag`` and write the poses that arrived on ``options.record_topic`` into a new bag.
 
-    The recorded bag's receive times are on the replayed bag's clock (see ``PlayReport``), so
-    ``receive - header stamp`` is the latency of a pose computed for a replayed image.
+    The recorded bag's receive times are the poses' stamps plus their latency (see
+    ``PlayReport.recorded``), so ``receive - header stamp`` is the wall time from the image's
+    publication to the pose's arrival, whatever the rate and the bag's log times.
 
     Returns:
         (the replay's report, the number of poses written to ``estimate_bag``).

@@ -282,6 +282,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     role = None if args.role == "all" else args.role
     estimate_bag = args.bag
     if args.live:
+        from relformer_ros.bags.evaluation import remove_results
         from relformer_ros.ros.bag_player import play_and_record
 
         out.mkdir(parents=True, exist_ok=True)
@@ -289,12 +290,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if estimate_bag.exists():
             print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
             return 2
+        for path in remove_results(out):  # a run stopped on the way leaves none of another's
+            print(f"removed {path} (an earlier run's)")
         record_type = (
             "" if args.estimate_type == "auto" else f"geometry_msgs/msg/{args.estimate_type}"
         )
         options = _play_options(args, args.estimate_topic, record_type)
         report, n = play_and_record(args.bag, options, estimate_bag)
         print(f"replayed {report.total} messages, recorded {n} poses into {estimate_bag}")
+        if report.unpaired:
+            print(
+                f"{report.unpaired} of the poses carry a stamp no replayed message had: their "
+                "latency is measured on the bag's clock (log times, scaled by the rate)",
+                file=sys.stderr,
+            )
         if report.stopped:
             print(
                 f"stopped before the end of {args.bag}: not scored; the poses recorded so far "

@@ -412,3 +412,13 @@ def test_a_bag_with_a_lens_holds_raw_frames_and_their_calibration(tmp_path):
     camera, undistortion = messages.camera_from_camera_info_message(infos[0], "undistort")
     assert undistortion is not None and undistortion.raw == raw and camera == undistortion.target
     assert messages.camera_from_camera_info_message(infos[0], "rectified") == (raw, None)  # P
+
+
+def test_the_header_stamp_is_read_from_the_cdr_bytes_of_any_stamped_message():
+    pose = messages.pose_message(np.eye(4), 1_700_000_123_456_789_012 // 1000, "map")
+    raw = messages.serialize(pose)
+    assert messages.header_stamp_ns_of_cdr(raw) == 1_700_000_123_456_789
+    assert messages.starts_with_header(messages.POSE_STAMPED)
+    assert messages.starts_with_header(messages.IMAGE)
+    assert not messages.starts_with_header(messages.TF_MESSAGE)
+    assert messages.header_stamp_ns_of_cdr(raw[:8]) is None  # too short

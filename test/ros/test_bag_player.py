@@ -375,3 +375,104 @@ def test_the_clock_thread_ends_with_the_playback_at_any_clock_rate(bag, ros_env)
     clock_threads = ("player-clock", "(_publish_clock)")  # its name, or the default one
     alive = [t.name for t in threading.enumerate() if t.name.endswith(clock_threads)]
     assert alive == []
+
+
+def _copy_bag(src, dst, shift_s: float = 0.0, extra_topic: str | None = None):
+    """``src`` rewritten to ``dst`` with every log time moved by ``shift_s`` (header stamps as
+    they were, as a bag recorded by another machine's clock has them), and with ``extra_topic``
+    holding a copy of the ground truth poses (an earlier live run's estimates)."""
+    from rosbags.rosbag2 import Reader, Writer
+
+    from relformer_ros.bags import messages
+
+    shift = round(shift_s * 1e9)
+    with Reader(src) as reader, Writer(dst, version=9) as writer:
+        conns = {
+            c.id: writer.add_connection(c.topic, c.msgtype, typestore=messages.typestore())
+            for c in reader.connections
+        }
+        extra = None
+        if extra_topic:
+            extra = writer.add_connection(
+                extra_topic, messages.POSE_STAMPED, typestore=messages.typestore()
+            )
+        for conn, log_ns, raw in reader.messages():
+            writer.write(conns[conn.id], log_ns + shift, raw)
+            if extra is not None and conn.topic == "/ground_truth/pose":
+                writer.write(extra, log_ns + shift, raw)
+
+
+def _echo_node(node):
+    """A "node" that answers each ground-truth pose at once with a pose of its stamp."""
+    pub = node.create_publisher(PoseStamped, "/pose", qos.POSE_QOS)
+    node.create_subscription(PoseStamped, "/ground_truth/pose", pub.publish, 50)
+
+
+@pytest.mark.parametrize("shift_s", [5.0, -0.5])
+def test_eval_live_latency_is_the_nodes_whatever_the_log_times_and_the_rate(
+    bag, ros_env, tmp_path, shift_s
+):
+    """Log times 5 s after the stamps (or 0.5 s before), replayed at 4x: the latency is the
+    echo's (a few ms). Before, it was the log-time offset plus the latency x rate: 5002 ms and
+    -497 ms."""
+    path, _, _ = bag
+    shifted = tmp_path / "shifted"
+    _copy_bag(path, shifted, shift_s=shift_s)
+    out_dir = tmp_path / "eval"
+    args = ["eval", str(shifted), "--live", "--rate", "4", "--estimate-type", "PoseStamped"]
+    with _listener("echo_relocalizer") as node:
+        _echo_node(node)
+        with _running([*args, "--out", str(out_dir)], ros_env) as run:
+            _spin_until(node, lambda: False, run.proc)
+    assert run.code == 0, run.out
+    metrics = json.loads((out_dir / "metrics.json").read_text())
+    assert metrics["num_matched"] >= N - 2, run.out
+    assert 0 <= metrics["latency_ms"]["median"] < 500, metrics["latency_ms"]
+    assert "latency is measured on the bag's clock" not in run.out
+
+
+def test_eval_live_does_not_replay_the_bags_own_estimates(bag, ros_env, tmp_path):
+    """A bag that holds /pose (an earlier live run's): its poses are not replayed, so with no
+    localizer running nothing is recorded. Before: "20/20 localized, 0.01 m", exit 0."""
+    path, _, _ = bag
+    with_estimates = tmp_path / "with_estimates"
+    _copy_bag(path, with_estimates, extra_topic="/pose")
+    out_dir = tmp_path / "eval"
+    args = ["eval", str(with_estimates), "--live", "--estimate-type", "PoseStamped"]
+    with (
+        _running([*args, "--out", str(out_dir)], ros_env) as run,
+        _listener("own_estimates_listener") as node,
+    ):
+        node.create_subscription(PoseStamped, "/ground_truth/pose", lambda m: None, 50)
+        _spin_until(node, lambda: False, run.proc)
+    assert "not replaying /pose" in run.out, run.out
+    assert "recorded 0 poses" in run.out, run.out
+
+
+def test_a_stopped_live_eval_leaves_no_results_of_an_earlier_run(bag, ros_env, tmp_path):
+    path, _, _ = bag
+    out_dir = tmp_path / "eval"
+    earlier = tmp_path / "earlier"
+    _copy_bag(path, earlier, extra_topic="/pose")
+    code, out = _finish(_start(["eval", str(earlier), "--out", str(out_dir)], ros_env))
+    assert code == 0 and (out_dir / "metrics.json").is_file(), out
+    args = ["eval", str(path), "--live", "--rate", "0.05", "--estimate-type", "PoseStamped"]
+    images = []
+    with (
+        _running([*args, "--out", str(out_dir)], ros_env, interrupt=True) as run,
+        _listener("stale_listener") as node,
+    ):
+        node.create_subscription(PoseStamped, "/ground_truth/pose", images.append, 50)
+        _spin_until(node, lambda: len(images) >= 1, run.proc)
+    assert run.code == 130, run.out
+    left = sorted(p.name for p in out_dir.iterdir())
+    assert left == ["estimate_bag"], left
+
+
+def test_a_loop_over_no_time_is_refused(bag, ros_env):
+    """--loop --duration 0 republished one stamp as fast as the CPU allowed (12.8 M messages
+    in 10 minutes at 98 % CPU)."""
+    path, _, _ = bag
+    code, out = _finish(_start(["play", str(path), "--loop", "--duration", "0"], ros_env))
+    assert code == 1, out
+    assert "a loop needs a duration > 0 s" in out and "Traceback" not in out
