@@ -324,10 +324,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         plane=args.plane,
     )
     _print_metrics(report)
-    if report.metrics.num_matched == 0 and report.metrics.num_estimates and not args.tolerance_ms:
+    m = report.metrics
+    if not args.tolerance_ms and m.num_matched < 0.5 * m.num_estimates:
         print(
-            "no estimate's stamp equals a ground-truth stamp: if the estimates carry their own "
-            "stamps, match them within a tolerance (--tolerance-ms)",
+            f"only {m.num_matched} of {m.num_estimates} estimates' stamps equal a ground-truth "
+            "stamp: if the estimates (or a TUM file's rounded times) carry stamps of their own, "
+            "match them within a tolerance (--tolerance-ms)",
             file=sys.stderr,
         )
     return 0

@@ -219,6 +219,29 @@ def test_ground_truth_from_a_tum_file_scores_a_users_own_bag(tmp_path, capsys):
     assert "median 0.25 m" in capsys.readouterr().out
 
 
+def test_a_tum_file_of_rounded_times_gets_the_tolerance_hint(tmp_path, capsys):
+    """Times written with 6 decimals (as evo and motion-capture exports do) match few stamps
+    exactly; the hint said nothing unless none matched."""
+    _, gt, _ = _gt_bag(tmp_path)
+    est = _estimate_bag(tmp_path / "est", gt, shift=0.25)
+    truth = write_tum(gt, tmp_path / "truth.tum")
+    lines = truth.read_text().splitlines()
+    rounded = [
+        line if line.startswith("#") else f"{float(line.split()[0]):.6f} " + line.split(" ", 1)[1]
+        for line in lines
+    ]
+    (tmp_path / "rounded.tum").write_text("\n".join(rounded) + "\n")
+    argv = ["eval", str(est), "--ground-truth-tum", str(tmp_path / "rounded.tum")]
+    argv += ["--estimate-topic", "/pose", "--out", str(tmp_path / "cli")]
+    assert bag_cli.main(argv) == 0
+    captured = capsys.readouterr()
+    matched = int(re.search(r"frames localized +(\d+)/12", captured.out).group(1))
+    assert matched < 6, captured.out
+    assert f"only {matched} of 12 estimates' stamps equal a ground-truth stamp" in captured.err
+    assert bag_cli.main([*argv, "--tolerance-ms", "1"]) == 0
+    assert re.search(r"frames localized +12/12", capsys.readouterr().out)
+
+
 def test_cli_eval_and_info(tmp_path, capsys):
     bag, gt, _ = _gt_bag(tmp_path)
     est_bag = _estimate_bag(tmp_path / "est", gt, shift=0.1)
