@@ -4,7 +4,9 @@ raw images of a distorted lens, the undistortion.
 Times ``relformer_ros.ros.conversions.image_to_rgb`` on messages of each camera encoding
 (rgb8, bgr8, mono8, mono16, rgb16, YUV 4:2:2, Bayer 8/16 bit) and ``Undistortion.apply`` (plumb_bob,
 k1 -0.25) at 640x480, 1280x720 and 1920x1080 on random pixels, and prints the median and p90
-milliseconds per frame. The image callback decodes; the worker thread undistorts. The node
+milliseconds per frame. The image callback decodes; the worker thread undistorts. The
+``calibrate`` rows time ``Undistortion.of`` (the target camera's search and the maps), what a
+new calibration costs the camera_info callback once (that lens and a wide-angle one). The node
 leaves OpenCV's thread count at its default (all cores); ``--cv-threads 1`` times one core.
 
     .venv/bin/python benchmarks/bench_image_input.py --repeats 50
@@ -39,6 +41,7 @@ ENCODINGS = (
     "bayer_rggb16",
 )
 LENS = ("plumb_bob", (-0.25, 0.06, 0.0, 0.0, 0.0))
+WIDE = ("plumb_bob", (-0.35, 0.12, 0.0, 0.0, 0.0))  # fx = 300 at 640 px: ~94 degrees across
 
 
 def _message(encoding: str, width: int, height: int, rng: np.random.Generator) -> Image:
@@ -77,6 +80,13 @@ def main(argv: list[str] | None = None) -> None:
         rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         cells.append(_stats(time_calls(lambda u=und, x=rgb: u.apply(x), args.repeats)))
     print(f"{'undistort plumb_bob':<22}" + "".join(f"{c:>18}" for c in cells))
+    for name, f, lens in (("plumb_bob", 0.8, LENS), ("wide", 300 / 640, WIDE)):
+        cells = []
+        for w, h in SIZES:
+            raw = Intrinsics(w, h, f * w, f * w, w / 2, h / 2)
+            repeats = max(3, args.repeats // 5)
+            cells.append(_stats(time_calls(lambda r=raw, x=lens: Undistortion.of(r, *x), repeats)))
+        print(f"{'calibrate ' + name:<22}" + "".join(f"{c:>18}" for c in cells))
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ BORDER_MARGIN_PX = 0.25
 between them bulge out by up to ~0.2 px on a wide-angle lens)."""
 SAMPLES = 33
 """Points per spoke at which a target view's order is checked (``_fits``)."""
-BISECTIONS = 20
+BISECTIONS = 14
 """Halvings (in log scale) of the search for the widest view the lens fills."""
 MAX_PIXEL_ASPECT = 1.25
 """Most the target's pixel shape (fx / fy) may differ from the raw one's, either way."""
