@@ -129,8 +129,8 @@ def _outline(size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
             np.column_stack([np.full_like(ys, w), ys]),
         ]
     )
-    ends = [[x, y] for x in (0.0, w / 2, w) for y in (0.0, h / 2, h) if (x, y) != (w / 2, h / 2)]
-    return border, np.array(ends)
+    ends = [[x, y] for x in (0.0, w / 2, w) for y in (0.0, h / 2, h)]
+    return border, np.array(ends, dtype=np.float64)
 
 
 def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size) -> bool:
@@ -139,6 +139,7 @@ def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size) 
     keeps its order (a model past the radius where it turns back would mirror the edge in)."""
     border, ends = _outline(size)
     centre = target_k[:2, 2]
+    ends = ends[np.linalg.norm(ends - centre, axis=1) >= 1.0]  # a principal point on one: none
     t = np.linspace(0.0, 1.0, SAMPLES)[1:, None, None]
     spokes = (centre + t * (ends - centre)).reshape(-1, 2)
     pixels = np.concatenate([border, spokes])
@@ -156,7 +157,7 @@ def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size) 
     w, h = size
     margin = BORDER_MARGIN_PX - 0.5  # from the image's edge (OpenCV's centres on integers)
     inside = (edge >= margin) & (edge <= [w - 1 - margin, h - 1 - margin])
-    radii = np.linalg.norm(uv[len(border) :] - k[:2, 2], axis=1).reshape(SAMPLES - 1, -1)
+    radii = np.linalg.norm(uv[len(border) :] - k[:2, 2], axis=1).reshape(SAMPLES - 1, len(ends))
     return bool(np.all(inside) and np.all(np.diff(radii, axis=0) > 0))
 
 
@@ -193,7 +194,7 @@ def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
     # hair narrower while x widens, then found again
     held = min(start, both * 1.001)
     sx = _least_fit(lambda v: fits(v, held), max(wide_x, both / MAX_PIXEL_ASPECT), held)
-    sy = _least_fit(lambda v: fits(sx, v), max(wide_y, both / MAX_PIXEL_ASPECT), both)
+    sy = _least_fit(lambda v: fits(sx, v), max(wide_y, both / MAX_PIXEL_ASPECT), held)
     return _scaled(k, sx, sy)
 
 

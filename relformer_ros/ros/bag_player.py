@@ -127,6 +127,8 @@ class PlayOptions:
             raise PlaybackError(f"duration must be >= 0 s, got {self.duration_s}")
         if self.loop and self.duration_s == 0:
             raise PlaybackError("a loop needs a duration > 0 s (0 replays one stamp forever)")
+        if self.loop and self.record_topic:
+            raise PlaybackError("recording (eval --live) replays the bag once: no loop")
         if self.record_type and self.record_type not in RECORD_TYPES:
             raise PlaybackError(
                 f"record type must be one of {RECORD_TYPES}, got {self.record_type!r}"
@@ -480,8 +482,8 @@ class Player:
             if self._stop.is_set():
                 break
             topic = self._conn_topic[conn.id]
+            self._note_published(conn.id, raw)  # before: a fast answer may beat the note
             self._conn_publisher[conn.id].publish(bytes(raw))
-            self._note_published(conn.id, raw)
             self.report.counts[topic] += 1
             published += 1
             if self._on_publish is not None:

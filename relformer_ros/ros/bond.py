@@ -6,8 +6,10 @@ nav2_lifecycle_manager activates each node it manages, then waits (half its ``bo
 publishing ``bond/Status`` on the ``bond`` topic with the same ``id`` (the node's name) and
 each its own ``instance_id``: the manager's side is formed once it hears an active status from
 another instance. So, while active, this side publishes an active status every
-``HEARTBEAT_PERIOD_S`` (what nav2's own servers use), and at deactivation an inactive one (the
-bond broken on purpose). A status from the manager's side is noted for ``/diagnostics``.
+``HEARTBEAT_PERIOD_S`` (what nav2's own servers use; on the steady clock, as bondcpp), and at
+deactivation an inactive one (the bond broken on purpose, as nav2's servers break theirs: a
+manager that did not ask for the deactivation resets its stack, as it would for theirs). A
+status from the manager's side is noted for ``/diagnostics``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 
 from bond.msg import Status
 from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
@@ -46,10 +49,15 @@ class BondHeartbeat:
         sub = node.create_subscription(
             Status, TOPIC, self._on_status, LISTEN_QOS, callback_group=callback_group
         )
-        timer = node.create_timer(
-            HEARTBEAT_PERIOD_S, lambda: self._publish(True), callback_group=callback_group
+        # on the steady clock, as bondcpp's: with use_sim_time a paused or not yet started
+        # /clock must not silence the heartbeats (the manager counts wall seconds)
+        self._timer = node.create_timer(
+            HEARTBEAT_PERIOD_S,
+            lambda: self._publish(True),
+            callback_group=callback_group,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
         )
-        self.entities: list[Any] = [self._pub, sub, timer]
+        self.entities: list[Any] = [self._pub, sub, self._timer]
         self._publish(True)
 
     def _publish(self, active: bool) -> None:
@@ -82,7 +90,9 @@ class BondHeartbeat:
             )
 
     def break_bond(self) -> None:
-        """Say this side leaves (at deactivation, before ``entities`` are destroyed)."""
+        """Say this side leaves (at deactivation, before ``entities`` are destroyed): no active
+        status after this one."""
+        self._timer.cancel()
         self._publish(False)
 
     def describe(self) -> str:

@@ -259,13 +259,16 @@ def _loss_message(gaps: GapReport, image_topic: str, input_qos: str) -> str:
 def _lost(
     level: bytes, message: str, snap: Snapshot, warn_s: float, error_s: float
 ) -> tuple[bytes, str]:
-    """WARN after ``warn_s`` without a localized frame while frames are processed or none
-    arrive (a camera gone quiet after a fix), ERROR after ``error_s`` (a navigation stack must
-    stop trusting the pose, as after AMCL's particle spread)."""
+    """WARN after ``warn_s`` without a localized frame (frames processed but not localized,
+    none arriving, or all rejected or dropped since the fix), ERROR after ``error_s`` (a
+    navigation stack must stop trusting the pose, as after AMCL's particle spread)."""
     since = snap.seconds_since_fix
-    no_input = snap.seconds_since_input is not None and snap.seconds_since_input > NO_INPUT_S
-    if since is None or since <= warn_s or (snap.last_localized and not no_input):
+    if since is None or since <= warn_s:
         return level, message
+    no_input = snap.seconds_since_input is not None and snap.seconds_since_input > NO_INPUT_S
+    if snap.last_localized and not no_input:  # frames arrive, none processed since the fix
+        error = f": {snap.last_error}" if snap.last_error else ""
+        message = f"no frame processed since the fix ({snap.last_method}){error}"
     lost = f"no fix for {since:.1f} s"
     if since > max(error_s, warn_s):
         return DiagnosticStatus.ERROR, f"lost: {lost} (lost_error_s {error_s:g}); {message}"

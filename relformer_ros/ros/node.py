@@ -427,7 +427,7 @@ class LocalizerNode(LifecycleNode):
                 self._stop_everything()
 
     def _stop_everything(self) -> None:
-        if self._bond is not None:  # first: the manager must not take the pause for a crash
+        if self._bond is not None:  # first, as nav2's servers: the node leaves the bond
             self._bond.break_bond()
             self._bond = None
         running = self._calls.close(SERVICE_DRAIN_S)

@@ -249,6 +249,38 @@ def test_the_view_is_the_widest_the_lens_fills(raw, model, d):
         assert _overshoot(raw, model, coefficients, wider) > 0.5
 
 
+VARIED = [
+    (RAW, "plumb_bob", (0.2, 0.05, 0.0, 0.0, 0.0)),  # pincushion
+    (RAW, "plumb_bob", (0.02, 1.5, 0.0, 0.0, 0.0)),
+    (RAW, "plumb_bob", (-0.3, 0.1, 0.004, -0.003, 0.0)),  # tangential terms
+    (RAW, "rational_polynomial", (0.3, -0.1, 0.0, 0.0, 0.0, 0.5, -0.2, 0.0)),
+    (Intrinsics(1280, 720, 900.0, 900.0, 660.5, 380.5), "plumb_bob", (-0.3, 0.09, 0, 0, 0)),
+    (Intrinsics(640, 480, 500.0, 500.0, 0.5, 240.0), "plumb_bob", (0.1, 0.0, 0.0, 0.0, 0.0)),
+    (Intrinsics(64, 48, 50.0, 50.0, 32.0, 24.0), "equidistant", (0.01, 0.0, 0.0, 0.0)),
+]
+
+
+@pytest.mark.parametrize(("raw", "model", "d"), VARIED, ids=[f"{i}" for i in range(len(VARIED))])
+def test_every_ray_of_the_view_lands_in_the_raw_image(raw, model, d):
+    """Pincushion, tangential and rational lenses, an off-centre principal point, one on the
+    left edge (its spoke to that edge has no length), a small fisheye."""
+    und = Undistortion.of(raw, model, d)
+    assert _overshoot(raw, model, np.asarray(und.coefficients), und.target) < 0.05
+    white = und.apply(np.full((raw.height, raw.width), 255, np.uint8))
+    assert np.mean(white[2:-2, 2:-2] == 255) > 0.999
+
+
+@pytest.mark.parametrize("side", [1, 2])
+def test_a_camera_of_a_pixel_or_two_is_undistorted_or_refused_by_name(side):
+    """1x1: every spoke of the search had no length and numpy raised (not a refusal)."""
+    raw = Intrinsics(side, side, 1.0, 1.0, side / 2, side / 2)
+    try:
+        und = Undistortion.of(raw, "plumb_bob", (-0.1, 0.0, 0.0, 0.0, 0.0))
+    except DistortionError:
+        return
+    assert (und.target.width, und.target.height) == (side, side)
+
+
 def test_depth_is_remapped_without_blending():
     und = Undistortion.of(RAW, *CASES[0])
     depth = np.zeros((RAW.height, RAW.width), np.float32)

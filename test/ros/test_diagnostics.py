@@ -151,3 +151,18 @@ def test_ros_args_write_values_as_yaml_and_put_the_params_file_first():
         "-r",
         "image:=/camera/image_raw",
     ]
+
+
+@pytest.mark.parametrize(
+    ("what", "error", "said"),
+    [
+        ("camera_info", "camera_info: K has non-finite values", "K has non-finite values"),
+        ("depth image", "depth image 400x300 = 120000 px is above", "400x300 = 120000 px is above"),
+        ("image", "unsupported image encoding 'nv21'", "unsupported image encoding 'nv21'"),
+        ("image", "imagery", "imagery"),
+    ],
+)
+def test_a_refusal_names_its_input_once(what, error, said):
+    from relformer_ros.ros.node import _without_subject
+
+    assert _without_subject(what, error) == said

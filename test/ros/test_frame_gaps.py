@@ -192,3 +192,25 @@ def test_a_camera_gone_quiet_after_a_fix_turns_warn_then_error():
     assert status.message == (
         "lost: no fix for 31.0 s (lost_error_s 30); no image on /image for 31.0 s"
     )
+
+
+def test_frames_that_arrive_but_are_never_processed_after_a_fix_turn_warn_then_error():
+    """All rejected (or dropped, or a stuck worker) after a fix: it said OK "localized" for
+    ever (seconds_since_fix 59)."""
+    stats = FrameStats()
+    stats.on_received(0.0)
+    stats.on_processed(True, "", 10.0, 5.0, now=0.1, method="absolute")
+    for t in range(1, 60):
+        stats.on_received(float(t))
+        stats.on_rejected("image: 40x30 is not of the calibrated camera 80x60")
+    status, _ = _status(stats, 3.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.OK
+    status, _ = _status(stats, 10.1, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == (
+        "no frame processed since the fix (absolute): image: 40x30 is not of the calibrated "
+        "camera 80x60; no fix for 10.0 s"
+    )
+    status, _ = _status(stats, 59.4, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message.startswith("lost: no fix for 59.3 s (lost_error_s 30); no frame")

@@ -365,9 +365,30 @@ def test_an_active_node_keeps_a_bond_with_its_lifecycle_manager(tmp_path):
         assert "bond formed with the-manager" in node.log()
 
         assert life.transition(Transition.TRANSITION_DEACTIVATE)
-        paused = time.monotonic()
         client.wait_until(
             lambda: any(not m.active for m in since(activated)), 2.0, "the bond broken"
         )
         time.sleep(1.0)
-        assert all(not m.active for m in since(paused + 0.5)), "heartbeats after deactivation"
+        statuses = [m.active for m in since(activated)]
+        broken = statuses.index(False)
+        assert not any(statuses[broken:]), "an active status after the bond was broken"
+
+
+def test_the_bond_beats_on_wall_time_under_use_sim_time(tmp_path):
+    """With use_sim_time and no /clock yet (a simulator not started, or paused), nav2's manager
+    still counts wall seconds: the heartbeats must go on (they ran on the ROS clock: 1 status)."""
+    from bond.msg import Status
+    from rclpy.qos import QoSProfile
+
+    params = {"threads": 1, "anchor_directory": str(tmp_path), "use_sim_time": True}
+    with _managed(tmp_path, params) as (_node, client, life):
+        heard: list[float] = []
+        client.node.create_subscription(
+            Status, "/bond", lambda m: heard.append(time.monotonic()), QoSProfile(depth=100)
+        )
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        activated = time.monotonic()
+        time.sleep(2.0)
+        beats = [t for t in heard if t > activated + 1.0]
+        assert len(beats) >= 5, f"{len(beats)} heartbeats in a second without /clock"

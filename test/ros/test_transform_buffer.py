@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.geometry.interpolation import interpolate_pose, slerp
@@ -170,7 +171,10 @@ def test_samples_given_as_position_and_quaternion_look_up_as_the_same_poses():
         matrices.set_transform("odom", "base_link", k * S, pose, static=False)
         numbers.set_xyzw("odom", "base_link", k * S, t, q, static=False)
     numbers.set_xyzw("base_link", "cam", 0, (0.2, 0.0, 0.5), (0.5, -0.5, 0.5, -0.5), static=True)
-    matrices.set_transform("base_link", "cam", 0, numbers.lookup("base_link", "cam", 0), True)
+    mount = np.eye(4)  # the same mount, its matrix made independently (scipy: x, y, z, w)
+    mount[:3, :3] = Rotation.from_quat([0.5, -0.5, 0.5, -0.5]).as_matrix()
+    mount[:3, 3] = 0.2, 0.0, 0.5
+    matrices.set_transform("base_link", "cam", 0, mount, static=True)
     for stamp in (0, 2 * S, int(2.5 * S), 4 * S):
         np.testing.assert_allclose(
             numbers.lookup("odom", "cam", stamp), matrices.lookup("odom", "cam", stamp), atol=1e-12
