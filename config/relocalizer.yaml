@@ -120,7 +120,7 @@ relformer_localizer:
     # (read-only) also subscribe to image/compressed (sensor_msgs/CompressedImage, jpeg/png).
     use_compressed: false
     # /diagnostics turns WARN when no frame was localized for this long (frames processed but
-    # not localized, or no image arriving), s. [0.1, 86400.0]
+    # not localized, rejected, or none arriving), s. [0.1, 86400.0]
     lost_timeout_s: 5.0
     # ... and ERROR ("lost") after this long (map -> odom is kept meanwhile, as AMCL), s; at
     # least lost_timeout_s. [0.1, 86400.0]

@@ -441,7 +441,7 @@ SPECS: tuple[Spec, ...] = (
         "lost_timeout_s",
         LOST_TIMEOUT_S,
         "/diagnostics turns WARN when no frame was localized for this long (frames processed "
-        "but not localized, or no image arriving), seconds.",
+        "but not localized, rejected, or none arriving), seconds.",
         bounds=(0.1, 86400.0),
     ),
     Spec(
