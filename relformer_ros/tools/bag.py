@@ -342,8 +342,13 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     with Reader(pathlib.Path(args.bag)) as reader:
         print(f"{args.bag}: {reader.message_count} messages, {reader.duration / 1e9:.3f} s")
-        for topic, info in sorted(reader.topics.items()):
-            print(f"  {topic:32s} {info.msgtype:40s} {info.msgcount:8d}")
+        topics = sorted(reader.topics.items())
+        width = [
+            max([len(t) for t, _ in topics] + [1]),
+            max([len(i.msgtype) for _, i in topics] + [1]),
+        ]
+        for topic, info in topics:
+            print(f"  {topic:{width[0]}s}  {info.msgtype:{width[1]}s}  {info.msgcount:8d}")
     for s in read_segments(args.bag):
         print(f"  segment {s.role:8s} {s.name:10s} {s.count:6d} frames from {s.start_ns}")
     return 0
