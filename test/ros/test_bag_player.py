@@ -260,10 +260,15 @@ def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tm
 
 
 def test_eval_live_stopped_by_a_signal_scores_nothing_and_keeps_the_poses(bag, ros_env, tmp_path):
-    """SIGINT mid-replay: exit 130, no metrics of a partial replay, the recorded bag kept.
-    Before, it scored the half it had played and exited 0."""
+    """SIGINT mid-replay: exit 130, no metrics of a partial replay, the recorded bag kept, and
+    none of the results an earlier run left in --out (they stayed beside the new bag). Before,
+    it scored the half it had played and exited 0."""
     path, _, _ = bag
     out_dir = tmp_path / "eval"
+    earlier = tmp_path / "earlier"
+    _copy_bag(path, earlier, extra_topic="/pose")
+    code, out = _finish(_start(["eval", str(earlier), "--out", str(out_dir)], ros_env))
+    assert code == 0 and (out_dir / "metrics.json").is_file(), out
     args = ["eval", str(path), "--live", "--rate", "0.05", "--estimate-type", "PoseStamped"]
     poses = []
     with (
@@ -276,7 +281,7 @@ def test_eval_live_stopped_by_a_signal_scores_nothing_and_keeps_the_poses(bag, r
     assert 2 <= len(poses) < N, out
     assert code == 130, out
     assert "not scored" in out
-    assert not (out_dir / "metrics.json").exists()
+    assert sorted(p.name for p in out_dir.iterdir()) == ["estimate_bag"]
     assert (out_dir / "estimate_bag" / "metadata.yaml").is_file()
 
 
@@ -447,26 +452,6 @@ def test_eval_live_does_not_replay_the_bags_own_estimates(bag, ros_env, tmp_path
         _spin_until(node, lambda: False, run.proc)
     assert "not replaying /pose" in run.out, run.out
     assert "recorded 0 poses" in run.out, run.out
-
-
-def test_a_stopped_live_eval_leaves_no_results_of_an_earlier_run(bag, ros_env, tmp_path):
-    path, _, _ = bag
-    out_dir = tmp_path / "eval"
-    earlier = tmp_path / "earlier"
-    _copy_bag(path, earlier, extra_topic="/pose")
-    code, out = _finish(_start(["eval", str(earlier), "--out", str(out_dir)], ros_env))
-    assert code == 0 and (out_dir / "metrics.json").is_file(), out
-    args = ["eval", str(path), "--live", "--rate", "0.05", "--estimate-type", "PoseStamped"]
-    images = []
-    with (
-        _running([*args, "--out", str(out_dir)], ros_env, interrupt=True) as run,
-        _listener("stale_listener") as node,
-    ):
-        node.create_subscription(PoseStamped, "/ground_truth/pose", images.append, 50)
-        _spin_until(node, lambda: len(images) >= 1, run.proc)
-    assert run.code == 130, run.out
-    left = sorted(p.name for p in out_dir.iterdir())
-    assert left == ["estimate_bag"], left
 
 
 def test_a_loop_over_no_time_is_refused(bag, ros_env):
