@@ -225,8 +225,11 @@ def predict_query_poses(
     return out if symmetric is None else out[symmetric]
 
 
-def evaluate(cfg: EvalConfig) -> EvalReport:
-    """Run every method on every scene's pairs; write results.{md,json} and plots."""
+def evaluate(cfg: EvalConfig, allow_empty: bool = False) -> EvalReport:
+    """Run every method on every scene's pairs; write results.{md,json} and plots.
+
+    ValueError when no scene has a query with a reference (nothing to evaluate), unless
+    ``allow_empty`` (a protocol's fold reports such a scene as having no results)."""
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     if cfg.trajectory_methods:  # fail before the long run, not after it
@@ -241,6 +244,11 @@ def evaluate(cfg: EvalConfig) -> EvalReport:
         if shrinks[name] is not None:
             logger.info("%s: symmetric rows with its calibrated %s", name, shrinks[name])
     scene_pairs = build_pairs(cfg)
+    if not scene_pairs and not allow_empty:
+        raise ValueError(
+            f"no query of {cfg.data.root} ({cfg.query_split} split) has a reference in the "
+            f"{cfg.database_split} split (references: {cfg.references}): nothing to evaluate"
+        )
     report = EvalReport({}, {}, {})
     orders = {"forward": False, "symmetric": True, "both": None}[cfg.pair_orders]
     for sp in scene_pairs:
@@ -287,6 +295,8 @@ def _write(cfg: EvalConfig, report: EvalReport, scene_pairs: Sequence[ScenePairs
         pooled, out / "error_cdf.png", f"{cfg.protocol} scenes", paired_suffix=SYMMETRIC_SUFFIX
     )
     drawn = trajectory_methods(cfg, list(report.positions))
+    for stale in out.glob("trajectory_*.png"):  # an earlier run's scenes: not beside this one's
+        stale.unlink()
     for sp in scene_pairs:
         gt = np.stack([f.position for f in sp.queries])
         refs = np.stack([f.position for f in sp.references])

@@ -41,7 +41,7 @@ from relformer_ros.evaluation.report import (
     threshold_table,
 )
 from relformer_ros.training.config import TrainConfig
-from relformer_ros.training.train_state import recipe_changes
+from relformer_ros.training.train_state import ResumeError, recipe_changes
 from relformer_ros.training.trainer import train
 
 logger = logging.getLogger(__name__)
@@ -177,6 +177,16 @@ def _config_drift(saved: pathlib.Path, cfg: TrainConfig) -> list[str]:
     return recipe_changes(yaml.safe_load(saved.read_text()) or {}, to_dict(cfg))
 
 
+def _refuse_drift(train_dir: pathlib.Path, cfg: TrainConfig) -> None:
+    """ResumeError when the fold in ``train_dir`` was trained with other settings than ``cfg``
+    (its results would be reported under this recipe)."""
+    if drift := _config_drift(train_dir / "config.yaml", cfg):
+        raise ResumeError(
+            f"{train_dir} was trained with other settings ({', '.join(drift)}): delete it, "
+            "choose another --output-dir, or --no-resume to redo every fold"
+        )
+
+
 def _training_finished(train_dir: pathlib.Path, cfg: TrainConfig) -> bool:
     history_file = train_dir / "history.json"
     if not ((train_dir / "last.pt").is_file() and history_file.is_file()):
@@ -191,8 +201,8 @@ def _training_finished(train_dir: pathlib.Path, cfg: TrainConfig) -> bool:
 def _train_fold(cfg: TrainConfig, resume: bool, progress: bool) -> pathlib.Path:
     """Train (or finish training) a fold; the checkpoint to evaluate (best, else last)."""
     out = pathlib.Path(cfg.output_dir)
-    if resume and (drift := _config_drift(out / "config.yaml", cfg)):
-        logger.warning("%s was trained with other settings (%s); delete it to retrain", out, drift)
+    if resume:
+        _refuse_drift(out, cfg)
     if resume and _training_finished(out, cfg):
         logger.info("training in %s already finished", out)
     else:
@@ -232,9 +242,8 @@ def _run_fold(
     results_file, errors_file = eval_dir / "results.json", eval_dir / ERRORS_FILE
     train_dir = pathlib.Path(tcfg.output_dir)
     if resume and results_file.is_file() and errors_file.is_file():
+        _refuse_drift(train_dir, tcfg)
         logger.info("fold %s: results found in %s, skipped", scene, eval_dir)
-        if drift := _config_drift(train_dir / "config.yaml", tcfg):
-            logger.warning("fold %s was trained with other settings (%s)", scene, drift)
         results, meta = results_from_json(results_file.read_text())
         errors = _load_errors(errors_file)
         (old_name, path), *_ = meta["config"]["models"].items()
@@ -246,7 +255,8 @@ def _run_fold(
         reused = True
     else:
         checkpoint = _train_fold(tcfg, resume, progress)
-        report = evaluate(fold_eval_config(eval_cfg, train_cfg, scene, checkpoint, eval_dir))
+        fold_cfg = fold_eval_config(eval_cfg, train_cfg, scene, checkpoint, eval_dir)
+        report = evaluate(fold_cfg, allow_empty=True)
         results = report.results
         errors = {m: per[scene] for m, per in report.errors.items() if scene in per}
         _save_errors(errors_file, errors)

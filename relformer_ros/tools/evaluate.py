@@ -7,13 +7,8 @@ import sys
 
 from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.evaluation.evaluate import EvalConfig, evaluate
-from relformer_ros.model.checkpoint import CheckpointError
 from relformer_ros.tools.logging_setup import setup_logging
-from relformer_ros.tools.user_errors import run_reporting
-
-# a config, dataset or checkpoint that cannot be used (ConfigError and DataFormatError are
-# ValueErrors; a missing file an OSError)
-USER_ERRORS = (ValueError, OSError, CheckpointError)
+from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 
 
 def build_parser() -> argparse.ArgumentParser:

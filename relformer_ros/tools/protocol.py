@@ -15,6 +15,7 @@ from relformer_ros.evaluation.protocols import (
     seen_config,
 )
 from relformer_ros.tools.logging_setup import setup_logging
+from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 from relformer_ros.training.config import load_train_config
 
 
@@ -66,31 +67,21 @@ def _eval_config(args: argparse.Namespace, models: dict[str, str]) -> EvalConfig
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
+    return run_reporting("relformer-protocol", lambda: _run(args), USER_ERRORS)
+
+
+def _run(args: argparse.Namespace) -> int:
     progress = not args.no_progress
-    try:
-        overrides = {"threads": args.threads}
-        if args.protocol == "loso":
-            overrides.update(epochs=args.epochs, max_steps=args.max_steps)
-        train_cfg = load_train_config(args.train_config, **overrides)
-        if args.protocol == "loso":
-            eval_cfg = _eval_config(args, {args.name: ""} if args.name else {})
-            scenes = loso_scenes(train_cfg, args.scenes)
-            model_name(eval_cfg)
-        else:
-            models = {}
-            for item in args.model:
-                name, sep, path = item.partition("=")
-                if not sep or not name:
-                    raise ConfigError(f"--model expects NAME=PATH, got {item!r}")
-                models[name] = path
-            eval_cfg = _eval_config(args, models)
-            seen_config(train_cfg, eval_cfg)
-    except (ConfigError, ValueError, FileNotFoundError) as e:
-        parser.error(str(e))
+    overrides = {"threads": args.threads}
     if args.protocol == "loso":
+        overrides.update(epochs=args.epochs, max_steps=args.max_steps)
+    train_cfg = load_train_config(args.train_config, **overrides)
+    if args.protocol == "loso":
+        eval_cfg = _eval_config(args, {args.name: ""} if args.name else {})
+        scenes = loso_scenes(train_cfg, args.scenes)
+        model_name(eval_cfg)
         report = leave_one_scene_out(
             train_cfg,
             eval_cfg,
@@ -100,6 +91,14 @@ def main(argv: list[str] | None = None) -> int:
             progress=progress,
         )
     else:
+        models = {}
+        for item in args.model:
+            name, sep, path = item.partition("=")
+            if not sep or not name:
+                raise ConfigError(f"--model expects NAME=PATH, got {item!r}")
+            models[name] = path
+        eval_cfg = _eval_config(args, models)
+        seen_config(train_cfg, eval_cfg)
         report = seen(train_cfg, eval_cfg, output_dir=args.output_dir or "runs/seen")
     print(report.markdown())
     for name, path in report.files.items():

@@ -8,15 +8,10 @@ import sys
 
 import torch
 
-from relformer_ros.model.checkpoint import CheckpointError
 from relformer_ros.tools.logging_setup import setup_logging
-from relformer_ros.tools.user_errors import run_reporting
+from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 from relformer_ros.training.config import load_train_config
 from relformer_ros.training.trainer import train
-
-# a recipe, its data or the output folder as given cannot be used (ConfigError, DataFormatError,
-# ResumeError are ValueErrors; RunExistsError an OSError)
-USER_ERRORS = (ValueError, OSError, CheckpointError)
 
 
 def build_parser() -> argparse.ArgumentParser:

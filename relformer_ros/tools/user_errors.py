@@ -7,8 +7,15 @@ import logging
 import sys
 from collections.abc import Callable
 
+from relformer_ros.model.checkpoint import CheckpointError
+
 INTERRUPTED_EXIT = 130
 """The shell's code for a process ended by SIGINT."""
+
+USER_ERRORS = (ValueError, OSError, CheckpointError)
+"""What a recipe, config, dataset, checkpoint or output folder that cannot be used raises
+(ConfigError, DataFormatError and ResumeError are ValueErrors; a missing file or RunExistsError
+an OSError)."""
 
 
 def run_reporting(

@@ -142,6 +142,32 @@ def test_overlap_references_stay_within_the_pose_bounds(tiny_scenes_root):
     assert build_pairs(tight) == []
 
 
+def test_no_scene_with_a_pair_is_an_error_not_an_empty_report(tiny_scenes_root, tmp_path, capsys):
+    """Before: exit 0, results.json with no results and a table whose rows did not line up."""
+    out = tmp_path / "out"
+    argv = ["--root", str(tiny_scenes_root), "--references", "overlap", "--max-queries", "3"]
+    argv += ["--output-dir", str(out), "--threads", "1", "--log-level", "ERROR"]
+    config = tmp_path / "eval.yaml"
+    config.write_text("overlap_distance_m: 1.0\n")  # the tiny scenes' sequences are 3-5 m apart
+    assert eval_main([*argv, "--config", str(config)]) == 1
+    err = capsys.readouterr().err
+    assert "relformer-eval: error: " in err and "nothing to evaluate" in err, err  # after tqdm's
+    assert not (out / "results.json").exists()
+
+
+def test_a_rerun_leaves_no_trajectory_plot_of_another_runs_scenes(tiny_scenes_root, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "trajectory_synth-0.png").write_bytes(b"an earlier run's scene")
+    cfg = EvalConfig(
+        data=DatasetConfig(root=str(tiny_scenes_root)), models={}, max_queries_per_scene=3,
+        output_dir=str(out), threads=1,
+    )  # fmt: skip
+    report = evaluate(cfg)
+    drawn = sorted(p.name for p in out.glob("trajectory_*.png"))
+    assert drawn == sorted(f"trajectory_{scene}.png" for scene in report.results[NEAREST])
+
+
 def test_trajectory_plots_draw_a_readable_selection_of_rows(tiny_scenes_root):
     models = {f"m{i}": f"m{i}.pt" for i in range(5)}
     cfg = EvalConfig(data=DatasetConfig(root=str(tiny_scenes_root)), models=models)

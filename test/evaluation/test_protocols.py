@@ -132,11 +132,42 @@ def test_a_bad_scene_name_fails_before_any_work(loso, tmp_path, capsys):
     assert not (tmp_path / "x").exists()
     config = tmp_path / "train.yaml"
     config.write_text(yaml.safe_dump(_train_dict(cfg.train_data.root)))
-    with pytest.raises(SystemExit) as exc:
-        protocol_main(["loso", "--train-config", str(config), "--scenes", "nope",
-                       "--log-level", "WARNING"])  # fmt: skip
-    assert exc.value.code == 2
-    assert "valid scenes" in capsys.readouterr().err
+    rc = protocol_main(["loso", "--train-config", str(config), "--scenes", "nope",
+                        "--log-level", "WARNING"])  # fmt: skip
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "relformer-protocol: error:" in err and "valid scenes" in err
+    assert "Traceback" not in err
+
+
+def test_a_rerun_with_another_recipe_is_refused_not_reported_under_it(loso, tmp_path, capsys):
+    """Finished folds trained at lr 1e-3, rerun with lr 1e-5: the folds were skipped with a
+    warning and results.json claimed lr 1e-5 for them."""
+    _, src, cfg = loso
+    out = tmp_path / "loso"
+    shutil.copytree(src, out)
+    other = _train_dict(cfg.train_data.root, optim={"lr": cfg.optim.lr / 100})
+    with pytest.raises(ValueError, match=r"was trained with other settings \(optim.lr: "):
+        leave_one_scene_out(train_config_from_dict(other), _eval_cfg(), output_dir=out)
+    config = tmp_path / "other.yaml"
+    config.write_text(yaml.safe_dump(other))
+    rc = protocol_main(["loso", "--train-config", str(config), "--output-dir", str(out),
+                        "--log-level", "WARNING", "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 1 and "--no-resume to redo every fold" in err and "Traceback" not in err
+
+
+def test_a_truncated_checkpoint_is_one_line_not_a_traceback(loso, tmp_path, capsys):
+    report, _, cfg = loso
+    truncated = tmp_path / "trunc.pt"
+    truncated.write_bytes(report.folds[0].checkpoint.read_bytes()[:1000])
+    config = tmp_path / "train.yaml"
+    config.write_text(yaml.safe_dump(_train_dict(cfg.train_data.root)))
+    out = str(tmp_path / "seen")
+    rc = protocol_main(["seen", "--train-config", str(config), "--model", f"t={truncated}",
+                        "--output-dir", out, "--log-level", "WARNING"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 1 and err.startswith("relformer-protocol: error:") and "Traceback" not in err
 
 
 def test_cli_seen_evaluates_the_test_sequences_of_the_training_scenes(loso, tmp_path, capsys):
