@@ -9,8 +9,9 @@ import pathlib
 
 from tqdm import tqdm
 
-from relformer_ros.config import ConfigError, from_dict, load_yaml
+from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.data.synthetic.generate import RenderConfig, render_dataset
+from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 
 logger = logging.getLogger(__name__)
 
@@ -71,11 +72,12 @@ def config_from_args(args: argparse.Namespace) -> RenderConfig:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO)
-    try:
-        cfg = config_from_args(args)
-    except ConfigError as e:
-        raise SystemExit(f"relformer-render: {e}") from None
-    total = args.num_scenes * cfg.num_sequences * cfg.frames_per_sequence
+    return run_reporting("relformer-render", lambda: _run(args), USER_ERRORS)
+
+
+def _run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    total = max(args.num_scenes, 0) * cfg.num_sequences * cfg.frames_per_sequence
     with tqdm(total=total, unit="frame", disable=args.quiet) as bar:
         scenes = render_dataset(cfg, args.out, args.num_scenes, args.seed, lambda: bar.update())
     logger.info("wrote %d scene(s) under %s", len(scenes), args.out)

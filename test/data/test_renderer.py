@@ -326,7 +326,7 @@ def test_every_frame_is_fsynced_before_the_split_files_mark_the_scene(tmp_path, 
     assert {str(out / "seq-01"), str(out / "seq-02"), str(out)} <= before
 
 
-def test_cli_renders_with_overrides(tmp_path):
+def test_cli_renders_with_overrides(tmp_path, capsys):
     config = tmp_path / "render.yaml"
     config.write_text("scene:\n  texture_size: 32\nnoise_std: 0.0\n")
     rc = render_main(
@@ -356,8 +356,33 @@ def test_cli_renders_with_overrides(tmp_path):
         assert len(frames) == 4 and frames[0].depth_path is None
         assert image_io.read_rgb(frames[0].image_path).shape == (24, 32, 3)
     config.write_text("widht: 3\n")
-    with pytest.raises(SystemExit, match="unknown key"):
-        render_main([str(tmp_path / "bad"), "--config", str(config), "--quiet"])
+    assert render_main([str(tmp_path / "bad"), "--config", str(config), "--quiet"]) == 1
+    assert "unknown key" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--num-scenes", "0"], "num_scenes must be >= 1"),
+        (["--seed", "-1"], "seed >= 0"),
+        (["--frames", "0"], "frames_per_sequence must be at least 1"),
+        (["--sequences", "0"], "num_sequences and frames_per_sequence must be at least 1"),
+        (["--sequences", "2", "--test-sequences", "5"], "test_sequences must leave a training"),
+    ],
+)
+def test_render_refuses_bad_counts_in_one_line(tmp_path, capsys, args, message):
+    """Before: exit 0 with nothing rendered (0 scenes), or a numpy traceback."""
+    assert render_main([str(tmp_path / "out"), *args, "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("relformer-render: error: ") and message in err, err
+    assert "Traceback" not in err
+
+
+def test_render_refuses_an_output_that_is_a_file(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.write_text("not a folder")
+    assert render_main([str(out), "--frames", "2", "--sequences", "2", "--quiet"]) == 1
+    assert "exists and is not a folder" in capsys.readouterr().err
 
 
 def test_render_config_validates():
@@ -379,7 +404,7 @@ def test_render_camera_has_square_pixels_and_4_3_sizes_keep_their_camera():
     assert wide.fx == wide.fy == pytest.approx(73.125) and (wide.cx, wide.cy) == (40.0, 32.0)
 
 
-def test_render_camera_can_be_given_in_the_config_and_on_the_command_line(tmp_path):
+def test_render_camera_can_be_given_in_the_config_and_on_the_command_line(tmp_path, capsys):
     from relformer_ros.config import ConfigError, from_dict
     from relformer_ros.tools.render import build_parser, config_from_args
 
@@ -400,5 +425,5 @@ def test_render_camera_can_be_given_in_the_config_and_on_the_command_line(tmp_pa
     assert (K.fx, K.fy, K.cx, K.cy) == (60.0, 60.0, 32.0, 20.0)
     args = build_parser().parse_args(["out", "--intrinsics", "100", "101", "150", "110"])
     assert config_from_args(args).intrinsics() == Intrinsics(320, 240, 100.0, 101.0, 150.0, 110.0)
-    with pytest.raises(SystemExit, match="focal must be"):
-        render_main([str(tmp_path / "bad"), "--focal", "0", "--quiet"])
+    assert render_main([str(tmp_path / "bad"), "--focal", "0", "--quiet"]) == 1
+    assert "focal must be" in capsys.readouterr().err

@@ -58,6 +58,16 @@ class RenderConfig:
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
             raise ConfigError(f"width and height must be positive, got {self.width}x{self.height}")
+        if self.num_sequences < 1 or self.frames_per_sequence < 1:
+            raise ConfigError(
+                f"num_sequences and frames_per_sequence must be at least 1, got "
+                f"{self.num_sequences} and {self.frames_per_sequence}"
+            )
+        if not 0 <= self.test_sequences < self.num_sequences:
+            raise ConfigError(
+                f"test_sequences must leave a training sequence: 0 to {self.num_sequences - 1} "
+                f"of {self.num_sequences}, got {self.test_sequences}"
+            )
         for name in ("focal", "fx", "fy"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -139,6 +149,10 @@ def render_dataset(
 ) -> list[pathlib.Path]:
     """Render ``num_scenes`` scenes ``root/synth-XXX`` with seeds ``seed``, ``seed + 1``, ..."""
     root = pathlib.Path(root)
+    if num_scenes < 1 or seed < 0:
+        raise ConfigError(f"num_scenes must be >= 1 and seed >= 0, got {num_scenes} and {seed}")
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"{root} exists and is not a folder")
     return [
         render_scene(cfg, root / f"synth-{seed + k:03d}", seed + k, on_frame)
         for k in range(num_scenes)
