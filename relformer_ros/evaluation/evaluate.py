@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from relformer_ros.atomic import atomic_write_text
-from relformer_ros.config import to_dict
+from relformer_ros.config import ConfigError, to_dict
 from relformer_ros.data.datasets import DatasetConfig, load_frames, load_pair_file_frames, subsample
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
@@ -73,6 +73,12 @@ class EvalConfig:
     overlap_angle_deg: float = 30.0
     pair_orders: Literal["forward", "symmetric", "both"] = "both"
     trajectory_methods: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.max_queries_per_scene < 0:
+            raise ConfigError(
+                f"max_queries_per_scene must be >= 0 (0: all), got {self.max_queries_per_scene}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,7 +247,7 @@ def evaluate(cfg: EvalConfig, allow_empty: bool = False) -> EvalReport:
         methods[name] = model
         cal = read_calibration(meta["extra"])
         shrinks[name] = cal.translation_shrink if cal is not None else None
-        if shrinks[name] is not None:
+        if shrinks[name] is not None and cfg.pair_orders != "forward":
             logger.info("%s: symmetric rows with its calibrated %s", name, shrinks[name])
     scene_pairs = build_pairs(cfg)
     if not scene_pairs and not allow_empty:

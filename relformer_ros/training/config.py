@@ -122,6 +122,8 @@ class TrainConfig:
             raise ConfigError("view_rotation turns the train-time copies: set feature_copies >= 2")
         if self.epochs < 1 or self.optim.batch_size < 1:
             raise ConfigError("epochs and optim.batch_size must be positive")
+        if self.max_steps < 0:
+            raise ConfigError(f"max_steps must be >= 0 (0: all epochs), got {self.max_steps}")
         if self.model.input_size[0] != self.model.input_size[1]:
             raise ConfigError(f"training uses square crops; input_size {self.model.input_size}")
 

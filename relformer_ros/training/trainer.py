@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_write_text, remove_stale_temp_files_in
 from relformer_ros.config import to_dict
-from relformer_ros.data.datasets import load_frames
+from relformer_ros.data.datasets import load_frames, scene_dirs
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.pairs import PairMiningConfig, mine_pairs
 from relformer_ros.geometry.errors import pose_errors
@@ -282,10 +282,14 @@ def train(
     """Run (or resume) the training job ``cfg``; see the module docstring for its outputs.
 
     Raises (before any feature is computed or file written):
+        FileNotFoundError: a training or validation data root that is not a folder.
         RunExistsError: a fresh run in a folder holding a run, without ``overwrite``.
         FileNotFoundError, CheckpointError, ResumeError: a resume that cannot continue the
             run in ``output_dir`` as it began (``train_state.check_resumable``).
     """
+    for data_cfg in (cfg.train_data, cfg.val_data):  # a typo before the long feature pass
+        if data_cfg is not None:
+            scene_dirs(data_cfg)
     rank, world, device = _setup(cfg)
     paths, is_main = RunPaths(pathlib.Path(cfg.output_dir)), rank == 0
     if is_main and paths.out.is_dir():

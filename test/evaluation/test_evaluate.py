@@ -115,6 +115,7 @@ def test_the_cli_names_a_bad_checkpoint_or_dataset_in_one_line(tiny_scenes_root,
         (["--root", str(tiny_scenes_root), "--model", f"x={junk}"], "junk.pt: unreadable"),
         (["--root", str(tmp_path / "none")], "none"),
         (["--root", str(tiny_scenes_root), "--model", "no-equals-sign"], "NAME=PATH"),
+        (["--root", str(tiny_scenes_root), "--max-queries", "-3"], "max_queries_per_scene must"),
     ]:
         assert eval_main([*args, *base]) == 1, args
         err = capsys.readouterr().err

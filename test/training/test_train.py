@@ -242,11 +242,29 @@ def test_resume_without_a_run_fails_clearly(tiny_scenes_root, tmp_path):
         train(_cfg(tiny_scenes_root, tmp_path / "none"), resume=True, progress=False)
 
 
+def test_a_missing_validation_root_is_named_before_any_feature_or_folder(
+    tiny_scenes_root, tmp_path
+):
+    """It was found after the whole training feature bank was computed (and left an empty run
+    folder)."""
+    cfg = _cfg(
+        tiny_scenes_root,
+        tmp_path / "run",
+        val_data={"root": str(tmp_path / "nope"), "split": "all"},
+        feature_cache_dir=str(tmp_path / "cache"),
+    )
+    with pytest.raises(FileNotFoundError, match=r"dataset root not found: .*nope"):
+        train(cfg, progress=False)
+    assert not (tmp_path / "run").exists() and not (tmp_path / "cache").exists()
+
+
 def test_config_presets_overrides_and_errors(tmp_path):
     cfg = train_config_from_dict({"model": {"preset": "paper", "variant": "conv",
                                             "backbone": {"freeze": True}}})  # fmt: skip
     assert cfg.model.variant == "conv" and cfg.model.trans.transformer.d_model == 512
     assert cfg.optim.lr == 1e-4 and cfg.optim.eps == 1e-10 and cfg.optim.batch_size == 8
+    with pytest.raises(ConfigError, match=r"max_steps must be >= 0 \(0: all epochs\), got -5"):
+        train_config_from_dict({"model": {"backbone": {"freeze": True}}, "max_steps": -5})
     with pytest.raises(ConfigError, match="model: unknown key 'varient'"):
         train_config_from_dict({"model": {"varient": "conv"}})
     with pytest.raises(ConfigError, match="freeze"):
