@@ -98,7 +98,7 @@ def evaluate(
     """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG.
 
     Each file is written atomically and ``metrics.json`` last, after removing an earlier run's
-    ``metrics.json`` and ``uncertainty.json`` first: a ``metrics.json`` is always beside the
+    results first (``remove_results``): a ``metrics.json`` is always beside the
     files of its own run (a run that fails on the way leaves none).
 
     scored: which poses the trajectories hold (recorded in metrics.json).
@@ -108,8 +108,7 @@ def evaluate(
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics_json = out / "metrics.json"
-    for stale in (metrics_json, out / "uncertainty.json"):
-        stale.unlink(missing_ok=True)
+    remove_results(out)
     matches, metrics = evaluate_trajectories(estimate, ground_truth, tolerance_ns)
     est_tum = write_tum(estimate, out / "estimate.tum")
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")

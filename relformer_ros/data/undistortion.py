@@ -115,34 +115,42 @@ def _project(k: np.ndarray, model: str, d: np.ndarray, rays: np.ndarray) -> np.n
     return uv.reshape(-1, 2)
 
 
-def _outline(size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel centres (OpenCV's) of a ``size`` image: its border (every BORDER_STEP px), and
-    the ends of the spokes from its centre (the corners and the edge midpoints)."""
-    w, h = size[0] - 1.0, size[1] - 1.0
-    xs = np.append(np.arange(0, size[0] - 1, BORDER_STEP, dtype=np.float64), w)
-    ys = np.append(np.arange(0, size[1] - 1, BORDER_STEP, dtype=np.float64), h)
-    border = np.concatenate(
-        [
-            np.column_stack([xs, np.zeros_like(xs)]),
-            np.column_stack([xs, np.full_like(xs, h)]),
-            np.column_stack([np.zeros_like(ys), ys]),
-            np.column_stack([np.full_like(ys, w), ys]),
-        ]
-    )
-    ends = [[x, y] for x in (0.0, w / 2, w) for y in (0.0, h / 2, h)]
-    return border, np.array(ends, dtype=np.float64)
+@dataclasses.dataclass(frozen=True)
+class _Probe:
+    """The target pixels a view is checked at (OpenCV's centres): ``pixels[:n_border]`` its
+    border (every BORDER_STEP px), then ``SAMPLES - 1`` points along each of ``n_spokes``
+    spokes from the principal point to the corners and edge midpoints. The same for every
+    scale the search tries (the principal point is kept), so made once."""
+
+    pixels: np.ndarray
+    n_border: int
+    n_spokes: int
+
+    @classmethod
+    def of(cls, size: tuple[int, int], centre: np.ndarray) -> _Probe:
+        w, h = size[0] - 1.0, size[1] - 1.0
+        xs = np.append(np.arange(0, size[0] - 1, BORDER_STEP, dtype=np.float64), w)
+        ys = np.append(np.arange(0, size[1] - 1, BORDER_STEP, dtype=np.float64), h)
+        border = np.concatenate(
+            [
+                np.column_stack([xs, np.zeros_like(xs)]),
+                np.column_stack([xs, np.full_like(xs, h)]),
+                np.column_stack([np.zeros_like(ys), ys]),
+                np.column_stack([np.full_like(ys, w), ys]),
+            ]
+        )
+        ends = np.array([[x, y] for x in (0.0, w / 2, w) for y in (0.0, h / 2, h)])
+        ends = ends[np.linalg.norm(ends - centre, axis=1) >= 1.0]  # one on the centre: none
+        t = np.linspace(0.0, 1.0, SAMPLES)[1:, None, None]
+        spokes = (centre + t * (ends - centre)).reshape(-1, 2)
+        return cls(np.concatenate([border, spokes]), len(border), len(ends))
 
 
-def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size) -> bool:
+def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size, probe) -> bool:
     """Whether the pinhole camera ``target_k`` sees only what the raw image does: every border
     pixel's ray lands in it, and along spokes from the principal point to the border the lens
     keeps its order (a model past the radius where it turns back would mirror the edge in)."""
-    border, ends = _outline(size)
-    centre = target_k[:2, 2]
-    ends = ends[np.linalg.norm(ends - centre, axis=1) >= 1.0]  # a principal point on one: none
-    t = np.linspace(0.0, 1.0, SAMPLES)[1:, None, None]
-    spokes = (centre + t * (ends - centre)).reshape(-1, 2)
-    pixels = np.concatenate([border, spokes])
+    pixels = probe.pixels
     rays = np.column_stack(
         [
             (pixels[:, 0] - target_k[0, 2]) / target_k[0, 0],
@@ -153,11 +161,12 @@ def _fits(target_k: np.ndarray, k: np.ndarray, model: str, d: np.ndarray, size) 
     uv = _project(k, model, d, rays)
     if not np.all(np.isfinite(uv)):
         return False
-    edge = uv[: len(border)]
+    edge = uv[: probe.n_border]
     w, h = size
     margin = BORDER_MARGIN_PX - 0.5  # from the image's edge (OpenCV's centres on integers)
     inside = (edge >= margin) & (edge <= [w - 1 - margin, h - 1 - margin])
-    radii = np.linalg.norm(uv[len(border) :] - k[:2, 2], axis=1).reshape(SAMPLES - 1, len(ends))
+    spoke_uv = uv[probe.n_border :]
+    radii = np.linalg.norm(spoke_uv - k[:2, 2], axis=1).reshape(SAMPLES - 1, probe.n_spokes)
     return bool(np.all(inside) and np.all(np.diff(radii, axis=0) > 0))
 
 
@@ -182,8 +191,10 @@ def _target_k(raw: Intrinsics, model: str, d: np.ndarray) -> np.ndarray:
     wide_x, wide_y = size[0] / (2.0 * limit * k[0, 0]), size[1] / (2.0 * limit * k[1, 1])
     widest = max(wide_x, wide_y)
 
+    probe = _Probe.of(size, k[:2, 2])
+
     def fits(sx: float, sy: float) -> bool:
-        return _fits(_scaled(k, sx, sy), k, model, d, size)
+        return _fits(_scaled(k, sx, sy), k, model, d, size, probe)
 
     zooms = np.geomspace(widest, max(MAX_ZOOM, widest), 16)
     start = next((float(z) for z in zooms if fits(z, z)), None)
