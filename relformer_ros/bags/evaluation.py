@@ -41,6 +41,11 @@ class EvalReport:
         return (self.estimate_tum, self.ground_truth_tum, self.plot_png, *extra, self.metrics_json)
 
 
+ALIGNMENT = "none"
+"""What ``metrics.json`` says of alignment: errors are in the map frame as published (a
+localizer's poses are meant to be used as they are; no Umeyama/SE(3) fit, unlike ``evo_ape -a``)."""
+
+
 def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: str) -> Trajectory:
     """The poses of ``trajectory`` inside the segments of ``role``.
 
@@ -112,7 +117,12 @@ def evaluate(
     matches, metrics = evaluate_trajectories(estimate, ground_truth, tolerance_ns)
     est_tum = write_tum(estimate, out / "estimate.tum")
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
-    payload = {"scored": scored, "tolerance_ns": int(tolerance_ns), **metrics.to_dict()}
+    payload = {
+        "scored": scored,
+        "tolerance_ns": int(tolerance_ns),
+        "alignment": ALIGNMENT,
+        **metrics.to_dict(),
+    }
     uncertainty = uncertainty_json = None
     if covariances:
         per_pose, uncertainty = score_covariances(

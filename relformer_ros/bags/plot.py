@@ -16,6 +16,22 @@ PLANES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 ``xz`` for y-up/y-down datasets such as 7-Scenes."""
 
 
+GAP_FACTOR = 5.0
+"""A line is broken where consecutive stamps lie more than this many median intervals apart
+(segments left out of the scoring, a camera that stopped): it would draw a path never taken."""
+
+
+def broken_at_gaps(stamps_ns: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` (N, ...) with a NaN row inserted at each gap of ``stamps_ns`` (matplotlib
+    breaks a line at NaN)."""
+    values = np.asarray(values, dtype=np.float64)
+    if len(stamps_ns) < 3:
+        return values
+    step = np.diff(np.asarray(stamps_ns, dtype=np.int64))
+    gaps = np.nonzero(step > GAP_FACTOR * np.median(step))[0] + 1
+    return np.insert(values, gaps, np.nan, axis=0)
+
+
 def plot_evaluation(
     estimate: Trajectory,
     ground_truth: Trajectory,
@@ -37,7 +53,8 @@ def plot_evaluation(
     top, err = fig.subplots(1, 2, width_ratios=(1, 1.4))
     gt_xy = ground_truth.positions[:, [a, b]]
     est_xy = estimate.positions[:, [a, b]]
-    top.plot(gt_xy[:, 0], gt_xy[:, 1], "-", color="0.3", lw=1.5, label="ground truth")
+    gt_line = broken_at_gaps(ground_truth.stamps_ns, gt_xy)
+    top.plot(gt_line[:, 0], gt_line[:, 1], "-", color="0.3", lw=1.5, label="ground truth")
     top.plot(est_xy[:, 0], est_xy[:, 1], ".", color="tab:red", ms=3, label="estimate")
     if len(matches):
         pairs = np.stack([gt_xy[matches.ground_truth], est_xy[matches.estimate]], axis=1)
@@ -55,8 +72,9 @@ def plot_evaluation(
             estimate.world_from_cam[matches.estimate],
             ground_truth.world_from_cam[matches.ground_truth],
         )
-        t = (ground_truth.stamps_ns[matches.ground_truth] - t0) / 1e9
+        stamps = ground_truth.stamps_ns[matches.ground_truth]
         pos, rot = pose_errors(est, gt)
+        t, pos, rot = broken_at_gaps(stamps, np.stack([(stamps - t0) / 1e9, pos, rot], 1)).T
         err.plot(t, pos, ".-", color="tab:blue", ms=3, lw=0.8)
         rot_ax = err.twinx()
         rot_ax.plot(t, rot, ".-", color="tab:orange", ms=3, lw=0.8)

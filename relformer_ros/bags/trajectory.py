@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import pathlib
 import sqlite3
 import struct
@@ -26,6 +27,8 @@ STORAGE_ERRORS = (
     _ApswError,
 )
 """What the storage plugins raise on damaged data (beside rosbags' ReaderError)."""
+
+logger = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -83,6 +86,26 @@ class Trajectory:
         poses = np.asarray(world_from_cam, dtype=np.float64).reshape(-1, 4, 4)
         receive = None if receive_ns is None else np.asarray(receive_ns, dtype=np.int64)[keep]
         return cls(stamps[keep], poses[keep], frame_id, receive)
+
+    @classmethod
+    def read_from(
+        cls,
+        source: str,
+        stamps_ns: np.ndarray,
+        world_from_cam: np.ndarray,
+        frame_id: str = layout.MAP_FRAME,
+        receive_ns: np.ndarray | None = None,
+    ) -> Trajectory:
+        """``from_unsorted``, warning (naming ``source``) when poses repeat a stamp."""
+        trajectory = cls.from_unsorted(stamps_ns, world_from_cam, frame_id, receive_ns)
+        repeats = len(np.asarray(stamps_ns).reshape(-1)) - len(trajectory)
+        if repeats:
+            logger.warning(
+                "%s: %d pose(s) repeat an earlier header stamp; the first of each is kept",
+                source,
+                repeats,
+            )
+        return trajectory
 
 
 def iter_messages(
@@ -155,7 +178,8 @@ def read_trajectory(
     frame_id = frames.pop() if frames else (expected_frame or layout.MAP_FRAME)
     if expected_frame is not None and frame_id != expected_frame:
         raise ValueError(f"{bag}: {topic} is in frame {frame_id!r}, expected {expected_frame!r}")
-    return Trajectory.from_unsorted(
+    return Trajectory.read_from(
+        f"{bag}: {topic}",
         np.array(stamps, dtype=np.int64),
         np.array(poses).reshape(-1, 4, 4),
         frame_id,

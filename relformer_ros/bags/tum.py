@@ -84,6 +84,6 @@ def read_tum(path: str | pathlib.Path, frame_id: str = "map") -> Trajectory:
         except ValueError as exc:
             raise ValueError(f"{path}:{number}: {exc}") from exc
         stamps.append(stamp)
-    return Trajectory.from_unsorted(
-        np.array(stamps, dtype=np.int64), np.array(poses).reshape(-1, 4, 4), frame_id
+    return Trajectory.read_from(
+        str(path), np.array(stamps, dtype=np.int64), np.array(poses).reshape(-1, 4, 4), frame_id
     )

@@ -8,7 +8,7 @@ import pytest
 
 from relformer_ros.bags import messages
 from relformer_ros.bags.evaluation import evaluate, evaluate_bag
-from relformer_ros.bags.plot import plot_evaluation
+from relformer_ros.bags.plot import broken_at_gaps, plot_evaluation
 from relformer_ros.bags.trajectory import (
     Trajectory,
     iter_messages,
@@ -124,6 +124,30 @@ def test_evaluate_writes_tum_json_and_png(tmp_path):
     data = json.loads(report.metrics_json.read_text())
     assert data["num_matched"] == 10 and data["position_m"]["median"] == pytest.approx(0.2)
     assert len(read_tum(report.estimate_tum)) == 10 and len(read_tum(report.ground_truth_tum)) == 12
+
+
+def test_metrics_json_says_the_errors_are_unaligned(tmp_path):
+    gt = _ground_truth(6)
+    report = evaluate(Trajectory(gt.stamps_ns, _perturbed(gt, 0.1, 0.0)), gt, tmp_path / "e")
+    assert json.loads(report.metrics_json.read_text())["alignment"] == "none"
+
+
+def test_repeated_stamps_are_named_when_a_tum_file_is_read(tmp_path, caplog):
+    gt = _ground_truth(4)
+    path = write_tum(gt, tmp_path / "a.tum")
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join([*lines, lines[2], lines[3]]) + "\n")
+    with caplog.at_level("WARNING"):
+        assert len(read_tum(path)) == 4
+    assert "2 pose(s) repeat an earlier header stamp" in caplog.text and "a.tum" in caplog.text
+
+
+def test_plot_lines_break_where_the_stamps_leave_a_gap():
+    stamps = np.array([0, 10, 20, 30, 1000, 1010, 1020])
+    broken = broken_at_gaps(stamps, np.arange(7.0))
+    assert np.isnan(broken[4]) and np.count_nonzero(np.isnan(broken)) == 1
+    assert broken[~np.isnan(broken)].tolist() == list(range(7))
+    assert not np.isnan(broken_at_gaps(stamps[:4], np.zeros((4, 2)))).any()
 
 
 def test_plot_without_matches(tmp_path):
