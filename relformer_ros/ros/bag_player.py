@@ -41,6 +41,12 @@ PUBLISHED_STAMPS = 100_000
 """How many header stamps of replayed messages the recorder remembers (their publish times)."""
 
 
+def topic_is_tf_static(topic: str) -> bool:
+    """``/tf_static`` (or a namespaced ``.../tf_static``): every static edge must reach a late
+    listener, so it is replayed with tf2's static depth, not keep last 1."""
+    return topic.rsplit("/", 1)[-1] == "tf_static"
+
+
 class PlaybackError(RuntimeError):
     """The bag cannot be replayed (missing topic, unknown message type, bad option)."""
 
@@ -264,6 +270,8 @@ class Player:
         self._conn_publisher: dict[int, Any] = {}
         self._conn_topic: dict[int, str] = {}
         self._conn_stamped: dict[int, bool] = {}
+        self._latched_connections: list = []  # on a transient-local topic
+        latched_topics: set[str] = set()
         for conn in self._connections:
             topic = self.options.remaps.get(conn.topic, conn.topic)
             if types.setdefault(topic, conn.msgtype) != conn.msgtype:
@@ -276,9 +284,15 @@ class Player:
                     getattr(p.durability, "name", "") == "TRANSIENT_LOCAL"
                     for p in getattr(conn.ext, "offered_qos_profiles", [])
                 )
-                profile = qos.PLAYBACK_LATCHED_QOS if latched else qos.PLAYBACK_QOS
+                profile = qos.PLAYBACK_QOS
+                if latched:
+                    latched_topics.add(topic)
+                    static = topic_is_tf_static(topic)
+                    profile = qos.TF_STATIC_QOS if static else qos.PLAYBACK_LATCHED_QOS
                 publishers[topic] = self._publisher(conn.msgtype, topic, profile)
                 logger.info("publishing %s (%s) on %s", conn.topic, conn.msgtype, topic)
+            if topic in latched_topics:
+                self._latched_connections.append(conn)
             self._conn_publisher[conn.id] = publishers[topic]
             self._conn_topic[conn.id] = topic
             self._conn_stamped[conn.id] = starts_with_header(conn.msgtype)
@@ -446,6 +460,7 @@ class Player:
             stop_ns = None
             if self.options.duration_s is not None:
                 stop_ns = start_ns + round(self.options.duration_s * 1e9) + 1  # inclusive end
+            self._publish_latched_before(start_ns)
             while not self._stop.is_set():
                 self.report.loops += 1
                 began = time.monotonic()
@@ -460,6 +475,36 @@ class Player:
             self.report.wall_s = time.monotonic() - started
             self.report.stopped = self._stop.is_set()
         return self.report
+
+    def _publish_latched_before(self, start_ns: int) -> None:
+        """Publish, at once, what the latched topics recorded before ``start_ns`` (a start
+        offset or segment): a node started for the query segment still gets ``/tf_static``."""
+        if not self._latched_connections or start_ns <= self._reader.start_time:
+            return
+        try:
+            earlier = list(
+                self._reader.messages(
+                    connections=self._latched_connections,
+                    start=self._reader.start_time,
+                    stop=start_ns,
+                )
+            )
+        except STORAGE_ERRORS as exc:
+            raise PlaybackError(str(damaged(self.bag, exc))) from exc
+        for conn, _, raw in earlier:
+            if self._stop.is_set():
+                return
+            self._publish(conn, raw)
+        if earlier:
+            logger.info("published %d latched message(s) recorded before the start", len(earlier))
+
+    def _publish(self, conn, raw) -> None:
+        topic = self._conn_topic[conn.id]
+        self._note_published(conn.id, raw)  # before: a fast answer may beat the note
+        self._conn_publisher[conn.id].publish(bytes(raw))
+        self.report.counts[topic] += 1
+        if self._on_publish is not None:
+            self._on_publish(topic)
 
     def _play_once(self, start_ns: int, stop_ns: int | None) -> int:
         published = 0
@@ -481,13 +526,8 @@ class Player:
                 self.report.max_late_s = max(self.report.max_late_s, -delay)
             if self._stop.is_set():
                 break
-            topic = self._conn_topic[conn.id]
-            self._note_published(conn.id, raw)  # before: a fast answer may beat the note
-            self._conn_publisher[conn.id].publish(bytes(raw))
-            self.report.counts[topic] += 1
+            self._publish(conn, raw)
             published += 1
-            if self._on_publish is not None:
-                self._on_publish(topic)
         return published
 
     def close(self) -> None:

@@ -336,6 +336,35 @@ def test_segment_option_selects_the_recorded_time_range(tmp_path):
         message_type("Image")
 
 
+def test_a_query_segment_replay_still_publishes_the_static_transforms(ros_env, tmp_path):
+    """Before: /tf_static, written once at the mapping segment's start, was never replayed for
+    ``--segment query``, so a node started for it got no base_link -> camera (no TF, no base
+    pose)."""
+    from tf2_msgs.msg import TFMessage
+
+    from relformer_ros.bags.odometry import OdometryDrift
+
+    frames = [(np.zeros((2, 2, 3), np.uint8), np.eye(4))] * 3
+    path = tmp_path / "odom"
+    sources = [
+        SequenceSource("seq-01", "mapping", frames),
+        SequenceSource("seq-02", "query", frames),
+    ]
+    write_posed_bag(
+        path, sources, Intrinsics(2, 2, 2.0, 2.0, 1.0, 1.0), gap_s=1.0, odometry=OdometryDrift()
+    )
+    static, images = [], []
+    args = ["play", str(path), "--segment", "query", "--topics", "/tf_static", "/camera/image_raw"]
+    with _running(args, ros_env) as run, _listener("bag_player_static_test") as node:
+        node.create_subscription(TFMessage, "/tf_static", static.append, qos.TF_STATIC_QOS)
+        node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
+        _spin_until(node, lambda: static and len(images) >= 3, run.proc)
+    assert run.code == 0, run.out
+    assert len(images) == 3 and len(static) == 1, run.out
+    edge = static[0].transforms[0]
+    assert (edge.header.frame_id, edge.child_frame_id) == ("base_link", "camera_optical_frame")
+
+
 def test_play_carries_1280x720_frames_to_a_best_effort_subscriber(ros_env, tmp_path):
     """The player publishes with the large-images Fast DDS profile (config/), so full-size
     frames reach a best-effort subscriber that has no profile of its own."""
