@@ -26,10 +26,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a nested key (YAML value), e.g. --set model.variant=conv; repeatable",
     )
     p.add_argument("--epochs", type=int, help="override epochs")
-    p.add_argument("--max-steps", type=int, help="override max_steps (0: all epochs)")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        help="override max_steps: stop once the run (resumes included) has trained "
+        "this many steps (0: all epochs)",
+    )
     p.add_argument("--seed", type=int, help="override seed")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], help="override device")
-    p.add_argument("--resume", action="store_true", help="continue from output_dir/last.pt")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from output_dir/last.pt and last.state.pt"
+    )
     p.add_argument(
         "--overwrite",
         action="store_true",

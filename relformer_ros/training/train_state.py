@@ -165,14 +165,16 @@ class TrainState:
 
 
 def finished_run(
-    paths: RunPaths, model_cfg: ModelConfig, epochs: int
+    paths: RunPaths, model_cfg: ModelConfig, epochs: int, max_steps: int = 0
 ) -> tuple[int, list[dict[str, Any]]] | None:
-    """(steps, history) of the run saved in ``paths`` when it has trained ``epochs`` epochs (its
-    state checked to belong to its ``last.pt``); None when it has not, or there is none."""
+    """(steps, history) of the run saved in ``paths`` when it has trained ``epochs`` epochs or
+    reached ``max_steps`` (0: no limit; its state checked to belong to its ``last.pt``); None
+    when it has not, or there is none."""
     if not (paths.last.is_file() and paths.state.is_file()):
         return None  # restore reports what is missing
     state = torch.load(paths.state, map_location="cpu", weights_only=True)
-    if int(state["epoch"]) < epochs:
+    at_limit = max_steps > 0 and int(state["step"]) >= max_steps
+    if int(state["epoch"]) < epochs and not at_limit:
         return None
     _, _, meta = load_checkpoint(paths.last, expected=model_cfg)
     if meta["fingerprint"] != state["fingerprint"]:

@@ -296,10 +296,11 @@ def train(
         remove_stale_temp_files_in(paths.out)  # a killed run's half-written checkpoint
     if resume:
         check_resumable(paths, cfg)
-        done = finished_run(paths, cfg.model, cfg.epochs)
+        done = finished_run(paths, cfg.model, cfg.epochs, cfg.max_steps)
         if done is not None:  # nothing left to train: no features to compute either
-            logger.info("%s already trained %d epochs (step %d): nothing to do",
-                        paths.out, cfg.epochs, done[0])  # fmt: skip
+            logger.info("%s already trained %d of %d epochs (step %d, max_steps %d): nothing "
+                        "to do", paths.out, len(done[1]), cfg.epochs, done[0],
+                        cfg.max_steps)  # fmt: skip
             return TrainResult(paths.out, paths.last, paths.best, done[0], len(done[1]), done[1])
     else:
         _start_fresh(paths, overwrite, is_main)

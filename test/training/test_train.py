@@ -164,6 +164,12 @@ def test_a_resume_after_max_steps_cut_an_epoch_short_says_so(tiny_scenes_root, t
     out = tmp_path / "short"
     first = train(_cfg(tiny_scenes_root, out, epochs=2, max_steps=1), progress=False)
     assert first.history[-1]["cut_short"] and first.steps == 1
+    before = (out / "last.pt").read_bytes()
+    with caplog.at_level("INFO", logger="relformer_ros.training.trainer"):
+        again = train(_cfg(tiny_scenes_root, out, epochs=2, max_steps=1), resume=True,
+                      progress=False)  # fmt: skip
+    assert again.steps == 1 and (out / "last.pt").read_bytes() == before  # at the limit: no step
+    assert "nothing to do" in caplog.text
     train(_cfg(tiny_scenes_root, out, epochs=2), resume=True, progress=False)
     assert "epoch 1 of this run was cut short by max_steps at step 1" in caplog.text
 
