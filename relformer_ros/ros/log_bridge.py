@@ -18,6 +18,13 @@ class RclpyHandler(logging.Handler):
         self._logger = rclpy_logger
         self._children: dict[str, Any] = {}
 
+    def retarget(self, rclpy_logger: Any) -> None:
+        """Emit through ``rclpy_logger`` from now on (the node's own, once it exists: its
+        name follows ``__node`` / ``__ns`` remaps, and only its children reach /rosout), at
+        its effective level (``--log-level``)."""
+        self._logger, self._children = rclpy_logger, {}
+        logging.getLogger(PACKAGE_LOGGER).setLevel(rclpy_level(rclpy_logger))
+
     def emit(self, record: logging.LogRecord) -> None:
         try:
             name = record.name.removeprefix(PACKAGE_LOGGER).lstrip(".") or PACKAGE_LOGGER
@@ -37,15 +44,22 @@ class RclpyHandler(logging.Handler):
             self.handleError(record)
 
 
+def rclpy_level(rclpy_logger: Any) -> int:
+    """The Python logging level of ``rclpy_logger``'s effective severity (rcutils' DEBUG..FATAL
+    are 10..50, as Python's DEBUG..CRITICAL)."""
+    return int(rclpy_logger.get_effective_level()) or logging.INFO
+
+
 @contextlib.contextmanager
-def package_logging_to(rclpy_logger: Any, level: int = logging.INFO) -> Iterator[RclpyHandler]:
-    """Within the block, the package logger writes only through ``rclpy_logger``."""
+def package_logging_to(rclpy_logger: Any) -> Iterator[RclpyHandler]:
+    """Within the block, the package logger writes only through ``rclpy_logger``, at its
+    effective level (``RclpyHandler.retarget`` switches to another)."""
     root = logging.getLogger(PACKAGE_LOGGER)
     handler = RclpyHandler(rclpy_logger)
     handler.setFormatter(logging.Formatter("%(message)s"))
     saved = root.level, root.propagate
     root.addHandler(handler)
-    root.setLevel(level)
+    root.setLevel(rclpy_level(rclpy_logger))
     root.propagate = False  # not also to a root handler (a second copy in another format)
     try:
         yield handler

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import pathlib
+import re
 import signal
 import sys
 import threading
@@ -1265,18 +1266,24 @@ def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
     context = rclpy.Context()
     # our own handlers (not rclpy's): a signal only sets an event, and the spin loop below
     # notices it within one spin_once, then saves anchors and tears down in order
-    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as e:  # rcl's RCLError, UnknownROSArgsError: a bad --ros-args
+        print(f"{NODE_NAME}: invalid ROS arguments: {ros_args_error(e)}", file=sys.stderr)
+        return 2
     log = rclpy.logging.get_logger(NODE_NAME)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in SHUTDOWN_SIGNALS}
     node = None
     try:
-        with package_logging_to(log):
+        with package_logging_to(log) as bridge:
             try:
                 node = LocalizerNode(context=context)
             except ParameterError as e:
                 log.error(str(e))
                 return 2
+            log = node.get_logger()  # its name follows __node / __ns remaps; reaches /rosout
+            bridge.retarget(log)
             if not managed:
                 if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                     error = node.startup_error
@@ -1291,6 +1298,13 @@ def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def ros_args_error(exc: RuntimeError) -> str:
+    """What rclpy.init's error says, without rcl's source locations (``, at file.c:123``)."""
+    if type(exc).__name__ == "UnknownROSArgsError":
+        return f"unknown ROS argument(s) {exc}"
+    return re.sub(r", at \S+:\d+", "", str(exc)).removeprefix("failed to initialize rcl: ")
 
 
 def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) -> int:

@@ -10,11 +10,21 @@ the console-script entry point. Parameters, topics and services: docs/node.md an
 
 from __future__ import annotations
 
+import signal
 import sys
 
-from relformer_ros.ros.node import run
-
 MANAGED_FLAG = "--managed"
+STARTUP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""Stop the node while it is still importing (torch, the model: a second or two) with exit 0,
+as once it runs; the node installs its own handlers when rclpy is up."""
+
+
+class _StartupInterruptedError(Exception):
+    """A shutdown signal arrived before the node was up."""
+
+
+def _stop_startup(signum: int, _frame: object) -> None:
+    raise _StartupInterruptedError(signal.Signals(signum).name)
 
 
 def main(argv: list[str] | None = None, managed: bool = False) -> int:
@@ -25,7 +35,21 @@ def main(argv: list[str] | None = None, managed: bool = False) -> int:
     if MANAGED_FLAG in argv[:ros_args]:
         argv.remove(MANAGED_FLAG)
         managed = True
-    return run(argv, managed=managed)
+    previous = {sig: signal.signal(sig, _stop_startup) for sig in STARTUP_SIGNALS}
+    try:
+        from relformer_ros.ros.node import run  # torch and rclpy: the slow part of a start
+
+        return run(argv, managed=managed)  # replaces the handlers with its own while it runs
+    except _StartupInterruptedError as stopped:
+        print(f"stopped by {stopped} during start-up", file=sys.stderr)
+        return 0
+    finally:
+        _restore(previous)
+
+
+def _restore(handlers: dict) -> None:
+    for sig, handler in handlers.items():
+        signal.signal(sig, handler)
 
 
 def main_managed(argv: list[str] | None = None) -> int:

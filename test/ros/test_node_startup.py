@@ -1,0 +1,106 @@
+"""How the node starts and stops as a process: its command line, its log's names, early signals."""
+
+import signal
+import subprocess
+import time
+
+import pytest
+import rclpy
+from rcl_interfaces.msg import Log
+from rclpy.qos import DurabilityPolicy, QoSProfile
+
+from relformer_ros.ros.localizer_process import NODE_COMMAND, ros_args
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--params-file", "/nonexistent/params.yaml"], "Couldn't parse params file"),
+        (["-r", "image:=/9bad"], "Couldn't parse remap rule: '-r image:=/9bad'"),
+        (["-r", "__ns:=robot1"], "Couldn't parse remap rule: '-r __ns:=robot1'"),
+        (["--log-level", "loud"], "Couldn't parse log level: '--log-level loud'"),
+        (["--foo"], "unknown ROS argument(s) ['--foo']"),
+    ],
+)
+def test_bad_ros_arguments_are_one_line_and_exit_2(ros_env, args, message):
+    """Before: an 18-line RCLError / UnknownROSArgsError traceback and exit 1."""
+    done = subprocess.run(
+        [*NODE_COMMAND, "--ros-args", *args],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2, done.stderr
+    assert f"relformer_localizer: invalid ROS arguments: {message}" in done.stderr
+    assert "Traceback" not in done.stderr and "/src/rcl/" not in done.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_node_still_imports_ends_it_with_exit_0(ros_env, sig):
+    """Before: SIGINT in the first ~1.5 s (torch importing) printed a KeyboardInterrupt
+    traceback and exited -2; SIGTERM killed it (-15)."""
+    proc = subprocess.Popen(
+        NODE_COMMAND, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    deadline = time.monotonic() + 20.0
+    while not _loaded(proc.pid, "_rclpy_pybind11"):  # the node module imports; torch follows
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.01)
+    assert not _loaded(proc.pid, "libtorch_cpu"), "torch imported already: no start-up left"
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert "Traceback" not in out and "KeyboardInterrupt" not in out
+
+
+def _loaded(pid: int, library: str) -> bool:
+    """Whether process ``pid`` has mapped a shared library whose path contains ``library``."""
+    with open(f"/proc/{pid}/maps") as maps:
+        return any(library in line for line in maps)
+
+
+def test_a_renamed_node_logs_under_its_name_and_reaches_rosout(ros_env, tmp_path):
+    """Before: the package's log records (the checkpoint line, its warnings and errors) went to
+    a logger named ``relformer_localizer`` whatever ``__node`` / ``__ns`` said, so they never
+    reached /rosout and ``--log-level <node>:=warn`` did not quiet them."""
+    args = ros_args({"threads": 1}, {"__node": "loc_front", "__ns": "/robot1"})
+    rclpy.init()
+    try:
+        listener = rclpy.create_node("rosout_listener")
+        names: set[str] = set()
+        latched = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        listener.create_subscription(Log, "/rosout", lambda m: names.add(m.name), latched)
+        log = _log_until_active([*NODE_COMMAND, *args], ros_env, tmp_path / "a.log", listener)
+        deadline = time.monotonic() + 5.0
+        while "robot1.loc_front.model.checkpoint" not in names and time.monotonic() < deadline:
+            rclpy.spin_once(listener, timeout_sec=0.1)
+        assert "robot1.loc_front.model.checkpoint" in names, sorted(names)
+        assert "[robot1.loc_front.model.checkpoint]: loaded checkpoint " in log
+        assert "[relformer_localizer" not in log
+
+        quiet = [*NODE_COMMAND, *args, "--log-level", "robot1.loc_front:=warn"]
+        log = _log_until_active(quiet, ros_env, tmp_path / "b.log", listener)
+        assert "INFO" not in log, log
+        listener.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+def _log_until_active(command, env, log_path, listener, timeout=90.0):
+    """The log of ``command`` run until ``/robot1/add_anchor`` is on the graph (the node is
+    active), then stopped by SIGINT."""
+    with log_path.open("w") as out:
+        proc = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + timeout
+            while not any(
+                n == "/robot1/add_anchor" for n, _ in listener.get_service_names_and_types()
+            ):
+                assert proc.poll() is None, log_path.read_text()
+                assert time.monotonic() < deadline, log_path.read_text()
+                rclpy.spin_once(listener, timeout_sec=0.2)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+    return log_path.read_text()
