@@ -37,6 +37,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -358,7 +359,11 @@ class LocalizerNode(LifecycleNode):
             (DIAGNOSTICS_PERIOD_S, self._publish_diagnostics),
             (MARKERS_PERIOD_S, self._publish_markers),
         ):
-            self._live.append(self.create_timer(period, callback, callback_group=self._timer_group))
+            # wall time: with use_sim_time a paused or absent /clock must not silence the
+            # health report (seconds_since_fix, lost) or leave the markers stale
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            timer = self.create_timer(period, callback, self._timer_group, clock=steady)
+            self._live.append(timer)
         self._collections.install()
         self._publish_markers(force=True)
         self._settle_heap("activated")

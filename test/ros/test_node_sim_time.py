@@ -141,3 +141,16 @@ def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path
     assert before_clock == []
     assert after_clock, "no map -> odom after the first /clock"
     assert all(s >= clock_ns for s in after_clock), (after_clock, clock_ns)
+
+
+def test_diagnostics_and_markers_go_on_without_a_clock(room, tmp_path):
+    """With use_sim_time and no /clock (a bag or simulator paused or not started), the health
+    report and the anchor markers run on wall time: their timers ran on the ROS clock, so no
+    /diagnostics came at all and the markers of added anchors never appeared."""
+    with _mapped_node(room, tmp_path) as (_, client, _sim):
+        start = time.monotonic()
+        client.wait_for_markers(len(room[0][::2]), timeout=5.0)
+        time.sleep(2.5)
+        reports = client.diagnostics_between(start, time.monotonic())
+    assert len(reports) >= 2, "no /diagnostics without /clock"
+    assert "seconds_since_fix" in reports[-1]
