@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
@@ -23,18 +24,30 @@ from relformer_ros.ros.tf_listener import TF_WAIT_S, tf_frame
 from relformer_ros.ros.transform_buffer import TransformBuffer, TransformLookupError
 
 
+def create_publishers(node: Node) -> tuple[Any, Any]:
+    """``base_pose`` and ``base_pose_with_covariance`` (transient local, as ``amcl_pose``): the
+    node makes them at configure and keeps them to cleanup, so a subscriber that joins while it
+    is inactive still gets the latest pose."""
+    return (
+        node.create_publisher(PoseStamped, "base_pose", qos.BASE_POSE_QOS),
+        node.create_publisher(
+            PoseWithCovarianceStamped, "base_pose_with_covariance", qos.BASE_POSE_QOS
+        ),
+    )
+
+
 class BasePosePublisher:
     """``on_fix`` per published camera pose; ``describe()`` for /diagnostics."""
 
     def __init__(
-        self, node: Node, buffer: TransformBuffer, base_frame: str, warn: Callable[[str], None]
+        self,
+        publishers: tuple[Any, Any],
+        buffer: TransformBuffer,
+        base_frame: str,
+        warn: Callable[[str], None],
     ) -> None:
         self.buffer, self._base, self._warn = buffer, base_frame, warn
-        self._pose_pub = node.create_publisher(PoseStamped, "base_pose", qos.BASE_POSE_QOS)
-        self._cov_pub = node.create_publisher(
-            PoseWithCovarianceStamped, "base_pose_with_covariance", qos.BASE_POSE_QOS
-        )
-        self.entities = [self._pose_pub, self._cov_pub]  # what it created on the node
+        self._pose_pub, self._cov_pub = publishers  # the node's, from create_publishers
         self._lock = threading.Lock()
         self._state = f"no {base_frame} pose yet"
         self._logged: set[str] = set()

@@ -67,8 +67,7 @@ from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, check_image
 from relformer_ros.localizer.prior import PosePrior
-from relformer_ros.ros import conversions, qos
-from relformer_ros.ros.base_pose import BasePosePublisher
+from relformer_ros.ros import base_pose, conversions, qos
 from relformer_ros.ros.bond import BondHeartbeat
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
@@ -325,6 +324,8 @@ class LocalizerNode(LifecycleNode):
         self._markers_pub = self._output(MarkerArray, "anchors", qos.LATCHED_QOS)
         self._info_pub = self._output(LocalizationInfo, "localization_info", qos.POSE_QOS)
         self._diag_pub = self._output(DiagnosticArray, "/diagnostics", 10)
+        self._base_pose_pubs = base_pose.create_publishers(self) if s.base_frame else None
+        self._outputs += self._base_pose_pubs or ()
 
     def _output(self, msg_type: Any, topic: str, profile: Any) -> Any:
         publisher = self.create_publisher(msg_type, topic, profile)
@@ -472,7 +473,7 @@ class LocalizerNode(LifecycleNode):
     def _setup_tf(self, s: NodeSettings) -> None:
         """The TF side: a listener when anything needs the tree, the base pose, map -> odom."""
         self._map_odom: MapOdomBroadcaster | None = None
-        self._base_pose: BasePosePublisher | None = None
+        self._base_pose: base_pose.BasePosePublisher | None = None
         if not (s.publish_tf or s.base_frame):
             return
         tf = TfListener(
@@ -482,9 +483,10 @@ class LocalizerNode(LifecycleNode):
             ignore=((s.map_frame, s.odom_frame),),
         )
         self._live += tf.entities
-        if s.base_frame:
-            self._base_pose = BasePosePublisher(self, tf.buffer, s.base_frame, self._warn_input)
-            self._live += self._base_pose.entities
+        if self._base_pose_pubs is not None:
+            self._base_pose = base_pose.BasePosePublisher(
+                self._base_pose_pubs, tf.buffer, s.base_frame, self._warn_input
+            )
         if s.publish_tf:
             self._map_odom = MapOdomBroadcaster(
                 self,

@@ -322,6 +322,34 @@ def test_map_to_odom_is_kept_over_a_deactivation_and_dropped_by_cleanup(tmp_path
         assert not map_odom_since(fresh), "map -> odom survived a cleanup"
 
 
+def test_the_base_pose_publishers_live_from_configure_to_cleanup(tmp_path):
+    """``base_pose*`` are transient local as ``amcl_pose``: their writers keep the latest pose
+    for a subscriber that joins later, also while the node is inactive. They were made at
+    activate and destroyed at deactivate, so every pause lost the latched pose."""
+    params = {"threads": 1, "anchor_directory": str(tmp_path)}
+    with _managed(tmp_path, params) as (_node, client, life):
+
+        def writers() -> tuple[int, int]:
+            count = client.node.count_publishers
+            return count("/base_pose"), count("/base_pose_with_covariance")
+
+        def settle(want: tuple[int, int]) -> tuple[int, int]:
+            deadline = time.monotonic() + 5.0
+            while writers() != want and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return writers()
+
+        assert settle((0, 0)) == (0, 0)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert settle((1, 1)) == (1, 1), "no base pose writer while inactive"
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        time.sleep(1.0)
+        assert writers() == (1, 1), "a deactivation dropped the latched base pose"
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        assert settle((0, 0)) == (0, 0)
+
+
 def test_an_active_node_keeps_a_bond_with_its_lifecycle_manager(tmp_path):
     """nav2's lifecycle manager, after activating a node, waits half its bond_timeout (2 s by
     default) for an active bond/Status of that node's name from another instance on ``bond``
