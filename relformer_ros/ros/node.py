@@ -85,6 +85,7 @@ from relformer_ros.ros.parameters import (
     check_value,
     declare_parameters,
 )
+from relformer_ros.ros.params_files import wildcard_only_names
 from relformer_ros.ros.service_calls import ServiceCalls
 from relformer_ros.ros.stamped_history import StampedHistory
 from relformer_ros.ros.tf_listener import TfListener
@@ -206,21 +207,23 @@ class LocalizerNode(LifecycleNode):
     activates it at start, as a plain node. ``close()`` before destroying it.
     """
 
-    def __init__(self, **node_kwargs: Any) -> None:
+    def __init__(self, command_line: Sequence[str] = (), **node_kwargs: Any) -> None:
+        """``command_line``: the arguments rclpy was started with (their params files tell
+        another node's wildcard parameters from this node's typos)."""
         super().__init__(NODE_NAME, **node_kwargs)
         try:
-            self._declare()
+            self._declare(wildcard_only_names(command_line, self.get_fully_qualified_name()))
         except BaseException:
             self.destroy_node()
             raise
 
-    def _declare(self) -> None:
+    def _declare(self, foreign: set[str]) -> None:
         """Parameters and what lives as long as the node (locks, callback groups)."""
         self._log = self.get_logger()
         self._answer_invalid_transitions()
         self._settings: NodeSettings | None = None
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._settings = declare_parameters(self)
+        self._settings = declare_parameters(self, foreign)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self.localizer: Localizer | None = None
         self.startup_error: StartupError | None = None
@@ -1285,7 +1288,7 @@ def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
     try:
         with package_logging_to(log) as bridge:
             try:
-                node = LocalizerNode(context=context)
+                node = LocalizerNode(sys.argv if args is None else args, context=context)
             except ParameterError as e:
                 log.error(str(e))
                 return 2

@@ -19,7 +19,7 @@ import array
 import dataclasses
 import pathlib
 import typing
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -48,7 +48,9 @@ Value = bool | int | float | str | tuple[float, ...]
 # Parameters every rclpy node has, or that rclpy derives from the command line, which are
 # therefore never "unknown" overrides.
 _RCLPY_OWN = ("use_sim_time", "start_type_description_service")
-_RCLPY_PREFIXES = ("qos_overrides.",)
+QOS_OVERRIDES = "qos_overrides."
+"""rclpy's per-topic QoS parameters: this node's publishers and subscriptions take none (their
+QoS is fixed, docs/node.md Topics), so a ``qos_overrides.*`` for it is refused, not ignored."""
 
 
 class ParameterError(ValueError):
@@ -828,6 +830,11 @@ def unknown_parameter(name: str) -> str:
     """The refusal of an unknown parameter name (naming the new name of a renamed one)."""
     if name in RENAMED:
         return f"parameter '{name}' is now '{RENAMED[name]}' (the name of the config field it sets)"
+    if name.startswith(QOS_OVERRIDES):
+        return (
+            f"{name}: the node takes no QoS overrides (its QoS is fixed, docs/node.md Topics); "
+            "the sensor subscriptions' reliability is image_reliability"
+        )
     return f"unknown parameter '{name}' (a typo?); known: {', '.join(SPECS_BY_NAME)}"
 
 
@@ -923,8 +930,11 @@ NodeSettings = dataclasses.make_dataclass(
 NodeSettings.__module__ = __name__
 
 
-def declare_parameters(node: Any) -> NodeSettings:
+def declare_parameters(node: Any, foreign: Collection[str] = ()) -> NodeSettings:
     """Declare every parameter of ``SPECS`` on ``node`` and return the validated settings.
+
+    foreign: names a params file gives only in wildcard sections (``params_files``): an
+        unknown one there is another node's, logged and ignored rather than refused.
 
     Raises:
         ParameterError: listing every invalid value, unknown parameter name and inconsistent
@@ -942,8 +952,14 @@ def declare_parameters(node: Any) -> NodeSettings:
             problems.append(spec.check(given) or f"{spec.name}: wrong type {given!r}")
         except InvalidParameterValueException as e:
             problems.append(_reason(e, spec, _override_value(node, spec.name)))
-    for name in _unknown_overrides(node):
-        problems.append(unknown_parameter(name))
+    unknown = _unknown_overrides(node)
+    ignored = [name for name in unknown if name in foreign]
+    if ignored:
+        node.get_logger().info(
+            f"ignoring {', '.join(ignored)} from a wildcard section of the params file: "
+            "not parameters of this node"
+        )
+    problems += [unknown_parameter(name) for name in unknown if name not in foreign]
     problems += check_combination(values)
     if problems:
         raise ParameterError(problems)
@@ -973,5 +989,4 @@ def _unknown_overrides(node: Any) -> list[str]:
         for name in _overrides(node)
         if name not in SPECS_BY_NAME
         and name not in _RCLPY_OWN
-        and not name.startswith(_RCLPY_PREFIXES)
     )

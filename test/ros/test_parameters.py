@@ -116,6 +116,7 @@ def test_every_parameter_has_a_description_a_valid_default_and_the_right_descrip
         ("geometry.depth_range_m", [0.1, 2000.0], "2000.0 is out of range [0.0, 1000.0]"),
         ("geometry.depth_range_m", [0.1], "expected 2 doubles"),
         ("geometry.modes", "hybrid", "unknown parameter 'geometry.modes'"),
+        ("qos_overrides./pose.publisher.reliability", "best_effort", "takes no QoS overrides"),
         ("depth_topic", "depth image", "depth_topic: 'depth image' is not a valid topic name"),
         ("max_image_pixels", 100, "max_image_pixels: 100 is out of range [256, 1073741824]"),
         ("max_image_pixels", 1e7, "max_image_pixels: expected type integer"),
@@ -559,3 +560,45 @@ def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
     finally:
         assert _set(client, top_k=3, min_similarity=DEFAULTS["min_similarity"]).successful
         client.call("clear_anchors", Trigger.Request())
+
+
+def test_wildcard_sections_tell_another_nodes_parameters_from_this_nodes_typos(tmp_path):
+    from relformer_ros.ros.params_files import wildcard_only_names
+
+    shared = tmp_path / "bringup.yaml"
+    shared.write_text(
+        "/**:\n  ros__parameters:\n    use_sim_time: false\n    global_frame: map\n"
+        "    robot_base_frame: base_link\n    top_k: 3\n"
+        "robot1:\n  loc:\n    ros__parameters:\n      robot_base_frame: base\n"
+        "amcl:\n  ros__parameters:\n    laser: {max_range: 10.0}\n"
+    )
+    argv = ["x", "--ros-args", "--params-file", str(shared), "-p", "loc:global_frame:=m", "--"]
+    assert wildcard_only_names(argv, "/robot1/loc") == {"use_sim_time", "top_k"}
+    assert wildcard_only_names(argv, "/loc") == {"use_sim_time", "top_k", "robot_base_frame"}
+    assert wildcard_only_names(["x", "--params-file", str(shared)], "/loc") == set()  # not ROS
+    missing = ["x", "--ros-args", "--params-file", str(tmp_path / "gone.yaml")]
+    assert wildcard_only_names(missing, "/loc") == set()
+
+
+def test_a_shared_params_files_wildcard_section_does_not_stop_the_node(env_dir):
+    """Before: ``/**: {global_frame: map}`` (a bringup's common section, meant for nav2's
+    nodes) stopped the node: "unknown parameter 'global_frame' (a typo?)", exit 2. A typo in
+    this node's own section still does."""
+    env, tmp = env_dir
+    shared = tmp / "bringup.yaml"
+    shared.write_text(
+        "/**:\n  ros__parameters:\n    use_sim_time: false\n    global_frame: map\n"
+        "relformer_localizer:\n  ros__parameters:\n    topk: 3\n    threads: 1\n"
+    )
+    node = NodeProcess({}, env, tmp / "typo.log", params_file=shared)
+    assert node.wait(timeout=60) == 2
+    assert "unknown parameter 'topk'" in node.log()
+    assert "invalid parameters (1)" in node.log()
+
+    shared.write_text(shared.read_text().replace("topk", "top_k"))
+    node = NodeProcess({}, env, tmp / "shared.log", params_file=shared)
+    try:
+        log = node.wait_for_log("active:", timeout=90.0)
+    finally:
+        node.stop()
+    assert "ignoring global_frame from a wildcard section of the params file" in log
