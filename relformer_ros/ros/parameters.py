@@ -985,8 +985,5 @@ def _override_value(node: Any, name: str) -> Any:
 
 def _unknown_overrides(node: Any) -> list[str]:
     return sorted(
-        name
-        for name in _overrides(node)
-        if name not in SPECS_BY_NAME
-        and name not in _RCLPY_OWN
+        name for name in _overrides(node) if name not in SPECS_BY_NAME and name not in _RCLPY_OWN
     )
