@@ -290,6 +290,7 @@ def diagnostic_status(
     base_pose: str = "off",
     bond: str = "",
     tf_missing: str = "",
+    tf_conflict: str = "",
     input_qos: str = "",
     qos_problem: str = "",
     gc: str = "",
@@ -310,7 +311,8 @@ def diagnostic_status(
     (how many anchors it admits, or what released it); ``tf`` the map -> odom
     correction (its fix and age, or why none; ``off`` without publish_tf) and ``tf_missing``
     why none is published (a localized node with publish_tf but no map -> odom is WARN: a
-    navigation stack needs it), ``base_pose`` the
+    navigation stack needs it), ``tf_conflict`` another node's map -> odom heard on /tf (WARN:
+    the tree flips between the two), ``base_pose`` the
     robot base's (``off`` without base_frame); ``bond`` the lifecycle manager's bond (nav2's:
     heartbeats, and whether a manager's side is heard); ``input_qos`` the
     sensor inputs' reliability, and ``qos_problem`` (also in the message while no image
@@ -328,6 +330,8 @@ def diagnostic_status(
     )
     if tf_missing and snap.last_localized:
         level, message = max(level, DiagnosticStatus.WARN), f"{message}; {tf_missing}"
+    if tf_conflict:
+        level, message = max(level, DiagnosticStatus.WARN), f"{message}; {tf_conflict}"
     node = {
         "anchors": str(num_anchors),
         "inference": inference,

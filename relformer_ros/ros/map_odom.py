@@ -22,6 +22,7 @@ whose odometry sample has not arrived within ``TF_WAIT_S`` is tried again at eac
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable
@@ -37,6 +38,12 @@ from tf2_msgs.msg import TFMessage
 from relformer_ros.ros import conversions, qos
 from relformer_ros.ros.tf_listener import TF_WAIT_S, tf_frame
 from relformer_ros.ros.transform_buffer import NotYetError, TransformBuffer, TransformLookupError
+
+SENT_KEPT = 256
+"""How many of its own broadcasts' stamps the broadcaster remembers (12 s at 20 Hz) to tell
+them from another node's ``map -> odom`` heard on /tf."""
+CONFLICT_RECENT_S = 5.0
+"""Another publisher of ``map -> odom`` heard within this long is reported (/diagnostics WARN)."""
 
 RETRY_S = 0.5
 """How long a fix whose odometry sample has not arrived yet (beyond ``TF_WAIT_S``; a 10 Hz
@@ -67,6 +74,8 @@ class MapOdomBroadcaster:
         self._map_from_odom: np.ndarray | None = None
         self._transform: Transform | None = None
         self._fix: tuple[str, int, float] | None = None  # (fix/initialpose, stamp, monotonic)
+        self._sent: collections.deque[int] = collections.deque(maxlen=SENT_KEPT)  # stamps, ns
+        self._other: tuple[int, float] | None = None  # (messages, monotonic) of another node's
         self._pending: tuple | None = None  # a fix waiting for its odometry: _follow's arguments
         self._generation = 0  # of the latest fix or initialpose: an older retry must not win
         self._retries = rate_hz > 0  # the broadcast timer retries pending fixes
@@ -223,7 +232,35 @@ class MapOdomBroadcaster:
         stamp = now + Duration(nanoseconds=round(self._tolerance_s() * 1e9))
         header = Header(stamp=stamp.to_msg(), frame_id=self._map)
         t = TransformStamped(header=header, child_frame_id=self._odom, transform=transform)
+        with self._lock:
+            self._sent.append(stamp.nanoseconds)  # before: the node's own listener hears it
         self._pub.publish(TFMessage(transforms=[t]))
+
+    def heard(self, stamp_ns: int) -> None:
+        """A ``map -> odom`` heard on /tf: another node's unless this one sent that stamp (two
+        localizers, or this one beside AMCL, make the tree flip between their corrections)."""
+        with self._lock:
+            if stamp_ns in self._sent:
+                return
+            count = 1 if self._other is None else self._other[0] + 1
+            self._other = (count, time.monotonic())
+        if count == 1:
+            self._warn(
+                f"another node publishes {self._map} -> {self._odom} on /tf (AMCL, another "
+                "localizer?): TF alternates between the two; let one publish it (publish_tf "
+                "false on the others; /diagnostics key tf)"
+            )
+
+    def conflict(self) -> str:
+        """Another publisher of map -> odom heard recently, or ""."""
+        with self._lock:
+            other = self._other
+        if other is None or time.monotonic() - other[1] > CONFLICT_RECENT_S:
+            return ""
+        return (
+            f"another node publishes {self._map} -> {self._odom} on /tf "
+            f"({other[0]} messages not this node's)"
+        )
 
     def missing(self) -> str:
         """Why nothing is published ("" once a correction is)."""
@@ -232,7 +269,12 @@ class MapOdomBroadcaster:
         return "" if fix is not None else f"{self._map} -> {self._odom} not published: {problem}"
 
     def describe(self) -> str:
-        """For /diagnostics: where the correction is from and how old it is, or why none."""
+        """For /diagnostics: where the correction is from and how old it is, or why none, and
+        another publisher of it if one is heard."""
+        text, conflict = self._describe_correction(), self.conflict()
+        return text + (f"; {conflict}" if conflict else "")
+
+    def _describe_correction(self) -> str:
         missing = self.missing()
         if missing:
             return missing

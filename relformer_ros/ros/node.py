@@ -503,6 +503,7 @@ class LocalizerNode(LifecycleNode):
                 self._timer_group,
                 self._warn_input,
             )
+            tf.on_ignored = self._map_odom.heard
             self._live += self._map_odom.entities
             if self._kept_correction is not None:
                 self._map_odom.resume(self._kept_correction)
@@ -1000,6 +1001,7 @@ class LocalizerNode(LifecycleNode):
             base_pose="off" if self._base_pose is None else self._base_pose.describe(),
             bond="" if self._bond is None else self._bond.describe(),
             tf_missing="" if self._map_odom is None else self._map_odom.missing(),
+            tf_conflict="" if self._map_odom is None else self._map_odom.conflict(),
             lost_timeout_s=self.settings.lost_timeout_s,
             lost_error_s=self.settings.lost_error_s,
             input_qos=self.settings.image_reliability,

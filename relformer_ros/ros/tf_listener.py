@@ -28,7 +28,8 @@ class TfListener:
     """Subscribes /tf and /tf_static (QoS as tf2); ``buffer`` answers lookups.
 
     ``ignore``: (parent, child) edges never taken in, e.g. the node's own ``map -> odom``, which
-    must not feed back into the transforms it is computed from.
+    must not feed back into the transforms it is computed from; ``on_ignored`` hears their
+    stamps (who else publishes it).
     """
 
     def __init__(
@@ -40,6 +41,7 @@ class TfListener:
     ) -> None:
         self.buffer = TransformBuffer()
         self._warn, self._ignore = warn, set(ignore)
+        self.on_ignored: Callable[[int], None] | None = None  # an ignored edge's stamp, ns
         self.entities: list[Any] = []  # what it created on the node (the node destroys them)
         for topic, profile, static in (
             ("/tf", qos.TF_QOS, False),
@@ -68,6 +70,8 @@ class TfListener:
         for t in msg.transforms:
             parent, child = tf_frame(t.header.frame_id), tf_frame(t.child_frame_id)
             if (parent, child) in self._ignore:
+                if self.on_ignored is not None and not static:
+                    self.on_ignored(conversions.time_to_ns(t.header.stamp))
                 continue
             tr, rot = t.transform.translation, t.transform.rotation
             try:  # checked now, a matrix only if looked up (most /tf samples never are)

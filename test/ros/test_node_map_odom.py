@@ -273,3 +273,22 @@ def test_an_initialpose_the_odometry_does_not_cover_is_set_with_the_latest_odome
     client.wait_until(
         lambda: np.allclose(robot.latest(), expected, atol=1e-6), 5.0, "the new map -> odom"
     )
+
+
+def test_another_publisher_of_map_to_odom_is_reported(running):
+    """Two localizers (or this one beside AMCL) make TF flip between their corrections; the
+    node heard only its own and said nothing. Its own broadcasts never count."""
+    node, client, robot = running
+    start = len(node.log())
+    own = client.wait_for_diagnostics(lambda d: "map -> odom from the" in d["tf"])
+    assert "another node" not in own["tf"], own["tf"]
+    other = conversions.matrix_to_transform_stamped(np.eye(4), "map", "odom", 0)
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        other.header.stamp = conversions.ns_to_time(time.time_ns())
+        robot.tf_pub.publish(TFMessage(transforms=[other]))
+        time.sleep(0.1)
+    diag = client.wait_for_diagnostics(lambda d: "another node publishes" in d["tf"])
+    assert "another node publishes map -> odom on /tf" in client.diagnostic_message
+    assert "messages not this node's" in diag["tf"]
+    node.wait_for_log("another node publishes map -> odom on /tf (AMCL", start=start)
