@@ -989,7 +989,7 @@ class LocalizerNode(LifecycleNode):
             )
         status = diagnostic_status(
             self.stats.snapshot(),
-            name=f"{self.get_name()}: localization",
+            name=f"{self.get_fully_qualified_name().lstrip('/')}: localization",
             hardware_id=self.get_fully_qualified_name(),
             num_anchors=len(self.localizer.buffer),
             image_topic=self._image_topic,

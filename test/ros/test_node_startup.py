@@ -6,6 +6,7 @@ import time
 
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Log
 from rclpy.qos import DurabilityPolicy, QoSProfile
 
@@ -63,7 +64,8 @@ def _loaded(pid: int, library: str) -> bool:
 def test_a_renamed_node_logs_under_its_name_and_reaches_rosout(ros_env, tmp_path):
     """Before: the package's log records (the checkpoint line, its warnings and errors) went to
     a logger named ``relformer_localizer`` whatever ``__node`` / ``__ns`` said, so they never
-    reached /rosout and ``--log-level <node>:=warn`` did not quiet them."""
+    reached /rosout and ``--log-level <node>:=warn`` did not quiet them; the /diagnostics
+    status was named without the namespace (two instances' statuses merged)."""
     args = ros_args({"threads": 1}, {"__node": "loc_front", "__ns": "/robot1"})
     rclpy.init()
     try:
@@ -71,11 +73,15 @@ def test_a_renamed_node_logs_under_its_name_and_reaches_rosout(ros_env, tmp_path
         names: set[str] = set()
         latched = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         listener.create_subscription(Log, "/rosout", lambda m: names.add(m.name), latched)
-        log = _log_until_active([*NODE_COMMAND, *args], ros_env, tmp_path / "a.log", listener)
-        deadline = time.monotonic() + 5.0
-        while "robot1.loc_front.model.checkpoint" not in names and time.monotonic() < deadline:
-            rclpy.spin_once(listener, timeout_sec=0.1)
+        statuses: set[str] = set()
+        listener.create_subscription(
+            DiagnosticArray, "/diagnostics", lambda m: statuses.update(s.name for s in m.status), 10
+        )
+        heard = lambda: "robot1.loc_front.model.checkpoint" in names and bool(statuses)  # noqa: E731
+        command = [*NODE_COMMAND, *args]
+        log = _log_until_active(command, ros_env, tmp_path / "a.log", listener, heard)
         assert "robot1.loc_front.model.checkpoint" in names, sorted(names)
+        assert statuses == {"robot1/loc_front: localization"}, statuses  # two instances differ
         assert "[robot1.loc_front.model.checkpoint]: loaded checkpoint " in log
         assert "[relformer_localizer" not in log
 
@@ -87,9 +93,9 @@ def test_a_renamed_node_logs_under_its_name_and_reaches_rosout(ros_env, tmp_path
         rclpy.shutdown()
 
 
-def _log_until_active(command, env, log_path, listener, timeout=90.0):
+def _log_until_active(command, env, log_path, listener, then=lambda: True, timeout=90.0):
     """The log of ``command`` run until ``/robot1/add_anchor`` is on the graph (the node is
-    active), then stopped by SIGINT."""
+    active) and ``then()`` holds (spun for up to 5 s more), then stopped by SIGINT."""
     with log_path.open("w") as out:
         proc = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT)
         try:
@@ -100,6 +106,9 @@ def _log_until_active(command, env, log_path, listener, timeout=90.0):
                 assert proc.poll() is None, log_path.read_text()
                 assert time.monotonic() < deadline, log_path.read_text()
                 rclpy.spin_once(listener, timeout_sec=0.2)
+            deadline = time.monotonic() + 5.0
+            while not then() and time.monotonic() < deadline:
+                rclpy.spin_once(listener, timeout_sec=0.1)
         finally:
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=30)
