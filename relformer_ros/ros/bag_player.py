@@ -272,13 +272,15 @@ class Player:
         self._conn_stamped: dict[int, bool] = {}
         self._latched_connections: list = []  # on a transient-local topic
         latched_topics: set[str] = set()
-        for conn in self._connections:
+        for conn in self._connections:  # every conflict before the first publisher
             topic = self.options.remaps.get(conn.topic, conn.topic)
             if types.setdefault(topic, conn.msgtype) != conn.msgtype:
                 raise PlaybackError(
                     f"{conn.topic} ({conn.msgtype}) would be published on {topic}, which "
                     f"carries {types[topic]}: one topic, one type"
                 )
+        for conn in self._connections:
+            topic = self.options.remaps.get(conn.topic, conn.topic)
             if topic not in publishers:
                 latched = any(
                     getattr(p.durability, "name", "") == "TRANSIENT_LOCAL"

@@ -130,8 +130,20 @@ def _print_written(written: dict) -> None:
             print(f"  {s.role:8s} {s.name:10s} {s.count:6d} frames  {s.start_ns} +{span:.3f} s")
 
 
+def _warn_if_ros1_name(out: str) -> None:
+    """A ``NAME.bag`` folder is taken for a ROS 1 bag by rosbags' AnyReader (and evo)."""
+    if pathlib.Path(out).suffix == ".bag":
+        logger.warning(
+            "%s: a rosbag2 bag named *.bag is taken for a ROS 1 file by rosbags' AnyReader "
+            "and evo; a name without .bag is safer",
+            out,
+        )
+
+
 def cmd_record_synthetic(args: argparse.Namespace) -> int:
     from tqdm import tqdm
+
+    _warn_if_ros1_name(args.out)
 
     from relformer_ros.bags.synthetic import record_synthetic
     from relformer_ros.data.synthetic.generate import RenderConfig
@@ -174,6 +186,7 @@ def cmd_from_7scenes(args: argparse.Namespace) -> int:
 
     src = pathlib.Path(args.src)
     options = _convert_options(args)
+    _warn_if_ros1_name(args.out)
     if (src / SPLIT_FILES["train"]).is_file():
         written = convert_scene(src, args.out, separate_bags=args.separate_bags, options=options)
     elif src.is_dir() and any(src.glob("frame-*.color.png")):

@@ -10,7 +10,7 @@ import pathlib
 from tqdm import tqdm
 
 from relformer_ros.config import from_dict, load_yaml
-from relformer_ros.data.synthetic.generate import RenderConfig, render_dataset
+from relformer_ros.data.synthetic.generate import RenderConfig, check_counts, render_dataset
 from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 
 logger = logging.getLogger(__name__)
@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
-    total = max(args.num_scenes, 0) * cfg.num_sequences * cfg.frames_per_sequence
+    check_counts(args.out, args.num_scenes, args.seed)  # before the progress bar
+    total = args.num_scenes * cfg.num_sequences * cfg.frames_per_sequence
     with tqdm(total=total, unit="frame", disable=args.quiet) as bar:
         scenes = render_dataset(cfg, args.out, args.num_scenes, args.seed, lambda: bar.update())
     logger.info("wrote %d scene(s) under %s", len(scenes), args.out)

@@ -329,6 +329,12 @@ def test_cli_record_synthetic_refuses_an_existing_bag_before_rendering(tmp_path,
     assert not render.exists()  # nothing was rendered
 
 
+def test_cli_record_synthetic_warns_of_a_ros1_bag_name(tmp_path, caplog):
+    argv = ["record-synthetic", str(tmp_path / "x.bag"), "--frames", "2", "--sequences", "2"]
+    assert bag_cli.main([*argv, "--width", "16", "--height", "12"]) == 0
+    assert "taken for a ROS 1 file" in caplog.text
+
+
 def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, capsys):
     out = tmp_path / "synth"
     argv = ["record-synthetic", str(out), "--frames", "3", "--width", "16", "--height", "12"]

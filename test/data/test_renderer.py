@@ -367,7 +367,7 @@ def test_cli_renders_with_overrides(tmp_path, capsys):
         (["--seed", "-1"], "seed >= 0"),
         (["--frames", "0"], "frames_per_sequence must be at least 1"),
         (["--sequences", "0"], "num_sequences and frames_per_sequence must be at least 1"),
-        (["--sequences", "2", "--test-sequences", "5"], "test_sequences must leave a training"),
+        (["--sequences", "2", "--test-sequences", "5"], "at least one must stay for training"),
     ],
 )
 def test_render_refuses_bad_counts_in_one_line(tmp_path, capsys, args, message):
@@ -376,6 +376,12 @@ def test_render_refuses_bad_counts_in_one_line(tmp_path, capsys, args, message):
     err = capsys.readouterr().err
     assert err.startswith("relformer-render: error: ") and message in err, err
     assert "Traceback" not in err
+
+
+def test_render_refuses_no_scene_before_showing_a_progress_bar(tmp_path, capsys):
+    assert render_main([str(tmp_path / "out"), "--num-scenes", "0"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("relformer-render: error: num_scenes must be >= 1"), err  # no 0frame
 
 
 def test_render_refuses_an_output_that_is_a_file(tmp_path, capsys):

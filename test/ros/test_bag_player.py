@@ -291,6 +291,7 @@ def test_play_refuses_to_remap_a_topic_onto_one_of_another_type(bag, ros_env):
     code, out = _finish(proc)
     assert code == 1, out
     assert "one topic, one type" in out and "Traceback" not in out
+    assert "publishing" not in out  # refused before any publisher (it logged one first)
 
 
 @pytest.mark.parametrize(

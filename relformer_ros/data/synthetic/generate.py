@@ -65,8 +65,9 @@ class RenderConfig:
             )
         if not 0 <= self.test_sequences < self.num_sequences:
             raise ConfigError(
-                f"test_sequences must leave a training sequence: 0 to {self.num_sequences - 1} "
-                f"of {self.num_sequences}, got {self.test_sequences}"
+                f"test_sequences is {self.test_sequences}, but of {self.num_sequences} "
+                f"sequence(s) at least one must stay for training: 0 to "
+                f"{self.num_sequences - 1}"
             )
         for name in ("focal", "fx", "fy"):
             v = getattr(self, name)
@@ -140,6 +141,16 @@ def render_scene(
     return out_dir
 
 
+def check_counts(root: str | pathlib.Path, num_scenes: int, seed: int) -> None:
+    """ConfigError unless ``num_scenes`` >= 1, ``seed`` >= 0 and ``root`` is (or can be) a
+    folder."""
+    if num_scenes < 1 or seed < 0:
+        raise ConfigError(f"num_scenes must be >= 1 and seed >= 0, got {num_scenes} and {seed}")
+    root = pathlib.Path(root)
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"{root} exists and is not a folder")
+
+
 def render_dataset(
     cfg: RenderConfig,
     root: str | pathlib.Path,
@@ -149,10 +160,7 @@ def render_dataset(
 ) -> list[pathlib.Path]:
     """Render ``num_scenes`` scenes ``root/synth-XXX`` with seeds ``seed``, ``seed + 1``, ..."""
     root = pathlib.Path(root)
-    if num_scenes < 1 or seed < 0:
-        raise ConfigError(f"num_scenes must be >= 1 and seed >= 0, got {num_scenes} and {seed}")
-    if root.exists() and not root.is_dir():
-        raise ConfigError(f"{root} exists and is not a folder")
+    check_counts(root, num_scenes, seed)
     return [
         render_scene(cfg, root / f"synth-{seed + k:03d}", seed + k, on_frame)
         for k in range(num_scenes)
