@@ -11,11 +11,13 @@ relformer_localizer:
     # (relformer_ros/weights/default.pt).
     model_path: ""
     # (read-only) torch intra-op CPU threads; 0 leaves torch's default. [0, 256]
-    # 1: on a 2-core CPU that also receives the image stream, 2 threads were slower.
+    # 1: on a 2-core CPU that also receives the image stream, 2 threads were slower (the Intel
+    # Xeon with AMX: 14 Hz of a 30 Hz stream processed against 22-26 Hz; docs/node.md).
     threads: 1
     # (read-only) Python's GIL switch interval in the node's process, ms (sys.setswitchinterval);
     # 0: Python's default (5 ms). Short, the executor takes each image while the localize
-    # thread works: 97 % of a 30 Hz stream received at 0.5 ms, 82 % at 5 ms. [0.0, 100.0]
+    # thread works: 97 % of a 30 Hz stream received at 0.5 ms, 82 % at 5 ms (the target AMD
+    # EPYC, AVX2 only; docs/performance.md). [0.0, 100.0]
     gil_switch_interval_ms: 0.5
     # (read-only) storage precision of the anchors' features: float16 or float32.
     feature_dtype: float16

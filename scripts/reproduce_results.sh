@@ -3,7 +3,7 @@
 # ablation variants, evaluate them under the seen and unseen protocols.
 # About 2.5 h on a 2-core CPU with native bf16 (rendering ~15 min, features ~30 min, training
 # ~90 min, eval ~15 min). On one without it training runs in fp32 at ~4.7 min per epoch of 750
-# steps (measured 2026-12-17, AMD EPYC): ~3 h for the six trainings, ~4.5 h in all (estimated).
+# steps (measured 2026-12-17, an AVX2-only AMD EPYC, family not recorded): ~3 h for the six trainings, ~4.5 h in all (estimated).
 # Every step is skipped when its output exists, so an interrupted run picks up where it stopped
 # (training resumes from its last epoch).
 set -euo pipefail

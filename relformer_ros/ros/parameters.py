@@ -185,7 +185,8 @@ NODE_THREADS = 1
 # the local features on a second thread the node and the stream's publisher both starved
 # (input 9-30 Hz, stamp -> pose up to 1.4 s); on one thread input held 30 Hz, at most 121 ms.
 NODE_PARALLEL_GEOMETRY = False
-# Measured with the same benchmark (AMD EPYC, 2026-12-18, docs/performance.md): at Python's
+# Measured with the same benchmark (the target AMD EPYC, AVX2 only, 2026-12-18,
+# docs/performance.md): at Python's
 # default 5 ms GIL switch interval, a localize thread busy with short Python steps (tracked
 # frames: features, matching, pose solvers) kept the executor from taking images: 82 % of a
 # 30 Hz stream received, 21 Hz processed. At 0.5 ms: 97 % received, 26 Hz processed.
