@@ -925,6 +925,13 @@ class LocalizerNode(LifecycleNode):
         match = self._poses.match(frame.stamp_ns, tolerance_ns)
         if match is None or not self.localizer.should_add_keyframe(match[0]):
             return
+        unknown = self._unknown_camera(frame)
+        if unknown:
+            self._warn_input(f"keyframe not added: {unknown}")
+            return
+        assumed = self._assumed_camera(frame)
+        if assumed:
+            self._warn_input(f"keyframe: {assumed}")
         try:
             depth, depth_from = self._matched_depth(frame.stamp_ns, frame.rgb)
             depth = frame.pinhole_depth(depth)
@@ -1085,6 +1092,10 @@ class LocalizerNode(LifecycleNode):
             res.message = str(e)
             return
         rgb, stamp_ns, intr = frame.rgb, frame.stamp_ns, frame.intrinsics  # rgb: as received
+        unknown = self._unknown_camera(frame)
+        if unknown:
+            res.message = unknown
+            return
 
         if not req.pose.header.frame_id:  # no pose given: the anchor_pose matched by stamp
             match = self._poses.match(stamp_ns, round(s.time_tolerance_s * 1e9))
@@ -1134,14 +1145,47 @@ class LocalizerNode(LifecycleNode):
             res.message = str(e)
             return
         res.success, res.anchor_id = True, anchor.id
+        assumed = self._assumed_camera(frame)
         res.message = (
             f"anchor {anchor.id} added: {source} image {rgb.shape[1]}x{rgb.shape[0]}, "
             f"intrinsics {_describe(intr, frame.undistortion, self._images)}, pose from "
             f"{pose_from}, depth "
             + (f"{depth_from}: {_depth_points(anchor)}" if depth is not None else depth_from)
             + (f"; removed {evicted}" if evicted else "")
+            + (f"; WARNING: {assumed}" if assumed else "")
         )
-        self._log.info(res.message)
+        if assumed:  # two call sites: rclpy ties a log call site to one severity
+            self._log.warning(res.message)
+        else:
+            self._log.info(res.message)
+
+    def _unknown_camera(self, frame: Frame) -> str:
+        """Why ``frame`` cannot become an anchor, or "": camera_info describes another image
+        size, so its camera is unknown (the geometric stage triangulates and solves with the
+        anchor's intrinsics; a guessed camera gives poses decimetres off with a σ that does
+        not say so)."""
+        with self._frame_lock:
+            known = self._intrinsics
+        relformer_only = self.settings.geometry.mode == "relformer"  # resize + crop then
+        if frame.intrinsics is not None or known is None or relformer_only:
+            return ""
+        w, h = frame.rgb.shape[1], frame.rgb.shape[0]
+        return (
+            f"the image is {w}x{h} but camera_info's camera is {known.width}x{known.height}: "
+            "its intrinsics are unknown; send an image of camera_info's size"
+        )
+
+    def _assumed_camera(self, frame: Frame) -> str:
+        """A warning for an anchor made without any camera_info (the 7-Scenes camera at its
+        size is assumed), or "" when its camera is known or no geometry runs."""
+        if frame.intrinsics is not None or self.settings.geometry.mode == "relformer":
+            return ""
+        w, h = frame.rgb.shape[1], frame.rgb.shape[0]
+        return (
+            f"no camera_info received yet on {self.resolve_topic_name('camera_info')}: the "
+            f"7-Scenes camera at {w}x{h} is assumed, and the geometric poses against this "
+            "anchor are only as right as that guess; publish camera_info first"
+        )
 
     def _srv_remove_anchor(self, req: RemoveAnchor.Request, res: RemoveAnchor.Response) -> None:
         try:

@@ -326,3 +326,25 @@ def test_the_bomb_png_is_a_real_png():
     decoded = cv2.imdecode(np.frombuffer(_bomb_png(300), np.uint8), cv2.IMREAD_UNCHANGED)
     assert decoded.shape == (300, 300) and not decoded.any()
     assert zlib.decompress(_zeros_zlib(2001, 2000)) == bytes(2001 * 2000)
+
+
+def test_add_anchor_refuses_an_image_of_another_size_than_camera_infos(running):
+    """Before: success with "intrinsics none (resize + centre crop)": the anchor took the
+    7-Scenes camera for good (a real 1536x1024 set: 0.209 m off instead of 0.014 m, 3 of 4
+    poses beyond 5σ)."""
+    _node, client = running
+    client.info_pub.publish(_info())
+    deadline = time.monotonic() + 10.0
+    while client.diagnostics.get("intrinsics") != GOOD_INTRINSICS:
+        assert time.monotonic() < deadline, client.diagnostics.get("intrinsics")
+        client.info_pub.publish(_info())
+        time.sleep(0.1)
+    before = client.ping()
+    small = RNG.integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    res = client.add_anchor(small, np.eye(4), "map")
+    assert not res.success and res.num_anchors == before, res.message
+    assert res.message == (
+        "the image is 40x30 but camera_info's camera is 80x60: its intrinsics are unknown; "
+        "send an image of camera_info's size"
+    )
+    assert client.add_anchor(GOOD, np.eye(4), "map").success  # camera_info's size is taken

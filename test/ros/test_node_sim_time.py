@@ -148,8 +148,11 @@ def test_diagnostics_and_markers_go_on_without_a_clock(room, tmp_path):
     report and the anchor markers run on wall time: their timers ran on the ROS clock, so no
     /diagnostics came at all and the markers of added anchors never appeared."""
     with _mapped_node(room, tmp_path) as (_, client, _sim):
+        # no camera_info yet either: the anchor's assumed camera is said, not silent
+        res = client.add_anchor(room[0][1], room[1][1], "map")
+        assert res.success and "WARNING: no camera_info received yet on /camera_info" in res.message
         start = time.monotonic()
-        client.wait_for_markers(len(room[0][::2]), timeout=5.0)
+        client.wait_for_markers(len(room[0][::2]) + 1, timeout=5.0)
         time.sleep(2.5)
         reports = client.diagnostics_between(start, time.monotonic())
     assert len(reports) >= 2, "no /diagnostics without /clock"
