@@ -19,6 +19,7 @@ unchanged.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import pathlib
@@ -114,6 +115,9 @@ LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
 POSE_HISTORY = 512
 """anchor_pose messages kept for matching by stamp."""
+KEYFRAME_WAITING = 4
+"""With auto_keyframe, how many processed frames without their anchor_pose yet are kept to be
+tried again when it comes (after its image, as a bag or SLAM publishes it)."""
 DEPTH_HISTORY = 30
 """Depth images kept for matching by stamp (1 s at 30 Hz; about 18 MB of 640x480 16UC1)."""
 
@@ -313,6 +317,9 @@ class LocalizerNode(LifecycleNode):
         self._load_anchor_file_at_start(s)
         self.stats = FrameStats()
         self._poses: StampedHistory[np.ndarray] = StampedHistory(POSE_HISTORY)
+        self._keyframe_waiting: collections.deque[Frame] = collections.deque(
+            maxlen=KEYFRAME_WAITING
+        )
         self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
@@ -921,9 +928,22 @@ class LocalizerNode(LifecycleNode):
         self._info_pub.publish(msg)
 
     def _maybe_add_keyframe(self, frame: Frame) -> None:
+        """Make ``frame`` an anchor if its anchor_pose is far enough from every anchor. A frame
+        whose pose has not arrived yet waits (the last ``KEYFRAME_WAITING``) and is tried again
+        after the next frames: a bag writes each pose after its image, and SLAM publishes a
+        pose after it has seen the image."""
         tolerance_ns = round(self.settings.time_tolerance_s * 1e9)
-        match = self._poses.match(frame.stamp_ns, tolerance_ns)
-        if match is None or not self.localizer.should_add_keyframe(match[0]):
+        candidates = [*self._keyframe_waiting, frame]  # only this thread touches them
+        self._keyframe_waiting.clear()
+        for candidate in candidates:
+            match = self._poses.match(candidate.stamp_ns, tolerance_ns)
+            if match is None:
+                self._keyframe_waiting.append(candidate)  # the oldest fall out
+            else:
+                self._add_keyframe(candidate, match[0])
+
+    def _add_keyframe(self, frame: Frame, world_from_cam: np.ndarray) -> None:
+        if not self.localizer.should_add_keyframe(world_from_cam):
             return
         unknown = self._unknown_camera(frame)
         if unknown:
@@ -943,7 +963,7 @@ class LocalizerNode(LifecycleNode):
         try:
             anchor, evicted = self.localizer.add_anchor(
                 frame.pinhole_rgb,
-                match[0],
+                world_from_cam,
                 stamp_ns=frame.stamp_ns,
                 intrinsics=frame.intrinsics,
                 depth=depth,

@@ -511,6 +511,33 @@ def test_auto_keyframe_takes_the_depth_image_of_the_frames_stamp(running):
         client.node.destroy_publisher(depth_pub)
 
 
+def test_auto_keyframe_takes_a_frame_whose_pose_comes_after_it(running):
+    """A bag writes each frame's pose after its image, and SLAM publishes a pose after it has
+    seen the image: the frame is processed before its anchor_pose arrives. Before, no keyframe
+    was ever made that way (a probe's real-image bags: 0 of 4 and 0 of 10)."""
+    from std_srvs.srv import Trigger
+
+    node, client = running
+    client.call("clear_anchors", Trigger.Request())
+    assert client.ping() == 0
+    assert _set(client, auto_keyframe=True).successful
+    rng = np.random.default_rng(5)
+    try:
+        stamp = time.time_ns()
+        rgb = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+        client.image_pub.publish(conversions.rgb_to_image(rgb, stamp, "cam"))
+        client.wait_until(lambda: stamp in client.infos, 10.0, "the frame processed")
+        start = len(node.log())
+        client.anchor_pose_pub.publish(conversions.matrix_to_pose_stamped(np.eye(4), "map", stamp))
+        time.sleep(0.3)
+        later = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)  # no pose of its own
+        client.image_pub.publish(conversions.rgb_to_image(later, time.time_ns(), "cam"))
+        node.wait_for_log("keyframe: anchor", timeout=10.0, start=start)
+        assert client.ping() == 1
+    finally:
+        assert _set(client, auto_keyframe=False).successful
+
+
 def test_run_time_changes_keep_the_model_calibration_in_the_covariance(running):
     """The node swaps in new localizer settings on every change; the covariance it publishes
     must still use the shipped model's calibrated error, not the parameters' default."""
