@@ -56,14 +56,15 @@ class ConvertOptions:
     lens: Lens | None = None
 
 
-def _pick(frames: list[PosedFrame], options: ConvertOptions) -> list[PosedFrame]:
+def pick(frames: list[PosedFrame], options: ConvertOptions) -> list[PosedFrame]:
+    """Every ``stride``-th frame, at most ``max_frames``."""
     if options.stride < 1:
         raise ValueError(f"stride must be >= 1, got {options.stride}")
     picked = frames[:: options.stride]
     return picked if options.max_frames is None else picked[: options.max_frames]
 
 
-def _load(frames: list[PosedFrame]) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+def load_frames(frames: list[PosedFrame]) -> Iterator[tuple[np.ndarray, np.ndarray]]:
     for frame in frames:
         yield image_io.read_rgb(frame.image_path), frame.world_from_cam
 
@@ -85,9 +86,9 @@ def _sources(
     names = sorted({f.sequence for f in frames})
     out = []
     for name in names:
-        picked = _pick([f for f in frames if f.sequence == name], options)
+        picked = pick([f for f in frames if f.sequence == name], options)
         if picked:
-            out.append((SequenceSource(name, role, _load(picked), len(picked)), picked))
+            out.append((SequenceSource(name, role, load_frames(picked), len(picked)), picked))
     return out
 
 
@@ -111,10 +112,10 @@ def convert_sequence(
     frames = [
         f for f in seven_scenes.read_seven_scenes(scene_dir, "all") if f.sequence == seq_dir.name
     ]
-    picked = _pick(frames, options)
+    picked = pick(frames, options)
     if not picked:
         raise ValueError(f"{seq_dir}: no frame-XXXXXX.color.png frames")
-    source = SequenceSource(seq_dir.name, role, _load(picked), len(picked))
+    source = SequenceSource(seq_dir.name, role, load_frames(picked), len(picked))
     return _write(out_bag, [source], _intrinsics(picked, scene_dir), options)
 
 
@@ -144,15 +145,28 @@ def convert_scene(
     if not everything:
         raise ValueError(f"{scene_dir}: the split files list no sequences with frames")
     intrinsics = _intrinsics(everything[0][1], scene_dir)
+    roles = ([s for s, _ in mapping], [s for s, _ in query])
+    return write_roles(out, roles, intrinsics, separate_bags, options)
+
+
+def write_roles(
+    out: pathlib.Path,
+    roles: tuple[list[SequenceSource], list[SequenceSource]],
+    intrinsics: Intrinsics,
+    separate_bags: bool,
+    options: ConvertOptions,
+) -> dict[pathlib.Path, list[layout.Segment]]:
+    """The (mapping, query) sequences into one bag ``out``, or ``out/mapping`` and
+    ``out/query`` on one time line; the written bags and their segments."""
     if not separate_bags:
-        return {out: _write(out, [s for s, _ in everything], intrinsics, options)}
+        return {out: _write(out, [*roles[0], *roles[1]], intrinsics, options)}
     written = {}
     start_ns = options.start_ns
-    for role, group in (("mapping", mapping), ("query", query)):
+    for role, group in zip(("mapping", "query"), roles, strict=True):
         if not group:
             continue
         opts = dataclasses.replace(options, start_ns=start_ns)
-        segments = _write(out / role, [s for s, _ in group], intrinsics, opts)
+        segments = _write(out / role, group, intrinsics, opts)
         written[out / role] = segments
         # keep the two bags on one time line, as if recorded one after the other: the stamps
         # one bag of both would have (a frame period, then the gap)

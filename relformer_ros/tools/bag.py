@@ -4,6 +4,7 @@ Subcommands (thin wrappers over ``relformer_ros.bags`` and ``relformer_ros.ros.b
 
 * ``record-synthetic OUT``: render a synthetic scene, then convert it into a bag (or two).
 * ``from-7scenes SRC OUT``: convert a 7-Scenes-format scene or ``seq-XX`` folder into a bag.
+* ``from-posed SET OUT``: convert a posed-image set (poses.csv, intrinsics.csv) into a bag.
 * ``play BAG``: publish the bag's raw messages through rclpy at the recorded rate.
 * ``eval BAG``: compare an estimated pose topic with ground truth (``--live``: replay the bag and
   record the node's poses meanwhile); writes TUM files, metrics.json and a PNG.
@@ -176,6 +177,21 @@ def cmd_record_synthetic(args: argparse.Namespace) -> int:
         )
     finally:
         bar.close()
+    _print_written(written)
+    return 0
+
+
+def cmd_from_posed(args: argparse.Namespace) -> int:
+    from relformer_ros.bags.from_posed_images import convert_posed_images
+
+    _warn_if_ros1_name(args.out)
+    written = convert_posed_images(
+        args.src,
+        args.out,
+        mapping_every=args.mapping_every,
+        separate_bags=args.separate_bags,
+        options=_convert_options(args),
+    )
     _print_written(written)
     return 0
 
@@ -374,6 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_record_synthetic(sub)
     _add_from_7scenes(sub)
+    _add_from_posed(sub)
     _add_play(sub)
     _add_eval(sub)
     _add_info(sub)
@@ -411,6 +428,24 @@ def _add_from_7scenes(sub) -> None:
     p.add_argument("--role", choices=layout.ROLES, default="query", help="for a seq-XX folder")
     _add_stamp_options(p)
     p.set_defaults(func=cmd_from_7scenes)
+
+
+def _add_from_posed(sub) -> None:
+    """``from-posed``: convert a posed-image set."""
+    p = sub.add_parser(
+        "from-posed", help="convert a posed-image set (poses.csv, intrinsics.csv) into a bag"
+    )
+    p.add_argument("src", help="the set folder: images/, poses.csv, intrinsics.csv")
+    p.add_argument("out", help="bag to create (a folder with --separate-bags)")
+    p.add_argument(
+        "--mapping-every",
+        type=_positive_int,
+        default=2,
+        help="images [0::N] (in name order) are the mapping segment, the rest the query "
+        "segment (default 2; 1: all mapping)",
+    )
+    _add_stamp_options(p)
+    p.set_defaults(func=cmd_from_posed)
 
 
 def _add_play_options(p: argparse.ArgumentParser) -> None:
