@@ -115,6 +115,9 @@ LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
 POSE_HISTORY = 512
 """anchor_pose messages kept for matching by stamp."""
+SILENT_PUBLISHER_S = 3.0
+"""A matched image publisher from which no frame has come for this long (since activation or
+the last frame) is named in /diagnostics with the likely cause."""
 KEYFRAME_WAITING = 4
 """With auto_keyframe, how many processed frames without their anchor_pose yet are kept to be
 tried again when it comes (after its image, as a bag or SLAM publishes it)."""
@@ -378,6 +381,7 @@ class LocalizerNode(LifecycleNode):
         self._collections.install()
         self._publish_markers(force=True)
         self._settle_heap("activated")
+        self._activated_at = time.monotonic()
         self._settled_after_fix = False
         self._worker.start()
         # last: a lifecycle manager takes the bond for "activated and running"
@@ -1003,11 +1007,33 @@ class LocalizerNode(LifecycleNode):
                     wait = max(MARKERS_PERIOD_S, (time.monotonic() - start) / MARKERS_DUTY)
                     self._markers_due = start + min(wait, MARKERS_MAX_PERIOD_S)
 
+    def _silent_publisher(self, seconds_since_input: float | None) -> str:
+        """Why frames may not come although a publisher of them is matched, once none has
+        come for ``SILENT_PUBLISHER_S``: a large frame over best effort is lost whole when the
+        publisher's Fast DDS has no large-data transport (docs/node.md), or "" ."""
+        waited = seconds_since_input
+        if waited is None:
+            waited = time.monotonic() - self._activated_at
+        topics = [self._image_topic]
+        if self.settings.use_compressed:
+            topics.append(self._compressed_topic())
+        publishers = sum(self.count_publishers(t) for t in topics)
+        if waited < SILENT_PUBLISHER_S or publishers == 0:
+            return ""
+        return (
+            f"{publishers} publisher(s) of {' / '.join(topics)} matched but no frame for "
+            f"{waited:.0f} s: a camera publishing large frames best effort needs the Fast DDS "
+            "large-images profile in its own process (docs/node.md, Large images over best "
+            "effort), or both sides reliable"
+        )
+
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
             intrinsics = _describe(self._intrinsics, self._undistortion, self._images)
             counts = dict(self._depth_counts)
             qos_problem = "; ".join(self._qos_problems.values())
+        snapshot = self.stats.snapshot()
+        qos_problem = qos_problem or self._silent_publisher(snapshot.seconds_since_input)
         depth = "off"
         if self._depth_topic:
             depth = (
@@ -1015,7 +1041,7 @@ class LocalizerNode(LifecycleNode):
                 f"{counts['keyframes']} keyframes with depth"
             )
         status = diagnostic_status(
-            self.stats.snapshot(),
+            snapshot,
             name=f"{self.get_fully_qualified_name().lstrip('/')}: localization",
             hardware_id=self.get_fully_qualified_name(),
             num_anchors=len(self.localizer.buffer),

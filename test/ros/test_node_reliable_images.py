@@ -92,3 +92,24 @@ def test_reliable_inputs_take_full_frames_without_the_profile_and_name_a_best_ef
         finally:
             client.close()
             node.stop()
+
+
+def test_a_matched_publisher_whose_frames_never_come_is_named_with_the_likely_cause(tmp_path):
+    """Large best-effort frames from a publisher without the large-data transport are lost
+    whole: the node said only "no image received yet", with nothing to go on."""
+    with module_ros_env(tmp_path) as env:
+        node = NodeProcess({"threads": 1}, env, tmp_path / "silent.log")
+        client = Client()  # it has a best-effort publisher on image, and publishes nothing
+        try:
+            client.wait_for_services(node)
+            client.wait_for_diagnostics(lambda d: True, timeout=15.0)
+            client.wait_until(
+                lambda: "publisher(s) of /image matched but no frame" in client.diagnostic_message,
+                10.0,
+                "the silent publisher named",
+            )
+        finally:
+            client.close()
+            node.stop()
+    assert "no image received yet on /image" in client.diagnostic_message
+    assert "Fast DDS large-images profile" in client.diagnostic_message
