@@ -47,7 +47,7 @@ def convert_posed_images(
         DataFormatError: the set's CSVs or images (``read_posed_images``).
         ValueError: ``mapping_every`` < 1, no images, or images of different cameras.
     """
-    set_dir = pathlib.Path(set_dir)
+    set_dir = pathlib.Path(set_dir).absolute()  # "." names the set too
     if mapping_every < 1:
         raise ValueError(f"mapping_every must be >= 1, got {mapping_every}")
     frames = pick(read_posed_images(set_dir), options)

@@ -479,26 +479,33 @@ class Player:
         return self.report
 
     def _publish_latched_before(self, start_ns: int) -> None:
-        """Publish, at once, what the latched topics recorded before ``start_ns`` (a start
-        offset or segment): a node started for the query segment still gets ``/tf_static``."""
+        """Publish, at once, what a latched subscriber would hold of what the latched topics
+        recorded before ``start_ns`` (a start offset or segment): every ``/tf_static`` message
+        (each may hold other edges) and the last of any other (a ``/map`` republished for an
+        hour is one map), so a node started for the query segment still gets ``/tf_static``."""
         if not self._latched_connections or start_ns <= self._reader.start_time:
             return
+        last: dict[int, tuple] = {}  # connection id -> (connection, raw) of a keep-last-1 topic
+        published = 0
         try:
-            earlier = list(
-                self._reader.messages(
-                    connections=self._latched_connections,
-                    start=self._reader.start_time,
-                    stop=start_ns,
-                )
-            )
+            for conn, _, raw in self._reader.messages(
+                connections=self._latched_connections, start=self._reader.start_time, stop=start_ns
+            ):
+                if self._stop.is_set():
+                    return
+                if topic_is_tf_static(self._conn_topic[conn.id]):
+                    self._publish(conn, raw)
+                    published += 1
+                else:
+                    last[conn.id] = (conn, raw)
         except STORAGE_ERRORS as exc:
             raise PlaybackError(str(damaged(self.bag, exc))) from exc
-        for conn, _, raw in earlier:
-            if self._stop.is_set():
-                return
+        for conn, raw in last.values():
             self._publish(conn, raw)
-        if earlier:
-            logger.info("published %d latched message(s) recorded before the start", len(earlier))
+        if published or last:
+            logger.info(
+                "published %d latched message(s) recorded before the start", published + len(last)
+            )
 
     def _publish(self, conn, raw) -> None:
         topic = self._conn_topic[conn.id]

@@ -74,7 +74,7 @@ class MapOdomBroadcaster:
         self._map_from_odom: np.ndarray | None = None
         self._transform: Transform | None = None
         self._fix: tuple[str, int, float] | None = None  # (fix/initialpose, stamp, monotonic)
-        self._sent: collections.deque[int] = collections.deque(maxlen=SENT_KEPT)  # stamps, ns
+        self._sent: collections.deque[tuple] = collections.deque(maxlen=SENT_KEPT)  # as heard
         self._other: tuple[int, float] | None = None  # (messages, monotonic) of another node's
         self._pending: tuple | None = None  # a fix waiting for its odometry: _follow's arguments
         self._generation = 0  # of the latest fix or initialpose: an older retry must not win
@@ -232,15 +232,23 @@ class MapOdomBroadcaster:
         stamp = now + Duration(nanoseconds=round(self._tolerance_s() * 1e9))
         header = Header(stamp=stamp.to_msg(), frame_id=self._map)
         t = TransformStamped(header=header, child_frame_id=self._odom, transform=transform)
+        tr, rot = transform.translation, transform.rotation
+        sent = (
+            (header.stamp.sec, header.stamp.nanosec),
+            (tr.x, tr.y, tr.z),
+            (rot.x, rot.y, rot.z, rot.w),
+        )
         with self._lock:
-            self._sent.append(stamp.nanoseconds)  # before: the node's own listener hears it
+            self._sent.append(sent)  # before: the node's own listener hears it
         self._pub.publish(TFMessage(transforms=[t]))
 
-    def heard(self, stamp_ns: int) -> None:
-        """A ``map -> odom`` heard on /tf: another node's unless this one sent that stamp (two
-        localizers, or this one beside AMCL, make the tree flip between their corrections)."""
+    def heard(self, edge: tuple) -> None:
+        """A ``map -> odom`` heard on /tf, (stamp (sec, nanosec), translation, rotation xyzw):
+        another node's unless this one sent exactly that (two localizers, or this one beside
+        AMCL, make the tree flip between their corrections; two on one /clock stamp alike, so
+        the values tell them apart)."""
         with self._lock:
-            if stamp_ns in self._sent:
+            if edge in self._sent:
                 return
             count = 1 if self._other is None else self._other[0] + 1
             self._other = (count, time.monotonic())

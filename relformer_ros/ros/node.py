@@ -19,7 +19,6 @@ unchanged.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 import pathlib
@@ -115,6 +114,9 @@ LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
 POSE_HISTORY = 512
 """anchor_pose messages kept for matching by stamp."""
+ASPECT_TOLERANCE = 0.01
+"""A request image whose width and height scale camera_info's by factors this close
+(relative) takes camera_info's camera scaled to it (a downscaled image: 1536x1024 -> 640x427)."""
 SILENT_PUBLISHER_S = 3.0
 """A matched image publisher from which no frame has come for this long (since activation or
 the last frame) is named in /diagnostics with the likely cause."""
@@ -320,9 +322,7 @@ class LocalizerNode(LifecycleNode):
         self._load_anchor_file_at_start(s)
         self.stats = FrameStats()
         self._poses: StampedHistory[np.ndarray] = StampedHistory(POSE_HISTORY)
-        self._keyframe_waiting: collections.deque[Frame] = collections.deque(
-            maxlen=KEYFRAME_WAITING
-        )
+        self._keyframe_waiting: list[Frame] = []  # the worker's, KEYFRAME_WAITING at most
         self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
@@ -346,6 +346,7 @@ class LocalizerNode(LifecycleNode):
         return publisher
 
     def _activate(self, s: NodeSettings) -> None:
+        self._activated_at = time.monotonic()  # before the diagnostics timer reads it
         self.stats.resume()  # after a deactivation: what it missed meanwhile is not a loss
         self._mailbox: Mailbox[Frame] = Mailbox()
         self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
@@ -381,7 +382,6 @@ class LocalizerNode(LifecycleNode):
         self._collections.install()
         self._publish_markers(force=True)
         self._settle_heap("activated")
-        self._activated_at = time.monotonic()
         self._settled_after_fix = False
         self._worker.start()
         # last: a lifecycle manager takes the bond for "activated and running"
@@ -472,6 +472,7 @@ class LocalizerNode(LifecycleNode):
                 "may miss the shutdown save"
             )
         self._worker = None
+        self._keyframe_waiting.clear()  # stopped: a frame of before the pause is not added after
         for service in services:
             destroy_entity(self, service)
         self._live.clear()
@@ -882,6 +883,8 @@ class LocalizerNode(LifecycleNode):
         self._publish_info(result, inference)
         if self.settings.auto_keyframe:
             self._maybe_add_keyframe(frame)
+        else:
+            self._keyframe_waiting.clear()  # turned off: none of them is added later
         if isinstance(result, Localized) and not self._settled_after_fix:
             # what the first localized frame loaded on first use stays too
             self._settled_after_fix = True
@@ -937,18 +940,27 @@ class LocalizerNode(LifecycleNode):
         after the next frames: a bag writes each pose after its image, and SLAM publishes a
         pose after it has seen the image."""
         tolerance_ns = round(self.settings.time_tolerance_s * 1e9)
-        candidates = [*self._keyframe_waiting, frame]  # only this thread touches them
-        self._keyframe_waiting.clear()
-        for candidate in candidates:
-            match = self._poses.match(candidate.stamp_ns, tolerance_ns)
-            if match is None:
-                self._keyframe_waiting.append(candidate)  # the oldest fall out
-            else:
-                self._add_keyframe(candidate, match[0])
+        candidates = [*self._keyframe_waiting, frame]  # oldest first; only this thread's
+        found = [(c, *self._keyframe_pose(c, tolerance_ns)) for c in candidates]
+        waiting = [c for c, _, final in found if not final][-KEYFRAME_WAITING:]
+        self._keyframe_waiting = waiting
+        for candidate, pose, _ in found:
+            if pose is not None and not any(candidate is w for w in waiting):
+                self._add_keyframe(candidate, pose)  # final, or too old to wait: as it is
+
+    def _keyframe_pose(self, frame: Frame, tolerance_ns: int) -> tuple[np.ndarray | None, bool]:
+        """(the anchor_pose nearest to ``frame``'s stamp within the tolerance, or None; whether
+        that is final): it is once a pose at or after the stamp has come (poses come in stamp
+        order), since a nearer one may still come until then."""
+        match = self._poses.match(frame.stamp_ns, tolerance_ns)
+        newest = self._poses.newest_stamp()
+        final = newest is not None and newest >= frame.stamp_ns
+        return (None if match is None else match[0]), final
 
     def _add_keyframe(self, frame: Frame, world_from_cam: np.ndarray) -> None:
         if not self.localizer.should_add_keyframe(world_from_cam):
             return
+        frame = self._fit_camera(frame)  # a frame of before the first camera_info
         unknown = self._unknown_camera(frame)
         if unknown:
             self._warn_input(f"keyframe not added: {unknown}")
@@ -1020,9 +1032,12 @@ class LocalizerNode(LifecycleNode):
         publishers = sum(self.count_publishers(t) for t in topics)
         if waited < SILENT_PUBLISHER_S or publishers == 0:
             return ""
-        return (
-            f"{publishers} publisher(s) of {' / '.join(topics)} matched but no frame for "
-            f"{waited:.0f} s: a camera publishing large frames best effort needs the Fast DDS "
+        text = f"{publishers} publisher(s) of {' / '.join(topics)} matched but no frame for "
+        text += f"{waited:.0f} s"
+        if self.settings.image_reliability != "best_effort":
+            return text
+        return text + (
+            ": if it sends large frames best effort, they are lost without the Fast DDS "
             "large-images profile in its own process (docs/node.md, Large images over best "
             "effort), or both sides reliable"
         )
@@ -1116,18 +1131,30 @@ class LocalizerNode(LifecycleNode):
                 raise ConversionError(
                     f"no image in the request and none received yet on {self._image_topic}"
                 )
-            return frame, "latest"
+            return self._fit_camera(frame), "latest"
         try:
             rgb = conversions.image_to_rgb(image, self.settings.max_image_pixels)
             stamp_ns = conversions.time_to_ns(image.header.stamp)
         except ConversionError as e:
             raise ConversionError(f"request image: {e}") from None
+        frame = Frame(rgb, stamp_ns, None, time.monotonic(), image.header.frame_id)
+        return self._fit_camera(frame), "request"
+
+    def _fit_camera(self, frame: Frame) -> Frame:
+        """``frame`` with camera_info's camera when it has none (a frame of before the first
+        camera_info, a request image): as it is at its size, scaled at another size of the same
+        aspect ratio (a downscaled image); none for another aspect ratio (another camera)."""
         with self._frame_lock:
             intr, undistortion = self._intrinsics, self._undistortion
-        if intr is not None and (intr.width, intr.height) != (rgb.shape[1], rgb.shape[0]):
-            intr, undistortion = None, None  # not from the camera of camera_info
-        frame = Frame(rgb, stamp_ns, intr, time.monotonic(), image.header.frame_id, undistortion)
-        return frame, "request"
+        if frame.intrinsics is not None or intr is None:
+            return frame
+        w, h = frame.rgb.shape[1], frame.rgb.shape[0]
+        if (w, h) != (intr.width, intr.height):
+            if abs(w / intr.width - h / intr.height) > ASPECT_TOLERANCE * w / intr.width:
+                return frame  # not from the camera of camera_info
+            intr = intr.scaled(w, h)
+            undistortion = None if undistortion is None else undistortion.resized(w, h)
+        return dataclasses.replace(frame, intrinsics=intr, undistortion=undistortion)
 
     def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
         s = self.settings
@@ -1217,8 +1244,9 @@ class LocalizerNode(LifecycleNode):
             return ""
         w, h = frame.rgb.shape[1], frame.rgb.shape[0]
         return (
-            f"the image is {w}x{h} but camera_info's camera is {known.width}x{known.height}: "
-            "its intrinsics are unknown; send an image of camera_info's size"
+            f"the image is {w}x{h} but camera_info's camera is {known.width}x{known.height}, "
+            "another aspect ratio: its intrinsics are unknown; send an image of camera_info's "
+            "camera (at its size or scaled)"
         )
 
     def _assumed_camera(self, frame: Frame) -> str:

@@ -1,16 +1,20 @@
-"""Which parameter names a ROS command line gives this node only through wildcard sections.
+"""Which parameter names a ROS command line gives this node only through shared sections.
 
 A bringup's shared params file often has a ``/**:`` section for every node (``use_sim_time``,
-``global_frame``): a name there that this node does not have is meant for another node, not
-a typo. A name under a key that names this node (``relformer_localizer:``, ``/robot1/loc:``,
-nested ``robot1: {loc: ...}``) or given with ``-p`` is this node's and stays an error when
-unknown. rcl has already matched the sections to the node; this only tells the two kinds apart.
+``global_frame``) beside the sections of its nodes: a name there that this node does not have
+is meant for another node, not a typo. A section that names this node (``relformer_localizer:``,
+``/robot1/loc:``, ``/**/relformer_localizer:``, nested ``robot1: {loc: ...}``), the only
+section of its file (launch_ros writes a ``Node``'s dict parameters as a file of one ``/**``
+section), and ``-p`` (for every node or ``-p loc:name:=v``) are this node's, and an unknown name
+there stays an error. rcl has already applied the sections; this only tells the two kinds apart,
+matching keys as rcl does (``*`` one namespace token or name, ``**`` any number of them).
 """
 
 from __future__ import annotations
 
 import itertools
 import pathlib
+import re
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -21,26 +25,23 @@ MAX_DEPTH = 16
 """Namespace levels followed in a params file (rcl's own parser stops far below this)."""
 
 
-def _ros_args(argv: Sequence[str]) -> Iterator[list[str]]:
-    """The ``--ros-args ... [--]`` blocks of ``argv``."""
-    block: list[str] | None = None
+def _ros_args(argv: Sequence[str]) -> list[str]:
+    """Every argument inside ``--ros-args ... [--]`` blocks of ``argv``, in order (a second
+    ``--ros-args`` before a ``--`` goes on with the same block, as rcl reads it)."""
+    out, inside = [], False
     for arg in argv:
         if arg == "--ros-args":
-            block = []
-        elif arg == "--" and block is not None:
-            yield block
-            block = None
-        elif block is not None:
-            block.append(arg)
-    if block is not None:
-        yield block
+            inside = True
+        elif arg == "--":
+            inside = False
+        elif inside:
+            out.append(arg)
+    return out
 
 
 def _flag_values(argv: Sequence[str], flags: tuple[str, ...]) -> list[str]:
-    values = []
-    for block in _ros_args(argv):
-        values += [value for flag, value in itertools.pairwise(block) if flag in flags]
-    return values
+    args = _ros_args(argv)
+    return [value for flag, value in itertools.pairwise(args) if flag in flags]
 
 
 def _sections(tree: Any, prefix: str = "", depth: int = 0) -> Iterator[tuple[str, dict]]:
@@ -64,23 +65,47 @@ def _flat_names(params: dict, prefix: str = "", depth: int = 0) -> Iterator[str]
             yield name
 
 
-def wildcard_only_names(argv: Sequence[str], node_fqn: str) -> set[str]:
-    """Names the params files of ``argv`` give in wildcard sections (a key with ``*``) and not
-    in a section naming ``node_fqn`` nor as ``-p``; a file that cannot be read counts for
-    nothing (rcl has read it already, or refused it)."""
-    wildcard, explicit = set(), set()
-    for path in _flag_values(argv, ("--params-file",)):
-        try:
-            tree = yaml.safe_load(pathlib.Path(path).read_text())
-        except (OSError, UnicodeDecodeError, yaml.YAMLError):
+def key_matches(key: str, node_fqn: str) -> bool:
+    """Whether a section key (``/ns/name``, ``name``, with ``*`` and ``**``) names the node of
+    fully qualified name ``node_fqn``, as rcl matches them."""
+    pattern = ""
+    for token in (t for t in key.split("/") if t):
+        if token == "**":
+            pattern += "(?:/[^/]+)*"
+        else:
+            pattern += "/" + re.escape(token).replace(r"\*", "[^/]*")
+    return re.fullmatch(pattern or "/", node_fqn) is not None
+
+
+def _file_names(path: str, node_fqn: str) -> tuple[set[str], set[str]]:
+    """(shared, own) names of one params file for the node; nothing if it cannot be read."""
+    try:
+        tree = yaml.safe_load(pathlib.Path(path).read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return set(), set()  # rcl has read it already, or refused it
+    sections = list(_sections(tree))
+    shared, own = set(), set()
+    for key, params in sections:
+        if not key_matches(key, node_fqn):
             continue
-        for key, params in _sections(tree):
-            names = set(_flat_names(params))
-            if "*" in key:
-                wildcard |= names
-            elif key == node_fqn:
-                explicit |= names
+        names = set(_flat_names(params))
+        is_shared = "*" in key.rsplit("/", 1)[-1] and len(sections) > 1
+        (shared if is_shared else own).update(names)
+    return shared, own
+
+
+def wildcard_only_names(argv: Sequence[str], node_fqn: str) -> set[str]:
+    """Names that the params files of ``argv`` give this node only in shared sections (a key
+    whose node name is a wildcard, in a file with other sections), never in one naming it nor
+    with ``-p``."""
+    shared, own = set(), set()
+    for path in _flag_values(argv, ("--params-file",)):
+        file_shared, file_own = _file_names(path, node_fqn)
+        shared |= file_shared
+        own |= file_own
+    node_name = node_fqn.rsplit("/", 1)[-1]
     for spec in _flag_values(argv, ("-p", "--param")):
-        name = spec.partition(":=")[0]
-        explicit.add(name.rsplit(":", 1)[-1])  # node:name:=value
-    return wildcard - explicit
+        node, _, name = spec.partition(":=")[0].rpartition(":")
+        if node in ("", node_name, node_fqn, node_fqn.lstrip("/")):
+            own.add(name)
+    return shared - own

@@ -44,6 +44,11 @@ class StampedHistory(Generic[T]):
                 del self._stamps[0], self._items[0]
             self._added.notify_all()
 
+    def newest_stamp(self) -> int | None:
+        """The latest stamp held, or None when empty."""
+        with self._lock:
+            return self._stamps[-1] if self._stamps else None
+
     def match(self, stamp_ns: int, tolerance_ns: int, wait_s: float = 0.0) -> tuple[T, int] | None:
         """(item, its stamp) nearest to ``stamp_ns`` within ``tolerance_ns``, or None.
 

@@ -41,7 +41,8 @@ class TfListener:
     ) -> None:
         self.buffer = TransformBuffer()
         self._warn, self._ignore = warn, set(ignore)
-        self.on_ignored: Callable[[int], None] | None = None  # an ignored edge's stamp, ns
+        # an ignored edge as (stamp ns, translation, rotation xyzw): who else publishes it
+        self.on_ignored: Callable[[tuple], None] | None = None
         self.entities: list[Any] = []  # what it created on the node (the node destroys them)
         for topic, profile, static in (
             ("/tf", qos.TF_QOS, False),
@@ -69,11 +70,12 @@ class TfListener:
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
         for t in msg.transforms:
             parent, child = tf_frame(t.header.frame_id), tf_frame(t.child_frame_id)
+            tr, rot = t.transform.translation, t.transform.rotation
             if (parent, child) in self._ignore:
                 if self.on_ignored is not None and not static:
-                    self.on_ignored(conversions.time_to_ns(t.header.stamp))
+                    stamp = (t.header.stamp.sec, t.header.stamp.nanosec)  # as sent, unchecked
+                    self.on_ignored((stamp, (tr.x, tr.y, tr.z), (rot.x, rot.y, rot.z, rot.w)))
                 continue
-            tr, rot = t.transform.translation, t.transform.rotation
             try:  # checked now, a matrix only if looked up (most /tf samples never are)
                 stamp_ns = conversions.time_to_ns(t.header.stamp)
                 self.buffer.set_xyzw(

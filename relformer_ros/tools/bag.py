@@ -83,7 +83,10 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gap-s", type=_non_negative_float, default=1.0, help="time between sequences")
     p.add_argument("--stride", type=_positive_int, default=1, help="keep every n-th frame")
     p.add_argument(
-        "--max-frames", type=_positive_int, default=None, help="at most this many per sequence"
+        "--max-frames",
+        type=_positive_int,
+        default=None,
+        help="at most this many per sequence (from-posed: of the set)",
     )
     p.add_argument(
         "--odometry",

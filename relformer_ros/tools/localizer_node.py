@@ -19,8 +19,9 @@ STARTUP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 as once it runs; the node installs its own handlers when rclpy is up."""
 
 
-class _StartupInterruptedError(Exception):
-    """A shutdown signal arrived before the node was up."""
+class _StartupInterruptedError(BaseException):
+    """A shutdown signal arrived before the node was up (a BaseException, as KeyboardInterrupt:
+    the ``except Exception`` of a library being imported must not swallow it)."""
 
 
 def _stop_startup(signum: int, _frame: object) -> None:
@@ -38,13 +39,15 @@ def main(argv: list[str] | None = None, managed: bool = False) -> int:
     previous = {sig: signal.signal(sig, _stop_startup) for sig in STARTUP_SIGNALS}
     try:
         from relformer_ros.ros.node import run  # torch and rclpy: the slow part of a start
-
-        return run(argv, managed=managed)  # replaces the handlers with its own while it runs
     except _StartupInterruptedError as stopped:
         print(f"stopped by {stopped} during start-up", file=sys.stderr)
         return 0
     finally:
-        _restore(previous)
+        _restore(previous)  # run() installs its own handlers once rclpy is up
+    try:
+        return run(argv, managed=managed)
+    except KeyboardInterrupt:  # SIGINT in the moment before run() takes the signals
+        return 0
 
 
 def _restore(handlers: dict) -> None:

@@ -402,7 +402,7 @@ def test_add_anchor_with_a_depth_image_gives_its_keypoints_points(
 def test_add_anchor_without_depth_says_so(running, two_anchors):
     client = running["client"]
     res, _ = client.call(*_add(_valid(), _pose_msg(position=(5.0, 0.0, 0.0))))
-    assert res.success and res.message.endswith("depth none"), res.message
+    assert res.success and ", depth none; WARNING: no camera_info" in res.message, res.message
     removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=res.anchor_id))
     assert removed.success and client.ping() == 2
 

@@ -340,11 +340,13 @@ def test_add_anchor_refuses_an_image_of_another_size_than_camera_infos(running):
         client.info_pub.publish(_info())
         time.sleep(0.1)
     before = client.ping()
-    small = RNG.integers(0, 256, (30, 40, 3), dtype=np.uint8)
-    res = client.add_anchor(small, np.eye(4), "map")
+    square = RNG.integers(0, 256, (40, 40, 3), dtype=np.uint8)
+    res = client.add_anchor(square, np.eye(4), "map")
     assert not res.success and res.num_anchors == before, res.message
     assert res.message == (
-        "the image is 40x30 but camera_info's camera is 80x60: its intrinsics are unknown; "
-        "send an image of camera_info's size"
+        "the image is 40x40 but camera_info's camera is 80x60, another aspect ratio: its "
+        "intrinsics are unknown; send an image of camera_info's camera (at its size or scaled)"
     )
+    res = client.add_anchor(RNG.integers(0, 256, (30, 40, 3), dtype=np.uint8), np.eye(4), "map")
+    assert res.success and "intrinsics 40x30 fx=35.0 fy=35.0" in res.message, res.message
     assert client.add_anchor(GOOD, np.eye(4), "map").success  # camera_info's size is taken

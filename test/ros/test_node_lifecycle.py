@@ -344,8 +344,10 @@ def test_the_base_pose_publishers_live_from_configure_to_cleanup(tmp_path):
         assert settle((1, 1)) == (1, 1), "no base pose writer while inactive"
         assert life.transition(Transition.TRANSITION_ACTIVATE)
         assert life.transition(Transition.TRANSITION_DEACTIVATE)
-        time.sleep(1.0)
-        assert writers() == (1, 1), "a deactivation dropped the latched base pose"
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:  # the graph may take a while to show a removal
+            assert writers() == (1, 1), "a deactivation dropped the latched base pose"
+            time.sleep(0.1)
         assert life.transition(Transition.TRANSITION_CLEANUP)
         assert settle((0, 0)) == (0, 0)
 

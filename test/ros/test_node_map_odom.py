@@ -277,18 +277,39 @@ def test_an_initialpose_the_odometry_does_not_cover_is_set_with_the_latest_odome
 
 def test_another_publisher_of_map_to_odom_is_reported(running):
     """Two localizers (or this one beside AMCL) make TF flip between their corrections; the
-    node heard only its own and said nothing. Its own broadcasts never count."""
+    node heard only its own and said nothing. Its own broadcasts never count; another's count
+    even stamped exactly as its own (two nodes on one /clock)."""
     node, client, robot = running
     start = len(node.log())
-    own = client.wait_for_diagnostics(lambda d: "map -> odom from the" in d["tf"])
-    assert "another node" not in own["tf"], own["tf"]
-    other = conversions.matrix_to_transform_stamped(np.eye(4), "map", "odom", 0)
+    heard: list = []
+    client.node.create_subscription(
+        TFMessage,
+        "/tf",
+        lambda m: heard.extend(t for t in m.transforms if t.child_frame_id == "odom"),
+        qos.TF_QOS,
+    )
+    for _ in range(3):  # three reports of its own broadcasts alone
+        at = time.monotonic()
+        own = client.wait_for_diagnostics(
+            lambda d: "map -> odom from the" in d["tf"], newer_than=at
+        )
+        assert "another node" not in own["tf"], own["tf"]
+    assert "another node publishes" not in node.log()[start:]
+    client.wait_until(lambda: heard, 5.0, "the node's own map -> odom")
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:
-        other.header.stamp = conversions.ns_to_time(time.time_ns())
+        other = heard[-1]  # the node's latest stamp, another correction
+        other.transform = conversions.matrix_to_transform_stamped(
+            np.eye(4), "map", "odom", 0
+        ).transform
         robot.tf_pub.publish(TFMessage(transforms=[other]))
         time.sleep(0.1)
+    odd = conversions.matrix_to_transform_stamped(np.eye(4), "map", "odom", 0)
+    odd.header.stamp.nanosec = 2_000_000_000  # representable, not a valid time
+    robot.tf_pub.publish(TFMessage(transforms=[odd]))
     diag = client.wait_for_diagnostics(lambda d: "another node publishes" in d["tf"])
     assert "another node publishes map -> odom on /tf" in client.diagnostic_message
     assert "messages not this node's" in diag["tf"]
     node.wait_for_log("another node publishes map -> odom on /tf (AMCL", start=start)
+    time.sleep(0.5)
+    assert "a callback raised" not in node.log()[start:]

@@ -153,7 +153,10 @@ def test_diagnostics_and_markers_go_on_without_a_clock(room, tmp_path):
         assert res.success and "WARNING: no camera_info received yet on /camera_info" in res.message
         start = time.monotonic()
         client.wait_for_markers(len(room[0][::2]) + 1, timeout=5.0)
-        time.sleep(2.5)
+        client.wait_until(
+            lambda: len(client.diagnostics_between(start, time.monotonic())) >= 2,
+            10.0,
+            "/diagnostics without /clock",
+        )
         reports = client.diagnostics_between(start, time.monotonic())
-    assert len(reports) >= 2, "no /diagnostics without /clock"
     assert "seconds_since_fix" in reports[-1]

@@ -41,16 +41,20 @@ def test_bad_ros_arguments_are_one_line_and_exit_2(ros_env, args, message):
 def test_a_signal_while_the_node_still_imports_ends_it_with_exit_0(ros_env, sig):
     """Before: SIGINT in the first ~1.5 s (torch importing) printed a KeyboardInterrupt
     traceback and exited -2; SIGTERM killed it (-15)."""
-    proc = subprocess.Popen(
-        NODE_COMMAND, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    deadline = time.monotonic() + 20.0
-    while not _loaded(proc.pid, "_rclpy_pybind11"):  # the node module imports; torch follows
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.01)
-    assert not _loaded(proc.pid, "libtorch_cpu"), "torch imported already: no start-up left"
-    proc.send_signal(sig)
-    out, _ = proc.communicate(timeout=30)
+    for _ in range(3):  # the window between rclpy's and torch's imports is ~0.2 s: retried
+        proc = subprocess.Popen(
+            NODE_COMMAND, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        deadline = time.monotonic() + 20.0
+        while not _loaded(proc.pid, "_rclpy_pybind11"):  # the node module imports; torch next
+            assert time.monotonic() < deadline and proc.poll() is None
+            time.sleep(0.005)
+        importing = not _loaded(proc.pid, "libtorch_cpu")
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=30)
+        if importing:
+            break
+    assert importing, "torch was imported before every signal: no start-up left to test"
     assert proc.returncode == 0, out
     assert "Traceback" not in out and "KeyboardInterrupt" not in out
 

@@ -514,7 +514,8 @@ def test_auto_keyframe_takes_the_depth_image_of_the_frames_stamp(running):
 def test_auto_keyframe_takes_a_frame_whose_pose_comes_after_it(running):
     """A bag writes each frame's pose after its image, and SLAM publishes a pose after it has
     seen the image: the frame is processed before its anchor_pose arrives. Before, no keyframe
-    was ever made that way (a probe's real-image bags: 0 of 4 and 0 of 10)."""
+    was made that way (a probe's real-image bags: 0 of 4 and 0 of 10), or one with the previous
+    frame's pose, within time_tolerance_s (50 ms) of a 30 Hz frame."""
     from std_srvs.srv import Trigger
 
     node, client = running
@@ -522,18 +523,29 @@ def test_auto_keyframe_takes_a_frame_whose_pose_comes_after_it(running):
     assert client.ping() == 0
     assert _set(client, auto_keyframe=True).successful
     rng = np.random.default_rng(5)
+
+    def pose_at(x: float, stamp: int) -> None:
+        pose = np.eye(4)
+        pose[0, 3] = x
+        client.anchor_pose_pub.publish(conversions.matrix_to_pose_stamped(pose, "map", stamp))
+
     try:
         stamp = time.time_ns()
+        pose_at(-3.0, stamp - 33_000_000)  # the previous frame's pose, 33 ms before
+        time.sleep(0.2)
         rgb = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
         client.image_pub.publish(conversions.rgb_to_image(rgb, stamp, "cam"))
         client.wait_until(lambda: stamp in client.infos, 10.0, "the frame processed")
         start = len(node.log())
-        client.anchor_pose_pub.publish(conversions.matrix_to_pose_stamped(np.eye(4), "map", stamp))
-        time.sleep(0.3)
-        later = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)  # no pose of its own
-        client.image_pub.publish(conversions.rgb_to_image(later, time.time_ns(), "cam"))
-        node.wait_for_log("keyframe: anchor", timeout=10.0, start=start)
-        assert client.ping() == 1
+        pose_at(0.0, stamp)  # its own pose, after it
+        deadline = time.monotonic() + 10.0
+        while "keyframe: anchor" not in node.log()[start:]:  # frames without a pose of their own
+            assert time.monotonic() < deadline, node.log()[start:]
+            later = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+            client.image_pub.publish(conversions.rgb_to_image(later, time.time_ns(), "cam"))
+            time.sleep(0.3)
+        shown = client.wait_for_markers(1)
+        assert [pose[0, 3] for pose in shown.values()] == [pytest.approx(0.0)]
     finally:
         assert _set(client, auto_keyframe=False).successful
 
@@ -595,16 +607,30 @@ def test_wildcard_sections_tell_another_nodes_parameters_from_this_nodes_typos(t
     shared = tmp_path / "bringup.yaml"
     shared.write_text(
         "/**:\n  ros__parameters:\n    use_sim_time: false\n    global_frame: map\n"
-        "    robot_base_frame: base_link\n    top_k: 3\n"
+        "    robot_base_frame: base_link\n    top_k: 3\n    topk: 4\n"
         "robot1:\n  loc:\n    ros__parameters:\n      robot_base_frame: base\n"
-        "amcl:\n  ros__parameters:\n    laser: {max_range: 10.0}\n"
+        "/**/other:\n  ros__parameters:\n    laser: {max_range: 10.0}\n"
+        "/**/loc:\n  ros__parameters:\n    topk: 5\n"  # names this node: its typo stays one
     )
-    argv = ["x", "--ros-args", "--params-file", str(shared), "-p", "loc:global_frame:=m", "--"]
-    assert wildcard_only_names(argv, "/robot1/loc") == {"use_sim_time", "top_k"}
-    assert wildcard_only_names(argv, "/loc") == {"use_sim_time", "top_k", "robot_base_frame"}
+    args = ["--ros-args", "--params-file", str(shared), "-p", "loc:global_frame:=m"]
+    assert wildcard_only_names(["x", *args, "--"], "/robot1/loc") == {"use_sim_time", "top_k"}
+    assert wildcard_only_names(["x", *args], "/loc") == {
+        "use_sim_time",
+        "top_k",
+        "robot_base_frame",
+    }
+    other_node = ["x", "--ros-args", "--params-file", str(shared), "-p", "amcl:top_k:=2"]
+    assert "top_k" in wildcard_only_names(other_node, "/loc")  # -p for another node: not ours
+    # a second --ros-args before a -- goes on with the same block, as rcl reads it
+    two = ["x", "--ros-args", "--params-file", str(shared), "--ros-args", "-p", "top_k:=1"]
+    assert "top_k" not in wildcard_only_names(two, "/loc")
     assert wildcard_only_names(["x", "--params-file", str(shared)], "/loc") == set()  # not ROS
     missing = ["x", "--ros-args", "--params-file", str(tmp_path / "gone.yaml")]
     assert wildcard_only_names(missing, "/loc") == set()
+    # launch_ros writes a Node's dict parameters as a file of one /** section: this node's
+    launch = tmp_path / "launch_params.yaml"
+    launch.write_text("/**:\n  ros__parameters:\n    topk: 3\n")
+    assert wildcard_only_names(["x", "--ros-args", "--params-file", str(launch)], "/loc") == set()
 
 
 def test_a_shared_params_files_wildcard_section_does_not_stop_the_node(env_dir):
