@@ -1026,11 +1026,13 @@ class LocalizerNode(LifecycleNode):
         waited = seconds_since_input
         if waited is None:
             waited = time.monotonic() - self._activated_at
+        if waited < SILENT_PUBLISHER_S:  # frames come: no graph query
+            return ""
         topics = [self._image_topic]
         if self.settings.use_compressed:
             topics.append(self._compressed_topic())
         publishers = sum(self.count_publishers(t) for t in topics)
-        if waited < SILENT_PUBLISHER_S or publishers == 0:
+        if publishers == 0:
             return ""
         text = f"{publishers} publisher(s) of {' / '.join(topics)} matched but no frame for "
         text += f"{waited:.0f} s"
