@@ -7,6 +7,8 @@ import logging
 from collections.abc import Iterator
 from typing import Any
 
+from rclpy.logging import LoggingSeverity
+
 PACKAGE_LOGGER = "relformer_ros"
 
 
@@ -20,10 +22,8 @@ class RclpyHandler(logging.Handler):
 
     def retarget(self, rclpy_logger: Any) -> None:
         """Emit through ``rclpy_logger`` from now on (the node's own, once it exists: its
-        name follows ``__node`` / ``__ns`` remaps, and only its children reach /rosout), at
-        its effective level (``--log-level``)."""
+        name follows ``__node`` / ``__ns`` remaps, and only its children reach /rosout)."""
         self._logger, self._children = rclpy_logger, {}
-        logging.getLogger(PACKAGE_LOGGER).setLevel(rclpy_level(rclpy_logger))
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
@@ -31,12 +31,16 @@ class RclpyHandler(logging.Handler):
             child = self._children.get(name)
             if child is None:
                 child = self._children[name] = self._logger.get_child(name)
+            severity = _SEVERITIES[min(record.levelno // 10, 4)]
+            if not child.is_enabled_for(severity):  # the level now: set_logger_levels moves it
+                return
             text = self.format(record)
-            if record.levelno >= logging.ERROR:
+            # one call site per severity: rclpy ties a call site to the first one it logs
+            if severity == LoggingSeverity.ERROR:
                 child.error(text)
-            elif record.levelno >= logging.WARNING:
+            elif severity == LoggingSeverity.WARN:
                 child.warning(text)
-            elif record.levelno >= logging.INFO:
+            elif severity == LoggingSeverity.INFO:
                 child.info(text)
             else:
                 child.debug(text)
@@ -44,22 +48,27 @@ class RclpyHandler(logging.Handler):
             self.handleError(record)
 
 
-def rclpy_level(rclpy_logger: Any) -> int:
-    """The Python logging level of ``rclpy_logger``'s effective severity (rcutils' DEBUG..FATAL
-    are 10..50, as Python's DEBUG..CRITICAL)."""
-    return int(rclpy_logger.get_effective_level()) or logging.INFO
+# rcutils' DEBUG..FATAL are 10..50, as Python's DEBUG..CRITICAL; a record below DEBUG is DEBUG
+_SEVERITIES = (
+    LoggingSeverity.DEBUG,
+    LoggingSeverity.DEBUG,
+    LoggingSeverity.INFO,
+    LoggingSeverity.WARN,
+    LoggingSeverity.ERROR,
+)
 
 
 @contextlib.contextmanager
 def package_logging_to(rclpy_logger: Any) -> Iterator[RclpyHandler]:
     """Within the block, the package logger writes only through ``rclpy_logger``, at its
-    effective level (``RclpyHandler.retarget`` switches to another)."""
+    effective level at each record (``--log-level``, or ``set_logger_levels`` while it runs;
+    ``RclpyHandler.retarget`` switches to another logger)."""
     root = logging.getLogger(PACKAGE_LOGGER)
     handler = RclpyHandler(rclpy_logger)
     handler.setFormatter(logging.Formatter("%(message)s"))
     saved = root.level, root.propagate
     root.addHandler(handler)
-    root.setLevel(rclpy_level(rclpy_logger))
+    root.setLevel(logging.DEBUG)  # the handler asks rclpy's level: it may change at run time
     root.propagate = False  # not also to a root handler (a second copy in another format)
     try:
         yield handler

@@ -219,7 +219,8 @@ class LocalizerNode(LifecycleNode):
     def __init__(self, command_line: Sequence[str] = (), **node_kwargs: Any) -> None:
         """``command_line``: the arguments rclpy was started with (their params files tell
         another node's wildcard parameters from this node's typos)."""
-        super().__init__(NODE_NAME, **node_kwargs)
+        # ~/get_logger_levels, ~/set_logger_levels: log levels changed while it runs
+        super().__init__(NODE_NAME, enable_logger_service=True, **node_kwargs)
         try:
             self._declare(wildcard_only_names(command_line, self.get_fully_qualified_name()))
         except BaseException:

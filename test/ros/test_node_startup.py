@@ -7,8 +7,11 @@ import time
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import Log
+from rcl_interfaces.msg import Log, LoggerLevel
+from rcl_interfaces.srv import GetLoggerLevels, SetLoggerLevels
+from rclpy.logging import LoggingSeverity
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from std_srvs.srv import Trigger
 
 from relformer_ros.ros.localizer_process import NODE_COMMAND, ros_args
 
@@ -117,3 +120,42 @@ def _log_until_active(command, env, log_path, listener, then=lambda: True, timeo
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=30)
     return log_path.read_text()
+
+
+def test_log_levels_change_while_the_node_runs(ros_env, tmp_path):
+    """Before: the node offered no ``~/set_logger_levels`` (rclpy's ``enable_logger_service``
+    was off), so a level could only be set at start with ``--log-level``."""
+    args = ros_args({"threads": 1}, {"__node": "loc_front", "__ns": "/robot1"})
+    command = [*NODE_COMMAND, *args, "--log-level", "robot1.loc_front:=warn"]
+    rclpy.init()
+    try:
+        client = rclpy.create_node("level_setter")
+        get_levels = client.create_client(GetLoggerLevels, "/robot1/loc_front/get_logger_levels")
+        set_levels = client.create_client(SetLoggerLevels, "/robot1/loc_front/set_logger_levels")
+        clear = client.create_client(Trigger, "/robot1/clear_anchors")
+
+        def call(service, request):
+            assert service.wait_for_service(timeout_sec=30.0), service.srv_name
+            future = service.call_async(request)
+            rclpy.spin_until_future_complete(client, future, timeout_sec=15.0)
+            assert future.done(), service.srv_name
+            return future.result()
+
+        answers = []
+
+        def quiet_then_loud() -> bool:
+            call(clear, Trigger.Request())  # logs "removed 0 anchors" at INFO: not shown
+            names = GetLoggerLevels.Request(names=["robot1.loc_front"])
+            answers.append(call(get_levels, names).levels[0].level)
+            level = LoggerLevel(name="robot1.loc_front", level=LoggingSeverity.INFO)
+            answers.append(call(set_levels, SetLoggerLevels.Request(levels=[level])))
+            call(clear, Trigger.Request())  # now shown
+            return True
+
+        log = _log_until_active(command, ros_env, tmp_path / "c.log", client, quiet_then_loud)
+        assert answers[0] == LoggingSeverity.WARN, answers
+        assert answers[1].results[0].successful, answers[1]
+        assert log.count("removed 0 anchors") == 1, log
+        client.destroy_node()
+    finally:
+        rclpy.shutdown()
