@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from relformer_ros.data.compressed_header import ImageHeaderError, read_compressed_header
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer.anchors import MAX_ANCHOR_ID
 from relformer_ros.localizer.geometric.features import DESCRIPTOR_SIZE
@@ -24,6 +25,9 @@ from relformer_ros.localizer.persistence import FEATURE_NAMES, AnchorFileError
 POSE_TOL = 1e-3
 """Rotation orthonormality tolerance, as for add_anchor poses (localizer.QUAT_TOL)."""
 MAX_ID = 2**63 - 1
+MAX_KEPT_IMAGE_PIXELS = 4096 * 4096
+"""Largest kept image (``image_png``) a file may hold: the model's input is far smaller, and a
+few hundred bytes of PNG can claim enough pixels to exhaust memory when decoded."""
 FEATURE_DTYPES = (torch.float16, torch.bfloat16, torch.float32)
 RECORD_KEYS = (
     "world_from_cam",
@@ -130,7 +134,7 @@ def _check_fields(r: dict[str, Any], frame_id: str, layout: AnchorLayout | None)
         raise _RefusedError(f"thumbnail must be (h, w, 3), got {tuple(thumb.shape)}")
     if r.get("intrinsics") is not None:
         _intrinsics(r["intrinsics"], "intrinsics")
-    _tensor(r, "image_png", (torch.uint8,), 1)
+    _check_kept_image(_tensor(r, "image_png", (torch.uint8,), 1))
     n = _check_local(r.get("local_features"))
     if r.get("depth_points") is not None:
         points = _tensor(r, "depth_points", (torch.float64,), 2)
@@ -138,6 +142,24 @@ def _check_fields(r: dict[str, Any], frame_id: str, layout: AnchorLayout | None)
             raise _RefusedError(
                 f"depth_points must be (N, 3) for its N keypoints, got {points.shape}"
             )
+
+
+def _check_kept_image(data: torch.Tensor) -> None:
+    """An empty ``image_png`` (none kept), or a PNG whose header gives a plausible size; the
+    pixels are decoded only when used (re-encoding, re-extraction), which refuses bad data."""
+    if data.numel() == 0:
+        return
+    try:
+        header = read_compressed_header(data.numpy().tobytes()[:4096])
+    except ImageHeaderError:
+        header = None
+    if header is None or header.kind != "png":  # the bytes are not quoted
+        raise _RefusedError("image_png is not a PNG image")
+    if header.pixels > MAX_KEPT_IMAGE_PIXELS:
+        raise _RefusedError(
+            f"image_png claims {header.width}x{header.height} pixels, more than the "
+            f"{MAX_KEPT_IMAGE_PIXELS} a kept image may have"
+        )
 
 
 def _check_features(features: Any, layout: AnchorLayout | None) -> None:

@@ -666,8 +666,7 @@ class Localizer:
                 f"{backend} features would lose (the depth image is not kept); load it with "
                 f"geometry.features: {made}"
             )
-        bgr = cv2.imdecode(np.frombuffer(a.image_png, np.uint8), cv2.IMREAD_COLOR)
-        local = self.extractor(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), image_camera)
+        local = self.extractor(_kept_image(a, path), image_camera)
         return dataclasses.replace(a, local_features=local), True
 
     def _loaded_map(self, anchors: list[Anchor], payload, rebuild: bool, path) -> AnchorMap:
@@ -691,8 +690,7 @@ class Localizer:
     def _reencode(self, a: Anchor, image_camera: Intrinsics | None, path) -> Anchor:
         if not a.image_png:
             raise AnchorFileError(f"{path}: anchor {a.id} kept no image; cannot re-encode")
-        bgr = cv2.imdecode(np.frombuffer(a.image_png, np.uint8), cv2.IMREAD_COLOR)
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        rgb = _kept_image(a, path)
         # the stored image is the old model's input, seen by the old canonical camera
         feats, desc, _ = self._encode(rgb, image_camera)
         stored = feats.map(lambda t: t.to(self._dtype))
@@ -1062,6 +1060,15 @@ def _matched(stage: GeometricStage, local: Future, candidates: list[int]):
 
 def _view(anchor: Anchor) -> AnchorView:
     return AnchorView(anchor.id, anchor.world_from_cam, anchor.local_features, anchor.depth_points)
+
+
+def _kept_image(anchor: Anchor, path) -> np.ndarray:
+    """The (H, W, 3) uint8 RGB image an anchor kept (AnchorFileError if it does not decode:
+    the file's checks read only its header)."""
+    bgr = cv2.imdecode(np.frombuffer(anchor.image_png, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None or bgr.ndim != 3:
+        raise AnchorFileError(f"{path}: anchor {anchor.id}: image_png does not decode")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 class _Laps:

@@ -5,6 +5,7 @@ exactly as before; a well-formed file still loads bit for bit."""
 from __future__ import annotations
 
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -210,3 +211,52 @@ def test_when_the_ids_are_used_up_an_add_is_refused_and_changes_nothing(saved, l
     with pytest.raises(AnchorError, match="anchor ids are used up"):
         loaded.add_anchor(np.zeros((60, 80, 3), np.uint8), np.eye(4))
     assert anchor_state(loaded) == before
+
+
+def _image_png(data: bytes):
+    def edit(p):
+        _anchor(p)["image_png"] = torch.frombuffer(bytearray(data), dtype=torch.uint8)
+
+    return edit
+
+
+def _png_claiming(width: int, height: int) -> bytes:
+    """A PNG signature and IHDR chunk claiming ``width`` x ``height`` RGB pixels, no data."""
+    ihdr = b"IHDR" + width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 2, 0, 0, 0])
+    return (
+        b"\x89PNG\r\n\x1a\n" + (13).to_bytes(4, "big") + ihdr + zlib.crc32(ihdr).to_bytes(4, "big")
+    )
+
+
+@pytest.mark.parametrize(
+    ("data", "expected"),
+    [
+        pytest.param(
+            b"\x00secret file contents" * 8, "image_png is not a PNG image$", id="not PNG"
+        ),
+        pytest.param(b"\xff\xd8\xff\xe0" + bytes(200), "image_png is not a PNG image$", id="JPEG"),
+        pytest.param(_png_claiming(20000, 20000), "claims 20000x20000 pixels", id="PNG bomb"),
+    ],
+)
+def test_a_kept_image_that_is_no_png_or_too_large_is_refused(
+    saved, loaded, tmp_path, data, expected
+):
+    """Before: the header was not looked at, and a re-encode or a re-extraction with another
+    feature backend decoded it: ``cv2.error`` from ``cvtColor`` (the node: an internal error),
+    or a decoder allocating the whole claimed image."""
+    good, _ = saved
+    before = anchor_state(loaded)
+    with pytest.raises(AnchorFileError, match=expected) as refused:
+        loaded.load(craft(good, tmp_path / "kept.pt", _image_png(data)))
+    assert "secret" not in str(refused.value)  # the file's bytes are not quoted
+    assert anchor_state(loaded) == before
+
+
+def test_a_kept_png_that_does_not_decode_is_refused_when_reencoded(saved, tiny_model, tmp_path):
+    """A valid header with broken data passes the checks; decoding it refuses the file then."""
+    good, _ = saved
+    broken = _png_claiming(64, 64) + bytes(100)
+    other = Localizer(tiny_model, CFG, model_fingerprint="tiny-b")
+    with pytest.raises(AnchorFileError, match=r"anchor \d+: image_png does not decode"):
+        other.load(craft(good, tmp_path / "broken.pt", _image_png(broken)), reencode=True)
+    assert len(other.buffer) == 0
