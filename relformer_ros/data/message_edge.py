@@ -5,7 +5,8 @@ messages), so that each is defined once and neither imports the other.
 * Stamps: ``builtin_interfaces/Time`` (sec, nanosec) <-> int nanoseconds (``split_ns``,
   ``join_ns``).
 * Poses: geometry_msgs quaternions are (x, y, z, w); inside the package they are (w, x, y, z).
-  The reorder happens in ``pose_from_xyzw`` / ``pose_to_xyzw`` and nowhere else. A quaternion
+  The reorder happens in ``pose_from_xyzw`` / ``pose_to_xyzw`` / ``poses_to_xyzw`` and nowhere
+  else. A quaternion
   whose norm is within ``QUAT_NORM_TOL`` of 1 is normalised (float32 and printed values are never
   exactly unit); anything further off is rejected, never silently repaired.
 * Intrinsics: ``relformer_ros.data.intrinsics.Intrinsics`` measures the principal point from the
@@ -99,9 +100,15 @@ def pose_to_xyzw(world_from_cam: Any) -> tuple[np.ndarray, np.ndarray]:
         ValueError: not (4, 4), not finite, or a rotation block that is not a rotation.
     """
     pose = poses.check_rigid(world_from_cam, "world_from_cam", atol=ROTATION_TOL)
-    q_wxyz, t = poses.pose_to_quat_translation(pose)
+    return poses_to_xyzw(pose)
+
+
+def poses_to_xyzw(world_from_cam: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (..., 3), geometry_msgs quaternions (..., 4) (x, y, z, w) with w >= 0) of
+    (..., 4, 4) rigid poses the package made (not checked: ``pose_to_xyzw`` checks one)."""
+    q_wxyz, t = poses.pose_to_quat_translation(np.asarray(world_from_cam, dtype=np.float64))
     q_wxyz = np.asarray(q_wxyz, dtype=np.float64)
-    return np.asarray(t, dtype=np.float64), np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])
+    return np.asarray(t, dtype=np.float64), q_wxyz[..., [1, 2, 3, 0]]
 
 
 # -- intrinsics -------------------------------------------------------------------------------

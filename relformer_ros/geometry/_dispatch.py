@@ -277,15 +277,3 @@ def _to_numpy(result: Any) -> Any:
     if isinstance(result, (tuple, list)):
         return type(result)(_to_numpy(r) for r in result)
     return result
-
-
-def as_numpy(x: Any, name: str) -> np.ndarray:
-    """Convert an array-like or (possibly differentiable, GPU) tensor to a float numpy array."""
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    x = np.asarray(x)
-    if not np.issubdtype(x.dtype, np.floating):
-        x = x.astype(np.float64)
-    if not np.all(np.isfinite(x)):
-        raise ValueError(f"{name} contains non-finite values")
-    return x

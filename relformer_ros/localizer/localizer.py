@@ -89,7 +89,10 @@ GEOMETRIC_METHODS = ("absolute", "relative")
 
 @dataclasses.dataclass(frozen=True)
 class LocalizerConfig:
-    """Localizer settings (the node exposes each as a parameter).
+    """Localizer settings. The node exposes each as a parameter of the same name, except those
+    it keeps at these defaults: ``keep_images``, ``thumbnail_size``, ``use_model_calibration``,
+    ``buffer.evict`` / ``dedup*`` and the ``fusion`` constants (a model's calibration replaces
+    its ``model_*_sigma*``).
 
     map_frame: the frame of every anchor pose and every output pose.
     top_k / min_similarity: retrieval (cosine similarity of unit global descriptors).

@@ -14,7 +14,7 @@ from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from relformer_ros.geometry.poses import pose_to_quat_translation
+from relformer_ros.data.message_edge import poses_to_xyzw
 from relformer_ros.ros.conversions import pose_to_matrix
 
 ARROW_NS = "anchors"
@@ -65,14 +65,13 @@ def _pairs(anchors: Sequence[tuple[int, np.ndarray]], header: Header) -> list[li
 
 def _ros_poses(matrices: np.ndarray) -> list[Pose]:
     """geometry_msgs Poses of (N, 4, 4) rigid poses (quaternion sign as ``matrix_to_pose``)."""
-    q_wxyz, t = pose_to_quat_translation(matrices)
-    q_wxyz, t = np.asarray(q_wxyz, np.float64).tolist(), np.asarray(t, np.float64).tolist()
+    t, q_xyzw = poses_to_xyzw(matrices)
     return [
         Pose(
             position=Point(x=p[0], y=p[1], z=p[2]),
-            orientation=Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]),
+            orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
         )
-        for q, p in zip(q_wxyz, t, strict=True)
+        for q, p in zip(q_xyzw.tolist(), t.tolist(), strict=True)
     ]
 
 
