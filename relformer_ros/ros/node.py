@@ -1,7 +1,9 @@
 """The ``relformer_localizer`` node: camera frames in, poses in the map frame out.
 
 Thin glue over ``relformer_ros.localizer.Localizer``: messages are converted at the edge
-(``conversions``), parameters come from ``parameters``, QoS from ``qos``. Threading:
+(``conversions``), parameters come from ``parameters``, QoS from ``qos``; the anchor services'
+handlers are ``anchor_services``, the process around the node (signals, spin, exit code)
+``node_runner``. Threading:
 
 * the image callbacks (``image``, ``image/compressed``) convert the message and put the frame
   into a one-slot ``Mailbox`` (the newest frame replaces a waiting one); they never run the model;
@@ -19,12 +21,8 @@ unchanged.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import pathlib
-import re
-import signal
-import sys
 import threading
 import time
 import traceback
@@ -32,19 +30,16 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
 from rclpy.service import Service
-from rclpy.signals import SignalHandlerOptions
 from relformer_interfaces.msg import LocalizationInfo
 from relformer_interfaces.srv import AddAnchor, LoadAnchors, Localize, RemoveAnchor, SaveAnchors
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -56,31 +51,27 @@ from relformer_ros.cpu import this_cpu
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.undistortion import Undistortion, distortion_mode
 from relformer_ros.localizer.anchor_store import (
-    AnchorPathError,
-    ensure_directory,
-    resolve_in_store,
     unwritable_reason,
 )
-from relformer_ros.localizer.anchors import Anchor, AnchorError
+from relformer_ros.localizer.anchors import AnchorError
 from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, check_image
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.ros import base_pose, conversions, qos
+from relformer_ros.ros.anchor_services import AnchorServices, depth_points
 from relformer_ros.ros.bond import BondHeartbeat
+from relformer_ros.ros.camera_frame import Frame, describe_camera, describe_depth
 from relformer_ros.ros.conversions import ConversionError
 from relformer_ros.ros.diagnostics import FrameStats, diagnostic_status
 from relformer_ros.ros.entities import destroy_entity
-from relformer_ros.ros.executor import QueueAwareExecutor
 from relformer_ros.ros.heap import FullCollections, release, settle
-from relformer_ros.ros.log_bridge import package_logging_to
 from relformer_ros.ros.map_odom import MapOdomBroadcaster
 from relformer_ros.ros.markers import AnchorMarkers
 from relformer_ros.ros.parameters import (
     SPECS_BY_NAME,
     NodeSettings,
-    ParameterError,
     check_change,
     check_value,
     declare_parameters,
@@ -102,21 +93,14 @@ MARKERS_MAX_PERIOD_S = 3.0
 the array (2,000 markers at 1,000 anchors: ~0.1-0.3 s here), so after a throttled publish that
 took d seconds the next one waits max(MARKERS_PERIOD_S, d / MARKERS_DUTY), at most
 MARKERS_MAX_PERIOD_S (the publishes at start, load and clear do not count)."""
-EXECUTOR_THREADS = 4
-SHUTDOWN_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 RCLError = _rclpy.RCLError  # what rcl's failures raise (rclpy has no public name for it)
 # how long a deactivation waits for the service calls running to respond (launch escalates
 # SIGINT to SIGTERM after 5 s and to SIGKILL after 5 s more; the shutdown save follows)
 SERVICE_DRAIN_S = 5.0
-"""Each stops the node cleanly (save_on_shutdown included): SIGHUP is what a closed terminal
-or an ssh session's end sends."""
 LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
 POSE_HISTORY = 512
 """anchor_pose messages kept for matching by stamp."""
-ASPECT_TOLERANCE = 0.01
-"""A request image whose width and height scale camera_info's by factors this close
-(relative) takes camera_info's camera scaled to it (a downscaled image: 1536x1024 -> 640x427)."""
 SILENT_PUBLISHER_S = 3.0
 """A matched image publisher from which no frame has come for this long (since activation or
 the last frame) is named in /diagnostics with the likely cause."""
@@ -139,52 +123,6 @@ class StartupError(RuntimeError):
         self.exit_code = exit_code
 
 
-@dataclasses.dataclass(frozen=True)
-class Frame:
-    """A converted camera frame waiting to be localized.
-
-    rgb: (H, W, 3) uint8 as received; stamp_ns: the image header stamp; intrinsics: the
-    pinhole camera of ``pinhole_rgb`` (from the latest camera_info; None before any); received:
-    monotonic arrival time, seconds; frame_id: the image header's (the camera's optical
-    frame); undistortion: what makes ``rgb`` a pinhole image (None: it is one).
-    """
-
-    rgb: np.ndarray
-    stamp_ns: int
-    intrinsics: Intrinsics | None
-    received: float
-    frame_id: str = ""
-    undistortion: Undistortion | None = None
-
-    @functools.cached_property
-    def pinhole_rgb(self) -> np.ndarray:
-        """The image as ``intrinsics`` sees it: undistorted once, on the first thread that asks
-        (outside the localize lock)."""
-        return self.rgb if self.undistortion is None else self.undistortion.apply(self.rgb)
-
-    def pinhole_depth(self, depth: np.ndarray | None) -> np.ndarray | None:
-        """A depth image aligned with ``rgb`` (of its size or another of the same aspect), as
-        ``intrinsics`` sees it at the depth's size (never blended)."""
-        if depth is None or self.undistortion is None:
-            return depth
-        lens = self.undistortion.resized(depth.shape[1], depth.shape[0])
-        return lens.apply(depth, nearest=True)
-
-
-def _describe(
-    intr: Intrinsics | None, undistortion: Undistortion | None = None, images: str = ""
-) -> str:
-    if intr is None:
-        return "none (resize + centre crop)"
-    text = f"{intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f}"
-    if undistortion is not None:
-        raw = undistortion.raw
-        text += f" (undistorted from {undistortion.model}, fx={raw.fx:.1f} fy={raw.fy:.1f})"
-    elif images == "rectified":
-        text += " (rectified images: D ignored)"
-    return text
-
-
 def _without_subject(what: str, error: str) -> str:
     """``error`` with a leading ``what`` dropped: conversion errors often name their input
     ("camera_info: K ...", "depth image 400x300 ..."), and the node says it first."""
@@ -194,19 +132,7 @@ def _without_subject(what: str, error: str) -> str:
     return error
 
 
-def _describe_depth(msg: Image) -> str:
-    return f"{msg.width}x{msg.height} {msg.encoding}"
-
-
-def _depth_points(anchor: Anchor) -> str:
-    """How many of the anchor's keypoints got a 3D point from its depth image."""
-    points = anchor.depth_points
-    n = 0 if points is None else int(np.isfinite(points[:, 0]).sum())
-    total = 0 if anchor.local_features is None else len(anchor.local_features)
-    return f"{n}/{total} keypoints with a depth point"
-
-
-class LocalizerNode(LifecycleNode):
+class LocalizerNode(AnchorServices, LifecycleNode):
     """The relocalization node (see the module docstring), a managed (lifecycle) node.
 
     configure: load the model and ``anchor_file``, create the publishers; activate: the
@@ -776,7 +702,9 @@ class LocalizerNode(LifecycleNode):
             return
         with self._frame_lock:
             if intr != self._intrinsics or undistortion is not self._undistortion:
-                self._log.info(f"camera intrinsics: {_describe(intr, undistortion, self._images)}")
+                self._log.info(
+                    f"camera intrinsics: {describe_camera(intr, undistortion, self._images)}"
+                )
             self._intrinsics, self._undistortion = intr, undistortion
 
     def _on_anchor_pose(self, msg: PoseStamped) -> None:
@@ -851,7 +779,7 @@ class LocalizerNode(LifecycleNode):
         except ConversionError as e:
             where = f"depth image at {depth_stamp} on {self._depth_topic}"
             raise ConversionError(f"{where}: {e}") from None
-        return depth, f"{self._depth_topic} at {depth_stamp} ({_describe_depth(msg)})"
+        return depth, f"{self._depth_topic} at {depth_stamp} ({describe_depth(msg)})"
 
     # -- the worker thread -------------------------------------------------------------------
     def _process(self, frame: Frame) -> None:
@@ -995,7 +923,7 @@ class LocalizerNode(LifecycleNode):
         self._log.info(
             f"keyframe: anchor {anchor.id} added ({len(self.localizer.buffer)} anchors"
             + (f", {evicted} removed" if evicted else "")
-            + (f"; depth {_depth_points(anchor)} from {depth_from}" if depth is not None else "")
+            + (f"; depth {depth_points(anchor)} from {depth_from}" if depth is not None else "")
             + ")"
         )
 
@@ -1047,7 +975,7 @@ class LocalizerNode(LifecycleNode):
 
     def _publish_diagnostics(self) -> None:
         with self._frame_lock:
-            intrinsics = _describe(self._intrinsics, self._undistortion, self._images)
+            intrinsics = describe_camera(self._intrinsics, self._undistortion, self._images)
             counts = dict(self._depth_counts)
             qos_problem = "; ".join(self._qos_problems.values())
         snapshot = self.stats.snapshot()
@@ -1123,372 +1051,3 @@ class LocalizerNode(LifecycleNode):
             self._log.error(f"{name}: internal error: {e!r}")
             response.success, response.message = False, f"internal error: {e!r}"
             return None
-
-    def _request_frame(self, image: Image) -> tuple[Frame, str]:
-        """The frame add_anchor encodes and where it is from: the request's image, or the latest
-        frame when the request has none (ConversionError saying why neither can be used)."""
-        if conversions.is_empty(image):
-            with self._frame_lock:
-                frame = self._latest
-            if frame is None:
-                raise ConversionError(
-                    f"no image in the request and none received yet on {self._image_topic}"
-                )
-            return self._fit_camera(frame), "latest"
-        try:
-            rgb = conversions.image_to_rgb(image, self.settings.max_image_pixels)
-            stamp_ns = conversions.time_to_ns(image.header.stamp)
-        except ConversionError as e:
-            raise ConversionError(f"request image: {e}") from None
-        frame = Frame(rgb, stamp_ns, None, time.monotonic(), image.header.frame_id)
-        return self._fit_camera(frame), "request"
-
-    def _fit_camera(self, frame: Frame) -> Frame:
-        """``frame`` with camera_info's camera when it has none (a frame of before the first
-        camera_info, a request image): as it is at its size, scaled at another size of the same
-        aspect ratio (a downscaled image); none for another aspect ratio (another camera)."""
-        with self._frame_lock:
-            intr, undistortion = self._intrinsics, self._undistortion
-        if frame.intrinsics is not None or intr is None:
-            return frame
-        w, h = frame.rgb.shape[1], frame.rgb.shape[0]
-        if (w, h) != (intr.width, intr.height):
-            if abs(w / intr.width - h / intr.height) > ASPECT_TOLERANCE * w / intr.width:
-                return frame  # not from the camera of camera_info
-            intr = intr.scaled(w, h)
-            undistortion = None if undistortion is None else undistortion.resized(w, h)
-        return dataclasses.replace(frame, intrinsics=intr, undistortion=undistortion)
-
-    def _srv_add_anchor(self, req: AddAnchor.Request, res: AddAnchor.Response) -> None:
-        s = self.settings
-        res.success, res.anchor_id = False, 0
-        try:
-            frame, source = self._request_frame(req.image)
-        except ConversionError as e:
-            res.message = str(e)
-            return
-        rgb, stamp_ns, intr = frame.rgb, frame.stamp_ns, frame.intrinsics  # rgb: as received
-        unknown = self._unknown_camera(frame)
-        if unknown:
-            res.message = unknown
-            return
-
-        if not req.pose.header.frame_id:  # no pose given: the anchor_pose matched by stamp
-            match = self._poses.match(stamp_ns, round(s.time_tolerance_s * 1e9))
-            if match is None:
-                res.message = (
-                    f"no pose in the request (empty frame_id) and no anchor_pose within "
-                    f"{s.time_tolerance_s} s of the image stamp {stamp_ns}"
-                )
-                return
-            pose, pose_from = match[0], f"anchor_pose at {match[1]}"
-        else:
-            try:
-                pose, _, _ = conversions.pose_stamped_to_matrix(
-                    req.pose, s.map_frame, s.max_coordinate_m
-                )
-            except ConversionError as e:
-                res.message = f"request pose: {e}"
-                return
-            pose_from = "request"
-        try:
-            if conversions.is_empty(req.depth):  # none given: depth_topic's, if any
-                depth, depth_from = self._matched_depth(stamp_ns, rgb)
-            else:
-                size = (rgb.shape[1], rgb.shape[0])
-                depth = conversions.depth_to_metres(req.depth, size, s.max_image_pixels)
-                depth_from = f"request ({_describe_depth(req.depth)})"
-            depth = frame.pinhole_depth(depth)
-        except ConversionError as e:
-            res.message = f"request depth: {e}" if not conversions.is_empty(req.depth) else str(e)
-            return
-        try:
-            # the response comes after the commit; its matches and map points follow on the
-            # map thread
-            anchor, evicted = self.localizer.add_anchor(
-                frame.pinhole_rgb,
-                pose,
-                s.map_frame,
-                stamp_ns=stamp_ns,
-                intrinsics=intr,
-                depth=depth,
-                wait=False,
-            )
-        except DepthError as e:
-            res.message = f"depth: {e}"
-            return
-        except (AnchorError, ImageError) as e:
-            res.message = str(e)
-            return
-        res.success, res.anchor_id = True, anchor.id
-        assumed = self._assumed_camera(frame)
-        res.message = (
-            f"anchor {anchor.id} added: {source} image {rgb.shape[1]}x{rgb.shape[0]}, "
-            f"intrinsics {_describe(intr, frame.undistortion, self._images)}, pose from "
-            f"{pose_from}, depth "
-            + (f"{depth_from}: {_depth_points(anchor)}" if depth is not None else depth_from)
-            + (f"; removed {evicted}" if evicted else "")
-            + (f"; WARNING: {assumed}" if assumed else "")
-        )
-        if assumed:  # two call sites: rclpy ties a log call site to one severity
-            self._log.warning(res.message)
-        else:
-            self._log.info(res.message)
-
-    def _unknown_camera(self, frame: Frame) -> str:
-        """Why ``frame`` cannot become an anchor, or "": camera_info describes another image
-        size, so its camera is unknown (the geometric stage triangulates and solves with the
-        anchor's intrinsics; a guessed camera gives poses decimetres off with a σ that does
-        not say so)."""
-        with self._frame_lock:
-            known = self._intrinsics
-        relformer_only = self.settings.geometry.mode == "relformer"  # resize + crop then
-        if frame.intrinsics is not None or known is None or relformer_only:
-            return ""
-        w, h = frame.rgb.shape[1], frame.rgb.shape[0]
-        return (
-            f"the image is {w}x{h} but camera_info's camera is {known.width}x{known.height}, "
-            "another aspect ratio: its intrinsics are unknown; send an image of camera_info's "
-            "camera (at its size or scaled)"
-        )
-
-    def _assumed_camera(self, frame: Frame) -> str:
-        """A warning for an anchor made without any camera_info (the 7-Scenes camera at its
-        size is assumed), or "" when its camera is known or no geometry runs."""
-        if frame.intrinsics is not None or self.settings.geometry.mode == "relformer":
-            return ""
-        w, h = frame.rgb.shape[1], frame.rgb.shape[0]
-        return (
-            f"no camera_info received yet on {self.resolve_topic_name('camera_info')}: the "
-            f"7-Scenes camera at {w}x{h} is assumed, and the geometric poses against this "
-            "anchor are only as right as that guess; publish camera_info first"
-        )
-
-    def _srv_remove_anchor(self, req: RemoveAnchor.Request, res: RemoveAnchor.Response) -> None:
-        try:
-            self.localizer.remove_anchor(int(req.anchor_id), wait=False)
-        except AnchorError as e:
-            res.success, res.message = False, str(e)
-            return
-        res.success, res.message = True, f"anchor {req.anchor_id} removed"
-        self._log.info(res.message)
-
-    def _srv_clear_anchors(self, req: Trigger.Request, res: Trigger.Response) -> None:
-        n = self.localizer.clear_anchors()
-        self._publish_markers(force=True)
-        res.success, res.message = True, f"removed {n} anchors"
-        self._log.info(res.message)
-
-    def _anchor_path(self, requested: str, must_exist: bool) -> pathlib.Path:
-        """The file a save/load request names (AnchorFileError why it may not): an empty path
-        is the operator's anchor_file, any other must lie in the anchor store."""
-        s = self.settings
-        if not requested.strip():
-            path = s.anchor_file_path()
-            if path is None:
-                raise AnchorPathError("no path in the request and anchor_file is empty")
-            if not must_exist:
-                self._ensure_store_for(path)
-            return path
-        store = s.anchor_store()
-        if not must_exist:
-            ensure_directory(store)
-        return resolve_in_store(store, requested, must_exist)
-
-    def _ensure_store_for(self, path: pathlib.Path) -> None:
-        """Before a save to ``path``: the anchor store, created private, when ``path`` is in it
-        (the write itself would create it as any folder)."""
-        store = self.settings.anchor_store()
-        if path.is_relative_to(store):
-            ensure_directory(store)
-
-    def _srv_save_anchors(self, req: SaveAnchors.Request, res: SaveAnchors.Response) -> int | None:
-        """Save; the anchors in the file (changes during the save are not in it)."""
-        try:
-            path = self._anchor_path(req.path, must_exist=False)
-            res.path = str(path)
-            # written without the anchors' lock: frames and the other services carry on
-            _, saved = self.localizer.save_snapshot(path)
-        except AnchorFileError as e:
-            res.success, res.message = False, str(e)
-            return None
-        res.success = True
-        res.message = f"saved {saved} anchors to {path}"
-        self._log.info(res.message)
-        return saved
-
-    def _srv_load_anchors(self, req: LoadAnchors.Request, res: LoadAnchors.Response) -> int | None:
-        """Load; the anchors the file held."""
-        try:
-            path = self._anchor_path(req.path, must_exist=True)
-            res.path = str(path)
-            n = self.localizer.load(path, reencode=req.reencode)
-        except AnchorFileError as e:
-            res.success, res.message = False, f"{e}; the anchors are unchanged"
-            return None
-        self._publish_markers(force=True)
-        self._settle_heap("anchors loaded")
-        res.success, res.message = True, f"loaded {n} anchors from {path}"
-        self._log.info(res.message)
-        return n
-
-    def _request_camera(self, info: CameraInfo, frame: Frame) -> Frame:
-        """The frame of a localize request with its camera: the request's camera_info, else
-        the frame's own."""
-        if info.width == 0 or info.height == 0 or not any(info.k):
-            return frame
-        try:
-            intr, undistortion = conversions.camera_info_to_camera(
-                info, self._images, self.settings.max_image_pixels
-            )
-        except ConversionError as e:
-            raise ConversionError(f"request camera_info: {e}") from None
-        if (intr.width, intr.height) != (frame.rgb.shape[1], frame.rgb.shape[0]):
-            raise ConversionError(
-                f"request camera_info is {intr.width}x{intr.height}, the image "
-                f"{frame.rgb.shape[1]}x{frame.rgb.shape[0]}"
-            )
-        return dataclasses.replace(frame, intrinsics=intr, undistortion=undistortion)
-
-    def _srv_localize(self, req: Localize.Request, res: Localize.Response) -> None:
-        res.success = False
-        try:
-            frame, source = self._request_frame(req.image)
-            frame = self._request_camera(req.camera_info, frame)
-            intr, rgb = frame.intrinsics, frame.pinhole_rgb
-            with self._localize_lock:  # waits for the stream's frame in progress, if any
-                result = self.localizer.localize(rgb, intr, frame.stamp_ns, stream=False)
-        except (ConversionError, ImageError) as e:
-            res.message = str(e)
-            return
-        res.anchor_ids = [int(i) for i in result.anchor_ids]
-        res.similarities = [float(v) for v in result.similarities]
-        if not isinstance(result, Localized):
-            res.message = f"not localized: {result.reason}"
-            return
-        try:
-            res.pose = conversions.matrix_to_pose_with_covariance(
-                result.world_from_cam,
-                result.covariance,
-                result.frame_id,
-                conversions.ns_to_time(result.stamp_ns),
-            )
-        except ConversionError as e:  # a degenerate pose: refused like the stream's
-            res.message = f"not localized: pose not representable: {e}"
-            return
-        res.success, res.method = True, result.method
-        res.num_inliers, res.num_matches = result.num_inliers, result.num_matches
-        res.geometric_reason = result.geometric_reason
-        res.message = (
-            f"localized ({result.method}) the {source} image {frame.rgb.shape[1]}x"
-            f"{frame.rgb.shape[0]}, intrinsics {_describe(intr, frame.undistortion, self._images)}"
-        )
-
-
-def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
-    """Start rclpy and the node, spin until SIGINT/SIGTERM/SIGHUP (or, managed, until its
-    shutdown transition), shut down cleanly; the exit code.
-
-    ``args``: the command line (``--ros-args ...`` is read from it; default ``sys.argv``).
-    ``managed``: leave the lifecycle to a manager (launch, nav2's lifecycle manager, the
-    ``change_state`` service); otherwise configure and activate at once.
-    Returns 0 after a signal, 2 for invalid parameters or (unmanaged) an unusable anchor file
-    (one that cannot be loaded, or with save_on_shutdown one that cannot be written), 1 when
-    (unmanaged) the model cannot be loaded or the shutdown save failed.
-    """
-    context = rclpy.Context()
-    # our own handlers (not rclpy's): a signal only sets an event, and the spin loop below
-    # notices it within one spin_once, then saves anchors and tears down in order
-    try:
-        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as e:  # rcl's RCLError, UnknownROSArgsError: a bad --ros-args
-        print(f"{NODE_NAME}: invalid ROS arguments: {ros_args_error(e)}", file=sys.stderr)
-        return 2
-    log = rclpy.logging.get_logger(NODE_NAME)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in SHUTDOWN_SIGNALS}
-    node = None
-    try:
-        with package_logging_to(log) as bridge:
-            try:
-                node = LocalizerNode(sys.argv if args is None else args, context=context)
-            except ParameterError as e:
-                log.error(str(e))
-                return 2
-            log = node.get_logger()  # its name follows __node / __ns remaps; reaches /rosout
-            bridge.retarget(log)
-            if not managed:
-                if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                    error = node.startup_error
-                    return error.exit_code if error is not None else 1
-                node.trigger_activate()
-            else:
-                log.info("managed: waiting for the configure transition")
-            return _spin(node, context, stop, log)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
-def ros_args_error(exc: RuntimeError) -> str:
-    """What rclpy.init's error says, without rcl's source locations (``, at file.c:123``)."""
-    if type(exc).__name__ == "UnknownROSArgsError":
-        return f"unknown ROS argument(s) {exc}"
-    return re.sub(r", at \S+:\d+", "", str(exc)).removeprefix("failed to initialize rcl: ")
-
-
-def _spin(node: LocalizerNode, context: Any, stop: threading.Event, log: Any) -> int:
-    """Spin until a signal or the shutdown transition; close and return the exit code."""
-    executor = QueueAwareExecutor(EXECUTOR_THREADS, context=context)
-    executor.add_node(node)
-    switch_ms = node.settings.gil_switch_interval_ms
-    if switch_ms > 0:  # this process is the node's own: the interpreter setting is ours to set
-        sys.setswitchinterval(switch_ms * 1e-3)
-    saved = False
-    try:
-
-        def running() -> bool:
-            return not stop.is_set() and node.lifecycle_state != "finalized"
-
-        _spin_while(executor, context, running, log)
-    finally:
-        log.info("shutting down")
-        saved = _close_spinning(node, executor, context, log)
-        executor.shutdown(timeout_sec=2.0)
-    return 0 if saved else 1
-
-
-def _spin_while(executor: Any, context: Any, running: Callable[[], bool], log: Any) -> None:
-    """Spin ``executor`` while ``running()`` and the context are ok."""
-    while running() and context.ok():
-        try:
-            executor.spin_once(timeout_sec=0.1)
-        except InvalidHandle:
-            # a transition (a service callback on another executor thread) destroyed a
-            # subscription while this thread was adding it to the wait set; the next
-            # spin builds the wait set again from the entities that remain
-            continue
-        except Exception as e:  # a callback's bug (surfaced here) must not end the node
-            log.error(f"a callback raised {e!r}; the node goes on:\n{traceback.format_exc()}")
-
-
-def _close_spinning(node: LocalizerNode, executor: Any, context: Any, log: Any) -> bool:
-    """``node.close()`` on a thread of its own while this one goes on spinning: the calls it
-    waits for are answered, their depth images arrive, and calls that come meanwhile are
-    refused with a message rather than left unanswered. Whether the close (its save) worked."""
-    result: list[bool] = []
-
-    def close() -> None:
-        try:
-            result.append(node.close())
-        except Exception as e:
-            log.error(f"closing the node failed: {e!r}\n{traceback.format_exc()}")
-
-    closing = threading.Thread(target=close, name="close")
-    closing.start()
-    _spin_while(executor, context, closing.is_alive, log)
-    closing.join()
-    return bool(result and result[0])

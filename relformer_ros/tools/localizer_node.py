@@ -3,7 +3,7 @@
 ``relformer_localizer`` configures and activates itself at start (a plain node);
 ``relformer_localizer_managed`` (or ``--managed`` before ``--ros-args``) leaves its lifecycle to
 a manager: launch's ``LifecycleNode``, nav2's lifecycle manager or the ``change_state`` service.
-The node and its rclpy set-up live in ``relformer_ros.ros.node`` (the only rclpy code); this is
+The node lives in ``relformer_ros.ros.node``, its process set-up in ``ros.node_runner``; this is
 the console-script entry point. Parameters, topics and services: docs/node.md and
 ``config/relocalizer.yaml``.
 """
@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None, managed: bool = False) -> int:
         managed = True
     previous = {sig: signal.signal(sig, _stop_startup) for sig in STARTUP_SIGNALS}
     try:
-        from relformer_ros.ros.node import run  # torch and rclpy: the slow part of a start
+        from relformer_ros.ros.node_runner import run  # torch and rclpy: the slow part of a start
     except _StartupInterruptedError as stopped:
         print(f"stopped by {stopped} during start-up", file=sys.stderr)
         return 0
