@@ -21,6 +21,14 @@ def config_files() -> list[tuple[str, list[str]]]:
     ]
 
 
+def runtime_requirements() -> list[str]:
+    """The Python libraries the package runs with, at requirements.txt's pins (``pip install
+    '.[runtime]'`` outside ROS; a ROS install takes most from rosdep), without the ROS wheels,
+    the interface build tools and the test tools, which that file also lists."""
+    lines = Path("requirements.txt").read_text().split("# ROS 2 Jazzy from PyPI wheels.")[0]
+    return [line.strip() for line in lines.splitlines() if line.strip() and line[0] != "#"]
+
+
 setup(
     name=package_name,
     version="0.1.0",
@@ -31,8 +39,10 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
         *config_files(),
     ],
-    install_requires=["setuptools"],
-    zip_safe=True,
+    python_requires=">=3.11",
+    install_requires=["setuptools"],  # the rest: rosdep (package.xml) and pip (README)
+    extras_require={"runtime": runtime_requirements()},
+    zip_safe=False,  # the checkpoint and config are files beside the modules, read by path
     maintainer="relformer_ros developers",
     maintainer_email="relformer-ros@example.com",
     description="Camera relocalization in unseen environments with Relformer (ROS 2 Jazzy).",

@@ -95,6 +95,42 @@ def test_pins_are_checked_and_the_lock_is_current(tmp_path):
     assert not [r for r in read_requirements(ROOT / "constraints.txt") if "+" in str(r.specifier)]
 
 
+def test_the_wheel_carries_the_model_config_licence_and_a_runtime_extra(tmp_path):
+    """Before: the wheel declared no dependency at all (a pip user's ``relformer-render``
+    failed on ``import tqdm``), no Python version, no licence text, and ``zip_safe`` let
+    ``setup.py install`` zip the package, whose checkpoint is read by path."""
+    import zipfile
+
+    build = ["wheel", str(ROOT), "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", *build],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (wheel,) = tmp_path.glob("relformer_ros-*.whl")
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        info = next(n for n in names if n.endswith(".dist-info/METADATA"))
+        metadata = z.read(info).decode()
+    assert "relformer_ros/weights/default.pt" in names
+    assert any(n.endswith("share/relformer_ros/config/relocalizer.yaml") for n in names)
+    assert any(n.endswith("share/relformer_ros/config/fastdds_large_images.xml") for n in names)
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    assert "Requires-Python: >=3.11" in metadata
+    runtime = {
+        line.split(": ", 1)[1].split(";")[0]
+        for line in metadata.splitlines()
+        if line.startswith("Requires-Dist:") and 'extra == "runtime"' in line
+    }
+    assert {"torch==2.13.0", "poselib==2.0.5", "tqdm==4.70.1", "rosbags==0.11.9"} <= runtime
+    assert not [r for r in runtime if r.startswith(("ros-jazzy", "colcon", "pytest", "ruff"))]
+    plain = [line for line in metadata.splitlines() if line.startswith("Requires-Dist:")]
+    assert [line for line in plain if "extra ==" not in line] == ["Requires-Dist: setuptools"]
+    assert "zip_safe=False" in (ROOT / "setup.py").read_text()
+
+
 def test_every_tool_has_a_console_script():
     """Each CLI in relformer_ros/tools/ is installed as a command (setup.py console_scripts)."""
     import ast
