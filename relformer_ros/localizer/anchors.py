@@ -134,7 +134,7 @@ class AnchorBuffer:
         """(anchor, distance m, angle deg) of the anchor nearest in position, or None."""
         if not self._anchors:
             return None
-        dist = np.linalg.norm(self.poses[:, :3, 3] - world_from_cam[:3, 3], axis=1)
+        dist = np.linalg.norm(self.world_from_anchor[:, :3, 3] - world_from_cam[:3, 3], axis=1)
         i = int(np.argmin(dist))
         near = self._anchors[int(self.stacked_ids[i])]
         angle = float(rotation_error_deg(near.world_from_cam[:3, :3], world_from_cam[:3, :3]))
@@ -281,7 +281,7 @@ class AnchorBuffer:
         return self._stack()["descriptors"]
 
     @property
-    def poses(self) -> np.ndarray:
+    def world_from_anchor(self) -> np.ndarray:
         """(N, 4, 4) world_from_cam, rows as ``stacked_ids``."""
         return self._stack()["poses"]
 

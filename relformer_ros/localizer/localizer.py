@@ -908,8 +908,9 @@ class Localizer:
             prior, note = self._prior, self._prior_note
             if prior is None:
                 return note
-            n = len(self.buffer)
-            inside = int(prior.consistent(self.buffer.poses[:, :3, 3]).sum()) if n else 0
+            inside = 0
+            if len(self.buffer):
+                inside = int(prior.consistent(self.buffer.world_from_anchor[:, :3, 3]).sum())
             return (
                 f"active (stamp {prior.stamp_ns}): {inside} of {len(self.buffer)} anchors within it"
             )
@@ -949,7 +950,8 @@ class Localizer:
         k_rows = rows[: cfg.top_k]
         ref = self.buffer.projected_rows(k_rows)
         ref_feats = self.buffer.feature_rows(k_rows) if cfg.symmetric else None
-        return ids, tuple(float(s) for s in sims), (ref, ref_feats, self.buffer.poses[k_rows])
+        world_from_anchor = self.buffer.world_from_anchor[k_rows]
+        return ids, tuple(float(s) for s in sims), (ref, ref_feats, world_from_anchor)
 
     def _searched_rows(self) -> np.ndarray | str:
         """Rows of the anchors retrieval may pick (those within the prior, if one is set), or
@@ -957,7 +959,7 @@ class Localizer:
         every = np.arange(len(self.buffer))
         if self._prior is None:
             return every
-        distances = self._prior.distances(self.buffer.poses[:, :3, 3])
+        distances = self._prior.distances(self.buffer.world_from_anchor[:, :3, 3])
         inside = every[distances <= self._prior.gate_sigmas]
         if len(inside) == 0:
             return (

@@ -36,7 +36,7 @@ def _anchor(rng: np.random.Generator, anchor_id: int) -> tuple[Anchor, Projected
 def _assert_same_stacks(a: AnchorBuffer, b: AnchorBuffer) -> None:
     np.testing.assert_array_equal(a.stacked_ids, b.stacked_ids)
     np.testing.assert_array_equal(a.descriptors, b.descriptors)
-    np.testing.assert_array_equal(a.poses, b.poses)
+    np.testing.assert_array_equal(a.world_from_anchor, b.world_from_anchor)
     if not len(a):
         return
     rows = np.random.default_rng(0).permutation(len(a))

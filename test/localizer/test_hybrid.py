@@ -327,7 +327,7 @@ def test_a_pose_prior_restricts_the_anchors_until_a_geometric_fix_releases_it(ro
     verifies geometrically and the prior is released (the next frame searches all anchors)."""
     i = QUERY_FRAMES[0]
     rgb, truth = room.frame(1, i)[0], room.sequences[1][i]
-    anchor_positions = mapped.buffer.poses[:, :3, 3]
+    anchor_positions = mapped.buffer.world_from_anchor[:, :3, 3]
     far = anchor_positions.max(0) + 50.0
     mapped.set_prior(PosePrior(far, np.eye(3) * 0.25, radius_m=2.0, gate_sigmas=3.0))
     try:
