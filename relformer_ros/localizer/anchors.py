@@ -183,7 +183,8 @@ class AnchorBuffer:
         self._insert(anchor, projected)
         self._next_id = max(self._next_id, anchor.id + 1)
         if removed:
-            logger.info("anchor %d added, %s removed (dedup/capacity)", anchor.id, removed)
+            # the caller says so too (the node's response, its keyframe line): debug only
+            logger.debug("anchor %d added, %s removed (dedup/capacity)", anchor.id, removed)
         return removed
 
     def remove(self, anchor_id: int) -> Anchor:

@@ -52,6 +52,16 @@ def check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
+ASPECT_TOL = 1e-3
+"""Largest difference of width / height between an image and its intrinsics' size (a scaled
+image of the camera: the intrinsics are scaled to it); beyond, it is another camera's."""
+
+
+def other_aspect(width: int, height: int, intrinsics: Intrinsics) -> bool:
+    """Whether a ``width`` x ``height`` image cannot be of ``intrinsics``' camera, scaled."""
+    return abs(intrinsics.width / intrinsics.height - width / height) > ASPECT_TOL
+
+
 def _cv_matrix(K: Intrinsics) -> np.ndarray:
     # OpenCV puts the centre of pixel (0, 0) at (0, 0); Intrinsics measure from its corner.
     m = K.K.copy()
@@ -72,7 +82,7 @@ class Preprocessor:
         """(S, S, 3) uint8: ``image`` resampled to the canonical camera."""
         h, w = image.shape[:2]
         if (intrinsics.width, intrinsics.height) != (w, h):
-            if abs(intrinsics.width / intrinsics.height - w / h) > 1e-3:
+            if other_aspect(w, h, intrinsics):
                 raise ImageError(
                     f"intrinsics are for {intrinsics.width}x{intrinsics.height}, image is {w}x{h}"
                 )

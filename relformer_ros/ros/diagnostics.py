@@ -117,18 +117,22 @@ class FrameStats:
         self.last_inliers = self.last_matches = 0
         self.last_geometric_reason = ""
         self._gaps = FrameGaps()
-        self._last_fix: float | None = None  # monotonic: the last localized (or first) frame
+        # monotonic: the last localized frame, or the activation (resume), or the first frame
+        self._last_fix: float | None = None
 
     def on_stamp(self, stamp_ns: int, nbytes: int) -> None:
         """The stamp and wire size of a received frame (for the frames missing between them)."""
         self._gaps.add(stamp_ns, nbytes)
 
-    def resume(self) -> None:
-        """The node is active again after a deactivation: the time it was inactive is neither
-        frames lost nor time without an image or a fix (each counts from the next frame)."""
+    def resume(self, now: float | None = None) -> None:
+        """The node is active (again, after a deactivation): the time it was inactive is
+        neither frames lost nor time without an image (that counts from the next frame); the
+        time without a fix counts from now, so a camera that never sends, or whose every frame
+        is rejected, turns the status WARN and then ERROR as a lost one does."""
         self._gaps.resume()
         with self._lock:
-            self._last_input = self._last_fix = None
+            self._last_input = None
+            self._last_fix = time.monotonic() if now is None else now
 
     def on_received(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now

@@ -57,7 +57,7 @@ from relformer_ros.localizer.anchors import AnchorError
 from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized, Localizer, NotLocalized
 from relformer_ros.localizer.persistence import AnchorFileError
-from relformer_ros.localizer.preprocess import ImageError, check_image
+from relformer_ros.localizer.preprocess import ImageError, check_image, other_aspect
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.ros import base_pose, conversions, qos
 from relformer_ros.ros.anchor_services import AnchorServices, depth_points
@@ -659,6 +659,13 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             return
         with self._frame_lock:
             intr, undistortion = self._intrinsics, self._undistortion
+        if intr is not None and other_aspect(rgb.shape[1], rgb.shape[0], intr):
+            self._reject(  # refused now: the localizer would refuse it only once it has anchors
+                what,
+                f"image {rgb.shape[1]}x{rgb.shape[0]} is not of camera_info's camera "
+                f"{intr.width}x{intr.height} (another aspect ratio)",
+            )
+            return
         if undistortion is not None and rgb.shape[:2] != (intr.height, intr.width):
             self._reject(
                 what,
@@ -892,7 +899,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         frame = self._fit_camera(frame)  # a frame of before the first camera_info
         unknown = self._unknown_camera(frame)
         if unknown:
-            self._warn_input(f"keyframe not added: {unknown}")
+            self._keyframe_refused(unknown)
             return
         assumed = self._assumed_camera(frame)
         if assumed:
@@ -915,7 +922,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
                 wait=False,
             )
         except (AnchorError, ImageError, DepthError) as e:
-            self._warn_input(f"keyframe not added: {e}")
+            self._keyframe_refused(str(e))
             return
         if depth is not None:
             with self._frame_lock:
@@ -926,6 +933,12 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             + (f"; depth {depth_points(anchor)} from {depth_from}" if depth is not None else "")
             + ")"
         )
+
+    def _keyframe_refused(self, why: str) -> None:
+        """A keyframe that could not be added: logged (throttled), and counted in /diagnostics
+        (``inputs_refused``, ``last_input_error``)."""
+        self.stats.on_refused(f"keyframe not added: {why}")
+        self._warn_input(f"keyframe not added: {why}")
 
     def _on_worker_error(self, error: BaseException) -> None:
         self.stats.on_rejected(f"internal error: {error}")

@@ -214,3 +214,36 @@ def test_frames_that_arrive_but_are_never_processed_after_a_fix_turn_warn_then_e
     status, _ = _status(stats, 59.4, lost_timeout_s=5.0, lost_error_s=30.0)
     assert status.level == DiagnosticStatus.ERROR
     assert status.message.startswith("lost: no fix for 59.3 s (lost_error_s 30); no frame")
+
+
+def test_a_camera_that_never_sends_turns_warn_then_error_from_the_activation():
+    """Before: the time without a fix counted only from the first processed frame, so a camera
+    that never sent (or a misconfigured one) stayed a "no image received yet" WARN for ever."""
+    stats = FrameStats()
+    stats.resume(now=0.0)  # activation
+    status, values = _status(stats, 3.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == "no image received yet on /image"
+    status, _ = _status(stats, 10.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == "no image received yet on /image; no fix for 10.0 s"
+    status, values = _status(stats, 31.0, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message == (
+        "lost: no fix for 31.0 s (lost_error_s 30); no image received yet on /image"
+    )
+    assert values["seconds_since_fix"] == "31.0"
+
+
+def test_frames_rejected_from_the_start_turn_error_too():
+    stats = FrameStats()
+    stats.resume(now=0.0)
+    for t in range(1, 40):
+        stats.on_received(float(t))
+        stats.on_rejected("image: unsupported image encoding '32FC1'")
+    status, _ = _status(stats, 39.5, lost_timeout_s=5.0, lost_error_s=30.0)
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message == (
+        "lost: no fix for 39.5 s (lost_error_s 30); no frame processed yet "
+        "(image: unsupported image encoding '32FC1')"
+    )

@@ -350,3 +350,32 @@ def test_add_anchor_refuses_an_image_of_another_size_than_camera_infos(running):
     res = client.add_anchor(RNG.integers(0, 256, (30, 40, 3), dtype=np.uint8), np.eye(4), "map")
     assert res.success and "intrinsics 40x30 fx=35.0 fy=35.0" in res.message, res.message
     assert client.add_anchor(GOOD, np.eye(4), "map").success  # camera_info's size is taken
+
+
+def test_a_frame_of_another_aspect_than_camera_infos_is_rejected_on_arrival(running):
+    """Before: with no anchors such frames were processed as "no anchors" without a word, and
+    became the latest frame; only once anchors existed did the localizer refuse them."""
+    node, client = running
+    client.info_pub.publish(_info())
+    deadline = time.monotonic() + 10.0
+    while client.diagnostics.get("intrinsics") != GOOD_INTRINSICS:
+        assert time.monotonic() < deadline, client.diagnostics.get("intrinsics")
+        client.info_pub.publish(_info())
+        time.sleep(0.1)
+    _make_good_frame_latest(node, client)
+    square = conversions.rgb_to_image(GOOD[:, :60].copy(), time.time_ns(), CAMERA)
+    expected = "image dropped: 60x60 is not of camera_info's camera 80x60 (another aspect ratio)"
+    _publish_until_logged(node, lambda: client.image_pub.publish(square), expected)
+    diag = client.wait_for_diagnostics(lambda d: "another aspect" in d["last_input_error"])
+    assert diag["last_input_error"] == expected.replace(" dropped", "")
+    assert _latest_frame_size(client) == "80x60"
+    half = conversions.rgb_to_image(GOOD[::2, ::2].copy(), time.time_ns(), CAMERA)
+    client.image_pub.publish(half)  # the same camera scaled (40x30) is still taken
+    deadline = time.monotonic() + 10.0
+    while _latest_frame_size(client) != "40x30":
+        assert time.monotonic() < deadline, node.log_tail()
+        client.image_pub.publish(
+            conversions.rgb_to_image(GOOD[::2, ::2].copy(), time.time_ns(), CAMERA)
+        )
+        time.sleep(0.1)
+    assert node.alive()

@@ -6,7 +6,7 @@ import time
 
 import pytest
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import Log, LoggerLevel
 from rcl_interfaces.srv import GetLoggerLevels, SetLoggerLevels
 from rclpy.logging import LoggingSeverity
@@ -159,3 +159,38 @@ def test_log_levels_change_while_the_node_runs(ros_env, tmp_path):
         client.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+def test_a_node_whose_camera_never_sends_reports_lost(ros_env, tmp_path):
+    """Before: without any frame the status stayed "no image received yet" (WARN) for ever,
+    however long: the time without a fix counted only from the first processed frame."""
+    args = ros_args({"threads": 1, "lost_timeout_s": 1.0, "lost_error_s": 2.0})
+    rclpy.init()
+    try:
+        listener = rclpy.create_node("lost_listener")
+        statuses: list[tuple[bytes, str]] = []
+        listener.create_subscription(
+            DiagnosticArray,
+            "/diagnostics",
+            lambda m: statuses.extend((s.level, s.message) for s in m.status),
+            10,
+        )
+        proc = subprocess.Popen(
+            [*NODE_COMMAND, *args], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT
+        )
+        try:
+            deadline = time.monotonic() + 90.0
+            while not any(level == DiagnosticStatus.ERROR for level, _ in statuses):
+                assert proc.poll() is None and time.monotonic() < deadline, statuses
+                rclpy.spin_once(listener, timeout_sec=0.2)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+        listener.destroy_node()
+    finally:
+        rclpy.shutdown()
+    message = next(m for level, m in statuses if level == DiagnosticStatus.ERROR)
+    assert message.startswith("lost: no fix for "), message
+    assert message.endswith("(lost_error_s 2); no image received yet on /image"), message
+    warned = [m for level, m in statuses if level == DiagnosticStatus.WARN]
+    assert warned and warned[0].startswith("no image received yet on /image"), warned
