@@ -150,7 +150,7 @@ def _check_kept_image(data: torch.Tensor) -> None:
     if data.numel() == 0:
         return
     try:
-        header = read_compressed_header(data.numpy().tobytes()[:4096])
+        header = read_compressed_header(data[:4096].numpy().tobytes())
     except ImageHeaderError:
         header = None
     if header is None or header.kind != "png":  # the bytes are not quoted

@@ -52,14 +52,16 @@ def check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
-ASPECT_TOL = 1e-3
-"""Largest difference of width / height between an image and its intrinsics' size (a scaled
-image of the camera: the intrinsics are scaled to it); beyond, it is another camera's."""
+ASPECT_TOLERANCE = 0.01
+"""An image whose width and height scale the intrinsics' size by factors this close (relative)
+is the camera's, scaled (the intrinsics are scaled to it: a downscaled image, 1536x1024 ->
+640x427); beyond, it is another camera's."""
 
 
 def other_aspect(width: int, height: int, intrinsics: Intrinsics) -> bool:
     """Whether a ``width`` x ``height`` image cannot be of ``intrinsics``' camera, scaled."""
-    return abs(intrinsics.width / intrinsics.height - width / height) > ASPECT_TOL
+    sx, sy = width / intrinsics.width, height / intrinsics.height
+    return abs(sx - sy) > ASPECT_TOLERANCE * sx
 
 
 def _cv_matrix(K: Intrinsics) -> np.ndarray:

@@ -27,14 +27,10 @@ from relformer_ros.localizer.anchors import Anchor, AnchorError
 from relformer_ros.localizer.geometric.depth import DepthError
 from relformer_ros.localizer.localizer import Localized
 from relformer_ros.localizer.persistence import AnchorFileError
-from relformer_ros.localizer.preprocess import ImageError
+from relformer_ros.localizer.preprocess import ImageError, other_aspect
 from relformer_ros.ros import conversions
 from relformer_ros.ros.camera_frame import Frame, describe_camera, describe_depth
 from relformer_ros.ros.conversions import ConversionError
-
-ASPECT_TOLERANCE = 0.01
-"""A request image whose width and height scale camera_info's by factors this close
-(relative) takes camera_info's camera scaled to it (a downscaled image: 1536x1024 -> 640x427)."""
 
 
 class AnchorServices:
@@ -69,7 +65,7 @@ class AnchorServices:
             return frame
         w, h = frame.rgb.shape[1], frame.rgb.shape[0]
         if (w, h) != (intr.width, intr.height):
-            if abs(w / intr.width - h / intr.height) > ASPECT_TOLERANCE * w / intr.width:
+            if other_aspect(w, h, intr):
                 return frame  # not from the camera of camera_info
             intr = intr.scaled(w, h)
             undistortion = None if undistortion is None else undistortion.resized(w, h)

@@ -310,7 +310,8 @@ def diagnostic_status(
     ``share_not_localized`` are shares of the processed frames; ``method``, ``inliers``,
     ``matches`` and ``geometric_reason`` describe the last processed frame; ``depth`` the depth
     input (``off`` without ``depth_topic``); ``inputs_refused`` counts refused camera_info,
-    anchor_pose and depth messages, and ``last_input_error`` is the latest refusal of any input;
+    anchor_pose and depth messages and keyframes not added, and ``last_input_error`` is the
+    latest refusal of any input;
     ``inference`` what runs the model (backend and precision); ``prior`` the initialpose prior
     (how many anchors it admits, or what released it); ``tf`` the map -> odom
     correction (its fix and age, or why none; ``off`` without publish_tf) and ``tf_missing``

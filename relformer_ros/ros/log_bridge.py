@@ -66,12 +66,11 @@ def package_logging_to(rclpy_logger: Any) -> Iterator[RclpyHandler]:
     root = logging.getLogger(PACKAGE_LOGGER)
     handler = RclpyHandler(rclpy_logger)
     handler.setFormatter(logging.Formatter("%(message)s"))
-    saved = root.level, root.propagate
-    root.addHandler(handler)
+    saved = root.level, root.propagate, root.handlers[:]
+    root.handlers[:] = [handler]  # only: not also a CLI's stream handler set up earlier
     root.setLevel(logging.DEBUG)  # the handler asks rclpy's level: it may change at run time
     root.propagate = False  # not also to a root handler (a second copy in another format)
     try:
         yield handler
     finally:
-        root.removeHandler(handler)
-        root.level, root.propagate = saved
+        root.level, root.propagate, root.handlers[:] = saved

@@ -274,7 +274,8 @@ class LocalizerNode(AnchorServices, LifecycleNode):
 
     def _activate(self, s: NodeSettings) -> None:
         self._activated_at = time.monotonic()  # before the diagnostics timer reads it
-        self.stats.resume()  # after a deactivation: what it missed meanwhile is not a loss
+        self.stats.resume()  # the time without a fix counts from now; frames missed while
+        # inactive are not a loss
         self._mailbox: Mailbox[Frame] = Mailbox()
         self._worker = Worker(self._mailbox, self._process, self._on_worker_error, "localize")
         self._subscribe_inputs(s)
@@ -662,7 +663,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         if intr is not None and other_aspect(rgb.shape[1], rgb.shape[0], intr):
             self._reject(  # refused now: the localizer would refuse it only once it has anchors
                 what,
-                f"image {rgb.shape[1]}x{rgb.shape[0]} is not of camera_info's camera "
+                f"{rgb.shape[1]}x{rgb.shape[0]} is not of camera_info's camera "
                 f"{intr.width}x{intr.height} (another aspect ratio)",
             )
             return

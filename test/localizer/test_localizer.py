@@ -336,6 +336,23 @@ def test_a_camera_with_other_intrinsics_gets_the_same_model_input(tiny_frames):
     assert resampled < 0.5 * cropped, (float(resampled), float(cropped))
 
 
+def test_a_downscaled_image_of_the_camera_is_its_own_and_another_aspect_is_not():
+    """One rule for the localizer, the node's intake and add_anchor: before, the localizer took
+    only 1e-3 of the width/height ratio and so refused 1536x1024 -> 640x427, which add_anchor
+    took (1 %)."""
+    from relformer_ros.data.intrinsics import Intrinsics
+    from relformer_ros.localizer.preprocess import Preprocessor, other_aspect
+
+    camera = Intrinsics(1536, 1024, 1200.0, 1200.0, 768.0, 512.0)
+    assert not other_aspect(640, 427, camera) and not other_aspect(427, 285, camera)
+    assert other_aspect(640, 480, camera) and other_aspect(1024, 1024, camera)
+    pre = Preprocessor(preset("cpu"))
+    small = np.random.default_rng(0).integers(0, 256, (427, 640, 3), dtype=np.uint8)
+    assert pre.warp(small, camera).shape[:2] == (pre.canonical.height, pre.canonical.width)
+    with pytest.raises(ImageError, match="intrinsics are for 1536x1024, image is 640x480"):
+        pre.warp(small[: 480 - 427 + 427][:, :640].repeat(2, axis=0)[:480], camera)
+
+
 def test_a_correlating_model_localizes_and_its_anchors_round_trip(tiny_frames, tmp_path):
     """The correlation extension's per-anchor map is stored, used and persisted like the rest."""
     cfg = dataclasses.replace(preset("tiny"), correlation=CorrelationConfig(radius=2))

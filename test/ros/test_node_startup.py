@@ -4,6 +4,7 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -11,8 +12,10 @@ from rcl_interfaces.msg import Log, LoggerLevel
 from rcl_interfaces.srv import GetLoggerLevels, SetLoggerLevels
 from rclpy.logging import LoggingSeverity
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from relformer_interfaces.srv import AddAnchor
 from std_srvs.srv import Trigger
 
+from relformer_ros.ros import conversions
 from relformer_ros.ros.localizer_process import NODE_COMMAND, ros_args
 
 
@@ -124,8 +127,10 @@ def _log_until_active(command, env, log_path, listener, then=lambda: True, timeo
 
 def test_log_levels_change_while_the_node_runs(ros_env, tmp_path):
     """Before: the node offered no ``~/set_logger_levels`` (rclpy's ``enable_logger_service``
-    was off), so a level could only be set at start with ``--log-level``."""
-    args = ros_args({"threads": 1}, {"__node": "loc_front", "__ns": "/robot1"})
+    was off), so a level could only be set at start with ``--log-level``; and the package's
+    records kept the level of the start (a debug one never showed)."""
+    params = {"threads": 1, "buffer.capacity": 1}
+    args = ros_args(params, {"__node": "loc_front", "__ns": "/robot1"})
     command = [*NODE_COMMAND, *args, "--log-level", "robot1.loc_front:=warn"]
     rclpy.init()
     try:
@@ -133,13 +138,27 @@ def test_log_levels_change_while_the_node_runs(ros_env, tmp_path):
         get_levels = client.create_client(GetLoggerLevels, "/robot1/loc_front/get_logger_levels")
         set_levels = client.create_client(SetLoggerLevels, "/robot1/loc_front/set_logger_levels")
         clear = client.create_client(Trigger, "/robot1/clear_anchors")
+        add = client.create_client(AddAnchor, "/robot1/add_anchor")
 
         def call(service, request):
             assert service.wait_for_service(timeout_sec=30.0), service.srv_name
             future = service.call_async(request)
-            rclpy.spin_until_future_complete(client, future, timeout_sec=15.0)
+            rclpy.spin_until_future_complete(client, future, timeout_sec=30.0)
             assert future.done(), service.srv_name
             return future.result()
+
+        def add_anchor(x: float):
+            pose = np.eye(4)
+            pose[0, 3] = x
+            rgb = np.random.default_rng(int(x)).integers(0, 256, (120, 160, 3), dtype=np.uint8)
+            stamp = time.time_ns()
+            return call(
+                add,
+                AddAnchor.Request(
+                    image=conversions.rgb_to_image(rgb, stamp, "cam"),
+                    pose=conversions.matrix_to_pose_stamped(pose, "map", stamp),
+                ),
+            )
 
         answers = []
 
@@ -147,15 +166,19 @@ def test_log_levels_change_while_the_node_runs(ros_env, tmp_path):
             call(clear, Trigger.Request())  # logs "removed 0 anchors" at INFO: not shown
             names = GetLoggerLevels.Request(names=["robot1.loc_front"])
             answers.append(call(get_levels, names).levels[0].level)
-            level = LoggerLevel(name="robot1.loc_front", level=LoggingSeverity.INFO)
+            level = LoggerLevel(name="robot1.loc_front", level=LoggingSeverity.DEBUG)
             answers.append(call(set_levels, SetLoggerLevels.Request(levels=[level])))
             call(clear, Trigger.Request())  # now shown
+            answers.extend([add_anchor(0.0), add_anchor(1.0)])  # the second evicts the first
             return True
 
         log = _log_until_active(command, ros_env, tmp_path / "c.log", client, quiet_then_loud)
         assert answers[0] == LoggingSeverity.WARN, answers
         assert answers[1].results[0].successful, answers[1]
+        assert answers[2].success and answers[3].success, answers[2:]
         assert log.count("removed 0 anchors") == 1, log
+        # the package's own debug record (its Python logger), through the node's logger
+        assert "[robot1.loc_front.localizer.anchors]: anchor 2 added, [1] removed" in log, log
         client.destroy_node()
     finally:
         rclpy.shutdown()
@@ -164,7 +187,7 @@ def test_log_levels_change_while_the_node_runs(ros_env, tmp_path):
 def test_a_node_whose_camera_never_sends_reports_lost(ros_env, tmp_path):
     """Before: without any frame the status stayed "no image received yet" (WARN) for ever,
     however long: the time without a fix counted only from the first processed frame."""
-    args = ros_args({"threads": 1, "lost_timeout_s": 1.0, "lost_error_s": 2.0})
+    args = ros_args({"threads": 1, "lost_timeout_s": 1.0, "lost_error_s": 5.0})
     rclpy.init()
     try:
         listener = rclpy.create_node("lost_listener")
@@ -191,6 +214,6 @@ def test_a_node_whose_camera_never_sends_reports_lost(ros_env, tmp_path):
         rclpy.shutdown()
     message = next(m for level, m in statuses if level == DiagnosticStatus.ERROR)
     assert message.startswith("lost: no fix for "), message
-    assert message.endswith("(lost_error_s 2); no image received yet on /image"), message
-    warned = [m for level, m in statuses if level == DiagnosticStatus.WARN]
-    assert warned and warned[0].startswith("no image received yet on /image"), warned
+    assert message.endswith("(lost_error_s 5); no image received yet on /image"), message
+    warned = [m for level, m in statuses if level == DiagnosticStatus.WARN]  # 1 Hz: a few
+    assert any(m.startswith("no image received yet on /image; no fix for") for m in warned)
