@@ -19,7 +19,6 @@ import contextlib
 import dataclasses
 import logging
 import os
-import pathlib
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -34,7 +33,8 @@ from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.transforms import denormalize_image
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer import rematch
-from relformer_ros.localizer.anchor_checks import AnchorLayout, check_payload
+from relformer_ros.localizer.anchor_checks import AnchorLayout
+from relformer_ros.localizer.anchor_file_io import AnchorFileIO, anchor_view
 from relformer_ros.localizer.anchors import Anchor, AnchorBuffer, AnchorError, BufferConfig
 from relformer_ros.localizer.background import background_executor
 from relformer_ros.localizer.fallback import fallback_covariance
@@ -54,16 +54,6 @@ from relformer_ros.localizer.geometric.stage import (
     GeometricStage,
 )
 from relformer_ros.localizer.geometric.verification import Prior
-from relformer_ros.localizer.persistence import (
-    FEATURE_NAMES,
-    AnchorFileError,
-    AnchorSnapshot,
-    anchors_from_payload,
-    intrinsics_from_list,
-    map_state_from_payload,
-    read_anchor_file,
-    save_anchors,
-)
 from relformer_ros.localizer.preprocess import Preprocessor, check_image
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.localizer.retrieval import top_k
@@ -198,7 +188,7 @@ def check_pose(world_from_cam: np.ndarray) -> np.ndarray:
         raise AnchorError(str(e)) from None
 
 
-class Localizer:
+class Localizer(AnchorFileIO):
     """Relocalizes camera frames against a buffer of posed anchors (thread-safe).
 
     Args:
@@ -361,7 +351,7 @@ class Localizer:
                 rematches.append(rematch.plan(self.anchor_map, anchor_id, *before))
                 pending = merge_pending(pending, self.anchor_map.unlink(anchor_id))
             if anchor.local_features is not None:
-                link = _view(anchor), self._covisible_views(anchor)
+                link = anchor_view(anchor), self._covisible_views(anchor)
                 pending = merge_pending(pending, self.anchor_map.insert(link[0]))
             anchor_map = self.anchor_map
         self._finish(anchor_map, pending, wait, link, rematches)
@@ -545,160 +535,6 @@ class Localizer:
             return True
         _, dist, angle = near
         return dist > self.cfg.keyframe_distance_m or angle > self.cfg.keyframe_angle_deg
-
-    # -- persistence -------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> pathlib.Path:
-        """Save the anchors atomically (``save_snapshot``); the path written."""
-        return self.save_snapshot(path)[0]
-
-    def save_snapshot(self, path: str | os.PathLike) -> tuple[pathlib.Path, int]:
-        """Save the anchors atomically; (the path, how many anchors the file holds).
-
-        The anchors are taken at one instant under the lock (references, no copy) and written
-        without it: frames are localized and anchors added meanwhile, and the file holds the
-        anchors as they were when the save began. Saves run one at a time and each takes its
-        snapshot when its turn comes, so the file written last holds the newest anchors (and
-        no save removes another's temp file). AnchorFileError if the path is unwritable.
-        """
-        with self._save_lock:
-            with self._map_writer, self._lock:  # no change half done
-                snapshot = AnchorSnapshot.of(self.buffer, self.anchor_map)
-            written = self._saver.submit(
-                save_anchors, path, snapshot, self.model_fingerprint, self.preprocess.canonical
-            ).result()
-            return written, len(snapshot.anchors)
-
-    def load(self, path: str | os.PathLike, reencode: bool = False) -> int:
-        """Replace the buffer with the file's anchors; returns how many.
-
-        A file from another model is refused unless ``reencode`` and it kept images. The anchor
-        map is restored as saved; anchors without local features of this localizer's backend
-        (a version-1 file, or another ``geometry.features``) get them from their kept images
-        and the map is rebuilt (refused when an image was not kept, or when an anchor has depth
-        points: the depth of the old keypoints only, which the new ones would lose). Every
-        field of the file is checked first (``anchor_checks``: poses, ids, shapes for this
-        model); on any error (AnchorFileError, one line) the buffer, the map and the id
-        counter are unchanged.
-        """
-        payload = read_anchor_file(path)
-        same_model = payload.get("model_fingerprint") == self.model_fingerprint
-        try:
-            check_payload(payload, self.anchor_layout() if same_model else None)
-        except AnchorFileError as e:
-            raise AnchorFileError(f"{path}: {e}") from None
-        if payload["frame_id"] != self.cfg.map_frame:
-            raise AnchorFileError(
-                f"{path}: anchors are in frame '{payload['frame_id']}', the map frame is "
-                f"'{self.cfg.map_frame}'"
-            )
-        anchors = [self._stored_dtype(a) for a in anchors_from_payload(payload)]
-        if len(anchors) > self.buffer.cfg.capacity:
-            raise AnchorFileError(
-                f"{path}: holds {len(anchors)} anchors, more than the buffer's capacity "
-                f"{self.buffer.cfg.capacity}; raise the capacity (the node's buffer.capacity)"
-            )
-        if payload["model_fingerprint"] != self.model_fingerprint:
-            if not reencode:
-                raise AnchorFileError(
-                    f"{path}: made by model {payload['model_fingerprint'][:12]}, this localizer "
-                    f"runs {self.model_fingerprint[:12]}; load with reencode to recompute"
-                )
-            old = intrinsics_from_list(payload["image_camera"])
-            anchors = [self._reencode(a, old, path) for a in anchors]
-        image_camera = intrinsics_from_list(payload["image_camera"])
-        fresh = [self._local_of(a, image_camera, path) for a in anchors]
-        anchors = [a for a, _ in fresh]
-        kept = [len(a.local_features) for a, f in fresh if not f and a.local_features]
-        if kept and max(kept) > self.cfg.geometry.max_keypoints:
-            logger.info(
-                "%s: anchors keep the local features they were saved with (up to %d keypoints; "
-                "max_keypoints %d applies to new ones)",
-                path,
-                max(kept),
-                self.cfg.geometry.max_keypoints,
-            )
-        if any(f for _, f in fresh):
-            logger.info(
-                "%s: %s features re-extracted from the kept images of %d of %d anchors",
-                path,
-                self.cfg.geometry.features,
-                sum(f for _, f in fresh),
-                len(fresh),
-            )
-        new_map = self._loaded_map(anchors, payload, any(f for _, f in fresh), path)
-        projected = [self._project(a.features) for a in anchors]
-        with self._map_writer, self._lock:
-            self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
-            self.anchor_map = self.geometric.map = new_map
-            self._fix = None  # a fix in the old map says nothing about the new one
-        return len(anchors)
-
-    @torch.no_grad()
-    def anchor_layout(self) -> AnchorLayout:
-        """The descriptor length and feature shapes of this model's anchors (computed once)."""
-        if self._layout is None:
-            canonical = self.preprocess.canonical
-            blank = np.zeros((canonical.height, canonical.width, 3), np.uint8)
-            feats, desc, _ = self._encode(blank, canonical)
-            shapes = tuple(
-                (name, None if (t := getattr(feats, name)) is None else tuple(t.shape[1:]))
-                for name in FEATURE_NAMES
-                if name != "global_desc"
-            )
-            self._layout = AnchorLayout(int(desc.shape[0]), (*shapes, ("global_desc", None)))
-        return self._layout
-
-    def _stored_dtype(self, a: Anchor) -> Anchor:
-        """``a`` with its features in this localizer's storage precision (a no-op when equal)."""
-        return dataclasses.replace(a, features=a.features.map(lambda t: t.to(self._dtype)))
-
-    def _local_of(self, a: Anchor, image_camera: Intrinsics | None, path) -> tuple[Anchor, bool]:
-        """(the anchor with local features of this backend, whether they were re-extracted)."""
-        backend = self.cfg.geometry.features
-        if a.local_features is not None and a.local_features.backend == backend:
-            return a, False
-        if not a.image_png or image_camera is None:
-            raise AnchorFileError(
-                f"{path}: anchor {a.id} has no {backend} local features and kept no image to "
-                "extract them from"
-            )
-        if a.depth_points is not None:  # the depth of the old keypoints only: it would be lost
-            made = "no" if a.local_features is None else a.local_features.backend
-            raise AnchorFileError(
-                f"{path}: anchor {a.id} has depth for its {made} keypoints, which re-extracting "
-                f"{backend} features would lose (the depth image is not kept); load it with "
-                f"geometry.features: {made}"
-            )
-        local = self.extractor(_kept_image(a, path), image_camera)
-        return dataclasses.replace(a, local_features=local), True
-
-    def _loaded_map(self, anchors: list[Anchor], payload, rebuild: bool, path) -> AnchorMap:
-        new_map = AnchorMap(self.cfg.geometry)
-        try:
-            state = None if rebuild else map_state_from_payload(payload)
-            if state is not None:
-                new_map.restore([_view(a) for a in anchors], *state)
-        except (AnchorFileError, ValueError) as e:
-            raise AnchorFileError(f"{path}: anchor map: {e}") from None
-        if state is not None:
-            return new_map
-        descriptors = np.stack([a.descriptor for a in anchors]) if anchors else None
-        for i, a in enumerate(anchors):
-            sims = descriptors[:i] @ a.descriptor
-            similarity = {b.id: float(v) for b, v in zip(anchors[:i], sims, strict=True)}
-            neighbours = new_map.covisible(a.world_from_cam, similarity)
-            new_map.add(_view(a), neighbours)
-        return new_map
-
-    def _reencode(self, a: Anchor, image_camera: Intrinsics | None, path) -> Anchor:
-        if not a.image_png:
-            raise AnchorFileError(f"{path}: anchor {a.id} kept no image; cannot re-encode")
-        rgb = _kept_image(a, path)
-        # the stored image is the old model's input, seen by the old canonical camera
-        feats, desc, _ = self._encode(rgb, image_camera)
-        stored = feats.map(lambda t: t.to(self._dtype))
-        stored = dataclasses.replace(stored, global_desc=None)
-        return dataclasses.replace(a, features=stored, descriptor=desc)
 
     # -- localizing --------------------------------------------------------------------------
     def _query_features(self, x: torch.Tensor) -> tuple[Features, np.ndarray]:
@@ -1061,19 +897,6 @@ def _matched(stage: GeometricStage, local: Future, candidates: list[int]):
     matches = stage.match(query, candidates)
     laps = {"local_features": extraction_ms, "matching": (time.perf_counter() - start) * 1e3}
     return query, matches, laps
-
-
-def _view(anchor: Anchor) -> AnchorView:
-    return AnchorView(anchor.id, anchor.world_from_cam, anchor.local_features, anchor.depth_points)
-
-
-def _kept_image(anchor: Anchor, path) -> np.ndarray:
-    """The (H, W, 3) uint8 RGB image an anchor kept (AnchorFileError if it does not decode:
-    the file's checks read only its header)."""
-    bgr = cv2.imdecode(np.frombuffer(anchor.image_png, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None or bgr.ndim != 3:
-        raise AnchorFileError(f"{path}: anchor {anchor.id}: image_png does not decode")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 class _Laps:
