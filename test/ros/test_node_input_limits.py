@@ -328,17 +328,21 @@ def test_the_bomb_png_is_a_real_png():
     assert zlib.decompress(_zeros_zlib(2001, 2000)) == bytes(2001 * 2000)
 
 
-def test_add_anchor_refuses_an_image_of_another_size_than_camera_infos(running):
-    """Before: success with "intrinsics none (resize + centre crop)": the anchor took the
-    7-Scenes camera for good (a real 1536x1024 set: 0.209 m off instead of 0.014 m, 3 of 4
-    poses beyond 5σ)."""
-    _node, client = running
+def _publish_camera_info_until_known(client) -> None:
     client.info_pub.publish(_info())
     deadline = time.monotonic() + 10.0
     while client.diagnostics.get("intrinsics") != GOOD_INTRINSICS:
         assert time.monotonic() < deadline, client.diagnostics.get("intrinsics")
         client.info_pub.publish(_info())
         time.sleep(0.1)
+
+
+def test_add_anchor_refuses_an_image_of_another_size_than_camera_infos(running):
+    """Before: success with "intrinsics none (resize + centre crop)": the anchor took the
+    7-Scenes camera for good (a real 1536x1024 set: 0.209 m off instead of 0.014 m, 3 of 4
+    poses beyond 5σ)."""
+    _node, client = running
+    _publish_camera_info_until_known(client)
     before = client.ping()
     square = RNG.integers(0, 256, (40, 40, 3), dtype=np.uint8)
     res = client.add_anchor(square, np.eye(4), "map")
@@ -356,12 +360,7 @@ def test_a_frame_of_another_aspect_than_camera_infos_is_rejected_on_arrival(runn
     """Before: with no anchors such frames were processed as "no anchors" without a word, and
     became the latest frame; only once anchors existed did the localizer refuse them."""
     node, client = running
-    client.info_pub.publish(_info())
-    deadline = time.monotonic() + 10.0
-    while client.diagnostics.get("intrinsics") != GOOD_INTRINSICS:
-        assert time.monotonic() < deadline, client.diagnostics.get("intrinsics")
-        client.info_pub.publish(_info())
-        time.sleep(0.1)
+    _publish_camera_info_until_known(client)
     _make_good_frame_latest(node, client)
     square = conversions.rgb_to_image(GOOD[:, :60].copy(), time.time_ns(), CAMERA)
     expected = "image dropped: 60x60 is not of camera_info's camera 80x60 (another aspect ratio)"
