@@ -52,16 +52,15 @@ def check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
-ASPECT_TOLERANCE = 0.01
-"""An image whose width and height scale the intrinsics' size by factors this close (relative)
-is the camera's, scaled (the intrinsics are scaled to it: a downscaled image, 1536x1024 ->
-640x427); beyond, it is another camera's."""
-
-
 def other_aspect(width: int, height: int, intrinsics: Intrinsics) -> bool:
-    """Whether a ``width`` x ``height`` image cannot be of ``intrinsics``' camera, scaled."""
+    """Whether a ``width`` x ``height`` image cannot be ``intrinsics``' camera scaled.
+
+    A scaled image's width and height scale the camera's by factors that differ only by the
+    rounding of each side to whole pixels (1536x1024 -> 640x427); a pixel of it per side is
+    allowed. A crop or a padding (640x476 of 640x480, 1920x1088 of 1920x1080) is refused: its
+    intrinsics scaled would be wrong."""
     sx, sy = width / intrinsics.width, height / intrinsics.height
-    return abs(sx - sy) > ASPECT_TOLERANCE * sx
+    return abs(sx - sy) > 1.0 / intrinsics.width + 1.0 / intrinsics.height
 
 
 def _cv_matrix(K: Intrinsics) -> np.ndarray:

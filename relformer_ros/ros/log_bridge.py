@@ -73,4 +73,5 @@ def package_logging_to(rclpy_logger: Any) -> Iterator[RclpyHandler]:
     try:
         yield handler
     finally:
-        root.level, root.propagate, root.handlers[:] = saved
+        level, root.propagate, root.handlers[:] = saved
+        root.setLevel(level)  # (not the attribute: setLevel clears the children's caches)

@@ -337,20 +337,26 @@ def test_a_camera_with_other_intrinsics_gets_the_same_model_input(tiny_frames):
 
 
 def test_a_downscaled_image_of_the_camera_is_its_own_and_another_aspect_is_not():
-    """One rule for the localizer, the node's intake and add_anchor: before, the localizer took
-    only 1e-3 of the width/height ratio and so refused 1536x1024 -> 640x427, which add_anchor
-    took (1 %)."""
+    """One rule for the localizer, the node's intake and add_anchor, a pixel of rounding per
+    side: before, the localizer's (1e-3 of the width/height ratio) refused 1536x1024 ->
+    640x427, which add_anchor's (1 %) took, as it took a 640x476 crop of a 640x480 camera."""
     from relformer_ros.data.intrinsics import Intrinsics
     from relformer_ros.localizer.preprocess import Preprocessor, other_aspect
 
     camera = Intrinsics(1536, 1024, 1200.0, 1200.0, 768.0, 512.0)
-    assert not other_aspect(640, 427, camera) and not other_aspect(427, 285, camera)
-    assert other_aspect(640, 480, camera) and other_aspect(1024, 1024, camera)
+    for w in (1536, 640, 427, 160, 32):  # downscaled, the height rounded
+        assert not other_aspect(w, round(w * 1024 / 1536), camera), w
+    assert other_aspect(640, 480, camera) and other_aspect(1024, 1536, camera)
+    vga = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
+    for w, h in ((640, 476), (640, 484), (636, 480), (646, 480)):  # cropped or padded
+        assert other_aspect(w, h, vga), (w, h)
+    hd = Intrinsics(1920, 1080, 1000.0, 1000.0, 960.0, 540.0)
+    assert other_aspect(1920, 1088, hd)  # a decoder's height padded to a multiple of 16
     pre = Preprocessor(preset("cpu"))
     small = np.random.default_rng(0).integers(0, 256, (427, 640, 3), dtype=np.uint8)
     assert pre.warp(small, camera).shape[:2] == (pre.canonical.height, pre.canonical.width)
     with pytest.raises(ImageError, match="intrinsics are for 1536x1024, image is 640x480"):
-        pre.warp(small[: 480 - 427 + 427][:, :640].repeat(2, axis=0)[:480], camera)
+        pre.warp(np.zeros((480, 640, 3), np.uint8), camera)
 
 
 def test_a_correlating_model_localizes_and_its_anchors_round_trip(tiny_frames, tmp_path):
