@@ -19,7 +19,7 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.signals import SignalHandlerOptions
 
 from relformer_ros.ros.executor import QueueAwareExecutor
-from relformer_ros.ros.log_bridge import package_logging_to
+from relformer_ros.ros.log_bridge import RclpyHandler, package_logging_to
 from relformer_ros.ros.node import NODE_NAME, LocalizerNode
 from relformer_ros.ros.parameters import ParameterError
 
@@ -51,30 +51,43 @@ def run(args: Sequence[str] | None = None, managed: bool = False) -> int:
     log = rclpy.logging.get_logger(NODE_NAME)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in SHUTDOWN_SIGNALS}
-    node = None
     try:
         with package_logging_to(log) as bridge:
-            try:
-                node = LocalizerNode(sys.argv if args is None else args, context=context)
-            except ParameterError as e:
-                log.error(str(e))
-                return 2
-            log = node.get_logger()  # its name follows __node / __ns remaps; reaches /rosout
-            bridge.retarget(log)
-            if not managed:
-                if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-                    error = node.startup_error
-                    return error.exit_code if error is not None else 1
-                node.trigger_activate()
-            else:
-                log.info("managed: waiting for the configure transition")
-            return _spin(node, context, stop, log)
+            return _run_node(args, managed, context, stop, log, bridge)
     finally:
-        if node is not None:
-            node.destroy_node()
         rclpy.try_shutdown(context=context)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def _run_node(
+    args: Sequence[str] | None,
+    managed: bool,
+    context: Any,
+    stop: threading.Event,
+    log: Any,
+    bridge: RclpyHandler,
+) -> int:
+    """Make the node, bring it up (unless ``managed``) and spin it; the exit code. The node is
+    destroyed before the package's records leave its logger (what it logs then reaches it)."""
+    try:
+        node = LocalizerNode(sys.argv if args is None else args, context=context)
+    except ParameterError as e:
+        log.error(str(e))
+        return 2
+    try:
+        log = node.get_logger()  # its name follows __node / __ns remaps; reaches /rosout
+        bridge.retarget(log)
+        if not managed:
+            if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                error = node.startup_error
+                return error.exit_code if error is not None else 1
+            node.trigger_activate()
+        else:
+            log.info("managed: waiting for the configure transition")
+        return _spin(node, context, stop, log)
+    finally:
+        node.destroy_node()
 
 
 def ros_args_error(exc: RuntimeError) -> str:
