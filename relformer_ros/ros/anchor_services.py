@@ -102,7 +102,9 @@ class AnchorServices:
             res.message = str(e)
             return
         res.success, res.anchor_id = True, anchor.id
-        depth_text = f"{depth_from}: {depth_points(anchor)}" if depth is not None else depth_from
+        depth_text = depth_from
+        if depth is not None:
+            depth_text += f": {describe_depth_points(anchor)}"
         res.message = (
             f"anchor {anchor.id} added: {source} image {frame.rgb.shape[1]}x{frame.rgb.shape[0]}"
             f", intrinsics {describe_camera(frame.intrinsics, frame.undistortion, self._images)}"
@@ -301,7 +303,7 @@ class AnchorServices:
         )
 
 
-def depth_points(anchor: Anchor) -> str:
+def describe_depth_points(anchor: Anchor) -> str:
     """How many of the anchor's keypoints got a 3D point from its depth image."""
     points = anchor.depth_points
     n = 0 if points is None else int(np.isfinite(points[:, 0]).sum())

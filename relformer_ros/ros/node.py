@@ -60,7 +60,7 @@ from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, check_image, other_aspect
 from relformer_ros.localizer.prior import PosePrior
 from relformer_ros.ros import base_pose, conversions, qos
-from relformer_ros.ros.anchor_services import AnchorServices, depth_points
+from relformer_ros.ros.anchor_services import AnchorServices, describe_depth_points
 from relformer_ros.ros.bond import BondHeartbeat
 from relformer_ros.ros.camera_frame import Frame, describe_camera, describe_depth
 from relformer_ros.ros.conversions import ConversionError
@@ -931,7 +931,11 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         self._log.info(
             f"keyframe: anchor {anchor.id} added ({len(self.localizer.buffer)} anchors"
             + (f", {evicted} removed" if evicted else "")
-            + (f"; depth {depth_points(anchor)} from {depth_from}" if depth is not None else "")
+            + (
+                f"; depth {describe_depth_points(anchor)} from {depth_from}"
+                if depth is not None
+                else ""
+            )
             + ")"
         )
 
