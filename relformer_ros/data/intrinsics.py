@@ -10,6 +10,20 @@ SEVEN_SCENES_SIZE = (640, 480)
 SEVEN_SCENES_FOCAL = 585.0
 
 
+def same_view(size: tuple[int, int], of: tuple[int, int]) -> bool:
+    """Whether a ``size`` (width, height) image can be the view of an ``of`` image rescaled.
+
+    The smaller of the two is the other scaled by one factor, each side rounded, floored or
+    ceiled to whole pixels (1536x1024 -> 640x427 or 640x426): there is a scale that puts both
+    of its sides within a pixel of the other's scaled. A crop or a padding (640x476 of
+    640x480, 1920x1088 of 1920x1080) is not the same view: the other's intrinsics scaled
+    would be wrong for it."""
+    (w, h), (ow, oh) = (size, of) if size[0] * size[1] <= of[0] * of[1] else (of, size)
+    lowest = max((w - 1) / ow, (h - 1) / oh)
+    highest = min((w + 1) / ow, (h + 1) / oh)
+    return lowest < highest
+
+
 @dataclasses.dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics in pixels for an image of ``width`` x ``height``.

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import torch
 
-from relformer_ros.data.intrinsics import SEVEN_SCENES_FOCAL, Intrinsics
+from relformer_ros.data.intrinsics import SEVEN_SCENES_FOCAL, Intrinsics, same_view
 from relformer_ros.data.transforms import build_transform, normalize_image
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.input_transform import transform_config
@@ -53,14 +53,9 @@ def check_image(image: np.ndarray) -> np.ndarray:
 
 
 def other_aspect(width: int, height: int, intrinsics: Intrinsics) -> bool:
-    """Whether a ``width`` x ``height`` image cannot be ``intrinsics``' camera scaled.
-
-    A scaled image's width and height scale the camera's by factors that differ only by the
-    rounding of each side to whole pixels (1536x1024 -> 640x427); a pixel of it per side is
-    allowed. A crop or a padding (640x476 of 640x480, 1920x1088 of 1920x1080) is refused: its
-    intrinsics scaled would be wrong."""
-    sx, sy = width / intrinsics.width, height / intrinsics.height
-    return abs(sx - sy) > 1.0 / intrinsics.width + 1.0 / intrinsics.height
+    """Whether a ``width`` x ``height`` image cannot be ``intrinsics``' camera rescaled (a crop
+    or a padding of it, another aspect ratio): ``intrinsics.same_view``."""
+    return not same_view((width, height), (intrinsics.width, intrinsics.height))
 
 
 def _cv_matrix(K: Intrinsics) -> np.ndarray:

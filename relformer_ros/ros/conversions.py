@@ -56,7 +56,7 @@ from relformer_ros.data.image_encodings import (
     pixel_format,
 )
 from relformer_ros.data.image_io import depth_to_uint16_mm
-from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.intrinsics import Intrinsics, same_view
 from relformer_ros.data.message_edge import (
     intrinsics_from_k,
     intrinsics_to_k,
@@ -80,8 +80,6 @@ ENCODINGS = tuple(FORMATS) + tuple(ALIASES)
 
 DEPTH_ENCODINGS = {"16UC1": ("u2", 1000.0), "32FC1": ("f4", 1.0)}
 """Depth encodings ``depth_to_metres`` reads: (numpy type, units per metre)."""
-ASPECT_TOL = 1e-3
-"""Largest difference of width / height between a depth image and its colour image."""
 
 COV_SYMMETRY_TOL = 1e-9
 FOV_RANGE_DEG = (1.0, 179.0)
@@ -239,8 +237,8 @@ def depth_to_metres(
 
     Args:
         msg: ``16UC1`` (millimetres) or ``32FC1`` (metres); row padding and byte order honoured.
-        image_size: (width, height) of the colour image the depth is aligned with: its aspect
-            ratio must be the same (the depth may be smaller or larger).
+        image_size: (width, height) of the colour image the depth is aligned with: the depth
+            must be its view rescaled (smaller or larger; ``intrinsics.same_view``), not a crop.
         max_pixels: the pixel budget (None: none).
 
     Raises:
@@ -258,7 +256,7 @@ def depth_to_metres(
     rows = _rows(msg, "depth image", int(kind[1]), max_pixels=max_pixels)
     if image_size is not None:
         w, h = image_size
-        if abs(width / height - w / h) > ASPECT_TOL:
+        if not same_view((width, height), (w, h)):
             raise ConversionError(
                 f"depth image is {width}x{height} (aspect {width / height:.3f}), the colour image "
                 f"{w}x{h} ({w / h:.3f}): not aligned with it"

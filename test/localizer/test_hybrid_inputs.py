@@ -35,7 +35,7 @@ from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.data.synthetic.scene import SceneConfig
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, look_at
 from relformer_ros.geometry.triangulation import project, projection_matrix
-from relformer_ros.localizer.geometric.depth import DepthError
+from relformer_ros.localizer.geometric.depth import DepthError, check_depth
 from relformer_ros.localizer.localizer import Localized, NotLocalized
 
 QUERY = 41  # frame of the second sequence
@@ -326,6 +326,14 @@ BAD_DEPTHS = {
     "uint16 millimetres": np.ones((240, 320), np.uint16),
     "one-dimensional": np.ones(320, np.float32),
 }
+
+
+def test_a_depth_image_of_the_colour_view_rescaled_is_taken_and_a_crop_is_not():
+    """The node's rule (``intrinsics.same_view``): 1e-3 of the aspect ratio refused a 640x427
+    depth of a 1536x1024 colour image."""
+    assert check_depth(np.ones((427, 640)), (1024, 1536, 3)).shape == (427, 640)
+    with pytest.raises(DepthError, match="depth is 640x476, the image 640x480"):
+        check_depth(np.ones((476, 640)), (480, 640, 3))
 
 
 def test_a_bad_depth_image_is_refused_and_changes_nothing(loc, room):

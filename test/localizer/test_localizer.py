@@ -346,6 +346,7 @@ def test_a_downscaled_image_of_the_camera_is_its_own_and_another_aspect_is_not()
     camera = Intrinsics(1536, 1024, 1200.0, 1200.0, 768.0, 512.0)
     for w in (1536, 640, 427, 160, 32):  # downscaled, the height rounded
         assert not other_aspect(w, round(w * 1024 / 1536), camera), w
+    assert not other_aspect(640, 426, camera)  # the height floored
     assert other_aspect(640, 480, camera) and other_aspect(1024, 1536, camera)
     vga = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
     for w, h in ((640, 476), (640, 484), (636, 480), (646, 480)):  # cropped or padded

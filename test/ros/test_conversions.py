@@ -540,9 +540,9 @@ def test_metres_to_depth_round_trip(encoding):
             "depth image step 6 is smaller than one row: 3 px x 1 ch x 4 B = 12 B",
         ),
         (
-            _image("16UC1", np.zeros((4, 4), "<u2")),
+            _image("16UC1", np.zeros((64, 64), "<u2")),
             (640, 480),
-            r"depth image is 4x4 \(aspect 1.000\), the colour image 640x480 \(1.333\): not "
+            r"depth image is 64x64 \(aspect 1.000\), the colour image 640x480 \(1.333\): not "
             "aligned",
         ),
     ],
@@ -550,6 +550,20 @@ def test_metres_to_depth_round_trip(encoding):
 def test_bad_depth_images_are_named(msg, size, match):
     with pytest.raises(cv.ConversionError, match=match):
         cv.depth_to_metres(msg, size)
+
+
+@pytest.mark.parametrize("encoding", ["16UC1", "32FC1"])
+def test_a_depth_image_rescaled_to_whole_pixels_is_aligned_and_a_crop_is_not(encoding):
+    """One rule with the colour frames' (``intrinsics.same_view``): a pixel of rounding per
+    side. Before, 1e-3 of the width / height ratio refused a 640x427 depth for a 1536x1024
+    colour image (the height rounded), which the same camera's colour frames were taken at."""
+    for (w, h), colour in (((640, 427), (1536, 1024)), ((1280, 720), (1920, 1080))):
+        out = cv.depth_to_metres(cv.metres_to_depth(np.ones((h, w)), 0, "d", encoding), colour)
+        assert out.shape == (h, w)
+    for (w, h), colour in (((640, 476), (640, 480)), ((1920, 1088), (1920, 1080))):
+        msg = cv.metres_to_depth(np.ones((h, w)), 0, "d", encoding)
+        with pytest.raises(cv.ConversionError, match=rf"depth image is {w}x{h} .*not aligned"):
+            cv.depth_to_metres(msg, colour)
 
 
 def test_only_a_default_image_is_empty():

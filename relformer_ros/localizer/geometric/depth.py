@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from relformer_ros.data.intrinsics import same_view
 from relformer_ros.localizer.geometric.features import LocalFeatures
 
 
@@ -12,15 +13,15 @@ class DepthError(ValueError):
 
 
 def check_depth(depth: np.ndarray, image_shape: tuple[int, ...]) -> np.ndarray:
-    """(H, W) float32 metres (NaN/inf/<= 0 become 0 = invalid); DepthError when its aspect
-    ratio differs from the colour image's."""
+    """(H, W) float32 metres (NaN/inf/<= 0 become 0 = invalid); DepthError when it is not the
+    colour image's view rescaled (``intrinsics.same_view``: another aspect, a crop)."""
     depth = np.asarray(depth)
     if depth.ndim != 2 or depth.size == 0:
         raise DepthError(f"depth must be a non-empty (H, W) array, got shape {depth.shape}")
     if not np.issubdtype(depth.dtype, np.floating):
         raise DepthError(f"depth must be float metres, got {depth.dtype}")
     h, w = image_shape[:2]
-    if abs(depth.shape[1] / depth.shape[0] - w / h) > 1e-3:
+    if not same_view((depth.shape[1], depth.shape[0]), (w, h)):
         raise DepthError(f"depth is {depth.shape[1]}x{depth.shape[0]}, the image {w}x{h}")
     depth = depth.astype(np.float32)
     return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
