@@ -106,7 +106,7 @@ class AnchorServices:
         if depth is not None:
             depth_text += f": {describe_depth_points(anchor)}"
         res.message = (
-            f"anchor {anchor.id} added: {source} image {frame.rgb.shape[1]}x{frame.rgb.shape[0]}"
+            f"anchor {anchor.id} added: {describe_image(frame, source)}"
             f", intrinsics {describe_camera(frame.intrinsics, frame.undistortion, self._images)}"
             f", pose from {pose_from}, depth {depth_text}"
             + (f"; removed {evicted}" if evicted else "")
@@ -298,9 +298,17 @@ class AnchorServices:
         res.geometric_reason = result.geometric_reason
         camera = describe_camera(intr, frame.undistortion, self._images)
         res.message = (
-            f"localized ({result.method}) the {source} image {frame.rgb.shape[1]}x"
-            f"{frame.rgb.shape[0]}, intrinsics {camera}"
+            f"localized ({result.method}) the {describe_image(frame, source)}, intrinsics {camera}"
         )
+
+
+def describe_image(frame: Frame, source: str) -> str:
+    """Which image a request used and its size; the latest frame's age too (an empty request
+    image takes the latest accepted frame, however long ago it came)."""
+    text = f"{source} image {frame.rgb.shape[1]}x{frame.rgb.shape[0]}"
+    if source == "latest":
+        text += f", received {time.monotonic() - frame.received:.1f} s ago"
+    return text
 
 
 def describe_depth_points(anchor: Anchor) -> str:

@@ -435,6 +435,8 @@ def test_add_anchor_defaults_to_the_latest_frame_and_the_matched_anchor_pose(run
         time.sleep(0.1)
     assert res.success, res.message
     assert "latest image 80x60" in res.message and "pose from anchor_pose" in res.message
+    age = re.search(r"latest image 80x60, received (\d+\.\d) s ago,", res.message)
+    assert age and float(age[1]) <= 5.0, res.message  # how old the frame it took was
     shown = client.wait_for_markers(3, including=[res.anchor_id])
     np.testing.assert_allclose(shown[res.anchor_id], pose, atol=1e-6)
     removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=res.anchor_id))
