@@ -12,7 +12,8 @@ keeps it): ``describe()`` says how old it is.
 Only a fix whose stated position σ (the RMS per-axis σ of its covariance) is at most
 ``max_sigma_m()`` moves it: a navigation stack takes ``map -> odom`` as it is, so a Relformer fix
 σ ≈ 1 m off would make the robot jump. ``two_d()`` keeps x, y and yaw only (z, roll and pitch 0),
-the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give. An
+the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give; it
+is asked at each broadcast, so a change applies to the correction in force at once. An
 ``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix (with
 the latest odometry where none covers its stamp, as AMCL's too); a deactivation and activation
 keeps it (``correction()`` / ``resume()``). A fix
@@ -71,8 +72,8 @@ class MapOdomBroadcaster:
         self._warn = warn
         self.buffer = buffer
         self._lock = threading.Lock()
-        self._map_from_odom: np.ndarray | None = None
-        self._transform: Transform | None = None
+        self._map_from_odom: np.ndarray | None = None  # as the fix made it (3-D)
+        self._transforms: tuple[Transform, Transform] | None = None  # (3-D, tf_two_d's)
         self._fix: tuple[str, int, float] | None = None  # (fix/initialpose, stamp, monotonic)
         self._sent: collections.deque[tuple] = collections.deque(maxlen=SENT_KEPT)  # as heard
         self._other: tuple[int, float] | None = None  # (messages, monotonic) of another node's
@@ -190,16 +191,16 @@ class MapOdomBroadcaster:
         since: float | None = None,
     ) -> bool:
         """Make ``map_from_odom`` the correction, unless a newer pose came meanwhile."""
-        if self._two_d():
-            map_from_odom = planar(map_from_odom)
-        # converted once per fix; each broadcast only stamps a copy
-        transform = conversions.matrix_to_transform_stamped(
-            map_from_odom, self._map, self._odom, 0
-        ).transform
+        # converted once per fix, in 3-D and planar (tf_two_d may change at any time); each
+        # broadcast only stamps a copy of the one in force
+        transforms = tuple(
+            conversions.matrix_to_transform_stamped(m, self._map, self._odom, 0).transform
+            for m in (map_from_odom, planar(map_from_odom))
+        )
         with self._lock:
             if generation != self._generation:  # it waited for its odometry meanwhile
                 return False
-            self._map_from_odom, self._transform = map_from_odom, transform
+            self._map_from_odom, self._transforms = map_from_odom, transforms
             self._fix = (source, stamp_ns, time.monotonic() if since is None else since)
             self._problem = ""
         return True
@@ -225,10 +226,11 @@ class MapOdomBroadcaster:
         if pending is not None:
             self._follow(*pending, retry_until=until)
         with self._lock:
-            transform = self._transform
+            transforms = self._transforms
         now = self._node.get_clock().now()
-        if transform is None or now.nanoseconds == 0:  # sim time before the first /clock
+        if transforms is None or now.nanoseconds == 0:  # sim time before the first /clock
             return
+        transform = transforms[1] if self._two_d() else transforms[0]
         stamp = now + Duration(nanoseconds=round(self._tolerance_s() * 1e9))
         header = Header(stamp=stamp.to_msg(), frame_id=self._map)
         t = TransformStamped(header=header, child_frame_id=self._odom, transform=transform)
@@ -274,7 +276,11 @@ class MapOdomBroadcaster:
         """Why nothing is published ("" once a correction is)."""
         with self._lock:
             fix, problem = self._fix, self._problem
-        return "" if fix is not None else f"{self._map} -> {self._odom} not published: {problem}"
+        if fix is not None and self._node.get_clock().now().nanoseconds == 0:
+            problem = "no /clock yet (use_sim_time): it is stamped with the ROS time"
+        elif fix is not None:
+            return ""
+        return f"{self._map} -> {self._odom} not published: {problem}"
 
     def describe(self) -> str:
         """For /diagnostics: where the correction is from and how old it is, or why none, and

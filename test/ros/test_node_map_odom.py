@@ -193,6 +193,21 @@ def test_with_the_gate_off_fixes_move_map_to_odom_and_tf_two_d_keeps_it_planar(r
     assert np.allclose(got[:3, 2], [0.0, 0.0, 1.0], atol=1e-12)
     assert np.linalg.norm(got[:2, 3] - MAP_FROM_ODOM[:2, 3]) < 0.3
     assert rotation_error_deg(got[:3, :3], MAP_FROM_ODOM[:3, :3]) < 5.0
+    # tf_two_d applies to the correction in force at once, both ways, with no new fix (it was
+    # applied once per fix: a 3-D correction stayed on TF while lost, until the next fix)
+    for two_d in (False, True):
+        req = SetParameters.Request(
+            parameters=[Parameter("tf_two_d", value=two_d).to_parameter_msg()]
+        )
+        res, _ = client.call("set_parameters", req)
+        assert res.results[0].successful, res.results[0].reason
+
+        def applied(two_d=two_d) -> bool:
+            m = robot.latest()
+            return np.allclose(m[2], [0.0, 0.0, 1.0, 0.0], atol=1e-12) == two_d
+
+        client.wait_until(applied, 5.0, f"tf_two_d {two_d} on /tf")
+    assert np.allclose(planar(robot.latest()), got, atol=1e-9)
 
 
 def test_a_fix_whose_odometry_comes_after_the_wait_still_moves_map_to_odom(running, scene):
@@ -223,6 +238,21 @@ def test_a_fix_whose_odometry_comes_after_the_wait_still_moves_map_to_odom(runni
     got = robot.latest()
     assert np.linalg.norm(got[:2, 3] - MAP_FROM_ODOM[:2, 3]) < 0.3
     assert rotation_error_deg(got[:3, :3], MAP_FROM_ODOM[:3, :3]) < 5.0
+    # tf_two_d applies to the correction in force at once, both ways, with no new fix (it was
+    # applied once per fix: a 3-D correction stayed on TF while lost, until the next fix)
+    for two_d in (False, True):
+        req = SetParameters.Request(
+            parameters=[Parameter("tf_two_d", value=two_d).to_parameter_msg()]
+        )
+        res, _ = client.call("set_parameters", req)
+        assert res.results[0].successful, res.results[0].reason
+
+        def applied(two_d=two_d) -> bool:
+            m = robot.latest()
+            return np.allclose(m[2], [0.0, 0.0, 1.0, 0.0], atol=1e-12) == two_d
+
+        client.wait_until(applied, 5.0, f"tf_two_d {two_d} on /tf")
+    assert np.allclose(planar(robot.latest()), got, atol=1e-9)
 
 
 @pytest.mark.parametrize(

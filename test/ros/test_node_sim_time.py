@@ -117,7 +117,8 @@ def test_map_to_odom_follows_the_new_pass_after_the_clock_jumps_back(room, tmp_p
 def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path):
     """With use_sim_time and no /clock yet (a bag player not started), frames are localized but
     map -> odom is not broadcast: it would be stamped 0 + transform_tolerance_s, which TF
-    listeners take for no time at all. The first /clock starts it, stamped from that clock."""
+    listeners take for no time at all; /diagnostics says why. The first /clock starts it,
+    stamped from that clock."""
     images, poses, intr = room
     with _mapped_node(room, tmp_path) as (_, client, sim):
         stamps = []
@@ -131,6 +132,12 @@ def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path
         time.sleep(0.5)  # five broadcast periods
         with sim._lock:
             before_clock = list(sim.stamps_ns)
+        # and /diagnostics says so (it said "map -> odom from the fix ...", level OK)
+        no_clock = "map -> odom not published: no /clock yet (use_sim_time)"
+        health = client.wait_for_diagnostics(lambda d: d["localized"] == "true")
+        with client._lock:
+            message = client.diagnostic_message
+        assert health["tf"].startswith(no_clock) and no_clock in message, (health, message)
         clock_ns = stamps[-1] + 100 * MS
         deadline = time.monotonic() + 5.0
         while not sim.stamps_ns and time.monotonic() < deadline:
@@ -138,6 +145,7 @@ def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path
             time.sleep(0.1)
         with sim._lock:
             after_clock = list(sim.stamps_ns)
+        health = client.wait_for_diagnostics(lambda d: d["tf"].startswith("map -> odom from"))
     assert before_clock == []
     assert after_clock, "no map -> odom after the first /clock"
     assert all(s >= clock_ns for s in after_clock), (after_clock, clock_ns)
