@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from rosgraph_msgs.msg import Clock
+
 from relformer_ros.bags.messages import POSE_TYPES, header_stamp_ns_of_cdr, starts_with_header
 from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged
 from relformer_ros.fastdds_profile import large_images_profile
@@ -206,8 +208,9 @@ class Player:
         self.bag = pathlib.Path(bag)
         self.options = options
         self._stop = threading.Event()
-        self._clock_lock = threading.Lock()
+        self._clock_lock = threading.Lock()  # also held while a /clock is published
         self._clock = (0, time.monotonic())  # (bag ns, monotonic s) of the current pass start
+        self._clock_pub: Any = None  # /clock's, while run() plays with clock_hz
         self._reader = Reader(self.bag)
         self._reader.open()
         self._subscription = None
@@ -415,31 +418,40 @@ class Player:
     def bag_now_ns(self) -> int:
         """The bag time being played now: the pass's first stamp plus the scaled wall time."""
         with self._clock_lock:
-            bag_ns, wall = self._clock
+            return self._bag_now_ns()
+
+    def _bag_now_ns(self) -> int:  # with _clock_lock held
+        bag_ns, wall = self._clock
         return bag_ns + round((time.monotonic() - wall) * 1e9 * self.options.rate)
 
     def _publish_clock(self, done: threading.Event) -> None:
         """Publish ``/clock`` at ``clock_hz`` until ``done`` is set (its own thread; it wakes at
-        once then, whatever the period)."""
-        from rosgraph_msgs.msg import Clock
-
-        publisher = self.node.create_publisher(Clock, "/clock", qos.CLOCK_QOS)
+        once then, whatever the period). The ticks keep to their schedule (a late one is not
+        followed by a burst); a pass's start publishes its own (``_start_pass``)."""
         period = 1.0 / self.options.clock_hz
-        try:
-            while not done.is_set():
-                with self._clock_lock:
-                    started = self._clock[0] != 0
-                if started:  # a pass has begun: the bag time is known
-                    publisher.publish(Clock(clock=ns_to_time(self.bag_now_ns())))
-                done.wait(period)
-        finally:
-            self.node.destroy_publisher(publisher)
+        due = time.monotonic()
+        while not done.is_set():
+            with self._clock_lock:
+                if self._clock[0] != 0:  # a pass has begun: the bag time is known
+                    self._clock_pub.publish(Clock(clock=ns_to_time(self._bag_now_ns())))
+            due = max(due + period, time.monotonic())
+            done.wait(due - time.monotonic())
+
+    def _start_pass(self, first_ns: int, wall: float) -> None:
+        """The bag time starts at ``first_ns`` now; its ``/clock`` goes out before the pass's
+        first message (a loop's jump back must come before the new pass's odometry, which a
+        node on sim time would otherwise clear with the old pass's)."""
+        with self._clock_lock:
+            self._clock = (first_ns, wall)
+            if self._clock_pub is not None:
+                self._clock_pub.publish(Clock(clock=ns_to_time(first_ns)))
 
     def run(self) -> PlayReport:
         """Replay (blocking) until the end of the bag, or forever with ``loop``, or ``stop()``."""
         done = threading.Event()  # playback over: the /clock thread ends
         clock = None
         if self.options.clock_hz > 0:
+            self._clock_pub = self.node.create_publisher(Clock, "/clock", qos.CLOCK_QOS)
             clock = threading.Thread(
                 target=self._publish_clock, args=(done,), name="player-clock", daemon=True
             )
@@ -450,6 +462,10 @@ class Player:
             done.set()
             if clock is not None:
                 clock.join(timeout=2.0)
+            if self._clock_pub is not None and (clock is None or not clock.is_alive()):
+                with self._clock_lock:
+                    self.node.destroy_publisher(self._clock_pub)
+                    self._clock_pub = None
 
     def _run(self) -> PlayReport:
         started = time.monotonic()
@@ -525,8 +541,7 @@ class Player:
         for conn, stamp_ns, raw in messages:
             if first_ns is None:
                 first_ns, wall0 = stamp_ns, time.monotonic()
-                with self._clock_lock:
-                    self._clock = (first_ns, wall0)
+                self._start_pass(first_ns, wall0)
             delay = wall0 + (stamp_ns - first_ns) / 1e9 / self.options.rate - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 break

@@ -399,6 +399,44 @@ def test_play_carries_1280x720_frames_to_a_best_effort_subscriber(ros_env, tmp_p
     assert len(sizes) >= 0.95 * frames and min(sizes) > 1280 * 720 * 3, out
 
 
+def test_a_loop_publishes_its_clock_jump_before_the_new_pass_messages(bag, ros_env):
+    """Each pass's /clock goes out before its first message: the clock thread published the
+    jump back at its next tick, so a new pass's first messages (odometry on /tf among them)
+    could come while /clock still said the last pass's end, and a node on sim time then
+    cleared them with the old pass's odometry when the jump came."""
+    path, _, _ = bag
+    latest_clock = [None]
+    pass_starts = []  # (the image stamp, the latest /clock when it came) of each pass's first
+    last_image = [None]
+
+    def on_image(msg):
+        stamp = _stamp(msg)
+        if last_image[0] is None or stamp < last_image[0]:
+            pass_starts.append((stamp, latest_clock[0]))
+        last_image[0] = stamp
+
+    args = ["play", str(path), "--clock", "20", "--rate", "2", "--loop"]
+    with (
+        _running(args, ros_env, interrupt=True) as run,
+        _listener("loop_clock_test") as node,
+    ):
+        # /clock's subscription first: of two messages ready at once, the executor takes it first
+        node.create_subscription(
+            Clock, "/clock", lambda c: latest_clock.__setitem__(0, c.clock), qos.CLOCK_QOS
+        )
+        node.create_subscription(Image, "/camera/image_raw", on_image, BEST_EFFORT)
+        _spin_until(node, lambda: len(pass_starts) >= 5, run.proc)
+    assert run.code == 0, run.out
+    assert len(pass_starts) >= 5, pass_starts
+    # the first pass: the clock may not be heard yet. A tick may follow the jump before the
+    # image is taken (the bag's time runs on): within 0.1 s, where the last pass ended 0.47 s on
+    for stamp, clock in pass_starts[1:]:
+        assert clock is not None and conversions.time_to_ns(clock) <= stamp + 100_000_000, (
+            stamp,
+            clock,
+        )
+
+
 def test_the_clock_thread_ends_with_the_playback_at_any_clock_rate(bag, ros_env):
     """At 0.2 Hz the /clock thread sleeps 5 s between messages; it still ends when the bag does
     (rather than outliving the node it publishes from)."""
