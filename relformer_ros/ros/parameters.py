@@ -74,7 +74,7 @@ class Spec:
     bounds: tuple[float, float] | None = None
     choices: tuple[str, ...] = ()
     non_empty: bool = False
-    array_rule: str = ""  # a tuple's further rule in words (checked in check_combination)
+    rule: str = ""  # a further rule in words (the config's, checked in check_combination)
 
     def descriptor(self) -> ParameterDescriptor:
         d = ParameterDescriptor(
@@ -84,11 +84,13 @@ class Spec:
             d.additional_constraints = "one of: " + ", ".join(self.choices)
         elif self.non_empty:
             d.additional_constraints = "must not be empty"
+        elif self.rule:  # what the range cannot say (ROS ranges are inclusive)
+            d.additional_constraints = self.rule
         if isinstance(self.default, tuple):
             # ROS ranges apply to scalars only: an array's bounds are stated in words
             lo, hi = self.bounds or (-float("inf"), float("inf"))
             d.additional_constraints = f"{len(self.default)} doubles, each in [{lo}, {hi}]" + (
-                f"; {self.array_rule}" if self.array_rule else ""
+                f"; {self.rule}" if self.rule else ""
             )
         elif self.bounds is not None:
             lo, hi = self.bounds
@@ -446,6 +448,7 @@ SPECS: tuple[Spec, ...] = (
         "/diagnostics turns WARN when no frame was localized for this long (frames processed "
         "but not localized, rejected, or none arriving), seconds.",
         bounds=(0.1, 86400.0),
+        rule="<= lost_error_s",
     ),
     Spec(
         "lost_error_s",
@@ -453,6 +456,7 @@ SPECS: tuple[Spec, ...] = (
         "... and ERROR ('lost') after this long without a localized frame, seconds (at least "
         "lost_timeout_s). The map -> odom correction is kept meanwhile, as AMCL keeps it.",
         bounds=(0.1, 86400.0),
+        rule=">= lost_timeout_s",
     ),
     Spec(
         "prior_radius_m",
@@ -576,6 +580,7 @@ SPECS: tuple[Spec, ...] = (
         "never enlarged; else at least 64). Anchors are extracted with it.",
         read_only=True,
         bounds=(0, 16384),
+        rule="0 or >= 64",
     ),
     _geometry(
         "ratio_test",
@@ -583,6 +588,7 @@ SPECS: tuple[Spec, ...] = (
         "of a match (above 0).",
         read_only=True,
         bounds=(0.0, 1.0),
+        rule="> 0",
     ),
     _geometry(
         "covisible_anchors",
@@ -636,7 +642,7 @@ SPECS: tuple[Spec, ...] = (
         "ignored.",
         read_only=True,
         bounds=(0.0, 1000.0),
-        array_rule="near < far",
+        rule="near < far",
     ),
     _geometry(
         "keypoint_sigma_px",
@@ -672,11 +678,13 @@ SPECS: tuple[Spec, ...] = (
         "ransac_min_iterations",
         "Fewest iterations of every RANSAC (at most ransac_max_iterations).",
         bounds=(1, 1_000_000),
+        rule="<= geometry.ransac_max_iterations",
     ),
     _geometry(
         "ransac_max_iterations",
         "Most iterations of every RANSAC (bounds the time of a frame's geometric stage).",
         bounds=(1, 1_000_000),
+        rule=">= geometry.ransac_min_iterations",
     ),
     _geometry(
         "min_inliers",
@@ -745,6 +753,7 @@ SPECS: tuple[Spec, ...] = (
         "covariance_scale",
         "Factor on the Gauss-Newton covariance (variance) of a geometric pose (above 0).",
         bounds=(0.0, 1e6),
+        rule="> 0",
     ),
     _geometry(
         "floor_position_m",
@@ -769,6 +778,7 @@ SPECS: tuple[Spec, ...] = (
         "Factor on the covariance (variance) of Relformer's pose when the hybrid falls back to "
         "it after the geometric stage did not verify (above 0).",
         bounds=(0.0, 1e6),
+        rule="> 0",
     ),
     _geometry(
         "conflict",

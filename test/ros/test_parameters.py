@@ -29,6 +29,7 @@ from relformer_ros.ros.parameters import (
     NodeSettings,
     ParameterError,
     check_change,
+    check_combination,
     check_value,
 )
 
@@ -91,6 +92,24 @@ def test_every_parameter_has_a_description_a_valid_default_and_the_right_descrip
             assert (rng[0].from_value, rng[0].to_value) == spec.bounds, spec.name
         if spec.choices:
             assert all(c in d.additional_constraints for c in spec.choices)
+
+
+def test_a_range_the_descriptor_advertises_is_taken_or_its_rule_is_stated():
+    """describe_parameters' ranges are inclusive: where the config refuses a value inside one
+    (0 of a factor that must be above 0, working_size 2), additional_constraints says the rule.
+    Before, covariance_scale advertised [0.0, 1e6] and refused 0.0 with nothing saying so."""
+    for spec in SPECS:
+        if spec.bounds is None or isinstance(spec.default, bool | tuple):
+            continue
+        field = spec.name.rsplit(".", 1)[-1]
+        kind = type(spec.default)
+        lo, hi = spec.bounds
+        for value in {kind(lo), kind(hi), kind(lo + (hi - lo) * 1e-4), kind(lo) + kind(1)}:
+            if not lo <= value <= hi:
+                continue
+            problems = check_combination({**DEFAULTS, spec.name: value})
+            own = [p for p in problems if f"{field} =" in p or p.startswith(f"{field} (")]
+            assert not own or spec.descriptor().additional_constraints, (spec.name, own)
 
 
 @pytest.mark.parametrize(
