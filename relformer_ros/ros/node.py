@@ -730,9 +730,8 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         a geometric fix (``localizer.prior``)."""
         s = self.settings
         try:
-            stamped = PoseStamped(header=msg.header, pose=msg.pose.pose)
             pose, _, stamp_ns = conversions.pose_stamped_to_matrix(
-                stamped, s.map_frame, s.max_coordinate_m
+                msg, s.map_frame, s.max_coordinate_m
             )
             cov = np.asarray(msg.pose.covariance, np.float64).reshape(6, 6)
             if not np.all(np.isfinite(cov)):

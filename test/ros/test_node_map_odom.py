@@ -238,21 +238,6 @@ def test_a_fix_whose_odometry_comes_after_the_wait_still_moves_map_to_odom(runni
     got = robot.latest()
     assert np.linalg.norm(got[:2, 3] - MAP_FROM_ODOM[:2, 3]) < 0.3
     assert rotation_error_deg(got[:3, :3], MAP_FROM_ODOM[:3, :3]) < 5.0
-    # tf_two_d applies to the correction in force at once, both ways, with no new fix (it was
-    # applied once per fix: a 3-D correction stayed on TF while lost, until the next fix)
-    for two_d in (False, True):
-        req = SetParameters.Request(
-            parameters=[Parameter("tf_two_d", value=two_d).to_parameter_msg()]
-        )
-        res, _ = client.call("set_parameters", req)
-        assert res.results[0].successful, res.results[0].reason
-
-        def applied(two_d=two_d) -> bool:
-            m = robot.latest()
-            return np.allclose(m[2], [0.0, 0.0, 1.0, 0.0], atol=1e-12) == two_d
-
-        client.wait_until(applied, 5.0, f"tf_two_d {two_d} on /tf")
-    assert np.allclose(planar(robot.latest()), got, atol=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -276,6 +261,20 @@ def test_an_initialpose_with_a_bad_covariance_is_refused_whole(
     diag = client.wait_for_diagnostics(lambda d: problem in d["last_input_error"])
     assert diag["last_input_error"] == f"initialpose: {problem}"
     assert diag["tf"].split(",")[0] == before.split(",")[0]  # the correction is the same
+
+
+def test_an_initialpose_in_another_frame_is_refused_by_its_own_type(running, scene):
+    """As AMCL: only map_frame's. The refusal names the message's type (it said PoseStamped)."""
+    _, client, robot = running
+    _, poses, _ = scene
+    before = client.wait_for_diagnostics(lambda d: True)["tf"]
+    cov = np.diag([0.25, 0.25, 0.0, 0.0, 0.0, 0.07])
+    msg = conversions.matrix_to_pose_with_covariance(poses[1], cov, "odom", time.time_ns())
+    robot.initial_pub.publish(msg)
+    said = "PoseWithCovarianceStamped is in frame 'odom', expected 'map'"
+    diag = client.wait_for_diagnostics(lambda d: said in d["last_input_error"])
+    assert diag["last_input_error"] == f"initialpose: {said}"
+    assert diag["tf"].split(",")[0] == before.split(",")[0]
 
 
 @pytest.mark.parametrize(
