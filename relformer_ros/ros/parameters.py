@@ -74,6 +74,7 @@ class Spec:
     bounds: tuple[float, float] | None = None
     choices: tuple[str, ...] = ()
     non_empty: bool = False
+    frame_id: bool = False  # a TF frame name (empty unless non_empty): no space, no leading /
     rule: str = ""  # a further rule in words (the config's, checked in check_combination)
 
     def descriptor(self) -> ParameterDescriptor:
@@ -84,6 +85,10 @@ class Spec:
             d.additional_constraints = "one of: " + ", ".join(self.choices)
         elif self.non_empty:
             d.additional_constraints = "must not be empty"
+        if self.frame_id:
+            d.additional_constraints = (
+                d.additional_constraints + "; " if d.additional_constraints else ""
+            ) + "a TF frame name: no spaces, no leading '/'"
         elif self.rule:  # what the range cannot say (ROS ranges are inclusive)
             d.additional_constraints = self.rule
         if isinstance(self.default, tuple):
@@ -132,6 +137,11 @@ class Spec:
             return f"{self.name}: {value!r} is not one of {', '.join(self.choices)}"
         if self.non_empty and not value.strip():
             return f"{self.name}: must not be empty"
+        if self.frame_id and (any(c.isspace() for c in value) or value.startswith("/")):
+            return (
+                f"{self.name}: {value!r} is not a TF frame name (no spaces; no leading '/', "
+                "which tf2 refuses)"
+            )
         return None
 
     def _check_array(self, value: Any) -> str | None:
@@ -393,12 +403,14 @@ SPECS: tuple[Spec, ...] = (
         "Frame of every anchor pose and every output pose.",
         read_only=True,
         non_empty=True,
+        frame_id=True,
     ),
     Spec(
         "camera_frame",
         "",
         "Expected frame_id of images and camera_info (the camera optical frame); others are "
         "dropped. Empty: accept any.",
+        frame_id=True,
     ),
     Spec(
         "anchor_file",
@@ -488,6 +500,7 @@ SPECS: tuple[Spec, ...] = (
         "The odometry frame of map_frame -> odom_frame (REP 105).",
         read_only=True,
         non_empty=True,
+        frame_id=True,
     ),
     Spec(
         "base_frame",
@@ -496,6 +509,7 @@ SPECS: tuple[Spec, ...] = (
         "map_frame (base_pose, base_pose_with_covariance) when the TF tree connects it to the "
         "images' frame_id. Empty: no base pose (and no /tf subscription without publish_tf).",
         read_only=True,
+        frame_id=True,
     ),
     Spec(
         "tf_broadcast_rate_hz",
