@@ -10,6 +10,8 @@ the console-script entry point. Parameters, topics and services: docs/node.md an
 
 from __future__ import annotations
 
+import argparse
+import os
 import signal
 import sys
 
@@ -28,14 +30,39 @@ def _stop_startup(signum: int, _frame: object) -> None:
     raise _StartupInterruptedError(signal.Signals(signum).name)
 
 
+def _parser(prog: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog,
+        allow_abbrev=False,  # --man is no --managed
+        usage=f"{prog} [{MANAGED_FLAG}] [--ros-args -p NAME:=VALUE --params-file FILE -r A:=B ...]",
+        description="The relocalization node: camera images in, poses, TF map -> odom and "
+        "/diagnostics out; services to add, remove, save and load anchors. Parameters, topics "
+        "and services: docs/node.md and config/relocalizer.yaml.",
+        epilog="Everything after --ros-args goes to rcl (parameters, remaps, --log-level).",
+    )
+    p.add_argument(
+        MANAGED_FLAG,
+        action="store_true",
+        help="leave the lifecycle to a manager (start unconfigured), as "
+        "relformer_localizer_managed does",
+    )
+    return p
+
+
+def _own_arguments(argv: list[str], managed: bool) -> tuple[list[str], bool]:
+    """(argv without the node's own flags, managed): those before ``--ros-args`` are parsed,
+    an unknown one is refused (exit 2, with the usage) and ``--help`` prints it (exit 0), before
+    the slow imports."""
+    ros_args = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    prog = os.path.basename(argv[0]) if argv else "relformer_localizer"
+    own = _parser(prog).parse_args(argv[1:ros_args])
+    return argv[:1] + argv[ros_args:], managed or own.managed
+
+
 def main(argv: list[str] | None = None, managed: bool = False) -> int:
     """Run the node until SIGINT/SIGTERM (managed: or its shutdown transition); ``argv``
     defaults to ``sys.argv``."""
-    argv = list(sys.argv if argv is None else argv)
-    ros_args = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
-    if MANAGED_FLAG in argv[:ros_args]:
-        argv.remove(MANAGED_FLAG)
-        managed = True
+    argv, managed = _own_arguments(list(sys.argv if argv is None else argv), managed)
     previous = {sig: signal.signal(sig, _stop_startup) for sig in STARTUP_SIGNALS}
     try:
         from relformer_ros.ros.node_runner import run  # torch and rclpy: the slow part of a start

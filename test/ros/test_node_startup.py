@@ -43,6 +43,31 @@ def test_bad_ros_arguments_are_one_line_and_exit_2(ros_env, args, message):
     assert "Traceback" not in done.stderr and "/src/rcl/" not in done.stderr
 
 
+@pytest.mark.parametrize(
+    "args, code, said",
+    [
+        (["--help"], 0, "usage: localizer_node.py [--managed] [--ros-args"),
+        (["--managd"], 2, "localizer_node.py: error: unrecognized arguments: --managd"),
+        (["--man"], 2, "unrecognized arguments: --man"),  # no abbreviation of --managed
+        (["image:=/camera"], 2, "unrecognized arguments: image:=/camera"),  # --ros-args missing
+    ],
+)
+def test_the_nodes_own_flags_give_usage_and_unknown_ones_are_refused(ros_env, args, code, said):
+    """Before --ros-args the node takes --managed and --help only, and answers before it loads
+    the model. Before, --help started a live node and a misspelt --managed an unmanaged one,
+    without a word."""
+    done = subprocess.run(
+        [*NODE_COMMAND, *args, "--ros-args", "-p", "threads:=1"],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == code, (done.stdout, done.stderr)
+    assert said in done.stdout + done.stderr
+    assert "loaded checkpoint" not in done.stdout + done.stderr
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_while_the_node_still_imports_ends_it_with_exit_0(ros_env, sig):
     """Before: SIGINT in the first ~1.5 s (torch importing) printed a KeyboardInterrupt
