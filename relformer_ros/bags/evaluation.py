@@ -10,7 +10,7 @@ import pathlib
 
 import numpy as np
 
-from relformer_ros.atomic import atomic_write_text
+from relformer_ros.atomic import atomic_write_text, remove_stale_temp_files_in
 from relformer_ros.bags import layout
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
@@ -76,6 +76,25 @@ RESULT_FILES = (
 """What ``evaluate`` writes into its folder."""
 
 
+def check_out_dir(out_dir: str | pathlib.Path, inputs: tuple = ()) -> None:
+    """ValueError when ``out_dir`` cannot take ``evaluate``'s results: a file, a bag folder, or
+    a folder in which one of ``inputs`` (a ground-truth TUM file) is a result file, which the
+    run would remove or overwrite before reading it."""
+    out = pathlib.Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"the output folder {out} is a file; choose a folder")
+    if (out / "metadata.yaml").exists():
+        raise ValueError(f"the output folder {out} is a bag; choose a folder of its own")
+    results = {(out / name).resolve(): name for name in RESULT_FILES}
+    for path in inputs:
+        if path is not None and pathlib.Path(path).resolve() in results:
+            name = results[pathlib.Path(path).resolve()]
+            raise ValueError(
+                f"{path} is where the evaluation writes its {name}: it would be replaced before "
+                "it is read; choose another output folder or move the file"
+            )
+
+
 def remove_results(out_dir: str | pathlib.Path) -> list[pathlib.Path]:
     """Remove an earlier run's ``RESULT_FILES`` from ``out_dir`` (e.g. before a live run
     records into it, so that a run stopped on the way leaves none of another's); the removed."""
@@ -103,8 +122,9 @@ def evaluate(
     """Metrics of ``estimate`` vs ``ground_truth``; writes the TUM files, JSON and PNG.
 
     Each file is written atomically and ``metrics.json`` last, after removing an earlier run's
-    results first (``remove_results``): a ``metrics.json`` is always beside the
-    files of its own run (a run that fails on the way leaves none).
+    results first (``remove_results``) and the temporary files of a killed one: a
+    ``metrics.json`` is always beside the files of its own run (a run that fails or is killed
+    on the way leaves none of either run's).
 
     scored: which poses the trajectories hold (recorded in metrics.json).
     covariances: {stamp ns: (6, 6)} of the estimate's poses: their stated uncertainty is scored
@@ -114,6 +134,7 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     metrics_json = out / "metrics.json"
     remove_results(out)
+    remove_stale_temp_files_in(out)
     matches, metrics = evaluate_trajectories(estimate, ground_truth, tolerance_ns)
     est_tum = write_tum(estimate, out / "estimate.tum")
     gt_tum = write_tum(ground_truth, out / "ground_truth.tum")
@@ -178,6 +199,7 @@ def evaluate_bag(
     """
     if ground_truth_tum is not None and ground_truth_bag is not None:
         raise ValueError("give the ground truth as a bag or as a TUM file, not both")
+    check_out_dir(out_dir, (ground_truth_tum,))
     estimate = read_trajectory(estimate_bag, estimate_topic)
     if covariances is None:
         covariances = read_covariances(estimate_bag, estimate_topic)

@@ -305,11 +305,13 @@ def _print_metrics(report) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from relformer_ros.bags.evaluation import evaluate_bag
+    from relformer_ros.bags.evaluation import check_out_dir, evaluate_bag
 
     out = pathlib.Path(args.out)
-    if (out / "metadata.yaml").exists():
-        print(f"error: --out {out} is a bag; choose a folder of its own", file=sys.stderr)
+    try:  # before a live run removes an earlier run's results
+        check_out_dir(out, (args.ground_truth_tum,))
+    except ValueError as e:
+        print(f"error: --out: {e}", file=sys.stderr)
         return 2
     role = None if args.role == "all" else args.role
     estimate_bag = args.bag

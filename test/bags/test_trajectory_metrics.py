@@ -1,6 +1,7 @@
 """Trajectory matching and metrics on known errors; the eval outputs and the relformer-bag CLI."""
 
 import json
+import os
 import re
 
 import numpy as np
@@ -241,6 +242,36 @@ def test_ground_truth_from_a_tum_file_scores_a_users_own_bag(tmp_path, capsys):
     argv = ["eval", str(est), "--ground-truth-tum", str(truth), "--estimate-topic", "/pose"]
     assert bag_cli.main([*argv, "--out", str(tmp_path / "cli")]) == 0
     assert "median 0.25 m" in capsys.readouterr().out
+
+
+def test_a_ground_truth_tum_file_in_the_output_folder_is_never_replaced(tmp_path, capsys):
+    """The truth at OUT/ground_truth.tum (where eval writes its copy; an earlier run's output
+    taken as input): refused before anything is touched. A live run removed it as "an earlier
+    run's" before the replay, and then failed to read it; a plain one overwrote it. An
+    output folder that is a file is named as such."""
+    _, gt, _ = _gt_bag(tmp_path)
+    est = _estimate_bag(tmp_path / "est", gt, shift=0.25)
+    out = tmp_path / "out"
+    out.mkdir()
+    truth = write_tum(gt, out / "ground_truth.tum")
+    before = truth.read_bytes()
+    (out / "metrics.json").write_text("{}")  # an earlier run's: kept too
+    with pytest.raises(ValueError, match=r"ground_truth\.tum is where the evaluation writes"):
+        evaluate_bag(est, out, ground_truth_tum=truth, estimate_topic="/pose")
+    argv = ["eval", str(est), "--ground-truth-tum", str(truth), "--estimate-topic", "/pose"]
+    for live in ([], ["--live"]):
+        assert bag_cli.main([*argv, *live, "--out", str(out)]) == 2
+        assert "is where the evaluation writes its ground_truth.tum" in capsys.readouterr().err
+    assert truth.read_bytes() == before and (out / "metrics.json").read_text() == "{}"
+    (tmp_path / "a_file").write_text("x")
+    assert bag_cli.main([*argv, "--out", str(tmp_path / "a_file")]) == 2
+    assert f"the output folder {tmp_path / 'a_file'} is a file" in capsys.readouterr().err
+    # a killed run's temporary file goes with the earlier results (it stayed for good)
+    stale = out / f".estimate.tum.{os.getpid()}.zz99zz99.tmp"  # this process: not writing it
+    stale.write_text("half")
+    other = write_tum(gt, tmp_path / "truth.tum")
+    assert evaluate_bag(est, out, ground_truth_tum=other, estimate_topic="/pose").metrics_json
+    assert not stale.exists()
 
 
 def test_a_tum_file_of_rounded_times_gets_the_tolerance_hint(tmp_path, capsys):
