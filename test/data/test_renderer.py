@@ -18,6 +18,7 @@ from relformer_ros.data.synthetic.generate import RenderConfig, render_scene, se
 from relformer_ros.data.synthetic.raycast import Renderer
 from relformer_ros.data.synthetic.scene import SceneConfig, generate_scene
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, generate_trajectory, look_at
+from relformer_ros.data.synthetic.writer import SCENE_INFO_FILE
 from relformer_ros.tools.render import main as render_main
 
 K_SMALL = Intrinsics.seven_scenes(96, 72)
@@ -300,6 +301,35 @@ def test_an_interrupted_render_over_a_scene_never_reads_as_complete(tmp_path):
     assert sorted(p.name for p in (out / "seq-01").iterdir()) == [
         f"frame-{i:06d}.{kind}" for i in range(3) for kind in ("color.png", "pose.txt")
     ]
+
+
+def test_a_render_never_writes_into_a_folder_of_other_files(tmp_path):
+    """A user's 7-Scenes scene (``record-synthetic --keep-render`` aimed at it) is refused with
+    every file as it was; it used to be overwritten frame by frame, its splits replaced. An
+    empty folder, an earlier render and a render killed on the way (its mark only) are taken."""
+    cfg = RenderConfig(
+        width=32, height=24, num_sequences=1, frames_per_sequence=2, test_sequences=0,
+        scene=SceneConfig(texture_size=32), write_depth=False,
+    )  # fmt: skip
+    theirs = tmp_path / "chess"
+    (theirs / "seq-01").mkdir(parents=True)
+    files = {
+        theirs / "seq-01" / "frame-000000.color.png": b"their image",
+        theirs / "seq-01" / "frame-000000.pose.txt": b"1 0 0 0\n",
+        theirs / "TestSplit.txt": b"sequence3\n",
+    }
+    for path, data in files.items():
+        path.write_bytes(data)
+    with pytest.raises(FileExistsError, match="not a render of this project"):
+        render_scene(cfg, theirs, 1)
+    assert {p: p.read_bytes() for p in files} == files
+    assert sorted(p.name for p in theirs.iterdir()) == ["TestSplit.txt", "seq-01"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert len(read_seven_scenes(render_scene(cfg, empty, 1), "all")) == 2
+    assert len(read_seven_scenes(render_scene(cfg, empty, 2), "all")) == 2  # over a render
+    (empty / SCENE_INFO_FILE).unlink()  # as a render killed before its end leaves it
+    assert len(read_seven_scenes(render_scene(cfg, empty, 3), "all")) == 2
 
 
 def test_every_frame_is_fsynced_before_the_split_files_mark_the_scene(tmp_path, monkeypatch):

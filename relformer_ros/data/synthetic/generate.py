@@ -18,11 +18,10 @@ from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.synthetic.raycast import Renderer
 from relformer_ros.data.synthetic.scene import Scene, SceneConfig, generate_scene
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, generate_trajectory
-from relformer_ros.data.synthetic.writer import SevenScenesWriter
+from relformer_ros.data.synthetic.writer import SCENE_INFO_FILE, SevenScenesWriter
 
 logger = logging.getLogger(__name__)
 
-SCENE_INFO_FILE = "synthetic.yaml"
 
 
 @dataclasses.dataclass(frozen=True)

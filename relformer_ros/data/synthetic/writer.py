@@ -6,6 +6,10 @@ only after every queued image is written and every frame file and folder fsynced
 interrupted at any point (a killed process or a power loss), even over an older scene in the
 same folder, leaves a folder the reader refuses, never a mix of two renders or a marked scene
 with missing frames.
+
+It writes only into an empty folder or one it wrote before (``WRITER_MARK``, or a finished
+render's ``SCENE_INFO_FILE``): a folder of other files (a user's 7-Scenes scene, a dataset)
+is refused before anything in it changes.
 """
 
 from __future__ import annotations
@@ -27,6 +31,26 @@ from relformer_ros.data.seven_scenes import (
     write_split_file,
 )
 
+SCENE_INFO_FILE = "synthetic.yaml"
+"""What a finished render records about itself (seed, config): written last."""
+WRITER_MARK = ".relformer-scene"
+"""Written first into a folder the writer takes: a render killed on the way may be redone."""
+
+
+def check_scene_target(scene_dir: pathlib.Path) -> None:
+    """FileExistsError unless ``scene_dir`` is absent, empty or a folder this writer wrote."""
+    if not scene_dir.exists():
+        return
+    if not scene_dir.is_dir():
+        raise FileExistsError(f"{scene_dir} exists and is not a folder")
+    ours = (scene_dir / WRITER_MARK).exists() or (scene_dir / SCENE_INFO_FILE).exists()
+    if not ours and any(scene_dir.iterdir()):
+        raise FileExistsError(
+            f"{scene_dir} holds files that are not a render of this project (no {WRITER_MARK} "
+            f"or {SCENE_INFO_FILE}): a scene is rendered only into an empty folder or over an "
+            "earlier render; choose another folder"
+        )
+
 
 class SevenScenesWriter:
     """Writes one scene folder; PNG encoding runs on a background thread (OpenCV drops the GIL).
@@ -43,7 +67,9 @@ class SevenScenesWriter:
         self, scene_dir: str | pathlib.Path, intrinsics: Intrinsics, png_compression: int = 1
     ) -> None:
         self.scene_dir = pathlib.Path(scene_dir)
+        check_scene_target(self.scene_dir)
         self.scene_dir.mkdir(parents=True, exist_ok=True)
+        (self.scene_dir / WRITER_MARK).touch()
         for name in SPLIT_FILES.values():  # an older scene here is no longer complete
             (self.scene_dir / name).unlink(missing_ok=True)
         fsync_dir(self.scene_dir)  # on disk before any of the new frames
