@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import pathlib
 import sqlite3
 import struct
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
+from rosbags.serde import SerdeError
 
 from relformer_ros.bags import layout, messages
 
@@ -25,10 +28,50 @@ STORAGE_ERRORS = (
     UnicodeDecodeError,
     sqlite3.DatabaseError,
     _ApswError,
+    SerdeError,  # a message's bytes damaged (its CDR header)
 )
 """What the storage plugins raise on damaged data (beside rosbags' ReaderError)."""
 
 logger = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def bag_reader(bag: str | pathlib.Path) -> Iterator[Any]:
+    """``open_reader(bag)`` for the block, closed after it."""
+    reader = open_reader(bag)
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def open_reader(bag: str | pathlib.Path) -> Any:
+    """An opened rosbag2 ``Reader`` of ``bag`` (its folder, or one storage file; the caller
+    closes it). ValueError naming the bag and the problem when it cannot be opened (no
+    metadata.yaml, a ROS 1 bag, damaged storage) instead of the storage plugin's own."""
+    from rosbags.rosbag2 import Reader, ReaderError  # the storage plugins: on first use
+
+    path = pathlib.Path(bag)
+    if path.is_file() and path.suffix == ".bag":
+        raise ValueError(
+            f"{bag}: a ROS 1 bag; convert it to rosbag2 first (rosbags-convert --src {bag} "
+            "--dst FOLDER)"
+        )
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        raise ValueError(
+            f"{bag}: not a rosbag2 bag: no metadata.yaml in it (a bag is a folder with one; "
+            "or give its storage file, .mcap or .db3)"
+        )
+    if not path.exists():
+        raise FileNotFoundError(f"{bag}: no such bag")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except ReaderError as exc:
+        raise ValueError(f"{bag}: not a readable rosbag2 bag ({exc})") from exc
+    except STORAGE_ERRORS as exc:
+        raise damaged(bag, exc) from exc
+    return reader
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -117,9 +160,7 @@ def iter_messages(
         ValueError: a topic is missing; the storage cannot be read (``damaged``), or it held
             fewer messages of a topic than the bag's metadata lists (after yielding those).
     """
-    from rosbags.rosbag2 import Reader
-
-    with Reader(pathlib.Path(bag)) as reader:
+    with bag_reader(bag) as reader:
         conns = [c for c in reader.connections if not topics or c.topic in topics]
         missing = set(topics) - {c.topic for c in conns}
         if missing:
@@ -189,9 +230,7 @@ def read_trajectory(
 
 def read_segments(bag: str | pathlib.Path) -> list[layout.Segment]:
     """The mapping/query segments recorded in a bag's metadata (empty if it has none)."""
-    from rosbags.rosbag2 import Reader
-
-    with Reader(pathlib.Path(bag)) as reader:
+    with bag_reader(bag) as reader:
         custom = getattr(reader.storage.metadata, "custom", None) or {}
     try:
         return layout.segments_from_json(custom.get(layout.SEGMENTS_KEY))

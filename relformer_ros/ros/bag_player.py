@@ -22,7 +22,7 @@ from typing import Any
 from rosgraph_msgs.msg import Clock
 
 from relformer_ros.bags.messages import POSE_TYPES, header_stamp_ns_of_cdr, starts_with_header
-from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged
+from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged, open_reader
 from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
 from relformer_ros.ros.conversions import ns_to_time
@@ -201,8 +201,6 @@ class Player:
         options: PlayOptions = PlayOptions(),
         on_publish: Callable[[str], None] | None = None,
     ):
-        from rosbags.rosbag2 import Reader
-
         self.node = node
         self._on_publish = on_publish
         self.bag = pathlib.Path(bag)
@@ -211,8 +209,7 @@ class Player:
         self._clock_lock = threading.Lock()  # also held while a /clock is published
         self._clock = (0, time.monotonic())  # (bag ns, monotonic s) of the current pass start
         self._clock_pub: Any = None  # /clock's, while run() plays with clock_hz
-        self._reader = Reader(self.bag)
-        self._reader.open()
+        self._reader = open_reader(self.bag)
         self._subscription = None
         self._published: dict[int, float] = {}  # header stamp -> monotonic time first published
         self._published_lock = threading.Lock()

@@ -225,14 +225,12 @@ def cmd_from_7scenes(args: argparse.Namespace) -> int:
 
 def _segment_range(bag: str, role: str) -> tuple[float, float]:
     """(start offset, duration) in seconds covering the bag's segments of ``role``."""
-    from rosbags.rosbag2 import Reader
-
-    from relformer_ros.bags.trajectory import read_segments
+    from relformer_ros.bags.trajectory import bag_reader, read_segments
 
     chosen = [s for s in read_segments(bag) if s.role == role]
     if not chosen:
         raise ValueError(f"{bag} has no {role} segment in its metadata")
-    with Reader(pathlib.Path(bag)) as reader:
+    with bag_reader(bag) as reader:
         bag_start = reader.start_time
     first, last = min(s.start_ns for s in chosen), max(s.end_ns for s in chosen)
     return (first - bag_start) / 1e9, (last - first) / 1e9
@@ -370,11 +368,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from rosbags.rosbag2 import Reader
+    from relformer_ros.bags.trajectory import bag_reader, read_segments
 
-    from relformer_ros.bags.trajectory import read_segments
-
-    with Reader(pathlib.Path(args.bag)) as reader:
+    with bag_reader(args.bag) as reader:
         print(f"{args.bag}: {reader.message_count} messages, {reader.duration / 1e9:.3f} s")
         topics = sorted(reader.topics.items())
         width = [

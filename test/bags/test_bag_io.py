@@ -349,6 +349,45 @@ def test_a_storage_file_that_lost_messages_is_an_error_not_a_shorter_trajectory(
         read_trajectory(bag, layout.GROUND_TRUTH_TOPIC)
 
 
+def test_a_bag_that_cannot_be_opened_or_read_is_named_in_one_error(tmp_path):
+    """No metadata.yaml, a ROS 1 file, no such path, an mcap cut in half (a killed recorder),
+    a message whose CDR header is damaged: a ValueError (FileNotFoundError) naming the bag and
+    the problem. Before, the storage plugin's own text without the bag ("File end magic is
+    invalid."), or a SerdeError traceback."""
+    import sqlite3
+
+    images, ps = _sequence(3, 8)
+
+    def source():
+        return [SequenceSource("s", "query", zip(images, ps, strict=True))]
+
+    write_posed_bag(tmp_path / "whole", source(), INTR)
+    (tmp_path / "no_metadata").mkdir()
+    (tmp_path / "old.bag").write_bytes(b"#ROSBAG V2.0\n")
+    cut = tmp_path / "cut"
+    write_posed_bag(cut, source(), INTR)
+    (mcap,) = cut.glob("*.mcap")
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    cases = {
+        tmp_path / "no_metadata": "not a rosbag2 bag: no metadata.yaml in it",
+        tmp_path / "old.bag": "a ROS 1 bag; convert it to rosbag2 first (rosbags-convert",
+        tmp_path / "missing": "no such bag",
+        cut: "not a readable rosbag2 bag",
+    }
+    for bag, said in cases.items():
+        for read in (read_segments, lambda b: read_trajectory(b, layout.GROUND_TRUTH_TOPIC)):
+            with pytest.raises((ValueError, FileNotFoundError), match=re.escape(f"{bag}: {said}")):
+                read(bag)
+    serde = tmp_path / "serde"
+    write_posed_bag(serde, source(), INTR, storage="sqlite3")
+    (db,) = serde.glob("*.db3")
+    with sqlite3.connect(db) as con:  # the first pose's CDR header: no encapsulation known
+        con.execute("UPDATE messages SET data = X'FFFF0000' || substr(data, 5) WHERE id = 1")
+    with pytest.raises(ValueError, match=f"{serde}: its storage cannot be read"):
+        list(iter_messages(serde))
+    assert len(read_trajectory(tmp_path / "whole", layout.GROUND_TRUTH_TOPIC)) == 3
+
+
 def test_an_unknown_message_type_is_named(tmp_path):
     """A topic of a type this package has no definition of: a ValueError naming the type, not
     the typestore's KeyError."""

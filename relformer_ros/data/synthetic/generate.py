@@ -23,7 +23,6 @@ from relformer_ros.data.synthetic.writer import SCENE_INFO_FILE, SevenScenesWrit
 logger = logging.getLogger(__name__)
 
 
-
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
     """What ``render_scene`` writes; defaults give a 7-Scenes-like camera at 320x240.

@@ -12,6 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from relformer_ros.bags import layout
+from relformer_ros.bags.trajectory import bag_reader
 from relformer_ros.data.synthetic.generate import RenderConfig
 from relformer_ros.ros.demo.client import DemoClient
 from relformer_ros.ros.demo.config import (
@@ -44,12 +45,11 @@ def read_mapping_pass(bag: pathlib.Path, every: int) -> MappingPass:
     """
     from geometry_msgs.msg import PoseStamped
     from rclpy.serialization import deserialize_message
-    from rosbags.rosbag2 import Reader
     from sensor_msgs.msg import CameraInfo, Image
 
     from relformer_ros.ros.conversions import time_to_ns
 
-    with Reader(bag) as reader:
+    with bag_reader(bag) as reader:
         conns = {c.topic: c for c in reader.connections}
         missing = {layout.IMAGE_TOPIC, layout.CAMERA_INFO_TOPIC, layout.GROUND_TRUTH_TOPIC} - set(
             conns
