@@ -236,7 +236,8 @@ class Player:
 
     def _select_connections(self) -> list:
         conns = self._reader.connections
-        wanted = set(self.options.topics)
+        # a bag's topics are absolute: a missing leading slash is added (as for --remap)
+        wanted = {t if t.startswith("/") else "/" + t for t in self.options.topics}
         known = {c.topic for c in conns}
         if wanted - known:
             raise PlaybackError(

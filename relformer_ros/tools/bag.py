@@ -267,7 +267,13 @@ def cmd_play(args: argparse.Namespace) -> int:
         print(f"{topic:40s} {count:8d}")
     state = "stopped" if report.stopped else "done"
     print(f"{state}: {report.total} messages in {report.wall_s:.2f} s ({report.loops} pass(es))")
-    return 0
+    if report.late:
+        print(
+            f"{report.late} message(s) published late (up to {report.max_late_s:.3f} s): the "
+            "replay could not keep the bag's rate",
+            file=sys.stderr,
+        )
+    return STOPPED_EXIT if report.stopped else 0
 
 
 def _print_metrics(report) -> None:

@@ -192,6 +192,12 @@ def test_convert_scene_separate_bags_share_a_time_line(tmp_path):
     # the stamps of one bag of both (before: a frame period earlier)
     single = convert_scene(scene, tmp_path / "one")[tmp_path / "one"]
     assert [*mapping, *query] == single
+    # an existing query bag: refused before the mapping bag is written (a new mapping bag
+    # beside an old query bag of another split was left)
+    (tmp_path / "half" / "query").mkdir(parents=True)
+    with pytest.raises(FileExistsError, match="half/query exists already"):
+        convert_scene(scene, tmp_path / "half", separate_bags=True)
+    assert sorted(p.name for p in (tmp_path / "half").iterdir()) == ["query"]
 
 
 def test_convert_one_sequence_with_stride(tmp_path):
