@@ -33,12 +33,38 @@ class EvalReport:
     scored: str = "all poses"  # which poses count: "all poses" or "<role> segments"
     uncertainty: dict[str, UncertaintyMetrics] | None = None  # with stated covariances
     uncertainty_json: pathlib.Path | None = None  # per-pose errors and σ, with covariances
+    estimates_read: int | None = None  # the estimate's poses before the segments kept some
+
+    def nothing_scored(self) -> str:
+        """Why no estimate was scored, in words; "" when some were."""
+        m = self.metrics
+        if m.num_matched:
+            return ""
+        if self.estimates_read == 0 or (self.estimates_read is None and not m.num_estimates):
+            return "no estimate was scored: the estimate topic holds no poses"
+        if m.num_estimates == 0:
+            return (
+                f"no estimate was scored: none of the {self.estimates_read} estimates is stamped "
+                f"in the {self.scored} of the ground truth (a run on another clock, or of "
+                "another bag? --role all scores every pose)"
+            )
+        est, truth = read_tum(self.estimate_tum), read_tum(self.ground_truth_tum)
+        return (
+            f"no estimate was scored: none of the {len(est)} estimates' stamps equals a "
+            f"ground-truth stamp (estimates {_span(est)}, ground truth {_span(truth)}; "
+            "stamps of their own: --tolerance-ms)"
+        )
 
     @property
     def files(self) -> tuple[pathlib.Path, ...]:
         """Every file written, ``metrics.json`` (written last) last."""
         extra = () if self.uncertainty_json is None else (self.uncertainty_json,)
         return (self.estimate_tum, self.ground_truth_tum, self.plot_png, *extra, self.metrics_json)
+
+
+def _span(trajectory: Trajectory) -> str:
+    stamps = trajectory.stamps_ns
+    return f"{stamps[0] / 1e9:.3f} to {stamps[-1] / 1e9:.3f} s" if len(stamps) else "none"
 
 
 ALIGNMENT = "none"
@@ -201,6 +227,7 @@ def evaluate_bag(
         raise ValueError("give the ground truth as a bag or as a TUM file, not both")
     check_out_dir(out_dir, (ground_truth_tum,))
     estimate = read_trajectory(estimate_bag, estimate_topic)
+    estimates_read = len(estimate)
     if covariances is None:
         covariances = read_covariances(estimate_bag, estimate_topic)
     if ground_truth_tum is not None:
@@ -216,7 +243,7 @@ def evaluate_bag(
     if len(ground_truth) == 0:
         where = "" if role is None else f" in the {role} segments"
         raise ValueError(f"{truth_name}: no ground-truth poses{where} to score against")
-    return evaluate(
+    report = evaluate(
         estimate,
         ground_truth,
         out_dir,
@@ -227,6 +254,7 @@ def evaluate_bag(
         covariances=covariances,
         methods=methods,
     )
+    return dataclasses.replace(report, estimates_read=estimates_read)
 
 
 def _bag_ground_truth(

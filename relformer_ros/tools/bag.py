@@ -362,6 +362,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         plane=args.plane,
     )
     _print_metrics(report)
+    nothing = report.nothing_scored()
+    if nothing:
+        print(f"error: {nothing}", file=sys.stderr)
+        return 1
     m = report.metrics
     if not args.tolerance_ms and m.num_matched < 0.5 * m.num_estimates:
         print(

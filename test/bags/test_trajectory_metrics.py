@@ -557,8 +557,18 @@ def test_cli_eval_hints_at_the_tolerance_and_refuses_to_write_into_a_bag(tmp_pat
     shifted = Trajectory(gt.stamps_ns + 7_000_000, gt.world_from_cam)  # stamps 7 ms later
     late = _estimate_bag(tmp_path / "late", shifted)
     argv = ["eval", str(late), "--ground-truth-bag", str(bag), "--out", str(tmp_path / "e")]
-    assert bag_cli.main(argv) == 0
-    assert "--tolerance-ms" in capsys.readouterr().err
+    assert bag_cli.main(argv) == 1  # nothing scored: an error, not "0/6 localized" and exit 0
+    err = capsys.readouterr().err
+    assert re.search(r"none of the \d+ estimates' stamps equals a ground-truth stamp \(estimates "
+                     r"[\d.]+ to [\d.]+ s, ground truth [\d.]+ to [\d.]+ s", err), err  # fmt: skip
+    assert "--tolerance-ms" in err
+    assert bag_cli.main([*argv, "--tolerance-ms", "10"]) == 0
+    elsewhere = _estimate_bag(
+        tmp_path / "later", Trajectory(gt.stamps_ns + 100 * 10**9, gt.world_from_cam)
+    )
+    argv = ["eval", str(elsewhere), "--ground-truth-bag", str(bag), "--out", str(tmp_path / "e")]
+    assert bag_cli.main(argv) == 1
+    assert "none of the 12 estimates is stamped in the query segments" in capsys.readouterr().err
     assert bag_cli.main(["eval", str(est), "--ground-truth-bag", str(bag), "--out", str(bag)]) == 2
     assert "is a bag" in capsys.readouterr().err
     assert not (bag / "metrics.json").exists()
