@@ -333,13 +333,37 @@ class Player:
             raise PlaybackError(f"{topic!r} is not a valid ROS topic name: {exc}") from None
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
+        """Record ``topic`` with the reliability its publishers offer (as ``ros2 bag record``):
+        reliable, unless one offers best effort, which a reliable subscription never hears."""
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        from rclpy.qos import ReliabilityPolicy
+
         def on_pose(raw: bytes) -> None:
             self.report.recorded.append((self._receive_ns(raw), bytes(raw)))
 
-        self._subscription = self.node.create_subscription(
-            message_type(msgtype), topic, on_pose, qos.POSE_QOS, raw=True
+        def on_incompatible(_event) -> None:
+            logger.warning(
+                "a publisher of %s offers QoS this recording cannot match (it started best "
+                "effort after the recording subscribed reliable?): its poses are not recorded",
+                topic,
+            )
+
+        offered = self.node.get_publishers_info_by_topic(self.node.resolve_topic_name(topic))
+        best_effort = any(
+            p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in offered
         )
-        logger.info("recording %s (%s)", topic, msgtype)
+        profile = qos.keep_last(100, reliable=not best_effort)
+        self._subscription = self.node.create_subscription(
+            message_type(msgtype),
+            topic,
+            on_pose,
+            profile,
+            raw=True,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=on_incompatible),
+        )
+        logger.info(
+            "recording %s (%s, %s)", topic, msgtype, "best effort" if best_effort else "reliable"
+        )
 
     def _receive_ns(self, raw: bytes) -> int:
         """A recorded pose's receive time (``PlayReport.recorded``)."""

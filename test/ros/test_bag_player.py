@@ -231,13 +231,16 @@ def test_eval_live_records_the_node_outputs(bag, ros_env, tmp_path):
 def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tmp_path):
     """The node's pose_with_covariance is PoseWithCovarianceStamped: the recorder takes the
     type its publisher offers. Before, it subscribed as PoseStamped, matched nothing and
-    scored 0 of N with exit 0."""
+    scored 0 of N with exit 0. It takes the reliability offered too: this publisher is best
+    effort, which the recorder's reliable subscription never heard (0 recorded, exit 0)."""
     from rosbags.rosbag2 import Reader
 
     path, _, _ = bag
     out_dir = tmp_path / "eval"
     with _listener("fake_relocalizer_cov") as node:
-        pub = node.create_publisher(PoseWithCovarianceStamped, "/pose_with_covariance", 10)
+        pub = node.create_publisher(
+            PoseWithCovarianceStamped, "/pose_with_covariance", qos.keep_last(10, reliable=False)
+        )
 
         def relocalize(msg):
             matrix, frame_id, stamp = conversions.pose_stamped_to_matrix(msg)
