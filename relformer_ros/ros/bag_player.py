@@ -248,7 +248,7 @@ class Player:
             raise PlaybackError(
                 f"remapping of {sorted(unknown)}: no such topic in {self.bag} ({sorted(known)})"
             )
-        chosen = [c for c in conns if not wanted or c.topic in wanted]
+        chosen = self._importable([c for c in conns if not wanted or c.topic in wanted], wanted)
         if not self.options.record_topic:
             return chosen
         # the bag's own poses on the recorded topic (an earlier live run's) would be scored as
@@ -264,6 +264,24 @@ class Player:
                 "not replaying %s of %s: it is the topic recorded", ours[0].topic, self.bag
             )
         return [c for c in chosen if c not in ours]
+
+    def _importable(self, conns: list, wanted: set[str]) -> list:
+        """``conns`` without those whose message type this Python cannot import (a custom
+        package), skipped with a warning as ``ros2 bag play`` does; PlaybackError for one that
+        ``topics`` names, or when none is left."""
+        kept = []
+        for conn in conns:
+            try:
+                message_type(conn.msgtype)
+            except PlaybackError as exc:
+                if conn.topic in wanted:
+                    raise
+                logger.warning("not replaying %s of %s: %s", conn.topic, self.bag, exc)
+                continue
+            kept.append(conn)
+        if conns and not kept:
+            raise PlaybackError(f"{self.bag}: no topic of a message type importable here")
+        return kept
 
     def _create_publishers(self) -> dict[str, Any]:
         publishers: dict[str, Any] = {}

@@ -21,7 +21,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.ros import conversions, qos
-from relformer_ros.ros.bag_player import PlayOptions, play_bag
+from relformer_ros.ros.bag_player import PlaybackError, PlayOptions, play_bag
 
 N = 15
 PERIOD_S = 1 / 30
@@ -313,7 +313,7 @@ def test_play_refuses_an_offset_past_the_end_and_a_bad_topic_name(bag, ros_env, 
 
 
 def test_segment_option_selects_the_recorded_time_range(tmp_path):
-    from relformer_ros.ros.bag_player import PlaybackError, PlayOptions, message_type, parse_remaps
+    from relformer_ros.ros.bag_player import message_type, parse_remaps
     from relformer_ros.tools import bag as bag_cli
 
     frames = [(np.zeros((2, 2, 3), np.uint8), np.eye(4))] * 3
@@ -338,6 +338,36 @@ def test_segment_option_selects_the_recorded_time_range(tmp_path):
         message_type("nope_msgs/msg/Thing")
     with pytest.raises(PlaybackError, match="expected pkg/msg/Type"):
         message_type("Image")
+
+
+def test_a_topic_of_a_type_not_importable_here_is_skipped_unless_asked_for(ros_env, tmp_path):
+    """A bag with a custom message type beside the camera's (a robot's own package): the rest
+    is replayed, as ``ros2 bag play`` does; it refused the whole bag. Asked for by --topics, or
+    all there is: refused, naming it."""
+    from rosbags.rosbag2 import Writer
+
+    from relformer_ros.bags import messages
+
+    path = tmp_path / "mixed"
+    with Writer(path, version=9) as writer:
+        odd = writer.add_connection(
+            "/odd", "my_pkg/msg/Foo", msgdef="int32 a", rihs01="RIHS01_" + "0" * 64
+        )
+        info = writer.add_connection(
+            "/camera/camera_info", "sensor_msgs/msg/CameraInfo", typestore=messages.typestore()
+        )
+        cdr = messages.serialize(
+            messages.camera_info_message(Intrinsics(8, 6, 7.0, 7.0, 4.0, 3.0), 10, "cam")
+        )
+        for i in range(3):
+            writer.write(odd, 10 + i, b"\x00\x01\x00\x00\x07\x00\x00\x00")
+            writer.write(info, 10 + i, cdr)
+    options = PlayOptions(wait_for_subscribers_s=0.0)
+    report = play_bag(path, options, handle_signals=False)
+    assert report.counts == {"/camera/camera_info": 3}
+    only_odd = dataclasses.replace(options, topics=("/odd",))
+    with pytest.raises(PlaybackError, match="'my_pkg/msg/Foo' is not importable"):
+        play_bag(path, only_odd, handle_signals=False)
 
 
 def test_a_query_segment_replay_still_publishes_the_static_transforms(ros_env, tmp_path):
