@@ -170,6 +170,8 @@ class PlayReport:
         late: messages published more than ``LATE_S`` after their scheduled wall time (the
             player did not get the CPU in time; it never skips, so it then publishes in bursts).
         max_late_s: the largest delay behind schedule of any message.
+        missing: of a whole pass (no offset, duration or stop), the messages the bag's metadata
+            lists that its storage did not hold (a damaged or truncated file).
     """
 
     counts: dict[str, int]
@@ -181,6 +183,7 @@ class PlayReport:
     unpaired: int = 0
     late: int = 0
     max_late_s: float = 0.0
+    missing: int = 0
 
     @property
     def total(self) -> int:
@@ -526,6 +529,10 @@ class Player:
                     published = self._play_once(start_ns, stop_ns)
                 except STORAGE_ERRORS as exc:
                     raise PlaybackError(str(damaged(self.bag, exc))) from exc
+                whole = start_ns == self._reader.start_time and stop_ns is None
+                if self.report.loops == 1 and whole and not self._stop.is_set():
+                    listed = sum(c.msgcount for c in self._connections)
+                    self.report.missing = max(listed - published, 0)
                 if not self.options.loop or published == 0:
                     break
                 self._stop.wait(MIN_PASS_S - (time.monotonic() - began))

@@ -267,6 +267,12 @@ def cmd_play(args: argparse.Namespace) -> int:
         print(f"{topic:40s} {count:8d}")
     state = "stopped" if report.stopped else "done"
     print(f"{state}: {report.total} messages in {report.wall_s:.2f} s ({report.loops} pass(es))")
+    if report.missing:
+        print(
+            f"{report.missing} message(s) its metadata lists were not in {args.bag}'s storage: "
+            "the file is damaged or truncated",
+            file=sys.stderr,
+        )
     if report.late:
         print(
             f"{report.late} message(s) published late (up to {report.max_late_s:.3f} s): the "

@@ -370,6 +370,25 @@ def test_a_topic_of_a_type_not_importable_here_is_skipped_unless_asked_for(ros_e
         play_bag(path, only_odd, handle_signals=False)
 
 
+def test_a_pass_over_a_bag_its_metadata_overcounts_says_what_is_missing(bag, ros_env, tmp_path):
+    """A metadata.yaml that lists more messages than the storage holds (a damaged file): the
+    pass said "done" as if whole; it now counts what is missing (eval refuses such a bag)."""
+    import shutil
+
+    import yaml
+
+    path = tmp_path / "overcounted"
+    shutil.copytree(bag[0], path)
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["topics_with_message_count"][0]["message_count"] += 5
+    (path / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    report = play_bag(path, PlayOptions(wait_for_subscribers_s=0.0), handle_signals=False)
+    assert report.missing == 5 and not report.stopped
+    whole = play_bag(bag[0], PlayOptions(wait_for_subscribers_s=0.0), handle_signals=False)
+    assert whole.missing == 0
+
+
 def test_a_query_segment_replay_still_publishes_the_static_transforms(ros_env, tmp_path):
     """Before: /tf_static, written once at the mapping segment's start, was never replayed for
     ``--segment query``, so a node started for it got no base_link -> camera (no TF, no base
