@@ -222,8 +222,11 @@ class Player:
             self._publishers = self._create_publishers()
             self.report = PlayReport(counts={topic: 0 for topic in self._publishers})
             if options.record_topic:
-                record_type = options.record_type or self._discover_type(options.record_topic)
-                self._subscribe(options.record_topic, record_type)
+                offered = self._wait_for_publishers(options.record_topic)
+                record_type = options.record_type or self._offered_type(
+                    options.record_topic, offered
+                )
+                self._subscribe(options.record_topic, record_type, offered)
                 self.report.record_type = record_type
         except BaseException:
             self._reader.close()
@@ -322,28 +325,35 @@ class Player:
             self._conn_stamped[conn.id] = starts_with_header(conn.msgtype)
         return publishers
 
-    def _discover_type(self, topic: str) -> str:
-        """The type ``topic``'s publishers offer (one of RECORD_TYPES), looked up on the graph
-        for up to RECORD_DISCOVERY_S (or the subscriber wait, if longer); PlaybackError for
-        another type; PoseStamped, with a warning, when no publisher shows up."""
+    def _wait_for_publishers(self, topic: str) -> list:
+        """The publishers of ``topic`` on the graph (rclpy ``TopicEndpointInfo``), waited for
+        up to RECORD_DISCOVERY_S (or the subscriber wait, if longer); [] when none shows up,
+        with a warning (start the localizer first)."""
         name = self.node.resolve_topic_name(topic)
         deadline = time.monotonic() + max(RECORD_DISCOVERY_S, self.options.wait_for_subscribers_s)
         while not self._stop.is_set():
-            offered = dict(self.node.get_topic_names_and_types()).get(name, [])
+            offered = self.node.get_publishers_info_by_topic(name)
             if offered:
-                known = [t for t in offered if t in RECORD_TYPES]
-                if not known:
-                    raise PlaybackError(f"{topic} is published as {offered}, not a pose type")
-                return known[0]
+                return offered
             if time.monotonic() >= deadline:
                 break
             self._stop.wait(0.05)
-        logger.warning(
-            "no publisher of %s yet: recording it as %s (give its type if it is not)",
-            topic,
-            RECORD_TYPES[0],
-        )
-        return RECORD_TYPES[0]
+        logger.warning("no publisher of %s yet: recording it reliable", topic)
+        return []
+
+    def _offered_type(self, topic: str, offered: list) -> str:
+        """The type ``offered`` publish (one of RECORD_TYPES); PlaybackError for another type;
+        PoseStamped, with a warning, without a publisher."""
+        types = sorted({p.topic_type for p in offered})
+        if not types:
+            logger.warning(
+                "recording %s as %s (give its type if it is not)", topic, RECORD_TYPES[0]
+            )
+            return RECORD_TYPES[0]
+        known = [t for t in types if t in RECORD_TYPES]
+        if not known:
+            raise PlaybackError(f"{topic} is published as {types}, not a pose type")
+        return known[0]
 
     def _publisher(self, msgtype: str, topic: str, profile) -> Any:
         from rclpy.exceptions import InvalidTopicNameException
@@ -353,9 +363,10 @@ class Player:
         except InvalidTopicNameException as exc:
             raise PlaybackError(f"{topic!r} is not a valid ROS topic name: {exc}") from None
 
-    def _subscribe(self, topic: str, msgtype: str) -> None:
-        """Record ``topic`` with the reliability its publishers offer (as ``ros2 bag record``):
-        reliable, unless one offers best effort, which a reliable subscription never hears."""
+    def _subscribe(self, topic: str, msgtype: str, offered: list) -> None:
+        """Record ``topic`` with the reliability its publishers (``offered``) offer, as ``ros2
+        bag record`` does: reliable, unless one offers best effort, which a reliable
+        subscription never hears."""
         from rclpy.event_handler import SubscriptionEventCallbacks
         from rclpy.qos import ReliabilityPolicy
 
@@ -369,11 +380,10 @@ class Player:
                 topic,
             )
 
-        offered = self.node.get_publishers_info_by_topic(self.node.resolve_topic_name(topic))
         best_effort = any(
             p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in offered
         )
-        profile = qos.keep_last(100, reliable=not best_effort)
+        profile = qos.RECORD_BEST_EFFORT_QOS if best_effort else qos.RECORD_QOS
         self._subscription = self.node.create_subscription(
             message_type(msgtype),
             topic,
@@ -477,8 +487,11 @@ class Player:
             with self._clock_lock:
                 if self._clock[0] != 0:  # a pass has begun: the bag time is known
                     self._clock_pub.publish(Clock(clock=ns_to_time(self._bag_now_ns())))
-            due = max(due + period, time.monotonic())
-            done.wait(due - time.monotonic())
+            due += period
+            now = time.monotonic()
+            if due <= now:  # late: the next tick a period on, not at once
+                due = now + period
+            done.wait(due - now)
 
     def _start_pass(self, first_ns: int, wall: float) -> None:
         """The bag time starts at ``first_ns`` now; its ``/clock`` goes out before the pass's

@@ -50,6 +50,11 @@ def sensor_qos(reliability: str) -> QoSProfile:
 # deliver reliably with a short queue that absorbs a slow subscriber without unbounded memory.
 POSE_QOS = keep_last(10)
 
+# The bag player's recording of a node's poses (eval --live): the reliability its publishers
+# offer (as ros2 bag record), a deep queue so that a burst is never dropped on our side.
+RECORD_QOS = keep_last(100)
+RECORD_BEST_EFFORT_QOS = keep_last(100, reliable=False)
+
 # The robot base's pose, as AMCL's amcl_pose: transient local, depth 1, so that a subscriber that
 # starts later (nav2_simple_commander's waitUntilNav2Active, a transient-local subscription,
 # matches no volatile publisher) gets the latest; volatile subscribers match it too.

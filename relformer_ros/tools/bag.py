@@ -279,7 +279,8 @@ def cmd_play(args: argparse.Namespace) -> int:
             "replay could not keep the bag's rate",
             file=sys.stderr,
         )
-    return STOPPED_EXIT if report.stopped else 0
+    # a loop has no end: Ctrl-C is how it ends (exit 0, as ros2 bag play's)
+    return STOPPED_EXIT if report.stopped and not args.loop else 0
 
 
 def _print_metrics(report) -> None:

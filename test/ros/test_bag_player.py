@@ -159,7 +159,7 @@ def test_play_with_clock_publishes_the_bag_time_for_use_sim_time(bag, ros_env):
         node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
         _spin_until(node, lambda: len(clocks) >= 100 and len(images) >= N // 2, run.proc)
         sim_now = node.get_clock().now().nanoseconds
-    assert run.code == 130, run.out  # stopped before the end (SIGINT)
+    assert run.code == 0, run.out  # a loop ends by SIGINT
     stamps = [conversions.time_to_ns(c.clock) for c in clocks]
     end_ns = start_ns + round((N - 1) * 1e9 / 30)
     assert all(start_ns <= t <= end_ns + 0.2e9 for t in stamps), (start_ns, stamps[:3], end_ns)
@@ -168,6 +168,21 @@ def test_play_with_clock_publishes_the_bag_time_for_use_sim_time(bag, ros_env):
     ]
     assert first_pass == sorted(first_pass) and first_pass[-1] > first_pass[0]
     assert start_ns <= sim_now <= end_ns + 0.2e9, "the node's clock is not the bag's"
+
+
+def test_play_stopped_before_the_end_exits_130(bag, ros_env):
+    """As eval --live, the converters and record-synthetic: Ctrl-C before the end of the bag
+    is not a complete replay (it exited 0); a --loop, which ends only so, exits 0 (above)."""
+    path, _, _ = bag
+    poses = []
+    with (
+        _running(["play", str(path), "--rate", "0.05"], ros_env, interrupt=True) as run,
+        _listener("bag_player_stop_test") as node,
+    ):
+        node.create_subscription(PoseStamped, "/ground_truth/pose", poses.append, 50)
+        _spin_until(node, lambda: len(poses) >= 2, run.proc)
+    assert run.code == 130, run.out
+    assert "stopped:" in run.out and 2 <= len(poses) < N
 
 
 def test_play_rate_loop_offset_duration_and_clean_sigint(bag, ros_env):
@@ -193,7 +208,7 @@ def test_play_rate_loop_offset_duration_and_clean_sigint(bag, ros_env):
         )
         node.create_subscription(Image, "/camera/image_raw", images.append, BEST_EFFORT)
         _spin_until(node, lambda: len(poses) >= 20, run.proc)
-    assert run.code == 130, run.out  # stopped before the end (SIGINT)
+    assert run.code == 0, run.out  # a loop ends by SIGINT
     assert "stopped:" in run.out and not images  # only the selected topic
     per_pass = [start_ns + round(i * 1e9 / 30) for i in range(7, 13)]  # 0.21 s to 0.41 s
     stamps = [_stamp(m) for _, m in poses]
@@ -478,7 +493,7 @@ def test_a_loop_publishes_its_clock_jump_before_the_new_pass_messages(bag, ros_e
         )
         node.create_subscription(Image, "/camera/image_raw", on_image, BEST_EFFORT)
         _spin_until(node, lambda: len(pass_starts) >= 5, run.proc)
-    assert run.code == 130, run.out  # stopped before the end (SIGINT)
+    assert run.code == 0, run.out  # a loop ends by SIGINT
     assert len(pass_starts) >= 5, pass_starts
     # the first pass: the clock may not be heard yet. A tick may follow the jump before the
     # image is taken (the bag's time runs on): within 0.1 s, where the last pass ended 0.47 s on
