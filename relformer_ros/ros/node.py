@@ -79,7 +79,7 @@ from relformer_ros.ros.parameters import (
 from relformer_ros.ros.params_files import wildcard_only_names
 from relformer_ros.ros.service_calls import ServiceCalls
 from relformer_ros.ros.stamped_history import StampedHistory
-from relformer_ros.ros.tf_listener import TfListener
+from relformer_ros.ros.tf_listener import TfListener, tf_frame
 from relformer_ros.ros.worker import Mailbox, Worker
 
 NODE_NAME = "relformer_localizer"
@@ -624,7 +624,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
     # -- inputs ------------------------------------------------------------------------------
     def _check_image_header(self, frame_id: str, stamp_ns: int) -> None:
         s = self.settings
-        if s.camera_frame and frame_id != s.camera_frame:
+        if s.camera_frame and tf_frame(frame_id) != s.camera_frame:
             raise ConversionError(
                 f"frame_id {frame_id!r} is not the camera frame {s.camera_frame!r}"
             )
@@ -698,7 +698,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
     def _on_camera_info(self, msg: CameraInfo) -> None:
         s = self.settings
         try:
-            if s.camera_frame and msg.header.frame_id != s.camera_frame:
+            if s.camera_frame and tf_frame(msg.header.frame_id) != s.camera_frame:
                 raise ConversionError(
                     f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
                 )
@@ -755,7 +755,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         # kept as the message: only the few frames that become anchors are ever converted
         s = self.settings
         try:
-            if s.camera_frame and msg.header.frame_id != s.camera_frame:
+            if s.camera_frame and tf_frame(msg.header.frame_id) != s.camera_frame:
                 raise ConversionError(
                     f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
                 )

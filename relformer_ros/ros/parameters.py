@@ -81,23 +81,8 @@ class Spec:
         d = ParameterDescriptor(
             name=self.name, description=self.description, read_only=self.read_only
         )
-        if self.choices:
-            d.additional_constraints = "one of: " + ", ".join(self.choices)
-        elif self.non_empty:
-            d.additional_constraints = "must not be empty"
-        if self.frame_id:
-            d.additional_constraints = (
-                d.additional_constraints + "; " if d.additional_constraints else ""
-            ) + "a TF frame name: no spaces, no leading '/'"
-        elif self.rule:  # what the range cannot say (ROS ranges are inclusive)
-            d.additional_constraints = self.rule
-        if isinstance(self.default, tuple):
-            # ROS ranges apply to scalars only: an array's bounds are stated in words
-            lo, hi = self.bounds or (-float("inf"), float("inf"))
-            d.additional_constraints = f"{len(self.default)} doubles, each in [{lo}, {hi}]" + (
-                f"; {self.rule}" if self.rule else ""
-            )
-        elif self.bounds is not None:
+        d.additional_constraints = "; ".join(self._constraints())
+        if not isinstance(self.default, tuple) and self.bounds is not None:
             lo, hi = self.bounds
             if isinstance(self.default, int) and not isinstance(self.default, bool):
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
@@ -106,6 +91,23 @@ class Spec:
                     FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
                 ]
         return d
+
+    def _constraints(self) -> list[str]:
+        """What the descriptor's ranges cannot say, in words (ROS ranges are inclusive and
+        for scalars only)."""
+        parts = []
+        if isinstance(self.default, tuple):
+            lo, hi = self.bounds or (-float("inf"), float("inf"))
+            parts.append(f"{len(self.default)} doubles, each in [{lo}, {hi}]")
+        if self.choices:
+            parts.append("one of: " + ", ".join(self.choices))
+        if self.non_empty:
+            parts.append("must not be empty")
+        if self.frame_id:
+            parts.append("a TF frame name: no spaces, no leading '/'")
+        if self.rule:
+            parts.append(self.rule)
+        return parts
 
     @property
     def type_name(self) -> str:

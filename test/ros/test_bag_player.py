@@ -243,11 +243,13 @@ def test_eval_live_records_the_node_outputs(bag, ros_env, tmp_path):
     assert (out_dir / "trajectory.png").is_file() and (out_dir / "estimate_bag").is_dir()
 
 
-def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tmp_path):
+@pytest.mark.parametrize("given", [[], ["--estimate-type", "PoseWithCovarianceStamped"]])
+def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tmp_path, given):
     """The node's pose_with_covariance is PoseWithCovarianceStamped: the recorder takes the
     type its publisher offers. Before, it subscribed as PoseStamped, matched nothing and
     scored 0 of N with exit 0. It takes the reliability offered too: this publisher is best
-    effort, which the recorder's reliable subscription never heard (0 recorded, exit 0)."""
+    effort, which the recorder's reliable subscription never heard (0 recorded, exit 0), with
+    the type given or looked up."""
     from rosbags.rosbag2 import Reader
 
     path, _, _ = bag
@@ -265,7 +267,7 @@ def test_eval_live_records_a_pose_with_covariance_topic_as_such(bag, ros_env, tm
             pub.publish(out)
 
         node.create_subscription(PoseStamped, "/ground_truth/pose", relocalize, 50)
-        args = ["eval", str(path), "--live", "--estimate-topic", "/pose_with_covariance"]
+        args = ["eval", str(path), "--live", "--estimate-topic", "/pose_with_covariance", *given]
         with _running([*args, "--out", str(out_dir)], ros_env) as run:
             _spin_until(node, lambda: False, run.proc)
     code, out = run.code, run.out

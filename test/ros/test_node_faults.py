@@ -258,6 +258,23 @@ def test_bad_topic_input_is_logged_and_dropped(running, two_anchors, attr, make,
     assert client.anchor_poses().keys() == two_anchors.keys()
 
 
+def test_an_image_whose_frame_id_has_a_leading_slash_is_of_the_camera_frame(running, two_anchors):
+    """tf2 ignores a leading slash (an older or bridged driver's "/camera_optical_frame"); the
+    camera_frame check does too (camera_frame itself is written without one)."""
+    node, client = running["node"], running["client"]
+    start = len(node.log())
+    deadline = time.monotonic() + 10.0
+    while True:  # best effort: until a frame has been processed
+        msg = _valid(frame="/" + CAMERA)
+        client.image_pub.publish(msg)
+        time.sleep(0.2)
+        with client._lock:
+            if conversions.time_to_ns(msg.header.stamp) in client.infos:
+                break
+        assert time.monotonic() < deadline, f"never processed:\n{node.log()}"
+    assert "is not the camera frame" not in node.log()[start:]
+
+
 def _pose_msg(frame="map", w=1.0, position=(0.0, 0.0, 0.0)):
     msg = PoseStamped()
     msg.header.frame_id = frame

@@ -108,7 +108,7 @@ def test_a_range_the_descriptor_advertises_is_taken_or_its_rule_is_stated():
             if not lo <= value <= hi:
                 continue
             problems = check_combination({**DEFAULTS, spec.name: value})
-            own = [p for p in problems if f"{field} =" in p or p.startswith(f"{field} (")]
+            own = [p for p in problems if field in p]
             assert not own or spec.descriptor().additional_constraints, (spec.name, own)
 
 
