@@ -34,6 +34,7 @@ class EvalReport:
     uncertainty: dict[str, UncertaintyMetrics] | None = None  # with stated covariances
     uncertainty_json: pathlib.Path | None = None  # per-pose errors and σ, with covariances
     estimates_read: int | None = None  # the estimate's poses before the segments kept some
+    tolerance_ns: int = 0  # how far from a ground-truth stamp an estimate's may be
 
     def nothing_scored(self) -> str:
         """Why no estimate was scored, in words; "" when some were."""
@@ -49,10 +50,16 @@ class EvalReport:
                 "another bag? --role all scores every pose)"
             )
         est, truth = read_tum(self.estimate_tum), read_tum(self.ground_truth_tum)
+        spans = f"estimates {_span(est)}, ground truth {_span(truth)}"
+        if self.tolerance_ns:
+            within = f"is within {self.tolerance_ns / 1e6:g} ms of"
+            return (
+                f"no estimate was scored: none of the {len(est)} estimates' stamps {within} a "
+                f"ground-truth stamp ({spans})"
+            )
         return (
             f"no estimate was scored: none of the {len(est)} estimates' stamps equals a "
-            f"ground-truth stamp (estimates {_span(est)}, ground truth {_span(truth)}; "
-            "stamps of their own: --tolerance-ms)"
+            f"ground-truth stamp ({spans}; stamps of their own: --tolerance-ms)"
         )
 
     @property
@@ -185,7 +192,15 @@ def evaluate(
     atomic_write_text(metrics_json, json.dumps(payload, indent=2, allow_nan=False) + "\n")
     logger.info("evaluation written to %s", out)
     return EvalReport(
-        metrics, est_tum, gt_tum, metrics_json, png, scored, uncertainty, uncertainty_json
+        metrics,
+        est_tum,
+        gt_tum,
+        metrics_json,
+        png,
+        scored,
+        uncertainty,
+        uncertainty_json,
+        tolerance_ns=int(tolerance_ns),
     )
 
 

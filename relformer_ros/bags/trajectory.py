@@ -48,7 +48,8 @@ def bag_reader(bag: str | pathlib.Path) -> Iterator[Any]:
 def open_reader(bag: str | pathlib.Path) -> Any:
     """An opened rosbag2 ``Reader`` of ``bag`` (its folder, or one storage file; the caller
     closes it). ValueError naming the bag and the problem when it cannot be opened (no
-    metadata.yaml, a ROS 1 bag, damaged storage) instead of the storage plugin's own."""
+    metadata.yaml, a ROS 1 bag, damaged storage) instead of the storage plugin's own;
+    FileNotFoundError when there is no such path."""
     from rosbags.rosbag2 import Reader, ReaderError  # the storage plugins: on first use
 
     path = pathlib.Path(bag)
@@ -66,10 +67,15 @@ def open_reader(bag: str | pathlib.Path) -> Any:
         raise FileNotFoundError(f"{bag}: no such bag")
     try:
         reader = Reader(path)
-        reader.open()
     except ReaderError as exc:
         raise ValueError(f"{bag}: not a readable rosbag2 bag ({exc})") from exc
-    except STORAGE_ERRORS as exc:
+    try:
+        reader.open()
+    except (ReaderError, *STORAGE_ERRORS) as exc:
+        with contextlib.suppress(Exception):  # what opened before the damaged part
+            reader.close()
+        if isinstance(exc, ReaderError):
+            raise ValueError(f"{bag}: not a readable rosbag2 bag ({exc})") from exc
         raise damaged(bag, exc) from exc
     return reader
 

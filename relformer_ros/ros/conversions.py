@@ -73,7 +73,7 @@ from relformer_ros.data.undistortion import (
     needs_undistortion,
     undistortion_of,
 )
-from relformer_ros.localizer.preprocess import MAX_SIDE
+from relformer_ros.localizer.preprocess import MAX_SIDE, MIN_SIDE
 
 ENCODINGS = tuple(FORMATS) + tuple(ALIASES)
 """Every encoding ``image_to_rgb`` reads (``relformer_ros.data.image_encodings``)."""
@@ -238,7 +238,8 @@ def depth_to_metres(
     Args:
         msg: ``16UC1`` (millimetres) or ``32FC1`` (metres); row padding and byte order honoured.
         image_size: (width, height) of the colour image the depth is aligned with: the depth
-            must be its view rescaled (smaller or larger; ``intrinsics.same_view``), not a crop.
+            must be its view rescaled (smaller or larger; ``intrinsics.same_view``), not a crop,
+            with sides of at least ``MIN_SIDE``.
         max_pixels: the pixel budget (None: none).
 
     Raises:
@@ -256,6 +257,10 @@ def depth_to_metres(
     rows = _rows(msg, "depth image", int(kind[1]), max_pixels=max_pixels)
     if image_size is not None:
         w, h = image_size
+        if min(width, height) < MIN_SIDE:  # as the colour frames (any tiny size is "a view")
+            raise ConversionError(
+                f"depth image {width}x{height} is too small (sides must be >= {MIN_SIDE} px)"
+            )
         if not same_view((width, height), (w, h)):
             raise ConversionError(
                 f"depth image is {width}x{height} (aspect {width / height:.3f}), the colour image "

@@ -562,6 +562,8 @@ def test_cli_eval_hints_at_the_tolerance_and_refuses_to_write_into_a_bag(tmp_pat
     assert re.search(r"none of the \d+ estimates' stamps equals a ground-truth stamp \(estimates "
                      r"[\d.]+ to [\d.]+ s, ground truth [\d.]+ to [\d.]+ s", err), err  # fmt: skip
     assert "--tolerance-ms" in err
+    assert bag_cli.main([*argv, "--tolerance-ms", "1"]) == 1
+    assert "estimates' stamps is within 1 ms of a ground-truth stamp" in capsys.readouterr().err
     assert bag_cli.main([*argv, "--tolerance-ms", "10"]) == 0
     elsewhere = _estimate_bag(
         tmp_path / "later", Trajectory(gt.stamps_ns + 100 * 10**9, gt.world_from_cam)

@@ -334,6 +334,8 @@ def test_a_depth_image_of_the_colour_view_rescaled_is_taken_and_a_crop_is_not():
     assert check_depth(np.ones((427, 640)), (1024, 1536, 3)).shape == (427, 640)
     with pytest.raises(DepthError, match="depth is 640x476, the image 640x480"):
         check_depth(np.ones((476, 640)), (480, 640, 3))
+    with pytest.raises(DepthError, match="depth 4x4 is too small"):  # "a view" within a pixel
+        check_depth(np.ones((4, 4)), (480, 640, 3))
 
 
 def test_a_bad_depth_image_is_refused_and_changes_nothing(loc, room):

@@ -509,7 +509,7 @@ def test_metres_to_depth_round_trip(encoding):
     msg = cv.metres_to_depth(DEPTH_M, STAMP_NS, "cam", encoding)
     assert (msg.width, msg.height, msg.encoding, msg.header.frame_id) == (3, 2, encoding, "cam")
     assert cv.time_to_ns(msg.header.stamp) == STAMP_NS
-    out = cv.depth_to_metres(msg, image_size=(6, 4))  # same aspect as its 3x2: accepted
+    out = cv.depth_to_metres(msg)
     expected = np.where(np.isfinite(DEPTH_M), DEPTH_M, 0.0)
     if encoding == "16UC1":  # millimetres; 65 m fits (65000 mm)
         np.testing.assert_allclose(out, expected, atol=5e-4)
@@ -564,6 +564,9 @@ def test_a_depth_image_rescaled_to_whole_pixels_is_aligned_and_a_crop_is_not(enc
         msg = cv.metres_to_depth(np.ones((h, w)), 0, "d", encoding)
         with pytest.raises(cv.ConversionError, match=rf"depth image is {w}x{h} .*not aligned"):
             cv.depth_to_metres(msg, colour)
+    tiny = cv.metres_to_depth(np.ones((4, 4)), 0, "d", encoding)  # "a view" within a pixel
+    with pytest.raises(cv.ConversionError, match=r"depth image 4x4 is too small \(sides must"):
+        cv.depth_to_metres(tiny, (640, 480))
 
 
 def test_only_a_default_image_is_empty():

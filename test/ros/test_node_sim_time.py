@@ -134,7 +134,9 @@ def test_no_map_to_odom_before_the_first_clock_then_stamped_on_it(room, tmp_path
             before_clock = list(sim.stamps_ns)
         # and /diagnostics says so (it said "map -> odom from the fix ...", level OK)
         no_clock = "map -> odom not published: no /clock yet (use_sim_time)"
-        health = client.wait_for_diagnostics(lambda d: d["localized"] == "true")
+        health = client.wait_for_diagnostics(
+            lambda d: d["localized"] == "true", newer_than=time.monotonic()
+        )
         with client._lock:
             message = client.diagnostic_message
         assert health["tf"].startswith(no_clock) and no_clock in message, (health, message)
