@@ -10,7 +10,7 @@ import pathlib
 
 import numpy as np
 
-from relformer_ros.atomic import atomic_write_text, remove_stale_temp_files_in
+from relformer_ros.atomic import atomic_write_text, check_writable, remove_stale_temp_files_in
 from relformer_ros.bags import layout
 from relformer_ros.bags.plot import plot_evaluation
 from relformer_ros.bags.trajectory import Trajectory, read_segments, read_trajectory
@@ -118,6 +118,15 @@ def check_out_dir(out_dir: str | pathlib.Path, inputs: tuple = ()) -> None:
         raise ValueError(f"the output folder {out} is a file; choose a folder")
     if (out / "metadata.yaml").exists():
         raise ValueError(f"the output folder {out} is a bag; choose a folder of its own")
+    folder = out  # the folder, or the nearest existing one above it (made when written)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        check_writable(folder / "metrics.json")
+    except OSError as exc:
+        raise ValueError(
+            f"the output folder {out} cannot be written ({exc.strerror or exc} in {folder})"
+        ) from None
     results = {(out / name).resolve(): name for name in RESULT_FILES}
     for path in inputs:
         if path is not None and pathlib.Path(path).resolve() in results:

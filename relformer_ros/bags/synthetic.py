@@ -74,7 +74,10 @@ def check_can_create(bag: pathlib.Path) -> None:
     folder = bag.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
-    check_writable(folder / bag.name)
+    try:
+        check_writable(folder / bag.name)
+    except OSError as exc:  # named by the bag, not by the probe's temporary file
+        raise OSError(f"{bag} cannot be written ({exc.strerror or exc} in {folder})") from None
 
 
 def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:

@@ -266,6 +266,9 @@ def test_a_ground_truth_tum_file_in_the_output_folder_is_never_replaced(tmp_path
     (tmp_path / "a_file").write_text("x")
     assert bag_cli.main([*argv, "--out", str(tmp_path / "a_file")]) == 2
     assert f"the output folder {tmp_path / 'a_file'} is a file" in capsys.readouterr().err
+    assert bag_cli.main([*argv, "--out", "/proc/relformer-eval"]) == 2  # no new entry there
+    err = capsys.readouterr().err
+    assert "the output folder /proc/relformer-eval cannot be written" in err and ".tmp" not in err
     # a killed run's temporary file goes with the earlier results (it stayed for good)
     stale = out / f".estimate.tum.{os.getpid()}.zz99zz99.tmp"  # this process: not writing it
     stale.write_text("half")
