@@ -210,7 +210,9 @@ class Player:
         self.options = options
         self._stop = threading.Event()
         self._clock_lock = threading.Lock()  # also held while a /clock is published
-        self._clock = (0, time.monotonic())  # (bag ns, monotonic s) of the current pass start
+        # (bag ns, monotonic s) of the current pass start; (start, None): held at the start
+        # while the replay waits for subscribers or its delay; (0, ...): not yet known
+        self._clock: tuple[int, float | None] = (0, None)
         self._clock_pub: Any = None  # /clock's, while run() plays with clock_hz
         self._reader = open_reader(self.bag)
         self._subscription = None
@@ -475,6 +477,8 @@ class Player:
 
     def _bag_now_ns(self) -> int:  # with _clock_lock held
         bag_ns, wall = self._clock
+        if wall is None:  # not playing yet: the start, as ros2 bag play's paused clock
+            return bag_ns
         return bag_ns + round((time.monotonic() - wall) * 1e9 * self.options.rate)
 
     def _publish_clock(self, done: threading.Event) -> None:
@@ -485,7 +489,7 @@ class Player:
         due = time.monotonic()
         while not done.is_set():
             with self._clock_lock:
-                if self._clock[0] != 0:  # a pass has begun: the bag time is known
+                if self._clock[0] != 0:  # the bag time is known (held at the start until played)
                     self._clock_pub.publish(Clock(clock=ns_to_time(self._bag_now_ns())))
             due += period
             now = time.monotonic()
@@ -526,11 +530,13 @@ class Player:
     def _run(self) -> PlayReport:
         started = time.monotonic()
         try:
+            start_ns = self._reader.start_time + round(self.options.start_offset_s * 1e9)
+            with self._clock_lock:  # /clock holds the start until the first message
+                self._clock = (start_ns, None)
             if self.options.wait_for_subscribers_s > 0:
                 self._wait_for_subscribers()
             if self.options.delay_s > 0:
                 self._stop.wait(self.options.delay_s)
-            start_ns = self._reader.start_time + round(self.options.start_offset_s * 1e9)
             stop_ns = None
             if self.options.duration_s is not None:
                 stop_ns = start_ns + round(self.options.duration_s * 1e9) + 1  # inclusive end

@@ -149,7 +149,7 @@ def test_play_with_clock_publishes_the_bag_time_for_use_sim_time(bag, ros_env):
     node with use_sim_time reads it as its time."""
     path, start_ns, _ = bag
     clocks, images = [], []
-    args = ["play", str(path), "--clock", "200", "--rate", "0.5", "--loop"]
+    args = ["play", str(path), "--clock", "200", "--rate", "0.5", "--loop", "--delay", "0.5"]
     sim_time = [rclpy.parameter.Parameter("use_sim_time", value=True)]
     with (
         _running(args, ros_env, interrupt=True) as run,
@@ -168,6 +168,9 @@ def test_play_with_clock_publishes_the_bag_time_for_use_sim_time(bag, ros_env):
     ]
     assert first_pass == sorted(first_pass) and first_pass[-1] > first_pass[0]
     assert start_ns <= sim_now <= end_ns + 0.2e9, "the node's clock is not the bag's"
+    # during --delay (and the wait for subscribers) /clock holds the bag's start, as ros2 bag
+    # play's; it began only with the first message
+    assert stamps[0] == start_ns and stamps.count(start_ns) > 10, stamps[:3]
 
 
 def test_play_stopped_before_the_end_exits_130(bag, ros_env):
