@@ -64,8 +64,11 @@ class GapReport:
 class FrameGaps:
     """Per received frame, ``add(stamp_ns, nbytes)``; ``report()`` at any time (thread-safe).
 
-    A stamp at or before the previous one (a replay restarted, a repeated frame) starts the
-    period over without counting anything.
+    A stamp before the previous one (a replay restarted) starts the period over without
+    counting anything; a repeated stamp (one frame on two topics) is no interval. When the last
+    ``MIN_INTERVALS`` intervals are all gaps of about one length (within ``GAP_FACTOR`` of each
+    other), the camera's rate changed (60 Hz, then 1 Hz): the period is learnt again from them
+    and they count no frame lost (random losses leave gaps of varying lengths).
 
     Limits: losses that keep a regular pattern (every third frame) look like a slower camera,
     and when nearly all frames are lost (above ~85 %) the period cannot be learnt from what arrives,
@@ -87,7 +90,9 @@ class FrameGaps:
             if last is None:
                 return
             interval = (stamp_ns - last) / 1e9
-            if interval <= 0:  # another stream, as far as we can tell: start over
+            if interval == 0:  # the same frame again (on image and image/compressed)
+                return
+            if interval < 0:  # another stream, as far as we can tell: start over
                 self._intervals.clear()
                 self._missing.clear()
                 self._sizes.clear()
@@ -102,6 +107,24 @@ class FrameGaps:
                 lost = max(0, round(interval / period) - 1)
             self._missing.append(lost)
             self.missing += lost
+            if self._rate_changed(period):
+                self._relearn()
+
+    def _rate_changed(self, period: float | None) -> bool:
+        """The last MIN_INTERVALS intervals are all gaps of about one length (a new rate)."""
+        if period is None or len(self._intervals) < MIN_INTERVALS:
+            return False
+        last = list(self._intervals)[-MIN_INTERVALS:]
+        return min(last) > GAP_FACTOR * period and max(last) <= GAP_FACTOR * min(last)
+
+    def _relearn(self) -> None:
+        """Keep only the intervals of the new rate; the frames they counted lost were none."""
+        last = list(self._intervals)[-MIN_INTERVALS:]
+        self.missing -= sum(list(self._missing)[-MIN_INTERVALS:])
+        self._intervals.clear()
+        self._intervals.extend(last)
+        self._missing.clear()
+        self._missing.extend([0] * len(last))
 
     def resume(self) -> None:
         """The subscription is back after a pause of its own (the node deactivated): the next

@@ -21,8 +21,10 @@ unchanged.
 
 from __future__ import annotations
 
+import collections
 import functools
 import pathlib
+import re
 import threading
 import time
 import traceback
@@ -104,6 +106,10 @@ POSE_HISTORY = 512
 SILENT_PUBLISHER_S = 3.0
 """A matched image publisher from which no frame has come for this long (since activation or
 the last frame) is named in /diagnostics with the likely cause."""
+CAMERA_FLIPS = 3
+"""Changes of camera_info's camera within LOG_REPEAT_S that make a warning (not a line each)."""
+_NUMBERS = re.compile(r"\d+(?:\.\d+)?")
+"""The numbers of a warning, left out to tell its kind (``_warn_input``)."""
 KEYFRAME_WAITING = 4
 """With auto_keyframe, how many processed frames without their anchor_pose yet are kept to be
 tried again when it comes (after its image, as a bag or SLAM publishes it)."""
@@ -175,6 +181,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         self._frame_lock = threading.Lock()
         self._repeats: dict[str, tuple[float, int]] = {}
         self._repeats_lock = threading.Lock()
+        self._camera_changes: collections.deque[float] = collections.deque()  # when, recent
         self._markers_lock = threading.Lock()
         # one frame at a time through the localizer: the stream's worker or a localize call
         self._localize_lock = threading.Lock()
@@ -253,6 +260,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
+        self._last_stamp_ns: int | None = None  # of the last frame that arrived (stamp order)
         self._intrinsics: Intrinsics | None = None
         self._undistortion: Undistortion | None = None  # of the latest camera_info
         self._markers = AnchorMarkers()
@@ -596,16 +604,18 @@ class LocalizerNode(AnchorServices, LifecycleNode):
 
     # -- logging -----------------------------------------------------------------------------
     def _warn_input(self, message: str) -> None:
-        """Log a bad-input warning; the same text again only every LOG_REPEAT_S seconds."""
+        """Log a bad-input warning; one of the same kind (the text with its numbers left out:
+        a stale stamp's age, a size) again only every LOG_REPEAT_S seconds."""
         now = time.monotonic()
+        kind = _NUMBERS.sub("#", message)
         with self._repeats_lock:
-            last, suppressed = self._repeats.get(message, (-np.inf, 0))
+            last, suppressed = self._repeats.get(kind, (-np.inf, 0))
             if now - last < LOG_REPEAT_S:
-                self._repeats[message] = (last, suppressed + 1)
+                self._repeats[kind] = (last, suppressed + 1)
                 return
-            self._repeats[message] = (now, 0)
+            self._repeats[kind] = (now, 0)
             if len(self._repeats) > 256:
-                self._repeats = {message: (now, 0)}
+                self._repeats = {kind: (now, 0)}
         if suppressed:
             message += f" ({suppressed} more like this in the last {now - last:.0f} s)"
         self._log.warning(message)
@@ -654,6 +664,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             stamp_ns = conversions.time_to_ns(header.stamp)
             self.stats.on_stamp(stamp_ns, nbytes)  # before any refusal: it arrived
             self._check_image_header(header.frame_id, stamp_ns)
+            self._check_stamp_order(stamp_ns)
             rgb = check_image(convert())
         except (ConversionError, ImageError) as e:  # never the latest frame, never localized
             self._reject(what, str(e))
@@ -679,6 +690,27 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             self._latest = frame
         if self._mailbox.put(frame):
             self.stats.on_dropped()
+
+    def _check_stamp_order(self, stamp_ns: int) -> None:
+        """ConversionError for a frame of the stamp of the one before (one stream on both
+        ``image`` and ``image/compressed``, a driver repeating its stamp: it would be
+        localized and published twice); a warning for one stamped before it (its pose is
+        published out of order)."""
+        with self._frame_lock:
+            last, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
+        if last is None or stamp_ns > last:
+            return
+        if stamp_ns == last:
+            both = (
+                " (one stream on image and image/compressed?)"
+                if self.settings.use_compressed
+                else ""
+            )
+            raise ConversionError(f"the stamp of the frame before{both}: not localized twice")
+        self._warn_input(
+            f"image stamps went back {(last - stamp_ns) / 1e9:.3f} s (a driver's clock reset? "
+            "a replay started over?): its poses are published out of order"
+        )
 
     def _on_image(self, msg: Image) -> None:
         budget = self.settings.max_image_pixels
@@ -709,11 +741,26 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             self._refuse("camera_info", str(e))
             return
         with self._frame_lock:
-            if intr != self._intrinsics or undistortion is not self._undistortion:
-                self._log.info(
-                    f"camera intrinsics: {describe_camera(intr, undistortion, self._images)}"
-                )
+            changed = intr != self._intrinsics or undistortion is not self._undistortion
             self._intrinsics, self._undistortion = intr, undistortion
+        if changed:
+            self._camera_changed(describe_camera(intr, undistortion, self._images))
+
+    def _camera_changed(self, camera: str) -> None:
+        """Log a new camera once; one that keeps changing (two drivers on one topic, a
+        calibration flipping) as a throttled warning instead of a line per message."""
+        now = time.monotonic()
+        changes = self._camera_changes
+        changes.append(now)
+        while changes and now - changes[0] > LOG_REPEAT_S:
+            changes.popleft()
+        if len(changes) == 1:
+            self._log.info(f"camera intrinsics: {camera}")
+        elif len(changes) >= CAMERA_FLIPS:
+            self._warn_input(
+                f"camera_info: the camera changed {len(changes)} times in {LOG_REPEAT_S:g} s "
+                f"(two drivers on one topic? a calibration flipping?); now {camera}"
+            )
 
     def _on_anchor_pose(self, msg: PoseStamped) -> None:
         try:

@@ -86,6 +86,25 @@ def test_regular_losses_look_like_a_slower_camera():
     assert abs(report.period_s - 3 * PERIOD_NS / 1e9) < 0.001 and not report.warn
 
 
+def test_a_camera_whose_rate_changes_loses_nothing():
+    """60 Hz, then 1 Hz, then 30 Hz, every frame there: the period is learnt again at each
+    change. Before, the 1 Hz frames counted ~59 lost each until they filled the window (150 s),
+    a WARN of "~580 of 730 recent frames missing" for a stream that lost none."""
+    gaps, t = FrameGaps(), 0
+    for period_ns, count in ((16_666_667, 180), (1_000_000_000, 20), (PERIOD_NS, 90)):
+        for _ in range(count):
+            t += period_ns
+            gaps.add(t, VGA)
+        report = gaps.report()
+        assert report.recent_missing == 0 and not report.warn, (period_ns, report)
+        assert abs(report.period_s - period_ns / 1e9) < 0.1 * period_ns / 1e9, report
+    assert gaps.report().missing == 0
+    # a frame delivered twice (image and image/compressed) is no interval: the period stays
+    gaps.add(t, VGA)
+    gaps.add(t + PERIOD_NS, VGA)
+    assert gaps.report().period_s is not None and gaps.report().missing == 0
+
+
 def test_nothing_is_counted_before_the_period_is_known():
     gaps = FrameGaps()
     _feed(gaps, [1, 2, 10, 11, 30])

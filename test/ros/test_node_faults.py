@@ -275,6 +275,48 @@ def test_an_image_whose_frame_id_has_a_leading_slash_is_of_the_camera_frame(runn
     assert "is not the camera frame" not in node.log()[start:]
 
 
+def _process_once(node, client, msg, timeout=10.0) -> None:
+    """Publish ``msg`` (best effort: again until it was processed)."""
+    stamp = conversions.time_to_ns(msg.header.stamp)
+    deadline = time.monotonic() + timeout
+    while True:
+        client.image_pub.publish(msg)
+        time.sleep(0.2)
+        with client._lock:
+            if stamp in client.infos:
+                return
+        assert time.monotonic() < deadline, f"{stamp} never processed:\n{node.log()}"
+
+
+def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
+    running, two_anchors
+):
+    """The same stamp again (a stream on image and image/compressed, which use_compressed
+    subscribes both): dropped, counted, named; it was localized and published twice. Stamps
+    that go back are taken and said once (their poses come out of order)."""
+    node, client = running["node"], running["client"]
+    start = len(node.log())
+    first = _valid()
+    _process_once(node, client, first)
+    before = client.wait_for_diagnostics(lambda d: True, newer_than=time.monotonic())
+    repeat = "image dropped: the stamp of the frame before (one stream on image and image/"
+    deadline = time.monotonic() + 10.0
+    while repeat not in node.log()[start:]:
+        client.image_pub.publish(first)  # the same frame again
+        time.sleep(0.1)
+        assert time.monotonic() < deadline, node.log()[start:]
+    after = client.wait_for_diagnostics(
+        lambda d: int(d["frames_rejected"]) > int(before["frames_rejected"])
+    )
+    assert after["last_input_error"].startswith("image: the stamp of the frame before"), after
+    with client._lock:
+        published = [m for _, m in client.poses if m.header.stamp == first.header.stamp]
+    assert len(published) <= 1
+    earlier = _valid(stamp=conversions.time_to_ns(first.header.stamp) - 500_000_000)
+    _process_once(node, client, earlier)
+    node.wait_for_log("image stamps went back 0.500 s", start=start)
+
+
 def _pose_msg(frame="map", w=1.0, position=(0.0, 0.0, 0.0)):
     msg = PoseStamped()
     msg.header.frame_id = frame
@@ -557,6 +599,36 @@ def test_a_frame_of_another_size_than_the_distorted_camera_is_rejected(running):
         ),
         5.0,
         "the pinhole camera in /diagnostics",
+    )
+
+
+def test_warnings_of_one_kind_are_throttled_whatever_their_numbers(running):
+    """A driver whose stamp froze 20 s back (each frame's age another number) and a camera_info
+    flipping between two cameras at 30 Hz: a line or two each per LOG_REPEAT_S, with a count.
+    Before, every stale frame logged its own line (1800 a minute at 30 Hz: the age differs),
+    and every camera_info change an INFO line."""
+    node, client = running["node"], running["client"]
+    start = len(node.log())
+    frozen = time.time_ns() - 20 * 10**9
+    for i in range(60):  # 2 s at 30 Hz
+        client.image_pub.publish(_valid(stamp=frozen + i * 1000))
+        other = INTR if i % 2 else Intrinsics(80, 60, 90.0, 90.0, 40.0, 30.0)
+        client.info_pub.publish(
+            conversions.intrinsics_to_camera_info(other, time.time_ns(), CAMERA)
+        )
+        time.sleep(1 / 30)
+    node.wait_for_log("the camera changed", start=start)
+    log = node.log()[start:]
+    assert 1 <= log.count("stale stamp") <= 2, log
+    assert log.count("camera intrinsics:") <= 2 and log.count("the camera changed") <= 2, log
+    plain = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
+    client.wait_until(
+        lambda: (
+            client.info_pub.publish(plain)
+            or client.diagnostics.get("intrinsics", "").endswith("fy=70.0")
+        ),
+        5.0,
+        "the module's camera in /diagnostics",
     )
 
 
