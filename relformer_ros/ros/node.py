@@ -260,7 +260,6 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
-        self._last_stamp_ns: int | None = None  # of the last frame that arrived (stamp order)
         self._intrinsics: Intrinsics | None = None
         self._undistortion: Undistortion | None = None  # of the latest camera_info
         self._markers = AnchorMarkers()
@@ -664,7 +663,6 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             stamp_ns = conversions.time_to_ns(header.stamp)
             self.stats.on_stamp(stamp_ns, nbytes)  # before any refusal: it arrived
             self._check_image_header(header.frame_id, stamp_ns)
-            self._check_stamp_order(stamp_ns)
             rgb = check_image(convert())
         except (ConversionError, ImageError) as e:  # never the latest frame, never localized
             self._reject(what, str(e))
@@ -686,31 +684,35 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             )
             return
         frame = Frame(rgb, stamp_ns, intr, now, header.frame_id, undistortion)
-        with self._frame_lock:
-            self._latest = frame
+        if not self._take_latest(what, frame):
+            return
         if self._mailbox.put(frame):
             self.stats.on_dropped()
 
-    def _check_stamp_order(self, stamp_ns: int) -> None:
-        """ConversionError for a frame of the stamp of the one before (one stream on both
-        ``image`` and ``image/compressed``, a driver repeating its stamp: it would be
-        localized and published twice); a warning for one stamped before it (its pose is
-        published out of order)."""
+    def _take_latest(self, what: str, frame: Frame) -> bool:
+        """Make ``frame`` the latest, unless it has the stamp of the latest (one stream on both
+        ``image`` and ``image/compressed``, a driver repeating its stamp: it would be localized
+        and published twice), which is rejected; one stamped before it is taken, with a
+        warning (its pose is published out of order). Whether it was taken."""
         with self._frame_lock:
-            last, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
-        if last is None or stamp_ns > last:
-            return
-        if stamp_ns == last:
+            last = None if self._latest is None else self._latest.stamp_ns
+            repeat = frame.stamp_ns == last
+            if not repeat:
+                self._latest = frame
+        if repeat:
             both = (
                 " (one stream on image and image/compressed?)"
                 if self.settings.use_compressed
                 else ""
             )
-            raise ConversionError(f"the stamp of the frame before{both}: not localized twice")
-        self._warn_input(
-            f"image stamps went back {(last - stamp_ns) / 1e9:.3f} s (a driver's clock reset? "
-            "a replay started over?): its poses are published out of order"
-        )
+            self._reject(what, f"the stamp of the frame before{both}: not localized twice")
+            return False
+        if last is not None and frame.stamp_ns < last:
+            self._warn_input(
+                f"image stamps went back {(last - frame.stamp_ns) / 1e9:.3f} s (a driver's clock "
+                "reset? a replay started over?): its poses are published out of order"
+            )
+        return True
 
     def _on_image(self, msg: Image) -> None:
         budget = self.settings.max_image_pixels
