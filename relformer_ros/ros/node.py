@@ -756,9 +756,9 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         changes.append(now)
         while changes and now - changes[0] > LOG_REPEAT_S:
             changes.popleft()
-        if len(changes) == 1:
+        if len(changes) < CAMERA_FLIPS:  # a new camera, or a change back (a size switched)
             self._log.info(f"camera intrinsics: {camera}")
-        elif len(changes) >= CAMERA_FLIPS:
+        else:
             self._warn_input(
                 f"camera_info: the camera changed {len(changes)} times in {LOG_REPEAT_S:g} s "
                 f"(two drivers on one topic? a calibration flipping?); now {camera}"
