@@ -160,6 +160,8 @@ def write_roles(
     ``out/query`` on one time line; the written bags and their segments."""
     if not separate_bags:
         return {out: _write(out, [*roles[0], *roles[1]], intrinsics, options)}
+    if (out / "metadata.yaml").exists():
+        raise FileExistsError(f"{out} is a bag: its folder holds no other bags")
     for role, group in zip(("mapping", "query"), roles, strict=True):
         if group and (out / role).exists():  # before either is written: never a stale pair
             raise FileExistsError(f"{out / role} exists already")

@@ -71,6 +71,8 @@ def check_can_create(bag: pathlib.Path) -> None:
     new entry (the bag's own folders are made when it is written)."""
     if bag.exists():
         raise FileExistsError(f"{bag} exists already")
+    if (bag.parent / "metadata.yaml").exists():
+        raise FileExistsError(f"{bag.parent} is a bag: its folder holds no other bags")
     folder = bag.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent

@@ -25,6 +25,8 @@ from relformer_ros.bags import layout
 
 MAX_RATE_HZ = 1e6
 """Highest stamp rate of a written bag: above it nanosecond stamps would collapse."""
+MAX_GAP_S = 1e6
+"""Longest silence between a written bag's sequences (11 days): the stamps stay in int64."""
 STOPPED_EXIT = 130
 """Exit status of a command stopped by SIGINT or SIGTERM before its end (``eval --live``: before
 the end of the bag)."""
@@ -46,6 +48,13 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _gap_s(text: str) -> float:
+    value = _non_negative_float(text)
+    if value > MAX_GAP_S:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_GAP_S:g} s, got {text}")
+    return value
+
+
 def _stamp_rate(text: str) -> float:
     value = _positive_float(text)
     if value > MAX_RATE_HZ:
@@ -59,6 +68,20 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _stamp_ns(text: str) -> int:
+    value = _positive_int(text)
+    if value >= 2**63 // 2:  # int64 nanoseconds, with room for the bag's own span
+        raise argparse.ArgumentTypeError(f"must be below 2^62 ns (year 2116), got {text}")
     return value
 
 
@@ -76,11 +99,11 @@ def _add_stamp_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-hz", type=_stamp_rate, default=layout.RATE_HZ, help="stamp rate")
     p.add_argument(
         "--start-ns",
-        type=_positive_int,  # the node refuses frames stamped 0
+        type=_stamp_ns,  # the node refuses frames stamped 0
         default=layout.DEFAULT_START_NS,
         help="header stamp of the first frame (default 2026-01-01T00:00:00Z)",
     )
-    p.add_argument("--gap-s", type=_non_negative_float, default=1.0, help="time between sequences")
+    p.add_argument("--gap-s", type=_gap_s, default=1.0, help="time between sequences")
     p.add_argument("--stride", type=_positive_int, default=1, help="keep every n-th frame")
     p.add_argument(
         "--max-frames",
@@ -419,7 +442,7 @@ def _add_record_synthetic(sub) -> None:
     """``record-synthetic``: render a synthetic scene into a bag."""
     p = sub.add_parser("record-synthetic", help="render a synthetic scene into a bag")
     p.add_argument("out", help="bag to create (a folder with --separate-bags)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, default=0)
     p.add_argument("--frames", type=_positive_int, default=300, help="frames per sequence")
     p.add_argument("--sequences", type=_positive_int, default=2)
     p.add_argument("--test-sequences", type=int, default=1, help="the last n are query")

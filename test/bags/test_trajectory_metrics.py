@@ -384,6 +384,35 @@ def test_cli_record_synthetic_renders_into_mapping_and_query_ranges(tmp_path, ca
     assert {"/tf", "/tf_static"} <= topics and "/tf" not in {t for t, *_ in iter_messages(out)}
 
 
+@pytest.mark.parametrize(
+    ("option", "said"),
+    [
+        (["--seed", "-1"], "argument --seed: must be >= 0, got -1"),
+        (["--start-ns", str(2**63)], "argument --start-ns: must be below 2^62 ns"),
+        (["--gap-s", "1e12"], "argument --gap-s: must be at most 1e+06 s"),
+    ],
+)
+def test_cli_record_synthetic_refuses_out_of_range_options_before_rendering(
+    tmp_path, capsys, option, said
+):
+    """They failed in the bag writer after the render, without the option's name."""
+    argv = ["record-synthetic", str(tmp_path / "b"), "--frames", "2", *option]
+    with pytest.raises(SystemExit) as exit_:
+        bag_cli.main(argv)
+    assert exit_.value.code == 2 and said in capsys.readouterr().err
+
+
+def test_cli_separate_bags_are_not_written_inside_a_bag(tmp_path, capsys):
+    """A bag folder holds its storage and metadata only: mapping/ and query/ went inside it."""
+    out = tmp_path / "b"
+    argv = ["record-synthetic", str(out), "--frames", "2", "--width", "16", "--height", "12"]
+    assert bag_cli.main(argv) == 0
+    before = sorted(p.name for p in out.iterdir())
+    assert bag_cli.main([*argv, "--separate-bags"]) == 1
+    assert f"{out} is a bag: its folder holds no other bags" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == before
+
+
 def test_cli_record_synthetic_with_a_lens_writes_its_calibration(tmp_path, capsys):
     out = tmp_path / "lens"
     argv = ["record-synthetic", str(out), "--frames", "2", "--width", "16", "--height", "12"]
