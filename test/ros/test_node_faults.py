@@ -591,15 +591,7 @@ def test_a_frame_of_another_size_than_the_distorted_camera_is_rejected(running):
         )
         time.sleep(0.1)
     assert node.alive() and "internal error" not in node.log()[start:]
-    plain = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
-    client.wait_until(
-        lambda: (
-            client.info_pub.publish(plain)
-            or client.diagnostics.get("intrinsics", "").endswith("fy=70.0")
-        ),
-        5.0,
-        "the pinhole camera in /diagnostics",
-    )
+    _restore_the_modules_camera(client)
 
 
 def test_warnings_of_one_kind_are_throttled_whatever_their_numbers(running):
@@ -621,6 +613,11 @@ def test_warnings_of_one_kind_are_throttled_whatever_their_numbers(running):
     log = node.log()[start:]
     assert 1 <= log.count("stale stamp") <= 2, log
     assert log.count("camera intrinsics:") <= 2 and log.count("the camera changed") <= 2, log
+    _restore_the_modules_camera(client)
+
+
+def _restore_the_modules_camera(client) -> None:
+    """camera_info of INTR (D = 0) again, until /diagnostics shows it."""
     plain = conversions.intrinsics_to_camera_info(INTR, time.time_ns(), CAMERA)
     client.wait_until(
         lambda: (
