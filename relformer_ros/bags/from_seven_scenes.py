@@ -18,7 +18,7 @@ import numpy as np
 
 from relformer_ros.bags import layout
 from relformer_ros.bags.odometry import OdometryDrift
-from relformer_ros.bags.writer import SequenceSource, write_posed_bag
+from relformer_ros.bags.writer import SequenceSource, check_can_create, write_posed_bag
 from relformer_ros.data import image_io, seven_scenes
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.intrinsics import Intrinsics
@@ -160,11 +160,9 @@ def write_roles(
     ``out/query`` on one time line; the written bags and their segments."""
     if not separate_bags:
         return {out: _write(out, [*roles[0], *roles[1]], intrinsics, options)}
-    if (out / "metadata.yaml").exists():
-        raise FileExistsError(f"{out} is a bag: its folder holds no other bags")
     for role, group in zip(("mapping", "query"), roles, strict=True):
-        if group and (out / role).exists():  # before either is written: never a stale pair
-            raise FileExistsError(f"{out / role} exists already")
+        if group:  # before either is written: never a stale pair
+            check_can_create(out / role)
     written = {}
     start_ns = options.start_ns
     for role, group in zip(("mapping", "query"), roles, strict=True):

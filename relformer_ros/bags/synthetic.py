@@ -16,9 +16,10 @@ import shutil
 import tempfile
 from collections.abc import Callable
 
-from relformer_ros.atomic import atomic_write_text, check_writable
+from relformer_ros.atomic import atomic_write_text
 from relformer_ros.bags import layout
 from relformer_ros.bags.from_seven_scenes import ConvertOptions, convert_scene
+from relformer_ros.bags.writer import check_can_create
 from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 
 logger = logging.getLogger(__name__)
@@ -64,22 +65,6 @@ def record_synthetic(
         scene_dir = pathlib.Path(render_dir) if render_dir else pathlib.Path(tmp)
         render_scene(cfg, scene_dir, seed, on_frame=on_frame)
         return convert_scene(scene_dir, out, separate_bags=separate_bags, options=options)
-
-
-def check_can_create(bag: pathlib.Path) -> None:
-    """FileExistsError when ``bag`` exists; OSError unless its nearest existing folder takes a
-    new entry (the bag's own folders are made when it is written)."""
-    if bag.exists():
-        raise FileExistsError(f"{bag} exists already")
-    if (bag.parent / "metadata.yaml").exists():
-        raise FileExistsError(f"{bag.parent} is a bag: its folder holds no other bags")
-    folder = bag.parent
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    try:
-        check_writable(folder / bag.name)
-    except OSError as exc:  # named by the bag, not by the probe's temporary file
-        raise OSError(f"{bag} cannot be written ({exc.strerror or exc} in {folder})") from None
 
 
 def bags_stamp(cfg: RenderConfig, seed: int, options: ConvertOptions) -> dict:

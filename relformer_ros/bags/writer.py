@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from relformer_ros.atomic import staged_directory
+from relformer_ros.atomic import check_writable, staged_directory
 from relformer_ros.bags import layout, messages
 from relformer_ros.bags.odometry import TF_STATIC_TOPIC, TF_TOPIC, OdometryDrift
 from relformer_ros.data.intrinsics import Intrinsics
@@ -268,3 +268,19 @@ def write_raw_messages(
             bag.write(conn, int(receive_ns), raw)
             count += 1
     return count
+
+
+def check_can_create(bag: pathlib.Path) -> None:
+    """FileExistsError when ``bag`` exists; OSError unless its nearest existing folder takes a
+    new entry (the bag's own folders are made when it is written)."""
+    if bag.exists():
+        raise FileExistsError(f"{bag} exists already")
+    if (bag.parent / "metadata.yaml").exists():
+        raise FileExistsError(f"{bag.parent} is a bag: its folder holds no other bags")
+    folder = bag.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        check_writable(folder / bag.name)
+    except OSError as exc:  # named by the bag, not by the probe's temporary file
+        raise OSError(f"{bag} cannot be written ({exc.strerror or exc} in {folder})") from None

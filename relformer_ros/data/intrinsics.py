@@ -10,6 +10,11 @@ SEVEN_SCENES_SIZE = (640, 480)
 SEVEN_SCENES_FOCAL = 585.0
 
 
+MIN_SIDE = 16
+"""Smallest side of an image (or depth image) the project takes, pixels: below it any size
+passes ``same_view`` of a larger one within a pixel."""
+
+
 def same_view(size: tuple[int, int], of: tuple[int, int]) -> bool:
     """Whether a ``size`` (width, height) image can be the view of an ``of`` image rescaled.
 

@@ -14,12 +14,11 @@ import cv2
 import numpy as np
 import torch
 
-from relformer_ros.data.intrinsics import SEVEN_SCENES_FOCAL, Intrinsics, same_view
+from relformer_ros.data.intrinsics import MIN_SIDE, SEVEN_SCENES_FOCAL, Intrinsics, same_view
 from relformer_ros.data.transforms import build_transform, normalize_image
 from relformer_ros.model.config import ModelConfig
 from relformer_ros.model.input_transform import transform_config
 
-MIN_SIDE = 16
 MAX_SIDE = 8192
 
 

@@ -56,7 +56,7 @@ from relformer_ros.data.image_encodings import (
     pixel_format,
 )
 from relformer_ros.data.image_io import depth_to_uint16_mm
-from relformer_ros.data.intrinsics import Intrinsics, same_view
+from relformer_ros.data.intrinsics import MIN_SIDE, Intrinsics, same_view
 from relformer_ros.data.message_edge import (
     intrinsics_from_k,
     intrinsics_to_k,
@@ -73,7 +73,7 @@ from relformer_ros.data.undistortion import (
     needs_undistortion,
     undistortion_of,
 )
-from relformer_ros.localizer.preprocess import MAX_SIDE, MIN_SIDE
+from relformer_ros.localizer.preprocess import MAX_SIDE
 
 ENCODINGS = tuple(FORMATS) + tuple(ALIASES)
 """Every encoding ``image_to_rgb`` reads (``relformer_ros.data.image_encodings``)."""

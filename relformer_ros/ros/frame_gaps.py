@@ -114,7 +114,7 @@ class FrameGaps:
         """The last MIN_INTERVALS intervals are all gaps of about one length (a new rate)."""
         if period is None or len(self._intervals) < MIN_INTERVALS:
             return False
-        last = list(self._intervals)[-MIN_INTERVALS:]
+        last = [self._intervals[i] for i in range(-MIN_INTERVALS, 0)]
         return min(last) > GAP_FACTOR * period and max(last) <= GAP_FACTOR * min(last)
 
     def _relearn(self) -> None:

@@ -4,11 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from relformer_ros.data.intrinsics import same_view
+from relformer_ros.data.intrinsics import MIN_SIDE, same_view
 from relformer_ros.localizer.geometric.features import LocalFeatures
-
-MIN_DEPTH_SIDE = 16
-"""Smallest side of a depth image, pixels (the colour frames' ``preprocess.MIN_SIDE``)."""
 
 
 class DepthError(ValueError):
@@ -24,10 +21,9 @@ def check_depth(depth: np.ndarray, image_shape: tuple[int, ...]) -> np.ndarray:
     if not np.issubdtype(depth.dtype, np.floating):
         raise DepthError(f"depth must be float metres, got {depth.dtype}")
     h, w = image_shape[:2]
-    if min(depth.shape) < MIN_DEPTH_SIDE:  # any tiny size would pass as a view of the image
+    if min(depth.shape) < MIN_SIDE:  # any tiny size would pass as a view of the image
         raise DepthError(
-            f"depth {depth.shape[1]}x{depth.shape[0]} is too small (sides must be >= "
-            f"{MIN_DEPTH_SIDE} px)"
+            f"depth {depth.shape[1]}x{depth.shape[0]} is too small (sides must be >= {MIN_SIDE} px)"
         )
     if not same_view((depth.shape[1], depth.shape[0]), (w, h)):
         raise DepthError(f"depth is {depth.shape[1]}x{depth.shape[0]}, the image {w}x{h}")
