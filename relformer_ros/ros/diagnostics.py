@@ -27,6 +27,11 @@ NO_INPUT_S = 2.0
 LOST_TIMEOUT_S = 5.0
 LOST_ERROR_S = 30.0
 """Defaults of the node's lost_timeout_s / lost_error_s (WARN / ERROR without a fix)."""
+REJECTING_S = 1.0
+REJECTING_FRAMES = 2
+"""Frames rejected for this long, and at least this many, since the last frame taken: the
+status says so (WARN) at once, not only once lost_timeout_s has passed without a fix (a frame
+rejected now and then, a twin of one stream on image and image/compressed, is not this)."""
 METHODS = ("absolute", "relative", "relformer")
 """What can make a pose (``Localized.method``)."""
 
@@ -84,13 +89,29 @@ class Snapshot:
     gaps: GapReport = GapReport(0, 0, 0, None, 0)  # frames missing by their stamps
     # since the last localized frame (or the first processed one, before any); None before any
     seconds_since_fix: float | None = None
+    # frames rejected since the last frame taken for localizing, the time since that one (None
+    # before any) and the latest rejection
+    rejected_since_taken: int = 0
+    seconds_since_taken: float | None = None
+    last_rejection: str = ""
+    last_failure: str = ""  # localizing the last frame taken raised ("" once one is processed)
+
+    @property
+    def rejecting(self) -> bool:
+        """Every frame rejected for a while (REJECTING_S, REJECTING_FRAMES) since one was taken."""
+        return (
+            self.seconds_since_taken is not None
+            and self.rejected_since_taken >= REJECTING_FRAMES
+            and self.seconds_since_taken > REJECTING_S
+        )
 
 
 class FrameStats:
     """Counters of the frame pipeline; every method is thread-safe.
 
-    received: frames that arrived (valid or not); rejected: unusable (bad encoding, stale, above
-    the pixel budget...); refused: other input that was not used (camera_info, anchor_pose,
+    received: frames that arrived (valid or not); taken: those made the latest frame, for the
+    worker; rejected: unusable (bad encoding, stale, above the pixel budget...) or localizing
+    them raised (failed); refused: other input that was not used (camera_info, anchor_pose,
     depth images), which leaves the previous good one in force; ``last_error`` is the latest of
     either, prefixed with what it was;
     dropped: replaced in the mailbox by a newer frame before the worker took them;
@@ -119,6 +140,9 @@ class FrameStats:
         self._gaps = FrameGaps()
         # monotonic: the last localized frame, or the activation (resume), or the first frame
         self._last_fix: float | None = None
+        self._last_taken: float | None = None  # monotonic
+        self._rejected_since_taken = 0
+        self.last_rejection = self.last_failure = ""
 
     def on_stamp(self, stamp_ns: int, nbytes: int) -> None:
         """The stamp and wire size of a received frame (for the frames missing between them)."""
@@ -145,10 +169,25 @@ class FrameStats:
         with self._lock:
             self.dropped += 1
 
+    def on_taken(self, now: float | None = None) -> None:
+        """A received frame was made the latest, for the worker (it passed the checks)."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            self._last_taken = now
+            self._rejected_since_taken = 0
+
     def on_rejected(self, error: str) -> None:
+        """A received frame was not taken (``error`` says what and why)."""
         with self._lock:
             self.rejected += 1
-            self.last_error = error
+            self._rejected_since_taken += 1
+            self.last_error = self.last_rejection = error
+
+    def on_failed(self, error: str) -> None:
+        """Localizing a taken frame raised (counted as rejected, said until one is processed)."""
+        with self._lock:
+            self.rejected += 1
+            self.last_error = self.last_failure = error
 
     def on_refused(self, error: str) -> None:
         """Input other than a frame was not used (``error`` says what and why)."""
@@ -189,6 +228,7 @@ class FrameStats:
                 self._inference.append(inference_ms)
             self.last_localized = localized
             self.last_reason = reason
+            self.last_failure = ""
             self.last_method = method if localized else ""
             self.last_inliers, self.last_matches = int(inliers), int(matches)
             self.last_geometric_reason = geometric_reason
@@ -223,6 +263,10 @@ class FrameStats:
                 last_geometric_reason=self.last_geometric_reason,
                 gaps=self._gaps.report(),
                 seconds_since_fix=None if self._last_fix is None else now - self._last_fix,
+                rejected_since_taken=self._rejected_since_taken,
+                seconds_since_taken=None if self._last_taken is None else now - self._last_taken,
+                last_rejection=self.last_rejection,
+                last_failure=self.last_failure,
             )
 
 
@@ -270,7 +314,8 @@ def _lost(
     if since is None or since <= warn_s:
         return level, message
     no_input = snap.seconds_since_input is not None and snap.seconds_since_input > NO_INPUT_S
-    if snap.last_localized and not no_input:  # frames arrive, none processed since the fix
+    stuck = snap.last_localized and not (no_input or snap.rejecting or snap.last_failure)
+    if stuck:  # frames arrive, taken but none processed since the fix
         error = f": {snap.last_error}" if snap.last_error else ""
         message = f"no frame processed since the fix ({snap.last_method}){error}"
     lost = f"no fix for {since:.1f} s"
@@ -375,6 +420,14 @@ def _level_and_message(
         level = DiagnosticStatus.WARN
         message = f"no image on {image_topic} for {snap.seconds_since_input:.1f} s"
         message += f"; {qos_problem}" if qos_problem else ""
+    elif snap.rejecting:
+        level = DiagnosticStatus.WARN
+        message = (
+            f"every frame rejected for {snap.seconds_since_taken:.1f} s "
+            f"({snap.rejected_since_taken} frames): {snap.last_rejection}"
+        )
+    elif snap.last_failure:
+        level, message = DiagnosticStatus.WARN, f"localizing a frame failed: {snap.last_failure}"
     elif snap.last_localized is None:
         level = DiagnosticStatus.WARN
         message = "no frame processed yet" + (f" ({snap.last_error})" if snap.last_error else "")

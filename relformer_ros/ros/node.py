@@ -686,6 +686,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         frame = Frame(rgb, stamp_ns, intr, now, header.frame_id, undistortion)
         if not self._take_latest(what, frame):
             return
+        self.stats.on_taken(now)
         if self._mailbox.put(frame):
             self.stats.on_dropped()
 
@@ -994,7 +995,7 @@ class LocalizerNode(AnchorServices, LifecycleNode):
         self._warn_input(f"keyframe not added: {why}")
 
     def _on_worker_error(self, error: BaseException) -> None:
-        self.stats.on_rejected(f"internal error: {error}")
+        self.stats.on_failed(f"internal error: {error}")
         self._log.error(f"localizing a frame failed: {error!r}")
 
     # -- outputs -----------------------------------------------------------------------------

@@ -65,6 +65,61 @@ def test_method_counts_shares_and_the_last_frame():
     )
 
 
+def _localized_then(stats: FrameStats, t: float = 0.0) -> None:
+    """One frame taken and localized at ``t``."""
+    stats.on_received(t)
+    stats.on_taken(t)
+    stats.on_processed(True, "", 10.0, 5.0, t, method="absolute")
+
+
+def test_every_frame_rejected_after_a_fix_warns_at_once_not_after_lost_timeout():
+    """Frames that keep arriving but are all rejected (a driver's clock stepped back, a wrong
+    frame_id): WARN after REJECTING_S, naming the rejection; it said "localized" until
+    lost_timeout_s had passed."""
+    stats = FrameStats()
+    _localized_then(stats)
+    for i in range(1, 40):  # 30 Hz, every frame rejected
+        stats.on_received(i / 30)
+        stats.on_rejected("image: stale stamp: 12.000 s older than the node clock")
+    status, values = _status(stats, 40 / 30, lost_timeout_s=5.0)
+    assert status.level == DiagnosticStatus.WARN, status.message
+    assert status.message.startswith("every frame rejected for 1.3 s (39 frames): image: stale")
+    assert values["localized"] == "true"  # the last frame processed still was
+    for i in range(40, 180):
+        stats.on_received(i / 30)
+        stats.on_rejected("image: stale stamp: 12.000 s older than the node clock")
+    later, _ = _status(stats, 6.0, lost_timeout_s=5.0)  # then lost, still naming why
+    assert "every frame rejected for 6.0 s" in later.message and "no fix for 6.0 s" in later.message
+
+
+def test_a_twin_rejected_after_each_taken_frame_keeps_the_status_ok():
+    """One stream on image and image/compressed: each frame's twin is rejected (same stamp)
+    right after the frame is taken; at 1 Hz too, the status stays OK."""
+    stats = FrameStats()
+    for i in range(10):
+        _localized_then(stats, float(i))
+        stats.on_received(i + 0.01)
+        stats.on_rejected("compressed image: the stamp of the frame before")
+        status, _ = _status(stats, i + 0.99)
+        assert status.level == DiagnosticStatus.OK, status.message
+    one_rejected, _ = _status(stats, 11.5)  # two rejections are needed, not only time
+    assert "every frame rejected" not in one_rejected.message
+
+
+def test_a_frame_whose_localizing_raised_is_said_until_one_is_processed():
+    stats = FrameStats()
+    _localized_then(stats)
+    stats.on_received(0.1)
+    stats.on_taken(0.1)
+    stats.on_failed("internal error: boom")
+    status, values = _status(stats, 0.2)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == "localizing a frame failed: internal error: boom"
+    assert values["frames_rejected"] == "1"
+    _localized_then(stats, 0.3)
+    assert _status(stats, 0.4)[0].level == DiagnosticStatus.OK
+
+
 def test_a_localized_node_whose_map_to_odom_is_not_published_warns():
     """Nav2 cannot run without map -> odom: with publish_tf on and none published, a localized
     node is WARN and says why; not yet localized, the other warnings stand alone."""

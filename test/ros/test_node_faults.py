@@ -317,6 +317,31 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
     node.wait_for_log("image stamps went back 0.500 s", start=start)
 
 
+def test_frames_all_rejected_after_a_fix_turn_the_status_warn_at_once(running, two_anchors):
+    """A driver whose clock jumped 20 s back: every frame is rejected as stale. /diagnostics
+    says so within REJECTING_S (about a second); before, it said "localized" until
+    lost_timeout_s (5 s) had passed without a fix."""
+    node, client = running["node"], running["client"]
+    _process_once(node, client, _valid())
+    client.wait_for_diagnostics(lambda d: d.get("localized") == "true")
+    start = time.monotonic()
+    frozen = time.time_ns() - 20 * 10**9
+    for i in range(90):  # 3 s at 30 Hz
+        client.image_pub.publish(_valid(stamp=frozen + i * 33_000_000))
+        time.sleep(1 / 30)
+    with client._lock:
+        said = [(t - start, m) for t, m in client.status_log if t > start]
+    rejected = [t for t, m in said if m.startswith("every frame rejected for ")]
+    assert rejected and rejected[0] < 3.0, said
+    assert "stale stamp" in dict(said)[rejected[0]], said
+    _process_once(node, client, _valid())  # a good frame: localized again
+    client.wait_for_diagnostics(
+        lambda d: d.get("localized") == "true", newer_than=time.monotonic() + 0.1
+    )
+    with client._lock:
+        assert not client.diagnostic_message.startswith("every frame rejected"), client.status_log
+
+
 def _pose_msg(frame="map", w=1.0, position=(0.0, 0.0, 0.0)):
     msg = PoseStamped()
     msg.header.frame_id = frame
