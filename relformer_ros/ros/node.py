@@ -663,6 +663,9 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             stamp_ns = conversions.time_to_ns(header.stamp)
             self.stats.on_stamp(stamp_ns, nbytes)  # before any refusal: it arrived
             self._check_image_header(header.frame_id, stamp_ns)
+            if self._is_repeat(stamp_ns):  # before decoding it: the twin of the frame before
+                self._reject(what, self._repeat_error())
+                return
             rgb = check_image(convert())
         except (ConversionError, ImageError) as e:  # never the latest frame, never localized
             self._reject(what, str(e))
@@ -700,13 +703,8 @@ class LocalizerNode(AnchorServices, LifecycleNode):
             repeat = frame.stamp_ns == last
             if not repeat:
                 self._latest = frame
-        if repeat:
-            both = (
-                " (one stream on image and image/compressed?)"
-                if self.settings.use_compressed
-                else ""
-            )
-            self._reject(what, f"the stamp of the frame before{both}: not localized twice")
+        if repeat:  # the twin arrived while the frame before was being decoded
+            self._reject(what, self._repeat_error())
             return False
         if last is not None and frame.stamp_ns < last:
             self._warn_input(
@@ -714,6 +712,17 @@ class LocalizerNode(AnchorServices, LifecycleNode):
                 "reset? a replay started over?): its poses are published out of order"
             )
         return True
+
+    def _is_repeat(self, stamp_ns: int) -> bool:
+        """Whether ``stamp_ns`` is the stamp of the latest frame (see ``_take_latest``)."""
+        with self._frame_lock:
+            return self._latest is not None and self._latest.stamp_ns == stamp_ns
+
+    def _repeat_error(self) -> str:
+        both = (
+            " (one stream on image and image/compressed?)" if self.settings.use_compressed else ""
+        )
+        return f"the stamp of the frame before{both}: not localized twice"
 
     def _on_image(self, msg: Image) -> None:
         budget = self.settings.max_image_pixels

@@ -293,7 +293,8 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
 ):
     """The same stamp again (a stream on image and image/compressed, which use_compressed
     subscribes both): dropped, counted, named; it was localized and published twice. Stamps
-    that go back are taken and said once (their poses come out of order)."""
+    that go back are taken and said once (their poses come out of order). A twin is dropped
+    before it is decoded (a 40000x40000 PNG header of the frame's stamp: not read)."""
     node, client = running["node"], running["client"]
     start = len(node.log())
     first = _valid()
@@ -309,6 +310,14 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
         lambda d: int(d["frames_rejected"]) > int(before["frames_rejected"])
     )
     assert after["last_input_error"].startswith("image: the stamp of the frame before"), after
+    twin = _huge_png_header()  # the twin on image/compressed is dropped before it is decoded
+    twin.header.stamp = first.header.stamp
+    deadline = time.monotonic() + 10.0
+    while f"compressed {repeat}" not in node.log()[start:]:
+        client.compressed_pub.publish(twin)
+        time.sleep(0.1)
+        assert time.monotonic() < deadline, node.log()[start:]
+    assert "pixel budget" not in node.log()[start:]
     with client._lock:
         published = [m for _, m in client.poses if m.header.stamp == first.header.stamp]
     assert len(published) <= 1
