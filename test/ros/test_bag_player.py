@@ -475,16 +475,21 @@ def test_a_loop_publishes_its_clock_jump_before_the_new_pass_messages(bag, ros_e
     """Each pass's /clock goes out before its first message: the clock thread published the
     jump back at its next tick, so a new pass's first messages (odometry on /tf among them)
     could come while /clock still said the last pass's end, and a node on sim time then
-    cleared them with the old pass's odometry when the jump came."""
+    cleared them with the old pass's odometry when the jump came. The order is the player's:
+    by the messages' source timestamps (DDS does not keep it across topics on delivery), with
+    every /clock kept."""
     path, _, _ = bag
-    latest_clock = [None]
-    pass_starts = []  # (the image stamp, the latest /clock when it came) of each pass's first
+    clocks = []  # (source timestamp, /clock in ns) of every /clock
+    pass_starts = []  # (the image stamp, its source timestamp) of each pass's first image
     last_image = [None]
 
-    def on_image(msg):
+    def on_clock(msg, info):
+        clocks.append((info["source_timestamp"], conversions.time_to_ns(msg.clock)))
+
+    def on_image(msg, info):
         stamp = _stamp(msg)
         if last_image[0] is None or stamp < last_image[0]:
-            pass_starts.append((stamp, latest_clock[0]))
+            pass_starts.append((stamp, info["source_timestamp"]))
         last_image[0] = stamp
 
     args = ["play", str(path), "--clock", "20", "--rate", "2", "--loop"]
@@ -492,21 +497,17 @@ def test_a_loop_publishes_its_clock_jump_before_the_new_pass_messages(bag, ros_e
         _running(args, ros_env, interrupt=True) as run,
         _listener("loop_clock_test") as node,
     ):
-        # /clock's subscription first: of two messages ready at once, the executor takes it first
-        node.create_subscription(
-            Clock, "/clock", lambda c: latest_clock.__setitem__(0, c.clock), qos.CLOCK_QOS
-        )
+        # every /clock: at keep-last 1 a tick overwrote the jump before the listener took it
+        node.create_subscription(Clock, "/clock", on_clock, qos.keep_last(100))
         node.create_subscription(Image, "/camera/image_raw", on_image, BEST_EFFORT)
         _spin_until(node, lambda: len(pass_starts) >= 5, run.proc)
     assert run.code == 0, run.out  # a loop ends by SIGINT
     assert len(pass_starts) >= 5, pass_starts
     # the first pass: the clock may not be heard yet. A tick may follow the jump before the
-    # image is taken (the bag's time runs on): within 0.1 s, where the last pass ended 0.47 s on
-    for stamp, clock in pass_starts[1:]:
-        assert clock is not None and conversions.time_to_ns(clock) <= stamp + 100_000_000, (
-            stamp,
-            clock,
-        )
+    # image is sent (the bag's time runs on): within 0.1 s, where the last pass ended 0.47 s on
+    for stamp, sent in pass_starts[1:]:
+        before = [clock for at, clock in clocks if at <= sent]
+        assert before and before[-1] <= stamp + 100_000_000, (stamp, before[-3:])
 
 
 def test_the_clock_thread_ends_with_the_playback_at_any_clock_rate(bag, ros_env):
