@@ -43,19 +43,23 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imported(tree: ast.AST, module: str) -> list[tuple[str, int]]:
-    """(``relformer_ros`` module, line) of every import in ``tree``, relative ones resolved."""
+def imported(tree: ast.AST, module: str, package: bool = False) -> list[tuple[str, int]]:
+    """(``relformer_ros`` module, line) of every import in ``tree`` of ``module`` (an
+    ``__init__`` with ``package``), relative ones resolved; ``from X import name`` also gives
+    ``X.name`` (a name may be a module: ``from relformer_ros import ros``)."""
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found += [(a.name, node.lineno) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = module.split(".")[: -node.level]
+            if node.level:  # "." is the package itself in an __init__, else the module's
+                parts = module.split(".")
+                base = parts[: len(parts) - node.level + (1 if package else 0)]
                 name = ".".join(base + ([node.module] if node.module else []))
             else:
                 name = node.module or ""
             found.append((name, node.lineno))
+            found += [(f"{name}.{a.name}", node.lineno) for a in node.names if a.name != "*"]
     ours = [(n, line) for n, line in found if n.split(".")[0] == "relformer_ros"]
     return ours
 
@@ -68,8 +72,8 @@ def upward(importer: str, target: str) -> bool:
 def violations() -> list[str]:
     out = []
     for path in sorted(PACKAGE.rglob("*.py")):
-        me = module_name(path)
-        for target, line in imported(ast.parse(path.read_text()), me):
+        me, package = module_name(path), path.name == "__init__.py"
+        for target, line in imported(ast.parse(path.read_text()), me, package):
             if upward(me, target):
                 out.append(f"{path.relative_to(PACKAGE.parent)}:{line}: {me} imports {target}")
     return out
@@ -98,7 +102,20 @@ def test_the_rule_flags_what_runs_up_or_sideways(importer, target, expected):
 
 def test_relative_and_lazy_imports_are_seen():
     tree = ast.parse("def f():\n    from ..bags import messages\n")
-    assert imported(tree, "relformer_ros.geometry.poses") == [("relformer_ros.bags", 2)]
+    assert imported(tree, "relformer_ros.geometry.poses") == [
+        ("relformer_ros.bags", 2),
+        ("relformer_ros.bags.messages", 2),
+    ]
+
+
+def test_imported_names_and_an_init_s_relative_imports_are_resolved():
+    """``from relformer_ros import ros`` runs up from geometry; in ``geometry/__init__.py``,
+    ``from . import poses`` is ``relformer_ros.geometry.poses`` (not a floor above)."""
+    up = imported(ast.parse("from relformer_ros import ros\n"), "relformer_ros.geometry.poses")
+    assert any(upward("relformer_ros.geometry.poses", t) for t, _ in up), up
+    init = imported(ast.parse("from . import poses\n"), "relformer_ros.geometry", package=True)
+    assert ("relformer_ros.geometry.poses", 1) in init
+    assert not any(upward("relformer_ros.geometry", t) for t, _ in init)
 
 
 def test_an_unknown_subpackage_must_be_given_a_floor():

@@ -1,5 +1,6 @@
 """The repository is a package a ROS user recognises; colcon builds it with its interfaces."""
 
+import ast
 import os
 import shutil
 import subprocess
@@ -52,15 +53,41 @@ def test_ament_python_skeleton_is_present():
     assert list((ROOT / "config").glob("*.yaml")), "config/ holds the node's parameter file"
 
 
-def test_only_the_ros_subpackage_imports_rclpy():
+ROS_PACKAGES = ("rclpy", "rcl_interfaces", "rosidl", "relformer_interfaces", "bond", "rosbag2")
+"""Python packages of ROS 2 (``*_msgs``, ``*_srvs`` and ``*_interfaces`` too): only
+``relformer_ros/ros`` imports them (the bags read CDR with ``rosbags``, which is not ROS)."""
+
+
+def _ros_imports(text: str) -> list[str]:
+    """The ROS 2 packages a module imports (lazy imports included)."""
+    names = []
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            names.append(node.module or "")
+    tops = {n.split(".")[0] for n in names}
+    return sorted(
+        t
+        for t in tops
+        if t.startswith(ROS_PACKAGES) or t.endswith(("_msgs", "_srvs", "_interfaces"))
+    )
+
+
+def test_only_the_ros_subpackage_imports_ros():
     offenders = []
     for path in (ROOT / "relformer_ros").rglob("*.py"):
         if "ros" in path.relative_to(ROOT / "relformer_ros").parts[:1]:
             continue
-        text = path.read_text()
-        if "import rclpy" in text or "from rclpy" in text:
-            offenders.append(str(path.relative_to(ROOT)))
-    assert not offenders, f"rclpy imported outside relformer_ros/ros/: {offenders}"
+        if found := _ros_imports(path.read_text()):
+            offenders.append(f"{path.relative_to(ROOT)}: {', '.join(found)}")
+    assert not offenders, f"ROS imported outside relformer_ros/ros/: {offenders}"
+
+
+def test_a_message_package_import_counts_as_ros():
+    lazy = "def f():\n    from geometry_msgs.msg import Pose\n    import rclpy.node\n"
+    assert _ros_imports(lazy) == ["geometry_msgs", "rclpy"]
+    assert _ros_imports("import rosbags.rosbag2\nimport numpy\n") == []
 
 
 def test_pins_are_checked_and_the_lock_is_current(tmp_path):
