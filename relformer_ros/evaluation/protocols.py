@@ -25,11 +25,10 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_write, atomic_write_text
-from relformer_ros.config import to_dict
+from relformer_ros.config import load_yaml, to_dict
 from relformer_ros.data.datasets import scene_dirs
 from relformer_ros.evaluation.evaluate import NEAREST, SYMMETRIC_SUFFIX, EvalConfig, evaluate
 from relformer_ros.evaluation.metrics import ErrorSummary
@@ -174,7 +173,7 @@ def _config_drift(saved: pathlib.Path, cfg: TrainConfig) -> list[str]:
     ``cfg``, those a resume may change left out (``train_state.recipe_changes``)."""
     if not saved.is_file():
         return []
-    return recipe_changes(yaml.safe_load(saved.read_text()) or {}, to_dict(cfg))
+    return recipe_changes(load_yaml(saved), to_dict(cfg))  # a key twice: refused
 
 
 def _refuse_drift(train_dir: pathlib.Path, cfg: TrainConfig) -> None:

@@ -82,7 +82,10 @@ class LocalizerConfig:
     """Localizer settings. The node exposes each as a parameter of the same name, except those
     it keeps at these defaults: ``keep_images``, ``thumbnail_size``, ``use_model_calibration``,
     ``buffer.evict`` / ``dedup*`` and the ``fusion`` constants (a model's calibration replaces
-    its ``model_*_sigma*``).
+    its ``model_*_sigma*``). Two of its defaults differ, measured under a camera stream
+    (``relformer_ros.ros.parameters``, ``NODE_THREADS`` / ``NODE_PARALLEL_GEOMETRY``): the node
+    runs ``threads`` 1 and ``parallel_geometry`` false, these defaults being for a process
+    that only localizes (the benchmarks, the evaluation).
 
     map_frame: the frame of every anchor pose and every output pose.
     top_k / min_similarity: retrieval (cosine similarity of unit global descriptors).

@@ -10,15 +10,15 @@ on odometry. A rejected frame never changes it, and it is kept when the robot is
 keeps it): ``describe()`` says how old it is.
 
 Only a fix whose stated position σ (the RMS per-axis σ of its covariance) is at most
-``max_sigma_m()`` moves it: a navigation stack takes ``map -> odom`` as it is, so a Relformer fix
-σ ≈ 1 m off would make the robot jump. ``two_d()`` keeps x, y and yaw only (z, roll and pitch 0),
-the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give; it
-is asked at each broadcast, so a change applies to the correction in force at once. An
-``initialpose`` of the base sets it as AMCL's does, so navigation can start before a fix (with
-the latest odometry where none covers its stamp, as AMCL's too); a deactivation and activation
-keeps it (``correction()`` / ``resume()``). A fix
-whose odometry sample has not arrived within ``TF_WAIT_S`` is tried again at each broadcast for
-``RETRY_S``, so a slow odometry does not lose it and the frames' thread waits no longer.
+``tf_max_sigma_m()`` moves it: a navigation stack takes ``map -> odom`` as it is, so a Relformer fix
+σ ≈ 1 m off would make the robot jump. ``tf_two_d()`` keeps x, y and yaw only (z, roll and pitch 0),
+the ``map -> odom`` of a robot on the floor, as AMCL and robot_localization's two_d_mode give; it is
+asked at each broadcast, so a change applies to the correction in force at once. An ``initialpose``
+of the base sets it as AMCL's does, so navigation can start before a fix (with the latest odometry
+where none covers its stamp, as AMCL's too); a deactivation and activation keeps it
+(``correction()`` / ``resume()``). A fix whose odometry sample has not arrived within ``TF_WAIT_S``
+is tried again at each broadcast for ``RETRY_S``, so a slow odometry does not lose it and the
+frames' thread waits no longer.
 """
 
 from __future__ import annotations
@@ -60,15 +60,16 @@ class MapOdomBroadcaster:
         buffer: TransformBuffer,
         map_frame: str,
         odom_frame: str,
-        rate_hz: float,
-        tolerance_s: Callable[[], float],
-        max_sigma_m: Callable[[], float],
-        two_d: Callable[[], bool],
+        tf_broadcast_rate_hz: float,
+        transform_tolerance_s: Callable[[], float],
+        tf_max_sigma_m: Callable[[], float],
+        tf_two_d: Callable[[], bool],
         callback_group: Any,
         warn: Callable[[str], None],
     ) -> None:
         self._node, self._map, self._odom = node, map_frame, odom_frame
-        self._tolerance_s, self._max_sigma_m, self._two_d = tolerance_s, max_sigma_m, two_d
+        self._transform_tolerance_s = transform_tolerance_s
+        self._tf_max_sigma_m, self._tf_two_d = tf_max_sigma_m, tf_two_d
         self._warn = warn
         self.buffer = buffer
         self._lock = threading.Lock()
@@ -79,15 +80,17 @@ class MapOdomBroadcaster:
         self._other: tuple[int, float] | None = None  # (messages, monotonic) of another node's
         self._pending: tuple | None = None  # a fix waiting for its odometry: _follow's arguments
         self._generation = 0  # of the latest fix or initialpose: an older retry must not win
-        self._retries = rate_hz > 0  # the broadcast timer retries pending fixes
+        self._retries = tf_broadcast_rate_hz > 0  # the broadcast timer retries pending fixes
         self._pending_until = 0.0
         self._problem = "no fix yet"
         self._logged: set[str] = set()
         self._pub = node.create_publisher(TFMessage, "/tf", qos.TF_QOS)
         self.entities: list[Any] = [self._pub]  # what it created on the node
-        if rate_hz > 0:
+        if tf_broadcast_rate_hz > 0:
             self.entities.append(
-                node.create_timer(1.0 / rate_hz, self.broadcast, callback_group=callback_group)
+                node.create_timer(
+                    1.0 / tf_broadcast_rate_hz, self.broadcast, callback_group=callback_group
+                )
             )
 
     def on_fix(
@@ -96,7 +99,7 @@ class MapOdomBroadcaster:
         """A published pose of the camera (optical frame ``camera_frame``) at ``stamp_ns``, with
         its (6, 6) covariance (position first)."""
         sigma_m = float(np.sqrt(max(np.trace(np.asarray(covariance)[:3, :3]), 0.0) / 3.0))
-        limit = self._max_sigma_m()
+        limit = self._tf_max_sigma_m()
         if limit > 0 and not sigma_m <= limit:  # a NaN σ is above any limit
             self._set_problem(
                 "the fix's position σ is above tf_max_sigma_m", f"{sigma_m:.3f} m > {limit:g} m"
@@ -230,8 +233,8 @@ class MapOdomBroadcaster:
         now = self._node.get_clock().now()
         if transforms is None or now.nanoseconds == 0:  # sim time before the first /clock
             return
-        transform = transforms[1] if self._two_d() else transforms[0]
-        stamp = now + Duration(nanoseconds=round(self._tolerance_s() * 1e9))
+        transform = transforms[1] if self._tf_two_d() else transforms[0]
+        stamp = now + Duration(nanoseconds=round(self._transform_tolerance_s() * 1e9))
         header = Header(stamp=stamp.to_msg(), frame_id=self._map)
         t = TransformStamped(header=header, child_frame_id=self._odom, transform=transform)
         tr, rot = transform.translation, transform.rotation
