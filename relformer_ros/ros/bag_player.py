@@ -26,6 +26,7 @@ from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged, open_reader
 from relformer_ros.fastdds_profile import large_images_profile
 from relformer_ros.ros import qos
 from relformer_ros.ros.conversions import ns_to_time
+from relformer_ros.ros.signal_event import SignalSafeEvent
 
 logger = logging.getLogger(__name__)
 
@@ -208,7 +209,7 @@ class Player:
         self._on_publish = on_publish
         self.bag = pathlib.Path(bag)
         self.options = options
-        self._stop = threading.Event()
+        self._stop = SignalSafeEvent()  # stop() runs in a signal handler
         self._clock_lock = threading.Lock()  # also held while a /clock is published
         # (bag ns, monotonic s) of the current pass start; (start, None): held at the start
         # while the replay waits for subscribers or its delay; (0, ...): not yet known
@@ -627,6 +628,7 @@ class Player:
         if self._subscription is not None:
             self.node.destroy_subscription(self._subscription)
         self._reader.close()
+        self._stop.close()
 
 
 def play_bag(
