@@ -54,7 +54,7 @@ def test_the_default_model_localizes_an_unseen_scene(tiny_scenes_root):
     reason="issue 5 open: on this room the shipped model (d819dc1f2a6c, symmetric, with its "
     "calibrated translation shrink) measured 0.574 m / 15.41° against the nearest anchor's "
     "0.473 m / 26.68° (50 queries): rotation 42 % lower, position 21 % higher (without the "
-    "shrink 0.628 m; the previous model a4f0646e4bef: 0.645 m / 27.18°); docs/results.md",
+    "shrink 0.628 m); docs/results.md",
 )
 def test_the_default_model_beats_the_nearest_anchor_on_a_fresh_unseen_scene(tmp_path):
     """A room rendered now (seed 5003: never used in training or selection, picked because all
