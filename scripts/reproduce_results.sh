@@ -90,11 +90,11 @@ fi
 # how the localizer runs it by default): relformer-eval's --pair-orders both.
 # Unseen: test scenes never used in training or model selection.
 relformer-eval --root data_cache/benchmark/test "${models[@]}" --references overlap \
-  --max-queries 100 --threads 2 --protocol unseen --output-dir runs/eval_unseen \
+  --max-queries-per-scene 100 --threads 2 --protocol unseen --output-dir runs/eval_unseen \
   "${traj[@]}"
 # Seen: the held-out test sequence of eight training scenes, against their training sequences.
 relformer-eval --root data_cache/benchmark/train \
   --scenes synth-1000 synth-1001 synth-1002 synth-1003 synth-1004 synth-1005 synth-1006 synth-1007 \
-  "${models[@]}" --references overlap --max-queries 100 --threads 2 --protocol seen \
+  "${models[@]}" --references overlap --max-queries-per-scene 100 --threads 2 --protocol seen \
   --output-dir runs/eval_seen "${traj[@]}"
 echo "tables: runs/eval_unseen/results.md runs/eval_seen/results.md"

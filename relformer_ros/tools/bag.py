@@ -443,8 +443,22 @@ def _add_record_synthetic(sub) -> None:
     p = sub.add_parser("record-synthetic", help="render a synthetic scene into a bag")
     p.add_argument("out", help="bag to create (a folder with --separate-bags)")
     p.add_argument("--seed", type=_non_negative_int, default=0)
-    p.add_argument("--frames", type=_positive_int, default=300, help="frames per sequence")
-    p.add_argument("--sequences", type=_positive_int, default=2)
+    p.add_argument(
+        "--frames-per-sequence",
+        "--frames",
+        dest="frames",
+        type=_positive_int,
+        default=300,
+        help="frames per sequence (render config field frames_per_sequence)",
+    )
+    p.add_argument(
+        "--num-sequences",
+        "--sequences",
+        dest="sequences",
+        type=_positive_int,
+        default=2,
+        help="sequences (render config field num_sequences)",
+    )
     p.add_argument("--test-sequences", type=int, default=1, help="the last n are query")
     p.add_argument(
         "--revisit",

@@ -23,7 +23,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--database-split", default="train", help="references: this split")
     p.add_argument("--references", choices=["retrieval", "overlap"], default="overlap",
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
-    p.add_argument("--max-queries", type=int, default=100, help="queries per scene (0: all)")
+    p.add_argument(
+        "--max-queries-per-scene",
+        "--max-queries",
+        dest="max_queries",
+        type=int,
+        default=100,
+        help="queries per scene (0: all)",
+    )
     p.add_argument(
         "--forward-only",
         action="store_true",

@@ -42,8 +42,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--width", type=int, help="image width (overrides the config)")
     p.add_argument("--height", type=int, help="image height")
-    p.add_argument("--sequences", type=int, help="sequences (the last one is the query pass)")
-    p.add_argument("--frames", type=int, help="frames per sequence")
+    p.add_argument(
+        "--num-sequences",
+        "--sequences",
+        dest="sequences",
+        type=int,
+        help="sequences (the last one is the query pass; render config field num_sequences)",
+    )
+    p.add_argument(
+        "--frames-per-sequence", "--frames", dest="frames", type=int, help="frames per sequence"
+    )
     p.add_argument("--anchor-every", type=int, default=5, help="mapping frames per anchor")
     p.add_argument("--model", type=pathlib.Path, default=None, help="checkpoint (default: shipped)")
     p.add_argument("--threads", type=int, default=1, help="the node's torch threads")

@@ -23,7 +23,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--output-dir")
     p.add_argument("--protocol", help="label for the report: seen or unseen")
-    p.add_argument("--max-queries", type=int, help="queries per scene (evenly spaced; 0: all)")
+    p.add_argument(
+        "--max-queries-per-scene",
+        "--max-queries",
+        dest="max_queries",
+        type=int,
+        help="queries per scene (evenly spaced; 0: all)",
+    )
     p.add_argument("--references", choices=["retrieval", "overlap"],
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
     p.add_argument("--pair-orders", choices=["forward", "symmetric", "both"],

@@ -25,7 +25,13 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="evaluation YAML (EvalConfig; its output_dir and protocol are unused); "
                    "flags override it")  # fmt: skip
     p.add_argument("--output-dir", help="where the protocol's results go")
-    p.add_argument("--max-queries", type=int, help="queries per scene (evenly spaced; 0: all)")
+    p.add_argument(
+        "--max-queries-per-scene",
+        "--max-queries",
+        dest="max_queries",
+        type=int,
+        help="queries per scene (evenly spaced; 0: all)",
+    )
     p.add_argument("--references", choices=["retrieval", "overlap"],
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
     p.add_argument("--threads", type=int, help="torch CPU threads for training and evaluation")

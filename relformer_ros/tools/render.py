@@ -38,8 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("FX", "FY", "CX", "CY"),
         help="the whole pinhole camera in pixels (overrides --focal)",
     )
-    p.add_argument("--sequences", type=int, help="sequences per scene")
-    p.add_argument("--frames", type=int, help="frames per sequence")
+    p.add_argument(
+        "--num-sequences", "--sequences", dest="sequences", type=int, help="sequences per scene"
+    )
+    p.add_argument(
+        "--frames-per-sequence", "--frames", dest="frames", type=int, help="frames per sequence"
+    )
     p.add_argument("--test-sequences", type=int, help="sequences in TestSplit.txt")
     p.add_argument("--no-depth", action="store_true", help="do not write depth images")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
