@@ -218,6 +218,6 @@ def test_ros_args_write_values_as_yaml_and_put_the_params_file_first():
     ],
 )
 def test_a_refusal_names_its_input_once(what, error, said):
-    from relformer_ros.ros.node import _without_subject
+    from relformer_ros.ros.sensor_inputs import _without_subject
 
     assert _without_subject(what, error) == said
