@@ -23,7 +23,7 @@ from relformer_ros.localizer.geometric.features import DESCRIPTOR_SIZE
 from relformer_ros.localizer.persistence import FEATURE_NAMES, AnchorFileError
 
 POSE_TOL = 1e-3
-"""Rotation orthonormality tolerance, as for add_anchor poses (localizer.QUAT_TOL)."""
+"""Rotation orthonormality tolerance, as for add_anchor poses (anchor_editing.QUAT_TOL)."""
 MAX_ID = 2**63 - 1
 MAX_KEPT_IMAGE_PIXELS = 4096 * 4096
 """Largest kept image (``image_png``) a file may hold: the model's input is far smaller, and a
