@@ -109,6 +109,10 @@ def _retrieval_model() -> Relformer:
     return build_model(cfg).eval()
 
 
+class NoReferencesError(ValueError):
+    """No query of a scene has a reference (its scene is skipped, the others evaluated)."""
+
+
 def retrieve_pairs(
     queries: Sequence[PosedFrame],
     database: Sequence[PosedFrame],
@@ -120,6 +124,8 @@ def retrieve_pairs(
     bounds: (metres, degrees) to consider only database frames that overlap the query's true
         pose; queries with no such frame are dropped. None: pure retrieval, no pose used.
     """
+    if not database:
+        raise NoReferencesError("its database split has no frames")
     model = _retrieval_model().to(device)
     q_desc = compute_bank(model, queries, device=device, desc="query descriptors").descriptors()
     d_desc = compute_bank(model, database, device=device, desc="database descriptors").descriptors()
@@ -131,7 +137,12 @@ def retrieve_pairs(
     pool = mine_pairs(queries, q_desc, database, d_desc, cfg=cfg)
     kept = [i for i, n in enumerate(pool.neighbours) if len(n)]
     if not kept:
-        raise ValueError("no query found a reference in its scene's database")
+        raise NoReferencesError(
+            f"no query has a database frame within {bounds[0]:g} m and {bounds[1]:g}° of its "
+            "pose (overlap_distance_m, overlap_angle_deg)"
+            if bounds is not None
+            else "no query found a reference in its scene's database"
+        )
     return [queries[i] for i in kept], [database[int(pool.neighbours[i][0])] for i in kept]
 
 
@@ -157,8 +168,8 @@ def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
             bounds = (cfg.overlap_distance_m, cfg.overlap_angle_deg)
         try:
             q, r = retrieve_pairs(q, d, cfg.device, bounds)
-        except ValueError:
-            logger.warning("scene %s: no query has an overlapping reference; skipped", scene)
+        except NoReferencesError as e:  # a damaged frame is an error (DataFormatError), not this
+            logger.warning("scene %s skipped: %s", scene, e)
             continue
         out.append(ScenePairs(scene, q, r))
     return out

@@ -124,6 +124,25 @@ def test_the_cli_names_a_bad_checkpoint_or_dataset_in_one_line(tiny_scenes_root,
     assert not (tmp_path / "out").exists()
 
 
+def test_a_damaged_image_is_named_not_its_scene_silently_skipped(
+    tiny_scenes_root, tmp_path, capsys
+):
+    """A truncated colour image of one scene: the error names the file, exit 1. Before, the
+    scene was skipped with "no query has an overlapping reference" and the run exited 0 with
+    the other scene's table."""
+    import shutil
+
+    root = tmp_path / "scenes"
+    shutil.copytree(tiny_scenes_root, root)
+    image = sorted((root / sorted(p.name for p in root.iterdir())[1]).rglob("*.color.png"))[3]
+    image.write_bytes(image.read_bytes()[:40])
+    argv = ["--root", str(root), "--max-queries-per-scene", "0", "--threads", "1"]
+    assert eval_main([*argv, "--output-dir", str(tmp_path / "out"), "--log-level", "ERROR"]) == 1
+    err = capsys.readouterr().err
+    assert image.name in err and "not readable" in err, err
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
 def test_overlap_references_stay_within_the_pose_bounds(tiny_scenes_root):
     from relformer_ros.data.pairs import rotation_angle_deg
 
