@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import pathlib
 import sys
 
 import torch
@@ -50,15 +51,23 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
+    run: dict[str, pathlib.Path] = {}  # the run's output folder, once its config is read
     return run_reporting(
-        "relformer-train",
-        lambda: _run(args),
-        USER_ERRORS,
-        "interrupted: the last finished epoch is in last.pt; --resume continues from it",
+        "relformer-train", lambda: _run(args, run), USER_ERRORS, lambda: _interrupted(run)
     )
 
 
-def _run(args: argparse.Namespace) -> int:
+def _interrupted(run: dict[str, pathlib.Path]) -> str:
+    """What an interrupt leaves: the last finished epoch to resume from, or nothing yet."""
+    out = run.get("output_dir")
+    if out is not None and (out / "last.pt").is_file() and (out / "last.state.pt").is_file():
+        last = out / "last.pt"
+        return f"interrupted: the last finished epoch is in {last}; --resume continues from it"
+    where = f" in {out}" if out is not None else ""
+    return f"interrupted before an epoch finished: nothing to resume{where}"
+
+
+def _run(args: argparse.Namespace, run: dict[str, pathlib.Path]) -> int:
     cfg = load_train_config(
         args.config,
         args.set,
@@ -68,6 +77,7 @@ def _run(args: argparse.Namespace) -> int:
         seed=args.seed,
         device=args.device,
     )
+    run["output_dir"] = pathlib.Path(cfg.output_dir)
     try:
         result = train(
             cfg, resume=args.resume, progress=not args.no_progress, overwrite=args.overwrite

@@ -204,6 +204,42 @@ def test_the_cli_names_a_users_mistake_in_one_line_and_cleans_a_killed_writes_te
         assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_stopped_run_says_what_it_left_and_sigterm_unwinds_like_ctrl_c(
+    tiny_scenes_root, tmp_path, sig
+):
+    """SIGTERM (a cluster's preemption, kill) killed the run with no word (exit -15); Ctrl-C
+    before the first epoch ended said "the last finished epoch is in last.pt" with no last.pt.
+    Now both exit 128 + the signal and say what there is to resume."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    recipe, out = tmp_path / "r.yaml", tmp_path / "run"
+    recipe.write_text(f"model: {{preset: tiny, backbone: {{freeze: true}}}}\nepochs: 500\n"
+                      f"pairs_per_epoch: 64\ntrain_data: {{root: {tiny_scenes_root}}}\n"
+                      "threads: 1\n")  # fmt: skip
+    cmd = [sys.executable, "-m", "relformer_ros.tools.train", str(recipe), "--output-dir"]
+    proc = subprocess.Popen([*cmd, str(out), "--no-progress"], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "config.yaml").is_file():  # the run has begun
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.05)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + getattr(signal, sig), err
+    last = err.strip().splitlines()[-1]
+    if (out / "last.pt").is_file():
+        assert "the last finished epoch is in" in last and "--resume" in last, err
+    else:
+        assert "interrupted before an epoch finished: nothing to resume" in last, err
+    assert ("(SIGTERM)" in last) == (sig == "SIGTERM"), last
+
+
 def _dead_pid() -> int:
     import subprocess
     import sys
