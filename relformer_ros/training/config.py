@@ -41,6 +41,29 @@ class OptimConfig:
     grad_clip: float = 0.0  # max gradient norm; 0 disables
     warmup_steps: int = 0
 
+    def __post_init__(self) -> None:
+        b1, b2 = self.betas
+        _refuse_any(
+            ("optim.lr", self.lr, self.lr >= 0, ">= 0 (0: the weights stay as they start)"),
+            ("optim.betas", self.betas, 0 <= b1 < 1 and 0 <= b2 < 1, "each in [0, 1)"),
+            ("optim.eps", self.eps, self.eps > 0, "> 0"),
+            ("optim.weight_decay", self.weight_decay, self.weight_decay >= 0, ">= 0"),
+            ("optim.batch_size", self.batch_size, self.batch_size >= 1, ">= 1"),
+            ("optim.step_epochs", self.step_epochs, self.step_epochs >= 1, ">= 1"),
+            ("optim.gamma", self.gamma, self.gamma > 0, "> 0"),
+            ("optim.grad_clip", self.grad_clip, self.grad_clip >= 0, ">= 0 (0: off)"),
+            ("optim.warmup_steps", self.warmup_steps, self.warmup_steps >= 0, ">= 0"),
+        )
+
+
+def _refuse_any(*rules: tuple[str, Any, bool, str]) -> None:
+    """ConfigError naming every (key, value, holds, rule) whose rule does not hold: checked
+    when the recipe is read, before any work (torch or numpy would fail on some only after the
+    feature pass, without naming the key, and accept others: a negative lr, a gamma < 0)."""
+    broken = [f"{key} must be {rule}, got {value!r}" for key, value, ok, rule in rules if not ok]
+    if broken:
+        raise ConfigError("; ".join(broken))
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -100,7 +123,7 @@ class TrainConfig:
     crop_shift: int | None = 0  # = input_transform.DEFAULT_CROP_SHIFT (not in the cache key)
     feature_dtype: Literal["float16", "float32"] = "float16"
     feature_cache_dir: str | None = None
-    num_workers: int = 0
+    num_workers: int = 0  # unused (the branches train on precomputed maps); older recipes set it
     checkpoint_every_epochs: int = 0
     init_checkpoint: str | None = None
     max_steps: int = 0
@@ -124,6 +147,18 @@ class TrainConfig:
             raise ConfigError("epochs and optim.batch_size must be positive")
         if self.max_steps < 0:
             raise ConfigError(f"max_steps must be >= 0 (0: all epochs), got {self.max_steps}")
+        distance, angle = self.val_overlap
+        every, workers = self.checkpoint_every_epochs, self.num_workers
+        _refuse_any(
+            ("seed", self.seed, self.seed >= 0, ">= 0"),
+            ("pairs_per_epoch", self.pairs_per_epoch, self.pairs_per_epoch >= 0, ">= 0"),
+            ("val_pairs", self.val_pairs, self.val_pairs >= 1, ">= 1"),
+            ("val_overlap", self.val_overlap, distance > 0 and angle > 0, "(m, deg), both > 0"),
+            ("val_every_epochs", self.val_every_epochs, self.val_every_epochs >= 1, ">= 1"),
+            ("checkpoint_every_epochs", every, every >= 0, ">= 0 (0: off)"),
+            ("threads", self.threads, self.threads >= 0, ">= 0 (0: torch's default)"),
+            ("num_workers", workers, workers >= 0, ">= 0"),
+        )
         if self.model.input_size[0] != self.model.input_size[1]:
             raise ConfigError(f"training uses square crops; input_size {self.model.input_size}")
 

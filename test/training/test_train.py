@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 
 import pytest
@@ -11,6 +12,7 @@ import torch
 
 from relformer_ros.config import ConfigError
 from relformer_ros.model.checkpoint import CheckpointError, load_checkpoint
+from relformer_ros.resources import config_path
 from relformer_ros.tools.train import main as train_main
 from relformer_ros.training import trainer
 from relformer_ros.training.config import load_train_config, train_config_from_dict
@@ -315,6 +317,29 @@ def test_config_presets_overrides_and_errors(tmp_path):
     f.write_text("epochs: 3\nbogus: 1\n")
     with pytest.raises(ConfigError, match="bogus"):
         load_train_config(f)
+
+
+@pytest.mark.parametrize(
+    ("assignment", "said"),
+    [
+        ("optim.step_epochs=0", "optim.step_epochs must be >= 1, got 0"),  # modulo by 0, late
+        ("val_every_epochs=0", "val_every_epochs must be >= 1, got 0"),  # the same
+        ("val_pairs=0", "val_pairs must be >= 1, got 0"),  # an IndexError traceback
+        ("seed=-1", "seed must be >= 0, got -1"),  # numpy's words, after the feature pass
+        ("optim.lr=-1", "optim.lr must be >= 0 (0: the weights stay as they start), got -1.0"),
+        ("optim.eps=-1", "optim.eps must be > 0"),
+        ("optim.gamma=-2", "optim.gamma must be > 0"),  # a negative lr from the 2nd step
+        ("pairs_per_epoch=-5", "pairs_per_epoch must be >= 0"),
+        ("checkpoint_every_epochs=-1", "checkpoint_every_epochs must be >= 0"),
+        ("optim.warmup_steps=-10", "optim.warmup_steps must be >= 0"),
+        ("threads=-2", "threads must be >= 0"),
+        ("num_workers=-1", "num_workers must be >= 0"),
+    ],
+)
+def test_a_value_out_of_range_is_refused_when_the_recipe_is_read(assignment, said):
+    """Each was accepted (and some failed only after the feature pass, without the key)."""
+    with pytest.raises(ConfigError, match=re.escape(said)):
+        load_train_config(config_path("train", "default.yaml"), [assignment])
 
 
 def test_warmup_ramps_the_learning_rate_then_leaves_the_epoch_schedule_alone_and_epoch_checkpoints(
