@@ -154,6 +154,33 @@ def check_writable(path: str | os.PathLike) -> None:
     os.unlink(tmp)
 
 
+def uncreatable_reason(folder: str | os.PathLike) -> str:
+    """Why ``folder`` (or the missing folders down to it) cannot be written or created now (''
+    when it can): the nearest path that exists at or above it must be a folder that takes new
+    entries. Nothing is created."""
+    folder = pathlib.Path(folder)
+    for above in (folder, *folder.parents):
+        if not os.path.lexists(above):
+            continue
+        if not above.is_dir():
+            return f"{above} is not a folder"
+        if not os.access(above, os.W_OK | os.X_OK):
+            return f"the folder {above} cannot be written (permission denied)"
+        return ""
+    return f"no folder above {folder} exists"
+
+
+def output_problem(path: str | os.PathLike, *, folder: bool) -> str:
+    """Why a run could not write its output ``path``, a folder (``folder``) or a file, when it
+    ends ('' when it could): checked before the work, so that hours of it are not lost to a
+    typo. Nothing is created."""
+    path = pathlib.Path(path)
+    if os.path.lexists(path) and path.is_dir() != folder:
+        wanted, found = ("folder", "file") if folder else ("file", "folder")
+        return f"{path} is a {found}, not a {wanted}"
+    return uncreatable_reason(path if folder else path.parent)
+
+
 def _pid_running(pid: int) -> bool:
     if pid == os.getpid():
         return False  # callers clean up only when none of their own writes is under way

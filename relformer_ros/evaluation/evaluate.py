@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from relformer_ros.atomic import atomic_write_text
+from relformer_ros.atomic import atomic_write_text, output_problem
 from relformer_ros.config import ConfigError, to_dict
 from relformer_ros.data.datasets import DatasetConfig, load_frames, load_pair_file_frames, subsample
 from relformer_ros.data.frame import PosedFrame
@@ -75,6 +75,10 @@ class EvalConfig:
     trajectory_methods: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.device not in ("cpu", "cuda"):
+            raise ConfigError(f"device must be cpu or cuda, got {self.device!r}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("device cuda: this torch has no CUDA device (a CPU build?)")
         if self.max_queries_per_scene < 0:
             raise ConfigError(
                 f"max_queries_per_scene must be >= 0 (0: all), got {self.max_queries_per_scene}"
@@ -247,6 +251,8 @@ def evaluate(cfg: EvalConfig, allow_empty: bool = False) -> EvalReport:
 
     ValueError when no scene has a query with a reference (nothing to evaluate), unless
     ``allow_empty`` (a protocol's fold reports such a scene as having no results)."""
+    if problem := output_problem(cfg.output_dir, folder=True):  # before the work, not after
+        raise ValueError(f"output_dir: {problem}")
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     if cfg.trajectory_methods:  # fail before the long run, not after it

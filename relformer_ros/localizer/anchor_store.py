@@ -15,7 +15,7 @@ import os
 import pathlib
 import stat
 
-from relformer_ros.atomic import check_writable
+from relformer_ros.atomic import check_writable, uncreatable_reason
 from relformer_ros.localizer.persistence import AnchorFileError, check_replaceable
 
 STORE_NAME = ("relformer_ros", "anchors")
@@ -101,7 +101,7 @@ def unwritable_reason(path: pathlib.Path) -> str:
     Nothing is created: a missing folder is fine when the nearest one that exists above it
     takes new entries (the save creates the rest)."""
     if not path.parent.is_dir():
-        return _uncreatable_reason(path.parent)
+        return uncreatable_reason(path.parent)
     try:
         check_writable(path)
         check_replaceable(path)
@@ -110,15 +110,3 @@ def unwritable_reason(path: pathlib.Path) -> str:
     except AnchorFileError as e:
         return str(e)
     return ""
-
-
-def _uncreatable_reason(folder: pathlib.Path) -> str:
-    for above in (folder, *folder.parents):
-        if not os.path.lexists(above):
-            continue
-        if not above.is_dir():
-            return f"{above} is not a folder"
-        if not os.access(above, os.W_OK | os.X_OK):
-            return f"the folder {above} cannot be written (permission denied)"
-        return ""
-    return f"no folder above {folder} exists"

@@ -55,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     import torch
 
+    from relformer_ros.atomic import output_problem
     from relformer_ros.data.datasets import DatasetConfig
     from relformer_ros.evaluation.calibrate import calibrate, write_calibration
     from relformer_ros.evaluation.evaluate import EvalConfig
@@ -74,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     try:
+        if problem := output_problem(args.output or args.checkpoint, folder=False):
+            raise ValueError(f"cannot write the calibrated checkpoint: {problem}")
         model, _, _ = load_checkpoint(args.checkpoint)
         cal = calibrate(
             model,

@@ -59,10 +59,14 @@ def _run(args: argparse.Namespace) -> int:
         section["scenes"] = args.scenes
     data["data"] = section
     models = dict(data.get("models", {}))
+    named: set[str] = set()
     for item in args.model:
         name, sep, path = item.partition("=")
         if not sep:
             raise ValueError(f"--model expects NAME=PATH, got {item!r}")
+        if name in named:  # one row per name: the second replaced the first without a word
+            raise ValueError(f"--model {name!r} given twice; give each model its own name")
+        named.add(name)
         models[name] = path
     data["models"] = models
     for key, value in (

@@ -124,6 +124,13 @@ def test_the_cli_calibrates_in_place_atomically_and_reports_bad_input(
     assert "forward predictions" in capsys.readouterr().out
     assert not read_calibration(load_checkpoint(path)[2]["extra"]).symmetric
     assert not list(tmp_path.glob("*.tmp*"))
+    # an --output that is a folder: refused before the calibration runs (it ran, then named
+    # the temp file it could not rename)
+    folder = tmp_path / "emptyd"
+    folder.mkdir()
+    assert calibrate_main([*args, "--threads", "1", "--output", str(folder)]) == 1
+    err = capsys.readouterr().err
+    assert f"{folder} is a folder, not a file" in err and "descriptors" not in err, err
 
 
 def test_the_fitted_shrink_lowers_the_median_error_where_the_orders_disagree():

@@ -110,14 +110,23 @@ def test_the_cli_names_a_bad_checkpoint_or_dataset_in_one_line(tiny_scenes_root,
     """Before: a traceback, and a bad checkpoint only after every descriptor was computed."""
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
+    afile, gpu = tmp_path / "afile", tmp_path / "gpu.yaml"
+    afile.write_text("")
+    gpu.write_text("device: gpu\n")
     base = ["--output-dir", str(tmp_path / "out"), "--threads", "1", "--log-level", "WARNING"]
+    root = ["--root", str(tiny_scenes_root)]
     for args, message in [
+        # checked before any work (the folder was refused only after it, the device as a
+        # traceback, a name given twice kept the second model without a word)
+        ([*root, "--output-dir", str(afile)], "output_dir: " + f"{afile} is a file, not a folder"),
+        ([*root, "--config", str(gpu)], "device must be cpu or cuda, got 'gpu'"),
+        ([*root, "--model", f"m={junk}", "--model", f"m={junk}"], "--model 'm' given twice"),
         (["--root", str(tiny_scenes_root), "--model", f"x={junk}"], "junk.pt: unreadable"),
         (["--root", str(tmp_path / "none")], "none"),
         (["--root", str(tiny_scenes_root), "--model", "no-equals-sign"], "NAME=PATH"),
         (["--root", str(tiny_scenes_root), "--max-queries", "-3"], "max_queries_per_scene must"),
     ]:
-        assert eval_main([*args, *base]) == 1, args
+        assert eval_main([*base, *args]) == 1, args
         err = capsys.readouterr().err
         assert err.startswith("relformer-eval: error: ") and message in err, err
         assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
