@@ -26,6 +26,7 @@ import json
 import logging
 import os
 import pathlib
+import zipfile
 from collections.abc import Mapping
 from typing import Any
 
@@ -91,8 +92,12 @@ def save_checkpoint(
     return fp
 
 
-def _load_failure(e: Exception) -> str:
-    """torch.load's reason in a line (its safe loader's advice to load unsafely left out)."""
+def _load_failure(path: pathlib.Path, e: Exception) -> str:
+    """torch.load's reason in a line (its safe loader's advice to load unsafely left out); a
+    file that is no zip archive (what torch.save writes) is said so, not by the byte that
+    tripped the legacy reader (``KeyError: '101'``)."""
+    if not zipfile.is_zipfile(path):
+        return "not a complete zip archive (torch.save writes one)"
     text = str(e).strip()
     if text.startswith("Weights only load failed"):
         return "not a file of tensors"
@@ -107,7 +112,7 @@ def _read_payload(path: pathlib.Path) -> dict[str, Any]:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, random bytes, pickled objects...
         raise CheckpointError(
-            f"{path}: unreadable (truncated or not a checkpoint): {_load_failure(e)}"
+            f"{path}: unreadable (truncated or not a checkpoint): {_load_failure(path, e)}"
         ) from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")

@@ -82,6 +82,10 @@ def test_corrupt_files_are_refused(saved, tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"\x00garbage" * 100)
     with pytest.raises(CheckpointError, match="unreadable"):
         load_checkpoint(tmp_path / "junk.pt")
+    # text that torch's legacy reader took for a pickle: it said "KeyError: '101'"
+    (tmp_path / "text.pt").write_bytes(b"hello world 101")
+    with pytest.raises(CheckpointError, match=r"not a complete zip archive \(torch.save"):
+        load_checkpoint(tmp_path / "text.pt")
     with pytest.raises(CheckpointError, match="no such"):
         load_checkpoint(tmp_path / "missing.pt")
     p = _payload(path)
