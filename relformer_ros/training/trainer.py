@@ -56,6 +56,7 @@ from relformer_ros.training.train_state import (
 logger = logging.getLogger(__name__)
 
 LOG_EVERY = 20
+"""Steps between rows of train_log.csv (and the bar's loss); every epoch's last step too."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -492,7 +493,7 @@ def train_one_epoch(
         sums += vals
         dir_sum += float(losses["loss_dir"])
         done += 1
-        if s.step % LOG_EVERY == 0:
+        if s.step % LOG_EVERY == 0 or b + 1 == batches:  # an epoch's last step too
             log.row(s.step, epoch + 1, lr, vals, float(losses["s_x"]), float(losses["s_q"]))
             bar.set_postfix(loss=f"{vals[0]:.3f}", t=f"{vals[1]:.3f}", rot=f"{vals[2]:.3f}")
         if cfg.max_steps and s.step >= cfg.max_steps:

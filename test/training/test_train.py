@@ -52,6 +52,7 @@ def test_training_writes_checkpoints_logs_and_is_deterministic(tiny_scenes_root,
     assert result.steps == 4
     rows = list(csv.reader((out / "train_log.csv").open()))
     assert rows[0][:4] == ["step", "epoch", "lr", "loss"]
+    assert [r[:2] for r in rows[1:]] == [["2", "1"], ["4", "2"]]  # each epoch's last step too
 
     _model, mcfg, meta = load_checkpoint(out / "last.pt")
     assert mcfg == cfg.model
