@@ -25,9 +25,10 @@ from tqdm import tqdm
 
 from relformer_ros.atomic import atomic_torch_save
 from relformer_ros.config import to_dict
+from relformer_ros.data.format_error import DataFormatError
 from relformer_ros.data.frame import PosedFrame
 from relformer_ros.data.image_io import read_rgb
-from relformer_ros.data.intrinsics import Intrinsics
+from relformer_ros.data.intrinsics import Intrinsics, same_view
 from relformer_ros.data.transforms import build_transform
 from relformer_ros.data.view_rotation import ViewRotationConfig, rotate_view, sample_view_rotation
 from relformer_ros.model.calibration import TranslationShrink
@@ -267,7 +268,15 @@ def _intrinsics(frame: PosedFrame, image: np.ndarray) -> Intrinsics:
         raise ValueError(f"{frame.image_path}: turned views need the camera intrinsics")
     h, w = image.shape[:2]
     intr = frame.intrinsics
-    return intr if (intr.width, intr.height) == (w, h) else intr.scaled(w, h)
+    if (intr.width, intr.height) == (w, h):
+        return intr
+    if not same_view((w, h), (intr.width, intr.height)):  # scaled per axis: non-square pixels
+        raise DataFormatError(
+            frame.image_path,
+            f"image {w}x{h} is not the camera's {intr.width}x{intr.height} view rescaled "
+            "(another aspect ratio): its intrinsics are unknown",
+        )
+    return intr.scaled(w, h)
 
 
 def cached_bank(

@@ -102,6 +102,32 @@ def test_turned_copies_store_their_turns_and_poses_follow(tiny_scenes_root, tmp_
     assert torch.equal(again.view_rotations, turned.view_rotations)
 
 
+def test_a_turned_view_of_an_image_of_another_aspect_is_refused(tiny_scenes_root, tmp_path):
+    """A 100x200 image in a scene of an 80x64 camera: its intrinsics scaled per axis gave it
+    non-square pixels, silently; a rescaled view (160x128) is taken."""
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    from relformer_ros.data.format_error import DataFormatError
+    from relformer_ros.data.view_rotation import ViewRotationConfig
+    from relformer_ros.model.relformer import build_model
+    from relformer_ros.training.feature_bank import compute_bank
+
+    root = tmp_path / "scenes"
+    shutil.copytree(tiny_scenes_root, root)
+    frames = load_frames(DatasetConfig(root=str(root), split="train"))[:2]
+    model = build_model(preset("tiny")).eval()
+    turn = ViewRotationConfig(max_yaw_deg=8.0, max_pitch_deg=1.0, max_roll_deg=1.0)
+    bigger = cv2.resize(cv2.imread(str(frames[1].image_path)), (160, 128))
+    cv2.imwrite(str(frames[1].image_path), bigger)
+    compute_bank(model, frames, 2, 0, torch.float32, progress=False, view_rotation=turn)
+    cv2.imwrite(str(frames[1].image_path), np.zeros((200, 100, 3), np.uint8))
+    with pytest.raises(DataFormatError, match="100x200 is not the camera's 80x64 view rescaled"):
+        compute_bank(model, frames, 2, 0, torch.float32, progress=False, view_rotation=turn)
+
+
 def test_banks_concatenate_in_order_and_a_plain_part_gets_identity_turns():
     def bank(n, fill, turned):
         turns = torch.full((n * 2, 3, 3), fill, dtype=torch.float64) if turned else None
