@@ -154,9 +154,13 @@ class FrameStats:
         time without a fix counts from now, so a camera that never sends, or whose every frame
         is rejected, turns the status WARN and then ERROR as a lost one does."""
         self._gaps.resume()
+        now = time.monotonic() if now is None else now
         with self._lock:
             self._last_input = None
-            self._last_fix = time.monotonic() if now is None else now
+            self._last_fix = now
+            self._last_taken = None if self._last_taken is None else now
+            self._rejected_since_taken = 0
+            self.last_failure = ""
 
     def on_received(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
@@ -176,12 +180,15 @@ class FrameStats:
             self._last_taken = now
             self._rejected_since_taken = 0
 
-    def on_rejected(self, error: str) -> None:
-        """A received frame was not taken (``error`` says what and why)."""
+    def on_rejected(self, error: str, twin: bool = False) -> None:
+        """A received frame was not taken (``error`` says what and why); a ``twin`` of a frame
+        taken (the same stamp) does not count towards "every frame rejected"."""
         with self._lock:
             self.rejected += 1
-            self._rejected_since_taken += 1
-            self.last_error = self.last_rejection = error
+            self.last_error = error
+            if not twin:
+                self._rejected_since_taken += 1
+                self.last_rejection = error
 
     def on_failed(self, error: str) -> None:
         """Localizing a taken frame raised (counted as rejected, said until one is processed)."""

@@ -76,7 +76,7 @@ from relformer_ros.ros.parameters import (
     declare_parameters,
 )
 from relformer_ros.ros.params_files import wildcard_only_names
-from relformer_ros.ros.sensor_inputs import SensorInputs
+from relformer_ros.ros.sensor_inputs import TAKEN_STAMPS, SensorInputs
 from relformer_ros.ros.service_calls import ServiceCalls
 from relformer_ros.ros.stamped_history import StampedHistory
 from relformer_ros.ros.tf_listener import TfListener
@@ -240,6 +240,8 @@ class LocalizerNode(SensorInputs, AutoKeyframes, AnchorServices, LifecycleNode):
         self._depths: StampedHistory[Image] = StampedHistory(DEPTH_HISTORY)
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
+        # the stamps of the last frames taken (twins of any of them are dropped)
+        self._taken_stamps: collections.deque[int] = collections.deque(maxlen=TAKEN_STAMPS)
         self._intrinsics: Intrinsics | None = None
         self._undistortion: Undistortion | None = None  # of the latest camera_info
         self._markers = AnchorMarkers()

@@ -26,6 +26,9 @@ from relformer_ros.ros.tf_listener import tf_frame
 
 LOG_REPEAT_S = 5.0
 """An identical warning is logged again only after this long (with the count in between)."""
+TAKEN_STAMPS = 8
+"""The stamps of this many frames taken last are remembered: a frame of one of them is a twin
+(one stream on image and image/compressed, the compressed one lagging a frame or more behind)."""
 CAMERA_FLIPS = 3
 """Changes of camera_info's camera within LOG_REPEAT_S that make a warning (not a line each)."""
 _NUMBERS = re.compile(r"\d+(?:\.\d+)?")
@@ -62,9 +65,9 @@ class SensorInputs:
             message += f" ({suppressed} more like this in the last {now - last:.0f} s)"
         self._log.warning(message)
 
-    def _reject(self, what: str, error: str) -> None:
+    def _reject(self, what: str, error: str, twin: bool = False) -> None:
         error = _without_subject(what, error)
-        self.stats.on_rejected(f"{what}: {error}")
+        self.stats.on_rejected(f"{what}: {error}", twin=twin)
         self._warn_input(f"{what} dropped: {error}")
 
     def _refuse(self, what: str, error: str) -> None:
@@ -106,8 +109,8 @@ class SensorInputs:
             stamp_ns = conversions.time_to_ns(header.stamp)
             self.stats.on_stamp(stamp_ns, nbytes)  # before any refusal: it arrived
             self._check_image_header(header.frame_id, stamp_ns)
-            if self._is_repeat(stamp_ns):  # before decoding it: the twin of the frame before
-                self._reject(what, self._repeat_error())
+            if self._is_repeat(stamp_ns):  # before decoding it: the twin of a frame taken
+                self._reject(what, self._repeat_error(), twin=True)
                 return
             rgb = check_image(convert())
         except (ConversionError, ImageError) as e:  # never the latest frame, never localized
@@ -137,17 +140,19 @@ class SensorInputs:
             self.stats.on_dropped()
 
     def _take_latest(self, what: str, frame: Frame) -> bool:
-        """Make ``frame`` the latest, unless it has the stamp of the latest (one stream on both
-        ``image`` and ``image/compressed``, a driver repeating its stamp: it would be localized
-        and published twice), which is rejected; one stamped before it is taken, with a
-        warning (its pose is published out of order). Whether it was taken."""
+        """Make ``frame`` the latest, unless it has the stamp of one of the last frames taken
+        (``TAKEN_STAMPS``: one stream on both ``image`` and ``image/compressed``, a driver
+        repeating its stamp: it would be localized and published twice), which is rejected;
+        one stamped before the latest is taken, with a warning (its pose is published out of
+        order). Whether it was taken."""
         with self._frame_lock:
             last = None if self._latest is None else self._latest.stamp_ns
-            repeat = frame.stamp_ns == last
+            repeat = frame.stamp_ns in self._taken_stamps
             if not repeat:
                 self._latest = frame
+                self._taken_stamps.append(frame.stamp_ns)
         if repeat:  # the twin arrived while the frame before was being decoded
-            self._reject(what, self._repeat_error())
+            self._reject(what, self._repeat_error(), twin=True)
             return False
         if last is not None and frame.stamp_ns < last:
             self._warn_input(
@@ -157,15 +162,15 @@ class SensorInputs:
         return True
 
     def _is_repeat(self, stamp_ns: int) -> bool:
-        """Whether ``stamp_ns`` is the stamp of the latest frame (see ``_take_latest``)."""
+        """Whether ``stamp_ns`` is the stamp of a frame taken last (see ``_take_latest``)."""
         with self._frame_lock:
-            return self._latest is not None and self._latest.stamp_ns == stamp_ns
+            return stamp_ns in self._taken_stamps
 
     def _repeat_error(self) -> str:
         both = (
             " (one stream on image and image/compressed?)" if self.settings.use_compressed else ""
         )
-        return f"the stamp of the frame before{both}: not localized twice"
+        return f"the stamp of a frame taken already{both}: not localized twice"
 
     def _on_image(self, msg: Image) -> None:
         budget = self.settings.max_image_pixels

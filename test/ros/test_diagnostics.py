@@ -94,16 +94,41 @@ def test_every_frame_rejected_after_a_fix_warns_at_once_not_after_lost_timeout()
 
 def test_a_twin_rejected_after_each_taken_frame_keeps_the_status_ok():
     """One stream on image and image/compressed: each frame's twin is rejected (same stamp)
-    right after the frame is taken; at 1 Hz too, the status stays OK."""
+    right after the frame is taken; at 1 Hz too, the status stays OK. A twin never counts: one
+    stale camera frame on both topics is one rejection, not "every frame"."""
     stats = FrameStats()
     for i in range(10):
         _localized_then(stats, float(i))
         stats.on_received(i + 0.01)
-        stats.on_rejected("compressed image: the stamp of the frame before")
+        stats.on_rejected("compressed image: the stamp of a frame taken already", twin=True)
         status, _ = _status(stats, i + 0.99)
         assert status.level == DiagnosticStatus.OK, status.message
+    stats.on_received(10.0)
+    stats.on_rejected("image: stale stamp: 12.000 s older than the node clock")
+    stats.on_received(10.01)
+    stats.on_rejected("compressed image: the stamp of a frame taken already", twin=True)
     one_rejected, _ = _status(stats, 11.5)  # two rejections are needed, not only time
     assert "every frame rejected" not in one_rejected.message
+
+
+def test_an_activation_starts_the_rejections_and_failures_afresh():
+    """Rejections or a failure from before a deactivation: not "every frame rejected for
+    300 s" (the time inactive counted) at the first rejection after it."""
+    stats = FrameStats()
+    _localized_then(stats)
+    for _ in range(3):
+        stats.on_rejected("image: stale stamp")
+    stats.on_failed("internal error: boom")
+    stats.resume(300.0)
+    stats.on_received(300.1)
+    stats.on_rejected("image: stale stamp")
+    status, _ = _status(stats, 300.2)
+    assert "every frame rejected" not in status.message and "failed" not in status.message
+    for i in range(40):
+        stats.on_received(300.2 + i / 30)
+        stats.on_rejected("image: stale stamp")
+    status, _ = _status(stats, 301.6)
+    assert status.message.startswith("every frame rejected for 1.6 s (41 frames)"), status.message
 
 
 def test_a_frame_whose_localizing_raised_is_said_until_one_is_processed():

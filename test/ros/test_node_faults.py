@@ -294,13 +294,14 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
     """The same stamp again (a stream on image and image/compressed, which use_compressed
     subscribes both): dropped, counted, named; it was localized and published twice. Stamps
     that go back are taken and said once (their poses come out of order). A twin is dropped
-    before it is decoded (a 40000x40000 PNG header of the frame's stamp: not read)."""
+    before it is decoded (a 40000x40000 PNG header of the frame's stamp: not read), and so is
+    one that lags frames behind."""
     node, client = running["node"], running["client"]
     start = len(node.log())
     first = _valid()
     _process_once(node, client, first)
     before = client.wait_for_diagnostics(lambda d: True, newer_than=time.monotonic())
-    repeat = "image dropped: the stamp of the frame before (one stream on image and image/"
+    repeat = "image dropped: the stamp of a frame taken already (one stream on image and image/"
     deadline = time.monotonic() + 10.0
     while repeat not in node.log()[start:]:
         client.image_pub.publish(first)  # the same frame again
@@ -309,7 +310,7 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
     after = client.wait_for_diagnostics(
         lambda d: int(d["frames_rejected"]) > int(before["frames_rejected"])
     )
-    assert after["last_input_error"].startswith("image: the stamp of the frame before"), after
+    assert after["last_input_error"].startswith("image: the stamp of a frame taken already"), after
     twin = _huge_png_header()  # the twin on image/compressed is dropped before it is decoded
     twin.header.stamp = first.header.stamp
     deadline = time.monotonic() + 10.0
@@ -324,6 +325,26 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
     earlier = _valid(stamp=conversions.time_to_ns(first.header.stamp) - 500_000_000)
     _process_once(node, client, earlier)
     node.wait_for_log("image stamps went back 0.500 s", start=start)
+    # a compressed twin lagging frames behind (raw first, raw earlier, raw latest, then the
+    # compressed first): dropped too; it was taken as stamps going back and localized again
+    _process_once(node, client, _valid())
+    stamp = conversions.time_to_ns(first.header.stamp)
+    with client._lock:
+        client.infos.pop(stamp, None)
+    lagging = _compressed(cv2.imencode(".jpg", GOOD[2][:, :, ::-1])[1].tobytes())
+    lagging.header.stamp = first.header.stamp
+    before = client.wait_for_diagnostics(lambda d: True, newer_than=time.monotonic())
+    client.wait_until(
+        lambda: (
+            client.compressed_pub.publish(lagging)
+            or int(client.diagnostics.get("frames_rejected", 0)) > int(before["frames_rejected"])
+        ),
+        10.0,
+        "the lagging compressed twin rejected",
+    )
+    time.sleep(1.0)
+    with client._lock:
+        assert stamp not in client.infos, "the lagging twin was localized again"
 
 
 def test_frames_all_rejected_after_a_fix_turn_the_status_warn_at_once(running, two_anchors):
