@@ -209,13 +209,13 @@ class Player:
         self._on_publish = on_publish
         self.bag = pathlib.Path(bag)
         self.options = options
-        self._stop = SignalSafeEvent()  # stop() runs in a signal handler
         self._clock_lock = threading.Lock()  # also held while a /clock is published
         # (bag ns, monotonic s) of the current pass start; (start, None): held at the start
         # while the replay waits for subscribers or its delay; (0, ...): not yet known
         self._clock: tuple[int, float | None] = (0, None)
         self._clock_pub: Any = None  # /clock's, while run() plays with clock_hz
         self._reader = open_reader(self.bag)
+        self._stop = SignalSafeEvent()  # stop() runs in a signal handler; closed by close()
         self._subscription = None
         self._published: dict[int, float] = {}  # header stamp -> monotonic time first published
         self._published_lock = threading.Lock()
@@ -233,6 +233,7 @@ class Player:
                 self.report.record_type = record_type
         except BaseException:
             self._reader.close()
+            self._stop.close()
             raise
 
     def _check_offset(self) -> None:

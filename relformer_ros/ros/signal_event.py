@@ -14,6 +14,10 @@ import contextlib
 import math
 import os
 import select
+import time
+
+MAX_POLL_MS = 2**31 - 1
+"""poll()'s longest timeout (about 24.8 days); a longer wait polls again."""
 
 
 class SignalSafeEvent:
@@ -41,7 +45,12 @@ class SignalSafeEvent:
             return self._flag
         poller = select.poll()
         poller.register(self._read, select.POLLIN)
-        poller.poll(None if timeout is None else math.ceil(timeout * 1000))  # never early
+        if timeout is None:
+            poller.poll()
+            return self._flag
+        deadline = time.monotonic() + timeout
+        while not self._flag and (left := deadline - time.monotonic()) > 0:
+            poller.poll(min(math.ceil(left * 1000), MAX_POLL_MS))  # never early
         return self._flag
 
     def close(self) -> None:

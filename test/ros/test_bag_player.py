@@ -332,6 +332,22 @@ def test_play_refuses_an_offset_past_the_end_and_a_bad_topic_name(bag, ros_env, 
     assert message in out and "Traceback" not in out
 
 
+def test_a_player_refused_at_construction_leaves_no_open_descriptor(bag, ros_env):
+    """A start offset past the end, ten times in one process: the bag and the stop event's
+    pipe are closed each time (the pipe leaked two descriptors a refusal)."""
+    import os
+
+    from relformer_ros.ros.bag_player import Player
+
+    path, _, _ = bag
+    with _listener("player_refusals") as node:
+        before = len(os.listdir("/proc/self/fd"))
+        for _ in range(10):
+            with pytest.raises(PlaybackError, match="past the end"):
+                Player(node, path, PlayOptions(start_offset_s=100.0))
+        assert len(os.listdir("/proc/self/fd")) == before
+
+
 def test_segment_option_selects_the_recorded_time_range(tmp_path):
     from relformer_ros.ros.bag_player import message_type, parse_remaps
     from relformer_ros.tools import bag as bag_cli

@@ -65,5 +65,11 @@ def test_it_waits_its_timeout_wakes_every_waiter_at_once_and_stays_set():
         assert event.is_set() and event.wait(10.0) is True
     finally:
         event.close()
+    longest = SignalSafeEvent()  # beyond poll()'s 2^31 ms: polled again (OverflowError)
+    try:
+        threading.Timer(0.1, longest.set).start()
+        assert longest.wait(3e7) is True
+    finally:
+        longest.close()
     event.set()  # after close: the flag only (its descriptors are not written)
     assert event.is_set() and event.wait(1.0) is True
