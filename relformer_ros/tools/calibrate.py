@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-queries-per-scene",
         "--max-queries",
         dest="max_queries",
+        metavar="N",
         type=int,
         default=100,
         help="queries per scene (0: all)",

@@ -46,11 +46,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--num-sequences",
         "--sequences",
         dest="sequences",
+        metavar="N",
         type=int,
         help="sequences (the last one is the query pass; render config field num_sequences)",
     )
     p.add_argument(
-        "--frames-per-sequence", "--frames", dest="frames", type=int, help="frames per sequence"
+        "--frames-per-sequence",
+        "--frames",
+        dest="frames",
+        metavar="N",
+        type=int,
+        help="frames per sequence",
     )
     p.add_argument("--anchor-every", type=int, default=5, help="mapping frames per anchor")
     p.add_argument("--model", type=pathlib.Path, default=None, help="checkpoint (default: shipped)")

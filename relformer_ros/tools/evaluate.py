@@ -27,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-queries-per-scene",
         "--max-queries",
         dest="max_queries",
+        metavar="N",
         type=int,
         help="queries per scene (evenly spaced; 0: all)",
     )

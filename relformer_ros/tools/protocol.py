@@ -29,6 +29,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         "--max-queries-per-scene",
         "--max-queries",
         dest="max_queries",
+        metavar="N",
         type=int,
         help="queries per scene (evenly spaced; 0: all)",
     )

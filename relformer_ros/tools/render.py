@@ -39,10 +39,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="the whole pinhole camera in pixels (overrides --focal)",
     )
     p.add_argument(
-        "--num-sequences", "--sequences", dest="sequences", type=int, help="sequences per scene"
+        "--num-sequences",
+        "--sequences",
+        dest="sequences",
+        metavar="N",
+        type=int,
+        help="sequences per scene",
     )
     p.add_argument(
-        "--frames-per-sequence", "--frames", dest="frames", type=int, help="frames per sequence"
+        "--frames-per-sequence",
+        "--frames",
+        dest="frames",
+        metavar="N",
+        type=int,
+        help="frames per sequence",
     )
     p.add_argument("--test-sequences", type=int, help="sequences in TestSplit.txt")
     p.add_argument("--no-depth", action="store_true", help="do not write depth images")

@@ -119,7 +119,7 @@ def test_the_cli_names_a_bad_checkpoint_or_dataset_in_one_line(tiny_scenes_root,
         # checked before any work (the folder was refused only after it, the device as a
         # traceback, a name given twice kept the second model without a word)
         ([*root, "--output-dir", str(afile)], "output_dir: " + f"{afile} is a file, not a folder"),
-        ([*root, "--config", str(gpu)], "device must be cpu or cuda, got 'gpu'"),
+        ([*root, "--config", str(gpu)], "device must be cpu, cuda or cuda:N, got 'gpu'"),
         ([*root, "--model", f"m={junk}", "--model", f"m={junk}"], "--model 'm' given twice"),
         (["--root", str(tiny_scenes_root), "--model", f"x={junk}"], "junk.pt: unreadable"),
         (["--root", str(tmp_path / "none")], "none"),
