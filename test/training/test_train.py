@@ -224,7 +224,12 @@ def test_a_stopped_run_says_what_it_left_and_sigterm_unwinds_like_ctrl_c(
                       f"pairs_per_epoch: 64\ntrain_data: {{root: {tiny_scenes_root}}}\n"
                       "threads: 1\n")  # fmt: skip
     cmd = [sys.executable, "-m", "relformer_ros.tools.train", str(recipe), "--output-dir"]
-    proc = subprocess.Popen([*cmd, str(out), "--no-progress"], stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(  # SIGINT as from a terminal, whatever this process ignores
+        [*cmd, str(out), "--no-progress"],
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         deadline = time.monotonic() + 120
         while not (out / "config.yaml").is_file():  # the run has begun
