@@ -76,13 +76,14 @@ class AnchorFileIO:
         image_camera = intrinsics_from_list(payload["image_camera"])
         fresh = [self._local_of(a, image_camera, path) for a in anchors]
         anchors = [a for a, _ in fresh]
-        self._log_local_features(fresh, path)
+        notes = self._local_features_notes(fresh, image_camera, path)
         new_map = self._loaded_map(anchors, payload, any(f for _, f in fresh), path)
         projected = [self._project(a.features) for a in anchors]
         with self._map_writer, self._lock:
             self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
             self.anchor_map = self.geometric.map = new_map
             self._fix = None  # a fix in the old map says nothing about the new one
+        self.load_notes = notes
         return len(anchors)
 
     def _checked_anchors(self, payload: dict, path, reencode: bool) -> list[Anchor]:
@@ -114,25 +115,29 @@ class AnchorFileIO:
         old = intrinsics_from_list(payload["image_camera"])
         return [self._reencode(a, old, path) for a in anchors]
 
-    def _log_local_features(self, fresh: list[tuple[Anchor, bool]], path) -> None:
-        """Say which anchors keep their local features and which got them re-extracted."""
+    def _local_features_notes(
+        self, fresh: list[tuple[Anchor, bool]], image_camera: Intrinsics | None, path
+    ) -> tuple[str, ...]:
+        """Which anchors keep their local features and which got them re-extracted, logged
+        and returned (``load_notes``: the node's load_anchors answer says them)."""
+        notes = []
         kept = [len(a.local_features) for a, f in fresh if not f and a.local_features]
         if kept and max(kept) > self.cfg.geometry.max_keypoints:
-            logger.info(
-                "%s: anchors keep the local features they were saved with (up to %d keypoints; "
-                "max_keypoints %d applies to new ones)",
-                path,
-                max(kept),
-                self.cfg.geometry.max_keypoints,
+            notes.append(
+                f"anchors keep the local features they were saved with (up to {max(kept)} "
+                f"keypoints; max_keypoints {self.cfg.geometry.max_keypoints} applies to new ones)"
             )
-        if any(f for _, f in fresh):
-            logger.info(
-                "%s: %s features re-extracted from the kept images of %d of %d anchors",
-                path,
-                self.cfg.geometry.features,
-                sum(f for _, f in fresh),
-                len(fresh),
+        if redone := sum(f for _, f in fresh):
+            size = "" if image_camera is None else f"{image_camera.width}x{image_camera.height} "
+            notes.append(
+                f"{self.cfg.geometry.features} features re-extracted from the kept {size}"
+                f"images of {redone} of {len(fresh)} "
+                "anchors: geometric poses against them are coarser than against anchors added "
+                "from full-size images (add those again for full accuracy)"
             )
+        for note in notes:
+            logger.info("%s: %s", path, note)
+        return tuple(notes)
 
     @torch.no_grad()
     def anchor_layout(self) -> AnchorLayout:

@@ -31,6 +31,7 @@ from relformer_ros.localizer.preprocess import ImageError, other_aspect
 from relformer_ros.ros import conversions
 from relformer_ros.ros.camera_frame import Frame, describe_camera, describe_depth
 from relformer_ros.ros.conversions import ConversionError
+from relformer_ros.ros.tf_listener import tf_frame
 
 
 class AnchorServices:
@@ -47,6 +48,11 @@ class AnchorServices:
                     f"no image in the request and none received yet on {self._image_topic}"
                 )
             return self._fit_camera(frame), "latest"
+        camera_frame, frame_id = self.settings.camera_frame, image.header.frame_id
+        if camera_frame and frame_id and tf_frame(frame_id) != camera_frame:  # "": unsaid
+            raise ConversionError(
+                f"request image: frame_id {frame_id!r} is not the camera frame {camera_frame!r}"
+            )
         try:
             rgb = conversions.image_to_rgb(image, self.settings.max_image_pixels)
             stamp_ns = conversions.time_to_ns(image.header.stamp)
@@ -153,10 +159,10 @@ class AnchorServices:
             raise ConversionError(f"request depth: {e}") from None
 
     def _unknown_camera(self, frame: Frame) -> str:
-        """Why ``frame`` cannot become an anchor, or "": camera_info describes another image
-        size, so its camera is unknown (the geometric stage triangulates and solves with the
-        anchor's intrinsics; a guessed camera gives poses decimetres off with a σ that does
-        not say so)."""
+        """Why ``frame`` cannot become an anchor or be localized, or "": camera_info describes
+        another image size, so its camera is unknown (the geometric stage triangulates and
+        solves with the anchor's intrinsics; a guessed camera gives poses decimetres off, or
+        metres, with a σ that does not say so)."""
         with self._frame_lock:
             known = self._intrinsics
         relformer_only = self.settings.geometry.mode == "relformer"  # resize + crop then
@@ -245,7 +251,8 @@ class AnchorServices:
             return None
         self._publish_markers(force=True)
         self._settle_heap("anchors loaded")
-        res.success, res.message = True, f"loaded {n} anchors from {path}"
+        notes = "".join(f"; {note}" for note in self.localizer.load_notes)
+        res.success, res.message = True, f"loaded {n} anchors from {path}{notes}"
         self._log.info(res.message)
         return n
 
@@ -272,6 +279,9 @@ class AnchorServices:
         try:
             frame, source = self._request_frame(req.image)
             frame = self._request_camera(req.camera_info, frame)
+            unknown = self._unknown_camera(frame)
+            if unknown:  # a guessed camera: a confident pose metres off
+                raise ConversionError(f"{unknown}, or give its camera_info in the request")
             intr, rgb = frame.intrinsics, frame.pinhole_rgb
             with self._localize_lock:  # waits for the stream's frame in progress, if any
                 result = self.localizer.localize(rgb, intr, frame.stamp_ns, stream=False)

@@ -333,3 +333,8 @@ def test_a_depth_map_loaded_under_another_feature_backend_is_refused_and_the_buf
     bare = old_anchors.save(tmp_path / "orb.pt")
     assert sift.load(bare) == len(OLD_FILE_FRAMES)
     assert {a.local_features.backend for a in sift.anchors()} == {"sift"}
+    note = sift.load_notes[-1]  # the node's load_anchors answer says it (a log line only)
+    assert note.startswith(
+        f"sift features re-extracted from the kept 224x224 images of {len(OLD_FILE_FRAMES)}"
+    )
+    assert "coarser" in note

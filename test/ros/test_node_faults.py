@@ -684,6 +684,39 @@ def _restore_the_modules_camera(client) -> None:
     )
 
 
+def test_service_images_of_another_camera_or_frame_are_refused(running, two_anchors):
+    """localize with an image of another aspect ratio than camera_info's camera (a crop, a
+    portrait image) and no camera_info in the request: refused, as add_anchor and the image
+    topic refuse it; it answered with a pose metres off under the 7-Scenes camera's guess and
+    a σ of centimetres. A request image of another frame_id than camera_frame: refused (only
+    the topics checked it)."""
+    client = running["client"]
+    _restore_the_modules_camera(client)
+    square = conversions.rgb_to_image(GOOD[2][:, 10:70], time.time_ns(), CAMERA)  # 60x60
+    res, _ = client.call("localize", Localize.Request(image=square))
+    assert not res.success, res.message
+    assert "the image is 60x60 but camera_info's camera is 80x60" in res.message, res.message
+    assert "or give its camera_info in the request" in res.message
+    with_camera = Localize.Request(
+        image=square,
+        camera_info=conversions.intrinsics_to_camera_info(
+            Intrinsics(60, 60, 70.0, 70.0, 30.0, 30.0), 0, CAMERA
+        ),
+    )
+    res, _ = client.call("localize", with_camera)
+    assert "intrinsics are unknown" not in res.message, res.message
+    other = _valid(frame="other_frame")
+    for name, request in (
+        ("localize", Localize.Request(image=other)),
+        _add(other, _pose_msg()),
+    ):
+        res, _ = client.call(name, request)
+        assert not res.success, res.message
+        expected = "request image: frame_id 'other_frame' is not the camera frame"
+        assert expected in res.message, res.message
+    assert client.ping() == 2
+
+
 def test_sigint_exits_cleanly(running):
     node = running["node"]
     assert node.alive()
