@@ -19,6 +19,7 @@ import torch
 
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.data.transforms import denormalize_image
+from relformer_ros.geometry.errors import rotation_error_deg
 from relformer_ros.geometry.poses import check_rigid
 from relformer_ros.localizer import rematch
 from relformer_ros.localizer.anchor_file_io import anchor_view
@@ -35,6 +36,12 @@ from relformer_ros.model.relformer import Features, ProjectedReference
 logger = logging.getLogger(__name__)
 
 QUAT_TOL = 1e-3
+SAME_VIEW_SIMILARITY = 0.98
+SAME_VIEW_APART = (1.0, 30.0)
+"""Two anchors whose descriptors are this similar show the same view; posed further apart than
+this (m, deg), one pose is likely wrong (``view_conflict``). Measured with the shipped model
+(2026-12-25, 8 synthetic test rooms, 17,688 pairs of distinct frames): the most similar pair
+was 0.976, and none at 0.95 or above lay more than 0.61 m apart; the same image is 1.0."""
 
 
 def check_pose(world_from_cam: np.ndarray) -> np.ndarray:
@@ -281,6 +288,29 @@ class AnchorEditing:
     def anchors(self) -> Iterator[Anchor]:
         with self._lock:
             return iter(list(self.buffer))
+
+    def view_conflict(self, anchor: Anchor) -> str:
+        """A warning when another anchor shows ``anchor``'s view (``SAME_VIEW_SIMILARITY``) from
+        a pose further than ``SAME_VIEW_APART`` (an operator's typo, the pose of another
+        frame, the same image added again with a new pose), else ""."""
+        with self._lock:
+            others = self.buffer.stacked_ids != anchor.id
+            if not others.any():
+                return ""
+            sims = self.buffer.descriptors[others] @ np.asarray(anchor.descriptor, np.float32)
+            best = int(np.argmax(sims))
+            other_id = int(self.buffer.stacked_ids[others][best])
+            other = self.buffer.world_from_anchor[others][best]
+        if sims[best] < SAME_VIEW_SIMILARITY:
+            return ""
+        dist = float(np.linalg.norm(other[:3, 3] - anchor.world_from_cam[:3, 3]))
+        angle = float(rotation_error_deg(other[:3, :3], anchor.world_from_cam[:3, :3]))
+        if dist <= SAME_VIEW_APART[0] and angle <= SAME_VIEW_APART[1]:
+            return ""
+        return (
+            f"anchor {other_id} shows the same view (descriptor similarity {sims[best]:.2f}) "
+            f"from a pose {dist:.2f} m / {angle:.0f}° away: is one of the two poses wrong?"
+        )
 
     def should_add_keyframe(self, world_from_cam: np.ndarray) -> bool:
         """True when the camera moved/rotated past the keyframe thresholds since the nearest

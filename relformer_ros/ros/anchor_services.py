@@ -117,9 +117,11 @@ class AnchorServices:
             f", pose from {pose_from}, depth {depth_text}"
             + (f"; removed {evicted}" if evicted else "")
         )
-        assumed = self._assumed_camera(frame)
-        if assumed:  # two call sites: rclpy ties a log call site to one severity
-            res.message += f"; WARNING: {assumed}"
+        warnings = [
+            w for w in (self._assumed_camera(frame), self.localizer.view_conflict(anchor)) if w
+        ]
+        if warnings:  # two call sites: rclpy ties a log call site to one severity
+            res.message += "".join(f"; WARNING: {w}" for w in warnings)
             self._log.warning(res.message)
         else:
             self._log.info(res.message)

@@ -717,6 +717,32 @@ def test_service_images_of_another_camera_or_frame_are_refused(running, two_anch
     assert client.ping() == 2
 
 
+def test_the_same_view_added_again_far_away_is_taken_with_a_warning(running, two_anchors):
+    """An operator's slip (the same image again, its pose typed 5 m off): added, as before,
+    but the answer and the log say which anchor shows that view and how far apart they are.
+    Near it (a pose refined by 5 cm) there is no warning."""
+    node, client = running["node"], running["client"]
+    before = client.ping()
+
+    def remove(anchor_id):
+        res, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=anchor_id))
+        assert res.success, res.message
+
+    first = client.add_anchor(TEXTURED, _pose(0.0), "map")
+    assert first.success and "WARNING" not in first.message, first.message
+    far = client.add_anchor(TEXTURED, _pose(5.0), "map")
+    assert far.success, far.message
+    expected = f"WARNING: anchor {first.anchor_id} shows the same view (descriptor similarity 1.00)"
+    assert expected in far.message and "5.00 m / 0° away" in far.message, far.message
+    node.wait_for_log(expected)
+    remove(far.anchor_id)
+    near = client.add_anchor(TEXTURED, _pose(0.05), "map")
+    assert near.success and "WARNING" not in near.message, near.message
+    for anchor_id in (first.anchor_id, near.anchor_id):
+        remove(anchor_id)
+    assert client.ping() == before
+
+
 def test_sigint_exits_cleanly(running):
     node = running["node"]
     assert node.alive()
