@@ -15,24 +15,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="relformer-eval", description=__doc__)
     p.add_argument("--config", help="evaluation YAML (EvalConfig); flags below override it")
     p.add_argument("--root", help="dataset root (scene folders in 7-Scenes format)")
-    p.add_argument("--format", choices=["seven_scenes", "cambridge"], default=None)
+    p.add_argument("--format", choices=["seven_scenes", "cambridge"], default=None,
+                   help="dataset layout (default: the config's, else seven_scenes)")  # fmt: skip
     p.add_argument("--scenes", nargs="*", help="scene names (default: all under --root)")
     p.add_argument("--pair-file", help="Relformer pair CSV instead of retrieval")
     p.add_argument(
         "--model", action="append", default=[], metavar="NAME=PATH", help="a checkpoint to compare"
     )
-    p.add_argument("--output-dir")
-    p.add_argument("--protocol", help="label for the report: seen or unseen")
+    p.add_argument("--output-dir", help="results, plots and per-pair errors (default runs/eval)")
+    p.add_argument("--protocol", choices=["seen", "unseen"],
+                   help="label for the report (default unseen)")  # fmt: skip
     p.add_argument(
         "--max-queries-per-scene",
         "--max-queries",
         dest="max_queries",
         metavar="N",
         type=int,
-        help="queries per scene (evenly spaced; 0: all)",
+        help="queries per scene (evenly spaced; 0, the default: all)",
     )
     p.add_argument("--references", choices=["retrieval", "overlap"],
-                   help="how references are chosen (see EvalConfig)")  # fmt: skip
+                   help="how references are chosen (EvalConfig; default retrieval)")  # fmt: skip
     p.add_argument("--pair-orders", choices=["forward", "symmetric", "both"],
                    help="run each model forward, symmetric (both orders averaged) or both "
                    "(one row each; default)")  # fmt: skip
