@@ -6,7 +6,7 @@ first); a match survives when it lies on the epipolar lines of the two known pos
 distance). Each keypoint of an anchor, its matches in the neighbours and, through the
 neighbours' own edges, its matches in the neighbours' neighbours that are not its own (two
 hops; a view reached at two different keypoints is left out) form a track of at most
-``MAX_TRACK_VIEWS`` views, triangulated by DLT and kept when it reprojects within
+``tracks.MAX_TRACK_VIEWS`` views, triangulated by DLT and kept when it reprojects within
 ``max_triangulation_error_px`` in every view and its rays meet at
 ``min_triangulation_angle_deg`` or more. A keypoint with a valid depth reading takes its point
 from the depth image instead. The second hop lengthens the tracks without matching more
@@ -40,13 +40,16 @@ import numpy as np
 from relformer_ros.geometry.epipolar import fundamental_from_poses, sampson_error
 from relformer_ros.geometry.triangulation import (
     projection_matrix,
-    reprojection_errors,
-    triangulate_dlt,
-    triangulation_angle_deg,
 )
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.geometric.features import LocalFeatures
 from relformer_ros.localizer.geometric.matching import match_features
+from relformer_ros.localizer.geometric.tracks import (
+    concat_tracks,
+    pad_tracks,
+    triangulate_tracks,
+    unambiguous,
+)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -66,9 +69,6 @@ def optical_axis(world_from_cam: np.ndarray) -> np.ndarray:
 
 Pending = dict[int, "np.ndarray | None"]
 """Points to recompute after a change: anchor id -> keypoint rows (None: all of them)."""
-
-MAX_TRACK_VIEWS = 8
-"""Views in one track at most (the anchor, then its direct matches, then two-hop ones)."""
 
 
 def _edge_key(a: int, b: int) -> tuple[int, int]:
@@ -558,7 +558,7 @@ class AnchorMap:
         rows = np.concatenate([r for r, _, _ in found]).astype(np.int64)
         view_ids = np.concatenate([np.full(len(r), v, np.int64) for r, v, _ in found])
         theirs = np.concatenate([t for _, _, t in found]).astype(np.int64)
-        keep = _unambiguous(rows, view_ids, theirs, len(self._views[anchor_id].features))
+        keep = unambiguous(rows, view_ids, theirs, len(self._views[anchor_id].features))
         pix = np.concatenate([self._views[v].features.keypoints[t] for _, v, t in found])
         views, at = np.unique(view_ids[keep], return_inverse=True)
         P = np.stack([self._projection(int(v)) for v in views])[at]
@@ -586,10 +586,10 @@ class AnchorMap:
                     view.features.keypoints,
                     view.world_from_cam[:3, 3],
                 )
-                batch.append((anchor_id, _pad_tracks(kp_rows, obs, own)))
+                batch.append((anchor_id, pad_tracks(kp_rows, obs, own)))
         if batch:
-            tracks = _concat_tracks([t for _, t in batch])
-            keep, X, angle = _triangulate_tracks(*tracks[1:], self.cfg)
+            tracks = concat_tracks([t for _, t in batch])
+            keep, X, angle = triangulate_tracks(*tracks[1:], self.cfg)
             owner = np.repeat(np.arange(len(batch)), [len(t[0]) for _, t in batch])[keep]
             kp_rows = tracks[0][keep]
             for k, (anchor_id, _) in enumerate(batch):
@@ -624,82 +624,6 @@ class AnchorMap:
         return dist * self.cfg.keypoint_sigma / (0.5 * (cam.fx + cam.fy))
 
 
-def _pad_tracks(rows, obs, own):
-    """Tracks padded to the longest: (kp rows (T,), P (T, L, 3, 4), uv (T, L, 2),
-    centres (T, L, 3), valid (T, L)); view 0 of every track is the anchor itself, and a track
-    keeps its first ``MAX_TRACK_VIEWS`` - 1 matches (the cost grows with L²).
-
-    ``obs`` = (P (M, 3, 4), uv (M, 2), centres (M, 3)) of the matches, ``rows`` their (M,)
-    keypoint rows in the anchor; ``own`` = (P (3, 4), keypoints (N, 2), centre (3,)).
-    """
-    order = np.argsort(rows, kind="stable")
-    rows = rows[order]
-    kp_rows, start, counts = np.unique(rows, return_index=True, return_counts=True)
-    slot = np.arange(len(rows)) - np.repeat(start, counts) + 1
-    if len(slot) and slot.max() >= MAX_TRACK_VIEWS:  # the first ones (direct matches) stay
-        order, rows, slot = (
-            order[slot < MAX_TRACK_VIEWS],
-            rows[slot < MAX_TRACK_VIEWS],
-            slot[slot < MAX_TRACK_VIEWS],
-        )
-        counts = np.minimum(counts, MAX_TRACK_VIEWS - 1)
-    T, L = len(kp_rows), int(counts.max()) + 1
-    P, uv, centres = np.zeros((T, L, 3, 4)), np.zeros((T, L, 2)), np.zeros((T, L, 3))
-    valid = np.zeros((T, L), bool)
-    P[:, 0], uv[:, 0], centres[:, 0], valid[:, 0] = own[0], own[1][kp_rows], own[2], True
-    track = np.repeat(np.arange(T), counts)
-    P[track, slot], uv[track, slot] = obs[0][order], obs[1][order]
-    centres[track, slot], valid[track, slot] = obs[2][order], True
-    return kp_rows, P, uv, centres, valid
-
-
-def _concat_tracks(parts):
-    """The padded tracks of several anchors as one batch, padded to the longest."""
-    L = max(p[1].shape[1] for p in parts)
-
-    def pad(a):
-        return np.concatenate([a, np.zeros((a.shape[0], L - a.shape[1], *a.shape[2:]), a.dtype)], 1)
-
-    kp_rows = np.concatenate([p[0] for p in parts])
-    return (kp_rows, *(np.concatenate([pad(p[i]) for p in parts]) for i in range(1, 5)))
-
-
-def _reprojecting(P, uv, X, views, cfg: GeometryConfig) -> np.ndarray:
-    """(T, L) the ``views`` in which X reprojects within the bound."""
-    with np.errstate(invalid="ignore"):
-        return views & (reprojection_errors(P, uv, X) <= cfg.max_triangulation_error_px)
-
-
-def _triangulate_tracks(P, uv, centres, valid, cfg: GeometryConfig):
-    """Triangulate, drop the views that reproject badly, triangulate again; keep the tracks
-    whose own view and at least one other pass both times and whose rays are wide enough.
-    Returns (indices of the tracks kept, their points, their ray angles)."""
-    X1 = triangulate_dlt(P, uv, valid)
-    good = _reprojecting(P, uv, _finite(X1), valid, cfg)
-    # only the tracks that lost a view change: the others' second system is the first one
-    X2, redo = X1.copy(), np.nonzero((good != valid).any(axis=1))[0]
-    if len(redo):
-        X2[redo] = triangulate_dlt(P[redo], uv[redo], good[redo])
-    finite = np.all(np.isfinite(X2), axis=1)
-    good2 = _reprojecting(P, uv, _finite(X2), good, cfg)
-    angle = triangulation_angle_deg(centres, _finite(X2), good2)
-    keep = finite & good[:, 0] & good2[:, 0] & (good2.sum(1) >= cfg.min_track_views)
-    keep &= (good2 == good).all(1) & (angle >= cfg.min_triangulation_angle_deg)
-    return np.nonzero(keep)[0], X2[keep], angle[keep]
-
-
-def _unambiguous(rows: np.ndarray, views: np.ndarray, theirs: np.ndarray, n: int) -> np.ndarray:
-    """(M,) indices, in order, of the first of each (row, view) whose every occurrence names
-    the same keypoint ``theirs`` of that view (rows < ``n``)."""
-    _, first, inverse = np.unique(views * n + rows, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    lowest = np.full(len(first), np.iinfo(np.int64).max)
-    highest = np.full(len(first), -1)
-    np.minimum.at(lowest, inverse, theirs)
-    np.maximum.at(highest, inverse, theirs)
-    return np.sort(first[lowest == highest])
-
-
 def merge_pending(first: Pending, then: Pending) -> Pending:
     """The points two changes left pending, together."""
     out = dict(first)
@@ -711,7 +635,3 @@ def merge_pending(first: Pending, then: Pending) -> Pending:
         else:
             out[a] = np.union1d(out[a], rows)
     return out
-
-
-def _finite(X: np.ndarray) -> np.ndarray:
-    return np.where(np.isfinite(X), X, 0.0)
