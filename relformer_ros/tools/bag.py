@@ -339,7 +339,7 @@ def _print_metrics(report) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from relformer_ros.bags.evaluation import check_out_dir, evaluate_bag
+    from relformer_ros.bags.evaluation import check_out_dir
 
     out = pathlib.Path(args.out)
     try:  # before a live run removes an earlier run's results
@@ -347,38 +347,51 @@ def cmd_eval(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: --out: {e}", file=sys.stderr)
         return 2
-    role = None if args.role == "all" else args.role
     estimate_bag = args.bag
     if args.live:
-        from relformer_ros.bags.evaluation import remove_results
-        from relformer_ros.ros.bag_player import play_and_record
+        estimate_bag, code = _record_live(args, out)
+        if code is not None:
+            return code
+    return _score(args, estimate_bag, out)
 
-        out.mkdir(parents=True, exist_ok=True)
-        estimate_bag = out / "estimate_bag"
-        if estimate_bag.exists():
-            print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
-            return 2
-        for path in remove_results(out):  # a run stopped on the way leaves none of another's
-            print(f"removed {path} (an earlier run's)")
-        record_type = (
-            "" if args.estimate_type == "auto" else f"geometry_msgs/msg/{args.estimate_type}"
+
+def _record_live(args: argparse.Namespace, out: pathlib.Path) -> tuple[pathlib.Path, int | None]:
+    """``eval --live``: replay the bag to the running node and record its estimates into
+    OUT/estimate_bag; (that bag, the exit code when the run must end here, else None)."""
+    from relformer_ros.bags.evaluation import remove_results
+    from relformer_ros.ros.bag_player import play_and_record
+
+    out.mkdir(parents=True, exist_ok=True)
+    estimate_bag = out / "estimate_bag"
+    if estimate_bag.exists():
+        print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
+        return estimate_bag, 2
+    for path in remove_results(out):  # a run stopped on the way leaves none of another's
+        print(f"removed {path} (an earlier run's)")
+    record_type = "" if args.estimate_type == "auto" else f"geometry_msgs/msg/{args.estimate_type}"
+    options = _play_options(args, args.estimate_topic, record_type)
+    report, n = play_and_record(args.bag, options, estimate_bag)
+    print(f"replayed {report.total} messages, recorded {n} poses into {estimate_bag}")
+    if report.unpaired:
+        print(
+            f"{report.unpaired} of the poses carry a stamp no replayed message had: their "
+            "latency is measured on the bag's clock (log times, scaled by the rate)",
+            file=sys.stderr,
         )
-        options = _play_options(args, args.estimate_topic, record_type)
-        report, n = play_and_record(args.bag, options, estimate_bag)
-        print(f"replayed {report.total} messages, recorded {n} poses into {estimate_bag}")
-        if report.unpaired:
-            print(
-                f"{report.unpaired} of the poses carry a stamp no replayed message had: their "
-                "latency is measured on the bag's clock (log times, scaled by the rate)",
-                file=sys.stderr,
-            )
-        if report.stopped:
-            print(
-                f"stopped before the end of {args.bag}: not scored; the poses recorded so far "
-                f"are in {estimate_bag}",
-                file=sys.stderr,
-            )
-            return STOPPED_EXIT
+    if report.stopped:
+        print(
+            f"stopped before the end of {args.bag}: not scored; the poses recorded so far "
+            f"are in {estimate_bag}",
+            file=sys.stderr,
+        )
+        return estimate_bag, STOPPED_EXIT
+    return estimate_bag, None
+
+
+def _score(args: argparse.Namespace, estimate_bag: str | pathlib.Path, out: pathlib.Path) -> int:
+    """Score ``estimate_bag`` against the ground truth into ``out``; the exit code."""
+    from relformer_ros.bags.evaluation import evaluate_bag
+
     report = evaluate_bag(
         estimate_bag,
         out,
@@ -388,7 +401,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         estimate_topic=args.estimate_topic,
         ground_truth_topic=args.ground_truth_topic,
         tolerance_ns=round(args.tolerance_ms * 1e6),
-        role=role,
+        role=None if args.role == "all" else args.role,
         plane=args.plane,
     )
     _print_metrics(report)
