@@ -22,6 +22,7 @@ import sys
 from collections.abc import Sequence
 
 from relformer_ros.bags import layout
+from relformer_ros.tools.flags import add_render_size
 
 MAX_RATE_HZ = 1e6
 """Highest stamp rate of a written bag: above it nanosecond stamps would collapse."""
@@ -456,24 +457,7 @@ def _add_record_synthetic(sub) -> None:
     p = sub.add_parser("record-synthetic", help="render a synthetic scene into a bag")
     p.add_argument("out", help="bag to create (a folder with --separate-bags)")
     p.add_argument("--seed", type=_non_negative_int, default=0)
-    p.add_argument(
-        "--frames-per-sequence",
-        "--frames",
-        dest="frames",
-        metavar="N",
-        type=_positive_int,
-        default=300,
-        help="frames per sequence (render config field frames_per_sequence)",
-    )
-    p.add_argument(
-        "--num-sequences",
-        "--sequences",
-        dest="sequences",
-        metavar="N",
-        type=_positive_int,
-        default=2,
-        help="sequences (render config field num_sequences)",
-    )
+    add_render_size(p, _positive_int, "sequences", defaults=(2, 300))
     p.add_argument("--test-sequences", type=int, default=1, help="the last n are query")
     p.add_argument(
         "--revisit",

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from relformer_ros.tools.flags import add_max_queries
 from relformer_ros.tools.logging_setup import setup_logging
 
 
@@ -23,15 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--database-split", default="train", help="references: this split")
     p.add_argument("--references", choices=["retrieval", "overlap"], default="overlap",
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
-    p.add_argument(
-        "--max-queries-per-scene",
-        "--max-queries",
-        dest="max_queries",
-        metavar="N",
-        type=int,
-        default=100,
-        help="queries per scene (0: all)",
-    )
+    add_max_queries(p, 100, "queries per scene (0: all)")
     p.add_argument(
         "--forward-only",
         action="store_true",

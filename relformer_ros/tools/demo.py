@@ -19,6 +19,7 @@ import sys
 import time
 
 from relformer_ros.resources import config_path, default_cache_dir
+from relformer_ros.tools.flags import add_render_size
 
 RENDER_CONFIG = ("render", "benchmark.yaml")
 """The camera and trajectories of the synthetic benchmark (docs/results.md), in a new room."""
@@ -42,22 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--width", type=int, help="image width (overrides the config)")
     p.add_argument("--height", type=int, help="image height")
-    p.add_argument(
-        "--num-sequences",
-        "--sequences",
-        dest="sequences",
-        metavar="N",
-        type=int,
-        help="sequences (the last one is the query pass; render config field num_sequences)",
-    )
-    p.add_argument(
-        "--frames-per-sequence",
-        "--frames",
-        dest="frames",
-        metavar="N",
-        type=int,
-        help="frames per sequence",
-    )
+    add_render_size(p, sequences="sequences (the last one is the query pass)")
     p.add_argument("--anchor-every", type=int, default=5, help="mapping frames per anchor")
     p.add_argument("--model", type=pathlib.Path, default=None, help="checkpoint (default: shipped)")
     p.add_argument("--threads", type=int, default=1, help="the node's torch threads")

@@ -7,6 +7,7 @@ import sys
 
 from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.evaluation.evaluate import EvalConfig, evaluate
+from relformer_ros.tools.flags import add_max_queries
 from relformer_ros.tools.logging_setup import setup_logging
 from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 
@@ -25,14 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output-dir", help="results, plots and per-pair errors (default runs/eval)")
     p.add_argument("--protocol", choices=["seen", "unseen"],
                    help="label for the report (default unseen)")  # fmt: skip
-    p.add_argument(
-        "--max-queries-per-scene",
-        "--max-queries",
-        dest="max_queries",
-        metavar="N",
-        type=int,
-        help="queries per scene (evenly spaced; 0, the default: all)",
-    )
+    add_max_queries(p, None, "queries per scene (evenly spaced; 0, the default: all)")
     p.add_argument("--references", choices=["retrieval", "overlap"],
                    help="how references are chosen (EvalConfig; default retrieval)")  # fmt: skip
     p.add_argument("--pair-orders", choices=["forward", "symmetric", "both"],

@@ -14,6 +14,7 @@ from relformer_ros.evaluation.protocols import (
     seen,
     seen_config,
 )
+from relformer_ros.tools.flags import add_max_queries
 from relformer_ros.tools.logging_setup import setup_logging
 from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 from relformer_ros.training.config import load_train_config
@@ -25,14 +26,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="evaluation YAML (EvalConfig; its output_dir and protocol are unused); "
                    "flags override it")  # fmt: skip
     p.add_argument("--output-dir", help="where the protocol's results go")
-    p.add_argument(
-        "--max-queries-per-scene",
-        "--max-queries",
-        dest="max_queries",
-        metavar="N",
-        type=int,
-        help="queries per scene (evenly spaced; 0: all)",
-    )
+    add_max_queries(p, None, "queries per scene (evenly spaced; 0: all)")
     p.add_argument("--references", choices=["retrieval", "overlap"],
                    help="how references are chosen (see EvalConfig)")  # fmt: skip
     p.add_argument("--threads", type=int, help="torch CPU threads for training and evaluation")

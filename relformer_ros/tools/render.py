@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from relformer_ros.config import from_dict, load_yaml
 from relformer_ros.data.synthetic.generate import RenderConfig, check_counts, render_dataset
+from relformer_ros.tools.flags import add_render_size
 from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
 
 logger = logging.getLogger(__name__)
@@ -38,22 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("FX", "FY", "CX", "CY"),
         help="the whole pinhole camera in pixels (overrides --focal)",
     )
-    p.add_argument(
-        "--num-sequences",
-        "--sequences",
-        dest="sequences",
-        metavar="N",
-        type=int,
-        help="sequences per scene",
-    )
-    p.add_argument(
-        "--frames-per-sequence",
-        "--frames",
-        dest="frames",
-        metavar="N",
-        type=int,
-        help="frames per sequence",
-    )
+    add_render_size(p)
     p.add_argument("--test-sequences", type=int, help="sequences in TestSplit.txt")
     p.add_argument("--no-depth", action="store_true", help="do not write depth images")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
