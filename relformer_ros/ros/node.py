@@ -241,7 +241,14 @@ class LocalizerNode(SensorInputs, AutoKeyframes, AnchorServices, LifecycleNode):
         self._depth_counts = {"received": 0, "keyframes": 0}
         self._latest: Frame | None = None
         # the stamps of the last frames taken (twins of any of them are dropped)
-        self._taken_stamps: collections.deque[int] = collections.deque(maxlen=TAKEN_STAMPS)
+        # (stamp, topic kind) of the last frames taken and rejected: a frame of one of their
+        # stamps is a twin (sensor_inputs)
+        self._taken_stamps: collections.deque[tuple[int, str]] = collections.deque(
+            maxlen=TAKEN_STAMPS
+        )
+        self._rejected_stamps: collections.deque[tuple[int, str]] = collections.deque(
+            maxlen=TAKEN_STAMPS
+        )
         self._intrinsics: Intrinsics | None = None
         self._undistortion: Undistortion | None = None  # of the latest camera_info
         self._markers = AnchorMarkers()

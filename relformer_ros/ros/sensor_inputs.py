@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -44,6 +44,11 @@ def _without_subject(what: str, error: str) -> str:
     return error
 
 
+def _on_other_topic(seen: Iterable[tuple[int, str]], stamp_ns: int, what: str) -> bool:
+    """Whether a frame of ``stamp_ns`` came on another input than ``what`` among ``seen``."""
+    return any(s == stamp_ns and on != what for s, on in seen)
+
+
 class SensorInputs:
     """The input callbacks and checks of ``LocalizerNode``."""
 
@@ -65,7 +70,17 @@ class SensorInputs:
             message += f" ({suppressed} more like this in the last {now - last:.0f} s)"
         self._log.warning(message)
 
-    def _reject(self, what: str, error: str, twin: bool = False) -> None:
+    def _reject(
+        self, what: str, error: str, twin: bool = False, stamp_ns: int | None = None
+    ) -> None:
+        """A frame not taken: logged (throttled) and counted; a ``twin`` (of one taken on the
+        other topic, or of one rejected there: ``stamp_ns`` among the last rejected) is not
+        counted towards "every frame rejected" (one bad camera frame on image and
+        image/compressed is one; a driver repeating one stamp on one topic is not a twin)."""
+        if stamp_ns is not None:
+            with self._frame_lock:
+                twin = twin or _on_other_topic(self._rejected_stamps, stamp_ns, what)
+                self._rejected_stamps.append((stamp_ns, what))
         error = _without_subject(what, error)
         self.stats.on_rejected(f"{what}: {error}", twin=twin)
         self._warn_input(f"{what} dropped: {error}")
@@ -105,16 +120,19 @@ class SensorInputs:
     ) -> None:
         now = time.monotonic()
         self.stats.on_received(now)
+        stamp_ns = None
         try:
             stamp_ns = conversions.time_to_ns(header.stamp)
             self.stats.on_stamp(stamp_ns, nbytes)  # before any refusal: it arrived
             self._check_image_header(header.frame_id, stamp_ns)
-            if self._is_repeat(stamp_ns):  # before decoding it: the twin of a frame taken
-                self._reject(what, self._repeat_error(), twin=True)
+            with self._frame_lock:
+                taken_on = self._taken_on(stamp_ns)
+            if taken_on is not None:  # before decoding it: a frame of that stamp was taken
+                self._reject(what, self._repeat_error(), twin=taken_on != what)
                 return
             rgb = check_image(convert())
         except (ConversionError, ImageError) as e:  # never the latest frame, never localized
-            self._reject(what, str(e))
+            self._reject(what, str(e), stamp_ns=stamp_ns)
             return
         with self._frame_lock:
             intr, undistortion = self._intrinsics, self._undistortion
@@ -123,6 +141,7 @@ class SensorInputs:
                 what,
                 f"{rgb.shape[1]}x{rgb.shape[0]} is not of camera_info's camera "
                 f"{intr.width}x{intr.height} (another aspect ratio)",
+                stamp_ns=stamp_ns,
             )
             return
         if undistortion is not None and rgb.shape[:2] != (intr.height, intr.width):
@@ -130,6 +149,7 @@ class SensorInputs:
                 what,
                 f"image {rgb.shape[1]}x{rgb.shape[0]} is not of the calibrated "
                 f"camera {intr.width}x{intr.height} (camera_info)",
+                stamp_ns=stamp_ns,
             )
             return
         frame = Frame(rgb, stamp_ns, intr, now, header.frame_id, undistortion)
@@ -147,12 +167,12 @@ class SensorInputs:
         order). Whether it was taken."""
         with self._frame_lock:
             last = None if self._latest is None else self._latest.stamp_ns
-            repeat = frame.stamp_ns in self._taken_stamps
-            if not repeat:
+            taken_on = self._taken_on(frame.stamp_ns)
+            if taken_on is None:
                 self._latest = frame
-                self._taken_stamps.append(frame.stamp_ns)
-        if repeat:  # the twin arrived while the frame before was being decoded
-            self._reject(what, self._repeat_error(), twin=True)
+                self._taken_stamps.append((frame.stamp_ns, what))
+        if taken_on is not None:  # its twin was taken while this one was being decoded
+            self._reject(what, self._repeat_error(), twin=taken_on != what)
             return False
         if last is not None and frame.stamp_ns < last:
             self._warn_input(
@@ -161,10 +181,11 @@ class SensorInputs:
             )
         return True
 
-    def _is_repeat(self, stamp_ns: int) -> bool:
-        """Whether ``stamp_ns`` is the stamp of a frame taken last (see ``_take_latest``)."""
-        with self._frame_lock:
-            return stamp_ns in self._taken_stamps
+    def _taken_on(self, stamp_ns: int) -> str | None:
+        """The input ("image", "compressed image") on which a frame of ``stamp_ns`` was taken
+        among the last ``TAKEN_STAMPS``, or None (see ``_take_latest``); with ``_frame_lock``
+        held."""
+        return next((on for s, on in self._taken_stamps if s == stamp_ns), None)
 
     def _repeat_error(self) -> str:
         both = (

@@ -342,6 +342,9 @@ def test_a_repeated_stamp_is_not_localized_twice_and_stamps_going_back_are_said(
         10.0,
         "the lagging compressed twin rejected",
     )
+    assert client.diagnostics["last_input_error"].startswith(
+        "compressed image: the stamp of a frame taken already"
+    ), client.diagnostics
     time.sleep(1.0)
     with client._lock:
         assert stamp not in client.infos, "the lagging twin was localized again"
@@ -370,6 +373,31 @@ def test_frames_all_rejected_after_a_fix_turn_the_status_warn_at_once(running, t
     )
     with client._lock:
         assert not client.diagnostic_message.startswith("every frame rejected"), client.status_log
+
+
+def test_one_bad_frame_on_both_topics_is_one_rejection_not_every_frame(running, two_anchors):
+    """A 1 Hz camera on image and image/compressed whose one frame comes stale on both: one
+    rejection (its compressed copy is its twin), so /diagnostics never says "every frame
+    rejected"; it did, the copy counted as a second frame."""
+    node, client = running["node"], running["client"]
+    jpeg = cv2.imencode(".jpg", GOOD[2][:, :, ::-1])[1].tobytes()
+
+    def pair(stamp):
+        raw = _valid(stamp=stamp)
+        packed = _compressed(jpeg)
+        packed.header.stamp = raw.header.stamp
+        client.image_pub.publish(raw)
+        client.compressed_pub.publish(packed)
+
+    _process_once(node, client, _valid())
+    start = time.monotonic()
+    for i in range(4):  # frames 0, 2, 3 fresh, frame 1 stale (a driver's hiccup)
+        pair(time.time_ns() - (20 * 10**9 if i == 1 else 0))
+        time.sleep(1.0)
+    with client._lock:
+        said = [(t - start, m) for t, m in client.status_log if t > start]
+    assert len(said) >= 3, said
+    assert not [m for _, m in said if m.startswith("every frame rejected")], said
 
 
 def _pose_msg(frame="map", w=1.0, position=(0.0, 0.0, 0.0)):
