@@ -76,6 +76,8 @@ class EvalConfig:
     trajectory_methods: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if self.protocol not in ("seen", "unseen"):
+            raise ConfigError(f"protocol must be seen or unseen, got {self.protocol!r}")
         if not re.fullmatch(r"cpu|cuda(:\d+)?", self.device):
             raise ConfigError(f"device must be cpu, cuda or cuda:N, got {self.device!r}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():

@@ -39,9 +39,11 @@ QUAT_TOL = 1e-3
 SAME_VIEW_SIMILARITY = 0.98
 SAME_VIEW_APART = (1.0, 30.0)
 """Two anchors whose descriptors are this similar show the same view; posed further apart than
-this (m, deg), one pose is likely wrong (``view_conflict``). Measured with the shipped model
-(2026-12-25, 8 synthetic test rooms, 17,688 pairs of distinct frames): the most similar pair
-was 0.976, and none at 0.95 or above lay more than 0.61 m apart; the same image is 1.0."""
+this (m, deg), one pose is likely wrong (``view_conflict``). Set for the shipped model on
+synthetic rooms only (2026-12-25, 8 synthetic test rooms, 17,688 pairs of distinct frames: the
+most similar pair was 0.976, and none at 0.95 or above lay more than 0.61 m apart; the same
+image is 1.0): it catches an image added again, or a near copy, with another pose; real
+repetitive places and other checkpoints were not measured."""
 
 
 def check_pose(world_from_cam: np.ndarray) -> np.ndarray:
@@ -294,23 +296,23 @@ class AnchorEditing:
         a pose further than ``SAME_VIEW_APART`` (an operator's typo, the pose of another
         frame, the same image added again with a new pose), else ""."""
         with self._lock:
-            others = self.buffer.stacked_ids != anchor.id
-            if not others.any():
-                return ""
-            sims = self.buffer.descriptors[others] @ np.asarray(anchor.descriptor, np.float32)
-            best = int(np.argmax(sims))
-            other_id = int(self.buffer.stacked_ids[others][best])
-            other = self.buffer.world_from_anchor[others][best]
-        if sims[best] < SAME_VIEW_SIMILARITY:
-            return ""
-        dist = float(np.linalg.norm(other[:3, 3] - anchor.world_from_cam[:3, 3]))
-        angle = float(rotation_error_deg(other[:3, :3], anchor.world_from_cam[:3, :3]))
-        if dist <= SAME_VIEW_APART[0] and angle <= SAME_VIEW_APART[1]:
-            return ""
-        return (
-            f"anchor {other_id} shows the same view (descriptor similarity {sims[best]:.2f}) "
-            f"from a pose {dist:.2f} m / {angle:.0f}° away: is one of the two poses wrong?"
-        )
+            same = self.buffer.stacked_ids != anchor.id
+            same &= self.buffer.descriptors @ np.asarray(anchor.descriptor, np.float32) >= (
+                SAME_VIEW_SIMILARITY
+            )
+            ids = self.buffer.stacked_ids[same]
+            sims = self.buffer.descriptors[same] @ np.asarray(anchor.descriptor, np.float32)
+            poses = self.buffer.world_from_anchor[same]
+        for other_id, sim, other in zip(ids, sims, poses, strict=True):  # any of them
+            dist = float(np.linalg.norm(other[:3, 3] - anchor.world_from_cam[:3, 3]))
+            angle = float(rotation_error_deg(other[:3, :3], anchor.world_from_cam[:3, :3]))
+            if dist > SAME_VIEW_APART[0] or angle > SAME_VIEW_APART[1]:
+                return (
+                    f"anchor {int(other_id)} shows the same view (descriptor similarity "
+                    f"{sim:.2f}) from a pose {dist:.2f} m / {angle:.0f}° away: is one of the "
+                    "two poses wrong?"
+                )
+        return ""
 
     def should_add_keyframe(self, world_from_cam: np.ndarray) -> bool:
         """True when the camera moved/rotated past the keyframe thresholds since the nearest

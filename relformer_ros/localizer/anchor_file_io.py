@@ -59,8 +59,11 @@ class AnchorFileIO:
             ).result()
             return written, len(snapshot.anchors)
 
-    def load(self, path: str | os.PathLike, reencode: bool = False) -> int:
-        """Replace the buffer with the file's anchors; returns how many.
+    def load(
+        self, path: str | os.PathLike, reencode: bool = False, notes: list[str] | None = None
+    ) -> int:
+        """Replace the buffer with the file's anchors; returns how many. ``notes`` gets what
+        is worth saying of them (local features re-extracted, kept at another budget).
 
         A file from another model is refused unless ``reencode`` and it kept images. The anchor
         map is restored as saved; anchors without local features of this localizer's backend
@@ -76,14 +79,15 @@ class AnchorFileIO:
         image_camera = intrinsics_from_list(payload["image_camera"])
         fresh = [self._local_of(a, image_camera, path) for a in anchors]
         anchors = [a for a, _ in fresh]
-        notes = self._local_features_notes(fresh, image_camera, path)
+        said = self._local_features_notes(fresh, image_camera, path)
         new_map = self._loaded_map(anchors, payload, any(f for _, f in fresh), path)
         projected = [self._project(a.features) for a in anchors]
         with self._map_writer, self._lock:
             self.buffer.replace_all(anchors, projected, int(payload["next_id"]))
             self.anchor_map = self.geometric.map = new_map
             self._fix = None  # a fix in the old map says nothing about the new one
-        self.load_notes = notes
+        if notes is not None:
+            notes.extend(said)
         return len(anchors)
 
     def _checked_anchors(self, payload: dict, path, reencode: bool) -> list[Anchor]:
@@ -119,7 +123,7 @@ class AnchorFileIO:
         self, fresh: list[tuple[Anchor, bool]], image_camera: Intrinsics | None, path
     ) -> tuple[str, ...]:
         """Which anchors keep their local features and which got them re-extracted, logged
-        and returned (``load_notes``: the node's load_anchors answer says them)."""
+        and returned (the node's load_anchors answer says them)."""
         notes = []
         kept = [len(a.local_features) for a, f in fresh if not f and a.local_features]
         if kept and max(kept) > self.cfg.geometry.max_keypoints:

@@ -235,7 +235,6 @@ class Localizer(AnchorEditing, AnchorFileIO):
         # what a failed recompute left undone (its map, the points), for the next change to do
         self._owed: tuple[AnchorMap, Pending] | None = None
         self.map_failures = 0  # recomputes that raised (the node's /diagnostics)
-        self.load_notes: tuple[str, ...] = ()  # what the last load() said of the anchors
 
     @property
     def cfg(self) -> LocalizerConfig:

@@ -247,13 +247,14 @@ class AnchorServices:
         try:
             path = self._anchor_path(req.path, must_exist=True)
             res.path = str(path)
-            n = self.localizer.load(path, reencode=req.reencode)
+            said: list[str] = []  # this call's, whatever other loads run beside it
+            n = self.localizer.load(path, reencode=req.reencode, notes=said)
         except AnchorFileError as e:
             res.success, res.message = False, f"{e}; the anchors are unchanged"
             return None
         self._publish_markers(force=True)
         self._settle_heap("anchors loaded")
-        notes = "".join(f"; {note}" for note in self.localizer.load_notes)
+        notes = "".join(f"; {note}" for note in said)
         res.success, res.message = True, f"loaded {n} anchors from {path}{notes}"
         self._log.info(res.message)
         return n

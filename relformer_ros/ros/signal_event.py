@@ -50,7 +50,7 @@ class SignalSafeEvent:
             return self._flag
         deadline = time.monotonic() + timeout
         while not self._flag and (left := deadline - time.monotonic()) > 0:
-            poller.poll(min(math.ceil(left * 1000), MAX_POLL_MS))  # never early
+            poller.poll(math.ceil(min(left * 1000, MAX_POLL_MS)))  # never early
         return self._flag
 
     def close(self) -> None:

@@ -23,12 +23,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--model", action="append", default=[], metavar="NAME=PATH", help="a checkpoint to compare"
     )
-    p.add_argument("--output-dir", help="results, plots and per-pair errors (default runs/eval)")
+    p.add_argument("--output-dir", help="results, plots and per-pair errors (default: the "
+                   "config's, else runs/eval)")  # fmt: skip
     p.add_argument("--protocol", choices=["seen", "unseen"],
-                   help="label for the report (default unseen)")  # fmt: skip
-    add_max_queries(p, None, "queries per scene (evenly spaced; 0, the default: all)")
+                   help="label for the report (default: the config's, else unseen)")  # fmt: skip
+    add_max_queries(
+        p, None, "queries per scene (evenly spaced; 0, the default without a config: all)"
+    )
     p.add_argument("--references", choices=["retrieval", "overlap"],
-                   help="how references are chosen (EvalConfig; default retrieval)")  # fmt: skip
+                   help="how references are chosen (default: config's, or retrieval)")  # fmt: skip
     p.add_argument("--pair-orders", choices=["forward", "symmetric", "both"],
                    help="run each model forward, symmetric (both orders averaged) or both "
                    "(one row each; default)")  # fmt: skip

@@ -152,7 +152,7 @@ class TrainConfig:
         _refuse_any(
             ("seed", self.seed, self.seed >= 0, ">= 0"),
             ("pairs_per_epoch", self.pairs_per_epoch, self.pairs_per_epoch >= 0, ">= 0"),
-            ("val_pairs", self.val_pairs, self.val_pairs >= 1 or not self.val_data, ">= 1"),
+            ("val_pairs", self.val_pairs, self.val_pairs >= 1 or self.val_data is None, ">= 1"),
             ("val_overlap", self.val_overlap, distance > 0 and angle > 0, "(m, deg), both > 0"),
             ("val_every_epochs", self.val_every_epochs, self.val_every_epochs >= 1, ">= 1"),
             ("checkpoint_every_epochs", every, every >= 0, ">= 0 (0: off)"),

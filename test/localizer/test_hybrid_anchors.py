@@ -331,9 +331,10 @@ def test_a_depth_map_loaded_under_another_feature_backend_is_refused_and_the_buf
     assert all(x is y for x, y in zip(after[5], before[5], strict=True))
     # without depth, the same anchors are re-extracted with SIFT
     bare = old_anchors.save(tmp_path / "orb.pt")
-    assert sift.load(bare) == len(OLD_FILE_FRAMES)
+    notes: list[str] = []
+    assert sift.load(bare, notes=notes) == len(OLD_FILE_FRAMES)
     assert {a.local_features.backend for a in sift.anchors()} == {"sift"}
-    note = sift.load_notes[-1]  # the node's load_anchors answer says it (a log line only)
+    note = notes[-1]  # the node's load_anchors answer says it (a log line only)
     assert note.startswith(
         f"sift features re-extracted from the kept 224x224 images of {len(OLD_FILE_FRAMES)}"
     )

@@ -336,16 +336,21 @@ def test_a_player_refused_at_construction_leaves_no_open_descriptor(bag, ros_env
     """A start offset past the end, ten times in one process: the bag and the stop event's
     pipe are closed each time (the pipe leaked two descriptors a refusal)."""
     import os
+    import pathlib
 
     from relformer_ros.ros.bag_player import Player
 
+    def pipes() -> int:  # DDS may open and close sockets meanwhile; it opens no pipe here
+        fds = pathlib.Path("/proc/self/fd")
+        return sum(os.readlink(fd).startswith("pipe:") for fd in fds.iterdir() if fd.exists())
+
     path, _, _ = bag
     with _listener("player_refusals") as node:
-        before = len(os.listdir("/proc/self/fd"))
+        before = pipes()
         for _ in range(10):
             with pytest.raises(PlaybackError, match="past the end"):
                 Player(node, path, PlayOptions(start_offset_s=100.0))
-        assert len(os.listdir("/proc/self/fd")) == before
+        assert pipes() == before
 
 
 def test_segment_option_selects_the_recorded_time_range(tmp_path):

@@ -763,7 +763,10 @@ def test_the_same_view_added_again_far_away_is_taken_with_a_warning(running, two
     expected = f"WARNING: anchor {first.anchor_id} shows the same view (descriptor similarity 1.00)"
     assert expected in far.message and "5.00 m / 0° away" in far.message, far.message
     node.wait_for_log(expected)
+    again = client.add_anchor(TEXTURED, _pose(0.0), "map")  # the first one agrees, far does not
+    assert f"WARNING: anchor {far.anchor_id} shows the same view" in again.message, again.message
     remove(far.anchor_id)
+    remove(again.anchor_id)
     near = client.add_anchor(TEXTURED, _pose(0.05), "map")
     assert near.success and "WARNING" not in near.message, near.message
     for anchor_id in (first.anchor_id, near.anchor_id):

@@ -223,13 +223,14 @@ def test_a_stopped_run_says_what_it_left_and_sigterm_unwinds_like_ctrl_c(
     recipe.write_text(f"model: {{preset: tiny, backbone: {{freeze: true}}}}\nepochs: 500\n"
                       f"pairs_per_epoch: 64\ntrain_data: {{root: {tiny_scenes_root}}}\n"
                       "threads: 1\n")  # fmt: skip
-    cmd = [sys.executable, "-m", "relformer_ros.tools.train", str(recipe), "--output-dir"]
-    proc = subprocess.Popen(  # SIGINT as from a terminal, whatever this process ignores
-        [*cmd, str(out), "--no-progress"],
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    # SIGINT as from a terminal, whatever this process ignores (a suite run in the background)
+    child = (
+        "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "sys.argv[0] = 'relformer-train'; runpy.run_module('relformer_ros.tools.train', "
+        "run_name='__main__')"
     )
+    cmd = [sys.executable, "-c", child, str(recipe), "--output-dir", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
         while not (out / "config.yaml").is_file():  # the run has begun
