@@ -182,6 +182,8 @@ def build_pairs(cfg: EvalConfig) -> list[ScenePairs]:
     return out
 
 
+UNITS = "median position [m] / orientation [deg]"
+"""What the cells of the median table are (``position/orientation``)."""
 SYMMETRIC_SUFFIX = ", symmetric"
 MAX_TRAJECTORY_METHODS = 4
 
@@ -307,7 +309,7 @@ def _write(cfg: EvalConfig, report: EvalReport, scene_pairs: Sequence[ScenePairs
     out = pathlib.Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta: dict[str, Any] = {"protocol": cfg.protocol, "config": to_dict(cfg)}
-    title = f"## {cfg.protocol} scenes: median position [m] / orientation [deg]"
+    title = f"## {cfg.protocol} scenes: {UNITS}"
     md = f"{title}\n\n{report.markdown()}\n"
     atomic_write_text(out / "results.md", md)
     atomic_write_text(out / "results.json", results_to_json(report.results, extra=meta))

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from relformer_ros.config import from_dict, load_yaml
-from relformer_ros.evaluation.evaluate import EvalConfig, evaluate
+from relformer_ros.evaluation.evaluate import UNITS, EvalConfig, evaluate
 from relformer_ros.tools.flags import add_max_queries
 from relformer_ros.tools.logging_setup import setup_logging
 from relformer_ros.tools.user_errors import USER_ERRORS, run_reporting
@@ -82,6 +82,7 @@ def _run(args: argparse.Namespace) -> int:
             data[key] = value
     cfg = from_dict(EvalConfig, data, where=args.config or "arguments")
     report = evaluate(cfg)
+    print(f"{cfg.protocol} scenes: {UNITS}\n")  # the table's cells are m/deg
     print(report.markdown())
     for name, path in report.files.items():
         print(f"{name}: {path}")

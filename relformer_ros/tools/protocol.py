@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from relformer_ros.config import ConfigError, from_dict, load_yaml
-from relformer_ros.evaluation.evaluate import EvalConfig
+from relformer_ros.evaluation.evaluate import UNITS, EvalConfig
 from relformer_ros.evaluation.protocols import (
     leave_one_scene_out,
     loso_scenes,
@@ -101,6 +101,7 @@ def _run(args: argparse.Namespace) -> int:
         eval_cfg = _eval_config(args, models)
         seen_config(train_cfg, eval_cfg)
         report = seen(train_cfg, eval_cfg, output_dir=args.output_dir or "runs/seen")
+    print(f"{UNITS}\n")  # the table's cells are m/deg
     print(report.markdown())
     for name, path in report.files.items():
         print(f"{name}: {path}")

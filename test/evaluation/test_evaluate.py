@@ -102,6 +102,7 @@ def test_pair_file_replaces_retrieval_and_cli_prints_the_table(
     assert rc == 0
     text = capsys.readouterr().out
     assert "| Method |" in text and "| tiny |" in text and NEAREST in text
+    assert "median position [m] / orientation [deg]" in text  # the cells' units, on stdout too
     got = json.loads((tmp_path / "cli" / "results.json").read_text())["results"][NEAREST]
     assert sum(s["count"] for s in got["scenes"].values()) == len(records)
 
