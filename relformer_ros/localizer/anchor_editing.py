@@ -296,12 +296,9 @@ class AnchorEditing:
         a pose further than ``SAME_VIEW_APART`` (an operator's typo, the pose of another
         frame, the same image added again with a new pose), else ""."""
         with self._lock:
-            same = self.buffer.stacked_ids != anchor.id
-            same &= self.buffer.descriptors @ np.asarray(anchor.descriptor, np.float32) >= (
-                SAME_VIEW_SIMILARITY
-            )
-            ids = self.buffer.stacked_ids[same]
-            sims = self.buffer.descriptors[same] @ np.asarray(anchor.descriptor, np.float32)
+            sims = self.buffer.descriptors @ np.asarray(anchor.descriptor, np.float32)
+            same = (self.buffer.stacked_ids != anchor.id) & (sims >= SAME_VIEW_SIMILARITY)
+            ids, sims = self.buffer.stacked_ids[same], sims[same]
             poses = self.buffer.world_from_anchor[same]
         for other_id, sim, other in zip(ids, sims, poses, strict=True):  # any of them
             dist = float(np.linalg.norm(other[:3, 3] - anchor.world_from_cam[:3, 3]))

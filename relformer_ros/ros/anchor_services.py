@@ -31,7 +31,6 @@ from relformer_ros.localizer.preprocess import ImageError, other_aspect
 from relformer_ros.ros import conversions
 from relformer_ros.ros.camera_frame import Frame, describe_camera, describe_depth
 from relformer_ros.ros.conversions import ConversionError
-from relformer_ros.ros.tf_listener import tf_frame
 
 
 class AnchorServices:
@@ -48,12 +47,9 @@ class AnchorServices:
                     f"no image in the request and none received yet on {self._image_topic}"
                 )
             return self._fit_camera(frame), "latest"
-        camera_frame, frame_id = self.settings.camera_frame, image.header.frame_id
-        if camera_frame and frame_id and tf_frame(frame_id) != camera_frame:  # "": unsaid
-            raise ConversionError(
-                f"request image: frame_id {frame_id!r} is not the camera frame {camera_frame!r}"
-            )
         try:
+            if image.header.frame_id:  # an empty one is unsaid: taken
+                self._check_camera_frame(image.header.frame_id)
             rgb = conversions.image_to_rgb(image, self.settings.max_image_pixels)
             stamp_ns = conversions.time_to_ns(image.header.stamp)
         except ConversionError as e:

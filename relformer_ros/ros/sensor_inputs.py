@@ -92,12 +92,16 @@ class SensorInputs:
         self._warn_input(f"{what} ignored: {error}")
 
     # -- inputs ------------------------------------------------------------------------------
+    def _check_camera_frame(self, frame_id: str) -> None:
+        """ConversionError unless ``frame_id`` is ``camera_frame`` (any when that is empty; a
+        leading slash ignored, as tf2 does)."""
+        camera_frame = self.settings.camera_frame
+        if camera_frame and tf_frame(frame_id) != camera_frame:
+            raise ConversionError(f"frame_id {frame_id!r} is not the camera frame {camera_frame!r}")
+
     def _check_image_header(self, frame_id: str, stamp_ns: int) -> None:
         s = self.settings
-        if s.camera_frame and tf_frame(frame_id) != s.camera_frame:
-            raise ConversionError(
-                f"frame_id {frame_id!r} is not the camera frame {s.camera_frame!r}"
-            )
+        self._check_camera_frame(frame_id)
         if stamp_ns == 0:  # a pose, its TF and odometry lookups need the time of the image
             raise ConversionError("no stamp: header.stamp is 0 (the driver did not stamp it)")
         now_ns = self.get_clock().now().nanoseconds
@@ -209,12 +213,8 @@ class SensorInputs:
         )
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
-        s = self.settings
         try:
-            if s.camera_frame and tf_frame(msg.header.frame_id) != s.camera_frame:
-                raise ConversionError(
-                    f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
-                )
+            self._check_camera_frame(msg.header.frame_id)
             intr, undistortion = conversions.camera_info_to_camera(
                 msg, self._images, self.settings.max_image_pixels
             )
@@ -283,10 +283,7 @@ class SensorInputs:
         # kept as the message: only the few frames that become anchors are ever converted
         s = self.settings
         try:
-            if s.camera_frame and tf_frame(msg.header.frame_id) != s.camera_frame:
-                raise ConversionError(
-                    f"frame_id {msg.header.frame_id!r} is not the camera frame {s.camera_frame!r}"
-                )
+            self._check_camera_frame(msg.header.frame_id)
             stamp_ns = conversions.time_to_ns(msg.header.stamp)
             # an oversized one is not kept for later either (DEPTH_HISTORY of them)
             conversions.check_pixels(msg.width, msg.height, s.max_image_pixels, "depth image")
