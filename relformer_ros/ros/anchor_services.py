@@ -24,7 +24,7 @@ from relformer_ros.localizer.anchor_store import (
     resolve_in_store,
 )
 from relformer_ros.localizer.anchors import Anchor, AnchorError
-from relformer_ros.localizer.geometric.depth import DepthError
+from relformer_ros.localizer.geometric.depth import DepthError, check_depth, depth_problem
 from relformer_ros.localizer.localizer import Localized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, other_aspect
@@ -114,13 +114,26 @@ class AnchorServices:
             + (f"; removed {evicted}" if evicted else "")
         )
         warnings = [
-            w for w in (self._assumed_camera(frame), self.localizer.view_conflict(anchor)) if w
+            w
+            for w in (
+                self._assumed_camera(frame),
+                self._depth_problem(depth, frame),
+                self.localizer.view_conflict(anchor),
+            )
+            if w
         ]
         if warnings:  # two call sites: rclpy ties a log call site to one severity
             res.message += "".join(f"; WARNING: {w}" for w in warnings)
             self._log.warning(res.message)
         else:
             self._log.info(res.message)
+
+    def _depth_problem(self, depth: np.ndarray | None, frame: Frame) -> str:
+        """A warning for a depth image that gave the anchor few or no depth points."""
+        if depth is None:
+            return ""
+        checked = check_depth(depth, frame.pinhole_rgb.shape)  # taken by add_anchor already
+        return depth_problem(checked, self.localizer.cfg.geometry.depth_range_m)
 
     def _request_pose(self, pose: PoseStamped, stamp_ns: int) -> tuple[np.ndarray, str]:
         """An add_anchor request's pose and where it is from: the request's, or with an empty

@@ -79,6 +79,9 @@ class AutoKeyframes:
         if depth is not None:
             with self._frame_lock:
                 self._depth_counts["keyframes"] += 1
+            problem = self._depth_problem(depth, frame)
+            if problem:
+                self._warn_input(f"keyframe depth: {problem}")
         self._log.info(
             f"keyframe: anchor {anchor.id} added ({len(self.localizer.buffer)} anchors"
             + (f", {evicted} removed" if evicted else "")

@@ -35,7 +35,7 @@ from relformer_ros.data.synthetic.generate import RenderConfig, render_scene
 from relformer_ros.data.synthetic.scene import SceneConfig
 from relformer_ros.data.synthetic.trajectory import TrajectoryConfig, look_at
 from relformer_ros.geometry.triangulation import project, projection_matrix
-from relformer_ros.localizer.geometric.depth import DepthError, check_depth
+from relformer_ros.localizer.geometric.depth import DepthError, check_depth, depth_problem
 from relformer_ros.localizer.localizer import Localized, NotLocalized
 
 QUERY = 41  # frame of the second sequence
@@ -336,6 +336,23 @@ def test_a_depth_image_of_the_colour_view_rescaled_is_taken_and_a_crop_is_not():
         check_depth(np.ones((476, 640)), (480, 640, 3))
     with pytest.raises(DepthError, match="depth 4x4 is too small"):  # "a view" within a pixel
         check_depth(np.ones((4, 4)), (480, 640, 3))
+
+
+def test_a_depth_image_mostly_outside_the_range_is_named():
+    """Half the readings inside the range passes; 60 % beyond it is named with its median;
+    readings a thousand times too far are called millimetres only when they would fit."""
+    depth = np.full((60, 80), 2.0, np.float32)
+    depth[:, :40] = 0.0  # no reading: not counted
+    assert depth_problem(depth, (0.1, 20.0)) == ""
+    depth[:, 40:64] = 30.0
+    assert depth_problem(depth, (0.1, 20.0)) == (
+        "60% of the depth readings lie outside geometry.depth_range_m [0.1, 20] m (median 30 m)"
+    )
+    assert depth_problem(np.full((60, 80), 1500.0, np.float32), (0.1, 20.0)).endswith(
+        "(median 1500 m): millimetres given as metres? (32FC1 is metres, 16UC1 millimetres)"
+    )
+    assert "millimetres" not in depth_problem(np.full((60, 80), 50000.0, np.float32), (0.1, 20))
+    assert "no reading" in depth_problem(np.zeros((60, 80), np.float32), (0.1, 20.0))
 
 
 def test_a_bad_depth_image_is_refused_and_changes_nothing(loc, room):

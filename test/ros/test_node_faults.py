@@ -541,6 +541,31 @@ def test_add_anchor_with_a_depth_image_gives_its_keypoints_points(
     assert client.ping() == 2 and running["node"].alive()
 
 
+@pytest.mark.parametrize(
+    ("fill", "warning"),
+    [
+        (
+            2000.0,
+            "WARNING: 100% of the depth readings lie outside geometry.depth_range_m [0.1, 20] m "
+            "(median 2000 m): millimetres given as metres?",
+        ),
+        (np.nan, "WARNING: the depth image has no reading (every pixel 0, NaN or inf)"),
+    ],
+    ids=["millimetres as metres", "no reading"],
+)
+def test_add_anchor_warns_of_a_depth_that_gives_no_points(running, two_anchors, fill, warning):
+    """A 32FC1 wall 2 m away written in millimetres, or all NaN: the anchor is added (its image
+    and pose are fine) with no depth point, and the answer says why."""
+    client = running["client"]
+    depth = conversions.metres_to_depth(np.full((120, 160), fill), 0, CAMERA, "32FC1")
+    image = conversions.rgb_to_image(TEXTURED, time.time_ns(), CAMERA)
+    res, _ = client.call(*_add(image, _pose_msg(position=(4.0, 0.0, 0.0)), depth))
+    assert res.success and res.num_anchors == 3, res.message
+    assert ": 0/" in res.message and warning in res.message, res.message
+    removed, _ = client.call("remove_anchor", RemoveAnchor.Request(anchor_id=res.anchor_id))
+    assert removed.success and client.ping() == 2 and running["node"].alive()
+
+
 def test_add_anchor_without_depth_says_so(running, two_anchors):
     client = running["client"]
     res, _ = client.call(*_add(_valid(), _pose_msg(position=(5.0, 0.0, 0.0))))

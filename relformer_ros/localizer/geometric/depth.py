@@ -54,3 +54,29 @@ def depth_points(
     X = X_cam @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
     X[~ok] = np.nan
     return X
+
+
+# a depth image with fewer readings than this share inside depth_range_m is worth a warning
+MIN_IN_RANGE_SHARE = 0.5
+
+
+def depth_problem(depth: np.ndarray, depth_range_m: tuple[float, float]) -> str:
+    """Why a checked depth image (``check_depth``) gives an anchor few or no depth points, or
+    "": no reading at all, or most readings outside ``depth_range_m`` (with a hint when they
+    are millimetres read as metres)."""
+    readings = depth[depth > 0]
+    if readings.size == 0:
+        return "the depth image has no reading (every pixel 0, NaN or inf): no depth points"
+    near, far = depth_range_m
+    inside = float(np.mean((readings >= near) & (readings <= far)))
+    if inside >= MIN_IN_RANGE_SHARE:
+        return ""
+    median = float(np.median(readings))
+    hint = ""
+    if median > far and near <= median / 1000.0 <= far:
+        hint = ": millimetres given as metres? (32FC1 is metres, 16UC1 millimetres)"
+    shown = f"{median:.3g}" if median < 1000.0 else f"{median:.0f}"
+    return (
+        f"{1.0 - inside:.0%} of the depth readings lie outside geometry.depth_range_m "
+        f"[{near:g}, {far:g}] m (median {shown} m){hint}"
+    )
