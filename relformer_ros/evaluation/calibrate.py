@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from relformer_ros.evaluation.evaluate import EvalConfig, build_pairs, scene_bank
+from relformer_ros.evaluation.evaluate import EvalConfig, ScenePairs, build_pairs, scene_bank
 from relformer_ros.geometry.errors import pose_errors
 from relformer_ros.geometry.poses import apply_relative_pose, relative_pose
 from relformer_ros.model.calibration import (
@@ -54,10 +54,7 @@ def fit_translation_shrink(
     """
     t, t_true = np.asarray(t, dtype=np.float64), np.asarray(t_true, dtype=np.float64)
     d = np.asarray(disagreement, dtype=np.float64)
-    if len(t) < min_pairs:
-        raise ValueError(
-            f"{len(t)} pairs are too few to fit a translation shrink (at least {min_pairs})"
-        )
+    check_shrink_pairs(len(t), min_pairs)
     best, best_err = TranslationShrink(1.0, None), np.inf
     for d0 in SHRINK_DISAGREEMENTS_M:
         for scale in SHRINK_SCALES:
@@ -66,6 +63,14 @@ def fit_translation_shrink(
             if err < best_err - 1e-12:
                 best, best_err = cand, err
     return best
+
+
+def check_shrink_pairs(pairs: int, min_pairs: int = MIN_SHRINK_PAIRS) -> None:
+    """ValueError when ``pairs`` are too few for ``fit_translation_shrink``."""
+    if pairs < min_pairs:
+        raise ValueError(
+            f"{pairs} pairs are too few to fit a translation shrink (at least {min_pairs})"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,11 +87,14 @@ class _Pooled:
     references: str
 
 
-def _predict(model: Relformer, cfg: EvalConfig, symmetric: bool) -> _Pooled:
-    """Unshrunk predictions on one config's pairs (as ``relformer-eval`` makes them)."""
+def _predict(
+    model: Relformer, cfg: EvalConfig, scene_pairs: list[ScenePairs], symmetric: bool
+) -> _Pooled:
+    """Unshrunk predictions on one config's pairs (``build_pairs``, as ``relformer-eval``
+    makes them)."""
     outputs = ("t", "R", "disagreement") if symmetric else ("t", "R")
     parts = []
-    for sp in build_pairs(cfg):
+    for sp in scene_pairs:
         bank, qi, ri = scene_bank(model, sp, cfg.device)
         pred = predict_on_bank(
             model, bank, qi, ri, cfg.device, symmetric=symmetric, outputs=outputs
@@ -140,17 +148,28 @@ def calibrate(
     if shrink_on and not symmetric:
         raise ValueError("a translation shrink is fitted on symmetric predictions only")
     frame = model.cfg.translation_frame
-    done: list[tuple[EvalConfig, _Pooled]] = []  # a config in both lists is predicted once
+    built: list[tuple[EvalConfig, list[ScenePairs]]] = []  # configs in both lists: once
+    done: list[tuple[EvalConfig, _Pooled]] = []
+
+    def pairs(c: EvalConfig) -> list[ScenePairs]:
+        for seen, scene_pairs in built:
+            if seen == c:
+                return scene_pairs
+        built.append((c, build_pairs(c)))
+        return built[-1][1]
 
     def predict(c: EvalConfig) -> _Pooled:
         for seen, pred in done:
             if seen == c:
                 return pred
-        done.append((c, _predict(model, c, symmetric)))
+        done.append((c, _predict(model, c, pairs(c), symmetric)))
         return done[-1][1]
 
     shrink = None
-    if shrink_on:
+    if shrink_on:  # counted before any prediction: too few pairs fail at once
+        check_shrink_pairs(
+            sum(len(sp.queries) for c in shrink_on for sp in pairs(c)), min_shrink_pairs
+        )
         fit = _pool([predict(c) for c in shrink_on])
         _, t_true = relative_pose(fit.world_from_ref, fit.world_from_query, frame=frame)
         best = fit_translation_shrink(fit.t, fit.disagreement, t_true, min_shrink_pairs)

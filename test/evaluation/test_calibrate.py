@@ -188,6 +188,30 @@ def test_a_calibration_with_a_shrink_matches_relformer_eval_and_reaches_the_loca
         calibrate(model.eval(), cfg, shrink_on=[cfg])  # 12 pairs
 
 
+def test_too_few_shrink_pairs_are_refused_before_any_prediction(
+    tiny_scenes_root, tiny_checkpoint, tmp_path, monkeypatch
+):
+    """The pairs are counted when built (poses only): the network ran over every pair first
+    (on a real set, minutes) and then refused them."""
+    import relformer_ros.evaluation.calibrate as calibrate_module
+
+    predicted = []
+    real_predict = calibrate_module._predict
+
+    def counting_predict(*args, **kwargs):
+        predicted.append(args[1])
+        return real_predict(*args, **kwargs)
+
+    monkeypatch.setattr(calibrate_module, "_predict", counting_predict)
+    model, _, _ = load_checkpoint(tiny_checkpoint)
+    cfg = _cfg(tiny_scenes_root, tmp_path)
+    with pytest.raises(ValueError, match="12 pairs are too few to fit a translation shrink"):
+        calibrate(model.eval(), cfg, shrink_on=[cfg])
+    assert predicted == []
+    cal = calibrate(model.eval(), cfg, shrink_on=[cfg, cfg], min_shrink_pairs=20)
+    assert cal.translation_shrink.pairs == 24 and predicted == [cfg]  # once for both lists
+
+
 def test_an_invalid_stored_calibration_is_refused():
     good = Calibration(0.3, 8.0, 10, ("a",), "root", "overlap", 0.2, 5.0).to_dict()
     assert read_calibration({}) is None
