@@ -102,25 +102,35 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, where: str = "") -> 
     """Build the frozen dataclass ``cls`` from ``data``, recursing into nested dataclasses.
 
     Missing keys take the dataclass defaults; unknown keys and values of the wrong type raise
-    ``ConfigError`` naming the dotted key path (``where`` prefixes it, e.g. a file name).
+    ``ConfigError`` naming the dotted key path, after ``where`` (the source, e.g. a file name:
+    ``recipe.yaml: optim.lr: expected a number, got 'abc'``).
     """
     if not dataclasses.is_dataclass(cls):
         raise TypeError(f"{cls!r} is not a dataclass")
+    try:
+        return _build(cls, data, "")
+    except ConfigError as e:
+        if not where:
+            raise
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def _build(cls: type[T], data: Mapping[str, Any] | None, key: str) -> T:
+    """``from_dict`` at the dotted ``key`` ("": the top level)."""
     data = {} if data is None else data
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{where or cls.__name__}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{key or cls.__name__}: expected a mapping, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        prefix = f"{where}: " if where else ""
+        prefix = f"{key}: " if key else ""
         raise ConfigError(
             f"{prefix}unknown key(s) {unknown} for {cls.__name__}; valid keys: {sorted(fields)}"
         )
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for name, value in data.items():
-        key = f"{where}.{name}" if where else name
-        kwargs[name] = _coerce(hints[name], value, key)
+        kwargs[name] = _coerce(hints[name], value, f"{key}.{name}" if key else name)
     return cls(**kwargs)
 
 
@@ -172,7 +182,7 @@ def _coerce(tp: Any, value: Any, key: str) -> Any:
             raise ConfigError(f"{key}: {value!r} is not one of {list(args)}")
         return value
     if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, where=key)
+        return _build(tp, value, key)
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")

@@ -193,7 +193,7 @@ def test_the_cli_names_a_users_mistake_in_one_line_and_cleans_a_killed_writes_te
     assert train_main(args) == 0 and not stale.exists()
     capsys.readouterr()
     for extra, message in [
-        (["--set", "optim.lrr=1"], "--set.optim: unknown key(s) ['lrr']"),
+        (["--set", "optim.lrr=1"], "--set: optim: unknown key(s) ['lrr']"),
         (
             ["--set", "train_data.root=/nonexistent", "--output-dir", str(tmp_path / "b")],
             "/nonexistent",
