@@ -266,6 +266,11 @@ class SensorInputs:
                 raise ConversionError("the covariance is not finite")
             if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12):
                 raise ConversionError("the covariance is not symmetric")
+            lowest = float(np.linalg.eigvalsh(cov).min())
+            if lowest < -1e-9 * max(1.0, float(np.abs(cov).max())):  # e.g. a negative variance
+                raise ConversionError(
+                    f"the covariance is not positive semi-definite (eigenvalue {lowest:.3g})"
+                )
             prior = PosePrior(
                 pose[:3, 3], cov[:3, :3], s.prior_radius_m, s.prior_gate_sigmas, stamp_ns
             )

@@ -245,6 +245,8 @@ def test_a_fix_whose_odometry_comes_after_the_wait_still_moves_map_to_odom(runni
     [
         ((5, 5), float("nan"), "the covariance is not finite"),  # the yaw variance only
         ((0, 1), 0.1, "the covariance is not symmetric"),
+        # a negative yaw variance: the position block is fine (only it was checked)
+        ((5, 5), -1.0, "the covariance is not positive semi-definite (eigenvalue -1)"),
     ],
 )
 def test_an_initialpose_with_a_bad_covariance_is_refused_whole(
