@@ -840,6 +840,7 @@ def check_combination(values: Mapping[str, Any]) -> list[str]:
             f"lost_error_s ({error_s}) is below lost_timeout_s ({warn_s}): /diagnostics would "
             "go from OK to ERROR without its WARN"
         )
+    problems += frame_clashes(values)
     for section in SECTIONS:
         fields = section_values(values, section)
         if fields is None:
@@ -850,6 +851,24 @@ def check_combination(values: Mapping[str, Any]) -> list[str]:
             dataclasses.replace(getattr(_LOC, section), **fields)
         except (ConfigError, TypeError, ValueError) as e:
             problems.append(str(e))
+    return problems
+
+
+def frame_clashes(values: Mapping[str, Any]) -> list[str]:
+    """Frame parameters naming the same frame where REP 105 needs distinct ones (map -> odom
+    -> base, the camera below the base; base_frame may be the camera's own frame, a camera
+    without a robot); an empty or missing one is not judged."""
+    frames = {k: values.get(k) for k in ("map_frame", "odom_frame", "base_frame", "camera_frame")}
+    if values.get("publish_tf") is False:
+        frames["odom_frame"] = None  # no map -> odom: the odometry frame is never used
+    problems = []
+    for i, (name, frame) in enumerate(frames.items()):
+        for other, other_frame in list(frames.items())[i + 1 :]:
+            if frame and frame == other_frame and {name, other} != {"base_frame", "camera_frame"}:
+                problems.append(
+                    f"{name} and {other} are both {frame!r}: map -> odom -> base -> camera "
+                    "are distinct frames (REP 105)"
+                )
     return problems
 
 

@@ -324,6 +324,17 @@ def test_a_geometry_combination_the_config_refuses_stops_the_node(env_dir):
     ), node.log()
 
 
+def test_frame_parameters_naming_one_frame_twice_stop_the_node(env_dir):
+    """odom_frame = map_frame (nav2's global_frame and odom_frame_id mixed up): map -> odom
+    could never be published, and the node started as if all were well."""
+    env, tmp = env_dir
+    node = NodeProcess({"odom_frame": "map", "base_frame": "odom"}, env, tmp / "frames.log")
+    assert node.wait(timeout=60) == 2
+    log = node.log()
+    assert "invalid parameters (1)" in log, log
+    assert "map_frame and odom_frame are both 'map': map -> odom -> base -> camera are " in log
+
+
 def test_an_unloadable_model_stops_the_node(env_dir):
     env, tmp = env_dir
     (tmp / "garbage.pt").write_bytes(b"not a checkpoint")
@@ -390,6 +401,7 @@ def test_every_parameter_is_declared_with_the_params_files_value(running):
         ({"use_compressed": True}, "read-only"),
         ({"save_on_shutdown": True}, "save_on_shutdown is true but anchor_file is empty"),
         ({"lost_error_s": 2.0}, "lost_error_s (2.0) is below lost_timeout_s (5.0)"),
+        ({"camera_frame": "odom"}, "odom_frame and camera_frame are both 'odom'"),
         ({"min_similarity": 1}, "Wrong parameter type"),
         ({"geometry.mode": "pnp"}, "geometry.mode: 'pnp' is not one of hybrid, geometric"),
         ({"geometry.features": "sift"}, "read-only"),
