@@ -193,7 +193,8 @@ def test_colcon_builds_both_packages(tmp_path):
         PATH=f"{VENV / 'bin'}:{env['PATH']}",
     )
     # The repository root is itself a package, so colcon does not descend into it: the
-    # interfaces folder is named as a second base path (the invocation the README documents).
+    # interfaces folder is named as a second base path (the README names
+    # interfaces/relformer_interfaces; on the wheels the tf2_msgs and bond copies are needed too).
     cmd = [
         str(colcon),
         "--log-base",

@@ -23,8 +23,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--model", action="append", default=[], metavar="NAME=PATH", help="a checkpoint to compare"
     )
-    p.add_argument("--output-dir", help="results, plots and per-pair errors (default: the "
-                   "config's, else runs/eval)")  # fmt: skip
+    p.add_argument("--output-dir", help="results.md, results.json and the plots (default: "
+                   "the config's, else runs/eval)")  # fmt: skip
     p.add_argument("--protocol", choices=["seen", "unseen"],
                    help="label for the report (default: the config's, else unseen)")  # fmt: skip
     add_max_queries(
