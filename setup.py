@@ -37,6 +37,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
+        (
+            f"share/{package_name}/launch",
+            sorted(str(p) for p in Path("launch").glob("*.launch.xml")),
+        ),
         *config_files(),
     ],
     python_requires=">=3.11",

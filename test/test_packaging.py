@@ -31,6 +31,9 @@ def test_package_xml_is_format3_ament_python_with_declared_dependencies():
         "relformer_interfaces",
         "tf2_msgs",
         "bond",
+        "ros2launch",
+        "launch_xml",
+        "launch_ros",
         # the libraries the package imports that have rosdep keys
         "python3-numpy",
         "python3-opencv",
@@ -144,6 +147,9 @@ def test_the_wheel_carries_the_model_config_licence_and_a_runtime_extra(tmp_path
     assert "relformer_ros/weights/default.pt" in names
     assert any(n.endswith("share/relformer_ros/config/relocalizer.yaml") for n in names)
     assert any(n.endswith("share/relformer_ros/config/fastdds_large_images.xml") for n in names)
+    assert any(
+        n.endswith("share/relformer_ros/launch/relformer_localizer.launch.xml") for n in names
+    )
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
     assert "Requires-Python: >=3.11" in metadata
     runtime = {
@@ -222,6 +228,7 @@ def test_colcon_builds_both_packages(tmp_path):
     assert list((share / "relformer_ros/config").glob("*.yaml"))
     assert (share / "relformer_ros/config/fastdds_large_images.xml").is_file()
     assert (share / "relformer_ros/config/relformer.rviz").is_file()
+    assert (share / "relformer_ros/launch/relformer_localizer.launch.xml").is_file()
     for sub in ("model", "train", "render"):
         assert list((share / "relformer_ros/config" / sub).glob("*.yaml")), sub
     # ros2 run looks for the executables in lib/<package>/.
