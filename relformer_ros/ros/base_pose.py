@@ -45,11 +45,14 @@ class BasePosePublisher:
         buffer: TransformBuffer,
         base_frame: str,
         warn: Callable[[str], None],
+        state: str = "",
     ) -> None:
+        """``state``: the ``state()`` of the previous activation's publisher, whose latched
+        pose the publishers still hold (a deactivation keeps them)."""
         self.buffer, self._base, self._warn = buffer, base_frame, warn
         self._pose_pub, self._cov_pub = publishers  # the node's, from create_publishers
         self._lock = threading.Lock()
-        self._state = f"no {base_frame} pose yet"
+        self._state = state or f"no {base_frame} pose yet"
         self._logged: set[str] = set()
 
     def on_fix(
@@ -90,6 +93,10 @@ class BasePosePublisher:
         if first:
             self._warn(f"base_pose not published: {problem} (said once; /diagnostics: base_pose)")
 
-    def describe(self) -> str:
+    def state(self) -> str:
+        """What was last published or why not (``describe()`` without the frame)."""
         with self._lock:
-            return f"{self._base}: {self._state}"
+            return self._state
+
+    def describe(self) -> str:
+        return f"{self._base}: {self.state()}"

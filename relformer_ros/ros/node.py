@@ -153,6 +153,7 @@ class LocalizerNode(SensorInputs, AutoKeyframes, AnchorServices, LifecycleNode):
         self._live: list[Any] = []  # subscriptions, services, timers: activate -> deactivate
         self._worker: Worker[Frame] | None = None
         self._kept_correction: Any = None  # map -> odom over a deactivation (MapOdomBroadcaster)
+        self._kept_base_state = ""  # what the latched base pose is, over a deactivation
         self._bond: BondHeartbeat | None = None  # while active
         self._calls = ServiceCalls()  # running service calls, drained on deactivate
         self._deactivating = threading.Lock()
@@ -389,6 +390,8 @@ class LocalizerNode(SensorInputs, AutoKeyframes, AnchorServices, LifecycleNode):
         self._collections.close()
         if self._map_odom is not None:  # kept for the next activation, as AMCL keeps it
             self._kept_correction = self._map_odom.correction()
+        if self._base_pose is not None:  # its publishers (and their latched pose) stay
+            self._kept_base_state = self._base_pose.state()
         self._map_odom = self._base_pose = None
         if self._worker is not None and not self._worker.stop(timeout=10.0):
             self._log.warning(
@@ -407,6 +410,7 @@ class LocalizerNode(SensorInputs, AutoKeyframes, AnchorServices, LifecycleNode):
         self._outputs.clear()
         self.localizer = None
         self._kept_correction = None  # cleanup: the next configure starts without map -> odom
+        self._kept_base_state = ""  # and without a latched base pose
         release()  # the model and the anchors go: nothing of theirs stays frozen
 
     def _setup_tf(self, s: NodeSettings) -> None:
@@ -424,7 +428,11 @@ class LocalizerNode(SensorInputs, AutoKeyframes, AnchorServices, LifecycleNode):
         self._live += tf.entities
         if self._base_pose_pubs is not None:
             self._base_pose = base_pose.BasePosePublisher(
-                self._base_pose_pubs, tf.buffer, s.base_frame, self._warn_input
+                self._base_pose_pubs,
+                tf.buffer,
+                s.base_frame,
+                self._warn_input,
+                state=self._kept_base_state,
             )
         if s.publish_tf:
             self._map_odom = MapOdomBroadcaster(

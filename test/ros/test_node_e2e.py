@@ -532,6 +532,28 @@ def test_a_bag_with_drifting_odometry_gets_map_to_odom_that_undoes_the_drift(
     assert conversions.time_to_ns(late[0].header.stamp) == max(base_poses)
 
 
+def test_a_pause_keeps_what_diagnostics_say_of_the_latched_base_pose(running, mapped):
+    """A deactivation keeps the base pose publishers and their latched pose (the previous
+    test's last fix); /diagnostics said "no base_link pose yet" after the activation."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    node, client, _ = running
+    before = client.wait_for_diagnostics(lambda d: True)["base_pose"]
+    assert before.startswith("base_link: published for the fix at"), before
+    change = client.node.create_client(ChangeState, "/relformer_localizer/change_state")
+    client.clients["change_state"] = change
+    assert change.wait_for_service(timeout_sec=10)
+    for transition in (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE):
+        req = ChangeState.Request()
+        req.transition.id = transition
+        assert client.call("change_state", req, timeout=60.0)[0].success
+    resumed = time.monotonic()
+    client.wait_for_services(node)
+    after = client.wait_for_diagnostics(lambda d: True, newer_than=resumed)["base_pose"]
+    assert after == before
+
+
 def _initial_pose(position, variance_m2: float, frame_id: str = MAP):
     msg = PoseWithCovarianceStamped()
     msg.header.frame_id = frame_id
