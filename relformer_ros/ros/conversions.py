@@ -503,11 +503,15 @@ def intrinsics_to_camera_info(
     return msg
 
 
-def _check_frame(frame_id: str, expected_frame: str | None, what: str) -> None:
-    if not frame_id:
+def _check_frame(frame_id: str, expected_frame: str | None, what: str) -> str:
+    """``frame_id`` without a leading slash (ROS 1's ``/map``; as the images' frame ids are
+    compared), ConversionError when empty or not ``expected_frame``."""
+    frame = frame_id.lstrip("/")
+    if not frame:
         raise ConversionError(f"{what} has an empty frame_id")
-    if expected_frame is not None and frame_id != expected_frame:
+    if expected_frame is not None and frame != expected_frame:
         raise ConversionError(f"{what} is in frame {frame_id!r}, expected {expected_frame!r}")
+    return frame
 
 
 def pose_to_matrix(pose: Pose, max_coordinate_m: float | None = None) -> np.ndarray:
@@ -538,16 +542,16 @@ def pose_stamped_to_matrix(
     Raises:
         ConversionError: non-finite values, a quaternion norm off by more than ``QUAT_NORM_TOL``,
             a coordinate beyond ``max_coordinate_m``, an empty frame id or one other than
-            ``expected_frame``.
+            ``expected_frame`` (a leading slash is ignored, and not returned).
     """
     what = type(msg).__name__
-    _check_frame(msg.header.frame_id, expected_frame, what)
+    frame = _check_frame(msg.header.frame_id, expected_frame, what)
     pose = msg.pose.pose if isinstance(msg, PoseWithCovarianceStamped) else msg.pose
     try:
         matrix = pose_to_matrix(pose, max_coordinate_m)
     except ConversionError as exc:
         raise ConversionError(f"{what}: {exc}") from exc
-    return matrix, msg.header.frame_id, time_to_ns(msg.header.stamp)
+    return matrix, frame, time_to_ns(msg.header.stamp)
 
 
 def matrix_to_pose(world_from_cam: Any) -> Pose:

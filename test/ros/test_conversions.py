@@ -404,6 +404,15 @@ def _pose_msg(x=0.0, qw=1.0, qx=0.0, frame="map"):
     return msg
 
 
+def test_a_leading_slash_of_a_pose_frame_is_ignored_as_for_images():
+    """``/map`` (ROS 1 tools, bridges) was refused as "in frame '/map', expected 'map'" while
+    an image's ``/camera`` matched ``camera``."""
+    _, frame, _ = cv.pose_stamped_to_matrix(_pose_msg(frame="/map"), expected_frame="map")
+    assert frame == "map"
+    with pytest.raises(cv.ConversionError, match="has an empty frame_id"):
+        cv.pose_stamped_to_matrix(_pose_msg(frame="/"), expected_frame="map")
+
+
 def test_near_unit_quaternion_is_normalised_within_tolerance():
     T, _, _ = cv.pose_stamped_to_matrix(_pose_msg(qw=1.0 + 0.5 * QUAT_NORM_TOL))
     np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-12)
