@@ -12,6 +12,7 @@ import contextlib
 import os
 import pathlib
 import random
+import subprocess
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -109,9 +110,14 @@ class NodeProcess(LocalizerProcess):
             time.sleep(0.05)
 
     def wait(self, timeout: float = 30.0) -> int:
-        """Wait for the process to exit by itself; its exit code."""
+        """Wait for the process to exit by itself; its exit code. One still running after
+        ``timeout`` is killed (the test fails; no node is left behind on the machine)."""
         try:
             return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise
         finally:
             self._log.close()
 
