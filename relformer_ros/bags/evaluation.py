@@ -79,8 +79,12 @@ ALIGNMENT = "none"
 localizer's poses are meant to be used as they are; no Umeyama/SE(3) fit, unlike ``evo_ape -a``)."""
 
 
-def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: str) -> Trajectory:
-    """The poses of ``trajectory`` inside the segments of ``role``.
+def only_segments(
+    trajectory: Trajectory, segments: list[layout.Segment], role: str, margin_ns: int = 0
+) -> Trajectory:
+    """The poses of ``trajectory`` inside the segments of ``role`` (widened by ``margin_ns`` on
+    either side: an estimate stamped within the matching tolerance of a segment's first or last
+    ground-truth pose is that pose's).
 
     Raises:
         ValueError: no segment has that role (scoring every pose instead would silently count
@@ -92,7 +96,8 @@ def only_segments(trajectory: Trajectory, segments: list[layout.Segment], role: 
         raise ValueError(f"no {role} segment in the bag's metadata (it has {found})")
     keep = np.zeros(len(trajectory), dtype=bool)
     for s in chosen:
-        keep |= (trajectory.stamps_ns >= s.start_ns) & (trajectory.stamps_ns <= s.end_ns)
+        stamps = trajectory.stamps_ns
+        keep |= (stamps >= s.start_ns - margin_ns) & (stamps <= s.end_ns + margin_ns)
     receive = None if trajectory.receive_ns is None else trajectory.receive_ns[keep]
     return Trajectory(
         trajectory.stamps_ns[keep], trajectory.world_from_cam[keep], trajectory.frame_id, receive
@@ -260,8 +265,9 @@ def evaluate_bag(
         ground_truth, role = read_tum(ground_truth_tum, estimate.frame_id), None
         truth_name = str(ground_truth_tum)
     else:
+        gt_bag = pathlib.Path(ground_truth_bag or estimate_bag)
         ground_truth, estimate, role = _bag_ground_truth(
-            estimate, pathlib.Path(ground_truth_bag or estimate_bag), ground_truth_topic, role
+            estimate, gt_bag, ground_truth_topic, role, tolerance_ns
         )
         truth_name = ground_truth_topic
     if len(ground_truth) == 0:
@@ -282,10 +288,11 @@ def evaluate_bag(
 
 
 def _bag_ground_truth(
-    estimate: Trajectory, gt_bag: pathlib.Path, topic: str, role: str | None
+    estimate: Trajectory, gt_bag: pathlib.Path, topic: str, role: str | None, tolerance_ns: int
 ) -> tuple[Trajectory, Trajectory, str | None]:
     """(ground truth, estimate, role) with both kept to ``role``'s segments of ``gt_bag``
-    (``"auto"``: the query segments if it has any, else every pose, role None)."""
+    (``"auto"``: the query segments if it has any, else every pose, role None); the
+    estimate's within ``tolerance_ns`` of them."""
     ground_truth = read_trajectory(gt_bag, topic)
     segments = read_segments(gt_bag) if role is not None else []
     if role == "auto":
@@ -294,5 +301,5 @@ def _bag_ground_truth(
             logger.info("%s has no query segments in its metadata: scoring every pose", gt_bag)
     if role is not None:
         ground_truth = only_segments(ground_truth, segments, role)
-        estimate = only_segments(estimate, segments, role)
+        estimate = only_segments(estimate, segments, role, tolerance_ns)
     return ground_truth, estimate, role

@@ -176,12 +176,13 @@ def _gt_bag(tmp_path, n=6):
     return bag, read_trajectory(bag, "/ground_truth/pose"), segments
 
 
-def _estimate_bag(path, trajectory, latency_ns=0, shift=0.0):
+def _estimate_bag(path, trajectory, latency_ns=0, shift=0.0, stamp_shift_ns=0):
     records = []
     for stamp, pose in zip(trajectory.stamps_ns, trajectory.world_from_cam, strict=True):
         moved = pose.copy()
         moved[0, 3] += shift
-        msg = messages.pose_message(moved, int(stamp), "map")
+        stamp = int(stamp) + stamp_shift_ns  # an estimator stamping its own times
+        msg = messages.pose_message(moved, stamp, "map")
         records.append((int(stamp) + latency_ns, messages.serialize(msg)))
     write_raw_messages(path, "/pose", messages.POSE_STAMPED, records)
     return path
@@ -197,6 +198,17 @@ def test_evaluate_bag_counts_only_query_segments(tmp_path):
     assert m.latency_ms.median == pytest.approx(40.0)
     everything = evaluate_bag(est_bag, tmp_path / "eval_all", ground_truth_bag=bag, role=None)
     assert everything.metrics.num_ground_truth == 12
+
+
+@pytest.mark.parametrize("shift_ms", [3, -3])
+def test_estimates_within_the_tolerance_of_a_segments_edge_are_scored(tmp_path, shift_ms):
+    """Estimates stamped 3 ms after (or before) their frames, matched within 5 ms: the one of
+    the segment's last (first) frame lies outside the segment by its own stamp and was
+    dropped before matching (5 of 6 localized)."""
+    bag, gt, _ = _gt_bag(tmp_path)
+    est = _estimate_bag(tmp_path / "est", gt, stamp_shift_ns=shift_ms * 1_000_000)
+    m = evaluate_bag(est, tmp_path / "e", ground_truth_bag=bag, tolerance_ns=5_000_000).metrics
+    assert (m.num_ground_truth, m.num_estimates, m.num_matched) == (6, 6, 6)
 
 
 def test_a_role_needs_segments_of_that_role(tmp_path, capsys):
