@@ -528,7 +528,7 @@ def _add_play_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--clock",
-        type=_non_negative_float,
+        type=_positive_float,  # given, a rate; not given: no /clock
         nargs="?",
         const=100.0,
         default=0.0,

@@ -616,6 +616,15 @@ def test_eval_live_does_not_replay_the_bags_own_estimates(bag, ros_env, tmp_path
     assert "recorded 0 poses" in run.out, run.out
 
 
+def test_a_clock_rate_of_zero_is_refused(bag, ros_env):
+    """``--clock 0`` played the bag and published no /clock, exit 0: a use_sim_time node got
+    no time at all."""
+    path, _, _ = bag
+    code, out = _finish(_start(["play", str(path), "--clock", "0"], ros_env))
+    assert code == 2, out
+    assert "argument --clock: must be a finite number > 0, got 0" in out, out
+
+
 def test_a_loop_over_no_time_is_refused(bag, ros_env):
     """--loop --duration 0 republished one stamp as fast as the CPU allowed (12.8 M messages
     in 10 minutes at 98 % CPU)."""
