@@ -23,6 +23,10 @@ SEGMENTS_KEY = "relformer.segments"
 
 ROLES = ("mapping", "query")
 
+LIVE_RECORD_KEY = "relformer.live_record"
+"""``custom_data`` key of an estimate bag ``relformer-bag eval --live`` recorded: JSON
+``{"replayed": bag, "complete": bool}`` (false: the replay was stopped before its end)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Segment:

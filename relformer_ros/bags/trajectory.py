@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
 import pathlib
 import sqlite3
@@ -232,6 +233,18 @@ def read_trajectory(
         frame_id,
         np.array(receive, dtype=np.int64),
     )
+
+
+def read_live_record(bag: str | pathlib.Path) -> dict | None:
+    """What ``eval --live`` wrote of the replay behind an estimate bag (``LIVE_RECORD_KEY``:
+    the bag replayed, whether it ran to its end), or None for any other bag."""
+    with bag_reader(bag) as reader:
+        custom = getattr(reader.storage.metadata, "custom", None) or {}
+    try:
+        record = json.loads(custom.get(layout.LIVE_RECORD_KEY) or "null")
+    except json.JSONDecodeError:
+        return None
+    return record if isinstance(record, dict) else None
 
 
 def read_segments(bag: str | pathlib.Path) -> list[layout.Segment]:

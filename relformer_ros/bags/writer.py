@@ -249,8 +249,10 @@ def write_raw_messages(
     msgtype: str,
     records: Iterable[tuple[int, bytes]],
     storage: str = "mcap",
+    custom_data: dict[str, str] | None = None,
 ) -> int:
-    """Write (receive_ns, CDR bytes) records of one topic into a new bag; returns the count."""
+    """Write (receive_ns, CDR bytes) records of one topic into a new bag (its metadata's
+    ``custom_data`` too); returns the count."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     if storage not in STORAGES:
@@ -267,6 +269,8 @@ def write_raw_messages(
         for receive_ns, raw in sorted(records, key=lambda r: r[0]):
             bag.write(conn, int(receive_ns), raw)
             count += 1
+        for key, value in (custom_data or {}).items():
+            bag.set_custom_data(key, value)
     return count
 
 

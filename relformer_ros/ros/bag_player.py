@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 import logging
 import pathlib
 import signal
@@ -21,6 +22,7 @@ from typing import Any
 
 from rosgraph_msgs.msg import Clock
 
+from relformer_ros.bags import layout
 from relformer_ros.bags.messages import POSE_TYPES, header_stamp_ns_of_cdr, starts_with_header
 from relformer_ros.bags.trajectory import STORAGE_ERRORS, damaged, open_reader
 from relformer_ros.fastdds_profile import large_images_profile
@@ -718,7 +720,12 @@ def play_and_record(
     if estimate_bag.exists():
         raise PlaybackError(f"{estimate_bag} exists; choose another output path")
     report = play_bag(bag, options, on_publish=on_publish)
+    record = {"replayed": str(bag), "complete": not report.stopped}
     count = write_raw_messages(
-        estimate_bag, options.record_topic, report.record_type, report.recorded
+        estimate_bag,
+        options.record_topic,
+        report.record_type,
+        report.recorded,
+        custom_data={layout.LIVE_RECORD_KEY: json.dumps(record)},
     )
     return report, count

@@ -17,6 +17,7 @@ import argparse
 import logging
 import math
 import pathlib
+import shutil
 import signal
 import sys
 from collections.abc import Sequence
@@ -364,11 +365,18 @@ def _record_live(args: argparse.Namespace, out: pathlib.Path) -> tuple[pathlib.P
 
     out.mkdir(parents=True, exist_ok=True)
     estimate_bag = out / "estimate_bag"
-    if estimate_bag.exists():
-        print(f"error: {estimate_bag} exists; choose another --out", file=sys.stderr)
+    if estimate_bag.exists() and not _earlier_live_record(estimate_bag):
+        print(
+            f"error: {estimate_bag} exists and is no estimate bag of an earlier eval --live; "
+            "choose another --out",
+            file=sys.stderr,
+        )
         return estimate_bag, 2
     for path in remove_results(out):  # a run stopped on the way leaves none of another's
         print(f"removed {path} (an earlier run's)")
+    if estimate_bag.exists():
+        shutil.rmtree(estimate_bag)
+        print(f"removed {estimate_bag} (an earlier run's)")
     record_type = "" if args.estimate_type == "auto" else f"geometry_msgs/msg/{args.estimate_type}"
     options = _play_options(args, args.estimate_topic, record_type)
     report, n = play_and_record(args.bag, options, estimate_bag)
@@ -389,9 +397,28 @@ def _record_live(args: argparse.Namespace, out: pathlib.Path) -> tuple[pathlib.P
     return estimate_bag, None
 
 
+def _earlier_live_record(path: pathlib.Path) -> bool:
+    """Whether ``path`` is an estimate bag ``eval --live`` recorded (its metadata says so)."""
+    from relformer_ros.bags.trajectory import read_live_record
+
+    try:
+        return read_live_record(path) is not None
+    except (OSError, ValueError):  # not a bag at all
+        return False
+
+
 def _score(args: argparse.Namespace, estimate_bag: str | pathlib.Path, out: pathlib.Path) -> int:
     """Score ``estimate_bag`` against the ground truth into ``out``; the exit code."""
     from relformer_ros.bags.evaluation import evaluate_bag
+    from relformer_ros.bags.trajectory import read_live_record
+
+    record = read_live_record(estimate_bag)
+    if record is not None and record.get("complete") is False:
+        print(
+            f"warning: {estimate_bag} records a replay of {record.get('replayed')} that was "
+            "stopped before its end: the frames it never replayed count as not localized",
+            file=sys.stderr,
+        )
 
     report = evaluate_bag(
         estimate_bag,

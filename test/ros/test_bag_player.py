@@ -18,6 +18,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 
+from relformer_ros.bags.trajectory import read_live_record
 from relformer_ros.bags.writer import SequenceSource, write_posed_bag
 from relformer_ros.data.intrinsics import Intrinsics
 from relformer_ros.ros import conversions, qos
@@ -306,6 +307,33 @@ def test_eval_live_stopped_by_a_signal_scores_nothing_and_keeps_the_poses(bag, r
     assert "not scored" in out
     assert sorted(p.name for p in out_dir.iterdir()) == ["estimate_bag"]
     assert (out_dir / "estimate_bag" / "metadata.yaml").is_file()
+    # the bag says its replay was stopped, and scoring it says so (it read as a whole run)
+    stopped = out_dir / "estimate_bag"
+    assert read_live_record(stopped) == {"replayed": str(path), "complete": False}
+    score = ["eval", str(stopped), "--ground-truth-bag", str(path), "--out", str(tmp_path / "s")]
+    _, out = _finish(_start(score, ros_env))  # no node answered: exit 1, nothing scored
+    assert f"{stopped} records a replay of {path} that was stopped before its end" in out, out
+    # a live run again into the same --out replaces it (it was refused: "exists")
+    with (
+        _running([*args, "--rate", "20", "--out", str(out_dir)], ros_env) as again,
+        _listener("eval_live_again") as node,
+    ):
+        node.create_subscription(PoseStamped, "/ground_truth/pose", lambda m: None, 50)
+        _spin_until(node, lambda: False, again.proc)
+    assert f"removed {stopped} (an earlier run's)" in again.out, again.out
+    assert read_live_record(stopped) == {"replayed": str(path), "complete": True}
+
+
+def test_eval_live_refuses_an_estimate_bag_it_did_not_record(bag, ros_env, tmp_path):
+    """An --out whose estimate_bag is not an earlier live run's record is left as it is."""
+    path, _, _ = bag
+    out_dir = tmp_path / "eval"
+    _copy_bag(path, out_dir / "estimate_bag")
+    before = sorted(p.name for p in (out_dir / "estimate_bag").iterdir())
+    args = ["eval", str(path), "--live", "--out", str(out_dir)]
+    code, out = _finish(_start(args, ros_env))
+    assert code == 2 and "is no estimate bag of an earlier eval --live" in out, out
+    assert sorted(p.name for p in (out_dir / "estimate_bag").iterdir()) == before
 
 
 def test_play_refuses_to_remap_a_topic_onto_one_of_another_type(bag, ros_env):
