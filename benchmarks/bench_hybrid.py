@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python benchmarks/bench_hybrid.py [--seeds 2000 ... 2007] [--features orb sift]
 [--depth-anchors] [--realdata ../shared/realdata-dev [--realdata-features orb sift]] [--threads N]
-[--stamped] [--inference-precision fp32] [--out DIR]``; ``--replay DIR/bench_hybrid.json``
+[--stamped] [--anchor-error M DEG] [--inference-precision fp32] [--out DIR]``;
+``--replay DIR/bench_hybrid.json``
 prints the tables of a saved run again. ``--inference-precision`` (default ``auto``: bf16_full
 on a CPU with native bf16, fp32 on an AVX2-only one) fixes the network's precision, so fp32's
 figures can be had on any CPU; the header line says which ran. ``--stamped``: the synthetic
@@ -48,6 +49,7 @@ import pathlib
 import shutil
 import subprocess
 import time
+import zlib
 
 import cv2
 import numpy as np
@@ -65,7 +67,7 @@ from relformer_ros.data.posed_images import find_posed_image_sets, read_posed_im
 from relformer_ros.data.seven_scenes import read_seven_scenes
 from relformer_ros.data.synthetic.generate import SCENE_INFO_FILE, RenderConfig, render_scene
 from relformer_ros.geometry.errors import position_error, rotation_error_deg
-from relformer_ros.geometry.rotations import matrix_to_axis_angle
+from relformer_ros.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from relformer_ros.localizer.geometric.config import GeometryConfig
 from relformer_ros.localizer.localizer import Localizer, LocalizerConfig
 from relformer_ros.model.inference import PRECISIONS, resolve_precision
@@ -200,13 +202,33 @@ def make_localizer(backend: str, threads: int) -> Localizer:
     return Localizer.from_checkpoint(default_model_path(), cfg)
 
 
+# --anchor-error M DEG: each anchor's pose given moved M metres and turned DEG degrees (random
+# direction and axis, the same for every run of a scene), as poses from SLAM or a survey are
+ANCHOR_ERROR = (0.0, 0.0)
+
+
+def given_pose(f: PosedFrame, rng: np.random.Generator) -> np.ndarray:
+    """The pose an anchor is added with: the truth, off by ``ANCHOR_ERROR``."""
+    pos_m, rot_deg = ANCHOR_ERROR
+    if not (pos_m or rot_deg):
+        return f.world_from_cam
+    shift, axis = rng.normal(size=3), rng.normal(size=3)
+    pose = f.world_from_cam.copy()
+    turn = axis_angle_to_matrix(axis * np.radians(rot_deg) / np.linalg.norm(axis))
+    pose[:3, :3] = np.asarray(turn, dtype=np.float64) @ pose[:3, :3]
+    pose[:3, 3] += shift * pos_m / np.linalg.norm(shift)
+    return pose
+
+
 def add_anchors(loc: Localizer, case: Case, depth: bool, label: str) -> dict[int, PosedFrame]:
-    """Every anchor of ``case`` into ``loc`` (with its depth image when ``depth``); id -> frame."""
+    """Every anchor of ``case`` into ``loc`` (with its depth image when ``depth``; its pose off
+    by ``ANCHOR_ERROR``); id -> frame."""
     ids = {}
+    rng = np.random.default_rng(zlib.crc32(case.name.encode()))
     for f in tqdm(case.anchors, desc=f"{case.name} anchors ({label})", leave=False):
         d = read_depth(f.depth_path) if depth else None
         anchor, _ = loc.add_anchor(
-            read_rgb(f.image_path), f.world_from_cam, intrinsics=f.intrinsics, depth=d
+            read_rgb(f.image_path), given_pose(f, rng), intrinsics=f.intrinsics, depth=d
         )
         ids[anchor.id] = f
     return ids
@@ -439,6 +461,11 @@ def machine_header(threads: int) -> str:
         f"inference {PRECISION} -> {resolve_precision(PRECISION)}; "
         f"torch {torch.__version__} with {threads} "
         f"threads, OpenCV {cv2.__version__}; load average {load_average()}"
+        + (
+            f"; anchor poses off by {ANCHOR_ERROR[0]} m / {ANCHOR_ERROR[1]}°"
+            if any(ANCHOR_ERROR)
+            else ""
+        )
     )
 
 
@@ -618,6 +645,16 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="stamp the synthetic queries with their capture times (tracking applies)",
     )
+    p.add_argument(
+        "--anchor-error",
+        type=float,
+        nargs=2,
+        default=(0.0, 0.0),
+        metavar=("M", "DEG"),
+        help="give each anchor its pose moved M metres and turned DEG degrees (random, seeded "
+        "by the scene): anchors from SLAM or a survey; set geometry floor_position_m and "
+        "floor_rotation_deg to say it",
+    )
     p.add_argument("--out", type=pathlib.Path, default=None, help="write JSON + PNG here")
     p.add_argument(
         "--replay", type=pathlib.Path, default=None, help="print the tables of a saved JSON"
@@ -629,8 +666,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.replay is not None:
         replay(args.replay)
         return
-    global STAMPED, PRECISION
+    global STAMPED, PRECISION, ANCHOR_ERROR
     STAMPED, PRECISION = args.stamped, args.inference_precision
+    ANCHOR_ERROR = tuple(args.anchor_error)
 
     started = time.perf_counter()
     version = code_version()  # the code the run imported, before any edits during it
