@@ -57,14 +57,21 @@ class PlaybackError(RuntimeError):
 
 
 def parse_remaps(specs: Sequence[str]) -> dict[str, str]:
-    """``['/a:=/b', ...]`` -> ``{'/a': '/b'}`` (a missing leading slash on the source is added)."""
+    """``['/a:=/b', ...]`` -> ``{'/a': '/b'}`` (a missing leading slash on the source is added);
+    PlaybackError for a malformed one or a source remapped twice (which one wins is a guess:
+    rcl takes the first, a dict the last)."""
     remaps: dict[str, str] = {}
     for spec in specs:
         source, sep, target = spec.partition(":=")
         if not sep or not source.strip() or not target.strip():
             raise PlaybackError(f"bad remapping {spec!r}; expected FROM:=TO, e.g. /a:=/b")
         source = source.strip()
-        remaps[source if source.startswith("/") else "/" + source] = target.strip()
+        source = source if source.startswith("/") else "/" + source
+        if source in remaps:
+            raise PlaybackError(
+                f"{source} is remapped twice ({remaps[source]} and {target.strip()}); give one"
+            )
+        remaps[source] = target.strip()
     return remaps
 
 

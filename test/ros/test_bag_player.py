@@ -400,6 +400,9 @@ def test_segment_option_selects_the_recorded_time_range(tmp_path):
     assert parse_remaps(["a:=/b", "/c:=d"]) == {"/a": "/b", "/c": "d"}
     with pytest.raises(PlaybackError, match="bad remapping"):
         parse_remaps(["/a=/b"])
+    # the same source twice: rcl keeps the first, a dict kept the last, without a word
+    with pytest.raises(PlaybackError, match=r"/a is remapped twice \(/b and /c\); give one"):
+        parse_remaps(["/a:=/b", "a:=/c"])
     with pytest.raises(PlaybackError, match="rate must be > 0"):
         PlayOptions(rate=0)
     assert message_type("sensor_msgs/msg/Image") is Image
