@@ -773,14 +773,16 @@ SPECS: tuple[Spec, ...] = (
     ),
     _geometry(
         "floor_position_m",
-        "1-sigma position added to every geometric pose's covariance, metres: the accuracy of "
-        "the anchors' poses (the default suits exact ones).",
+        "The accuracy (1-sigma) of the anchors' positions, metres: added to every geometric "
+        "pose's covariance and to each anchor point's sigma (the default suits exact ones).",
+        read_only=True,
         bounds=(0.0, 100.0),
     ),
     _geometry(
         "floor_rotation_deg",
-        "1-sigma rotation added to every geometric pose's covariance, degrees: the anchors' "
-        "rotation accuracy.",
+        "The accuracy (1-sigma) of the anchors' rotations, degrees: added to every geometric "
+        "pose's covariance and, turning the anchors' rays, to each anchor point's sigma.",
+        read_only=True,
         bounds=(0.0, 180.0),
     ),
     _geometry(

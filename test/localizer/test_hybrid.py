@@ -135,6 +135,38 @@ def test_every_covariance_is_symmetric_positive_definite_above_its_floor(hybrid,
     assert max(d2) < CHI2_6DOF_999
 
 
+def test_anchor_poses_off_by_their_stated_accuracy_give_no_overconfident_pose(room):
+    """Every anchor's pose turned 0.5° about a random axis, and the anchors' accuracy said
+    (``floor_rotation_deg`` 0.5): every query's pose, any method, holds its truth in its 95 %
+    ellipsoid (measured: d² ≤ 2.1 over 7 poses, 4 absolute). The points' σ carried only the
+    keypoint σ before: 8 absolute poses, 3 outside their 95 % ellipsoid (d² up to 19.9); on the
+    benchmark rooms such anchors gave 12 of 58 geometric poses more than 0.5 m / 5° off."""
+    from scipy.stats import chi2
+
+    from relformer_ros.localizer.geometric.config import GeometryConfig
+    from relformer_ros.localizer.localizer import LocalizerConfig
+
+    rng = np.random.default_rng(7)
+    geometry = GeometryConfig(floor_rotation_deg=0.5)
+    loc = shipped(LocalizerConfig(threads=2, geometry=geometry))
+    for i in ANCHOR_FRAMES:
+        axis = rng.normal(size=3)
+        turn = np.asarray(axis_angle_to_matrix(axis * np.radians(0.5) / np.linalg.norm(axis)))
+        pose = room.sequences[0][i].copy()
+        pose[:3, :3] = turn @ pose[:3, :3]
+        loc.add_anchor(room.frame(0, i)[0], pose, intrinsics=room.camera)
+    assert loc.wait_for_map()
+    lines, d2 = [], []
+    for i in QUERY_FRAMES:
+        r = _localize(loc, room.frame(1, i)[0], room.camera)
+        gt = room.sequences[1][i]
+        if isinstance(r, Localized):
+            d2.append(mahalanobis(r.world_from_cam, r.covariance, gt))
+            lines.append(f"{i} {r.method} {pose_errors(r.world_from_cam, gt)} d2 {d2[-1]:.1f}")
+    print("\n".join(lines))
+    assert len(d2) >= 6 and max(d2) < chi2.ppf(0.95, 6), lines
+
+
 def test_geometric_mode_gives_the_verified_poses_and_refuses_with_a_reason(room, mapped, hybrid):
     """Without the Relformer prior (nothing of it runs) the same queries verify as accurately
     (measured: the hybrid's errors, 5.4 / 2.0 / 2.1 cm); the view turned away from everything

@@ -618,10 +618,17 @@ class AnchorMap:
         sigmas[has_depth] = np.maximum(depth_sigma, self.ray_sigma(view, D))
 
     def ray_sigma(self, view: AnchorView, X: np.ndarray) -> np.ndarray:
-        """(n,) lateral 1σ of points at X seen from the anchor with the keypoint σ."""
+        """(n,) lateral 1σ of points at X seen from the anchor: the keypoint σ and the accuracy
+        of the anchor's pose (``floor_rotation_deg`` turns its rays, ``floor_position_m`` moves
+        them), in quadrature. A triangulated point's σ divides it by the sine of its rays'
+        angle: with anchor poses 0.5° off (the floor set to it) and only the keypoint σ, the
+        points of small angles stated a tenth of their error, and poses solved on them came out
+        1.6 m / 17° off at 19σ (synth-2000; docs/results.md, "Anchor poses with errors")."""
         cam = view.features.camera
         dist = np.linalg.norm(X - view.world_from_cam[:3, 3], axis=1)
-        return dist * self.cfg.keypoint_sigma / (0.5 * (cam.fx + cam.fy))
+        keypoint = dist * self.cfg.keypoint_sigma / (0.5 * (cam.fx + cam.fy))
+        turned = dist * np.radians(self.cfg.floor_rotation_deg)
+        return np.sqrt(keypoint**2 + turned**2 + self.cfg.floor_position_m**2)
 
 
 def merge_pending(first: Pending, then: Pending) -> Pending:

@@ -82,9 +82,10 @@ class GeometryConfig:
         0.15 m / 3.7° off state σ 2 cm / 0.5° (9σ); without it the σ is 0.10 m / 3.4°.
     covariance_scale: factor on the Gauss–Newton covariance (variance), calibrated so that the
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
-    floor_position_m / floor_rotation_deg: 1σ added (in quadrature) to every geometric pose's
-        covariance: the accuracy of the anchors' poses, which a pose solved against them cannot
-        beat in the map (the defaults suit exact anchor poses, as in the synthetic scenes).
+    floor_position_m / floor_rotation_deg: the accuracy (1σ) of the anchors' poses: added in
+        quadrature to every geometric pose's covariance (a pose solved against them cannot beat
+        them in the map), and to the lateral σ of the anchors' rays, so each map point's σ
+        carries it too (the defaults suit exact anchor poses, as in the synthetic scenes).
     covariance_inlier_cap: a geometric pose's covariance is multiplied by ``n / cap`` when it
         rests on n > cap inliers (0: off): the inliers' errors are not independent (their map
         points share anchors and keypoints), so the information stops growing with their count.
