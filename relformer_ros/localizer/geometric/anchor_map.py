@@ -621,9 +621,10 @@ class AnchorMap:
         """(n,) lateral 1σ of points at X seen from the anchor: the keypoint σ and the accuracy
         of the anchor's pose (``floor_rotation_deg`` turns its rays, ``floor_position_m`` moves
         them), in quadrature. A triangulated point's σ divides it by the sine of its rays'
-        angle: with anchor poses 0.5° off (the floor set to it) and only the keypoint σ, the
-        points of small angles stated a tenth of their error, and poses solved on them came out
-        1.6 m / 17° off at 19σ (synth-2000; docs/results.md, "Anchor poses with errors")."""
+        angle: with anchor poses 0.5° off and only the keypoint σ, the points' median error
+        rose from 0.05 to 0.21 m while their median σ stayed 0.095 m (17 % beyond 5σ), and a
+        pose solved on them came out 1.6 m / 17° off at 19σ (synth-2000; docs/results.md,
+        "Anchor poses with errors")."""
         cam = view.features.camera
         dist = np.linalg.norm(X - view.world_from_cam[:3, 3], axis=1)
         keypoint = dist * self.cfg.keypoint_sigma / (0.5 * (cam.fx + cam.fy))
