@@ -197,9 +197,10 @@ def evaluate(
             estimate, covariances, ground_truth, methods=methods, tolerance_ns=tolerance_ns
         )
         payload["uncertainty"] = {k: v.to_dict() for k, v in uncertainty.items()}
-        poses = {
-            f.name: _json_values(getattr(per_pose, f.name)) for f in dataclasses.fields(per_pose)
-        }
+        poses = {"stamp_ns": [int(s) for s in per_pose.stamps_ns]}  # exact: no float
+        for f in dataclasses.fields(per_pose):
+            if f.name != "stamps_ns":
+                poses[f.name] = _json_values(getattr(per_pose, f.name))
         uncertainty_json = out / "uncertainty.json"
         atomic_write_text(uncertainty_json, json.dumps(poses, allow_nan=False) + "\n")
     png = plot_evaluation(estimate, ground_truth, matches, out / "trajectory.png", plane, title)

@@ -55,13 +55,15 @@ class PoseUncertainty:
     position_mahalanobis: np.ndarray
     rotation_mahalanobis: np.ndarray
     mahalanobis: np.ndarray
+    stamps_ns: np.ndarray | None = None  # the poses' stamps (int64), where known
 
     def __len__(self) -> int:
         return int(self.position_error_m.shape[0])
 
     def subset(self, keep: np.ndarray) -> PoseUncertainty:
         """The poses where ``keep`` (bool (N,) or indices) holds."""
-        return PoseUncertainty(*(getattr(self, f.name)[keep] for f in dataclasses.fields(self)))
+        values = (getattr(self, f.name) for f in dataclasses.fields(self))
+        return PoseUncertainty(*(None if v is None else v[keep] for v in values))
 
 
 def _mahalanobis(e: np.ndarray, cov: np.ndarray) -> np.ndarray:
@@ -307,6 +309,7 @@ def score_covariances(
     est_idx, gt_idx = matches.estimate[has], matches.ground_truth[has]
     cov = np.array([covariances[int(s)] for s in stamps[has]]).reshape(-1, 6, 6)
     u = pose_uncertainty(estimate.world_from_cam[est_idx], cov, ground_truth.world_from_cam[gt_idx])
+    u = dataclasses.replace(u, stamps_ns=estimate.stamps_ns[est_idx])
     per_pose = None
     if methods is not None:
         per_pose = [methods.get(int(s), "") for s in estimate.stamps_ns[est_idx]]

@@ -499,6 +499,8 @@ def test_eval_of_a_covariance_topic_scores_the_stated_uncertainty(tmp_path, caps
     assert data["uncertainty"]["all"]["beyond"] == 6
     per_pose = json.loads((tmp_path / "eval" / "uncertainty.json").read_text())
     assert per_pose["position_sigma_m"] == pytest.approx([0.05] * 6)
+    # each entry's pose by its stamp, exactly (the query segment's, ns since the epoch)
+    assert per_pose["stamp_ns"] == [int(s) for s in gt.stamps_ns[6:]]
     # a PoseStamped topic states no covariance: nothing to score
     plain = evaluate_bag(
         _estimate_bag(tmp_path / "plain", gt), tmp_path / "e2", ground_truth_bag=bag

@@ -146,6 +146,7 @@ def test_score_covariances_matches_by_stamp_and_skips_poses_without_one():
     covs = {100: np.eye(6) * 0.01, 200: np.eye(6) * 0.0025, 400: np.eye(6)}
     u, by = score_covariances(est, covs, gt, methods={100: "absolute", 200: "relformer"})
     assert len(u) == 3  # 300 has no covariance
+    assert u.stamps_ns.tolist() == [100, 200, 400]  # which pose each entry is
     assert u.position_mahalanobis[1] == pytest.approx(10.0)
     assert by["all"].beyond == 1 and by["relformer"].beyond == 1
     assert by["unknown"].count == 1  # stamp 400 has no method
