@@ -272,6 +272,10 @@ relformer_localizer:
       # geometric pose's covariance and, turning the anchors' rays, to each anchor point's
       # sigma. [0.0, 180.0]
       floor_rotation_deg: 0.02
+      # the accuracy (1-sigma) of camera_info's focal length as a share of it (0: exact): a
+      # geometric pose's position covariance gains (ratio x the inliers' median depth)^2 along
+      # the camera's optical axis. [0.0, 1.0]
+      focal_sigma_ratio: 0.0
       # a geometric pose on n inliers above this many reports its covariance times n / cap
       # (their errors are not independent); 0: off. [0, 1000000]
       covariance_inlier_cap: 150

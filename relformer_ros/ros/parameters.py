@@ -786,6 +786,13 @@ SPECS: tuple[Spec, ...] = (
         bounds=(0.0, 180.0),
     ),
     _geometry(
+        "focal_sigma_ratio",
+        "The accuracy (1-sigma) of camera_info's focal length as a share of it (0: exact): a "
+        "geometric pose's position covariance gains (ratio x the inliers' median depth)^2 "
+        "along the camera's optical axis.",
+        bounds=(0.0, 1.0),
+    ),
+    _geometry(
         "covariance_inlier_cap",
         "A geometric pose on n inliers above this many reports its covariance times n / cap "
         "(their errors are not independent); 0: off.",

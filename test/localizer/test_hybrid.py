@@ -167,6 +167,43 @@ def test_anchor_poses_off_by_their_stated_accuracy_give_no_overconfident_pose(ro
     assert len(d2) >= 6 and max(d2) < chi2.ppf(0.95, 6), lines
 
 
+def test_a_focal_length_sigma_widens_the_stated_covariance_along_the_optical_axis(room, mapped):
+    """Queries whose camera_info focal length is 5 % too long: the poses and what verifies stay
+    as they were; ``focal_sigma_ratio`` 0.05 adds (0.05 · depth)² along each camera's optical
+    axis to the stated covariance, and the truths fall inside the 95 % ellipsoid (measured: 0
+    of 8 -> 8 of 8; on the real sets 7 % -> 80 %)."""
+    from scipy.stats import chi2
+
+    K = room.camera
+    longer = dataclasses.replace(K, fx=K.fx * 1.05, fy=K.fy * 1.05)
+    runs = {}
+    for ratio in (0.0, 0.05):
+        geometry = dataclasses.replace(mapped.cfg.geometry, focal_sigma_ratio=ratio)
+        before = mapped.cfg
+        mapped.cfg = dataclasses.replace(before, geometry=geometry)
+        try:
+            runs[ratio] = [_localize(mapped, room.frame(1, i)[0], longer) for i in QUERY_FRAMES]
+        finally:
+            mapped.cfg = before
+    inside = {ratio: 0 for ratio in runs}
+    for i, plain, widened in zip(QUERY_FRAMES, runs[0.0], runs[0.05], strict=True):
+        assert plain.method == widened.method, i
+        if plain.method != "absolute":
+            continue
+        np.testing.assert_allclose(widened.world_from_cam, plain.world_from_cam, atol=1e-9)
+        extra = widened.covariance - plain.covariance
+        w, v = np.linalg.eigh(extra[:3, :3])
+        axis = plain.world_from_cam[:3, 2]
+        assert w[-1] > 0 and np.allclose(w[:2], 0.0, atol=1e-9 * w[-1]), w
+        assert abs(v[:, -1] @ axis) > 1 - 1e-9  # along the optical axis
+        np.testing.assert_allclose(extra[3:], 0.0, atol=1e-15)  # rotations untouched
+        gt = room.sequences[1][i]
+        for ratio, r in ((0.0, plain), (0.05, widened)):
+            inside[ratio] += mahalanobis(r.world_from_cam, r.covariance, gt) < chi2.ppf(0.95, 6)
+    print(f"inside the 95 % ellipsoid: {inside}")
+    assert inside[0.05] >= inside[0.0] + 4
+
+
 def test_geometric_mode_gives_the_verified_poses_and_refuses_with_a_reason(room, mapped, hybrid):
     """Without the Relformer prior (nothing of it runs) the same queries verify as accurately
     (measured: the hybrid's errors, 5.4 / 2.0 / 2.1 cm); the view turned away from everything

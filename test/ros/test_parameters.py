@@ -74,6 +74,8 @@ READ_ONLY = {
     "geometry.min_triangulation_angle_deg",
     "geometry.depth_range_m",
     "geometry.keypoint_sigma_px",
+    "geometry.floor_position_m",  # the anchor points' σ are built with them
+    "geometry.floor_rotation_deg",
     "geometry.depth_sigma_ratio",
 }
 

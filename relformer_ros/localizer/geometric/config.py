@@ -86,6 +86,10 @@ class GeometryConfig:
         quadrature to every geometric pose's covariance (a pose solved against them cannot beat
         them in the map), and to the lateral σ of the anchors' rays, so each map point's σ
         carries it too (the defaults suit exact anchor poses, as in the synthetic scenes).
+    focal_sigma_ratio: the accuracy (1σ) of the query camera's focal length as a share of it
+        (camera_info's calibration; 0: exact). A geometric pose's position covariance gains
+        (ratio × the inliers' median depth)² along the camera's optical axis: with a focal length
+        5 % too long, Herz-Jesus queries came out 0.6 m off at σ 3 cm (48σ), along that axis.
     covariance_inlier_cap: a geometric pose's covariance is multiplied by ``n / cap`` when it
         rests on n > cap inliers (0: off): the inliers' errors are not independent (their map
         points share anchors and keypoints), so the information stops growing with their count.
@@ -134,6 +138,7 @@ class GeometryConfig:
     covariance_scale: float = 1.0
     floor_position_m: float = 0.002
     floor_rotation_deg: float = 0.02
+    focal_sigma_ratio: float = 0.0
     covariance_inlier_cap: int = 150
     fallback_covariance_scale: float = 4.0
     conflict: Conflict = "inflate"
@@ -167,6 +172,7 @@ class GeometryConfig:
             ),
             "covariance_scale": (self.covariance_scale > 0.0, "> 0"),
             "covariance_inlier_cap": (self.covariance_inlier_cap >= 0, ">= 0"),
+            "focal_sigma_ratio": (0.0 <= self.focal_sigma_ratio <= 1.0, "in [0, 1]"),
             "fallback_covariance_scale": (self.fallback_covariance_scale > 0.0, "> 0"),
             "conflict": (self.conflict in ("refuse", "inflate"), "refuse or inflate"),
         }

@@ -281,7 +281,7 @@ class GeometricStage:
             self.cfg.max_point_leverage,
         )
         cov = self._stated(cov, len(fit.uv))
-        depth = (fit.X - pose[:3, 3]) @ pose[:3, 2]
+        depth = float(np.median((fit.X - pose[:3, 3]) @ pose[:3, 2]))
         diagonal = float(np.hypot(query.camera.width, query.camera.height))
         ev = Evidence(
             pose,
@@ -290,7 +290,7 @@ class GeometricStage:
             rms,
             fit.uv,
             diagonal,
-            float(np.median(depth)),
+            depth,
             cov,
             rival,
         )
@@ -299,11 +299,25 @@ class GeometricStage:
             # verified but for the prior: geometry and Relformer contradict each other
             alone = prior is not None and rejection(ev, None, self.cfg) is None
             return GeometricFailure(why, len(fit.uv), num_matches, pose if alone else None)
+        cov = self._with_focal_sigma(cov, pose, depth)
         return GeometricPose(pose, cov, method, len(fit.uv), num_matches, rms, ids)
 
+    def _with_focal_sigma(self, cov: np.ndarray, world_from_cam: np.ndarray, depth_m: float):
+        """``cov`` with the focal length's uncertainty along the camera's optical axis
+        (``focal_sigma_ratio`` of the inliers' median depth: a focal length off by δ moves the
+        solved camera along its axis by about δ times the depth). Added after the
+        verification, whose σ gate judges the geometry, not the calibration."""
+        if self.cfg.focal_sigma_ratio <= 0:
+            return cov
+        axis = world_from_cam[:3, 2]
+        cov = cov.copy()
+        cov[:3, :3] += (self.cfg.focal_sigma_ratio * depth_m) ** 2 * np.outer(axis, axis)
+        return cov
+
     def _stated(self, cov: np.ndarray, num_inliers: int) -> np.ndarray:
-        """The covariance a pose states (and is verified on): the Gauss–Newton one scaled,
-        widened past ``covariance_inlier_cap`` inliers, plus the floor."""
+        """The covariance a pose is verified on: the Gauss–Newton one scaled, widened past
+        ``covariance_inlier_cap`` inliers, plus the floor (``_with_focal_sigma`` adds the
+        calibration's share to the one it states)."""
         cov = cov * self.cfg.covariance_scale
         cap = self.cfg.covariance_inlier_cap
         if cap > 0 and num_inliers > cap:
