@@ -264,9 +264,8 @@ relformer_localizer:
       # factor on the Gauss-Newton covariance (variance) of a geometric pose; above 0.
       # [0.0, 1e6]
       covariance_scale: 1.0
-      # (read-only) the accuracy (1-sigma) of the anchors' positions, m: added to every
-      # geometric pose's covariance and to each anchor point's sigma (the default suits exact
-      # ones). [0.0, 100.0]
+      # 1-sigma position added to every geometric pose's covariance, m: the accuracy of the
+      # anchors' positions (the default suits exact ones). [0.0, 100.0]
       floor_position_m: 0.002
       # (read-only) the accuracy (1-sigma) of the anchors' rotations, deg: added to every
       # geometric pose's covariance and, turning the anchors' rays, to each anchor point's

@@ -773,9 +773,8 @@ SPECS: tuple[Spec, ...] = (
     ),
     _geometry(
         "floor_position_m",
-        "The accuracy (1-sigma) of the anchors' positions, metres: added to every geometric "
-        "pose's covariance and to each anchor point's sigma (the default suits exact ones).",
-        read_only=True,
+        "1-sigma position added to every geometric pose's covariance, metres: the accuracy of "
+        "the anchors' positions (the default suits exact ones).",
         bounds=(0.0, 100.0),
     ),
     _geometry(

@@ -74,8 +74,7 @@ READ_ONLY = {
     "geometry.min_triangulation_angle_deg",
     "geometry.depth_range_m",
     "geometry.keypoint_sigma_px",
-    "geometry.floor_position_m",  # the anchor points' σ are built with them
-    "geometry.floor_rotation_deg",
+    "geometry.floor_rotation_deg",  # the anchor points' σ are built with it
     "geometry.depth_sigma_ratio",
 }
 

@@ -619,17 +619,17 @@ class AnchorMap:
 
     def ray_sigma(self, view: AnchorView, X: np.ndarray) -> np.ndarray:
         """(n,) lateral 1σ of points at X seen from the anchor: the keypoint σ and the accuracy
-        of the anchor's pose (``floor_rotation_deg`` turns its rays, ``floor_position_m`` moves
-        them), in quadrature. A triangulated point's σ divides it by the sine of its rays'
-        angle: with anchor poses 0.5° off and only the keypoint σ, the points' median error
-        rose from 0.05 to 0.21 m while their median σ stayed 0.095 m (17 % beyond 5σ), and a
-        pose solved on them came out 1.6 m / 17° off at 19σ (synth-2000; docs/results.md,
-        "Anchor poses with errors")."""
+        of the anchor's rotation (``floor_rotation_deg`` turns its rays), in quadrature. A
+        triangulated point's σ divides it by the sine of its rays' angle: with anchor poses
+        0.5° off and only the keypoint σ, the points' median error rose from 0.05 to 0.21 m
+        while their median σ stayed 0.095 m (17 % beyond 5σ), and a pose solved on them came
+        out 1.6 m / 17° off at 19σ (synth-2000; docs/results.md, "Anchor poses with errors").
+        ``floor_position_m`` is not added here: at its default (2 mm, for exact anchors) it
+        outweighed the keypoint σ of near points and refused right poses of small rooms."""
         cam = view.features.camera
         dist = np.linalg.norm(X - view.world_from_cam[:3, 3], axis=1)
         keypoint = dist * self.cfg.keypoint_sigma / (0.5 * (cam.fx + cam.fy))
-        turned = dist * np.radians(self.cfg.floor_rotation_deg)
-        return np.sqrt(keypoint**2 + turned**2 + self.cfg.floor_position_m**2)
+        return np.hypot(keypoint, dist * np.radians(self.cfg.floor_rotation_deg))
 
 
 def merge_pending(first: Pending, then: Pending) -> Pending:

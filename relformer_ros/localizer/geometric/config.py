@@ -84,8 +84,9 @@ class GeometryConfig:
         true pose lies inside the stated 95 % ellipsoid on the calibration scenes.
     floor_position_m / floor_rotation_deg: the accuracy (1σ) of the anchors' poses: added in
         quadrature to every geometric pose's covariance (a pose solved against them cannot beat
-        them in the map), and to the lateral σ of the anchors' rays, so each map point's σ
-        carries it too (the defaults suit exact anchor poses, as in the synthetic scenes).
+        them in the map), and the rotation to the lateral σ of the anchors' rays, so each map
+        point's σ carries it too (the defaults suit exact anchor poses, as in the synthetic
+        scenes).
     focal_sigma_ratio: the accuracy (1σ) of the query camera's focal length as a share of it
         (camera_info's calibration; 0: exact). A geometric pose's position covariance gains
         (ratio × the inliers' median depth)² along the camera's optical axis: with a focal length
