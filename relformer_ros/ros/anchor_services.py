@@ -24,7 +24,7 @@ from relformer_ros.localizer.anchor_store import (
     resolve_in_store,
 )
 from relformer_ros.localizer.anchors import Anchor, AnchorError
-from relformer_ros.localizer.geometric.depth import DepthError, check_depth, depth_problem
+from relformer_ros.localizer.geometric.depth import DepthError, depth_problem
 from relformer_ros.localizer.localizer import Localized
 from relformer_ros.localizer.persistence import AnchorFileError
 from relformer_ros.localizer.preprocess import ImageError, other_aspect
@@ -117,7 +117,7 @@ class AnchorServices:
             w
             for w in (
                 self._assumed_camera(frame),
-                self._depth_problem(depth, frame),
+                self._depth_problem(depth),
                 self.localizer.view_conflict(anchor),
             )
             if w
@@ -128,12 +128,11 @@ class AnchorServices:
         else:
             self._log.info(res.message)
 
-    def _depth_problem(self, depth: np.ndarray | None, frame: Frame) -> str:
+    def _depth_problem(self, depth: np.ndarray | None) -> str:
         """A warning for a depth image that gave the anchor few or no depth points."""
         if depth is None:
             return ""
-        checked = check_depth(depth, frame.pinhole_rgb.shape)  # taken by add_anchor already
-        return depth_problem(checked, self.localizer.cfg.geometry.depth_range_m)
+        return depth_problem(depth, self.localizer.cfg.geometry.depth_range_m)
 
     def _request_pose(self, pose: PoseStamped, stamp_ns: int) -> tuple[np.ndarray, str]:
         """An add_anchor request's pose and where it is from: the request's, or with an empty

@@ -79,7 +79,7 @@ class AutoKeyframes:
         if depth is not None:
             with self._frame_lock:
                 self._depth_counts["keyframes"] += 1
-            problem = self._depth_problem(depth, frame)
+            problem = self._depth_problem(depth)
             if problem:
                 self._warn_input(f"keyframe depth: {problem}")
         self._log.info(

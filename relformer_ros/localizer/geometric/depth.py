@@ -61,10 +61,11 @@ MIN_IN_RANGE_SHARE = 0.5
 
 
 def depth_problem(depth: np.ndarray, depth_range_m: tuple[float, float]) -> str:
-    """Why a checked depth image (``check_depth``) gives an anchor few or no depth points, or
-    "": no reading at all, or most readings outside ``depth_range_m`` (with a hint when they
-    are millimetres read as metres)."""
-    readings = depth[depth > 0]
+    """Why a depth image of float metres gives an anchor few or no depth points, or "": no
+    reading at all (0, NaN, inf or negative: none, as ``check_depth`` reads them), or most
+    readings outside ``depth_range_m`` (with a hint when they are millimetres read as metres)."""
+    depth = np.asarray(depth)
+    readings = depth[np.isfinite(depth) & (depth > 0)]
     if readings.size == 0:
         return "the depth image has no reading (every pixel 0, NaN or inf): no depth points"
     near, far = depth_range_m
